@@ -1,0 +1,1 @@
+"""One module per ``ddenrich`` subcommand: NAME, HELP, add_args(parser), run(args) -> int."""

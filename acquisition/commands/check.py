@@ -1,0 +1,30 @@
+"""ddenrich check SCENE: validate a scene config and print its normalised form."""
+
+from __future__ import annotations
+
+import json
+
+HELP = "validate a scene config and print it with every default filled in"
+
+
+def add_args(parser) -> None:
+    parser.add_argument("scene", help="scene config (TOML)")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a summary")
+
+
+def run(args) -> int:
+    from ..config import load_scene
+
+    cfg = load_scene(args.scene)
+    if args.json:
+        print(json.dumps(cfg.to_dict(), indent=2))
+    else:
+        o = cfg.object
+        print(f"{args.scene}: valid scene {cfg.scene.name!r}")
+        print(f"  object   {o.shape} {o.params}")
+        print(f"  material {o.material.model} E={o.material.E:g} Pa nu={o.material.nu}"
+              + "".join(f"; layer {l.name} {l.thickness:g} {cfg.scene.units}" for l in o.layers))
+        print(f"  mesh     coarse {cfg.mesh.coarse_size:g}, fine {cfg.mesh.fine_size:g} {cfg.scene.units}, P{cfg.mesh.degree}")
+        print(f"  patterns " + ", ".join(p.kind for p in cfg.patterns))
+        print(f"  output   {cfg.output_dir}")
+    return 0

@@ -1,0 +1,315 @@
+"""Scene configuration: one TOML file per scene, one table per pipeline stage.
+
+:func:`load_scene` reads and validates a scene file into a frozen :class:`SceneConfig`.
+Every key is documented (``docs/CONFIG.md`` is generated from this module by
+``python -m ddenrich.acquisition.config``); unknown keys, wrong types and bad values raise
+:class:`ConfigError` with the key path, what was expected and what was given.
+
+Units: lengths are in the scene's ``scene.units`` (a label; the solver is unit-agnostic),
+moduli in Pa. Paths: ``scene.output`` is relative to the current working directory, a user
+mesh's ``object.path`` to the config file's folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from ._schema import (
+    ConfigError,
+    both,
+    in_range,
+    non_negative,
+    option,
+    parse,
+    positive,
+    to_dict,
+)
+from .materials import MaterialConfig
+from .patterns import PATTERNS, TOOLS
+from .shapes import SHAPES
+
+__all__ = [
+    "ConfigError",
+    "SceneConfig",
+    "load_scene",
+    "parse_scene",
+    "scene_hash",
+]
+
+Point = tuple[float, float, float]
+
+
+def _name(v: str) -> str | None:
+    return None if re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", v) else "a name of letters, digits, '_', '-', '.'"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneSection:
+    name: str = option(doc="scene name; names the database file and the default output folder", check=_name)
+    units: Literal["m", "cm", "mm"] = option("m", doc="length unit of every length in the file (moduli are in Pa)")
+    output: str | None = option(None, doc="output folder, relative to the working directory (default runs/<name>)")
+    description: str = option("", doc="free text, copied into reports")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LayerConfig:
+    name: str = option(doc="layer name; becomes a physical volume group", check=_name)
+    thickness: float = option(doc="thickness measured inward from the free surface", unit="length", check=positive)
+    material: MaterialConfig = option(doc="the layer's material")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObjectConfig:
+    shape: str = option(doc="shape registry: pillow | cube | meniscus | mesh")
+    params: object = option(None, doc="the shape's own keys", variant=SHAPES, key="shape")
+    material: MaterialConfig = option(doc="material of the object (of its core when layers are given)")
+    layers: tuple[LayerConfig, ...] = option((), doc="optional outer layers (skin over core), outermost first")
+    support: str = option("bottom", doc="the clamped surface: 'bottom' (the lowest face), 'none', or a physical surface group of a user mesh")
+
+    def _validate(self):
+        names = [layer.name for layer in self.layers]
+        if len(set(names)) != len(names):
+            yield "layers", f"expected distinct layer names, got {names}"
+        extent = self.params.extent()
+        if extent is not None and self.layers:
+            total = sum(layer.thickness for layer in self.layers)
+            if total >= 0.5 * min(extent):
+                yield "layers", f"expected layers thinner in total than half the smallest extent ({0.5 * min(extent)}), got {total}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeshConfig:
+    coarse_size: float = option(doc="element size of the coarse mesh (the real-time simulator's)", unit="length", check=positive)
+    fine_size: float = option(doc="element size of the fine mesh within stamp.radius of the acquisition point", unit="length", check=positive)
+    grading: float | None = option(None, doc="distance beyond stamp.radius over which the size grows from fine_size to coarse_size (default stamp.radius)", unit="length", check=positive)
+    uniform_fine: bool = option(False, doc="mesh the whole object at fine_size (a baseline for the graded mesh)")
+    degree: Literal[1, 2] = option(2, doc="Lagrange degree of the fine displacement")
+    min_quality: float = option(0.01, doc="smallest accepted element quality (gmsh's scaled Jacobian); worse raises", check=in_range(0.0, 1.0))
+
+    def _validate(self):
+        if self.fine_size > self.coarse_size:
+            yield "fine_size", f"expected fine_size <= coarse_size ({self.coarse_size}), got {self.fine_size}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolverConfig:
+    formulation: Literal["displacement", "mixed"] = option("displacement", doc="displacement (P1/P2) or mixed u-p (Taylor-Hood P2-P1) for near-incompressible materials")
+    linear: Literal["mumps", "superlu_dist", "gamg"] = option("mumps", doc="linear solver of each Newton step: direct MUMPS, direct SuperLU_dist, or CG/GMRES with GAMG and the rigid-body near-nullspace")
+    line_search: Literal["l2", "bt", "basic", "cp"] = option("l2", doc="SNES line search (full Newton steps, 'basic', diverge on contact)")
+    rtol: float = option(1e-8, doc="relative residual tolerance of Newton", check=in_range(0.0, 1.0, lo_open=True, hi_open=True))
+    atol: float = option(1e-10, doc="absolute residual tolerance of Newton", check=positive)
+    max_newton: int = option(30, doc="Newton iterations per load step before the step is cut", check=in_range(1, 1000))
+    initial_step: float = option(0.25, doc="first load increment, as a fraction of the pattern's load", check=in_range(0.0, 1.0, lo_open=True))
+    min_step: float = option(1.0 / 256, doc="smallest load increment; below it the example fails", check=in_range(0.0, 1.0, lo_open=True))
+    max_step: float = option(0.5, doc="largest load increment", check=in_range(0.0, 1.0, lo_open=True))
+    grow: float = option(1.5, doc="factor applied to the increment after an easy step", check=in_range(1.0, 10.0))
+    easy_iterations: int = option(6, doc="a step that converged in at most this many iterations is easy", check=in_range(1, 1000))
+    penalty: float = option(20.0, doc="contact penalty k = penalty * E / h_fine", check=positive)
+    quadrature_degree: int = option(4, doc="quadrature degree of the hyperelastic forms", check=in_range(1, 20))
+    lag_jacobian: int = option(1, doc="rebuild the Jacobian every this many Newton iterations (1: every iteration)", check=in_range(1, 100))
+
+    def _validate(self):
+        if self.min_step > self.initial_step:
+            yield "min_step", f"expected min_step <= initial_step ({self.initial_step}), got {self.min_step}"
+        if self.initial_step > self.max_step:
+            yield "initial_step", f"expected initial_step <= max_step ({self.max_step}), got {self.initial_step}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class CoarseConfig:
+    model: Literal["linear-elastic", "neo-hookean"] = option("linear-elastic", doc="the real-time simulator's material model for the coarse counterpart")
+    degree: Literal[1, 2] = option(1, doc="Lagrange degree of the coarse displacement")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DescriptorConfig:
+    window: float = option(doc="h, the standard deviation of the Gaussian window", unit="length", check=positive)
+    site_order: int = option(3, doc="N_rho, highest order of the site descriptor", check=in_range(0, 6))
+    deformation_order: int = option(2, doc="N_u, highest order of the deformation descriptor", check=in_range(1, 6))
+    normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 (METHOD.md 3); paper: eq. (8), normalised by sum of weights")
+    cutoff: float = option(5.0, doc="points with |x - p|/h above this are skipped", check=in_range(1.0, 20.0))
+    quadrature: Literal["vertex", "midpoint"] = option("vertex", doc="material quadrature: tet volumes lumped to vertices, or cell midpoints")
+    frame_threshold: float = option(1e-3, doc="relative size of the tangential rho_1 below which the frame falls back to the deformation", check=in_range(0.0, 1.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class RestrictConfig:
+    box: tuple[Point, Point] | None = option(None, doc="acquire only inside this axis-aligned box [[x0,y0,z0],[x1,y1,z1]]")
+    group: str | None = option(None, doc="acquire only on this named surface region (a physical surface group)")
+
+    def _validate(self):
+        if self.box is not None and not all(a < b for a, b in zip(*self.box)):
+            yield "box", f"expected box = [[x0,y0,z0],[x1,y1,z1]] with x0<x1, y0<y1, z0<z1, got {self.box}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SitesConfig:
+    regions: int | Literal["auto"] = option(6, doc="k of k-means, or 'auto' (chosen by sites.criterion up to max_regions)", check=lambda v: None if v == "auto" or v >= 1 else "an integer >= 1 or 'auto'")
+    max_regions: int = option(12, doc="largest k tried by 'auto'", check=in_range(2, 100))
+    criterion: Literal["silhouette", "elbow"] = option("silhouette", doc="how 'auto' picks k")
+    restrict: RestrictConfig = option(RestrictConfig(), doc="acquire only where detail appears")
+    points: tuple[Point, ...] = option((), doc="explicit acquisition points (override the clustering's choice); snapped to the nearest surface vertex")
+    seed: int = option(0, doc="k-means random seed", check=non_negative)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ToolConfig:
+    shape: str = option("sphere", doc="tool registry: sphere")
+    params: object = option(None, doc="the tool's own keys", variant=TOOLS, key="shape")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PatternConfig:
+    kind: str = option(doc="pattern registry: press | shear | probe")
+    params: object = option(None, doc="the pattern's own keys", variant=PATTERNS, key="kind")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StampConfig:
+    radius: float = option(doc="R: the stamp covers [-R, R]^2 around the contact", unit="length", check=positive)
+    resolution: int = option(48, doc="G: the stamp is a G x G grid", check=in_range(4, 1024))
+    taper: float = option(0.2, doc="fraction of R over which the stamp tapers to zero at its border", check=in_range(0.0, 1.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class FitConfig:
+    metric: Literal["ncc", "ncc+magnitude"] = option("ncc", doc="deformation distance: the paper's NCC (eq. 14) or NCC with a log-amplitude term")
+    blend: Literal["rbf", "shepard"] = option("rbf", doc="interpolating RBF weights (METHOD.md 7) or normalised Shepard weights")
+    regularization: float = option(1e-8, doc="lambda of (Phi + lambda I)", check=non_negative)
+    sigma_rho: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_rho", check=positive)
+    sigma_u: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_u", check=positive)
+    grid: int = option(25, doc="grid points per width", check=in_range(2, 400))
+    top_k: int = option(8, doc="blend only the k largest weights at run time", check=in_range(1, 100000))
+
+    def _validate(self):
+        for key in ("sigma_rho", "sigma_u"):
+            lo, hi = getattr(self, key)
+            if not lo < hi:
+                yield key, f"expected [min, max] with min < max, got {[lo, hi]}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class OutputConfig:
+    paraview: bool = option(True, doc="write XDMF/VTX files of meshes, solutions and segmentations")
+    figures: bool = option(True, doc="write PNG figures")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DemoConfig:
+    frames: int = option(20, doc="frames of the runtime demo's moving contact", check=in_range(1, 100000))
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneConfig:
+    scene: SceneSection = option(doc="name, units, output folder")
+    object: ObjectConfig = option(doc="the object: shape, material, layers, support")
+    mesh: MeshConfig = option(doc="coarse and fine meshes")
+    descriptors: DescriptorConfig = option(doc="Hermite-moment descriptors")
+    tool: ToolConfig = option(doc="the rigid tool")
+    patterns: tuple[PatternConfig, ...] = option(doc="interaction patterns solved at every acquisition point", check=lambda v: None if v else "at least one [[patterns]] table")
+    stamp: StampConfig = option(doc="detail stamps")
+    sites: SitesConfig = option(SitesConfig(), doc="site segmentation and acquisition points")
+    solver: SolverConfig = option(SolverConfig(), doc="the fine hyperelastic contact solve")
+    coarse: CoarseConfig = option(CoarseConfig(), doc="the coarse counterpart solve")
+    fit: FitConfig = option(FitConfig(), doc="kernel widths and blending")
+    output: OutputConfig = option(OutputConfig(), doc="files for people")
+    demo: DemoConfig = option(DemoConfig(), doc="the runtime demo of `ddenrich run`")
+
+    # Set by load_scene; not TOML keys.
+    source: Path | None = dataclasses.field(default=None, compare=False, metadata={"internal": True})
+
+    def _validate(self):
+        extent = self.object.params.extent()
+        if extent is not None:
+            span = max(extent)
+            if self.stamp.radius >= span:
+                yield "stamp.radius", f"expected a stamp radius smaller than the object ({span}), got {self.stamp.radius}"
+            if self.mesh.coarse_size > 0.5 * min(extent):
+                yield "mesh.coarse_size", f"expected coarse_size <= half the smallest extent ({0.5 * min(extent)}), got {self.mesh.coarse_size}"
+            for i, pattern in enumerate(self.patterns):
+                for depth in _depths(pattern):
+                    if depth >= min(extent):
+                        yield f"patterns[{i}]", f"expected depths smaller than the object's smallest extent ({min(extent)}), got {depth}"
+
+    @property
+    def output_dir(self) -> Path:
+        return Path(self.scene.output or f"runs/{self.scene.name}")
+
+    @property
+    def database_path(self) -> Path:
+        return self.output_dir / f"{self.scene.name}.h5"
+
+    def resolve(self, path: str) -> Path:
+        """A path of the config, relative to the config file's folder."""
+        p = Path(path)
+        if p.is_absolute() or self.source is None:
+            return p
+        return self.source.parent / p
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+
+def _depths(pattern: PatternConfig) -> tuple[float, ...]:
+    p = pattern.params
+    if hasattr(p, "depths"):
+        return tuple(p.depths)
+    return (p.depth,) if hasattr(p, "depth") else ()
+
+
+def parse_scene(data: dict, source: str | Path | None = None) -> SceneConfig:
+    """Validate a parsed TOML document into a :class:`SceneConfig`."""
+    try:
+        cfg = parse(SceneConfig, {k: v for k, v in data.items()}, "")
+    except ConfigError as err:
+        raise err.with_source(str(source)) if source else err
+    return dataclasses.replace(cfg, source=Path(source) if source else None)
+
+
+def load_scene(path: str | Path) -> SceneConfig:
+    """Read and validate a scene file. Raises ConfigError (bad content) or FileNotFoundError."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"scene config {str(path)!r} does not exist")
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError("", f"not valid TOML: {err}", str(path)) from None
+    return parse_scene(data, path)
+
+
+def scene_hash(cfg: SceneConfig, *sections: str) -> str:
+    """A short stable hash of the named sections (all when none): a stage's inputs."""
+    d = cfg.to_dict()
+    if sections:
+        d = {k: d.get(k) for k in sections}
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _markdown_reference() -> str:
+    from ._schema import describe
+
+    lines = [
+        "# Scene config reference",
+        "",
+        "Generated by `python -m ddenrich.acquisition.config` from `acquisition/config.py`;",
+        "do not edit by hand. Lengths are in `scene.units`, moduli in Pa.",
+        "",
+        "| key | type | default | meaning |",
+        "|---|---|---|---|",
+    ]
+    for key, tp, default, doc in describe(SceneConfig):
+        lines.append(f"| `{key}` | {tp} | `{default}` | {doc} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(_markdown_reference(), end="")
