@@ -91,7 +91,7 @@ class MeshConfig:
     grading: float | None = option(None, doc="distance beyond stamp.radius over which the size grows from fine_size to coarse_size (default stamp.radius)", unit="length", check=positive)
     uniform_fine: bool = option(False, doc="mesh the whole object at fine_size (a baseline for the graded mesh)")
     degree: Literal[1, 2] = option(2, doc="Lagrange degree of the fine displacement")
-    min_quality: float = option(0.01, doc="smallest accepted element quality (gmsh's scaled Jacobian); worse raises", check=in_range(0.0, 1.0))
+    min_quality: float = option(0.01, doc="smallest accepted element quality (gmsh's minSICN, the signed inverse condition number: 1 for a regular tet, 0 flat, < 0 inverted); worse raises", check=in_range(0.0, 1.0))
 
     def _validate(self):
         if self.fine_size > self.coarse_size:

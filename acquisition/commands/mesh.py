@@ -1,0 +1,118 @@
+"""ddenrich mesh SCENE: write the scene's coarse mesh and its graded fine meshes."""
+
+from __future__ import annotations
+
+HELP = "mesh a scene: the coarse mesh and the fine mesh of each acquisition point"
+DESCRIPTION = (
+    "Write <output>/meshes/coarse.msh and fine-<tag>.msh for each acquisition point, print "
+    "their cells, vertices and P1/P2 vector DOFs. Points: --point (repeatable), else the "
+    "scene's sites.points, else the acquisition points of the scene's database, else the "
+    "coarse surface vertex nearest to the top centre of the object (tag 'top'). Files whose "
+    "inputs are unchanged are reused; XDMF copies for ParaView are written when "
+    "output.paraview is true."
+)
+
+
+def add_args(parser) -> None:
+    parser.add_argument("scene", help="scene config (TOML)")
+    parser.add_argument("--point", action="append", default=[], metavar="X,Y,Z",
+                        help="an acquisition point on the surface (scene units); repeatable")
+    parser.add_argument("--uniform", action="store_true",
+                        help="also write the uniform fine mesh (every cell at mesh.fine_size), the baseline")
+    parser.add_argument("--coarse-only", action="store_true", help="write the coarse mesh only")
+    parser.add_argument("--out", metavar="DIR", help="folder of the mesh files (default <output>/meshes)")
+    parser.add_argument("--force", action="store_true", help="regenerate even up-to-date files")
+    parser.add_argument("--verbose", action="store_true", help="let gmsh print its progress")
+
+
+def _parse_point(text: str):
+    from ..cli import UsageError
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise UsageError(f"--point: expected X,Y,Z (three numbers), got {text!r}")
+    return tuple(values)
+
+
+def _database_points(cfg):
+    """Acquisition points stored in the scene's database, if there is one with them."""
+    if not cfg.database_path.is_file():
+        return []
+    try:
+        from ddenrich.database import ExampleDatabase
+    except ImportError:
+        return []
+    try:
+        with ExampleDatabase.open(cfg.database_path, "r") as db:
+            for name in db.object_names():
+                rec = db.object(name)
+                if rec.acquisition_vertices is not None and len(rec.acquisition_vertices):
+                    return [(f"site{i:02d}", tuple(map(float, rec.points[v])))
+                            for i, v in enumerate(rec.acquisition_vertices)]
+    except (OSError, KeyError, ValueError, AttributeError):
+        return []
+    return []
+
+
+def _top_point(coarse):
+    import numpy as np
+
+    from ..meshing import _boundary_triangles, mesh_arrays
+
+    nodes, tets = mesh_arrays(coarse.mesh, all_ranks=True)
+    surf = np.unique(_boundary_triangles(tets))
+    lo, hi = nodes.min(axis=0), nodes.max(axis=0)
+    target = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
+    best = surf[np.argmin(np.linalg.norm(nodes[surf] - target, axis=1))]
+    return tuple(map(float, nodes[best]))
+
+
+def run(args) -> int:
+    from .._fenics import MPI
+    from ..config import load_scene
+    from ..meshing import build_coarse_mesh, build_fine_mesh, write_xdmf
+
+    comm = MPI.COMM_WORLD
+    cfg = load_scene(args.scene)
+    points = [(None, _parse_point(p)) for p in args.point]
+    meshes = [build_coarse_mesh(cfg, args.out, comm, verbose=args.verbose, force=args.force)]
+    if not args.coarse_only:
+        if not points:
+            points = [(f"point{i:02d}", tuple(p)) for i, p in enumerate(cfg.sites.points)]
+        if not points:
+            points = _database_points(cfg)
+        if not points:
+            points = [("top", _top_point(meshes[0]))]
+        for tag, p in points:
+            meshes.append(build_fine_mesh(cfg, p, args.out, comm, tag=tag, verbose=args.verbose, force=args.force))
+        if args.uniform and not cfg.mesh.uniform_fine:
+            import dataclasses
+
+            ucfg = dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, uniform_fine=True))
+            meshes.append(build_fine_mesh(ucfg, points[0][1], args.out, comm, verbose=args.verbose, force=args.force))
+    if cfg.output.paraview:
+        for m in meshes:
+            write_xdmf(m.data, m.path.with_suffix(".xdmf"))
+    if comm.rank == 0:
+        u = cfg.scene.units
+        print(f"{'mesh':<16} {'cells':>8} {'vertices':>8} {'P1 DOFs':>9} {'P2 DOFs':>9} "
+              f"{'h_min':>8} {'h_max':>8} {'quality':>7} {'gmsh s':>7}  point [{u}]")
+        for m in meshes:
+            s = m.stats
+            q = f"{s.min_quality:.3f}" if s.min_quality is not None else "-"
+            t = f"{s.seconds:.2f}" if s.seconds is not None else "-"
+            where = "" if m.point is None else ", ".join(f"{v:.4g}" for v in m.point)
+            flag = " (reused)" if m.reused else ""
+            print(f"{m.path.stem:<16} {s.cells:>8} {s.vertices:>8} {s.p1_dofs:>9} {s.p2_dofs:>9} "
+                  f"{s.h_min:>8.3g} {s.h_max:>8.3g} {q:>7} {t:>7}  {where}{flag}", flush=True)
+        fine = meshes[1:]
+        reused = sum(m.reused for m in meshes)
+        extra = (f", {len(fine)} fine mesh{'es' if len(fine) != 1 else ''} (largest {max(m.stats.cells for m in fine)} cells, "
+                 f"{max(m.stats.p2_dofs for m in fine)} P2 DOFs)") if fine else ""
+        print(f"{cfg.scene.name}: coarse {meshes[0].stats.cells} cells{extra} in {meshes[0].path.parent}"
+              f" ({reused} reused{', XDMF written' if cfg.output.paraview else ''})", flush=True)
+    return 0
+
