@@ -11,7 +11,9 @@ of its phases. Two environment variables, read at every call, turn a point into 
     from outside at random times can hit.
 
 Phases, in order: ``begin``, ``copied``, ``writing`` (inside an example's write, between
-datasets), ``written``, ``closed``, ``synced``, ``replaced``; :func:`PHASES` lists them.
+datasets), ``written``, ``closed``, ``repacked`` (only when the commit deleted something),
+``synced``, ``replaced``; :data:`PHASES` lists them. Creating a file (``create``, the
+output of a merge) passes ``closed``, ``synced`` and ``replaced`` only.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import os
 import signal
 import time
 
-PHASES = ("begin", "copied", "writing", "written", "closed", "synced", "replaced")
+PHASES = ("begin", "copied", "writing", "written", "closed", "repacked", "synced", "replaced")
 _counts: dict[str, int] = {}
 
 

@@ -372,6 +372,7 @@ class ExampleDatabase:
             if self._repack:
                 tmp = _repack(tmp)
                 self._work_path = tmp
+                _faults.point("repacked")
             if self._fsync:
                 _fsync_path(tmp)
             _faults.point("synced")
@@ -682,8 +683,7 @@ class ExampleDatabase:
                      "attrs": attrs}
         total = {s: sum(d[s] for d in by_pattern.values()) for s in STATUSES}
         return {"path": str(self.path), **self.info,
-                "scene": {"name": (scene or {}).get("scene", {}).get("name") if isinstance((scene or {}).get("scene"), dict) else None,
-                          "stored": scene is not None, "toml": bool(self.scene_toml)},
+                "scene": {"name": _scene_name(scene), "stored": scene is not None, "toml": bool(self.scene_toml)},
                 "versions": self.versions, "objects": objects,
                 "examples": {"total": len(self), **total, "by_pattern": dict(sorted(by_pattern.items())),
                              "by_provenance": by_provenance},
@@ -691,6 +691,13 @@ class ExampleDatabase:
 
 
 # ---------------------------------------------------------------------- helpers
+
+
+def _scene_name(scene) -> str | None:
+    """``scene["scene"]["name"]`` of a scene config dict, if present."""
+    section = scene.get("scene") if isinstance(scene, dict) else None
+    name = section.get("name") if isinstance(section, dict) else None
+    return name if isinstance(name, str) else None
 
 
 def _check_meta(scene, scene_toml, versions):
@@ -732,12 +739,15 @@ def _write_new_file(path: Path, *, fsync: bool, init, populate=None) -> None:
             init(f)
             if populate is not None:
                 populate(f)
+        _faults.point("closed")
         if fsync:
             _fsync_path(tmp)
+        _faults.point("synced")
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    _faults.point("replaced")
     if fsync:
         _fsync_path(path.parent, directory=True)
 
