@@ -1,1 +1,50 @@
-"""ddenrich.runtime: the lightweight enrichment module a simulator imports (numpy + h5py)."""
+"""ddenrich.runtime: the lightweight enrichment module a simulator imports (numpy + h5py).
+
+Public API (docs/INTERFACES.md, ARCHITECTURE.md):
+
+- :class:`Enricher` -- ``Enricher.load(path)``, ``.weights(site, deformation)``,
+  ``.bind(points, volumes, surface_points, surface_normals, surface_triangles=None)``
+- :class:`BoundEnricher` -- ``.enrich(contact_point, displacement)`` -> :class:`EnrichResult`
+- :class:`KernelWidths` -- ``KernelWidths(...).fit(database)``: kernel widths by
+  leave-one-out (Rippa's closed form for the RBF blend), writes the folded model
+- :class:`ExampleSet`, :class:`BlendModel` -- the arrays behind them
+- :func:`stamp_coordinates`, :func:`sample_stamp` -- the stamp grid convention
+- :func:`loo_errors`, :func:`loo_residuals` -- the cross-validation itself
+
+Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.database`.
+"""
+
+from ._enricher import ROTATIONS, BoundEnricher, EnrichResult, Enricher
+from ._errors import (
+    ContactError,
+    EmptyExampleSetError,
+    NotFittedError,
+    SingularKernelError,
+    StaleModelError,
+)
+from ._examples import ExampleSet
+from ._fit import KernelWidths, loo_errors, loo_residuals
+from ._kernel import METRICS
+from ._model import BLENDS, BlendModel
+from ._stamps import sample_stamp, stamp_coordinates
+
+__all__ = [
+    "Enricher",
+    "BoundEnricher",
+    "EnrichResult",
+    "KernelWidths",
+    "ExampleSet",
+    "BlendModel",
+    "stamp_coordinates",
+    "sample_stamp",
+    "loo_errors",
+    "loo_residuals",
+    "METRICS",
+    "BLENDS",
+    "ROTATIONS",
+    "NotFittedError",
+    "EmptyExampleSetError",
+    "SingularKernelError",
+    "StaleModelError",
+    "ContactError",
+]

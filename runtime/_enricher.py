@@ -1,0 +1,506 @@
+"""The run-time API a simulator uses: load a fitted model, bind an object, enrich frames.
+
+    enricher = Enricher.load("runs/pillow/pillow.h5")
+    bound = enricher.bind(points, volumes, surface_points, surface_normals, surface_triangles)
+    for each frame:
+        result = bound.enrich(contact_point, displacement)     # coarse displacement (M, 3)
+        enriched_surface = surface_points + displacement_at_surface + result.offsets
+
+Per contact point p (METHOD.md 5-8):
+
+1. p is projected onto the closest surface triangle (barycentric coordinates lambda); the
+   site descriptor and the normal there are the barycentric blends of the ones
+   precomputed at the triangle's vertices at bind time (continuous in p). Without
+   triangles the nearest vertex's are used (piecewise constant in p).
+2. The deformation descriptor at p is computed from the window points (precomputed per
+   vertex: every material point within ``cutoff h + reach`` of it).
+3. ``B = stamping_frame(normal, site, deformation)``; both descriptors are written in B and
+   weighed against the examples (:meth:`Enricher.weights`).
+4. Every surface vertex x near p on the contacted side (``n(x) . b_z > 0``,
+   ``|b_z . (x - p)| <= R``; the same rules as the acquisition's stamps) with stamp
+   coordinates ``(phi, varphi) = (b_x . (x - p), b_y . (x - p))`` in ``[-R, R]^2`` gets
+
+       e(x) = R_p B Psi(phi, varphi)            (METHOD.md 8, with the rotation R_p)
+
+   where Psi is the blended stamp (bilinear lookup) and ``R_p`` the proper rotation of the
+   moving-least-squares fit at p (``rotation="mls"``, the default) or I (``"none"``, the
+   paper's e = B Psi). With "mls" the offsets turn with the object: a rigidly rotated
+   coarse state gives rotated offsets, because the descriptors, hence Psi, are invariant.
+5. Several contacts: their offsets are summed.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._errors import ContactError, NotFittedError, StaleModelError, as_real_array
+from ._examples import ExampleSet
+from ._model import BlendModel, _check_choice
+from ._stamps import bilinear_corners
+from ._surface import Csr, closest_on_triangles, radius_neighbours, two_ring_triangles
+
+__all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
+
+#: How offsets follow the coarse rotation at the contact (module docstring, step 4).
+ROTATIONS = ("mls", "none")
+
+
+class Enricher:
+    """A fitted blending model, ready to weigh descriptors and to bind objects.
+
+    Parameters
+    ----------
+    model : BlendModel
+        Usually from :meth:`load` (a database fitted by ``ddenrich fit``) or
+        ``KernelWidths().fit(...).model_``.
+    """
+
+    def __init__(self, model: BlendModel):
+        if not isinstance(model, BlendModel):
+            raise TypeError(f"model: expected a BlendModel, got {type(model).__name__}")
+        self.model = model
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def load(cls, path, *, allow_stale: bool = False) -> "Enricher":
+        """Read the fitted model from an example database.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The scene's HDF5 database (opened read-only).
+        allow_stale : bool, default False
+            Accept a model fitted to another set of 'ok' examples than the database holds now.
+
+        Raises
+        ------
+        FileNotFoundError, ddenrich.database.DatabaseError
+            No such file / not a database.
+        NotFittedError
+            The database has no model (run ``ddenrich fit``).
+        StaleModelError
+            Examples were added or removed after the fit (and not ``allow_stale``).
+        """
+        from ddenrich.database import ExampleDatabase
+
+        with ExampleDatabase.open(os.fspath(path), "r") as db:
+            stored = db.read_model()
+            if stored is None:
+                raise NotFittedError(f"path: database {os.fspath(path)!r} holds no fitted model; "
+                                     f"run `ddenrich fit {os.fspath(path)}` (or KernelWidths().fit) first")
+            info = db.model_info() or {}
+            if info.get("stale") and not allow_stale:
+                raise StaleModelError(f"path: the model in {os.fspath(path)!r} was fitted to {info.get('n_examples')} "
+                                      f"'ok' examples, but the examples have changed since; rerun `ddenrich fit` "
+                                      f"(or pass allow_stale=True)")
+        arrays, attrs = stored
+        return cls(BlendModel.from_arrays(arrays, attrs, where=f"{os.fspath(path)}: /model"))
+
+    @classmethod
+    def from_examples(cls, examples: ExampleSet, sigma_rho: float, sigma_u: float, **kwargs) -> "Enricher":
+        """A model folded for fixed widths (``BlendModel.fit`` keywords), without fitting them."""
+        return cls(BlendModel.fit(examples, sigma_rho, sigma_u, **kwargs))
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def n_examples(self) -> int:
+        return self.model.n
+
+    @property
+    def sigma_rho(self) -> float:
+        return self.model.sigma_rho
+
+    @property
+    def sigma_u(self) -> float:
+        return self.model.sigma_u
+
+    @property
+    def blend(self) -> str:
+        return self.model.blend
+
+    @property
+    def metric(self) -> str:
+        return self.model.metric
+
+    @property
+    def example_keys(self) -> tuple:
+        return self.model.example_keys
+
+    @property
+    def stamp_radius(self) -> float:
+        return self.model.stamp_radius
+
+    @property
+    def resolution(self) -> int:
+        return self.model.resolution
+
+    def __repr__(self) -> str:
+        m = self.model
+        return (f"Enricher(n_examples={m.n}, blend={m.blend!r}, metric={m.metric!r}, sigma_rho={m.sigma_rho:g}, "
+                f"sigma_u={m.sigma_u:g}, top_k={m.top_k}, stamp {m.resolution}x{m.resolution} R={m.stamp_radius:g})")
+
+    # ------------------------------------------------------------------ queries
+
+    def weights(self, site, deformation) -> np.ndarray:
+        """The blend weights of a query against the N examples.
+
+        Parameters
+        ----------
+        site : SiteDescriptor or array_like of shape (D_rho,) or (K, D_rho)
+            The query's site descriptor *written in the query's stamping frame B*.
+        deformation : DeformationDescriptor or array_like of shape (D_u,) or (K, D_u)
+            The query's deformation descriptor, in the same frame.
+
+        Returns
+        -------
+        ndarray of shape (N,) or (K, N)
+            ``beta`` with blended stamp ``Psi = sum_j beta_j C_j`` (over the top_k largest):
+
+            - blend "rbf": the Gaussian kernel weights of eq. (15),
+              ``w_j = exp(-d_rho^2 / (2 sigma_rho^2) - d_u^2 / (2 sigma_u^2))`` in [0, 1],
+              which multiply the folded coefficient stamps ``C = (Phi + lambda I)^-1 Psi``
+              (not the example stamps; see :meth:`interpolating_weights` for those).
+            - blend "shepard": the normalised weights ``w_j / sum w`` (log-sum-exp, sum 1),
+              which multiply the example stamps.
+
+            Always finite; O(N (D_rho + D_u)).
+
+        Raises
+        ------
+        ValueError, TypeError
+            Wrong length, NaN, or a non-real dtype (the argument is named).
+        """
+        s, d = self.model.check_query(site, deformation)
+        return self.model.weights(s, d)
+
+    def interpolating_weights(self, site, deformation) -> np.ndarray:
+        """The weights on the example stamps: ``Psi = sum_i w~_i Psi_i``, shape (N,) or (K, N).
+
+        rbf: ``w~ = (Phi + lambda I)^-1 w`` (eq. 16's interpolating weights; O(N^2) per
+        query, the inverse is formed on the first call). shepard: as :meth:`weights`.
+        """
+        s, d = self.model.check_query(site, deformation)
+        return self.model.interpolating_weights(s, d)
+
+    def stamp(self, site, deformation) -> tuple[np.ndarray, np.ndarray]:
+        """The blended stamp of one query (top_k largest weights), and its coverage mask.
+
+        Returns
+        -------
+        stamp : ndarray of shape (G, G, 3)
+            Local-frame components on the stamp grid (``stamp_coordinates(R, G)``).
+        mask : ndarray of bool, shape (G, G)
+            Union of the masks of the examples that contributed.
+        """
+        s, d = self.model.check_query(site, deformation)
+        if s.ndim != 1:
+            raise ValueError(f"site: expected one query of shape ({self.model.site_dim},), got shape {s.shape}")
+        return self.model.blend_stamp(self.model.weights(s, d))
+
+    # ------------------------------------------------------------------ binding
+
+    def bind(self, points, volumes, surface_points, surface_normals, surface_triangles=None, *,
+             density=None, rotation: str = "mls") -> "BoundEnricher":
+        """Precompute what does not change from frame to frame for one object.
+
+        The object may differ from the one the examples were acquired on (transfer).
+
+        Parameters
+        ----------
+        points : array_like of shape (M, 3)
+            Rest positions of the coarse simulation's quadrature points (the points the
+            displacement of :meth:`BoundEnricher.enrich` is given at), e.g. the mesh nodes.
+        volumes : array_like of shape (M,)
+            Their quadrature volumes (``ddenrich.descriptors.mesh_quadrature``).
+        surface_points : array_like of shape (S, 3)
+            Rest positions of the surface vertices that get offsets.
+        surface_normals : array_like of shape (S, 3)
+            Outward vertex normals (normalised here).
+        surface_triangles : array_like of int, shape (T, 3), optional
+            Triangles into 0..S-1. With them contacts are projected onto the surface and
+            descriptors interpolated (continuous); without, the nearest vertex's are used.
+        density : array_like of shape (M,), optional
+            Material density of the site descriptor (default 1).
+        rotation : {"mls", "none"}, default "mls"
+            ``e = R_p B Psi`` or the paper's ``e = B Psi`` (module docstring).
+
+        Returns
+        -------
+        BoundEnricher
+        """
+        return BoundEnricher(self, points, volumes, surface_points, surface_normals, surface_triangles,
+                             density=density, rotation=rotation)
+
+
+@dataclass(frozen=True, eq=False)
+class EnrichResult:
+    """The outcome of one :meth:`BoundEnricher.enrich` call.
+
+    Attributes
+    ----------
+    offsets : ndarray of shape (S, 3)
+        The enrichment e at every bound surface vertex (world components, length), summed
+        over the contacts; 0 away from them. The enriched surface is ``s + offsets``.
+    weights : ndarray of shape (N,) or (C, N)
+        The blend weights of each contact (what :meth:`Enricher.weights` returns).
+    frame : ndarray of shape (3, 3) or (C, 3, 3)
+        The stamping frame B of each contact (rest configuration, columns b_x b_y b_z).
+    rotation : ndarray of shape (3, 3) or (C, 3, 3)
+        The rotation applied to the offsets (R_p, or I for rotation="none").
+    rule : str or tuple of str
+        Which rule chose b_x ("site", "deformation", "reference").
+    contact_point : ndarray of shape (3,) or (C, 3)
+        The contact projected onto the surface (rest configuration).
+    contact_vertex : int or ndarray of int of shape (C,)
+        The surface vertex nearest to it.
+    vertices : ndarray of int
+        Indices of the surface vertices that received an offset (any contact).
+    inverted : bool or ndarray of bool of shape (C,)
+        The coarse deformation gradient at the contact has det F <= 0.
+    site, deformation : ndarray of shape (D,) or (C, D)
+        The query descriptors, written in ``frame``.
+    """
+
+    offsets: np.ndarray
+    weights: np.ndarray
+    frame: np.ndarray
+    rotation: np.ndarray
+    rule: object
+    contact_point: np.ndarray
+    contact_vertex: object
+    vertices: np.ndarray
+    inverted: object
+    site: np.ndarray
+    deformation: np.ndarray
+
+
+class BoundEnricher:
+    """An :class:`Enricher` bound to one object (built by :meth:`Enricher.bind`).
+
+    Attributes
+    ----------
+    enricher : Enricher
+    n_points, n_surface : int
+        M and S.
+    reach : float
+        Largest distance from a contact to its nearest vertex that is accepted (the
+        longest surface edge, or the largest nearest-neighbour spacing without triangles).
+    window : Csr
+        Per surface vertex, the material points within ``cutoff h + reach``.
+    stamp_neighbours : Csr
+        Per surface vertex, the surface vertices within ``sqrt(3) R + reach``.
+    site_world : ndarray of shape (S, D_rho)
+        Site descriptors at the surface vertices, world frame.
+    """
+
+    def __init__(self, enricher: Enricher, points, volumes, surface_points, surface_normals,
+                 surface_triangles=None, *, density=None, rotation: str = "mls"):
+        from ddenrich.descriptors import site_descriptor
+
+        model = enricher.model
+        if model.h is None:
+            raise NotFittedError("enricher: the model does not know the descriptors' window h "
+                                 "(built from arrays without h=...); bind needs it")
+        self.enricher = enricher
+        self.model = model
+        self.rotation_mode = _check_choice(rotation, ROTATIONS, "rotation")
+        X = as_real_array(points, "points", (None, 3))
+        M = X.shape[0]
+        if M == 0:
+            raise ValueError("points: expected at least one material point, got shape (0, 3)")
+        V = as_real_array(volumes, "volumes", (M,))
+        if (V < 0).any():
+            raise ValueError(f"volumes: expected non-negative volumes, got min {V.min():g}")
+        P = as_real_array(surface_points, "surface_points", (None, 3))
+        S = P.shape[0]
+        if S == 0:
+            raise ValueError("surface_points: expected at least one surface vertex, got shape (0, 3)")
+        Nrm = as_real_array(surface_normals, "surface_normals", (S, 3))
+        length = np.linalg.norm(Nrm, axis=1)
+        if (length <= 0).any():
+            raise ValueError(f"surface_normals: expected non-zero normals, got a zero normal at vertex "
+                             f"{int(np.flatnonzero(length <= 0)[0])}")
+        Nrm = Nrm / length[:, None]
+        self.points, self.volumes, self.surface_points, self.surface_normals = X, V, P, Nrm
+        self.n_points, self.n_surface = M, S
+        desc = model.descriptor
+        self.h = float(model.h)
+        self.cutoff = float(desc.get("cutoff", 5.0))
+        self.frame_threshold = float(desc.get("frame_threshold", 1e-3))
+        self.normalization = str(desc.get("normalization", "quadrature"))
+
+        if surface_triangles is not None:
+            tri = np.asarray(surface_triangles)
+            if tri.dtype.kind not in "iu":
+                raise TypeError(f"surface_triangles: expected an integer array, got dtype {tri.dtype}")
+            if tri.ndim != 2 or tri.shape[1] != 3:
+                raise ValueError(f"surface_triangles: expected an array of shape (T, 3), got shape {tri.shape}")
+            if tri.size and (tri.min() < 0 or tri.max() >= S):
+                raise ValueError(f"surface_triangles: expected indices in 0..{S - 1}, got range "
+                                 f"{tri.min()}..{tri.max()}")
+            self.triangles = np.ascontiguousarray(tri, dtype=np.int64)
+            edges = P[self.triangles[:, [1, 2, 0]]] - P[self.triangles]
+            self.reach = float(np.sqrt((edges**2).sum(-1)).max()) if tri.size else 0.0
+            self.candidates = two_ring_triangles(self.triangles, S)
+        else:
+            self.triangles = None
+            self.candidates = None
+            self.reach = _largest_spacing(P)
+        self.reach = max(self.reach, 1e-12 * max(1.0, _bbox_diag(P)))
+
+        # Site descriptors at every surface vertex (world frame), computed once.
+        site = site_descriptor(X, V, P, self.h, order=model.site_order, density=density,
+                               normalization=self.normalization, cutoff=self.cutoff)
+        self.site_world = np.ascontiguousarray(site.vector)
+        # Neighbour lists.
+        self.window = radius_neighbours(P, X, self.cutoff * self.h + self.reach)
+        R = model.stamp_radius
+        self.stamp_neighbours = radius_neighbours(P, P, np.sqrt(3.0) * R + self.reach)
+        self._G = model.resolution
+
+    def __repr__(self) -> str:
+        return (f"BoundEnricher(points={self.n_points}, surface={self.n_surface}, "
+                f"window points per vertex ~{float(np.mean(self.window.sizes)):.0f}, "
+                f"stamp vertices per vertex ~{float(np.mean(self.stamp_neighbours.sizes)):.0f}, "
+                f"rotation={self.rotation_mode!r})")
+
+    # ------------------------------------------------------------------ per frame
+
+    def enrich(self, contact_point, displacement) -> EnrichResult:
+        """Enrich one frame: blended detail offsets at the surface vertices.
+
+        Parameters
+        ----------
+        contact_point : array_like of shape (3,) or (C, 3)
+            Rest positions of the contact(s) on the surface (projected onto it).
+        displacement : array_like of shape (M, 3)
+            The coarse displacement at the bound ``points``.
+
+        Returns
+        -------
+        EnrichResult
+            ``offsets`` (S, 3) summed over the contacts; per-contact fields with a leading
+            C axis when ``contact_point`` is (C, 3).
+
+        Raises
+        ------
+        ContactError
+            A contact farther than ``reach`` from every surface vertex.
+        ValueError, TypeError
+            Wrong shapes, NaN, non-real dtypes (the argument is named).
+        """
+        cp = as_real_array(contact_point, "contact_point", (..., 3))
+        if cp.ndim > 2:
+            raise ValueError(f"contact_point: expected shape (3,) or (C, 3), got shape {cp.shape}")
+        single = cp.ndim == 1
+        cps = cp.reshape(-1, 3)
+        U = np.asarray(displacement)
+        if U.dtype.kind not in "fiu":
+            raise TypeError(f"displacement: expected a real numeric array, got dtype {U.dtype}")
+        if U.shape != (self.n_points, 3):
+            raise ValueError(f"displacement: expected an array of shape ({self.n_points}, 3) (one vector per bound "
+                             f"point), got shape {U.shape}")
+        offsets = np.zeros((self.n_surface, 3))
+        per = [self._one(p, U, offsets) for p in cps]
+        touched = np.unique(np.concatenate([r[-1] for r in per])) if per else np.zeros(0, np.int64)
+        fields = list(zip(*[r[:-1] for r in per]))
+        weights, frame, rot, rule, point, vertex, inverted, site, deformation = fields
+        if single:
+            return EnrichResult(offsets, weights[0], frame[0], rot[0], rule[0], point[0], vertex[0], touched,
+                                inverted[0], site[0], deformation[0])
+        return EnrichResult(offsets, np.stack(weights), np.stack(frame), np.stack(rot), tuple(rule), np.stack(point),
+                            np.array(vertex), touched, np.array(inverted), np.stack(site), np.stack(deformation))
+
+    def _locate(self, p: np.ndarray):
+        """Nearest vertex, projected point, interpolated world site vector and unit normal."""
+        diff = self.surface_points - p
+        d2 = np.einsum("ij,ij->i", diff, diff)
+        v = int(np.argmin(d2))
+        if self.triangles is None:
+            if d2[v] > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(d2[v])))
+            return v, p, self.site_world[v], self.surface_normals[v]
+        tris = self.candidates.row(v)
+        if tris.size == 0:
+            if d2[v] > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(d2[v])))
+            return v, p, self.site_world[v], self.surface_normals[v]
+        corners = self.triangles[tris]
+        P = self.surface_points
+        dist2, bary = closest_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+        k = int(np.argmin(dist2))
+        if dist2[k] > self.reach * self.reach * (1 + 1e-9):
+            raise ContactError(self._far(p, np.sqrt(dist2[k])))
+        lam, c = bary[k], corners[k]
+        q = lam @ P[c]
+        site = lam @ self.site_world[c]
+        n = lam @ self.surface_normals[c]
+        norm = np.sqrt(n @ n)
+        n = n / norm if norm > 0 else self.surface_normals[v]
+        return v, q, site, n
+
+    def _far(self, p, dist) -> str:
+        return (f"contact_point: expected a point on the bound surface (within {self.reach:.4g} of it), got "
+                f"{np.array2string(p, precision=5)} at distance {dist:.4g}")
+
+    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray):
+        from ddenrich.descriptors import DeformationDescriptor, SiteDescriptor, deformation_descriptor, stamping_frame
+
+        model = self.model
+        v, q, site_vec, normal = self._locate(p)
+        win = self.window.row(v)
+        u_win = U[win]
+        if u_win.dtype != np.float64:
+            u_win = u_win.astype(np.float64)
+        if not np.isfinite(u_win).all():
+            bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
+            raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
+        if win.size:
+            mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
+                                        order=model.deformation_order, cutoff=self.cutoff)
+        else:
+            mu = DeformationDescriptor(tuple(np.zeros((3,) * (n + 1)) for n in range(1, model.deformation_order + 1)),
+                                       None, self.h, np.eye(3), np.eye(3), np.zeros(3), 1.0, False, True)
+        site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
+        B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
+        s_q = site.in_frame(B).vector
+        d_q = mu.in_frame(B).vector
+        beta = model.weights(s_q, d_q)
+        Rp = mu.R if (self.rotation_mode == "mls" and mu.R is not None) else np.eye(3)
+        # Surface vertices on the stamp.
+        cand = self.stamp_neighbours.row(v)
+        local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
+        R = model.stamp_radius
+        keep = ((np.abs(local[:, 0]) <= R) & (np.abs(local[:, 1]) <= R) & (np.abs(local[:, 2]) <= R)
+                & (self.surface_normals[cand] @ B[:, 2] > 0.0))
+        idx = cand[keep]
+        if idx.size:
+            index, weight = bilinear_corners(R, self._G, local[keep, :2])
+            psi = model.sample(beta, index, weight)  # (K, 3) local components
+            offsets[idx] += psi @ (Rp @ B).T
+        return (beta, B, Rp, str(rule), q, v, bool(mu.inverted), s_q, d_q, idx)
+
+
+def _largest_spacing(P: np.ndarray, chunk: int = 1 << 22) -> float:
+    """max over vertices of the distance to the nearest other vertex (0 for one vertex)."""
+    S = P.shape[0]
+    if S < 2:
+        return 0.0
+    sq = np.einsum("ij,ij->i", P, P)
+    step = max(1, chunk // S)
+    best = 0.0
+    for s0 in range(0, S, step):
+        q = P[s0:s0 + step]
+        d2 = sq[s0:s0 + step, None] + sq[None, :] - 2.0 * (q @ P.T)
+        d2[np.arange(q.shape[0]), np.arange(s0, s0 + q.shape[0])] = np.inf
+        best = max(best, float(np.sqrt(max(d2.min(axis=1).max(), 0.0))))
+    return best
+
+
+def _bbox_diag(P: np.ndarray) -> float:
+    return float(np.linalg.norm(P.max(axis=0) - P.min(axis=0))) if P.size else 0.0

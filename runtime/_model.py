@@ -1,0 +1,413 @@
+"""The blending model: kernel weights, folded RBF coefficient stamps, top-k blending.
+
+For a query with descriptor vectors (rho, mu) in its frame B and N examples (rho_i, mu_i,
+stamp Psi_i, each in its own frame):
+
+    w_j     = exp(-d_rho(rho, rho_j)^2 / (2 sigma_rho^2) - d_u(mu, mu_j)^2 / (2 sigma_u^2))   (eq. 15)
+
+**rbf** (METHOD.md 7, after SSH14): ``Phi[i, j] = w_j(rho_i, mu_i)``, interpolating weights
+``w~ = (Phi + lambda I)^-1 w`` and the blend ``Psi = sum_i w~_i Psi_i`` (eq. 16). Because Phi
+is symmetric, ``Psi = sum_j w_j C_j`` with the coefficient stamps ``C = (Phi + lambda I)^-1 Psi``
+folded offline: a query costs O(N D) for w and O(k G^2) for the blend.
+
+**shepard**: ``Psi = sum_j (w_j / sum w) Psi_j`` (normalised weights, log-sum-exp); its
+"coefficient stamps" are the example stamps themselves.
+
+Either way the model stores N *coefficient stamps* ``C_j`` and the blend is
+``Psi = sum_j beta_j C_j`` over the k largest ``beta_j`` (``top_k``; ties at the k-th value
+are all kept), where ``beta`` is what :meth:`BlendModel.weights` returns: the raw kernel
+weights w for rbf, the normalised weights for shepard.
+
+Masks: every example stamp is 0 where its mask is False (docs/INTERFACES.md), so blending
+is linear in the stamps and the fold is exact. A node an example does not cover contributes
+zero detail from that example; the blended coverage is the union of the contributing
+examples' masks.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._errors import NotFittedError, SingularKernelError, as_positive_float, as_real_array
+from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
+from ._kernel import METRICS, ExampleKeys, log_weights, normalized, width_coefficient
+from ._stamps import bilinear_corners
+
+__all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric"]
+
+#: The blends (METHOD.md 7).
+BLENDS = ("rbf", "shepard")
+#: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`.
+MODEL_FORMAT = 1
+
+
+def solve_symmetric(A: np.ndarray, Y: np.ndarray, *, what: str = "Phi + lambda I") -> tuple[np.ndarray, float]:
+    """``A^-1 Y`` for a symmetric A by its eigendecomposition, with a singularity check.
+
+    Parameters
+    ----------
+    A : ndarray of shape (N, N), symmetric
+    Y : ndarray of shape (N, P)
+
+    Returns
+    -------
+    X : ndarray of shape (N, P)
+    cond : float
+        ``max |eig| / min |eig|``.
+
+    Raises
+    ------
+    SingularKernelError
+        ``min |eig| <= N eps max |eig|``.
+    """
+    lam, V = np.linalg.eigh(A)
+    mag = np.abs(lam)
+    top = float(mag.max()) if mag.size else 1.0
+    low = float(mag.min()) if mag.size else 1.0
+    if low <= A.shape[0] * np.finfo(float).eps * top:
+        raise SingularKernelError(f"{what}: singular (smallest |eigenvalue| {low:.3g}, largest {top:.3g})")
+    return V @ ((V.T @ Y) / lam[:, None]), top / low
+
+
+@dataclass(frozen=True, eq=False)
+class BlendModel:
+    """A fitted blending model (built by :meth:`fit`, stored by :meth:`to_arrays`).
+
+    Attributes
+    ----------
+    keys : ExampleKeys
+        The examples' site and deformation vectors (each in its own frame).
+    coefficients : ndarray of shape (N, G, G, 3)
+        ``C = (Phi + lambda I)^-1 Psi`` for rbf, the stamps ``Psi`` for shepard.
+    masks : ndarray of bool, shape (N, G, G)
+        The examples' coverage masks.
+    stamp_radius : float
+    sigma_rho, sigma_u : float
+        Kernel widths of eq. (15).
+    blend : {"rbf", "shepard"}
+    regularization : float
+        lambda of ``Phi + lambda I`` (rbf).
+    top_k : int or None
+        Blend only the k largest weights (None: all N).
+    example_keys : tuple of str
+    h : float or None
+    site_order, deformation_order : int
+    descriptor : dict
+        normalization, cutoff, frame_threshold.
+    info : dict
+        Fit diagnostics (condition number, LOO error, ...); stored as attrs.
+    extra : dict of str to ndarray
+        Extra arrays stored with the model (the LOO error surface and its grids).
+    """
+
+    keys: ExampleKeys
+    coefficients: np.ndarray
+    masks: np.ndarray
+    stamp_radius: float
+    sigma_rho: float
+    sigma_u: float
+    blend: str
+    regularization: float
+    top_k: int | None
+    example_keys: tuple
+    h: float | None
+    site_order: int
+    deformation_order: int
+    descriptor: dict = field(default_factory=lambda: dict(DESCRIPTOR_DEFAULTS))
+    info: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        # Derived, for the hot path: 1/(2 sigma^2) and the flat coefficient views.
+        object.__setattr__(self, "_a_rho", width_coefficient(self.sigma_rho))
+        object.__setattr__(self, "_a_u", width_coefficient(self.sigma_u))
+        n, G = self.coefficients.shape[:2]
+        object.__setattr__(self, "_flat", self.coefficients.reshape(n, G * G * 3))
+        object.__setattr__(self, "_nodes", self.coefficients.reshape(n, G * G, 3))
+        object.__setattr__(self, "_interp", None)
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def fit(cls, examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
+            metric: str = "ncc", regularization: float = 1e-8, top_k: int | None = 8) -> "BlendModel":
+        """Fold the coefficient stamps for fixed kernel widths.
+
+        Parameters
+        ----------
+        examples : ExampleSet
+        sigma_rho, sigma_u : float
+            Kernel widths (> 0).
+        blend : {"rbf", "shepard"}
+        metric : {"ncc", "ncc+magnitude"}
+        regularization : float, default 1e-8
+            lambda >= 0 of ``Phi + lambda I``.
+        top_k : int or None, default 8
+            Run-time blend over the k largest weights; None for all.
+
+        Raises
+        ------
+        SingularKernelError
+            rbf with ``Phi + lambda I`` singular: with lambda = 0 this happens for duplicate
+            examples (the message lists them); use lambda > 0.
+        """
+        sigma_rho = as_positive_float(sigma_rho, "sigma_rho")
+        sigma_u = as_positive_float(sigma_u, "sigma_u")
+        _check_choice(blend, BLENDS, "blend")
+        _check_choice(metric, METRICS, "metric")
+        lam = as_positive_float(regularization, "regularization", allow_zero=True)
+        top_k = _check_top_k(top_k)
+        keys = ExampleKeys.build(examples.site, examples.deformation, metric)
+        n = examples.n
+        info: dict = {"n_examples": n}
+        if blend == "rbf":
+            drho2, du2 = keys.pairwise_sq_distances()
+            A = np.exp(log_weights(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u)))
+            A[np.diag_indices(n)] += lam
+            Y = examples.stamps.reshape(n, -1)
+            try:
+                C, cond = solve_symmetric(A, Y)
+            except SingularKernelError as err:
+                dup = _duplicates(drho2, du2, examples.keys)
+                raise SingularKernelError(
+                    f"regularization: Phi + lambda I with lambda = {lam:g} is singular"
+                    + (f"; duplicate examples (identical descriptors): {dup}" if dup else "")
+                    + f" ({err}); expected regularization > 0 (e.g. 1e-8) or distinct examples") from None
+            coefficients = C.reshape(examples.stamps.shape)
+            info["condition"] = float(cond)
+        else:
+            coefficients = examples.stamps.copy()
+        return cls(keys, np.ascontiguousarray(coefficients), examples.masks.copy(), examples.stamp_radius,
+                   sigma_rho, sigma_u, blend, lam, top_k, tuple(examples.keys), examples.h,
+                   examples.site_order, examples.deformation_order, dict(examples.descriptor), info)
+
+    # ------------------------------------------------------------------ sizes
+
+    @property
+    def n(self) -> int:
+        return self.keys.n
+
+    @property
+    def resolution(self) -> int:
+        return int(self.coefficients.shape[1])
+
+    @property
+    def metric(self) -> str:
+        return self.keys.metric
+
+    @property
+    def site_dim(self) -> int:
+        return int(self.keys.site.shape[1])
+
+    @property
+    def deformation_dim(self) -> int:
+        return int(self.keys.deformation.shape[1])
+
+    # ------------------------------------------------------------------ queries
+
+    def check_query(self, site, deformation) -> tuple[np.ndarray, np.ndarray]:
+        """Validate query vectors (or descriptors): (D_rho,) and (D_u,), or (K, .) batches."""
+        site = getattr(site, "vector", site)
+        deformation = getattr(deformation, "vector", deformation)
+        s = as_real_array(site, "site", (..., self.site_dim))
+        d = as_real_array(deformation, "deformation", (..., self.deformation_dim))
+        if s.ndim > 2 or d.ndim > 2 or s.shape[:-1] != d.shape[:-1]:
+            raise ValueError(f"site, deformation: expected shapes ({self.site_dim},) and ({self.deformation_dim},) "
+                             f"or (K, {self.site_dim}) and (K, {self.deformation_dim}), got {s.shape} and {d.shape}")
+        return s, d
+
+    def log_kernel(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
+        """``log w`` of eq. (15) for checked query vectors: shape (N,) or (K, N), finite."""
+        drho2, du2 = self.keys.sq_distances(site, deformation)
+        return log_weights(drho2, du2, self._a_rho, self._a_u)
+
+    def weights(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
+        """The blend weights beta of checked query vectors (see the module docstring).
+
+        rbf: the kernel weights w_j of eq. (15) that multiply the folded coefficient stamps
+        C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
+        """
+        logw = self.log_kernel(site, deformation)
+        if self.blend == "shepard":
+            return normalized(logw)
+        return np.exp(logw, out=logw)
+
+    def interpolating_weights(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
+        """The weights on the *example* stamps, ``Psi = sum_i w~_i Psi_i``.
+
+        rbf: ``w~ = (Phi + lambda I)^-1 w`` (O(N^2) per query; ``(Phi + lambda I)^-1`` is
+        computed once, on the first call). shepard: the normalised weights (= :meth:`weights`).
+        """
+        beta = self.weights(site, deformation)
+        if self.blend == "shepard":
+            return beta
+        if self._interp is None:
+            drho2, du2 = self.keys.pairwise_sq_distances()
+            A = np.exp(log_weights(drho2, du2, self._a_rho, self._a_u))
+            A[np.diag_indices(self.n)] += self.regularization
+            inv, _ = solve_symmetric(A, np.eye(self.n))
+            object.__setattr__(self, "_interp", 0.5 * (inv + inv.T))
+        return beta @ self._interp  # symmetric inverse: (A^-1 w)^T = w^T A^-1
+
+    def select(self, beta: np.ndarray) -> np.ndarray:
+        """Indices of the k largest weights (all N when top_k is None or >= N; ties kept)."""
+        k = self.top_k
+        n = beta.shape[0]
+        if k is None or k >= n:
+            return np.arange(n)
+        part = np.argpartition(beta, n - k)[n - k:]
+        threshold = beta[part].min()
+        if threshold > 0.0:
+            return np.flatnonzero(beta >= threshold)
+        return part
+
+    def blend_stamp(self, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The blended stamp ``sum_j beta_j C_j`` over :meth:`select` and its coverage.
+
+        Parameters
+        ----------
+        beta : ndarray of shape (N,)
+
+        Returns
+        -------
+        stamp : ndarray of shape (G, G, 3)
+        mask : ndarray of bool, shape (G, G)
+            Union of the masks of the selected examples with beta != 0.
+        """
+        idx = self.select(beta)
+        b = beta[idx]
+        G = self.resolution
+        stamp = (b @ self._flat[idx]).reshape(G, G, 3)
+        used = idx[b != 0.0]
+        mask = self.masks[used].any(axis=0) if used.size else np.zeros((G, G), dtype=bool)
+        return stamp, mask
+
+    def sample(self, beta: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
+        """The blended stamp at bilinear lookup points, without forming the whole stamp.
+
+        Parameters
+        ----------
+        beta : ndarray of shape (N,)
+        index, weight : ndarrays of shape (K, 4)
+            From :func:`ddenrich.runtime._stamps.bilinear_corners`.
+
+        Returns
+        -------
+        ndarray of shape (K, 3)
+            ``sum_q weight[., q] sum_j beta_j C_j[index[., q]]``: O(k K) when 4K < G^2,
+            else the whole stamp is blended first, O(k G^2).
+        """
+        idx = self.select(beta)
+        b = beta[idx]
+        K = index.shape[0]
+        G = self.resolution
+        if 4 * K < G * G:
+            vals = self._nodes[idx[:, None], index.reshape(1, -1)]  # (k, 4K, 3)
+            node = np.einsum("k,kqd->qd", b, vals).reshape(K, 4, 3)
+        else:
+            node = (b @ self._flat[idx]).reshape(G * G, 3)[index]
+        return np.einsum("kq,kqd->kd", weight, node)
+
+    # ------------------------------------------------------------------ storage
+
+    def attrs(self) -> dict:
+        """JSON-able settings of the model (``ExampleDatabase.write_model`` attrs)."""
+        return {
+            "format": MODEL_FORMAT,
+            "blend": self.blend,
+            "metric": self.metric,
+            "sigma_rho": self.sigma_rho,
+            "sigma_u": self.sigma_u,
+            "regularization": self.regularization,
+            "top_k": self.top_k,
+            "stamp_radius": self.stamp_radius,
+            "resolution": self.resolution,
+            "h": self.h,
+            "site_order": self.site_order,
+            "deformation_order": self.deformation_order,
+            "descriptor": dict(self.descriptor),
+            "example_keys": list(self.example_keys),
+            "info": _jsonable(self.info),
+        }
+
+    def to_arrays(self) -> dict:
+        """Named arrays of the model (``ExampleDatabase.write_model`` arrays)."""
+        out = {
+            "site": self.keys.site,
+            "deformation": self.keys.deformation,
+            "coefficients": self.coefficients,
+            "masks": self.masks,
+        }
+        out.update(self.extra)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, attrs: dict, *, where: str = "model") -> "BlendModel":
+        """Rebuild a model written by :meth:`to_arrays` / :meth:`attrs`.
+
+        Raises
+        ------
+        ValueError
+            A missing or inconsistent entry (``where`` names the source).
+        """
+        try:
+            fmt = attrs.get("format")
+            if fmt != MODEL_FORMAT:
+                raise ValueError(f"expected model format {MODEL_FORMAT}, got {fmt!r}")
+            site = np.asarray(arrays["site"], dtype=np.float64)
+            deformation = np.asarray(arrays["deformation"], dtype=np.float64)
+            coefficients = np.ascontiguousarray(arrays["coefficients"], dtype=np.float64)
+            masks = np.asarray(arrays["masks"]).astype(bool)
+            n = site.shape[0]
+            if deformation.shape[0] != n or coefficients.shape[0] != n or masks.shape != coefficients.shape[:3]:
+                raise ValueError(f"arrays disagree in shape: site {site.shape}, deformation {deformation.shape}, "
+                                 f"coefficients {coefficients.shape}, masks {masks.shape}")
+            for name, a in (("site", site), ("deformation", deformation), ("coefficients", coefficients)):
+                if not np.isfinite(a).all():
+                    raise ValueError(f"array {name!r} holds NaN or infinite values")
+            keys = ExampleKeys.build(site, deformation, attrs["metric"])
+            extra = {k: np.asarray(v) for k, v in arrays.items() if k not in ("site", "deformation", "coefficients", "masks")}
+            top_k = attrs.get("top_k")
+            return cls(keys, coefficients, masks, float(attrs["stamp_radius"]), float(attrs["sigma_rho"]),
+                       float(attrs["sigma_u"]), _check_choice(attrs["blend"], BLENDS, "blend"),
+                       float(attrs["regularization"]), None if top_k is None else int(top_k),
+                       tuple(attrs.get("example_keys", [f"ex{i:04d}" for i in range(n)])),
+                       None if attrs.get("h") is None else float(attrs["h"]), int(attrs["site_order"]),
+                       int(attrs["deformation_order"]), {**DESCRIPTOR_DEFAULTS, **attrs.get("descriptor", {})},
+                       dict(attrs.get("info", {})), extra)
+        except KeyError as err:
+            raise ValueError(f"{where}: missing entry {err.args[0]!r}; refit the model (ddenrich fit)") from None
+        except (ValueError, TypeError) as err:
+            raise ValueError(f"{where}: {err}; refit the model (ddenrich fit)") from None
+
+
+def _check_choice(value, choices, name):
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _check_top_k(top_k):
+    if top_k is None:
+        return None
+    if isinstance(top_k, (bool, np.bool_)) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
+        raise ValueError(f"top_k: expected an integer >= 1 or None, got {top_k!r}")
+    return int(top_k)
+
+
+def _duplicates(drho2, du2, keys, limit: int = 5) -> list:
+    i, j = np.nonzero(np.triu((drho2 == 0.0) & (du2 == 0.0), 1))
+    return [(keys[a], keys[b]) for a, b in zip(i[:limit], j[:limit])]
+
+
+def _jsonable(d: dict) -> dict:
+    return json.loads(json.dumps(d, default=float))
+
+
+def require_model(model, what: str = "the blending model"):
+    if model is None:
+        raise NotFittedError(f"{what}: no fitted model; run KernelWidths().fit(database) or `ddenrich fit`")
+    return model
