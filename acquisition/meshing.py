@@ -247,12 +247,12 @@ def check_volume_mesh(nodes, tets, *, name: str, min_quality: float = 0.0, quali
         hint = " (every cell is: the file may use the opposite vertex order)" if inverted.all() else ""
         raise MeshError(
             f"{name}: {int(inverted.sum())} of {len(tets)} cells are inverted (negative volume; "
-            f"worst {vol.min():.3e}, cell {int(np.argmin(vol))}){hint}"
+            f"worst {vol.min():.4g}, cell {int(np.argmin(vol))}){hint}"
         )
     if degenerate.any():
         raise MeshError(
             f"{name}: {int(degenerate.sum())} of {len(tets)} cells are degenerate (zero volume; "
-            f"smallest |V| = {np.abs(vol).min():.3e}, cell {int(np.argmin(np.abs(vol)))})"
+            f"smallest |V| = {np.abs(vol).min():.4g}, cell {int(np.argmin(np.abs(vol)))})"
         )
     if qualities is not None:
         q = np.asarray(qualities, dtype=np.float64)
@@ -395,15 +395,25 @@ def _read_meshio(path: Path) -> _RawMesh:
             if hit:
                 names[j] = set_name
         if not names:
-            for key in ("gmsh:physical", "medit:ref", "cell_tags"):
-                if key in m.cell_data:
-                    inv = {int(v[0]): k for k, v in m.field_data.items()} if m.field_data else {}
-                    for bi, i in enumerate(blocks):
-                        lab[bi] = np.asarray(m.cell_data[key][i], dtype=np.int64)
-                    for t in np.unique(np.concatenate(lab)) if lab else []:
-                        if t > 0:
-                            names[int(t)] = inv.get(int(t), f"{'volume' if kind == 'tetra' else 'surface'}{int(t)}")
-                    break
+            # Integer cell data: gmsh/medit tags (names from field_data), or meshio's form
+            # of cell sets in formats without them (key "a-b-c", value i -> set i, -1 none).
+            tagged = [k for k in ("gmsh:physical", "medit:ref", "cell_tags") if k in m.cell_data]
+            converted = [k for k, v in m.cell_data.items() if k not in tagged and not k.startswith("gmsh:")
+                         and all(np.asarray(a).dtype.kind in "iu" and np.asarray(a).ndim == 1 for a in v)]
+            inv = {int(v[0]): k for k, v in (m.field_data or {}).items() if len(np.atleast_1d(v))}
+            for key in tagged[:1] or converted[:1]:
+                set_names = key.split("-")
+                for bi, i in enumerate(blocks):
+                    lab[bi] = np.asarray(m.cell_data[key][i], dtype=np.int64)
+                    if key in converted:
+                        lab[bi] = lab[bi] + 1  # -1 (in no set) -> 0
+                for t in np.unique(np.concatenate(lab)) if lab else []:
+                    if t <= 0:
+                        continue
+                    if key in converted:
+                        names[int(t)] = set_names[t - 1] if t - 1 < len(set_names) else f"{key}{t - 1}"
+                    else:
+                        names[int(t)] = inv.get(int(t), f"{'volume' if kind == 'tetra' else 'surface'}{int(t)}")
         data = [np.asarray(m.cells[i].data, dtype=np.int64) for i in blocks]
         width = 4 if kind == "tetra" else 3
         cells = np.concatenate(data) if data else np.empty((0, width), dtype=np.int64)
@@ -674,7 +684,7 @@ def _tag_groups(gmsh, cfg, geo: ShapeGeometry, name: str) -> None:
         boxes = {s: gmsh.model.getBoundingBox(2, s) for s in geo.boundary}
         zmin = min(b[2] for b in boxes.values())
         zmax = max(b[5] for b in boxes.values())
-        tol = 1e-5 * max(zmax - zmin, 1e-300)
+        tol = 1e-3 * (zmax - zmin)  # OCC bounding boxes are padded by ~1e-7 (absolute)
         sup = [s for s, b in boxes.items() if b[5] - b[2] <= tol and abs(b[2] - zmin) <= tol]
         if not sup:
             raise MeshError(f"{name}: support = 'bottom' but the shape has no flat face at its lowest z = {zmin:g}")
