@@ -1,0 +1,38 @@
+"""ddenrich acquire SCENE: solve the examples of a scene into its database (resumable).
+
+Under MPI (``mpiexec -n K ddenrich acquire SCENE --ranks-per-example r``) the ranks form
+K/r groups that solve their share of the examples in parallel; rank 0 writes.
+"""
+
+from __future__ import annotations
+
+HELP = "solve the scene's examples (fine contact + coarse counterpart) into its database"
+
+
+def add_args(parser) -> None:
+    parser.add_argument("scene", help="scene config (TOML)")
+    parser.add_argument("--ranks-per-example", type=int, default=1, metavar="R",
+                        help="MPI ranks that solve one example together (default 1)")
+    parser.add_argument("--shard", metavar="I/N", default=None,
+                        help="take only every N-th task starting at I; writes <name>.shard-I-of-N.h5 "
+                             "(join shards with `ddenrich merge`)")
+    parser.add_argument("--retry-failed", action="store_true", help="solve again the examples stored as failed")
+    parser.add_argument("--restart", action="store_true",
+                        help="start a new database even if one exists (the old one is replaced)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from ..config import load_scene
+    from ..pipeline import acquire
+
+    cfg = load_scene(args.scene)
+    summary = acquire(cfg, ranks_per_example=args.ranks_per_example, shard=args.shard,
+                      retry_failed=args.retry_failed, restart=args.restart,
+                      progress=not args.no_progress)
+    if summary is None:  # not MPI rank 0
+        return 0
+    print(summary.text(), flush=True)
+    if summary.interrupted:
+        return 130
+    return 0 if summary.failed == 0 else 1

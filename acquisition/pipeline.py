@@ -1,0 +1,700 @@
+"""The acquisition pipeline: scene -> object and sites -> solves -> examples -> database.
+
+Stages (ARCHITECTURE.md, "Data flow"), each reading what the one before wrote and
+skipping work whose inputs have not changed, so that a rerun resumes:
+
+1. :func:`prepare_object`: the coarse mesh, its vertex-lumped quadrature, its surface,
+   the site segmentation and the acquisition points -> an :class:`ObjectRecord` in the
+   database (recomputed only when the sections it depends on change).
+2. :func:`plan_tasks`: one :class:`Task` per (acquisition point, pattern); each names
+   the keys of the examples it produces. A task whose examples are all in the database is
+   skipped (``retry_failed`` redoes those stored as failed).
+3. :func:`run_task`: the fine hyperelastic contact solve, the coarse counterpart, the
+   detail, and per recorded load step the descriptors, the frame and the stamp ->
+   :class:`Example` records.
+4. :func:`acquire`: runs the tasks, in parallel when launched under MPI: the world
+   communicator is split into groups of ``ranks_per_example`` ranks, each solving its
+   share of the tasks on its sub-communicator; world rank 0 alone writes the database,
+   one atomic commit per example (kill -9 safe, see docs/DATABASE.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ddenrich.database import Example, ExampleDatabase, ObjectRecord, default_versions
+from ddenrich.descriptors import (
+    boundary_surface,
+    deformation_descriptor,
+    mesh_quadrature,
+    site_descriptor,
+    stamping_frame,
+)
+
+from .config import SceneConfig, scene_hash
+from .progress import GracefulInterrupt, Progress, format_seconds
+
+__all__ = [
+    "AcquireSummary",
+    "ConfigMismatchError",
+    "Task",
+    "acquire",
+    "check_output_dir",
+    "example_keys",
+    "open_database",
+    "plan_tasks",
+    "prepare_object",
+    "run_task",
+]
+
+#: Config sections whose change invalidates the examples already in a database.
+EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "coarse")
+#: Sections the object record (quadrature, surface, segmentation) depends on.
+OBJECT_INPUTS = ("object", "mesh", "descriptors", "sites")
+
+_TAG_RESULT, _TAG_DONE = 11, 12
+
+
+class ConfigMismatchError(ValueError):
+    """The database was made with a config that differs in sections its examples depend on."""
+
+
+# -- output folder -----------------------------------------------------------------------
+
+
+def check_output_dir(path: Path, *, need_bytes: int = 64 * 2**20) -> None:
+    """Fail early, before any solve, when ``path`` cannot hold the results.
+
+    Creates the folder, writes and removes a probe file, and checks that at least
+    ``need_bytes`` are free. Raises OSError naming the folder.
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".write-probe-{os.getpid()}"
+        with probe.open("wb") as fh:
+            fh.write(b"ddenrich")
+            fh.flush()
+            os.fsync(fh.fileno())
+        probe.unlink()
+    except OSError as err:
+        raise OSError(f"output folder {str(path)!r} is not writable: {err.strerror or err}") from None
+    free = shutil.disk_usage(path).free
+    if free < need_bytes:
+        raise OSError(
+            f"output folder {str(path)!r} has {free / 2**20:.0f} MiB free; "
+            f"at least {need_bytes / 2**20:.0f} MiB are needed (free some space or set scene.output)"
+        )
+
+
+# -- database ----------------------------------------------------------------------------
+
+
+def _versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = dict(default_versions())
+    for pkg in ("dolfinx-solver-real", "gmsh", "scikit-learn", "meshio"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def _scene_toml(cfg: SceneConfig) -> str | None:
+    if cfg.source is not None and Path(cfg.source).is_file():
+        return Path(cfg.source).read_text()
+    return None
+
+
+def open_database(cfg: SceneConfig, path: Path | None = None, *, restart: bool = False) -> ExampleDatabase:
+    """Open (or create) the scene's database for writing.
+
+    An existing database made with a config that differs in :data:`EXAMPLE_INPUTS` raises
+    :class:`ConfigMismatchError` (its examples would not match the new settings);
+    ``restart=True`` starts a new file instead.
+    """
+    path = Path(path) if path is not None else cfg.database_path
+    scene = cfg.to_dict()
+    if path.exists() and not restart:
+        db = ExampleDatabase.open(path, "a")
+        stored = db.scene or {}
+        changed = [s for s in EXAMPLE_INPUTS if stored.get(s) != scene.get(s)]
+        if changed and len(db):
+            db.close()
+            raise ConfigMismatchError(
+                f"{path}: this database was made with different [{'], ['.join(changed)}] settings "
+                f"than {cfg.source or 'the given config'}; its {len(db)} examples would not match. "
+                "Use --restart to start a new database, or set scene.output to another folder."
+            )
+        return db
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return ExampleDatabase.create(path, scene=scene, scene_toml=_scene_toml(cfg), versions=_versions(),
+                                  overwrite=restart)
+
+
+# -- the object --------------------------------------------------------------------------
+
+
+def _support_input_nodes(scene_mesh) -> np.ndarray:
+    """Input (file) indices of the mesh nodes on the clamped support surface, on rank 0."""
+    from ._fenics import dolfinx
+    from .meshing import SUPPORT_TAG
+
+    msh = scene_mesh.mesh
+    ft = scene_mesh.facet_tags
+    ids = np.zeros(0, dtype=np.int64)
+    if ft is not None:
+        facets = ft.find(SUPPORT_TAG)
+        if len(facets):
+            msh.topology.create_connectivity(2, 3)
+            geo = dolfinx.mesh.entities_to_geometry(msh, 2, facets)
+            inputs = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
+            ids = np.unique(inputs[geo.reshape(-1)])
+    parts = msh.comm.gather(ids, root=0)
+    if msh.comm.rank != 0:
+        return None
+    return np.unique(np.concatenate(parts)) if parts else ids
+
+
+def _input_order(scene_mesh):
+    """Sorted unique input indices of the mesh nodes (the numbering of mesh_arrays), rank 0."""
+    msh = scene_mesh.mesh
+    n = msh.geometry.index_map().size_local
+    ids = np.asarray(msh.geometry.input_global_indices[:n], dtype=np.int64)
+    parts = msh.comm.gather(ids, root=0)
+    return np.unique(np.concatenate(parts)) if msh.comm.rank == 0 else None
+
+
+def _layer_density(cfg: SceneConfig, scene_mesh, n_cells: int):
+    """Per-cell density rho_m from the layers' materials (cells in file order), rank 0.
+
+    None when every material has density 1 (the method's default, nothing to gather).
+    """
+    mats = [layer.material for layer in cfg.object.layers] + [cfg.object.material]
+    if all(m.density == 1.0 for m in mats):
+        return None
+    msh = scene_mesh.mesh
+    ct = scene_mesh.cell_tags
+    n_local = msh.topology.index_map(3).size_local
+    tags = np.zeros(n_local, dtype=np.int64)
+    if ct is not None:
+        keep = ct.indices < n_local
+        tags[ct.indices[keep]] = ct.values[keep]
+    orig = np.asarray(msh.topology.original_cell_index[:n_local], dtype=np.int64)
+    parts = msh.comm.gather((orig, tags), root=0)
+    if msh.comm.rank != 0:
+        return None
+    orig = np.concatenate([p[0] for p in parts])
+    tags = np.concatenate([p[1] for p in parts])
+    by_tag = {i + 1: m.density for i, m in enumerate(mats)}  # volume groups are 1.. in layer order
+    order = np.argsort(orig, kind="stable")
+    if len(order) != n_cells:
+        raise RuntimeError(f"layer densities: {len(order)} tagged cells for {n_cells} cells")
+    return np.array([by_tag.get(int(t), 1.0) for t in tags[order]])
+
+
+def vertex_to_quadrature(values: np.ndarray, tets: np.ndarray, rule: str) -> np.ndarray:
+    """A nodal field (P, k) at the quadrature points of ``mesh_quadrature(rule)``.
+
+    "vertex": the points are the vertices (identity); "midpoint": the mean of the four
+    vertex values of each tet (exact for P1 fields at the centroid).
+    """
+    if rule == "vertex":
+        return values
+    return values[tets].mean(axis=1)
+
+
+@dataclass(frozen=True)
+class ObjectInfo:
+    """What the tasks need of the object, broadcast to every group (small arrays)."""
+
+    record: ObjectRecord
+    tets: np.ndarray
+    rule: str
+
+
+def prepare_object(cfg: SceneConfig, db: ExampleDatabase | None, comm, *, log=print, force: bool = False):
+    """Stage 1: coarse mesh, quadrature, surface, segmentation -> ObjectRecord (rank 0).
+
+    Reuses the record stored in ``db`` when its inputs (the hash of
+    :data:`OBJECT_INPUTS`) are unchanged. Returns ``(ObjectInfo, segmentation or None,
+    coarse SceneMesh)`` on rank 0 and ``(None, None, coarse SceneMesh)`` elsewhere.
+    Writes the segmentation VTU and PNG under ``<output>/segmentation/``.
+    """
+    from .meshing import build_coarse_mesh, mesh_arrays
+
+    rank0 = comm.rank == 0
+    digest = scene_hash(cfg, *OBJECT_INPUTS)
+    name = cfg.scene.name
+    coarse = build_coarse_mesh(cfg, comm=comm)
+    nodes, tets = mesh_arrays(coarse.mesh)
+    support = _support_input_nodes(coarse)
+    inputs = _input_order(coarse)
+    density_cells = _layer_density(cfg, coarse, 0 if tets is None else len(tets))
+    if not rank0:
+        return None, None, coarse
+
+    rule = cfg.descriptors.quadrature
+    if db is not None and name in db.object_names() and not force:
+        rec = db.object(name)
+        if rec.attrs.get("inputs") == digest and rec.labels is not None:
+            log(f"object {name}: reusing the stored segmentation ({rec.attrs.get('regions')} regions, "
+                f"{len(rec.acquisition_vertices)} acquisition points)")
+            return ObjectInfo(rec, tets, rule), None, coarse
+
+    t0 = time.perf_counter()
+    points, volumes, density = mesh_quadrature(nodes, tets, rule=rule, cell_density=density_cells)
+    surf = boundary_surface(nodes, tets)
+    on_support = np.isin(inputs[surf.vertices], support) if support is not None else np.zeros(len(surf.vertices), bool)
+    allowed = ~on_support
+    if cfg.sites.restrict.group is not None:
+        raise ValueError(f"sites.restrict.group: the generated shapes have no surface group "
+                         f"{cfg.sites.restrict.group!r}; use sites.restrict.box")
+    from .sites import plot_segmentation, segment_sites, write_segmentation_vtu
+
+    seg = segment_sites(points, volumes, surf.points, surf.normals, cfg.descriptors, cfg.sites,
+                        density=density, allowed=allowed)
+    seg_dir = cfg.output_dir / "segmentation"
+    seg_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.output.paraview:
+        write_segmentation_vtu(seg_dir / "regions.vtu", surf.points, surf.triangles, seg)
+    if cfg.output.figures:
+        plot_segmentation(seg_dir / "regions.png", surf.points, surf.triangles, seg,
+                          title=f"{name}: {seg.k} regions")
+    surface_vertices = surf.vertices if rule == "vertex" else _nearest_points(points, surf.points)
+    rec = ObjectRecord(
+        name=name, points=points, volumes=volumes, density=density,
+        surface_points=surf.points, surface_triangles=surf.triangles, surface_normals=surf.normals,
+        surface_vertices=surface_vertices, site_vectors=seg.vectors, site_frames=seg.frames,
+        labels=seg.labels, acquisition_vertices=seg.acquisition_vertices,
+        attrs={
+            "inputs": digest, "h": cfg.descriptors.window, "site_order": cfg.descriptors.site_order,
+            "normalization": cfg.descriptors.normalization, "quadrature": rule,
+            "site_vectors_frame": "own stamping frame", "regions": int(seg.k),
+            "criterion": seg.criterion, "scores": {str(k): float(v) for k, v in seg.scores.items()},
+            "frame_rules": list(seg.rules), "mesh": "coarse", "coarse_size": cfg.mesh.coarse_size,
+            "units": cfg.scene.units, "on_support": on_support.tolist(),
+        },
+    )
+    if db is not None:
+        db.write_object(rec, replace=name in db.object_names())
+    log(f"object {name}: {len(points)} quadrature points, {len(surf.points)} surface vertices, "
+        f"{seg.k} regions, {len(seg.acquisition_vertices)} acquisition points "
+        f"({format_seconds(time.perf_counter() - t0)})")
+    return ObjectInfo(rec, tets, rule), seg, coarse
+
+
+def _nearest_points(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Index of the nearest row of ``points`` for each target (brute force in chunks)."""
+    out = np.empty(len(targets), dtype=np.int64)
+    for s in range(0, len(targets), 512):
+        d = ((targets[s:s + 512, None, :] - points[None, :, :]) ** 2).sum(-1)
+        out[s:s + 512] = d.argmin(axis=1)
+    return out
+
+
+# -- tasks -------------------------------------------------------------------------------
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6g}"
+
+
+def example_keys(object_name: str, site: int, pattern_index: int, pattern) -> list[tuple[str, dict]]:
+    """The examples a (site, pattern) task produces: (key, load) in the solver's order.
+
+    Keys are deterministic, e.g. ``pillow/site02/p0-press/d0.01`` or
+    ``pillow/site02/p1-shear/k1/s0.02`` (k: the drag direction index, s: the drag).
+    """
+    base = f"{object_name}/site{site:02d}/p{pattern_index}-{pattern.kind}"
+    p = pattern.params
+    if pattern.kind == "shear":
+        return [(f"{base}/k{k}/s{_fmt(s)}", {"direction_index": k, "drag": float(s), "depth": float(p.depth)})
+                for k in range(p.directions) for s in p.drags]
+    return [(f"{base}/d{_fmt(d)}", {"depth": float(d)}) for d in p.depths]
+
+
+@dataclass(frozen=True)
+class Task:
+    """One fine solve: a pattern at an acquisition point; it yields ``keys``."""
+
+    index: int
+    site: int
+    vertex: int
+    point: tuple
+    normal: tuple
+    axis: tuple
+    pattern_index: int
+    kind: str
+    keys: tuple
+    loads: tuple
+
+    @property
+    def label(self) -> str:
+        return f"site{self.site:02d}/{self.kind}"
+
+
+def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
+    """Every (acquisition point, pattern) of the scene, in a fixed order."""
+    tasks = []
+    for site, v in enumerate(record.acquisition_vertices):
+        v = int(v)
+        for pi, pattern in enumerate(cfg.patterns):
+            keys = example_keys(record.name, site, pi, pattern)
+            axis = record.site_frames[v][:, 0] if record.site_frames is not None else None
+            tasks.append(Task(
+                index=len(tasks), site=site, vertex=v,
+                point=tuple(map(float, record.surface_points[v])),
+                normal=tuple(map(float, record.surface_normals[v])),
+                axis=None if axis is None else tuple(map(float, axis)),
+                pattern_index=pi, kind=pattern.kind,
+                keys=tuple(k for k, _ in keys), loads=tuple(l for _, l in keys),
+            ))
+    return tasks
+
+
+def _task_state(task: Task, db: ExampleDatabase) -> str:
+    """'done' (every key stored ok), 'failed' (all stored, some failed), or 'todo'."""
+    present = [db.has_example(k) for k in task.keys]
+    if not all(present):
+        return "todo"
+    statuses = {db.example(k).status for k in task.keys}
+    return "done" if statuses == {"ok"} else "failed"
+
+
+# -- one task ----------------------------------------------------------------------------
+
+
+def _match_rows(a: np.ndarray, b: np.ndarray, what: str) -> np.ndarray:
+    """Index into ``b`` of each row of ``a`` (the same points, exactly, in another order)."""
+    ia = np.lexsort(a.T[::-1])
+    ib = np.lexsort(b.T[::-1])
+    if len(a) != len(b) or not np.array_equal(a[ia], b[ib]):
+        raise RuntimeError(f"{what}: the two point sets differ")
+    out = np.empty(len(a), dtype=np.int64)
+    out[ia] = ib
+    return out
+
+
+def _load_of(step_params: dict, kind: str) -> tuple:
+    if kind == "shear":
+        return (int(step_params["direction_index"]), round(float(step_params["drag"]), 12))
+    return (round(float(step_params["depth"]), 12),)
+
+
+def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *, log=None) -> list[Example]:
+    """Stage 3: solve one task on ``comm`` and build its examples (returned on comm rank 0).
+
+    Every key of the task gets an :class:`Example`: "ok" for each converged recorded load
+    step, "failed" (with the solver's diagnostics) for each load the solve did not reach.
+    """
+    from .coarse import detail, solve_coarse
+    from .meshing import build_fine_mesh, mesh_arrays
+    from .solve import solve_fine
+    from .stamps import make_stamp
+
+    t0 = time.perf_counter()
+    pattern = cfg.patterns[task.pattern_index]
+    p = np.array(task.point)
+    n = np.array(task.normal)
+    fine_mesh = build_fine_mesh(cfg, p, comm=comm)
+    pv = cfg.output_dir / "paraview" / task.label.replace("/", "-") if cfg.output.paraview else None
+    fine = solve_fine(fine_mesh.data, cfg, pattern, p, n, None if task.axis is None else np.array(task.axis),
+                      comm=comm, paraview_dir=pv)
+    coarse = solve_coarse(coarse_mesh.data, cfg, fine, comm=comm, paraview_dir=pv)
+    details = detail(fine, coarse)
+    f_nodes, f_tets = mesh_arrays(fine_mesh.mesh)
+    if comm.rank != 0:
+        return []
+
+    rec = obj.record
+    surf = boundary_surface(f_nodes, f_tets)
+    to_solver = _match_rows(surf.points, np.asarray(fine.surface_points), "fine surface")
+    dcfg = cfg.descriptors
+    site = site_descriptor(rec.points, rec.volumes, p, dcfg.window, dcfg.site_order, density=rec.density,
+                           normalization=dcfg.normalization, cutoff=dcfg.cutoff)
+    solver_stats = {
+        "status": fine.status, "dofs": int(fine.dofs), "steps": len(fine.steps),
+        "accepted_steps": sum(s.converged for s in fine.steps),
+        "newton_iterations": int(fine.newton_iterations), "wall_time": float(fine.wall_time),
+        "max_penetration": float(fine.max_penetration), "penalty": float(fine.penalty),
+        "formulation": fine.formulation, "degree": int(fine.degree),
+        "fine_mesh": {"cells": fine_mesh.stats.cells, "vertices": fine_mesh.stats.vertices,
+                      "h_min": fine_mesh.stats.h_min, "path": str(fine_mesh.path)},
+        "coarse": coarse.stats() if hasattr(coarse, "stats") else {},
+        "history": [s.as_dict() for s in fine.steps],
+    }
+    by_load = {}
+    for i, r in enumerate(fine.recorded):
+        by_load[_load_of(r.params, task.kind)] = (i, r)
+
+    examples = []
+    for key, load in zip(task.keys, task.loads):
+        hit = by_load.get(_load_of(load, task.kind))
+        params = {**_pattern_params(pattern), **load}
+        common = dict(key=key, object=rec.name, pattern=task.kind, contact_point=p, normal=n,
+                      h=dcfg.window, site_order=dcfg.site_order, deformation_order=dcfg.deformation_order,
+                      provenance="solved")
+        if hit is None:
+            B, rule = stamping_frame(n, site, None, threshold=dcfg.frame_threshold, return_rule=True)
+            examples.append(Example(
+                **common, params=params, frame=B, frame_rule=rule, site=site.in_frame(B).vector,
+                deformation=None, status="failed", solver=solver_stats,
+                diagnostics={**fine.diagnostics, "summary": fine.summary()},
+            ))
+            continue
+        i, r = hit
+        u_vertices = coarse.vertex_displacements[i]
+        u_q = vertex_to_quadrature(u_vertices, obj.tets, obj.rule)
+        deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, dcfg.window, dcfg.deformation_order,
+                                        cutoff=dcfg.cutoff)
+        B, rule = stamping_frame(n, site, deform, threshold=dcfg.frame_threshold, return_rule=True)
+        d = np.asarray(details[i])[to_solver]
+        stamp, mask = make_stamp(surf.points, surf.triangles, surf.normals, d, p, B,
+                                 cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)
+        examples.append(Example(
+            **common, params=params, frame=B, frame_rule=rule,
+            site=site.in_frame(B).vector, deformation=deform.in_frame(B).vector,
+            stamp=stamp, mask=mask, stamp_radius=cfg.stamp.radius,
+            solver={**solver_stats, "step": int(r.step), "force": np.asarray(r.force).tolist(),
+                    "normal_force": float(r.normal_force), "penetration": float(r.penetration),
+                    "min_det_F": float(r.min_det_F), "tool_centre": np.asarray(r.centre).tolist()},
+            status="ok",
+            diagnostics={"det_F": float(deform.det_F), "inverted": bool(deform.inverted),
+                         "detail_max": float(np.abs(d).max()), "task_time": time.perf_counter() - t0},
+        ))
+    if log:
+        log(fine.summary())
+    return examples
+
+
+def _pattern_params(pattern) -> dict:
+    from ._schema import to_dict
+
+    return to_dict(pattern.params)
+
+
+# -- the batch ---------------------------------------------------------------------------
+
+
+@dataclass
+class AcquireSummary:
+    """What an acquisition did: counts, failures and time."""
+
+    database: Path
+    tasks: int = 0
+    done: int = 0
+    failed: int = 0
+    skipped: int = 0
+    examples_ok: int = 0
+    examples_failed: int = 0
+    seconds: float = 0.0
+    interrupted: bool = False
+    failures: list = field(default_factory=list)
+    groups: int = 1
+
+    def text(self) -> str:
+        lines = [
+            f"acquisition: {self.done} tasks solved, {self.failed} failed, {self.skipped} skipped "
+            f"(already in the database) of {self.tasks}; {self.examples_ok} examples ok, "
+            f"{self.examples_failed} failed; {format_seconds(self.seconds)} on {self.groups} group(s)",
+            f"database: {self.database}",
+        ]
+        for f in self.failures:
+            lines.append(f"  failed: {f}")
+        if self.interrupted:
+            lines.append("interrupted: finished examples are saved; rerun the same command to resume.")
+        elif self.failed:
+            lines.append("rerun with --retry-failed to try the failed examples again.")
+        return "\n".join(lines)
+
+
+def _parse_shard(shard) -> tuple[int, int]:
+    if shard is None:
+        return 0, 1
+    if isinstance(shard, str):
+        try:
+            i, n = (int(x) for x in shard.split("/"))
+        except ValueError:
+            raise ValueError(f"--shard: expected I/N with integers 0 <= I < N, got {shard!r}") from None
+    else:
+        i, n = shard
+    if not (n >= 1 and 0 <= i < n):
+        raise ValueError(f"--shard: expected I/N with 0 <= I < N, got {i}/{n}")
+    return i, n
+
+
+def shard_database_path(cfg: SceneConfig, shard: tuple[int, int]) -> Path:
+    i, n = shard
+    if n == 1:
+        return cfg.database_path
+    return cfg.output_dir / f"{cfg.scene.name}.shard-{i}-of-{n}.h5"
+
+
+def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=None,
+            retry_failed: bool = False, restart: bool = False, progress: bool = True,
+            log=print, database: Path | None = None) -> AcquireSummary | None:
+    """Stage 4: acquire every example of the scene that is not in its database yet.
+
+    Parameters
+    ----------
+    cfg : SceneConfig
+    comm : MPI communicator, default MPI.COMM_WORLD
+        Split into ``comm.size // ranks_per_example`` groups (the remainder ranks join
+        the last group).
+    ranks_per_example : int
+        Ranks that solve one example together.
+    shard : "I/N" or (I, N), optional
+        Take only tasks I, I+N, I+2N, ...; the database is then
+        ``<name>.shard-I-of-N.h5`` (join them with ``ddenrich merge``).
+    retry_failed : bool
+        Solve again the tasks whose examples are stored as failed.
+    restart : bool
+        Start a new database even if one exists.
+
+    Returns
+    -------
+    AcquireSummary on world rank 0, None on the other ranks.
+    """
+    from ._fenics import MPI
+
+    world = comm if comm is not None else MPI.COMM_WORLD
+    rank0 = world.rank == 0
+    say = log if rank0 else (lambda *a, **k: None)
+    if ranks_per_example < 1 or ranks_per_example > world.size:
+        raise ValueError(f"--ranks-per-example: expected 1..{world.size} (the number of ranks), got {ranks_per_example}")
+    sh = _parse_shard(shard)
+    t0 = time.perf_counter()
+    db_path = Path(database) if database is not None else shard_database_path(cfg, sh)
+
+    db = None
+    error = None
+    if rank0:
+        try:
+            check_output_dir(cfg.output_dir)
+            db = open_database(cfg, db_path, restart=restart)
+        except Exception as err:  # reported on every rank below
+            error = err
+    error = world.bcast(error, root=0)
+    if error is not None:
+        if db is not None:
+            db.close()
+        raise error
+
+    try:
+        info, _, coarse = prepare_object(cfg, db, world, log=say)
+        tasks = plan_tasks(cfg, info.record) if rank0 else None
+        todo = None
+        summary = AcquireSummary(database=db_path) if rank0 else None
+        if rank0:
+            summary.tasks = len([t for t in tasks if t.index % sh[1] == sh[0]])
+            todo = []
+            for t in tasks:
+                if t.index % sh[1] != sh[0]:
+                    continue
+                state = _task_state(t, db)
+                if state == "done" or (state == "failed" and not retry_failed):
+                    summary.skipped += 1
+                    continue
+                todo.append(t)
+            _build_fine_meshes(cfg, todo, say)
+        todo = world.bcast(todo, root=0)
+        info = world.bcast(info, root=0)
+
+        n_groups = max(world.size // ranks_per_example, 1)
+        color = min(world.rank // ranks_per_example, n_groups - 1)
+        group = world.Split(color, world.rank)
+        if rank0:
+            summary.groups = n_groups
+        if n_groups > 1 or group.size != world.size:
+            coarse = _coarse_on(cfg, group)
+        mine = [t for i, t in enumerate(todo) if i % n_groups == color]
+        bar = Progress(len(todo), "tasks", enabled=rank0 and progress)
+        if rank0:
+            say(f"acquisition: {len(todo)} tasks to solve ({summary.skipped} already done), "
+                f"{n_groups} group(s) of {ranks_per_example} rank(s)")
+
+        def commit(task_label: str, examples: list[Example]) -> None:
+            ok = sum(e.status == "ok" for e in examples)
+            for e in examples:
+                db.add_example(e, replace=db.has_example(e.key))
+            summary.examples_ok += ok
+            summary.examples_failed += len(examples) - ok
+            if ok == len(examples):
+                summary.done += 1
+            else:
+                summary.failed += 1
+                bad = next(e for e in examples if e.status != "ok")
+                summary.failures.append(f"{task_label}: {bad.diagnostics.get('summary', bad.diagnostics)}")
+            bar.step(task_label)
+
+        def drain(block: bool, remaining: set) -> None:
+            status = MPI.Status()
+            while remaining:
+                if not block and not world.iprobe(source=MPI.ANY_SOURCE, tag=MPI.ANY_TAG, status=status):
+                    return
+                msg = world.recv(source=MPI.ANY_SOURCE, tag=MPI.ANY_TAG, status=status)
+                if status.Get_tag() == _TAG_DONE:
+                    remaining.discard(status.Get_source())
+                else:
+                    commit(*msg)
+
+        others = {r for r in range(world.size) if r != 0 and r % ranks_per_example == 0 and r // ranks_per_example < n_groups}
+        with GracefulInterrupt("finishing the current example; press Ctrl-C again to abandon it") as stop:
+            for task in mine:
+                if rank0 and stop.requested:
+                    summary.interrupted = True
+                    break
+                examples = run_task(task, cfg, info, coarse, group)
+                if group.rank == 0:
+                    if rank0:
+                        commit(task.label, examples)
+                        drain(False, others)
+                    else:
+                        world.send((task.label, examples), dest=0, tag=_TAG_RESULT)
+            if group.rank == 0 and not rank0:
+                world.send(None, dest=0, tag=_TAG_DONE)
+            if rank0:
+                drain(True, others)
+        group.Free()
+    finally:
+        if db is not None:
+            db.close()
+    if not rank0:
+        return None
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _coarse_on(cfg, comm):
+    from .meshing import build_coarse_mesh
+
+    return build_coarse_mesh(cfg, comm=comm)
+
+
+def _build_fine_meshes(cfg: SceneConfig, tasks: list[Task], log) -> None:
+    """Generate (or reuse) the fine mesh of every point the tasks need, serially on this rank.
+
+    Done once before the solves so that MPI groups never generate the same file twice.
+    """
+    from ._fenics import MPI
+    from .meshing import build_fine_mesh
+
+    seen = set()
+    for t in tasks:
+        if t.point in seen:
+            continue
+        seen.add(t.point)
+        m = build_fine_mesh(cfg, np.array(t.point), comm=MPI.COMM_SELF)
+        if not m.reused:
+            log(f"fine mesh for site{t.site:02d}: {m.stats.cells} cells, {m.stats.p2_dofs} P2 DOFs "
+                f"({format_seconds(m.stats.seconds or 0.0)})")
