@@ -477,7 +477,11 @@ def _support_faces(raw: _RawMesh, bnd: np.ndarray, support: str, name: str) -> n
 
 
 def _raw_to_model(gmsh, raw: _RawMesh, support_mask: np.ndarray, bnd: np.ndarray) -> None:
-    """Put a raw mesh into the current gmsh model as discrete entities with physical groups."""
+    """Put a raw mesh into the current gmsh model as discrete entities with physical groups.
+
+    Returns (volumes: group name -> [entity tag], boundary surface entity tags).
+    """
+    volumes, boundary = {}, []
     node_tags = np.arange(1, len(raw.nodes) + 1)
     first = True
     elem = 1
@@ -490,6 +494,7 @@ def _raw_to_model(gmsh, raw: _RawMesh, support_mask: np.ndarray, bnd: np.ndarray
         gmsh.model.mesh.addElementsByType(ent, 4, np.arange(elem, elem + len(cells)), (cells + 1).ravel())
         elem += len(cells)
         gmsh.model.addPhysicalGroup(3, [ent], tag=gid, name=raw.cell_names[gid])
+        volumes[raw.cell_names[gid]] = [ent]
     for tag, name, mask in ((FREE_TAG, "free", ~support_mask), (SUPPORT_TAG, "support", support_mask)):
         if not mask.any():
             continue
@@ -498,6 +503,8 @@ def _raw_to_model(gmsh, raw: _RawMesh, support_mask: np.ndarray, bnd: np.ndarray
         gmsh.model.mesh.addElementsByType(ent, 2, np.arange(elem, elem + len(tris)), (tris + 1).ravel())
         elem += len(tris)
         gmsh.model.addPhysicalGroup(2, [ent], tag=tag, name=name)
+        boundary.append(ent)
+    return volumes, boundary
 
 
 def _qualities(gmsh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -669,8 +676,7 @@ def _build_geometry(gmsh, cfg) -> ShapeGeometry:
     obj = cfg.object
     entry = SHAPES[obj.shape]
     layers = tuple((layer.name, layer.thickness) for layer in obj.layers)
-    geo = entry.builder(obj.params, layers=layers, source=cfg.resolve)
-    return geo
+    return entry.builder(obj.params, layers=layers, support=obj.support, source=cfg.resolve)
 
 
 def _tag_groups(gmsh, cfg, geo: ShapeGeometry, name: str) -> None:
@@ -693,6 +699,29 @@ def _tag_groups(gmsh, cfg, geo: ShapeGeometry, name: str) -> None:
     gmsh.model.addPhysicalGroup(2, [s for s in geo.boundary if s not in sup], tag=FREE_TAG, name="free")
     if sup:
         gmsh.model.addPhysicalGroup(2, sup, tag=SUPPORT_TAG, name="support")
+
+
+def _distance_to_triangles(p: np.ndarray, nodes: np.ndarray, tris: np.ndarray) -> float:
+    """Euclidean distance from the point p (3,) to a triangulated surface (T, 3)."""
+    a, b, c = nodes[tris[:, 0]], nodes[tris[:, 1]], nodes[tris[:, 2]]
+    n = np.cross(b - a, c - a)
+    nn = np.einsum("ij,ij->i", n, n)
+    ok = nn > 0
+    # inside the triangle's prism: the distance to its plane
+    w = p - a
+    t = np.where(ok, np.einsum("ij,ij->i", w, n) / np.where(ok, nn, 1.0), 0.0)
+    q = p - t[:, None] * n
+    inside = ok.copy()
+    for u, v in ((a, b), (b, c), (c, a)):
+        inside &= np.einsum("ij,ij->i", np.cross(v - u, q - u), n) >= 0
+    best = np.abs(t * np.sqrt(nn))[inside].min() if inside.any() else np.inf
+    # otherwise the nearest point lies on an edge
+    for u, v in ((a, b), (b, c), (c, a)):
+        e = v - u
+        ee = np.maximum(np.einsum("ij,ij->i", e, e), 1e-300)
+        s_ = np.clip(np.einsum("ij,ij->i", p - u, e) / ee, 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(u + s_[:, None] * e - p, axis=1).min()))
+    return float(best)
 
 
 def _distance_to_boundary(gmsh, geo: ShapeGeometry, point) -> float:
@@ -719,9 +748,6 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
         opt("Mesh.Algorithm3D", 10)  # HXT: far fewer slivers than Delaunay (min SICN 0.25 vs 0.007 on the pillow)
         opt("Mesh.Optimize", 1)
         opt("Mesh.ElementOrder", 1)
-        opt("Mesh.SaveAll", 0)
-        opt("Mesh.Binary", 1)
-        opt("Mesh.MshFileVersion", 4.1)
         if kind == "coarse":
             opt("Mesh.MeshSizeMax", m.coarse_size)
         elif kind == "uniform-fine":
@@ -729,10 +755,10 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
         else:
             p = np.asarray(point, dtype=np.float64)
             dist = _distance_to_boundary(gmsh, geo, p)
-            if dist > m.coarse_size:
+            if dist > 0.25 * m.coarse_size:
                 raise MeshError(
                     f"{name}: acquisition point {p.tolist()} is {dist:.4g} from the surface; "
-                    f"expected a point on the surface (within mesh.coarse_size = {m.coarse_size:g})"
+                    f"expected a point on the surface (within a quarter of mesh.coarse_size = {m.coarse_size:g})"
                 )
             radius = fine_radius(cfg)
             grading = m.grading if m.grading is not None else cfg.stamp.radius
@@ -753,10 +779,7 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
         nodes, tets, q = _qualities(gmsh)
         check_volume_mesh(nodes, tets, name=f"{name}, {kind} mesh", min_quality=m.min_quality, qualities=q)
         mesh_volume = float(_signed_volumes(nodes, tets).sum())
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.msh")
-        gmsh.write(str(tmp))
-        os.replace(tmp, path)
+        _write_model(gmsh, path)
     return {
         "seconds": seconds,
         "min_quality": float(q.min()),
@@ -775,8 +798,8 @@ def _build(cfg, kind: str, point, path: Path, comm, verbose: bool, force: bool) 
         meta = None if force else _up_to_date(path, digest)
         if meta is not None:
             return meta, True
-        if cfg.object.shape == "mesh" and kind == "coarse":
-            meta = _convert_user_mesh(cfg, path, verbose)
+        if cfg.object.shape == "mesh":
+            meta = _user_mesh(cfg, kind, point, path, verbose)
         else:
             meta = _generate(cfg, kind, point, path, verbose)
         meta.update(hash=digest, mesher=MESHER_VERSION, inputs=inputs)
@@ -789,33 +812,125 @@ def _build(cfg, kind: str, point, path: Path, comm, verbose: bool, force: bool) 
     return SceneMesh(path=path, data=data, stats=stats, kind=kind, point=None if point is None else tuple(map(float, point)), reused=reused)
 
 
-def _convert_user_mesh(cfg, path: Path, verbose: bool) -> dict:
-    """The coarse mesh of a user-mesh scene: the file itself, checked, with standard groups."""
-    params = cfg.object.params
-    src = cfg.resolve(params.path)
-    name = f"mesh file {str(src)!r}"
-    t0 = time.perf_counter()
-    raw = _read_raw(src, params.scale, verbose)
+def add_mesh_file_to_model(params, *, support: str = "bottom", source=None) -> ShapeGeometry:
+    """Read, check and add a user's mesh file to the current gmsh model (the "mesh" shape).
+
+    Parameters
+    ----------
+    params : MeshFileParams
+        ``path`` (relative to the config's folder through ``source``) and ``scale``.
+    support : str
+        "bottom", "none" or a physical surface group of the file.
+    source : callable, optional
+        Resolves ``params.path`` (``SceneConfig.resolve``).
+    """
+    import gmsh
+
+    path = source(params.path) if source is not None else Path(params.path)
+    name = f"mesh file {str(path)!r}"
+    raw = _read_raw(Path(path), params.scale, verbose=False)
     check_volume_mesh(raw.nodes, raw.tets, name=name)
     bnd = _boundary_triangles(raw.tets)
-    mask = _support_faces(raw, bnd, cfg.object.support, name)
+    mask = _support_faces(raw, bnd, support, name)
+    volumes, boundary = _raw_to_model(gmsh, raw, mask, bnd)
+    return ShapeGeometry(volumes=volumes, boundary=boundary, notes={"meshed": True, "name": name, "raw": raw, "support": bnd[mask]})
+
+
+def _write_model(gmsh, path: Path) -> None:
+    """Write the current model's mesh to ``path`` atomically (gmsh 4.1 binary)."""
+    gmsh.option.setNumber("Mesh.SaveAll", 0)
+    gmsh.option.setNumber("Mesh.Binary", 1)
+    gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.msh")
+    gmsh.write(str(tmp))
+    os.replace(tmp, path)
+
+
+def _target_size(cfg, kind: str, point):
+    """Element size as a function of the distance d from p (the graded fine mesh)."""
+    m = cfg.mesh
+    if kind == "coarse":
+        return lambda d: np.full_like(d, m.coarse_size)
+    if kind == "uniform-fine":
+        return lambda d: np.full_like(d, m.fine_size)
+    radius = fine_radius(cfg)
+    grading = m.grading if m.grading is not None else cfg.stamp.radius
+    return lambda d: m.fine_size + (m.coarse_size - m.fine_size) * np.clip((d - radius) / grading, 0.0, 1.0)
+
+
+def _user_mesh(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
+    """Meshes of a user-mesh scene (rank 0, serial DOLFINx).
+
+    The coarse mesh is the file's mesh itself. A fine mesh refines it (DOLFINx's Plaza
+    refinement of the marked cells' edges, repeated) until every cell is no longer than
+    the graded target size at its distance from p; the surface stays the file's faceted
+    surface and the material and surface groups carry over to the children.
+    """
+    params = cfg.object.params
+    t0 = time.perf_counter()
     with _gmsh_model("user", verbose) as gmsh:
-        _raw_to_model(gmsh, raw, mask, bnd)
+        geo = _build_geometry(gmsh, cfg)
+        raw, name = geo.notes["raw"], geo.notes["name"]
         _, _, q = _qualities(gmsh)
         check_volume_mesh(raw.nodes, raw.tets, name=name, min_quality=cfg.mesh.min_quality, qualities=q)
-        gmsh.option.setNumber("Mesh.Binary", 1)
-        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.msh")
-        gmsh.write(str(tmp))
-        os.replace(tmp, path)
-    return {
-        "seconds": time.perf_counter() - t0,
-        "min_quality": float(q.min()),
-        "cells": int(len(raw.tets)),
-        "mesh_volume": float(_signed_volumes(raw.nodes, raw.tets).sum()),
-        "exact_volume": None,
-    }
+        if kind == "coarse":
+            _write_model(gmsh, path)
+            return {"seconds": time.perf_counter() - t0, "min_quality": float(q.min()), "cells": int(len(raw.tets)),
+                    "mesh_volume": float(_signed_volumes(raw.nodes, raw.tets).sum()), "exact_volume": None}
+        data = _model_to_meshdata(gmsh, MPI.COMM_SELF)
+    msh, ct, ft = data.mesh, data.cell_tags, data.facet_tags
+    if point is not None:
+        p = np.asarray(point, dtype=np.float64)
+        dist = _distance_to_triangles(p, raw.nodes, _boundary_triangles(raw.tets))
+        if dist > 0.25 * cfg.mesh.coarse_size:
+            raise MeshError(
+                f"{name}: acquisition point {p.tolist()} is {dist:.4g} from the surface; "
+                f"expected a point on the surface (within a quarter of mesh.coarse_size = {cfg.mesh.coarse_size:g})"
+            )
+    target = _target_size(cfg, kind, point)
+    for _ in range(16):
+        tdim = msh.topology.dim
+        cells = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
+        x = msh.geometry.x[msh.geometry.dofmaps[0][cells]]
+        h = np.linalg.norm(x[:, [1, 2, 3, 2, 3, 3]] - x[:, [0, 0, 0, 1, 1, 2]], axis=2).mean(axis=1)
+        d = np.zeros(len(cells)) if point is None else np.maximum(np.linalg.norm(x.mean(axis=1) - p, axis=1) - h, 0.0)
+        size = target(d)
+        # mean edge length against the target; a split halves it, so 1.4 lands near 0.7-1.0
+        marked = cells[(h > 1.4 * size) & (size < cfg.mesh.coarse_size)]
+        if marked.size == 0:
+            break
+        msh.topology.create_connectivity(tdim, 1)
+        msh.topology.create_connectivity(tdim - 1, tdim)
+        edges = dolfinx.mesh.compute_incident_entities(msh.topology, marked, tdim, 1)
+        fine, parent_cell, parent_facet = dolfinx.mesh.refine(
+            msh, edges, partitioner=None, option=dolfinx.mesh.RefinementOption.parent_cell_and_facet
+        )
+        fine.topology.create_connectivity(tdim - 1, tdim)
+        ct = dolfinx.mesh.transfer_meshtag(ct, fine, parent_cell)
+        ft = dolfinx.mesh.transfer_meshtag(ft, fine, parent_cell, parent_facet)
+        msh = fine
+    # Back to arrays and into gmsh (for the quality check and the .msh file).
+    nodes = np.asarray(msh.geometry.x, dtype=np.float64)
+    tets = np.asarray(msh.geometry.dofmaps[0], dtype=np.int64)
+    vol = _signed_volumes(nodes, tets)
+    tets[vol < 0] = tets[vol < 0][:, [0, 2, 1, 3]]  # DOLFINx orders cell vertices by index
+    cell_group = np.zeros(len(tets), dtype=np.int64)
+    cell_group[ct.indices] = ct.values
+    msh.topology.create_connectivity(2, 3)
+    sup_facets = ft.indices[ft.values == SUPPORT_TAG]
+    sup = np.sort(np.asarray(dolfinx.mesh.entities_to_geometry(msh, 2, sup_facets), dtype=np.int64), axis=1)
+    bnd = _boundary_triangles(tets)
+    sup_set = {tuple(t) for t in sup.tolist()}
+    mask = np.array([tuple(t) in sup_set for t in bnd.tolist()], dtype=bool)
+    refined = _RawMesh(nodes, tets, cell_group, dict(raw.cell_names), np.empty((0, 3), np.int64), np.empty(0, np.int64), {})
+    with _gmsh_model("refined", verbose) as gmsh:
+        _raw_to_model(gmsh, refined, mask, bnd)
+        _, _, q = _qualities(gmsh)
+        check_volume_mesh(nodes, tets, name=f"{name}, {kind} mesh", min_quality=cfg.mesh.min_quality, qualities=q)
+        _write_model(gmsh, path)
+    return {"seconds": time.perf_counter() - t0, "min_quality": float(q.min()), "cells": int(len(tets)),
+            "mesh_volume": float(_signed_volumes(nodes, tets).sum()), "exact_volume": None}
 
 
 def _mesh_dir(cfg, out_dir) -> Path:
@@ -859,7 +974,7 @@ def build_fine_mesh(cfg, point, out_dir=None, comm=None, *, tag: str | None = No
     ----------
     cfg : SceneConfig
     point : array_like of shape (3,)
-        p, a point on the object's surface (scene units); farther than
+        p, a point on the object's surface (scene units); farther than a quarter of
         ``mesh.coarse_size`` from it raises :class:`MeshError`.
     out_dir : path, optional
         Default ``<scene output>/meshes``; writes ``fine-<tag>.msh`` (+ ``.json``).
@@ -876,15 +991,8 @@ def build_fine_mesh(cfg, point, out_dir=None, comm=None, *, tag: str | None = No
         raise MeshError(f"point: expected 3 finite coordinates, got {np.asarray(point).tolist()}")
     if cfg.mesh.uniform_fine:
         return _build(cfg, "uniform-fine", None, _mesh_dir(cfg, out_dir) / "fine-uniform.msh", comm, verbose, force)
-    if cfg.object.shape == "mesh":
-        raise NotImplementedError("graded fine meshes of user meshes (object.shape = 'mesh'): set mesh.uniform_fine = true or see issue 3")
     name = f"fine-{tag or point_tag(p)}.msh"
     return _build(cfg, "fine", p, _mesh_dir(cfg, out_dir) / name, comm, verbose, force)
-
-
-def discrete_geometry_from_file(params, source=None) -> ShapeGeometry:
-    """Remeshable gmsh geometry from a user's mesh file (not built yet)."""
-    raise NotImplementedError("remeshing a user mesh: issue 3")
 
 
 # -- numpy views -------------------------------------------------------------------

@@ -267,15 +267,17 @@ def build_meniscus(params: MeniscusParams, *, layers=(), **kw) -> ShapeGeometry:
 
 
 @SHAPES.register("mesh", MeshFileParams)
-def build_mesh_file(params: MeshFileParams, *, layers=(), source=None, **kw) -> ShapeGeometry:
+def build_mesh_file(params: MeshFileParams, *, layers=(), support="bottom", source=None, **kw) -> ShapeGeometry:
     """A user's volume mesh read from a file.
 
-    The file's boundary is classified into discrete gmsh surfaces and a volume is built
-    on them, so that it can be remeshed (the graded fine mesh); its own tets are the
-    coarse mesh (see :mod:`ddenrich.acquisition.meshing`).
+    The file's tets are put into the current gmsh model as they are (discrete entities,
+    already meshed; ``notes["meshed"]`` is True), with its physical volumes (or meshio
+    cell sets) as material groups and its boundary split into "support" and "free". They
+    are the coarse mesh; fine meshes refine them near the acquisition point (see
+    :mod:`ddenrich.acquisition.meshing`).
     """
-    from .meshing import discrete_geometry_from_file
+    from .meshing import add_mesh_file_to_model
 
     if layers:
         raise ValueError("object.layers: a user mesh takes its material groups from the file's physical volumes; remove [[object.layers]]")
-    return discrete_geometry_from_file(params, source=source)
+    return add_mesh_file_to_model(params, support=support, source=source)

@@ -429,6 +429,33 @@ def test_bad_mesh_files_give_specific_errors(tmp_path, kind, error, pattern):
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
 
 
+def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
+    nodes, tets = _tet_block()
+    block = _write(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
+    cfg = _scene(tmp_path, {"shape": "mesh", "path": "block.vtu"}, {"coarse_size": 1.0, "fine_size": 0.15},
+                 stamp={"radius": 0.3}, tool={"shape": "sphere", "radius": 0.05},
+                 patterns=[{"kind": "press", "depths": [0.05]}])
+    coarse = meshing.build_coarse_mesh(cfg, None, COMM)
+    assert coarse.stats.cells == 6
+    p = np.array([0.5, 0.5, 1.0])
+    fine = meshing.build_fine_mesh(cfg, p, None, COMM)
+    n, t = meshing.mesh_arrays(fine.mesh)
+    vol = _volumes(n, t)
+    assert vol.min() > 0 and vol.sum() == pytest.approx(4.0, rel=1e-12)
+    assert set(fine.physical_groups) == {"core", "free", "support"}
+    assert _facet_area(fine, "support") == pytest.approx(4.0, rel=1e-12)
+    assert _facet_area(fine, "free") == pytest.approx(4.0 + 4 * 2.0, rel=1e-12)
+    d = np.linalg.norm(n[t].mean(axis=1) - p, axis=1)
+    h = _edge_lengths(n, t)
+    assert h[d < 0.15].mean() < 1.5 * 0.15
+    assert h[d > 1.2].mean() > 3 * h[d < 0.15].mean()
+    assert fine.stats.cells > 50 * coarse.stats.cells
+    # on the surface far from any vertex of the 6-tet block: accepted; inside: refused
+    meshing.build_fine_mesh(dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, fine_size=0.5)), (1.0, 1.0, 1.0), None, COMM)
+    with pytest.raises(MeshError, match=r"is 0\.5 from the surface.*within a quarter of mesh.coarse_size = 1\)"):
+        meshing.build_fine_mesh(cfg, (1.0, 1.3, 0.5), None, COMM)
+
+
 def test_bad_user_mesh_scene_names_the_file(tmp_path):
     path = _bad(tmp_path, "inverted")
     cfg = _scene(tmp_path, {"shape": "mesh", "path": str(path)}, {"coarse_size": 0.5, "fine_size": 0.25})
