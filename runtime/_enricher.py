@@ -40,7 +40,8 @@ from ._errors import ContactError, NotFittedError, StaleModelError, as_real_arra
 from ._examples import ExampleSet
 from ._model import BlendModel, _check_choice
 from ._stamps import bilinear_corners
-from ._surface import Csr, closest_on_triangles, radius_neighbours, two_ring_triangles
+from . import _fast
+from ._surface import Csr, closest_on_triangles, radius_neighbours, two_ring_triangles, vertex_triangles
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
@@ -205,7 +206,7 @@ class Enricher:
     # ------------------------------------------------------------------ binding
 
     def bind(self, points, volumes, surface_points, surface_normals, surface_triangles=None, *,
-             density=None, rotation: str = "mls") -> "BoundEnricher":
+             density=None, rotation: str = "mls", fast: bool = True) -> "BoundEnricher":
         """Precompute what does not change from frame to frame for one object.
 
         The object may differ from the one the examples were acquired on (transfer).
@@ -228,13 +229,18 @@ class Enricher:
             Material density of the site descriptor (default 1).
         rotation : {"mls", "none"}, default "mls"
             ``e = R_p B Psi`` or the paper's ``e = B Psi`` (module docstring).
+        fast : bool, default True
+            Evaluate the per-frame descriptors and frame with the single-point hot path
+            (:mod:`ddenrich.runtime._fast`, proven equal to ddenrich.descriptors by the
+            tests; it falls back to them for degenerate or inverted windows); False calls
+            the ddenrich.descriptors functions every frame (the reference, ~10x slower).
 
         Returns
         -------
         BoundEnricher
         """
         return BoundEnricher(self, points, volumes, surface_points, surface_normals, surface_triangles,
-                             density=density, rotation=rotation)
+                             density=density, rotation=rotation, fast=fast)
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,7 +305,7 @@ class BoundEnricher:
     """
 
     def __init__(self, enricher: Enricher, points, volumes, surface_points, surface_normals,
-                 surface_triangles=None, *, density=None, rotation: str = "mls"):
+                 surface_triangles=None, *, density=None, rotation: str = "mls", fast: bool = True):
         from ddenrich.descriptors import site_descriptor
 
         model = enricher.model
@@ -309,6 +315,7 @@ class BoundEnricher:
         self.enricher = enricher
         self.model = model
         self.rotation_mode = _check_choice(rotation, ROTATIONS, "rotation")
+        self.fast = bool(fast)
         X = as_real_array(points, "points", (None, 3))
         M = X.shape[0]
         if M == 0:
@@ -347,9 +354,11 @@ class BoundEnricher:
             edges = P[self.triangles[:, [1, 2, 0]]] - P[self.triangles]
             self.reach = float(np.sqrt((edges**2).sum(-1)).max()) if tri.size else 0.0
             self.candidates = two_ring_triangles(self.triangles, S)
+            self.incident = vertex_triangles(self.triangles, S)
         else:
             self.triangles = None
             self.candidates = None
+            self.incident = None
             self.reach = _largest_spacing(P)
         self.reach = max(self.reach, 1e-12 * max(1.0, _bbox_diag(P)))
 
@@ -362,6 +371,10 @@ class BoundEnricher:
         R = model.stamp_radius
         self.stamp_neighbours = radius_neighbours(P, P, np.sqrt(3.0) * R + self.reach)
         self._G = model.resolution
+        self._site_ranks = list(range(model.site_order + 1))
+        self._mu_ranks = [n + 1 for n in range(1, model.deformation_order + 1)]
+        self._odd = _fast.odd_masks(self._mu_ranks)
+        self._top_rank = max(self._site_ranks + self._mu_ranks)
 
     def __repr__(self) -> str:
         return (f"BoundEnricher(points={self.n_points}, surface={self.n_surface}, "
@@ -425,18 +438,26 @@ class BoundEnricher:
             if d2[v] > self.reach * self.reach * (1 + 1e-9):
                 raise ContactError(self._far(p, np.sqrt(d2[v])))
             return v, p, self.site_world[v], self.surface_normals[v]
-        tris = self.candidates.row(v)
-        if tris.size == 0:
-            if d2[v] > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(d2[v])))
-            return v, p, self.site_world[v], self.surface_normals[v]
-        corners = self.triangles[tris]
         P = self.surface_points
-        dist2, bary = closest_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
-        k = int(np.argmin(dist2))
-        if dist2[k] > self.reach * self.reach * (1 + 1e-9):
-            raise ContactError(self._far(p, np.sqrt(dist2[k])))
-        lam, c = bary[k], corners[k]
+        lam = None
+        near = self.incident.row(v)
+        if near.size:
+            corners = self.triangles[near]
+            k, bary, h2 = _fast.project_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+            if k is not None and h2 <= (1e-6 * self.reach) ** 2:  # on the surface: the containing triangle
+                lam, c = bary, corners[k]
+        if lam is None:
+            tris = self.candidates.row(v)
+            if tris.size == 0:
+                if d2[v] > self.reach * self.reach * (1 + 1e-9):
+                    raise ContactError(self._far(p, np.sqrt(d2[v])))
+                return v, p, self.site_world[v], self.surface_normals[v]
+            corners = self.triangles[tris]
+            dist2, bary = closest_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+            k = int(np.argmin(dist2))
+            if dist2[k] > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(dist2[k])))
+            lam, c = bary[k], corners[k]
         q = lam @ P[c]
         site = lam @ self.site_world[c]
         n = lam @ self.surface_normals[c]
@@ -460,18 +481,32 @@ class BoundEnricher:
         if not np.isfinite(u_win).all():
             bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
             raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
-        if win.size:
-            mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
-                                        order=model.deformation_order, cutoff=self.cutoff)
+        mu_vec = Rp = None
+        if self.fast and win.size:
+            mu_vec, Rp = _fast.deformation_vector(self.points[win], self.volumes[win], u_win, q, self.h,
+                                                  model.deformation_order, self.cutoff)
+        if mu_vec is not None:
+            B, rule = _fast.frame(normal, site_vec, mu_vec, self._mu_ranks, self._odd, self.frame_threshold)
+            powers = _fast.kron_powers(B.T, self._top_rank)
+            s_q = _fast.rotation_matrix(B.T, self._site_ranks, powers) @ site_vec
+            d_q = _fast.rotation_matrix(B.T, self._mu_ranks, powers) @ mu_vec
+            inverted = False
         else:
-            mu = DeformationDescriptor(tuple(np.zeros((3,) * (n + 1)) for n in range(1, model.deformation_order + 1)),
-                                       None, self.h, np.eye(3), np.eye(3), np.zeros(3), 1.0, False, True)
-        site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
-        B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
-        s_q = site.in_frame(B).vector
-        d_q = mu.in_frame(B).vector
+            if win.size:
+                mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
+                                            order=model.deformation_order, cutoff=self.cutoff)
+            else:
+                mu = DeformationDescriptor(tuple(np.zeros((3,) * (n + 1)) for n in range(1, model.deformation_order + 1)),
+                                           None, self.h, np.eye(3), np.eye(3), np.zeros(3), 1.0, False, True)
+            site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
+            B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
+            s_q = site.in_frame(B).vector
+            d_q = mu.in_frame(B).vector
+            Rp = mu.R
+            inverted = bool(mu.inverted)
         beta = model.weights(s_q, d_q)
-        Rp = mu.R if (self.rotation_mode == "mls" and mu.R is not None) else np.eye(3)
+        if self.rotation_mode != "mls" or Rp is None:
+            Rp = np.eye(3)
         # Surface vertices on the stamp.
         cand = self.stamp_neighbours.row(v)
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
@@ -483,7 +518,7 @@ class BoundEnricher:
             index, weight = bilinear_corners(R, self._G, local[keep, :2])
             psi = model.sample(beta, index, weight)  # (K, 3) local components
             offsets[idx] += psi @ (Rp @ B).T
-        return (beta, B, Rp, str(rule), q, v, bool(mu.inverted), s_q, d_q, idx)
+        return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
 
 
 def _largest_spacing(P: np.ndarray, chunk: int = 1 << 22) -> float:

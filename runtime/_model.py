@@ -27,19 +27,22 @@ examples' masks.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ._errors import NotFittedError, SingularKernelError, as_positive_float, as_real_array
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
-from ._kernel import METRICS, ExampleKeys, log_weights, normalized, width_coefficient
+from ._kernel import LOG_FLOOR, METRICS, ExampleKeys, deformation_eps, log_weights, normalized, width_coefficient
 from ._stamps import bilinear_corners
 
 __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric"]
 
 #: The blends (METHOD.md 7).
 BLENDS = ("rbf", "shepard")
+#: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
+TIE_TOLERANCE = 1e-6
 #: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`.
 MODEL_FORMAT = 1
 
@@ -128,6 +131,13 @@ class BlendModel:
         object.__setattr__(self, "_flat", self.coefficients.reshape(n, G * G * 3))
         object.__setattr__(self, "_nodes", self.coefficients.reshape(n, G * G, 3))
         object.__setattr__(self, "_interp", None)
+        dk = self.keys.dkeys
+        object.__setattr__(self, "_site_term", self._a_rho * self.keys.site_sq)
+        object.__setattr__(self, "_eps", deformation_eps())
+        object.__setattr__(self, "_any_small", bool(dk.small.any()))
+        rest = np.where(dk.small, 0.0, 1.0)
+        rest2 = rest * rest * (2.0 if self.keys.metric == "ncc+magnitude" else 1.0)
+        object.__setattr__(self, "_rest_du2", rest2)
 
     # ------------------------------------------------------------------ construction
 
@@ -212,12 +222,56 @@ class BlendModel:
         """Validate query vectors (or descriptors): (D_rho,) and (D_u,), or (K, .) batches."""
         site = getattr(site, "vector", site)
         deformation = getattr(deformation, "vector", deformation)
+        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype == np.float64
+                and deformation.dtype == np.float64 and site.shape == (self.site_dim,)
+                and deformation.shape == (self.deformation_dim,)
+                and math.isfinite(float(site @ site) + float(deformation @ deformation))):
+            return site, deformation  # the common case, checked in O(D) with 2 dot products
         s = as_real_array(site, "site", (..., self.site_dim))
         d = as_real_array(deformation, "deformation", (..., self.deformation_dim))
         if s.ndim > 2 or d.ndim > 2 or s.shape[:-1] != d.shape[:-1]:
             raise ValueError(f"site, deformation: expected shapes ({self.site_dim},) and ({self.deformation_dim},) "
                              f"or (K, {self.site_dim}) and (K, {self.deformation_dim}), got {s.shape} and {d.shape}")
         return s, d
+
+    def _log_kernel_one(self, s: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """:meth:`log_kernel` for one query (D_rho,), (D_u,): the hot path, ~15 numpy calls.
+
+        ``log w = 2 a_rho <rho, rho_j> - a_rho |rho_j|^2 - a_rho |rho|^2 - a_u d_u^2``, with the
+        site part capped at 0 (d_rho^2 >= 0) and d_u from the pre-normalised example keys.
+        """
+        k = self.keys
+        dk = k.dkeys
+        a_rho, a_u = self._a_rho, self._a_u
+        logw = k.site @ s
+        logw *= 2.0 * a_rho
+        logw -= self._site_term
+        logw -= a_rho * float(s @ s)
+        np.minimum(logw, 0.0, out=logw)
+        norm = math.sqrt(float(d @ d))
+        if norm < self._eps:
+            du2 = self._rest_du2  # the rest-state limits against every example
+        else:
+            c = dk.unit @ d
+            c *= 1.0 / norm
+            du = np.subtract(1.0, c, out=c)
+            np.clip(du, 0.0, 2.0, out=du)
+            if self._any_small:
+                du[dk.small] = 1.0
+            if k.metric == "ncc+magnitude":
+                dm = np.abs(dk.norm - norm)
+                dm /= dk.norm + norm
+                if self._any_small:
+                    dm[dk.small] = 1.0
+                du *= du
+                dm *= dm
+                du += dm
+                du2 = du
+            else:
+                du2 = np.multiply(du, du, out=du)
+        logw -= a_u * du2
+        np.maximum(logw, LOG_FLOOR, out=logw)
+        return logw
 
     def log_kernel(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
         """``log w`` of eq. (15) for checked query vectors: shape (N,) or (K, N), finite."""
@@ -230,7 +284,10 @@ class BlendModel:
         rbf: the kernel weights w_j of eq. (15) that multiply the folded coefficient stamps
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
-        logw = self.log_kernel(site, deformation)
+        if site.ndim == 1:
+            logw = self._log_kernel_one(site, deformation)
+        else:
+            logw = self.log_kernel(site, deformation)
         if self.blend == "shepard":
             return normalized(logw)
         return np.exp(logw, out=logw)
@@ -253,7 +310,11 @@ class BlendModel:
         return beta @ self._interp  # symmetric inverse: (A^-1 w)^T = w^T A^-1
 
     def select(self, beta: np.ndarray) -> np.ndarray:
-        """Indices of the k largest weights (all N when top_k is None or >= N; ties kept)."""
+        """Indices of the k largest weights (all N when top_k is None or >= N).
+
+        Weights within a relative 1e-6 of the k-th largest are kept too (ties: duplicate
+        examples, whose rbf coefficients cancel in pairs, are never split).
+        """
         k = self.top_k
         n = beta.shape[0]
         if k is None or k >= n:
@@ -261,7 +322,9 @@ class BlendModel:
         part = np.argpartition(beta, n - k)[n - k:]
         threshold = beta[part].min()
         if threshold > 0.0:
-            return np.flatnonzero(beta >= threshold)
+            # Keep (near-)ties with the k-th weight: duplicate examples have folded
+            # coefficients that cancel in pairs and must be blended together.
+            return np.flatnonzero(beta >= threshold * (1.0 - TIE_TOLERANCE))
         return part
 
     def blend_stamp(self, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
