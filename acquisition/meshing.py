@@ -22,8 +22,19 @@ support   2     the clamped surface (``object.support``; absent for "none")
 core      3     the rest of the object (all of it without layers)
 ========  ====  ==========================================================
 
+A user mesh (``object.shape = "mesh"``, any meshio format or ``.msh``) is checked
+(:func:`check_volume_mesh`) and is itself the coarse mesh; its fine meshes refine it near
+p (DOLFINx Plaza refinement to the same graded size target), keeping its faceted surface
+and its groups (physical volumes or meshio cell sets become the material groups).
+
+Tets come from gmsh's HXT mesher (``Mesh.Algorithm3D = 10``): on the pillow's thin skin
+the default Delaunay left slivers of quality 0.007, HXT none below 0.25. Its edges
+average about 1.2-1.3 times the requested size.
+
 gmsh runs on rank 0 of the communicator only; DOLFINx distributes the mesh. gmsh is quiet
-(``General.Terminal = 0``) unless ``verbose=True``.
+(``General.Terminal = 0``) unless ``verbose=True``. Files are read with gmsh itself
+(``gmsh.merge``) and handed to ``dolfinx.io.gmsh.model_to_mesh``, as
+``dolfinx.io.gmsh.read_from_msh`` does, so that the checks run first and gmsh stays quiet.
 """
 
 from __future__ import annotations
@@ -803,7 +814,10 @@ def _build(cfg, kind: str, point, path: Path, comm, verbose: bool, force: bool) 
         else:
             meta = _generate(cfg, kind, point, path, verbose)
         meta.update(hash=digest, mesher=MESHER_VERSION, inputs=inputs)
-        _sidecar(path).write_text(json.dumps(meta, indent=1, sort_keys=True))
+        side = _sidecar(path)
+        tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
+        os.replace(tmp, side)  # after the mesh: a crash in between leaves a stale hash -> remesh
         return meta, False
 
     meta, reused = _on_root(comm, make)

@@ -6,8 +6,9 @@ HELP = "mesh a scene: the coarse mesh and the fine mesh of each acquisition poin
 DESCRIPTION = (
     "Write <output>/meshes/coarse.msh and fine-<tag>.msh for each acquisition point, print "
     "their cells, vertices and P1/P2 vector DOFs. Points: --point (repeatable), else the "
-    "scene's sites.points, else the acquisition points of the scene's database, else the "
-    "coarse surface vertex nearest to the top centre of the object (tag 'top'). Files whose "
+    "acquisition points of the scene's database (after `ddenrich segment`), else the scene's "
+    "sites.points snapped to the nearest coarse surface vertex, else the coarse surface vertex "
+    "nearest to the top centre of the object (tag 'top'). Files whose "
     "inputs are unchanged are reused; XDMF copies for ParaView are written when "
     "output.paraview is true."
 )
@@ -50,24 +51,34 @@ def _database_points(cfg):
             for name in db.object_names():
                 rec = db.object(name)
                 if rec.acquisition_vertices is not None and len(rec.acquisition_vertices):
-                    return [(f"site{i:02d}", tuple(map(float, rec.points[v])))
-                            for i, v in enumerate(rec.acquisition_vertices)]
+                    # indices into the surface vertices; default file tags, as `acquire` uses
+                    return [(None, tuple(map(float, rec.surface_points[v]))) for v in rec.acquisition_vertices]
     except (OSError, KeyError, ValueError, AttributeError):
         return []
     return []
 
 
-def _top_point(coarse):
+def _surface_nodes(coarse):
+    """Coordinates (S, 3) of the coarse mesh's boundary vertices (on every rank)."""
     import numpy as np
 
     from ..meshing import _boundary_triangles, mesh_arrays
 
     nodes, tets = mesh_arrays(coarse.mesh, all_ranks=True)
-    surf = np.unique(_boundary_triangles(tets))
-    lo, hi = nodes.min(axis=0), nodes.max(axis=0)
-    target = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]])
-    best = surf[np.argmin(np.linalg.norm(nodes[surf] - target, axis=1))]
-    return tuple(map(float, nodes[best]))
+    return nodes[np.unique(_boundary_triangles(tets))]
+
+
+def _snap(surface, point):
+    """The surface vertex nearest to ``point`` (how sites.points are snapped)."""
+    import numpy as np
+
+    return tuple(map(float, surface[np.argmin(np.linalg.norm(surface - np.asarray(point), axis=1))]))
+
+
+def _top_point(surface):
+    """The surface vertex nearest to the top centre of the bounding box."""
+    lo, hi = surface.min(axis=0), surface.max(axis=0)
+    return _snap(surface, (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2]))
 
 
 def run(args) -> int:
@@ -81,11 +92,12 @@ def run(args) -> int:
     meshes = [build_coarse_mesh(cfg, args.out, comm, verbose=args.verbose, force=args.force)]
     if not args.coarse_only:
         if not points:
-            points = [(f"point{i:02d}", tuple(p)) for i, p in enumerate(cfg.sites.points)]
-        if not points:
             points = _database_points(cfg)
+        if not points and cfg.sites.points:
+            surface = _surface_nodes(meshes[0])
+            points = [(None, _snap(surface, p)) for p in cfg.sites.points]
         if not points:
-            points = [("top", _top_point(meshes[0]))]
+            points = [("top", _top_point(_surface_nodes(meshes[0])))]
         for tag, p in points:
             meshes.append(build_fine_mesh(cfg, p, args.out, comm, tag=tag, verbose=args.verbose, force=args.force))
         if args.uniform and not cfg.mesh.uniform_fine:
