@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -41,28 +42,32 @@ class Run:
 
 def writer(db: Path, n: int, *args: str, fault: str | None = None, sleep: float | None = None,
            kill_after: int | None = None, delay: float = 0.0) -> Run:
-    """Run the writer; with ``kill_after``, SIGKILL it ``delay`` s after its k-th ``done``."""
+    """Run the writer; with ``kill_after=k``, SIGKILL it ``delay`` s after its k-th ``done``
+    line (k = 0: after its first line of output)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("DDENRICH_DB_FAULT")}
     if fault:
         env["DDENRICH_DB_FAULT"] = fault
     if sleep:
         env["DDENRICH_DB_FAULT_SLEEP"] = str(sleep)
-    proc = subprocess.Popen([sys.executable, str(WRITER), str(db), str(n), *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
-    lines = []
-    if kill_after is not None:
-        done = 0
-        while done < kill_after:
-            line = proc.stdout.readline()
-            if not line:
-                break
+    with tempfile.TemporaryFile("w+") as errfile:
+        proc = subprocess.Popen([sys.executable, str(WRITER), str(db), str(n), *args], stdout=subprocess.PIPE,
+                                stderr=errfile, text=True, env=env)
+        lines, done = [], 0
+        # Read stdout only through readline (mixing it with communicate() would drop buffered lines).
+        for line in proc.stdout:
             lines.append(line.strip())
             done += line.startswith("done ")
-        if delay:
-            time.sleep(delay)
-        proc.send_signal(signal.SIGKILL)
-    out, err = proc.communicate(timeout=120)
-    lines += [l.strip() for l in out.splitlines()]
+            if kill_after is not None and done >= kill_after:
+                break
+        if kill_after is not None:
+            if delay:
+                time.sleep(delay)
+            proc.send_signal(signal.SIGKILL)
+            lines += [line.strip() for line in proc.stdout]
+        proc.stdout.close()
+        proc.wait(timeout=120)
+        errfile.seek(0)
+        err = errfile.read()
     return Run(proc.returncode, lines, err)
 
 
@@ -151,33 +156,45 @@ def test_kill_while_replacing_failed_examples_and_writing_the_model(tmp_path, bu
 
 
 def test_random_kills_in_a_loop_lose_nothing_and_redo_nothing(tmp_path, build):
-    """SIGKILL from outside at random moments (sleeps at each commit phase widen them)."""
+    """SIGKILL from outside at random moments (sleeps at each commit phase widen them).
+
+    Each run is killed a random 0-30 ms after its k-th committed example (k random in
+    0..3), and the next run resumes the same file, until a run finishes. After every kill
+    the file must validate and hold every acknowledged example, and nothing else but
+    examples that were in flight (written, not yet acknowledged); no run may redo an
+    example that was stored before it started.
+    """
     rng = np.random.default_rng(7)
     n = 24
     db = tmp_path / "scene.h5"
     all_examples = expected_examples(build, n)
-    done_ever: list[str] = []
-    mid_commit = 0
-    runs = 0
+    acknowledged: set[str] = set()
+    in_flight: set[str] = set()
+    stored: set[str] = set()
+    kills_mid_commit = 0
+    run = None
     for runs in range(1, 40):
         k = int(rng.integers(0, 4))
         run = writer(db, n, sleep=0.002, kill_after=k, delay=float(rng.uniform(0.0, 0.03)) if runs > 1 else 0.0)
-        assert set(run.done).isdisjoint(done_ever), "an example was redone"
-        done_ever += run.done
+        assert set(run.done).isdisjoint(stored), "an example stored before this run was redone"
+        assert set(run.skip) <= stored
+        acknowledged |= set(run.done)
         if run.finished:
             break
         assert run.killed, run.stderr
+        if run.inflight:
+            in_flight.add(run.inflight)
+            kills_mid_commit += 1
         if not db.exists():
-            assert not done_ever  # killed before create() returned
+            assert not acknowledged  # killed before create() returned
             continue
         with ExampleDatabase.open(db) as d:
             d.validate()
             stored = set(d.keys())
-        allowed_extra = {run.inflight} if run.inflight else set()
-        assert set(done_ever) <= stored <= set(done_ever) | allowed_extra
-        mid_commit += run.inflight is not None
+        assert acknowledged <= stored, sorted(acknowledged - stored)
+        assert stored <= acknowledged | in_flight, sorted(stored - acknowledged - in_flight)
     assert run.finished, f"not finished after {runs} runs"
-    assert runs >= 5 and mid_commit >= 3, (runs, mid_commit)  # the kills really interrupted writing
+    assert runs >= 5 and kills_mid_commit >= 3, (runs, kills_mid_commit)  # the kills really hit writes
     check_file(db, all_examples, build, stray_ok=False)
 
 
