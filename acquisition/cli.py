@@ -74,6 +74,17 @@ def _version() -> str:
         return "unknown"
 
 
+def _is_mpi_root() -> bool:
+    """True unless this process is a non-zero rank of an MPI job (which stays quiet)."""
+    mpi = sys.modules.get("mpi4py.MPI")
+    return mpi is None or mpi.COMM_WORLD.rank == 0
+
+
+def _error(text: str) -> None:
+    if _is_mpi_root():
+        print(text, file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -83,20 +94,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or EXIT_OK)
     except ConfigError as err:
-        print(f"ddenrich {args.command}: config error: {err}", file=sys.stderr)
+        _error(f"ddenrich {args.command}: config error: {err}")
         return EXIT_USAGE
     except (UsageError, FileNotFoundError, IsADirectoryError, NotADirectoryError) as err:
-        print(f"ddenrich {args.command}: {err}", file=sys.stderr)
+        _error(f"ddenrich {args.command}: {err}")
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(
-            f"\nddenrich {args.command}: interrupted; finished work is saved. "
-            "Rerun the same command to resume.",
-            file=sys.stderr,
-        )
+        _error(f"\nddenrich {args.command}: interrupted; finished work is saved. "
+               "Rerun the same command to resume.")
         return EXIT_INTERRUPTED
     except (ValueError, OSError, RuntimeError) as err:
-        print(f"ddenrich {args.command}: error: {err}", file=sys.stderr)
+        _error(f"ddenrich {args.command}: error: {err}")
         return EXIT_FAILED
 
 
