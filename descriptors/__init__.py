@@ -1,4 +1,50 @@
 """ddenrich.descriptors: Hermite-moment site and deformation descriptors (numpy only).
 
-See METHOD.md sections 1-6 (shared design) and docs/METHOD-NOTES.md.
+Functional core (METHOD.md 1-6, docs/METHOD-NOTES.md "Descriptors"):
+
+* ``hermite_tensors``          multivariate Hermite tensors H_0..H_N (eq. 3)
+* ``site_descriptor``          rho_0..rho_N of the density around p (eqs. 7-8)
+* ``deformation_descriptor``   mu_1..mu_N of the rigid-motion-free displacement (eqs. 10-11)
+* ``stamping_frame``           the frame B (4.4) with the recorded rule
+* ``rotate``                   change of basis of any tensor (eq. 18)
+* ``site_distance``            d_rho (eq. 9)
+* ``deformation_distance``     d_u (eq. 14) and the amplitude-aware variant
+* ``mesh_quadrature``, ``boundary_surface``   points / volumes / surface of a tet mesh
+
+``ddenrich.descriptors.synthetic`` holds test objects and the Table-1 deformation modes.
 """
+
+from ._deformation import DeformationDescriptor, deformation_descriptor
+from ._distance import DEFORMATION_METRICS, deformation_distance, site_distance
+from ._frame import FRAME_RULES, stamping_frame
+from ._hermite import hermite_tensors
+from ._mesh import Surface, boundary_surface, mesh_quadrature
+from ._site import SiteDescriptor, site_descriptor
+from ._tensor import rotate
+from ._validation import (
+    DegenerateWindowWarning,
+    DescriptorWarning,
+    InvertedDeformationWarning,
+    UnderResolvedWindowWarning,
+)
+
+__all__ = [
+    "hermite_tensors",
+    "site_descriptor",
+    "SiteDescriptor",
+    "deformation_descriptor",
+    "DeformationDescriptor",
+    "stamping_frame",
+    "FRAME_RULES",
+    "rotate",
+    "site_distance",
+    "deformation_distance",
+    "DEFORMATION_METRICS",
+    "mesh_quadrature",
+    "boundary_surface",
+    "Surface",
+    "DescriptorWarning",
+    "UnderResolvedWindowWarning",
+    "DegenerateWindowWarning",
+    "InvertedDeformationWarning",
+]

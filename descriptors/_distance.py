@@ -1,0 +1,128 @@
+"""Dissimilarities of descriptors (paper eqs. 9 and 14, METHOD.md 6)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._deformation import DeformationDescriptor
+from ._site import SiteDescriptor
+from ._validation import as_choice, as_positive_scalar
+
+__all__ = ["site_distance", "deformation_distance", "DEFORMATION_METRICS"]
+
+#: Metrics accepted by ``deformation_distance``.
+DEFORMATION_METRICS = ("ncc", "ncc+magnitude")
+#: Default ||mu|| below which a deformation descriptor counts as the rest state
+#: (mu is dimensionless: displacements in units of h).
+REST_NORM = 1e-12
+
+
+def site_distance(a, b):
+    """d_rho(rho, rho') = sqrt(sum_n ||rho_n - rho'_n||^2) (eq. 9).
+
+    Parameters
+    ----------
+    a, b : SiteDescriptor or array_like of shape (..., D_rho)
+        Descriptors (their ``vector`` is used) or flat vectors, written in the frames
+        they are to be compared in. Batch axes broadcast (one query against N examples:
+        shapes (D,) and (N, D) give (N,)).
+
+    Returns
+    -------
+    float or ndarray of the broadcast batch shape
+    """
+    va, vb = _vectors("a", a, SiteDescriptor), _vectors("b", b, SiteDescriptor)
+    _check_lengths(va, vb)
+    value = np.sqrt(np.sum(np.square(va - vb), axis=-1))
+    return float(value) if value.ndim == 0 else value
+
+
+def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=1.0):
+    """Dissimilarity of deformation descriptors: eq. (14) with defined limits, or the
+    amplitude-aware variant.
+
+    ``metric="ncc"`` (eq. 14): the normalised cross-correlation distance
+
+        d_u = 1 - <mu, mu'> / (||mu|| ||mu'||),   <mu, mu'> = sum_n mu_n . mu'_n,
+
+    in [0, 2] (0: same shape, 2: opposite fields), with the limits METHOD.md 6 fixes:
+    both norms below ``eps`` -> 0, exactly one below ``eps`` -> 1.
+
+    ``metric="ncc+magnitude"``: d_u is blind to amplitude (a shallow and a deep dent of
+    the same shape have d_u = 0). This metric adds the relative amplitude difference
+
+        d_m = | ||mu|| - ||mu'|| | / (||mu|| + ||mu'||) = tanh(|log(||mu|| / ||mu'||)| / 2)
+
+    in [0, 1] (0: equal amplitudes, 1: one of them at rest; about |log ratio| / 2 for
+    close amplitudes), combined as d = sqrt(d_u^2 + (magnitude_weight d_m)^2). Limits:
+    both norms below ``eps`` -> 0; exactly one -> sqrt(1 + magnitude_weight^2). It is
+    scale-free like d_u (the same for any common amplitude factor) and bounded, so the
+    kernel of eq. (15) never sees an infinite distance.
+
+    Parameters
+    ----------
+    a, b : DeformationDescriptor or array_like of shape (..., D_u)
+        Descriptors or flat vectors, written in the frames they are compared in; batch
+        axes broadcast.
+    metric : {"ncc", "ncc+magnitude"}, default "ncc"
+    eps : float, default 1e-12
+        Rest-state norm (mu is dimensionless).
+    magnitude_weight : float, default 1.0
+        Weight of d_m in "ncc+magnitude".
+
+    Returns
+    -------
+    float or ndarray of the broadcast batch shape
+    """
+    metric = as_choice("metric", metric, DEFORMATION_METRICS)
+    eps = as_positive_scalar("eps", eps)
+    magnitude_weight = float(magnitude_weight)
+    if not np.isfinite(magnitude_weight) or magnitude_weight < 0:
+        raise ValueError(f"magnitude_weight must be a finite number >= 0; got {magnitude_weight!r}")
+    va, vb = _vectors("a", a, DeformationDescriptor), _vectors("b", b, DeformationDescriptor)
+    _check_lengths(va, vb)
+    norm_a = np.sqrt(np.sum(va * va, axis=-1))
+    norm_b = np.sqrt(np.sum(vb * vb, axis=-1))
+    dot = np.sum(va * vb, axis=-1)
+    norm_a, norm_b, dot = np.broadcast_arrays(norm_a, norm_b, dot)
+    rest_a, rest_b = norm_a < eps, norm_b < eps
+    both_moving = ~rest_a & ~rest_b
+
+    d_u = np.where(rest_a & rest_b, 0.0, 1.0)
+    denominator = np.where(both_moving, norm_a * norm_b, 1.0)
+    correlation = np.clip(dot / denominator, -1.0, 1.0)
+    d_u = np.where(both_moving, 1.0 - correlation, d_u)
+    if metric == "ncc":
+        value = d_u
+    else:
+        d_m = np.where(rest_a & rest_b, 0.0, 1.0)
+        amplitude = np.where(both_moving, norm_a + norm_b, 1.0)
+        d_m = np.where(both_moving, np.abs(norm_a - norm_b) / amplitude, d_m)
+        value = np.sqrt(d_u * d_u + (magnitude_weight * d_m) ** 2)
+    return float(value) if value.ndim == 0 else value
+
+
+def _vectors(name, value, cls):
+    if isinstance(value, (SiteDescriptor, DeformationDescriptor)):
+        if not isinstance(value, cls):
+            raise TypeError(f"{name} must be a {cls.__name__} or a flat vector; got {type(value).__name__}")
+        return value.vector
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        raise ValueError(f"{name} must be a descriptor or an array of shape (..., D); got a scalar")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def _check_lengths(va, vb):
+    if va.shape[-1] != vb.shape[-1]:
+        raise ValueError(
+            f"a and b must have the same vector length (same order); got {va.shape[-1]} and {vb.shape[-1]}"
+        )
+    try:
+        np.broadcast_shapes(va.shape[:-1], vb.shape[:-1])
+    except ValueError as exc:
+        raise ValueError(
+            f"the batch shapes of a {va.shape[:-1]} and b {vb.shape[:-1]} do not broadcast"
+        ) from exc
