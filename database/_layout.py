@@ -59,13 +59,14 @@ def write_text(group: h5py.Group, name: str, text: str) -> None:
 
 
 def read_text(group: h5py.Group, name: str, where: str) -> str:
-    if name not in group:
-        raise CorruptDatabaseError(f"{where}: missing dataset {group.name}/{name}")
-    ds = group[name]
+    try:
+        ds = group[name]
+    except KeyError:
+        raise CorruptDatabaseError(f"{where}: missing dataset {group.name}/{name}") from None
     if not isinstance(ds, h5py.Dataset) or ds.shape != () or ds.dtype.kind not in "OS":
         raise CorruptDatabaseError(f"{where}: {ds.name} should be a scalar string dataset, got {_describe(ds)}")
-    value = ds.asstr()[()] if ds.dtype.kind == "O" or h5py.check_string_dtype(ds.dtype) else ds[()]
-    return value.decode() if isinstance(value, bytes) else str(value)
+    value = ds[()]
+    return value.decode("utf-8", errors="replace") if isinstance(value, bytes) else str(value)
 
 
 def read_json(group: h5py.Group, name: str, where: str):
@@ -199,21 +200,24 @@ def write_example(examples: h5py.Group, ex: Example) -> None:
 
 def example_summary(g: h5py.Group, where: str) -> tuple[str, str, str, str, str]:
     """(key, status, pattern, object, provenance) from an example group's attributes."""
-    return tuple(_attr(g, n, where, (str,)) for n in ("key", "status", "pattern", "object", "provenance"))
+    attrs = _AttrView(g, dict(g.attrs.items()))
+    return tuple(_attr(attrs, n, where, (str,)) for n in ("key", "status", "pattern", "object", "provenance"))
 
 
 def read_example(g: h5py.Group, where: str) -> Example:
-    key = _attr(g, "key", where, (str,))
+    attrs = _AttrView(g, dict(g.attrs.items()))
+    key = _attr(attrs, "key", where, (str,))
     w = f"{where}: example {key!r} ({g.name})"
     if group_name(key) != g.name.rsplit("/", 1)[-1]:
         raise CorruptDatabaseError(f"{w}: the group name does not match the key (expected {group_name(key)!r})")
-    fields = {n: _attr(g, n, where, (str,)) for n in _EXAMPLE_STR_ATTRS}
-    fields["h"] = _attr(g, "h", where, (float,))
-    fields["site_order"] = _attr(g, "site_order", where, (int,))
-    fields["deformation_order"] = _attr(g, "deformation_order", where, (int,))
-    fields["stamp_radius"] = _attr(g, "stamp_radius", where, (float,)) if "stamp_radius" in g.attrs else None
+    fields = {n: _attr(attrs, n, where, (str,)) for n in _EXAMPLE_STR_ATTRS}
+    fields["h"] = _attr(attrs, "h", where, (float,))
+    fields["site_order"] = _attr(attrs, "site_order", where, (int,))
+    fields["deformation_order"] = _attr(attrs, "deformation_order", where, (int,))
+    fields["stamp_radius"] = _attr(attrs, "stamp_radius", where, (float,)) if "stamp_radius" in attrs.attrs else None
+    members = set(g.keys())
     for name, (kind, required) in _EXAMPLE_ARRAYS.items():
-        if name in g:
+        if name in members:
             fields[name] = _read_array(g, name, kind, w)
         elif required:
             raise CorruptDatabaseError(f"{w} is missing dataset {name!r}")
@@ -225,6 +229,14 @@ def read_example(g: h5py.Group, where: str) -> Example:
         return Example(**fields)
     except RecordError as err:
         raise CorruptDatabaseError(f"{where}: stored {err}") from None
+
+
+class _AttrView:
+    """A group's attributes read once (h5py reads each access from the file)."""
+
+    def __init__(self, group, attrs: dict):
+        self.name = group.name
+        self.attrs = attrs
 
 
 # --------------------------------------------------------------------------- model
