@@ -38,7 +38,11 @@ EPS = 1e-12
 
 def width_coefficient(sigma: float) -> float:
     """``1 / (2 sigma^2)``, capped at 1e280 so that sigma -> 0 stays finite."""
-    return float(min(0.5 / (sigma * sigma) if sigma > 0 else np.inf, _MAX_COEFF))
+    if not sigma > 0:
+        return _MAX_COEFF
+    if sigma < 1e-139:  # 0.5 / sigma^2 would exceed the cap (or overflow)
+        return _MAX_COEFF
+    return float(min(0.5 / (sigma * sigma), _MAX_COEFF))
 
 
 @dataclass(frozen=True)
@@ -130,25 +134,40 @@ class ExampleKeys:
         return drho2, du * du
 
     def pairwise_sq_distances(self) -> tuple[np.ndarray, np.ndarray]:
-        """The (N, N) squared distances between the examples (exactly 0 on the diagonal)."""
-        drho2 = self.site @ self.site.T
-        drho2 *= -2.0
-        drho2 += self.site_sq[:, None]
-        drho2 += self.site_sq[None, :]
-        np.maximum(drho2, 0.0, out=drho2)
+        """The (N, N) squared distances between the examples (offline; exact differences).
+
+        Computed from differences, not from the Gram expansion used per query, so that
+        identical keys give exactly 0 (duplicates are recognised) and near-identical ones
+        keep their relative precision: ``d_rho^2 = |rho_i - rho_j|^2`` and, for "ncc",
+        ``d_u = |mu_i/|mu_i| - mu_j/|mu_j||^2 / 2`` (= 1 - cos, eq. 14) with the limits.
+        Symmetric, 0 on the diagonal.
+        """
+        drho2 = _pairwise_sq(self.site)
         k = self.dkeys
-        q = k
-        cross = k.unit @ k.unit.T
-        du = _ncc(k, q, cross)
+        du = 0.5 * _pairwise_sq(k.unit)
+        np.clip(du, 0.0, 2.0, out=du)
+        both = np.logical_and(k.small[:, None], k.small[None, :])
+        one = np.logical_xor(k.small[:, None], k.small[None, :])
+        if both.any() or one.any():
+            du = np.where(both, 0.0, np.where(one, 1.0, du))
         if self.metric == "ncc+magnitude":
-            du = _with_magnitude(du, k, q)
+            du = _with_magnitude(du, k, k)
         du2 = du * du
-        # Symmetrise (the Gram products are symmetric up to rounding) and pin the diagonal.
-        drho2 = 0.5 * (drho2 + drho2.T)
         du2 = 0.5 * (du2 + du2.T)
         np.fill_diagonal(drho2, 0.0)
         np.fill_diagonal(du2, 0.0)
         return drho2, du2
+
+
+def _pairwise_sq(X: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+    """``|x_i - x_j|^2`` for all pairs of rows, by differences in chunks (symmetric)."""
+    n, d = X.shape
+    out = np.empty((n, n))
+    step = max(1, chunk // max(1, n * d))
+    for i0 in range(0, n, step):
+        diff = X[i0:i0 + step, None, :] - X[None, :, :]
+        out[i0:i0 + step] = np.einsum("ijk,ijk->ij", diff, diff)
+    return 0.5 * (out + out.T)
 
 
 def deformation_eps() -> float:

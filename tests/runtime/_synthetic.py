@@ -99,3 +99,50 @@ def random_example_set(rng, n=12, G=6, d_rho=40, d_u=36, mask_fraction=0.3, scal
     st = rng.normal(size=(n, G, G, 3))
     mk = rng.random((n, G, G)) > mask_fraction
     return ExampleSet.from_arrays(site, de, st, mk, stamp_radius=0.5)
+
+
+def default_grid():
+    """4 contact points on mesh vertices of the slab's top face x 3 loads of distinct shape
+    (width and drag differ, so the examples are distinct under either metric)."""
+    contacts = [(5 / 14, 5 / 14, 0.0), (9 / 14, 5 / 14, 0.0), (5 / 14, 9 / 14, 0.0), (1 / 14, 7 / 14, 0.0)]
+    loads = [(0.02, 0.08, (0.0, 0.0)), (0.03, 0.12, (0.015, 0.0)), (0.025, 0.10, (0.0, -0.02))]
+    cs, ls = [], []
+    for c in contacts:
+        for l in loads:
+            cs.append(c)
+            ls.append(l)
+    return cs, ls
+
+
+def make_database(path, obj: Slab, ex: ExampleSet, extra, *, fit: bool = False, failed: int = 0, **fit_kwargs):
+    """A scene database written with the database API: the slab object and the examples
+    (optionally ``failed`` failed examples and a fitted model). Returns the path."""
+    from ddenrich.database import Example, ExampleDatabase, ObjectRecord
+    from ddenrich.runtime import KernelWidths
+
+    scene = {"scene": {"name": "slab", "units": "m"},
+             "descriptors": {"window": obj.h, "site_order": ex.site_order, "deformation_order": ex.deformation_order,
+                             "normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3}}
+    with ExampleDatabase.create(path, scene=scene, fsync=False) as db:
+        db.write_object(ObjectRecord(
+            name="slab", points=obj.points, volumes=obj.volumes, density=np.ones(len(obj.volumes)),
+            surface_points=obj.surface_points, surface_triangles=obj.surface_triangles,
+            surface_normals=obj.surface_normals, surface_vertices=obj.surface_vertices))
+        for i in range(ex.n):
+            p, _, B = extra[i]
+            db.add_example(Example(
+                key=f"slab/p{i // 3:02d}/press/l{i % 3}", object="slab", pattern="press",
+                params={"load": i % 3}, contact_point=p, normal=B[:, 2], frame=B, frame_rule="site",
+                site=ex.site[i], deformation=ex.deformation[i], h=obj.h, site_order=ex.site_order,
+                deformation_order=ex.deformation_order, stamp=ex.stamps[i], mask=ex.masks[i],
+                stamp_radius=ex.stamp_radius))
+        for j in range(failed):
+            p, _, B = extra[0]
+            db.add_example(Example(
+                key=f"slab/failed/{j}", object="slab", pattern="press", params={}, contact_point=p,
+                normal=B[:, 2], frame=B, frame_rule="site", site=ex.site[0], deformation=None, h=obj.h,
+                site_order=ex.site_order, deformation_order=ex.deformation_order, status="failed",
+                diagnostics={"reason": "newton diverged"}))
+        if fit:
+            KernelWidths(**fit_kwargs).fit(db)
+    return path
