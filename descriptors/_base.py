@@ -64,7 +64,7 @@ def unflatten(name: str, vector, ranks: list[int]) -> tuple[tuple[np.ndarray, ..
 
 def checked_frame(frame, batch: tuple[int, ...]) -> np.ndarray:
     """An orthonormal frame (3, 3) or batch + (3, 3); identity when None."""
-    if frame is None:
+    if frame is None or frame is IDENTITY:
         return IDENTITY
     return np.array(as_frames("frame", frame, batch))
 

@@ -31,6 +31,7 @@ def window_pairs(
     *,
     max_pairs: int = 1 << 14,
     max_dense: int = 1 << 16,
+    direct_limit: int = 1 << 16,
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Yield batches of (query index, point index) pairs with |points - queries| <= radius.
 
@@ -45,6 +46,9 @@ def window_pairs(
         small batches keep the per-pair arithmetic in cache.
     max_dense : int
         Largest number of query-candidate distances evaluated at once.
+    direct_limit : int
+        With at most this many query-point combinations all points are candidates of
+        every query (no grid is built).
 
     Yields
     ------
@@ -56,7 +60,7 @@ def window_pairs(
     buffer_m: list[np.ndarray] = []
     held = 0
     limit = radius * radius
-    for query_ids, candidates, centre in _candidate_groups(points, queries, radius):
+    for query_ids, candidates, centre in _candidate_groups(points, queries, radius, direct_limit):
         chunk = max(1, max_dense // max(1, candidates.size))
         cand = points.take(candidates, axis=0) - centre
         cand_sq = np.einsum("ij,ij->i", cand, cand)
@@ -91,12 +95,13 @@ def segment_starts(pair_query: np.ndarray) -> np.ndarray:
 
 
 def _candidate_groups(
-    points: np.ndarray, queries: np.ndarray, radius: float
+    points: np.ndarray, queries: np.ndarray, radius: float, direct_limit: int
 ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Yield (query ids, candidate point ids, reference centre) per occupied query cell."""
     if points.shape[0] == 0 or queries.shape[0] == 0:
         return
-    if not np.isfinite(radius):
+    if not np.isfinite(radius) or queries.shape[0] * points.shape[0] <= direct_limit:
+        # every point is a candidate of every query: no grid needed
         yield np.arange(queries.shape[0]), np.arange(points.shape[0]), points.mean(axis=0)
         return
     origin = points.min(axis=0)

@@ -44,12 +44,11 @@ def test_gram_matrix_of_all_components_is_exact_up_to_order_6():
             gram = (A * weights[:, None]).T @ B
             expected = np.zeros_like(gram)
             if n == m:
-                # <H_n[I], H_n[J]> = [k(I) == k(J)] k1! k2! k3! / n!
-                for a, I in enumerate(itertools.product(range(3), repeat=n)):
-                    for b, J in enumerate(itertools.product(range(3), repeat=n)):
-                        kI = tuple(I.count(j) for j in range(3))
-                        if kI == tuple(J.count(j) for j in range(3)):
-                            expected[a, b] = math.prod(map(math.factorial, kI)) / math.factorial(n)
+                # <H_n[I], H_n[J]> = [k(I) == k(J)] k1! k2! k3! / n!, k(I) = axis counts of I
+                counts = [tuple(I.count(j) for j in range(3)) for I in itertools.product(range(3), repeat=n)]
+                for a, kI in enumerate(counts):
+                    same = np.array([kJ == kI for kJ in counts])
+                    expected[a, same] = math.prod(map(math.factorial, kI)) / math.factorial(n)
             np.testing.assert_allclose(gram, expected, atol=1e-12, err_msg=f"n={n}, m={m}")
 
 

@@ -6,12 +6,13 @@ import pytest
 from ddenrich.descriptors._neighbours import segment_starts, window_pairs
 
 
+@pytest.mark.parametrize("direct_limit", [0, 1 << 30])
 @pytest.mark.parametrize("radius", [0.03, 0.1, 0.37, 2.0, np.inf])
-def test_pairs_equal_the_brute_force_set(radius, rng):
-    points = rng.uniform(-1, 1, (700, 3)) * [1.0, 0.5, 0.2]
-    queries = np.vstack([rng.uniform(-1.3, 1.3, (60, 3)), points[:20], [[10, 10, 10]]])
+def test_pairs_equal_the_brute_force_set(radius, direct_limit, rng):
+    points = rng.uniform(-1, 1, (300, 3)) * [1.0, 0.5, 0.2]
+    queries = np.vstack([rng.uniform(-1.3, 1.3, (30, 3)), points[:10], [[10, 10, 10]]])
     got = set()
-    for pq, pm in window_pairs(points, queries, radius, max_pairs=64, max_dense=256):
+    for pq, pm in window_pairs(points, queries, radius, max_pairs=64, max_dense=256, direct_limit=direct_limit):
         # every query's pairs are contiguous and complete within a batch
         starts = segment_starts(pq)
         assert len(np.unique(pq)) == len(starts)
