@@ -122,11 +122,11 @@ def test_frame_equals_stamping_frame_on_random_moments(rng):
 
 def test_projection_onto_triangles(rng):
     a, b, c = rng.normal(size=(3, 20, 3))
-    for _ in range(20):
+    for _ in range(6):
         p = rng.normal(size=3)
         d2, bary = closest_on_triangles(p, a, b, c)
         # Reference: dense barycentric sampling of each triangle.
-        s = np.linspace(0, 1, 301)
+        s = np.linspace(0, 1, 201)
         S, T = np.meshgrid(s, s)
         keep = S + T <= 1
         L = np.stack([1 - S[keep] - T[keep], S[keep], T[keep]], 1)

@@ -1,0 +1,159 @@
+"""ddenrich fit SCENE_OR_DB: choose the kernel widths by leave-one-out and store the model.
+
+Runs :class:`ddenrich.runtime.KernelWidths` on the database's usable examples with the
+scene's ``[fit]`` settings (command-line options override them), writes the chosen widths,
+the leave-one-out error surface and the folded blending model into the database, and draws
+the error surface as a PNG (matplotlib, Agg).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+NAME = "fit"
+HELP = "fit the kernel widths by leave-one-out and store the blending model in the database"
+DESCRIPTION = (
+    "Leave-one-out cross-validation of the kernel widths (sigma_rho, sigma_u) of the blending "
+    "weights on a log grid (Rippa's closed form for the RBF blend), then the folded model at the "
+    "minimum is written into the database, with the whole error surface; the surface is drawn as a "
+    "PNG. SCENE_OR_DB is a scene config (.toml; its database and [fit] table are used) or a "
+    "database (.h5; the [fit] table stored with it is used)."
+)
+
+#: [fit] keys of the scene config and the KernelWidths keywords they set.
+_FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k")
+
+
+def add_args(parser) -> None:
+    parser.add_argument("target", metavar="SCENE_OR_DB", help="scene config (.toml) or example database (.h5)")
+    parser.add_argument("--metric", choices=("ncc", "ncc+magnitude"), help="deformation distance (default: [fit].metric)")
+    parser.add_argument("--blend", choices=("rbf", "shepard"), help="blend (default: [fit].blend)")
+    parser.add_argument("--regularization", type=float, help="lambda of Phi + lambda I (default: [fit].regularization)")
+    parser.add_argument("--sigma-rho", type=float, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_rho")
+    parser.add_argument("--sigma-u", type=float, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_u")
+    parser.add_argument("--grid", type=int, help="grid points per width")
+    parser.add_argument("--top-k", type=int, help="run-time blend over the k largest weights")
+    parser.add_argument("--brute-force", action="store_true", help="refit N times per grid point instead of Rippa's formula (a check)")
+    parser.add_argument("--png", type=Path, help="error-surface figure (default: <database folder>/figures/<name>_fit.png)")
+    parser.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+    parser.add_argument("--dry-run", action="store_true", help="fit and print, but write nothing")
+
+
+def _settings(args) -> tuple[Path, dict, bool]:
+    """(database path, KernelWidths keywords, figures wanted) from the target and the options."""
+    from ..cli import UsageError
+
+    target = Path(args.target)
+    figures = True
+    if target.suffix.lower() == ".toml":
+        from ..config import load_scene
+
+        cfg = load_scene(target)
+        db_path = cfg.database_path
+        fit = {k: getattr(cfg.fit, k) for k in _FIT_KEYS}
+        figures = cfg.output.figures
+        if not db_path.exists():
+            raise UsageError(f"scene {str(target)!r}: its database {str(db_path)!r} does not exist yet; "
+                             f"run `ddenrich acquire {target}` first")
+    else:
+        if not target.exists():
+            raise FileNotFoundError(f"database {str(target)!r} does not exist")
+        db_path = target
+        fit = {}
+        from ddenrich.database import ExampleDatabase
+
+        with ExampleDatabase.open(db_path, "r") as db:
+            scene = db.scene or {}
+        stored = scene.get("fit", {}) if isinstance(scene, dict) else {}
+        fit = {k: (tuple(stored[k]) if k in ("sigma_rho", "sigma_u") else stored[k]) for k in _FIT_KEYS if k in stored}
+    for key, value in (("metric", args.metric), ("blend", args.blend), ("regularization", args.regularization),
+                       ("sigma_rho", args.sigma_rho), ("sigma_u", args.sigma_u), ("grid", args.grid),
+                       ("top_k", args.top_k)):
+        if value is not None:
+            fit[key] = tuple(value) if isinstance(value, list) else value
+    if args.brute_force:
+        fit["method"] = "brute"
+    return db_path, fit, figures
+
+
+def plot_error_surface(kw, path: Path, *, title: str = "") -> Path:
+    """Draw ``kw.loo_errors_`` over the (sigma_u, sigma_rho) grid as a log-log colour map.
+
+    Parameters
+    ----------
+    kw : KernelWidths
+        Fitted.
+    path : pathlib.Path
+        The PNG to write (its folder is created).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    err = np.asarray(kw.loo_errors_, dtype=float)
+    shown = np.ma.masked_invalid(np.where(np.isfinite(err) & (err > 0), np.log10(np.where(err > 0, err, 1.0)), np.nan))
+    fig, ax = plt.subplots(figsize=(6.0, 4.8), dpi=120)
+    try:
+        mesh = ax.pcolormesh(kw.grid_u_, kw.grid_rho_, shown, shading="nearest", cmap="viridis")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(r"$\sigma_u$")
+        ax.set_ylabel(r"$\sigma_\rho$")
+        ax.plot([kw.sigma_u_], [kw.sigma_rho_], marker="*", color="red", markersize=14, linestyle="none",
+                label=f"minimum {kw.loo_error_:.3g}")
+        if not np.isfinite(err).all():
+            ax.text(0.01, 0.01, "blank: singular (inf)", transform=ax.transAxes, fontsize=8)
+        fig.colorbar(mesh, ax=ax, label="log10 leave-one-out RMS stamp error")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.set_title(title or f"leave-one-out error, {kw.n_examples_} examples ({kw.blend}, {kw.metric})", fontsize=9)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout()
+        fig.savefig(path)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def run(args) -> int:
+    from ddenrich.database import ExampleDatabase
+    from ddenrich.runtime import KernelWidths
+
+    db_path, fit, figures = _settings(args)
+    kw = KernelWidths(**fit)
+    start = time.perf_counter()
+    if args.dry_run:
+        kw.fit(db_path, write=False)
+    else:
+        with ExampleDatabase.open(db_path, "a") as db:
+            kw.fit(db)
+    elapsed = time.perf_counter() - start
+    info = kw.model_.info
+    print(f"{db_path}: fitted {kw.n_examples_} examples ({kw.blend}, {kw.metric}, lambda={kw.regularization:g}, "
+          f"{'brute force' if kw.method == 'brute' else 'Rippa'}) in {elapsed:.2f} s")
+    if info.get("skipped"):
+        print(f"  skipped  {len(info['skipped'])} 'ok' examples without a stamp")
+    print(f"  widths   sigma_rho = {kw.sigma_rho_:.4g}, sigma_u = {kw.sigma_u_:.4g} "
+          f"(grid {len(kw.grid_rho_)} x {len(kw.grid_u_)}: sigma_rho {kw.grid_rho_[0]:.3g}..{kw.grid_rho_[-1]:.3g}, "
+          f"sigma_u {kw.grid_u_[0]:.3g}..{kw.grid_u_[-1]:.3g})")
+    print(f"  LOO RMS  {kw.loo_error_:.4g} (masked stamp error, length units)")
+    if kw.at_grid_edge_:
+        print("  note     the minimum lies on the border of the grid; widen --sigma-rho / --sigma-u")
+    if "condition" in info:
+        print(f"  cond     {info['condition']:.3g} (Phi + lambda I at the chosen widths)")
+    print(f"  top-k    k = {kw.top_k}, truncation RMS at the examples' own keys {kw.top_k_error_:.3g}")
+    if args.dry_run:
+        print("  dry run: nothing written")
+    else:
+        print(f"  written  model, widths and error surface -> {db_path}:/model")
+    if figures and not args.no_figure:
+        png = args.png or (db_path.parent / "figures" / f"{db_path.stem}_fit.png")
+        plot_error_surface(kw, png)
+        print(f"  figure   {png}")
+    return 0
