@@ -1,0 +1,597 @@
+"""Site segmentation of the coarse surface and the choice of acquisition points.
+
+METHOD.md 3, 5, 10 and the paper's 6.1 / Fig. 6: the site descriptor (eq. 7, quadrature of
+METHOD.md 3) is evaluated at every surface vertex from the coarse mesh's material
+quadrature, written in that vertex's own stamping frame ``B`` (so faces of different
+orientation compare equal), and the flat in-frame vectors are clustered with k-means; the
+Euclidean distance of the flat vectors is d_rho of eq. 9, so k-means minimises exactly
+
+    sum_s d_rho(rho_s, c_label(s))^2
+
+over centroids ``c``. Regions are only a guide for where to acquire examples (the run-time
+method never uses them): per region the acquisition point is the surface vertex whose
+descriptor is nearest the region's centroid, optionally restricted to a box or a named
+surface group; explicit points in the config override the choice and are snapped to the
+nearest surface vertex.
+
+Choosing k (``sites.regions = "auto"``), ``sites.criterion``:
+
+- ``"silhouette"``: the k in 2..max_regions with the largest mean silhouette coefficient
+  (sklearn's ``silhouette_score`` on d_rho; a seeded subsample of 4000 vertices on large
+  surfaces).
+- ``"elbow"``: the k in 1..max_regions whose point on the within-cluster sum-of-squares
+  (inertia) curve lies farthest below the chord from k = 1 to k = max_regions, both axes
+  scaled to [0, 1] (the "kneedle" rule).
+
+Labels are made deterministic: regions are numbered by decreasing size, ties by the
+centroid's components. scikit-learn and matplotlib are imported inside the functions
+that need them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "Segmentation",
+    "segment_sites",
+    "choose_k",
+    "write_segmentation_vtu",
+    "plot_segmentation",
+]
+
+#: Silhouette scores are estimated on at most this many vertices (seeded subsample).
+SILHOUETTE_SAMPLE = 4000
+#: k-means restarts (best inertia kept).
+N_INIT = 10
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    """The regions of one object's surface and its acquisition points.
+
+    Attributes
+    ----------
+    labels : ndarray of int, shape (S,)
+        Region of each surface vertex, 0..k-1, numbered by decreasing region size.
+    vectors : ndarray of shape (S, D_rho)
+        Flat site descriptor of each vertex in its own stamping frame
+        (D_rho = sum_{n=0..N} 3^n).
+    frames : ndarray of shape (S, 3, 3)
+        The frame each vector is written in, columns [b_x b_y b_z]: the stamping frame
+        (METHOD.md 5) where the site fixes b_x (rule "site"); where the stamping frame
+        fell back to its fixed reference axis, that frame turned about b_z to the
+        maximiser of the moment polynomial (:func:`moment_polynomial_angle`), so that
+        the vector does not depend on the object's orientation (``reoriented``).
+    rules : tuple of str, length S
+        Which rule of :func:`ddenrich.descriptors.stamping_frame` chose b_x: "site" or
+        "reference".
+    k : int
+        Number of regions.
+    centroids : ndarray of shape (k, D_rho)
+        k-means centroids (mean in-frame vector of each region).
+    inertia : float
+        sum_s d_rho(vector_s, centroid_label(s))^2 of the chosen clustering.
+    criterion : str or None
+        "silhouette" or "elbow" when k was chosen automatically, None when it was given.
+    scores : dict of int to float
+        Per k tried: the criterion's score (mean silhouette, or the elbow's normalised
+        distance below the chord); for a given k its silhouette (when 2 <= k < S).
+    inertias : dict of int to float
+        Per k tried: the k-means inertia.
+    acquisition_vertices : ndarray of int, shape (A,)
+        Surface vertex indices (0..S-1) of the acquisition points, in region order.
+    acquisition_points : ndarray of shape (A, 3)
+        Their rest positions.
+    acquisition_regions : ndarray of int, shape (A,)
+        The region of each acquisition point.
+    snap_distances : ndarray of shape (A,)
+        Distance from an explicit ``sites.points`` entry to the vertex it was snapped to
+        (0 for points chosen by the clustering).
+    allowed : ndarray of bool, shape (S,)
+        The vertices acquisition points could be chosen from (the restriction).
+    skipped_regions : tuple of int
+        Regions without an allowed vertex (no acquisition point).
+    reoriented : ndarray of bool, shape (S,)
+        Vertices whose reference frame was turned to the moment-polynomial maximiser.
+    """
+
+    labels: np.ndarray
+    vectors: np.ndarray
+    frames: np.ndarray
+    rules: tuple
+    k: int
+    centroids: np.ndarray
+    inertia: float
+    criterion: str | None
+    scores: dict = field(default_factory=dict)
+    inertias: dict = field(default_factory=dict)
+    acquisition_vertices: np.ndarray = None
+    acquisition_points: np.ndarray = None
+    acquisition_regions: np.ndarray = None
+    snap_distances: np.ndarray = None
+    allowed: np.ndarray = None
+    skipped_regions: tuple = ()
+    reoriented: np.ndarray = None
+
+    @property
+    def sizes(self) -> np.ndarray:
+        """Number of vertices per region, shape (k,)."""
+        return np.bincount(self.labels, minlength=self.k)
+
+    def summary(self) -> str:
+        """Plain-text tables: region sizes and mean rho_0; the acquisition points."""
+        lines = [f"{'region':>6} {'vertices':>8} {'rho_0':>8} {'acquire':>7}"]
+        n_acq = np.bincount(self.acquisition_regions, minlength=self.k)
+        for r, size in enumerate(self.sizes):
+            rho0 = float(self.vectors[self.labels == r, 0].mean()) if size else float("nan")
+            lines.append(f"{r:>6} {int(size):>8} {rho0:>8.4f} {int(n_acq[r]):>7}")
+        lines.append("")
+        lines.append(f"{'point':>5} {'region':>6} {'vertex':>7}  position")
+        for i, (v, r, x) in enumerate(zip(self.acquisition_vertices, self.acquisition_regions,
+                                          self.acquisition_points)):
+            snap = f"  (snapped {self.snap_distances[i]:.3g})" if self.snap_distances[i] > 0 else ""
+            lines.append(f"{i:>5} {int(r):>6} {int(v):>7}  ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}){snap}")
+        if self.skipped_regions:
+            lines.append(f"regions without an allowed vertex (no point): {list(self.skipped_regions)}")
+        return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------
+
+
+def segment_sites(
+    points,
+    volumes,
+    surface_points,
+    surface_normals,
+    descriptors_cfg,
+    sites_cfg,
+    density=None,
+    *,
+    allowed=None,
+) -> Segmentation:
+    """Segment a surface into regions of similar site descriptors; pick acquisition points.
+
+    Parameters
+    ----------
+    points : array_like of shape (M, 3)
+        Material quadrature points X_m of the coarse mesh (METHOD.md 2; e.g. from
+        ``mesh_quadrature(nodes, tets, rule=descriptors_cfg.quadrature)``), length.
+    volumes : array_like of shape (M,)
+        Their volumes V_m (length^3).
+    surface_points : array_like of shape (S, 3)
+        Surface vertices p_s at which the site descriptor is evaluated.
+    surface_normals : array_like of shape (S, 3)
+        Outward unit vertex normals (b_z of each stamping frame).
+    descriptors_cfg : DescriptorConfig
+        ``window`` (h), ``site_order`` (N), ``normalization``, ``cutoff``,
+        ``frame_threshold``.
+    sites_cfg : SitesConfig
+        ``regions`` (k or "auto"), ``max_regions``, ``criterion``, ``restrict.box``,
+        ``restrict.group``, ``points``, ``seed``.
+    density : array_like of shape (M,), optional
+        rho_m at the quadrature points (default 1).
+    allowed : array_like of bool, shape (S,), optional
+        Vertices acquisition points may be chosen from (e.g. those of the surface group
+        ``sites.restrict.group``); required when that key is set. Combined (and) with
+        ``sites.restrict.box``.
+
+    Returns
+    -------
+    Segmentation
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, k larger than the number of distinct descriptors, a group
+        restriction without ``allowed``, or a restriction that leaves no vertex.
+    """
+    from ddenrich.descriptors import site_descriptor, stamping_frame
+
+    X = _array(points, "points", (None, 3))
+    V = _array(volumes, "volumes", (X.shape[0],))
+    P = _array(surface_points, "surface_points", (None, 3))
+    N = _array(surface_normals, "surface_normals", (P.shape[0], 3))
+    S = P.shape[0]
+    if S < 1:
+        raise ValueError("surface_points: expected at least one surface vertex, got 0")
+    rho = None if density is None else _array(density, "density", (X.shape[0],))
+
+    site = site_descriptor(X, V, P, descriptors_cfg.window, descriptors_cfg.site_order, density=rho,
+                           normalization=descriptors_cfg.normalization, cutoff=descriptors_cfg.cutoff)
+    frames, rules = stamping_frame(N, site, None, threshold=descriptors_cfg.frame_threshold, return_rule=True)
+    frames = np.array(frames, dtype=np.float64).reshape(S, 3, 3)
+    rules = tuple(str(r) for r in np.atleast_1d(np.asarray(rules, dtype=object)))
+    reoriented = np.array([r == "reference" for r in rules], dtype=bool)
+    if reoriented.any() and site.order >= 2:
+        local = site[np.flatnonzero(reoriented)].in_frame(frames[reoriented])
+        frames[reoriented] = frames[reoriented] @ _rotation_z(moment_polynomial_angle(local.moments))
+    else:
+        reoriented[:] = False
+    vectors = np.asarray(site.in_frame(frames).vector, dtype=np.float64).reshape(S, -1)
+
+    mask = _allowed(P, sites_cfg, allowed)
+
+    n_distinct = len(np.unique(np.round(vectors, 12), axis=0))
+    criterion = None
+    if sites_cfg.regions == "auto":
+        k, scores, inertias, fits = choose_k(vectors, sites_cfg.max_regions, sites_cfg.criterion, sites_cfg.seed)
+        labels, centroids, inertia = fits[k]
+        criterion = sites_cfg.criterion
+    else:
+        k = int(sites_cfg.regions)
+        if k > n_distinct:
+            raise ValueError(f"sites.regions: expected k <= {n_distinct} (the number of distinct site descriptors "
+                             f"on {S} surface vertices), got {k}")
+        labels, centroids, inertia = _kmeans(vectors, k, sites_cfg.seed)
+        inertias = {k: inertia}
+        scores = {k: _silhouette(vectors, labels, sites_cfg.seed)} if 2 <= k < S else {}
+    labels, centroids = _relabel(labels, centroids)
+
+    if sites_cfg.points:
+        ids, dist = snap_to_vertices(P, np.asarray(sites_cfg.points, dtype=np.float64))
+        skipped = ()
+    else:
+        ids, skipped = _nearest_to_centroids(vectors, labels, centroids, mask)
+        dist = np.zeros(len(ids))
+        if len(ids) == 0:
+            raise ValueError("sites.restrict: no surface vertex satisfies the restriction "
+                             f"(box={sites_cfg.restrict.box}, group={sites_cfg.restrict.group!r})")
+
+    return Segmentation(
+        labels=labels, vectors=vectors, frames=frames, rules=rules, k=k, centroids=centroids,
+        inertia=float(inertia), criterion=criterion, scores=scores, inertias=inertias,
+        acquisition_vertices=ids, acquisition_points=P[ids].copy(), acquisition_regions=labels[ids].copy(),
+        snap_distances=dist, allowed=mask, skipped_regions=tuple(skipped), reoriented=reoriented,
+    )
+
+
+def moment_polynomial_angle(moments, samples: int = 720) -> np.ndarray:
+    """In-plane angle maximising the moment polynomial of site descriptors.
+
+    For moments ``rho_n`` written in a frame [a_1 a_2 b_z], the tangent direction
+    ``e(theta) = cos(theta) a_1 + sin(theta) a_2`` with the largest
+
+        P(theta) = sum_{n=1..N} rho_n(e, ..., e)     (rho_n contracted n times with e)
+
+    (how far the material reaches in direction e, in the Hermite basis). With rho_1 alone
+    the maximiser is the paper's b_x (the tangential rho_1); where rho_1's tangential part
+    vanishes (an isotropic first moment: a cube's corner seen along its diagonal, a face
+    centre) the higher moments fix it. The maximiser turns with the material, so the
+    moments written in the frame turned by it no longer depend on the reference axis the
+    stamping frame fell back to. Found on ``samples`` equally spaced angles, refined by a
+    parabola through the best sample and its neighbours.
+
+    Parameters
+    ----------
+    moments : tuple of ndarray
+        ``rho_0..rho_N`` with a leading batch axis K: ``rho_n`` of shape (K,) + (3,)*n.
+
+    Returns
+    -------
+    ndarray of shape (K,)
+        theta in radians.
+    """
+    K = np.asarray(moments[0]).shape[0]
+    theta = np.arange(samples) * (2.0 * np.pi / samples)
+    E = np.stack([np.cos(theta), np.sin(theta), np.zeros(samples)], axis=1)  # (J, 3)
+    P = np.zeros((K, samples))
+    for n in range(1, len(moments)):
+        T = np.asarray(moments[n], dtype=np.float64).reshape((K,) + (3,) * n)
+        acc = np.einsum("k...a,ja->kj...", T, E)  # contract the last index: (K, J) + (3,)*(n-1)
+        for _ in range(n - 1):
+            acc = np.einsum("kj...a,ja->kj...", acc, E)
+        P += acc
+    j = np.argmax(P, axis=1)
+    rows = np.arange(K)
+    f0, fm, fp = P[rows, j], P[rows, (j - 1) % samples], P[rows, (j + 1) % samples]
+    curv = fm - 2.0 * f0 + fp
+    shift = np.zeros(K)
+    ok = curv < 0
+    shift[ok] = 0.5 * (fm[ok] - fp[ok]) / curv[ok]
+    return theta[j] + np.clip(shift, -0.5, 0.5) * (2.0 * np.pi / samples)
+
+
+def _rotation_z(theta: np.ndarray) -> np.ndarray:
+    """Rotations about the third axis by theta: (K,) -> (K, 3, 3)."""
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.zeros(theta.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def choose_k(vectors, max_regions: int, criterion: str = "silhouette", seed: int = 0):
+    """Choose the number of regions by the silhouette or the elbow criterion.
+
+    Parameters
+    ----------
+    vectors : array_like of shape (S, D)
+        Flat in-frame site descriptors (Euclidean distance = d_rho).
+    max_regions : int
+        Largest k tried (capped at the number of distinct vectors, and at S - 1 for the
+        silhouette).
+    criterion : {"silhouette", "elbow"}
+        Silhouette: k in 2..max with the largest mean silhouette. Elbow: k in 1..max
+        with the largest ``d_k = (1 - (k - 1)/(k_max - 1)) - (I_k - I_min)/(I_1 - I_min)``,
+        the normalised inertia curve's distance below the chord (kneedle).
+    seed : int
+        k-means and subsampling seed.
+
+    Returns
+    -------
+    k : int
+    scores : dict of int to float
+        The criterion's value per k tried.
+    inertias : dict of int to float
+    fits : dict of int to (labels (S,), centroids (k, D), inertia)
+    """
+    Y = _array(vectors, "vectors", (None, None))
+    S = Y.shape[0]
+    n_distinct = len(np.unique(np.round(Y, 12), axis=0))
+    if criterion not in ("silhouette", "elbow"):
+        raise ValueError(f"criterion: expected 'silhouette' or 'elbow', got {criterion!r}")
+    kmax = min(int(max_regions), n_distinct)
+    if criterion == "silhouette":
+        kmax = min(kmax, S - 1)
+        ks = list(range(2, kmax + 1))
+        if not ks:
+            raise ValueError(f"vectors: the silhouette needs at least 3 vertices with 2 distinct site "
+                             f"descriptors, got {S} vertices, {n_distinct} distinct")
+    else:
+        ks = list(range(1, kmax + 1))
+    fits = {k: _kmeans(Y, k, seed) for k in ks}
+    inertias = {k: float(fits[k][2]) for k in ks}
+    if criterion == "silhouette":
+        scores = {k: _silhouette(Y, fits[k][0], seed) for k in ks}
+    else:
+        scores = _elbow_scores(inertias)
+    best = max(ks, key=lambda k: (scores[k], -k))
+    return best, scores, inertias, fits
+
+
+def snap_to_vertices(surface_points, targets):
+    """Nearest surface vertex to each target point.
+
+    Parameters
+    ----------
+    surface_points : ndarray of shape (S, 3)
+    targets : ndarray of shape (A, 3)
+
+    Returns
+    -------
+    ids : ndarray of int, shape (A,)
+    distances : ndarray of shape (A,)
+    """
+    P = _array(surface_points, "surface_points", (None, 3))
+    T = _array(targets, "sites.points", (None, 3))
+    ids = np.empty(T.shape[0], dtype=np.int64)
+    for a, t in enumerate(T):
+        ids[a] = np.argmin(((P - t) ** 2).sum(1))
+    return ids, np.linalg.norm(P[ids] - T, axis=1)
+
+
+# -- outputs for people -----------------------------------------------------------------
+
+
+def write_segmentation_vtu(path, surface_points, triangles, seg: Segmentation) -> Path:
+    """Write the coloured surface for ParaView (VTU, meshio).
+
+    Point data: ``region`` (int), ``rho_0``, ``acquisition`` (the acquisition point's
+    index at its vertex, -1 elsewhere), ``allowed`` (0/1), ``b_x`` and ``normal`` (the
+    frame's first and third columns). Cell data: ``region`` (the majority label of the
+    triangle's vertices).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file (``.vtu``); parent folders are created.
+    surface_points : ndarray of shape (S, 3)
+    triangles : ndarray of int, shape (T, 3)
+    seg : Segmentation
+
+    Returns
+    -------
+    Path
+    """
+    import meshio
+
+    P = _array(surface_points, "surface_points", (seg.labels.shape[0], 3))
+    tri = _triangles(triangles, P.shape[0])
+    acq = np.full(P.shape[0], -1, dtype=np.int64)
+    acq[seg.acquisition_vertices] = np.arange(len(seg.acquisition_vertices))
+    mesh = meshio.Mesh(
+        points=P,
+        cells=[("triangle", tri)],
+        point_data={
+            "region": seg.labels.astype(np.int64),
+            "rho_0": seg.vectors[:, 0],
+            "acquisition": acq,
+            "allowed": seg.allowed.astype(np.int64),
+            "b_x": seg.frames[:, :, 0],
+            "normal": seg.frames[:, :, 2],
+        },
+        cell_data={"region": [_face_labels(tri, seg.labels)]},
+    )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meshio.write(path, mesh, file_format="vtu")
+    return path
+
+
+def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, title: str = "") -> Path:
+    """Draw the regions from three views into a PNG (matplotlib, Agg backend).
+
+    Triangles are coloured by their majority vertex label (tab20 colours), acquisition
+    points are drawn as numbered black markers. Views: from (+x, -y, +z), (-x, +y, +z)
+    and from below.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output ``.png``; parent folders are created.
+    surface_points : ndarray of shape (S, 3)
+    triangles : ndarray of int, shape (T, 3)
+    seg : Segmentation
+    title : str
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    P = _array(surface_points, "surface_points", (seg.labels.shape[0], 3))
+    tri = _triangles(triangles, P.shape[0])
+    face = _face_labels(tri, seg.labels)
+    cmap = matplotlib.colormaps["tab20" if seg.k > 10 else "tab10"]
+    base = np.array([cmap(r % cmap.N) for r in range(seg.k)])[face]
+    fn = np.cross(P[tri[:, 1]] - P[tri[:, 0]], P[tri[:, 2]] - P[tri[:, 0]])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    lo, hi = P.min(0), P.max(0)
+    centre, span = 0.5 * (lo + hi), 0.5 * (hi - lo).max() * 1.05
+
+    fig = Figure(figsize=(15, 5.4), dpi=110)
+    FigureCanvasAgg(fig)
+    views = [(25, -60, "from +x -y +z"), (25, 120, "from -x +y +z"), (-35, -60, "from below")]
+    for n, (elev, azim, name) in enumerate(views):
+        ax = fig.add_subplot(1, 3, n + 1, projection="3d")
+        e, a = np.radians(elev), np.radians(azim)
+        eye = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+        light = np.clip(0.35 + 0.65 * np.abs(fn @ eye), 0, 1)[:, None]
+        colors = base.copy()
+        colors[:, :3] *= light
+        ax.add_collection3d(Poly3DCollection(P[tri], facecolors=colors, edgecolors=(0, 0, 0, 0.15), linewidths=0.2))
+        for i, (x, r) in enumerate(zip(seg.acquisition_points, seg.acquisition_regions)):
+            ax.scatter(*x, color="k", s=30, depthshade=False, zorder=10)
+            ax.text(*x, f" {i}", color="k", fontsize=8, zorder=11)
+        ax.set_xlim(centre[0] - span, centre[0] + span)
+        ax.set_ylim(centre[1] - span, centre[1] + span)
+        ax.set_zlim(centre[2] - span, centre[2] + span)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_title(name, fontsize=9)
+        ax.set_axis_off()
+    handles = [matplotlib.patches.Patch(color=cmap(r % cmap.N), label=f"region {r} ({s})")
+               for r, s in enumerate(seg.sizes)]
+    fig.legend(handles=handles, loc="lower center", ncol=min(seg.k, 8), fontsize=8, frameon=False)
+    head = title or "site segmentation"
+    how = f"k = {seg.k}" + (f" by {seg.criterion}" if seg.criterion else "")
+    fig.suptitle(f"{head}: {how}; numbered dots: acquisition points", fontsize=10)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+# -- internals --------------------------------------------------------------------------
+
+
+def _kmeans(Y: np.ndarray, k: int, seed: int):
+    from sklearn.cluster import KMeans
+
+    km = KMeans(n_clusters=k, n_init=N_INIT, random_state=seed).fit(Y)
+    return km.labels_.astype(np.int64), km.cluster_centers_.astype(np.float64), float(km.inertia_)
+
+
+def _silhouette(Y: np.ndarray, labels: np.ndarray, seed: int) -> float:
+    from sklearn.metrics import silhouette_score
+
+    if len(np.unique(labels)) < 2:
+        return float("nan")
+    sample = SILHOUETTE_SAMPLE if Y.shape[0] > SILHOUETTE_SAMPLE else None
+    return float(silhouette_score(Y, labels, sample_size=sample, random_state=seed))
+
+
+def _elbow_scores(inertias: dict) -> dict:
+    ks = sorted(inertias)
+    if len(ks) < 3:
+        return {k: 0.0 for k in ks}
+    I = np.array([inertias[k] for k in ks])
+    top, bottom = I[0], I.min()
+    if top - bottom <= 0:
+        return {k: 0.0 for k in ks}
+    x = (np.array(ks) - ks[0]) / (ks[-1] - ks[0])
+    y = (I - bottom) / (top - bottom)
+    d = (1.0 - x) - y
+    return {k: float(v) for k, v in zip(ks, d)}
+
+
+def _relabel(labels: np.ndarray, centroids: np.ndarray):
+    k = centroids.shape[0]
+    sizes = np.bincount(labels, minlength=k)
+    keys = [tuple(-c for c in centroids[r][::-1]) for r in range(k)]
+    order = sorted(range(k), key=lambda r: (-sizes[r], keys[r]))
+    new = np.empty(k, dtype=np.int64)
+    new[order] = np.arange(k)
+    return new[labels], centroids[order]
+
+
+def _nearest_to_centroids(Y, labels, centroids, mask):
+    ids, skipped = [], []
+    for r in range(centroids.shape[0]):
+        cand = np.flatnonzero((labels == r) & mask)
+        if cand.size == 0:
+            skipped.append(r)
+            continue
+        d2 = ((Y[cand] - centroids[r]) ** 2).sum(1)
+        ids.append(int(cand[np.argmin(d2)]))
+    return np.asarray(ids, dtype=np.int64), skipped
+
+
+def _allowed(P: np.ndarray, sites_cfg, allowed) -> np.ndarray:
+    S = P.shape[0]
+    restrict = sites_cfg.restrict
+    if allowed is None:
+        if restrict.group is not None:
+            raise ValueError(f"sites.restrict.group = {restrict.group!r} needs the group's vertices: pass "
+                             "allowed (a bool mask of shape (S,)) to segment_sites")
+        mask = np.ones(S, dtype=bool)
+    else:
+        mask = np.asarray(allowed)
+        if mask.dtype != np.bool_ or mask.shape != (S,):
+            raise ValueError(f"allowed: expected a bool array of shape ({S},), got dtype {mask.dtype}, shape {mask.shape}")
+        mask = mask.copy()
+    if restrict.box is not None:
+        lo, hi = np.asarray(restrict.box, dtype=np.float64)
+        mask &= np.all((P >= lo) & (P <= hi), axis=1)
+    return mask
+
+
+def _face_labels(tri: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Majority label of each triangle's vertices (ties: the lowest label)."""
+    L = labels[tri]
+    a, b, c = L[:, 0], L[:, 1], L[:, 2]
+    out = np.minimum(np.minimum(a, b), c)
+    out = np.where(a == b, a, np.where(a == c, a, np.where(b == c, b, out)))
+    return out
+
+
+def _array(value, name: str, shape: tuple) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected a float array, got {type(value).__name__}") from None
+    if arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape)):
+        want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + (",)" if len(shape) == 1 else ")")
+        raise ValueError(f"{name}: expected an array of shape {want}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values, got NaN or inf")
+    return arr
+
+
+def _triangles(triangles, n: int) -> np.ndarray:
+    tri = np.asarray(triangles)
+    if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and not np.issubdtype(tri.dtype, np.integer)):
+        raise ValueError(f"triangles: expected an integer array of shape (T, 3), got {tri.dtype} {tri.shape}")
+    if tri.size and (tri.min() < 0 or tri.max() >= n):
+        raise ValueError(f"triangles: expected indices in [0, {n - 1}], got [{tri.min()}, {tri.max()}]")
+    return tri.astype(np.int64)
