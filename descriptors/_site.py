@@ -161,7 +161,7 @@ def site_descriptor(
     normalization : {"quadrature", "paper"}, default "quadrature"
     cutoff : float, default 5.0
         Points with |r| > cutoff are skipped (``numpy.inf``: none). At 5 the skipped
-        Gaussian mass is below 1e-4 of the window; a point beyond the cutoff of every
+        Gaussian mass is 1.5e-5 of the window; a point beyond the cutoff of every
         material point gives rho = 0 exactly.
 
     Returns
