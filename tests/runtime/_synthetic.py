@@ -85,7 +85,8 @@ def example_set(obj: Slab, contacts, loads, *, radius=0.3, G=16, order=(3, 2)) -
         B = stamping_frame(normal, s, m)
         sites.append(s.in_frame(B).vector)
         defs.append(m.in_frame(B).vector)
-        stamps.append(ripple_stamp(radius, G, depth, width, drag))
+        local_drag = (B.T @ np.array([drag[0], drag[1], 0.0]))[:2]  # the load seen in the example's frame
+        stamps.append(ripple_stamp(radius, G, depth, width, local_drag))
         extra.append((p, u, B))
     ex = ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), stamp_radius=radius,
                                 h=obj.h, site_order=order[0], deformation_order=order[1])
