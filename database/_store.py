@@ -260,6 +260,7 @@ class ExampleDatabase:
             if not path.exists():
                 raise FileNotFoundError(f"example database {str(path)!r} does not exist; "
                                         f"create it with ExampleDatabase.create(path, ...)")
+            _check_folder(path)
             lock = WriterLock(path)
         try:
             handle = _open_checked(path)
@@ -345,10 +346,16 @@ class ExampleDatabase:
         _faults.point("begin")
         tmp = self.path.with_name(f"{_tmp_prefix(self.path)}{os.getpid()}-{uuid.uuid4().hex[:8]}")
         self._work_path = tmp
-        shutil.copyfile(self.path, tmp)
-        _faults.point("copied")
-        self._work = h5py.File(tmp, "r+")
         self._repack = False
+        try:
+            shutil.copyfile(self.path, tmp)
+            _faults.point("copied")
+            self._work = h5py.File(tmp, "r+")
+        except BaseException as err:
+            self._abort()
+            if isinstance(err, OSError):
+                raise _commit_error(self.path, err) from err
+            raise
 
     def _abort(self) -> None:
         work, tmp = self._work, self._work_path
@@ -359,35 +366,40 @@ class ExampleDatabase:
         finally:
             if tmp is not None:
                 tmp.unlink(missing_ok=True)
+                tmp.with_name(tmp.name + "-packed").unlink(missing_ok=True)
 
     def _finish(self) -> None:
-        f, tmp = self._work, self._work_path
-        f.attrs["generation"] = np.int64(int(f.attrs["generation"]) + 1)
-        f.attrs["modified"] = L.now()
-        _faults.point("written")
-        f.close()
-        self._work = None
-        _faults.point("closed")
+        """Close the temporary, fsync it and rename it over the database (the commit point)."""
+        tmp = self._work_path
         try:
+            f = self._work
+            f.attrs["generation"] = np.int64(int(f.attrs["generation"]) + 1)
+            f.attrs["modified"] = L.now()
+            _faults.point("written")
+            f.close()
+            self._work = None
+            _faults.point("closed")
             if self._repack:
                 tmp = _repack(tmp)
-                self._work_path = tmp
                 _faults.point("repacked")
             if self._fsync:
                 _fsync_path(tmp)
             _faults.point("synced")
             os.replace(tmp, self.path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            self._work_path = None
+        except BaseException as err:
+            self._abort()
+            if isinstance(err, OSError):
+                raise _commit_error(self.path, err) from err
             raise
         self._work_path = None
-        _faults.point("replaced")
-        if self._fsync:
-            _fsync_path(self.path.parent, directory=True)
-        old, self._read = self._read, h5py.File(self.path, "r")
-        old.close()
-        self._index = None
+        try:
+            _faults.point("replaced")
+            if self._fsync:
+                _fsync_path(self.path.parent, directory=True)
+        finally:
+            old, self._read = self._read, h5py.File(self.path, "r")
+            old.close()
+            self._index = None
 
     @contextlib.contextmanager
     def _mutation(self):
@@ -525,6 +537,14 @@ class ExampleDatabase:
         if not self.has_example(key):
             raise KeyError(f"{self.path}: no example {key!r}")
         return L.read_example(self._h["examples"][L.group_name(key)], str(self.path))
+
+    def example_info(self, key: str) -> dict:
+        """``{"status", "pattern", "object", "provenance"}`` of a stored example, without reading
+        its arrays (KeyError if absent)."""
+        if not self.has_example(key):
+            raise KeyError(f"{self.path}: no example {key!r}")
+        _name, status, pattern, obj, prov = self._get_index()[key]
+        return {"status": status, "pattern": pattern, "object": obj, "provenance": prov}
 
     def select(self, status: str | None = "ok", pattern=None, object=None, provenance=None) -> list[str]:
         """Keys of the examples matching every given criterion, sorted.
@@ -753,12 +773,23 @@ def _write_new_file(path: Path, *, fsync: bool, init, populate=None) -> None:
 
 
 def _repack(tmp: Path) -> Path:
-    """Copy every object of ``tmp`` into a fresh file (reclaims deleted space); remove ``tmp``."""
+    """Copy every object of ``tmp`` into ``tmp-packed`` (reclaims deleted space); remove ``tmp``."""
     out = tmp.with_name(tmp.name + "-packed")
-    with h5py.File(tmp, "r") as src, h5py.File(out, "w") as dst:
-        for k, v in src.attrs.items():
-            dst.attrs[k] = v
-        for name in src:
-            src.copy(src[name], dst, name=name)
+    try:
+        with h5py.File(tmp, "r") as src, h5py.File(out, "w") as dst:
+            for k, v in src.attrs.items():
+                dst.attrs[k] = v
+            for name in src:
+                src.copy(src[name], dst, name=name)
+    except BaseException:
+        out.unlink(missing_ok=True)
+        raise
     tmp.unlink()
     return out
+
+
+def _commit_error(path: Path, err: OSError) -> OSError:
+    """An OSError of a failed commit that says the database is unchanged (full disk, ...)."""
+    msg = (f"{path}: could not commit ({err.strerror or err}); the database is unchanged "
+           f"(check the disk space and permissions of {path.parent}, then rerun)")
+    return type(err)(err.errno, msg) if err.errno is not None else OSError(msg)

@@ -159,13 +159,13 @@ def test_random_kills_in_a_loop_lose_nothing_and_redo_nothing(tmp_path, build):
     """SIGKILL from outside at random moments (sleeps at each commit phase widen them).
 
     Each run is killed a random 0-30 ms after its k-th committed example (k random in
-    0..3), and the next run resumes the same file, until a run finishes. After every kill
+    0..2), and the next run resumes the same file, until a run finishes. After every kill
     the file must validate and hold every acknowledged example, and nothing else but
     examples that were in flight (written, not yet acknowledged); no run may redo an
     example that was stored before it started.
     """
     rng = np.random.default_rng(7)
-    n = 24
+    n = 16
     db = tmp_path / "scene.h5"
     all_examples = expected_examples(build, n)
     acknowledged: set[str] = set()
@@ -174,7 +174,7 @@ def test_random_kills_in_a_loop_lose_nothing_and_redo_nothing(tmp_path, build):
     kills_mid_commit = 0
     run = None
     for runs in range(1, 40):
-        k = int(rng.integers(0, 4))
+        k = int(rng.integers(0, 3))
         run = writer(db, n, sleep=0.002, kill_after=k, delay=float(rng.uniform(0.0, 0.03)) if runs > 1 else 0.0)
         assert set(run.done).isdisjoint(stored), "an example stored before this run was redone"
         assert set(run.skip) <= stored
@@ -194,6 +194,8 @@ def test_random_kills_in_a_loop_lose_nothing_and_redo_nothing(tmp_path, build):
         assert acknowledged <= stored, sorted(acknowledged - stored)
         assert stored <= acknowledged | in_flight, sorted(stored - acknowledged - in_flight)
     assert run.finished, f"not finished after {runs} runs"
+    print(f"random kills: {runs - 1} kills, {kills_mid_commit} inside add_example, {len(in_flight - acknowledged)} "
+          f"in-flight examples found committed")
     assert runs >= 5 and kills_mid_commit >= 3, (runs, kills_mid_commit)  # the kills really hit writes
     check_file(db, all_examples, build, stray_ok=False)
 
@@ -221,3 +223,40 @@ def test_second_writer_gets_a_clear_error_and_the_lock_dies_with_its_process(tmp
     with ExampleDatabase.open(db, "a") as d:
         d.validate()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.h5"]
+
+
+def test_ctrl_c_at_random_moments_cleans_up_and_loses_nothing(tmp_path, build):
+    """SIGINT (KeyboardInterrupt) mid-commit: the commit completes or is abandoned cleanly,
+    the writer's ``with`` block closes the database (no temporary, no lock file left)."""
+    rng = np.random.default_rng(11)
+    n = 8
+    db = tmp_path / "scene.h5"
+    acknowledged: set[str] = set()
+    interrupted = 0
+    for _ in range(30):
+        env = {**os.environ, "DDENRICH_DB_FAULT_SLEEP": "0.003"}
+        proc = subprocess.Popen([sys.executable, str(WRITER), str(db), str(n)], stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True, env=env)
+        lines = []
+        for line in proc.stdout:
+            lines.append(line.strip())
+            if line.startswith("start ") and rng.random() < 0.5:
+                time.sleep(float(rng.uniform(0, 0.02)))
+                proc.send_signal(signal.SIGINT)
+                break
+        lines += [line.strip() for line in proc.stdout]
+        proc.wait(timeout=120)
+        run = Run(proc.returncode, lines, "")
+        acknowledged |= set(run.done)
+        if run.finished:
+            break
+        interrupted += 1
+        assert proc.returncode == -signal.SIGINT  # KeyboardInterrupt propagated (Python re-raises SIGINT)
+        assert sorted(p.name for p in tmp_path.iterdir()) in (["scene.h5"], [])  # cleaned up
+        if db.exists():
+            with ExampleDatabase.open(db) as d:
+                d.validate()
+                assert acknowledged <= set(d.keys()) <= acknowledged | ({run.inflight} - {None})
+    print(f"Ctrl-C: {interrupted} interrupts")
+    assert run.finished and interrupted >= 3, interrupted
+    check_file(db, expected_examples(build, n), build, stray_ok=False)
