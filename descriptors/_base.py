@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._tensor import rotate_indices
-from ._validation import as_frames, as_positive_scalar, as_order
+from ._validation import as_frames
 
 IDENTITY = np.eye(3)
 IDENTITY.setflags(write=False)
@@ -79,12 +79,6 @@ def change_frame(moments, ranks, batch, frame, B):
     T = np.swapaxes(B, -1, -2) @ frame
     rotated = tuple(rotate_indices(m, T, r) for m, r in zip(moments, ranks))
     return rotated, np.array(B)
-
-
-def common_fields(order, h, first):
-    order = as_order("order", order, minimum=first)
-    h = as_positive_scalar("h", h)
-    return order, h
 
 
 def index_batch(value, key, batch, tail_ndim):

@@ -9,7 +9,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _base
-from ._kernel import axis_hermite, window_coordinates, distinct_from_sums, gaussian_window, pair_rows, segment_products, xy_rows
+from ._kernel import (
+    axis_hermite,
+    distinct_from_sums,
+    gaussian_window,
+    pair_rows,
+    segment_products,
+    window_coordinates,
+    xy_rows,
+)
 from ._neighbours import segment_starts, window_pairs
 from ._site import split_distinct, warn_if_under_resolved
 from ._validation import (
@@ -18,6 +26,7 @@ from ._validation import (
     as_order,
     as_points,
     as_positive_scalar,
+    as_window_scale,
     as_vectors,
     as_weights,
 )
@@ -227,7 +236,7 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
     displacement = as_vectors("displacement", displacement, count)
     single = np.asarray(p).shape == (3,)
     queries = as_points("p", p, allow_single=True).reshape(-1, 3)
-    h = as_positive_scalar("h", h)
+    h = as_window_scale(h)
     order = as_order("order", order, minimum=1)
     cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
 

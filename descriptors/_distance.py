@@ -33,7 +33,7 @@ def site_distance(a, b):
     """
     va, vb = _vectors("a", a, SiteDescriptor), _vectors("b", b, SiteDescriptor)
     _check_lengths(va, vb)
-    value = np.sqrt(np.sum(np.square(va - vb), axis=-1))
+    value = _scaled_norm(va - vb)[0]
     return float(value) if value.ndim == 0 else value
 
 
@@ -81,25 +81,37 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
         raise ValueError(f"magnitude_weight must be a finite number >= 0; got {magnitude_weight!r}")
     va, vb = _vectors("a", a, DeformationDescriptor), _vectors("b", b, DeformationDescriptor)
     _check_lengths(va, vb)
-    norm_a = np.sqrt(np.sum(va * va, axis=-1))
-    norm_b = np.sqrt(np.sum(vb * vb, axis=-1))
-    dot = np.sum(va * vb, axis=-1)
-    norm_a, norm_b, dot = np.broadcast_arrays(norm_a, norm_b, dot)
+    # norms and the correlation from unit vectors, so that no square over- or underflows
+    norm_a, unit_a = _scaled_norm(va)
+    norm_b, unit_b = _scaled_norm(vb)
+    correlation = np.clip(np.sum(unit_a * unit_b, axis=-1), -1.0, 1.0)
+    norm_a, norm_b, correlation = np.broadcast_arrays(norm_a, norm_b, correlation)
     rest_a, rest_b = norm_a < eps, norm_b < eps
     both_moving = ~rest_a & ~rest_b
 
     d_u = np.where(rest_a & rest_b, 0.0, 1.0)
-    denominator = np.where(both_moving, norm_a * norm_b, 1.0)
-    correlation = np.clip(dot / denominator, -1.0, 1.0)
     d_u = np.where(both_moving, 1.0 - correlation, d_u)
     if metric == "ncc":
         value = d_u
     else:
+        # |a - b| / (a + b) = (1 - q) / (1 + q) with q = min / max in [0, 1]
+        larger = np.maximum(norm_a, norm_b)
+        ratio = np.divide(np.minimum(norm_a, norm_b), larger, out=np.ones_like(larger), where=larger > 0)
         d_m = np.where(rest_a & rest_b, 0.0, 1.0)
-        amplitude = np.where(both_moving, norm_a + norm_b, 1.0)
-        d_m = np.where(both_moving, np.abs(norm_a - norm_b) / amplitude, d_m)
+        d_m = np.where(both_moving, (1.0 - ratio) / (1.0 + ratio), d_m)
         value = np.sqrt(d_u * d_u + (magnitude_weight * d_m) ** 2)
     return float(value) if value.ndim == 0 else value
+
+
+def _scaled_norm(v):
+    """Euclidean norm over the last axis and the unit vectors (0 where v = 0), computed
+    after scaling by max |v| so that neither 1e-200 nor 1e200 components under/overflow."""
+    scale = np.max(np.abs(v), axis=-1, keepdims=True) if v.shape[-1] else np.zeros(v.shape[:-1] + (1,))
+    safe = np.where(scale > 0, scale, 1.0)
+    scaled = v / safe
+    length = np.sqrt(np.sum(scaled * scaled, axis=-1, keepdims=True))
+    unit = np.divide(scaled, length, out=np.zeros_like(scaled), where=length > 0)
+    return (scale * length)[..., 0], unit
 
 
 def _vectors(name, value, cls):

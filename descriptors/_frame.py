@@ -13,8 +13,9 @@ __all__ = ["stamping_frame", "FRAME_RULES"]
 
 #: The rules ``stamping_frame`` records, in the order they are tried.
 FRAME_RULES = ("site", "deformation", "reference")
-#: ||mu||^2 at or below this (mu is dimensionless) counts as the rest state.
-REST_NORM_SQUARED = 1e-24
+#: ||mu|| at or below this (mu is dimensionless) counts as the rest state (the same
+#: default as ``deformation_distance``'s eps).
+REST_NORM = 1e-12
 
 
 def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False):
@@ -137,6 +138,12 @@ def deformation_tangent(world_mu, n, reference, threshold):
     a1 = reference
     a2 = np.cross(n, a1)
     tangent_basis = np.stack([a1, a2], axis=2)  # (K, 3, 2)
+    # The rule is homogeneous in mu: work with mu / max|mu| so that no square overflows.
+    largest = np.zeros(K)
+    for mu in world_mu:
+        largest = np.maximum(largest, np.max(np.abs(mu.reshape(K, -1)), axis=1))
+    safe = np.where(largest > 0, largest, 1.0)
+    world_mu = [mu / safe.reshape((K,) + (1,) * (mu.ndim - 1)) for mu in world_mu]
     S = np.zeros((K, 3, 3))
     squared_norm = np.zeros(K)
     for mu in world_mu:
@@ -150,7 +157,7 @@ def deformation_tangent(world_mu, n, reference, threshold):
     eigval, eigvec = np.linalg.eigh(S_t)
     lam2, lam1 = eigval[:, 0], eigval[:, 1]
     total = lam1 + lam2
-    ok = (squared_norm > REST_NORM_SQUARED) & (total > 0)
+    ok = (largest * np.sqrt(squared_norm) > REST_NORM) & (total > 0)
     ok &= (lam1 - lam2) > threshold * np.where(total > 0, total, 1.0)
     e = np.einsum("kij,kj->ki", tangent_basis, eigvec[:, :, 1])
     e /= np.linalg.norm(e, axis=1, keepdims=True)

@@ -130,29 +130,12 @@ def inverse_sqrt_multinomials(n: int) -> np.ndarray:
 
 
 @functools.cache
-def multiplicities(n: int) -> np.ndarray:
-    """How many full index tuples share each exponent triple: the multinomial, (n_distinct,)."""
-    return 1.0 / inverse_sqrt_multinomials(n) ** 2
-
-
-@functools.cache
 def full_to_distinct(n: int) -> np.ndarray:
     """For each of the 3**n full index tuples (C order), the position of its exponent triple."""
     lookup = {triple: pos for pos, triple in enumerate(exponent_triples(n))}
     index = np.empty(3**n, dtype=np.intp)
     for flat, indices in enumerate(itertools.product(range(3), repeat=n)):
         index[flat] = lookup[(indices.count(0), indices.count(1), indices.count(2))]
-    index.setflags(write=False)
-    return index
-
-
-@functools.cache
-def distinct_to_full(n: int) -> np.ndarray:
-    """For each exponent triple, the flat C-order position of one full index tuple having it."""
-    index = np.empty(len(exponent_triples(n)), dtype=np.intp)
-    for pos, (a, b, c) in enumerate(exponent_triples(n)):
-        indices = (0,) * a + (1,) * b + (2,) * c
-        index[pos] = np.ravel_multi_index(indices, (3,) * n) if n else 0
     index.setflags(write=False)
     return index
 
@@ -182,8 +165,3 @@ def distinct_components(he, n):
 def expand_symmetric(distinct, n):
     """Full 3**n components (C order, last axis) from the distinct ones (last axis)."""
     return np.take(distinct, full_to_distinct(n), axis=-1)
-
-
-def compress_symmetric(full, n):
-    """Distinct components (last axis) of symmetric tensors given flat full components."""
-    return np.take(full, distinct_to_full(n), axis=-1)

@@ -9,7 +9,15 @@ import numpy as np
 
 from . import _base
 from ._hermite import exponent_triples, expand_symmetric
-from ._kernel import window_coordinates, axis_hermite, distinct_from_sums, gaussian_window, pair_rows, segment_products, xy_rows
+from ._kernel import (
+    axis_hermite,
+    distinct_from_sums,
+    gaussian_window,
+    pair_rows,
+    segment_products,
+    window_coordinates,
+    xy_rows,
+)
 from ._neighbours import segment_starts, window_pairs
 from ._validation import (
     UnderResolvedWindowWarning,
@@ -17,6 +25,7 @@ from ._validation import (
     as_order,
     as_points,
     as_positive_scalar,
+    as_window_scale,
     as_weights,
 )
 
@@ -185,7 +194,7 @@ def site_descriptor(
     density = as_weights("density", density, count, default=1.0)
     single = np.asarray(p).shape == (3,)
     queries = as_points("p", p, allow_single=True).reshape(-1, 3)
-    h = as_positive_scalar("h", h)
+    h = as_window_scale(h)
     order = as_order("order", order)
     normalization = as_choice("normalization", normalization, NORMALIZATIONS)
     cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)

@@ -103,6 +103,17 @@ def as_positive_scalar(name: str, value, *, allow_inf: bool = False) -> float:
     return val
 
 
+def as_window_scale(value) -> float:
+    """The window scale h: positive, finite, and with h**3 and h**-3 representable."""
+    h = as_positive_scalar("h", value)
+    if not 1e-100 <= h <= 1e100:
+        raise ValueError(
+            f"h must lie in [1e-100, 1e100] so that h**3 and h**-3 fit in float64; got {h!r} "
+            "(rescale the lengths)"
+        )
+    return h
+
+
 def as_order(name: str, value, *, minimum: int = 0) -> int:
     """Return ``value`` as an int >= ``minimum``."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):

@@ -2,6 +2,9 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from ddenrich.descriptors import (
     DeformationDescriptor,
@@ -107,3 +110,19 @@ def test_distance_errors_name_the_problem(rng):
         deformation_distance(SiteDescriptor((np.array(1.0),)), np.ones(1))
     with pytest.raises(ValueError, match="finite"):
         site_distance(np.array([np.nan]), np.array([1.0]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    a=arrays(np.float64, 12, elements=st.floats(-1e300, 1e300, allow_subnormal=True)),
+    b=arrays(np.float64, 12, elements=st.floats(-1e300, 1e300, allow_subnormal=True)),
+    metric=st.sampled_from(["ncc", "ncc+magnitude"]),
+)
+def test_distances_are_finite_symmetric_and_bounded_for_any_magnitudes(a, b, metric):
+    d = deformation_distance(a, b, metric=metric)
+    assert np.isfinite(d) and d == pytest.approx(deformation_distance(b, a, metric=metric), abs=1e-12)
+    assert 0.0 <= d <= (2.0 if metric == "ncc" else np.sqrt(5.0)) + 1e-12
+    assert deformation_distance(a, a, metric=metric) == pytest.approx(0.0, abs=1e-7)
+    s = site_distance(a, b)
+    assert np.isfinite(s) or np.max(np.abs(a - b)) > 1e307
+    assert site_distance(a, a) == 0.0

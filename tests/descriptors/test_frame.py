@@ -204,3 +204,20 @@ def test_invalid_frame_inputs(cube):
         stamping_frame([0, 0, 1], site.vector[0])
     with pytest.raises(ValueError, match="threshold"):
         stamping_frame(np.ones((2, 3)), site, threshold=0)
+
+
+def test_deformation_rule_is_homogeneous_in_mu_and_never_nan(cube):
+    points, volumes, _ = cube
+    p = np.array([0.0, 0.0, 1.0])
+    site = site_descriptor(points, volumes, p, H)
+    mu = deformation_descriptor(points, volumes, dent(points, p, angle=0.9, drag=0.01), p, H)
+    B, rule = stamping_frame([0, 0, 1], site, mu, return_rule=True)
+    from ddenrich.descriptors import DeformationDescriptor
+
+    for factor in (1e-9, 1e150):
+        scaled = DeformationDescriptor.from_vector(factor * mu.vector, mu.order, H)
+        Bs, rule_s = stamping_frame([0, 0, 1], site, scaled, return_rule=True)
+        assert rule_s == rule == "deformation"
+        np.testing.assert_allclose(Bs, B, atol=1e-12)
+    tiny = DeformationDescriptor.from_vector(1e-14 * mu.vector / mu.norm, mu.order, H)
+    assert stamping_frame([0, 0, 1], site, tiny, return_rule=True)[1] == "reference"

@@ -167,6 +167,8 @@ def test_single_descriptor_has_no_len():
         ({"h": -1.0}, ValueError, "h must be a positive"),
         ({"h": np.nan}, ValueError, "h must be a positive"),
         ({"h": np.inf}, ValueError, "h must be a positive finite"),
+        ({"h": 1e-200}, ValueError, "rescale the lengths"),
+        ({"h": True}, TypeError, "h must be a positive real"),
         ({"order": -1}, ValueError, "order"),
         ({"density": np.ones(3)}, ValueError, "density must have shape"),
         ({"density": -np.ones(5)}, ValueError, "density must be non-negative"),
