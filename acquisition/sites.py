@@ -425,8 +425,9 @@ def write_segmentation_vtu(path, surface_points, triangles, seg: Segmentation) -
 def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, title: str = "") -> Path:
     """Draw the regions from three views into a PNG (matplotlib, Agg backend).
 
-    Triangles are coloured by their majority vertex label (tab20 colours), acquisition
-    points are drawn as numbered black markers. Views: from (+x, -y, +z), (-x, +y, +z)
+    Each vertex's share of its triangles (the quads between the vertex, the edge
+    midpoints and the centroid) is coloured by its region (tab10/tab20 colours), so region
+    borders run along the dual edges; acquisition points are numbered black markers. Views: from (+x, -y, +z), (-x, +y, +z)
     and from below.
 
     Parameters
@@ -451,11 +452,20 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
 
     P = _array(surface_points, "surface_points", (seg.labels.shape[0], 3))
     tri = _triangles(triangles, P.shape[0])
-    face = _face_labels(tri, seg.labels)
     cmap = matplotlib.colormaps["tab20" if seg.k > 10 else "tab10"]
-    base = np.array([cmap(r % cmap.N) for r in range(seg.k)])[face]
+    # Each triangle is drawn as three quads (vertex, edge midpoints, centroid), each
+    # coloured by its vertex's region: region borders run along the dual edges.
+    c = P[tri].mean(axis=1)
+    quads, qlabel, qnormal = [], [], []
     fn = np.cross(P[tri[:, 1]] - P[tri[:, 0]], P[tri[:, 2]] - P[tri[:, 0]])
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    for v in range(3):
+        a_, b_, c_ = tri[:, v], tri[:, (v + 1) % 3], tri[:, (v + 2) % 3]
+        quads.append(np.stack([P[a_], 0.5 * (P[a_] + P[b_]), c, 0.5 * (P[a_] + P[c_])], axis=1))
+        qlabel.append(seg.labels[a_])
+        qnormal.append(fn)
+    quads, qlabel, qnormal = np.concatenate(quads), np.concatenate(qlabel), np.concatenate(qnormal)
+    base = np.array([cmap(r % cmap.N) for r in range(seg.k)])[qlabel]
     lo, hi = P.min(0), P.max(0)
     centre, span = 0.5 * (lo + hi), 0.5 * (hi - lo).max() * 1.05
 
@@ -464,14 +474,17 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
     views = [(25, -60, "from +x -y +z"), (25, 120, "from -x +y +z"), (-35, -60, "from below")]
     for n, (elev, azim, name) in enumerate(views):
         ax = fig.add_subplot(1, 3, n + 1, projection="3d")
+        ax.computed_zorder = False  # markers on top of the (internally depth-sorted) surface
         e, a = np.radians(elev), np.radians(azim)
         eye = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-        light = np.clip(0.35 + 0.65 * np.abs(fn @ eye), 0, 1)[:, None]
+        light = np.clip(0.4 + 0.6 * np.abs(qnormal @ eye), 0, 1)[:, None]
         colors = base.copy()
         colors[:, :3] *= light
-        ax.add_collection3d(Poly3DCollection(P[tri], facecolors=colors, edgecolors=(0, 0, 0, 0.15), linewidths=0.2))
-        for i, (x, r) in enumerate(zip(seg.acquisition_points, seg.acquisition_regions)):
-            ax.scatter(*x, color="k", s=30, depthshade=False, zorder=10)
+        ax.add_collection3d(Poly3DCollection(quads, facecolors=colors, edgecolors="none"))
+        for i, (v, x) in enumerate(zip(seg.acquisition_vertices, seg.acquisition_points)):
+            if seg.frames[v, :, 2] @ eye < -0.05:
+                continue  # on the far side (markers are drawn over the surface)
+            ax.scatter(*x, color="k", edgecolors="w", s=36, depthshade=False, zorder=10)
             ax.text(*x, f" {i}", color="k", fontsize=8, zorder=11)
         ax.set_xlim(centre[0] - span, centre[0] + span)
         ax.set_ylim(centre[1] - span, centre[1] + span)
@@ -483,9 +496,9 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
     handles = [matplotlib.patches.Patch(color=cmap(r % cmap.N), label=f"region {r} ({s})")
                for r, s in enumerate(seg.sizes)]
     fig.legend(handles=handles, loc="lower center", ncol=min(seg.k, 8), fontsize=8, frameon=False)
-    head = title or "site segmentation"
-    how = f"k = {seg.k}" + (f" by {seg.criterion}" if seg.criterion else "")
-    fig.suptitle(f"{head}: {how}; numbered dots: acquisition points", fontsize=10)
+    head = title or f"site segmentation, k = {seg.k}"
+    how = f" (k chosen by {seg.criterion})" if seg.criterion else ""
+    fig.suptitle(f"{head}{how}; numbered dots: acquisition points", fontsize=10)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -407,3 +407,33 @@ def test_summary_lists_regions_and_points(cube):
     for r, size in enumerate(seg.sizes):
         assert f"{r:>6} {size:>8}" in text
     assert text.count("vertex") == 1 and len(text.splitlines()) == 1 + seg.k + 2 + seg.k
+
+
+# -- the command ------------------------------------------------------------------------
+
+
+@pytest.mark.fenics
+def test_segment_command_writes_files_database_and_summary(tmp_path, capsys):
+    from pathlib import Path
+
+    from ddenrich.acquisition.cli import main
+    from ddenrich.database import ExampleDatabase
+
+    text = (Path(__file__).parents[2] / "configs" / "cube.toml").read_text()
+    text = text.replace('output = "runs/cube"', f'output = "{(tmp_path / "out").as_posix()}"')
+    text = text.replace("regions = 4", "regions = 3")
+    scene = tmp_path / "cube.toml"
+    scene.write_text(text)
+    assert main(["segment", str(scene)]) == 0
+    out = capsys.readouterr().out
+    assert "k = 3 (sites.regions)" in out and "region vertices" in out
+    seg_dir = tmp_path / "out" / "segmentation"
+    assert (seg_dir / "regions.vtu").is_file() and (seg_dir / "regions.png").is_file()
+    with ExampleDatabase.open(tmp_path / "out" / "cube.h5", "r") as db:
+        rec = db.object("cube")
+    assert rec.labels.shape == (rec.surface_points.shape[0],) and set(rec.labels.tolist()) == {0, 1, 2}
+    assert len(rec.acquisition_vertices) == 3
+    assert np.all(rec.surface_points[rec.acquisition_vertices][:, 2] > rec.surface_points[:, 2].min())  # off the support
+    # a rerun reuses the stored segmentation
+    assert main(["segment", str(scene)]) == 0
+    assert "stored segmentation" in capsys.readouterr().out
