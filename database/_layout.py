@@ -17,7 +17,7 @@ import numpy as np
 
 from . import _faults
 from ._errors import CorruptDatabaseError, RecordError
-from ._records import Example, ObjectRecord, dumps, json_dict, to_jsonable
+from ._records import Example, ObjectRecord, dumps
 
 #: The marker in the root attribute ``format`` that makes an HDF5 file a ddenrich database.
 FORMAT = "ddenrich.database"

@@ -17,7 +17,7 @@ import os
 import platform
 import shutil
 import uuid
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
@@ -36,8 +36,8 @@ from ._errors import (
     SchemaVersionError,
     TruncatedDatabaseError,
 )
-from ._lock import WriterLock, lock_path
-from ._records import STATUSES, Example, ObjectRecord, dumps, json_dict, to_jsonable
+from ._lock import WriterLock
+from ._records import STATUSES, Example, ObjectRecord, json_dict
 
 __all__ = ["ExampleDatabase", "ValidationReport", "default_versions"]
 
@@ -221,7 +221,7 @@ class ExampleDatabase:
         ------
         FileExistsError, FileNotFoundError (missing folder), DatabaseLockedError, RecordError
         """
-        path = Path(path)
+        path = _real(path)
         scene_d, toml, vers = _check_meta(scene, scene_toml, versions)
         _check_folder(path)
         lock = WriterLock(path)
@@ -254,7 +254,7 @@ class ExampleDatabase:
         """
         if mode not in ("r", "a"):
             raise ValueError(f"mode: expected 'r' or 'a', got {mode!r}")
-        path = Path(path)
+        path = _real(path)
         lock = None
         if mode == "a":
             if not path.exists():
@@ -711,6 +711,12 @@ class ExampleDatabase:
 
 
 # ---------------------------------------------------------------------- helpers
+
+
+def _real(path) -> Path:
+    """``path``, or the file a symbolic link points to (commits replace the file, not the link)."""
+    path = Path(path)
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
 
 
 def _scene_name(scene) -> str | None:

@@ -9,7 +9,6 @@ from ddenrich.database import (
     DuplicateExampleError,
     Example,
     ExampleDatabase,
-    ObjectRecord,
     ReadOnlyError,
     SCHEMA_VERSION,
 )
@@ -127,3 +126,37 @@ def test_transaction_commits_once_or_not_at_all(tmp_path, build):
                 raise RuntimeError("abandon")
         assert len(db) == 4 and not db.has_example(build.make_example(10).key)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.h5"]
+
+
+@pytest.mark.parametrize("key", [".hidden/a", "..", "%2Fliteral", "a b/c%d", "päd/∂Ω/1", "x" * 1000])
+def test_any_printable_key_roundtrips(tmp_path, build, key):
+    path = tmp_path / "k.h5"
+    with ExampleDatabase.create(path) as db:
+        db.add_example(build.make_example(0, key=key))
+        db.add_example(build.make_example(1, key=key + "/more"))
+    with ExampleDatabase.open(path) as db:
+        assert db.keys() == sorted([key, key + "/more"])
+        assert db.example(key) == build.make_example(0, key=key)
+        db.validate()
+
+
+def test_commits_through_a_symlink_keep_the_link(tmp_path, build):
+    real = tmp_path / "data" / "scene.h5"
+    real.parent.mkdir()
+    link = tmp_path / "scene.h5"
+    ExampleDatabase.create(real).close()
+    link.symlink_to(real)
+    with ExampleDatabase.open(link, "a") as db:
+        db.add_example(build.make_example(0))
+    assert link.is_symlink()
+    with ExampleDatabase.open(real) as db:
+        assert len(db) == 1
+
+
+def test_example_info_reads_no_arrays(tmp_path, build):
+    with ExampleDatabase.create(tmp_path / "i.h5") as db:
+        db.add_example(build.make_example(0, status="failed"))
+        assert db.example_info(build.make_example(0).key) == {
+            "status": "failed", "pattern": "shear", "object": "pillow", "provenance": "solved"}
+        with pytest.raises(KeyError):
+            db.example_info("nope")
