@@ -72,6 +72,15 @@ def _scalar_text(value) -> str:
     return str(value)
 
 
+def _flat(attrs: dict, prefix: str = ""):
+    """(dotted key, value) pairs; nested dicts are opened one level (model ``info``)."""
+    for k, v in attrs.items():
+        if isinstance(v, dict) and not prefix:
+            yield from _flat(v, f"{k}.")
+        else:
+            yield prefix + k, v
+
+
 def _fmt_num(v) -> str:
     return "-" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
 
@@ -103,9 +112,11 @@ def format_text(s: dict) -> str:
     else:
         lines.append(f"  model      fitted {m['written']} on {m['n_examples']} ok examples"
                      + (" -- STALE: the examples changed since; refit" if m["stale"] else ""))
-        for k, v in m["attrs"].items():
+        for k, v in _flat(m["attrs"]):
             if not isinstance(v, (list, dict)) or len(json.dumps(v)) <= 60:
                 lines.append(f"    {k:<20} {_scalar_text(v)}")
+            else:
+                lines.append(f"    {k:<20} ({type(v).__name__} of {len(v)})")
         lines.append("    arrays               " + ", ".join(
             f"{k} {tuple(a['shape'])} {a['dtype']}" for k, a in m["arrays"].items()))
     for w in s.get("warnings", []):

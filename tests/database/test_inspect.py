@@ -26,7 +26,8 @@ def db_path(tmp_path, build):
             db.add_example(build.make_example(i))
         db.add_example(build.make_example(7, status="failed"))
         db.write_model({"coefficients": np.zeros((7, 8, 8, 3))},
-                       {"sigma_rho": 0.125, "sigma_u": 0.25, "loo_error": 3.5e-4, "blend": "rbf"})
+                       {"sigma_rho": 0.125, "sigma_u": 0.25, "blend": "rbf", "example_keys": ["k"] * 50,
+                        "info": {"loo_error": 3.5e-4, "at_grid_edge": False}})
     return path
 
 
@@ -36,7 +37,8 @@ def test_summary(db_path, capsys):
     for text in ["schema 1", "scene      pillow", "dolfinx 0.11.0", "gmsh 4.15.2",
                  "object     pillow: 40 quadrature points, 20 surface vertices, 20 triangles; 4 regions",
                  "4 acquisition points", "examples   8 (7 ok, 1 failed)",
-                 "press", "shear", "model      fitted", "sigma_rho            0.125", "loo_error            0.00035",
+                 "press", "shear", "model      fitted", "sigma_rho            0.125", "info.loo_error       0.00035",
+                 "info.at_grid_edge    False", "example_keys         (list of 50)",
                  "coefficients (7, 8, 8, 3) float64"]:
         assert text in out, (text, out)
     assert "STALE" not in out
