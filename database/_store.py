@@ -349,6 +349,7 @@ class ExampleDatabase:
         self._repack = False
         try:
             shutil.copyfile(self.path, tmp)
+            shutil.copymode(self.path, tmp)
             _faults.point("copied")
             self._work = h5py.File(tmp, "r+")
         except BaseException as err:
