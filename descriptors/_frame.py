@@ -89,6 +89,10 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
     if deformation is not None:
         _check_batch("deformation", deformation.batch_shape, single, K)
 
+    if K == 0:
+        B, rule = np.zeros((0, 3, 3)), np.zeros(0, dtype="<U11")
+        return (B, rule) if return_rule else B
+
     reference = reference_tangent(n)
     b_x = reference.copy()
     rule = np.full(K, "reference", dtype="<U11")

@@ -139,5 +139,5 @@ def distinct_from_sums(sums, order, first):
     ndarray of shape lead + (n_distinct_total,)
     """
     index, scale = distinct_gather(order, first)
-    flat = sums.reshape(sums.shape[:-2] + (-1,))
+    flat = sums.reshape(sums.shape[:-2] + (sums.shape[-2] * sums.shape[-1],))
     return flat[..., index] * scale

@@ -101,3 +101,15 @@ def test_large_translation_and_amplitude_stay_finite(block):
     d = deformation_descriptor(points, volumes, u, [0.5, 0.5, 0.5], 0.2)
     assert np.all(np.isfinite(d.vector)) and np.isfinite(d.det_F)
     assert np.isfinite(deformation_distance(d, d))
+
+
+def test_empty_batches_are_empty_results(block):
+    points, volumes = block
+    none = np.zeros((0, 3))
+    site = site_descriptor(points, volumes, none, 0.2)
+    mu = deformation_descriptor(points, volumes, np.zeros_like(points), none, 0.2)
+    B, rules = stamping_frame(none, site, mu, return_rule=True)
+    assert site.vector.shape == (0, 40) and mu.vector.shape == (0, 36) and len(site) == 0
+    assert B.shape == (0, 3, 3) and rules.shape == (0,)
+    assert site.in_frame(B).vector.shape == (0, 40)
+    assert deformation_distance(mu, mu).shape == (0,)
