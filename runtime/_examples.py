@@ -114,6 +114,10 @@ class ExampleSet:
         if n == 0:
             raise EmptyExampleSetError("site_vectors: expected at least one example, got 0 rows")
         deformation = as_real_array(deformation_vectors, "deformation_vectors", (n, None))
+        for name, a in (("site_vectors", site), ("deformation_vectors", deformation)):
+            if a.size and np.abs(a).max() >= 1e100:
+                raise ValueError(f"{name}: expected descriptor components of magnitude below 1e100, "
+                                 f"got {np.abs(a).max():.3g}")
         st = as_real_array(stamps, "stamps", (n, "G", "G", 3))
         G = st.shape[1]
         if G < 2:

@@ -20,13 +20,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["METRICS", "DeformationKeys", "ExampleKeys", "width_coefficient", "log_weights", "normalized"]
+__all__ = ["MAX_ABS", "METRICS", "DeformationKeys", "ExampleKeys", "width_coefficient", "log_weights", "normalized"]
 
 #: The deformation metrics (METHOD.md 6).
 METRICS = ("ncc", "ncc+magnitude")
 
-#: Largest 1/(2 sigma^2) used: sigma -> 0 stays finite (no 0 * inf).
-_MAX_COEFF = 1e280
+#: Largest 1/(2 sigma^2) used (sigma below ~7e-51 acts as 7e-51): with keys and queries
+#: below MAX_ABS in magnitude every term of the log weight stays finite (no inf - inf).
+_MAX_COEFF = 1e100
+#: Largest accepted magnitude of a descriptor component (real ones are O(1)).
+MAX_ABS = 1e100
 #: Finite floor of the log weights (exp of it is 0; log-sum-exp stays finite).
 LOG_FLOOR = -1e300
 
@@ -37,10 +40,8 @@ EPS = 1e-12
 
 
 def width_coefficient(sigma: float) -> float:
-    """``1 / (2 sigma^2)``, capped at 1e280 so that sigma -> 0 stays finite."""
-    if not sigma > 0:
-        return _MAX_COEFF
-    if sigma < 1e-139:  # 0.5 / sigma^2 would exceed the cap (or overflow)
+    """``1 / (2 sigma^2)``, capped at 1e100 so that sigma -> 0 stays finite."""
+    if not sigma > 1e-60:
         return _MAX_COEFF
     return float(min(0.5 / (sigma * sigma), _MAX_COEFF))
 

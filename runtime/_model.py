@@ -34,7 +34,7 @@ import numpy as np
 
 from ._errors import NotFittedError, SingularKernelError, as_positive_float, as_real_array
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
-from ._kernel import LOG_FLOOR, METRICS, ExampleKeys, deformation_eps, log_weights, normalized, width_coefficient
+from ._kernel import LOG_FLOOR, MAX_ABS, METRICS, ExampleKeys, deformation_eps, log_weights, normalized, width_coefficient
 from ._stamps import bilinear_corners
 
 __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric"]
@@ -133,11 +133,14 @@ class BlendModel:
         object.__setattr__(self, "_interp", None)
         dk = self.keys.dkeys
         object.__setattr__(self, "_site_term", self._a_rho * self.keys.site_sq)
+        object.__setattr__(self, "_site2a", np.ascontiguousarray((2.0 * self._a_rho) * self.keys.site))
+        object.__setattr__(self, "_sqrt_au", math.sqrt(self._a_u))
+        object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
         object.__setattr__(self, "_eps", deformation_eps())
         object.__setattr__(self, "_any_small", bool(dk.small.any()))
         rest = np.where(dk.small, 0.0, 1.0)
         rest2 = rest * rest * (2.0 if self.keys.metric == "ncc+magnitude" else 1.0)
-        object.__setattr__(self, "_rest_du2", rest2)
+        object.__setattr__(self, "_rest_term", self._a_u * rest2)
 
     # ------------------------------------------------------------------ construction
 
@@ -219,58 +222,63 @@ class BlendModel:
     # ------------------------------------------------------------------ queries
 
     def check_query(self, site, deformation) -> tuple[np.ndarray, np.ndarray]:
-        """Validate query vectors (or descriptors): (D_rho,) and (D_u,), or (K, .) batches."""
+        """Validate query vectors (or descriptors): (D_rho,) and (D_u,), or (K, .) batches.
+
+        Raises TypeError (not real numbers) or ValueError (shape, NaN, magnitude >= 1e100),
+        naming the argument.
+        """
         site = getattr(site, "vector", site)
         deformation = getattr(deformation, "vector", deformation)
         if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype == np.float64
                 and deformation.dtype == np.float64 and site.shape == (self.site_dim,)
-                and deformation.shape == (self.deformation_dim,)
-                and math.isfinite(float(site @ site) + float(deformation @ deformation))):
-            return site, deformation  # the common case, checked in O(D) with 2 dot products
+                and deformation.shape == (self.deformation_dim,)):
+            ss, dd = float(site @ site), float(deformation @ deformation)
+            if ss + dd < 1e200:  # finite and of moderate size: the common case, O(D)
+                return site, deformation
         s = as_real_array(site, "site", (..., self.site_dim))
         d = as_real_array(deformation, "deformation", (..., self.deformation_dim))
         if s.ndim > 2 or d.ndim > 2 or s.shape[:-1] != d.shape[:-1]:
             raise ValueError(f"site, deformation: expected shapes ({self.site_dim},) and ({self.deformation_dim},) "
                              f"or (K, {self.site_dim}) and (K, {self.deformation_dim}), got {s.shape} and {d.shape}")
+        for name, a in (("site", s), ("deformation", d)):
+            if a.size and np.abs(a).max() >= MAX_ABS:
+                raise ValueError(f"{name}: expected descriptor components of magnitude below {MAX_ABS:g}, "
+                                 f"got {np.abs(a).max():.3g}")
         return s, d
 
     def _log_kernel_one(self, s: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """:meth:`log_kernel` for one query (D_rho,), (D_u,): the hot path, ~15 numpy calls.
+        """:meth:`log_kernel` for one query (D_rho,), (D_u,): the hot path, ~12 numpy calls.
 
-        ``log w = 2 a_rho <rho, rho_j> - a_rho |rho_j|^2 - a_rho |rho|^2 - a_u d_u^2``, with the
-        site part capped at 0 (d_rho^2 >= 0) and d_u from the pre-normalised example keys.
+        ``log w = <2 a_rho rho_j, rho> - a_rho |rho_j|^2 - a_rho |rho|^2  - (sqrt(a_u) d_u)^2`` with
+        the site part capped at 0 (d_rho^2 >= 0, against rounding) and, for "ncc",
+        ``sqrt(a_u) d_u = sqrt(a_u) - <sqrt(a_u) mu_j/|mu_j|, mu/|mu|>`` from pre-scaled keys.
+        No clipping of d_u is needed: rounding leaves it within 1e-16 of [0, 2], and only its
+        square enters.
         """
         k = self.keys
         dk = k.dkeys
-        a_rho, a_u = self._a_rho, self._a_u
-        logw = k.site @ s
-        logw *= 2.0 * a_rho
+        logw = self._site2a @ s
         logw -= self._site_term
-        logw -= a_rho * float(s @ s)
+        logw -= self._a_rho * float(s @ s)
         np.minimum(logw, 0.0, out=logw)
         norm = math.sqrt(float(d @ d))
         if norm < self._eps:
-            du2 = self._rest_du2  # the rest-state limits against every example
-        else:
-            c = dk.unit @ d
-            c *= 1.0 / norm
-            du = np.subtract(1.0, c, out=c)
-            np.clip(du, 0.0, 2.0, out=du)
+            logw -= self._rest_term  # the rest-state limits against every example
+            return logw
+        du = self._unit_scaled @ (d * (1.0 / norm))  # sqrt(a_u) cos
+        np.subtract(self._sqrt_au, du, out=du)  # sqrt(a_u) d_u
+        if self._any_small:
+            du[dk.small] = self._sqrt_au
+        if k.metric == "ncc+magnitude":
+            dm = np.abs(dk.norm - norm)
+            dm /= dk.norm + norm
             if self._any_small:
-                du[dk.small] = 1.0
-            if k.metric == "ncc+magnitude":
-                dm = np.abs(dk.norm - norm)
-                dm /= dk.norm + norm
-                if self._any_small:
-                    dm[dk.small] = 1.0
-                du *= du
-                dm *= dm
-                du += dm
-                du2 = du
-            else:
-                du2 = np.multiply(du, du, out=du)
-        logw -= a_u * du2
-        np.maximum(logw, LOG_FLOOR, out=logw)
+                dm[dk.small] = 1.0
+            dm *= self._sqrt_au
+            dm *= dm
+            logw -= dm
+        du *= du
+        logw -= du
         return logw
 
     def log_kernel(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
@@ -285,7 +293,7 @@ class BlendModel:
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
         if site.ndim == 1:
-            logw = self._log_kernel_one(site, deformation)
+            logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
         else:
             logw = self.log_kernel(site, deformation)
         if self.blend == "shepard":
@@ -310,7 +318,7 @@ class BlendModel:
         return beta @ self._interp  # symmetric inverse: (A^-1 w)^T = w^T A^-1
 
     def select(self, beta: np.ndarray) -> np.ndarray:
-        """Indices of the k largest weights (all N when top_k is None or >= N).
+        """Indices of the k largest weights (None, meaning all N, when top_k is None or >= N).
 
         Weights within a relative 1e-6 of the k-th largest are kept too (ties: duplicate
         examples, whose rbf coefficients cancel in pairs, are never split).
@@ -318,7 +326,7 @@ class BlendModel:
         k = self.top_k
         n = beta.shape[0]
         if k is None or k >= n:
-            return np.arange(n)
+            return None  # every example
         part = np.argpartition(beta, n - k)[n - k:]
         threshold = beta[part].min()
         if threshold > 0.0:
@@ -341,10 +349,14 @@ class BlendModel:
             Union of the masks of the selected examples with beta != 0.
         """
         idx = self.select(beta)
-        b = beta[idx]
         G = self.resolution
-        stamp = (b @ self._flat[idx]).reshape(G, G, 3)
-        used = idx[b != 0.0]
+        if idx is None:
+            stamp = (beta @ self._flat).reshape(G, G, 3)
+            used = np.flatnonzero(beta)
+        else:
+            b = beta[idx]
+            stamp = (b @ self._flat[idx]).reshape(G, G, 3)
+            used = idx[b != 0.0]
         mask = self.masks[used].any(axis=0) if used.size else np.zeros((G, G), dtype=bool)
         return stamp, mask
 
@@ -364,6 +376,8 @@ class BlendModel:
             else the whole stamp is blended first, O(k G^2).
         """
         idx = self.select(beta)
+        if idx is None:
+            idx = np.arange(beta.shape[0])
         b = beta[idx]
         K = index.shape[0]
         G = self.resolution
