@@ -260,3 +260,22 @@ def test_ctrl_c_at_random_moments_cleans_up_and_loses_nothing(tmp_path, build):
     print(f"Ctrl-C: {interrupted} interrupts")
     assert run.finished and interrupted >= 3, interrupted
     check_file(db, expected_examples(build, n), build, stray_ok=False)
+
+
+def test_readers_during_writes_always_see_a_complete_file(tmp_path, build):
+    """Every open by a reader while a writer commits sees some committed state, whole."""
+    db = tmp_path / "scene.h5"
+    ExampleDatabase.create(db).close()
+    proc = subprocess.Popen([sys.executable, str(WRITER), str(db), "8"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    seen = []
+    try:
+        while proc.poll() is None:
+            with ExampleDatabase.open(db) as d:
+                d.validate()
+                seen.append(len(d))
+    finally:
+        proc.wait(timeout=120)
+    assert proc.returncode == 0
+    assert seen == sorted(seen) and len(set(seen)) >= 3, seen  # it really read while writing
+    check_file(db, expected_examples(build, 8), build, stray_ok=False)
