@@ -137,6 +137,15 @@ def test_coplanar_points_give_a_defined_minimum_norm_fit(rng):
     assert d.F[0, 0] == pytest.approx(1.1)
 
 
+def test_collinear_points_give_a_rank_one_fit():
+    points = np.stack([np.linspace(-1, 1, 41), np.zeros(41), np.zeros(41)], axis=1)
+    u = np.stack([0.1 * points[:, 0], 0.02 * points[:, 0], np.zeros(41)], axis=1)
+    with pytest.warns(DegenerateWindowWarning, match="1 of 3 directions"):
+        d = deformation_descriptor(points, np.full(41, 1e-3), u, [0, 0, 0], 0.3)
+    assert d.degenerate is True and np.all(np.isfinite(d.vector))
+    np.testing.assert_allclose(d.F, [[1.1, 0, 0], [0.02, 1, 0], [0, 0, 1]], atol=1e-12)
+
+
 def test_too_few_points_and_an_empty_window_are_defined():
     points = np.array([[0.0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]])
     volumes = np.full(3, 1e-3)

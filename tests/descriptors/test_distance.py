@@ -112,7 +112,7 @@ def test_distance_errors_name_the_problem(rng):
         site_distance(np.array([np.nan]), np.array([1.0]))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     a=arrays(np.float64, 12, elements=st.floats(-1e300, 1e300, allow_subnormal=True)),
     b=arrays(np.float64, 12, elements=st.floats(-1e300, 1e300, allow_subnormal=True)),

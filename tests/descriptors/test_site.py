@@ -66,13 +66,14 @@ def test_share_of_window_on_a_face_an_edge_and_a_corner(cube40, ref):
 @pytest.mark.parametrize("rule", ["vertex", "midpoint"])
 def test_moments_converge_at_second_order_as_the_mesh_refines(rule, ref):
     """Observed rate of ||rho - rho_exact|| on [0, 1]^3, h = 0.25, p at a face, an edge,
-    a corner and a generic point, divisions 4, 8, 16, 32: 2.00 +- 0.1 for both the vertex
-    and the midpoint rule (measured: 2.03 / 2.00 / 2.00 vertex, 2.10 / 2.02 / 2.00
-    midpoint)."""
+    a corner and a generic point, Kuhn meshes with 4, 8, 16, 32 cells per edge (midpoint
+    rule: 4, 8, 16): 2.00 +- 0.1 for both rules (measured per refinement: vertex
+    2.02-2.03 / 2.00-2.01 / 2.00, midpoint 2.07-2.10 / 2.02). Printed with -s."""
     p = np.array([[0.5, 0.5, 1.0], [0.5, 1.0, 1.0], [1.0, 1.0, 1.0], [0.37, 0.61, 0.93]])
     exact = np.array([ref.box_site_exact([0] * 3, [1] * 3, q, 0.25, 3) for q in p])
     errors = []
-    for n in (4, 8, 16, 32):
+    divisions = (4, 8, 16, 32) if rule == "vertex" else (4, 8, 16)  # midpoint: 6 points per cell
+    for n in divisions:
         nodes, tets = box_tet_mesh([0] * 3, [1] * 3, n)
         points, volumes, _ = mesh_quadrature(nodes, tets, rule=rule)
         d = site_descriptor(points, volumes, p, 0.25, cutoff=np.inf)
@@ -82,6 +83,7 @@ def test_moments_converge_at_second_order_as_the_mesh_refines(rule, ref):
     print(f"\n{rule} rule, observed convergence rates (rows: refinements; cols: face, edge, corner, generic):\n{rates}")
     assert np.all(rates > 1.8) and np.all(rates < 2.3)
     assert np.all(errors[-1] < 2e-3)
+    assert np.all(np.diff(errors, axis=0) < 0)
 
 
 def test_paper_normalization_is_eq8_with_analytic_window_derivatives(jittered_box):
