@@ -111,3 +111,68 @@ def penetration(points: np.ndarray, centre: np.ndarray, radius: float) -> float:
         return 0.0
     g = np.linalg.norm(points - centre, axis=1) - radius
     return float(max(0.0, -g.min()))
+
+
+# -- validation: Hertz contact of a rigid sphere on an elastic half-space ------------------
+
+
+def hertz_force(E: float, nu: float, R: float, depth):
+    """Hertz's normal force of a rigid sphere pressed into an elastic half-space (N).
+
+    F = 4/3 E* sqrt(R) delta^(3/2),  E* = E / (1 - nu^2)  (rigid indenter), with contact
+    radius a = sqrt(R delta) and mean pressure F / (pi a^2). Valid for delta << R.
+    """
+    return 4.0 / 3.0 * E / (1.0 - nu * nu) * np.sqrt(R) * np.asarray(depth, dtype=float) ** 1.5
+
+
+def hertz_block(comm, *, half_width: float, height: float, fine_size: float, fine_radius: float, coarse_size: float, grading: float | None = None):
+    """A block [-w, w]^2 x [-H, 0] meshed by gmsh, fine (``fine_size``) within
+    ``fine_radius`` of the origin (the top centre), growing linearly to ``coarse_size``
+    over ``grading`` (default ``fine_radius``): the half-space of :func:`hertz_force`.
+
+    Returns a ``dolfinx.io.gmsh.MeshData`` with the physical groups "core" (volume),
+    "support" (the bottom face z = -H) and "free" (the rest of the boundary).
+    """
+    import gmsh
+
+    from ._fenics import dolfinx
+
+    grading = fine_radius if grading is None else grading
+    if comm.rank == 0:
+        started = gmsh.isInitialized()
+        if not started:
+            gmsh.initialize(interruptible=False)
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("hertz_block")
+        occ = gmsh.model.occ
+        box = occ.addBox(-half_width, -half_width, -height, 2 * half_width, 2 * half_width, height)
+        occ.synchronize()
+        faces = [t for _, t in gmsh.model.getBoundary([(3, box)], oriented=False)]
+        bottom = [f for f in faces if abs(gmsh.model.occ.getCenterOfMass(2, f)[2] + height) < 1e-9 * height]
+        gmsh.model.addPhysicalGroup(3, [box], tag=1, name="core")
+        gmsh.model.addPhysicalGroup(2, [f for f in faces if f not in bottom], tag=1, name="free")
+        gmsh.model.addPhysicalGroup(2, bottom, tag=2, name="support")
+        point = occ.addPoint(0.0, 0.0, 0.0)
+        occ.synchronize()
+        fld = gmsh.model.mesh.field
+        dist = fld.add("Distance")
+        fld.setNumbers(dist, "PointsList", [point])
+        thr = fld.add("Threshold")
+        fld.setNumber(thr, "InField", dist)
+        fld.setNumber(thr, "SizeMin", fine_size)
+        fld.setNumber(thr, "SizeMax", coarse_size)
+        fld.setNumber(thr, "DistMin", fine_radius)
+        fld.setNumber(thr, "DistMax", fine_radius + grading)
+        fld.setAsBackgroundMesh(thr)
+        for key in ("Mesh.MeshSizeExtendFromBoundary", "Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature"):
+            gmsh.option.setNumber(key, 0)
+        gmsh.model.mesh.embed(0, [point], 2, [f for f in faces if abs(gmsh.model.occ.getCenterOfMass(2, f)[2]) < 1e-9][0])
+        gmsh.model.mesh.generate(3)
+    try:
+        data = dolfinx.io.gmsh.model_to_mesh(gmsh.model if comm.rank == 0 else None, comm, 0, gdim=3)
+    finally:
+        if comm.rank == 0:
+            gmsh.model.remove()
+            if not started:
+                gmsh.finalize()
+    return data

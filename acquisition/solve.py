@@ -45,6 +45,8 @@ __all__ = [
     "solve_fine",
     "solver_options",
     "surface_nodes",
+    "all_nodes",
+    "gather_nodes",
     "eval_at_points",
 ]
 
@@ -84,7 +86,8 @@ class StepRecord:
     time : float
         Wall time of the step (s).
     penetration : float
-        Largest penetration of a free-surface node into the tool (length).
+        Largest penetration max(0, -g) into the tool over the contact quadrature points
+        and facet corners of the free surface (length).
     force : ndarray of shape (3,)
         Force the tool exerts on the body (N); ``normal_force`` = -force . n (>0 pressing).
     min_det_F : float
@@ -132,6 +135,9 @@ class RecordedStep:
         Tool centre.
     displacement : ndarray of shape (S, 3)
         Fine displacement at the fine surface vertices (``FineSolve.surface_points``).
+    contact : ndarray of shape (S,), bool
+        The contact patch: vertices of the free facets with a quadrature point (or a
+        corner) inside the tool, g <= 0.
     force, normal_force, penetration, min_det_F
         As in :class:`StepRecord`.
     step : int
@@ -144,6 +150,7 @@ class RecordedStep:
     params: dict
     centre: np.ndarray
     displacement: np.ndarray
+    contact: np.ndarray
     force: np.ndarray
     normal_force: float
     penetration: float
@@ -171,6 +178,8 @@ class FineSolve:
         The recorded loads not reached: {"stage", "quantity", "value", "params"}.
     surface_nodes : ndarray of shape (S,), int64
         Input (mesh-file) indices of the fine surface vertices, increasing.
+    surface_vertices : ndarray of shape (S,), int64
+        The same vertices as rows of ``meshing.mesh_arrays(fine mesh)``'s nodes.
     surface_points : ndarray of shape (S, 3)
         Their rest positions.
     dofs : int
@@ -195,6 +204,7 @@ class FineSolve:
     recorded: list
     missing: list
     surface_nodes: np.ndarray
+    surface_vertices: np.ndarray
     surface_points: np.ndarray
     dofs: int
     diagnostics: dict
@@ -364,36 +374,62 @@ def support_facets(mesh_data, support: str) -> np.ndarray:
     return np.intersect1d(ext, on_plane)
 
 
-def surface_nodes(msh) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The mesh's surface vertices, gathered on every rank.
+def gather_nodes(msh, local: np.ndarray):
+    """Gather a set of owned local geometry nodes on every rank, in input (file) order.
+
+    Parameters
+    ----------
+    local : ndarray of int
+        Local geometry node indices (ghosts are dropped).
 
     Returns
     -------
     nodes : ndarray of shape (S,), int64
-        Input (mesh-file) indices of the geometry nodes on exterior facets, increasing.
+        Their input (mesh-file) indices, increasing.
     points : ndarray of shape (S, 3)
         Their rest positions.
     local : ndarray of shape (s,), int32
-        This rank's owned ones, as local geometry node indices.
+        This rank's owned ones.
     order : ndarray of shape (s,), int64
         Their rows in ``nodes`` (``gathered[order] = local values``).
     """
     comm = msh.comm
-    tdim = msh.topology.dim
-    ext = _exterior_facets(msh)
-    msh.topology.create_connectivity(tdim - 1, tdim)
-    geo = dolfinx.mesh.entities_to_geometry(msh, tdim - 1, ext)
-    local = np.unique(geo.ravel()).astype(np.int32)
     n_owned = msh.geometry.index_map().size_local
+    local = np.unique(np.asarray(local)).astype(np.int32)
     local = local[local < n_owned]
-    gidx = msh.geometry.input_global_indices[local].astype(np.int64)
+    gidx = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)[local]
     all_idx = np.concatenate(comm.allgather(gidx))
-    all_pts = np.concatenate(comm.allgather(msh.geometry.x[local]))
+    all_pts = np.concatenate(comm.allgather(np.asarray(msh.geometry.x[local], dtype=np.float64)))
     perm = np.argsort(all_idx, kind="stable")
     nodes = all_idx[perm]
     points = all_pts[perm]
     order = np.searchsorted(nodes, gidx)
     return nodes, points, local, order
+
+
+def all_nodes(msh):
+    """Every geometry node, gathered in input order (the order of ``meshing.mesh_arrays``)."""
+    return gather_nodes(msh, np.arange(msh.geometry.index_map().size_local, dtype=np.int32))
+
+
+def surface_nodes(msh):
+    """The mesh's surface vertices (nodes of exterior facets), gathered on every rank.
+
+    Returns ``(nodes, points, local, order)`` as :func:`gather_nodes`; ``nodes`` are
+    input (mesh-file) indices, increasing.
+    """
+    tdim = msh.topology.dim
+    ext = _exterior_facets(msh)
+    geo = dolfinx.mesh.entities_to_geometry(msh, tdim - 1, ext)
+    return gather_nodes(msh, geo.ravel())
+
+
+def gather_values(comm, local_values: np.ndarray, order: np.ndarray, n: int) -> np.ndarray:
+    """Assemble per-rank rows ``local_values`` (s, k) at rows ``order`` of an (n, k) array on every rank."""
+    k = local_values.shape[1] if local_values.ndim == 2 else 1
+    out = np.zeros((n, k))
+    out[order] = local_values.reshape(-1, k)
+    return comm.allreduce(out, op=MPI.SUM)
 
 
 def node_cells(msh) -> np.ndarray:
@@ -476,6 +512,16 @@ def eval_at_points(u, points: np.ndarray, *, padding: float = 0.0) -> np.ndarray
     return vals / count[:, None]
 
 
+def volume_quadrature_degree(degree: int, q: int) -> int:
+    """Quadrature degree of the strain-energy integrals.
+
+    ``q`` (``solver.quadrature_degree``) for P2 (F is linear in a cell; the DOLFINx
+    snap-through demo shows 4 is enough where UFL estimates 35); for P1 the strain is
+    constant in a cell, psi(F) too, and one point is exact, so degree 1.
+    """
+    return q if degree >= 2 else 1
+
+
 def _min_det_F_expression(u, degree: int):
     import basix
 
@@ -527,7 +573,8 @@ class _ContactProblem:
         if self.mixed:
             Pp = basix.ufl.element("Lagrange", cell, 1)
             self.W = fem.functionspace(msh, basix.ufl.mixed_element([Pu, Pp]))
-            self.V, self.V_to_W = self.W.sub(0).collapse()
+            self.V, to_W = self.W.sub(0).collapse()
+            self.V_to_W = np.asarray(to_W).reshape(-1)  # collapsed (unrolled) dof -> W dof
         else:
             self.W = fem.functionspace(msh, Pu)
             self.V = self.W
@@ -563,10 +610,9 @@ class _ContactProblem:
             self.bcs = [fem.dirichletbc(np.zeros(3, dtype=PETSc.ScalarType), clamp_dofs, self.W)]
         del Wu
 
-        md = {"quadrature_degree": q}
         cell_tags = getattr(mesh_data, "cell_tags", None)
-        dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags, metadata=md)
-        ds = ufl.Measure("ds", domain=msh, subdomain_data=self.facet_tags, metadata=md)
+        dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags, metadata={"quadrature_degree": volume_quadrature_degree(self.degree, q)})
+        ds = ufl.Measure("ds", domain=msh, subdomain_data=self.facet_tags, metadata={"quadrature_degree": q})
         self.ds_free = ds(1)
 
         # Materials per layer (E, nu as Constants: one compiled form for every value)
@@ -647,19 +693,33 @@ class _ContactProblem:
             self.problem.A.setNearNullSpace(rigid_body_modes(self.W))
 
         # Quantities of interest
+        tangential = self.friction_traction
+        if self.has_tied:  # the tied patch's traction on the body, -k chi (u - u_ref - (c - c_ref))
+            t_tied = -self.k * self.chi * (u - self.u_ref - (self.c - self.c_ref))
+            tangential = t_tied if tangential is None else tangential + t_tied
         self.force_forms = [
-            fem.form(f) for f in contact.tool_force(x, self.c, self.R, self.k, self.ds_free, friction=self.friction_traction)
+            fem.form(f) for f in contact.tool_force(x, self.c, self.R, self.k, self.ds_free, friction=tangential)
         ]
         self.u_fun = fem.Function(self.V, name="u")
         self.det_expr = _min_det_F_expression(self.u_fun, q)
         self.cells = _cells_owned(msh)
-        # free-surface dofs of the displacement (for the penetration)
-        free_dofs = fem.locate_dofs_topological(self.V, tdim - 1, free)
-        n_local = self.V.dofmap.index_map.size_local
-        self.free_dofs = free_dofs[free_dofs < n_local]
-        self.free_dof_x = self.V.tabulate_dof_coordinates()[self.free_dofs]
+        # the gap at the contact quadrature points and the corners of every owned free
+        # facet: the penetration, and which facets touch the tool
+        import basix
+
+        pts, _ = basix.make_quadrature(basix.CellType.triangle, q)
+        pts = np.vstack([pts, [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])
+        self.gap_expr = fem.Expression(contact.gap(x, self.c, self.R), pts)
+        msh.topology.create_connectivity(tdim, tdim - 1)
+        n_facets = msh.topology.index_map(tdim - 1).size_local
+        self.owned_free = free[free < n_facets].astype(np.int32)
+        self.free_pairs = np.asarray(
+            fem.compute_integration_domains(fem.IntegralType.exterior_facet, msh.topology, self.owned_free)
+        ).reshape(-1, 2)
         # surface vertices
         self.s_nodes, self.s_points, self.s_local, self.s_order = surface_nodes(msh)
+        every = all_nodes(msh)[0]
+        self.s_rows = np.searchsorted(every, self.s_nodes)
         self.node_cells = node_cells(msh)
         n_dofs = self.W.dofmap.index_map.size_global * self.W.dofmap.index_map_bs
         self.dofs = int(n_dofs)
@@ -698,11 +758,33 @@ class _ContactProblem:
             local = np.inf
         return self.comm.allreduce(local, op=MPI.MIN)
 
-    def penetration(self, centre: np.ndarray) -> float:
-        u = self.displacement().x.array.reshape(-1, 3)
-        x = self.free_dof_x + u[self.free_dofs]
-        local = contact.penetration(x, centre, self.path.radius)
+    def facet_gaps(self) -> np.ndarray:
+        """Gap at the quadrature points and corners of each owned free facet: (f, n_points)."""
+        if len(self.free_pairs) == 0:
+            return np.zeros((0, self.gap_expr.X().shape[0]))
+        return self.gap_expr.eval(self.msh, self.free_pairs).reshape(len(self.free_pairs), -1)
+
+    def penetration(self, gaps=None) -> float:
+        """max(0, -min g) over the contact quadrature points (where the penalty acts)."""
+        gaps = self.facet_gaps() if gaps is None else gaps
+        local = float(max(0.0, -gaps.min())) if gaps.size else 0.0
         return self.comm.allreduce(local, op=MPI.MAX)
+
+    def contact_facets(self, gaps=None) -> np.ndarray:
+        """Owned free facets with a quadrature point or corner in contact (g <= 0)."""
+        gaps = self.facet_gaps() if gaps is None else gaps
+        return self.owned_free[gaps.min(axis=1) <= 0.0] if gaps.size else self.owned_free[:0]
+
+    def contact_vertices(self, facets) -> np.ndarray:
+        """(S,) bool over the surface vertices: vertices of the given facets (all ranks)."""
+        tdim = self.msh.topology.dim
+        geo = dolfinx.mesh.entities_to_geometry(self.msh, tdim - 1, facets) if len(facets) else np.zeros((0, 3), np.int32)
+        gidx = np.asarray(self.msh.geometry.input_global_indices, dtype=np.int64)[np.unique(geo.ravel()).astype(np.int32)]
+        mark = np.zeros(len(self.s_nodes), dtype=np.int8)
+        rows = np.searchsorted(self.s_nodes, gidx)
+        ok = (rows < len(self.s_nodes)) & (self.s_nodes[np.minimum(rows, len(self.s_nodes) - 1)] == gidx)
+        mark[rows[ok]] = 1
+        return self.comm.allreduce(mark, op=MPI.MAX).astype(bool)
 
     def force(self) -> np.ndarray:
         return np.array([self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM) for f in self.force_forms])
@@ -710,22 +792,24 @@ class _ContactProblem:
     def surface_displacement(self, u=None) -> np.ndarray:
         u = self.displacement() if u is None else u
         local = values_at_nodes(u, self.s_local, self.node_cells)
-        vals = np.zeros((len(self.s_nodes), 3))
-        vals[self.s_order] = local
-        return self.comm.allreduce(vals, op=MPI.SUM)
+        return gather_values(self.comm, local, self.s_order, len(self.s_nodes))
 
     def set_patch(self, centre: np.ndarray) -> int:
-        """chi = 1 at the P1 nodes of the free surface inside the tool (g < 0), else 0."""
-        g = contact.gap(self.x_expr, self.c, self.R)
+        """chi = 1 at the P1 nodes of the free facets in contact with the tool, else 0.
+
+        Returns the number of patch nodes.
+        """
         self.c.value[:] = centre
-        expr = fem.Expression(ufl.conditional(ufl.lt(g, 0.0), 1.0, 0.0), self.Q1.element.interpolation_points)
-        self.chi.interpolate(expr)
-        mask = np.zeros_like(self.chi.x.array)
-        mask[fem.locate_dofs_topological(self.Q1, self.msh.topology.dim - 1, self.free_facets)] = 1.0
-        self.chi.x.array[:] *= mask
-        self.chi.x.scatter_forward()
+        facets = self.contact_facets()
+        chi = self.chi.x
+        chi.array[:] = 0.0
+        if len(facets):
+            chi.array[fem.locate_dofs_topological(self.Q1, self.msh.topology.dim - 1, facets)] = 1.0
+        chi.scatter_reverse(dolfinx.la.InsertMode.add)
+        np.minimum(chi.array, 1.0, out=chi.array)
+        chi.scatter_forward()
         n_local = self.Q1.dofmap.index_map.size_local
-        return int(self.comm.allreduce(int(self.chi.x.array[:n_local].sum()), op=MPI.SUM))
+        return int(self.comm.allreduce(int(chi.array[:n_local].sum()), op=MPI.SUM))
 
     # -- one Newton solve ---------------------------------------------------------------------
 
@@ -878,7 +962,8 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
                 min_det_F=det,
             )
             if converged:
-                rec.penetration = cp.penetration(centre)
+                gaps = cp.facet_gaps()
+                rec.penetration = cp.penetration(gaps)
                 rec.force = cp.force()
                 rec.normal_force = float(-rec.force @ path.normal)
             rec.time = time.perf_counter() - t0
@@ -907,6 +992,7 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
                             params=_step_params(path, stage, rec.value),
                             centre=centre.copy(),
                             displacement=cp.surface_displacement(u_copy),
+                            contact=cp.contact_vertices(cp.contact_facets(gaps)),
                             force=rec.force,
                             normal_force=rec.normal_force,
                             penetration=rec.penetration,
@@ -954,6 +1040,7 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
         recorded=recorded,
         missing=missing,
         surface_nodes=cp.s_nodes,
+        surface_vertices=cp.s_rows,
         surface_points=cp.s_points,
         dofs=cp.dofs,
         diagnostics=diagnostics,

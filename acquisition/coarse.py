@@ -1,0 +1,352 @@
+"""The coarse counterpart of a fine solve, and the detail displacement (paper §3).
+
+The real-time simulator sees the tool only through the boundary conditions it induces:
+"we record the boundary conditions induced by the tool ... and apply them as hard
+constraints while the real-time simulation runs". For every recorded fine step we
+therefore solve the coarse mesh (``coarse.model``, linear elastic by default) with
+
+- the support clamped (u = 0), as in the fine solve;
+- the contact patch imposed as a Dirichlet condition: the fine contact patch is the set of
+  fine surface vertices of the free facets with a contact quadrature point (g <= 0, see
+  ``RecordedStep.contact``); a coarse free-surface node X_c is in it when its nearest fine
+  surface vertex (rest positions, within ``mesh.fine_size``) is, and gets the fine
+  displacement u_c(X_c) = u_f(X_c) (u_f evaluated at the coarse node by non-matching
+  point evaluation in the fine mesh). When no coarse node falls inside a patch smaller
+  than the coarse elements, the coarse node nearest to the patch is constrained, so the
+  coarse model always feels the tool (what a simulator's collision would pick). (A test
+  on the deformed gap |X_c + u_f(X_c) - c| - R <= tol is not used: with P2 and penalty
+  contact the fine surface between quadrature points may sit slightly off the sphere,
+  so vertices inside the patch can show a small positive gap.)
+- no other load (the coarse model is what the simulator would compute from the same
+  constraints).
+
+The detail is then d = u_f - u_c at the fine surface vertices (rest positions), with the
+coarse field evaluated there (:func:`~ddenrich.acquisition.solve.eval_at_points`: points
+outside the faceted coarse surface take the value extrapolated from the nearest coarse
+cell).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import ufl
+
+from ._fenics import MPI, PETSc, dolfinx
+from .materials import MATERIALS, material_regions
+from .solve import (
+    _as_mesh_data,
+    _exterior_facets,
+    _reason_text,
+    all_nodes,
+    eval_at_points,
+    gather_values,
+    node_cells,
+    support_facets,
+    values_at_nodes,
+    volume_quadrature_degree,
+    write_fields,
+)
+
+fem = dolfinx.fem
+
+__all__ = ["CoarseSolve", "CoarseStep", "detail", "patch_nodes", "solve_coarse"]
+
+_counter = itertools.count()
+
+
+@dataclass
+class CoarseStep:
+    """The coarse solve of one recorded fine step.
+
+    Attributes
+    ----------
+    constrained : int
+        Number of coarse surface nodes given the fine displacement.
+    converged : bool
+        The solve converged (every load increment of a neo-Hookean coarse model).
+    reason : str
+        SNES reason of the last solve.
+    iterations : int
+        Newton iterations (1 for the linear model).
+    time : float
+        Wall time (s).
+    """
+
+    constrained: int
+    converged: bool
+    reason: str
+    iterations: int
+    time: float
+
+
+@dataclass
+class CoarseSolve:
+    """Result of :func:`solve_coarse`.
+
+    Attributes
+    ----------
+    status : str
+        "ok" when every step converged, else "failed" (see ``steps``).
+    model : str
+        ``coarse.model``; ``degree`` the Lagrange degree.
+    steps : list of CoarseStep
+        One per recorded fine step.
+    vertex_points : ndarray of shape (P, 3)
+        Coarse mesh vertices, in the order of ``meshing.mesh_arrays(coarse mesh)``.
+    vertex_displacement : list of ndarray of shape (P, 3)
+        Coarse displacement at them, per recorded fine step (what the deformation
+        descriptor uses).
+    surface_displacement : list of ndarray of shape (S, 3)
+        Coarse displacement at the fine surface vertices (``FineSolve.surface_points``).
+    constrained_points : list of ndarray of shape (k, 3)
+        Rest positions of the constrained coarse nodes, per step.
+    dofs : int
+        Global number of coarse unknowns.
+    fields : list
+        Coarse displacement Functions (live DOLFINx objects).
+    wall_time : float
+    """
+
+    status: str
+    model: str
+    degree: int
+    steps: list
+    vertex_points: np.ndarray
+    vertex_displacement: list
+    surface_displacement: list
+    constrained_points: list
+    dofs: int
+    wall_time: float
+    fields: list = field(default_factory=list, repr=False)
+
+    def summary(self) -> str:
+        """One line: model, DOFs, steps, constrained nodes, time, status."""
+        k = [s.constrained for s in self.steps]
+        return (
+            f"coarse {self.model} P{self.degree}: {self.dofs} DOFs, {len(self.steps)} steps, "
+            f"{min(k, default=0)}-{max(k, default=0)} constrained nodes, "
+            f"{sum(s.iterations for s in self.steps)} Newton its, {self.wall_time:.1f} s: {self.status}"
+        )
+
+
+def _options(linear: bool) -> dict:
+    opts = {
+        "snes_type": "ksponly" if linear else "newtonls",
+        "snes_rtol": 1e-9,
+        "snes_atol": 1e-12,
+        "snes_stol": 0.0,
+        "snes_max_it": 30,
+        "ksp_type": "preonly",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "mumps",
+    }
+    if not linear:
+        opts["snes_linesearch_type"] = "l2"
+    return opts
+
+
+def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None) -> CoarseSolve:
+    """The coarse counterpart of every recorded step of a fine solve.
+
+    Parameters
+    ----------
+    coarse_mesh_data : dolfinx.io.gmsh.MeshData or dolfinx.mesh.Mesh
+        The scene's coarse mesh, on the same communicator as the fine one.
+    cfg : SceneConfig
+        Uses ``coarse.model``, ``coarse.degree``, ``object`` (materials, support).
+    fine : FineSolve
+        From :func:`~ddenrich.acquisition.solve.solve_fine` in this process (its
+        ``fields`` are needed).
+    comm : MPI communicator, optional
+        Must be the coarse mesh's.
+    paraview_dir : path, optional
+        Write ``coarse_<pattern>.xdmf`` there.
+
+    Returns
+    -------
+    CoarseSolve
+        A step that does not converge is marked so (status "failed"); nothing raises on
+        divergence.
+    """
+    t_start = time.perf_counter()
+    md = _as_mesh_data(coarse_mesh_data)
+    msh = md.mesh
+    if comm is not None and MPI.Comm.Compare(comm, msh.comm) not in (MPI.IDENT, MPI.CONGRUENT):
+        raise ValueError("comm: expected the coarse mesh's communicator")
+    if len(fine.fields) != len(fine.recorded):
+        raise ValueError("fine: expected a FineSolve of this process (its displacement fields are missing)")
+    tdim = msh.topology.dim
+    model = cfg.coarse.model
+    linear = model == "linear-elastic"
+    V = fem.functionspace(msh, ("Lagrange", cfg.coarse.degree, (3,)))
+    u = fem.Function(V, name="u_coarse")
+    v = ufl.TestFunction(V)
+
+    clamp = support_facets(md, cfg.object.support)
+    free = np.setdiff1d(_exterior_facets(msh), clamp)
+    clamp_dofs = fem.locate_dofs_topological(V, tdim - 1, clamp)
+    free_dofs = np.setdiff1d(fem.locate_dofs_topological(V, tdim - 1, free), clamp_dofs)
+    bc_clamp = fem.dirichletbc(np.zeros(3, dtype=PETSc.ScalarType), clamp_dofs, V)
+    n_owned = V.dofmap.index_map.size_local
+    owned_free = free_dofs[free_dofs < n_owned]
+    X_local = V.tabulate_dof_coordinates()[owned_free]
+    X_all = np.concatenate(msh.comm.allgather(X_local))
+    offsets = np.cumsum([0] + msh.comm.allgather(len(X_local)))
+    mine = slice(offsets[msh.comm.rank], offsets[msh.comm.rank + 1])
+
+    q = {"quadrature_degree": volume_quadrature_degree(cfg.coarse.degree, cfg.solver.quadrature_degree)}
+    dx = ufl.Measure("dx", domain=msh, subdomain_data=md.cell_tags, metadata=q)
+    F = ufl.Identity(3) + ufl.grad(u)
+    energy = 0
+    for mat, tag in material_regions(cfg.object, md.physical_groups, model=model):
+        E = fem.Constant(msh, PETSc.ScalarType(mat.E))
+        nu = fem.Constant(msh, PETSc.ScalarType(mat.nu))
+        energy = energy + MATERIALS[mat.model].builder(F, E, nu) * (dx if tag is None else dx(tag))
+    residual = ufl.derivative(energy, u, v)
+    jacobian = ufl.derivative(residual, u, ufl.TrialFunction(V))
+
+    g = fem.Function(V, name="prescribed")
+    mask = fem.Function(V)  # 1 in every component of a constrained node
+    nodes, points, local_nodes, order = all_nodes(msh)
+    cells = node_cells(msh)
+
+    steps, vertex_u, surface_u, constrained_pts, fields = [], [], [], [], []
+    for rec, u_f in zip(fine.recorded, fine.fields):
+        t0 = time.perf_counter()
+        # 1. The contact patch on the coarse surface, from the fine solution
+        chosen = patch_nodes(X_all, fine.surface_points, rec.contact, cfg.mesh.fine_size)
+        uf_at = np.zeros((len(X_all), 3))
+        uf_at[chosen] = eval_at_points(u_f, X_all[chosen])
+        constrained_pts.append(X_all[chosen])
+        # 2. Dirichlet values on this rank's dofs (owned, then ghosts by scatter)
+        g.x.array[:] = 0.0
+        mask.x.array[:] = 0.0
+        sel = owned_free[chosen[mine]]
+        g.x.array.reshape(-1, 3)[sel] = uf_at[mine][chosen[mine]]
+        mask.x.array.reshape(-1, 3)[sel] = 1.0
+        g.x.scatter_forward()
+        mask.x.scatter_forward()
+        patch = np.flatnonzero(mask.x.array.reshape(-1, 3)[:, 0] > 0.5).astype(np.int32)
+        target = g.x.array.copy()
+        g_bc = fem.Function(V)
+        bcs = [bc_clamp, fem.dirichletbc(g_bc, patch)]
+        problem = fem.petsc.NonlinearProblem(
+            residual, u, bcs=bcs, J=jacobian, petsc_options_prefix=f"ddenrich_coarse_{next(_counter)}_", petsc_options=_options(linear)
+        )
+        # 3. Solve: one linear solve, or load steps s = 1/4, 1/2, 1 of the prescribed values
+        u.x.array[:] = 0.0
+        scales = [1.0] if linear else [0.25, 0.5, 0.75, 1.0]
+        its, ok, reason, done = 0, True, "", 0.0
+        pending = list(scales)
+        while pending:
+            s = pending[0]
+            saved = u.x.array.copy()
+            g_bc.x.array[:] = s * target
+            g_bc.x.scatter_forward()
+            problem.solve()
+            r = problem.solver.getConvergedReason()
+            its += problem.solver.getIterationNumber()
+            reason = _reason_text(r)
+            finite = bool(msh.comm.allreduce(bool(np.all(np.isfinite(u.x.array))), op=MPI.LAND))
+            if r > 0 and finite:
+                done = s
+                pending.pop(0)
+            else:
+                u.x.array[:] = saved
+                mid = 0.5 * (done + s)
+                if mid - done < 1.0 / 64:
+                    ok = False
+                    break
+                pending.insert(0, mid)
+        n_con = int(msh.comm.allreduce(int(chosen[mine].sum()), op=MPI.SUM))
+        steps.append(CoarseStep(constrained=n_con, converged=ok, reason=reason, iterations=its, time=time.perf_counter() - t0))
+        u_copy = fem.Function(V, name="u_coarse")
+        u_copy.x.array[:] = u.x.array
+        fields.append(u_copy)
+        vertex_u.append(gather_values(msh.comm, values_at_nodes(u_copy, local_nodes, cells), order, len(nodes)))
+        surface_u.append(eval_at_points(u_copy, fine.surface_points))
+        del problem
+
+    result = CoarseSolve(
+        status="ok" if all(s.converged for s in steps) else "failed",
+        model=model,
+        degree=cfg.coarse.degree,
+        steps=steps,
+        vertex_points=points,
+        vertex_displacement=vertex_u,
+        surface_displacement=surface_u,
+        constrained_points=constrained_pts,
+        dofs=int(V.dofmap.index_map.size_global * 3),
+        wall_time=0.0,
+        fields=fields,
+    )
+    if paraview_dir is not None and fields:
+        write_fields(msh, fields, Path(paraview_dir) / f"coarse_{fine.pattern}.xdmf", name="u_coarse")
+    result.wall_time = time.perf_counter() - t_start
+    return result
+
+
+def patch_nodes(points: np.ndarray, surface_points: np.ndarray, contact: np.ndarray, h: float) -> np.ndarray:
+    """Which coarse surface nodes lie in the fine contact patch.
+
+    Parameters
+    ----------
+    points : ndarray of shape (M, 3)
+        Coarse free-surface nodes (rest positions).
+    surface_points : ndarray of shape (S, 3)
+        Fine surface vertices (rest positions).
+    contact : ndarray of shape (S,), bool
+        The fine contact patch.
+    h : float
+        Fine element size: a node farther than h from every fine surface vertex is out.
+
+    Returns
+    -------
+    ndarray of shape (M,), bool
+        Nodes whose nearest fine surface vertex is in the patch (within h); when there is
+        none but the patch is not empty, the one node nearest to the patch.
+    """
+    chosen = np.zeros(len(points), dtype=bool)
+    if not contact.any() or len(points) == 0:
+        return chosen
+    patch = surface_points[contact]
+    centre = patch.mean(axis=0)
+    reach = np.linalg.norm(patch - centre, axis=1).max() + 2 * h
+    near = np.flatnonzero(np.linalg.norm(points - centre, axis=1) <= reach)
+    for start in range(0, len(near), 256):
+        rows = near[start : start + 256]
+        d2 = ((points[rows, None, :] - surface_points[None, :, :]) ** 2).sum(axis=2)
+        j = np.argmin(d2, axis=1)
+        chosen[rows] = contact[j] & (d2[np.arange(len(rows)), j] <= h * h)
+    if not chosen.any():
+        d2 = ((points[:, None, :] - patch[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+        chosen[int(np.argmin(d2))] = True
+    return chosen
+
+
+def detail(fine, coarse) -> list[np.ndarray]:
+    """The detail displacement of every recorded step (paper §3).
+
+    d = u_fine - u_coarse at the fine surface vertices (rest positions).
+
+    Parameters
+    ----------
+    fine : FineSolve
+    coarse : CoarseSolve
+        Its counterpart (same recorded steps).
+
+    Returns
+    -------
+    list of ndarray of shape (S, 3)
+        One per recorded step, rows as ``fine.surface_points``.
+    """
+    if len(coarse.surface_displacement) != len(fine.recorded):
+        raise ValueError(
+            f"coarse: expected the counterpart of the fine solve ({len(fine.recorded)} steps), got {len(coarse.surface_displacement)}"
+        )
+    return [r.displacement - c for r, c in zip(fine.recorded, coarse.surface_displacement)]
