@@ -379,3 +379,21 @@ def test_no_triangle_near_the_contact_gives_an_empty_stamp():
     stamp, mask = make_stamp(**kw)
     assert stamp.shape == (8, 8, 3) and mask.shape == (8, 8) and mask.dtype == bool
     assert not mask.any() and np.all(stamp == 0)
+
+
+def test_runtime_lookup_reads_the_stamp_with_the_same_convention(rng):
+    # A field linear in the local coordinates is bilinear on the grid, so the runtime's
+    # bilinear lookup at any point of the square returns it exactly.
+    runtime = pytest.importorskip("ddenrich.runtime")
+    R, G = 0.8, 17
+    np.testing.assert_allclose(runtime.stamp_coordinates(R, G), stamp_nodes(R, G), rtol=0, atol=1e-15)
+    Q = rotation([0.3, -0.2, 1.0], 0.9)
+    p = np.array([0.5, 0.1, -0.3])
+    local, tri = grid_patch(-1.0, 1.0, -1.0, 1.0, 10, jitter=0.2, rng=rng)
+    pts = p + local @ Q.T
+    A = rng.normal(size=(3, 3))
+    d = (pts - p) @ A.T
+    stamp, mask = make_stamp(pts, tri, np.tile(Q[:, 2], (len(pts), 1)), d, p, Q, R, G, 0.0)
+    coords = rng.uniform(-R, R, (500, 2))
+    x = np.c_[coords, np.zeros(500)] @ Q.T  # x - p
+    np.testing.assert_allclose(runtime.sample_stamp(stamp, R, coords), (x @ A.T) @ Q, atol=1e-12)
