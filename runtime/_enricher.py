@@ -16,7 +16,7 @@ Per contact point p (METHOD.md 5-8):
    vertex: every material point within ``cutoff h + reach`` of it).
 3. ``B = stamping_frame(normal, site, deformation)``; both descriptors are written in B and
    weighed against the examples (:meth:`Enricher.weights`).
-4. Every surface vertex x near p on the contacted side (``n(x) . b_z > 0``,
+4. Every surface vertex x near p on the contacted side (``n(x) . b_z > 1e-6``,
    ``|b_z . (x - p)| <= R``; the same rules as the acquisition's stamps) with stamp
    coordinates ``(phi, varphi) = (b_x . (x - p), b_y . (x - p))`` in ``[-R, R]^2`` gets
 
@@ -45,6 +45,9 @@ from ._surface import Csr, closest_on_triangles, radius_neighbours, two_ring_tri
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
+#: A vertex is on the contacted side when n(x) . b_z exceeds this (not 0: walls exactly
+#: perpendicular to the contact plane must not flip in and out with rounding).
+SAME_SIDE = 1e-6
 #: How offsets follow the coarse rotation at the contact (module docstring, step 4).
 ROTATIONS = ("mls", "none")
 
@@ -355,6 +358,7 @@ class BoundEnricher:
             self.reach = float(np.sqrt((edges**2).sum(-1)).max()) if tri.size else 0.0
             self.candidates = two_ring_triangles(self.triangles, S)
             self.incident = vertex_triangles(self.triangles, S)
+            self._tri_geo = _fast.TriangleGeometry(P, self.triangles)
         else:
             self.triangles = None
             self.candidates = None
@@ -442,10 +446,9 @@ class BoundEnricher:
         lam = None
         near = self.incident.row(v)
         if near.size:
-            corners = self.triangles[near]
-            k, bary, h2 = _fast.project_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
+            k, bary, h2 = self._tri_geo.project(p, near)
             if k is not None and h2 <= (1e-6 * self.reach) ** 2:  # on the surface: the containing triangle
-                lam, c = bary, corners[k]
+                lam, c = bary, self.triangles[near[k]]
         if lam is None:
             tris = self.candidates.row(v)
             if tris.size == 0:
@@ -488,8 +491,8 @@ class BoundEnricher:
         if mu_vec is not None:
             B, rule = _fast.frame(normal, site_vec, mu_vec, self._mu_ranks, self._odd, self.frame_threshold)
             powers = _fast.kron_powers(B.T, self._top_rank)
-            s_q = _fast.rotation_matrix(B.T, self._site_ranks, powers) @ site_vec
-            d_q = _fast.rotation_matrix(B.T, self._mu_ranks, powers) @ mu_vec
+            s_q = _fast.rotate_flat(site_vec, self._site_ranks, powers)
+            d_q = _fast.rotate_flat(mu_vec, self._mu_ranks, powers)
             inverted = False
         else:
             if win.size:
@@ -512,7 +515,7 @@ class BoundEnricher:
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
         R = model.stamp_radius
         keep = ((np.abs(local[:, 0]) <= R) & (np.abs(local[:, 1]) <= R) & (np.abs(local[:, 2]) <= R)
-                & (self.surface_normals[cand] @ B[:, 2] > 0.0))
+                & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE))
         idx = cand[keep]
         if idx.size:
             index, weight = bilinear_corners(R, self._G, local[keep, :2])

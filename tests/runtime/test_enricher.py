@@ -22,7 +22,7 @@ def bound(model, slab):
 
 def _expected_offsets(slab, stamp, radius, p, B, R=np.eye(3)):
     local = (slab.surface_points - p) @ B
-    keep = (np.abs(local) <= radius).all(axis=1) & (slab.surface_normals @ B[:, 2] > 0)
+    keep = (np.abs(local) <= radius).all(axis=1) & (slab.surface_normals @ B[:, 2] > 1e-6)
     out = np.zeros_like(slab.surface_points)
     out[keep] = sample_stamp(stamp, radius, local[keep, :2]) @ (R @ B).T
     return out, keep
