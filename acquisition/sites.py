@@ -39,6 +39,8 @@ __all__ = [
     "Segmentation",
     "segment_sites",
     "choose_k",
+    "moment_polynomial_angle",
+    "snap_to_vertices",
     "write_segmentation_vtu",
     "plot_segmentation",
 ]

@@ -14,6 +14,7 @@ from ddenrich.acquisition.config import DescriptorConfig, RestrictConfig, SitesC
 from ddenrich.acquisition.sites import (
     Segmentation,
     choose_k,
+    moment_polynomial_angle,
     plot_segmentation,
     segment_sites,
     write_segmentation_vtu,
@@ -277,6 +278,31 @@ def test_choose_k_elbow_closed_form():
     expect = (1 - (np.array(ks) - 1) / 4) - (I - I.min()) / (I[0] - I.min())
     np.testing.assert_allclose([scores[j] for j in ks], expect, atol=1e-12)
     assert k == ks[int(np.argmax(expect))]
+
+
+def test_moment_polynomial_angle_closed_forms():
+    # rho_1 alone: the direction of its tangential part (the paper's b_x).
+    a = np.array([0.3, 2.0, -2.9])
+    rho1 = np.stack([np.cos(a), np.sin(a), np.full(3, 0.7)], axis=1) * 0.2
+    zero2, zero3 = np.zeros((3, 3, 3)), np.zeros((3, 3, 3, 3))
+    theta = moment_polynomial_angle((np.ones(3), rho1, zero2, zero3))
+    np.testing.assert_allclose(np.angle(np.exp(1j * (theta - a))), 0, atol=1e-6)
+    # rho_1 = 0, rho_2 = u u^T (u at angle b), rho_3 = eps u u u: the axis u, its sign from rho_3
+    b = 0.8
+    u = np.array([np.cos(b), np.sin(b), 0.0])
+    rho2 = np.einsum("i,j->ij", u, u) - 0.3 * np.eye(3)
+    for eps, expect in ((0.05, b), (-0.05, b + np.pi)):
+        rho3 = eps * np.einsum("i,j,k->ijk", u, u, u)
+        theta = moment_polynomial_angle((np.ones(1), np.zeros((1, 3)), rho2[None], rho3[None]))
+        assert np.angle(np.exp(1j * (theta[0] - expect))) == pytest.approx(0, abs=1e-6)
+    # covariance: turning the moments by g about the axis turns the maximiser by g
+    g = 1.1
+    R = np.array([[np.cos(g), -np.sin(g), 0], [np.sin(g), np.cos(g), 0], [0, 0, 1]])
+    rho3 = 0.05 * np.einsum("i,j,k->ijk", u, u, u) + 0.02 * np.einsum("i,j,k->ijk", [0, 1, 0], [1, 0, 0], [0, 1, 0])
+    base = moment_polynomial_angle((np.ones(1), np.zeros((1, 3)), rho2[None], rho3[None]))[0]
+    turned = moment_polynomial_angle((np.ones(1), np.zeros((1, 3)), (R @ rho2 @ R.T)[None],
+                                      np.einsum("ia,jb,kc,abc->ijk", R, R, R, rho3)[None]))[0]
+    assert np.angle(np.exp(1j * (turned - base - g))) == pytest.approx(0, abs=1e-6)
 
 
 # -- acquisition points -----------------------------------------------------------------
