@@ -192,14 +192,15 @@ class Enricher:
         return self.model.interpolating_weights(s, d)
 
     def stamp(self, site, deformation) -> tuple[np.ndarray, np.ndarray]:
-        """The blended stamp of one query (top_k largest weights), and its coverage mask.
+        """The blended stamp of one query (top_k largest weights), and its coverage.
 
         Returns
         -------
         stamp : ndarray of shape (G, G, 3)
             Local-frame components on the stamp grid (``stamp_coordinates(R, G)``).
-        mask : ndarray of bool, shape (G, G)
-            Union of the masks of the examples that contributed.
+        coverage : ndarray of shape (G, G), values in [0, 1]
+            The weighted share of the contributing examples that cover each node
+            (``sample_stamp(stamp, R, coords, mask=coverage)`` is the run-time lookup).
         """
         s, d = self.model.check_query(site, deformation)
         if s.ndim != 1:

@@ -19,9 +19,13 @@ are all kept), where ``beta`` is what :meth:`BlendModel.weights` returns: the ra
 weights w for rbf, the normalised weights for shepard.
 
 Masks: every example stamp is 0 where its mask is False (docs/INTERFACES.md), so blending
-is linear in the stamps and the fold is exact. A node an example does not cover contributes
-zero detail from that example; the blended coverage is the union of the contributing
-examples' masks.
+is linear in the stamps and the fold is exact (a node an example does not cover contributes
+zero detail from that example). The blend carries a coverage ``f = sum |beta_j| mask_j /
+sum |beta_j|`` in [0, 1]; the run-time lookup renormalises the bilinear interpolation by the
+covered share of its four corners, ``sum_q w_q Psi_q / max(sum_q w_q f_q, 1/2)``, so a vertex
+next to the edge of the coverage gets the covered value instead of one pulled towards 0, and
+the value fades to 0 continuously where less than half of the lookup is covered. With full
+masks f = 1 and the lookup is plain bilinear.
 """
 
 from __future__ import annotations
@@ -130,6 +134,8 @@ class BlendModel:
         n, G = self.coefficients.shape[:2]
         object.__setattr__(self, "_flat", self.coefficients.reshape(n, G * G * 3))
         object.__setattr__(self, "_nodes", self.coefficients.reshape(n, G * G, 3))
+        object.__setattr__(self, "_maskf", self.masks.reshape(n, G * G).astype(np.float64))
+        object.__setattr__(self, "_partial", not bool(self.masks.all()))
         object.__setattr__(self, "_interp", None)
         dk = self.keys.dkeys
         object.__setattr__(self, "_site_term", self._a_rho * self.keys.site_sq)
@@ -345,23 +351,27 @@ class BlendModel:
         Returns
         -------
         stamp : ndarray of shape (G, G, 3)
-        mask : ndarray of bool, shape (G, G)
-            Union of the masks of the selected examples with beta != 0.
+            Node values (0 where no contributing example covers the node).
+        coverage : ndarray of shape (G, G), values in [0, 1]
+            ``f = sum_j |beta_j| mask_j / sum_j |beta_j|`` over the selected examples: the
+            weighted share of the contributing examples that cover each node (0 everywhere
+            when every weight is 0). It is what :func:`sample_stamp` renormalises with.
         """
         idx = self.select(beta)
         G = self.resolution
         if idx is None:
             stamp = (beta @ self._flat).reshape(G, G, 3)
-            used = np.flatnonzero(beta)
+            b, masks = np.abs(beta), self._maskf
         else:
             b = beta[idx]
             stamp = (b @ self._flat[idx]).reshape(G, G, 3)
-            used = idx[b != 0.0]
-        mask = self.masks[used].any(axis=0) if used.size else np.zeros((G, G), dtype=bool)
-        return stamp, mask
+            b, masks = np.abs(b), self._maskf[idx]
+        total = float(b.sum())
+        coverage = (b @ masks).reshape(G, G) / total if total > 0 else np.zeros((G, G))
+        return stamp, np.clip(coverage, 0.0, 1.0)
 
     def sample(self, beta: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
-        """The blended stamp at bilinear lookup points, without forming the whole stamp.
+        """The blended stamp at lookup points (mask-aware bilinear), without forming it all.
 
         Parameters
         ----------
@@ -372,8 +382,9 @@ class BlendModel:
         Returns
         -------
         ndarray of shape (K, 3)
-            ``sum_q weight[., q] sum_j beta_j C_j[index[., q]]``: O(k K) when 4K < G^2,
-            else the whole stamp is blended first, O(k G^2).
+            ``sum_q w_q Psi(q) / max(sum_q w_q f(q), 1/2)`` with Psi, f from
+            :meth:`blend_stamp` at the four corner nodes q (see ``sample_stamp``): O(k K)
+            when 4K < G^2, else the whole stamp is blended first, O(k G^2).
         """
         idx = self.select(beta)
         if idx is None:
@@ -381,12 +392,21 @@ class BlendModel:
         b = beta[idx]
         K = index.shape[0]
         G = self.resolution
+        flat_index = index.reshape(1, -1)
+        absb = np.abs(b)
+        total = float(absb.sum())
         if 4 * K < G * G:
-            vals = self._nodes[idx[:, None], index.reshape(1, -1)]  # (k, 4K, 3)
+            vals = self._nodes[idx[:, None], flat_index]  # (k, 4K, 3)
             node = np.einsum("k,kqd->qd", b, vals).reshape(K, 4, 3)
+            cover = absb @ self._maskf[idx[:, None], flat_index] if self._partial else None
         else:
             node = (b @ self._flat[idx]).reshape(G * G, 3)[index]
-        return np.einsum("kq,kqd->kd", weight, node)
+            cover = (absb @ self._maskf[idx])[flat_index[0]] if self._partial else None
+        value = np.einsum("kq,kqd->kd", weight, node)
+        if cover is not None and total > 0:
+            den = np.einsum("kq,kq->k", weight, cover.reshape(K, 4)) / total
+            value /= np.maximum(den, 0.5)[:, None]
+        return value
 
     # ------------------------------------------------------------------ storage
 

@@ -81,12 +81,17 @@ def bilinear_corners(radius: float, resolution: int, coords: np.ndarray) -> tupl
     return index, weight
 
 
-def sample_stamp(stamp, radius: float, coords) -> np.ndarray:
-    """Bilinear lookup of a stamp at arbitrary stamp coordinates.
+def sample_stamp(stamp, radius: float, coords, mask=None) -> np.ndarray:
+    """Bilinear lookup of a stamp at arbitrary stamp coordinates (mask-aware with a mask).
 
-    ``Psi(phi, varphi) = sum over the 4 surrounding nodes of the bilinear weights times the
-    node values``; exactly the node value at a node, linear along grid lines, and 0
-    outside ``[-R, R]^2``.
+    Without a mask: ``Psi(phi, varphi) = sum_q w_q Psi_q`` over the 4 surrounding nodes q with
+    the bilinear weights w_q; exactly the node value at a node, linear along grid lines, and
+    0 outside ``[-R, R]^2``.
+
+    With a mask (or a coverage f in [0, 1]): ``sum_q w_q Psi_q / max(sum_q w_q f_q, 1/2)``,
+    i.e. the bilinear interpolation renormalised over the covered corners (the stamp is 0 at
+    uncovered nodes), which fades to 0 continuously where less than half of the lookup's
+    weight is covered. Equal to the plain lookup where all four corners are covered.
 
     Parameters
     ----------
@@ -96,6 +101,8 @@ def sample_stamp(stamp, radius: float, coords) -> np.ndarray:
         R > 0, the stamp's half-width (length).
     coords : array_like of shape (K, 2)
         Stamp coordinates ``(phi, varphi) = (b_x . (x - p), b_y . (x - p))``.
+    mask : array_like of bool or float, shape (G, G), optional
+        Coverage mask (or blended coverage in [0, 1]).
 
     Returns
     -------
@@ -110,4 +117,12 @@ def sample_stamp(stamp, radius: float, coords) -> np.ndarray:
     xy = as_real_array(coords, "coords", (None, 2))
     index, weight = bilinear_corners(R, G, xy)
     flat = st.reshape(G * G, 3)
-    return np.einsum("kc,kcd->kd", weight, flat[index])
+    value = np.einsum("kc,kcd->kd", weight, flat[index])
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.dtype == bool:
+            m = m.astype(np.float64)
+        m = as_real_array(m, "mask", (G, G))
+        den = np.einsum("kc,kc->k", weight, m.reshape(-1)[index])
+        value /= np.maximum(den, 0.5)[:, None]
+    return value

@@ -213,3 +213,28 @@ def test_bad_bind_input_names_the_argument(model, slab, which, value, exc, match
     kw[which] = value
     with pytest.raises(exc, match=match):
         Enricher(model).bind(**kw)
+
+
+def test_partial_masks_use_the_mask_aware_lookup(slab, slab_examples):
+    """Stamps covering only phi <= R/4: at an example's own state the offsets are the
+    example's stamp looked up mask-aware (renormalised next to the coverage edge)."""
+    from ddenrich.runtime import ExampleSet, stamp_coordinates
+
+    ex, extra = slab_examples
+    phi = stamp_coordinates(ex.stamp_radius, ex.resolution)
+    half = np.broadcast_to((phi <= ex.stamp_radius / 4)[:, None], ex.masks.shape[1:])
+    masks = np.broadcast_to(half, ex.masks.shape).copy()
+    exm = ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps, masks, stamp_radius=ex.stamp_radius, h=ex.h)
+    model = BlendModel.fit(exm, 0.02, 0.3, metric="ncc+magnitude", regularization=0.0, top_k=None)
+    b = Enricher(model).bind(slab.points, slab.volumes, slab.surface_points, slab.surface_normals,
+                             slab.surface_triangles, rotation="none")
+    p, u, B = extra[4]
+    res = b.enrich(p, u)
+    local = (slab.surface_points - p) @ B
+    keep = (np.abs(local) <= ex.stamp_radius).all(axis=1) & (slab.surface_normals @ B[:, 2] > 1e-6)
+    expect = np.zeros_like(res.offsets)
+    expect[keep] = sample_stamp(exm.stamps[4], ex.stamp_radius, local[keep, :2], mask=half) @ B.T
+    np.testing.assert_allclose(res.offsets, expect, rtol=0, atol=1e-8 * np.abs(ex.stamps[4]).max())
+    plain = np.zeros_like(res.offsets)
+    plain[keep] = sample_stamp(exm.stamps[4], ex.stamp_radius, local[keep, :2]) @ B.T
+    assert np.abs(plain - expect).max() > 1e-3 * np.abs(expect).max()  # the renormalisation mattered

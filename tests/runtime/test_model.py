@@ -28,9 +28,9 @@ def test_interpolation_property_lambda_zero(slab_examples, metric):
     model = BlendModel.fit(ex, 0.02, 0.3, metric=metric, regularization=0.0, top_k=None)
     scale = np.abs(ex.stamps).max()
     for i in range(ex.n):
-        stamp, mask = model.blend_stamp(model.weights(ex.site[i], ex.deformation[i]))
+        stamp, coverage = model.blend_stamp(model.weights(ex.site[i], ex.deformation[i]))
         np.testing.assert_allclose(stamp, ex.stamps[i], rtol=0, atol=1e-8 * scale)
-        assert mask[ex.masks[i]].all()
+        assert (coverage[ex.masks[i]] > 0).all() and coverage.min() >= 0 and coverage.max() <= 1
 
 
 def test_interpolation_property_random_keys(rng, syn):
@@ -144,20 +144,52 @@ def test_top_k_keeps_ties_together():
     assert sorted(model.select(beta)) == [0, 1, 2, 3]
 
 
-def test_sampled_lookup_equals_the_blended_stamp(rng, syn):
-    """The enricher's gather-at-corners path equals blending the whole stamp then sampling."""
+@pytest.mark.parametrize("blend", ["rbf", "shepard"])
+def test_sampled_lookup_equals_the_blended_stamp(rng, syn, blend):
+    """The enricher's gather-at-corners path equals blending the whole stamp (and its
+    coverage) then the mask-aware lookup."""
     from ddenrich.runtime import sample_stamp
     from ddenrich.runtime._stamps import bilinear_corners
 
     ex = syn.random_example_set(rng, n=9, G=8)
-    model = BlendModel.fit(ex, 0.5, 0.7, top_k=4)
+    model = BlendModel.fit(ex, 0.5, 0.7, top_k=4, blend=blend)
     beta = model.weights(rng.normal(size=40) * 0.1, rng.normal(size=36))
-    stamp, _ = model.blend_stamp(beta)
+    stamp, coverage = model.blend_stamp(beta)
     for K in (3, 40):  # 4K < G^2 gathers corners; else blends the whole stamp first
         coords = rng.uniform(-0.6, 0.6, size=(K, 2))
         idx, wgt = bilinear_corners(ex.stamp_radius, 8, coords)
-        np.testing.assert_allclose(model.sample(beta, idx, wgt), sample_stamp(stamp, ex.stamp_radius, coords),
-                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(model.sample(beta, idx, wgt),
+                                   sample_stamp(stamp, ex.stamp_radius, coords, mask=coverage), rtol=1e-12, atol=1e-14)
+
+
+def test_masked_lookup_renormalises_over_covered_corners():
+    """A constant field covered on part of the grid: the mask-aware lookup returns the
+    constant wherever at least half of the bilinear weight is covered, and fades to 0
+    linearly (continuously) beyond; the plain lookup is pulled towards 0 at the edge."""
+    from ddenrich.runtime import sample_stamp, stamp_coordinates
+
+    R, G = 1.0, 5
+    phi = stamp_coordinates(R, G)
+    mask = np.zeros((G, G), bool)
+    mask[:3] = True  # covered for phi <= 0
+    st = np.where(mask[..., None], np.array([1.0, 2.0, 3.0]), 0.0)
+    x = np.linspace(-1, 1, 201)
+    coords = np.stack([x, np.full_like(x, 0.1)], axis=1)
+    got = sample_stamp(st, R, coords, mask=mask)
+    plain = sample_stamp(st, R, coords)
+    share = np.clip(1 - (x - 0.0) / 0.5, 0, 1) * (x > 0) + (x <= 0)  # covered bilinear share
+    expect = np.outer(share / np.maximum(share, 0.5), [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(got, expect, atol=1e-12)
+    assert np.abs(np.diff(got, axis=0)).max() < 0.05 * 3  # no jump
+    np.testing.assert_allclose(plain, np.outer(share, [1.0, 2.0, 3.0]), atol=1e-12)
+
+
+def test_coverage_is_the_weighted_share_of_masks(rng, syn):
+    ex = syn.random_example_set(rng, n=6, mask_fraction=0.5)
+    model = BlendModel.fit(ex, 0.5, 0.7, top_k=None, blend="shepard")
+    beta = model.weights(rng.normal(size=40) * 0.1, rng.normal(size=36))
+    _, coverage = model.blend_stamp(beta)
+    np.testing.assert_allclose(coverage, np.tensordot(beta, ex.masks.astype(float), axes=1), atol=1e-14)
 
 
 def test_duplicates_regularised_and_lambda_zero_error(rng, syn):

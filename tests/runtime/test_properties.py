@@ -60,8 +60,9 @@ def test_weights_and_blend_finite_for_random_valid_inputs(ex, sr, su, lam, blend
         assert beta.sum() == pytest.approx(1.0, abs=1e-12)
     else:
         assert (beta <= 1.0).all()
-    stamp, mask = model.blend_stamp(beta)
-    assert np.isfinite(stamp).all() and stamp.shape == ex.stamps.shape[1:] and mask.dtype == bool
+    stamp, coverage = model.blend_stamp(beta)
+    assert np.isfinite(stamp).all() and stamp.shape == ex.stamps.shape[1:]
+    assert np.isfinite(coverage).all() and coverage.min() >= 0 and coverage.max() <= 1
 
 
 @SETTINGS
