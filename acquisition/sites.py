@@ -469,7 +469,9 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
     quads, qlabel, qnormal = np.concatenate(quads), np.concatenate(qlabel), np.concatenate(qnormal)
     base = np.array([cmap(r % cmap.N) for r in range(seg.k)])[qlabel]
     lo, hi = P.min(0), P.max(0)
-    centre, span = 0.5 * (lo + hi), 0.5 * (hi - lo).max() * 1.05
+    # equal scaling on all axes; a flat object keeps a flat box (at least 1/4 of the largest side)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * np.maximum(hi - lo, 0.25 * (hi - lo).max()) * 1.02
 
     fig = Figure(figsize=(15, 5.4), dpi=110)
     FigureCanvasAgg(fig)
@@ -488,10 +490,10 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
                 continue  # on the far side (markers are drawn over the surface)
             ax.scatter(*x, color="k", edgecolors="w", s=36, depthshade=False, zorder=10)
             ax.text(*x, f" {i}", color="k", fontsize=8, zorder=11)
-        ax.set_xlim(centre[0] - span, centre[0] + span)
-        ax.set_ylim(centre[1] - span, centre[1] + span)
-        ax.set_zlim(centre[2] - span, centre[2] + span)
-        ax.set_box_aspect((1, 1, 1))
+        ax.set_xlim(centre[0] - half[0], centre[0] + half[0])
+        ax.set_ylim(centre[1] - half[1], centre[1] + half[1])
+        ax.set_zlim(centre[2] - half[2], centre[2] + half[2])
+        ax.set_box_aspect(tuple(half))
         ax.view_init(elev=elev, azim=azim)
         ax.set_title(name, fontsize=9)
         ax.set_axis_off()
