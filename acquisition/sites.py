@@ -461,6 +461,8 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
     quads, qlabel, qnormal = [], [], []
     fn = np.cross(P[tri[:, 1]] - P[tri[:, 0]], P[tri[:, 2]] - P[tri[:, 0]])
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    # outward side from the vertex normals (robust to the triangles' orientation)
+    fn *= np.where(np.einsum("ij,ij->i", fn, seg.frames[tri, :, 2].sum(axis=1)) < 0, -1.0, 1.0)[:, None]
     for v in range(3):
         a_, b_, c_ = tri[:, v], tri[:, (v + 1) % 3], tri[:, (v + 2) % 3]
         quads.append(np.stack([P[a_], 0.5 * (P[a_] + P[b_]), c, 0.5 * (P[a_] + P[c_])], axis=1))
@@ -481,10 +483,11 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
         ax.computed_zorder = False  # markers on top of the (internally depth-sorted) surface
         e, a = np.radians(elev), np.radians(azim)
         eye = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-        light = np.clip(0.4 + 0.6 * np.abs(qnormal @ eye), 0, 1)[:, None]
-        colors = base.copy()
-        colors[:, :3] *= light
-        ax.add_collection3d(Poly3DCollection(quads, facecolors=colors, edgecolors="none"))
+        facing = qnormal @ eye
+        front = facing > 0  # back-face culling: matplotlib's depth sort fails on concave shapes
+        colors = base[front].copy()
+        colors[:, :3] *= np.clip(0.4 + 0.6 * facing[front], 0, 1)[:, None]
+        ax.add_collection3d(Poly3DCollection(quads[front], facecolors=colors, edgecolors="none"))
         for i, (v, x) in enumerate(zip(seg.acquisition_vertices, seg.acquisition_points)):
             if seg.frames[v, :, 2] @ eye < -0.05:
                 continue  # on the far side (markers are drawn over the surface)
