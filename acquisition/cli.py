@@ -7,13 +7,17 @@ place where exceptions become messages and exit codes:
 
     0  success        1  the work failed (a solve, a file)     2  bad input (config, arguments)
     130  interrupted (Ctrl-C); rerunning the same command resumes
+
+Set DDENRICH_TRACEBACK=1 to print the full traceback of an error.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import traceback
 
 from ._schema import ConfigError
 
@@ -81,6 +85,8 @@ def _is_mpi_root() -> bool:
 
 
 def _error(text: str) -> None:
+    if os.environ.get("DDENRICH_TRACEBACK"):
+        traceback.print_exc()
     if _is_mpi_root():
         print(text, file=sys.stderr, flush=True)
 

@@ -367,7 +367,7 @@ def _task_state(task: Task, db: ExampleDatabase) -> str:
     present = [db.has_example(k) for k in task.keys]
     if not all(present):
         return "todo"
-    statuses = {db.example(k).status for k in task.keys}
+    statuses = {db.example_info(k)["status"] for k in task.keys}
     return "done" if statuses == {"ok"} else "failed"
 
 
@@ -430,7 +430,9 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
         "formulation": fine.formulation, "degree": int(fine.degree),
         "fine_mesh": {"cells": fine_mesh.stats.cells, "vertices": fine_mesh.stats.vertices,
                       "h_min": fine_mesh.stats.h_min, "path": str(fine_mesh.path)},
-        "coarse": coarse.stats() if hasattr(coarse, "stats") else {},
+        "coarse": {"model": coarse.model, "degree": int(coarse.degree), "dofs": int(coarse.dofs),
+                   "status": coarse.status, "wall_time": float(coarse.wall_time),
+                   "constrained": [int(c.constrained) for c in coarse.steps]},
         "history": [s.as_dict() for s in fine.steps],
     }
     by_load = {}
@@ -440,6 +442,8 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
     examples = []
     for key, load in zip(task.keys, task.loads):
         hit = by_load.get(_load_of(load, task.kind))
+        if hit is not None and not coarse.steps[hit[0]].converged:
+            hit = None  # the coarse counterpart failed: no detail for this load
         params = {**_pattern_params(pattern), **load}
         common = dict(key=key, object=rec.name, pattern=task.kind, contact_point=p, normal=n,
                       h=dcfg.window, site_order=dcfg.site_order, deformation_order=dcfg.deformation_order,
@@ -453,7 +457,7 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
             ))
             continue
         i, r = hit
-        u_vertices = coarse.vertex_displacements[i]
+        u_vertices = np.asarray(coarse.vertex_displacement[i])
         u_q = vertex_to_quadrature(u_vertices, obj.tets, obj.rule)
         deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, dcfg.window, dcfg.deformation_order,
                                         cutoff=dcfg.cutoff)
@@ -474,6 +478,7 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
         ))
     if log:
         log(fine.summary())
+        log(coarse.summary())
     return examples
 
 
@@ -625,8 +630,9 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
 
         def commit(task_label: str, examples: list[Example]) -> None:
             ok = sum(e.status == "ok" for e in examples)
-            for e in examples:
-                db.add_example(e, replace=db.has_example(e.key))
+            with db.transaction():  # one atomic commit per task
+                for e in examples:
+                    db.add_example(e, replace=db.has_example(e.key))
             summary.examples_ok += ok
             summary.examples_failed += len(examples) - ok
             if ok == len(examples):
