@@ -107,6 +107,7 @@ class SolverConfig:
     atol: float = option(1e-10, doc="absolute residual tolerance of Newton", check=positive)
     max_newton: int = option(30, doc="Newton iterations per load step before the step is cut", check=in_range(1, 1000))
     initial_step: float = option(0.25, doc="first load increment, as a fraction of the pattern's load", check=in_range(0.0, 1.0, lo_open=True))
+    first_increment: float = option(0.5, doc="cap on the first increment of each stage (depth or drag, where no predictor exists yet), as a fraction of mesh.fine_size", check=positive)
     min_step: float = option(1.0 / 256, doc="smallest load increment; below it the example fails", check=in_range(0.0, 1.0, lo_open=True))
     max_step: float = option(0.5, doc="largest load increment", check=in_range(0.0, 1.0, lo_open=True))
     grow: float = option(1.5, doc="factor applied to the increment after an easy step", check=in_range(1.0, 10.0))
@@ -136,7 +137,7 @@ class DescriptorConfig:
     normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 (METHOD.md 3); paper: eq. (8), normalised by sum of weights")
     cutoff: float = option(5.0, doc="points with |x - p|/h above this are skipped", check=in_range(1.0, 20.0))
     quadrature: Literal["vertex", "midpoint"] = option("vertex", doc="material quadrature: tet volumes lumped to vertices, or cell midpoints")
-    frame_threshold: float = option(1e-3, doc="relative size of the tangential rho_1 below which the frame falls back to the deformation", check=in_range(0.0, 1.0))
+    frame_threshold: float = option(0.03, doc="tau = |tangential rho_1| / rho_0 below which the frame falls back to the deformation rule (0.02-0.05 suits unstructured gmsh meshes, whose quadrature noise in tau is ~3e-3; METHOD-NOTES 'Stamping frame')", check=in_range(0.0, 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
