@@ -129,7 +129,7 @@ def _jsonable(v):
     if isinstance(v, np.ndarray):
         return _jsonable(v.tolist())
     if isinstance(v, np.generic):
-        return v.item()
+        return _jsonable(v.item())  # a numpy NaN becomes None too
     if isinstance(v, float) and v != v:
         return None  # JSON has no NaN
     if isinstance(v, Path):
