@@ -49,6 +49,7 @@ __all__ = [
     "check_output_dir",
     "example_keys",
     "open_database",
+    "parse_shard",
     "plan_tasks",
     "prepare_object",
     "run_task",
@@ -128,11 +129,12 @@ def open_database(cfg: SceneConfig, path: Path | None = None, *, restart: bool =
         db = ExampleDatabase.open(path, "a")
         stored = db.scene or {}
         changed = [s for s in EXAMPLE_INPUTS if stored.get(s) != scene.get(s)]
-        if changed and len(db):
+        n = len(db)
+        if changed and n:
             db.close()
             raise ConfigMismatchError(
                 f"{path}: this database was made with different [{'], ['.join(changed)}] settings "
-                f"than {cfg.source or 'the given config'}; its {len(db)} examples would not match. "
+                f"than {cfg.source or 'the given config'}; its {n} examples would not match. "
                 "Use --restart to start a new database, or set scene.output to another folder."
             )
         return db
@@ -523,7 +525,7 @@ class AcquireSummary:
         return "\n".join(lines)
 
 
-def _parse_shard(shard) -> tuple[int, int]:
+def parse_shard(shard) -> tuple[int, int]:
     if shard is None:
         return 0, 1
     if isinstance(shard, str):
@@ -577,7 +579,7 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
     say = log if rank0 else (lambda *a, **k: None)
     if ranks_per_example < 1 or ranks_per_example > world.size:
         raise ValueError(f"--ranks-per-example: expected 1..{world.size} (the number of ranks), got {ranks_per_example}")
-    sh = _parse_shard(shard)
+    sh = parse_shard(shard)
     t0 = time.perf_counter()
     db_path = Path(database) if database is not None else shard_database_path(cfg, sh)
 

@@ -23,11 +23,18 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
+    from ..cli import UsageError
     from ..config import load_scene
-    from ..pipeline import acquire
+    from ..pipeline import acquire, parse_shard
 
+    try:
+        shard = parse_shard(args.shard)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    if args.ranks_per_example < 1:
+        raise UsageError(f"--ranks-per-example: expected an integer >= 1, got {args.ranks_per_example}")
     cfg = load_scene(args.scene)
-    summary = acquire(cfg, ranks_per_example=args.ranks_per_example, shard=args.shard,
+    summary = acquire(cfg, ranks_per_example=args.ranks_per_example, shard=shard,
                       retry_failed=args.retry_failed, restart=args.restart,
                       progress=not args.no_progress)
     if summary is None:  # not MPI rank 0
