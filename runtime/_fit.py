@@ -26,6 +26,8 @@ change of basis, so the sums are unchanged and no Gram matrix squares the condit
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from ._errors import EmptyExampleSetError, NotFittedError, SingularKernelError, as_positive_float
@@ -47,9 +49,11 @@ class MaskedResiduals:
 
     Notes
     -----
-    Setup O(N^2 P) once (P = 3 G^2); each :meth:`sse` costs O(N^2 r) with
-    ``r = sum over node groups of min(N, columns)`` <= P (often r ~ N when the examples
-    share their masks), against O(N^2 P) for forming E.
+    The sums are grouped exactly, either by the distinct example masks or by the distinct
+    node coverage patterns (whichever gives fewer groups), and each group's columns are
+    compressed by a QR factorisation to at most N (an orthogonal change of basis: the sums
+    are unchanged, no Gram matrix squares the conditioning). Setup O(U N^2 P) (P = 3 G^2,
+    U groups); each :meth:`sse` costs O(U N^3) at most, against O(N^2 P) for forming E.
     """
 
     def __init__(self, stamps: np.ndarray, masks: np.ndarray):
@@ -58,17 +62,34 @@ class MaskedResiduals:
         m = masks.reshape(n, G * G)
         self.n = n
         self.counts = m.sum(axis=1)  # covered nodes per example
-        patterns, inverse = np.unique(m.T, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
+        # Two exact groupings; the one with fewer groups is used (fewer products per grid point):
+        # by the distinct example masks (rows sharing a mask share its covered columns), or
+        # by the distinct node patterns (columns sharing the set of examples covering them).
+        ex_masks, ex_inverse = np.unique(m, axis=0, return_inverse=True)
+        patterns, node_inverse = np.unique(m.T, axis=0, return_inverse=True)
         self.groups: list[tuple[np.ndarray, np.ndarray]] = []
-        for c in range(patterns.shape[0]):
-            rows = np.flatnonzero(patterns[c])
-            if rows.size == 0:
-                continue  # nodes no example covers
-            F = Y[:, inverse == c, :].reshape(n, -1)  # (N, 3 * nodes)
-            if F.shape[1] > n:
-                F = np.linalg.qr(F.T, mode="r").T  # (N, N): |b F| unchanged
-            self.groups.append((rows, np.ascontiguousarray(F)))
+        if ex_masks.shape[0] <= patterns.shape[0]:
+            ex_inverse = ex_inverse.ravel()
+            for u in range(ex_masks.shape[0]):
+                rows = np.flatnonzero(ex_inverse == u)
+                cols = np.flatnonzero(ex_masks[u])
+                if cols.size == 0:
+                    continue
+                self.groups.append((rows, self._compress(Y[:, cols, :].reshape(n, -1))))
+        else:
+            node_inverse = node_inverse.ravel()
+            for c in range(patterns.shape[0]):
+                rows = np.flatnonzero(patterns[c])
+                if rows.size == 0:
+                    continue  # nodes no example covers
+                self.groups.append((rows, self._compress(Y[:, node_inverse == c, :].reshape(n, -1))))
+
+    @staticmethod
+    def _compress(F: np.ndarray) -> np.ndarray:
+        """F (N, P) -> an (N, min(N, P)) matrix with the same row products |b F|."""
+        if F.shape[1] > F.shape[0]:
+            F = np.linalg.qr(F.T, mode="r").T  # F = (Q R)^T: |b F| = |b R^T|
+        return np.ascontiguousarray(F)
 
     def sse(self, B: np.ndarray) -> np.ndarray:
         """Per-example ``sum_{g in mask_i} |(B Y)_ig|^2``, shape (N,)."""
@@ -192,14 +213,33 @@ def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", me
         return out
     keys = ExampleKeys.build(examples.site, examples.deformation, metric)
     drho2, du2 = keys.pairwise_sq_distances()
-    res = MaskedResiduals(examples.stamps, examples.masks)
-    for a, sr in enumerate(grid_rho):
-        for b, su in enumerate(grid_u):
-            B = _residual_matrix(drho2, du2, width_coefficient(sr), width_coefficient(su), blend, lam)
-            if B is not None:
-                v = res.rms(B)
-                out[a, b] = v if np.isfinite(v) else np.inf
+    with _small_matrix_blas(examples.n):
+        res = MaskedResiduals(examples.stamps, examples.masks)
+        for a, sr in enumerate(grid_rho):
+            for b, su in enumerate(grid_u):
+                B = _residual_matrix(drho2, du2, width_coefficient(sr), width_coefficient(su), blend, lam)
+                if B is not None:
+                    v = res.rms(B)
+                    out[a, b] = v if np.isfinite(v) else np.inf
     return out
+
+
+def _small_matrix_blas(n: int):
+    """One BLAS thread while the grid loop runs on matrices of N <= 512 (if threadpoolctl
+    is installed; it is optional and imported only here).
+
+    Each grid point is an eigendecomposition of an N x N matrix; for small N a
+    multi-threaded OpenBLAS is slower than one thread, dramatically so on a shared machine
+    (measured: eigh of 100 x 100 took 116 ms with 2 threads and 3 ms with 1 while other jobs
+    ran). Large N keeps the library's setting.
+    """
+    if n > 512:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _at_least_two(examples) -> int:
