@@ -257,7 +257,9 @@ def _heatmaps(path, D, M, c, modes, dpi) -> Path:
     fig.suptitle("Table 1: deformation-descriptor dissimilarities at the top centre of a cube of edge 2", fontsize=11)
     fig.tight_layout()
     fig.savefig(path)
-    return Path(path)
+    from .segmentation import shrink_png
+
+    return shrink_png(path)
 
 
 def _summary(checks, checks_m, fit, fit_m, D, modes) -> str:
@@ -277,17 +279,19 @@ def _summary(checks, checks_m, fit, fit_m, D, modes) -> str:
 INTERPRETATION = """\
 **Reading.** The structure of Table 1 is reproduced: the matrix is symmetric with a zero
 diagonal, the elongated dent and the same dent turned by 30 degrees about the normal are at
-distance zero (the stamping frame follows the dent's long axis, so the descriptor is rotation
-invariant about the normal), and bent up against bent down is the largest possible entry,
-d_u = 2, because the two fields are exact opposites. The paper's numbers are consistent with
-a constant multiple of d_u: with c = 4.16 most of its entries (about 4.1 to 4.3) are c times
-d_u = 1, the value of the rest state against anything (METHOD.md 6) and of fields orthogonal
-in the window's inner product (the twist against the mirror-symmetric modes), and bent up vs
-bent down is 8.0 = c times 1.92. The entries that disagree all involve the tapered or the
+distance zero (the stamping frame follows the dent's long axis, so the descriptor is
+rotation invariant about the normal), and bent up against bent down is the largest possible
+entry, d_u = 2, because the two fields are exact opposites. The paper's numbers are
+consistent with a constant multiple of d_u: with c of about 4.2 (the fit) most of its
+entries (about 4.1 to 4.3) are c times d_u = 1, the value of the rest state against anything
+(METHOD.md 6) and of fields orthogonal in the window's inner product (the twist against the
+mirror-symmetric modes), and bent up vs bent down is 8.0 = 1.92 c (ours: exactly 2). Every
+entry that disagrees by more than 0.75 (in the paper's units) involves the tapered or the
 stretched mode (ours: tapered/bent up 0.30, stretched/bent down 0.19, both because those
-fields share the dominant mu_1 pattern of the bending), whose exact fields the paper does not
-give; our definitions (ddenrich.descriptors.synthetic.table1_displacement) are one reasonable
-choice, not a reconstruction. The amplitude-aware metric keeps every structural property (the
-rotation changes neither shape nor amplitude), puts the rest state at sqrt 2 from every mode,
-and separates modes of the same shape but different amplitude, which d_u cannot.
+fields share the dominant mu_1 pattern of the bending), whose exact fields the paper does
+not give; our definitions (ddenrich.descriptors.synthetic.table1_displacement) are one
+reasonable choice, not a reconstruction. The amplitude-aware metric keeps every structural
+property (the rotation changes neither shape nor amplitude), puts the rest state at sqrt 2
+from every mode, and separates modes of the same shape but different amplitude, which d_u
+cannot.
 """

@@ -273,7 +273,9 @@ def _figure(path, weights, frame, env, dpi) -> Path:
     fig.suptitle(f"{env['cpu']}, load average {env['load_average']:.1f} on {env['cores']} cores", fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
-    return Path(path)
+    from .segmentation import shrink_png
+
+    return shrink_png(path)
 
 
 def _summary(weights, frame, env, load_after, text, kinds) -> str:
@@ -302,16 +304,17 @@ def _summary(weights, frame, env, load_after, text, kinds) -> str:
 #: The hand-written reading of the results.
 INTERPRETATION = """\
 **Reading.** These are measurements, not pass/fail. The weights of eq. (15) cost
-O(N (D_rho + D_u)): two matrix-vector products against pre-normalised example keys and a
-handful of vector operations, so at N = 1000 the cost is one pass over 1000 x 76 numbers and
-well below the paper's 0.2 ms; at 5-10 examples it is dominated by the fixed overhead of a
-dozen numpy calls (a few microseconds each), which is why it does not shrink below a few
-microseconds however small N is: the paper's ~10 us for 5-10 examples is met, but only
-because numpy's per-call overhead happens to be of that size. The general-purpose RBF
-interpolators are much slower per query because they evaluate the kernel against all N
-examples through generic code paths and multiply the full coefficient matrix; our blend uses
-only the top-k coefficient stamps. The enriched frame (descriptors at the contact from its
-precomputed window, frame, weights, bilinear stamp lookup at the surface vertices under the
-stamp) is a fraction of the paper's 14 ms, but that figure included the paper's whole
-simulation step, so the comparison only bounds what enrichment adds to a frame.
+O(N (D_rho + D_u)), two matrix-vector products against pre-normalised example keys, so at
+N = 1000 they are well below the paper's 0.2 ms, and even N = 10000 costs about what the paper
+reports for 1000. At 5-10 examples the time is the fixed cost of about a dozen numpy calls and
+hardly depends on N: it is of the order of the paper's ~10 us, and the run-time blend of the
+top-k stamps adds about as much again. scipy's RBFInterpolator predicts the same blend as fast
+for a handful of examples; at N = 1000 it is an order of magnitude slower than our weights and
+about as fast as our blend over *all* N coefficient stamps, because forming that blend
+dominates; the top-k blend is what avoids it. KernelRidge pays a fixed overhead of the order
+of a millisecond per call. The enriched pillow frame (contact projection, the deformation
+descriptor from the precomputed window, the frame, the weights, bilinear lookups under the
+stamp) takes a fraction of the paper's 14 ms, but the paper's figure includes its whole
+simulation step, so the comparison only bounds what enrichment adds to a frame. On a shared
+machine every figure is an upper bound; rerun on an idle one for the numbers to quote.
 """

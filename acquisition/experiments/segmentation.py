@@ -574,13 +574,14 @@ def _overview_figure(path, objects, dpi):
     n = len(objects)
     fig = Figure(figsize=(4.2 * n, 8.0), dpi=dpi)
     FigureCanvasAgg(fig)
-    region_cmap = matplotlib.colormaps["tab20"]
+    region_cmaps = {False: matplotlib.colormaps["tab10"], True: matplotlib.colormaps["tab20"]}
     truth_colors = np.array([(0.78, 0.78, 0.78, 1.0), (0.85, 0.33, 0.10, 1.0), (0.15, 0.35, 0.75, 1.0)])
     for j, o in enumerate(objects):
         P, tri, seg = o["surf"].points, o["surf"].triangles, o["seg"]
         elev = 55 if o["role"] == "meniscus" else 28
         ax = fig.add_subplot(2, n, j + 1, projection="3d")
-        colors = np.array([region_cmap(r % 20) for r in range(seg.k)])
+        cmap = region_cmaps[seg.k > 10]
+        colors = np.array([cmap(r % cmap.N) for r in range(seg.k)])
         _draw_surface(ax, P, tri, _face_values(tri, seg.labels), colors, elev=elev)
         ax.set_title(f"{o['label']}: k = {seg.k} regions", fontsize=10)
         ax.legend(handles=[Patch(color=colors[r], label=f"{r} ({int(s)})") for r, s in enumerate(seg.sizes)],
@@ -655,16 +656,24 @@ def _summary(objects, params) -> str:
 
 #: The hand-written reading of the results (kept beside the numbers in the report).
 INTERPRETATION = """\
-**Reading.** The site descriptor separates what Fig. 6 of the paper shows. On the cube the
-regions follow the distance to the edges and corners: faces, bands along the edges and the
-corners come out as regions of their own, and the face interior splits into bands at growing
-distance from the edges, as in Fig. 6(c) ("flat regions at various distances from the edges
-and corners"); purity is limited by where a band boundary falls relative to the sharp class
-boundary `class_radius * h`, not by mixed regions. On the pillow the flat top and bottom
-form the largest region (rho_0 close to 1/2), the region one example serves (Fig. 6a). On the
-meniscus the thin inner rim, where the window sees less than half its volume filled, forms
-regions of its own; these are where examples are acquired (paper 6.5). The silhouette and
-elbow curves have no sharp optimum: the descriptor varies continuously with the distance to
-the features, so k is a modelling choice (how many example sites one can afford), not a
-property of the shape.
+**Reading.** The site descriptor separates what Fig. 6 of the paper shows, with caveats. On
+the cube the regions are nested bands: corners, edges, then bands of the faces at growing
+distance from the edges, the innermost being the face interior, as in Fig. 6(c) ("flat
+regions at various distances from the edges and corners"). The purity against the
+corner/edge/face classes is high because no region mixes a corner with a face interior; it is
+below 1 only where a band boundary does not coincide with the sharp class cut at
+`class_radius * h`, and the NMI is lower because the face class is split over several bands.
+On the pillow the flat top and bottom form one region that holds all flat-interior vertices
+with rho_0 close to 1/2, the region one example can serve (Fig. 6a); it is not clearly the
+*largest* region, though: the pillow is only four windows tall, so its rounded sides and the
+bands near the fillets hold about as many vertices. On the meniscus (13 regions, as Fig. 6b)
+most vertices thinner than the window fall into regions of their own, but the wedge thins
+continuously, so the descriptor's bands follow the thickness and where "thin" ends is a
+choice (here thinner than h). At the scene files' own coarse sizes (h about the mesh spacing)
+the descriptor warns that the window is under-resolved and the regions pick up the mesh
+pattern (the pillow-scene-mesh panel): the experiment therefore refines the coarse meshes to
+about h/3, and the default pipeline's coarse pillow mesh is at the limit of what the
+descriptor resolves. The silhouette and elbow curves have no sharp optimum (the descriptor
+varies continuously with the distance to the features), so k is a modelling choice, the
+number of example sites one can afford, not a property of the shape.
 """

@@ -369,7 +369,9 @@ def _window_figure(path, curves, limits, spacing, size, warned_at, dpi) -> Path:
     ax2.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
-    return Path(path)
+    from .segmentation import shrink_png
+
+    return shrink_png(path)
 
 
 # -- probe: kernel widths ---------------------------------------------------------------
@@ -673,7 +675,9 @@ def _kernel_figure(path, grid, loo_maps, scan_rows, stamps_rms, dpi) -> Path:
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path)
-    return Path(path)
+    from .segmentation import shrink_png
+
+    return shrink_png(path)
 
 
 # -- the experiment ---------------------------------------------------------------------
@@ -730,19 +734,26 @@ def run(params: StabilityParams, ctx: Context) -> Result:
 #: The hand-written reading of the results.
 INTERPRETATION = """\
 **Reading.** Nothing the descriptors or the runtime compute becomes NaN at these extremes;
-each limit is either a defined value or an exception that names the input. The window
-matters most for accuracy: rho_0 on the coarse mesh follows the exact Gaussian share of the
-box only once h is a few times the quadrature spacing (below it the window holds a handful
-of lumped vertex volumes, the descriptor warns, and at the smallest h a query point that is
-itself a vertex sees only its own volume V/h^3); the small-window limits 1/2, 1/4, 1/8 hold
-up to roughly a tenth of the object size, after which the window overlaps the far faces and
-rho_0 decays to zero, still finite. Frames fall back from the site rule to the deformation
-rule at the face centre (a symmetric neighbourhood) and to the reference rule when nothing
-is resolved. The kernel widths can go from 1e-6 to 1e4 without a NaN: log-space weights and
-log-sum-exp keep shepard weights normalised (nearest example wins as sigma -> 0, uniform as
-sigma -> infinity), the rbf kernel weights stay in [0, 1], rest states use the defined
-limits of d_u, duplicates are solvable with lambda > 0 and a clear SingularKernelError with
-lambda = 0. The useful range is much narrower: the leave-one-out error is low only where
-sigma is comparable to the typical descriptor distances, which is why the fit searches a
-log grid and reports whether its minimum lies on the grid's edge.
+each limit is either a defined value or an exception that names the input. For accuracy the
+window is the sensitive knob. On the cube's coarse mesh rho_0 follows the exact Gaussian share
+of the box only once h exceeds the quadrature spacing (below it the window holds a few lumped
+vertex volumes, ddenrich.descriptors warns, and a query point that is itself a vertex sees
+mostly its own volume, rho_0 ~ V/h^3 far above 1; a point that is not a vertex sees an empty
+window and gets rho = 0 and the reference frame). The small-window limits 1/2, 1/4, 1/8 hold
+only while h is a small fraction of the object size, after which the window overlaps the far
+faces and rho_0 decays towards zero, still finite. Between the two the band is narrow on this
+mesh: the cube scene's h = 0.3 with coarse_size 0.25 sits right in it. The frame rule changes
+with h: at the face centre the site rule is chosen where quadrature noise in rho_1 exceeds the
+frame threshold, the deformation or the reference rule elsewhere. The kernel widths can go
+from 1e-6 to 1e4 without a NaN: log-space weights and log-sum-exp keep the shepard weights
+normalised (the nearest example wins as sigma -> 0, uniform as sigma -> infinity), the rbf
+kernel weights stay in [0, 1], rest states use the defined limits of d_u, and duplicates
+are solvable with lambda > 0 and a clear SingularKernelError with lambda = 0. Accuracy is a
+different matter for the rbf blend: where sigma is comparable to or larger than the descriptor
+distances its leave-one-out error grows far beyond the stamps' own size, because Phi is not
+positive definite (eq. 15 with d_u = 1 - cos applies a Gaussian to the *squared* chordal
+distance of the unit deformation vectors) and Phi + lambda I gets nearly singular; shepard
+never does worse than predicting no detail. The cross-validated fit guards against this by
+choosing sigma at the LOO minimum, but a kernel on sqrt(2 d_u) (the chordal distance itself)
+would make Phi positive definite.
 """
