@@ -174,7 +174,7 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
 
     sizes = sorted(weights)
     small = [n for n in sizes if n <= 10]
-    metrics: dict = {"cpu": env["cpu"], "cores": env["cores"],
+    metrics: dict = {"cpu": env["cpu"], "cpu_mhz": env["cpu_mhz"] or 0.0, "cores": env["cores"],
                      "blas": "; ".join(f"{b['internal_api']} {b['version']} kernel {b['architecture']}"
                                        for b in env["blas"]) or "none found",
                      "load_average_before": env["load_average"], "load_average_after": load_after}
@@ -220,7 +220,9 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
     tables = {
         "paper_vs_ours": Table(["figure", "paper (one 3 GHz core, SIMD)", "ours", "paper / ours"], rows,
                                caption=f"Median of single calls on one BLAS thread. CPU: {env['cpu']} "
-                                       f"({env['cores']} cores); BLAS: {blas}; load average "
+                                       f"({env['cores']} cores"
+                                       + (f", {env['cpu_mhz']:.0f} MHz" if env["cpu_mhz"] else "")
+                                       + f"); BLAS: {blas}; load average "
                                        f"{env['load_average']:.2f} before, {load_after:.2f} after."),
         "weights_by_n": Table(["N", "weights", "weights + top-k blend", "blend over all N", "RBFInterpolator",
                                "KernelRidge", "max |difference|"], all_rows,

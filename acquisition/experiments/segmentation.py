@@ -42,7 +42,6 @@ files of the regions stay in the run folder.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
