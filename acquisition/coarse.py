@@ -54,7 +54,7 @@ from .solve import (
 
 fem = dolfinx.fem
 
-__all__ = ["CoarseSolve", "CoarseStep", "detail", "patch_nodes", "solve_coarse"]
+__all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "patch_nodes", "solve_coarse"]
 
 _counter = itertools.count()
 
@@ -150,97 +150,106 @@ def _options(linear: bool) -> dict:
     return opts
 
 
-def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None) -> CoarseSolve:
-    """The coarse counterpart of every recorded step of a fine solve.
+class CoarseModel:
+    """The coarse model of a scene on its coarse mesh, solved under hard constraints.
+
+    Built once (function space, energy, clamped support, free-surface nodes); each
+    :meth:`solve` prescribes displacements on a subset of the free-surface nodes and
+    solves (one linear solve for ``coarse.model = "linear-elastic"``, load-stepped Newton
+    otherwise). This is both the coarse counterpart of the fine solves (:func:`solve_coarse`)
+    and the stand-in for a real-time simulator (:mod:`ddenrich.acquisition.simulate`).
 
     Parameters
     ----------
     coarse_mesh_data : dolfinx.io.gmsh.MeshData or dolfinx.mesh.Mesh
-        The scene's coarse mesh, on the same communicator as the fine one.
     cfg : SceneConfig
-        Uses ``coarse.model``, ``coarse.degree``, ``object`` (materials, support).
-    fine : FineSolve
-        From :func:`~ddenrich.acquisition.solve.solve_fine` in this process (its
-        ``fields`` are needed).
-    comm : MPI communicator, optional
-        Must be the coarse mesh's.
-    paraview_dir : path, optional
-        Write ``coarse_<pattern>.xdmf`` there.
+        Uses ``coarse.model``, ``coarse.degree``, ``object`` (materials, support),
+        ``solver.quadrature_degree``.
 
-    Returns
-    -------
-    CoarseSolve
-        A step that does not converge is marked so (status "failed"); nothing raises on
-        divergence.
+    Attributes
+    ----------
+    surface_points : ndarray of shape (F, 3)
+        Rest positions of the free-surface nodes (every rank; the order :meth:`solve`'s
+        ``chosen`` and ``values`` refer to).
+    vertex_points : ndarray of shape (P, 3)
+        All mesh vertices in the order of ``meshing.mesh_arrays``.
     """
-    t_start = time.perf_counter()
-    md = _as_mesh_data(coarse_mesh_data)
-    msh = md.mesh
-    if comm is not None and MPI.Comm.Compare(comm, msh.comm) not in (MPI.IDENT, MPI.CONGRUENT):
-        raise ValueError("comm: expected the coarse mesh's communicator")
-    if len(fine.fields) != len(fine.recorded):
-        raise ValueError("fine: expected a FineSolve of this process (its displacement fields are missing)")
-    tdim = msh.topology.dim
-    model = cfg.coarse.model
-    linear = model == "linear-elastic"
-    V = fem.functionspace(msh, ("Lagrange", cfg.coarse.degree, (3,)))
-    u = fem.Function(V, name="u_coarse")
-    v = ufl.TestFunction(V)
 
-    clamp = support_facets(md, cfg.object.support)
-    free = np.setdiff1d(_exterior_facets(msh), clamp)
-    clamp_dofs = fem.locate_dofs_topological(V, tdim - 1, clamp)
-    free_dofs = np.setdiff1d(fem.locate_dofs_topological(V, tdim - 1, free), clamp_dofs)
-    bc_clamp = fem.dirichletbc(np.zeros(3, dtype=PETSc.ScalarType), clamp_dofs, V)
-    n_owned = V.dofmap.index_map.size_local
-    owned_free = free_dofs[free_dofs < n_owned]
-    X_local = V.tabulate_dof_coordinates()[owned_free]
-    X_all = np.concatenate(msh.comm.allgather(X_local))
-    offsets = np.cumsum([0] + msh.comm.allgather(len(X_local)))
-    mine = slice(offsets[msh.comm.rank], offsets[msh.comm.rank + 1])
+    def __init__(self, coarse_mesh_data, cfg):
+        md = _as_mesh_data(coarse_mesh_data)
+        msh = md.mesh
+        self.msh = msh
+        self.model = cfg.coarse.model
+        self.degree = cfg.coarse.degree
+        self.linear = self.model == "linear-elastic"
+        tdim = msh.topology.dim
+        V = fem.functionspace(msh, ("Lagrange", cfg.coarse.degree, (3,)))
+        self.V = V
+        self.u = fem.Function(V, name="u_coarse")
+        v = ufl.TestFunction(V)
+        clamp = support_facets(md, cfg.object.support)
+        free = np.setdiff1d(_exterior_facets(msh), clamp)
+        clamp_dofs = fem.locate_dofs_topological(V, tdim - 1, clamp)
+        free_dofs = np.setdiff1d(fem.locate_dofs_topological(V, tdim - 1, free), clamp_dofs)
+        self.bc_clamp = fem.dirichletbc(np.zeros(3, dtype=PETSc.ScalarType), clamp_dofs, V)
+        n_owned = V.dofmap.index_map.size_local
+        self.owned_free = free_dofs[free_dofs < n_owned]
+        X_local = V.tabulate_dof_coordinates()[self.owned_free]
+        self.surface_points = np.concatenate(msh.comm.allgather(X_local))
+        offsets = np.cumsum([0] + msh.comm.allgather(len(X_local)))
+        self._mine = slice(offsets[msh.comm.rank], offsets[msh.comm.rank + 1])
 
-    q = {"quadrature_degree": volume_quadrature_degree(cfg.coarse.degree, cfg.solver.quadrature_degree)}
-    dx = ufl.Measure("dx", domain=msh, subdomain_data=md.cell_tags, metadata=q)
-    F = ufl.Identity(3) + ufl.grad(u)
-    energy = 0
-    for mat, tag in material_regions(cfg.object, md.physical_groups, model=model):
-        E = fem.Constant(msh, PETSc.ScalarType(mat.E))
-        nu = fem.Constant(msh, PETSc.ScalarType(mat.nu))
-        energy = energy + MATERIALS[mat.model].builder(F, E, nu) * (dx if tag is None else dx(tag))
-    residual = ufl.derivative(energy, u, v)
-    jacobian = ufl.derivative(residual, u, ufl.TrialFunction(V))
+        q = {"quadrature_degree": volume_quadrature_degree(cfg.coarse.degree, cfg.solver.quadrature_degree)}
+        dx = ufl.Measure("dx", domain=msh, subdomain_data=md.cell_tags, metadata=q)
+        F = ufl.Identity(3) + ufl.grad(self.u)
+        energy = 0
+        for mat, tag in material_regions(cfg.object, md.physical_groups, model=self.model):
+            E = fem.Constant(msh, PETSc.ScalarType(mat.E))
+            nu = fem.Constant(msh, PETSc.ScalarType(mat.nu))
+            energy = energy + MATERIALS[mat.model].builder(F, E, nu) * (dx if tag is None else dx(tag))
+        self.residual = ufl.derivative(energy, self.u, v)
+        self.jacobian = ufl.derivative(self.residual, self.u, ufl.TrialFunction(V))
+        self._g = fem.Function(V, name="prescribed")
+        self._mask = fem.Function(V)  # 1 in every component of a constrained node
+        self.nodes, self.vertex_points, self._local_nodes, self._order = all_nodes(msh)
+        self._cells = node_cells(msh)
+        self.dofs = int(V.dofmap.index_map.size_global * 3)
 
-    g = fem.Function(V, name="prescribed")
-    mask = fem.Function(V)  # 1 in every component of a constrained node
-    nodes, points, local_nodes, order = all_nodes(msh)
-    cells = node_cells(msh)
+    def solve(self, chosen: np.ndarray, values: np.ndarray):
+        """Solve with the free-surface nodes ``chosen`` displaced by ``values``.
 
-    steps, vertex_u, surface_u, constrained_pts, fields = [], [], [], [], []
-    for rec, u_f in zip(fine.recorded, fine.fields):
+        Parameters
+        ----------
+        chosen : ndarray of bool, shape (F,)
+            Which of :attr:`surface_points` are constrained (the same on every rank).
+        values : ndarray of shape (F, 3)
+            Their prescribed displacements (rows of unchosen nodes are ignored).
+
+        Returns
+        -------
+        (CoarseStep, dolfinx.fem.Function)
+            The step's statistics and a copy of the displacement.
+        """
+        msh, V, u, g, mask, mine = self.msh, self.V, self.u, self._g, self._mask, self._mine
         t0 = time.perf_counter()
-        # 1. The contact patch on the coarse surface, from the fine solution
-        chosen = patch_nodes(X_all, fine.surface_points, rec.contact, cfg.mesh.fine_size)
-        uf_at = np.zeros((len(X_all), 3))
-        uf_at[chosen] = eval_at_points(u_f, X_all[chosen])
-        constrained_pts.append(X_all[chosen])
-        # 2. Dirichlet values on this rank's dofs (owned, then ghosts by scatter)
         g.x.array[:] = 0.0
         mask.x.array[:] = 0.0
-        sel = owned_free[chosen[mine]]
-        g.x.array.reshape(-1, 3)[sel] = uf_at[mine][chosen[mine]]
+        sel = self.owned_free[chosen[mine]]
+        g.x.array.reshape(-1, 3)[sel] = values[mine][chosen[mine]]
         mask.x.array.reshape(-1, 3)[sel] = 1.0
         g.x.scatter_forward()
         mask.x.scatter_forward()
         patch = np.flatnonzero(mask.x.array.reshape(-1, 3)[:, 0] > 0.5).astype(np.int32)
         target = g.x.array.copy()
         g_bc = fem.Function(V)
-        bcs = [bc_clamp, fem.dirichletbc(g_bc, patch)]
+        bcs = [self.bc_clamp, fem.dirichletbc(g_bc, patch)]
         problem = fem.petsc.NonlinearProblem(
-            residual, u, bcs=bcs, J=jacobian, petsc_options_prefix=f"ddenrich_coarse_{next(_counter)}_", petsc_options=_options(linear)
+            self.residual, u, bcs=bcs, J=self.jacobian,
+            petsc_options_prefix=f"ddenrich_coarse_{next(_counter)}_", petsc_options=_options(self.linear)
         )
-        # 3. Solve: one linear solve, or load steps s = 1/4, 1/2, 1 of the prescribed values
+        # One linear solve, or load steps s = 1/4, 1/2, 3/4, 1 of the prescribed values
         u.x.array[:] = 0.0
-        scales = [1.0] if linear else [0.25, 0.5, 0.75, 1.0]
+        scales = [1.0] if self.linear else [0.25, 0.5, 0.75, 1.0]
         its, ok, reason, done = 0, True, "", 0.0
         pending = list(scales)
         while pending:
@@ -264,24 +273,75 @@ def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None) -
                     break
                 pending.insert(0, mid)
         n_con = int(msh.comm.allreduce(int(chosen[mine].sum()), op=MPI.SUM))
-        steps.append(CoarseStep(constrained=n_con, converged=ok, reason=reason, iterations=its, time=time.perf_counter() - t0))
+        step = CoarseStep(constrained=n_con, converged=ok, reason=reason, iterations=its, time=time.perf_counter() - t0)
         u_copy = fem.Function(V, name="u_coarse")
         u_copy.x.array[:] = u.x.array
-        fields.append(u_copy)
-        vertex_u.append(gather_values(msh.comm, values_at_nodes(u_copy, local_nodes, cells), order, len(nodes)))
-        surface_u.append(eval_at_points(u_copy, fine.surface_points))
         del problem
+        return step, u_copy
+
+    def vertex_values(self, u_fn) -> np.ndarray:
+        """A displacement Function at every mesh vertex (mesh_arrays order), on every rank: (P, 3)."""
+        return gather_values(self.msh.comm, values_at_nodes(u_fn, self._local_nodes, self._cells),
+                             self._order, len(self.nodes))
+
+
+def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None, model: CoarseModel | None = None) -> CoarseSolve:
+    """The coarse counterpart of every recorded step of a fine solve.
+
+    Parameters
+    ----------
+    coarse_mesh_data : dolfinx.io.gmsh.MeshData or dolfinx.mesh.Mesh
+        The scene's coarse mesh, on the same communicator as the fine one.
+    cfg : SceneConfig
+        Uses ``coarse.model``, ``coarse.degree``, ``object`` (materials, support).
+    fine : FineSolve
+        From :func:`~ddenrich.acquisition.solve.solve_fine` in this process (its
+        ``fields`` are needed).
+    comm : MPI communicator, optional
+        Must be the coarse mesh's.
+    paraview_dir : path, optional
+        Write ``coarse_<pattern>.xdmf`` there.
+    model : CoarseModel, optional
+        A model built earlier on this mesh and config (saves its setup).
+
+    Returns
+    -------
+    CoarseSolve
+        A step that does not converge is marked so (status "failed"); nothing raises on
+        divergence.
+    """
+    t_start = time.perf_counter()
+    msh = _as_mesh_data(coarse_mesh_data).mesh
+    if comm is not None and MPI.Comm.Compare(comm, msh.comm) not in (MPI.IDENT, MPI.CONGRUENT):
+        raise ValueError("comm: expected the coarse mesh's communicator")
+    if len(fine.fields) != len(fine.recorded):
+        raise ValueError("fine: expected a FineSolve of this process (its displacement fields are missing)")
+    cm = model if model is not None else CoarseModel(coarse_mesh_data, cfg)
+    X_all = cm.surface_points
+
+    steps, vertex_u, surface_u, constrained_pts, fields = [], [], [], [], []
+    for rec, u_f in zip(fine.recorded, fine.fields):
+        # The contact patch on the coarse surface, from the fine solution
+        chosen = patch_nodes(X_all, fine.surface_points, rec.contact, cfg.mesh.fine_size)
+        uf_at = np.zeros((len(X_all), 3))
+        uf_at[chosen] = eval_at_points(u_f, X_all[chosen])
+        constrained_pts.append(X_all[chosen])
+        step, u_copy = cm.solve(chosen, uf_at)
+        steps.append(step)
+        fields.append(u_copy)
+        vertex_u.append(cm.vertex_values(u_copy))
+        surface_u.append(eval_at_points(u_copy, fine.surface_points))
 
     result = CoarseSolve(
         status="ok" if all(s.converged for s in steps) else "failed",
-        model=model,
-        degree=cfg.coarse.degree,
+        model=cm.model,
+        degree=cm.degree,
         steps=steps,
-        vertex_points=points,
+        vertex_points=cm.vertex_points,
         vertex_displacement=vertex_u,
         surface_displacement=surface_u,
         constrained_points=constrained_pts,
-        dofs=int(V.dofmap.index_map.size_global * 3),
+        dofs=cm.dofs,
         wall_time=0.0,
         fields=fields,
     )

@@ -376,15 +376,23 @@ def _task_state(task: Task, db: ExampleDatabase) -> str:
 # -- one task ----------------------------------------------------------------------------
 
 
-def _match_rows(a: np.ndarray, b: np.ndarray, what: str) -> np.ndarray:
-    """Index into ``b`` of each row of ``a`` (the same points, exactly, in another order)."""
-    ia = np.lexsort(a.T[::-1])
-    ib = np.lexsort(b.T[::-1])
-    if len(a) != len(b) or not np.array_equal(a[ia], b[ib]):
-        raise RuntimeError(f"{what}: the two point sets differ")
-    out = np.empty(len(a), dtype=np.int64)
-    out[ia] = ib
-    return out
+def index_of_rows(haystack: np.ndarray, needles: np.ndarray, what: str) -> np.ndarray:
+    """Index into ``haystack`` of each row of ``needles`` (exactly equal points).
+
+    Both come from the same mesh geometry, so the coordinates match bit for bit.
+    Raises RuntimeError naming ``what`` when a point is missing.
+    """
+    h = np.ascontiguousarray(haystack, dtype=np.float64)
+    n = np.ascontiguousarray(needles, dtype=np.float64)
+    row = np.dtype([("x", "f8"), ("y", "f8"), ("z", "f8")])
+    hv, nv = h.view(row).reshape(-1), n.view(row).reshape(-1)
+    order = np.argsort(hv, kind="stable")
+    pos = np.searchsorted(hv[order], nv)
+    pos = np.minimum(pos, len(order) - 1)
+    idx = order[pos]
+    if len(h) == 0 or not np.array_equal(h[idx], n):
+        raise RuntimeError(f"{what}: {int((~np.all(h[idx] == n, axis=1)).sum())} points not found")
+    return idx
 
 
 def _load_of(step_params: dict, kind: str) -> tuple:
@@ -420,7 +428,7 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
 
     rec = obj.record
     surf = boundary_surface(f_nodes, f_tets)
-    to_solver = _match_rows(surf.points, np.asarray(fine.surface_points), "fine surface")
+    to_solver = index_of_rows(np.asarray(fine.surface_points), surf.points, "fine surface")
     dcfg = cfg.descriptors
     site = site_descriptor(rec.points, rec.volumes, p, dcfg.window, dcfg.site_order, density=rec.density,
                            normalization=dcfg.normalization, cutoff=dcfg.cutoff)

@@ -1,0 +1,314 @@
+"""The default job, ``ddenrich run SCENE``: the whole pipeline and a report.
+
+    mesh -> segment -> acquire      (pipeline.acquire; resumable)
+    fit                             (runtime.KernelWidths; skipped when the stored model is
+                                     current and was fitted with the same [fit] settings)
+    runtime demo                    (a contact sliding over the surface, enriched every frame
+                                     by ddenrich.runtime on a render surface finer than the
+                                     coarse mesh; the coarse state comes from the coarse model
+                                     with the tool as a hard constraint, as a simulator's)
+    report                          (<output>/report/: README.md, results.json, figures,
+                                     ParaView files)
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .config import SceneConfig, scene_hash
+from .progress import format_seconds
+
+__all__ = ["JobResult", "run_job", "fit_stage", "demo_stage"]
+
+
+@dataclass
+class JobResult:
+    """Everything the report shows."""
+
+    output: Path
+    stages: dict = field(default_factory=dict)  # name -> seconds
+    acquisition: dict = field(default_factory=dict)
+    fit: dict = field(default_factory=dict)
+    demo: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)  # label -> path
+
+
+def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
+    """Fit the kernel widths unless the stored model is current for these [fit] settings."""
+    from ddenrich.database import ExampleDatabase
+    from ddenrich.runtime import KernelWidths
+
+    from .commands.fit import plot_error_surface
+
+    settings = scene_hash(cfg, "fit")
+    sidecar = cfg.output_dir / "report" / "fit_stage.json"
+    with ExampleDatabase.open(db_path, "r") as db:
+        info = db.model_info()
+    if info is not None and not info["stale"] and sidecar.is_file():
+        saved = json.loads(sidecar.read_text())
+        if saved.get("settings") == settings and saved.get("written") == info["written"]:
+            log(f"fit: reusing the stored model (sigma_rho {saved['sigma_rho']:.4g}, "
+                f"sigma_u {saved['sigma_u']:.4g}, LOO RMS {saved['loo_error']:.4g})")
+            return {**saved, "reused": True}
+    f = cfg.fit
+    kw = KernelWidths(metric=f.metric, blend=f.blend, regularization=f.regularization,
+                      sigma_rho=f.sigma_rho, sigma_u=f.sigma_u, grid=f.grid, top_k=f.top_k)
+    t0 = time.perf_counter()
+    with ExampleDatabase.open(db_path, "a") as db:
+        kw.fit(db)
+        written = db.model_info()["written"]
+    out = {
+        "reused": False, "settings": settings, "written": written, "examples": int(kw.n_examples_),
+        "sigma_rho": float(kw.sigma_rho_), "sigma_u": float(kw.sigma_u_), "loo_error": float(kw.loo_error_),
+        "at_grid_edge": bool(kw.at_grid_edge_), "seconds": time.perf_counter() - t0,
+        "blend": f.blend, "metric": f.metric,
+    }
+    if cfg.output.figures:
+        out["figure"] = str(plot_error_surface(kw, cfg.output_dir / "report" / "fit_error_surface.png"))
+    sidecar.parent.mkdir(parents=True, exist_ok=True)
+    sidecar.write_text(json.dumps(out, indent=2))
+    log(f"fit: {out['examples']} examples, sigma_rho {out['sigma_rho']:.4g}, sigma_u {out['sigma_u']:.4g}, "
+        f"LOO RMS {out['loo_error']:.4g} ({format_seconds(out['seconds'])})")
+    return out
+
+
+def _path_on_surface(record, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Contact points (frames, 3) and normals sliding across the up-facing surface.
+
+    A straight line through the centre of the up-facing surface vertices (n_z > 0.9), along
+    their longer horizontal extent, over its middle 60 %; each point is the nearest
+    up-facing surface vertex (the runtime projects it onto the surface).
+    """
+    P, N = record.surface_points, record.surface_normals
+    up = N[:, 2] > 0.9
+    if not up.any():
+        up = N[:, 2] >= N[:, 2].max() - 1e-9
+    top = P[up]
+    lo, hi = top.min(axis=0), top.max(axis=0)
+    axis = 0 if hi[0] - lo[0] >= hi[1] - lo[1] else 1
+    centre = 0.5 * (lo + hi)
+    t = np.linspace(-0.3, 0.3, frames) * (hi[axis] - lo[axis])
+    targets = np.repeat(centre[None, :], frames, axis=0)
+    targets[:, axis] += t
+    d = ((top[None, :, :2] - targets[:, None, :2]) ** 2).sum(-1)
+    idx = np.flatnonzero(up)[d.argmin(axis=1)]
+    return P[idx], N[idx]
+
+
+def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, log=print) -> tuple[dict, dict]:
+    """The runtime demo: enrich a sliding contact; returns (figures, files)."""
+    from ddenrich.database import ExampleDatabase
+    from ddenrich.runtime import Enricher
+
+    from ._fenics import MPI
+    from .meshing import build_coarse_mesh, mesh_arrays
+    from .pipeline import index_of_rows, vertex_to_quadrature
+    from .render import plot_enriched_frame, subdivide_surface, write_surface_series
+    from .simulate import CoarseSimulator
+
+    frames = frames or cfg.demo.frames
+    with ExampleDatabase.open(db_path, "r") as db:
+        rec = db.object(cfg.scene.name)
+        depths = [e.params.get("depth") for e in db.examples() if e.pattern == "press"]
+    depth = float(np.median(depths)) if depths else 0.5 * cfg.tool.params.radius
+    enricher = Enricher.load(db_path)
+    # a render surface with edges of about a quarter of a stamp cell... at most 3 levels
+    edge = np.median(np.linalg.norm(rec.surface_points[rec.surface_triangles[:, 0]]
+                                    - rec.surface_points[rec.surface_triangles[:, 1]], axis=1))
+    cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
+    levels = int(np.clip(np.ceil(np.log2(max(edge / (2 * cell), 1.0))), 0, 3))
+    render = subdivide_surface(rec.surface_points, rec.surface_triangles, rec.surface_normals, levels)
+    t0 = time.perf_counter()
+    bound = enricher.bind(rec.points, rec.volumes, render.points, render.normals, render.triangles)
+    bind_s = time.perf_counter() - t0
+
+    coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
+    sim = CoarseSimulator(coarse, cfg)
+    _, tets = mesh_arrays(coarse.mesh)
+    surface_nodes = index_of_rows(sim.vertex_points, rec.surface_points, "coarse surface vertices")
+    contacts, normals = _path_on_surface(rec, frames)
+    series, enrich_s, sim_s, weights_top = [], [], [], []
+    for i, (p, n) in enumerate(zip(contacts, normals)):
+        t1 = time.perf_counter()
+        u_nodes = sim.press(p, n, depth)  # (P, 3) at the coarse mesh vertices
+        sim_s.append(time.perf_counter() - t1)
+        u = vertex_to_quadrature(u_nodes, tets, cfg.descriptors.quadrature)
+        t2 = time.perf_counter()
+        res = bound.enrich(p, u)
+        enrich_s.append(time.perf_counter() - t2)
+        u_render = render.interpolate(u_nodes[surface_nodes])
+        coarse_pos = render.points + u_render
+        series.append({"positions": coarse_pos + res.offsets, "offset": res.offsets,
+                       "coarse": coarse_pos, "u": u_render})
+        weights_top.append(float(np.max(res.weights)) if np.size(res.weights) else float("nan"))
+    mid = frames // 2
+    out_dir = cfg.output_dir / "report"
+    files, figs = {}, {}
+    if cfg.output.paraview:
+        files["enriched frames (ParaView)"] = str(write_surface_series(
+            out_dir / "enriched_frames.pvd", render.points, render.triangles,
+            [{"positions": f["positions"], "offset": f["offset"]} for f in series]))
+        files["coarse frames (ParaView)"] = str(write_surface_series(
+            out_dir / "coarse_frames.pvd", render.points, render.triangles,
+            [{"positions": f["coarse"], "u": f["u"]} for f in series]))
+    if cfg.output.figures:
+        figs["enriched frame"] = str(plot_enriched_frame(
+            out_dir / "enriched_frame.png", render.points, series[mid]["coarse"], series[mid]["positions"],
+            render.triangles, contacts[mid], normals[mid], cfg.stamp.radius,
+            title=f"{cfg.scene.name}: frame {mid} of {frames}, press depth {depth:.3g} {cfg.scene.units}"))
+    enrich_ms = 1e3 * np.asarray(enrich_s)
+    offsets_max = [float(np.abs(f["offset"]).max()) for f in series]
+    demo = {
+        "frames": frames, "render_vertices": int(len(render.points)), "render_levels": levels,
+        "quadrature_points": int(len(rec.points)), "bind_seconds": bind_s, "press_depth": depth,
+        "enrich_ms_median": float(np.median(enrich_ms)), "enrich_ms_max": float(enrich_ms.max()),
+        "coarse_solve_ms_median": float(1e3 * np.median(sim_s)),
+        "max_offset": float(max(offsets_max)), "offsets_finite": bool(all(np.isfinite(f["offset"]).all() for f in series)),
+        "largest_weight_median": float(np.nanmedian(weights_top)),
+        "examples": enricher.n_examples, "stamp": f"{cfg.stamp.resolution}x{cfg.stamp.resolution}",
+    }
+    log(f"demo: {frames} frames on a {len(render.points)}-vertex render surface: enrich "
+        f"{demo['enrich_ms_median']:.2f} ms/frame (median), coarse solve {demo['coarse_solve_ms_median']:.0f} ms/frame, "
+        f"largest offset {demo['max_offset']:.3g} {cfg.scene.units}")
+    return demo, {**files, **figs}
+
+
+def _task_of(key: str, pattern: str) -> str:
+    """The task part of an example key (drop the load: one level, two for a shear)."""
+    return key.rsplit("/", 2 if pattern == "shear" else 1)[0]
+
+
+def _acquisition_table(db_path: Path) -> tuple[dict, list[list]]:
+    """Per-task solver statistics and totals, from the database."""
+    from ddenrich.database import ExampleDatabase
+
+    with ExampleDatabase.open(db_path, "r") as db:
+        examples = db.examples(status=None)
+        names = db.object_names()
+        n_regions = int(db.object(names[0]).attrs.get("regions", 0)) if names else 0
+    tasks: dict[str, list] = {}
+    for e in examples:
+        tasks.setdefault(_task_of(e.key, e.pattern), []).append(e)
+    rows = []
+    for task, group in tasks.items():
+        s = group[0].solver
+        rel_pen = [e.solver.get("penetration", float("nan")) / e.params["depth"]
+                   for e in group if e.status == "ok" and e.params.get("depth")]
+        rows.append([task, s.get("status", group[0].status), s.get("dofs", ""), s.get("accepted_steps", ""),
+                     s.get("steps", ""), s.get("newton_iterations", ""), float(s.get("wall_time", float("nan"))),
+                     100 * max(rel_pen) if rel_pen else float("nan")])
+    ok = sum(e.status == "ok" for e in examples)
+    totals = {"examples": len(examples), "ok": ok, "failed": len(examples) - ok, "tasks": len(rows),
+              "regions": n_regions, "solve_seconds": float(np.nansum([r[6] for r in rows]))}
+    return totals, rows
+
+
+def _markdown_table(columns, rows) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_report(cfg: SceneConfig, result: JobResult) -> Path:
+    """``<output>/report/README.md`` and ``results.json``: what ran, what it found, where the files are."""
+    out = cfg.output_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    rel = lambda p: str(Path(p).resolve().relative_to(out.resolve())) if Path(p).resolve().is_relative_to(out.resolve()) else str(Path(p).resolve())  # noqa: E731
+    a, f, d = result.acquisition, result.fit, result.demo
+    lines = [
+        f"# ddenrich run: scene `{cfg.scene.name}`", "",
+        cfg.scene.description, "",
+        f"Config: `{cfg.source}`. Database: `{cfg.database_path}`. "
+        f"Stages: " + ", ".join(f"{k} {format_seconds(v)}" for k, v in result.stages.items()) + ".", "",
+        "## Segmentation", "",
+        f"{a.get('regions', '?')} regions of the coarse surface (k-means on in-frame site descriptors, h = "
+        f"{cfg.descriptors.window:g} {cfg.scene.units}); one acquisition point per region.", "",
+    ]
+    seg_png = cfg.output_dir / "segmentation" / "regions.png"
+    if seg_png.exists():
+        lines += [f"![segmentation]({rel(seg_png)})", ""]
+    lines += ["## Acquisition", "",
+              f"{a.get('ok', 0)} examples ok, {a.get('failed', 0)} failed, from {a.get('tasks', 0)} fine solves "
+              f"(P{cfg.mesh.degree}, fine size {cfg.mesh.fine_size:g}, solver {cfg.solver.linear}) "
+              f"taking {format_seconds(a.get('solve_seconds', 0.0))} in all.", "",
+              _markdown_table(["task", "status", "DOFs", "steps", "attempts", "Newton its", "time s",
+                               "max penetration % of depth"], a.get("rows", [])), ""]
+    lines += ["## Kernel widths (leave-one-out)", ""]
+    if f:
+        lines += [f"{f.get('examples', '?')} examples, blend `{f.get('blend')}`, metric `{f.get('metric')}`: "
+                  f"sigma_rho = {f.get('sigma_rho', float('nan')):.4g}, sigma_u = {f.get('sigma_u', float('nan')):.4g}, "
+                  f"LOO RMS stamp error {f.get('loo_error', float('nan')):.4g} {cfg.scene.units}"
+                  + (" (minimum on the grid's border)" if f.get("at_grid_edge") else "") + ".", ""]
+        if f.get("figure"):
+            lines += [f"![LOO error surface]({rel(f['figure'])})", ""]
+    lines += ["## Runtime demo", ""]
+    if d:
+        lines += [f"A contact slides across the top in {d['frames']} frames, pressed {d['press_depth']:.3g} "
+                  f"{cfg.scene.units} deep; each frame the coarse model (tool as a hard constraint) gives u, and "
+                  f"`ddenrich.runtime` enriches a {d['render_vertices']}-vertex render surface "
+                  f"({d['render_levels']} subdivisions of the coarse surface) from {d['examples']} examples.", "",
+                  "| figure | value |", "|---|---|",
+                  f"| enrich, median per frame | {d['enrich_ms_median']:.3f} ms |",
+                  f"| enrich, slowest frame | {d['enrich_ms_max']:.3f} ms |",
+                  f"| bind (once) | {1e3 * d['bind_seconds']:.1f} ms |",
+                  f"| coarse solve per frame (not part of the runtime) | {d['coarse_solve_ms_median']:.0f} ms |",
+                  f"| largest offset | {d['max_offset']:.3g} {cfg.scene.units} |",
+                  f"| offsets finite in every frame | {d['offsets_finite']} |", ""]
+    for label, path in result.files.items():
+        if str(path).endswith(".png") and label != "LOO error surface":
+            lines += [f"![{label}]({rel(path)})", ""]
+    lines += ["## Files", ""]
+    for label, path in result.files.items():
+        lines.append(f"- {label}: `{rel(path)}`")
+    lines.append("")
+    (out / "README.md").write_text("\n".join(lines))
+    payload = {"scene": cfg.scene.name, "config": str(cfg.source), "database": str(cfg.database_path),
+               "stages_seconds": result.stages, "acquisition": {k: v for k, v in a.items() if k != "rows"},
+               "tasks": a.get("rows", []), "fit": f, "demo": d, "files": result.files}
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(payload, indent=2, default=str))
+    tmp.replace(out / "results.json")
+    return out / "README.md"
+
+
+def run_job(cfg: SceneConfig, *, frames: int | None = None, restart: bool = False, progress: bool = True,
+            log=print) -> JobResult:
+    """``ddenrich run``: acquire, fit, demo, report (serial; use ``ddenrich acquire`` under MPI)."""
+    from .pipeline import acquire
+
+    result = JobResult(output=cfg.output_dir)
+    t0 = time.perf_counter()
+    summary = acquire(cfg, restart=restart, progress=progress, log=log)
+    result.stages["acquire"] = time.perf_counter() - t0
+    log(summary.text())
+    if summary.interrupted:
+        raise KeyboardInterrupt
+    db_path = summary.database
+    totals, rows = _acquisition_table(db_path)
+    result.acquisition = {**totals, "rows": rows, "summary": summary.text()}
+    if totals["ok"] < 2:
+        raise RuntimeError(f"{db_path}: only {totals['ok']} usable examples; the fit needs at least 2 "
+                           "(see `ddenrich inspect --failed`)")
+    t1 = time.perf_counter()
+    result.fit = fit_stage(cfg, db_path, log=log)
+    result.stages["fit"] = time.perf_counter() - t1
+    if result.fit.get("figure"):
+        result.files["LOO error surface"] = result.fit["figure"]
+    t2 = time.perf_counter()
+    result.demo, files = demo_stage(cfg, db_path, frames=frames, log=log)
+    result.files.update(files)
+    result.stages["demo"] = time.perf_counter() - t2
+    seg = cfg.output_dir / "segmentation"
+    for name, label in (("regions.vtu", "segmentation (ParaView)"), ("regions.png", "segmentation picture")):
+        if (seg / name).exists():
+            result.files[label] = str(seg / name)
+    result.files["database"] = str(db_path)
+    report = write_report(cfg, result)
+    result.files["report"] = str(report)
+    log(f"report: {report}")
+    return result
