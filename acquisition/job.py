@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -218,7 +219,9 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
     """``<output>/report/README.md`` and ``results.json``: what ran, what it found, where the files are."""
     out = cfg.output_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
-    rel = lambda p: str(Path(p).resolve().relative_to(out.resolve())) if Path(p).resolve().is_relative_to(out.resolve()) else str(Path(p).resolve())  # noqa: E731
+    def rel(p) -> str:  # links relative to the report folder, so the folder can be moved
+        return os.path.relpath(Path(p).resolve(), out.resolve())
+
     a, f, d = result.acquisition, result.fit, result.demo
     lines = [
         f"# ddenrich run: scene `{cfg.scene.name}`", "",
@@ -259,9 +262,8 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
                   f"| coarse solve per frame (not part of the runtime) | {d['coarse_solve_ms_median']:.0f} ms |",
                   f"| largest offset | {d['max_offset']:.3g} {cfg.scene.units} |",
                   f"| offsets finite in every frame | {d['offsets_finite']} |", ""]
-    for label, path in result.files.items():
-        if str(path).endswith(".png") and label != "LOO error surface":
-            lines += [f"![{label}]({rel(path)})", ""]
+    if result.files.get("enriched frame"):
+        lines += [f"![enriched frame]({rel(result.files['enriched frame'])})", ""]
     lines += ["## Files", ""]
     for label, path in result.files.items():
         lines.append(f"- {label}: `{rel(path)}`")

@@ -1,0 +1,136 @@
+"""ddenrich import-example: a deformed surface with a known detail becomes an example whose
+stamp holds that detail (paper 6.6, captured pillow)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddenrich.acquisition.cli import main
+from ddenrich.database import ExampleDatabase
+
+pytestmark = pytest.mark.fenics
+
+SCENE = """
+[scene]
+name = "scan"
+output = "{out}"
+
+[object]
+shape = "cube"
+edge = 2.0
+material = {{ model = "neo-hookean", E = 1.0e5, nu = 0.3 }}
+
+[mesh]
+coarse_size = 0.4
+fine_size = 0.2
+degree = 1
+
+[descriptors]
+window = 0.6
+
+[sites]
+regions = 2
+
+[tool]
+radius = 0.3
+
+[[patterns]]
+kind = "press"
+depths = [0.1]
+
+[stamp]
+radius = 0.6
+resolution = 25
+taper = 0.2
+
+[output]
+paraview = false
+figures = false
+"""
+
+A, WIDTH = 0.02, 0.15  # the bump written into the "scan": A exp(-r^2 / (2 WIDTH^2)) along the normal
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("scan")
+    path = folder / "scan.toml"
+    path.write_text(SCENE.format(out=folder / "out"))
+    assert main(["segment", str(path)]) == 0
+    return path, folder
+
+
+def _scan(cfg, contact, delta, path):
+    """The coarse deformed surface of the same tool displacement, finely subdivided, with a
+    Gaussian bump added along the outward normal: an exactly known detail."""
+    import meshio
+
+    from ddenrich.acquisition._fenics import MPI
+    from ddenrich.acquisition.meshing import build_coarse_mesh
+    from ddenrich.acquisition.pipeline import index_of_rows
+    from ddenrich.acquisition.render import subdivide_surface
+    from ddenrich.acquisition.simulate import CoarseSimulator
+
+    with ExampleDatabase.open(cfg.database_path) as db:
+        rec = db.object(cfg.scene.name)
+    S = rec.surface_points
+    v = int(np.argmin(np.linalg.norm(S - contact, axis=1)))
+    p, n = S[v], rec.surface_normals[v]
+    sim = CoarseSimulator(build_coarse_mesh(cfg, comm=MPI.COMM_SELF), cfg)
+    u = sim.touch(p + sim.radius * n + delta, contact=p, normal=n, depth=float(-delta @ n))
+    nodes = index_of_rows(sim.vertex_points, S, "surface")
+    r = subdivide_surface(S, rec.surface_triangles, rec.surface_normals, 4)
+    moved = r.points + r.interpolate(u[nodes])
+    rr = np.linalg.norm((moved - p) - ((moved - p) @ n)[:, None] * n, axis=1)
+    bump = A * np.exp(-rr**2 / (2 * WIDTH**2)) * (r.normals @ n > 0.99)
+    meshio.write(str(path), meshio.Mesh(moved + bump[:, None] * n, [("triangle", r.triangles)]))
+    return p, n
+
+
+def test_imported_stamp_reproduces_the_known_detail(scene, tmp_path):
+    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.stamps import stamp_nodes, taper_weights
+
+    path, _ = scene
+    cfg = load_scene(path)
+    contact, delta = np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, -0.1])
+    scan = tmp_path / "pressed.vtu"
+    p, n = _scan(cfg, contact, delta, scan)
+    assert main(["import-example", str(path), "--deformed", str(scan), "--contact", "0,0,2",
+                 "--tool-displacement", "0,0,-0.1"]) == 0
+    with ExampleDatabase.open(cfg.database_path) as db:
+        e = db.example("scan/imported/pressed")
+    assert e.provenance == "imported" and e.pattern == "imported"
+    assert np.allclose(e.frame[:, 2], n)
+    # the deformation descriptor is the coarse press's: not zero
+    assert np.linalg.norm(e.deformation) > 0
+    # the stamp holds the bump along b_z, tapered; the tangential components are zero
+    phi = stamp_nodes(cfg.stamp.radius, cfg.stamp.resolution)
+    X, Y = np.meshgrid(phi, phi, indexing="ij")
+    # the frame may be rotated about n, the bump is radially symmetric: compare radially,
+    # with the coarse deformed surface's tangential shift of the contact neglected
+    expected = A * np.exp(-(X**2 + Y**2) / (2 * WIDTH**2)) * taper_weights(cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)
+    assert e.mask[cfg.stamp.resolution // 2, cfg.stamp.resolution // 2]
+    err = np.abs(e.stamp[..., 2] - expected)[e.mask]
+    assert err.max() < 0.05 * A, err.max()
+    assert np.abs(e.stamp[..., :2]).max() == 0.0
+
+
+def test_import_errors_name_the_input(scene, tmp_path, capsys):
+    path, _ = scene
+    scan = tmp_path / "missing.vtu"
+    assert main(["import-example", str(path), "--deformed", str(scan), "--contact", "0,0,2",
+                 "--tool-displacement", "0,0,-0.1"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["import-example", str(path), "--deformed", str(scan), "--contact", "0,0",
+                 "--tool-displacement", "0,0,-0.1"]) == 2
+    assert "--contact" in capsys.readouterr().err
+    # a contact far from the surface
+    import meshio
+
+    meshio.write(str(tmp_path / "flat.vtu"), meshio.Mesh(np.array([[0, 0, 2.0], [1, 0, 2], [0, 1, 2]]),
+                                                         [("triangle", np.array([[0, 1, 2]]))]))
+    assert main(["import-example", str(path), "--deformed", str(tmp_path / "flat.vtu"), "--contact", "0,0,5",
+                 "--tool-displacement", "0,0,-0.1"]) == 1
+    assert "from the surface" in capsys.readouterr().err
