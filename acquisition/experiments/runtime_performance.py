@@ -141,6 +141,11 @@ def _us(t) -> str:
     return f"{1e6 * t:.1f} us" if t is not None and math.isfinite(t) else "-"
 
 
+def _x(r) -> str:
+    """A ratio: two significant digits below 10, none above."""
+    return f"{r:.2g}x" if r < 10 else f"{r:.0f}x"
+
+
 def _ms(t) -> str:
     return f"{1e3 * t:.3f} ms" if t is not None and math.isfinite(t) else "-"
 
@@ -184,22 +189,22 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
     rows = []
     if 1000 in weights:
         w = weights[1000]
-        rows.append(["weights of 1000 examples", "0.2 ms", _us(w["weights"]), f"{PAPER['weights_1000'] / w['weights']:.0f}x"])
+        rows.append(["weights of 1000 examples", "0.2 ms", _us(w["weights"]), _x(PAPER["weights_1000"] / w["weights"])])
         rows.append(["weights + top-k blend, 1000 examples", "-", _us(w["topk"]), ""])
         if math.isfinite(w.get("rbf", float("nan"))):
             rows.append(["scipy RBFInterpolator, 1000 examples (same blend)", "-", _us(w["rbf"]),
-                         f"ours {w['rbf'] / w['weights']:.0f}x faster"])
+                         f"ours {_x(w['rbf'] / w['weights'])} faster"])
             rows.append(["scikit-learn KernelRidge, 1000 examples (same blend)", "-", _us(w["kr"]),
-                         f"ours {w['kr'] / w['weights']:.0f}x faster"])
+                         f"ours {_x(w['kr'] / w['weights'])} faster"])
     for n in small:
         w = weights[n]
         rows.append([f"weights of {n} examples", "~10 us (5-10 examples)", _us(w["weights"]),
-                     f"{PAPER['weights_5_10'] / w['weights']:.0f}x"])
+                     _x(PAPER["weights_5_10"] / w["weights"])])
         rows.append([f"weights + top-k blend, {n} examples", "~10 us (5-10 examples)", _us(w["topk"]),
-                     f"{PAPER['weights_5_10'] / w['topk']:.0f}x"])
+                     _x(PAPER["weights_5_10"] / w["topk"])])
     if frame is not None:
         rows.append(["whole enriched pillow frame, one contact", "14 ms (incl. the coarse simulation)",
-                     _ms(frame["frame"]), f"{PAPER['frame'] / frame['frame']:.0f}x"])
+                     _ms(frame["frame"]), _x(PAPER["frame"] / frame["frame"])])
         rows.append(["whole enriched pillow frame, two contacts", "-", _ms(frame["two"]), ""])
         rows.append(["pillow frame, reference path (descriptors package every frame)", "-", _ms(frame["reference"]),
                      ""])
@@ -284,7 +289,7 @@ def _summary(weights, frame, env, load_after, text, kinds) -> str:
     parts = []
     if 1000 in weights:
         w = weights[1000]["weights"]
-        parts.append(f"the weights of 1000 examples take {_us(w)} (paper 0.2 ms: {PAPER['weights_1000'] / w:.0f}x faster)")
+        parts.append(f"the weights of 1000 examples take {_us(w)} (paper 0.2 ms: {_x(PAPER['weights_1000'] / w)} faster)")
     for n in (n for n in sorted(weights) if n <= 10):
         parts.append(f"{n} examples {_us(weights[n]['weights'])} ({_us(weights[n]['topk'])} with the top-k blend; "
                      f"paper ~10 us)")
