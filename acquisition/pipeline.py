@@ -57,6 +57,10 @@ __all__ = [
 
 #: Config sections whose change invalidates the examples already in a database.
 EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "coarse")
+#: [solver] keys that change how hard the solver tries, not what a converged solve is:
+#: changing them keeps the examples (so a rerun with --retry-failed can use them).
+SOLVER_ROBUSTNESS_KEYS = ("linear", "line_search", "max_newton", "initial_step", "min_step",
+                          "max_step", "grow", "easy_iterations", "lag_jacobian")
 #: Sections the object record (quadrature, surface, segmentation) depends on.
 OBJECT_INPUTS = ("object", "mesh", "descriptors", "sites")
 
@@ -116,6 +120,18 @@ def _scene_toml(cfg: SceneConfig) -> str | None:
     return None
 
 
+def _physics(section: str, table):
+    if section == "solver" and isinstance(table, dict):
+        return {k: v for k, v in table.items() if k not in SOLVER_ROBUSTNESS_KEYS}
+    return table
+
+
+def changed_sections(stored: dict, scene: dict) -> list[str]:
+    """The sections of :data:`EXAMPLE_INPUTS` in which two scene dicts differ (the solver's
+    robustness settings excepted)."""
+    return [s for s in EXAMPLE_INPUTS if _physics(s, stored.get(s)) != _physics(s, scene.get(s))]
+
+
 def open_database(cfg: SceneConfig, path: Path | None = None, *, restart: bool = False) -> ExampleDatabase:
     """Open (or create) the scene's database for writing.
 
@@ -127,8 +143,7 @@ def open_database(cfg: SceneConfig, path: Path | None = None, *, restart: bool =
     scene = cfg.to_dict()
     if path.exists() and not restart:
         db = ExampleDatabase.open(path, "a")
-        stored = db.scene or {}
-        changed = [s for s in EXAMPLE_INPUTS if stored.get(s) != scene.get(s)]
+        changed = changed_sections(db.scene or {}, scene)
         n = len(db)
         if changed and n:
             db.close()

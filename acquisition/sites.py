@@ -517,8 +517,12 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
 
 def _kmeans(Y: np.ndarray, k: int, seed: int):
     from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
 
-    km = KMeans(n_clusters=k, n_init=N_INIT, random_state=seed).fit(Y)
+    # One thread: these problems are small, and OpenMP threads competing with other work
+    # on the machine made the same fit ~70x slower (measured by the segmentation experiment).
+    with threadpool_limits(limits=1):
+        km = KMeans(n_clusters=k, n_init=N_INIT, random_state=seed).fit(Y)
     return km.labels_.astype(np.int64), km.cluster_centers_.astype(np.float64), float(km.inertia_)
 
 
