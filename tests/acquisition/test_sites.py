@@ -60,10 +60,11 @@ def random_rotation(rng):
     return q if np.linalg.det(q) > 0 else -q
 
 
-def segment_mesh(nodes, tets, sites, window=0.25, allowed=None, order=3, cutoff=5.0):
+def segment_mesh(nodes, tets, sites, window=0.25, allowed=None, order=3, cutoff=5.0, frame_threshold=None):
     pts, vol, rho = descriptors.mesh_quadrature(nodes, tets, "vertex")
     surf = descriptors.boundary_surface(nodes, tets)
-    cfg = DescriptorConfig(window=window, site_order=order, cutoff=cutoff)
+    extra = {} if frame_threshold is None else {"frame_threshold": frame_threshold}
+    cfg = DescriptorConfig(window=window, site_order=order, cutoff=cutoff, **extra)
     seg = segment_sites(pts, vol, surf.points, surf.normals, cfg, sites, rho, allowed=allowed)
     return surf, seg
 
@@ -231,8 +232,10 @@ def test_in_frame_vectors_are_rotation_invariant(rng):
     nodes, tets = tet_box([-1, -1, -1], [1, 1, 1], 6)
     Q = random_rotation(rng)
     sites = SitesConfig(regions=3)
-    _, seg = segment_mesh(nodes, tets, sites, window=0.34, cutoff=20.0)
-    _, seg_r = segment_mesh(nodes @ Q.T, tets, sites, window=0.34, cutoff=20.0)
+    # threshold 1e-3: only the truly isotropic vertices (face centres, corners along the
+    # diagonal) are reoriented; test_mirror_ties_at_the_default_threshold covers 0.03
+    _, seg = segment_mesh(nodes, tets, sites, window=0.34, cutoff=20.0, frame_threshold=1e-3)
+    _, seg_r = segment_mesh(nodes @ Q.T, tets, sites, window=0.34, cutoff=20.0, frame_threshold=1e-3)
     assert seg.rules == seg_r.rules
     site = np.array([r == "site" for r in seg.rules])
     assert seg.reoriented.sum() >= 8 and np.array_equal(seg.reoriented, ~site)  # corners at least
@@ -241,6 +244,24 @@ def test_in_frame_vectors_are_rotation_invariant(rng):
     np.testing.assert_allclose(seg_r.vectors[~site], seg.vectors[~site], atol=1e-6)
     # (their b_x may differ by a symmetry of the site, e.g. 120 degrees at a corner)
     np.testing.assert_allclose(seg_r.frames[~site][:, :, 2], (Q @ seg.frames[~site])[:, :, 2], atol=1e-12)
+
+
+def test_mirror_ties_at_the_default_threshold(rng):
+    """At the default frame threshold (0.03) vertices a little farther from an edge are
+    reoriented too; on a mirror-symmetric site the moment polynomial then has two equal
+    maxima mirrored about the symmetry plane, and a rotation of the object may pick the
+    other one: the in-frame vector changes by the mirror, which is small. Bound it."""
+    nodes, tets = tet_box([-1, -1, -1], [1, 1, 1], 6)
+    Q = random_rotation(rng)
+    sites = SitesConfig(regions=3)
+    _, seg = segment_mesh(nodes, tets, sites, window=0.34, cutoff=20.0)
+    _, seg_r = segment_mesh(nodes @ Q.T, tets, sites, window=0.34, cutoff=20.0)
+    diff = np.linalg.norm(seg_r.vectors - seg.vectors, axis=1)
+    scale = np.linalg.norm(seg.vectors, axis=1)
+    assert np.all(diff <= 0.02 * scale)
+    # and the segmentation itself is the same up to a permutation of the labels
+    table = contingency(seg.labels, seg_r.labels)
+    assert (table > 0).sum(axis=1).max() == 1
 
 
 def test_auto_picks_a_sensible_k_on_a_cube(gcube):
