@@ -241,8 +241,8 @@ def bench_frame(frames: int, rng) -> dict:
                                       u + states[(i + frames // 2) % frames][1]) for i, (p, u) in enumerate(states[:60])]))
     print(f"\n2. a whole enrich frame on the pillow ({source})")
     print(f"  material points M = {X.shape[0]}, surface vertices S = {surf.points.shape[0]}, triangles {surf.triangles.shape[0]}")
-    print(f"  window h = {h}, cutoff 5h: {np.median(windows):.0f} window points per frame (median; precomputed list "
-          f"~{np.mean(bound.window.sizes):.0f} per vertex)")
+    print(f"  window h = {h}, cutoff 5h: {np.median(windows):.0f} window points per frame (median; precomputed "
+          f"candidates ~{np.mean(bound.window.sizes):.0f} per cell)")
     print(f"  stamp {G}x{G}, R = {R}: {np.median(touched):.0f} surface vertices get offsets per frame")
     print(f"  examples N = {ex.n}, blend rbf over top_k = {model.top_k}; bind {1e3 * t_bind:.0f} ms (once)")
     print(f"  enrich, one contact : {1e3 * t_fast:7.3f} ms per frame (median of {frames}); "

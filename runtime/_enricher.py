@@ -13,7 +13,8 @@ Per contact point p (METHOD.md 5-8):
    precomputed at the triangle's vertices at bind time (continuous in p). Without
    triangles the nearest vertex's are used (piecewise constant in p).
 2. The deformation descriptor at p is computed from the window points (precomputed per
-   vertex: every material point within ``cutoff h + reach`` of it).
+   grid cell of the surface vertices: every material point that can be within
+   ``cutoff h`` of a contact near a vertex of the cell).
 3. ``B = stamping_frame(normal, site, deformation)``; both descriptors are written in B and
    weighed against the examples (:meth:`Enricher.weights`).
 4. Every surface vertex x near p on the contacted side (``n(x) . b_z > 1e-6``,
@@ -41,7 +42,7 @@ from ._examples import ExampleSet
 from ._model import BlendModel, _check_choice
 from ._stamps import bilinear_corners
 from . import _fast
-from ._surface import Csr, closest_on_triangles, radius_neighbours, two_ring_triangles, vertex_triangles
+from ._surface import CellLists, closest_on_triangles, two_ring_triangles, vertex_triangles
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
@@ -300,10 +301,12 @@ class BoundEnricher:
     reach : float
         Largest distance from a contact to its nearest vertex that is accepted (the
         longest surface edge, or the largest nearest-neighbour spacing without triangles).
-    window : Csr
-        Per surface vertex, the material points within ``cutoff h + reach``.
-    stamp_neighbours : Csr
-        Per surface vertex, the surface vertices within ``sqrt(3) R + reach``.
+    window : CellLists
+        ``window.row(v)``: the material points within ``cutoff h + reach`` of the cell (edge
+        h/2) of surface vertex v.
+    stamp_neighbours : CellLists
+        ``stamp_neighbours.row(v)``: the surface vertices within ``sqrt(3) R + reach`` of
+        the cell (edge R/4) of vertex v.
     site_world : ndarray of shape (S, D_rho)
         Site descriptors at the surface vertices, world frame.
     """
@@ -372,9 +375,11 @@ class BoundEnricher:
                                normalization=self.normalization, cutoff=self.cutoff)
         self.site_world = np.ascontiguousarray(site.vector)
         # Neighbour lists.
-        self.window = radius_neighbours(P, X, self.cutoff * self.h + self.reach)
+        # Neighbour lists per grid cell of the surface vertices (memory independent of S):
+        # the window of any contact within `reach` of a vertex is in that vertex's cell list.
         R = model.stamp_radius
-        self.stamp_neighbours = radius_neighbours(P, P, np.sqrt(3.0) * R + self.reach)
+        self.window = CellLists(P, X, self.cutoff * self.h + self.reach, 0.5 * self.h)
+        self.stamp_neighbours = CellLists(P, P, np.sqrt(3.0) * R + self.reach, 0.25 * R)
         self._G = model.resolution
         self._site_ranks = list(range(model.site_order + 1))
         self._mu_ranks = [n + 1 for n in range(1, model.deformation_order + 1)]
@@ -383,8 +388,8 @@ class BoundEnricher:
 
     def __repr__(self) -> str:
         return (f"BoundEnricher(points={self.n_points}, surface={self.n_surface}, "
-                f"window points per vertex ~{float(np.mean(self.window.sizes)):.0f}, "
-                f"stamp vertices per vertex ~{float(np.mean(self.stamp_neighbours.sizes)):.0f}, "
+                f"window candidates ~{float(np.mean(self.window.sizes)):.0f}, "
+                f"stamp candidates ~{float(np.mean(self.stamp_neighbours.sizes)):.0f} per cell, "
                 f"rotation={self.rotation_mode!r})")
 
     # ------------------------------------------------------------------ per frame

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr"]
+__all__ = ["CellLists", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr"]
 
 
 class Csr:
@@ -74,21 +74,21 @@ def vertex_triangles(triangles: np.ndarray, n_vertices: int) -> Csr:
 def two_ring_triangles(triangles: np.ndarray, n_vertices: int) -> Csr:
     """Per vertex, the triangles incident to it or to one of its edge neighbours."""
     inc = vertex_triangles(triangles, n_vertices)
-    # vertex -> neighbour vertices (including itself) through shared triangles
-    tv_rows = np.repeat(triangles, 3, axis=0).ravel()  # each triangle's vertices, per corner
-    tv_cols = np.tile(triangles, (1, 3)).ravel()
-    nb = Csr.from_pairs(tv_rows.astype(np.int64), tv_cols.astype(np.int64), n_vertices)
-    rows, cols = [], []
-    for v in range(n_vertices):
-        ring = np.unique(nb.row(v))
-        if ring.size == 0:
-            continue
-        tris = np.unique(np.concatenate([inc.row(u) for u in ring]))
-        rows.append(np.full(tris.size, v, dtype=np.int64))
-        cols.append(tris)
-    if not rows:
-        return Csr(np.zeros(n_vertices + 1, np.int64), np.zeros(0, np.int64))
-    return Csr.from_pairs(np.concatenate(rows), np.concatenate(cols), n_vertices)
+    # (v, u) for every pair of vertices sharing a triangle, v = u included
+    v = np.repeat(triangles, 3, axis=1).ravel().astype(np.int64)
+    u = np.tile(triangles, (1, 3)).ravel().astype(np.int64)
+    pair = np.unique(v * n_vertices + u)
+    v, u = pair // n_vertices, pair % n_vertices
+    # expand each u into its incident triangles
+    lengths = inc.sizes[u]
+    starts = inc.indptr[u]
+    total = int(lengths.sum())
+    offset = np.arange(total) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    cols = inc.indices[np.repeat(starts, lengths) + offset]
+    rows = np.repeat(v, lengths)
+    T = max(1, triangles.shape[0])
+    key = np.unique(rows * T + cols)
+    return Csr.from_pairs(key // T, key % T, n_vertices)
 
 
 def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -144,3 +144,45 @@ def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndar
         best_d2 = np.where(better, d2, best_d2)
         best[better] = bary[better]
     return best_d2, best
+
+
+class CellLists:
+    """Neighbour lists per grid cell instead of per vertex (memory independent of S).
+
+    The sources (surface vertices) are binned into cubic cells of edge ``cell``; for every
+    occupied cell the targets within ``radius + sqrt(3)/2 cell`` of its centre are listed,
+    a superset of the targets within ``radius`` of any point of the cell.
+
+    Parameters
+    ----------
+    sources : ndarray of shape (S, 3)
+    targets : ndarray of shape (T, 3)
+    radius : float
+    cell : float
+        > 0.
+
+    Attributes
+    ----------
+    cell_of : ndarray of int, shape (S,)
+        The cell of each source.
+    lists : Csr
+        One row per occupied cell.
+    """
+
+    def __init__(self, sources: np.ndarray, targets: np.ndarray, radius: float, cell: float):
+        origin = sources.min(axis=0)
+        keys = np.floor((sources - origin) / cell).astype(np.int64)
+        cells, self.cell_of = np.unique(keys, axis=0, return_inverse=True)
+        self.cell_of = self.cell_of.ravel()
+        centres = origin + (cells + 0.5) * cell
+        self.radius = float(radius + 0.5 * np.sqrt(3.0) * cell)
+        self.lists = radius_neighbours(centres, targets, self.radius)
+
+    def row(self, source: int) -> np.ndarray:
+        """The listed targets of the cell of ``source``."""
+        return self.lists.row(int(self.cell_of[source]))
+
+    @property
+    def sizes(self) -> np.ndarray:
+        """List length per occupied cell."""
+        return self.lists.sizes
