@@ -430,7 +430,7 @@ class BoundEnricher:
                              f"point), got shape {U.shape}")
         offsets = np.zeros((self.n_surface, 3))
         per = [self._one(p, U, offsets) for p in cps]
-        touched = np.unique(np.concatenate([r[-1] for r in per])) if per else np.zeros(0, np.int64)
+        touched = per[0][-1] if len(per) == 1 else np.unique(np.concatenate([r[-1] for r in per]))
         fields = list(zip(*[r[:-1] for r in per]))
         weights, frame, rot, rule, point, vertex, inverted, site, deformation = fields
         if single:
