@@ -48,6 +48,7 @@ __all__ = [
     "all_nodes",
     "gather_nodes",
     "eval_at_points",
+    "allreduce_array",
 ]
 
 _counter = itertools.count()
@@ -85,6 +86,8 @@ class StepRecord:
         Newton iterations; ``residuals`` the residual norm history (iterations + 1 values).
     time : float
         Wall time of the step (s).
+    linear_iterations : int
+        Krylov iterations of the step (1 per Newton iteration for a direct solve).
     penetration : float
         Largest penetration max(0, -g) into the tool over the contact quadrature points
         and facet corners of the free surface (length).
@@ -106,6 +109,7 @@ class StepRecord:
     iterations: int
     residuals: list
     time: float
+    linear_iterations: int = 0
     penetration: float = float("nan")
     force: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     normal_force: float = float("nan")
@@ -262,9 +266,9 @@ def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
       used as the preconditioner of GMRES on the current Jacobian (lagged
       preconditioner: the Jacobian is still assembled every iteration, so Newton stays
       Newton; only the factorisation, the expensive part, is lagged).
-    - ``linear = "gamg"``: CG (GMRES when the Jacobian is not symmetric: Coulomb
-      friction) with smoothed-aggregation AMG and the six rigid-body modes as the
-      near-nullspace; ``lag_jacobian`` lags the AMG setup the same way.
+    - ``linear = "gamg"``: GMRES with smoothed-aggregation AMG (Chebyshev/SOR smoothing)
+      and the six rigid-body modes as the near-nullspace; ``lag_jacobian`` lags the AMG
+      setup the same way.
     """
     s = solver_cfg
     opts = {
@@ -286,9 +290,13 @@ def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
         if s.linear == "mumps":
             opts["mat_mumps_icntl_14"] = 100  # workspace headroom for penalty-stiff rows
     else:
+        # GMRES, not CG: away from equilibrium the hyperelastic tangent can be indefinite
+        # (CG broke down on 5 of 17 pillow press steps, measured); SOR smoothing halved
+        # the Krylov iterations against Chebyshev/Jacobi.
         opts.update(
             {
-                "ksp_type": "cg" if symmetric else "gmres",
+                "ksp_type": "gmres",
+                "ksp_gmres_restart": 200,
                 "ksp_rtol": 1e-8,
                 "ksp_atol": 1e-14,
                 "ksp_max_it": 1000,
@@ -297,12 +305,10 @@ def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
                 "pc_gamg_threshold": 0.01,
                 "pc_gamg_agg_nsmooths": 1,
                 "mg_levels_ksp_type": "chebyshev",
-                "mg_levels_pc_type": "jacobi",
+                "mg_levels_pc_type": "sor",
                 "mg_levels_ksp_max_it": 3,
             }
         )
-        if not symmetric:
-            opts["ksp_gmres_restart"] = 200
     return opts
 
 
@@ -424,12 +430,20 @@ def surface_nodes(msh):
     return gather_nodes(msh, geo.ravel())
 
 
+def allreduce_array(comm, array: np.ndarray, op) -> np.ndarray:
+    """Element-wise Allreduce of a numpy array (op = MPI.SUM, MPI.MIN, MPI.MAX)."""
+    array = np.ascontiguousarray(array)
+    out = np.empty_like(array)
+    comm.Allreduce(array, out, op=op)
+    return out
+
+
 def gather_values(comm, local_values: np.ndarray, order: np.ndarray, n: int) -> np.ndarray:
     """Assemble per-rank rows ``local_values`` (s, k) at rows ``order`` of an (n, k) array on every rank."""
     k = local_values.shape[1] if local_values.ndim == 2 else 1
     out = np.zeros((n, k))
     out[order] = local_values.reshape(-1, k)
-    return comm.allreduce(out, op=MPI.SUM)
+    return allreduce_array(comm, out, MPI.SUM)
 
 
 def node_cells(msh) -> np.ndarray:
@@ -487,8 +501,8 @@ def eval_at_points(u, points: np.ndarray, *, padding: float = 0.0) -> np.ndarray
     if has.any():
         vals[has] = u.eval(pts[has], cells[has]).reshape(-1, bs)
     count = has.astype(np.float64)
-    vals = comm.allreduce(vals, op=MPI.SUM)
-    count = comm.allreduce(count, op=MPI.SUM)
+    vals = allreduce_array(comm, vals, MPI.SUM)
+    count = allreduce_array(comm, count, MPI.SUM)
     miss = count == 0
     if miss.any():
         q = pts[miss]
@@ -499,14 +513,14 @@ def eval_at_points(u, points: np.ndarray, *, padding: float = 0.0) -> np.ndarray
         else:
             closest = np.full(len(q), -1, dtype=np.int32)
             d2 = np.full(len(q), np.inf)
-        dmin = comm.allreduce(d2, op=MPI.MIN)
+        dmin = allreduce_array(comm, np.asarray(d2, dtype=np.float64), MPI.MIN)
         rank = np.where(d2 <= dmin, comm.rank, comm.size)
-        winner = comm.allreduce(rank, op=MPI.MIN)
+        winner = allreduce_array(comm, rank.astype(np.int64), MPI.MIN)
         mine = (winner == comm.rank) & (closest >= 0)
         extra = np.zeros((len(q), bs))
         if mine.any():
             extra[mine] = u.eval(q[mine], closest[mine]).reshape(-1, bs)
-        extra = comm.allreduce(extra, op=MPI.SUM)
+        extra = allreduce_array(comm, extra, MPI.SUM)
         vals[miss] = extra
         count[miss] = 1.0
     return vals / count[:, None]
@@ -784,7 +798,7 @@ class _ContactProblem:
         rows = np.searchsorted(self.s_nodes, gidx)
         ok = (rows < len(self.s_nodes)) & (self.s_nodes[np.minimum(rows, len(self.s_nodes) - 1)] == gidx)
         mark[rows[ok]] = 1
-        return self.comm.allreduce(mark, op=MPI.MAX).astype(bool)
+        return allreduce_array(self.comm, mark, MPI.MAX).astype(bool)
 
     def force(self) -> np.ndarray:
         return np.array([self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM) for f in self.force_forms])
@@ -813,16 +827,17 @@ class _ContactProblem:
 
     # -- one Newton solve ---------------------------------------------------------------------
 
-    def newton(self) -> tuple[int, int, list]:
+    def newton(self) -> tuple[int, int, list, int]:
+        """One SNES solve: (reason, Newton iterations, residual norms, linear iterations)."""
         self.snes.setConvergenceHistory(reset=True)
         try:
             self.problem.solve()
         except PETSc.Error:  # a failed factorisation etc.: a diverged step
-            return -100, self.snes.getIterationNumber(), []
+            return -100, self.snes.getIterationNumber(), [], self.snes.getLinearSolveIterations()
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
         hist = self.snes.getConvergenceHistory()[0]
-        return reason, its, [float(r) for r in hist[: its + 1]]
+        return reason, its, [float(r) for r in hist[: its + 1]], self.snes.getLinearSolveIterations()
 
 
 # -- the driver ------------------------------------------------------------------------------
@@ -921,7 +936,9 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
             cp.c_n.value[:] = stage.start
 
         t = 0.0
-        dt = s.initial_step
+        span = abs(stage.value_end - stage.value_start)
+        dt = min(s.initial_step, s.first_increment * cfg.mesh.fine_size / span) if span > 0 else s.initial_step
+        dt = max(dt, s.min_step)
         last_det = 1.0
         prev = None  # (t, state) of the converged step before the current one (predictor)
         pending = list(stage.records)
@@ -939,7 +956,7 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
             centre = stage.centre(t_try)
             cp.c.value[:] = centre
             t0 = time.perf_counter()
-            reason, its, hist = cp.newton()
+            reason, its, hist, lin = cp.newton()
             finite = bool(msh.comm.allreduce(bool(np.all(np.isfinite(cp.w.x.array))), op=MPI.LAND))
             converged = reason > 0 and finite
             det = cp.min_det_F() if finite else float("nan")
@@ -959,6 +976,7 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
                 iterations=its,
                 residuals=hist,
                 time=0.0,
+                linear_iterations=lin,
                 min_det_F=det,
             )
             if converged:
@@ -971,7 +989,7 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
             if log is not None and rank0:
                 log(
                     f"  {stage.name} {stage.quantity}={rec.value:.5g} (t={t_try:.4f}, dt={inc:.4f}): {text}, "
-                    f"{its} its, {rec.time:.2f} s, det F {det:.3f}, residuals "
+                    f"{its} its ({lin} linear), {rec.time:.2f} s, det F {det:.3f}, residuals "
                     + " ".join(f"{r:.1e}" for r in hist)
                 )
             if converged:
