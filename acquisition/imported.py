@@ -11,7 +11,8 @@ from the real-time (coarse) simulation with the contact point displaced the same
    displacement u_c gives the deformation descriptor at p, and with the site descriptor the
    stamping frame B (METHOD.md 4-5), exactly as for a solved example.
 2. The detail is a **height field along b_z** (what a displacement map of a scan is): on the
-   stamp grid, d = (h_scan - h_coarse) b_z, where h is the height b_z . (y - p) of the scanned
+   stamp grid, d = (h_scan - h_coarse) b_z (stored, like every stamp, as B^T R^T d with R
+   the coarse MLS rotation at p), where h is the height b_z . (y - p) of the scanned
    surface and of the coarse deformed surface y = x + u_c(x), each interpolated from its
    projected triangles (:func:`~ddenrich.acquisition.stamps.make_stamp`). The grid
    coordinates are those of the deformed surfaces; they differ from the rest coordinates of
@@ -169,8 +170,10 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     if not mask.any():
         raise ValueError(f"{deformed}: the scan and the coarse surface do not overlap on the stamp grid")
     w = taper_weights(cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)
-    stamp = np.zeros((cfg.stamp.resolution,) * 2 + (3,))
-    stamp[..., 2] = np.where(mask, (h_scan - h_coarse) * w, 0.0)
+    # d = dh b_z, written in the co-rotated frame R B like a solved example's stamp
+    dh = np.where(mask, (h_scan - h_coarse) * w, 0.0)
+    local = B.T @ np.asarray(deform.R).T @ B[:, 2]  # b_z in the co-rotated frame
+    stamp = dh[..., None] * local
 
     name = key or f"{rec.name}/imported/{Path(deformed).stem}"
     example = Example(

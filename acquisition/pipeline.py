@@ -487,7 +487,9 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
         deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, dcfg.window, dcfg.deformation_order,
                                         cutoff=dcfg.cutoff)
         B, rule = stamping_frame(n, site, deform, threshold=dcfg.frame_threshold, return_rule=True)
-        d = np.asarray(details[i])[to_solver]
+        # the detail in the co-rotated frame R B (R: the MLS rotation at p), so that the
+        # runtime's e = R_p B Psi gives back d at the example's own state (METHOD-NOTES)
+        d = np.asarray(details[i])[to_solver] @ np.asarray(deform.R)
         stamp, mask = make_stamp(surf.points, surf.triangles, surf.normals, d, p, B,
                                  cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)
         examples.append(Example(

@@ -112,9 +112,12 @@ def test_imported_stamp_reproduces_the_known_detail(scene, tmp_path):
     # with the coarse deformed surface's tangential shift of the contact neglected
     expected = A * np.exp(-(X**2 + Y**2) / (2 * WIDTH**2)) * taper_weights(cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)
     assert e.mask[cfg.stamp.resolution // 2, cfg.stamp.resolution // 2]
-    err = np.abs(e.stamp[..., 2] - expected)[e.mask]
+    # stored as B^T R^T d: the height along the rotated b_z (R ~ I at a centred press)
+    local_bz = e.stamp / np.maximum(np.linalg.norm(e.stamp, axis=-1, keepdims=True), 1e-300)
+    err = np.abs(np.linalg.norm(e.stamp, axis=-1) * np.sign(e.stamp[..., 2]) - expected)[e.mask]
     assert err.max() < 0.05 * A, err.max()
-    assert np.abs(e.stamp[..., :2]).max() == 0.0
+    tilt = np.linalg.norm(local_bz[..., :2], axis=-1)[e.mask & (np.abs(expected) > 0.1 * A)]
+    assert tilt.max() < 1e-2  # the co-rotation is small there
 
 
 def test_import_errors_name_the_input(scene, tmp_path, capsys):
