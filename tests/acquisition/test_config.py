@@ -114,3 +114,12 @@ def test_malformed_toml_and_missing_file(tmp_path):
         load_scene(bad)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_scene(tmp_path / "missing.toml")
+
+
+def test_config_reference_is_current():
+    """docs/CONFIG.md is generated from the schema; regenerate it when a key changes:
+    .venv/bin/python -m ddenrich.acquisition.config > docs/CONFIG.md"""
+    from ddenrich.acquisition.config import _markdown_reference
+
+    doc = CONFIGS.parent / "docs" / "CONFIG.md"
+    assert doc.read_text() == _markdown_reference()
