@@ -21,7 +21,7 @@ import typing
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Literal
 
-__all__ = ["ConfigError", "Registry", "option", "parse", "to_dict", "describe"]
+__all__ = ["ConfigError", "UsageError", "Registry", "option", "parse", "to_dict", "describe"]
 
 
 class ConfigError(ValueError):
@@ -36,6 +36,15 @@ class ConfigError(ValueError):
 
     def with_source(self, source: str) -> "ConfigError":
         return ConfigError(self.path, self.message, source)
+
+    def __reduce__(self):  # pickled whole (MPI broadcasts rank 0's errors to every rank)
+        return (ConfigError, (self.path, self.message, self.source))
+
+
+class UsageError(ValueError):
+    """A bad command-line argument (exit code 2), raised by the subcommands and by the library
+    functions behind them whose arguments mirror an option (``--contact``, ``--point``). The
+    message names the option, what was expected and what was given."""
 
 
 class Registry:

@@ -8,7 +8,8 @@ place where exceptions become messages and exit codes:
     0  success        1  the work failed (a solve, a file)     2  bad input (config, arguments)
     130  interrupted (Ctrl-C); rerunning the same command resumes
 
-Set DDENRICH_TRACEBACK=1 to print the full traceback of an error.
+argparse's own errors (an unknown option, ``--frames abc``) are returned as 2, not raised
+as SystemExit, so in-process callers always get an exit code. Set DDENRICH_TRACEBACK=1 to print the full traceback of an error.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import os
 import sys
 import traceback
 
-from ._schema import ConfigError
+from ._schema import ConfigError, UsageError
 
 #: Subcommands in the order `--help` lists them; each is commands/<module>.py.
 COMMANDS = {
@@ -37,10 +38,6 @@ COMMANDS = {
 }
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-
-
-class UsageError(ValueError):
-    """Bad command-line input (raised by subcommands; exit code 2)."""
 
 
 def _available_commands() -> dict[str, object]:
@@ -93,7 +90,10 @@ def _error(text: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # argparse: --help, --version (0) or a bad argument (2, already printed)
+        return done.code if isinstance(done.code, int) else (EXIT_OK if done.code is None else EXIT_USAGE)
     if getattr(args, "_run", None) is None:
         parser.print_help()
         return EXIT_USAGE
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         _error(f"\nddenrich {args.command}: interrupted; finished work is saved. "
                "Rerun the same command to resume.")
         return EXIT_INTERRUPTED
-    except (ValueError, OSError, RuntimeError) as err:
+    except (ValueError, TypeError, OSError, RuntimeError) as err:
         _error(f"ddenrich {args.command}: error: {err}")
         return EXIT_FAILED
 

@@ -32,6 +32,8 @@ import numpy as np
 from ddenrich.database import Example, ExampleDatabase
 from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
 
+from ._schema import UsageError
+
 __all__ = ["read_surface", "import_example"]
 
 
@@ -120,7 +122,7 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     contact = _vec(contact, "--contact")
     delta = _vec(tool_displacement, "--tool-displacement")
     if np.linalg.norm(delta) == 0:
-        raise ValueError("--tool-displacement: expected a non-zero displacement (the tool must move)")
+        raise UsageError("--tool-displacement: expected a non-zero displacement (the tool must move), got 0,0,0")
     scan, scan_tri = read_surface(deformed)
     if not db_path.exists():
         raise FileNotFoundError(f"database {str(db_path)!r} does not exist; run `ddenrich segment` first")
@@ -133,8 +135,9 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     dist = np.linalg.norm(S - contact, axis=1)
     v = int(np.argmin(dist))
     if dist[v] > cfg.mesh.coarse_size:
-        raise ValueError(f"--contact: {contact.tolist()} is {dist[v]:.4g} {cfg.scene.units} from the surface "
-                         f"(more than mesh.coarse_size = {cfg.mesh.coarse_size:g}); give a point on the rest surface")
+        raise ValueError(f"--contact: expected a point on the rest surface (within mesh.coarse_size = "
+                         f"{cfg.mesh.coarse_size:g}), got {contact.tolist()}, {dist[v]:.4g} {cfg.scene.units} "
+                         "from the surface")
     p, n = S[v], rec.surface_normals[v]
 
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
@@ -196,12 +199,16 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
 
 
 def _vec(value, name: str) -> np.ndarray:
+    given = value
     if isinstance(value, str):
         try:
             value = [float(x) for x in value.split(",")]
         except ValueError:
-            raise ValueError(f"{name}: expected X,Y,Z (three numbers), got {value!r}") from None
-    a = np.asarray(value, dtype=np.float64).reshape(-1)
+            raise UsageError(f"{name}: expected X,Y,Z (three numbers), got {given!r}") from None
+    try:
+        a = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise UsageError(f"{name}: expected three finite numbers X,Y,Z, got {given!r}") from None
     if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name}: expected three finite numbers X,Y,Z, got {value!r}")
+        raise UsageError(f"{name}: expected three finite numbers X,Y,Z, got {given!r}")
     return a

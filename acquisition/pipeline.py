@@ -46,6 +46,7 @@ __all__ = [
     "ConfigMismatchError",
     "Task",
     "acquire",
+    "check_inputs",
     "check_output_dir",
     "example_keys",
     "open_database",
@@ -65,6 +66,9 @@ SOLVER_ROBUSTNESS_KEYS = ("linear", "line_search", "max_newton", "initial_step",
 OBJECT_INPUTS = ("object", "mesh", "descriptors", "sites")
 
 _TAG_RESULT, _TAG_DONE = 11, 12
+#: Seconds after a second Ctrl-C before acquire exits hard (status 130) if the interrupt has
+#: not ended the task in flight (see progress.GracefulInterrupt).
+INTERRUPT_GRACE = 3.0
 
 
 class ConfigMismatchError(ValueError):
@@ -97,6 +101,30 @@ def check_output_dir(path: Path, *, need_bytes: int = 64 * 2**20) -> None:
             f"output folder {str(path)!r} has {free / 2**20:.0f} MiB free; "
             f"at least {need_bytes / 2**20:.0f} MiB are needed (free some space or set scene.output)"
         )
+
+
+def check_inputs(cfg: SceneConfig) -> None:
+    """Check the scene's input files, which parsing the config cannot, before anything is written.
+
+    For ``object.shape = "mesh"`` the mesh file is read and checked as the meshing stage
+    will (:func:`ddenrich.acquisition.meshing.load_mesh`: it exists, is not empty, is a
+    volume mesh, has no inverted or degenerate cells, a manifold boundary, the support
+    group, cells above ``mesh.min_quality``). Writes nothing. Raises
+    :class:`~ddenrich.acquisition.config.ConfigError` at ``object.path``.
+    """
+    if cfg.object.shape != "mesh":
+        return
+    from ._fenics import MPI
+    from ._schema import ConfigError
+    from .meshing import MeshError, load_mesh
+
+    params = cfg.object.params
+    try:
+        load_mesh(cfg.resolve(params.path), MPI.COMM_SELF, support=cfg.object.support, scale=params.scale,
+                  min_quality=cfg.mesh.min_quality)
+    except (FileNotFoundError, MeshError) as err:
+        raise ConfigError("object.path", f"expected a readable, valid volume mesh file, got {params.path!r}: {err}",
+                          str(cfg.source) if cfg.source is not None else None) from None
 
 
 # -- database ----------------------------------------------------------------------------
@@ -357,7 +385,8 @@ class Task:
 
     @property
     def label(self) -> str:
-        return f"site{self.site:02d}/{self.kind}"
+        """``site02/p1-press``: the site and the pattern (index and kind), as in the keys."""
+        return f"site{self.site:02d}/p{self.pattern_index}-{self.kind}"
 
 
 def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
@@ -527,6 +556,7 @@ class AcquireSummary:
     done: int = 0
     failed: int = 0
     skipped: int = 0
+    skipped_failed: int = 0
     examples_ok: int = 0
     examples_failed: int = 0
     seconds: float = 0.0
@@ -543,9 +573,12 @@ class AcquireSummary:
         ]
         for f in self.failures:
             lines.append(f"  failed: {f}")
+        if self.skipped_failed:
+            lines.append(f"{self.skipped_failed} skipped task(s) are stored as failed "
+                         "(`ddenrich inspect DB --failed` shows why).")
         if self.interrupted:
             lines.append("interrupted: finished examples are saved; rerun the same command to resume.")
-        elif self.failed:
+        elif self.failed or self.skipped_failed:
             lines.append("rerun with --retry-failed to try the failed examples again.")
         return "\n".join(lines)
 
@@ -612,6 +645,7 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
     error = None
     if rank0:
         try:
+            check_inputs(cfg)  # before anything is written: a bad mesh file leaves no trace
             check_output_dir(cfg.output_dir)
             db = open_database(cfg, db_path, restart=restart)
         except Exception as err:  # reported on every rank below
@@ -636,6 +670,7 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
                 state = _task_state(t, db)
                 if state == "done" or (state == "failed" and not retry_failed):
                     summary.skipped += 1
+                    summary.skipped_failed += state == "failed"
                     continue
                 todo.append(t)
             _build_fine_meshes(cfg, todo, say)
@@ -682,12 +717,18 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
                     commit(*msg)
 
         others = {r for r in range(world.size) if r != 0 and r % ranks_per_example == 0 and r // ranks_per_example < n_groups}
-        with GracefulInterrupt("finishing the current example; press Ctrl-C again to abandon it") as stop:
+        # Ctrl-C once: finish the task in flight, then stop. Twice: abandon it (nothing of it
+        # is written; the watchdog exits hard if a C library swallowed the interrupt).
+        with GracefulInterrupt("finishing the current task; press Ctrl-C again to abandon it",
+                               grace=INTERRUPT_GRACE,
+                               abandon_message="abandoned the task in flight; finished tasks are saved. "
+                                               "Rerun the same command to resume.") as stop:
             for task in mine:
-                if rank0 and stop.requested:
-                    summary.interrupted = True
+                if group.allreduce(stop.requested, op=MPI.LOR):  # the whole group stops together
                     break
                 examples = run_task(task, cfg, info, coarse, group)
+                if stop.abandoned:  # the second Ctrl-C came during the solve (and was swallowed)
+                    raise KeyboardInterrupt
                 if group.rank == 0:
                     if rank0:
                         commit(task.label, examples)
@@ -704,6 +745,7 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
             db.close()
     if not rank0:
         return None
+    summary.interrupted = stop.requested and summary.done + summary.failed + summary.skipped < summary.tasks
     summary.seconds = time.perf_counter() - t0
     return summary
 

@@ -3,13 +3,16 @@
 :class:`Progress` draws a one-line bar on a terminal (or prints one line per item when the
 stream is not a terminal, e.g. under a batch scheduler), with the elapsed time and an
 estimate of the time left. :class:`GracefulInterrupt` turns the first Ctrl-C into a
-request to stop after the current item and the second into KeyboardInterrupt.
+request to stop after the current item and the second into KeyboardInterrupt (with an
+optional watchdog that makes the abandon certain).
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
+import threading
 import time
 from typing import TextIO
 
@@ -89,34 +92,70 @@ class Progress:
 
 
 class GracefulInterrupt:
-    """Context manager: the first SIGINT sets ``requested``; the second raises.
+    """Context manager: the first SIGINT sets ``requested``; the second abandons the item.
 
-    Work loops check ``requested`` between items and stop cleanly; a second Ctrl-C
-    abandons the current item (whose results are not written, since every write is
-    atomic). Only installed in the main thread; a no-op elsewhere.
+    Work loops check ``requested`` between items and stop cleanly. The second Ctrl-C sets
+    ``abandoned`` and raises KeyboardInterrupt; the loop must also check ``abandoned`` before
+    it saves an item, because a C library that calls back into Python can swallow the
+    exception (PETSc's SNES turns an exception in a residual callback into a failed solve,
+    and the solver then carries on with a smaller step). With ``grace`` seconds, a
+    watchdog makes the abandon certain: if the block is still running ``grace`` s after the
+    second Ctrl-C (the exception was swallowed, or a long C call such as a sparse
+    factorisation has not returned), the process exits at once with status 130. That is
+    safe only where every write is atomic (the example database's are; see
+    docs/DATABASE.md): nothing committed is lost, the item in flight is not written.
+    Only installed in the main thread; a no-op elsewhere.
     """
 
     def __init__(self, message: str = "finishing the current item; press Ctrl-C again to abandon it",
-                 stream: TextIO | None = None):
+                 stream: TextIO | None = None, *, grace: float | None = None,
+                 abandon_message: str = "abandoned the current item; finished work is saved. "
+                                        "Rerun the same command to resume."):
         self.message = message
+        self.abandon_message = abandon_message
         self.stream = stream if stream is not None else sys.stderr
+        self.grace = grace
         self.requested = False
+        self.abandoned = False
         self._previous = None
+        self._inside = False
+        self._watchdog: threading.Timer | None = None
 
     def _handler(self, signum, frame):
         if self.requested:
+            if not self.abandoned:
+                self.abandoned = True
+                if self.grace is not None:
+                    self._watchdog = threading.Timer(self.grace, self._hard_exit)
+                    self._watchdog.daemon = True
+                    self._watchdog.start()
             raise KeyboardInterrupt
         self.requested = True
         self.stream.write(f"\ninterrupt: {self.message}\n")
         self.stream.flush()
+
+    def _hard_exit(self) -> None:
+        if not self._inside:
+            return
+        text = f"\ninterrupt: {self.abandon_message}\n"
+        try:  # os.write, not the stream: the main thread may hold the stream's lock
+            os.write(self.stream.fileno(), text.encode())
+        except (AttributeError, OSError, ValueError):
+            pass
+        finally:
+            os._exit(130)
 
     def __enter__(self) -> "GracefulInterrupt":
         try:
             self._previous = signal.signal(signal.SIGINT, self._handler)
         except ValueError:  # not the main thread
             self._previous = None
+        self._inside = True
         return self
 
     def __exit__(self, *exc) -> None:
+        self._inside = False
+        if self._watchdog is not None:
+            self._watchdog.cancel()
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)

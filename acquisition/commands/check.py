@@ -5,6 +5,11 @@ from __future__ import annotations
 import json
 
 HELP = "validate a scene config and print it with every default filled in"
+DESCRIPTION = (
+    "Validate a scene config (every key, type and value; unknown keys are answered with the "
+    "nearest valid one) and print it with every default filled in. For a user mesh "
+    "(object.shape = \"mesh\") the mesh file is read and checked too. Writes nothing."
+)
 
 
 def add_args(parser) -> None:
@@ -16,6 +21,10 @@ def run(args) -> int:
     from ..config import load_scene
 
     cfg = load_scene(args.scene)
+    if cfg.object.shape == "mesh":
+        from ..pipeline import check_inputs
+
+        check_inputs(cfg)
     if args.json:
         print(json.dumps(cfg.to_dict(), indent=2))
     else:

@@ -58,11 +58,42 @@ def synthetic_dent(points, contacts, normals, depth: float, width: float):
     return u
 
 
+def _check_numbers(args) -> None:
+    """Command-line numbers: finite (argparse's float accepts 'nan' and 'inf'), a width > 0."""
+    import math
+
+    from ..cli import UsageError
+
+    for option, values in (("--contact", [v for c in args.contact or () for v in c]), ("--slide", args.slide or ()),
+                           ("--dent", () if args.dent is None else (args.dent,)),
+                           ("--width", () if args.width is None else (args.width,))):
+        if not all(math.isfinite(v) for v in values):
+            raise UsageError(f"{option}: expected finite numbers, got {' '.join(map(str, values))}")
+    if args.width is not None and not args.width > 0:
+        raise UsageError(f"--width: expected a width > 0 (a length, the dent's standard deviation), got {args.width}")
+
+
+def load_displacement(path: Path):
+    """The array of a --displacement .npy file (its dtype, shape and values are checked by
+    ``bound.enrich``). A missing file raises FileNotFoundError, an unreadable one (not .npy,
+    pickled objects) ValueError, both naming the option."""
+    import numpy as np
+
+    if not path.is_file():
+        raise FileNotFoundError(f"--displacement: expected a .npy file of shape (M, 3), got {str(path)!r}, "
+                                "which does not exist")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise ValueError(f"--displacement: expected a .npy file of a real array of shape (M, 3), got {str(path)!r}, "
+                         f"which numpy cannot read ({err})") from None
+
+
 def run(args) -> int:
     import numpy as np
 
     from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import Enricher
+    from ddenrich.runtime import ContactError, Enricher
 
     from ..cli import UsageError
 
@@ -76,6 +107,7 @@ def run(args) -> int:
         raise UsageError("--displacement and --dent: expected at most one of them")
     if args.frames < 1 or (args.slide is not None and args.frames < 2):
         raise UsageError(f"--frames: expected an integer >= 1 (>= 2 with --slide), got {args.frames}")
+    _check_numbers(args)
     enricher = Enricher.load(db_path, allow_stale=args.allow_stale)
     with ExampleDatabase.open(db_path, "r") as db:
         names = db.object_names()
@@ -104,7 +136,7 @@ def run(args) -> int:
     width = h if args.width is None else args.width
     U_file = None
     if args.displacement is not None:
-        U_file = np.load(args.displacement)
+        U_file = load_displacement(args.displacement)
     slide = np.zeros(3) if args.slide is None else np.asarray(args.slide, dtype=float)
     steps = np.linspace(0.0, 1.0, args.frames) if args.frames > 1 else np.zeros(1)
     offsets, weights, frames, rules, times, points = [], [], [], [], [], []
@@ -116,7 +148,12 @@ def run(args) -> int:
             near = [int(np.argmin(((obj.surface_points - p) ** 2).sum(1))) for p in cps]
             U = synthetic_dent(obj.points, cps, bound.surface_normals[near], depth, width)
         t0 = time.perf_counter()
-        res = bound.enrich(cps if len(cps) > 1 else cps[0], U)
+        try:
+            res = bound.enrich(cps if len(cps) > 1 else cps[0], U)
+        except ContactError as err:
+            if not args.contact:
+                raise
+            raise ContactError(f"--contact{' (with --slide)' if args.slide is not None else ''}: {err}") from None
         times.append(time.perf_counter() - t0)
         offsets.append(res.offsets)
         weights.append(np.atleast_2d(res.weights))

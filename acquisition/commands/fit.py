@@ -25,15 +25,36 @@ DESCRIPTION = (
 _FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k")
 
 
+def _number(kind, test, expected: str):
+    """An argparse type: ``kind(text)`` that passes ``test``, else the option's own error."""
+    import argparse
+    import math
+
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if (kind is float and not math.isfinite(value)) or not test(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    convert.__name__ = kind.__name__
+    return convert
+
+
 def add_args(parser) -> None:
+    width = _number(float, lambda v: v > 0, "a finite width > 0")
     parser.add_argument("target", metavar="SCENE_OR_DB", help="scene config (.toml) or example database (.h5)")
     parser.add_argument("--metric", choices=("ncc", "ncc+magnitude"), help="deformation distance (default: [fit].metric)")
     parser.add_argument("--blend", choices=("rbf", "shepard"), help="blend (default: [fit].blend)")
-    parser.add_argument("--regularization", type=float, help="lambda of Phi + lambda I (default: [fit].regularization)")
-    parser.add_argument("--sigma-rho", type=float, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_rho")
-    parser.add_argument("--sigma-u", type=float, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_u")
-    parser.add_argument("--grid", type=int, help="grid points per width")
-    parser.add_argument("--top-k", type=int, help="run-time blend over the k largest weights")
+    parser.add_argument("--regularization", type=_number(float, lambda v: v >= 0, "a finite number >= 0"),
+                        help="lambda of Phi + lambda I (default: [fit].regularization)")
+    parser.add_argument("--sigma-rho", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_rho")
+    parser.add_argument("--sigma-u", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_u")
+    parser.add_argument("--grid", type=_number(int, lambda v: v >= 1, "an integer >= 1"), help="grid points per width")
+    parser.add_argument("--top-k", type=_number(int, lambda v: v >= 1, "an integer >= 1"),
+                        help="run-time blend over the k largest weights")
     parser.add_argument("--brute-force", action="store_true", help="refit N times per grid point instead of Rippa's formula (a check)")
     parser.add_argument("--png", type=Path, help="error-surface figure (default: <database folder>/figures/<name>_fit.png)")
     parser.add_argument("--no-figure", action="store_true", help="do not draw the figure")
@@ -67,6 +88,9 @@ def _settings(args) -> tuple[Path, dict, bool]:
             scene = db.scene or {}
         stored = scene.get("fit", {}) if isinstance(scene, dict) else {}
         fit = {k: (tuple(stored[k]) if k in ("sigma_rho", "sigma_u") else stored[k]) for k in _FIT_KEYS if k in stored}
+    for option, value in (("--sigma-rho", args.sigma_rho), ("--sigma-u", args.sigma_u)):
+        if value is not None and not value[0] <= value[1]:
+            raise UsageError(f"{option}: expected MIN <= MAX, got {value[0]:g} {value[1]:g}")
     for key, value in (("metric", args.metric), ("blend", args.blend), ("regularization", args.regularization),
                        ("sigma_rho", args.sigma_rho), ("sigma_u", args.sigma_u), ("grid", args.grid),
                        ("top_k", args.top_k)):

@@ -22,15 +22,11 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..cli import UsageError
     from ..config import load_scene
     from ..imported import _vec, import_example
 
-    try:
-        contact = _vec(args.contact, "--contact")
-        delta = _vec(args.tool_displacement, "--tool-displacement")
-    except ValueError as err:
-        raise UsageError(str(err)) from None
+    contact = _vec(args.contact, "--contact")  # UsageError (exit 2) when not X,Y,Z
+    delta = _vec(args.tool_displacement, "--tool-displacement")
     cfg = load_scene(args.scene)
     e = import_example(cfg, args.deformed, contact, delta, key=args.key, replace=args.replace)
     print(f"imported {e.key}: frame rule {e.frame_rule}, coverage {e.diagnostics['coverage']:.0%}, "

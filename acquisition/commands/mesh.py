@@ -58,6 +58,61 @@ def _database_points(cfg):
     return []
 
 
+def _check_points(cfg, given) -> None:
+    """Refuse a --point off the object's surface (MeshError) before any file is written.
+
+    The fine meshing's test (at most a quarter of ``mesh.coarse_size`` from the surface),
+    done up front so that a bad point leaves no coarse mesh behind, and with the distance
+    to the trimmed faces of a generated shape (a face's projection counts only inside the
+    face, else its edges and corners), or to the faceted surface of a user mesh.
+    """
+    import numpy as np
+
+    from ..meshing import MeshError, _boundary_triangles, _build_geometry, _distance_to_triangles, _gmsh_model
+
+    limit = 0.25 * cfg.mesh.coarse_size
+    with _gmsh_model("points") as gmsh:
+        geo = _build_geometry(gmsh, cfg)
+        raw = geo.notes.get("raw")
+        for text, p in given:
+            p = np.asarray(p, dtype=np.float64)
+            if raw is not None:
+                dist = _distance_to_triangles(p, raw.nodes, _boundary_triangles(raw.tets))
+            else:
+                dist = _distance_to_faces(gmsh, geo.boundary, p)
+            if dist > limit:
+                raise MeshError(f"--point: expected a point on the surface of the object (within {limit:g} "
+                                f"{cfg.scene.units}, a quarter of mesh.coarse_size), got {text!r}, "
+                                f"{dist:.4g} {cfg.scene.units} from the surface")
+
+
+def _distance_to_faces(gmsh, faces, p) -> float:
+    """Distance from p to the union of the (trimmed) OCC faces: faces, their edges, corners."""
+    import numpy as np
+
+    best = np.inf
+
+    def project(dim, tag):
+        nonlocal best
+        try:
+            q, par = gmsh.model.getClosestPoint(dim, tag, list(map(float, p)))
+            if gmsh.model.isInside(dim, tag, list(par), parametric=True):
+                best = min(best, float(np.linalg.norm(np.asarray(q) - p)))
+        except Exception:  # degenerate OCC entities (a fillet's pole) have no projection
+            pass
+
+    curves, corners = set(), set()
+    for s in faces:
+        project(2, s)
+        curves.update(abs(c) for _, c in gmsh.model.getBoundary([(2, s)], oriented=False))
+    for c in curves:
+        project(1, c)
+        corners.update(abs(v) for _, v in gmsh.model.getBoundary([(1, c)], oriented=False))
+    for v in corners:
+        best = min(best, float(np.linalg.norm(np.asarray(gmsh.model.getValue(0, v, [])) - p)))
+    return best
+
+
 def _surface_nodes(coarse):
     """Coordinates (S, 3) of the coarse mesh's boundary vertices (on every rank)."""
     import numpy as np
@@ -85,10 +140,14 @@ def run(args) -> int:
     from .._fenics import MPI
     from ..config import load_scene
     from ..meshing import build_coarse_mesh, build_fine_mesh, write_xdmf
+    from ..pipeline import check_inputs
 
     comm = MPI.COMM_WORLD
     cfg = load_scene(args.scene)
     points = [(None, _parse_point(p)) for p in args.point]
+    check_inputs(cfg)  # a bad mesh file: a config error, before anything is written
+    if points and not args.coarse_only:
+        _check_points(cfg, list(zip(args.point, (p for _, p in points))))
     meshes = [build_coarse_mesh(cfg, args.out, comm, verbose=args.verbose, force=args.force)]
     if not args.coarse_only:
         if not points:

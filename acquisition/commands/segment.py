@@ -32,9 +32,10 @@ def add_args(parser) -> None:
 def run(args) -> int:
     from .._fenics import MPI
     from ..config import load_scene
-    from ..pipeline import open_database, prepare_object
+    from ..pipeline import check_inputs, open_database, prepare_object
 
     cfg = load_scene(args.scene)
+    check_inputs(cfg)  # a bad mesh file: a config error, before the database is created
     comm = MPI.COMM_WORLD
     t0 = time.perf_counter()
     db = None
