@@ -1,0 +1,541 @@
+"""The bad-input catalogue (issue 7): one table of the bad inputs a user can plausibly give.
+
+Every row is one *kind* of bad input, fed through the entry points a user meets -- mostly
+the CLI in-process (``ddenrich.acquisition.cli.main([...])`` -> exit code), plus
+``Enricher``, ``KernelWidths`` and ``ExampleDatabase`` calls -- and every row checks
+
+(a) the exit code (0 ok, 1 the work failed or refused the input, 2 bad config or
+    arguments) or the exception type;
+(b) that the message names the key path or the argument, what was expected and what was
+    given (``says``: substrings that must all appear);
+(c) that nothing changed on disk: every file and folder of the case's folder (size,
+    mtime, SHA-256) is the same afterwards, and a refused scene created neither its output
+    folder nor a database.
+
+Related catalogues elsewhere (not repeated here, only sampled): tests/acquisition/
+test_config.py (config key paths), tests/acquisition/test_meshing.py (the twelve bad mesh
+files, through ``load_mesh``), tests/database/test_bad_input.py (bad files and records
+through ``ExampleDatabase``), tests/runtime/test_bad_input.py (31 runtime inputs).
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from ddenrich.acquisition.cli import main
+from ddenrich.database import (
+    ExampleDatabase,
+    ForeignFileError,
+    NotADatabaseError,
+    SchemaVersionError,
+    TruncatedDatabaseError,
+)
+from ddenrich.runtime import EmptyExampleSetError, Enricher, KernelWidths, NotFittedError
+
+
+
+def _load_helpers():
+    """tests/reliability/_helpers.py, by path (pytest runs with --import-mode=importlib)."""
+    import importlib.util
+    import sys
+
+    name = "ddenrich_tests_reliability_helpers"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_helpers.py"))
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
+H = _load_helpers()
+builders, meshing_helpers, snapshot, synthetic, tiny_scene = H.builders, H.meshing_helpers, H.snapshot, H.synthetic, H.tiny_scene
+
+
+# -- the table's vocabulary ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cli:
+    """``main(argv)`` must return ``exit`` and print every string of ``says`` on stderr."""
+
+    argv: list
+    exit: int
+    says: tuple
+
+
+@dataclass(frozen=True)
+class Api:
+    """``call()`` must raise ``error`` whose message holds every string of ``says``."""
+
+    call: Callable
+    error: type
+    says: tuple
+
+
+@dataclass(frozen=True)
+class Case:
+    kind: str
+    category: str  # config | mesh file | off the surface | arguments | runtime | database
+    build: Callable  # (Workspace) -> list of Cli / Api
+    fenics: bool = False
+
+    def param(self):
+        return pytest.param(self, id=self.kind, marks=[pytest.mark.fenics] if self.fenics else [])
+
+
+@dataclass
+class Workspace:
+    """The case's folder and the shared fixtures it may copy in."""
+
+    root: Path
+    shared: dict = field(default_factory=dict)
+
+    def scene(self, *edits, extra: str = "") -> Path:
+        return tiny_scene(self.root, *edits, extra=extra)
+
+    def copy(self, name: str, as_name: str | None = None) -> Path:
+        src = self.shared[name]
+        dst = self.root / (as_name or src.name)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst)
+        return dst
+
+
+def acquire(path) -> list:
+    return ["acquire", str(path), "--no-progress"]
+
+
+def config_case(kind: str, edit: tuple[str, str] | None, *says: str, extra: str = "") -> Case:
+    """A bad scene config fed to `ddenrich acquire` (the command that would write): exit 2."""
+    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(*([edit] if edit else []), extra=extra)), 2, says)])
+
+
+def mesh_scene(ws: Workspace, kind: str) -> Path:
+    """A TINY scene whose object is the user mesh file test_meshing's ``_bad(kind)`` writes."""
+    bad = meshing_helpers()._bad(ws.root, kind)
+    return ws.scene(('shape = "cube"\nedge = 2.0', f'shape = "mesh"\npath = "{bad.name}"'))
+
+
+def mesh_file_case(kind: str, *says: str) -> Case:
+    """A bad user mesh file: `check`, `mesh` and `acquire` refuse it at object.path (exit 2)."""
+    def build(ws):
+        scene = mesh_scene(ws, kind)
+        says_all = ("object.path", "expected a readable, valid volume mesh file", *says)
+        return [Cli(["check", str(scene)], 2, says_all), Cli(["mesh", str(scene)], 2, says_all),
+                Cli(acquire(scene), 2, says_all)]
+    return Case(f"mesh file {kind}", "mesh file", build, fenics=True)
+
+
+def database_file(ws: Workspace, kind: str) -> Path:
+    """A damaged or foreign file in place of the fitted database."""
+    path = ws.copy("fitted", "slab.h5")
+    if kind == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif kind == "foreign":
+        path.unlink()
+        with h5py.File(path, "w") as f:
+            f["mesh/nodes"] = np.zeros((3, 3))
+    elif kind == "text":
+        path.write_text('[scene]\nname = "slab"\n')
+    elif kind == "empty file":
+        path.write_bytes(b"")
+    elif kind.startswith("schema"):
+        with h5py.File(path, "r+") as f:
+            f.attrs["schema_version"] = np.int64(int(kind.split()[1]))
+    return path
+
+
+def database_case(kind: str, error: type, *says: str) -> Case:
+    """A bad database file given to `ddenrich inspect`, `ddenrich fit` and Enricher.load."""
+    def build(ws):
+        path = database_file(ws, kind)
+        return [Cli(["inspect", str(path)], 1, says), Cli(["fit", str(path), "--no-figure"], 1, says),
+                Api(lambda: Enricher.load(path), error, says)]
+    return Case(f"database {kind}", "database", build)
+
+
+# -- runtime inputs (an Enricher loaded from the workspace's copy of the fitted database) ----
+
+
+def enricher_case(kind: str, make_call: Callable, error: type, *says: str) -> Case:
+    def build(ws):
+        path = ws.copy("fitted")
+        slab = ws.shared["slab"]
+
+        def call():
+            enricher = Enricher.load(path)
+            return make_call(enricher, slab)
+        return [Api(call, error, says)]
+    return Case(f"runtime {kind}", "runtime", build)
+
+
+def _bind(e, s, **change):
+    args = dict(points=s.points, volumes=s.volumes, surface_points=s.surface_points,
+                surface_normals=s.surface_normals, surface_triangles=s.surface_triangles)
+    args.update(change)
+    return e.bind(**args)
+
+
+def _nan_row(a):
+    a = np.array(a, dtype=float)
+    a[3] = np.nan
+    return a
+
+
+P0 = np.array([5 / 14, 5 / 14, 0.0])  # a vertex of the slab's top face
+
+
+def _dent(s):
+    return synthetic().dent(s.points, P0, 0.02, 0.1)
+
+
+# -- CLI cases around the fitted database (enrich, fit) ------------------------------------
+
+
+def enrich_case(kind: str, args: Callable, exit: int, *says: str, files: Callable | None = None) -> Case:
+    def build(ws):
+        path = ws.copy("fitted")
+        if files is not None:
+            files(ws.root)
+        return [Cli(["enrich", str(path), *args(ws.root)], exit, says)]
+    return Case(f"enrich {kind}", "runtime" if "displacement" in kind else "arguments", build)
+
+
+def _npy(name, value, **kw):
+    def write(root):
+        np.save(root / name, value, **kw)
+    return write
+
+
+def fit_case(kind: str, args: list, exit: int, *says: str) -> Case:
+    def build(ws):
+        return [Cli(["fit", str(ws.copy("fitted")), "--no-figure", *args], exit, says)]
+    return Case(f"fit {kind}", "arguments", build)
+
+
+def _empty_db(ws) -> Path:
+    path = ws.root / "empty.h5"
+    ExampleDatabase.create(path, fsync=False).close()
+    return path
+
+
+def _failed_only_db(ws) -> Path:
+    path = ws.root / "failed.h5"
+    b = builders()
+    with ExampleDatabase.create(path, fsync=False) as db:
+        db.write_object(b.make_object())
+        for i in range(3):
+            db.add_example(b.make_example(i, status="failed"))
+    return path
+
+
+def _unfitted_db(ws) -> Path:
+    syn, slab = synthetic(), ws.shared["slab"]
+    contacts, loads = syn.default_grid()
+    ex, extra = syn.example_set(slab, contacts[:3], loads[:3])
+    return syn.make_database(ws.root / "unfitted.h5", slab, ex, extra)
+
+
+def _physics_changed(ws) -> list:
+    """A database made by a scene with E = 1e5, then the scene says E = 2e5 (no --restart)."""
+    path = ws.scene(("E = 1.0e5", "E = 2.0e5"))
+    (ws.root / "out").mkdir()
+    b = builders()
+    (ws.root / "made").mkdir()
+    scene = tiny_scene(ws.root / "made")  # the E = 1e5 scene that made the database
+    from ddenrich.acquisition.config import load_scene
+
+    with ExampleDatabase.create(ws.root / "out" / "tiny.h5", scene=load_scene(scene).to_dict(), fsync=False) as db:
+        db.add_example(b.make_example(0, obj="tiny"))
+    return [Cli(acquire(path), 1, ("different [object] settings", "its 1 examples would not match", "--restart"))]
+
+
+# -- import-example (needs the segmented TINY object) ----------------------------------------
+
+
+def import_case(kind: str, contact: str, delta: str, exit: int, *says: str) -> Case:
+    def build(ws):
+        import meshio
+
+        scene = ws.scene()
+        ws.copy("segmented", "out/tiny.h5")
+        scan = ws.root / "scan.vtu"
+        meshio.write(str(scan), meshio.Mesh(np.array([[0, 0, 1.9], [1, 0, 1.9], [0, 1, 1.9]]),
+                                            [("triangle", np.array([[0, 1, 2]]))]))
+        return [Cli(["import-example", str(scene), "--deformed", str(scan), "--contact", contact,
+                     "--tool-displacement", delta], exit, says)]
+    return Case(f"import-example {kind}", "off the surface", build, fenics=True)
+
+
+def point_case(kind: str, point: str, exit: int, *says: str) -> Case:
+    return Case(f"mesh --point {kind}", "off the surface",
+                lambda ws: [Cli(["mesh", str(ws.scene()), "--point", point], exit, says)], fenics=True)
+
+
+# -- the catalogue --------------------------------------------------------------------------
+
+CASES = [
+    # ---- scene configs, through `ddenrich acquire` (nothing may be written: exit 2)
+    config_case("malformed TOML (unclosed table)", ("[mesh]", "[mesh"), "<top level>", "not valid TOML",
+                "Expected ']'", "line 12"),
+    config_case("malformed TOML (duplicate key)", ("degree = 1", "degree = 1\ndegree = 2"), "not valid TOML",
+                "Cannot overwrite a value"),
+    config_case("misspelt section", ("[mesh]", "[meshh]"), "meshh: unknown key", "did you mean 'mesh'?",
+                "valid keys here"),
+    config_case("misspelt key", ("fine_size", "fine_sise"), "mesh.fine_sise: unknown key",
+                "did you mean 'fine_size'?"),
+    config_case("misspelt material key", ("nu = 0.3", "nuu = 0.3"), "object.material.nuu: unknown key",
+                "did you mean 'nu'?"),
+    config_case("unknown shape", ('shape = "cube"', 'shape = "cubee"'), "object.shape", "expected one of",
+                "'mesh'", "got 'cubee'", "did you mean 'cube'?"),
+    config_case("unknown pattern", ('kind = "press"', 'kind = "pres"'), "patterns[0].kind",
+                "expected one of 'press', 'shear', 'probe'", "got 'pres'", "did you mean 'press'?"),
+    config_case("string for a number", ("coarse_size = 0.5", 'coarse_size = "big"'), "mesh.coarse_size",
+                "expected a number", "got 'big'"),
+    config_case("float for an integer", ("resolution = 12", "resolution = 12.5"), "stamp.resolution",
+                "expected an integer", "got 12.5"),
+    config_case("string for a boolean", ("paraview = false", 'paraview = "no"'), "output.paraview",
+                "expected true or false", "got 'no'"),
+    config_case("point of two coordinates", ("[0.0, 0.0, 2.0], [0.5", "[0.0, 0.0], [0.5"), "sites.points[0]",
+                "expected a list of 3 numbers", "got 2 entries"),
+    config_case("list for a number", ("window = 0.7", "window = [0.7]"), "descriptors.window",
+                "expected a number", "got [0.7]"),
+    config_case("negative size", ("edge = 2.0", "edge = -2.0"), "object.edge", "expected a value > 0", "got -2.0"),
+    config_case("zero element size", ("fine_size = 0.25", "fine_size = 0"), "mesh.fine_size",
+                "expected a value > 0", "got 0"),
+    config_case("NaN element size", ("coarse_size = 0.5", "coarse_size = nan"), "mesh.coarse_size",
+                "expected a finite number", "got nan"),
+    config_case("negative modulus", ("E = 1.0e5", "E = -1.0e5"), "object.material.E", "expected a value > 0",
+                "got -100000.0"),
+    config_case("zero modulus", ("E = 1.0e5", "E = 0"), "object.material.E", "expected a value > 0", "got 0"),
+    config_case("NaN modulus", ("E = 1.0e5", "E = nan"), "object.material.E", "expected a finite number", "got nan"),
+    config_case("infinite modulus", ("E = 1.0e5", "E = inf"), "object.material.E", "expected a finite number",
+                "got inf"),
+    config_case("Poisson ratio 0.5", ("nu = 0.3", "nu = 0.5"), "object.material.nu",
+                "expected a value in (-1.0, 0.5)", "got 0.5"),
+    config_case("Poisson ratio above 0.5", ("nu = 0.3", "nu = 0.7"), "object.material.nu",
+                "expected a value in (-1.0, 0.5)", "got 0.7"),
+    config_case("NaN Poisson ratio", ("nu = 0.3", "nu = nan"), "object.material.nu", "expected a finite number"),
+    config_case("negative depth", ("depths = [0.05, 0.1]", "depths = [-0.05, 0.1]"), "patterns[0].depths",
+                "expected a value > 0", "got [-0.05, 0.1]"),
+    config_case("zero depth", ("depths = [0.05, 0.1]", "depths = [0.0, 0.1]"), "patterns[0].depths",
+                "expected a value > 0", "got [0.0, 0.1]"),
+    config_case("NaN depth", ("depths = [0.05, 0.1]", "depths = [0.05, nan]"), "patterns[0].depths[1]",
+                "expected a finite number", "got nan"),
+    config_case("depth through the object", ("depths = [0.05, 0.1]", "depths = [0.05, 2.5]"), "patterns[0]",
+                "expected depths smaller than the object's smallest extent (2.0)", "got 2.5"),
+    config_case("depths not increasing", ("depths = [0.05, 0.1]", "depths = [0.1, 0.05]"), "patterns[0].depths",
+                "expected strictly increasing values", "got [0.1, 0.05]"),
+    config_case("no depths", ("depths = [0.05, 0.1]", "depths = []"), "patterns[0].depths",
+                "expected at least one entry", "got []"),
+    config_case("negative window width", ("window = 0.7", "window = -0.7"), "descriptors.window",
+                "expected a value > 0", "got -0.7"),
+    config_case("NaN window width", ("window = 0.7", "window = nan"), "descriptors.window",
+                "expected a finite number", "got nan"),
+    config_case("zero tool radius", ("radius = 0.3", "radius = 0.0"), "tool.radius", "expected a value > 0",
+                "got 0.0"),
+    config_case("stamp radius larger than the object", ("radius = 0.6", "radius = 3.0"), "stamp.radius",
+                "expected a stamp radius smaller than the object (2.0)", "got 3.0"),
+    config_case("stamp grid too coarse", ("resolution = 12", "resolution = 2"), "stamp.resolution",
+                "expected a value in [4, 1024]", "got 2"),
+    config_case("fine mesh coarser than coarse", ("fine_size = 0.25", "fine_size = 0.75"), "mesh.fine_size",
+                "expected fine_size <= coarse_size (0.5)", "got 0.75"),
+    config_case("coarse mesh larger than the object", ("coarse_size = 0.5", "coarse_size = 1.5"),
+                "mesh.coarse_size", "expected coarse_size <= half the smallest extent (1.0)", "got 1.5"),
+    config_case("missing required key", ("radius = 0.6\n", ""), "stamp.radius", "missing required key"),
+    config_case("no patterns", ('[[patterns]]\nkind = "press"\ndepths = [0.05, 0.1]\n', ""), "patterns",
+                "missing required key"),
+    config_case("kernel width range reversed", None, "fit.sigma_rho", "expected [min, max] with min < max",
+                "got [1.0, 0.1]", extra="\n[fit]\nsigma_rho = [1.0, 0.1]\n"),
+    config_case("NaN kernel width", None, "fit.sigma_u[0]", "expected a finite number", "got nan",
+                extra="\n[fit]\nsigma_u = [nan, 1.0]\n"),
+    config_case("solver floor above the first step", None, "solver.min_step",
+                "expected min_step <= initial_step (0.25)", "got 0.5", extra="\n[solver]\nmin_step = 0.5\n"),
+    config_case("layers thicker than the object", ('support = "bottom"', 'support = "bottom"\nlayers = '
+                '[{ name = "skin", thickness = 1.5, material = { E = 1e5, nu = 0.3 } }]'), "object.layers",
+                "expected layers thinner in total than half the smallest extent (1.0)", "got 1.5"),
+    config_case("scene name with a space", ('name = "tiny"', 'name = "ti ny"'), "scene.name",
+                "expected a name of letters, digits", "got 'ti ny'"),
+    Case("missing scene file", "config",
+         lambda ws: [Cli(acquire(ws.root / "nothere.toml"), 2, ("scene config", "nothere.toml", "does not exist")),
+                     Cli(["check", str(ws.root / "nothere.toml")], 2, ("does not exist",))]),
+
+    # ---- user mesh files (object.shape = "mesh"): `check`, `mesh` and `acquire` refuse them
+    mesh_file_case("missing", "nothere.msh", "does not exist"),
+    mesh_file_case("empty-vtu", "empty.vtu", "is empty (0 bytes)"),
+    mesh_file_case("surface-vtu", "not a volume mesh (no tetrahedra; found triangle)"),
+    mesh_file_case("inverted", "1 of 6 cells are inverted (negative volume"),
+    mesh_file_case("degenerate", "cells are degenerate (zero volume"),
+    mesh_file_case("bowtie", "non-manifold boundary"),
+    mesh_file_case("three-on-a-face", "non-manifold: 1 face(s) are shared by more than two cells"),
+    mesh_file_case("garbage-msh", "gmsh cannot read it"),
+
+    # ---- points off the object's surface
+    point_case("on a face's plane, far from the face", "1,0,5", 1, "--point", "expected a point on the surface",
+               "got '1,0,5'", "3 m from the surface"),
+    point_case("inside the object", "0,0,1", 1, "--point", "expected a point on the surface", "got '0,0,1'",
+               "1 m from the surface"),
+    point_case("two coordinates", "0,0", 2, "--point: expected X,Y,Z (three numbers)", "got '0,0'"),
+    import_case("contact far from the surface", "0,0,5", "0,0,-0.1", 1, "--contact",
+                "expected a point on the rest surface", "got [0.0, 0.0, 5.0]", "3 m from the surface"),
+    import_case("zero tool displacement", "0,0,2", "0,0,0", 2, "--tool-displacement",
+                "expected a non-zero displacement", "got 0,0,0"),
+    import_case("NaN contact", "0,nan,2", "0,0,-0.1", 2, "--contact", "expected three finite numbers",
+                "got '0,nan,2'"),
+    enrich_case("contact far from the surface", lambda r: ["--contact", "0.5", "0.5", "9"], 1, "--contact",
+                "expected a point on the bound surface", "[0.5 0.5 9. ]", "at distance 9"),
+
+    # ---- command-line arguments
+    enrich_case("NaN contact", lambda r: ["--contact", "0", "nan", "0"], 2, "--contact",
+                "expected finite numbers", "nan"),
+    enrich_case("zero dent width", lambda r: ["--width", "0"], 2, "--width", "expected a width > 0", "got 0.0"),
+    enrich_case("not an integer", lambda r: ["--frames", "abc"], 2, "argument --frames", "invalid int value",
+                "'abc'"),
+    enrich_case("vertex out of range", lambda r: ["--vertex", "999999"], 2, "--vertex",
+                "expected surface vertex indices in 0..", "[999999]"),
+    fit_case("zero grid", ["--grid", "0"], 2, "argument --grid", "expected an integer >= 1", "got '0'"),
+    fit_case("NaN kernel width", ["--sigma-rho", "nan", "1"], 2, "argument --sigma-rho",
+             "expected a finite width > 0", "got 'nan'"),
+    fit_case("reversed kernel widths", ["--sigma-u", "1", "0.1"], 2, "--sigma-u", "expected MIN <= MAX",
+             "got 1 0.1"),
+    fit_case("negative regularisation", ["--regularization", "-1"], 2, "argument --regularization",
+             "expected a finite number >= 0", "got '-1'"),
+    Case("bad shard", "arguments",
+         lambda ws: [Cli(acquire(ws.scene()) + ["--shard", "2/2"], 2, ("--shard", "expected I/N with 0 <= I < N",
+                                                                        "got 2/2"))]),
+
+    # ---- runtime inputs: NaN, wrong shapes, wrong dtypes
+    enricher_case("NaN site descriptor", lambda e, s: e.weights(np.r_[np.nan, np.zeros(39)], np.ones(36)),
+                  ValueError, "site: expected finite values", "got 1 NaN"),
+    enricher_case("site descriptor of the wrong length", lambda e, s: e.weights(np.zeros(39), np.ones(36)),
+                  ValueError, "site: expected an array of shape (..., 40)", "got shape (39,)"),
+    enricher_case("complex deformation descriptor", lambda e, s: e.weights(np.zeros(40), np.ones(36, complex)),
+                  TypeError, "deformation: expected a real numeric array", "complex128"),
+    enricher_case("NaN bind points", lambda e, s: _bind(e, s, points=_nan_row(s.points)), ValueError,
+                  "points", "expected finite values"),
+    enricher_case("2-d surface normals", lambda e, s: _bind(e, s, surface_normals=s.surface_normals[:, :2]),
+                  ValueError, "surface_normals", "expected an array of shape", f"got shape"),
+    enricher_case("NaN displacement", lambda e, s: _bind(e, s).enrich(P0, _nan_row(_dent(s))), ValueError,
+                  "displacement: expected finite values", "displacement[3]"),
+    enricher_case("displacement of the wrong shape", lambda e, s: _bind(e, s).enrich(P0, _dent(s)[:-1]),
+                  ValueError, "displacement: expected an array of shape", "got shape"),
+    enricher_case("string displacement", lambda e, s: _bind(e, s).enrich(P0, _dent(s).astype(str)), TypeError,
+                  "displacement: expected a real numeric array", "<U"),
+    enricher_case("NaN contact point", lambda e, s: _bind(e, s).enrich([0.5, np.nan, 0.0], _dent(s)),
+                  ValueError, "contact_point: expected finite values"),
+    enrich_case("displacement file of the wrong shape", lambda r: ["--displacement", str(r / "u.npy")], 1,
+                "displacement: expected an array of shape", "got shape (5, 3)", files=_npy("u.npy", np.zeros((5, 3)))),
+    enrich_case("complex displacement file", lambda r: ["--displacement", str(r / "u.npy")], 1,
+                "displacement: expected a real numeric array", "complex128",
+                files=_npy("u.npy", np.zeros((10, 3), complex))),
+    enrich_case("pickled displacement file", lambda r: ["--displacement", str(r / "u.npy")], 1,
+                "--displacement: expected a .npy file", "u.npy", "numpy cannot read",
+                files=_npy("u.npy", np.array([None] * 3, dtype=object), allow_pickle=True)),
+    enrich_case("missing displacement file", lambda r: ["--displacement", str(r / "u.npy")], 2,
+                "--displacement: expected a .npy file", "u.npy", "does not exist"),
+
+    # ---- database files: damaged, foreign, another schema, empty, unfitted, another scene's
+    database_case("truncated", TruncatedDatabaseError, "slab.h5", "truncated or damaged"),
+    database_case("foreign", ForeignFileError, "not a ddenrich example database", "no 'format' attribute",
+                  "['mesh']"),
+    database_case("text", NotADatabaseError, "not an HDF5 file", "[scene]"),
+    database_case("empty file", NotADatabaseError, "empty (0 bytes)"),
+    database_case("schema 99", SchemaVersionError, "schema version 99", "reads schema version 1", "newer"),
+    database_case("schema 0", SchemaVersionError, "schema version 0", "reads schema version 1", "older"),
+    Case("missing database", "database",
+         lambda ws: [Cli(["inspect", str(ws.root / "no.h5")], 2, ("no.h5", "does not exist")),
+                     Cli(["fit", str(ws.root / "no.h5")], 2, ("no.h5", "does not exist")),
+                     Api(lambda: Enricher.load(ws.root / "no.h5"), FileNotFoundError, ("no.h5", "does not exist"))]),
+    Case("empty database to fit", "database",
+         lambda ws: [Cli(["fit", str(p := _empty_db(ws)), "--no-figure"], 1,
+                         ("empty.h5", "expected at least one usable example", "got none")),
+                     Api(lambda: KernelWidths().fit(p), EmptyExampleSetError, ("got none",))]),
+    Case("only failed examples to fit", "database",
+         lambda ws: [Cli(["fit", str(_failed_only_db(ws)), "--no-figure"], 1,
+                         ("failed.h5", "expected at least one usable example", "3 failed"))]),
+    Case("database without a model", "database",
+         lambda ws: [Cli(["enrich", str(p := _unfitted_db(ws))], 1, ("unfitted.h5", "holds no fitted model",
+                                                                     "ddenrich fit")),
+                     Api(lambda: Enricher.load(p), NotFittedError, ("holds no fitted model", "ddenrich fit"))]),
+    Case("database of other physics", "database", _physics_changed),
+    Case("truncated scene database to acquire", "database",
+         lambda ws: [Cli(acquire(_truncated_scene_db(ws)), 1, ("tiny.h5", "truncated or damaged"))]),
+]
+
+
+def _truncated_scene_db(ws) -> Path:
+    scene = ws.scene()
+    (ws.root / "out").mkdir()
+    shutil.copy2(database_file(ws, "truncated"), ws.root / "out" / "tiny.h5")
+    return scene
+
+
+# -- the test ------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory, fitted_db, slab):
+    return {"fitted": fitted_db, "slab": slab}
+
+
+@pytest.fixture(scope="module")
+def segmented(tmp_path_factory):
+    """The TINY scene segmented (its object in a database, no solve)."""
+    folder = tmp_path_factory.mktemp("segmented")
+    assert main(["segment", str(tiny_scene(folder))]) == 0
+    return folder / "out" / "tiny.h5"
+
+
+@pytest.mark.parametrize("case", [c.param() for c in CASES])
+def test_bad_input(case, tmp_path, shared, request, capsys, monkeypatch):
+    monkeypatch.delenv("DDENRICH_TRACEBACK", raising=False)
+    monkeypatch.chdir(tmp_path)  # a relative default output (runs/<name>) would land here
+    ws = Workspace(tmp_path / "case", dict(shared))
+    ws.root.mkdir()
+    if case.fenics and "import-example" in case.kind:
+        ws.shared["segmented"] = request.getfixturevalue("segmented")
+    calls = case.build(ws)
+    capsys.readouterr()
+    before = snapshot(tmp_path)
+    for call in calls:
+        if isinstance(call, Cli):
+            code = main([str(a) for a in call.argv])
+            err = capsys.readouterr().err
+            assert code == call.exit, f"{call.argv[0]}: exit {code}, expected {call.exit}; stderr: {err}"
+            assert "Traceback" not in err, err
+            message = err
+        else:
+            with pytest.raises(call.error) as info:
+                call.call()
+            message = str(info.value)
+        for fragment in call.says:
+            assert fragment in message, f"{fragment!r} not in: {message}"
+    after = snapshot(tmp_path)  # (holds folders too: a created output folder shows up here)
+    assert after == before, f"a refused input changed the disk: {sorted(set(after.items()) ^ set(before.items()))}"
+
+
+def test_the_catalogue_has_at_least_30_kinds():
+    kinds = [c.kind for c in CASES]
+    assert len(set(kinds)) == len(kinds) and len(kinds) >= 30
+    assert {c.category for c in CASES} == {"config", "mesh file", "off the surface", "arguments", "runtime",
+                                          "database"}
+
+
+@pytest.mark.fenics
+def test_a_valid_user_mesh_passes_the_same_checks(tmp_path, capsys):
+    """The control: the mesh-file checks accept a good file (test_meshing's 6-tet block)."""
+    m = meshing_helpers()
+    nodes, tets = m._tet_block()
+    m._write(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
+    scene = tiny_scene(tmp_path, ('shape = "cube"\nedge = 2.0', 'shape = "mesh"\npath = "block.vtu"'),
+                       ("coarse_size = 0.5", "coarse_size = 1.0"))
+    assert main(["check", str(scene)]) == 0
+    assert "valid scene 'tiny'" in capsys.readouterr().out
