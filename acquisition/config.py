@@ -113,8 +113,8 @@ class SolverConfig:
     grow: float = option(1.5, doc="factor applied to the increment after an easy step", check=in_range(1.0, 10.0))
     easy_iterations: int = option(6, doc="a step that converged in at most this many iterations is easy", check=in_range(1, 1000))
     penalty: float = option(20.0, doc="contact penalty k = penalty * E / h_fine", check=positive)
-    quadrature_degree: int = option(4, doc="quadrature degree of the hyperelastic forms", check=in_range(1, 20))
-    lag_jacobian: int = option(1, doc="rebuild the Jacobian every this many Newton iterations (1: every iteration)", check=in_range(1, 100))
+    quadrature_degree: int = option(4, doc="quadrature degree of the hyperelastic forms of P2 / mixed elements and of the contact terms (P1 strain energies use 1 point per cell, which is exact)", check=in_range(1, 20))
+    lag_jacobian: int = option(1, doc="refresh the preconditioner (LU factors / AMG setup) every this many Newton iterations; the Jacobian is still assembled every iteration and the lagged factors precondition GMRES (1: a fresh factorisation every iteration)", check=in_range(1, 100))
 
     def _validate(self):
         if self.min_step > self.initial_step:

@@ -53,6 +53,10 @@ __all__ = [
 
 _counter = itertools.count()
 
+#: A converged step whose penetration exceeds this fraction of the current depth is
+#: rejected (the tool passed through a mesh too coarse to resolve it).
+PASS_THROUGH = 0.2
+
 #: SNES converged reasons by value (for diagnostics)
 _REASONS = {
     v: k
@@ -984,6 +988,12 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
                 rec.penetration = cp.penetration(gaps)
                 rec.force = cp.force()
                 rec.normal_force = float(-rec.force @ path.normal)
+                depth_now = stage.value(t_try) if stage.quantity == "depth" else path.stages[src].value_end
+                if rec.penetration > PASS_THROUGH * depth_now:
+                    # the surface wrapped around the tool between quadrature points (a
+                    # mesh too coarse for the tool): not a solution of the contact problem
+                    converged = rec.converged = False
+                    text = rec.reason = f"penetration {rec.penetration:.3g} > {PASS_THROUGH:g} x depth"
             rec.time = time.perf_counter() - t0
             steps.append(rec)
             if log is not None and rank0:

@@ -9,7 +9,7 @@ Studies (default: ``default``):
                Newton and linear iterations, wall time, max penetration / depth, force,
                then the coarse counterpart and the detail.
 ``linear``     the linear solver of each Newton step on the press: MUMPS, SuperLU_dist,
-               CG + GAMG (rigid-body near-nullspace), and MUMPS / GAMG with the
+               GMRES + GAMG (rigid-body near-nullspace), and MUMPS / GAMG with the
                factorisation (preconditioner) lagged 2 and 3 Newton iterations.
 ``linesearch`` SNES line searches l2, cp, bt, basic on the press.
 ``resolution`` P1 and P2 at several fine sizes (what fits the pipeline budget).
@@ -179,7 +179,7 @@ def study_linear(cfg, meshes, point, normal):
         ("mumps lag 2 (gmres)", {"solver.lag_jacobian": 2}),
         ("mumps lag 3 (gmres)", {"solver.lag_jacobian": 3}),
         ("superlu_dist", {"solver.linear": "superlu_dist"}),
-        ("gamg (cg, rigid modes)", {"solver.linear": "gamg"}),
+        ("gamg (gmres, rigid modes)", {"solver.linear": "gamg"}),
         ("gamg lag 2", {"solver.linear": "gamg", "solver.lag_jacobian": 2}),
     ]
     _print(f"\n## linear solvers on the press (load {_load()}); fine_size {cfg.mesh.fine_size}, P{cfg.mesh.degree}")
@@ -201,17 +201,18 @@ def study_linesearch(cfg, meshes, point, normal):
     _print(f"(load {_load()})")
 
 
-def study_resolution(cfg, meshes, point, normal, sizes=None):
+def study_resolution(cfg, meshes, point, normal, combos=None):
+    """Press at (fine_size, degree) pairs; default: P1 at h, 1.5 h, 2 h and P2 at 1.5 h, 2 h, 3 h."""
     press = next(p for p in cfg.patterns if p.kind == "press")
     base = dataclasses.replace(cfg, patterns=(press,))
-    sizes = sizes or [cfg.mesh.fine_size * f for f in (1.0, 1.5, 2.0)]
+    h = cfg.mesh.fine_size
+    combos = combos or [(h, 1), (1.5 * h, 1), (2 * h, 1), (1.5 * h, 2), (2 * h, 2), (3 * h, 2)]
     _print(f"\n## resolution: press (load {_load()})")
-    _print(HEADER)
-    for h in sizes:
-        for degree in (1, 2):
-            c = override(base, **{"mesh.fine_size": h, "mesh.degree": degree})
-            fine, _, _ = solve(meshes, c, point, normal)
-            _print(row(f"h {h:.4g} P{degree}", fine))
+    _print(HEADER + "  forces at the depths")
+    for size, degree in combos:
+        c = override(base, **{"mesh.fine_size": size, "mesh.degree": degree})
+        fine, _, _ = solve(meshes, c, point, normal)
+        _print(row(f"h {size:.4g} P{degree}", fine) + "  " + " ".join(f"{r.normal_force:.4g}" for r in fine.recorded))
     _print(f"(load {_load()})")
 
 

@@ -107,13 +107,15 @@ def test_probe_uses_the_tip_radius():
 
 
 @pytest.fixture(scope="module")
-def press():
+def press(tmp_path_factory):
     from ddenrich.acquisition.coarse import detail, solve_coarse
     from ddenrich.acquisition.solve import solve_fine
 
     cfg = scene()
     fine = solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1], [1, 0, 0])
-    coarse = solve_coarse(coarse_block(), cfg, fine)
+    pv = tmp_path_factory.mktemp("paraview")
+    coarse = solve_coarse(coarse_block(), cfg, fine, paraview_dir=pv)
+    assert (pv / "coarse_press.xdmf").is_file()
     return cfg, fine, coarse, detail(fine, coarse)
 
 
@@ -235,8 +237,11 @@ def test_step_floor_returns_a_failed_result_with_diagnostics():
 
 
 @pytest.mark.fenics
-def test_a_step_with_inverted_elements_is_cut(monkeypatch):
-    """The det F > 0 guard: a converged step whose min det F <= 0 is rejected and halved."""
+def test_a_step_with_inverted_elements_is_cut(monkeypatch, tmp_path):
+    """The det F > 0 guard: a converged step whose min det F <= 0 is rejected and halved.
+
+    (The same solve writes its ParaView file.)
+    """
     from ddenrich.acquisition import solve
 
     calls = {"n": 0}
@@ -248,11 +253,12 @@ def test_a_step_with_inverted_elements_is_cut(monkeypatch):
 
     monkeypatch.setattr(solve._ContactProblem, "min_det_F", flaky)
     cfg = scene(mesh={"degree": 1}, patterns=[{"kind": "press", "depths": [0.004]}])
-    fine = solve.solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1])
+    fine = solve.solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1], paraview_dir=tmp_path / "pv")
     first = fine.steps[0]
     assert not first.converged and first.reason == "det F <= 0"
     assert fine.steps[1].increment == pytest.approx(first.increment / 2)
     assert fine.status == "ok" and fine.steps[-1].converged
+    assert (tmp_path / "pv" / "fine_press.xdmf").is_file() and (tmp_path / "pv" / "fine_press.h5").stat().st_size > 0
 
 
 # -- Hertz ---------------------------------------------------------------------------------
