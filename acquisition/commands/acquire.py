@@ -42,4 +42,5 @@ def run(args) -> int:
     print(summary.text(), flush=True)
     if summary.interrupted:
         return 130
-    return 0 if summary.failed == 0 else 1
+    # 1 while the database holds failed examples (solved now, or skipped as failed earlier)
+    return 0 if summary.failed == 0 and summary.skipped_failed == 0 else 1
