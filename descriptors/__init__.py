@@ -9,13 +9,21 @@ Functional core (METHOD.md 1-6, docs/METHOD-NOTES.md "Descriptors"):
 * ``rotate``                   change of basis of any tensor (eq. 18)
 * ``site_distance``            d_rho (eq. 9)
 * ``deformation_distance``     d_u (eq. 14) and the amplitude-aware variant
+* ``deformation_features``     feature map of the runtime's positive definite kernel
+                               (``deformation_kernel_distance``: sqrt(2 d_u), ...)
 * ``mesh_quadrature``, ``boundary_surface``   points / volumes / surface of a tet mesh
 
 ``ddenrich.descriptors.synthetic`` holds test objects and the Table-1 deformation modes.
 """
 
 from ._deformation import DeformationDescriptor, deformation_descriptor
-from ._distance import DEFORMATION_METRICS, deformation_distance, site_distance
+from ._distance import (
+    DEFORMATION_METRICS,
+    deformation_distance,
+    deformation_features,
+    deformation_kernel_distance,
+    site_distance,
+)
 from ._frame import FRAME_RULES, stamping_frame
 from ._hermite import hermite_tensors
 from ._mesh import Surface, boundary_surface, mesh_quadrature
@@ -39,6 +47,8 @@ __all__ = [
     "rotate",
     "site_distance",
     "deformation_distance",
+    "deformation_features",
+    "deformation_kernel_distance",
     "DEFORMATION_METRICS",
     "mesh_quadrature",
     "boundary_surface",

@@ -1,4 +1,5 @@
-"""Dissimilarities of descriptors (paper eqs. 9 and 14, METHOD.md 6)."""
+"""Dissimilarities of descriptors (paper eqs. 9 and 14, METHOD.md 6), and the feature map of
+the positive definite blending kernel (docs/METHOD-NOTES.md "Runtime")."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from ._deformation import DeformationDescriptor
 from ._site import SiteDescriptor
 from ._validation import as_choice, as_positive_scalar
 
-__all__ = ["site_distance", "deformation_distance", "DEFORMATION_METRICS"]
+__all__ = ["site_distance", "deformation_distance", "deformation_features", "deformation_kernel_distance",
+           "DEFORMATION_METRICS"]
 
 #: Metrics accepted by ``deformation_distance``.
 DEFORMATION_METRICS = ("ncc", "ncc+magnitude")
@@ -59,6 +61,11 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
     scale-free like d_u (the same for any common amplitude factor) and bounded, so the
     kernel of eq. (15) never sees an infinite distance.
 
+    This is the *dissimilarity* of eq. (14) (and Table 1). The runtime's default blending
+    kernel uses the Euclidean distance of :func:`deformation_features` instead
+    (:func:`deformation_kernel_distance`; for "ncc" its square is exactly 2 d_u), because
+    eq. (15) applied to d_u is not a positive definite kernel.
+
     Parameters
     ----------
     a, b : DeformationDescriptor or array_like of shape (..., D_u)
@@ -76,9 +83,7 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
     """
     metric = as_choice("metric", metric, DEFORMATION_METRICS)
     eps = as_positive_scalar("eps", eps)
-    magnitude_weight = float(magnitude_weight)
-    if not np.isfinite(magnitude_weight) or magnitude_weight < 0:
-        raise ValueError(f"magnitude_weight must be a finite number >= 0; got {magnitude_weight!r}")
+    magnitude_weight = _as_weight(magnitude_weight)
     va, vb = _vectors("a", a, DeformationDescriptor), _vectors("b", b, DeformationDescriptor)
     _check_lengths(va, vb)
     # norms and the correlation from unit vectors, so that no square over- or underflows
@@ -101,6 +106,81 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
         d_m = np.where(both_moving, (1.0 - ratio) / (1.0 + ratio), d_m)
         value = np.sqrt(d_u * d_u + (magnitude_weight * d_m) ** 2)
     return float(value) if value.ndim == 0 else value
+
+
+def deformation_features(deformation, *, metric="ncc", eps=REST_NORM, magnitude_weight=1.0):
+    """Feature map z(mu) whose Euclidean distances are the blending kernel's deformation distance.
+
+    The runtime's default kernel (``kernel="chordal"``) is a Gaussian of Euclidean distances
+    of features, hence positive definite; eq. (15)'s Gaussian of d_u^2 is not (d_u itself is
+    not a squared distance). The features are
+
+    * ``"ncc"``: z = (mu / ||mu||, 0) for ||mu|| >= ``eps``, and z = (0, ..., 0, 1) (one extra
+      unit direction, orthogonal to every deformation) at rest; shape (..., D_u + 1). For any
+      two descriptors ``|z - z'|^2 = 2 d_u`` exactly, d_u of eq. (14) *with its limits*: two
+      rest states give 0, exactly one gives 2 = 2 * 1. |z - z'| is the chordal distance of the
+      unit descriptors (~ the angle between them for small angles).
+    * ``"ncc+magnitude"``: additionally the log amplitude
+      ``m = magnitude_weight * ln(||mu|| + eps)``; shape (..., D_u + 2), so that
+      ``|z - z'|^2 = 2 d_u + magnitude_weight^2 ln((||mu|| + eps) / (||mu'|| + eps))^2``. With
+      weight 1 this is the log-polar metric of mu: a small change dmu of a deformation of
+      amplitude a has ``|dz| ~ |dmu| / a`` in every direction (angle and log amplitude alike).
+      Unlike the bounded d_m of :func:`deformation_distance` it grows without bound with the
+      amplitude ratio (a rest state is ~|ln eps| from any real deformation); it is finite
+      for every finite mu.
+
+    Parameters
+    ----------
+    deformation : DeformationDescriptor or array_like of shape (..., D_u)
+        Descriptors or flat vectors (written in the frames they are compared in).
+    metric : {"ncc", "ncc+magnitude"}, default "ncc"
+    eps : float, default 1e-12
+        Rest-state norm (as in :func:`deformation_distance`) and the amplitude floor of m.
+    magnitude_weight : float, default 1.0
+
+    Returns
+    -------
+    ndarray of shape (..., D_u + 1) or (..., D_u + 2)
+    """
+    metric = as_choice("metric", metric, DEFORMATION_METRICS)
+    eps = as_positive_scalar("eps", eps)
+    magnitude_weight = _as_weight(magnitude_weight)
+    v = _vectors("deformation", deformation, DeformationDescriptor)
+    norm, unit = _scaled_norm(v)
+    rest = norm < eps
+    extra = 2 if metric == "ncc+magnitude" else 1
+    out = np.zeros(v.shape[:-1] + (v.shape[-1] + extra,))
+    out[..., : v.shape[-1]] = np.where(rest[..., None], 0.0, unit)
+    out[..., v.shape[-1]] = np.where(rest, 1.0, 0.0)
+    if extra == 2:
+        out[..., -1] = magnitude_weight * np.log(norm + eps)
+    return out
+
+
+def deformation_kernel_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=1.0):
+    """Euclidean distance of :func:`deformation_features`: the kernel's deformation distance.
+
+    ``"ncc"``: ``sqrt(2 d_u)`` with d_u = ``deformation_distance(a, b)`` (eq. 14 and its
+    limits). ``"ncc+magnitude"``: ``sqrt(2 d_u + (magnitude_weight ln((|mu| + eps) /
+    (|mu'| + eps)))^2)``. Batch axes broadcast.
+
+    Returns
+    -------
+    float or ndarray of the broadcast batch shape
+    """
+    za = deformation_features(a, metric=metric, eps=eps, magnitude_weight=magnitude_weight)
+    zb = deformation_features(b, metric=metric, eps=eps, magnitude_weight=magnitude_weight)
+    _check_lengths(za, zb)
+    diff = za - zb
+    value = np.sqrt(np.sum(diff * diff, axis=-1))
+    return float(value) if value.ndim == 0 else value
+
+
+def _as_weight(magnitude_weight):
+    magnitude_weight = float(magnitude_weight)
+    if not np.isfinite(magnitude_weight) or magnitude_weight < 0:
+        raise ValueError(f"magnitude_weight must be a finite number >= 0; got {magnitude_weight!r}")
+    return magnitude_weight
 
 
 def _scaled_norm(v):

@@ -18,13 +18,14 @@ from ._enricher import ROTATIONS, BoundEnricher, EnrichResult, Enricher
 from ._errors import (
     ContactError,
     EmptyExampleSetError,
+    LegacyModelWarning,
     NotFittedError,
     SingularKernelError,
     StaleModelError,
 )
 from ._examples import ExampleSet
 from ._fit import KernelWidths, loo_errors, loo_residuals
-from ._kernel import METRICS
+from ._kernel import KERNELS, METRICS
 from ._model import BLENDS, BlendModel
 from ._stamps import sample_stamp, stamp_coordinates
 
@@ -40,6 +41,7 @@ __all__ = [
     "loo_errors",
     "loo_residuals",
     "METRICS",
+    "KERNELS",
     "BLENDS",
     "ROTATIONS",
     "NotFittedError",
@@ -47,4 +49,5 @@ __all__ = [
     "SingularKernelError",
     "StaleModelError",
     "ContactError",
+    "LegacyModelWarning",
 ]

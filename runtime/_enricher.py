@@ -146,7 +146,8 @@ class Enricher:
 
     def __repr__(self) -> str:
         m = self.model
-        return (f"Enricher(n_examples={m.n}, blend={m.blend!r}, metric={m.metric!r}, sigma_rho={m.sigma_rho:g}, "
+        return (f"Enricher(n_examples={m.n}, blend={m.blend!r}, metric={m.metric!r}, kernel={m.kernel!r}, "
+                f"sigma_rho={m.sigma_rho:g}, "
                 f"sigma_u={m.sigma_u:g}, top_k={m.top_k}, stamp {m.resolution}x{m.resolution} R={m.stamp_radius:g})")
 
     # ------------------------------------------------------------------ queries

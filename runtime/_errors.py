@@ -15,6 +15,7 @@ __all__ = [
     "SingularKernelError",
     "StaleModelError",
     "ContactError",
+    "LegacyModelWarning",
     "as_real_array",
     "as_positive_float",
 ]
@@ -38,6 +39,11 @@ class StaleModelError(ValueError):
 
 class ContactError(ValueError):
     """A contact point that is not on (or near) the bound surface."""
+
+
+class LegacyModelWarning(UserWarning):
+    """A stored model of format 1: folded with eq. (15) as printed and without the stability
+    guard (its coefficients may be unbounded); it still works, but refit it (``ddenrich fit``)."""
 
 
 _REAL_KINDS = "fiu"  # float, signed and unsigned integer; bool, complex, str, object rejected

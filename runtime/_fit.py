@@ -32,10 +32,25 @@ import numpy as np
 
 from ._errors import EmptyExampleSetError, NotFittedError, SingularKernelError, as_positive_float
 from ._examples import ExampleSet
-from ._kernel import METRICS, ExampleKeys, log_weights, normalized, width_coefficient
-from ._model import BLENDS, BlendModel, _check_choice, _check_top_k
+from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights, normalized, width_coefficient
+from ._model import (
+    BLENDS,
+    TIE_TOLERANCE,
+    DEFAULT_MAX_AMPLIFICATION,
+    BlendModel,
+    KernelSpectrum,
+    _check_choice,
+    _check_top_k,
+    check_amplification,
+    compress_rows,
+    stable_regularization,
+    stamp_scale,
+)
 
-__all__ = ["KernelWidths", "loo_errors", "loo_residuals", "MaskedResiduals"]
+__all__ = ["KernelWidths", "loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals", "SCORES"]
+
+#: What KernelWidths chooses the widths by (KernelWidths ``score``).
+SCORES = ("runtime", "loo")
 
 
 class MaskedResiduals:
@@ -104,30 +119,73 @@ class MaskedResiduals:
         return float(np.sqrt(self.sse(B).sum() / total)) if total else 0.0
 
 
-def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam) -> np.ndarray | None:
-    """B with ``LOO residuals = B Psi`` (rbf: Rippa; shepard: I - W), or None if singular."""
+class _Guard:
+    """What the stability guard needs of the stamps: the row-compressed Psi and its scale."""
+
+    def __init__(self, stamps: np.ndarray, bound: float | None):
+        self.bound = bound
+        n = stamps.shape[0]
+        self.compressed = compress_rows(stamps.reshape(n, -1))
+        self.scale = stamp_scale(stamps)
+
+
+def truncation_matrix(phi: np.ndarray, top_k: int | None) -> np.ndarray | None:
+    """M with ``M_ij = Phi_ij`` for the weights a top-k blend at example i's own key drops
+    (the run-time selection: below the k-th largest of row i, ties within 1e-6 kept), else 0;
+    None when nothing is dropped (top_k None or >= N)."""
+    n = phi.shape[0]
+    if top_k is None or top_k >= n:
+        return None
+    kth = np.partition(phi, n - top_k, axis=1)[:, n - top_k]
+    return np.where(phi < (kth * (1.0 - TIE_TOLERANCE))[:, None], phi, 0.0)
+
+
+def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None, top_k: int | None = None):
+    """B with ``LOO residuals = B Psi`` (rbf: Rippa; shepard: I - W), or None if singular.
+
+    Returns
+    -------
+    B : ndarray of shape (N, N) or None
+    lam_used : float
+        lambda after the stability guard (:func:`stable_regularization`; rbf only).
+    amplification : float
+        Of the fold at lam_used (1 for shepard).
+    requested : float
+        Of the fold at the requested lambda.
+    T : ndarray of shape (N, N) or None
+        ``Psi_top-k(key_i) - Psi_full(key_i) = -(T Psi)_i``: what the run-time top-k blend
+        drops at the examples' own keys (None: nothing dropped).
+    """
     n = drho2.shape[0]
     logphi = log_weights(drho2, du2, a_rho, a_u)
     if blend == "shepard":
+        phi = np.exp(logphi)
+        M = truncation_matrix(phi, top_k)
+        # the run-time shepard weights are normalised over all N, then truncated
+        T = None if M is None else M / phi.sum(axis=1, keepdims=True)
         np.fill_diagonal(logphi, -np.inf)  # N >= 2: every row keeps a finite entry
         W = -normalized(logphi)
         W[np.diag_indices(n)] += 1.0
-        return W  # I - W
-    A = np.exp(logphi)
-    A[np.diag_indices(n)] += lam
-    ev, V = np.linalg.eigh(A)
-    mag = np.abs(ev)
-    if mag.min() <= n * np.finfo(float).eps * mag.max():
-        return None
-    Ainv = (V / ev) @ V.T
+        return W, lam, 1.0, 1.0, T  # I - W
+    phi = np.exp(logphi)
+    spectrum = KernelSpectrum(phi)
+    amp = requested = float("nan")
+    if guard is not None:
+        lam, amp, requested = stable_regularization(spectrum, spectrum.V.T @ guard.compressed, guard.scale, lam,
+                                                    guard.bound)
+    if spectrum.singular(lam):
+        return None, lam, float("inf"), float("inf"), None
+    Ainv = spectrum.inverse(lam)
     d = np.diag(Ainv).copy()
     if np.any(np.abs(d) <= np.finfo(float).tiny) or not np.isfinite(Ainv).all():
-        return None
-    return Ainv / d[:, None]
+        return None, lam, float("inf"), float("inf"), None
+    M = truncation_matrix(phi, top_k)
+    return Ainv / d[:, None], lam, amp, requested, (None if M is None else M @ Ainv)
 
 
 def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
-                  metric: str = "ncc", regularization: float = 1e-8, method: str = "rippa") -> np.ndarray:
+                  metric: str = "ncc", regularization: float = 1e-8, method: str = "rippa",
+                  kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None) -> np.ndarray:
     """Leave-one-out residual stamps ``Psi_i - Psi^(-i)(key_i)`` (masked).
 
     Parameters
@@ -135,11 +193,15 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     examples : ExampleSet
         N >= 2 examples.
     sigma_rho, sigma_u : float
-    blend, metric, regularization
+    blend, metric, regularization, kernel
         As in :class:`KernelWidths`.
     method : {"rippa", "brute"}
         "rippa": the closed form (rbf) / the I - W form (shepard); "brute": refit the
         model without each example and query it at that example's keys.
+    max_amplification : float or None, default None
+        The stability guard (rbf): lambda is first raised on the whole set until the
+        fold's amplification is at most this (:func:`stable_regularization`); both methods
+        then use that lambda. None: lambda as given.
 
     Returns
     -------
@@ -152,13 +214,16 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
         ``Phi + lambda I`` (or a leave-one-out subsystem) is singular.
     """
     _check_choice(method, ("rippa", "brute"), "method")
+    _check_choice(kernel, KERNELS, "kernel")
     n = _at_least_two(examples)
+    lam = as_positive_float(regularization, "regularization", allow_zero=True)
+    guard = _Guard(examples.stamps, check_amplification(max_amplification))
     Y = examples.stamps.reshape(n, -1)
+    keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
+    drho2, du2 = keys.pairwise_sq_distances()
+    B, lam, _, _, _ = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u), blend,
+                                    lam, guard)
     if method == "rippa":
-        keys = ExampleKeys.build(examples.site, examples.deformation, metric)
-        drho2, du2 = keys.pairwise_sq_distances()
-        B = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u), blend,
-                             as_positive_float(regularization, "regularization", allow_zero=True))
         if B is None:
             raise SingularKernelError(f"regularization: Phi + lambda I is singular at sigma_rho={sigma_rho:g}, "
                                       f"sigma_u={sigma_u:g}")
@@ -168,14 +233,15 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
         for i in range(n):
             rest = np.arange(n) != i
             model = BlendModel.fit(examples.subset(rest), sigma_rho, sigma_u, blend=blend, metric=metric,
-                                   regularization=regularization, top_k=None)
+                                   regularization=lam, top_k=None, kernel=kernel)
             beta = model.weights(examples.site[i], examples.deformation[i])
             E[i] = examples.stamps[i] - model.blend_stamp(beta)[0]
     return np.where(examples.masks[..., None], E, 0.0)
 
 
 def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
-               regularization: float = 1e-8, method: str = "rippa") -> np.ndarray:
+               regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
+               max_amplification: float | None = None) -> np.ndarray:
     """The masked leave-one-out RMS stamp error on a grid of kernel widths.
 
     Parameters
@@ -184,8 +250,8 @@ def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", me
         N >= 2 examples.
     grid_rho : array_like of shape (A,)
     grid_u : array_like of shape (B,)
-    blend, metric, regularization, method
-        As in :func:`loo_residuals`.
+    blend, metric, regularization, method, kernel, max_amplification
+        As in :func:`loo_residuals` (the guard acts per grid point).
 
     Returns
     -------
@@ -193,34 +259,69 @@ def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", me
         ``errors[a, b]`` at ``(grid_rho[a], grid_u[b])``; ``inf`` where the system is
         singular (never NaN).
     """
+    return loo_surface(examples, grid_rho, grid_u, blend=blend, metric=metric, regularization=regularization,
+                       method=method, kernel=kernel, max_amplification=max_amplification)["errors"]
+
+
+def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
+                regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
+                max_amplification: float | None = None, top_k: int | None = None) -> dict:
+    """:func:`loo_errors` with the stability guard's record per grid point.
+
+    top_k : int or None
+        Also measure ``truncation``: the masked RMS of (top-k blend - full blend) at the
+        examples' own keys, what the run-time truncation to the k largest weights costs
+        (0 when top_k is None or >= N).
+
+    Returns
+    -------
+    dict of ndarray of shape (A, B)
+        ``errors``; ``truncation``; ``regularization`` (the lambda used, raised by the
+        guard where needed); ``amplification`` (of the fold at that lambda) and
+        ``amplification_requested`` (at the requested lambda; inf where singular).
+    """
     _check_choice(blend, BLENDS, "blend")
     _check_choice(metric, METRICS, "metric")
     _check_choice(method, ("rippa", "brute"), "method")
+    _check_choice(kernel, KERNELS, "kernel")
     lam = as_positive_float(regularization, "regularization", allow_zero=True)
+    bound = check_amplification(max_amplification) if blend == "rbf" else None
     _at_least_two(examples)
     grid_rho = np.asarray(grid_rho, dtype=np.float64)
     grid_u = np.asarray(grid_u, dtype=np.float64)
-    out = np.full((grid_rho.size, grid_u.size), np.inf)
-    if method == "brute":
-        counts = examples.masks.sum()
-        for a, sr in enumerate(grid_rho):
-            for b, su in enumerate(grid_u):
-                try:
-                    E = loo_residuals(examples, sr, su, blend=blend, metric=metric, regularization=lam, method="brute")
-                except SingularKernelError:
-                    continue
-                out[a, b] = np.sqrt((E * E).sum() / counts) if counts else 0.0
-        return out
-    keys = ExampleKeys.build(examples.site, examples.deformation, metric)
+    shape = (grid_rho.size, grid_u.size)
+    out = {"errors": np.full(shape, np.inf), "regularization": np.full(shape, lam),
+           "amplification": np.full(shape, np.inf), "amplification_requested": np.full(shape, np.inf),
+           "truncation": np.zeros(shape)}
+    keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
+    guard = _Guard(examples.stamps, bound)
+    counts = examples.masks.sum()
     with _small_matrix_blas(examples.n):
-        res = MaskedResiduals(examples.stamps, examples.masks)
+        res = MaskedResiduals(examples.stamps, examples.masks) if method == "rippa" else None
+        res_t = res if res is not None else MaskedResiduals(examples.stamps, examples.masks)
         for a, sr in enumerate(grid_rho):
             for b, su in enumerate(grid_u):
-                B = _residual_matrix(drho2, du2, width_coefficient(sr), width_coefficient(su), blend, lam)
-                if B is not None:
+                B, used, amp, requested, T = _residual_matrix(drho2, du2, width_coefficient(sr),
+                                                              width_coefficient(su), blend, lam, guard, top_k)
+                out["regularization"][a, b] = used
+                out["amplification"][a, b] = amp
+                out["amplification_requested"][a, b] = requested
+                if B is None:
+                    continue
+                if T is not None:
+                    t = res_t.rms(T)
+                    out["truncation"][a, b] = t if np.isfinite(t) else np.inf
+                if method == "rippa":
                     v = res.rms(B)
-                    out[a, b] = v if np.isfinite(v) else np.inf
+                else:
+                    try:
+                        E = loo_residuals(examples, sr, su, blend=blend, metric=metric, regularization=used,
+                                          method="brute", kernel=kernel)
+                    except SingularKernelError:
+                        continue
+                    v = np.sqrt((E * E).sum() / counts) if counts else 0.0
+                out["errors"][a, b] = v if np.isfinite(v) else np.inf
     return out
 
 
@@ -276,7 +377,7 @@ class KernelWidths:
         Deformation distance (METHOD.md 6).
     blend : {"rbf", "shepard"}, default "rbf"
     regularization : float, default 1e-8
-        lambda >= 0 of ``Phi + lambda I``.
+        lambda >= 0 of ``Phi + lambda I`` (the smallest used; see ``max_amplification``).
     sigma_rho, sigma_u : (float, float), default (1e-3, 10)
         Ranges of the log grid.
     grid : int, default 25
@@ -285,16 +386,35 @@ class KernelWidths:
         Run-time blend over the k largest weights (not used by the cross-validation).
     method : {"rippa", "brute"}, default "rippa"
         Closed-form or brute-force leave-one-out (the latter is O(N) times slower; a check).
+    kernel : {"chordal", "paper"}, default "chordal"
+        The positive definite kernel (Gaussian of the chordal distance of the unit
+        deformation descriptors, d_k^2 = 2 d_u) or eq. (15) as printed (not positive
+        definite; for the experiments). docs/METHOD-NOTES.md "Runtime".
+    score : {"runtime", "loo"}, default "runtime"
+        What the grid point is chosen by. "loo": the masked leave-one-out RMS error of the
+        full blend (METHOD.md 9). "runtime": that plus the masked RMS truncation error of
+        the run-time top-k blend at the examples' own keys (``truncation_errors_``), so that
+        the widths suit the blend the runtime computes: wide kernels couple every example,
+        and dropping all but k of them is then far from the full blend (with top_k None or
+        >= N both scores are the same).
+    max_amplification : float or None, default 100
+        Stability guard (rbf): at every grid point lambda is raised (on a log ladder) until
+        the largest folded coefficient stamp is at most this many times the largest example
+        stamp (:func:`~ddenrich.runtime._model.stable_regularization`), and the
+        leave-one-out error is scored with that lambda; so the chosen model's coefficients
+        are bounded, and queries between near-duplicate keys (where huge opposite
+        coefficients would not cancel) or a top-k blend that keeps only some of them cannot
+        explode. None: no guard.
 
     Attributes
     ----------
     sigma_rho_, sigma_u_ : float
-        The widths with the smallest leave-one-out error (the first minimum in grid order).
+        The widths with the smallest score (the first minimum in grid order; ``score``).
     loo_errors_ : ndarray of shape (grid, grid)
         The error surface, ``loo_errors_[a, b]`` at ``(grid_rho_[a], grid_u_[b])``; inf where
         ``Phi + lambda I`` is singular.
     loo_error_ : float
-        Its minimum.
+        The leave-one-out error at the chosen widths.
     grid_rho_, grid_u_ : ndarray of shape (grid,)
     model_ : BlendModel
         The model folded at the chosen widths.
@@ -305,10 +425,24 @@ class KernelWidths:
     top_k_error_ : float
         RMS over the examples of ``|blend with top_k - blend with all|`` at each example's
         own keys (what the run-time truncation costs; 0 when top_k >= N).
+    truncation_errors_ : ndarray of shape (grid, grid)
+        The masked RMS of (top-k blend - full blend) at the examples' keys per grid point.
+    scores_ : ndarray of shape (grid, grid)
+        What the choice minimised (``loo_errors_`` or ``loo_errors_ + truncation_errors_``).
+    regularization_ : float
+        The lambda the model was folded with (>= ``regularization``; raised by the guard).
+    regularization_grid_ : ndarray of shape (grid, grid)
+        The lambda used at every grid point.
+    amplification_ : float
+        ``max_j |C_j| / max_i |Psi_i|`` of the chosen model (1 for shepard).
+    amplification_grid_, amplification_requested_grid_ : ndarray of shape (grid, grid)
+        The amplification at every grid point with the lambda used / with the requested
+        lambda (inf where singular).
     """
 
     def __init__(self, *, metric="ncc", blend="rbf", regularization=1e-8, sigma_rho=(1e-3, 1e1),
-                 sigma_u=(1e-3, 1e1), grid=25, top_k=8, method="rippa"):
+                 sigma_u=(1e-3, 1e1), grid=25, top_k=8, method="rippa", kernel=DEFAULT_KERNEL,
+                 max_amplification=DEFAULT_MAX_AMPLIFICATION, score="runtime"):
         self.metric = metric
         self.blend = blend
         self.regularization = regularization
@@ -317,11 +451,15 @@ class KernelWidths:
         self.grid = grid
         self.top_k = top_k
         self.method = method
+        self.kernel = kernel
+        self.max_amplification = max_amplification
+        self.score = score
 
     def get_params(self) -> dict:
         """The constructor's keyword arguments (scikit-learn style)."""
         return {k: getattr(self, k) for k in ("metric", "blend", "regularization", "sigma_rho", "sigma_u",
-                                              "grid", "top_k", "method")}
+                                              "grid", "top_k", "method", "kernel", "max_amplification",
+                                              "score")}
 
     def __repr__(self) -> str:
         return f"KernelWidths({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
@@ -330,11 +468,13 @@ class KernelWidths:
         _check_choice(self.metric, METRICS, "metric")
         _check_choice(self.blend, BLENDS, "blend")
         _check_choice(self.method, ("rippa", "brute"), "method")
+        _check_choice(self.kernel, KERNELS, "kernel")
+        _check_choice(self.score, SCORES, "score")
         lam = as_positive_float(self.regularization, "regularization", allow_zero=True)
         if isinstance(self.grid, (bool, np.bool_)) or not isinstance(self.grid, (int, np.integer)) or self.grid < 1:
             raise ValueError(f"grid: expected an integer >= 1, got {self.grid!r}")
         return {"lam": lam, "rho": _grid(self.sigma_rho, "sigma_rho"), "u": _grid(self.sigma_u, "sigma_u"),
-                "top_k": _check_top_k(self.top_k)}
+                "top_k": _check_top_k(self.top_k), "bound": check_amplification(self.max_amplification)}
 
     def fit(self, database, *, write: bool = True) -> "KernelWidths":
         """Fit to a database (or an :class:`ExampleSet`) and store the model in it.
@@ -383,28 +523,49 @@ class KernelWidths:
         _at_least_two(examples)
         grid_rho = np.geomspace(*params["rho"], self.grid)
         grid_u = np.geomspace(*params["u"], self.grid)
-        errors = loo_errors(examples, grid_rho, grid_u, blend=self.blend, metric=self.metric,
-                            regularization=params["lam"], method=self.method)
-        finite = np.isfinite(errors)
+        bound = params["bound"] if self.blend == "rbf" else None
+        surface = loo_surface(examples, grid_rho, grid_u, blend=self.blend, metric=self.metric,
+                              regularization=params["lam"], method=self.method, kernel=self.kernel,
+                              max_amplification=bound, top_k=params["top_k"])
+        errors = surface["errors"]
+        scores = errors + surface["truncation"] if self.score == "runtime" else errors
+        finite = np.isfinite(scores)
         if not finite.any():
             raise SingularKernelError(f"regularization: Phi + lambda I is singular on the whole grid "
                                       f"(lambda = {params['lam']:g}); expected regularization > 0 or distinct examples")
-        a, b = np.unravel_index(np.argmin(np.where(finite, errors, np.inf)), errors.shape)
+        a, b = np.unravel_index(np.argmin(np.where(finite, scores, np.inf)), scores.shape)
         self.grid_rho_, self.grid_u_, self.loo_errors_ = grid_rho, grid_u, errors
+        self.truncation_errors_, self.scores_ = surface["truncation"], scores
         self.sigma_rho_, self.sigma_u_ = float(grid_rho[a]), float(grid_u[b])
         self.loo_error_ = float(errors[a, b])
         self.at_grid_edge_ = bool(self.grid > 1 and (a in (0, self.grid - 1) or b in (0, self.grid - 1)))
+        self.regularization_grid_ = surface["regularization"]
+        self.amplification_grid_ = surface["amplification"]
+        self.amplification_requested_grid_ = surface["amplification_requested"]
+        self.regularization_ = float(self.regularization_grid_[a, b])
+        # Fold with the lambda the cross-validation used at the chosen point (the guard's).
         model = BlendModel.fit(examples, self.sigma_rho_, self.sigma_u_, blend=self.blend, metric=self.metric,
-                               regularization=params["lam"], top_k=params["top_k"])
+                               regularization=self.regularization_, top_k=params["top_k"], kernel=self.kernel)
+        self.amplification_ = float(model.info.get("amplification", 1.0))
         self.top_k_error_ = _truncation_error(model, examples)
         self.n_examples_ = examples.n
         self.example_keys_ = tuple(examples.keys)
         info = dict(model.info)
+        raised = self.regularization_grid_ > params["lam"]
         info.update({"loo_error": self.loo_error_, "at_grid_edge": self.at_grid_edge_,
                      "top_k_error": self.top_k_error_, "method": self.method,
                      "skipped": list(examples.skipped), "sigma_rho_range": list(params["rho"]),
-                     "sigma_u_range": list(params["u"])})
-        extra = {"loo_errors": errors, "grid_rho": grid_rho, "grid_u": grid_u}
+                     "sigma_u_range": list(params["u"]), "regularization_requested": params["lam"],
+                     "max_amplification": bound,
+                     "amplification_requested": float(self.amplification_requested_grid_[a, b]),
+                     "regularization_raised_points": int(raised.sum()), "score": self.score,
+                     "truncation_error": float(self.truncation_errors_[a, b])})
+        extra = {"loo_errors": errors, "grid_rho": grid_rho, "grid_u": grid_u,
+                 "truncation_errors": np.where(np.isfinite(self.truncation_errors_), self.truncation_errors_, -1.0),
+                 "regularization_grid": self.regularization_grid_,
+                 "amplification_grid": np.where(np.isfinite(self.amplification_grid_), self.amplification_grid_, -1.0),
+                 "amplification_requested_grid": np.where(np.isfinite(self.amplification_requested_grid_),
+                                                          self.amplification_requested_grid_, -1.0)}
         self.model_ = BlendModel(model.keys, model.coefficients, model.masks, model.stamp_radius, model.sigma_rho,
                                  model.sigma_u, model.blend, model.regularization, model.top_k, model.example_keys,
                                  model.h, model.site_order, model.deformation_order, model.descriptor, info, extra)

@@ -1,14 +1,25 @@
-"""Gaussian kernel weights of eq. (15) between descriptor vectors, computed in log space.
+"""Gaussian kernel weights between descriptor vectors, computed in log space.
 
     d_rho(rho, rho')^2 = |rho - rho'|^2                                   (eq. 9)
-    d_u(mu, mu')       = 1 - <mu, mu'> / (|mu| |mu'|)                      (eq. 14, "ncc")
-    log w_i            = -d_rho^2 / (2 sigma_rho^2) - d_u^2 / (2 sigma_u^2)    (eq. 15)
+    log w_i = -d_rho^2 / (2 sigma_rho^2) - d_k^2 / (2 sigma_u^2)
 
-The deformation metrics are those of :func:`ddenrich.descriptors.deformation_distance`
-(METHOD.md 6; "ncc" and "ncc+magnitude"), evaluated here in a vectorised form against
-all N examples at once: example keys are pre-normalised so that a query costs two
-matrix-vector products, O(N (D_rho + D_u)). ``tests/runtime/test_kernel.py`` proves the
-two forms equal.
+with the deformation term d_k^2 of the chosen *kernel*:
+
+- ``kernel="chordal"`` (default): ``d_k = |z(mu) - z(mu')|``, the Euclidean distance of
+  :func:`ddenrich.descriptors.deformation_features` (unit descriptor, one extra unit direction
+  for the rest state, and for "ncc+magnitude" the log amplitude ``ln(|mu| + eps)``). For
+  "ncc" ``d_k^2 = 2 d_u`` exactly (eq. 14 with the limits of METHOD.md 6). The weight is a
+  product of Gaussians of Euclidean distances in a feature space, so Phi is positive
+  (semi-)definite (Schur product theorem).
+- ``kernel="paper"``: eq. (15) as printed, ``d_k = d_u`` of eq. (14) ("ncc") or
+  ``sqrt(d_u^2 + d_m^2)`` ("ncc+magnitude"), exactly
+  :func:`ddenrich.descriptors.deformation_distance`. Not positive definite (a Gaussian of
+  ``d_u^2 ~ theta^4 / 4``); kept for the experiments.
+
+Per query against all N examples the terms come from pre-normalised keys in matrix-vector
+products, O(N (D_rho + D_u)); offline (Phi, leave-one-out) from exact differences, so that
+duplicates give exactly 0. ``tests/runtime/test_kernel.py`` proves the forms equal and
+equal to the ddenrich.descriptors functions.
 
 Weights never become NaN: log weights are clamped to a finite floor, the width
 coefficients 1/(2 sigma^2) are capped (sigma -> 0), and normalised weights use log-sum-exp.
@@ -20,10 +31,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MAX_ABS", "METRICS", "DeformationKeys", "ExampleKeys", "width_coefficient", "log_weights", "normalized"]
+__all__ = ["MAX_ABS", "METRICS", "KERNELS", "DEFAULT_KERNEL", "DeformationKeys", "ExampleKeys", "width_coefficient",
+           "log_weights", "normalized"]
 
 #: The deformation metrics (METHOD.md 6).
 METRICS = ("ncc", "ncc+magnitude")
+#: The kernels (module docstring): the positive definite default and eq. (15) as printed.
+KERNELS = ("chordal", "paper")
+DEFAULT_KERNEL = "chordal"
 
 #: Largest 1/(2 sigma^2) used (sigma below ~7e-51 acts as 7e-51): with keys and queries
 #: below MAX_ABS in magnitude every term of the log weight stays finite (no inf - inf).
@@ -33,6 +48,11 @@ MAX_ABS = 1e100
 #: Finite floor of the log weights (exp of it is 0; log-sum-exp stays finite).
 LOG_FLOOR = -1e300
 
+
+#: Below this squared feature distance a query is "at" a key: the chordal term (and the site
+#: term) are recomputed from exact differences (the Gram expansion leaves ~1e-16, which
+#: matters for sigma -> 0: exp(-1e-16 / (2 sigma^2)) at sigma = 1e-12).
+NEAR = 1e-10
 
 #: |mu| below this counts as the rest state (the limits of METHOD.md 6): the default ``eps``
 #: of ddenrich.descriptors.deformation_distance (a test checks the limits agree).
@@ -73,6 +93,17 @@ class DeformationKeys:
         unit[small] = 0.0
         return cls(unit, norm, small)
 
+    def features(self, metric: str) -> np.ndarray:
+        """:func:`ddenrich.descriptors.deformation_features` (weight 1, eps = EPS) of these keys.
+
+        ``[unit, rest]`` (rest = 1.0 where ``small``), and ``ln(|mu| + eps)`` for
+        "ncc+magnitude"; shape (..., D_u + 1) or (..., D_u + 2).
+        """
+        parts = [self.unit, np.asarray(self.small, dtype=np.float64)[..., None]]
+        if metric == "ncc+magnitude":
+            parts.append(np.log(np.asarray(self.norm) + EPS)[..., None])
+        return np.concatenate(parts, axis=-1)
+
 
 @dataclass(frozen=True)
 class ExampleKeys:
@@ -87,6 +118,8 @@ class ExampleKeys:
     dkeys : DeformationKeys
     metric : str
         "ncc" or "ncc+magnitude".
+    kernel : str
+        "chordal" (positive definite, the default) or "paper" (eq. 15 as printed).
     """
 
     site: np.ndarray
@@ -94,16 +127,20 @@ class ExampleKeys:
     deformation: np.ndarray
     dkeys: DeformationKeys
     metric: str
+    kernel: str = DEFAULT_KERNEL
 
     @classmethod
-    def build(cls, site: np.ndarray, deformation: np.ndarray, metric: str) -> "ExampleKeys":
+    def build(cls, site: np.ndarray, deformation: np.ndarray, metric: str,
+              kernel: str = DEFAULT_KERNEL) -> "ExampleKeys":
         if metric not in METRICS:
             raise ValueError(f"metric: expected one of {list(METRICS)}, got {metric!r}")
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel: expected one of {list(KERNELS)}, got {kernel!r}")
         site = np.ascontiguousarray(site, dtype=np.float64)
         deformation = np.ascontiguousarray(deformation, dtype=np.float64)
         eps = deformation_eps()
         return cls(site, np.einsum("ij,ij->i", site, site), deformation,
-                   DeformationKeys.from_vectors(deformation, eps), metric)
+                   DeformationKeys.from_vectors(deformation, eps), metric, kernel)
 
     @property
     def n(self) -> int:
@@ -121,7 +158,10 @@ class ExampleKeys:
 
         Returns
         -------
-        drho2, du2 : ndarrays of shape (N,) or (K, N)
+        drho2, dk2 : ndarrays of shape (N,) or (K, N)
+            ``d_rho^2`` and the kernel's deformation term ``d_k^2`` (module docstring):
+            chordal ``|z - z_j|^2`` (= 2 d_u for "ncc"), paper ``d_u^2`` (or
+            ``d_u^2 + d_m^2``).
         """
         drho2 = self.site @ site_q.T  # (N,) or (N, K)
         drho2 *= -2.0
@@ -129,35 +169,76 @@ class ExampleKeys:
         drho2 = drho2.T + self.site_sq
         np.maximum(drho2, 0.0, out=drho2)
         q = DeformationKeys.from_vectors(def_q, deformation_eps())
+        if self.kernel == "chordal":
+            dk2 = _chordal(self.dkeys, q, self.metric)
+            close = np.nonzero(dk2 < NEAR)
+            if close[-1].size:  # near a key: exact differences instead of the Gram expansion
+                qi = close[0] if dk2.ndim == 2 else ()
+                j = close[-1]
+                zs = q.features(self.metric)
+                zs = zs[qi] if dk2.ndim == 2 else zs[None, :]
+                sq = site_q[qi] if dk2.ndim == 2 else site_q[None, :]
+                dz = self.dkeys.features(self.metric)[j] - zs
+                ds = self.site[j] - sq
+                dk2[close] = np.einsum("ij,ij->i", dz, dz)
+                drho2[close] = np.einsum("ij,ij->i", ds, ds)
+            return drho2, dk2
         du = _ncc(self.dkeys, q, (self.dkeys.unit @ q.unit.T).T)
         if self.metric == "ncc+magnitude":
             du = _with_magnitude(du, self.dkeys, q)
         return drho2, du * du
+
+    def exact_sq_distances(self, site_q: np.ndarray, def_q: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(d_rho^2, d_k^2)`` of one query to the examples ``idx`` from exact differences
+        (chordal kernel; what :meth:`sq_distances` uses next to a key)."""
+        q = DeformationKeys.from_vectors(def_q, deformation_eps())
+        dz = self.dkeys.features(self.metric)[idx] - q.features(self.metric)
+        ds = self.site[idx] - site_q
+        return np.einsum("ij,ij->i", ds, ds), np.einsum("ij,ij->i", dz, dz)
 
     def pairwise_sq_distances(self) -> tuple[np.ndarray, np.ndarray]:
         """The (N, N) squared distances between the examples (offline; exact differences).
 
         Computed from differences, not from the Gram expansion used per query, so that
         identical keys give exactly 0 (duplicates are recognised) and near-identical ones
-        keep their relative precision: ``d_rho^2 = |rho_i - rho_j|^2`` and, for "ncc",
-        ``d_u = |mu_i/|mu_i| - mu_j/|mu_j||^2 / 2`` (= 1 - cos, eq. 14) with the limits.
-        Symmetric, 0 on the diagonal.
+        keep their relative precision: ``d_rho^2 = |rho_i - rho_j|^2``; chordal
+        ``d_k^2 = |z_i - z_j|^2`` of the feature vectors; paper: ``d_u = |mu_i/|mu_i| -
+        mu_j/|mu_j||^2 / 2`` (= 1 - cos, eq. 14) with the limits, squared. Symmetric, 0 on
+        the diagonal.
         """
         drho2 = _pairwise_sq(self.site)
         k = self.dkeys
-        du = 0.5 * _pairwise_sq(k.unit)
-        np.clip(du, 0.0, 2.0, out=du)
-        both = np.logical_and(k.small[:, None], k.small[None, :])
-        one = np.logical_xor(k.small[:, None], k.small[None, :])
-        if both.any() or one.any():
-            du = np.where(both, 0.0, np.where(one, 1.0, du))
-        if self.metric == "ncc+magnitude":
-            du = _with_magnitude(du, k, k)
-        du2 = du * du
-        du2 = 0.5 * (du2 + du2.T)
+        if self.kernel == "chordal":
+            du2 = _pairwise_sq(k.features(self.metric))
+        else:
+            du = 0.5 * _pairwise_sq(k.unit)
+            np.clip(du, 0.0, 2.0, out=du)
+            both = np.logical_and(k.small[:, None], k.small[None, :])
+            one = np.logical_xor(k.small[:, None], k.small[None, :])
+            if both.any() or one.any():
+                du = np.where(both, 0.0, np.where(one, 1.0, du))
+            if self.metric == "ncc+magnitude":
+                du = _with_magnitude(du, k, k)
+            du2 = du * du
+            du2 = 0.5 * (du2 + du2.T)
         np.fill_diagonal(drho2, 0.0)
         np.fill_diagonal(du2, 0.0)
         return drho2, du2
+
+
+def _chordal(ex: DeformationKeys, q: DeformationKeys, metric: str) -> np.ndarray:
+    """``|z_q - z_j|^2`` of the feature vectors, (..., N): ``2 - 2 <z_q, z_j>`` for the unit
+    parts (both unit vectors; capped at [0, 4]) plus the squared log-amplitude difference."""
+    qs = np.asarray(q.small, dtype=np.float64)
+    cross = (ex.unit @ q.unit.T).T  # (..., N)
+    cross += qs[..., None] * ex.small if np.ndim(qs) else qs * ex.small
+    out = 2.0 - 2.0 * cross
+    np.clip(out, 0.0, 4.0, out=out)
+    if metric == "ncc+magnitude":
+        qm = np.log(np.asarray(q.norm) + EPS)
+        dm = (qm[..., None] if np.ndim(qm) else qm) - np.log(ex.norm + EPS)
+        out += dm * dm
+    return out
 
 
 def _pairwise_sq(X: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:

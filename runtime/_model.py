@@ -3,7 +3,11 @@
 For a query with descriptor vectors (rho, mu) in its frame B and N examples (rho_i, mu_i,
 stamp Psi_i, each in its own frame):
 
-    w_j     = exp(-d_rho(rho, rho_j)^2 / (2 sigma_rho^2) - d_u(mu, mu_j)^2 / (2 sigma_u^2))   (eq. 15)
+    w_j     = exp(-d_rho(rho, rho_j)^2 / (2 sigma_rho^2) - d_k(mu, mu_j)^2 / (2 sigma_u^2))
+
+with d_k the kernel's deformation distance (:mod:`ddenrich.runtime._kernel`): by default the
+chordal distance of the unit descriptors (``d_k^2 = 2 d_u``; positive definite), or
+``kernel="paper"``: d_u itself, eq. (15) as printed.
 
 **rbf** (METHOD.md 7, after SSH14): ``Phi[i, j] = w_j(rho_i, mu_i)``, interpolating weights
 ``w~ = (Phi + lambda I)^-1 w`` and the blend ``Psi = sum_i w~_i Psi_i`` (eq. 16). Because Phi
@@ -32,23 +36,44 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._errors import NotFittedError, SingularKernelError, as_positive_float, as_real_array
+from ._errors import LegacyModelWarning, NotFittedError, SingularKernelError, as_positive_float, as_real_array
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
-from ._kernel import LOG_FLOOR, MAX_ABS, METRICS, ExampleKeys, deformation_eps, log_weights, normalized, width_coefficient
+from ._kernel import (
+    DEFAULT_KERNEL,
+    EPS,
+    KERNELS,
+    NEAR,
+    MAX_ABS,
+    METRICS,
+    ExampleKeys,
+    deformation_eps,
+    log_weights,
+    normalized,
+    width_coefficient,
+)
 from ._stamps import bilinear_corners
 
-__all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric"]
+__all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric", "KernelSpectrum", "compress_rows",
+           "stable_regularization", "DEFAULT_MAX_AMPLIFICATION"]
 
 #: The blends (METHOD.md 7).
 BLENDS = ("rbf", "shepard")
 #: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
 TIE_TOLERANCE = 1e-6
-#: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`.
-MODEL_FORMAT = 1
+#: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
+#: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
+#: printed and are read as ``kernel="paper"``.
+MODEL_FORMAT = 2
+READABLE_FORMATS = (1, 2)
+#: Default bound of the coefficient amplification (KernelWidths.max_amplification).
+DEFAULT_MAX_AMPLIFICATION = 100.0
+#: Steps per decade of the regularisation ladder of :func:`stable_regularization`.
+_LADDER_STEPS = 2
 
 
 def solve_symmetric(A: np.ndarray, Y: np.ndarray, *, what: str = "Phi + lambda I") -> tuple[np.ndarray, float]:
@@ -79,6 +104,112 @@ def solve_symmetric(A: np.ndarray, Y: np.ndarray, *, what: str = "Phi + lambda I
     return V @ ((V.T @ Y) / lam[:, None]), top / low
 
 
+class KernelSpectrum:
+    """``Phi = V diag(L) V^T`` once, and from it ``(Phi + lambda I)^-1`` for any lambda.
+
+    Parameters
+    ----------
+    phi : ndarray of shape (N, N), symmetric
+    """
+
+    def __init__(self, phi: np.ndarray):
+        self.L, self.V = np.linalg.eigh(phi)
+        self.n = phi.shape[0]
+
+    def shifted(self, lam: float) -> np.ndarray:
+        """The eigenvalues of ``Phi + lambda I``."""
+        return self.L + lam
+
+    def singular(self, lam: float) -> bool:
+        """``min |L + lambda| <= N eps max |L + lambda|`` (the singularity test of the fold)."""
+        mag = np.abs(self.L + lam)
+        return not mag.size or bool(mag.min() <= self.n * np.finfo(float).eps * mag.max())
+
+    def condition(self, lam: float) -> float:
+        mag = np.abs(self.L + lam)
+        return float(mag.max() / mag.min()) if mag.size and mag.min() > 0 else float("inf")
+
+    def inverse(self, lam: float) -> np.ndarray:
+        """``(Phi + lambda I)^-1`` (symmetric)."""
+        return (self.V / (self.L + lam)) @ self.V.T
+
+    def solve(self, lam: float, Y: np.ndarray) -> np.ndarray:
+        """``(Phi + lambda I)^-1 Y`` for Y (N, P)."""
+        return self.V @ ((self.V.T @ Y) / (self.L + lam)[:, None])
+
+    def amplification(self, lam: float, projected: np.ndarray, scale: float) -> float:
+        """``max_j |C_j| / scale`` with ``C = (Phi + lambda I)^-1 Psi``.
+
+        ``projected`` is ``V^T Psi_c`` for a row-compressed Psi (:func:`compress_rows`: the
+        same row norms of any product), so the coefficient stamps' norms cost O(N^2 r).
+        inf when singular.
+        """
+        if self.singular(lam) or not scale > 0:
+            return float("inf") if self.singular(lam) else 0.0
+        rows = (self.V / (self.L + lam)) @ projected
+        value = float(np.sqrt(np.einsum("ij,ij->i", rows, rows).max())) / scale
+        return value if np.isfinite(value) else float("inf")
+
+
+def compress_rows(Y: np.ndarray) -> np.ndarray:
+    """Y (N, P) -> an (N, min(N, P)) matrix Y_c with ``|b Y| = |b Y_c|`` for every b (QR)."""
+    if Y.shape[1] > Y.shape[0]:
+        Y = np.linalg.qr(Y.T, mode="r").T  # Y = (Q R)^T: |b Y| = |b R^T|
+    return np.ascontiguousarray(Y)
+
+
+def stamp_scale(stamps: np.ndarray) -> float:
+    """``max_i |Psi_i|``: the largest Frobenius norm of an example stamp (N, ...)."""
+    flat = stamps.reshape(stamps.shape[0], -1)
+    return float(np.sqrt(np.einsum("ij,ij->i", flat, flat).max())) if flat.size else 0.0
+
+
+def stable_regularization(spectrum: KernelSpectrum, projected: np.ndarray, scale: float, lam: float,
+                          bound: float | None) -> tuple[float, float, float]:
+    """The smallest lambda' >= lambda (on a log ladder) whose fold has amplification <= bound.
+
+    The amplification of the fold is ``a(lambda) = max_j |C_j| / max_i |Psi_i|`` with
+    ``C = (Phi + lambda I)^-1 Psi`` (stamp norms over all nodes): the largest coefficient
+    stamp against the largest example stamp (1 for Phi = I). Near-duplicate keys with
+    different stamps make it huge (their coefficients are ~ dPsi / (1 - Phi_ij) with
+    opposite signs): they cancel at the keys, but not at queries between them, nor when
+    top-k keeps only one of them.
+
+    The ladder is lambda, then ``max(lambda, 1e-12) 10^(k/2)``, k = 1, 2, ... up to
+    ``lambda_hi = max(0, -min L) + sqrt(N) / bound``, where the bound holds for certain
+    (``|C_j| <= |A^-1|_2 |Psi|_F <= sqrt(N) max |Psi_i| / min(L + lambda)``); the ladder is
+    bisected (the amplification decreases with lambda for a positive definite Phi).
+
+    Returns
+    -------
+    lam_used : float
+    amplification_used : float
+        a(lam_used).
+    amplification_requested : float
+        a(lambda) (inf where Phi + lambda I is singular).
+    """
+    first = spectrum.amplification(lam, projected, scale)
+    if bound is None or first <= bound:
+        return lam, first, first
+    n = spectrum.n
+    top = max(0.0, -float(spectrum.L.min())) + math.sqrt(n) / bound
+    start = max(lam, 1e-12)
+    count = max(0, int(math.ceil(_LADDER_STEPS * math.log10(max(top / start, 1.0)))))
+    ladder = [start * 10.0 ** (k / _LADDER_STEPS) for k in range(1, count)] + [max(top, start)]
+    lo, hi = -1, len(ladder) - 1  # ladder[hi] satisfies the bound (up to rounding)
+    values = {}
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        values[mid] = spectrum.amplification(ladder[mid], projected, scale)
+        if values[mid] <= bound:
+            hi = mid
+        else:
+            lo = mid
+    used = ladder[hi]
+    amp = values[hi] if hi in values else spectrum.amplification(used, projected, scale)
+    return used, amp, first
+
+
 @dataclass(frozen=True, eq=False)
 class BlendModel:
     """A fitted blending model (built by :meth:`fit`, stored by :meth:`to_arrays`).
@@ -86,7 +217,8 @@ class BlendModel:
     Attributes
     ----------
     keys : ExampleKeys
-        The examples' site and deformation vectors (each in its own frame).
+        The examples' site and deformation vectors (each in its own frame), the metric and
+        the kernel ("chordal" or "paper").
     coefficients : ndarray of shape (N, G, G, 3)
         ``C = (Phi + lambda I)^-1 Psi`` for rbf, the stamps ``Psi`` for shepard.
     masks : ndarray of bool, shape (N, G, G)
@@ -96,7 +228,9 @@ class BlendModel:
         Kernel widths of eq. (15).
     blend : {"rbf", "shepard"}
     regularization : float
-        lambda of ``Phi + lambda I`` (rbf).
+        lambda of ``Phi + lambda I`` (rbf) the coefficients were folded with (raised above
+        the requested value by the stability guard when ``max_amplification`` was given;
+        ``info["regularization_requested"]`` keeps the request).
     top_k : int or None
         Blend only the k largest weights (None: all N).
     example_keys : tuple of str
@@ -141,18 +275,27 @@ class BlendModel:
         object.__setattr__(self, "_site_term", self._a_rho * self.keys.site_sq)
         object.__setattr__(self, "_site2a", np.ascontiguousarray((2.0 * self._a_rho) * self.keys.site))
         object.__setattr__(self, "_sqrt_au", math.sqrt(self._a_u))
-        object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
         object.__setattr__(self, "_eps", deformation_eps())
         object.__setattr__(self, "_any_small", bool(dk.small.any()))
-        rest = np.where(dk.small, 0.0, 1.0)
-        rest2 = rest * rest * (2.0 if self.keys.metric == "ncc+magnitude" else 1.0)
-        object.__setattr__(self, "_rest_term", self._a_u * rest2)
+        if self.keys.kernel == "chordal":
+            # log w_u = -a_u |z - z_j|^2 = 2 a_u <z, z_j> - 2 a_u for the unit features
+            # [unit, rest] (both of length 1), minus a_u (m - m_j)^2 for the log amplitude.
+            unit = np.concatenate([dk.unit, dk.small.astype(np.float64)[:, None]], axis=1)
+            object.__setattr__(self, "_feat2a", np.ascontiguousarray((2.0 * self._a_u) * unit))
+            object.__setattr__(self, "_log_norm", np.log(dk.norm + EPS))
+            object.__setattr__(self, "_near", -NEAR * self._a_u)
+        else:
+            object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
+            rest = np.where(dk.small, 0.0, 1.0)
+            rest2 = rest * rest * (2.0 if self.keys.metric == "ncc+magnitude" else 1.0)
+            object.__setattr__(self, "_rest_term", self._a_u * rest2)
 
     # ------------------------------------------------------------------ construction
 
     @classmethod
     def fit(cls, examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
-            metric: str = "ncc", regularization: float = 1e-8, top_k: int | None = 8) -> "BlendModel":
+            metric: str = "ncc", regularization: float = 1e-8, top_k: int | None = 8,
+            kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None) -> "BlendModel":
         """Fold the coefficient stamps for fixed kernel widths.
 
         Parameters
@@ -166,39 +309,67 @@ class BlendModel:
             lambda >= 0 of ``Phi + lambda I``.
         top_k : int or None, default 8
             Run-time blend over the k largest weights; None for all.
+        kernel : {"chordal", "paper"}, default "chordal"
+            The positive definite kernel (Gaussian of the chordal distance of the unit
+            descriptors) or eq. (15) as printed (a Gaussian of d_u^2; not positive definite).
+        max_amplification : float or None, default None
+            rbf: raise lambda (:func:`stable_regularization`) until the largest coefficient
+            stamp is at most this many times the largest example stamp. None: use lambda as
+            given. ``KernelWidths`` passes its bound (default 100).
 
         Raises
         ------
         SingularKernelError
             rbf with ``Phi + lambda I`` singular: with lambda = 0 this happens for duplicate
             examples (the message lists them); use lambda > 0.
+
+        Notes
+        -----
+        ``info`` records ``condition`` (of Phi + lambda I), ``amplification``
+        (``max_j |C_j| / max_i |Psi_i|``, stamp norms), ``coefficient_ratio``
+        (``max |C| / max |Psi|``, components), ``min_eigenvalue`` of Phi,
+        ``regularization_requested`` and ``max_amplification``.
         """
         sigma_rho = as_positive_float(sigma_rho, "sigma_rho")
         sigma_u = as_positive_float(sigma_u, "sigma_u")
         _check_choice(blend, BLENDS, "blend")
         _check_choice(metric, METRICS, "metric")
+        _check_choice(kernel, KERNELS, "kernel")
         lam = as_positive_float(regularization, "regularization", allow_zero=True)
+        bound = check_amplification(max_amplification)
         top_k = _check_top_k(top_k)
-        keys = ExampleKeys.build(examples.site, examples.deformation, metric)
+        keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
         n = examples.n
-        info: dict = {"n_examples": n}
+        info: dict = {"n_examples": n, "kernel": kernel, "regularization_requested": lam,
+                      "max_amplification": bound}
         if blend == "rbf":
             drho2, du2 = keys.pairwise_sq_distances()
-            A = np.exp(log_weights(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u)))
-            A[np.diag_indices(n)] += lam
+            phi = np.exp(log_weights(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u)))
+            spectrum = KernelSpectrum(phi)
             Y = examples.stamps.reshape(n, -1)
-            try:
-                C, cond = solve_symmetric(A, Y)
-            except SingularKernelError as err:
+            scale = stamp_scale(examples.stamps)
+            if bound is not None:
+                lam, _, requested = stable_regularization(spectrum, spectrum.V.T @ compress_rows(Y), scale, lam, bound)
+                info["amplification_requested"] = requested
+            if spectrum.singular(lam):
+                mag = np.abs(spectrum.shifted(lam))
                 dup = _duplicates(drho2, du2, examples.keys)
                 raise SingularKernelError(
                     f"regularization: Phi + lambda I with lambda = {lam:g} is singular"
                     + (f"; duplicate examples (identical descriptors): {dup}" if dup else "")
-                    + f" ({err}); expected regularization > 0 (e.g. 1e-8) or distinct examples") from None
+                    + f" (Phi + lambda I: singular (smallest |eigenvalue| {mag.min():.3g}, largest {mag.max():.3g}));"
+                    + " expected regularization > 0 (e.g. 1e-8) or distinct examples")
+            C = spectrum.solve(lam, Y)
             coefficients = C.reshape(examples.stamps.shape)
-            info["condition"] = float(cond)
+            info["condition"] = spectrum.condition(lam)
+            info["min_eigenvalue"] = float(spectrum.L.min())
+            flat = C.reshape(n, -1)
+            info["amplification"] = (float(np.sqrt(np.einsum("ij,ij->i", flat, flat).max())) / scale) if scale > 0 else 0.0
+            top = float(np.abs(examples.stamps).max())
+            info["coefficient_ratio"] = float(np.abs(C).max()) / top if top > 0 else 0.0
         else:
             coefficients = examples.stamps.copy()
+        info["regularization"] = lam
         return cls(keys, np.ascontiguousarray(coefficients), examples.masks.copy(), examples.stamp_radius,
                    sigma_rho, sigma_u, blend, lam, top_k, tuple(examples.keys), examples.h,
                    examples.site_order, examples.deformation_order, dict(examples.descriptor), info)
@@ -216,6 +387,10 @@ class BlendModel:
     @property
     def metric(self) -> str:
         return self.keys.metric
+
+    @property
+    def kernel(self) -> str:
+        return self.keys.kernel
 
     @property
     def site_dim(self) -> int:
@@ -255,11 +430,13 @@ class BlendModel:
     def _log_kernel_one(self, s: np.ndarray, d: np.ndarray) -> np.ndarray:
         """:meth:`log_kernel` for one query (D_rho,), (D_u,): the hot path, ~12 numpy calls.
 
-        ``log w = <2 a_rho rho_j, rho> - a_rho |rho_j|^2 - a_rho |rho|^2  - (sqrt(a_u) d_u)^2`` with
-        the site part capped at 0 (d_rho^2 >= 0, against rounding) and, for "ncc",
-        ``sqrt(a_u) d_u = sqrt(a_u) - <sqrt(a_u) mu_j/|mu_j|, mu/|mu|>`` from pre-scaled keys.
-        No clipping of d_u is needed: rounding leaves it within 1e-16 of [0, 2], and only its
-        square enters.
+        ``log w = <2 a_rho rho_j, rho> - a_rho |rho_j|^2 - a_rho |rho|^2 - a_u d_k^2`` with the
+        site part capped at 0 (d_rho^2 >= 0, against rounding). chordal:
+        ``-a_u |z - z_j|^2 = <2 a_u z_j, z> - 2 a_u`` from pre-scaled unit features (capped
+        at 0), minus ``a_u (ln(|mu| + eps) - ln(|mu_j| + eps))^2`` for "ncc+magnitude".
+        paper: ``sqrt(a_u) d_u = sqrt(a_u) - <sqrt(a_u) mu_j/|mu_j|, mu/|mu|>``; no clipping
+        of d_u is needed there (rounding leaves it within 1e-16 of [0, 2]; only its square
+        enters).
         """
         k = self.keys
         dk = k.dkeys
@@ -268,6 +445,24 @@ class BlendModel:
         logw -= self._a_rho * float(s @ s)
         np.minimum(logw, 0.0, out=logw)
         norm = math.sqrt(float(d @ d))
+        if k.kernel == "chordal":
+            if norm < self._eps:
+                du = self._feat2a[:, -1].copy()  # the query's feature is the rest direction
+            else:
+                du = self._feat2a[:, :-1] @ (d * (1.0 / norm))
+            du -= 2.0 * self._a_u
+            np.minimum(du, 0.0, out=du)
+            logw += du
+            if k.metric == "ncc+magnitude":
+                dm = self._log_norm - math.log(norm + EPS)
+                dm *= dm
+                dm *= self._a_u
+                logw -= dm
+            close = np.flatnonzero(du > self._near)
+            if close.size:  # at (or next to) a key: exact differences, not the Gram expansion
+                drho2, dk2 = self.keys.exact_sq_distances(s, d, close)
+                logw[close] = log_weights(drho2, dk2, self._a_rho, self._a_u)
+            return logw
         if norm < self._eps:
             logw -= self._rest_term  # the rest-state limits against every example
             return logw
@@ -288,14 +483,14 @@ class BlendModel:
         return logw
 
     def log_kernel(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
-        """``log w`` of eq. (15) for checked query vectors: shape (N,) or (K, N), finite."""
+        """``log w`` (the kernel of :mod:`._kernel`) for checked query vectors: (N,) or (K, N), finite."""
         drho2, du2 = self.keys.sq_distances(site, deformation)
         return log_weights(drho2, du2, self._a_rho, self._a_u)
 
     def weights(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
         """The blend weights beta of checked query vectors (see the module docstring).
 
-        rbf: the kernel weights w_j of eq. (15) that multiply the folded coefficient stamps
+        rbf: the kernel weights w_j (in [0, 1]) that multiply the folded coefficient stamps
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
         if site.ndim == 1:
@@ -416,6 +611,7 @@ class BlendModel:
             "format": MODEL_FORMAT,
             "blend": self.blend,
             "metric": self.metric,
+            "kernel": self.kernel,
             "sigma_rho": self.sigma_rho,
             "sigma_u": self.sigma_u,
             "regularization": self.regularization,
@@ -452,8 +648,10 @@ class BlendModel:
         """
         try:
             fmt = attrs.get("format")
-            if fmt != MODEL_FORMAT:
-                raise ValueError(f"expected model format {MODEL_FORMAT}, got {fmt!r}")
+            if fmt not in READABLE_FORMATS:
+                raise ValueError(f"expected model format {' or '.join(map(str, READABLE_FORMATS))}, got {fmt!r}")
+            # format 1 had no kernel attribute: eq. (15) as printed
+            kernel = attrs["kernel"] if fmt >= 2 else attrs.get("kernel", "paper")
             site = np.asarray(arrays["site"], dtype=np.float64)
             deformation = np.asarray(arrays["deformation"], dtype=np.float64)
             coefficients = np.ascontiguousarray(arrays["coefficients"], dtype=np.float64)
@@ -465,16 +663,21 @@ class BlendModel:
             for name, a in (("site", site), ("deformation", deformation), ("coefficients", coefficients)):
                 if not np.isfinite(a).all():
                     raise ValueError(f"array {name!r} holds NaN or infinite values")
-            keys = ExampleKeys.build(site, deformation, attrs["metric"])
+            keys = ExampleKeys.build(site, deformation, attrs["metric"], kernel)
             extra = {k: np.asarray(v) for k, v in arrays.items() if k not in ("site", "deformation", "coefficients", "masks")}
             top_k = attrs.get("top_k")
-            return cls(keys, coefficients, masks, float(attrs["stamp_radius"]), float(attrs["sigma_rho"]),
+            model = cls(keys, coefficients, masks, float(attrs["stamp_radius"]), float(attrs["sigma_rho"]),
                        float(attrs["sigma_u"]), _check_choice(attrs["blend"], BLENDS, "blend"),
                        float(attrs["regularization"]), None if top_k is None else int(top_k),
                        tuple(attrs.get("example_keys", [f"ex{i:04d}" for i in range(n)])),
                        None if attrs.get("h") is None else float(attrs["h"]), int(attrs["site_order"]),
                        int(attrs["deformation_order"]), {**DESCRIPTOR_DEFAULTS, **attrs.get("descriptor", {})},
                        dict(attrs.get("info", {})), extra)
+            if fmt == 1:
+                warnings.warn(f"{where}: a format-1 model, folded with eq. (15) as printed (kernel 'paper') and "
+                              f"without the stability guard, so its coefficient stamps may be unbounded; refit it "
+                              f"(`ddenrich fit`)", LegacyModelWarning, stacklevel=3)
+            return model
         except KeyError as err:
             raise ValueError(f"{where}: missing entry {err.args[0]!r}; refit the model (ddenrich fit)") from None
         except (ValueError, TypeError) as err:
@@ -485,6 +688,19 @@ def _check_choice(value, choices, name):
     if value not in choices:
         raise ValueError(f"{name}: expected one of {list(choices)}, got {value!r}")
     return value
+
+
+def check_amplification(value):
+    """None, or a finite number >= 1 (the stability guard's bound)."""
+    if value is None:
+        return None
+    try:
+        bound = float(value)
+    except (TypeError, ValueError):
+        bound = float("nan")
+    if isinstance(value, (bool, np.bool_)) or not (np.isfinite(bound) and bound >= 1.0):
+        raise ValueError(f"max_amplification: expected a number >= 1 or None, got {value!r}")
+    return bound
 
 
 def _check_top_k(top_k):

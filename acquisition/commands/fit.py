@@ -1,9 +1,11 @@
 """ddenrich fit SCENE_OR_DB: choose the kernel widths by leave-one-out and store the model.
 
 Runs :class:`ddenrich.runtime.KernelWidths` on the database's usable examples with the
-scene's ``[fit]`` settings (command-line options override them), writes the chosen widths,
-the leave-one-out error surface and the folded blending model into the database, and draws
-the error surface as a PNG (matplotlib, Agg).
+scene's ``[fit]`` settings (command-line options override them; ``--kernel``,
+``--max-amplification`` and ``--score`` have no [fit] key and default to KernelWidths'
+defaults), writes the chosen widths, the leave-one-out error surface and the folded blending
+model into the database, and draws the error surface as a PNG (matplotlib, Agg) with the
+stability guard's record (where lambda was raised to bound the coefficient amplification).
 """
 
 from __future__ import annotations
@@ -96,6 +98,12 @@ def _settings(args) -> tuple[Path, dict, bool]:
                        ("top_k", args.top_k)):
         if value is not None:
             fit[key] = tuple(value) if isinstance(value, list) else value
+    for key, value in (("kernel", getattr(args, "kernel", None)), ("score", getattr(args, "score", None)),
+                       ("max_amplification", getattr(args, "max_amplification", None))):
+        if value is not None:
+            fit[key] = value
+    if getattr(args, "no_guard", False):
+        fit["max_amplification"] = None
     if args.brute_force:
         fit["method"] = "brute"
     return db_path, fit, figures
@@ -123,22 +131,52 @@ def plot_error_surface(kw, path: Path, *, title: str = "") -> Path:
 
     err = np.asarray(kw.loo_errors_, dtype=float)
     shown = np.ma.masked_invalid(np.where(np.isfinite(err) & (err > 0), np.log10(np.where(err > 0, err, 1.0)), np.nan))
-    fig, ax = plt.subplots(figsize=(6.0, 4.8), dpi=120)
+    fig, ax = plt.subplots(figsize=(6.4, 5.6), dpi=120)
     try:
         mesh = ax.pcolormesh(kw.grid_u_, kw.grid_rho_, shown, shading="nearest", cmap="viridis")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel(r"$\sigma_u$")
         ax.set_ylabel(r"$\sigma_\rho$")
+        notes = []
+        lam_grid = getattr(kw, "regularization_grid_", None)
+        bound = getattr(kw, "max_amplification", None)
+        if lam_grid is not None and kw.blend == "rbf":
+            raised = np.asarray(lam_grid) > kw.regularization * (1 + 1e-12)
+            if raised.any():  # hatched: lambda raised by the guard to keep the amplification <= bound
+                ax.contourf(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5, 1.5], colors="none",
+                            hatches=["////"])
+                ax.contour(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5], colors="white",
+                           linewidths=0.8)
+            if bound is not None:
+                notes.append(f"stability guard: coefficient amplification <= {bound:g}; hatched: lambda raised "
+                             f"above {kw.regularization:g} ({int(raised.sum())} of {raised.size} points)")
+                notes.append(f"chosen: lambda {kw.regularization_:.3g}, amplification {kw.amplification_:.3g}")
+            else:
+                notes.append(f"no stability guard: amplification {kw.amplification_:.3g} at the chosen widths")
         ax.plot([kw.sigma_u_], [kw.sigma_rho_], marker="*", color="red", markersize=14, linestyle="none",
-                label=f"minimum {kw.loo_error_:.3g}")
-        if not np.isfinite(err).all():
-            ax.text(0.01, 0.01, "blank: singular (inf)", transform=ax.transAxes, fontsize=8)
+                label=f"chosen: LOO {kw.loo_error_:.3g}")
+        finite = np.isfinite(err)
+        if finite.any():
+            a, b = np.unravel_index(np.argmin(np.where(finite, err, np.inf)), err.shape)
+            if (kw.grid_rho_[a], kw.grid_u_[b]) != (kw.sigma_rho_, kw.sigma_u_):
+                ax.plot([kw.grid_u_[b]], [kw.grid_rho_[a]], marker="o", color="orange", markersize=8,
+                        linestyle="none", label=f"LOO minimum {err[a, b]:.3g}")
+        if not finite.all():
+            notes.append("blank: singular (inf)")
         fig.colorbar(mesh, ax=ax, label="log10 leave-one-out RMS stamp error")
-        ax.legend(loc="upper right", fontsize=8)
-        ax.set_title(title or f"leave-one-out error, {kw.n_examples_} examples ({kw.blend}, {kw.metric})", fontsize=9)
+        ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+        kernel = getattr(kw, "kernel", "chordal")
+        score = getattr(kw, "score", "loo")
+        if score == "runtime" and getattr(kw, "top_k", None) is not None:
+            notes.append(f"chosen by LOO + top-{kw.top_k} truncation error at the keys "
+                         f"({kw.top_k_error_:.3g} there)")
+        ax.set_title(title or f"leave-one-out error, {kw.n_examples_} examples\n({kw.blend}, {kw.metric}, "
+                     f"{kernel} kernel)", fontsize=9)
+        if notes:
+            fig.text(0.01, 0.01, "\n".join(notes), fontsize=6.5, va="bottom", ha="left")
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.02 + 0.025 * len(notes), 1, 1))
         fig.savefig(path)
     finally:
         plt.close(fig)
@@ -166,11 +204,24 @@ def run(args) -> int:
     print(f"  widths   sigma_rho = {kw.sigma_rho_:.4g}, sigma_u = {kw.sigma_u_:.4g} "
           f"(grid {len(kw.grid_rho_)} x {len(kw.grid_u_)}: sigma_rho {kw.grid_rho_[0]:.3g}..{kw.grid_rho_[-1]:.3g}, "
           f"sigma_u {kw.grid_u_[0]:.3g}..{kw.grid_u_[-1]:.3g})")
-    print(f"  LOO RMS  {kw.loo_error_:.4g} (masked stamp error, length units)")
+    print(f"  LOO RMS  {kw.loo_error_:.4g} (masked stamp error, length units); kernel {kw.kernel}, "
+          f"chosen by {'LOO + top-k truncation' if kw.score == 'runtime' else 'LOO'}")
     if kw.at_grid_edge_:
         print("  note     the minimum lies on the border of the grid; widen --sigma-rho / --sigma-u")
     if "condition" in info:
-        print(f"  cond     {info['condition']:.3g} (Phi + lambda I at the chosen widths)")
+        print(f"  cond     {info['condition']:.3g} (Phi + lambda I at the chosen widths; smallest eigenvalue of Phi "
+              f"{info.get('min_eigenvalue', float('nan')):.3g})")
+    if kw.blend == "rbf":
+        bound = info.get("max_amplification")
+        line = f"  guard    amplification (largest coefficient stamp / largest stamp) {kw.amplification_:.3g}"
+        if bound is None:
+            line += " (no guard)"
+        else:
+            line += f" <= {bound:g}; lambda {kw.regularization_:.3g}"
+            if kw.regularization_ > kw.regularization:
+                line += f" (raised from {kw.regularization:g})"
+            line += f"; lambda raised at {info.get('regularization_raised_points', 0)} of {kw.loo_errors_.size} grid points"
+        print(line)
     print(f"  top-k    k = {kw.top_k}, truncation RMS at the examples' own keys {kw.top_k_error_:.3g}")
     if args.dry_run:
         print("  dry run: nothing written")

@@ -485,8 +485,9 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
             for metric in ("ncc", "ncc+magnitude"):
                 stats = dict(points=0, nonfinite=0, sum_err=0.0, wmin=np.inf, wmax=-np.inf, fit_errors=0,
                              blend_nonfinite=0, nearest_ok=None, uniform_ok=None, reproduce=None, cond=0.0,
-                             phi_min=np.inf)
-                pair = ExampleKeys.build(ex.site, ex.deformation, metric).pairwise_sq_distances()
+                             phi_min=np.inf, phi_min_paper=np.inf)
+                pair = ExampleKeys.build(ex.site, ex.deformation, metric).pairwise_sq_distances()  # the default kernel
+                pair_paper = ExampleKeys.build(ex.site, ex.deformation, metric, "paper").pairwise_sq_distances()
                 for sr in grid:
                     for su in grid:
                         stats["points"] += 1
@@ -501,6 +502,9 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                         if blend == "rbf":
                             phi = np.exp(log_weights(pair[0], pair[1], width_coefficient(sr), width_coefficient(su)))
                             stats["phi_min"] = min(stats["phi_min"], float(np.linalg.eigvalsh(phi)[0]))
+                            phi = np.exp(log_weights(pair_paper[0], pair_paper[1], width_coefficient(sr),
+                                                     width_coefficient(su)))
+                            stats["phi_min_paper"] = min(stats["phi_min_paper"], float(np.linalg.eigvalsh(phi)[0]))
                         for qname, (qs, qd) in queries.items():
                             w = model.weights(qs, qd)
                             k, t = _nan(w)
@@ -548,6 +552,7 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                 conds[(case, blend, metric)] = stats["cond"]
                 if blend == "rbf":
                     phi_min[(case, metric)] = stats["phi_min"]
+                    phi_min[(case, metric, "paper")] = stats["phi_min_paper"]
                 if stats["nonfinite"] or stats["blend_nonfinite"]:
                     res.failures.append(f"{case}/{blend}/{metric}: non-finite weights or blends")
                 if blend == "shepard" and stats["sum_err"] > 1e-12:
@@ -598,12 +603,15 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
         if blend == "rbf" and worse.any():
             part += (f", all with sigma_rho >= {grid[np.flatnonzero(worse.any(axis=1))[0]]:.0e}, where Phi + lambda I "
                      f"is nearly singular (largest condition number on the grid {conds[('distinct', 'rbf', 'ncc')]:.1e}) "
-                     f"and the interpolation amplifies differences between similar examples. Phi itself is "
-                     f"not positive definite: its smallest eigenvalue on the grid is "
-                     f"{phi_min[('distinct', 'ncc')]:.3g} (ncc), {phi_min[('distinct', 'ncc+magnitude')]:.3g} "
-                     f"(ncc+magnitude), because exp(-d_u^2 / (2 sigma_u^2)) with d_u = 1 - cos = |u - u'|^2 / 2 "
-                     f"(unit vectors) is a Gaussian of the squared chordal distance, not a positive definite "
-                     f"kernel, so lambda > 0 alone does not keep Phi + lambda I away from singular")
+                     f"and the interpolation amplifies differences between similar examples. Phi of the "
+                     f"runtime's default (chordal) kernel is positive definite: its smallest eigenvalue on the "
+                     f"grid is {phi_min[('distinct', 'ncc')]:.3g} (ncc), {phi_min[('distinct', 'ncc+magnitude')]:.3g} "
+                     f"(ncc+magnitude), rounding only. With eq. (15) as printed (kernel \"paper\") it is "
+                     f"{phi_min[('distinct', 'ncc', 'paper')]:.3g} (ncc), "
+                     f"{phi_min[('distinct', 'ncc+magnitude', 'paper')]:.3g} (ncc+magnitude): not positive definite, "
+                     f"because exp(-d_u^2 / (2 sigma_u^2)) with d_u = 1 - cos = |u - u'|^2 / 2 (unit vectors) is a "
+                     f"Gaussian of the squared chordal distance, not a positive definite kernel, so lambda > 0 alone "
+                     f"does not keep Phi + lambda I away from singular there")
         text.append(part)
     for i, s_ in enumerate(grid):
         m = BlendModel.fit(ex, s_, s_, blend="shepard", metric="ncc", top_k=None)
@@ -621,6 +629,8 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                         "max_condition_rbf": conds[("distinct", "rbf", "ncc")],
                         "phi_min_eigenvalue_ncc": phi_min[("distinct", "ncc")],
                         "phi_min_eigenvalue_magnitude": phi_min[("distinct", "ncc+magnitude")],
+                        "phi_min_eigenvalue_paper_ncc": phi_min[("distinct", "ncc", "paper")],
+                        "phi_min_eigenvalue_paper_magnitude": phi_min[("distinct", "ncc+magnitude", "paper")],
                         "clear_errors": len(res.errors)})
     res.tables["kernel_widths"] = Table(
         ["case", "blend", "metric", "N", "grid points", "fit errors", "non-finite", "weights range",
@@ -750,10 +760,12 @@ normalised (the nearest example wins as sigma -> 0, uniform as sigma -> infinity
 kernel weights stay in [0, 1], rest states use the defined limits of d_u, and duplicates
 are solvable with lambda > 0 and a clear SingularKernelError with lambda = 0. Accuracy is a
 different matter for the rbf blend: where sigma is comparable to or larger than the descriptor
-distances its leave-one-out error grows far beyond the stamps' own size, because Phi is not
-positive definite (eq. 15 with d_u = 1 - cos applies a Gaussian to the *squared* chordal
-distance of the unit deformation vectors) and Phi + lambda I gets nearly singular; shepard
-never does worse than predicting no detail. The cross-validated fit guards against this by
-choosing sigma at the LOO minimum, but a kernel on sqrt(2 d_u) (the chordal distance itself)
-would make Phi positive definite.
+distances its leave-one-out error grows far beyond the stamps' own size, because Phi + lambda I
+gets nearly singular and the interpolation amplifies differences between similar examples;
+shepard never does worse than predicting no detail. With eq. (15) as printed (kernel "paper")
+Phi is not even positive definite (a Gaussian of d_u = 1 - cos = |u - u'|^2 / 2, the *squared*
+chordal distance of the unit deformation vectors); the runtime's default kernel is a Gaussian
+of the chordal distance sqrt(2 d_u) itself, which is positive definite (the probe reports both
+smallest eigenvalues). KernelWidths also bounds the amplification of the folded coefficients
+(max_amplification), which this probe's direct BlendModel.fit calls do not.
 """

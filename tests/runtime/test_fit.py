@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ddenrich.runtime import (
+    BlendModel,
     EmptyExampleSetError,
     ExampleSet,
     KernelWidths,
@@ -104,9 +105,9 @@ def test_kernel_widths_estimator_contract(rng, syn):
     assert kw.fit(ex) is kw
     assert kw.loo_errors_.shape == (6, 6)
     np.testing.assert_allclose(kw.grid_rho_, np.geomspace(0.01, 10, 6))
-    a, b = np.unravel_index(np.argmin(kw.loo_errors_), (6, 6))
+    a, b = np.unravel_index(np.argmin(kw.scores_), (6, 6))
     assert (kw.sigma_rho_, kw.sigma_u_) == (kw.grid_rho_[a], kw.grid_u_[b])
-    assert kw.loo_error_ == kw.loo_errors_.min()
+    assert kw.loo_error_ == kw.loo_errors_[a, b]
     assert kw.model_.sigma_rho == kw.sigma_rho_ and kw.model_.top_k == 4
     assert np.isfinite(kw.top_k_error_) and kw.n_examples_ == 10
     np.testing.assert_array_equal(kw.model_.extra["loo_errors"], kw.loo_errors_)
@@ -124,11 +125,36 @@ def test_widths_recovered_on_a_smooth_problem(rng):
     stamps = np.sin(t)[:, None, None, None] * phi[None, :, None, None] * np.ones((1, 5, 5, 3))
     stamps += np.cos(2 * t)[:, None, None, None] * phi[None, None, :, None]
     ex = ExampleSet.from_arrays(site, de, stamps)
-    kw = KernelWidths(grid=21, sigma_rho=(1e-4, 10), sigma_u=(0.1, 1)).fit(ex)
+    # top_k=None: the full blend, so the score is the leave-one-out error itself
+    kw = KernelWidths(grid=21, sigma_rho=(1e-4, 10), sigma_u=(0.1, 1), top_k=None).fit(ex)
+    np.testing.assert_array_equal(kw.scores_, kw.loo_errors_)
     errors = kw.loo_errors_.min(axis=1)
     assert 0 < np.argmin(errors) < 20
     assert kw.loo_error_ < 1e-3 * errors[0]
     assert kw.loo_error_ < errors[-1]
+
+
+@pytest.mark.parametrize("blend", ["rbf", "shepard"])
+def test_runtime_score_adds_the_top_k_truncation_at_the_keys(rng, syn, blend):
+    """score="runtime" = LOO + the masked RMS of (top-k blend - full blend) at the keys, the
+    latter equal to querying the folded models through the run-time path."""
+    ex = syn.random_example_set(rng, n=14, mask_fraction=0.3)
+    kw = KernelWidths(grid=4, sigma_rho=(0.05, 5), sigma_u=(0.1, 3), top_k=5, blend=blend).fit(ex)
+    np.testing.assert_allclose(kw.scores_, kw.loo_errors_ + kw.truncation_errors_, rtol=1e-15)
+    a, b = np.unravel_index(np.argmin(kw.scores_), kw.scores_.shape)
+    assert (kw.sigma_rho_, kw.sigma_u_) == (kw.grid_rho_[a], kw.grid_u_[b])
+    for i, j in ((0, 0), (3, 2), (a, b)):
+        model = BlendModel.fit(ex, kw.grid_rho_[i], kw.grid_u_[j], blend=blend,
+                               regularization=kw.regularization_grid_[i, j], top_k=5)
+        sq = 0.0
+        for e in range(ex.n):
+            beta = model.weights(ex.site[e], ex.deformation[e])
+            diff = model.blend_stamp(beta)[0] - (beta @ model._flat).reshape(ex.stamps.shape[1:])
+            sq += float((diff[ex.masks[e]] ** 2).sum())
+        assert kw.truncation_errors_[i, j] == pytest.approx(np.sqrt(sq / ex.masks.sum()), rel=1e-8, abs=1e-14)
+    loo = KernelWidths(grid=4, sigma_rho=(0.05, 5), sigma_u=(0.1, 3), top_k=5, blend=blend, score="loo").fit(ex)
+    np.testing.assert_array_equal(loo.scores_, loo.loo_errors_)
+    assert loo.loo_error_ == loo.loo_errors_.min()
 
 
 @pytest.mark.parametrize("blend", ["rbf", "shepard"])
@@ -165,6 +191,10 @@ def test_empty_and_single_example_sets_are_clear_errors(rng, syn):
         ({"grid": 2.5}, "grid"),
         ({"top_k": 0}, "top_k"),
         ({"method": "fast"}, "method"),
+        ({"kernel": "gauss"}, "kernel: expected one of"),
+        ({"score": "aic"}, "score: expected one of"),
+        ({"max_amplification": 0.5}, "max_amplification: expected a number >= 1"),
+        ({"max_amplification": "big"}, "max_amplification"),
     ],
 )
 def test_bad_estimator_parameters_fail_at_fit(rng, syn, kwargs, match):

@@ -107,21 +107,33 @@ def test_shepard_blend_is_the_normalised_average(rng, syn):
     np.testing.assert_array_equal(model.interpolating_weights(s, d), beta)
 
 
+@pytest.mark.parametrize("kernel", ["chordal", "paper"])
 @pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
 @pytest.mark.parametrize("blend", ["rbf", "shepard"])
-def test_single_query_hot_path_equals_the_batch_path(rng, syn, metric, blend):
+def test_single_query_hot_path_equals_the_batch_path(rng, syn, metric, blend, kernel):
     ex = syn.random_example_set(rng, n=12)
     de = ex.deformation.copy()
     de[4] = 0.0  # an example at rest
     ex = ExampleSet.from_arrays(ex.site, de, ex.stamps, ex.masks)
-    model = BlendModel.fit(ex, 0.3, 0.4, metric=metric, blend=blend)
-    S = rng.normal(size=(6, 40)) * 0.1
-    D = rng.normal(size=(6, 36))
+    model = BlendModel.fit(ex, 0.3, 0.4, metric=metric, blend=blend, kernel=kernel)
+    S = rng.normal(size=(7, 40)) * 0.1
+    D = rng.normal(size=(7, 36))
     D[2] = 0.0  # a query at rest
     D[3] = ex.deformation[7]
+    S[5], D[5] = ex.site[9], ex.deformation[9]  # at a key (the exact-difference branch)
+    S[6], D[6] = ex.site[4], 0.0  # at the rest example's key
     batch = model.weights(S, D)
-    for k in range(6):
+    for k in range(7):
         np.testing.assert_allclose(model.weights(S[k], D[k]), batch[k], rtol=1e-12, atol=1e-300)
+    # the kernel of eq. (15) / the chordal one, from the descriptors' distances
+    from ddenrich.descriptors import deformation_distance, deformation_kernel_distance
+
+    for k in range(7):
+        dk = (deformation_kernel_distance(D[k], ex.deformation, metric=metric) if kernel == "chordal"
+              else deformation_distance(D[k], ex.deformation, metric=metric))
+        w = np.exp(-((ex.site - S[k]) ** 2).sum(1) / (2 * 0.3**2) - dk**2 / (2 * 0.4**2))
+        expect = w if blend == "rbf" else w / w.sum()
+        np.testing.assert_allclose(model.weights(S[k], D[k]), expect, rtol=1e-10, atol=1e-300)
 
 
 def test_top_k_blends_the_k_largest_weights(rng, syn):
@@ -279,6 +291,58 @@ def test_storage_round_trip(rng, syn):
     np.testing.assert_array_equal(back.weights(s, d), model.weights(s, d))
     np.testing.assert_array_equal(back.blend_stamp(back.weights(s, d))[0], model.blend_stamp(model.weights(s, d))[0])
     assert back.example_keys == model.example_keys and back.top_k == 3 and back.metric == "ncc+magnitude"
+
+
+@pytest.mark.parametrize("kernel", ["chordal", "paper"])
+def test_storage_keeps_the_kernel_and_reads_format_1_as_the_paper_kernel(rng, syn, kernel):
+    import json
+
+    from ddenrich.runtime import LegacyModelWarning
+
+    ex = syn.random_example_set(rng, n=7)
+    model = BlendModel.fit(ex, 0.4, 0.6, kernel=kernel)
+    attrs = json.loads(json.dumps(model.attrs()))
+    assert attrs["format"] == 2 and attrs["kernel"] == kernel
+    back = BlendModel.from_arrays(model.to_arrays(), attrs)
+    assert back.kernel == kernel
+    s, d = rng.normal(size=40) * 0.1, rng.normal(size=36)
+    np.testing.assert_array_equal(back.weights(s, d), model.weights(s, d))
+    if kernel == "paper":  # a model written before the kernel attribute existed
+        old = {k: v for k, v in attrs.items() if k != "kernel"}
+        old["format"] = 1
+        with pytest.warns(LegacyModelWarning, match="format-1 model.*refit"):
+            legacy = BlendModel.from_arrays(model.to_arrays(), old)
+        assert legacy.kernel == "paper"
+        np.testing.assert_array_equal(legacy.weights(s, d), model.weights(s, d))
+    bad = dict(attrs)
+    del bad["kernel"]
+    with pytest.raises(ValueError, match="missing entry 'kernel'"):
+        BlendModel.from_arrays(model.to_arrays(), bad)
+
+
+def test_fit_records_the_fold_diagnostics(rng, syn):
+    """info: amplification = max_j |C_j| / max_i |Psi_i| (stamp norms), min eigenvalue of Phi,
+    condition, against numpy.linalg; max_amplification raises lambda to meet the bound."""
+    ex = syn.random_example_set(rng, n=10)
+    site = np.concatenate([ex.site, ex.site[:2] + 1e-6])  # near-duplicates with other stamps
+    de = np.concatenate([ex.deformation, ex.deformation[:2] * (1 + 1e-6)])
+    st = np.concatenate([ex.stamps, rng.normal(size=(2,) + ex.stamps.shape[1:])])
+    near = ExampleSet.from_arrays(site, de, st)
+    plain = BlendModel.fit(near, 0.5, 0.5, top_k=None)
+    keys = plain.keys
+    drho2, dk2 = keys.pairwise_sq_distances()
+    phi = np.exp(-drho2 / (2 * 0.25) - dk2 / (2 * 0.25))
+    C = np.linalg.solve(phi + 1e-8 * np.eye(12), st.reshape(12, -1))
+    amp = np.linalg.norm(C, axis=1).max() / np.linalg.norm(st.reshape(12, -1), axis=1).max()
+    assert plain.info["amplification"] == pytest.approx(amp, rel=1e-6) and amp > 1e3
+    assert plain.info["min_eigenvalue"] == pytest.approx(np.linalg.eigvalsh(phi)[0], rel=1e-6, abs=1e-12)
+    assert plain.info["regularization"] == 1e-8 and plain.regularization == 1e-8
+    guarded = BlendModel.fit(near, 0.5, 0.5, top_k=None, max_amplification=50.0)
+    assert guarded.info["amplification"] <= 50.0 and guarded.regularization > 1e-8
+    assert guarded.info["regularization_requested"] == 1e-8
+    assert guarded.info["amplification_requested"] == pytest.approx(amp, rel=1e-6)
+    C = np.linalg.solve(phi + guarded.regularization * np.eye(12), st.reshape(12, -1))
+    np.testing.assert_allclose(guarded.coefficients.reshape(12, -1), C, rtol=1e-8, atol=1e-10)
 
 
 def test_storage_rejects_a_damaged_model(rng, syn):
