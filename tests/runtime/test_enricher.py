@@ -238,3 +238,60 @@ def test_partial_masks_use_the_mask_aware_lookup(slab, slab_examples):
     plain = np.zeros_like(res.offsets)
     plain[keep] = sample_stamp(exm.stamps[4], ex.stamp_radius, local[keep, :2]) @ B.T
     assert np.abs(plain - expect).max() > 1e-3 * np.abs(expect).max()  # the renormalisation mattered
+
+
+def test_own_detail_is_reproduced_with_mls_rotation_under_the_stamp_convention(slab, slab_examples, syn):
+    """Stamps store B_i^T R_i^T d_i (R_i: the MLS rotation of the example's coarse state at
+    p_i; docs/INTERFACES.md "Stamps", acquisition/pipeline.py): enriching the example's own
+    state with rotation="mls" gives back d_i itself, also when R_i is far from I. The stamp
+    is written here as the pipeline does, with ``make_stamp(..., d @ R_i, ...)``; d_i is linear
+    in x, so rasterisation and bilinear lookup are exact. With the older B_i^T d_i the
+    offsets would be R_i d_i."""
+    from ddenrich.acquisition.stamps import make_stamp
+    from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
+    from ddenrich.runtime import ExampleSet
+
+    ex, extra = slab_examples
+    X = slab.points
+    p = np.array([7 / 14, 7 / 14, 0.0])  # the face centre: the stamp square lies on the top face
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    Q = np.eye(3) + np.sin(0.5) * K + (1 - np.cos(0.5)) * K @ K  # 0.5 rad
+    u0 = syn.dent(X, p, 0.02, 0.09, (0.01, 0.004))
+    u = (X + u0) @ Q.T + np.array([0.2, -0.1, 0.05]) - X  # the dented state, rigidly moved
+    site = site_descriptor(X, slab.volumes, p, slab.h)
+    mu = deformation_descriptor(X, slab.volumes, u, p, slab.h)
+    R_i = mu.R
+    angle = np.arccos(np.clip((np.trace(R_i) - 1) / 2, -1, 1))
+    assert angle > 0.4  # non-trivial
+    B = stamping_frame([0.0, 0.0, 1.0], site, mu)
+    A = np.array([[0.01, -0.02, 0.005], [0.015, 0.004, -0.01], [-0.008, 0.012, 0.02]])
+    d = np.array([0.003, -0.002, 0.004]) + (slab.surface_points - p) @ A.T  # detail, world components
+    R, G = ex.stamp_radius, ex.resolution
+    stamp, mask = make_stamp(slab.surface_points, slab.surface_triangles, slab.surface_normals, d @ R_i, p, B,
+                             R, G, 0.0)
+    assert mask.all()
+    own = ExampleSet.from_arrays(np.vstack([ex.site, site.in_frame(B).vector]),
+                                 np.vstack([ex.deformation, mu.in_frame(B).vector]),
+                                 np.concatenate([ex.stamps, stamp[None]]), stamp_radius=R, h=slab.h)
+    model = BlendModel.fit(own, 0.02, 0.3, metric="ncc+magnitude", regularization=0.0, top_k=None)
+    bound = Enricher(model).bind(X, slab.volumes, slab.surface_points, slab.surface_normals,
+                                 slab.surface_triangles, rotation="mls")
+    res = bound.enrich(p, u)
+    np.testing.assert_allclose(res.frame, B, atol=1e-12)
+    np.testing.assert_allclose(res.rotation, R_i, atol=1e-12)
+    local = (slab.surface_points - p) @ B
+    keep = (np.abs(local) <= R).all(axis=1) & (slab.surface_normals @ B[:, 2] > 1e-6)
+    assert keep.sum() > 20 and set(res.vertices) == set(np.flatnonzero(keep))
+    np.testing.assert_allclose(res.offsets[keep], d[keep], rtol=0, atol=1e-8 * np.abs(d).max())
+    assert np.abs(res.offsets[~keep]).max() == 0.0
+    # the older convention (B^T d, no R_i^T) gives R_i d instead
+    old_stamp, _ = make_stamp(slab.surface_points, slab.surface_triangles, slab.surface_normals, d, p, B, R, G, 0.0)
+    old = ExampleSet.from_arrays(own.site, own.deformation, np.concatenate([ex.stamps, old_stamp[None]]),
+                                 stamp_radius=R, h=slab.h)
+    old_bound = Enricher(BlendModel.fit(old, 0.02, 0.3, metric="ncc+magnitude", regularization=0.0,
+                                        top_k=None)).bind(X, slab.volumes, slab.surface_points, slab.surface_normals,
+                                                          slab.surface_triangles, rotation="mls")
+    got = old_bound.enrich(p, u).offsets[keep]
+    np.testing.assert_allclose(got, d[keep] @ R_i.T, rtol=0, atol=1e-8 * np.abs(d).max())
+    assert np.abs(got - d[keep]).max() > 0.2 * np.abs(d).max()
