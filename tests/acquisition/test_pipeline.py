@@ -50,6 +50,9 @@ radius = 0.3
 kind = "press"
 depths = [0.05, 0.1]
 
+[solver]
+penalty = 200  # a stiff penalty: the default's penetration fails the pass-through guard on this coarse P1 mesh
+
 [stamp]
 radius = 0.6
 resolution = 12

@@ -68,14 +68,23 @@ def snapshot(root: Path) -> dict:
     return out
 
 
-def tiny_scene(folder: Path, *edits: tuple[str, str], extra: str = "", regions: int = 2,
-               name: str = "tiny.toml") -> Path:
+def tiny_scene(folder: Path, *edits: tuple[str, str], solver: dict | None = None, extra: str = "",
+               regions: int = 2, name: str = "tiny.toml") -> Path:
     """The TINY scene of test_pipeline.py in ``folder`` (output ``folder/out``), with text
-    replacements ``(old, new)`` (each must occur) and ``extra`` TOML appended."""
+    replacements ``(old, new)`` (each must occur), ``solver`` keys set in its [solver]
+    table (made when TINY has none) and ``extra`` TOML appended."""
     path = pipeline_helpers().write_scene(folder, regions=regions, name=name)
     text = path.read_text()
     for old, new in edits:
         assert old in text, f"scene edit {old!r} does not apply"
         text = text.replace(old, new, 1)
+    if solver:
+        lines = "".join(f"{k} = {v}\n" for k, v in solver.items())
+        if "\n[solver]\n" in text:
+            head, tail = text.split("\n[solver]\n", 1)
+            kept = [l for l in tail.split("\n") if l.split("=")[0].strip() not in solver]
+            text = head + "\n[solver]\n" + lines + "\n".join(kept)
+        else:
+            text += "\n[solver]\n" + lines
     path.write_text(text + extra)
     return path

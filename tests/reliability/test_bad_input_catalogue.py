@@ -97,8 +97,8 @@ class Workspace:
     root: Path
     shared: dict = field(default_factory=dict)
 
-    def scene(self, *edits, extra: str = "") -> Path:
-        return tiny_scene(self.root, *edits, extra=extra)
+    def scene(self, *edits, extra: str = "", solver: dict | None = None) -> Path:
+        return tiny_scene(self.root, *edits, extra=extra, solver=solver)
 
     def copy(self, name: str, as_name: str | None = None) -> Path:
         src = self.shared[name]
@@ -112,9 +112,10 @@ def acquire(path) -> list:
     return ["acquire", str(path), "--no-progress"]
 
 
-def config_case(kind: str, edit: tuple[str, str] | None, *says: str, extra: str = "") -> Case:
+def config_case(kind: str, edit: tuple[str, str] | None, *says: str, extra: str = "", solver=None) -> Case:
     """A bad scene config fed to `ddenrich acquire` (the command that would write): exit 2."""
-    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(*([edit] if edit else []), extra=extra)), 2, says)])
+    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(*([edit] if edit else []), extra=extra,
+                                                                 solver=solver)), 2, says)])
 
 
 def mesh_scene(ws: Workspace, kind: str) -> Path:
@@ -358,7 +359,7 @@ CASES = [
     config_case("NaN kernel width", None, "fit.sigma_u[0]", "expected a finite number", "got nan",
                 extra="\n[fit]\nsigma_u = [nan, 1.0]\n"),
     config_case("solver floor above the first step", None, "solver.min_step",
-                "expected min_step <= initial_step (0.25)", "got 0.5", extra="\n[solver]\nmin_step = 0.5\n"),
+                "expected min_step <= initial_step (0.25)", "got 0.5", solver={"min_step": 0.5}),
     config_case("layers thicker than the object", ('support = "bottom"', 'support = "bottom"\nlayers = '
                 '[{ name = "skin", thickness = 1.5, material = { E = 1e5, nu = 0.3 } }]'), "object.layers",
                 "expected layers thinner in total than half the smallest extent (1.0)", "got 1.5"),

@@ -48,11 +48,11 @@ H = _load_helpers()
 THREE_POINTS = ("points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0]]",
                 "points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0], [-0.5, 0.5, 2.0]]")
 #: small fixed load steps make each task last long enough to be interrupted in the middle
-SLOW = "\n[solver]\npenalty = 200\ninitial_step = 0.0125\nmax_step = 0.0125\n"
+SLOW = {"penalty": 200, "initial_step": 0.0125, "max_step": 0.0125}
 
 
 def slow_scene(folder: Path) -> Path:
-    return H.tiny_scene(folder, THREE_POINTS, regions=3, extra=SLOW)
+    return H.tiny_scene(folder, THREE_POINTS, regions=3, solver=SLOW)
 
 
 def keys_by_site(db_path) -> dict:
@@ -216,12 +216,12 @@ def test_a_disk_that_takes_no_byte_is_reported_before_solving(tmp_path):
 def test_a_disk_full_at_a_commit_loses_nothing_and_the_rerun_resumes(tmp_path):
     """The database holds pattern 0; pattern 1 is added, and the process may not write a file
     64 KiB larger than the database: the commit is refused cleanly (not an HDF5 crash)."""
-    first = H.tiny_scene(tmp_path, name="first.toml", extra="\n[solver]\npenalty = 200\n")
+    first = H.tiny_scene(tmp_path, name="first.toml", solver={"penalty": 200})
     assert main(["acquire", str(first), "--no-progress"]) == 0
     db_path = tmp_path / "out" / "tiny.h5"
     before = H.snapshot(tmp_path / "out")
     more = H.tiny_scene(tmp_path, ("[stamp]", '[[patterns]]\nkind = "press"\ndepths = [0.15]\n\n[stamp]'),
-                        name="more.toml", extra="\n[solver]\npenalty = 200\n")
+                        name="more.toml", solver={"penalty": 200})
     run = limited(tmp_path, db_path.stat().st_size + 2**16, "acquire", more, "--no-progress")
     assert run.returncode == 1, run.stdout + run.stderr
     assert "Segmentation fault" not in run.stderr and run.returncode != -signal.SIGSEGV

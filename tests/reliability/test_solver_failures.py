@@ -48,10 +48,8 @@ HOPELESS = {"max_newton": 1, "initial_step": 0.125, "min_step": 0.03125}
 
 
 def scene(folder: Path, *, second: bool, solver: dict | None = None, name: str = "tiny.toml") -> Path:
-    table = {"penalty": 200, **(solver or {})}
     edits = [SECOND_PATTERN] if second else []
-    return H.tiny_scene(folder, *edits, name=name,
-                        extra="\n[solver]\n" + "".join(f"{k} = {v}\n" for k, v in table.items()))
+    return H.tiny_scene(folder, *edits, name=name, solver={"penalty": 200, **(solver or {})})
 
 
 def test_hopeless_settings_are_robustness_keys():
