@@ -117,7 +117,8 @@ def main(argv=None) -> int:
                 printed[node] = int(m.group(1))
                 faults[name] += int(m.group(1)) - 1  # the test was counted once already
         tail = [l for l in run.stdout.splitlines() if re.search(r"\d+ (passed|failed)", l)]
-        outcome = (run.returncode, tail[-1] if tail else run.stdout[-2000:])
+        failures = [l for l in run.stdout.splitlines() if l.startswith(("FAILED ", "ERROR "))]
+        outcome = (run.returncode, (tail[-1] if tail else run.stdout[-2000:]), failures)
 
     kinds = catalogue()
     print("Bad-input catalogue (tests/reliability/test_bad_input_catalogue.py): "
@@ -137,7 +138,9 @@ def main(argv=None) -> int:
     if args.run:
         for node, n in printed.items():
             print(f"  {node.split('::')[1]}: {n}")
-        code, line = outcome
+        code, line, failures = outcome
+        for f in failures:
+            print(f"  {f[:200]}")
         print(f"run: {line.strip()} (exit {code}); examples lost: "
               + ("0 (every test asserts that each committed example is still there)" if code == 0 else "see the failures"))
         return code
