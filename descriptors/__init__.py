@@ -5,8 +5,12 @@ Functional core (METHOD.md 1-6, docs/METHOD-NOTES.md "Descriptors"):
 * ``hermite_tensors``          multivariate Hermite tensors H_0..H_N (eq. 3)
 * ``site_descriptor``          rho_0..rho_N of the density around p (eqs. 7-8)
 * ``deformation_descriptor``   mu_1..mu_N of the rigid-motion-free displacement (eqs. 10-11)
+* ``prepare_window``           the same at one contact point, prepared once for many
+                               displacements (``DeformationWindow.descriptor``, microseconds)
 * ``stamping_frame``           the frame B (4.4) with the recorded rule
+                               (``stamping_frame_from_vectors``: from flat world vectors)
 * ``rotate``                   change of basis of any tensor (eq. 18)
+                               (``rotate_flat``: of every moment of a flat descriptor vector)
 * ``site_distance``            d_rho (eq. 9)
 * ``deformation_distance``     d_u (eq. 14) and the amplitude-aware variant
 * ``deformation_features``     feature map of the runtime's positive definite kernel
@@ -16,7 +20,7 @@ Functional core (METHOD.md 1-6, docs/METHOD-NOTES.md "Descriptors"):
 ``ddenrich.descriptors.synthetic`` holds test objects and the Table-1 deformation modes.
 """
 
-from ._deformation import DeformationDescriptor, deformation_descriptor
+from ._deformation import DeformationDescriptor, DeformationWindow, deformation_descriptor, prepare_window
 from ._distance import (
     DEFORMATION_METRICS,
     deformation_distance,
@@ -24,11 +28,11 @@ from ._distance import (
     deformation_kernel_distance,
     site_distance,
 )
-from ._frame import FRAME_RULES, stamping_frame
+from ._frame import FRAME_RULES, stamping_frame, stamping_frame_from_vectors
 from ._hermite import hermite_tensors
 from ._mesh import Surface, boundary_surface, mesh_quadrature
 from ._site import SiteDescriptor, site_descriptor
-from ._tensor import rotate
+from ._tensor import rotate, rotate_flat
 from ._validation import (
     DegenerateWindowWarning,
     DescriptorWarning,
@@ -42,9 +46,13 @@ __all__ = [
     "SiteDescriptor",
     "deformation_descriptor",
     "DeformationDescriptor",
+    "prepare_window",
+    "DeformationWindow",
     "stamping_frame",
+    "stamping_frame_from_vectors",
     "FRAME_RULES",
     "rotate",
+    "rotate_flat",
     "site_distance",
     "deformation_distance",
     "deformation_features",

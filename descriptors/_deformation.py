@@ -3,23 +3,17 @@ at the contact point removed (METHOD.md 4, paper eqs. 10-11)."""
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import _base
-from ._kernel import (
-    axis_hermite,
-    distinct_from_sums,
-    gaussian_window,
-    pair_rows,
-    segment_products,
-    window_coordinates,
-    xy_rows,
-)
+from ._kernel import window_coordinates
+from ._mls import MLS_RCOND, WindowSet, proper_polar_rotation
 from ._neighbours import segment_starts, window_pairs
-from ._site import split_distinct, warn_if_under_resolved
+from ._site import warn_if_under_resolved
 from ._validation import (
     DegenerateWindowWarning,
     InvertedDeformationWarning,
@@ -31,12 +25,12 @@ from ._validation import (
     as_weights,
 )
 
-__all__ = ["DeformationDescriptor", "deformation_descriptor"]
+__all__ = ["DeformationDescriptor", "deformation_descriptor", "DeformationWindow", "prepare_window",
+           "proper_polar_rotation", "MLS_RCOND"]
 
 _FIRST, _EXTRA = 1, 1  # mu_1..mu_N, mu_n has rank n + 1
-#: Eigenvalues of the window's position covariance below this fraction of the largest
-#: count as missing directions of the moving-least-squares fit.
-MLS_RCOND = 1e-9
+_ONE_WINDOW = np.zeros(1, dtype=np.intp)
+_ONE_WINDOW.setflags(write=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,6 +83,16 @@ class DeformationDescriptor:
         object.__setattr__(self, "moments", moments)
         object.__setattr__(self, "frame", _base.checked_frame(self.frame, batch))
         object.__setattr__(self, "h", as_positive_scalar("h", self.h))
+
+    @classmethod
+    def _trusted(cls, moments, frame, h, F, R, t, det_F, inverted, degenerate) -> "DeformationDescriptor":
+        """Construct without the checks of __post_init__ (float64 moments of the right
+        shapes, a checked frame and h: what the descriptor functions produce)."""
+        self = object.__new__(cls)
+        for name, value in (("moments", moments), ("frame", frame), ("h", h), ("F", F), ("R", R), ("t", t),
+                            ("det_F", det_F), ("inverted", inverted), ("degenerate", degenerate)):
+            object.__setattr__(self, name, value)
+        return self
 
     @property
     def order(self) -> int:
@@ -195,6 +199,9 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
        mu_n has rank n + 1; its first index is the displacement component. mu_0 = 0 is
        dropped. The moments are dimensionless (displacements in units of h).
 
+    The arithmetic is :class:`ddenrich.descriptors._mls.WindowSet`, the same that
+    :func:`prepare_window` uses for one contact point and many displacements.
+
     Parameters
     ----------
     points : array_like of shape (M, 3)
@@ -241,168 +248,204 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
     cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
 
     K = queries.shape[0]
-    n_rows = len(pair_rows(order)[0])
-    sums = np.zeros((K, n_rows, 3, order + 1))
-    fit = {
-        "G": np.zeros((K, 3, 3)),
-        "t": np.zeros((K, 3)),
-        "rank": np.zeros(K, dtype=int),
-        "volume": np.zeros(K),
-        "spacing": np.zeros(K),
-    }
+    out = _Results(K, order)
     points_t, queries_t = np.ascontiguousarray(points.T), np.ascontiguousarray(queries.T)
     displacement_t = np.ascontiguousarray(displacement.T) / h
-    for pair_query, pair_point in window_pairs(points, queries, cutoff * h):
+    # batches of whole windows, ~16k pairs (fewer for high orders: w H_n holds sum 3^n rows per pair)
+    max_pairs = min(1 << 14, max(256, (1 << 21) // sum(3**n for n in range(1, order + 1))))
+    for pair_query, pair_point in window_pairs(points, queries, cutoff * h, max_pairs=max_pairs):
         r = window_coordinates(points_t, queries_t, pair_point, pair_query, h)
-        point_volume = volumes.take(pair_point)
-        weight = gaussian_window(r)
-        weight *= point_volume * h**-3
-        u = displacement_t.take(pair_point, axis=1)
         starts = segment_starts(pair_query)
-        ids = pair_query[starts]
-        G, t_h, rank, volume, spacing = fit_affine(r, u, weight, point_volume, starts)
-        fit["G"][ids], fit["t"][ids], fit["rank"][ids] = G, t_h * h, rank
-        fit["volume"][ids], fit["spacing"][ids] = volume, spacing
-        R = proper_polar_rotation(np.eye(3) + G)
-        run = np.repeat(np.arange(ids.size), np.diff(np.append(starts, weight.size)))
-        ubar = rigid_free_displacement(r, u, R, t_h, run)
-        he = axis_hermite(r, order, clip=cutoff > 40)
-        rows = xy_rows(he, weight, order)
-        columns = (ubar[:, None, :] * he[2][None, :, :]).reshape(3 * (order + 1), -1)
-        sums[ids] = segment_products(rows, columns, starts).reshape(ids.size, n_rows, 3, order + 1)
-    # sums[k, (a, b), i, c] -> distinct[k, i, component]
-    distinct = distinct_from_sums(np.moveaxis(sums, 2, 1), order, 1)
+        windows = WindowSet(r, volumes.take(pair_point), h, starts, order, clip=cutoff > 40)
+        out.store(pair_query[starts], windows, windows.evaluate(displacement_t.take(pair_point, axis=1)), h)
+    return out.descriptor(h, order, single)
 
-    F = np.eye(3) + fit["G"]
-    R = proper_polar_rotation(F)
-    det_F = np.linalg.det(F)
+
+class _Results:
+    """Per contact point outputs of :class:`WindowSet` evaluations, and the descriptor."""
+
+    def __init__(self, K: int, order: int):
+        self.vectors = np.zeros((K, _base.vector_length(order, _FIRST, _EXTRA)))
+        self.G = np.zeros((K, 3, 3))
+        self.R = np.broadcast_to(np.eye(3), (K, 3, 3)).copy()
+        self.t = np.zeros((K, 3))
+        self.det = np.ones(K)
+        self.rank = np.zeros(K, dtype=int)
+        self.volume = np.zeros(K)
+        self.spacing = np.zeros(K)
+
+    def store(self, ids, windows: WindowSet, evaluated, h: float) -> None:
+        vectors, G, R, t, det = evaluated
+        self.vectors[ids], self.G[ids], self.R[ids], self.t[ids], self.det[ids] = vectors, G, R, t * h, det
+        self.rank[ids], self.volume[ids], self.spacing[ids] = windows.rank, windows.total, windows.spacing
+
+    def descriptor(self, h: float, order: int, single: bool) -> "DeformationDescriptor":
+        warn_if_under_resolved(h, self.volume, self.spacing, stacklevel=4)
+        return _descriptor(self.vectors, self.G, self.R, self.t, self.det, self.rank, h, order, single)
+
+
+def _descriptor(vectors, G, R, t, det_F, rank, h, order, single, stacklevel=5):
+    """The DeformationDescriptor of evaluated windows (K of them), with the fit warnings."""
+    F = G + _base.IDENTITY
     inverted = det_F <= 0
-    degenerate = fit["rank"] < 3
-    warn_if_under_resolved(h, fit["volume"], fit["spacing"])
-    _warn_fit_problems(degenerate, inverted, det_F, fit["rank"])
-
-    moments = split_distinct(distinct, order, first=1, lead=(3,))
-    t = fit["t"]
+    degenerate = rank < 3
+    if inverted.any() or degenerate.any():
+        _warn_fit_problems(degenerate, inverted, det_F, rank, stacklevel=stacklevel)
+    ranks = _base.moment_ranks(order, _FIRST, _EXTRA)
+    moments, start = [], 0
+    lead = () if single else (vectors.shape[0],)
+    source = vectors[0] if single else vectors
+    for r in ranks:
+        moments.append(source[..., start:start + 3**r].reshape(lead + (3,) * r))
+        start += 3**r
     if single:
-        moments = tuple(m[0] for m in moments)
-        return DeformationDescriptor(
-            moments, _base.IDENTITY, h, F[0], R[0], t[0], float(det_F[0]),
-            bool(inverted[0]), bool(degenerate[0]),
-        )
-    return DeformationDescriptor(moments, _base.IDENTITY, h, F, R, t, det_F, inverted, degenerate)
+        return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, F[0], R[0], t[0], float(det_F[0]),
+                                              bool(inverted[0]), bool(degenerate[0]))
+    return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, F, R, t, det_F, inverted, degenerate)
 
 
-def fit_affine(r, u, weight, volumes, starts):
-    """Weighted least-squares affine fit u ~ t + G r per window (all in units of h).
+class DeformationWindow:
+    """The deformation descriptor's window at one contact point, prepared once.
+
+    Built by :func:`prepare_window`. Everything that depends on the rest configuration only
+    (which points are within ``cutoff h`` of p, their weights omega V / h^3, the
+    moving-least-squares design and its pseudo-inverse, the Hermite factors of the moments)
+    is computed at preparation; :meth:`descriptor` then costs two small matrix products, a
+    3 x 3 SVD and a gather per displacement (tens of microseconds for a few hundred window
+    points). The arithmetic is the one :func:`deformation_descriptor` uses, so the results
+    are the same (tests: 1e-13).
+
+    Attributes
+    ----------
+    p : ndarray of shape (3,)
+    h : float
+    order : int
+    cutoff : float
+    index : ndarray of int, shape (m,)
+        The window points: indices into the ``points`` given to :func:`prepare_window`
+        (``|points[index] - p| <= cutoff h``), increasing.
+    n_points : int
+        M, the number of ``points`` (the displacement's length).
+    rank : int
+        Directions the window samples (3 unless degenerate).
+    degenerate : bool
+        rank < 3 (fewer than 4 points, collinear or coplanar points, or none).
+    """
+
+    def __init__(self, p, h, order, cutoff, index, n_points, windows: WindowSet | None):
+        self.p, self.h, self.order, self.cutoff = p, h, order, cutoff
+        self.index, self.n_points, self._windows = index, n_points, windows
+        self.rank = int(windows.rank[0]) if windows is not None else 0
+        self.degenerate = self.rank < 3
+
+    @property
+    def size(self) -> int:
+        """m, the number of window points."""
+        return int(self.index.size)
+
+    def __repr__(self) -> str:
+        return (f"DeformationWindow(p={np.array2string(self.p, precision=4)}, h={self.h:g}, order={self.order}, "
+                f"{self.size} window points of {self.n_points}, rank {self.rank})")
+
+    def descriptor(self, displacement) -> DeformationDescriptor:
+        """The deformation descriptor at p for a displacement of the prepared points.
+
+        Parameters
+        ----------
+        displacement : array_like of shape (M, 3)
+            Displacement at the ``points`` given to :func:`prepare_window` (only the window
+            points' rows are read; they must be finite).
+
+        Returns
+        -------
+        DeformationDescriptor
+            As ``deformation_descriptor(points, volumes, displacement, p, h, order,
+            cutoff=cutoff)`` (world frame, F, R, t, det_F, inverted, degenerate); warns
+            ``DegenerateWindowWarning`` / ``InvertedDeformationWarning`` alike.
+        """
+        u = displacement if type(displacement) is np.ndarray else np.asarray(displacement)
+        if u.shape != (self.n_points, 3):
+            raise ValueError(f"displacement must have shape ({self.n_points}, 3) to match the prepared points; "
+                             f"got shape {u.shape}")
+        if u.dtype.kind not in "fiu":
+            raise TypeError(f"displacement must be a real numeric array; got dtype {u.dtype}")
+        if self._windows is None:  # an empty window: the rest state (degenerate)
+            return _descriptor(np.zeros((1, _base.vector_length(self.order, _FIRST, _EXTRA))), np.zeros((1, 3, 3)),
+                               np.eye(3)[None], np.zeros((1, 3)), np.ones(1), np.zeros(1, dtype=int), self.h,
+                               self.order, True, stacklevel=4)
+        window_u = np.empty((3, self.index.size))
+        np.multiply(u[self.index].T, 1.0 / self.h, out=window_u)  # window units, C order
+        if not np.isfinite(window_u).all():
+            raise ValueError("displacement must be finite (at the window points)")
+        vectors, G, R, t, det = self._windows.evaluate(window_u)
+        t *= self.h
+        return _descriptor(vectors, G, R, t, det, self._windows.rank, self.h, self.order, True, stacklevel=4)
+
+
+def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) -> DeformationWindow:
+    """Prepare the deformation descriptor's window at one contact point (METHOD.md 4).
+
+    For a contact point whose descriptor is needed for many displacements (a simulator's
+    frames with the contact at rest position p), or just once in a hot loop: the window's
+    points, weights, fit design and Hermite factors are computed here, once;
+    ``window.descriptor(displacement)`` is then ``deformation_descriptor(points, volumes,
+    displacement, p, h, order, cutoff=cutoff)`` in microseconds.
 
     Parameters
     ----------
-    r : ndarray of shape (3, P)
-        Window coordinates of the pairs, grouped by query (runs start at ``starts``).
-    u : ndarray of shape (3, P)
-        Displacements / h.
-    weight : ndarray of shape (P,)
-        omega(r) V / h^3.
-    volumes : ndarray of shape (P,)
-    starts : ndarray of shape (Q,)
+    points : array_like of shape (M, 3)
+        Rest positions (any superset of the window: e.g. a precomputed neighbour list).
+    volumes : array_like of shape (M,)
+    p : array_like of shape (3,)
+        The contact point (rest configuration).
+    h, order, cutoff
+        As in :func:`deformation_descriptor`.
+    check : bool, default True
+        Validate the arguments. False: the caller guarantees finite float64 arrays of shapes
+        (M, 3), (M,) >= 0 and (3,), a float h > 0, an int order >= 1 and a float cutoff > 0
+        (the runtime, whose bound arrays are checked once at bind time).
 
     Returns
     -------
-    G : ndarray of shape (Q, 3, 3)
-        Displacement gradient (minimum-norm solution when under-determined).
-    t : ndarray of shape (Q, 3)
-        Translation at p, in units of h.
-    rank : ndarray of shape (Q,)
-        Number of sampled directions (3 = well-posed).
-    volume, spacing : ndarray of shape (Q,)
-        sum omega V / h^3 and sum omega V^2 / h^3 (for the resolution check).
+    DeformationWindow
 
-    Notes
+    Warns
     -----
-    With weighted means rbar, ubar and covariances C_rr, C_ur of the window, the
-    minimiser is G = C_ur C_rr^+ and t = ubar - G rbar; C_rr^+ keeps eigenvalues above
-    ``MLS_RCOND`` times the largest.
+    UnderResolvedWindowWarning
+        h below the local point spacing (here, once; ``descriptor`` warns about degenerate
+        windows and inverted states like ``deformation_descriptor``).
     """
-    P = r.shape[1]
-    run = np.repeat(np.arange(starts.size), np.diff(np.append(starts, P)))
-    u_ref = u[:, starts]  # subtracted first so that large translations do not cancel
-    u = u - u_ref.take(run, axis=1)
-    left = np.empty((5, P))
-    left[0] = weight
-    left[1:4] = weight * r
-    left[4] = weight * volumes
-    right = np.empty((7, P))
-    right[0] = 1.0
-    right[1:4] = r
-    right[4:7] = u
-    sums = segment_products(left, right, starts)  # (Q, 5, 7)
-
-    total = sums[:, 0, 0]
-    safe = np.where(total > 0, total, 1.0)
-    mean_r = sums[:, 0, 1:4] / safe[:, None]
-    mean_u = sums[:, 0, 4:7] / safe[:, None]
-    second_rr = sums[:, 1:4, 1:4] / safe[:, None, None]
-    second_ru = sums[:, 1:4, 4:7] / safe[:, None, None]  # [j, i] = mean r_j u_i
-    cov_rr = second_rr - mean_r[:, :, None] * mean_r[:, None, :]
-    cov_ur = np.swapaxes(second_ru, 1, 2) - mean_u[:, :, None] * mean_r[:, None, :]
-    cov_rr = 0.5 * (cov_rr + np.swapaxes(cov_rr, 1, 2))
-
-    eigval, eigvec = np.linalg.eigh(cov_rr)
-    largest = eigval[:, -1:]
-    kept = (eigval > MLS_RCOND * largest) & (largest > 0)
-    inverse_eig = np.divide(1.0, eigval, out=np.zeros_like(eigval), where=kept)
-    pinv = (eigvec * inverse_eig[:, None, :]) @ np.swapaxes(eigvec, 1, 2)
-    G = cov_ur @ pinv
-    G[total <= 0] = 0.0
-    t = mean_u - np.einsum("kij,kj->ki", G, mean_r) + u_ref.T
-    t[total <= 0] = 0.0
-    return G, t, kept.sum(axis=1), total, sums[:, 4, 0]
+    if check:
+        points = as_points("points", points)
+        volumes = as_weights("volumes", volumes, points.shape[0])
+        p = as_points("p", p, allow_single=True)
+        if p.shape != (3,):
+            raise ValueError(f"p must have shape (3,) (one contact point; use deformation_descriptor for "
+                             f"batches); got shape {p.shape}")
+        h = as_window_scale(h)
+        order = as_order("order", order, minimum=1)
+        cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
+    count = points.shape[0]
+    d = points - p
+    d2 = np.einsum("ij,ij->i", d, d)
+    if cutoff < math.inf:  # |x - p| <= cutoff h, as deformation_descriptor's neighbour search
+        index = np.flatnonzero(d2 <= (cutoff * h) ** 2)
+        d, d2 = d[index], d2[index]
+    else:
+        index = np.arange(count)
+    r = np.empty((3, index.size))
+    np.multiply(d.T, 1.0 / h, out=r)  # C order: each coordinate contiguous
+    windows = None
+    if index.size:
+        d2 *= 1.0 / (h * h)
+        windows = WindowSet(r, volumes[index], h, _ONE_WINDOW, order, clip=cutoff > 40, r2=d2)
+        total, spacing = float(windows.total[0]), float(windows.spacing[0])
+        if total > 0 and h**3 < spacing / total:  # h below the window's point spacing
+            warn_if_under_resolved(h, windows.total, windows.spacing)
+    return DeformationWindow(p.copy(), h, order, cutoff, index, count, windows)
 
 
-def proper_polar_rotation(F):
-    """Rotation R of the polar decomposition F = R S with det R = +1 (batch of (3, 3)).
-
-    F = U diag(s) W^T (SVD); R = U diag(1, 1, d) W^T with d = det(U W^T) = +-1, i.e.
-    the proper rotation closest to F in the Frobenius norm. R = I exactly when F = I.
-    """
-    F = np.asarray(F, dtype=np.float64)
-    U, _, Wt = np.linalg.svd(F)
-    d = np.sign(np.linalg.det(U @ Wt))
-    d[d == 0] = 1.0
-    U = U.copy()
-    U[..., :, 2] *= d[..., None]
-    R = U @ Wt
-    exact = np.all(F == np.eye(3), axis=(-2, -1))
-    R[exact] = np.eye(3)
-    return R
-
-
-def rigid_free_displacement(r, u, R, t, run):
-    """ubar = R^T (r + u - t) - r per pair, in window units (eq. 10 about p).
-
-    Parameters
-    ----------
-    r, u : ndarray of shape (3, P)
-    R : ndarray of shape (Q, 3, 3)
-    t : ndarray of shape (Q, 3)
-    run : ndarray of shape (P,)
-        The query (0..Q-1) of each pair.
-
-    Returns
-    -------
-    ndarray of shape (3, P)
-    """
-    moved = r + u
-    moved -= t.T.take(run, axis=1)
-    Rt = np.swapaxes(R, 1, 2).reshape(-1, 9).T  # rows (i, j) of R^T, (9, Q)
-    ubar = -r
-    for i in range(3):
-        for j in range(3):
-            ubar[i] += Rt[3 * i + j].take(run) * moved[j]
-    return ubar
-
-
-def _warn_fit_problems(degenerate, inverted, det_F, rank):
+def _warn_fit_problems(degenerate, inverted, det_F, rank, stacklevel=3):
     if np.any(degenerate):
         where = np.flatnonzero(degenerate)
         warnings.warn(
@@ -411,7 +454,7 @@ def _warn_fit_problems(degenerate, inverted, det_F, rank):
             "4 points, or collinear / coplanar points, or none): the gradient is the "
             "minimum-norm solution (F = I, mu = 0 for an empty window).",
             DegenerateWindowWarning,
-            stacklevel=3,
+            stacklevel=stacklevel,
         )
     if np.any(inverted):
         where = np.flatnonzero(inverted)
@@ -419,5 +462,5 @@ def _warn_fit_problems(degenerate, inverted, det_F, rank):
             f"inverted deformation (det F <= 0) at {where.size} contact point(s) "
             f"(first p[{where[0]}]: det F = {det_F[where[0]]:.3g}); R is still a proper rotation.",
             InvertedDeformationWarning,
-            stacklevel=3,
+            stacklevel=stacklevel,
         )

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 
+from . import _base
 from ._deformation import DeformationDescriptor
 from ._site import SiteDescriptor
-from ._tensor import rotate_indices
+from ._tensor import rotate_flat
 from ._validation import as_positive_scalar
 
-__all__ = ["stamping_frame", "FRAME_RULES"]
+__all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "FRAME_RULES"]
 
 #: The rules ``stamping_frame`` records, in the order they are tried.
 FRAME_RULES = ("site", "deformation", "reference")
@@ -88,131 +92,270 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
     _check_batch("site", site.batch_shape, single, K)
     if deformation is not None:
         _check_batch("deformation", deformation.batch_shape, single, K)
-
-    if K == 0:
-        B, rule = np.zeros((0, 3, 3)), np.zeros(0, dtype="<U11")
-        return (B, rule) if return_rule else B
-
-    reference = reference_tangent(n)
-    b_x = reference.copy()
-    rule = np.full(K, "reference", dtype="<U11")
-
-    if deformation is not None and deformation.order >= 1:
-        world_mu = _world_moments(deformation.moments, deformation.frame, [k + 2 for k in range(deformation.order)], single)
-        axis, ok = deformation_tangent(world_mu, n, reference, threshold)
-        b_x[ok], rule[ok] = axis[ok], "deformation"
-
+    rho0 = rho1 = mu = None
     if site.order >= 1:
         rho0 = np.asarray(site.moments[0]).reshape(K)
-        rho1 = _world_moments(site.moments[1:2], site.frame, [1], single)[0]
-        axis, ok = site_tangent(rho0, rho1, n, threshold)
-        b_x[ok], rule[ok] = axis[ok], "site"
-
-    B = frame_from_axes(b_x, n)
-    if single:
-        B, rule = B[0], str(rule[0])
-    return (B, rule) if return_rule else B
-
-
-def site_tangent(rho0, rho1, n, threshold):
-    """b_x = P rho_1 / |P rho_1| where |P rho_1| / rho_0 > threshold. Shapes (K,), (K, 3), (K, 3)."""
-    tangential = rho1 - np.sum(rho1 * n, axis=1, keepdims=True) * n
-    length = np.linalg.norm(tangential, axis=1)
-    ok = (rho0 > 0) & (length > threshold * np.where(rho0 > 0, rho0, 1.0))
-    axis = np.divide(tangential, length[:, None], out=np.zeros_like(tangential), where=ok[:, None])
-    return axis, ok
+        rho1 = _world(np.asarray(site.moments[1]).reshape(K, 3), site.frame, [1], single)
+    ranks = []
+    if deformation is not None and deformation.order >= 1:
+        ranks = [k + 2 for k in range(deformation.order)]
+        vector = deformation.vector
+        mu = _world(vector.reshape(K, vector.shape[-1]), deformation.frame, ranks, single)
+    return _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule)
 
 
-def deformation_tangent(world_mu, n, reference, threshold):
-    """Principal in-plane direction of the deformation moments with a covariant sign.
+def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-3, return_rule=False):
+    """:func:`stamping_frame` from flat world-frame descriptor vectors (the runtime's path).
+
+    The same rules and the same arithmetic (:func:`frame_rules`); the descriptors are given
+    as their flat ``vector`` in WORLD components (``SiteDescriptor.vector`` of a descriptor
+    with frame = identity, and likewise for the deformation), so no dataclass is built.
 
     Parameters
     ----------
-    world_mu : list of ndarray of shape (K,) + (3,) * (n + 1)
-    n, reference : ndarray of shape (K, 3)
-        Unit normals and the reference tangents (rule 3), used as the tangent basis a1.
+    normal : array_like of shape (3,) or (K, 3)
+    site : array_like of shape (D_rho,) or (K, D_rho)
+        World-frame site vector (rho_0 first, then rho_1, ...); D_rho = sum_{n=0..N} 3^n.
+        Only rho_0 and rho_1 are used.
+    deformation : array_like of shape (D_u,) or (K, D_u), optional
+        World-frame deformation vector; D_u = sum_{n=1..N} 3^(n+1).
+    threshold, return_rule
+        As in :func:`stamping_frame`.
+
+    Returns
+    -------
+    B : ndarray of shape (3, 3) or (K, 3, 3)
+    rule : str or ndarray of str (only with ``return_rule``)
+    """
+    threshold = as_positive_scalar("threshold", threshold)
+    n, single = _unit_normals(normal)
+    K = n.shape[0]
+    site = _flat("site", site, single, K)
+    if _order_of(site.shape[1], 0) is None:
+        raise ValueError(f"site must have a site-vector length (1, 4, 13, 40, ...); got {site.shape[1]}")
+    rho0 = rho1 = mu = None
+    if site.shape[1] >= 4:
+        rho0, rho1 = site[:, 0], site[:, 1:4]
+    ranks = []
+    if deformation is not None:
+        mu = _flat("deformation", deformation, single, K)
+        order = _order_of(mu.shape[1], 1)
+        if order is None:
+            raise ValueError(f"deformation must have a deformation-vector length (9, 36, 117, ...); got {mu.shape[1]}")
+        ranks = [k + 2 for k in range(order)]
+    return _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule)
+
+
+def frame_rules(n, rho0, rho1, mu, ranks, threshold):
+    """The three rules of :func:`stamping_frame` for K contact points (:func:`frame_rule`
+    at each; the one implementation).
+
+    Parameters
+    ----------
+    n : ndarray of shape (K, 3)
+        Unit normals.
+    rho0 : ndarray of shape (K,) or None
+    rho1 : ndarray of shape (K, 3) or None
+        World components (None: no site rule).
+    mu : ndarray of shape (K, D_u) or None
+        World-frame flat deformation vectors (None: no deformation rule).
+    ranks : list of int
+        Ranks of mu's moments.
     threshold : float
 
     Returns
     -------
-    axis : ndarray of shape (K, 3)
-    ok : ndarray of bool of shape (K,)
+    B : ndarray of shape (K, 3, 3)
+    code : ndarray of int, shape (K,)
+        Index into FRAME_RULES.
     """
     K = n.shape[0]
-    a1 = reference
-    a2 = np.cross(n, a1)
-    tangent_basis = np.stack([a1, a2], axis=2)  # (K, 3, 2)
-    # The rule is homogeneous in mu: work with mu / max|mu| so that no square overflows.
-    largest = np.zeros(K)
-    for mu in world_mu:
-        largest = np.maximum(largest, np.max(np.abs(mu.reshape(K, -1)), axis=1))
-    safe = np.where(largest > 0, largest, 1.0)
-    world_mu = [mu / safe.reshape((K,) + (1,) * (mu.ndim - 1)) for mu in world_mu]
-    S = np.zeros((K, 3, 3))
-    squared_norm = np.zeros(K)
-    for mu in world_mu:
-        rank = mu.ndim - 1
-        flat = mu.reshape(K, 3**rank)
-        squared_norm += np.sum(flat * flat, axis=1)
+    B = np.empty((K, 3, 3))
+    code = np.empty(K, dtype=np.int8)
+    for k in range(K):
+        B[k], code[k] = frame_rule(n[k], None if rho1 is None else float(rho0[k]),
+                                   None if rho1 is None else rho1[k], None if mu is None else mu[k], ranks, threshold)
+    return B, code
+
+
+def frame_rule(n, rho0, rho1, mu, ranks, threshold):
+    """The stamping frame of one contact point (METHOD.md 5, :func:`stamping_frame`).
+
+    Parameters
+    ----------
+    n : ndarray of shape (3,)
+        Unit normal.
+    rho0 : float or None
+    rho1 : ndarray of shape (3,) or None
+        World components (None: no site rule).
+    mu : ndarray of shape (D_u,) or None
+        World-frame flat deformation vector (None: no deformation rule).
+    ranks : sequence of int
+        Ranks of mu's moments (2, 3, ..., N + 1).
+    threshold : float
+
+    Returns
+    -------
+    B : ndarray of shape (3, 3)
+    code : int
+        Index into FRAME_RULES.
+
+    Notes
+    -----
+    Rule 2 in the tangent basis (a1, a2 = n x a1) of rule 3: the in-plane structure tensor is
+    [[p, q], [q, r]] with p = sum_w (a1 . M_w)^2 etc. over the columns M_w of every moment's
+    unfolding along every index slot; the gap of its eigenvalues is hypot(p - r, 2 q), the
+    larger one's eigenvector is at the angle atan2(2 q, p - r) / 2 from a1. The rule is
+    homogeneous in mu, which is scaled by max |mu| first so that no square overflows.
+    """
+    if rho1 is not None:
+        tangential = rho1 - float(rho1 @ n) * n
+        length = math.sqrt(float(tangential @ tangential))
+        if rho0 > 0 and length > threshold * rho0:
+            return _frame_from_axis(tangential * (1.0 / length), n), 0
+    a1 = _reference_tangent(n)
+    if mu is not None and len(ranks) and mu.size:
+        largest = float(np.abs(mu).max())
+        if largest > 0:
+            mu = mu * (1.0 / largest)
+            norm = math.sqrt(float(mu @ mu))
+            if largest * norm > REST_NORM:
+                a2 = _cross(n, a1)
+                unfolded = mu[_unfolding(tuple(ranks))]  # (3, W)
+                t1, t2 = a1 @ unfolded, a2 @ unfolded
+                p, q, r = float(t1 @ t1), float(t1 @ t2), float(t2 @ t2)
+                total = p + r
+                if total > 0 and math.hypot(p - r, 2.0 * q) > threshold * total:
+                    angle = 0.5 * math.atan2(2.0 * q, p - r)
+                    c, s = math.cos(angle), math.sin(angle)
+                    e = c * a1 + s * a2
+                    signature = odd_signature(mu, ranks, e, n)
+                    flip = (c < 0) if abs(signature) <= threshold * norm else (signature < 0)  # c = e . a1
+                    return _frame_from_axis(-e if flip else e, n), 1
+    return _frame_from_axis(a1, n), 2
+
+
+def odd_signature(mu, ranks, e, n):
+    """Sum of the components of mu (flat, world) written in the frame [e, n x e, n] that have
+    an odd number of tangential indices (0 or 1); e unit and normal to n.
+
+    Expanding each index over the frame, a component with index tuple j carries
+    ``prod_t c_{j_t}`` (c_0 = e, c_1 = n x e, c_2 = n); summing those with an odd number of
+    tangential indices gives ``(s^(x)k - d^(x)k) / 2`` with ``s = n + e + n x e`` and
+    ``d = n - e - n x e`` (each index picks the tangential sum with sign +-1, or n), so
+    ``signature = sum_k mu_k . (s^(x)k - d^(x)k) / 2``. These are exactly the components
+    that change sign under the 180 degree turn about n.
+    """
+    t = e + _cross(n, e)
+    s, d = n + t, n - t
+    total, start, rank = 0.0, 0, 1
+    ps, pd = s, d
+    for k in ranks:
+        while rank < k:
+            ps = np.multiply.outer(ps, s).ravel()
+            pd = np.multiply.outer(pd, d).ravel()
+            rank += 1
+        total += float(mu[start:start + 3**k] @ (ps - pd))
+        start += 3**k
+    return 0.5 * total
+
+
+@functools.cache
+def _odd_mask(ranks):
+    """1.0 where a flat C-order index tuple (moments of ``ranks`` concatenated) has an odd
+    count of tangential indices (0s and 1s)."""
+    out = []
+    for rank in ranks:
+        counts = np.zeros((3,) * rank, dtype=int)
+        for axis in range(rank):
+            shape = [1] * rank
+            shape[axis] = 3
+            counts = counts + (np.arange(3) < 2).astype(int).reshape(shape)
+        out.append((counts.ravel() % 2 == 1).astype(float))
+    mask = np.concatenate(out) if out else np.zeros(0)
+    mask.setflags(write=False)
+    return mask
+
+
+@functools.cache
+def _unfolding(ranks):
+    """Index (3, W) into a flat vector (moments of ``ranks``) whose columns are every
+    moment's unfolding along every index slot: column block (moment, slot) row a holds the
+    components with index a in that slot (the other indices in order)."""
+    blocks, start = [], 0
+    for rank in ranks:
+        flat = np.arange(3**rank).reshape((3,) * rank) + start
         for slot in range(rank):
-            unfolded = np.moveaxis(mu, slot + 1, 1).reshape(K, 3, -1)
-            S += unfolded @ np.swapaxes(unfolded, 1, 2)
-    S_t = np.swapaxes(tangent_basis, 1, 2) @ S @ tangent_basis  # (K, 2, 2)
-    eigval, eigvec = np.linalg.eigh(S_t)
-    lam2, lam1 = eigval[:, 0], eigval[:, 1]
-    total = lam1 + lam2
-    ok = (largest * np.sqrt(squared_norm) > REST_NORM) & (total > 0)
-    ok &= (lam1 - lam2) > threshold * np.where(total > 0, total, 1.0)
-    e = np.einsum("kij,kj->ki", tangent_basis, eigvec[:, :, 1])
-    e /= np.linalg.norm(e, axis=1, keepdims=True)
-
-    signature = odd_signature(world_mu, e, n)
-    scale = threshold * np.sqrt(squared_norm)
-    tie = np.abs(signature) <= scale
-    flip = np.where(tie, np.sum(e * a1, axis=1) < 0, signature < 0)
-    e[flip] *= -1.0
-    return e, ok
+            blocks.append(np.moveaxis(flat, slot, 0).reshape(3, -1))
+        start += 3**rank
+    index = np.concatenate(blocks, axis=1) if blocks else np.zeros((3, 0), dtype=np.intp)
+    index.setflags(write=False)
+    return index
 
 
-def odd_signature(world_mu, e, n):
-    """Sum of the components of mu in the frame [e, n x e, n] with an odd number of
-    tangential indices (indices 0 or 1). Shape (K,)."""
-    B = frame_from_axes(e, n)
-    T = np.swapaxes(B, 1, 2)
-    total = np.zeros(e.shape[0])
-    for mu in world_mu:
-        rank = mu.ndim - 1
-        local = rotate_indices(mu, T, rank).reshape(e.shape[0], -1)
-        total += local @ _odd_mask(rank)
-    return total
+def _reference_tangent(n):
+    """Tangential part of e_x (or e_y where |n_x| > 1/sqrt(2)), normalised; n (3,) unit.
+
+    With that axis a and c = a . n (|c| <= 1/sqrt(2) by the choice), |a - c n| = sqrt(1 - c^2).
+    """
+    use_y = abs(float(n[0])) > _SQRT_HALF
+    c = float(n[1]) if use_y else float(n[0])
+    t = n * -c
+    t[1 if use_y else 0] += 1.0
+    t *= 1.0 / math.sqrt(1.0 - c * c)
+    return t
 
 
-def _odd_mask(rank):
-    """1.0 where a flat C-order index tuple of the given rank has an odd count of 0s and 1s."""
-    counts = np.zeros((3,) * rank, dtype=int)
-    for axis in range(rank):
-        shape = [1] * rank
-        shape[axis] = 3
-        counts = counts + (np.arange(3) < 2).astype(int).reshape(shape)
-    return (counts.ravel() % 2 == 1).astype(float)
+def _frame_from_axis(b_x, n):
+    """[b_x, n x b_x, n] with b_x re-orthogonalised against n and normalised; (3, 3)."""
+    b_x = b_x - float(b_x @ n) * n
+    b_x *= 1.0 / math.sqrt(float(b_x @ b_x))
+    B = np.empty((3, 3))
+    B[:, 0] = b_x
+    B[:, 1] = _cross(n, b_x)
+    B[:, 2] = n
+    return B
 
 
-def reference_tangent(n):
-    """Tangential part of e_x (or e_y where |n_x| > 1/sqrt(2)), normalised. (K, 3)."""
-    axis = np.zeros_like(n)
-    use_y = np.abs(n[:, 0]) > np.sqrt(0.5)
-    axis[~use_y, 0] = 1.0
-    axis[use_y, 1] = 1.0
-    tangential = axis - np.sum(axis * n, axis=1, keepdims=True) * n
-    return tangential / np.linalg.norm(tangential, axis=1, keepdims=True)
+_SQRT_HALF = math.sqrt(0.5)
 
 
-def frame_from_axes(b_x, n):
-    """[b_x, n x b_x, n] with b_x re-orthogonalised against n; (K, 3) -> (K, 3, 3)."""
-    b_x = b_x - np.sum(b_x * n, axis=1, keepdims=True) * n
-    b_x = b_x / np.linalg.norm(b_x, axis=1, keepdims=True)
-    b_y = np.cross(n, b_x)
-    return np.stack([b_x, b_y, n], axis=2)
+def _cross(a, b):
+    """a x b for two 3-vectors (numpy.cross costs ~10 numpy calls)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule):
+    if single:
+        B, code = frame_rule(n[0], None if rho1 is None else float(rho0[0]), None if rho1 is None else rho1[0],
+                             None if mu is None else mu[0], ranks, threshold)
+        return (B, FRAME_RULES[code]) if return_rule else B
+    B, code = frame_rules(n, rho0, rho1, mu, ranks, threshold)
+    return (B, np.asarray(FRAME_RULES, dtype="<U11")[code]) if return_rule else B
+
+
+def _flat(name, value, single, K):
+    arr = np.asarray(value, dtype=np.float64)
+    if single:
+        if arr.ndim != 1:
+            raise ValueError(f"{name} must be a flat vector (D,) to match normal (3,); got shape {arr.shape}")
+        arr = arr[None]
+    elif arr.ndim != 2 or arr.shape[0] != K:
+        raise ValueError(f"{name} must have shape ({K}, D) to match normal; got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def _order_of(length, first):
+    """The moment order N with sum_{n=first..N} 3^(n + first) == length, or None."""
+    total, order = 0, first - 1
+    while total < length:
+        order += 1
+        total += 3 ** (order + first)
+    return order if total == length and order >= first else None
 
 
 def _unit_normals(normal):
@@ -238,14 +381,12 @@ def _check_batch(name, batch, single, K):
         )
 
 
-def _world_moments(moments, frame, ranks, single):
-    """World components of moments written in ``frame``, with a leading K axis."""
+def _world(flat, frame, ranks, single):
+    """World components (K, D) of flat vectors written in ``frame`` ((3, 3) or (K, 3, 3))."""
     frame = np.asarray(frame)
-    out = []
-    for m, rank in zip(moments, ranks):
-        m = np.asarray(m)
-        if single:
-            m = m[None]
-        F = frame if frame.ndim == 2 else (frame[None] if single else frame)
-        out.append(rotate_indices(m, F, rank))
-    return out
+    if frame is _base.IDENTITY or (frame.ndim == 2 and (frame == _base.IDENTITY).all()):
+        return flat
+    F = frame if frame.ndim == 2 else (frame[None] if single else frame)
+    if F.ndim == 3 and F.shape[0] != flat.shape[0]:
+        F = np.broadcast_to(F, (flat.shape[0], 3, 3))
+    return rotate_flat(flat, ranks, F)

@@ -262,7 +262,7 @@ def split_distinct(distinct, order, first=0, lead=()):
     return tuple(moments)
 
 
-def warn_if_under_resolved(h, volume_weight, spacing_weight):
+def warn_if_under_resolved(h, volume_weight, spacing_weight, stacklevel=3):
     """Warn when h is below the window's volume-weighted point spacing (mean V)^(1/3)."""
     seen = volume_weight > 0
     if not np.any(seen):
@@ -277,5 +277,5 @@ def warn_if_under_resolved(h, volume_weight, spacing_weight):
             "the moments are dominated by the discretisation. Refine the quadrature or "
             "increase h.",
             UnderResolvedWindowWarning,
-            stacklevel=3,
+            stacklevel=stacklevel,
         )

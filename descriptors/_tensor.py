@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["rotate"]
+__all__ = ["rotate", "rotate_flat"]
 
 
 def rotate(tensor, T):
@@ -45,12 +45,77 @@ def rotate(tensor, T):
     return rotate_indices(G, T, order)
 
 
+def rotate_flat(vector, ranks, T):
+    """Every index of every moment of a flat descriptor vector transformed by ``T`` (eq. 18).
+
+    A flat descriptor vector (``SiteDescriptor.vector``, ``DeformationDescriptor.vector``)
+    concatenates its moments' full C-order components; ``ranks`` are the moments' tensor
+    ranks in that order (site: 0, 1, ..., N; deformation: 2, 3, ..., N + 1). To write
+    world components in a frame B use ``T = B.T`` (what ``in_frame(B)`` does to the moments).
+
+    Parameters
+    ----------
+    vector : array_like of shape (D,) or (K, D)
+    ranks : sequence of int
+        ``D = sum 3**rank``.
+    T : array_like of shape (3, 3), or (K, 3, 3) with a (K, D) vector
+
+    Returns
+    -------
+    ndarray of the shape of ``vector``
+    """
+    v = np.asarray(vector, dtype=np.float64)
+    T = np.asarray(T, dtype=np.float64)
+    ranks = list(ranks)
+    size = sum(3**k for k in ranks)
+    if v.ndim not in (1, 2) or v.shape[-1] != size:
+        raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {ranks}; got shape {v.shape}")
+    if T.shape != (3, 3) and T.shape != v.shape[:-1] + (3, 3):
+        raise ValueError(f"T must have shape (3, 3) or {v.shape[:-1] + (3, 3)}; got shape {T.shape}")
+    lead = v.shape[:-1]
+    parts, start = [], 0
+    powers = [None, T] if T.ndim == 2 else None
+    for k in ranks:
+        block = v[..., start:start + 3**k]
+        start += 3**k
+        if k == 0:
+            parts.append(block)
+        elif powers is not None and k <= _KRON_MAX:
+            while len(powers) <= k:
+                powers.append(_kron(powers[-1], T))
+            parts.append(block @ powers[k].T)
+        else:
+            parts.append(rotate_indices(block.reshape(lead + (3,) * k), T, k).reshape(lead + (3**k,)))
+    return np.concatenate(parts, axis=-1) if parts else v.copy()
+
+
+#: Up to this order a single T acts through its Kronecker power T (x) ... (x) T (3^k x 3^k,
+#: one matrix product); beyond, axis by axis (fewer operations for large tensors).
+_KRON_MAX = 4
+
+
+def _kron(P, T):
+    """The Kronecker product P (x) T of a (3^k, 3^k) power of T and T: the matrix that
+    transforms every index of a flat C-order rank-(k + 1) tensor."""
+    n = P.shape[0]
+    return (P[:, None, :, None] * T[None, :, None, :]).reshape(3 * n, 3 * n)
+
+
 def rotate_indices(G: np.ndarray, T: np.ndarray, order: int) -> np.ndarray:
-    """Rotate the last ``order`` axes of ``G`` by ``T`` ((3, 3) or G's batch + (3, 3))."""
+    """Rotate the last ``order`` axes of ``G`` by ``T`` ((3, 3) or G's batch + (3, 3)).
+
+    A single T and order <= 4: one product with its Kronecker power; otherwise axis by axis
+    (``G'[.., i, ..] = T[i, j] G[.., j, ..]`` for each index in turn). Both are eq. (18).
+    """
     if order == 0:
         return G.copy()
     batch = G.shape[: G.ndim - order]
     flat = G.reshape(batch + (3**order,))
+    if T.ndim == 2 and order <= _KRON_MAX:
+        P = T
+        for _ in range(order - 1):
+            P = _kron(P, T)
+        return (flat @ P.T).reshape(G.shape)
     if T.ndim == 2:
         Tb = T
     else:

@@ -6,6 +6,7 @@ Every check names the argument, what was expected and what was given
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
@@ -91,6 +92,8 @@ def as_weights(name: str, value, count: int, *, default: float | None = None) ->
 
 def as_positive_scalar(name: str, value, *, allow_inf: bool = False) -> float:
     """Return ``value`` as a positive float (finite unless ``allow_inf``)."""
+    if type(value) is float and 0.0 < value < math.inf:  # the common case, without the generic checks
+        return value
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)):
         raise TypeError(f"{name} must be a positive real number; got {value!r}")
     arr = np.asarray(value, dtype=np.float64)

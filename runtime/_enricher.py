@@ -41,8 +41,7 @@ from ._errors import ContactError, NotFittedError, StaleModelError, as_real_arra
 from ._examples import ExampleSet
 from ._model import BlendModel, _check_choice
 from ._stamps import bilinear_corners
-from . import _fast
-from ._surface import CellLists, closest_on_triangles, two_ring_triangles, vertex_triangles
+from ._surface import CellLists, TriangleGeometry, closest_on_triangles, two_ring_triangles, vertex_triangles
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
@@ -236,10 +235,13 @@ class Enricher:
         rotation : {"mls", "none"}, default "mls"
             ``e = R_p B Psi`` or the paper's ``e = B Psi`` (module docstring).
         fast : bool, default True
-            Evaluate the per-frame descriptors and frame with the single-point hot path
-            (:mod:`ddenrich.runtime._fast`, proven equal to ddenrich.descriptors by the
-            tests; it falls back to them for degenerate or inverted windows); False calls
-            the ddenrich.descriptors functions every frame (the reference, ~10x slower).
+            Per frame, prepare the deformation window at the contact
+            (``ddenrich.descriptors.prepare_window``) and apply the frame rules and eq. (18)
+            to flat vectors (``stamping_frame_from_vectors``, ``rotate_flat``); False calls
+            the batch functions (``deformation_descriptor``, ``stamping_frame``,
+            ``in_frame``) instead: the same arithmetic with their per-call overheads
+            (neighbour search, dataclasses; a few times slower). Both warn alike for
+            degenerate windows and inverted states.
 
         Returns
         -------
@@ -363,7 +365,7 @@ class BoundEnricher:
             self.reach = float(np.sqrt((edges**2).sum(-1)).max()) if tri.size else 0.0
             self.candidates = two_ring_triangles(self.triangles, S)
             self.incident = vertex_triangles(self.triangles, S)
-            self._tri_geo = _fast.TriangleGeometry(P, self.triangles)
+            self._tri_geo = TriangleGeometry(P, self.triangles)
         else:
             self.triangles = None
             self.candidates = None
@@ -384,8 +386,8 @@ class BoundEnricher:
         self._G = model.resolution
         self._site_ranks = list(range(model.site_order + 1))
         self._mu_ranks = [n + 1 for n in range(1, model.deformation_order + 1)]
-        self._odd = _fast.odd_masks(self._mu_ranks)
-        self._top_rank = max(self._site_ranks + self._mu_ranks)
+        self._ranks = self._site_ranks + self._mu_ranks
+        self._site_dim = model.site_dim
 
     def __repr__(self) -> str:
         return (f"BoundEnricher(points={self.n_points}, surface={self.n_surface}, "
@@ -480,7 +482,14 @@ class BoundEnricher:
                 f"{np.array2string(p, precision=5)} at distance {dist:.4g}")
 
     def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray):
-        from ddenrich.descriptors import DeformationDescriptor, SiteDescriptor, deformation_descriptor, stamping_frame
+        from ddenrich.descriptors import (
+            SiteDescriptor,
+            deformation_descriptor,
+            prepare_window,
+            rotate_flat,
+            stamping_frame,
+            stamping_frame_from_vectors,
+        )
 
         model = self.model
         v, q, site_vec, normal = self._locate(p)
@@ -491,29 +500,26 @@ class BoundEnricher:
         if not np.isfinite(u_win).all():
             bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
             raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
-        mu_vec = Rp = None
-        if self.fast and win.size:
-            mu_vec, Rp = _fast.deformation_vector(self.points[win], self.volumes[win], u_win, q, self.h,
-                                                  model.deformation_order, self.cutoff)
-        if mu_vec is not None:
-            B, rule = _fast.frame(normal, site_vec, mu_vec, self._mu_ranks, self._odd, self.frame_threshold)
-            powers = _fast.kron_powers(B.T, self._top_rank)
-            s_q = _fast.rotate_flat(site_vec, self._site_ranks, powers)
-            d_q = _fast.rotate_flat(mu_vec, self._mu_ranks, powers)
-            inverted = False
+        if self.fast:
+            # The prepared single-point window (ddenrich.descriptors.prepare_window) over the
+            # cell's candidate points, the frame rules and eq. (18) on flat vectors: the same
+            # arithmetic as the batch functions below, without their per-call overheads.
+            mu = prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
+                                cutoff=self.cutoff, check=False).descriptor(u_win)
+            mu_vec = mu.vector
+            B, rule = stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
+                                                  return_rule=True)
+            both = rotate_flat(np.concatenate([site_vec, mu_vec]), self._ranks, B.T)  # eq. (18), T = B^T
+            s_q, d_q = both[:self._site_dim], both[self._site_dim:]
         else:
-            if win.size:
-                mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
-                                            order=model.deformation_order, cutoff=self.cutoff)
-            else:
-                mu = DeformationDescriptor(tuple(np.zeros((3,) * (n + 1)) for n in range(1, model.deformation_order + 1)),
-                                           None, self.h, np.eye(3), np.eye(3), np.zeros(3), 1.0, False, True)
+            mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
+                                        order=model.deformation_order, cutoff=self.cutoff)
             site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
             B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
             s_q = site.in_frame(B).vector
             d_q = mu.in_frame(B).vector
-            Rp = mu.R
-            inverted = bool(mu.inverted)
+        Rp = mu.R
+        inverted = bool(mu.inverted)
         beta = model.weights(s_q, d_q)
         if self.rotation_mode != "mls" or Rp is None:
             Rp = np.eye(3)

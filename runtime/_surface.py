@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CellLists", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr"]
+__all__ = ["CellLists", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
+           "TriangleGeometry", "project_on_triangles"]
 
 
 class Csr:
@@ -186,3 +187,106 @@ class CellLists:
     def sizes(self) -> np.ndarray:
         """List length per occupied cell."""
         return self.lists.sizes
+
+
+def project_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray, tol: float = 1e-12):
+    """Orthogonal projection of p onto the planes of triangles, when it falls inside one.
+
+    Parameters
+    ----------
+    p : ndarray of shape (3,)
+    a, b, c : ndarrays of shape (T, 3)
+    tol : float
+        Barycentric tolerance of "inside" (points on shared edges belong to both).
+
+    Returns
+    -------
+    k : int or None
+        The triangle (among those containing the projection) nearest to p; None when the
+        projection lies outside every triangle (use ``closest_on_triangles`` then).
+    bary : ndarray of shape (3,) or None
+    d2 : float
+        Squared distance of p to that triangle.
+    """
+    e1 = b - a
+    e2 = c - a
+    ap = p - a
+    d00 = np.einsum("ij,ij->i", e1, e1)
+    d01 = np.einsum("ij,ij->i", e1, e2)
+    d11 = np.einsum("ij,ij->i", e2, e2)
+    d20 = np.einsum("ij,ij->i", ap, e1)
+    d21 = np.einsum("ij,ij->i", ap, e2)
+    den = d00 * d11 - d01 * d01
+    good = den > 1e-30 * d00 * d11
+    den = np.where(good, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    u = 1.0 - v - w
+    inside = good & (u >= -tol) & (v >= -tol) & (w >= -tol)
+    if not inside.any():
+        return None, None, np.inf
+    nrm = np.cross(e1, e2)
+    h2 = np.einsum("ij,ij->i", ap, nrm) ** 2 / np.einsum("ij,ij->i", nrm, nrm)
+    h2 = np.where(inside, h2, np.inf)
+    k = int(np.argmin(h2))
+    bary = np.clip(np.array([u[k], v[k], w[k]]), 0.0, None)
+    return k, bary / bary.sum(), float(h2[k])
+
+
+class TriangleGeometry:
+    """Per-triangle constants for projecting points (bind time), so that a frame's
+    projection onto a few triangles is one batched 3 x 3 product.
+
+    With ``e1 = b - a``, ``e2 = c - a`` and ``n`` the unit normal, the rows
+    ``m_v = (d11 e1 - d01 e2) / den``, ``m_w = (d00 e2 - d01 e1) / den`` and ``n`` give
+    ``(v, w, height) = M (p - a)`` for the barycentric coordinates ``(1 - v - w, v, w)`` of
+    the projection of p onto the triangle's plane (d_ij the Gram entries of e1, e2).
+
+    Parameters
+    ----------
+    points : ndarray of shape (S, 3)
+    triangles : ndarray of int, shape (T, 3)
+    """
+
+    def __init__(self, points: np.ndarray, triangles: np.ndarray):
+        a = points[triangles[:, 0]]
+        e1 = points[triangles[:, 1]] - a
+        e2 = points[triangles[:, 2]] - a
+        d00 = np.einsum("ij,ij->i", e1, e1)
+        d01 = np.einsum("ij,ij->i", e1, e2)
+        d11 = np.einsum("ij,ij->i", e2, e2)
+        den = d00 * d11 - d01 * d01
+        self.good = den > 1e-30 * d00 * d11
+        inv = np.where(self.good, 1.0 / np.where(self.good, den, 1.0), 0.0)
+        nrm = np.cross(e1, e2)
+        length = np.linalg.norm(nrm, axis=1)
+        nrm /= np.where(length > 0, length, 1.0)[:, None]
+        M = np.empty((triangles.shape[0], 3, 3))
+        M[:, 0] = (d11[:, None] * e1 - d01[:, None] * e2) * inv[:, None]
+        M[:, 1] = (d00[:, None] * e2 - d01[:, None] * e1) * inv[:, None]
+        M[:, 2] = nrm
+        self.a = a
+        self.M = M
+
+    def project(self, p: np.ndarray, tris: np.ndarray, tol: float = 1e-12):
+        """The triangle of ``tris`` whose plane projection of p falls inside it, nearest to p.
+
+        Returns
+        -------
+        k : int or None
+            Position in ``tris`` (None: the projection is outside all of them).
+        bary : ndarray of shape (3,) or None
+        height2 : float
+            Squared distance of p to that triangle's plane.
+        """
+        ap = p - self.a[tris]
+        vwh = np.einsum("tkj,tj->tk", self.M[tris], ap)
+        v, w, hgt = vwh[:, 0], vwh[:, 1], vwh[:, 2]
+        u = 1.0 - v - w
+        inside = (u >= -tol) & (v >= -tol) & (w >= -tol) & self.good[tris]
+        if not inside.any():
+            return None, None, np.inf
+        h2 = np.where(inside, hgt * hgt, np.inf)
+        k = int(np.argmin(h2))
+        bary = np.array([max(u[k], 0.0), max(v[k], 0.0), max(w[k], 0.0)])
+        return k, bary / bary.sum(), float(h2[k])

@@ -1,0 +1,243 @@
+"""The deformation descriptor's arithmetic over prepared windows (METHOD.md 4).
+
+This is the one implementation of the moving-least-squares fit, the proper polar rotation,
+the removal of the rigid motion and the Hermite moments mu_1..mu_N. It works on *windows in
+segment layout*: (contact point, window point) pairs grouped by contact point, as
+:func:`ddenrich.descriptors._neighbours.window_pairs` yields them. Everything that depends on
+the rest configuration only (window coordinates, weights omega V / h^3, the fit's design and
+its pseudo-inverse, the weighted Hermite tensors w H_1..w H_N) is computed once by
+:class:`WindowSet`; :meth:`WindowSet.evaluate` then costs two small matrix products per window,
+a batched 3 x 3 SVD and a gather.
+
+``deformation_descriptor`` builds one WindowSet per batch of pairs (many contact points,
+one displacement); ``prepare_window`` builds one for a single contact point and evaluates it
+for every displacement it is given (the runtime's per-frame path).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+
+import numpy as np
+
+from ._kernel import GAUSS_NORM, axis_hermite, gaussian_window, segment_products
+
+__all__ = ["WindowSet", "proper_polar_rotation", "hermite_factors", "MLS_RCOND"]
+
+#: Eigenvalues of the window's position covariance below this fraction of the largest
+#: count as missing directions of the moving-least-squares fit.
+MLS_RCOND = 1e-9
+_I3 = np.eye(3)
+_I3.setflags(write=False)
+
+
+@functools.cache
+def hermite_factors(order: int):
+    """Index tables that build the full Hermite tensors H_1..H_N from the 1-D tables.
+
+    Row J (the flat C-order index tuples j_1..j_n of H_n, n = 1..N, concatenated; D_H =
+    sum 3^n rows) is ``He_a(r_1) He_b(r_2) He_c(r_3)`` with (a, b, c) the number of 0s, 1s
+    and 2s among j_1..j_n; H_n[j] is that over sqrt(n!) (eq. 3).
+
+    Returns
+    -------
+    a, b, c : ndarray of int, shape (D_H,)
+    scale : ndarray of shape (D_u,)
+        1/sqrt(n!) for every component of the flat deformation vector.
+    gather : ndarray of int, shape (D_u,)
+        Index into the flattened (3, D_H) sums ``M[i, J] = sum w ubar_i He_a He_b He_c`` that
+        gives the flat deformation vector mu_1..mu_N (mu_n[i, j] at ``i 3^n + J``, C order)
+        once multiplied by ``scale``.
+    """
+    a, b, c, scale, gather = [], [], [], [], []
+    offset = 0
+    total = sum(3**n for n in range(1, order + 1))
+    for n in range(1, order + 1):
+        factor = 1.0 / math.sqrt(math.factorial(n))
+        for J in itertools.product(range(3), repeat=n):
+            a.append(J.count(0))
+            b.append(J.count(1))
+            c.append(J.count(2))
+        for i in range(3):
+            gather.extend(i * total + offset + J for J in range(3**n))
+            scale.extend([factor] * 3**n)
+        offset += 3**n
+    out = tuple(np.array(x, dtype=np.intp) for x in (a, b, c)) + (np.array(scale), np.array(gather, dtype=np.intp))
+    for x in out:
+        x.setflags(write=False)
+    return out
+
+
+def proper_polar_rotation(F, *, return_det=False):
+    """Rotation R of the polar decomposition F = R S with det R = +1 (batch of (3, 3)).
+
+    F = U diag(s) W^T (SVD); R = U diag(1, 1, d) W^T with d = det(U W^T) = +-1, i.e.
+    the proper rotation closest to F in the Frobenius norm (d = sign det F when det F != 0).
+    R = I exactly when F = I. With ``return_det`` also det F.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    U, _, Wt = np.linalg.svd(F)
+    R = U @ Wt
+    det = np.linalg.det(F)
+    check = ~(det > 0)  # det U W^T = sign det F = +1 elsewhere
+    if check.any():
+        flip = check & (np.linalg.det(R) < 0)
+        if flip.any():
+            U = U.copy()
+            U[flip, :, 2] *= -1.0
+            R[flip] = U[flip] @ Wt[flip]
+    exact = (F == _I3).all(axis=(-2, -1))
+    if exact.any():
+        R[exact] = _I3
+    return (R, det) if return_det else R
+
+
+class WindowSet:
+    """Q windows (contact points) prepared from the rest configuration.
+
+    Parameters
+    ----------
+    r : ndarray of shape (3, P)
+        Window coordinates ``(x - p) / h`` of the pairs (C order: each coordinate
+        contiguous), grouped by window (runs start at ``starts``); every pair has
+        ``|r| <= cutoff``.
+    volumes : ndarray of shape (P,)
+        Quadrature volumes of the pairs' points.
+    h : float
+    starts : ndarray of int, shape (Q,)
+        Run starts (``starts[0] == 0``, increasing).
+    order : int
+        Highest moment order N >= 1.
+    clip : bool
+        Clip the coordinates to |r_j| <= 40 for the Hermite factors (cutoff > 40; the
+        window is 0 there in float64, so no power can overflow).
+    r2 : ndarray of shape (P,), optional
+        ``|r|^2`` when the caller has it (the window weights then cost one exp).
+
+    Attributes
+    ----------
+    total : ndarray of shape (Q,)
+        ``sum omega V / h^3``.
+    spacing : ndarray of shape (Q,)
+        ``sum omega V^2 / h^3`` (the resolution check).
+    rank : ndarray of int, shape (Q,)
+        Directions the window samples (3: a well-posed fit).
+    """
+
+    def __init__(self, r: np.ndarray, volumes: np.ndarray, h: float, starts: np.ndarray, order: int, clip: bool,
+                 r2: np.ndarray | None = None):
+        P = r.shape[1]
+        Q = starts.size
+        self.r, self.starts, self.order, self.P, self.Q = r, starts, order, P, Q
+        self.run = None if Q == 1 else np.repeat(np.arange(Q), np.diff(np.append(starts, P)))
+        if r2 is None:
+            weight = gaussian_window(r)
+            weight *= volumes
+            weight *= h**-3
+        else:  # |r|^2 known: omega(r) V / h^3 = (2 pi)^(-3/2) exp(-|r|^2 / 2) V / h^3
+            weight = np.exp(r2 * -0.5)
+            weight *= volumes
+            weight *= GAUSS_NORM * h**-3
+        # [w, w r] (P columns): its products with r now (the fit's design) and with u later.
+        left = np.empty((4, P))
+        left[0] = weight
+        np.multiply(r, weight, out=left[1:])
+        self.left = left
+        design = segment_products(r, left, starts)  # (Q, 3, 4): [sum w r_i, sum w r_i r_j]
+        if Q == 1:
+            total, spacing = np.array([left[0].sum()]), np.array([weight @ volumes])
+        else:
+            total, spacing = np.add.reduceat(weight, starts), np.add.reduceat(weight * volumes, starts)
+        self.total, self.spacing = total, spacing
+        self.empty = ~(total > 0)
+        self.safe = np.where(self.empty, 1.0, total)[:, None, None]
+        design /= self.safe
+        mean_r = design[:, :, 0]
+        cov_rr = design[:, :, 1:] - mean_r[:, :, None] * mean_r[:, None, :]
+        cov_rr += np.swapaxes(cov_rr, 1, 2)
+        cov_rr *= 0.5
+        eigval, eigvec = np.linalg.eigh(cov_rr)
+        largest = eigval[:, -1:]
+        kept = (eigval > MLS_RCOND * largest) & (largest > 0)
+        inverse = np.divide(1.0, eigval, out=np.zeros_like(eigval), where=kept)
+        self.pinv = (eigvec * inverse[:, None, :]) @ np.swapaxes(eigvec, 1, 2)  # C_rr^+
+        self.mean_r = mean_r[:, :, None]
+        self.rank = kept.sum(axis=1)
+        # w H_J(r) for every component J of H_1..H_N (rows), from the 1-D He_k tables.
+        he = axis_hermite(r, order, clip=clip)
+        a, b, c, self.scale, self.gather = hermite_factors(order)
+        he0 = he[0] * weight  # w He_a(r_1): the weight enters through the first factor
+        hw = he0[a]
+        hw *= he[1][b]
+        hw *= he[2][c]
+        self.hw = hw  # w He_a He_b He_c per component J (the 1/sqrt(n!) is applied to the sums)
+
+    def evaluate(self, u: np.ndarray):
+        """The descriptors of one displacement.
+
+        Parameters
+        ----------
+        u : ndarray of shape (3, P)
+            The pairs' displacements in window units (u / h).
+
+        Returns
+        -------
+        vectors : ndarray of shape (Q, D_u)
+            Flat world-frame mu_1..mu_N (C order, first index the displacement component).
+        G : ndarray of shape (Q, 3, 3)
+            Displacement gradient (F = I + G; minimum-norm where the window is degenerate).
+        R : ndarray of shape (Q, 3, 3)
+            Proper rotation of F = R S.
+        t : ndarray of shape (Q, 3)
+            Translation at p in window units.
+        det_F : ndarray of shape (Q,)
+
+        Notes
+        -----
+        1. Weighted means and covariances of r and u: ``G = C_ur C_rr^+``,
+           ``t = mean(u) - G mean(r)`` (the first pair's displacement is subtracted first, so
+           a large translation does not cancel).
+        2. ``R`` of the polar decomposition of ``F = I + G``.
+        3. ``ubar = R^T (r + u - t) - r`` (eq. 10 about p, window units).
+        4. ``mu_n = sum w ubar (x) H_n(r)``.
+        """
+        starts = self.starts
+        if self.run is None:
+            u_ref = u[:, :1]
+            u_shift = u - u_ref
+        else:
+            u_ref = u[:, starts]
+            u_shift = u - u_ref.take(self.run, axis=1)
+        sums = segment_products(u_shift, self.left, starts)  # (Q, 3, 4): [sum w u_i, sum w u_i r_j]
+        sums /= self.safe
+        mean_u = sums[:, :, :1]
+        G = (sums[:, :, 1:] - mean_u * np.swapaxes(self.mean_r, 1, 2)) @ self.pinv  # C_ur C_rr^+
+        t_shift = (mean_u - G @ self.mean_r)[:, :, 0]
+        if self.empty.any():
+            G[self.empty] = 0.0
+            t_shift[self.empty] = 0.0
+        R, det = proper_polar_rotation(G + _I3, return_det=True)
+        ubar = _rigid_free(self.r, u_shift, R, t_shift, self.run)
+        moments = segment_products(ubar, self.hw, starts).reshape(self.Q, -1)  # (Q, 3 D_H)
+        vectors = moments[:, self.gather]
+        vectors *= self.scale
+        return vectors, G, R, t_shift + u_ref.T, det
+
+
+def _rigid_free(r, u, R, t, run):
+    """ubar = R^T (r + u - t) - r per pair (eq. 10 about p, window units); shapes (3, P)."""
+    moved = r + u
+    if run is None:
+        moved -= t[0][:, None]
+        ubar = R[0].T @ moved
+    else:
+        moved -= t.T.take(run, axis=1)
+        Rt = np.swapaxes(R, 1, 2).reshape(-1, 9).T  # rows (i, j) of R^T, (9, Q)
+        ubar = np.zeros_like(moved)
+        for i in range(3):
+            for j in range(3):
+                ubar[i] += Rt[3 * i + j].take(run) * moved[j]
+    ubar -= r
+    return ubar
