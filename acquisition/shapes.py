@@ -8,7 +8,8 @@ no gmsh.
 
 Placement (scene units): every shape stands on the plane z = 0 and is centred on the
 z axis. The pillow and the cube span [-a/2, a/2] x [-b/2, b/2] x [0, c]; the meniscus's
-C is centred on the origin with its opening facing +x.
+C is centred on the origin with its opening facing +x. The pillow may carry a slot cut
+into its top face (``cut``: a topology change, for the ``cut`` experiment).
 
 Builders are called as ``builder(params, layers=((name, thickness), ...))`` with the
 layers outermost first (empty: one material); they raise :class:`ValueError` for what the
@@ -27,9 +28,25 @@ SHAPES = Registry("shape")
 
 
 @dataclass(frozen=True, kw_only=True)
+class CutParams:
+    """A straight slot cut into the top face: the box removed from the object (a topology change).
+
+    The slot is the axis-aligned box ``[cx - length/2, cx + length/2] x [cy - width/2,
+    cy + width/2] x [size_z - depth, size_z]`` (its length along x), subtracted from every
+    material volume (skin and core alike) by an OCC boolean difference.
+    """
+
+    centre: tuple[float, float] = option(doc="(x, y) of the slot's centre on the top face", unit="length")
+    length: float = option(doc="extent of the slot along x", unit="length", check=positive)
+    width: float = option(doc="extent of the slot along y (a thin slot: width << length)", unit="length", check=positive)
+    depth: float = option(doc="how deep the slot reaches down from the top face", unit="length", check=positive)
+
+
+@dataclass(frozen=True, kw_only=True)
 class PillowParams:
     size: tuple[float, float, float] = option(doc="edge lengths of the box (x, y, z)", unit="length", check=positive)
     fillet: float = option(0.0, doc="radius of the rounded edges and corners", unit="length", check=non_negative)
+    cut: CutParams | None = option(None, doc="optional slot cut into the top face (removed from every layer), a table with centre = [x, y] (the slot's centre on the top face), length (along x), width (along y) and depth (down from the top face), e.g. cut = { centre = [0.05, 0.0], length = 0.12, width = 0.006, depth = 0.04 }; default none")
 
     def extent(self) -> tuple[float, float, float]:
         return self.size
@@ -37,6 +54,15 @@ class PillowParams:
     def _validate(self):
         if self.fillet >= 0.5 * min(self.size):
             yield "fillet", f"expected a fillet < half the smallest edge ({0.5 * min(self.size)}), got {self.fillet}"
+        c = self.cut
+        if c is not None:
+            a, b, h = self.size
+            if not (abs(c.centre[0]) < 0.5 * a and abs(c.centre[1]) < 0.5 * b):
+                yield "cut.centre", f"expected a centre on the top face, |x| < {0.5 * a} and |y| < {0.5 * b}, got {list(c.centre)}"
+            if c.depth >= h:
+                yield "cut.depth", f"expected a depth < the height ({h}; the slot must not cut through the support), got {c.depth}"
+            if c.width >= b:
+                yield "cut.width", f"expected a width < the y extent ({b}), got {c.width}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -186,11 +212,47 @@ def _layered_rounded_box(size, fillet, layers) -> ShapeGeometry:
     return ShapeGeometry(volumes=volumes, boundary=boundary)
 
 
+def _cut_slot(geo: ShapeGeometry, size, cut: CutParams) -> ShapeGeometry:
+    """Subtract the slot box of ``cut`` from every volume of ``geo`` (one OCC boolean cut).
+
+    All volumes are cut together, so the shared faces of the layers stay shared (a
+    conforming mesh); each group keeps the pieces of its volumes.
+    """
+    import gmsh
+
+    occ = gmsh.model.occ
+    a, b, h = size
+    cx, cy = cut.centre
+    margin = 0.1 * h  # the box reaches above the top face, so no sliver of it is left
+    tool = occ.addBox(cx - 0.5 * cut.length, cy - 0.5 * cut.width, h - cut.depth, cut.length, cut.width,
+                      cut.depth + margin)
+    names = [name for name, tags in geo.volumes.items() for _ in tags]
+    objects = [(3, t) for tags in geo.volumes.values() for t in tags]
+    _, pieces = occ.cut(objects, [(3, tool)], removeObject=True, removeTool=True)
+    occ.synchronize()
+    volumes: dict[str, list[int]] = {name: [] for name in geo.volumes}
+    for name, out in zip(names, pieces[:len(objects)]):
+        volumes[name] += [t for d, t in out if d == 3]
+    volumes = {k: sorted(v) for k, v in volumes.items() if v}
+    all_vols = [(3, t) for ts in volumes.values() for t in ts]
+    boundary = [abs(t) for _, t in gmsh.model.getBoundary(all_vols, combined=True, oriented=False)]
+    return ShapeGeometry(volumes=volumes, boundary=boundary, notes={**geo.notes, "cut": True})
+
+
 @SHAPES.register("pillow", PillowParams)
 def build_pillow(params: PillowParams, *, layers=(), **kw) -> ShapeGeometry:
-    """A rounded box, optionally with thin skin layers over a soft core."""
+    """A rounded box, optionally with thin skin layers over a soft core and a slot cut into its top."""
     geo = _layered_rounded_box(params.size, params.fillet, layers)
-    geo.exact_volume = rounded_box_volume(params.size, params.fillet)
+    volume = rounded_box_volume(params.size, params.fillet)
+    c = params.cut
+    if c is not None:
+        geo = _cut_slot(geo, params.size, c)
+        a, b, _ = params.size
+        r = params.fillet
+        inside = abs(c.centre[0]) + 0.5 * c.length <= 0.5 * a - r and abs(c.centre[1]) + 0.5 * c.width <= 0.5 * b - r
+        # the slot removes exactly its box when it lies within the flat part of the top face
+        volume = volume - c.length * c.width * c.depth if inside else None
+    geo.exact_volume = volume
     return geo
 
 

@@ -152,6 +152,51 @@ def test_rounded_box_with_skin_has_the_exact_volumes_and_groups(tmp_path):
     assert gaps[1] < gaps[0] / 2.5
 
 
+def test_pillow_with_a_slot_cut_through_its_skin(tmp_path):
+    """object.cut: the slot box is removed from skin and core, the mesh stays conforming."""
+    a, b, c, r, t = 0.2, 0.15, 0.06, 0.02, 0.005
+    cx, L, w, d = 0.02, 0.08, 0.01, 0.03
+    cfg = _scene(
+        tmp_path,
+        {"shape": "pillow", "size": [a, b, c], "fillet": r,
+         "cut": {"centre": [cx, 0.0], "length": L, "width": w, "depth": d},
+         "layers": [{"name": "skin", "thickness": t, "material": {"E": 1e6, "nu": 0.4}}]},
+        {"coarse_size": 0.01, "fine_size": 0.01},
+    )
+    sm = meshing.build_coarse_mesh(cfg, tmp_path / "m", COMM)
+    assert {"skin", "core", "free", "support"} <= set(sm.physical_groups)
+    vols = _cell_volume_by_group(sm)
+    exact, area = steiner_rounded_box(a, b, c, r)
+    core, _ = steiner_rounded_box(a - 2 * t, b - 2 * t, c - 2 * t, r - t)
+    h = cfg.mesh.coarse_size
+    # the slot lies in the flat part of the top: it removes L w t of skin and L w (d - t) of core,
+    # exactly (plane faces); the rest is the faceting of the rounded edges
+    assert 0 < (exact - core - L * w * t) - vols["skin"] < faceting_bound(a, b, c, r, h)
+    assert 0 < (core - L * w * (d - t)) - vols["core"] < faceting_bound(a - 2 * t, b - 2 * t, c - 2 * t, r - t, h)
+    # the free surface gained the slot's walls (its floor replaces the removed top); no
+    # internal faces (a non-conforming skin/core interface would add about the core's area)
+    assert _facet_area(sm, "support") + _facet_area(sm, "free") == pytest.approx(area + 2 * (L + w) * d, rel=0.02)
+    x = sm.mesh.geometry.x
+    inside = (np.abs(x[:, 0] - cx) < L / 2 - 1e-9) & (np.abs(x[:, 1]) < w / 2 - 1e-9) & (x[:, 2] > c - d + 1e-9)
+    assert not inside.any()
+    meta = json.loads(sm.path.with_name(sm.path.name + ".json").read_text())
+    assert meta["exact_volume"] == pytest.approx(exact - L * w * d, rel=1e-12)
+
+
+def test_pillow_cut_is_validated(tmp_path):
+    from ddenrich.acquisition.config import ConfigError
+
+    obj = {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.01}
+    for cut, key in (({"centre": [0.0, 0.0], "length": 0.05, "width": 0.01, "depth": 0.06}, "object.cut.depth"),
+                     ({"centre": [0.15, 0.0], "length": 0.05, "width": 0.01, "depth": 0.02}, "object.cut.centre"),
+                     ({"centre": [0.0, 0.0], "length": 0.05, "width": 0.2, "depth": 0.02}, "object.cut.width"),
+                     # a bad key inside the optional table is reported at the table (the schema's
+                     # `X | None` conversion keeps only "expected a table")
+                     ({"centre": [0.0, 0.0], "length": -0.05, "width": 0.01, "depth": 0.02}, "object.cut")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            _scene(tmp_path, {**obj, "cut": cut}, {"coarse_size": 0.02, "fine_size": 0.01})
+
+
 def test_cube_of_edge_two_is_exact(tmp_path):
     cfg = _scene(tmp_path, {"shape": "cube"}, {"coarse_size": 0.5, "fine_size": 0.25})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
