@@ -48,7 +48,6 @@ __all__ = [
     "acquire",
     "check_inputs",
     "check_output_dir",
-    "check_room",
     "example_keys",
     "open_database",
     "parse_shard",
@@ -106,45 +105,6 @@ def check_output_dir(path: Path, *, need_bytes: int = 64 * 2**20) -> None:
             f"output folder {str(path)!r} has {free / 2**20:.0f} MiB free; "
             f"at least {need_bytes / 2**20:.0f} MiB are needed (free some space or set scene.output)"
         )
-
-
-def _record_bytes(record) -> int:
-    """A generous estimate of what one record adds to the HDF5 file (arrays, JSON, headers)."""
-    import json
-
-    total = 16 * 2**10  # the example's group, attributes and B-tree nodes
-    for f in dataclasses.fields(record):
-        v = getattr(record, f.name)
-        if isinstance(v, np.ndarray):
-            total += v.nbytes + 1024
-        elif isinstance(v, (dict, list, tuple)):
-            total += len(json.dumps(v, default=str)) + 1024
-    return total
-
-
-def check_room(path: Path, records=(), *, what: str = "the next commit", slack: int = 2**20) -> None:
-    """Refuse a database commit that the disk (or the process's file-size limit) cannot hold.
-
-    A commit writes a whole new copy of the database beside it (the committed file plus
-    ``records``) before it renames it over the old one, so it needs about
-    ``size + new records + slack`` bytes free, and a file-size limit (``RLIMIT_FSIZE``) at
-    least that large. Checked before writing because HDF5 cannot fail cleanly there: a write
-    that fails for lack of space makes h5py crash the process when it closes the file (a
-    segfault; h5py issues #914, #1775). Raises OSError naming the folder; nothing is written.
-    """
-    import resource
-
-    path = Path(path)
-    size = path.stat().st_size if path.exists() else 0
-    need = size + sum(_record_bytes(r) for r in records) + slack
-    free = shutil.disk_usage(path.parent).free
-    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-    for room, where in ((free, f"the folder {str(path.parent)!r} has {free / 2**20:.1f} MiB free"),
-                        (limit, f"this process may write files of at most {limit / 2**20:.2f} MiB (ulimit -f)")):
-        if room != resource.RLIM_INFINITY and room < need:
-            raise OSError(f"{path}: not enough room for {what}: it needs about {need / 2**20:.2f} MiB (a new copy of "
-                          f"the database with the new examples) but {where}; finished work is saved: free some space "
-                          "and rerun the same command to resume")
 
 
 def check_inputs(cfg: SceneConfig) -> None:
@@ -736,7 +696,6 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
 
         def commit(task_label: str, examples: list[Example]) -> None:
             ok = sum(e.status == "ok" for e in examples)
-            check_room(db.path, examples, what=f"the examples of {task_label}")  # a full disk: a clean error
             with db.transaction():  # one atomic commit per task
                 for e in examples:
                     db.add_example(e, replace=db.has_example(e.key))

@@ -44,6 +44,51 @@ __all__ = ["ExampleDatabase", "ValidationReport", "default_versions"]
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
 
+class NoRoomError(OSError):
+    """A write was refused before it started: the disk or the file-size limit is too small."""
+
+
+#: Free bytes kept beyond what a commit is estimated to need.
+_ROOM_SLACK = 2**20
+
+
+def record_bytes(record) -> int:
+    """A generous estimate of what one record adds to the HDF5 file (arrays, JSON, headers)."""
+    import dataclasses
+    import json
+
+    total = 16 * 2**10  # the group, its attributes and B-tree nodes
+    for f in dataclasses.fields(record):
+        v = getattr(record, f.name)
+        if isinstance(v, np.ndarray):
+            total += v.nbytes + 1024
+        elif isinstance(v, (dict, list, tuple)):
+            total += len(json.dumps(v, default=str)) + 1024
+    return total
+
+
+def ensure_room(path: Path, need: int, what: str) -> None:
+    """Refuse a write that the disk (or the process's file-size limit) cannot hold.
+
+    Checked before writing because HDF5 cannot fail cleanly there: a write that fails for
+    lack of space makes h5py crash the process when the file is closed (a segfault; h5py
+    issues #914, #1775). ``need`` is the size the file at ``path`` will reach. Raises
+    OSError naming the folder; nothing has been written.
+    """
+    import resource
+
+    path = Path(path)
+    grow = need - (path.stat().st_size if path.exists() else 0)
+    free = shutil.disk_usage(path.parent).free
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    checks = ((free, grow + _ROOM_SLACK, f"the folder {str(path.parent)!r} has {free / 2**20:.1f} MiB free"),
+              (limit, need + _ROOM_SLACK, f"this process may write files of at most {limit / 2**20:.2f} MiB (ulimit -f)"))
+    for room, wanted, where in checks:
+        if room != resource.RLIM_INFINITY and room < wanted:
+            raise NoRoomError(f"{path}: not enough room for {what}: it needs about {wanted / 2**20:.2f} MiB but "
+                          f"{where}; the database is unchanged: free some space and rerun the same command to resume")
+
+
 def _ddenrich_version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -348,13 +393,14 @@ class ExampleDatabase:
         self._work_path = tmp
         self._repack = False
         try:
+            ensure_room(tmp, self.path.stat().st_size, "a commit (a new copy of the database)")
             shutil.copyfile(self.path, tmp)
             shutil.copymode(self.path, tmp)
             _faults.point("copied")
             self._work = h5py.File(tmp, "r+")
         except BaseException as err:
             self._abort()
-            if isinstance(err, OSError):
+            if isinstance(err, OSError) and not isinstance(err, NoRoomError):
                 raise _commit_error(self.path, err) from err
             raise
 
@@ -389,7 +435,7 @@ class ExampleDatabase:
             os.replace(tmp, self.path)
         except BaseException as err:
             self._abort()
-            if isinstance(err, OSError):
+            if isinstance(err, OSError) and not isinstance(err, NoRoomError):
                 raise _commit_error(self.path, err) from err
             raise
         self._work_path = None
@@ -454,6 +500,8 @@ class ExampleDatabase:
                 raise DatabaseError(f"{self.path}: object {record.name!r} is already stored with other "
                                     f"content; pass replace=True to overwrite it")
         with self._mutation() as f:
+            ensure_room(self._work_path, self._work_path.stat().st_size + record_bytes(record),
+                        f"object {record.name!r}")
             if record.name in f["objects"]:
                 del f["objects"][record.name]
                 self._repack = True
@@ -489,6 +537,8 @@ class ExampleDatabase:
             raise DuplicateExampleError(f"{self.path}: example {example.key!r} is already stored; "
                                         f"pass replace=True to overwrite it")
         with self._mutation() as f:
+            ensure_room(self._work_path, self._work_path.stat().st_size + record_bytes(example),
+                        f"example {example.key!r}")
             name = L.group_name(example.key)
             if name in f["examples"]:
                 del f["examples"][name]
@@ -606,6 +656,8 @@ class ExampleDatabase:
         self._require_writable()
         digest, n = self.examples_digest(), len(self.select("ok"))
         with self._mutation() as f:
+            need = sum(a.nbytes for a in arrays.values()) + len(str(attrs)) + 64 * 2**10
+            ensure_room(self._work_path, self._work_path.stat().st_size + need, "the fitted model")
             if "model" in f:
                 del f["model"]
                 self._repack = True

@@ -225,7 +225,7 @@ def test_a_disk_full_at_a_commit_loses_nothing_and_the_rerun_resumes(tmp_path):
     run = limited(tmp_path, db_path.stat().st_size + 2**16, "acquire", more, "--no-progress")
     assert run.returncode == 1, run.stdout + run.stderr
     assert "Segmentation fault" not in run.stderr and run.returncode != -signal.SIGSEGV
-    assert f"{db_path}: not enough room for the examples of site00/p1-press" in run.stderr
+    assert "not enough room for a commit" in run.stderr and str(db_path.parent) in run.stderr
     assert "ulimit -f" in run.stderr and "rerun the same command to resume" in run.stderr
     after = H.snapshot(tmp_path / "out")
     assert after["tiny.h5"] == before["tiny.h5"]  # not a byte of the database changed
