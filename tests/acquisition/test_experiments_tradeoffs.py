@@ -1,0 +1,242 @@
+"""The experiments sampling_density (Fig. 7) and tradeoffs (speed vs accuracy of each knob),
+run in-process through ``ddenrich experiment`` with tiny settings, and their helpers.
+
+The two end-to-end tests acquire a handful of coarse pillow examples with the real pipeline
+(gmsh, DOLFINx) below tmp_path and check structure and sanity: every error finite, the
+leave-one-out curve not increasing on average, the mesh study's error decreasing with
+refinement. Timings are only checked to be positive (measurements, never pass/fail).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ddenrich.acquisition.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+PILLOW = (ROOT / "configs" / "pillow.toml").as_posix()
+CUBE = (ROOT / "configs" / "cube.toml").as_posix()
+
+
+def _write(tmp_path: Path, name: str, body: str) -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(f'[experiment]\noutput = "{(tmp_path / "runs").as_posix()}"\n' + body)
+    return path
+
+
+def _run(path: Path) -> dict:
+    assert main(["experiment", str(path), "-q"]) == 0
+    out = path.parent / "runs" / path.stem
+    assert (out / "README.md").is_file()
+    return json.loads((out / "results.json").read_text())
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+# -- helpers (no FEniCS) ----------------------------------------------------------------
+
+
+def test_grid_points_one_per_cell():
+    from ddenrich.acquisition.experiments.sampling_density import grid_points
+
+    lo, hi = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
+    P = grid_points(lo, hi, (4, 2), 0.5, np.random.default_rng(3))
+    assert P.shape == (8, 2)
+    cell = (hi - lo) / [4, 2]
+    idx = np.floor((P - lo) / cell).astype(int)
+    assert sorted(map(tuple, idx)) == [(i, j) for i in range(4) for j in range(2)]
+    # jitter 0.5: at most a quarter cell from the centre
+    centres = lo + (idx + 0.5) * cell
+    assert np.all(np.abs(P - centres) <= 0.25 * cell + 1e-12)
+    regular = grid_points(lo, hi, (4, 2), 0.0, np.random.default_rng(1))  # jitter 0: the cell centres
+    np.testing.assert_allclose(regular[:4, 0], lo[0] + (np.arange(4) + 0.5) * cell[0])
+    np.testing.assert_allclose(regular[::4, 1], lo[1] + (np.arange(2) + 0.5) * cell[1])
+
+
+def test_scene_toml_round_trip():
+    from ddenrich.acquisition.config import load_scene, parse_scene
+    from ddenrich.acquisition.experiments.sampling_density import scene_toml, set_keys
+
+    cfg = load_scene(PILLOW)
+    d = set_keys(cfg.to_dict(), {"mesh.fine_size": 0.012, "stamp.resolution": None})
+    d["sites"]["points"] = [[0.0, 0.0, 0.12], [0.1, 0.05, 0.12]]
+    text = scene_toml(d, "a header\nwith two lines")
+    back = parse_scene(tomllib.loads(text))
+    assert back.to_dict() == parse_scene(d).to_dict()
+    assert back.mesh.fine_size == 0.012 and back.stamp.resolution == cfg.stamp.resolution
+    assert len(back.object.layers) == 1 and back.patterns[1].kind == "shear"
+
+
+def test_elbow_and_subsets():
+    from ddenrich.acquisition.experiments.sampling_density import default_sizes, draw_subsets, elbow
+
+    N = np.arange(2, 31)
+    assert elbow(N, 1.0 / N) in range(3, 9)  # a sharp knee near the start
+    assert elbow(N, N.astype(float)) is None  # increasing: no elbow
+    assert elbow(N, 1.0 - N / 30.0) is None  # a straight line: nothing below the chord
+    sizes = default_sizes(30)
+    assert sizes[0] == 2 and sizes[-1] == 30 and sizes == sorted(set(sizes))
+    rng = np.random.default_rng(0)
+    sub = draw_subsets(30, sizes, 3, rng)
+    assert all(len(v) == (1 if n == 30 else 3) for n, v in sub.items())
+    assert all(len(np.unique(i)) == n for n, v in sub.items() for i in v)
+    groups = np.repeat(np.arange(10), 3)
+    g = draw_subsets(30, [1, 2, 10], 2, rng, groups=groups)
+    assert set(g) == {3, 6, 30}
+    for n, v in g.items():  # whole groups only
+        for idx in v:
+            assert np.all(np.bincount(groups[idx])[np.unique(groups[idx])] == 3)
+
+
+def test_align_stamp_rotations():
+    from ddenrich.acquisition.experiments.tradeoffs import align_stamp, stamp_difference
+    from ddenrich.runtime import stamp_coordinates
+
+    R, G = 1.0, 21
+    phi = stamp_coordinates(R, G)
+
+    def stamp_in(B):
+        """A linear vector field of the world (x, y), written on the grid of frame B."""
+        a, b = np.meshgrid(phi, phi, indexing="ij")
+        world = np.stack([a, b, np.zeros_like(a)], axis=-1) @ B.T
+        field = np.stack([1 + 2 * world[..., 0] - world[..., 1], 0.5 * world[..., 1], 3 - world[..., 0]], axis=-1)
+        return field @ B  # components in B
+
+    def rz(t):
+        c, s = math.cos(t), math.sin(t)
+        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+    A = rz(0.3)
+    full = np.ones((G, G), bool)
+    st, mk = align_stamp(stamp_in(A), full, A, A, R)
+    np.testing.assert_array_equal(st, stamp_in(A))  # same frame: untouched
+    B = A @ rz(math.pi / 2)  # a quarter turn maps nodes onto nodes: exact
+    st, mk = align_stamp(stamp_in(A), full, A, B, R)
+    assert mk.all()
+    np.testing.assert_allclose(st, stamp_in(B), atol=1e-12)
+    C = A @ rz(0.5)  # bilinear lookup is exact for a linear field where all corners are covered
+    st, mk = align_stamp(stamp_in(A), full, A, C, R)
+    assert 0.3 < mk.mean() < 1.0 and not mk[0, 0]  # the target's corners lie outside the source square
+    np.testing.assert_allclose(st[mk], stamp_in(C)[mk], atol=1e-12)
+    diff, rms, share = stamp_difference(st, mk, stamp_in(C), full)
+    assert diff < 1e-12 and rms > 0 and share == pytest.approx(mk.mean())
+
+
+# -- the experiments end to end (real solves) -------------------------------------------
+
+
+@pytest.mark.fenics
+def test_sampling_density_tiny(tmp_path):
+    body = f"""kind = "sampling_density"
+scene = "{PILLOW}"
+coarse_size = 0.03
+fine_size = 0.03
+degree = 1
+resolution = 12
+depths = [0.01, 0.02]
+grid = [3, 1]
+draws = 2
+fit_grid = 5
+dpi = 40
+"""
+    res = _run(_write(tmp_path, "sd", body))
+    m = res["metrics"]
+    assert m["examples"] == 6 and m["contact_points"] == 3 and m["failed_examples"] == 0
+    assert m["detail_rms"] > 0 and m["acquisition_solve_seconds"] > 0
+    curve = res["tables"]["curve"]
+    cols = curve["columns"]
+    rows = np.array(curve["rows"], dtype=float)
+    assert rows[0, 0] == 2 and rows[-1, 0] == 6 and rows[-1, 1] == 1  # all examples: one draw
+    for metric in ("ncc", "ncc+magnitude"):
+        for blend in ("rbf", "shepard"):
+            j = cols.index(f"{metric} / {blend} mean [mm]")
+            e = rows[:, j]
+            assert np.all(np.isfinite(e)) and np.all(e > 0)
+            # at most the examples' RMS detail (a very narrow kernel predicts no detail) ...
+            assert np.all(e <= 1e3 * m["detail_rms"] * 1.2)
+            # ... and not increasing on average (the second half below the first)
+            assert e[len(e) // 2:].mean() <= e[:len(e) - len(e) // 2].mean() * 1.05
+            assert _finite(m[f"loo_all_{metric}_{blend}"])
+    by_depth = res["tables"]["by_depth"]
+    assert len(by_depth["rows"]) == 4 and all(_finite(v) for r in by_depth["rows"] for v in r[4:])
+    assert 0.0 <= m["magnitude_wins_share_rbf"] <= 1.0
+    assert (tmp_path / "runs" / "sd" / "loo_vs_examples.png").is_file()
+    assert (tmp_path / "runs" / "sd" / "scene.toml").is_file()
+    # a rerun solves nothing (resumed from the experiment's database)
+    res2 = _run(_write(tmp_path, "sd", body))
+    assert res2["metrics"]["examples"] == 6
+    assert res2["tables"]["curve"]["rows"] == curve["rows"]
+
+
+@pytest.mark.fenics
+def test_tradeoffs_tiny(tmp_path):
+    body = f"""kind = "tradeoffs"
+scene = "{PILLOW}"
+cube_scene = "{CUBE}"
+coarse_size = 0.03
+depths = [0.01]
+mesh_variants = [[0.03, 1], [0.02, 1]]
+mesh_reference = [0.015, 1]
+graded_variants = [[0.03, 1]]
+grid = [2, 1]
+example_depths = [0.01, 0.02]
+fine_size = 0.03
+resolution_max = 17
+resolutions = [5, 9]
+loo_resolution = 9
+site_orders = [1, 3]
+deformation_orders = [1, 2]
+cube_coarse_size = 0.3
+repeats = 3
+timing_sizes = [2, 4, 20]
+draws = 2
+fit_grid = 4
+dpi = 40
+"""
+    res = _run(_write(tmp_path, "to", body))
+    m, t = res["metrics"], res["tables"]
+    # mesh: finite errors, decreasing with refinement, the reference has none
+    e1, e2 = m["mesh_error_h0.03_P1"], m["mesh_error_h0.02_P1"]
+    assert _finite(e1) and _finite(e2) and e2 < e1
+    assert m["mesh_seconds_h0.02_P1"] > 0 and m["mesh_reference_dofs"] > 0
+    rows = t["mesh"]["rows"]
+    assert [r[0] for r in rows][-1].endswith("(reference)") and rows[-1][8] == 0.0
+    # graded vs uniform: both solved, finite differences
+    g = t["graded"]["rows"][0]
+    assert g[1] > 0 and g[2] > 0 and all(_finite(v) for v in g[5:8])
+    # orders: purity in [0, 1] for every N_rho, a LOO error for every pair
+    assert all(0.0 < m[f"orders_cube_purity_Nrho{n}"] <= 1.0 for n in (1, 3))
+    loo = np.array([r[1:] for r in t["orders_loo"]["rows"]], dtype=float)
+    assert loo.shape == (2, 2) and np.all(np.isfinite(loo)) and np.all(loo > 0)
+    assert all(r[5] > 0 for r in t["orders_runtime"]["rows"])  # frame times
+    # resolution: the lookup error falls with G and vanishes at G_max (the same grid)
+    assert m["resolution_error_G9"] < m["resolution_error_G5"]
+    assert m["resolution_error_G17"] < 1e-12
+    # examples: finite errors, weights timed for every N
+    ex = t["examples_loo"]["rows"]
+    assert ex[0][0] == 2 and ex[-1][0] == 4 and all(_finite(r[2]) for r in ex)
+    assert [r[0] for r in t["examples_runtime"]["rows"]] == [2, 4, 20]
+    assert all(r[1] > 0 for r in t["examples_runtime"]["rows"])
+    out = tmp_path / "runs" / "to"
+    for name in ("mesh", "graded", "orders", "resolution", "examples", "overview"):
+        assert (out / f"{name}.png").is_file()
+
+
+def test_tradeoffs_config_errors(tmp_path, capsys):
+    bad = _write(tmp_path, "bad", 'kind = "tradeoffs"\nstudies = ["mesh", "speed"]\n')
+    assert main(["experiment", str(bad), "-q"]) == 2
+    assert "speed" in capsys.readouterr().err
+    bad = _write(tmp_path, "bad2", 'kind = "tradeoffs"\nresolution_max = 97\nresolutions = [10]\n')
+    assert main(["experiment", str(bad), "-q"]) == 2
+    assert "resolutions" in capsys.readouterr().err
+    bad = _write(tmp_path, "bad3", 'kind = "sampling_density"\nmetrics = ["ncc", "l2"]\n')
+    assert main(["experiment", str(bad), "-q"]) == 2
+    assert "metrics" in capsys.readouterr().err
