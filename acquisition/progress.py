@@ -92,7 +92,7 @@ class Progress:
 
 
 class GracefulInterrupt:
-    """Context manager: the first SIGINT sets ``requested``; the second abandons the item.
+    """Context manager: the first SIGINT (or SIGTERM) sets ``requested``; the second abandons the item.
 
     Work loops check ``requested`` between items and stop cleanly. The second Ctrl-C sets
     ``abandoned`` and raises KeyboardInterrupt; the loop must also check ``abandoned`` before
@@ -145,11 +145,16 @@ class GracefulInterrupt:
         finally:
             os._exit(130)
 
+    #: Handled like Ctrl-C: SIGTERM is what batch schedulers (SLURM, PBS) and `kill` send first.
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
     def __enter__(self) -> "GracefulInterrupt":
+        self._previous = {}
         try:
-            self._previous = signal.signal(signal.SIGINT, self._handler)
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handler)
         except ValueError:  # not the main thread
-            self._previous = None
+            self._previous = {}
         self._inside = True
         return self
 
@@ -157,5 +162,5 @@ class GracefulInterrupt:
         self._inside = False
         if self._watchdog is not None:
             self._watchdog.cancel()
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for sig, previous in (self._previous or {}).items():
+            signal.signal(sig, previous)

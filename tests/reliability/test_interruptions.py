@@ -65,7 +65,8 @@ def keys_by_site(db_path) -> dict:
 
 
 def acquire_process(scene: Path, *, sigints: int = 0, after: str = "1/3 tasks", delay: float = 0.3,
-                    gap: float = 0.3, timeout: float = 300, argv=None) -> tuple[int, str, float | None]:
+                    gap: float = 0.3, timeout: float = 300, argv=None,
+                    sig: int = signal.SIGINT) -> tuple[int, str, float | None]:
     """Run `ddenrich acquire SCENE` (progress lines on stderr, merged into stdout); once a line
     holds ``after``, wait ``delay`` s (the next task is then running) and send ``sigints``
     SIGINTs ``gap`` s apart. Returns (exit status, output, seconds from the last SIGINT to exit)."""
@@ -82,7 +83,7 @@ def acquire_process(scene: Path, *, sigints: int = 0, after: str = "1/3 tasks", 
                 for i in range(sigints):
                     if i:
                         time.sleep(gap)
-                    proc.send_signal(signal.SIGINT)
+                    proc.send_signal(sig)
                 last = time.perf_counter()
         code = proc.wait()
     finally:
@@ -95,6 +96,19 @@ def acquire_process(scene: Path, *, sigints: int = 0, after: str = "1/3 tasks", 
 
 def _no_strays(folder: Path) -> None:
     assert not [p.name for p in folder.iterdir() if ".tmp" in p.name or p.name.endswith(".lock")]
+
+
+@pytest.mark.slow
+def test_sigterm_from_a_scheduler_finishes_the_task_in_flight(tmp_path):
+    """SIGTERM (what SLURM or `kill` send before SIGKILL) is handled like the first Ctrl-C."""
+    scene = slow_scene(tmp_path)
+    db_path = tmp_path / "out" / "tiny.h5"
+    code, out, _ = acquire_process(scene, sigints=1, sig=signal.SIGTERM)
+    assert code == 130, out
+    assert "2 tasks solved, 0 failed, 0 skipped" in out
+    first = keys_by_site(db_path)
+    assert sorted(first) == ["site00", "site01"]
+    _no_strays(db_path.parent)
 
 
 @pytest.mark.slow
