@@ -6,13 +6,15 @@
    ``scipy.interpolate.RBFInterpolator`` (Gaussian kernel, the same width, smoothing = lambda,
    no polynomial) and scikit-learn's ``KernelRidge`` (rbf kernel, alpha = lambda) predicting
    the same blend. The comparison data set has one deformation for every example (d_u = 0),
-   where eq. (15) is exactly a Gaussian RBF of the site vectors, so all three predict the same
-   stamp: the largest difference is printed. Each figure is printed with its ratio.
+   where the kernel is exactly a Gaussian RBF of the site vectors, so all three predict the
+   same stamp: the largest difference is printed. Each figure is printed with its ratio.
    scipy/scikit-learn at N = 10000 need an N x N dense solve (minutes, ~3 GB); they run with
    ``--full`` only.
 2. A whole ``BoundEnricher.enrich`` frame on the default scene's pillow (configs/pillow.toml:
    gmsh coarse mesh when available, else a box of the pillow's size at the coarse size),
-   28 synthetic examples, the scene's window h, stamp radius and resolution.
+   28 synthetic examples, the scene's window h, stamp radius and resolution; also the
+   ``fast=False`` path (the batch descriptor functions every frame). ``--compare REV`` times
+   git revision REV's runtime in the same run, interleaved (benchmarks/_revision.py).
 
 Timings are the median of repeated single calls on one BLAS thread (threadpoolctl), the
 paper's "single 3 GHz core" setting. The BLAS library, its kernel (architecture) and the
@@ -175,11 +177,35 @@ def _pillow_object():
     return cfg, source, points, volumes, density, surf
 
 
-def bench_frame(frames: int, rng) -> dict:
+def _frame_model(runtime, descriptors, X, V, surf, h, R, G, top_k, dent, acq):
+    """28 examples (4 acquisition vertices x 7 loads) with one version's descriptors, folded."""
+    sites, defs, stamps = [], [], []
+    phi = np.linspace(-R, R, G)
+    PX, PY = np.meshgrid(phi, phi, indexing="ij")
+    for v in acq:
+        p, n = surf.points[v], surf.normals[v]
+        s = descriptors.site_descriptor(X, V, p, h)
+        for depth, drag in ((0.01, (0, 0)), (0.02, (0, 0)), (0.03, (0, 0)), (0.015, (0.01, 0)), (0.015, (0.02, 0)),
+                            (0.015, (0, 0.01)), (0.015, (0, 0.02))):
+            m = descriptors.deformation_descriptor(X, V, dent(p, depth, h, drag), p, h)
+            B = descriptors.stamping_frame(n, s, m)
+            sites.append(s.in_frame(B).vector)
+            defs.append(m.in_frame(B).vector)
+            rr = np.sqrt(PX**2 + PY**2) / R
+            st = np.zeros((G, G, 3))
+            st[..., 2] = depth * 0.2 * np.cos(8 * rr) * np.clip(1 - rr, 0, None) ** 2
+            stamps.append(st)
+    ex = runtime.ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), stamp_radius=R, h=h)
+    return ex, runtime.BlendModel.fit(ex, 0.05, 0.3, metric="ncc+magnitude", regularization=1e-8, top_k=top_k)
+
+
+def bench_frame(frames: int, rng, compare: str | None = None, reps: int = 5) -> dict:
+    """A whole enrich frame on the pillow; with ``compare`` (a git revision) that revision's
+    runtime is timed in the same run, interleaved (benchmarks/_revision.py)."""
     from threadpoolctl import threadpool_limits
 
-    from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
-    from ddenrich.runtime import BlendModel, Enricher, ExampleSet
+    import ddenrich.descriptors as descriptors
+    import ddenrich.runtime as runtime
 
     cfg, source, X, V, density, surf = _pillow_object()
     h, R, G = cfg.descriptors.window, cfg.stamp.radius, cfg.stamp.resolution
@@ -191,67 +217,73 @@ def bench_frame(frames: int, rng) -> dict:
         g = np.exp(-((X - p) ** 2).sum(1) / (2 * width**2))
         return g[:, None] * np.array([drag[0], drag[1], -depth])
 
-    # 28 examples: 4 acquisition vertices x 7 loads, descriptors from ddenrich.descriptors
     acq = top[np.argsort(((surf.points[top, :2] - centre[:2]) ** 2).sum(1))[[0, 7, 15, 30]]]
-    sites, defs, stamps = [], [], []
-    phi = np.linspace(-R, R, G)
-    PX, PY = np.meshgrid(phi, phi, indexing="ij")
-    for v in acq:
-        p, n = surf.points[v], surf.normals[v]
-        s = site_descriptor(X, V, p, h)
-        for depth, drag in ((0.01, (0, 0)), (0.02, (0, 0)), (0.03, (0, 0)), (0.015, (0.01, 0)), (0.015, (0.02, 0)),
-                            (0.015, (0, 0.01)), (0.015, (0, 0.02))):
-            m = deformation_descriptor(X, V, dent(p, depth, h, drag), p, h)
-            B = stamping_frame(n, s, m)
-            sites.append(s.in_frame(B).vector)
-            defs.append(m.in_frame(B).vector)
-            rr = np.sqrt(PX**2 + PY**2) / R
-            st = np.zeros((G, G, 3))
-            st[..., 2] = depth * 0.2 * np.cos(8 * rr) * np.clip(1 - rr, 0, None) ** 2
-            stamps.append(st)
-    ex = ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), stamp_radius=R, h=h)
-    model = BlendModel.fit(ex, 0.05, 0.3, metric="ncc+magnitude", regularization=1e-8, top_k=cfg.fit.top_k)
-    en = Enricher(model)
-    t0 = time.perf_counter()
-    bound = en.bind(X, V, surf.points, surf.normals, surf.triangles, density=density)
-    t_bind = time.perf_counter() - t0
-    ref = en.bind(X, V, surf.points, surf.normals, surf.triangles, density=density, fast=False)
+    versions = [("this tree", runtime, descriptors)]
+    if compare:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from _revision import load_revision
+
+        other = load_revision(compare)
+        versions.append((f"revision {other.rev}", other.runtime, other.descriptors))
+    bound = {}
+    for label, rt, d in versions:
+        ex, model = _frame_model(rt, d, X, V, surf, h, R, G, cfg.fit.top_k, dent, acq)
+        en = rt.Enricher(model)
+        t0 = time.perf_counter()
+        bound[label] = (en.bind(X, V, surf.points, surf.normals, surf.triangles, density=density),
+                        en.bind(X, V, surf.points, surf.normals, surf.triangles, density=density, fast=False),
+                        time.perf_counter() - t0)
 
     t = np.linspace(0, 2 * np.pi, frames, endpoint=False)
     path = np.column_stack([centre[0] + 0.3 * span[0] * np.cos(t), centre[1] + 0.3 * span[1] * np.sin(t),
                             np.full(frames, centre[2])])
     states = [(p, dent(p, 0.015, h, (0.005 * np.cos(a), 0.005 * np.sin(a)))) for p, a in zip(path, t)]
+    fast0 = bound["this tree"][0]
     windows, touched = [], []
     for p, u in states[: min(50, frames)]:
-        r = bound.enrich(p, u)
-        win = bound.window.row(r.contact_vertex)
-        windows.append(int((((X[win] - r.contact_point) ** 2).sum(1) <= (bound.cutoff * h) ** 2).sum()))
+        r = fast0.enrich(p, u)
+        win = fast0.window.row(r.contact_vertex)
+        windows.append(int((((X[win] - r.contact_point) ** 2).sum(1) <= (fast0.cutoff * h) ** 2).sum()))
         touched.append(r.vertices.size)
+    timings = {label: {"frame": [], "two": [], "reference": []} for label in bound}
     with threadpool_limits(1):
-        samples, k = np.empty(frames), 0
         for p, u in states:  # warm
-            bound.enrich(p, u)
-        for i, (p, u) in enumerate(states):
-            s0 = time.perf_counter()
-            bound.enrich(p, u)
-            samples[i] = time.perf_counter() - s0
-        t_fast = float(np.median(samples))
-        t_ref = float(np.median([_one(ref, p, u) for p, u in states[: min(60, frames)]]))
-        t_two = float(np.median([_one(bound, np.stack([p, states[(i + frames // 2) % frames][0]]),
-                                      u + states[(i + frames // 2) % frames][1]) for i, (p, u) in enumerate(states[:60])]))
+            for fast, _, _ in bound.values():
+                fast.enrich(p, u)
+        for _ in range(reps):  # interleaved, so that both versions see the same machine load
+            for label, (fast, ref, _) in bound.items():
+                samples = np.empty(frames)
+                for i, (p, u) in enumerate(states):
+                    s0 = time.perf_counter()
+                    fast.enrich(p, u)
+                    samples[i] = time.perf_counter() - s0
+                timings[label]["frame"].append(float(np.median(samples)))
+                timings[label]["reference"].append(float(np.median([_one(ref, p, u) for p, u in states[: min(60, frames)]])))
+                timings[label]["two"].append(float(np.median([
+                    _one(fast, np.stack([p, states[(i + frames // 2) % frames][0]]), u + states[(i + frames // 2) % frames][1])
+                    for i, (p, u) in enumerate(states[:60])])))
     print(f"\n2. a whole enrich frame on the pillow ({source})")
     print(f"  material points M = {X.shape[0]}, surface vertices S = {surf.points.shape[0]}, triangles {surf.triangles.shape[0]}")
     print(f"  window h = {h}, cutoff 5h: {np.median(windows):.0f} window points per frame (median; precomputed "
-          f"candidates ~{np.mean(bound.window.sizes):.0f} per cell)")
+          f"candidates ~{np.mean(fast0.window.sizes):.0f} per cell)")
     print(f"  stamp {G}x{G}, R = {R}: {np.median(touched):.0f} surface vertices get offsets per frame")
-    print(f"  examples N = {ex.n}, blend rbf over top_k = {model.top_k}; bind {1e3 * t_bind:.0f} ms (once)")
-    print(f"  enrich, one contact : {1e3 * t_fast:7.3f} ms per frame (median of {frames}); "
-          f"target {TARGET_FRAME_MS} ms -> {TARGET_FRAME_MS / t_fast / 1e3:.1f}x under; paper 14 ms -> "
-          f"{14e-3 / t_fast:.0f}x faster")
-    print(f"  enrich, two contacts: {1e3 * t_two:7.3f} ms per frame")
-    print(f"  reference path (ddenrich.descriptors every frame, fast=False): {1e3 * t_ref:.3f} ms "
-          f"({t_ref / t_fast:.1f}x the hot path)")
-    return {"frame": t_fast, "two": t_two, "reference": t_ref}
+    print(f"  examples N = 28, blend rbf over top_k = {cfg.fit.top_k}; bind {1e3 * bound['this tree'][2] / 2:.0f} ms (once)")
+    print(f"  median frame time over {frames} frames; the smallest of {reps} interleaved repetitions")
+    out = {}
+    for label, tm in timings.items():
+        best = {k: min(v) for k, v in tm.items()}
+        print(f"  {label:22s} one contact {1e3 * best['frame']:7.3f} ms, two contacts {1e3 * best['two']:7.3f} ms, "
+              f"batch-API path (fast=False) {1e3 * best['reference']:7.3f} ms")
+        out[label] = best
+    now = out["this tree"]
+    print(f"  one contact: target {TARGET_FRAME_MS} ms -> {TARGET_FRAME_MS / now['frame'] / 1e3:.1f}x under; paper 14 ms -> "
+          f"{14e-3 / now['frame']:.0f}x faster; the batch-API path is {now['reference'] / now['frame']:.1f}x the "
+          f"prepared path")
+    if compare:
+        prev = out[versions[1][0]]
+        print(f"  this tree / {versions[1][0]}: one contact {now['frame'] / prev['frame']:.2f}, two contacts "
+              f"{now['two'] / prev['two']:.2f}, fast=False {now['reference'] / prev['reference']:.2f}")
+    return {**now, **({"previous": out[versions[1][0]]} if compare else {})}
 
 
 def _one(bound, p, u) -> float:
@@ -266,11 +298,14 @@ def main(argv=None) -> int:
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--skip-frame", action="store_true")
+    parser.add_argument("--compare", metavar="REV", help="also time the frame of git revision REV in the same run "
+                        "(interleaved; e.g. HEAD~1)")
+    parser.add_argument("--reps", type=int, default=5, help="interleaved repetitions of the frame timing")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(20261214)
     _environment()
     w = bench_weights(args.sizes, args.full, rng)
-    f = None if args.skip_frame else bench_frame(args.frames, rng)
+    f = None if args.skip_frame else bench_frame(args.frames, rng, compare=args.compare, reps=args.reps)
     print("\nsummary (targets)")
     if 1000 in w:
         r = w[1000]

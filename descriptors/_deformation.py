@@ -373,10 +373,17 @@ class DeformationWindow:
             return _descriptor(np.zeros((1, _base.vector_length(self.order, _FIRST, _EXTRA))), np.zeros((1, 3, 3)),
                                np.eye(3)[None], np.zeros((1, 3)), np.ones(1), np.zeros(1, dtype=int), self.h,
                                self.order, True, stacklevel=4)
-        window_u = np.empty((3, self.index.size))
-        np.multiply(u[self.index].T, 1.0 / self.h, out=window_u)  # window units, C order
+        if self._windows.all_points:
+            window_u = np.empty((3, self.n_points))
+            np.multiply(u.T, 1.0 / self.h, out=window_u)  # window units, C order
+        else:
+            window_u = np.empty((3, self.index.size))
+            np.multiply(u[self.index].T, 1.0 / self.h, out=window_u)
         if not np.isfinite(window_u).all():
-            raise ValueError("displacement must be finite (at the window points)")
+            bad = ~np.isfinite(window_u)
+            if not self._windows.all_points or bad[:, self.index].any():
+                raise ValueError("displacement must be finite (at the window points)")
+            window_u[bad] = 0.0  # rows outside the window (zero weight): not read
         vectors, G, R, t, det = self._windows.evaluate(window_u)
         t *= self.h
         return _descriptor(vectors, G, R, t, det, self._windows.rank, self.h, self.order, True, stacklevel=4)
@@ -428,20 +435,30 @@ def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) ->
     count = points.shape[0]
     d = points - p
     d2 = np.einsum("ij,ij->i", d, d)
+    d2 *= 1.0 / (h * h)
+    mask = None
     if cutoff < math.inf:  # |x - p| <= cutoff h, as deformation_descriptor's neighbour search
-        index = np.flatnonzero(d2 <= (cutoff * h) ** 2)
-        d, d2 = d[index], d2[index]
+        inside = d2 <= cutoff * cutoff
+        index = np.flatnonzero(inside)
+        if 2 * index.size >= count:
+            # Most points are in the window (a neighbour list): keep them all, with the weights
+            # of the others zeroed (exactly the same sums, without gathering every array).
+            mask = inside
+        else:
+            d, d2 = d[index], d2[index]
     else:
         index = np.arange(count)
-    r = np.empty((3, index.size))
+    rows = count if mask is not None else index.size
+    r = np.empty((3, rows))
     np.multiply(d.T, 1.0 / h, out=r)  # C order: each coordinate contiguous
     windows = None
     if index.size:
-        d2 *= 1.0 / (h * h)
-        windows = WindowSet(r, volumes[index], h, _ONE_WINDOW, order, clip=cutoff > 40, r2=d2)
+        windows = WindowSet(r, volumes if mask is not None else volumes[index], h, _ONE_WINDOW, order,
+                            clip=cutoff > 40 or mask is not None, r2=d2, mask=mask)
         total, spacing = float(windows.total[0]), float(windows.spacing[0])
         if total > 0 and h**3 < spacing / total:  # h below the window's point spacing
             warn_if_under_resolved(h, windows.total, windows.spacing)
+        windows.all_points = mask is not None
     return DeformationWindow(p.copy(), h, order, cutoff, index, count, windows)
 
 

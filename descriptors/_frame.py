@@ -104,7 +104,7 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
     return _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule)
 
 
-def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-3, return_rule=False):
+def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-3, return_rule=False, check=True):
     """:func:`stamping_frame` from flat world-frame descriptor vectors (the runtime's path).
 
     The same rules and the same arithmetic (:func:`frame_rules`); the descriptors are given
@@ -121,12 +121,20 @@ def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-
         World-frame deformation vector; D_u = sum_{n=1..N} 3^(n+1).
     threshold, return_rule
         As in :func:`stamping_frame`.
+    check : bool, default True
+        Validate and normalise. False: the caller guarantees a unit float64 normal (3,) and
+        finite float64 vectors (D_rho,), (D_u,) of valid lengths (the runtime's per-frame call).
 
     Returns
     -------
     B : ndarray of shape (3, 3) or (K, 3, 3)
     rule : str or ndarray of str (only with ``return_rule``)
     """
+    if not check:
+        ranks = [] if deformation is None else _ranks_of(deformation.shape[-1])
+        B, code = frame_rule(normal, float(site[0]) if site.shape[0] >= 4 else None,
+                             site[1:4] if site.shape[0] >= 4 else None, deformation, ranks, threshold)
+        return (B, FRAME_RULES[code]) if return_rule else B
     threshold = as_positive_scalar("threshold", threshold)
     n, single = _unit_normals(normal)
     K = n.shape[0]
@@ -347,6 +355,12 @@ def _flat(name, value, single, K):
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite")
     return arr
+
+
+@functools.cache
+def _ranks_of(length):
+    """The moment ranks 2..N+1 of a deformation vector of this length."""
+    return tuple(k + 2 for k in range(_order_of(length, 1)))
 
 
 def _order_of(length, first):

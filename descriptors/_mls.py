@@ -115,6 +115,9 @@ class WindowSet:
         window is 0 there in float64, so no power can overflow).
     r2 : ndarray of shape (P,), optional
         ``|r|^2`` when the caller has it (the window weights then cost one exp).
+    mask : ndarray of bool, shape (P,), optional
+        Pairs outside the window: their weight is set to 0 (they then add exact zeros to
+        every sum; one window of a neighbour list without gathering it).
 
     Attributes
     ----------
@@ -127,10 +130,11 @@ class WindowSet:
     """
 
     def __init__(self, r: np.ndarray, volumes: np.ndarray, h: float, starts: np.ndarray, order: int, clip: bool,
-                 r2: np.ndarray | None = None):
+                 r2: np.ndarray | None = None, mask: np.ndarray | None = None):
         P = r.shape[1]
         Q = starts.size
         self.r, self.starts, self.order, self.P, self.Q = r, starts, order, P, Q
+        self.all_points = False
         self.run = None if Q == 1 else np.repeat(np.arange(Q), np.diff(np.append(starts, P)))
         if r2 is None:
             weight = gaussian_window(r)
@@ -140,6 +144,8 @@ class WindowSet:
             weight = np.exp(r2 * -0.5)
             weight *= volumes
             weight *= GAUSS_NORM * h**-3
+        if mask is not None:
+            weight *= mask
         # [w, w r] (P columns): its products with r now (the fit's design) and with u later.
         left = np.empty((4, P))
         left[0] = weight

@@ -14,7 +14,8 @@ Per contact point p (METHOD.md 5-8):
    triangles the nearest vertex's are used (piecewise constant in p).
 2. The deformation descriptor at p is computed from the window points (precomputed per
    grid cell of the surface vertices: every material point that can be within
-   ``cutoff h`` of a contact near a vertex of the cell).
+   ``cutoff h`` of a contact near a vertex of the cell) with
+   ``ddenrich.descriptors.prepare_window(...).descriptor(u)``.
 3. ``B = stamping_frame(normal, site, deformation)``; both descriptors are written in B and
    weighed against the examples (:meth:`Enricher.weights`).
 4. Every surface vertex x near p on the contacted side (``n(x) . b_z > 1e-6``,
@@ -27,6 +28,8 @@ Per contact point p (METHOD.md 5-8):
    moving-least-squares fit at p (``rotation="mls"``, the default) or I (``"none"``, the
    paper's e = B Psi). With "mls" the offsets turn with the object: a rigidly rotated
    coarse state gives rotated offsets, because the descriptors, hence Psi, are invariant.
+   The stamps store ``B_i^T R_i^T d_i`` (R_i: the MLS rotation of the example's own coarse
+   state at p_i; docs/INTERFACES.md "Stamps"), so at an example's own state e = d_i.
 5. Several contacts: their offsets are summed.
 """
 
@@ -166,8 +169,10 @@ class Enricher:
         ndarray of shape (N,) or (K, N)
             ``beta`` with blended stamp ``Psi = sum_j beta_j C_j`` (over the top_k largest):
 
-            - blend "rbf": the Gaussian kernel weights of eq. (15),
-              ``w_j = exp(-d_rho^2 / (2 sigma_rho^2) - d_u^2 / (2 sigma_u^2))`` in [0, 1],
+            - blend "rbf": the Gaussian kernel weights
+              ``w_j = exp(-d_rho^2 / (2 sigma_rho^2) - d_k^2 / (2 sigma_u^2))`` in [0, 1]
+              (d_k: the kernel's deformation distance, sqrt(2 d_u) for the default chordal
+              kernel, d_u for ``kernel="paper"``, eq. 15),
               which multiply the folded coefficient stamps ``C = (Phi + lambda I)^-1 Psi``
               (not the example stamps; see :meth:`interpolating_weights` for those).
             - blend "shepard": the normalised weights ``w_j / sum w`` (log-sum-exp, sum 1),
@@ -508,7 +513,7 @@ class BoundEnricher:
                                 cutoff=self.cutoff, check=False).descriptor(u_win)
             mu_vec = mu.vector
             B, rule = stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
-                                                  return_rule=True)
+                                                  return_rule=True, check=False)
             both = rotate_flat(np.concatenate([site_vec, mu_vec]), self._ranks, B.T)  # eq. (18), T = B^T
             s_q, d_q = both[:self._site_dim], both[self._site_dim:]
         else:

@@ -22,6 +22,12 @@ evaluated on a compressed Psi: nodes are grouped by which examples cover them, a
 group's columns are reduced by a QR factorisation to at most N columns (an orthogonal
 change of basis, so the sums are unchanged and no Gram matrix squares the conditioning).
 ``method="brute"`` refits the model N times per grid point instead (the check).
+
+Two additions to METHOD.md 9 (docs/METHOD-NOTES.md "Runtime"): the **stability guard**
+(``max_amplification``) raises lambda per grid point until the folded coefficient stamps are
+at most that many times the largest example stamp (both methods then use that lambda), and
+the widths are chosen by the leave-one-out error **plus** the top-k truncation error at the
+examples' own keys (``score="runtime"``), i.e. by what the run-time blend computes.
 """
 
 from __future__ import annotations
@@ -364,11 +370,12 @@ def _grid(value, name) -> tuple[float, float]:
 
 
 class KernelWidths:
-    """Choose the kernel widths (sigma_rho, sigma_u) of eq. (15) by leave-one-out.
+    """Choose the kernel widths (sigma_rho, sigma_u) of the blending kernel by leave-one-out.
 
     scikit-learn contract: ``__init__`` only stores its keyword arguments (the keys and
-    defaults of the scene config's ``[fit]`` table); :meth:`fit` validates them, scores
-    the leave-one-out error on a log grid, folds the model at the minimum and returns
+    defaults of the scene config's ``[fit]`` table, plus ``kernel``, ``max_amplification``
+    and ``score``, which have no [fit] key); :meth:`fit` validates them, scores the
+    leave-one-out error on a log grid, folds the model at the chosen point and returns
     ``self``.
 
     Parameters

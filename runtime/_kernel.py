@@ -287,12 +287,12 @@ def _with_magnitude(du: np.ndarray, ex: DeformationKeys, q: DeformationKeys) -> 
 
 
 def log_weights(drho2: np.ndarray, du2: np.ndarray, a_rho: float, a_u: float) -> np.ndarray:
-    """``log w = -a_rho d_rho^2 - a_u d_u^2`` (eq. 15), clamped to a finite floor.
+    """``log w = -a_rho d_rho^2 - a_u d_k^2``, clamped to a finite floor.
 
     Parameters
     ----------
     drho2, du2 : ndarray of shape (..., N)
-        Squared distances.
+        Squared distances (``du2``: the kernel's deformation term d_k^2).
     a_rho, a_u : float
         ``1/(2 sigma_rho^2)`` and ``1/(2 sigma_u^2)`` (see :func:`width_coefficient`).
 

@@ -225,7 +225,7 @@ class BlendModel:
         The examples' coverage masks.
     stamp_radius : float
     sigma_rho, sigma_u : float
-        Kernel widths of eq. (15).
+        Kernel widths.
     blend : {"rbf", "shepard"}
     regularization : float
         lambda of ``Phi + lambda I`` (rbf) the coefficients were folded with (raised above

@@ -66,9 +66,14 @@ def test_prepared_window_equals_the_batch_descriptor(slab, rng, order, cutoff):
         window = prepare_window(X, V, p, H, order, cutoff=cutoff)
         assert window.size == int((np.linalg.norm(X - p, axis=1) <= cutoff * H).sum()) and not window.degenerate
         _same(window.descriptor(U), batch[k])
-        # a candidate superset of the window (a neighbour list) gives the same descriptor
-        cand = np.flatnonzero(np.linalg.norm(X - p, axis=1) <= cutoff * H + 0.1)
-        _same(prepare_window(X[cand], V[cand], p, H, order, cutoff=cutoff).descriptor(U[cand]), batch[k])
+        # the window's points gathered, or all points kept with zero weights outside
+        assert window._windows.all_points == (2 * window.size >= len(X))
+        # a candidate superset of the window (a neighbour list: most points inside, kept
+        # with zero weights outside) gives the same descriptor
+        cand = np.flatnonzero(np.linalg.norm(X - p, axis=1) <= cutoff * H + 0.02)
+        near = prepare_window(X[cand], V[cand], p, H, order, cutoff=cutoff)
+        assert near._windows.all_points and near.size < cand.size
+        _same(near.descriptor(U[cand]), batch[k])
 
 
 def test_prepared_window_equals_the_brute_force_reference(slab, ref, rng):
@@ -134,6 +139,14 @@ def test_prepared_window_warns_when_under_resolved_and_checks_its_input(slab):
     U = np.zeros_like(X)
     U[outside] = np.nan  # only the window's rows are read
     assert np.all(window.descriptor(U).vector == 0.0)
+    cand = np.flatnonzero(np.linalg.norm(X - [0.5, 0.5, 0.0], axis=1) <= 5 * H + 0.02)
+    near = prepare_window(X[cand], V[cand], [0.5, 0.5, 0.0], H)  # zero-weight layout
+    Uc = np.zeros((cand.size, 3))
+    Uc[np.setdiff1d(np.arange(cand.size), near.index)[0]] = np.inf
+    assert np.all(near.descriptor(Uc).vector == 0.0)
+    Uc[near.index[0]] = np.nan
+    with pytest.raises(ValueError, match="displacement must be finite"):
+        near.descriptor(Uc)
     with pytest.raises(ValueError, match=r"p must have shape \(3,\)"):
         prepare_window(X, V, np.zeros((2, 3)), H)
     with pytest.raises(ValueError, match="h must be"):
