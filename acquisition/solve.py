@@ -229,23 +229,29 @@ class FineSolve:
 
     @property
     def max_penetration(self) -> float:
+        """Largest penetration of the accepted steps (length)."""
         ok = [s.penetration for s in self.steps if s.converged]
         return max(ok) if ok else float("nan")
+
+    @property
+    def max_relative_penetration(self) -> float:
+        """Largest penetration / depth over the recorded steps (the < 1 % criterion)."""
+        rel = [r.penetration / r.params["depth"] for r in self.recorded if r.params.get("depth", 0) > 0]
+        return max(rel) if rel else float("nan")
 
     def summary(self) -> str:
         """One line: pattern, DOFs, steps (cuts), Newton iterations, time, contact, status."""
         ok = [s for s in self.steps if s.converged]
         cuts = len(self.steps) - len(ok)
         last = ok[-1] if ok else None
-        depth = max((r.params.get("depth", 0.0) for r in self.recorded), default=float("nan"))
         pen = self.max_penetration
-        rel = pen / depth if depth and np.isfinite(depth) and depth > 0 else float("nan")
+        rel = self.max_relative_penetration
         text = (
             f"fine {self.pattern} at {np.array2string(self.path.point, precision=4)}: "
             f"{self.dofs} DOFs ({self.formulation}, P{self.degree}), {len(ok)} steps ({cuts} cut), "
             f"{self.newton_iterations} Newton its, {self.wall_time:.1f} s, "
             f"{len(self.recorded)}/{len(self.recorded) + len(self.missing)} examples, "
-            f"max penetration {pen:.3g} ({100 * rel:.2f} % of depth)"
+            f"max penetration {pen:.3g} (max {100 * rel:.2f} % of the depth)"
         )
         if last is not None:
             text += f", |F| {np.linalg.norm(last.force):.4g} N, min det F {min(s.min_det_F for s in ok):.3f}"

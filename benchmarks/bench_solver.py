@@ -132,14 +132,13 @@ HEADER = (
 
 def row(name, fine):
     ok = [s for s in fine.steps if s.converged]
-    depth = max((r.params.get("depth", 0.0) for r in fine.recorded), default=np.nan)
     its = fine.newton_iterations
     lin = sum(s.linear_iterations for s in fine.steps)
     t = sum(s.time for s in fine.steps)
     fn = fine.recorded[-1].normal_force if fine.recorded else np.nan
     return (
         f"{name:<28} {fine.dofs:>7} {len(ok):>5} {len(fine.steps) - len(ok):>4} {its:>6} {lin:>6} "
-        f"{t:>7.1f} {t / max(its, 1):>8.2f} {100 * fine.max_penetration / depth:>8.2f}% {fn:>9.4g} {fine.status:>7}"
+        f"{t:>7.1f} {t / max(its, 1):>8.2f} {100 * fine.max_relative_penetration:>8.2f}% {fn:>9.4g} {fine.status:>7}"
     )
 
 
@@ -190,12 +189,15 @@ def study_linear(cfg, meshes, point, normal):
     _print(f"(load {_load()})")
 
 
+LINE_SEARCHES = ["l2", "cp", "bt", "basic"]
+
+
 def study_linesearch(cfg, meshes, point, normal):
     press = next(p for p in cfg.patterns if p.kind == "press")
     base = dataclasses.replace(cfg, patterns=(press,))
     _print(f"\n## line searches on the press (load {_load()}); fine_size {cfg.mesh.fine_size}, P{cfg.mesh.degree}")
     _print(HEADER)
-    for ls in ("l2", "cp", "bt", "basic"):
+    for ls in LINE_SEARCHES:
         fine, _, _ = solve(meshes, override(base, **{"solver.line_search": ls}), point, normal)
         _print(row(ls, fine))
     _print(f"(load {_load()})")
@@ -221,21 +223,24 @@ def study_graded(cfg, meshes, point, normal):
     _print(HEADER)
     for pattern in cfg.patterns:
         one = dataclasses.replace(cfg, patterns=(pattern,))
+        from ddenrich.acquisition.solve import eval_at_points
+
         res = {}
         for uniform in (False, True):
             c = override(one, **{"mesh.uniform_fine": uniform})
             fine, coarse, details = solve(meshes, c, point, normal, coarse=True)
-            res[uniform] = (fine, details)
+            res[uniform] = (fine, coarse, details)
             _print(row(f"{pattern.kind} {'uniform' if uniform else 'graded'}", fine))
-        (fg, dg), (fu, du) = res[False], res[True]
-        # compare on the graded mesh's surface vertices within the stamp (nearest uniform vertex)
+        (fg, cg, dg), (fu, cu, du) = res[False], res[True]
+        # compare at the graded mesh's surface vertices within the stamp: the uniform detail
+        # there is u_f(uniform) - u_c(its counterpart), both evaluated at those points
         r = np.linalg.norm(fg.surface_points - point, axis=1)
         sel = np.flatnonzero(r < cfg.stamp.radius)
-        d2 = ((fg.surface_points[sel, None, :] - fu.surface_points[None, :, :]) ** 2).sum(axis=2)
-        j = np.argmin(d2, axis=1)
-        for k, (a, b) in enumerate(zip(dg, du)):
-            diff = np.linalg.norm(a[sel] - b[j], axis=1)
-            ref = np.linalg.norm(b[j], axis=1)
+        x = fg.surface_points[sel]
+        for k, a in enumerate(dg):
+            b = eval_at_points(fu.fields[k], x) - eval_at_points(cu.fields[k], x)
+            diff = np.linalg.norm(a[sel] - b, axis=1)
+            ref = np.linalg.norm(b, axis=1)
             _print(f"    {fg.recorded[k].params}: detail |graded - uniform| max {diff.max():.3g}, "
                    f"rms {np.sqrt((diff ** 2).mean()):.3g} (rms |d| {np.sqrt((ref ** 2).mean()):.3g}); "
                    f"F_n {fg.recorded[k].normal_force:.4g} vs {fu.recorded[k].normal_force:.4g} N")
@@ -314,12 +319,14 @@ def main(argv=None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="section.key=value")
     parser.add_argument("--point", nargs=3, type=float, default=None)
     parser.add_argument("--out", default=None, help="folder for the meshes (default: a temporary one)")
+    parser.add_argument("--line-searches", nargs="+", default=LINE_SEARCHES, help="for the linesearch study")
     args = parser.parse_args(argv)
 
     from mpi4py import MPI
 
     from ddenrich.acquisition.config import load_scene
 
+    LINE_SEARCHES[:] = args.line_searches
     cfg = load_scene(args.scene)
     cfg = override(cfg, **dict(kv.split("=", 1) for kv in args.set))
     point, normal = top_point(cfg)

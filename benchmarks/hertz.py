@@ -2,19 +2,20 @@
 
     python benchmarks/hertz.py [--degree 2] [--levels 4] [--nu 0.3] [--penalty 100]
 
-A rigid sphere of radius R = 0.5 presses a block [-1, 1]^2 x [-1, 0] (E = 1, clamped at
+A rigid sphere of radius R = 0.5 presses a block [-2, 2]^2 x [-2, 0] (E = 1, clamped at
 the bottom) at the centre of its top face to depths delta/R = 0.5 %, 1 %, 2 %. Hertz's
 closed form for a rigid sphere on an elastic half-space,
 
     F = 4/3 E/(1 - nu^2) sqrt(R) delta^(3/2),   a = sqrt(R delta),
 
 is compared with the computed normal force at each depth on meshes graded from h_f
-within 1.5 a_max of the contact point to 0.25 far away, h_f shrinking by sqrt(2) from
+within 1.5 a_max of the contact point to 0.4 far away, h_f shrinking by sqrt(2) from
 a_max/1.5 (``--levels``).
 Printed per mesh: cells, DOFs, a/h_f at the smallest depth, F/F_Hertz at each depth,
 the exponent fitted to the three forces (3/2 exactly for Hertz), the max penetration
-relative to the depth, Newton iterations and time. The block is 20 a_max wide and deep,
-so the finite-size stiffening is about 1-2 %.
+relative to the depth, Newton iterations and time. The block is 28 a_max deep and
+57 a_max wide: on a block half as large the ratios were 1-3 % higher (finite-size
+stiffening grows with a / H).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
     depths = [0.0025, 0.005, 0.01]
     a_max = np.sqrt(R * depths[-1])
     say = (lambda *a: print(*a, flush=True)) if comm.rank == 0 else (lambda *a: None)
-    say(f"# Hertz: rigid sphere R {R} on a block 2 x 2 x 1, E {E}, nu {nu}, P{args.degree} {args.formulation}, "
+    say(f"# Hertz: rigid sphere R {R} on a block 4 x 4 x 2, E {E}, nu {nu}, P{args.degree} {args.formulation}, "
         f"penalty {args.penalty} E/h, depths/R {[d / R for d in depths]}, load {os.getloadavg()[0]:.2f}")
     say(f"{'h_f':>8} {'cells':>7} {'DOFs':>7} {'a/h_f':>6} " + " ".join(f"{'F/F_H @' + format(d / R, '.3f'):>12}" for d in depths)
         + f" {'exponent':>8} {'pen/depth':>9} {'Newton':>6} {'time s':>7}")
@@ -55,15 +56,15 @@ def main(argv=None) -> int:
     for _ in range(args.levels):
         cfg = parse_scene({
             "scene": {"name": "hertz"},
-            "object": {"shape": "cube", "edge": 2.0, "material": {"model": "neo-hookean", "E": E, "nu": nu}},
-            "mesh": {"coarse_size": 0.25, "fine_size": h, "degree": args.degree},
+            "object": {"shape": "cube", "edge": 4.0, "material": {"model": "neo-hookean", "E": E, "nu": nu}},
+            "mesh": {"coarse_size": 0.4, "fine_size": h, "degree": args.degree},
             "descriptors": {"window": 0.1},
             "tool": {"shape": "sphere", "radius": R},
             "patterns": [{"kind": "press", "depths": depths}],
             "stamp": {"radius": 0.5},
             "solver": {"penalty": args.penalty, "formulation": args.formulation},
         })
-        md = hertz_block(comm, half_width=1.0, height=1.0, fine_size=h, fine_radius=1.5 * a_max, coarse_size=0.25, grading=0.5)
+        md = hertz_block(comm, half_width=2.0, height=2.0, fine_size=h, fine_radius=1.5 * a_max, coarse_size=0.4, grading=1.0)
         cells = md.mesh.topology.index_map(3).size_global
         t0 = time.perf_counter()
         fine = solve_fine(md, cfg, cfg.patterns[0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
