@@ -286,22 +286,27 @@ class _Results:
 
 def _descriptor(vectors, G, R, t, det_F, rank, h, order, single, stacklevel=5):
     """The DeformationDescriptor of evaluated windows (K of them), with the fit warnings."""
-    F = G + _base.IDENTITY
+    ranks = _base.moment_ranks(order, _FIRST, _EXTRA)
+    moments, start = [], 0
+    if single:
+        det, deg = float(det_F[0]), int(rank[0]) < 3
+        if det <= 0 or deg:
+            _warn_fit_problems(np.array([deg]), np.array([det <= 0]), det_F, rank, stacklevel=stacklevel)
+        v = vectors[0]
+        for r in ranks:
+            moments.append(v[start:start + 3**r].reshape((3,) * r))
+            start += 3**r
+        return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, G[0] + _base.IDENTITY, R[0], t[0],
+                                              det, det <= 0, deg)
     inverted = det_F <= 0
     degenerate = rank < 3
     if inverted.any() or degenerate.any():
         _warn_fit_problems(degenerate, inverted, det_F, rank, stacklevel=stacklevel)
-    ranks = _base.moment_ranks(order, _FIRST, _EXTRA)
-    moments, start = [], 0
-    lead = () if single else (vectors.shape[0],)
-    source = vectors[0] if single else vectors
     for r in ranks:
-        moments.append(source[..., start:start + 3**r].reshape(lead + (3,) * r))
+        moments.append(vectors[:, start:start + 3**r].reshape((vectors.shape[0],) + (3,) * r))
         start += 3**r
-    if single:
-        return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, F[0], R[0], t[0], float(det_F[0]),
-                                              bool(inverted[0]), bool(degenerate[0]))
-    return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, F, R, t, det_F, inverted, degenerate)
+    return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, G + _base.IDENTITY, R, t, det_F,
+                                          inverted, degenerate)
 
 
 class DeformationWindow:
@@ -408,9 +413,11 @@ def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) ->
     h, order, cutoff
         As in :func:`deformation_descriptor`.
     check : bool, default True
-        Validate the arguments. False: the caller guarantees finite float64 arrays of shapes
-        (M, 3), (M,) >= 0 and (3,), a float h > 0, an int order >= 1 and a float cutoff > 0
-        (the runtime, whose bound arrays are checked once at bind time).
+        Validate the arguments and check the resolution. False: the caller guarantees finite
+        float64 arrays of shapes (M, 3), (M,) >= 0 and (3,), a float h > 0, an int order >= 1
+        and a float cutoff > 0, and no UnderResolvedWindowWarning is issued (the runtime:
+        its bound arrays are checked once at bind time, where the site descriptors warn about
+        the resolution).
 
     Returns
     -------
@@ -419,8 +426,8 @@ def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) ->
     Warns
     -----
     UnderResolvedWindowWarning
-        h below the local point spacing (here, once; ``descriptor`` warns about degenerate
-        windows and inverted states like ``deformation_descriptor``).
+        h below the local point spacing (here, once, with ``check``; ``descriptor`` warns
+        about degenerate windows and inverted states like ``deformation_descriptor``).
     """
     if check:
         points = as_points("points", points)
@@ -453,11 +460,15 @@ def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) ->
     np.multiply(d.T, 1.0 / h, out=r)  # C order: each coordinate contiguous
     windows = None
     if index.size:
+        # clip r for the Hermite factors where a point may lie beyond |r| = 40 (zero weight
+        # there, but He_N(r) must not overflow)
+        clip = cutoff > 40 or (mask is not None and float(d2.max()) > 1600.0)
         windows = WindowSet(r, volumes if mask is not None else volumes[index], h, _ONE_WINDOW, order,
-                            clip=cutoff > 40 or mask is not None, r2=d2, mask=mask)
-        total, spacing = float(windows.total[0]), float(windows.spacing[0])
-        if total > 0 and h**3 < spacing / total:  # h below the window's point spacing
-            warn_if_under_resolved(h, windows.total, windows.spacing)
+                            clip=clip, r2=d2, mask=mask)
+        if check:  # h below the window's point spacing (a property of the rest geometry)
+            total, spacing = float(windows.total[0]), float(windows.spacing[0])
+            if total > 0 and h**3 < spacing / total:
+                warn_if_under_resolved(h, windows.total, windows.spacing)
         windows.all_points = mask is not None
     return DeformationWindow(p.copy(), h, order, cutoff, index, count, windows)
 

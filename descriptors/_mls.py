@@ -24,7 +24,7 @@ import numpy as np
 
 from ._kernel import GAUSS_NORM, axis_hermite, gaussian_window, segment_products
 
-__all__ = ["WindowSet", "proper_polar_rotation", "hermite_factors", "MLS_RCOND"]
+__all__ = ["WindowSet", "proper_polar_rotation", "hermite_factors", "weighted_hermite", "MLS_RCOND"]
 
 #: Eigenvalues of the window's position covariance below this fraction of the largest
 #: count as missing directions of the moving-least-squares fit.
@@ -43,7 +43,9 @@ def hermite_factors(order: int):
 
     Returns
     -------
-    a, b, c : ndarray of int, shape (D_H,)
+    ab : ndarray of int, shape (D_H,)
+        ``a (N + 1) + b``: the row of He_a(r_1) He_b(r_2) among the (N + 1)^2 products.
+    c : ndarray of int, shape (D_H,)
     scale : ndarray of shape (D_u,)
         1/sqrt(n!) for every component of the flat deformation vector.
     gather : ndarray of int, shape (D_u,)
@@ -64,10 +66,38 @@ def hermite_factors(order: int):
             gather.extend(i * total + offset + J for J in range(3**n))
             scale.extend([factor] * 3**n)
         offset += 3**n
-    out = tuple(np.array(x, dtype=np.intp) for x in (a, b, c)) + (np.array(scale), np.array(gather, dtype=np.intp))
+    ab = [i * (order + 1) + j for i, j in zip(a, b)]  # row of (a, b) in the (order + 1)^2 products
+    out = (np.array(ab, dtype=np.intp), np.array(c, dtype=np.intp), np.array(scale), np.array(gather, dtype=np.intp))
     for x in out:
         x.setflags(write=False)
     return out
+
+
+def weighted_hermite(r, weight, order, clip):
+    """``w He_a(r_1) He_b(r_2) He_c(r_3)`` for every component J of H_1..H_N (rows, in the
+    order of :func:`hermite_factors`; H_n[J] is the row over sqrt(n!)), shape (D_H, P).
+
+    Order <= 2 (the default deformation order) directly: H_1 ~ r, H_2 ~ r r^T - I; higher
+    orders from the 1-D He_k tables (:func:`axis_hermite`) and the index tables.
+    """
+    P = r.shape[1]
+    if order <= 2 and not clip:
+        hw = np.empty((3 if order == 1 else 12, P))
+        np.multiply(r, weight, out=hw[:3])  # He_1(r_j) = r_j
+        if order == 2:  # He_1(r_i) He_1(r_j) = r_i r_j, He_2(r_i) = r_i^2 - 1
+            rr = r[:, None, :] * r[None, :, :]
+            rr[_DIAG, _DIAG] -= 1.0
+            np.multiply(rr.reshape(9, P), weight, out=hw[3:])
+        return hw
+    he = axis_hermite(r, order, clip=clip)
+    ab, c, _, _ = hermite_factors(order)
+    xy = (he[0] * weight)[:, None, :] * he[1][None, :, :]  # w He_a(r_1) He_b(r_2) for every (a, b)
+    hw = xy.reshape(-1, P)[ab]
+    hw *= he[2][c]
+    return hw
+
+
+_DIAG = np.arange(3)
 
 
 def proper_polar_rotation(F, *, return_det=False):
@@ -81,9 +111,8 @@ def proper_polar_rotation(F, *, return_det=False):
     U, _, Wt = np.linalg.svd(F)
     R = U @ Wt
     det = np.linalg.det(F)
-    check = ~(det > 0)  # det U W^T = sign det F = +1 elsewhere
-    if check.any():
-        flip = check & (np.linalg.det(R) < 0)
+    if not det.min() > 0:  # det U W^T = sign det F = +1 where det F > 0
+        flip = ~(det > 0) & (np.linalg.det(R) < 0)
         if flip.any():
             U = U.copy()
             U[flip, :, 2] *= -1.0
@@ -152,12 +181,11 @@ class WindowSet:
         np.multiply(r, weight, out=left[1:])
         self.left = left
         design = segment_products(r, left, starts)  # (Q, 3, 4): [sum w r_i, sum w r_i r_j]
-        if Q == 1:
-            total, spacing = np.array([left[0].sum()]), np.array([weight @ volumes])
-        else:
-            total, spacing = np.add.reduceat(weight, starts), np.add.reduceat(weight * volumes, starts)
-        self.total, self.spacing = total, spacing
-        self.empty = ~(total > 0)
+        total = np.add.reduceat(weight, starts)
+        self.total = total
+        self.spacing = (weight @ volumes)[None] if Q == 1 else np.add.reduceat(weight * volumes, starts)
+        self.empty = total <= 0
+        self.any_empty = bool(self.empty.any())
         self.safe = np.where(self.empty, 1.0, total)[:, None, None]
         design /= self.safe
         mean_r = design[:, :, 0]
@@ -165,20 +193,19 @@ class WindowSet:
         cov_rr += np.swapaxes(cov_rr, 1, 2)
         cov_rr *= 0.5
         eigval, eigvec = np.linalg.eigh(cov_rr)
-        largest = eigval[:, -1:]
-        kept = (eigval > MLS_RCOND * largest) & (largest > 0)
-        inverse = np.divide(1.0, eigval, out=np.zeros_like(eigval), where=kept)
+        kept = eigval > MLS_RCOND * eigval[:, -1:]
+        kept &= eigval[:, -1:] > 0
+        if kept.all():  # every window samples all three directions: C_rr^-1
+            inverse = 1.0 / eigval
+            self.rank = np.full(Q, 3)
+        else:
+            inverse = np.divide(1.0, eigval, out=np.zeros_like(eigval), where=kept)
+            self.rank = kept.sum(axis=1)
         self.pinv = (eigvec * inverse[:, None, :]) @ np.swapaxes(eigvec, 1, 2)  # C_rr^+
         self.mean_r = mean_r[:, :, None]
-        self.rank = kept.sum(axis=1)
         # w H_J(r) for every component J of H_1..H_N (rows), from the 1-D He_k tables.
-        he = axis_hermite(r, order, clip=clip)
-        a, b, c, self.scale, self.gather = hermite_factors(order)
-        he0 = he[0] * weight  # w He_a(r_1): the weight enters through the first factor
-        hw = he0[a]
-        hw *= he[1][b]
-        hw *= he[2][c]
-        self.hw = hw  # w He_a He_b He_c per component J (the 1/sqrt(n!) is applied to the sums)
+        _, _, self.scale, self.gather = hermite_factors(order)
+        self.hw = weighted_hermite(r, weight, order, clip)
 
     def evaluate(self, u: np.ndarray):
         """The descriptors of one displacement.
@@ -221,7 +248,7 @@ class WindowSet:
         mean_u = sums[:, :, :1]
         G = (sums[:, :, 1:] - mean_u * np.swapaxes(self.mean_r, 1, 2)) @ self.pinv  # C_ur C_rr^+
         t_shift = (mean_u - G @ self.mean_r)[:, :, 0]
-        if self.empty.any():
+        if self.any_empty:
             G[self.empty] = 0.0
             t_shift[self.empty] = 0.0
         R, det = proper_polar_rotation(G + _I3, return_det=True)

@@ -280,8 +280,8 @@ class BlendModel:
         if self.keys.kernel == "chordal":
             # log w_u = -a_u |z - z_j|^2 = 2 a_u <z, z_j> - 2 a_u for the unit features
             # [unit, rest] (both of length 1), minus a_u (m - m_j)^2 for the log amplitude.
-            unit = np.concatenate([dk.unit, dk.small.astype(np.float64)[:, None]], axis=1)
-            object.__setattr__(self, "_feat2a", np.ascontiguousarray((2.0 * self._a_u) * unit))
+            object.__setattr__(self, "_unit2a", np.ascontiguousarray((2.0 * self._a_u) * dk.unit))
+            object.__setattr__(self, "_rest2a", (2.0 * self._a_u) * dk.small.astype(np.float64))
             object.__setattr__(self, "_log_norm", np.log(dk.norm + EPS))
             object.__setattr__(self, "_near", -NEAR * self._a_u)
         else:
@@ -447,9 +447,9 @@ class BlendModel:
         norm = math.sqrt(float(d @ d))
         if k.kernel == "chordal":
             if norm < self._eps:
-                du = self._feat2a[:, -1].copy()  # the query's feature is the rest direction
+                du = self._rest2a.copy()  # the query's feature is the rest direction
             else:
-                du = self._feat2a[:, :-1] @ (d * (1.0 / norm))
+                du = self._unit2a @ (d * (1.0 / norm))
             du -= 2.0 * self._a_u
             np.minimum(du, 0.0, out=du)
             logw += du

@@ -91,6 +91,23 @@ def test_prepared_window_equals_the_brute_force_reference(slab, ref, rng):
         np.testing.assert_allclose(d.vector, vec, rtol=1e-9, atol=1e-13)
 
 
+def test_weighted_hermite_tensors_equal_hermite_tensors(rng):
+    """The moments' w H_n rows (explicit for order <= 2, from the 1-D tables above) against the
+    public hermite_tensors (times sqrt(n!), the factor applied to the sums)."""
+    import math
+
+    from ddenrich.descriptors import hermite_tensors
+    from ddenrich.descriptors._mls import weighted_hermite
+
+    r = rng.normal(size=(3, 40)) * 2.0
+    w = rng.random(40)
+    for order in (1, 2, 3, 4):
+        H = hermite_tensors(r.T, order)
+        expect = np.concatenate([H[n].reshape(40, -1).T * math.sqrt(math.factorial(n)) * w for n in range(1, order + 1)])
+        for clip in (False, True):
+            np.testing.assert_allclose(weighted_hermite(r, w, order, clip), expect, rtol=1e-12, atol=1e-12)
+
+
 def test_one_window_many_displacements(slab, rng):
     X, V = slab
     p = np.array([0.4, 0.55, 0.0])
