@@ -10,12 +10,17 @@ Physics (rest configuration Omega, free surface Gamma, clamped support Gamma_D):
 
 The tool's centre follows a :class:`~ddenrich.acquisition.patterns.LoadPath`. Each stage is
 traversed by adaptive load stepping: an increment of the load fraction is tried with SNES
-Newton (line search ``solver.line_search``); a step that does not converge, or whose
-solution has min det F <= 0 at a quadrature point, is rejected and halved; an easy step
-(at most ``solver.easy_iterations`` iterations) grows the next increment by
-``solver.grow``; an increment below ``solver.min_step`` ends the stage as failed, with
-diagnostics, and the solve returns (it never raises on divergence). Steps land exactly on
-the pattern's recorded loads (depths, drags), whose converged states are the examples.
+Newton (line search ``solver.line_search``), starting from the secant extrapolation of the
+last two converged states (the first increment of a stage is capped at
+``solver.first_increment`` x ``mesh.fine_size``); a step that does not converge, whose
+state is not finite, whose solution has min det F <= 0 at a quadrature point, or whose
+penetration exceeds ``PASS_THROUGH`` x the depth (the tool passed through a mesh too coarse
+for it) is rejected and halved; an easy step (at most ``solver.easy_iterations``
+iterations) grows the next increment by ``solver.grow`` up to ``solver.max_step``; an
+increment below ``solver.min_step`` ends the stage as failed, with diagnostics, and the
+solve returns (it never raises on divergence). Steps land exactly on the pattern's
+recorded loads (depths, drags), whose converged states are the examples. Measurements and
+defaults: docs/METHOD-NOTES.md, "Acquisition physics".
 
 Entry points: :func:`solve_fine`, then :func:`ddenrich.acquisition.coarse.solve_coarse`
 and :func:`ddenrich.acquisition.coarse.detail`.

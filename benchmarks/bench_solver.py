@@ -19,6 +19,8 @@ Studies (default: ``default``):
 ``nu``         nu = 0.45, 0.49, 0.499: P1, P2 and the mixed P2-P1 formulation on the Hertz
                block (contact force relative to Hertz's, Newton iterations).
 
+The default study skips a fine mesh above ``--max-dofs`` (60000; the default pillow at P2
+has 82k: tens of minutes a solve here), so ``make bench`` stays bounded.
 Every figure depends on the machine's load: the load average is printed before and after
 each table, and the timings should be compared only within one table.
 ``--set`` overrides scene keys (e.g. ``--set mesh.fine_size=0.01 --set mesh.degree=1``).
@@ -145,10 +147,19 @@ def row(name, fine):
 # -- studies -------------------------------------------------------------------------------
 
 
+MAX_DOFS = [60000]
+
+
 def study_default(cfg, meshes, point, normal):
     _print(f"\n## default: press and shear at the scene's resolution (load {_load()})")
     _print(f"mesh.fine_size {cfg.mesh.fine_size}, degree {cfg.mesh.degree}, formulation {cfg.solver.formulation}, "
            f"linear {cfg.solver.linear}, line search {cfg.solver.line_search}, penalty {cfg.solver.penalty}")
+    stats = meshes.fine(cfg, point).stats
+    dofs = stats.p2_dofs if cfg.mesh.degree == 2 or cfg.solver.formulation == "mixed" else stats.p1_dofs
+    if dofs > MAX_DOFS[0]:
+        _print(f"skipped: the fine mesh has {dofs} DOFs (> --max-dofs {MAX_DOFS[0]}; at 2 cores that is tens of "
+               f"minutes a solve). Rerun with --max-dofs {dofs} or e.g. --set mesh.degree=1")
+        return
     _print(HEADER)
     for pattern in cfg.patterns:
         one = dataclasses.replace(cfg, patterns=(pattern,))
@@ -241,6 +252,9 @@ def study_graded(cfg, meshes, point, normal):
             b = eval_at_points(fu.fields[k], x) - eval_at_points(cu.fields[k], x)
             diff = np.linalg.norm(a[sel] - b, axis=1)
             ref = np.linalg.norm(b, axis=1)
+            uf = np.linalg.norm(fg.recorded[k].displacement[sel] - eval_at_points(fu.fields[k], x), axis=1)
+            _print(f"    {fg.recorded[k].params}: fine field |graded - uniform| rms {np.sqrt((uf ** 2).mean()):.3g}; "
+                   f"constrained coarse nodes {cg.steps[k].constrained} vs {cu.steps[k].constrained}")
             _print(f"    {fg.recorded[k].params}: detail |graded - uniform| max {diff.max():.3g}, "
                    f"rms {np.sqrt((diff ** 2).mean()):.3g} (rms |d| {np.sqrt((ref ** 2).mean()):.3g}); "
                    f"F_n {fg.recorded[k].normal_force:.4g} vs {fu.recorded[k].normal_force:.4g} N")
@@ -320,6 +334,7 @@ def main(argv=None) -> int:
     parser.add_argument("--point", nargs=3, type=float, default=None)
     parser.add_argument("--out", default=None, help="folder for the meshes (default: a temporary one)")
     parser.add_argument("--line-searches", nargs="+", default=LINE_SEARCHES, help="for the linesearch study")
+    parser.add_argument("--max-dofs", type=int, default=MAX_DOFS[0], help="the default study skips larger fine meshes")
     args = parser.parse_args(argv)
 
     from mpi4py import MPI
@@ -327,6 +342,7 @@ def main(argv=None) -> int:
     from ddenrich.acquisition.config import load_scene
 
     LINE_SEARCHES[:] = args.line_searches
+    MAX_DOFS[0] = args.max_dofs
     cfg = load_scene(args.scene)
     cfg = override(cfg, **dict(kv.split("=", 1) for kv in args.set))
     point, normal = top_point(cfg)

@@ -211,6 +211,22 @@ def test_coulomb_friction_bounds_the_tangential_force():
             assert rec.force[0] > 0.5 * mu * rec.normal_force  # it slides: friction near mu F_n
 
 
+@pytest.mark.fenics
+def test_probe_presses_with_the_tip():
+    from ddenrich.acquisition.solve import solve_fine
+
+    cfg = scene(mesh={"degree": 1}, patterns=[{"kind": "probe", "tip_radius": 0.008, "depths": [0.004, 0.008]}])
+    fine = solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1])
+    assert fine.status == "ok", fine.summary()
+    assert fine.path.radius == 0.008
+    # (P1, contact radius sqrt(8 mm x 4 mm) ~ 1.4 elements: 3.3 % measured; P2 gives 1.2 %)
+    assert all(r.penetration < 0.05 * r.value for r in fine.recorded)
+    # a smaller tool makes a smaller patch than the 2 cm sphere at the same depth
+    press = solve_fine(fine_block(), cfg_sphere := scene(mesh={"degree": 1}), cfg_sphere.patterns[0], TOP, [0, 0, 1])
+    assert fine.recorded[-1].contact.sum() < press.recorded[-1].contact.sum()
+    assert fine.recorded[-1].normal_force < press.recorded[-1].normal_force
+
+
 # -- failures are reported, not raised ------------------------------------------------------
 
 
