@@ -251,8 +251,9 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
     out = _Results(K, order)
     points_t, queries_t = np.ascontiguousarray(points.T), np.ascontiguousarray(queries.T)
     displacement_t = np.ascontiguousarray(displacement.T) / h
-    # batches of whole windows, ~16k pairs (fewer for high orders: w H_n holds sum 3^n rows per pair)
-    max_pairs = min(1 << 14, max(256, (1 << 21) // sum(3**n for n in range(1, order + 1))))
+    # batches of whole windows, ~16k pairs (fewer for high orders: the weighted Hermite rows are
+    # sum (n + 1)(n + 2) / 2 per pair)
+    max_pairs = min(1 << 14, max(256, (1 << 21) // sum((n + 1) * (n + 2) // 2 for n in range(1, order + 1))))
     for pair_query, pair_point in window_pairs(points, queries, cutoff * h, max_pairs=max_pairs):
         r = window_coordinates(points_t, queries_t, pair_point, pair_query, h)
         starts = segment_starts(pair_query)

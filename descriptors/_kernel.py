@@ -52,22 +52,26 @@ def window_coordinates(points_t, queries_t, pair_point, pair_query, h):
 
 
 def axis_hermite(r, order, clip=True):
-    """He_k(r_j), k = 0..order, for the three axes j: an array of shape (3, order + 1, P).
+    """He_k(r_j), k = 0..order, as three contiguous (order + 1, P) arrays (j = 0, 1, 2).
 
-    ``r`` has shape (3, P); ``result[j]`` is the (order + 1, P) table of axis j. With
-    ``clip`` the coordinates are first limited to |r_j| <= 40 (where the window is 0 in
-    float64) so that no power overflows; callers whose pairs all have |r| <= 40 pass
-    ``clip=False``.
+    ``r`` has shape (3, P). With ``clip`` the coordinates are first limited to
+    |r_j| <= 40 (where the window is 0 in float64) so that no power overflows; callers
+    whose pairs all have |r| <= 40 pass ``clip=False``.
     """
-    x = np.clip(r, -_CLIP, _CLIP) if clip else r
-    he = np.empty((3, order + 1, x.shape[1]))
-    he[:, 0] = 1.0
-    if order >= 1:
-        he[:, 1] = x
-    for k in range(1, order):
-        np.multiply(x, he[:, k], out=he[:, k + 1])
-        he[:, k + 1] -= k * he[:, k - 1]
-    return he
+    result = []
+    for axis in range(3):
+        x = r[axis]
+        if clip:
+            x = np.minimum(np.maximum(x, -_CLIP), _CLIP)
+        he = np.empty((order + 1, x.size))
+        he[0] = 1.0
+        if order >= 1:
+            he[1] = x
+        for k in range(1, order):
+            np.multiply(x, he[k], out=he[k + 1])
+            he[k + 1] -= k * he[k - 1]
+        result.append(he)
+    return result
 
 
 @functools.cache
@@ -77,19 +81,14 @@ def pair_rows(order):
     return rows, {ab: i for i, ab in enumerate(rows)}
 
 
-@functools.cache
-def _xy_index(order):
-    rows, _ = pair_rows(order)
-    index = np.array([a * (order + 1) + b for a, b in rows], dtype=np.intp)
-    index.setflags(write=False)
-    return index
-
-
 def xy_rows(he, weight, order):
     """A[(a, b)] = weight He_a(r_1) He_b(r_2) for a + b <= order; shape (n_rows, P)."""
+    rows, _ = pair_rows(order)
     weighted = he[0] * weight
-    table = (weighted[:, None, :] * he[1][None, :, :]).reshape((order + 1) ** 2, -1)
-    return table[_xy_index(order)]
+    out = np.empty((len(rows), weight.size))
+    for i, (a, b) in enumerate(rows):
+        np.multiply(weighted[a], he[1][b], out=out[i])
+    return out
 
 
 def segment_products(A, C, starts):

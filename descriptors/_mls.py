@@ -35,11 +35,12 @@ _I3.setflags(write=False)
 
 @functools.cache
 def hermite_factors(order: int):
-    """Index tables that build the full Hermite tensors H_1..H_N from the 1-D tables.
+    """Index tables of the moments' Hermite rows: one row per *distinct* component of H_n.
 
-    Row J (the flat C-order index tuples j_1..j_n of H_n, n = 1..N, concatenated; D_H =
-    sum 3^n rows) is ``He_a(r_1) He_b(r_2) He_c(r_3)`` with (a, b, c) the number of 0s, 1s
-    and 2s among j_1..j_n; H_n[j] is that over sqrt(n!) (eq. 3).
+    H_n is symmetric: its component j_1..j_n depends only on the exponent triple (a, b, c) =
+    the numbers of 0s, 1s and 2s among the indices, ``H_n[j] = He_a(r_1) He_b(r_2) He_c(r_3)
+    / sqrt(n!)`` (eq. 3). The rows are the triples of n = 1..N in ``exponent_triples`` order
+    (D_H = sum (n + 1)(n + 2) / 2 rows: 3 + 6 for N = 2).
 
     Returns
     -------
@@ -49,24 +50,25 @@ def hermite_factors(order: int):
     scale : ndarray of shape (D_u,)
         1/sqrt(n!) for every component of the flat deformation vector.
     gather : ndarray of int, shape (D_u,)
-        Index into the flattened (3, D_H) sums ``M[i, J] = sum w ubar_i He_a He_b He_c`` that
-        gives the flat deformation vector mu_1..mu_N (mu_n[i, j] at ``i 3^n + J``, C order)
-        once multiplied by ``scale``.
+        Index into the flattened (3, D_H) sums ``M[i, row] = sum w ubar_i He_a He_b He_c``
+        that gives the flat deformation vector mu_1..mu_N (mu_n[i, j] at ``i 3^n + J``, C
+        order; every full component from its triple's row) once multiplied by ``scale``.
     """
-    a, b, c, scale, gather = [], [], [], [], []
+    from ._hermite import exponent_triples, full_to_distinct
+
+    ab, c, scale, gather = [], [], [], []
+    total = sum((n + 1) * (n + 2) // 2 for n in range(1, order + 1))
     offset = 0
-    total = sum(3**n for n in range(1, order + 1))
     for n in range(1, order + 1):
         factor = 1.0 / math.sqrt(math.factorial(n))
-        for J in itertools.product(range(3), repeat=n):
-            a.append(J.count(0))
-            b.append(J.count(1))
-            c.append(J.count(2))
+        for a, b, cc in exponent_triples(n):
+            ab.append(a * (order + 1) + b)
+            c.append(cc)
+        distinct = full_to_distinct(n)  # full C-order index -> its triple's position
         for i in range(3):
-            gather.extend(i * total + offset + J for J in range(3**n))
+            gather.extend(int(i * total + offset + k) for k in distinct)
             scale.extend([factor] * 3**n)
-        offset += 3**n
-    ab = [i * (order + 1) + j for i, j in zip(a, b)]  # row of (a, b) in the (order + 1)^2 products
+        offset += (n + 1) * (n + 2) // 2
     out = (np.array(ab, dtype=np.intp), np.array(c, dtype=np.intp), np.array(scale), np.array(gather, dtype=np.intp))
     for x in out:
         x.setflags(write=False)
@@ -74,20 +76,20 @@ def hermite_factors(order: int):
 
 
 def weighted_hermite(r, weight, order, clip):
-    """``w He_a(r_1) He_b(r_2) He_c(r_3)`` for every component J of H_1..H_N (rows, in the
-    order of :func:`hermite_factors`; H_n[J] is the row over sqrt(n!)), shape (D_H, P).
+    """``w He_a(r_1) He_b(r_2) He_c(r_3)`` for every distinct component of H_1..H_N (rows, in
+    the order of :func:`hermite_factors`), shape (D_H, P).
 
-    Order <= 2 (the default deformation order) directly: H_1 ~ r, H_2 ~ r r^T - I; higher
-    orders from the 1-D He_k tables (:func:`axis_hermite`) and the index tables.
+    Order <= 2 (the default deformation order) directly: r_j for H_1; r_i r_j, and r_i^2 - 1 on
+    the diagonal, for H_2. Higher orders from the 1-D He_k tables (:func:`axis_hermite`).
     """
     P = r.shape[1]
     if order <= 2 and not clip:
-        hw = np.empty((3 if order == 1 else 12, P))
+        hw = np.empty((3 if order == 1 else 9, P))
         np.multiply(r, weight, out=hw[:3])  # He_1(r_j) = r_j
-        if order == 2:  # He_1(r_i) He_1(r_j) = r_i r_j, He_2(r_i) = r_i^2 - 1
-            rr = r[:, None, :] * r[None, :, :]
-            rr[_DIAG, _DIAG] -= 1.0
-            np.multiply(rr.reshape(9, P), weight, out=hw[3:])
+        if order == 2:  # triples (2,0,0) (1,1,0) (1,0,1) (0,2,0) (0,1,1) (0,0,2)
+            rr = r[_PAIR_I] * r[_PAIR_J]
+            rr[_SQUARES] -= 1.0  # He_2(x) = x^2 - 1
+            np.multiply(rr, weight, out=hw[3:])
         return hw
     he = axis_hermite(r, order, clip=clip)
     ab, c, _, _ = hermite_factors(order)
@@ -97,7 +99,8 @@ def weighted_hermite(r, weight, order, clip):
     return hw
 
 
-_DIAG = np.arange(3)
+_PAIR_I, _PAIR_J = np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])
+_SQUARES = np.array([0, 3, 5])
 
 
 def proper_polar_rotation(F, *, return_det=False):

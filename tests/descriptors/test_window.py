@@ -92,8 +92,9 @@ def test_prepared_window_equals_the_brute_force_reference(slab, ref, rng):
 
 
 def test_weighted_hermite_tensors_equal_hermite_tensors(rng):
-    """The moments' w H_n rows (explicit for order <= 2, from the 1-D tables above) against the
-    public hermite_tensors (times sqrt(n!), the factor applied to the sums)."""
+    """The moments' w H_n rows (one per distinct component, i.e. exponent triple (a, b, c);
+    explicit for order <= 2, from the 1-D tables above) against the public hermite_tensors
+    (times sqrt(n!), the factor applied to the sums)."""
     import math
 
     from ddenrich.descriptors import hermite_tensors
@@ -103,9 +104,14 @@ def test_weighted_hermite_tensors_equal_hermite_tensors(rng):
     w = rng.random(40)
     for order in (1, 2, 3, 4):
         H = hermite_tensors(r.T, order)
-        expect = np.concatenate([H[n].reshape(40, -1).T * math.sqrt(math.factorial(n)) * w for n in range(1, order + 1)])
+        rows = []
+        for n in range(1, order + 1):
+            for a in range(n, -1, -1):
+                for b in range(n - a, -1, -1):
+                    index = (0,) * a + (1,) * b + (2,) * (n - a - b)
+                    rows.append(H[n][(slice(None),) + index] * math.sqrt(math.factorial(n)) * w)
         for clip in (False, True):
-            np.testing.assert_allclose(weighted_hermite(r, w, order, clip), expect, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(weighted_hermite(r, w, order, clip), np.array(rows), rtol=1e-12, atol=1e-12)
 
 
 def test_one_window_many_displacements(slab, rng):
