@@ -60,6 +60,7 @@ __all__ = [
     "scene_toml",
     "grid_points",
     "top_face",
+    "write_scene",
     "acquire_examples",
     "draw_subsets",
     "loo_curve",
@@ -275,42 +276,34 @@ class AcquiredSet:
     warnings: dict = field(default_factory=dict)
 
 
-def acquire_examples(scene, out_dir: Path, points_xy, depths, *, changes=None, header: str = "", log=None,
-                     progress: bool = False) -> AcquiredSet:
-    """Write a scene with contact points and press depths and acquire it (resumable).
+def write_scene(scene, out_dir: Path, points_xy, depths, *, changes=None, header: str = ""):
+    """Write ``<out_dir>/scene.toml``: a scene with contact points and one press pattern.
 
     Parameters
     ----------
     scene : SceneConfig
         The base scene (its object, materials, tool, descriptors, stamp, solver).
     out_dir : Path
-        Receives ``scene.toml`` and, in ``scene/``, the meshes and the database. A database
-        made with different settings (the whole scene dict differs from the one recorded in
-        ``scene/inputs.json``) is started again.
+        Receives ``scene.toml``; the scene's output folder is ``<out_dir>/scene``.
     points_xy : array_like of shape (P, 2)
-        Contact points on the top face (z from :func:`top_face`).
+        Contact points on the top face (z from :func:`top_face`), ``sites.points``.
     depths : sequence of float
         Press depths of the single ``press`` pattern.
     changes : dict, optional
         ``{"section.key": value}`` overrides (None values ignored).
     header : str
-        Comment lines at the top of ``scene.toml``.
-    log : callable, optional
-    progress : bool
+        Comment lines at the top of the file.
 
     Returns
     -------
-    AcquiredSet
+    cfg : SceneConfig
+        The scene as read back by ``load_scene`` (validated).
+    points : ndarray of shape (P, 3)
+    digest : str
+        The scene's settings (all but the description), to detect a changed scene.
     """
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.descriptors import DescriptorWarning
-    from ddenrich.runtime import ExampleSet
-
-    from .._fenics import MPI
     from ..config import load_scene
-    from ..pipeline import acquire
 
-    log = log or (lambda *a, **k: None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     _, _, z = top_face(scene)
@@ -328,7 +321,32 @@ def acquire_examples(scene, out_dir: Path, points_xy, depths, *, changes=None, h
     cfg = load_scene(path)
     inputs = cfg.to_dict()
     inputs["scene"].pop("description", None)
-    digest = json.dumps(inputs, sort_keys=True)
+    return cfg, pts, json.dumps(inputs, sort_keys=True)
+
+
+def acquire_examples(scene, out_dir: Path, points_xy, depths, *, changes=None, header: str = "", log=None,
+                     progress: bool = False) -> AcquiredSet:
+    """Write a scene with contact points and press depths (:func:`write_scene`) and acquire
+    it with the pipeline (resumable).
+
+    A database made with different settings (the scene differs from the one recorded in
+    ``<out_dir>/scene/inputs.json``) is started again. Parameters as :func:`write_scene`;
+    ``log`` and ``progress`` are passed to :func:`ddenrich.acquisition.pipeline.acquire`.
+
+    Returns
+    -------
+    AcquiredSet
+    """
+    from ddenrich.database import ExampleDatabase
+    from ddenrich.descriptors import DescriptorWarning
+    from ddenrich.runtime import ExampleSet
+
+    from .._fenics import MPI
+    from ..pipeline import acquire
+
+    log = log or (lambda *a, **k: None)
+    cfg, pts, digest = write_scene(scene, out_dir, points_xy, depths, changes=changes, header=header)
+    path = Path(out_dir) / "scene.toml"
     sidecar = cfg.output_dir / "inputs.json"
     restart = not sidecar.is_file() or sidecar.read_text() != digest
     if restart and cfg.database_path.exists():
@@ -755,7 +773,32 @@ def _summary(params, acq, metrics, wins, sizes, means, ref, scale, unit) -> str:
     return " ".join(parts[:1]) + "\n\n" + "\n".join(f"- {p}" for p in parts[1:]) + "\n\n" + INTERPRETATION
 
 
-#: The hand-written reading of the results (written after the committed run).
+#: The hand-written reading of the results (of the committed run: 20 contacts x 3 depths,
+#: fine 0.012 P1, coarse 0.02; docs/results/sampling_density/).
 INTERPRETATION = """\
-**Reading.** (to be written after the committed run)
+**Reading.** *The amplitude-aware metric wins, and it wins more the more examples there
+are.* With all 60 examples the leave-one-out error is 0.38 mm with ncc+magnitude against
+0.56 mm with ncc (rbf; 34 % against 51 % of the 1.11 mm RMS detail; shepard 0.47 against
+0.66 mm), and over the paired draws it is lower in 92 % (rbf) and 89 % (shepard) of them.
+At N = 2 the two coincide (two random examples rarely share a contact point); from about
+N = 19 on, when most depth series are complete, ncc+magnitude is about 30 % better. The
+error by depth shows why: with ncc the keys of a depth series (same site, same dent shape)
+coincide, so the blend can only return something like the series' mean: its error is
+smallest at the middle depth (0.34 mm at 2 cm) and about twice as large at 1 and 3 cm,
+whereas the amplitude-aware error grows steadily with the depth, like the detail itself
+(0.29, 0.35, 0.48 mm). With ncc and N from 4 to 24 the cross-validation turns the
+deformation term off (median sigma_u at the top of the grid, 10, where d_k <= 2 no longer
+matters): for presses of one shape at different places an amplitude-blind key carries
+little that the site does not.
+
+*The curve is an elbow with diminishing returns, but not flat yet.* For ncc+magnitude /
+rbf the error falls steeply from 0.76 mm at N = 2 to 0.53 mm at N = 8 (the kneedle elbow;
+6 for the other three curves), then slowly: 0.48 mm at N = 19, 0.41 at 48, 0.38 at 60.
+Twenty contacts on a 6-7 cm grid (more than the 6 cm stamp radius) do not sample the site
+variation towards the fillet densely, so each further contact still helps a little; the
+paper's reading (enough examples once the curve is slowly decreasing) holds from N ~ 8-20
+here. With ncc the curve plateaus at 0.64-0.72 mm from N = 5 to 30. RBF beats Shepard at
+every N >= 30 for both metrics. The spread over draws (bands) shrinks from +-0.11 mm at
+N = 2 to +-0.01 mm at N = 48. Cost: the 20 fine solves took 426 s (about 21 s each on a
+shared 2-core machine, load 4-5), the 344 leave-one-out fits 50 s.
 """

@@ -3,20 +3,23 @@
 Every study is a function registered in :data:`STUDIES`; the config's ``studies`` key lists
 which to run. Each gives a table, a speed/accuracy figure (error against time) and its
 headline numbers; ``overview.png`` puts the studies' speed/accuracy panels side by side.
-All solves go through the pipeline (:func:`ddenrich.acquisition.pipeline.acquire`) on the
-pillow scene (``scene``, default ``configs/pillow.toml``) with ``mesh.coarse_size =
-coarse_size``, each in its own folder under ``<output>/solves/`` (resumable: a rerun with
-the same settings solves nothing and reports the stored solver times).
+Every scene is the pillow (``scene``, default ``configs/pillow.toml``) with ``mesh.coarse_size
+= coarse_size``, written with its overrides into its own folder of the output; every solve
+is cached there (a rerun with the same settings solves nothing and reports the stored
+solver times).
 
 ``mesh``
     Fine-mesh size and element degree of the acquisition solve: every ``[size, degree]``
     of ``mesh_variants`` and the ``mesh_reference`` solve one press (``depths``) at
-    ``point`` on the graded fine mesh. Accuracy: the RMS difference of each variant's
-    stamps from the reference's, over the nodes both cover, relative to the reference's
-    RMS (stamps live on a common grid; a variant whose stamping frame differs from the
-    reference's, a rotation about the common normal, is resampled into the reference
-    frame first). Cost: the fine solve's wall time, DOFs, and the fine mesh's gmsh time.
-    Acquisition only: the mesh has no run-time cost.
+    ``point`` on the graded fine mesh, with the steps of the pipeline's ``run_task``
+    (coarse mesh, contact snapped to a coarse surface vertex, fine mesh, ``solve_fine``,
+    ``solve_coarse``, ``detail``). The fine displacement u_fine, the detail u_fine - u_coarse
+    (what an example stores) and u_coarse at the fine surface vertices are rasterised with
+    ``make_stamp`` in one common frame (b_z the normal, b_x world x), so variants compare
+    node by node. Accuracy: the RMS difference of each variant's stamps from the
+    reference's, over the nodes both cover, relative to the reference's RMS; and the contact
+    force. Cost: the fine solve's wall time, DOFs, the fine mesh's gmsh time. Acquisition
+    only: the mesh has no run-time cost. (Solves are cached in ``solves/<label>/solve.npz``.)
 ``graded``
     The graded fine mesh (``fine_size`` within the stamp radius of the contact, growing to
     the coarse size) against a uniform mesh of the same ``fine_size`` over the whole object
@@ -54,9 +57,10 @@ the same settings solves nothing and reports the stored solver times).
     cost depends only on N and the descriptor length). The full Fig. 7 curve is the
     ``sampling_density`` experiment.
 
-Timings are medians of repeated calls (run-time ones on one BLAS thread) on the machine
-that ran the experiment; the report gives the load average, because a shared machine
-inflates them.
+Run-time timings are the minimum over repeated samples of the process's *CPU time* (one
+BLAS thread), which a shared machine inflates much less than wall time; solve times are the
+pipeline's stored wall times (``Example.solver["wall_time"]``) and do depend on the load,
+which the report gives.
 """
 
 from __future__ import annotations
@@ -91,7 +95,7 @@ __all__ = [
     "STUDIES",
     "register_study",
     "TradeoffsParams",
-    "align_stamp",
+    "common_frame",
     "stamp_difference",
     "median_time",
     "run",
@@ -194,7 +198,7 @@ class TradeoffsParams:
     fit_grid: int = option(13, doc="grid points per kernel width of the LOO searches", check=in_range(2, 100))
     draws: int = option(4, doc="examples: random subsets per N", check=in_range(1, 1000))
     timing_sizes: tuple[int, ...] = option((2, 5, 10, 30, 100, 300, 1000), doc="examples: N of the run-time weights timing (synthetic beyond the example set)", check=non_empty)
-    repeats: int = option(200, doc="calls per run-time timing (the median is reported)", check=in_range(3, 100000))
+    repeats: int = option(200, doc="samples per run-time timing (the minimum is reported; each sample averages calls over about 0.2 ms)", check=in_range(3, 100000))
     seed: int = option(0, doc="seed of the jitter, the subsets and the synthetic keys", check=in_range(0, 2**31 - 1))
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
@@ -213,61 +217,35 @@ class TradeoffsParams:
 # -- helpers ----------------------------------------------------------------------------
 
 
-def median_time(fn, repeats: int, *, warmup: int = 3) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls (seconds), after ``warmup`` calls."""
+def median_time(fn, repeats: int, *, warmup: int = 3, clock=time.process_time, stat=np.min) -> float:
+    """Time of one ``fn()`` call (seconds): ``stat`` (default the minimum) over ``repeats``
+    samples, after ``warmup`` calls.
+
+    The default clock is the process's CPU time (``time.process_time``): on a machine whose
+    cores other jobs share, a call's wall time includes the time the process waited for a
+    core, its CPU time does not (the run-time timings run on one BLAS thread, so CPU time is
+    the call's own cost). Even CPU time varies by 2-3x there (shared caches and sibling
+    hyperthreads), so the minimum over the samples, the least disturbed one, is reported
+    (as ``timeit`` advises). Each sample times as many calls as take about 0.2 ms, so that
+    the clock's resolution does not matter.
+    """
     for _ in range(warmup):
         fn()
+    t0 = clock()
+    fn()
+    single = max(clock() - t0, 1e-7)
+    number = max(1, int(2e-4 / single))
     out = np.empty(repeats)
     for i in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out[i] = time.perf_counter() - t0
-    return float(np.median(out))
+        t0 = clock()
+        for _ in range(number):
+            fn()
+        out[i] = (clock() - t0) / number
+    return float(stat(out))
 
 
 def _load() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
-
-
-def align_stamp(stamp, mask, frame_from, frame_to, radius):
-    """A stamp written in one stamping frame, resampled onto the grid of another.
-
-    Both frames share the contact point (their b_z may differ only by round-off); a node q of
-    the target grid at stamp coordinates ``(a, b)`` in ``frame_to`` lies at
-    ``frame_to[:, :2] @ (a, b)`` and is looked up (bilinear, mask-aware,
-    :func:`ddenrich.runtime.sample_stamp`) at its coordinates in ``frame_from``; the value's
-    components are turned into ``frame_to``: ``frame_to^T frame_from v``.
-
-    Parameters
-    ----------
-    stamp : ndarray of shape (G, G, 3)
-    mask : ndarray of bool, shape (G, G)
-    frame_from, frame_to : ndarray of shape (3, 3)
-        Columns b_x, b_y, b_z.
-    radius : float
-
-    Returns
-    -------
-    stamp : ndarray of shape (G, G, 3)
-    mask : ndarray of bool, shape (G, G)
-        Nodes whose four lookup corners are all covered.
-    """
-    from ddenrich.runtime import sample_stamp, stamp_coordinates
-
-    A, B = np.asarray(frame_from, float), np.asarray(frame_to, float)
-    G = stamp.shape[0]
-    if np.allclose(A, B, atol=1e-12):
-        return np.asarray(stamp, float), np.asarray(mask, bool)
-    phi = stamp_coordinates(radius, G)
-    a, b = np.meshgrid(phi, phi, indexing="ij")
-    q = np.column_stack([a.ravel(), b.ravel(), np.zeros(a.size)])
-    c = (q @ B.T) @ A  # coordinates in frame_from
-    vals = sample_stamp(stamp, radius, c[:, :2], mask=mask)
-    cover = sample_stamp(np.repeat(np.asarray(mask, float)[..., None], 3, axis=2), radius, c[:, :2])[:, 0]
-    out = vals @ A.T @ B
-    covered = cover > 1.0 - 1e-9
-    out[~covered] = 0.0
-    return out.reshape(G, G, 3), covered.reshape(G, G)
 
 
 def stamp_difference(stamp, mask, ref, ref_mask) -> tuple[float, float, float]:
@@ -309,13 +287,21 @@ def _save(fig, path) -> Path:
 
 @dataclass
 class Solve:
-    """One pipeline solve at the study's contact: its examples and its costs."""
+    """One solve at the study's contact: its stamps (in one common frame) and its costs.
+
+    ``stamps[kind][depth] = (stamp, mask)`` for kind "fine" (the fine surface displacement
+    u_fine), "detail" (u_fine - u_coarse, what an example stores) and "coarse" (u_coarse at
+    the fine surface vertices), all rasterised by ``make_stamp`` in the common frame
+    ``frame`` (b_z the coarse normal at the contact, b_x world x projected on the tangent
+    plane), so that variants compare node by node.
+    """
 
     label: str
     size: float
     degree: int
     uniform: bool
-    stamps: dict  # depth -> (stamp, mask, frame)
+    stamps: dict
+    frame: np.ndarray
     radius: float
     dofs: int
     cells: int
@@ -324,13 +310,48 @@ class Solve:
     mesh_seconds: float | None
     newton: int
     normal_force: dict  # depth -> N
-    failed: list
+    constrained: list  # coarse nodes the fine contact patch constrains, per recorded depth
+    status: str
+    reason: str
     solved_now: bool
+
+    @property
+    def failed(self) -> bool:
+        return self.status != "ok" or not self.stamps.get("detail")
+
+
+STAMP_KINDS = ("fine", "detail", "coarse")
+
+
+def common_frame(normal) -> np.ndarray:
+    """(3, 3) columns [b_x b_y b_z]: b_z the unit normal, b_x world x (or y) made tangent."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    bx = ref - (ref @ n) * n
+    bx /= np.linalg.norm(bx)
+    return np.column_stack([bx, np.cross(n, bx), n])
 
 
 def _solve(params, ctx, state, size: float, degree: int, *, uniform: bool = False) -> Solve:
-    """Acquire (or reuse) one press at ``params.point`` with the given fine mesh."""
-    from ddenrich.database import ExampleDatabase
+    """Solve (or reload) one press at ``params.point`` with the given fine mesh.
+
+    The steps of :func:`ddenrich.acquisition.pipeline.run_task`: the scene's coarse mesh, the
+    contact snapped to its nearest coarse surface vertex (as the pipeline snaps
+    ``sites.points``), the graded (or uniform) fine mesh there, ``solve_fine``,
+    ``solve_coarse`` and ``detail``; then the fine displacement, the detail and the coarse
+    displacement at the fine surface vertices are rasterised in one common frame. The
+    result is cached in ``<output>/solves/<label>/solve.npz`` with the scene's settings (a
+    rerun with the same settings solves nothing and reports the stored times).
+    """
+    from ddenrich.descriptors import boundary_surface
+
+    from .._fenics import MPI
+    from ..coarse import detail, solve_coarse
+    from ..meshing import build_coarse_mesh, build_fine_mesh, mesh_arrays
+    from ..pipeline import index_of_rows
+    from ..solve import solve_fine
+    from ..stamps import make_stamp
+    from .sampling_density import write_scene
 
     key = (round(size, 9), degree, uniform)
     cache = state.setdefault("solves", {})
@@ -338,48 +359,83 @@ def _solve(params, ctx, state, size: float, degree: int, *, uniform: bool = Fals
         return cache[key]
     label = f"{'uniform' if uniform else 'graded'}-h{size:g}-P{degree}"
     folder = ctx.out_dir / "solves" / label
-    ctx.log(f"  solve {label} (load {_load()})")
-    acq = acquire_examples(
+    cfg, pts, digest = write_scene(
         state["base"], folder, np.array([params.point], float), params.depths,
         changes={"mesh.coarse_size": params.coarse_size, "mesh.fine_size": size, "mesh.degree": degree,
                  "mesh.uniform_fine": uniform},
-        header=f"Written by the tradeoffs experiment ({label}) from {params.scene} with overrides.", log=ctx.log)
-    stamps, forces = {}, {}
-    with ExampleDatabase.open(acq.database, "r") as db:
-        examples = db.examples()
-    first = examples[0] if examples else None
-    for e in examples:
-        d = round(float(e.params["depth"]), 9)
-        stamps[d] = (np.asarray(e.stamp), np.asarray(e.mask), np.asarray(e.frame))
-        forces[d] = float(e.solver.get("normal_force", float("nan")))
-    mesh_seconds = None
-    if first is not None:
-        side = Path(str(first.solver["fine_mesh"]["path"]) + ".json")
-        try:
-            mesh_seconds = float(json.loads(side.read_text()).get("seconds"))
-        except (OSError, ValueError, TypeError):
-            mesh_seconds = None
-    s = first.solver if first is not None else {}
-    out = Solve(label=label, size=size, degree=degree, uniform=uniform, stamps=stamps,
-                radius=float(first.stamp_radius) if first is not None else float("nan"),
-                dofs=int(s.get("dofs", 0)), cells=int(s.get("fine_mesh", {}).get("cells", 0)),
-                solve_seconds=float(s.get("wall_time", float("nan"))),
-                coarse_seconds=float(s.get("coarse", {}).get("wall_time", float("nan"))),
-                mesh_seconds=mesh_seconds, newton=int(s.get("newton_iterations", 0)), normal_force=forces,
-                failed=list(acq.failed), solved_now=acq.solved > 0)
+        header=f"Written by the tradeoffs experiment ({label}) from {params.scene} with overrides.")
+    npz, side = folder / "solve.npz", folder / "solve.json"
+    if npz.is_file() and side.is_file():
+        info = json.loads(side.read_text())
+        if info.get("inputs") == digest:
+            with np.load(npz) as f:
+                stamps = {k: {float(d): (f[f"{k}_{i}"], f[f"{k}_{i}_mask"]) for i, d in enumerate(info["depths"])}
+                          for k in STAMP_KINDS}
+                frame = f["frame"]
+            stats = dict(info["stats"])
+            stats["normal_force"] = {float(k): v for k, v in stats["normal_force"].items()}
+            out = Solve(label=label, size=size, degree=degree, uniform=uniform, stamps=stamps, frame=frame,
+                        solved_now=False, **stats)
+            cache[key] = out
+            ctx.log(f"  {label}: reused ({out.dofs} DOFs, solved in {out.solve_seconds:.0f} s)")
+            return out
+    ctx.log(f"  solve {label} (load {_load()})")
+    comm = MPI.COMM_SELF
+    coarse_mesh = build_coarse_mesh(cfg, comm=comm)
+    nodes, tets = mesh_arrays(coarse_mesh.mesh)
+    csurf = boundary_surface(nodes, tets)
+    i = int(np.argmin(np.linalg.norm(csurf.points - pts[0], axis=1)))
+    p, n = csurf.points[i], csurf.normals[i]
+    fine_mesh = build_fine_mesh(cfg, p, comm=comm, force=True)
+    fine = solve_fine(fine_mesh.data, cfg, cfg.patterns[0], p, n, None, comm=comm)
+    coarse = solve_coarse(coarse_mesh.data, cfg, fine, comm=comm)
+    details = detail(fine, coarse)
+    f_nodes, f_tets = mesh_arrays(fine_mesh.mesh)
+    fsurf = boundary_surface(f_nodes, f_tets)
+    to_solver = index_of_rows(np.asarray(fine.surface_points), fsurf.points, "fine surface")
+    B = common_frame(n)
+    R, G, taper = cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper
+    stamps = {k: {} for k in STAMP_KINDS}
+    forces, depths = {}, []
+    for j, rec in enumerate(fine.recorded):
+        if not coarse.steps[j].converged:
+            continue
+        d = round(float(rec.params["depth"]), 9)
+        u_f = np.asarray(rec.displacement)[to_solver]
+        det = np.asarray(details[j])[to_solver]
+        for k, field in (("fine", u_f), ("detail", det), ("coarse", u_f - det)):
+            stamps[k][d] = make_stamp(fsurf.points, fsurf.triangles, fsurf.normals, field, p, B, R, G, taper)
+        forces[d] = float(rec.normal_force)
+        depths.append(d)
+    stats = dict(radius=float(R), dofs=int(fine.dofs), cells=int(fine_mesh.stats.cells),
+                 solve_seconds=float(fine.wall_time), coarse_seconds=float(coarse.wall_time),
+                 mesh_seconds=fine_mesh.stats.seconds, newton=int(fine.newton_iterations),
+                 normal_force={str(k): v for k, v in forces.items()},
+                 constrained=[int(c.constrained) for c in coarse.steps], status=str(fine.status),
+                 reason=str(fine.diagnostics.get("reason", "")) if fine.status != "ok" else "")
+    arrays = {"frame": B}
+    for k in STAMP_KINDS:
+        for j, d in enumerate(depths):
+            arrays[f"{k}_{j}"], arrays[f"{k}_{j}_mask"] = stamps[k][d]
+    np.savez_compressed(npz, **arrays)
+    side.write_text(json.dumps({"inputs": digest, "depths": depths, "stats": stats,
+                                "load_average": os.getloadavg()[0]}, indent=1))
+    stats["normal_force"] = forces
+    out = Solve(label=label, size=size, degree=degree, uniform=uniform, stamps=stamps, frame=B, solved_now=True,
+                **stats)
     cache[key] = out
+    ctx.log(f"  {label}: {fine.summary()}")
     return out
 
 
-def _errors_against(solve: Solve, ref: Solve) -> dict:
-    """Per depth and overall: relative RMS stamp difference (aligned to ref's frame)."""
+def _errors_against(solve: Solve, ref: Solve, kind: str = "detail") -> dict:
+    """Per depth and overall: RMS stamp difference relative to ref's RMS (same frame)."""
     per, num, den = {}, 0.0, 0.0
-    for d, (st, mk, B) in solve.stamps.items():
-        if d not in ref.stamps:
+    for d, (st, mk) in solve.stamps[kind].items():
+        if d not in ref.stamps[kind]:
             continue
-        rs, rm, rB = ref.stamps[d]
-        a, am = align_stamp(st, mk, B, rB, ref.radius)
-        diff, rms, _ = stamp_difference(a, am, rs, rm)
+        rs, rm = ref.stamps[kind][d]
+        diff, rms, _ = stamp_difference(st, mk, rs, rm)
         per[d] = diff / rms if rms > 0 else float("inf")
         num += diff ** 2
         den += rms ** 2
@@ -401,43 +457,68 @@ def _reference(params, ctx, state) -> Solve:
 def study_mesh(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResult:
     ref = _reference(params, ctx, state)
     runs = [_solve(params, ctx, state, float(s), int(d)) for s, d in params.mesh_variants]
-    rows, series = [], {}
+    if ref.failed:
+        raise RuntimeError(f"tradeoffs: the reference solve {ref.label} failed ({ref.reason}); choose another "
+                           f"mesh_reference")
+    rows = []
+    curves = {"fine": {}, "detail": {}, "force": {}}
     res = StudyResult()
-    for r in runs:
-        if r.stamps == {} or r.failed:
+    deepest = max(ref.normal_force)
+    for r in runs + [ref]:
+        is_ref = r is ref
+        if r.failed:
             rows.append([r.label, r.size, r.degree, r.dofs, r.cells, r.solve_seconds, r.mesh_seconds, r.newton,
-                         None, None, f"failed: {', '.join(r.failed) or 'no examples'}"])
+                         None, None, None, "/".join(map(str, r.constrained)), None, f"failed: {r.reason}"])
             continue
-        err = _errors_against(r, ref)
-        same = (r.size, r.degree) == (ref.size, ref.degree)
-        rows.append([r.label, r.size, r.degree, r.dofs, r.cells, r.solve_seconds, r.mesh_seconds, r.newton,
-                     err["relative"], _force_error(r, ref), "the reference" if same else
-                     "; ".join(f"d {d:g}: {v:.3g}" for d, v in err["per_depth"].items())])
-        series.setdefault(f"P{r.degree}", []).append((r.solve_seconds, err["relative"], f"{r.size:g}", r.dofs))
-        res.metrics[f"error_h{r.size:g}_P{r.degree}"] = err["relative"]
-        res.metrics[f"seconds_h{r.size:g}_P{r.degree}"] = r.solve_seconds
-    rows.append([ref.label + " (reference)", ref.size, ref.degree, ref.dofs, ref.cells, ref.solve_seconds,
-                 ref.mesh_seconds, ref.newton, 0.0, 0.0, "reference"])
-    for k in series:
-        series[k].sort(key=lambda t: -t[3])
+        ef = _errors_against(r, ref, "fine")
+        ed = _errors_against(r, ref, "detail")
+        ferr = _force_error(r, ref)
+        rows.append([r.label + (" (reference)" if is_ref else ""), r.size, r.degree, r.dofs, r.cells,
+                     r.solve_seconds, r.mesh_seconds, r.newton, ef["relative"], ed["relative"], ferr,
+                     "/".join(map(str, r.constrained)), r.normal_force.get(deepest, float("nan")),
+                     "reference" if is_ref else "; ".join(f"d {d:g}: {ef['per_depth'][d]:.2g} / {v:.2g}"
+                                                        for d, v in ed["per_depth"].items())])
+        if is_ref:
+            continue
+        for kind, e in (("fine", ef["relative"]), ("detail", ed["relative"]), ("force", ferr)):
+            curves[kind].setdefault(f"P{r.degree}", []).append((r.solve_seconds, e, f"{r.size:g}", r.dofs))
+        tag = f"h{r.size:g}_P{r.degree}"
+        res.metrics[f"fine_error_{tag}"] = ef["relative"]
+        res.metrics[f"detail_error_{tag}"] = ed["relative"]
+        res.metrics[f"force_error_{tag}"] = ferr
+        res.metrics[f"seconds_{tag}"] = r.solve_seconds
+        res.metrics[f"dofs_{tag}"] = r.dofs
+    for c in curves.values():
+        for k in c:
+            c[k].sort(key=lambda t: t[3])
     res.tables["mesh"] = Table(
         ["variant", "fine size", "degree", "DOFs", "cells", "solve s", "gmsh s", "Newton its",
-         "stamp error (rel.)", "force error (rel., max over depths)", "per depth"],
+         "u_fine error (rel.)", "detail error (rel.)", "force error (rel., max over depths)",
+         "coarse nodes constrained (per depth)", f"F_n at {deepest:g} [N]", "u_fine / detail error per depth"],
         rows, caption=(f"One press at {list(params.point)} (depths {', '.join(f'{d:g}' for d in params.depths)}) on "
-                       f"the graded fine mesh, coarse size {params.coarse_size:g}. Stamp error: RMS difference from "
-                       f"the reference ({ref.label}) over the nodes both cover, relative to the reference's RMS, all "
-                       f"depths together. Solve s: the fine solve's wall time as stored when it was solved "
-                       f"(machine shared; load now {_load()})."))
-    best = _best_per_second(series)
+                       f"the graded fine mesh, coarse size {params.coarse_size:g}. Errors against the reference "
+                       f"({ref.label}): RMS difference of the stamps of the fine surface displacement u_fine and of the "
+                       f"detail u_fine - u_coarse (what an example stores), all in one frame, over the nodes both cover, "
+                       f"relative to the reference's RMS, all depths together; force: |F_n - F_n,ref| / F_n,ref. Coarse "
+                       f"nodes constrained: the coarse surface nodes inside the fine contact patch, on which the coarse "
+                       f"counterpart takes the fine displacement (so u_coarse and the detail depend on them). Solve s: "
+                       f"the fine solve's wall time when it was solved (shared machine; load now {_load()})."))
     res.metrics["reference"] = ref.label
     res.metrics["reference_seconds"] = ref.solve_seconds
     res.metrics["reference_dofs"] = ref.dofs
-    res.speed = {"x": "fine solve time [s]", "y": "stamp error vs reference (rel.)", "series": series,
-                 "logx": True, "logy": True, "title": "mesh: size x degree"}
-    res.figures["mesh"] = _mesh_figure(ctx.path("mesh.png"), series, ref, params)
-    res.text = (f"Against the {ref.label} reference ({ref.dofs} DOFs, {ref.solve_seconds:.0f} s): " +
-                "; ".join(f"P{r.degree} at {r.size:g}: {res.metrics.get(f'error_h{r.size:g}_P{r.degree}', float('nan')):.2g} "
-                          f"in {r.solve_seconds:.0f} s ({r.dofs} DOFs)" for r in runs) + ". " + best)
+    res.metrics["pareto_fine"] = _best_per_second(curves["fine"])
+    res.metrics["pareto_detail"] = _best_per_second(curves["detail"])
+    res.metrics["pareto_force"] = _best_per_second(curves["force"])
+    res.speed = {"x": "fine solve time [s]", "y": "u_fine stamp error vs reference (rel.)", "series": curves["fine"],
+                 "logx": True, "logy": True, "title": "mesh: fine size x degree"}
+    res.figures["mesh"] = _mesh_figure(ctx.path("mesh.png"), curves, ref, params)
+    res.text = (f"Against the {ref.label} reference ({ref.dofs} DOFs, {ref.solve_seconds:.0f} s), errors of u_fine / "
+                f"detail / force: " +
+                "; ".join(f"P{r.degree} {r.size:g}: "
+                          + " / ".join(f"{res.metrics.get(f'{k}_error_h{r.size:g}_P{r.degree}', float('nan')):.2g}"
+                                       for k in ("fine", "detail", "force"))
+                          + f" in {r.solve_seconds:.0f} s" for r in runs)
+                + ". Cheapest-first Pareto front of u_fine error: " + res.metrics["pareto_fine"])
     return res
 
 
@@ -452,32 +533,29 @@ def _best_per_second(series) -> str:
         if e < best:
             front.append((t, e, lab, k))
             best = e
-    return "Pareto front (cheapest first): " + ", ".join(f"{k} {lab} ({e:.2g} in {t:.0f} s)" for t, e, lab, k in front) + "."
+    return ", ".join(f"{k} {lab} ({e:.2g} in {t:.0f} s)" for t, e, lab, k in front) + "."
 
 
-def _mesh_figure(path, series, ref, params) -> Path:
-    fig = _fig()((10.0, 3.8), params.dpi)
-    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+def _mesh_figure(path, curves, ref, params) -> Path:
+    fig = _fig()((14.0, 3.9), params.dpi)
+    axes = [fig.add_subplot(1, 3, k) for k in (1, 2, 3)]
     colors = {"P1": "tab:blue", "P2": "tab:red"}
-    for k, pts in series.items():
-        t = [p[0] for p in pts]
-        e = [p[1] for p in pts]
-        n = [p[3] for p in pts]
-        ax1.loglog(t, e, "o-", color=colors.get(k, "k"), label=k)
-        ax2.loglog(n, e, "o-", color=colors.get(k, "k"), label=k)
-        for p in pts:
-            ax1.annotate(f"h {p[2]}", (p[0], p[1]), fontsize=7, xytext=(3, 3), textcoords="offset points")
-            ax2.annotate(f"h {p[2]}", (p[3], p[1]), fontsize=7, xytext=(3, 3), textcoords="offset points")
-    ax1.axvline(ref.solve_seconds, color="gray", ls=":", lw=0.8)
-    ax2.axvline(ref.dofs, color="gray", ls=":", lw=0.8)
-    ax1.set_xlabel("fine solve wall time [s] (dotted: reference)")
-    ax2.set_xlabel("DOFs (dotted: reference)")
-    for ax in (ax1, ax2):
-        ax.set_ylabel("stamp error vs reference (relative RMS)")
+    titles = {"fine": "fine displacement u_fine", "detail": "detail u_fine - u_coarse (the stamp)",
+              "force": "contact force F_n"}
+    for ax, kind in zip(axes, ("fine", "detail", "force")):
+        for k, pts in curves[kind].items():
+            pts = [p for p in pts if np.isfinite(p[1]) and p[1] > 0]
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", color=colors.get(k, "k"), label=k)
+            for p in pts:
+                ax.annotate(f"{p[2]}", (p[0], p[1]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.axvline(ref.solve_seconds, color="gray", ls=":", lw=0.8)
+        ax.set_xlabel("fine solve wall time [s] (dotted: the reference)")
+        ax.set_ylabel("error vs reference (relative)")
+        ax.set_title(f"{titles[kind]}", fontsize=9)
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8)
-    ax1.set_title(f"acquisition solve: speed vs accuracy (reference {ref.label})", fontsize=9)
-    ax2.set_title("error against DOFs", fontsize=9)
+        ax.legend(fontsize=8, title="labels: fine size", title_fontsize=7)
+    fig.suptitle(f"Acquisition solve: speed vs accuracy of fine size x degree (reference {ref.label}, "
+                 f"{ref.dofs} DOFs)", fontsize=10)
     return _save(fig, path)
 
 
@@ -489,35 +567,44 @@ def study_graded(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
     for s, d in params.graded_variants:
         g = _solve(params, ctx, state, float(s), int(d))
         u = _solve(params, ctx, state, float(s), int(d), uniform=True)
-        if g.failed or u.failed or not g.stamps or not u.stamps:
+        if g.failed or u.failed or ref.failed:
             rows.append([f"h {s:g} P{d}", g.dofs, u.dofs, g.solve_seconds, u.solve_seconds, None, None, None,
-                         "failed: " + ", ".join(g.failed + u.failed)])
+                         None, None, None, None, "", "", f"failed: {g.reason or u.reason or ref.reason}"])
             continue
-        diff = _errors_against(g, u)["relative"]
-        eg = _errors_against(g, ref)["relative"]
-        eu = _errors_against(u, ref)["relative"]
-        rows.append([f"h {s:g} P{d}", g.dofs, u.dofs, g.solve_seconds, u.solve_seconds, diff, eg, eu,
+        diff_f = _errors_against(g, u, "fine")["relative"]
+        diff_d = _errors_against(g, u, "detail")["relative"]
+        eg, eu = _errors_against(g, ref, "fine")["relative"], _errors_against(u, ref, "fine")["relative"]
+        dg, du = _errors_against(g, ref, "detail")["relative"], _errors_against(u, ref, "detail")["relative"]
+        dmax = max(g.normal_force)
+        rows.append([f"h {s:g} P{d}", g.dofs, u.dofs, g.solve_seconds, u.solve_seconds, diff_f, eg, eu, diff_d, dg, du,
+                     f"{g.normal_force[dmax]:.4g} / {u.normal_force.get(dmax, float('nan')):.4g}",
+                     "/".join(map(str, g.constrained)) + " | " + "/".join(map(str, u.constrained)),
                      f"DOFs x{u.dofs / max(g.dofs, 1):.1f}, time x{u.solve_seconds / g.solve_seconds:.1f}"])
         series["graded"].append((g.solve_seconds, eg, f"{s:g} P{d}", g.dofs))
         series["uniform"].append((u.solve_seconds, eu, f"{s:g} P{d}", u.dofs))
         key = f"h{s:g}_P{d}"
         res.metrics.update({f"dofs_ratio_{key}": u.dofs / max(g.dofs, 1),
                             f"time_ratio_{key}": u.solve_seconds / g.solve_seconds,
-                            f"graded_vs_uniform_{key}": diff, f"graded_error_{key}": eg, f"uniform_error_{key}": eu})
+                            f"graded_vs_uniform_fine_{key}": diff_f, f"graded_vs_uniform_detail_{key}": diff_d,
+                            f"graded_fine_error_{key}": eg, f"uniform_fine_error_{key}": eu})
     res.tables["graded"] = Table(
         ["fine size / degree", "graded DOFs", "uniform DOFs", "graded solve s", "uniform solve s",
-         "|graded - uniform| (rel.)", "graded vs reference", "uniform vs reference", "uniform costs"],
-        rows, caption=(f"Graded (fine within the stamp radius, growing to {params.coarse_size:g}) against uniform "
-                       f"(the whole object at the fine size) at the same contact and depths as the mesh study; stamp "
-                       f"differences relative to the RMS of the second stamp (reference: {ref.label}). Load now "
+         "u_fine: graded vs uniform", "u_fine: graded vs ref.", "u_fine: uniform vs ref.",
+         "detail: graded vs uniform", "detail: graded vs ref.", "detail: uniform vs ref.",
+         "F_n graded / uniform [N]", "coarse nodes constrained graded | uniform", "uniform costs"],
+        rows, caption=(f"Graded (fine within the stamp radius, growing to {params.coarse_size:g} over the grading "
+                       f"distance) against uniform (the whole object at the fine size), same contact and depths as the "
+                       f"mesh study; relative RMS stamp differences (of the second's RMS; reference {ref.label}); F_n "
+                       f"at the deepest press (reference {ref.normal_force[max(ref.normal_force)]:.4g} N). Load now "
                        f"{_load()}."))
-    res.speed = {"x": "fine solve time [s]", "y": "stamp error vs reference (rel.)", "series": series,
+    res.speed = {"x": "fine solve time [s]", "y": "u_fine stamp error vs reference (rel.)", "series": series,
                  "logx": True, "logy": True, "title": "graded vs uniform"}
     res.figures["graded"] = _graded_figure(ctx.path("graded.png"), series, ref, params)
     res.text = " ".join(
-        f"At h {r[0][2:]}: the uniform mesh has {r[2] / max(r[1], 1):.1f}x the DOFs and takes "
-        f"{r[4] / r[3]:.1f}x the time; the stamps differ by {r[5]:.2g} (relative), against errors of "
-        f"{r[6]:.2g} (graded) and {r[7]:.2g} (uniform) from the reference." for r in rows if r[5] is not None)
+        f"At h {r[0][2:]}: the uniform mesh has {r[2] / max(r[1], 1):.1f}x the DOFs and takes {r[4] / r[3]:.1f}x the "
+        f"time; graded and uniform u_fine differ by {r[5]:.2g} (relative), their errors from the reference are "
+        f"{r[6]:.2g} (graded) and {r[7]:.2g} (uniform); the details differ by {r[8]:.2g}."
+        for r in rows if r[5] is not None)
     return res
 
 
@@ -532,7 +619,7 @@ def _graded_figure(path, series, ref, params) -> Path:
     for pg, pu in zip(series["graded"], series["uniform"]):
         ax.annotate("", (pu[0], pu[1]), (pg[0], pg[1]), arrowprops=dict(arrowstyle="->", color="gray", lw=0.8))
     ax.set_xlabel("fine solve wall time [s]")
-    ax.set_ylabel(f"stamp error vs {ref.label} (relative RMS)")
+    ax.set_ylabel(f"u_fine stamp error vs {ref.label} (rel.)")
     ax.set_title("graded vs uniform fine mesh (arrow: same fine size)", fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
@@ -607,6 +694,12 @@ def _frame_setup(acq, params):
     return p, U
 
 
+def _query(ex):
+    """A query between two examples (the mean of the first and the last key): not next to a
+    key, where the run-time weights recompute the distances exactly (a slower path)."""
+    return 0.5 * (ex.site[0] + ex.site[-1]), 0.5 * (ex.deformation[0] + ex.deformation[-1])
+
+
 def _runtime_costs(params, acq, ex, *, frame: bool = True) -> dict:
     """Median run-time costs of a model fitted to ``ex``: weights, stamp blend, frame, bind."""
     from threadpoolctl import threadpool_limits
@@ -615,22 +708,24 @@ def _runtime_costs(params, acq, ex, *, frame: bool = True) -> dict:
 
     kw = _fit(params, ex)
     enr = Enricher(kw.model_)
-    s, d = ex.site[0], ex.deformation[0]
+    s, d = _query(ex)
     out = {"loo": float(kw.loo_error_)}
     with threadpool_limits(limits=1, user_api="blas"):
         out["weights_us"] = 1e6 * median_time(lambda: enr.weights(s, d), params.repeats)
         out["stamp_us"] = 1e6 * median_time(lambda: enr.stamp(s, d), params.repeats)
         if frame:
             rec = acq.record
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 bound = enr.bind(rec.points, rec.volumes, rec.surface_points, rec.surface_normals,
                                  rec.surface_triangles, density=rec.density)
-            out["bind_s"] = time.perf_counter() - t0
+            out["bind_s"] = time.process_time() - t0
             out["surface_vertices"] = int(len(rec.surface_points))
             p, U = _frame_setup(acq, params)
-            out["frame_us"] = 1e6 * median_time(lambda: bound.enrich(p, U), max(params.repeats // 4, 3))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                out["frame_us"] = 1e6 * median_time(lambda: bound.enrich(p, U), max(params.repeats // 4, 3))
     return out
 
 
@@ -660,10 +755,9 @@ def study_orders(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DescriptorWarning)
             with threadpool_limits(limits=1):
-                t0 = time.perf_counter()
-                site_descriptor(scene.points, scene.volumes, surf.points, h, n_rho, density=scene.density,
-                                normalization=cfg.descriptors.normalization, cutoff=cfg.descriptors.cutoff)
-                t_site = time.perf_counter() - t0
+                t_site = median_time(lambda: site_descriptor(
+                    scene.points, scene.volumes, surf.points, h, n_rho, density=scene.density,
+                    normalization=cfg.descriptors.normalization, cutoff=cfg.descriptors.cutoff), 3, warmup=0)
                 t0 = time.perf_counter()
                 sg = segment_sites(scene.points, scene.volumes, surf.points, surf.normals, cfg.descriptors, cfg.sites,
                                    scene.density)
@@ -723,7 +817,7 @@ def study_orders(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
         ["N_rho", "N_u", "LOO error (rel.)", "weights us", "stamp blend us", "frame us", "bind s",
          "bind us/vertex"], cost_rows,
         caption=(f"Run-time cost of a model at each pair (top_k 8, {acq.examples.n} examples, G = {G}): "
-                 f"Enricher.weights and Enricher.stamp (medians of {params.repeats} calls), a whole "
+                 f"Enricher.weights and Enricher.stamp (best of {params.repeats} samples, CPU time), a whole "
                  f"BoundEnricher.enrich frame on the coarse pillow ({len(acq.record.surface_points)} surface vertices; "
                  f"a synthetic dent), and bind (site descriptors of every surface vertex). One BLAS thread; load "
                  f"{_load()}."))
@@ -808,7 +902,8 @@ def study_resolution(params: TradeoffsParams, ctx: Context, state: dict) -> Stud
         with threadpool_limits(limits=1, user_api="blas"):
             c = _runtime_costs(params, acq, sub)
         rows.append([G, 2 * R / (G - 1), err, c["loo"], c["stamp_us"], c["frame_us"], G * G * 3 * 8 * ex.n / 2**20])
-        series["G"].append((1e-6 * c["frame_us"], max(err, 1e-16), f"{G}"))
+        if G < Gm:  # G_max against itself is exact by construction
+            series["G"].append((1e-6 * c["frame_us"], err, f"{G}"))
         res.metrics[f"error_G{G}"] = err
         res.metrics[f"frame_us_G{G}"] = c["frame_us"]
         ctx.log(f"    G {G}: lookup error {err:.3g}, stamp blend {c['stamp_us']:.0f} us, frame {c['frame_us']:.0f} us")
@@ -818,7 +913,7 @@ def study_resolution(params: TradeoffsParams, ctx: Context, state: dict) -> Stud
         caption=(f"Stamps of the {ex.n} examples at G (every k-th node of the G_max = {Gm} stamps: exact), looked up "
                  f"bilinearly (mask-aware) at the G_max nodes against the G_max stamps: RMS over the covered nodes "
                  f"relative to their RMS. LOO error at G (absolute, {acq.cfg.scene.units}); Enricher.stamp and a "
-                 f"whole frame (N_rho {n_rho}, N_u {n_u}, top_k 8), medians, one BLAS thread, load {_load()}."))
+                 f"whole frame (N_rho {n_rho}, N_u {n_u}, top_k 8), best of repeated samples in CPU time, one BLAS thread, load {_load()}."))
     res.speed = {"x": "frame time [s]", "y": "stamp lookup error vs G_max (rel.)", "series": series,
                  "logx": True, "logy": True, "title": "stamp resolution G"}
     res.figures["resolution"] = _resolution_figure(ctx.path("resolution.png"), params, rows, Gm)
@@ -887,7 +982,7 @@ def study_examples(params: TradeoffsParams, ctx: Context, state: dict) -> StudyR
             model = BlendModel.fit(sub, 0.05, 0.3, blend=params.blend, metric=params.metric, regularization=1e-6,
                                    top_k=8)
             enr = Enricher(model)
-            s, d = ex.site[0], ex.deformation[0]
+            s, d = _query(ex)
             costs[N] = (1e6 * median_time(lambda: enr.weights(s, d), params.repeats),
                         1e6 * median_time(lambda: enr.stamp(s, d), params.repeats))
     res = StudyResult()
@@ -908,7 +1003,7 @@ def study_examples(params: TradeoffsParams, ctx: Context, state: dict) -> StudyR
         ["N", "weights us", "weights + top-8 blend us", "keys"],
         [[N, costs[N][0], costs[N][1], "real" if N <= ex.n else "synthetic (real keys + noise)"] for N in sizes_t],
         caption=(f"Run-time cost against N (D_rho {ex.site.shape[1]}, D_u {ex.deformation.shape[1]}, G "
-                 f"{ex.resolution}): medians of {params.repeats} calls, one BLAS thread, load {_load()}."))
+                 f"{ex.resolution}): best of {params.repeats} samples in CPU time, one BLAS thread, load {_load()}."))
     series = {"acquisition": [(r[4], r[2], str(r[0])) for r in rows if r[2] is not None]}
     res.speed = {"x": "acquisition time [s] (N x solve per example)", "y": "LOO error (rel.)", "series": series,
                  "logx": True, "logy": False, "title": "number of examples N"}

@@ -1,7 +1,7 @@
 """The experiments sampling_density (Fig. 7) and tradeoffs (speed vs accuracy of each knob),
 run in-process through ``ddenrich experiment`` with tiny settings, and their helpers.
 
-The two end-to-end tests acquire a handful of coarse pillow examples with the real pipeline
+The two end-to-end tests solve a handful of coarse pillow contacts with the real pipeline
 (gmsh, DOLFINx) below tmp_path and check structure and sanity: every error finite, the
 leave-one-out curve not increasing on average, the mesh study's error decreasing with
 refinement. Timings are only checked to be positive (measurements, never pass/fail).
@@ -96,38 +96,24 @@ def test_elbow_and_subsets():
             assert np.all(np.bincount(groups[idx])[np.unique(groups[idx])] == 3)
 
 
-def test_align_stamp_rotations():
-    from ddenrich.acquisition.experiments.tradeoffs import align_stamp, stamp_difference
-    from ddenrich.runtime import stamp_coordinates
+def test_common_frame_and_stamp_difference():
+    from ddenrich.acquisition.experiments.tradeoffs import common_frame, stamp_difference
 
-    R, G = 1.0, 21
-    phi = stamp_coordinates(R, G)
-
-    def stamp_in(B):
-        """A linear vector field of the world (x, y), written on the grid of frame B."""
-        a, b = np.meshgrid(phi, phi, indexing="ij")
-        world = np.stack([a, b, np.zeros_like(a)], axis=-1) @ B.T
-        field = np.stack([1 + 2 * world[..., 0] - world[..., 1], 0.5 * world[..., 1], 3 - world[..., 0]], axis=-1)
-        return field @ B  # components in B
-
-    def rz(t):
-        c, s = math.cos(t), math.sin(t)
-        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-    A = rz(0.3)
-    full = np.ones((G, G), bool)
-    st, mk = align_stamp(stamp_in(A), full, A, A, R)
-    np.testing.assert_array_equal(st, stamp_in(A))  # same frame: untouched
-    B = A @ rz(math.pi / 2)  # a quarter turn maps nodes onto nodes: exact
-    st, mk = align_stamp(stamp_in(A), full, A, B, R)
-    assert mk.all()
-    np.testing.assert_allclose(st, stamp_in(B), atol=1e-12)
-    C = A @ rz(0.5)  # bilinear lookup is exact for a linear field where all corners are covered
-    st, mk = align_stamp(stamp_in(A), full, A, C, R)
-    assert 0.3 < mk.mean() < 1.0 and not mk[0, 0]  # the target's corners lie outside the source square
-    np.testing.assert_allclose(st[mk], stamp_in(C)[mk], atol=1e-12)
-    diff, rms, share = stamp_difference(st, mk, stamp_in(C), full)
-    assert diff < 1e-12 and rms > 0 and share == pytest.approx(mk.mean())
+    for n in ([0, 0, 1.0], [1.0, 0, 0], [0.3, -0.4, 0.8]):
+        B = common_frame(n)
+        np.testing.assert_allclose(B.T @ B, np.eye(3), atol=1e-12)
+        assert np.linalg.det(B) == pytest.approx(1.0)
+        np.testing.assert_allclose(B[:, 2], np.asarray(n) / np.linalg.norm(n))
+    np.testing.assert_allclose(common_frame([0, 0, 1.0]), np.eye(3), atol=1e-15)
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((6, 6, 3))
+    m = np.ones((6, 6), bool)
+    m2 = m.copy()
+    m2[0] = False
+    diff, rms, share = stamp_difference(a + 0.1, m2, a, m)  # over the nodes both cover
+    assert diff == pytest.approx(0.1 * math.sqrt(3)) and share == pytest.approx(30 / 36)
+    assert rms == pytest.approx(math.sqrt((a[1:] ** 2).sum() / 30))
+    assert stamp_difference(a, ~m, a, m)[0] == math.inf
 
 
 # -- the experiments end to end (real solves) -------------------------------------------
@@ -203,15 +189,16 @@ dpi = 40
 """
     res = _run(_write(tmp_path, "to", body))
     m, t = res["metrics"], res["tables"]
-    # mesh: finite errors, decreasing with refinement, the reference has none
-    e1, e2 = m["mesh_error_h0.03_P1"], m["mesh_error_h0.02_P1"]
+    # mesh: finite errors, the fine displacement's decreasing with refinement, none for the reference
+    e1, e2 = m["mesh_fine_error_h0.03_P1"], m["mesh_fine_error_h0.02_P1"]
     assert _finite(e1) and _finite(e2) and e2 < e1
-    assert m["mesh_seconds_h0.02_P1"] > 0 and m["mesh_reference_dofs"] > 0
+    assert _finite(m["mesh_detail_error_h0.02_P1"]) and _finite(m["mesh_force_error_h0.02_P1"])
+    assert m["mesh_seconds_h0.02_P1"] > 0 and m["mesh_reference_dofs"] > m["mesh_dofs_h0.03_P1"]
     rows = t["mesh"]["rows"]
-    assert [r[0] for r in rows][-1].endswith("(reference)") and rows[-1][8] == 0.0
-    # graded vs uniform: both solved, finite differences
+    assert rows[-1][0].endswith("(reference)") and rows[-1][8] == 0.0 and rows[-1][9] == 0.0
+    # graded vs uniform: both solved, finite differences (at fine = coarse size both meshes are alike)
     g = t["graded"]["rows"][0]
-    assert g[1] > 0 and g[2] > 0 and all(_finite(v) for v in g[5:8])
+    assert g[1] > 0 and g[2] > 0 and all(_finite(v) for v in g[5:11])
     # orders: purity in [0, 1] for every N_rho, a LOO error for every pair
     assert all(0.0 < m[f"orders_cube_purity_Nrho{n}"] <= 1.0 for n in (1, 3))
     loo = np.array([r[1:] for r in t["orders_loo"]["rows"]], dtype=float)
