@@ -183,7 +183,7 @@ dpi = 40
     assert {r[0] for r in rows} == {"distinct", "zero deformation", "duplicates"}
     assert all(r[6] == 0 for r in rows)  # no non-finite weight or blend anywhere
     status = {r[0]: r[2] for r in res["tables"]["probes"]["rows"]}
-    assert status["poisson_ratio"].startswith("slot") and status["window"] == "ran"
+    assert status["poisson_ratio"] == "available, not run" and status["window"] == "ran"
     assert "NaN count: 0" in (tmp_path / "runs" / "stab" / "README.md").read_text()
 
 
@@ -206,14 +206,16 @@ def test_stability_kernel_widths_extremes_directly():
     np.testing.assert_allclose(wide.weights(*queries["between"]), 1.0 / ex.n, atol=1e-6)
 
 
-def test_stability_solver_slots_are_not_runnable(tmp_path, capsys):
+def test_stability_probe_names_are_checked(tmp_path, capsys):
     from ddenrich.acquisition.experiments.stability import PROBES
 
-    assert {n for n, p in PROBES.items() if p.fn is None} == {"poisson_ratio", "indentation_depth", "youngs_modulus"}
-    cfg = _write(tmp_path, "slot", 'kind = "stability"\nprobes = ["window", "poisson_ratio"]\n')
+    # the solver-side probes are implemented (tests/acquisition/test_stability_solver.py runs them)
+    assert {n for n, p in PROBES.items() if p.side == "solver" and p.fn is not None} == {
+        "poisson_ratio", "indentation_depth", "youngs_modulus"}
+    cfg = _write(tmp_path, "slot", 'kind = "stability"\nprobes = ["window", "poisson_rato"]\n')
     assert main(["experiment", str(cfg), "-q"]) == 2
     err = capsys.readouterr().err
-    assert "poisson_ratio" in err and "not implemented" in err
+    assert "poisson_rato" in err and "poisson_ratio" in err
 
 
 def test_exact_box_rho0_limits():
