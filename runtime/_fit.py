@@ -223,7 +223,7 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     _check_choice(kernel, KERNELS, "kernel")
     n = _at_least_two(examples)
     lam = as_positive_float(regularization, "regularization", allow_zero=True)
-    guard = _Guard(examples.stamps, check_amplification(max_amplification))
+    guard = _Guard(examples.stamps, check_amplification(max_amplification)) if blend == "rbf" else None
     Y = examples.stamps.reshape(n, -1)
     keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
@@ -301,7 +301,7 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
            "truncation": np.zeros(shape)}
     keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
-    guard = _Guard(examples.stamps, bound)
+    guard = _Guard(examples.stamps, bound) if blend == "rbf" else None
     counts = examples.masks.sum()
     with _small_matrix_blas(examples.n):
         res = MaskedResiduals(examples.stamps, examples.masks) if method == "rippa" else None
