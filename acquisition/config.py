@@ -188,6 +188,7 @@ class FitConfig:
     sigma_u: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_u", check=positive)
     grid: int = option(25, doc="grid points per width", check=in_range(2, 400))
     top_k: int = option(8, doc="blend only the k largest weights at run time", check=in_range(1, 100000))
+    transfer_floor: bool = option(True, doc="keep sigma_rho at least the median d_rho between a region's vertices and its acquisition point, so examples transfer within their region (leave-one-out alone, with examples at a few sites, favours a sigma_rho below every cross-site distance: no transfer at all)")
 
     def _validate(self):
         for key in ("sigma_rho", "sigma_u"):

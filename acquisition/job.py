@@ -56,34 +56,42 @@ def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
             log(f"fit: reusing the stored model (sigma_rho {saved['sigma_rho']:.4g}, "
                 f"sigma_u {saved['sigma_u']:.4g}, LOO RMS {saved['loo_error']:.4g})")
             return {**saved, "reused": True}
+    from .sites import apply_transfer_floor
+
     f = cfg.fit
-    kw = KernelWidths(metric=f.metric, blend=f.blend, regularization=f.regularization,
-                      sigma_rho=f.sigma_rho, sigma_u=f.sigma_u, grid=f.grid, top_k=f.top_k)
+    settings_kw = {k: getattr(f, k) for k in ("metric", "blend", "regularization", "sigma_rho", "sigma_u",
+                                              "grid", "top_k", "transfer_floor")}
     t0 = time.perf_counter()
     with ExampleDatabase.open(db_path, "a") as db:
+        record = db.object(cfg.scene.name) if cfg.scene.name in db.object_names() else None
+        settings_kw, floor = apply_transfer_floor(settings_kw, record)
+        kw = KernelWidths(**settings_kw)
         kw.fit(db)
         written = db.model_info()["written"]
     out = {
         "reused": False, "settings": settings, "written": written, "examples": int(kw.n_examples_),
         "sigma_rho": float(kw.sigma_rho_), "sigma_u": float(kw.sigma_u_), "loo_error": float(kw.loo_error_),
         "at_grid_edge": bool(kw.at_grid_edge_), "seconds": time.perf_counter() - t0,
-        "blend": f.blend, "metric": f.metric,
+        "blend": f.blend, "metric": f.metric, "sigma_rho_floor": floor,
     }
     if cfg.output.figures:
         out["figure"] = str(plot_error_surface(kw, cfg.output_dir / "report" / "fit_error_surface.png"))
     sidecar.parent.mkdir(parents=True, exist_ok=True)
     sidecar.write_text(json.dumps(out, indent=2))
-    log(f"fit: {out['examples']} examples, sigma_rho {out['sigma_rho']:.4g}, sigma_u {out['sigma_u']:.4g}, "
-        f"LOO RMS {out['loo_error']:.4g} ({format_seconds(out['seconds'])})")
+    log(f"fit: {out['examples']} examples, sigma_rho {out['sigma_rho']:.4g}"
+        + (f" (floor {floor:.3g}: the regions' site spread)" if floor else "")
+        + f", sigma_u {out['sigma_u']:.4g}, LOO RMS {out['loo_error']:.4g} ({format_seconds(out['seconds'])})")
     return out
 
 
 def _path_on_surface(record, frames: int) -> tuple[np.ndarray, np.ndarray]:
     """Contact points (frames, 3) and normals sliding across the up-facing surface.
 
-    A straight line through the centre of the up-facing surface vertices (n_z > 0.9), along
-    their longer horizontal extent, over its middle 60 %; each point is the nearest
-    up-facing surface vertex (the runtime projects it onto the surface).
+    A straight line along the longer horizontal extent of the up-facing surface vertices
+    (n_z > 0.9) through the acquisition point of the largest up-facing region (so the path
+    crosses an example's own site and the rest of its region), half that extent long and
+    kept inside it; each point is the nearest up-facing surface vertex (the runtime
+    projects it onto the surface).
     """
     P, N = record.surface_points, record.surface_normals
     up = N[:, 2] > 0.9
@@ -92,10 +100,16 @@ def _path_on_surface(record, frames: int) -> tuple[np.ndarray, np.ndarray]:
     top = P[up]
     lo, hi = top.min(axis=0), top.max(axis=0)
     axis = 0 if hi[0] - lo[0] >= hi[1] - lo[1] else 1
+    length = 0.5 * (hi[axis] - lo[axis])
     centre = 0.5 * (lo + hi)
-    t = np.linspace(-0.3, 0.3, frames) * (hi[axis] - lo[axis])
+    if record.acquisition_vertices is not None and record.labels is not None:
+        candidates = [int(a) for a in record.acquisition_vertices if up[int(a)]]
+        if candidates:
+            sizes = np.bincount(record.labels)
+            centre = P[max(candidates, key=lambda a: sizes[record.labels[a]])].copy()
+    start = np.clip(centre[axis] - 0.5 * length, lo[axis], hi[axis] - length)
     targets = np.repeat(centre[None, :], frames, axis=0)
-    targets[:, axis] += t
+    targets[:, axis] = start + np.linspace(0.0, length, frames)
     d = ((top[None, :, :2] - targets[:, None, :2]) ** 2).sum(-1)
     idx = np.flatnonzero(up)[d.argmin(axis=1)]
     return P[idx], N[idx]

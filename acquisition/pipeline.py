@@ -358,13 +358,16 @@ def _fmt(v: float) -> str:
     return f"{v:.6g}"
 
 
-def example_keys(object_name: str, site: int, pattern_index: int, pattern) -> list[tuple[str, dict]]:
-    """The examples a (site, pattern) task produces: (key, load) in the solver's order.
+def example_keys(object_name: str, vertex: int, pattern_index: int, pattern) -> list[tuple[str, dict]]:
+    """The examples a (point, pattern) task produces: (key, load) in the solver's order.
 
-    Keys are deterministic, e.g. ``pillow/site02/p0-press/d0.01`` or
-    ``pillow/site02/p1-shear/k1/s0.02`` (k: the drag direction index, s: the drag).
+    Keys are deterministic and name the acquisition point by its coarse surface vertex, so a
+    changed segmentation (other sites, other site numbers) never mistakes one point's
+    examples for another's: e.g. ``pillow/v00231/p0-press/d0.01`` or
+    ``pillow/v00231/p1-shear/k1/s0.02`` (p: the pattern's index in the config, k: the drag
+    direction index, s: the drag).
     """
-    base = f"{object_name}/site{site:02d}/p{pattern_index}-{pattern.kind}"
+    base = f"{object_name}/v{vertex:05d}/p{pattern_index}-{pattern.kind}"
     p = pattern.params
     if pattern.kind == "shear":
         return [(f"{base}/k{k}/s{_fmt(s)}", {"direction_index": k, "drag": float(s), "depth": float(p.depth)})
@@ -389,7 +392,7 @@ class Task:
 
     @property
     def label(self) -> str:
-        """``site02/p1-press``: the site and the pattern (index and kind), as in the keys."""
+        """``site02/p1-press``: the site (the region's acquisition point) and the pattern."""
         return f"site{self.site:02d}/p{self.pattern_index}-{self.kind}"
 
 
@@ -399,7 +402,7 @@ def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
     for site, v in enumerate(record.acquisition_vertices):
         v = int(v)
         for pi, pattern in enumerate(cfg.patterns):
-            keys = example_keys(record.name, site, pi, pattern)
+            keys = example_keys(record.name, v, pi, pattern)
             axis = record.site_frames[v][:, 0] if record.site_frames is not None else None
             tasks.append(Task(
                 index=len(tasks), site=site, vertex=v,
@@ -505,7 +508,8 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
         params = {**_pattern_params(pattern), **load}
         common = dict(key=key, object=rec.name, pattern=task.kind, contact_point=p, normal=n,
                       h=dcfg.window, site_order=dcfg.site_order, deformation_order=dcfg.deformation_order,
-                      provenance="solved")
+                      provenance="solved", attrs={"site": task.site, "vertex": task.vertex,
+                                                  "pattern_index": task.pattern_index})
         if hit is None:
             B, rule = stamping_frame(n, site, None, threshold=dcfg.frame_threshold, return_rule=True)
             examples.append(Example(
@@ -775,5 +779,6 @@ def _build_fine_meshes(cfg: SceneConfig, tasks: list[Task], log) -> None:
         seen.add(t.point)
         m = build_fine_mesh(cfg, np.array(t.point), comm=MPI.COMM_SELF)
         if not m.reused:
-            log(f"fine mesh for site{t.site:02d}: {m.stats.cells} cells, {m.stats.p2_dofs} P2 DOFs "
+            dofs = m.stats.p1_dofs if cfg.mesh.degree == 1 else m.stats.p2_dofs
+            log(f"fine mesh for site{t.site:02d}: {m.stats.cells} cells, {dofs} P{cfg.mesh.degree} DOFs "
                 f"({format_seconds(m.stats.seconds or 0.0)})")

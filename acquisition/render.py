@@ -151,6 +151,7 @@ def plot_enriched_frame(path: Path, rest, coarse, enriched, triangles, contact, 
             surf = ax.plot_trisurf(enriched[:, 0], enriched[:, 1], enriched[:, 2], triangles=t,
                                    cmap="viridis", linewidth=0, antialiased=False)
             surf.set_array(off[t].mean(axis=1))
+            surf.autoscale()
             fig.colorbar(surf, ax=ax, shrink=0.6, label="|enrichment|")
         ax.set_title("enriched surface near the contact", fontsize=9)
         ax.set_box_aspect((1, 1, 0.5))

@@ -43,8 +43,15 @@ def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, n
     dist = np.linalg.norm(r, axis=1)
     chosen = dist < radius
     values = np.zeros_like(X)
-    inside = np.flatnonzero(chosen & (dist > 1e-14 * radius))
-    values[inside] = c + radius * r[inside] / dist[inside, None] - X[inside]
+    # radial directions; a node at the centre (a press as deep as the radius) goes down the
+    # inward normal, onto the sphere's lowest point
+    direction = np.zeros_like(X)
+    far = dist > 1e-9 * radius
+    direction[far] = r[far] / dist[far, None]
+    if normal is not None:
+        direction[~far] = -np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    inside = np.flatnonzero(chosen & (far | (normal is not None)))
+    values[inside] = c + radius * direction[inside] - X[inside]
     if not chosen.any() and contact is not None and depth is not None and depth > 0:
         k = int(np.argmin(np.linalg.norm(X - np.asarray(contact), axis=1)))
         chosen[k] = True

@@ -619,3 +619,40 @@ def _triangles(triangles, n: int) -> np.ndarray:
     if tri.size and (tri.min() < 0 or tri.max() >= n):
         raise ValueError(f"triangles: expected indices in [0, {n - 1}], got [{tri.min()}, {tri.max()}]")
     return tri.astype(np.int64)
+
+
+def region_site_spread(record) -> float | None:
+    """Median site distance from each region's vertices to its acquisition point.
+
+    d_rho(v_s, v_a(s)) over the surface vertices s of regions that have an acquisition
+    point a(s) (in-frame site vectors of an ObjectRecord): how far, in descriptor space, a
+    contact in a region is from the example site it reuses. None when the record has no
+    segmentation.
+    """
+    V, labels, acq = record.site_vectors, record.labels, record.acquisition_vertices
+    if V is None or labels is None or acq is None or len(acq) == 0:
+        return None
+    dists = []
+    for a in np.asarray(acq, dtype=np.int64):
+        members = labels == labels[a]
+        dists.append(np.linalg.norm(V[members] - V[a], axis=1))
+    d = np.concatenate(dists)
+    return float(np.median(d)) if d.size else None
+
+
+def apply_transfer_floor(fit: dict, record) -> tuple[dict, float | None]:
+    """KernelWidths keywords with sigma_rho's grid floored at :func:`region_site_spread`.
+
+    ``fit`` holds the [fit] keys; ``transfer_floor`` (default True) is removed from it.
+    Returns the keywords and the floor applied (None when none was).
+    """
+    fit = dict(fit)
+    if not fit.pop("transfer_floor", True) or record is None:
+        return fit, None
+    spread = region_site_spread(record)
+    lo, hi = fit.get("sigma_rho", (1e-3, 1e1))
+    if spread is None or spread <= lo:
+        return fit, None
+    fit["sigma_rho"] = (spread, max(hi, 10.0 * spread))
+    return fit, spread
+

@@ -57,6 +57,8 @@ def add_args(parser) -> None:
     parser.add_argument("--grid", type=_number(int, lambda v: v >= 1, "an integer >= 1"), help="grid points per width")
     parser.add_argument("--top-k", type=_number(int, lambda v: v >= 1, "an integer >= 1"),
                         help="run-time blend over the k largest weights")
+    parser.add_argument("--no-transfer-floor", action="store_true",
+                        help="let sigma_rho go below the regions' site spread ([fit].transfer_floor = false)")
     parser.add_argument("--brute-force", action="store_true", help="refit N times per grid point instead of Rippa's formula (a check)")
     parser.add_argument("--png", type=Path, help="error-surface figure (default: <database folder>/figures/<name>_fit.png)")
     parser.add_argument("--no-figure", action="store_true", help="do not draw the figure")
@@ -74,7 +76,7 @@ def _settings(args) -> tuple[Path, dict, bool]:
 
         cfg = load_scene(target)
         db_path = cfg.database_path
-        fit = {k: getattr(cfg.fit, k) for k in _FIT_KEYS}
+        fit = {k: getattr(cfg.fit, k) for k in _FIT_KEYS + ("transfer_floor",)}
         figures = cfg.output.figures
         if not db_path.exists():
             raise UsageError(f"scene {str(target)!r}: its database {str(db_path)!r} does not exist yet; "
@@ -89,7 +91,8 @@ def _settings(args) -> tuple[Path, dict, bool]:
         with ExampleDatabase.open(db_path, "r") as db:
             scene = db.scene or {}
         stored = scene.get("fit", {}) if isinstance(scene, dict) else {}
-        fit = {k: (tuple(stored[k]) if k in ("sigma_rho", "sigma_u") else stored[k]) for k in _FIT_KEYS if k in stored}
+        fit = {k: (tuple(stored[k]) if k in ("sigma_rho", "sigma_u") else stored[k])
+               for k in _FIT_KEYS + ("transfer_floor",) if k in stored}
     for option, value in (("--sigma-rho", args.sigma_rho), ("--sigma-u", args.sigma_u)):
         if value is not None and not value[0] <= value[1]:
             raise UsageError(f"{option}: expected MIN <= MAX, got {value[0]:g} {value[1]:g}")
@@ -187,7 +190,18 @@ def run(args) -> int:
     from ddenrich.database import ExampleDatabase
     from ddenrich.runtime import KernelWidths
 
+    from ..sites import apply_transfer_floor
+
     db_path, fit, figures = _settings(args)
+    if args.sigma_rho is not None or getattr(args, "no_transfer_floor", False):
+        fit["transfer_floor"] = False  # an explicit range is taken as given
+    with ExampleDatabase.open(db_path, "r") as db:
+        names = db.object_names()
+        record = db.object(names[0]) if len(names) == 1 else None
+    fit, floor = apply_transfer_floor(fit, record)
+    if floor is not None:
+        print(f"  sigma_rho floored at {floor:.4g} (the median site distance within the regions; "
+              "--no-transfer-floor to remove)")
     kw = KernelWidths(**fit)
     start = time.perf_counter()
     if args.dry_run:

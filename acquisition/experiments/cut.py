@@ -93,11 +93,13 @@ class CutExperimentParams:
 
 
 def slot_distance(points, centre, length: float, width: float) -> np.ndarray:
-    """Distance in the x-y plane from points (K, 3) to the slot's rectangle (0 inside)."""
+    """Distance in the x-y plane from points (K, 3) to the slot's rectangle (0 inside; round-off
+    below 1e-12 of the slot's length is 0)."""
     P = np.atleast_2d(np.asarray(points, dtype=np.float64))
     dx = np.maximum(np.abs(P[:, 0] - centre[0]) - 0.5 * length, 0.0)
     dy = np.maximum(np.abs(P[:, 1] - centre[1]) - 0.5 * width, 0.0)
-    return np.hypot(dx, dy)
+    d = np.hypot(dx, dy)
+    return np.where(d < 1e-12 * length, 0.0, d)
 
 
 def restamp(stamp, mask, radius: float, frame_from, frame_to):
@@ -278,6 +280,8 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
                "source_examples": int(source.examples.n), "slot_wall_vertices": int(walls.sum()),
                "runtime_offsets_finite": bool(finite),
                "runtime_max_offset_over_true_max": float(max(ratios)) if ratios else None,
+               "runtime_max_offset_over_source_max": (float(max(rt["max_offset"] for _, _, rt in s["rows"] if rt is not None)
+                                                       / max(s["source_max"], 1e-300)) if ratios else None),
                "runtime_max_offset_on_slot_walls": float(max(wall_max)) if wall_max else None}
     for b in blends:
         for where in ("near", "far"):
@@ -344,8 +348,9 @@ def _summary(params, s, groups, change, uncut_err, metrics, blends, near_at) -> 
         lines.append(f"- **{where}** the cut ({len(g[b0])} examples): error {part}{extra}.")
     if params.runtime_path and metrics.get("runtime_max_offset_over_true_max") is not None:
         lines.append(f"- Runtime path ({s['runtime_model']}, bound to the cut coarse mesh): offsets finite everywhere: "
-                     f"{metrics['runtime_offsets_finite']}; largest offset / largest true detail "
-                     f"{metrics['runtime_max_offset_over_true_max']:.3g}; largest offset on the "
+                     f"{metrics['runtime_offsets_finite']}; largest offset / largest true detail of the same contact "
+                     f"{metrics['runtime_max_offset_over_true_max']:.3g}, / largest detail of any uncut example "
+                     f"{metrics['runtime_max_offset_over_source_max']:.3g}; largest offset on the "
                      f"{metrics['slot_wall_vertices']} slot-wall vertices {metrics['runtime_max_offset_on_slot_walls']:.3g}; "
                      f"world-space error median {metrics['runtime_median']:.3f}.")
     return "\n".join(lines)

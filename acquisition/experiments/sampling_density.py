@@ -774,31 +774,32 @@ def _summary(params, acq, metrics, wins, sizes, means, ref, scale, unit) -> str:
 
 
 #: The hand-written reading of the results (of the committed run: 20 contacts x 3 depths,
-#: fine 0.012 P1, coarse 0.02; docs/results/sampling_density/).
+#: fine 0.012 P1, coarse 0.02, h = 0.035 from configs/pillow.toml; docs/results/sampling_density/).
 INTERPRETATION = """\
 **Reading.** *The amplitude-aware metric wins, and it wins more the more examples there
-are.* With all 60 examples the leave-one-out error is 0.38 mm with ncc+magnitude against
-0.56 mm with ncc (rbf; 34 % against 51 % of the 1.11 mm RMS detail; shepard 0.47 against
-0.66 mm), and over the paired draws it is lower in 92 % (rbf) and 89 % (shepard) of them.
+are.* With all 60 examples the leave-one-out error is 0.40 mm with ncc+magnitude against
+0.58 mm with ncc (rbf; 35 % against 51 % of the 1.14 mm RMS detail; shepard 0.49 against
+0.68 mm), and over the paired draws it is lower in 94 % (rbf) and 89 % (shepard) of them.
 At N = 2 the two coincide (two random examples rarely share a contact point); from about
-N = 19 on, when most depth series are complete, ncc+magnitude is about 30 % better. The
-error by depth shows why: with ncc the keys of a depth series (same site, same dent shape)
-coincide, so the blend can only return something like the series' mean: its error is
-smallest at the middle depth (0.34 mm at 2 cm) and about twice as large at 1 and 3 cm,
-whereas the amplitude-aware error grows steadily with the depth, like the detail itself
-(0.29, 0.35, 0.48 mm). With ncc and N from 4 to 24 the cross-validation turns the
-deformation term off (median sigma_u at the top of the grid, 10, where d_k <= 2 no longer
-matters): for presses of one shape at different places an amplitude-blind key carries
-little that the site does not.
+N = 19 on, when most depth series are complete, ncc+magnitude is about 30 % better (ratio
+0.66-0.72). The error by depth shows why: with ncc the keys of a depth series (same site,
+same dent shape) coincide, so the blend can only return something like the series' mean:
+its error is smallest at the middle depth (0.48 mm at 2 cm) and a third larger at 1 and
+3 cm (0.63 mm both), more than twice the amplitude-aware error at 1 cm, which grows
+steadily with the depth like the detail itself (0.29, 0.38, 0.50 mm). With ncc and N from
+3 to 24 the cross-validation all but turns the deformation term off (median sigma_u 7-10,
+the top of the grid, where d_k <= 2 hardly matters): for presses of one shape at different
+places an amplitude-blind key carries little that the site does not.
 
 *The curve is an elbow with diminishing returns, but not flat yet.* For ncc+magnitude /
-rbf the error falls steeply from 0.76 mm at N = 2 to 0.53 mm at N = 8 (the kneedle elbow;
-6 for the other three curves), then slowly: 0.48 mm at N = 19, 0.41 at 48, 0.38 at 60.
-Twenty contacts on a 6-7 cm grid (more than the 6 cm stamp radius) do not sample the site
-variation towards the fillet densely, so each further contact still helps a little; the
-paper's reading (enough examples once the curve is slowly decreasing) holds from N ~ 8-20
-here. With ncc the curve plateaus at 0.64-0.72 mm from N = 5 to 30. RBF beats Shepard at
-every N >= 30 for both metrics. The spread over draws (bands) shrinks from +-0.11 mm at
-N = 2 to +-0.01 mm at N = 48. Cost: the 20 fine solves took 426 s (about 21 s each on a
-shared 2-core machine, load 4-5), the 344 leave-one-out fits 50 s.
+rbf the error falls steeply from 0.81 mm at N = 2 to 0.57 mm at N = 8 (the kneedle elbow;
+6 for both ncc curves), then slowly: 0.51 mm at N = 19, 0.44 at 48, 0.40 at 60. Twenty
+contacts on a 6-7 cm grid (about the 6 cm stamp radius) do not sample the site variation
+towards the fillet densely, so each further contact still helps a little; the paper's
+reading (enough examples once the curve decreases slowly) holds from N ~ 8-20 here. With
+ncc the curve plateaus at 0.67-0.74 mm from N = 5 to 48. For ncc+magnitude RBF is at least
+as good as Shepard at every N (0.40 against 0.49 mm with all examples); for ncc the two are
+within 1 % up to N = 30. The spread over draws (bands) shrinks from +-0.13 mm at N = 2 to
++-0.01 mm at N = 48. Cost: the 20 fine solves took 485 s (about 24 s each on a shared
+2-core machine), the 344 leave-one-out fits about a minute.
 """

@@ -646,6 +646,7 @@ def evaluate(source: SourceModel, cfg, record, examples, *, blends, runtime_path
         rows.append((e, c, rt))
     return {
         "source": source, "rows": rows, "failed": failed, "nonfinite": int(nonfinite),
+        "source_max": float(np.linalg.norm(source.examples.stamps, axis=-1).max()),
         "errors": {b: np.array([c[b]["error"] for _, c, _ in rows]) for b in blends},
         "best": np.array([c[blends[0]]["best_single"] for _, c, _ in rows]),
         "runtime": np.array([rt["error"] for _, _, rt in rows if rt is not None]),

@@ -60,7 +60,7 @@ def keys_by_site(db_path) -> dict:
         assert db.validate().ok
         out = {}
         for e in db.examples(status=None):
-            out.setdefault(e.key.split("/")[1], {})[e.key] = e
+            out.setdefault(f"site{e.attrs['site']:02d}", {})[e.key] = e
         return out
 
 

@@ -95,7 +95,8 @@ def test_the_failed_acquisition_exits_1_and_names_the_failed_tasks(failed_run):
 def test_failed_examples_are_stored_with_their_diagnostics(failed_run):
     r = failed_run
     failed = {k: e for k, e in r["after"].items() if e.status == "failed"}
-    assert sorted(failed) == ["tiny/site00/p1-press/d0.15", "tiny/site01/p1-press/d0.15"]
+    assert sorted(e.attrs["site"] for e in failed.values()) == [0, 1]
+    assert all(k.endswith("/p1-press/d0.15") for k in failed)
     points = set()
     for key, e in failed.items():
         d = e.diagnostics
@@ -125,7 +126,7 @@ def test_inspect_lists_the_failures_with_diagnostics(failed_run, capsys):
     assert main(["inspect", db, "--failed"]) == 0
     out = capsys.readouterr().out
     assert "6 (4 ok, 2 failed)" in out and "failed examples: 2" in out
-    for key in ("tiny/site00/p1-press/d0.15", "tiny/site01/p1-press/d0.15"):
+    for key in (k for k, e in failed_run["after"].items() if e.status == "failed"):
         assert key in out
     for field in ("last_converged_load", "residuals", "min_det_F", "reason", "attempted_load", "increment"):
         assert f"      {field} " in out
@@ -155,6 +156,6 @@ def test_retry_failed_with_repaired_settings_solves_only_the_failed(failed_run, 
     for key, e in r["first"].items():  # the ok examples were not solved again
         assert now[key].solver["wall_time"] == e.solver["wall_time"]
         np.testing.assert_array_equal(now[key].stamp, e.stamp)
-    for key in ("tiny/site00/p1-press/d0.15", "tiny/site01/p1-press/d0.15"):
+    for key in (k for k, e in r["after"].items() if e.status == "failed"):
         assert now[key].stamp is not None and now[key].solver["wall_time"] != r["after"][key].solver["wall_time"]
         assert np.linalg.norm(now[key].deformation) > 0
