@@ -45,9 +45,11 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
        components of mu written in the candidate frame [e, b_z x e, b_z] that carry an
        odd number of tangential indices. Those are exactly the components that change
        sign under the 180 degree turn about b_z, so the sign is covariant whenever it
-       matters; when the signature is within ``threshold * ||mu||`` of zero the
-       deformation is (nearly) symmetric under that turn, both signs give (nearly) the
-       same descriptor and the tie is broken by ``e . a1 >= 0`` with a1 of rule 3.
+       matters; when the signature is within ``threshold * ||mu||`` of zero (a sum can
+       cancel) the first odd component above that tolerance decides (covariant too), and
+       only when there is none, i.e. the deformation is (nearly) symmetric under the turn
+       and both signs give (nearly) the same descriptor, is the tie broken by
+       ``e . a1 >= 0`` with a1 of rule 3.
     3. ``"reference"``: the tangential part of the world x axis, or of the world y axis
        when |n_x| > 1/sqrt(2); deterministic, but not covariant under rotations of the
        object (used only for isotropic sites with an isotropic or rest deformation).
@@ -238,7 +240,11 @@ def frame_rule(n, rho0, rho1, mu, ranks, threshold):
                     c, s = math.cos(angle), math.sin(angle)
                     e = c * a1 + s * a2
                     signature = odd_signature(mu, ranks, e, n)
-                    flip = (c < 0) if abs(signature) <= threshold * norm else (signature < 0)  # c = e . a1
+                    if abs(signature) > threshold * norm:
+                        flip = signature < 0
+                    else:  # the sum cancels: the first significant odd component decides
+                        leading = leading_odd_component(mu, ranks, e, n, threshold * norm)
+                        flip = (c < 0) if leading == 0.0 else (leading < 0)  # c = e . a1
                     return _frame_from_axis(-e if flip else e, n), 1
     return _frame_from_axis(a1, n), 2
 
@@ -266,6 +272,22 @@ def odd_signature(mu, ranks, e, n):
         total += float(mu[start:start + 3**k] @ (ps - pd))
         start += 3**k
     return 0.5 * total
+
+
+def leading_odd_component(mu, ranks, e, n, tolerance):
+    """The first component (moments in rank order, C order within each) of mu written in the
+    frame [e, n x e, n] that has an odd number of tangential indices and magnitude above
+    ``tolerance``; 0.0 when there is none (mu symmetric under the half-turn about n).
+
+    The sign rule's tie-break when :func:`odd_signature` cancels: every odd component changes
+    sign under the half-turn and the order is fixed in the candidate frame, so "the leading
+    odd component is positive" is covariant, unlike a world axis.
+    """
+    B = np.empty((3, 3))
+    B[:, 0], B[:, 1], B[:, 2] = e, _cross(n, e), n
+    odd = rotate_flat(mu, ranks, B.T)[_odd_mask(tuple(ranks)) > 0]
+    significant = np.flatnonzero(np.abs(odd) > tolerance)
+    return float(odd[significant[0]]) if significant.size else 0.0
 
 
 @functools.cache

@@ -178,26 +178,24 @@ def test_descriptors_in_their_frames_are_invariant_under_rigid_motions(block, Q,
     # the reference rule is deterministic but not covariant (isotropic site and deformation)
     assume(rule0 == rule1 and rule0 != "reference")
     if not np.allclose(B1, Q @ B0, atol=1e-8):
-        # the deformation rule's sign tie (|odd signature| <= threshold ||mu||) is broken by the
-        # world axis: the only non-covariance allowed is that half-turn about b_z (see
-        # test_frame_sign_tie_breaks_covariance_at_an_edge)
+        # the one non-covariance allowed: the deformation rule's true tie (every odd component of
+        # mu within threshold ||mu|| of zero: a deformation symmetric under the half-turn about
+        # b_z), broken by the world axis; both frames then give the same descriptor to that bound
         assert rule0 == "deformation"
         np.testing.assert_allclose(B1, Q @ B0 @ np.diag([-1.0, -1.0, 1.0]), atol=1e-8)
-        event("frame sign tie: half-turn about b_z")
+        assert np.abs(m1 - m0).max() <= 2 * THRESHOLD * np.linalg.norm(m0) + 1e-12
+        event("frame sign tie: half-turn about b_z of a half-turn-symmetric deformation")
         return
     np.testing.assert_allclose(s1, s0, rtol=0, atol=1e-9 * max(1.0, np.abs(s0).max()))
     np.testing.assert_allclose(m1, m0, rtol=0, atol=1e-9 * np.abs(m0).max())
     assert np.abs(m0).max() > 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "descriptors/_frame.py: the deformation rule's sign is tied when |odd signature| <= threshold ||mu||, "
-    "and the odd signature is a plain sum of components, which cancels for deformations that are not "
-    "symmetric under the half-turn about the normal; the tie is then broken by the world reference axis, "
-    "so the frame (and the stored descriptors and stamps) does not rotate with the object"))
-def test_frame_sign_tie_breaks_covariance_at_an_edge(block):
+def test_frame_sign_tie_is_covariant_at_an_edge(block):
     """Found by the property test above: a dent dragged along an edge of the jittered box
-    (vertex 306, bisector normal), the object turned by a half-turn about z."""
+    (vertex 306, bisector normal), the object turned by a half-turn about z. The odd
+    signature (a sum) cancels there; the leading odd component breaks the tie covariantly
+    (it used to be the world axis, and the frame did not turn with the object)."""
     points, volumes, surf = block
     p, n = surf.points[306], surf.normals[306]
     u = press(points, p, n, np.array([-1.0, 0.0, 0.0]), 0.03125, 0.015625, 0.25)
