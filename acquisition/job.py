@@ -147,7 +147,7 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
     _, tets = mesh_arrays(coarse.mesh)
     surface_nodes = index_of_rows(sim.vertex_points, rec.surface_points, "coarse surface vertices")
     contacts, normals = _path_on_surface(rec, frames)
-    series, enrich_s, sim_s, weights_top = [], [], [], []
+    series, enrich_s, sim_s, weights_top, mu_norms = [], [], [], [], []
     for i, (p, n) in enumerate(zip(contacts, normals)):
         t1 = time.perf_counter()
         u_nodes = sim.press(p, n, depth)  # (P, 3) at the coarse mesh vertices
@@ -161,7 +161,9 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
         series.append({"positions": coarse_pos + res.offsets, "offset": res.offsets,
                        "coarse": coarse_pos, "u": u_render})
         weights_top.append(float(np.max(res.weights)) if np.size(res.weights) else float("nan"))
-    mid = frames // 2
+        mu_norms.append(float(np.linalg.norm(res.deformation)))
+    offsets_max = [float(np.linalg.norm(f["offset"], axis=1).max()) for f in series]
+    shown = int(np.argmax(offsets_max))  # the picture shows the most enriched frame
     out_dir = cfg.output_dir / "report"
     files, figs = {}, {}
     if cfg.output.paraview:
@@ -173,11 +175,11 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
             [{"positions": f["coarse"], "u": f["u"]} for f in series]))
     if cfg.output.figures:
         figs["enriched frame"] = str(plot_enriched_frame(
-            out_dir / "enriched_frame.png", render.points, series[mid]["coarse"], series[mid]["positions"],
-            render.triangles, contacts[mid], normals[mid], cfg.stamp.radius,
-            title=f"{cfg.scene.name}: frame {mid} of {frames}, press depth {depth:.3g} {cfg.scene.units}"))
+            out_dir / "enriched_frame.png", render.points, series[shown]["coarse"], series[shown]["positions"],
+            render.triangles, contacts[shown], normals[shown], cfg.stamp.radius,
+            title=f"{cfg.scene.name}: frame {shown} of {frames} (the largest enrichment), press depth "
+                  f"{depth:.3g} {cfg.scene.units}"))
     enrich_ms = 1e3 * np.asarray(enrich_s)
-    offsets_max = [float(np.abs(f["offset"]).max()) for f in series]
     demo = {
         "frames": frames, "render_vertices": int(len(render.points)), "render_levels": levels,
         "quadrature_points": int(len(rec.points)), "bind_seconds": bind_s, "press_depth": depth,
@@ -185,6 +187,8 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
         "coarse_solve_ms_median": float(1e3 * np.median(sim_s)),
         "max_offset": float(max(offsets_max)), "offsets_finite": bool(all(np.isfinite(f["offset"]).all() for f in series)),
         "largest_weight_median": float(np.nanmedian(weights_top)),
+        "frame_max_offset": offsets_max, "frame_largest_weight": weights_top, "frame_shown": shown, "frame_deformation_norm": mu_norms,
+        "frames_enriched": int(sum(o > 0.1 * max(offsets_max) for o in offsets_max)) if max(offsets_max) > 0 else 0,
         "examples": enricher.n_examples, "stamp": f"{cfg.stamp.resolution}x{cfg.stamp.resolution}",
     }
     log(f"demo: {frames} frames on a {len(render.points)}-vertex render surface: enrich "
@@ -260,7 +264,9 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
         lines += [f"{f.get('examples', '?')} examples, blend `{f.get('blend')}`, metric `{f.get('metric')}`: "
                   f"sigma_rho = {f.get('sigma_rho', float('nan')):.4g}, sigma_u = {f.get('sigma_u', float('nan')):.4g}, "
                   f"LOO RMS stamp error {f.get('loo_error', float('nan')):.4g} {cfg.scene.units}"
-                  + (" (minimum on the grid's border)" if f.get("at_grid_edge") else "") + ".", ""]
+                  + (f" (sigma_rho at the transfer floor {f['sigma_rho_floor']:.3g}, the median site distance from a "
+                     "region's vertices to its acquisition point)" if f.get("sigma_rho_floor") and f.get("at_grid_edge")
+                     else " (minimum on the grid's border)" if f.get("at_grid_edge") else "") + ".", ""]
         if f.get("figure"):
             lines += [f"![LOO error surface]({rel(f['figure'])})", ""]
     lines += ["## Runtime demo", ""]
@@ -274,8 +280,16 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
                   f"| enrich, slowest frame | {d['enrich_ms_max']:.3f} ms |",
                   f"| bind (once) | {1e3 * d['bind_seconds']:.1f} ms |",
                   f"| coarse solve per frame (not part of the runtime) | {d['coarse_solve_ms_median']:.0f} ms |",
-                  f"| largest offset | {d['max_offset']:.3g} {cfg.scene.units} |",
+                  f"| largest offset | {d['max_offset']:.3g} {cfg.scene.units} (frame {d.get('frame_shown', '?')}, pictured) |",
+                  f"| frames with an offset above 10 % of that | {d.get('frames_enriched', '?')} of {d['frames']} |",
                   f"| offsets finite in every frame | {d['offsets_finite']} |", ""]
+        if d.get("frames_enriched", d["frames"]) < d["frames"]:
+            mu = d.get("frame_deformation_norm") or [float("nan")]
+            lines += [f"In {d['frames'] - d['frames_enriched']} frames the enrichment is small: the blend finds no "
+                      f"example close in (site, deformation). The coarse model feels the tool only at the nodes it "
+                      f"catches, so at the same depth the deformation descriptor's norm varies from {min(mu):.3g} to "
+                      f"{max(mu):.3g} along the path (a tool about as wide as the coarse spacing); more acquisition "
+                      f"points or a finer coarse mesh cover it. Per-frame figures are in `results.json` (demo).", ""]
     if result.files.get("enriched frame"):
         lines += [f"![enriched frame]({rel(result.files['enriched frame'])})", ""]
     lines += ["## Files", ""]

@@ -361,6 +361,7 @@ def source_model(cfg, root: Path, *, blends=("rbf",), log=print) -> SourceModel:
     from ddenrich.runtime import Enricher, ExampleSet, KernelWidths, loo_residuals
 
     from ..job import fit_stage
+    from ..sites import apply_transfer_floor
 
     t0 = time.perf_counter()
     cfg, db_path, _ = acquire_scene(cfg, root, log=log)
@@ -368,7 +369,10 @@ def source_model(cfg, root: Path, *, blends=("rbf",), log=print) -> SourceModel:
     with ExampleDatabase.open(db_path, "r") as db:
         examples = ExampleSet.from_database(db)
         failed = len(db.failed())
+        record = db.object(cfg.scene.name) if cfg.scene.name in db.object_names() else None
     f = cfg.fit
+    # the other blends get the scene's sigma_rho range with the same transfer floor as fit_stage
+    widths, _ = apply_transfer_floor({"sigma_rho": f.sigma_rho, "transfer_floor": f.transfer_floor}, record)
     enrichers, loo, site_out = {}, {}, {}
     stamp_rms = np.maximum(masked_rms(examples.stamps, examples.masks), 1e-300)
     for blend in blends:
@@ -377,7 +381,7 @@ def source_model(cfg, root: Path, *, blends=("rbf",), log=print) -> SourceModel:
         if (kind, metric) == (f.blend, f.metric):
             enr = Enricher.load(db_path)  # the model `ddenrich fit` stored
         else:
-            kw = KernelWidths(metric=metric, blend=kind, regularization=f.regularization, sigma_rho=f.sigma_rho,
+            kw = KernelWidths(metric=metric, blend=kind, regularization=f.regularization, sigma_rho=widths["sigma_rho"],
                               sigma_u=f.sigma_u, grid=f.grid, top_k=f.top_k).fit(examples)
             enr = Enricher(kw.model_)
         m = enr.model
@@ -802,9 +806,35 @@ def summary_text(per_case: dict, blends) -> str:
     return "\n".join(lines)
 
 
-#: The hand-written reading of the results (filled in after the real run).
+#: The hand-written reading of the results (of the committed run, docs/results/transfer/).
 INTERPRETATION = """\
-**Reading.** (see the tables)
+**Reading.** *Examples transfer to another object about as well as to a new contact on
+their own object, and the blend stays below "no enrichment" on most contacts; the runtime
+path does not yet, because of the coarse state it is fed.* Medial -> lateral meniscus
+(mirrored C-wedges): shepard/ncc+magnitude brings the error to 0.69 of the true detail
+(median, 12 of 15 steps improved, worst 1.12); rbf/ncc+magnitude to 0.85, but on all 15
+(worst 0.99): the RBF blend (with the transfer floor on sigma_rho) rarely makes a stamp
+worse, Shepard sometimes does. Pillow -> smaller pillow: 0.79 (shepard, 22/26) and 0.94
+(rbf, 23/26). Pillow -> cube, the limit case with edges and corners the pillow never
+showed: 0.89 (rbf) and 0.95 (shepard); presses are hardly helped there (0.90-1.0), drags
+more (0.86 rbf). The oracle, the one source stamp closest to the truth, reaches 0.64-0.71:
+the blends are 0-30 % above what the example set allows at all. The source's own
+leave-one-*site*-out error (0.72-0.93) is about the transferred one: with 4 acquisition
+points, what limits the error is the number of sites, not the change of object.
+
+The amplitude-aware metric matters most for RBF (meniscus 0.85 against 0.99 with ncc;
+smaller pillow 0.94 against 1.00). The width scan shows the floor is about right: widening
+sigma_rho beyond the fitted value gains 1 % on the meniscus and loses on the cube (0.89 at
+the fitted width, 1.20 at 64x: a wide site kernel lends flat-face detail to edges and
+corners, where it is wrong). The runtime path (the source model bound to the target, the
+coarse state from the stand-in simulator, world-space offsets) scores 1.0-1.14: the
+simulator constrains the coarse nodes inside the sphere, the acquisition's coarse
+counterpart constrains the nodes of the fine contact patch with the fine displacement, and
+for a tool about as wide as the coarse spacing the two states' deformation descriptors
+differ enough that the blend finds little (the same effect as in the `ddenrich run` demo).
+Matching the two coarse states is the next step for the runtime, not the transfer. The
+meniscus solves fail often (11 of 42 source, 6 of 21 target steps: deep presses on the thin
+rim), stored as failed with diagnostics and left out.
 """
 
 

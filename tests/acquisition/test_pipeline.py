@@ -249,3 +249,33 @@ def test_bad_shard_is_a_usage_error(tmp_path, capsys):
     assert "--shard" in capsys.readouterr().err
     assert main(["acquire", str(scene), "--ranks-per-example", "0"]) == 2
     assert "--ranks-per-example" in capsys.readouterr().err
+
+
+def test_run_job_reports_a_finite_enriched_demo_and_resumes(acquired, tmp_path, capsys):
+    """`ddenrich run` (the README's main job) on the tiny scene: the acquisition is reused from
+    a copy of the shared database, then fit, the runtime demo and the report folder."""
+    import json
+    import shutil
+
+    scene, db = acquired
+    text = scene.read_text().replace(f'output = "{scene.parent / "out"}"', f'output = "{tmp_path / "out"}"')
+    text = text.replace("paraview = false", "paraview = true").replace("figures = false", "figures = true")
+    copy = tmp_path / "tiny.toml"
+    copy.write_text(text + "\n[demo]\nframes = 4\n")
+    (tmp_path / "out").mkdir()
+    shutil.copy(db, tmp_path / "out" / "tiny.h5")
+    assert main(["run", str(copy)]) == 0
+    report = tmp_path / "out" / "report"
+    res = json.loads((report / "results.json").read_text())
+    demo = res["demo"]
+    assert demo["frames"] == 4 and demo["offsets_finite"]
+    assert len(demo["frame_max_offset"]) == 4 and demo["max_offset"] == pytest.approx(max(demo["frame_max_offset"]))
+    assert demo["max_offset"] > 0 and demo["frame_shown"] == int(np.argmax(demo["frame_max_offset"]))
+    readme = (report / "README.md").read_text()
+    assert "## Runtime demo" in readme and "(frame" in readme
+    assert (report / "enriched_frame.png").stat().st_size > 0 and (report / "enriched_frames.pvd").is_file()
+    capsys.readouterr()
+    assert main(["run", str(copy)]) == 0  # the rerun resumes: nothing solved, the model reused
+    out = capsys.readouterr().out
+    assert "0 tasks solved" in out or "0 tasks to solve" in out
+    assert "reusing the stored model" in out

@@ -20,6 +20,10 @@ def load_reliability_helpers():
     return sys.modules[name]
 
 
+# The test modules import the helpers by this name (conftest.py is imported before them).
+load_reliability_helpers()
+
+
 @pytest.fixture(scope="session")
 def slab():
     return load_reliability_helpers().synthetic().slab()

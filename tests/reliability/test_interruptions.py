@@ -31,19 +31,7 @@ pytestmark = pytest.mark.fenics
 VENV_BIN = Path(sys.executable).parent
 
 
-def _load_helpers():
-    """tests/reliability/_helpers.py, by path (pytest runs with --import-mode=importlib)."""
-    import importlib.util
-
-    name = "ddenrich_tests_reliability_helpers"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_helpers.py"))
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
-
-
-H = _load_helpers()
+import ddenrich_tests_reliability_helpers as H  # noqa: E402  (registered by conftest.py)
 
 THREE_POINTS = ("points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0]]",
                 "points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0], [-0.5, 0.5, 2.0]]")

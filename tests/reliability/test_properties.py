@@ -49,21 +49,7 @@ from ddenrich.runtime import Enricher
 
 
 
-def _load_helpers():
-    """tests/reliability/_helpers.py, by path (pytest runs with --import-mode=importlib)."""
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    name = "ddenrich_tests_reliability_helpers"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_helpers.py"))
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
-
-
-H = _load_helpers()
+import ddenrich_tests_reliability_helpers as H  # noqa: E402  (registered by conftest.py)
 SETTINGS = settings(max_examples=30, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 

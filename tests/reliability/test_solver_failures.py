@@ -28,20 +28,7 @@ from ddenrich.database import ExampleDatabase
 pytestmark = pytest.mark.fenics
 
 
-def _load_helpers():
-    """tests/reliability/_helpers.py, by path (pytest runs with --import-mode=importlib)."""
-    import importlib.util
-    import sys
-
-    name = "ddenrich_tests_reliability_helpers"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_helpers.py"))
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
-
-
-H = _load_helpers()
+import ddenrich_tests_reliability_helpers as H  # noqa: E402  (registered by conftest.py)
 
 SECOND_PATTERN = ("[stamp]", '[[patterns]]\nkind = "press"\ndepths = [0.15]\n\n[stamp]')
 HOPELESS = {"max_newton": 1, "initial_step": 0.125, "min_step": 0.03125}
