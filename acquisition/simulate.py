@@ -3,10 +3,18 @@
 The paper's run-time coarse simulation imposes the tool's collision points as hard
 constraints (§3). :class:`CoarseSimulator` does that on the scene's coarse mesh with the
 scene's coarse model (linear elastic by default): for a rigid sphere of centre c and
-radius R, every free-surface node X inside it is moved radially onto its surface,
-u(X) = c + R (X - c)/|X - c| - X; when the sphere touches no node (a shallow press between
-nodes) the node nearest the contact is pushed by the depth along -n, so the model always
-feels the tool. Used by the runtime demo of ``ddenrich run`` and by ``import-example``.
+radius R that moved along the unit direction m (a press: m = -n) by the depth, every
+free-surface node X it swept (inside it, or passed through by it) is carried along m onto
+its front surface, u(X) = t m with t = sqrt(R^2 - rho^2) - (X - c).m and rho the distance
+of X from the sphere's axis of motion (without a direction, radially: u = c + R (X - c)/|X - c| - X); when the sphere
+touches no node (a shallow press between nodes) the node nearest the contact is pushed by
+the depth along -n, so the model always feels the tool.
+
+The radial rule is wrong for presses as deep as the radius or deeper: a node at the centre
+level goes sideways, one below the centre goes *up* (an inverted dent). Measured on the
+pillow (R = 2 cm) at its acquisition points, the radial rule gave the stand-in's
+deformation descriptor 0.25-0.5 of the acquisition's norm at 2-3 cm, and the opposite sign
+at 3 cm; carried along m, every depth agrees. Used by the runtime demo of ``ddenrich run`` and by ``import-example``.
 """
 
 from __future__ import annotations
@@ -18,7 +26,8 @@ from .coarse import CoarseModel
 __all__ = ["CoarseSimulator", "sphere_constraint"]
 
 
-def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, normal=None, depth=None):
+def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, normal=None, depth=None,
+                      direction=None):
     """Nodes inside a sphere and their displacement onto its surface.
 
     Parameters
@@ -31,6 +40,10 @@ def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, n
         Contact point and outward normal, for the fallback when no node is inside.
     depth : float, optional
         Indentation depth of the fallback.
+    direction : array_like of shape (3,), optional
+        The tool's direction of motion m (it travelled ``depth`` along m): a node it swept is
+        carried along m onto the sphere's front surface (the larger root t of
+        |X + t m - c| = R). Without it, the nodes inside, radially.
 
     Returns
     -------
@@ -45,13 +58,24 @@ def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, n
     values = np.zeros_like(X)
     # radial directions; a node at the centre (a press as deep as the radius) goes down the
     # inward normal, onto the sphere's lowest point
-    direction = np.zeros_like(X)
+    radial = np.zeros_like(X)
     far = dist > 1e-9 * radius
-    direction[far] = r[far] / dist[far, None]
+    radial[far] = r[far] / dist[far, None]
     if normal is not None:
-        direction[~far] = -np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
-    inside = np.flatnonzero(chosen & (far | (normal is not None)))
-    values[inside] = c + radius * direction[inside] - X[inside]
+        radial[~far] = -np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    if direction is not None:
+        # swept: within R of the axis of motion, not ahead of the sphere, and not farther
+        # behind its rear surface than the travel (the depth): what the sphere passed through
+        m = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+        b = r @ m
+        rho2 = np.maximum(dist**2 - b * b, 0.0)
+        half = np.sqrt(np.maximum(radius * radius - rho2, 0.0))
+        travel = float(depth) if depth is not None and depth > 0 else 0.0
+        chosen = (rho2 < radius * radius) & (b < half) & (b > -half - travel)
+        values[chosen] = (half[chosen] - b[chosen])[:, None] * m
+    else:
+        inside = np.flatnonzero(chosen & (far | (normal is not None)))
+        values[inside] = c + radius * radial[inside] - X[inside]
     if not chosen.any() and contact is not None and depth is not None and depth > 0:
         k = int(np.argmin(np.linalg.norm(X - np.asarray(contact), axis=1)))
         chosen[k] = True
@@ -80,10 +104,16 @@ class CoarseSimulator:
         """(P, 3) mesh vertices, the rows of every returned displacement."""
         return self.model.vertex_points
 
-    def touch(self, centre, *, radius: float | None = None, contact=None, normal=None, depth=None) -> np.ndarray:
-        """Coarse displacement (P, 3) at the mesh vertices with the sphere at ``centre``."""
+    def touch(self, centre, *, radius: float | None = None, contact=None, normal=None, depth=None,
+              direction=None) -> np.ndarray:
+        """Coarse displacement (P, 3) at the mesh vertices with the sphere at ``centre``.
+
+        ``direction``: the tool's motion (default -normal when a normal is given, else the
+        radial rule; :func:`sphere_constraint`)."""
+        if direction is None and normal is not None:
+            direction = -np.asarray(normal, dtype=np.float64)
         chosen, values = sphere_constraint(self.model.surface_points, centre, radius or self.radius,
-                                           contact, normal, depth)
+                                           contact, normal, depth, direction)
         step, u = self.model.solve(chosen, values)
         if not step.converged:
             raise RuntimeError(f"coarse simulator: the {self.model.model} solve did not converge "

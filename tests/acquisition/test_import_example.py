@@ -137,3 +137,29 @@ def test_import_errors_name_the_input(scene, tmp_path, capsys):
     assert main(["import-example", str(path), "--deformed", str(tmp_path / "flat.vtu"), "--contact", "0,0,5",
                  "--tool-displacement", "0,0,-0.1"]) == 1
     assert "from the surface" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("depth_over_radius", [0.25, 0.5, 1.0, 1.5])
+def test_sphere_constraint_carries_nodes_along_the_press_onto_the_sphere(depth_over_radius):
+    """A press along -z into the plane z = 0 (closed form): the nodes within the footprint
+    rho < sqrt(2 R d - d^2) (rho < R for d >= R) move straight down onto the lower
+    hemisphere, u_z = (R - d) - sqrt(R^2 - rho^2); none moves up or sideways (the radial rule
+    pushed the centre node up for d > R)."""
+    from ddenrich.acquisition.simulate import sphere_constraint
+
+    R = 0.3
+    d = depth_over_radius * R
+    g = np.linspace(-0.5, 0.5, 41)
+    X = np.stack(np.meshgrid(g, g, [0.0], indexing="ij"), axis=-1).reshape(-1, 3)
+    n = np.array([0.0, 0.0, 1.0])
+    c = (R - d) * n
+    chosen, values = sphere_constraint(X, c, R, contact=np.zeros(3), normal=n, depth=d, direction=-n)
+    rho = np.hypot(X[:, 0], X[:, 1])
+    footprint = np.sqrt(2 * R * d - d * d) if d < R else R
+    np.testing.assert_array_equal(chosen, rho < footprint - 1e-12)
+    assert chosen.sum() > 1
+    np.testing.assert_allclose(values[chosen, :2], 0.0, atol=1e-15)
+    np.testing.assert_allclose(values[chosen, 2], (R - d) - np.sqrt(R**2 - rho[chosen] ** 2), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(X[chosen] + values[chosen] - c, axis=1), R, rtol=1e-12)
+    assert (values[chosen, 2] < 0).all()
+    assert values[0 == rho, 2] == pytest.approx(-d)
