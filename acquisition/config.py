@@ -112,7 +112,7 @@ class SolverConfig:
     max_step: float = option(0.5, doc="largest load increment", check=in_range(0.0, 1.0, lo_open=True))
     grow: float = option(1.5, doc="factor applied to the increment after an easy step", check=in_range(1.0, 10.0))
     easy_iterations: int = option(6, doc="a step that converged in at most this many iterations is easy", check=in_range(1, 1000))
-    penalty: float = option(50.0, doc="contact penalty k = penalty * E_outer / mesh.fine_size (E of the outermost layer); 50 keeps the penetration below 1 % of the depth on the pillow (20: up to 1.3 %, measured)", check=positive)
+    penalty: float = option(100.0, doc="contact penalty k = penalty * E_outer / mesh.fine_size (E of the outermost layer); 100 keeps the penetration at most 0.62 % of the depth on the pillow (50: up to 1.03 %, 20: 1.3 %, measured; Newton iterations alike)", check=positive)
     quadrature_degree: int = option(4, doc="quadrature degree of the hyperelastic forms of P2 / mixed elements and of the contact terms (P1 strain energies use 1 point per cell, which is exact)", check=in_range(1, 20))
     lag_jacobian: int = option(1, doc="refresh the preconditioner (LU factors / AMG setup) every this many Newton iterations; the Jacobian is still assembled every iteration and the lagged factors precondition GMRES (1: a fresh factorisation every iteration)", check=in_range(1, 100))
 
