@@ -56,6 +56,7 @@ from .transfer import (
     relative_error,
     scene_folder,
     scene_variant,
+    site_index,
     site_of,
     source_model,
     stamp_figure,
@@ -146,7 +147,8 @@ def solve_at_points(cfg, points, root: Path, *, log=print):
     Returns
     -------
     (ObjectRecord, list of Example)
-        Example keys ``<scene>/siteNN/...`` with NN the index into ``points``.
+        Example keys ``<scene>/vNNNNN/...`` and ``attrs["site"]`` with NN the index into
+        ``points`` (not a vertex: the solves are at the points themselves).
     """
     from .._fenics import MPI
     from ..pipeline import Task, example_keys, open_database, prepare_object, run_task
@@ -229,9 +231,9 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
         ref_cfg = scene_variant(base, overrides=params.overrides + (f"scene.name='{name}-ref'",) + params.target_overrides,
                                 where="experiment.target_overrides")
         _, ref = solve_at_points(ref_cfg, [site_points[k] for k in sites], root, log=ctx.log)
-        index = {f"site{i:02d}": k for i, k in enumerate(sites)}
+        index = dict(enumerate(sites))  # point i of the reference solve -> the cut example's contact
         for e in ref:
-            uncut[(index[site_of(e.key)], e.key.split("/", 2)[2])] = e
+            uncut[(index[site_index(e)], e.key.split("/", 2)[2])] = e
 
     rows, nan = [], 0
     groups = {"near": {b: [] for b in blends}, "far": {b: [] for b in blends}}

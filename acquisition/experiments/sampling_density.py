@@ -343,6 +343,7 @@ def acquire_examples(scene, out_dir: Path, points_xy, depths, *, changes=None, h
 
     from .._fenics import MPI
     from ..pipeline import acquire
+    from .transfer import site_index
 
     log = log or (lambda *a, **k: None)
     cfg, pts, digest = write_scene(scene, out_dir, points_xy, depths, changes=changes, header=header)
@@ -367,7 +368,7 @@ def acquire_examples(scene, out_dir: Path, points_xy, depths, *, changes=None, h
         snapped = rec.surface_points[rec.acquisition_vertices]
         failed = db.failed()
         stored = {e.key: e for e in db.examples()}
-    sites = np.array([int(re.search(r"/site(\d+)/", k).group(1)) for k in examples.keys])
+    sites = np.array([site_index(stored[k]) for k in examples.keys])
     depth = np.array([float(stored[k].params["depth"]) for k in examples.keys])
     rules: dict = {}
     tasks = {}

@@ -44,6 +44,7 @@ must agree for the examples to apply: window, tool, stamp, patterns).
 from __future__ import annotations
 
 import math
+import re
 import time
 import tomllib
 from dataclasses import dataclass
@@ -128,8 +129,6 @@ def _models_check(v) -> str | None:
 
 
 def _name_check(v: str) -> str | None:
-    import re
-
     return None if re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", v) else "a name of letters, digits, '_', '-'"
 
 
@@ -551,7 +550,20 @@ def describe_load(example) -> str:
 
 
 def site_of(key: str) -> str:
+    """The contact part of an example key (``<object>/v<vertex>/...``): one name per contact."""
     return key.split("/")[1] if "/" in key else key
+
+
+def site_index(example) -> int:
+    """The index of an example's acquisition point in its scene's list (``attrs["site"]``;
+    for examples stored without it, the number in the key's contact part)."""
+    attrs = getattr(example, "attrs", None) or {}
+    if "site" in attrs:
+        return int(attrs["site"])
+    found = re.search(r"/(?:site|v)(\d+)/", example.key)
+    if found is None:
+        raise ValueError(f"example {example.key!r}: no site index in its attrs or key")
+    return int(found.group(1))
 
 
 # -- the experiment ---------------------------------------------------------------------------
