@@ -90,12 +90,13 @@ def categorise(ids: list[str]) -> dict[str, list[str]]:
 
 def catalogue() -> Counter:
     """Kinds of the bad-input catalogue by category (its ``CASES`` table)."""
-    name = "ddenrich_tests_reliability_catalogue"
-    path = ROOT / "tests" / "reliability" / "test_bad_input_catalogue.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
+    folder = ROOT / "tests" / "reliability"
+    for name, path in (("ddenrich_tests_reliability_conftest", folder / "conftest.py"),  # registers the helpers
+                       ("ddenrich_tests_reliability_catalogue", folder / "test_bad_input_catalogue.py")):
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
     return Counter(c.category for c in mod.CASES)
 
 
