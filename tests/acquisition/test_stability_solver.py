@@ -37,6 +37,9 @@ window = 0.7
 [tool]
 radius = 0.3
 
+[solver]
+penalty = 50   # pinned: where the solver gives up depends on it (at 50: between 2 and 3.5 radii, what the depth probe's test needs)
+
 [[patterns]]
 kind = "press"
 depths = [0.1]

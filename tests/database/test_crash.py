@@ -39,6 +39,10 @@ class Run:
         self.finished = "finished" in lines
         self.killed = returncode == -signal.SIGKILL
 
+    def __repr__(self) -> str:  # what a failed assertion shows: the writer's own account
+        return (f"<Run rc={self.returncode} last lines={self.lines[-4:]} "
+                f"stderr={self.stderr.strip().splitlines()[-6:]}>")
+
 
 def writer(db: Path, n: int, *args: str, fault: str | None = None, sleep: float | None = None,
            kill_after: int | None = None, delay: float = 0.0) -> Run:
