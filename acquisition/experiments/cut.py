@@ -358,9 +358,30 @@ def _summary(params, s, groups, change, uncut_err, metrics, blends, near_at) -> 
     return "\n".join(lines)
 
 
-#: The hand-written reading of the results (filled in after the real run).
+#: The hand-written reading of the results (of the committed run, docs/results/cut/).
 INTERPRETATION = """\
-**Reading.** (see the tables)
+**Reading.** *Near the cut the enrichment stays finite and bounded, but it carries no
+information the uncut pillow did not have.* Nothing is NaN and the runtime offsets are finite
+on every vertex of the cut mesh (at most 2.6 mm on the 50 slot-wall vertices). Near the
+slot the uncut examples predict the cut pillow's detail with a median error of 0.92
+(shepard/ncc+magnitude; rbf/ncc+magnitude 0.97), against 0.59 at the same points on the
+uncut pillow. The slot changes the true detail there by 1.15 of itself (median), and no
+uncut example contains that change. RBF with its amplification guard keeps the worst case
+at 1.8; Shepard, which always returns a convex blend of whole stamps, reaches 3.4 (a 1 cm
+press 1.8 cm from the slot).
+
+*Far from the slot (11 cm) much of the "cut" effect is the coarse mesh.* There the error is
+0.74 (0.66 on the uncut pillow), and the true detail differs between the two objects by 0.88
+of itself. The cut pillow is meshed anew everywhere, and the detail d = u_fine - u_coarse
+depends on the coarse mesh. The dependence is largest for shallow presses (1.9-2.1 at
+1 cm, where the contact patch holds one or two coarse nodes) and smaller for shears
+(0.46-0.92). The runtime path's world-space error is 1.48 (median, above no enrichment).
+Its largest offset is 1.8x the true detail of its own contact, but only 0.32 of the largest
+uncut detail. As in `transfer`, the stand-in simulator's coarse state is not built the way
+the acquisition's coarse counterpart is. In practice: enriching near a cut is safe (finite,
+bounded by the examples' amplitude) but not accurate. Acquire on the cut object where
+detail near the cut matters. One press near the slot failed and was stored with its
+diagnostics.
 """
 
 
