@@ -380,8 +380,8 @@ Its largest offset is 1.8x the true detail of its own contact, but only 0.32 of 
 uncut detail. As in `transfer`, the stand-in simulator's coarse state is not built the way
 the acquisition's coarse counterpart is. In practice: enriching near a cut is safe (finite,
 bounded by the examples' amplitude) but not accurate. Acquire on the cut object where
-detail near the cut matters. One press near the slot failed and was stored with its
-diagnostics.
+detail near the cut matters. One step failed: the 3 cm press on the slot's lip diverged at
+2.52 cm (8 step cuts, min det F 0.62), stored as failed with its diagnostics.
 """
 
 
