@@ -6,7 +6,15 @@ constraints while the real-time simulation runs". For every recorded fine step w
 therefore solve the coarse mesh (``coarse.model``, linear elastic by default) with
 
 - the support clamped (u = 0), as in the fine solve;
-- the contact patch imposed as a Dirichlet condition: the fine contact patch is the set of
+- the tool imposed as a Dirichlet condition on the coarse nodes it catches
+  (``coarse.constraint = "tool"``, the default; :func:`tool_constraint`): the nodes the
+  sphere swept on its way in are carried along the press onto it, and a drag moves them
+  with the tool (tied). This is what the stand-in simulator imposes at run time, and it
+  does not depend on the fine mesh. Before it was the default, the patch rule below made
+  the detail of one press differ by 0.5-0.8 of itself between fine meshes whose u_fine
+  agreed to 0.08 (docs/results/tradeoffs), and the runtime's coarse state differ from the
+  examples'.
+- or (``coarse.constraint = "patch"``) the fine contact patch as a Dirichlet condition: the fine contact patch is the set of
   fine surface vertices of the free facets with a contact quadrature point (g <= 0, see
   ``RecordedStep.contact``); a coarse free-surface node X_c is in it when its nearest fine
   surface vertex (rest positions, within ``mesh.fine_size``) is, and gets the fine
@@ -54,7 +62,8 @@ from .solve import (
 
 fem = dolfinx.fem
 
-__all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "patch_nodes", "solve_coarse"]
+__all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "patch_nodes", "solve_coarse", "sphere_constraint",
+           "tool_constraint"]
 
 _counter = itertools.count()
 
@@ -321,12 +330,14 @@ def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None, m
 
     steps, vertex_u, surface_u, constrained_pts, fields = [], [], [], [], []
     for rec, u_f in zip(fine.recorded, fine.fields):
-        # The contact patch on the coarse surface, from the fine solution
-        chosen = patch_nodes(X_all, fine.surface_points, rec.contact, cfg.mesh.fine_size)
-        uf_at = np.zeros((len(X_all), 3))
-        uf_at[chosen] = eval_at_points(u_f, X_all[chosen])
+        if cfg.coarse.constraint == "tool":  # the tool itself, on the coarse nodes it catches
+            chosen, prescribed = tool_constraint(X_all, fine.path, rec)
+        else:  # the fine contact patch's nodes, with the fine displacement
+            chosen = patch_nodes(X_all, fine.surface_points, rec.contact, cfg.mesh.fine_size)
+            prescribed = np.zeros((len(X_all), 3))
+            prescribed[chosen] = eval_at_points(u_f, X_all[chosen])
         constrained_pts.append(X_all[chosen])
-        step, u_copy = cm.solve(chosen, uf_at)
+        step, u_copy = cm.solve(chosen, prescribed)
         steps.append(step)
         fields.append(u_copy)
         vertex_u.append(cm.vertex_values(u_copy))
@@ -349,6 +360,90 @@ def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None, m
         write_fields(msh, fields, Path(paraview_dir) / f"coarse_{fine.pattern}.xdmf", name="u_coarse")
     result.wall_time = time.perf_counter() - t_start
     return result
+
+
+def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, normal=None, depth=None,
+                      direction=None):
+    """Nodes inside a sphere and their displacement onto its surface.
+
+    Parameters
+    ----------
+    points : ndarray of shape (F, 3)
+        Free-surface nodes (rest positions).
+    centre : array_like of shape (3,)
+    radius : float
+    contact, normal : array_like of shape (3,), optional
+        Contact point and outward normal, for the fallback when no node is inside.
+    depth : float, optional
+        Indentation depth of the fallback.
+    direction : array_like of shape (3,), optional
+        The tool's direction of motion m (it travelled ``depth`` along m): a node it swept is
+        carried along m onto the sphere's front surface (the larger root t of
+        |X + t m - c| = R). Without it, the nodes inside, radially.
+
+    Returns
+    -------
+    chosen : ndarray of bool, shape (F,)
+    values : ndarray of shape (F, 3)
+    """
+    X = np.asarray(points, dtype=np.float64)
+    c = np.asarray(centre, dtype=np.float64)
+    r = X - c
+    dist = np.linalg.norm(r, axis=1)
+    chosen = dist < radius
+    values = np.zeros_like(X)
+    # radial directions; a node at the centre (a press as deep as the radius) goes down the
+    # inward normal, onto the sphere's lowest point
+    radial = np.zeros_like(X)
+    far = dist > 1e-9 * radius
+    radial[far] = r[far] / dist[far, None]
+    if normal is not None:
+        radial[~far] = -np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    if direction is not None:
+        # swept: within R of the axis of motion, not ahead of the sphere, and not farther
+        # behind its rear surface than the travel (the depth): what the sphere passed through
+        m = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+        b = r @ m
+        rho2 = np.maximum(dist**2 - b * b, 0.0)
+        half = np.sqrt(np.maximum(radius * radius - rho2, 0.0))
+        travel = float(depth) if depth is not None and depth > 0 else 0.0
+        chosen = (rho2 < radius * radius) & (b < half) & (b > -half - travel)
+        values[chosen] = (half[chosen] - b[chosen])[:, None] * m
+    else:
+        inside = np.flatnonzero(chosen & (far | (normal is not None)))
+        values[inside] = c + radius * radial[inside] - X[inside]
+    if not chosen.any() and contact is not None and depth is not None and depth > 0:
+        k = int(np.argmin(np.linalg.norm(X - np.asarray(contact), axis=1)))
+        chosen[k] = True
+        values[k] = -depth * np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    return chosen, values
+
+
+
+def tool_constraint(points: np.ndarray, path, rec) -> tuple[np.ndarray, np.ndarray]:
+    """The tool of one recorded fine step as a hard constraint on coarse nodes (``coarse.constraint = "tool"``).
+
+    The sphere (radius ``path.radius``) pressed at ``path.point`` along ``-path.normal`` to
+    the step's depth: :func:`sphere_constraint` with the direction of motion -n (the nodes
+    it swept carried along -n onto it). A drag (shear) then moves that patch with the tool,
+    tied: every chosen node also gets c - c_d, the centre's displacement since the press
+    (c_d = p + (R - d) n). Depends only on the tool and the coarse mesh, not on the fine
+    mesh; a press is what :class:`~ddenrich.acquisition.simulate.CoarseSimulator` imposes.
+
+    Returns
+    -------
+    chosen : ndarray of bool, shape (F,)
+    values : ndarray of shape (F, 3)
+    """
+    p = np.asarray(path.point, dtype=np.float64)
+    n = np.asarray(path.normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    R = float(path.radius)
+    depth = float(rec.params["depth"])
+    pressed = p + (R - depth) * n
+    chosen, values = sphere_constraint(points, pressed, R, contact=p, normal=n, depth=depth, direction=-n)
+    values[chosen] += np.asarray(rec.centre, dtype=np.float64) - pressed
+    return chosen, values
 
 
 def patch_nodes(points: np.ndarray, surface_points: np.ndarray, contact: np.ndarray, h: float) -> np.ndarray:

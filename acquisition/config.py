@@ -127,6 +127,7 @@ class SolverConfig:
 class CoarseConfig:
     model: Literal["linear-elastic", "neo-hookean"] = option("linear-elastic", doc="the real-time simulator's material model for the coarse counterpart")
     degree: Literal[1, 2] = option(1, doc="Lagrange degree of the coarse displacement")
+    constraint: Literal["tool", "patch"] = option("tool", doc="how the tool constrains the coarse counterpart: tool = the coarse nodes the sphere swept, carried along the press onto it (a drag moves them with it), as the run-time simulator sees it and independent of the fine mesh; patch = the coarse nodes of the fine contact patch, given the fine displacement")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -21,66 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .coarse import CoarseModel
+from .coarse import CoarseModel, sphere_constraint
 
 __all__ = ["CoarseSimulator", "sphere_constraint"]
-
-
-def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, normal=None, depth=None,
-                      direction=None):
-    """Nodes inside a sphere and their displacement onto its surface.
-
-    Parameters
-    ----------
-    points : ndarray of shape (F, 3)
-        Free-surface nodes (rest positions).
-    centre : array_like of shape (3,)
-    radius : float
-    contact, normal : array_like of shape (3,), optional
-        Contact point and outward normal, for the fallback when no node is inside.
-    depth : float, optional
-        Indentation depth of the fallback.
-    direction : array_like of shape (3,), optional
-        The tool's direction of motion m (it travelled ``depth`` along m): a node it swept is
-        carried along m onto the sphere's front surface (the larger root t of
-        |X + t m - c| = R). Without it, the nodes inside, radially.
-
-    Returns
-    -------
-    chosen : ndarray of bool, shape (F,)
-    values : ndarray of shape (F, 3)
-    """
-    X = np.asarray(points, dtype=np.float64)
-    c = np.asarray(centre, dtype=np.float64)
-    r = X - c
-    dist = np.linalg.norm(r, axis=1)
-    chosen = dist < radius
-    values = np.zeros_like(X)
-    # radial directions; a node at the centre (a press as deep as the radius) goes down the
-    # inward normal, onto the sphere's lowest point
-    radial = np.zeros_like(X)
-    far = dist > 1e-9 * radius
-    radial[far] = r[far] / dist[far, None]
-    if normal is not None:
-        radial[~far] = -np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
-    if direction is not None:
-        # swept: within R of the axis of motion, not ahead of the sphere, and not farther
-        # behind its rear surface than the travel (the depth): what the sphere passed through
-        m = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
-        b = r @ m
-        rho2 = np.maximum(dist**2 - b * b, 0.0)
-        half = np.sqrt(np.maximum(radius * radius - rho2, 0.0))
-        travel = float(depth) if depth is not None and depth > 0 else 0.0
-        chosen = (rho2 < radius * radius) & (b < half) & (b > -half - travel)
-        values[chosen] = (half[chosen] - b[chosen])[:, None] * m
-    else:
-        inside = np.flatnonzero(chosen & (far | (normal is not None)))
-        values[inside] = c + radius * radial[inside] - X[inside]
-    if not chosen.any() and contact is not None and depth is not None and depth > 0:
-        k = int(np.argmin(np.linalg.norm(X - np.asarray(contact), axis=1)))
-        chosen[k] = True
-        values[k] = -depth * np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
-    return chosen, values
 
 
 class CoarseSimulator:

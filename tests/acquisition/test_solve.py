@@ -163,12 +163,38 @@ def test_coarse_counterpart_and_detail_concentrate_around_the_contact(press):
         far = mag[top & (r > 0.05)].mean()
         assert near > 3 * far, (near, far)
         assert np.abs(uc).max() > 0 and uc.shape == coarse.vertex_points.shape
-        # on the constrained coarse nodes the coarse field equals the fine one: zero detail
+        # coarse.constraint = "tool" (default): the constrained coarse nodes sit on the sphere,
+        # and the fine surface there (in contact too) differs from them by little
+        R = cfg.tool.params.radius
+        for p in pts:
+            i = int(np.argmin(np.linalg.norm(coarse.vertex_points - p, axis=1)))
+            assert np.linalg.norm(p + uc[i] - rec.centre) == pytest.approx(R, rel=1e-9)
+            j = int(np.argmin(np.linalg.norm(fine.surface_points - p, axis=1)))
+            if np.linalg.norm(fine.surface_points[j] - p) < 1e-12:
+                assert np.linalg.norm(d[j]) < 0.05 * rec.value
+    assert "coarse linear-elastic" in coarse.summary()
+
+
+@pytest.mark.fenics
+def test_patch_constraint_gives_zero_detail_on_the_constrained_nodes(press):
+    """coarse.constraint = "patch": the coarse nodes of the fine contact patch get the fine
+    displacement, so the detail vanishes there."""
+    import dataclasses
+
+    from ddenrich.acquisition.coarse import detail, solve_coarse
+
+    cfg, fine, _, _ = press
+    cfg = dataclasses.replace(cfg, coarse=dataclasses.replace(cfg.coarse, constraint="patch"))
+    coarse = solve_coarse(coarse_block(), cfg, fine)
+    checked = 0
+    for d, rec, pts in zip(detail(fine, coarse), fine.recorded, coarse.constrained_points):
+        assert len(pts) >= 1
         for p in pts:
             j = int(np.argmin(np.linalg.norm(fine.surface_points - p, axis=1)))
             if np.linalg.norm(fine.surface_points[j] - p) < 1e-12:
                 assert np.linalg.norm(d[j]) < 1e-8 * rec.value
-    assert "coarse linear-elastic" in coarse.summary()
+                checked += 1
+    assert checked > 0
 
 
 @pytest.mark.fenics
@@ -188,6 +214,12 @@ def test_shear_tied_drag_gives_a_finite_detail_and_a_tangential_force():
     coarse = solve_coarse(coarse_block(), cfg, fine)
     (d,) = detail(fine, coarse)
     assert np.all(np.isfinite(d)) and np.abs(d).max() > 0
+    # the tool constraint drags the pressed patch with the tool (tied): +0.004 in x on each node
+    (pts,), (uc,) = coarse.constrained_points, coarse.vertex_displacement
+    rows = [int(np.argmin(np.linalg.norm(coarse.vertex_points - p, axis=1))) for p in pts]
+    assert len(rows) >= 1
+    np.testing.assert_allclose(uc[rows, 0], 0.004, rtol=1e-9)
+    np.testing.assert_allclose(uc[rows, 1], 0.0, atol=1e-12)
 
 
 @pytest.mark.fenics
