@@ -775,32 +775,33 @@ def _summary(params, acq, metrics, wins, sizes, means, ref, scale, unit) -> str:
 
 
 #: The hand-written reading of the results (of the committed run: 20 contacts x 3 depths,
-#: fine 0.012 P1, coarse 0.02, h = 0.035 from configs/pillow.toml; docs/results/sampling_density/).
+#: fine 0.012 P1, coarse 0.02, h = 0.035, coarse.constraint 'tool'; docs/results/sampling_density/).
 INTERPRETATION = """\
-**Reading.** *The amplitude-aware metric wins, and it wins more the more examples there
-are.* With all 60 examples the leave-one-out error is 0.40 mm with ncc+magnitude against
-0.58 mm with ncc (rbf; 35 % against 51 % of the 1.14 mm RMS detail; shepard 0.49 against
-0.68 mm), and over the paired draws it is lower in 94 % (rbf) and 89 % (shepard) of them.
-At N = 2 the two coincide (two random examples rarely share a contact point); from about
-N = 19 on, when most depth series are complete, ncc+magnitude is about 30 % better (ratio
-0.66-0.72). The error by depth shows why: with ncc the keys of a depth series (same site,
-same dent shape) coincide, so the blend can only return something like the series' mean:
-its error is smallest at the middle depth (0.48 mm at 2 cm) and a third larger at 1 and
-3 cm (0.63 mm both), more than twice the amplitude-aware error at 1 cm, which grows
-steadily with the depth like the detail itself (0.29, 0.38, 0.50 mm). With ncc and N from
-3 to 24 the cross-validation all but turns the deformation term off (median sigma_u 7-10,
-the top of the grid, where d_k <= 2 hardly matters): for presses of one shape at different
-places an amplitude-blind key carries little that the site does not.
+**Reading.** *Since this run the coarse counterpart is built with the tool constraint (the
+default `coarse.constraint = "tool"`), and the detail is larger than before: 3.19 mm RMS,
+against 1.14 mm with the patch rule.* The coarse model no longer receives the fine
+displacement on the patch nodes. It sees only the sphere on the nodes it swept, so the
+detail now holds the whole shape of the dent that the 2 cm coarse mesh cannot represent.
 
-*The curve is an elbow with diminishing returns, but not flat yet.* For ncc+magnitude /
-rbf the error falls steeply from 0.81 mm at N = 2 to 0.57 mm at N = 8 (the kneedle elbow;
-6 for both ncc curves), then slowly: 0.51 mm at N = 19, 0.44 at 48, 0.40 at 60. Twenty
-contacts on a 6-7 cm grid (about the 6 cm stamp radius) do not sample the site variation
-towards the fillet densely, so each further contact still helps a little; the paper's
-reading (enough examples once the curve decreases slowly) holds from N ~ 8-20 here. With
-ncc the curve plateaus at 0.67-0.74 mm from N = 5 to 48. For ncc+magnitude RBF is at least
-as good as Shepard at every N (0.40 against 0.49 mm with all examples); for ncc the two are
-within 1 % up to N = 30. The spread over draws (bands) shrinks from +-0.13 mm at N = 2 to
-+-0.01 mm at N = 48. Cost: the 20 fine solves took 485 s (about 24 s each on a shared
-2-core machine), the 344 leave-one-out fits about a minute.
+*The amplitude-aware metric still wins with RBF, but by less.* With all 60 examples the
+errors are 1.41 mm against 1.73 mm (44 % against 54 % of the detail). The ratio is
+0.81-0.90 from N = 19 on, and ncc+magnitude wins 67 % of the paired draws. With Shepard the
+metric hardly matters: 2.04 against 2.11 mm, 47 % of the draws. By depth (RBF, all
+examples), ncc+magnitude is much better at 1 and 3 cm (1.08 and 1.20 mm, against 1.83 and
+1.61 mm) and no better at 2 cm (1.83 against 1.76 mm).
+
+*The curve is not monotone at small N.* From 2.19 mm at N = 2 it rises to 2.6-2.7 mm at
+N = 5 (a few examples at different sites and depths mislead more than one or two do). It
+then falls steadily to 1.41 mm at N = 60 (ncc+magnitude / rbf; kneedle elbow at 19) and
+has not flattened: 20 contacts do not sample this detail densely. RBF beats Shepard at
+every N from 8 on (1.41 against 2.04 mm with all examples). Shepard's leave-one-out drives
+sigma_rho to the top of the grid (10: the site term off) and sigma_u to 0.1.
+
+For comparison, the previous committed run used the patch rule: 0.40 mm (35 %) with
+ncc+magnitude, 0.58 mm (51 %) with ncc, and the amplitude-aware metric won 94 % of the
+draws (docs/results/sampling_density at commit 7c6f038). Because the patch rule gave the
+coarse model the fine displacement at the patch nodes, the coarse state absorbed much of
+the dent and left a smaller detail that was easier to predict. But that detail depended
+on the fine mesh: it did not converge under refinement (docs/results/tradeoffs). Cost:
+the 20 fine solves took 208 s, the 344 leave-one-out fits 17 s.
 """

@@ -1105,5 +1105,38 @@ def _overview(path, results, dpi) -> Path:
 
 #: The hand-written reading of the results (written after the committed run).
 INTERPRETATION = """\
-**Reading.** (to be written after the committed run)
+**Reading.** *The detail now converges with the fine mesh.* This run uses the tool
+constraint for the coarse counterpart (the default since this run). Against the P2 0.012
+reference, the detail error falls from 0.80 (P1 at 0.02) through 0.38, 0.24, 0.19 and 0.15
+to 0.13 (P1 at 0.004). It tracks u_fine's error (0.60 down to 0.088), and P2 reaches 0.14
+at 0.02 and 0.074 at 0.015. In the previous run, with the patch rule, the detail error
+stalled at 0.5-0.67 for every P1 size below 0.01, while u_fine converged just as it does
+here. The patch's coarse node set followed the fine mesh, and so did u_coarse.
+
+The force converges more slowly in P1 (0.23 at 0.004, the stiff skin and nu = 0.45); P2
+gets it to 2-6 %. For the default job's budget, P1 at 0.007-0.01 (about 10 s a press here)
+puts the detail within 0.19-0.24 of the reference (the default pillow uses P1 at 0.006).
+Halving that error costs 4-7x the time (P1 at 0.004, or P2 at 0.02).
+
+*Grading costs no accuracy.* At the same finest size the graded mesh has 1.8-2.8x fewer
+DOFs and solves 1.3-2.7x faster. Graded and uniform u_fine differ by 0.075-0.085 and their
+details by 0.11-0.13, and both are equally far from the reference (0.29 against 0.31;
+0.25 against 0.26). With the patch rule the two details differed by 0.53-0.83.
+
+*Orders.* On the cube, segmentation purity is 0.88 with N_rho = 0 and 0.94 from N_rho = 1 on
+(the first moment separates faces, edges and corners; higher orders add nothing there).
+For the pillow's leave-one-out error, N_u matters and N_rho does not. N_u = 3 gives
+0.43-0.44 at every N_rho, against 0.54 with N_u = 2 (the default) and 0.56 with N_u = 1;
+the frame costs 793 us against 656 us (+21 %). Presses on a flat top look alike in site
+space, so N_rho carries little here; on objects with varied sites the site term is what
+picks examples. `descriptors.deformation_order = 3` is worth its cost on the pillow. It is
+not the default, because the committed experiments were all acquired with 2.
+
+*Stamp resolution is cheap.* The lookup error falls with order 1.39 in the node spacing
+(G = 25: 2.5 %, G = 49: 0.8 %), and the frame cost hardly depends on G (0.60-0.65 ms): the
+per-frame cost is the deformation descriptor, not the lookup. *Examples:* on a 3 x 3 grid x
+3 depths the leave-one-out error falls only from 0.59 (N = 2) to 0.54 (N = 27); the
+weights cost 13 us up to N = 300 and 26 us at 1000. Solve times are wall clock on a
+shared machine (load 1.2-2.1): differences under about 2x between neighbouring rows are
+noise.
 """
