@@ -1110,7 +1110,27 @@ def probe_youngs_modulus(params: StabilityParams, ctx: Context) -> ProbeResult:
 
 
 SOLVER_INTERPRETATION = """\
-**Reading (solver probes).** (filled in after the real run)
+**Reading (solver probes).** *Locking.* The reference is the mixed u-p solve on the same
+mesh. Against it, P1 on this coarse probe mesh (2,712 DOFs) is 20 % too stiff already at
+nu = 0.3, 34 % at 0.45, 84 % at 0.49 and 5x at 0.499, and its detail changes by 0.21-1.2 of
+itself. P1 is adequate only on fine meshes and with nu well below 0.5. P2 stays within
+0.2-5.3 % in force (0.011-0.13 in detail) up to 0.499. Mixed costs about what P2 does
+(18.7k against 17.8k DOFs; 23-31 s against 15-48 s) and is the choice from nu ~ 0.49 on: at
+0.499, P2 took 78 Newton iterations against mixed's 36. Against Hertz (a half-space, so a
+finite block comes out stiffer), the mixed force is 0.90-1.01.
+
+*Depth.* The press converges to 2 tool radii (0.4; min det F 0.69; penetration 0.5-1.3 % of
+the depth). It gives up past 0.49 (2.4 radii): the residual turns non-finite at 0.533, and
+the last converged load had min det F 0.45. Both deeper examples are stored as failed with
+that diagnosis, and the batch goes on. A depth beyond the object's extent (10 radii = 2.0)
+is refused as a config error before anything is solved. On this coarse probe mesh (fine
+size 0.07) the penetration goes past 1 % of the depth at the shallowest and deepest loads
+(1.3 % at 0.05, 1.07 % at 0.4). The default pillow mesh stays at or below 0.63 %.
+
+*Modulus.* Scaling E by 1e-3 to 1e6 under the same displacement keeps force / E constant to
+4e-14, the penalty scales exactly with E, and the detail and the deformation descriptor are
+unchanged to 3e-14. The formulation is scale-free: soft tissue (kPa) and stiff rubber (MPa)
+solve alike.
 """
 
 
