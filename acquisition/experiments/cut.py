@@ -360,28 +360,35 @@ def _summary(params, s, groups, change, uncut_err, metrics, blends, near_at) -> 
 
 #: The hand-written reading of the results (of the committed run, docs/results/cut/).
 INTERPRETATION = """\
-**Reading.** *Near the cut the enrichment stays finite and bounded, but it carries no
-information the uncut pillow did not have.* Nothing is NaN and the runtime offsets are finite
-on every vertex of the cut mesh (at most 2.6 mm on the 50 slot-wall vertices). Near the
-slot the uncut examples predict the cut pillow's detail with a median error of 0.92
-(shepard/ncc+magnitude; rbf/ncc+magnitude 0.97), against 0.59 at the same points on the
-uncut pillow. The slot changes the true detail there by 1.15 of itself (median), and no
-uncut example contains that change. RBF with its amplification guard keeps the worst case
-at 1.8; Shepard, which always returns a convex blend of whole stamps, reaches 3.4 (a 1 cm
-press 1.8 cm from the slot).
+**Reading.** *Near the cut the enrichment stays finite and bounded. It carries no
+information the uncut pillow did not have, and with 4 acquisition points it hardly helps
+anywhere.* Nothing is NaN, and the runtime offsets are finite on every vertex of the cut
+mesh (at most 7.2 mm on the 50 slot-wall vertices). The largest runtime offset is 0.80 of
+the largest uncut detail: the blend does not invent amplitude.
 
-*Far from the slot (11 cm) much of the "cut" effect is the coarse mesh.* There the error is
-0.74 (0.66 on the uncut pillow), and the true detail differs between the two objects by 0.88
-of itself. The cut pillow is meshed anew everywhere, and the detail d = u_fine - u_coarse
-depends on the coarse mesh. The dependence is largest for shallow presses (1.9-2.1 at
-1 cm, where the contact patch holds one or two coarse nodes) and smaller for shears
-(0.46-0.92). The runtime path's world-space error is 1.48 (median, above no enrichment).
-Its largest offset is 1.8x the true detail of its own contact, but only 0.32 of the largest
-uncut detail. As in `transfer`, the stand-in simulator's coarse state is not built the way
-the acquisition's coarse counterpart is. In practice: enriching near a cut is safe (finite,
-bounded by the examples' amplitude) but not accurate. Acquire on the cut object where
-detail near the cut matters. One step failed: the 3 cm press on the slot's lip diverged at
-2.52 cm (8 step cuts, min det F 0.62), stored as failed with its diagnostics.
+Near the slot the uncut examples predict the cut pillow's detail with a median error of
+0.98 (rbf/ncc+magnitude; Shepard 1.00-1.04). Far from it the error is 0.93 (Shepard
+0.96-1.11). The slot changes the true detail near it by 0.97 of itself (median), and no
+uncut example contains that change. Far from the slot (11 cm) the true detail still
+differs by 0.81 between the cut and the uncut pillow: the cut pillow is meshed anew
+everywhere, and the detail d = u_fine - u_coarse depends on where the coarse nodes fall
+under the tool.
+
+The uncut model is no better at the same points of the uncut pillow: 1.24-1.37 with
+Shepard. That is the source's own leave-one-site-out error (0.92-0.98): with the tool
+constraint (this run) the detail at a contact 4 cm or more from the acquired sites is not
+predictable from 28 examples at 4 sites. RBF with its amplification guard keeps the worst
+case at 1.36-1.40; Shepard, which always returns a convex blend of whole stamps, reaches
+3.1-3.2. The runtime path (the source model bound to the cut coarse mesh, the stand-in
+simulator's coarse state, world-space offsets) scores 0.995. With the previous patch rule
+it scored 1.48: the runtime's coarse state now matches the examples', and it is the
+examples' coverage that limits.
+
+In practice, enriching near a cut is safe (finite, bounded by the examples' amplitude) but
+not accurate. Acquire on the cut object, and more densely (docs/results/sampling_density:
+1.41 mm, 44 % of the detail, with 20 contacts x 3 depths), where detail matters. One step
+failed: the 3 cm press on the slot's lip diverged at 2.52 cm (8 step cuts, min det F 0.62)
+and is stored as failed with its diagnostics.
 """
 
 
