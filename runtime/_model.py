@@ -284,6 +284,7 @@ class BlendModel:
             object.__setattr__(self, "_rest2a", (2.0 * self._a_u) * dk.small.astype(np.float64))
             object.__setattr__(self, "_log_norm", np.log(dk.norm + EPS))
             object.__setattr__(self, "_near", -NEAR * self._a_u)
+            object.__setattr__(self, "_near_rho", -NEAR * self._a_rho)
         else:
             object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
             rest = np.where(dk.small, 0.0, 1.0)
@@ -446,6 +447,7 @@ class BlendModel:
         np.minimum(logw, 0.0, out=logw)
         norm = math.sqrt(float(d @ d))
         if k.kernel == "chordal":
+            near_site = logw > self._near_rho  # d_rho^2 below NEAR (up to the expansion's rounding)
             if norm < self._eps:
                 du = self._rest2a.copy()  # the query's feature is the rest direction
             else:
@@ -458,8 +460,11 @@ class BlendModel:
                 dm *= dm
                 dm *= self._a_u
                 logw -= dm
-            close = np.flatnonzero(du > self._near)
-            if close.size:  # at (or next to) a key: exact differences, not the Gram expansion
+            # at (or next to) a key in both parts (site and deformation): exact differences, not
+            # the Gram expansion; keys that share only the deformation (a press series at other
+            # sites) are not "at" the query, and the expansion's rounding is negligible there
+            close = np.flatnonzero((du > self._near) & near_site)
+            if close.size:
                 drho2, dk2 = self.keys.exact_sq_distances(s, d, close)
                 logw[close] = log_weights(drho2, dk2, self._a_rho, self._a_u)
             return logw
