@@ -820,33 +820,34 @@ def summary_text(per_case: dict, blends) -> str:
 
 #: The hand-written reading of the results (of the committed run, docs/results/transfer/).
 INTERPRETATION = """\
-**Reading.** *Examples transfer to another object about as well as to a new contact on
-their own object, and the blend stays below "no enrichment" on most contacts; the runtime
-path does not yet, because of the coarse state it is fed.* Medial -> lateral meniscus
-(mirrored C-wedges): shepard/ncc+magnitude brings the error to 0.69 of the true detail
-(median, 12 of 15 steps improved, worst 1.12); rbf/ncc+magnitude to 0.85, but on all 15
-(worst 0.99): the RBF blend (with the transfer floor on sigma_rho) rarely makes a stamp
-worse, Shepard sometimes does. Pillow -> smaller pillow: 0.79 (shepard, 22/26) and 0.94
-(rbf, 23/26). Pillow -> cube, the limit case with edges and corners the pillow never
-showed: 0.89 (rbf) and 0.95 (shepard); presses are hardly helped there (0.90-1.0), drags
-more (0.86 rbf). The oracle, the one source stamp closest to the truth, reaches 0.64-0.71:
-the blends are 0-30 % above what the example set allows at all. The source's own
-leave-one-*site*-out error (0.72-0.93) is about the transferred one: with 4 acquisition
-points, what limits the error is the number of sites, not the change of object.
+**Reading.** *Examples transfer to another object about as well as they transfer to a new
+contact on their own object. With 4 acquisition points per source that is only a little
+better than no enrichment, and the oracle shows the example sets allow more.* This run uses
+the tool constraint for the coarse counterparts (the default since this run).
 
-The amplitude-aware metric matters most for RBF (meniscus 0.85 against 0.99 with ncc;
-smaller pillow 0.94 against 1.00). The width scan shows the floor is about right: widening
-sigma_rho beyond the fitted value gains 1 % on the meniscus and loses on the cube (0.89 at
-the fitted width, 1.20 at 64x: a wide site kernel lends flat-face detail to edges and
-corners, where it is wrong). The runtime path (the source model bound to the target, the
-coarse state from the stand-in simulator, world-space offsets) scores 1.0-1.14: the
-simulator constrains the coarse nodes inside the sphere, the acquisition's coarse
-counterpart constrains the nodes of the fine contact patch with the fine displacement, and
-for a tool about as wide as the coarse spacing the two states' deformation descriptors
-differ enough that the blend finds little (the same effect as in the `ddenrich run` demo).
-Matching the two coarse states is the next step for the runtime, not the transfer. The
-meniscus solves fail often (11 of 42 source, 6 of 21 target steps: deep presses on the thin
-rim), stored as failed with diagnostics and left out.
+Medial -> lateral meniscus (mirrored C-wedges): rbf/ncc+magnitude brings the error to 0.84
+of the true detail (median; 15 of 19 steps improved, worst 1.12), shepard/ncc+magnitude to
+0.88 (worst 1.73). Pillow -> smaller pillow: 0.96 (rbf, 22/26) and 0.79 (shepard/magnitude,
+17/26, but worst 3.98). Pillow -> cube, the limit case with edges and corners the pillow
+never showed: 1.00 (rbf) and 0.95 (shepard). The oracle, the one source stamp closest to
+the truth, reaches 0.62-0.69 everywhere. The source's own leave-one-*site*-out error
+(0.85-0.98) is about the transferred one: what limits the error is the 4 sites, not the
+change of object (docs/results/sampling_density: 44 % with 20 contacts x 3 depths).
+
+The amplitude-aware metric is what makes RBF usable: with ncc, the RBF fits of the pillow
+and the meniscus pick widths that predict nothing (1.000: the depth series have the same
+ncc key and different stamps, and the amplification guard leaves "no detail" as the best
+leave-one-out choice). RBF's worst cases stay at 1.1-1.65; Shepard's reach 1.7-4.0,
+because it always returns a convex blend of whole stamps. The width scan confirms the
+transfer floor's sigma_rho (factor 1) as the best or near it: widening it loses on the
+meniscus (0.84 at the fitted width, 1.55 at 64x) and gains nothing elsewhere (0.96-0.98).
+
+The runtime path (the source model bound to the target, the coarse state from the stand-in
+simulator, world-space offsets) scores 0.93-1.12 (with the patch rule it was 1.0-1.14). Its
+coarse state is now built the way the examples' is, so what limits it is the example
+coverage above, not the coarse model. Meniscus solves fail on deep presses at the thin rim
+(11 of 42 source steps, 2 of 21 target steps); they are stored as failed with diagnostics
+and left out.
 """
 
 
