@@ -837,10 +837,10 @@ change of object (docs/results/sampling_density: 44 % with 20 contacts x 3 depth
 The amplitude-aware metric is what makes RBF usable: with ncc, the RBF fits of the pillow
 and the meniscus pick widths that predict nothing (1.000: the depth series have the same
 ncc key and different stamps, and the amplification guard leaves "no detail" as the best
-leave-one-out choice). RBF's worst cases stay at 1.1-1.65; Shepard's reach 1.7-4.0,
+leave-one-out choice). RBF's worst cases stay at 1.1-1.65; Shepard's reach 1.7-4.3,
 because it always returns a convex blend of whole stamps. The width scan confirms the
 transfer floor's sigma_rho (factor 1) as the best or near it: widening it loses on the
-meniscus (0.84 at the fitted width, 1.55 at 64x) and gains nothing elsewhere (0.96-0.98).
+meniscus (0.84 at the fitted width, 1.55 at 64x) and changes little elsewhere (0.96-1.00).
 
 The runtime path (the source model bound to the target, the coarse state from the stand-in
 simulator, world-space offsets) scores 0.93-1.12 (with the patch rule it was 1.0-1.14). Its
