@@ -832,8 +832,11 @@ class _ContactProblem:
         facets = self.contact_facets()
         chi = self.chi.x
         chi.array[:] = 0.0
-        if len(facets):
-            chi.array[fem.locate_dofs_topological(self.Q1, self.msh.topology.dim - 1, facets)] = 1.0
+        # collective (it resolves dofs on shared entities): every rank calls it, also one
+        # that owns no contact facet (skipping it there deadlocked a 2-rank shear whose patch
+        # lay on one rank's part of the mesh)
+        dofs = fem.locate_dofs_topological(self.Q1, self.msh.topology.dim - 1, np.asarray(facets, dtype=np.int32))
+        chi.array[dofs] = 1.0
         chi.scatter_reverse(dolfinx.la.InsertMode.add)
         np.minimum(chi.array, 1.0, out=chi.array)
         chi.scatter_forward()
