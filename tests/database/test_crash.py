@@ -236,9 +236,11 @@ def test_ctrl_c_at_random_moments_cleans_up_and_loses_nothing(tmp_path, build):
     n = 8
     db = tmp_path / "scene.h5"
     acknowledged: set[str] = set()
-    interrupted = 0
-    for _ in range(30):
-        env = {**os.environ, "DDENRICH_DB_FAULT_SLEEP": "0.003"}
+    interrupted = restarts = 0
+    env = {**os.environ, "DDENRICH_DB_FAULT_SLEEP": "0.003"}
+    for _ in range(60):
+        if interrupted >= 3:
+            break
         proc = subprocess.Popen([sys.executable, str(WRITER), str(db), str(n)], stdout=subprocess.PIPE,
                                 stderr=subprocess.DEVNULL, text=True, env=env)
         lines = []
@@ -253,16 +255,24 @@ def test_ctrl_c_at_random_moments_cleans_up_and_loses_nothing(tmp_path, build):
         run = Run(proc.returncode, lines, "")
         acknowledged |= set(run.done)
         if run.finished:
-            break
+            # the writer got through before a signal landed (a fast machine): the file must be
+            # whole; start again from nothing so that the interrupts still happen
+            check_file(db, expected_examples(build, n), build, stray_ok=False)
+            db.unlink()
+            acknowledged.clear()
+            restarts += 1
+            continue
         interrupted += 1
-        assert proc.returncode == -signal.SIGINT  # KeyboardInterrupt propagated (Python re-raises SIGINT)
+        assert proc.returncode == -signal.SIGINT, run  # KeyboardInterrupt propagated (Python re-raises SIGINT)
         assert sorted(p.name for p in tmp_path.iterdir()) in (["scene.h5"], [])  # cleaned up
         if db.exists():
             with ExampleDatabase.open(db) as d:
                 d.validate()
                 assert acknowledged <= set(d.keys()) <= acknowledged | ({run.inflight} - {None})
-    print(f"Ctrl-C: {interrupted} interrupts")
-    assert run.finished and interrupted >= 3, interrupted
+    print(f"Ctrl-C: {interrupted} interrupts, {restarts} uninterrupted runs")
+    assert interrupted >= 3, (interrupted, restarts)
+    final = writer(db, n)  # the rerun completes what the interrupts left
+    assert final.finished, final
     check_file(db, expected_examples(build, n), build, stray_ok=False)
 
 
