@@ -390,15 +390,7 @@ def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, n
     c = np.asarray(centre, dtype=np.float64)
     r = X - c
     dist = np.linalg.norm(r, axis=1)
-    chosen = dist < radius
     values = np.zeros_like(X)
-    # radial directions; a node at the centre (a press as deep as the radius) goes down the
-    # inward normal, onto the sphere's lowest point
-    radial = np.zeros_like(X)
-    far = dist > 1e-9 * radius
-    radial[far] = r[far] / dist[far, None]
-    if normal is not None:
-        radial[~far] = -np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
     if direction is not None:
         # swept: within R of the axis of motion, not ahead of the sphere, and not farther
         # behind its rear surface than the travel (the depth): what the sphere passed through
@@ -410,6 +402,13 @@ def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, n
         chosen = (rho2 < radius * radius) & (b < half) & (b > -half - travel)
         values[chosen] = (half[chosen] - b[chosen])[:, None] * m
     else:
+        # radially onto the sphere; a node at the centre goes down the inward normal
+        chosen = dist < radius
+        radial = np.zeros_like(X)
+        far = dist > 1e-9 * radius
+        radial[far] = r[far] / dist[far, None]
+        if normal is not None:
+            radial[~far] = -np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
         inside = np.flatnonzero(chosen & (far | (normal is not None)))
         values[inside] = c + radius * radial[inside] - X[inside]
     if not chosen.any() and contact is not None and depth is not None and depth > 0:

@@ -45,6 +45,7 @@ from .transfer import (
     _figure,
     _median,
     _models_check,
+    runtime_model_errors,
     _overrides_check,
     acquire_scene,
     describe_load,
@@ -86,8 +87,7 @@ class CutExperimentParams:
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
     def _validate(self):
-        if self.runtime_model is not None and self.runtime_model not in self.models:
-            yield "runtime_model", f"expected one of models {list(self.models)}, got {self.runtime_model!r}"
+        yield from runtime_model_errors(self.models, self.runtime_model)
 
 
 # -- geometry -------------------------------------------------------------------------------

@@ -119,6 +119,12 @@ def parse_model(spec: str) -> tuple[str, str | None]:
     return blend, (metric or None)
 
 
+def runtime_model_errors(models, runtime_model):
+    """(key, message) when ``runtime_model`` is set and not one of ``models`` (config validation)."""
+    if runtime_model is not None and runtime_model not in models:
+        yield "runtime_model", f"expected one of models {list(models)}, got {runtime_model!r}"
+
+
 def _models_check(v) -> str | None:
     try:
         for spec in v:
@@ -155,8 +161,7 @@ class TransferParams:
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
     def _validate(self):
-        if self.runtime_model is not None and self.runtime_model not in self.models:
-            yield "runtime_model", f"expected one of models {list(self.models)}, got {self.runtime_model!r}"
+        yield from runtime_model_errors(self.models, self.runtime_model)
         names = [c.name for c in self.cases]
         if len(set(names)) != len(names):
             yield "cases", f"expected distinct case names, got {names}"
