@@ -91,6 +91,7 @@ class MeshConfig:
     grading: float | None = option(None, doc="distance beyond stamp.radius over which the size grows from fine_size to coarse_size (default stamp.radius)", unit="length", check=positive)
     uniform_fine: bool = option(False, doc="mesh the whole object at fine_size (a baseline for the graded mesh)")
     degree: Literal[1, 2] = option(2, doc="Lagrange degree of the fine displacement")
+    fine_extent: float | None = option(None, doc="solve the fine problem only on the fine mesh's cells within this distance of the acquisition point, with the coarse counterpart's displacement prescribed on the cut (the detail lives within the stamp; at least sqrt(2) x stamp.radius, the stamp's corners); none: the whole object", unit="length", check=positive)
     min_quality: float = option(0.01, doc="smallest accepted element quality (gmsh's minSICN, the signed inverse condition number: 1 for a regular tet, 0 flat, < 0 inverted); worse raises", check=in_range(0.0, 1.0))
 
     def _validate(self):
@@ -114,6 +115,8 @@ class SolverConfig:
     easy_iterations: int = option(6, doc="a step that converged in at most this many iterations is easy", check=in_range(1, 1000))
     penalty: float = option(100.0, doc="contact penalty k = penalty * E_outer / mesh.fine_size (E of the outermost layer); 100 keeps the penetration at most 0.62 % of the depth on the pillow (50: up to 1.03 %, 20: 1.3 %, measured; Newton iterations alike)", check=positive)
     quadrature_degree: int = option(4, doc="quadrature degree of the hyperelastic forms of P2 / mixed elements and of the contact terms (P1 strain energies use 1 point per cell, which is exact)", check=in_range(1, 20))
+    reuse_problem: bool = option(False, doc="keep the fine mesh and its solver (compiled forms, sparsity, factorisation) for the next pattern at the same acquisition point")
+    warm_start: bool = option(False, doc="start a press (or a shear's press stage) from the deepest converged press state at the same point, and land the press on the depths the point's other patterns start from; needs reuse_problem")
     lag_jacobian: int = option(1, doc="refresh the preconditioner (LU factors / AMG setup) every this many Newton iterations; the Jacobian is still assembled every iteration and the lagged factors precondition GMRES (1: a fresh factorisation every iteration)", check=in_range(1, 100))
 
     def _validate(self):
@@ -121,6 +124,8 @@ class SolverConfig:
             yield "min_step", f"expected min_step <= initial_step ({self.initial_step}), got {self.min_step}"
         if self.initial_step > self.max_step:
             yield "initial_step", f"expected initial_step <= max_step ({self.max_step}), got {self.initial_step}"
+        if self.warm_start and not self.reuse_problem:
+            yield "warm_start", "expected reuse_problem = true with warm_start = true (the converged states live in the kept problem), got reuse_problem = false"
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -821,9 +821,21 @@ def _build(cfg, kind: str, point, path: Path, comm, verbose: bool, force: bool) 
         return meta, False
 
     meta, reused = _on_root(comm, make)
+    keep = kind != "coarse" and cfg.solver.reuse_problem
+    if keep and reused and _KEPT_MESH and _KEPT_MESH[0][0] == (str(path), meta.get("hash")) and _KEPT_MESH[0][1] is comm:
+        return _KEPT_MESH[0][2]
     data = load_mesh(path, comm, verbose=verbose)
     stats = mesh_stats(data.mesh, min_quality=meta.get("min_quality"), seconds=meta.get("seconds"))
-    return SceneMesh(path=path, data=data, stats=stats, kind=kind, point=None if point is None else tuple(map(float, point)), reused=reused)
+    out = SceneMesh(path=path, data=data, stats=stats, kind=kind, point=None if point is None else tuple(map(float, point)), reused=reused)
+    _KEPT_MESH.clear()
+    if keep:
+        _KEPT_MESH.append(((str(path), meta.get("hash")), comm, out))
+    return out
+
+
+#: The last fine mesh read with ``solver.reuse_problem``: ((file, input hash), comm, SceneMesh).
+#: The same Mesh object lets ``solve.py`` keep its problem for the point's next pattern.
+_KEPT_MESH: list = []
 
 
 def add_mesh_file_to_model(params, *, support: str = "bottom", source=None) -> ShapeGeometry:

@@ -61,7 +61,7 @@ EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "c
 #: [solver] keys that change how hard the solver tries, not what a converged solve is:
 #: changing them keeps the examples (so a rerun with --retry-failed can use them).
 SOLVER_ROBUSTNESS_KEYS = ("linear", "line_search", "max_newton", "initial_step", "min_step",
-                          "max_step", "grow", "easy_iterations", "lag_jacobian")
+                          "max_step", "grow", "easy_iterations", "lag_jacobian", "reuse_problem", "warm_start")
 #: Sections the object record (quadrature, surface, segmentation) depends on.
 OBJECT_INPUTS = ("object", "mesh", "descriptors", "sites")
 
@@ -462,6 +462,7 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
     from .meshing import build_fine_mesh, mesh_arrays
     from .solve import solve_fine
     from .stamps import make_stamp
+    from .truncation import acquisition_coupling
 
     t0 = time.perf_counter()
     pattern = cfg.patterns[task.pattern_index]
@@ -469,9 +470,12 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
     n = np.array(task.normal)
     fine_mesh = build_fine_mesh(cfg, p, comm=comm)
     pv = cfg.output_dir / "paraview" / task.label.replace("/", "-") if cfg.output.paraview else None
+    # mesh.fine_extent / solver.reuse_problem: the far field of a truncated fine domain and
+    # one coarse model for every task (acquisition/truncation.py); (None, None) otherwise
+    far_field, coarse_model = acquisition_coupling(cfg, coarse_mesh.data)
     fine = solve_fine(fine_mesh.data, cfg, pattern, p, n, None if task.axis is None else np.array(task.axis),
-                      comm=comm, paraview_dir=pv)
-    coarse = solve_coarse(coarse_mesh.data, cfg, fine, comm=comm, paraview_dir=pv)
+                      comm=comm, paraview_dir=pv, far_field=far_field)
+    coarse = solve_coarse(coarse_mesh.data, cfg, fine, comm=comm, paraview_dir=pv, model=coarse_model)
     details = detail(fine, coarse)
     f_nodes, f_tets = mesh_arrays(fine_mesh.mesh)
     if comm.rank != 0:

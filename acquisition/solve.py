@@ -9,18 +9,27 @@ Physics (rest configuration Omega, free surface Gamma, clamped support Gamma_D):
     for Coulomb friction, a frictional residual (``contact.py``).
 
 The tool's centre follows a :class:`~ddenrich.acquisition.patterns.LoadPath`. Each stage is
-traversed by adaptive load stepping: an increment of the load fraction is tried with SNES
-Newton (line search ``solver.line_search``), starting from the secant extrapolation of the
-last two converged states (the first increment of a stage is capped at
-``solver.first_increment`` x ``mesh.fine_size``); a step that does not converge, whose
-state is not finite, whose solution has min det F <= 0 at a quadrature point, or whose
-penetration exceeds ``PASS_THROUGH`` x the depth (the tool passed through a mesh too coarse
-for it) is rejected and halved; an easy step (at most ``solver.easy_iterations``
-iterations) grows the next increment by ``solver.grow`` up to ``solver.max_step``; an
-increment below ``solver.min_step`` ends the stage as failed, with diagnostics, and the
-solve returns (it never raises on divergence). Steps land exactly on the pattern's
-recorded loads (depths, drags), whose converged states are the examples. Measurements and
-defaults: docs/METHOD-NOTES.md, "Acquisition physics".
+traversed by adaptive load stepping (``stepping.py``): an increment of the load fraction is
+tried with SNES Newton (line search ``solver.line_search``; options ``solver_options.py``),
+starting from the secant extrapolation of the last two converged states; a step that does
+not converge, whose state is not finite, whose solution has min det F <= 0 at a quadrature
+point, or whose penetration exceeds ``PASS_THROUGH`` x the depth (the tool passed through a
+mesh too coarse for it) is rejected and halved; an increment below ``solver.min_step`` ends
+the stage as failed, with diagnostics, and the solve returns (it never raises on
+divergence). Steps land exactly on the pattern's recorded loads (depths, drags), whose
+converged states are the examples.
+
+What makes a solve cheaper (docs/METHOD-NOTES.md, "Acquisition physics", has the
+measurements and defaults):
+
+- ``solver.reuse_problem``: the discrete problem (``fine_problem.ContactProblem``: forms,
+  sparsity, MUMPS analysis) is kept for the next pattern at the same point;
+- ``solver.warm_start``: the converged press states at a point are kept, a press stage
+  starts from the deepest one not beyond its depth (a shear's press to the depth a press
+  pattern already passed costs nothing), and a press lands on the depths the point's other
+  patterns start from;
+- ``mesh.fine_extent``: the solve runs on the ball of the fine mesh around the contact,
+  the far field prescribed on the cut by the caller (``far_field``; ``truncation.py``).
 
 Entry points: :func:`solve_fine`, then :func:`ddenrich.acquisition.coarse.solve_coarse`
 and :func:`ddenrich.acquisition.coarse.detail`.
@@ -34,12 +43,27 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import ufl
 
 from ._fenics import MPI, PETSc, dolfinx
-from . import contact
-from .materials import MATERIALS, MIXED_MATERIALS, material_regions
+from .fields import (  # noqa: F401  (re-exported: the helpers lived here first)
+    all_nodes,
+    allreduce_array,
+    as_mesh_data as _as_mesh_data,
+    eval_at_points,
+    exterior_facets as _exterior_facets,
+    gather_nodes,
+    gather_values,
+    node_cells,
+    support_facets,
+    surface_nodes,
+    values_at_nodes,
+    write_fields,
+)
+from .fine_problem import ContactProblem, volume_quadrature_degree  # noqa: F401
 from .patterns import LoadPath, Stage, build_load_path
+from .solver_options import REASONS as _REASONS, reason_text as _reason_text, rigid_body_modes, solver_options  # noqa: F401
+from .stepping import StepController
+from .truncation import FineDomain, full_domain, truncated_domain
 
 fem = dolfinx.fem
 
@@ -54,20 +78,17 @@ __all__ = [
     "gather_nodes",
     "eval_at_points",
     "allreduce_array",
+    "release_problems",
 ]
+
+#: The problem class (tests patch its methods under this name).
+_ContactProblem = ContactProblem
 
 _counter = itertools.count()
 
 #: A converged step whose penetration exceeds this fraction of the current depth is
 #: rejected (the tool passed through a mesh too coarse to resolve it).
 PASS_THROUGH = 0.2
-
-#: SNES converged reasons by value (for diagnostics)
-_REASONS = {
-    v: k
-    for k, v in vars(PETSc.SNES.ConvergedReason).items()
-    if not k.startswith("_") and isinstance(v, int)
-}
 
 
 # -- records ----------------------------------------------------------------------------
@@ -207,7 +228,11 @@ class FineSolve:
         The contact penalty k (Pa/m).
     fields : list
         The displacement Functions of the recorded steps (live DOLFINx objects, for the
-        coarse counterpart and the ParaView output in the same process).
+        coarse counterpart and the ParaView output in the same process), on the solved
+        mesh (the ball of a truncated domain).
+    fine_extent : float or None
+        r of the truncated domain (``mesh.fine_extent``), None when the whole fine mesh
+        was solved; ``solved_cells`` its cells.
     """
 
     status: str
@@ -226,6 +251,8 @@ class FineSolve:
     formulation: str = "displacement"
     degree: int = 2
     fields: list = field(default_factory=list, repr=False)
+    fine_extent: float | None = None
+    solved_cells: int = 0
 
     @property
     def newton_iterations(self) -> int:
@@ -253,7 +280,9 @@ class FineSolve:
         rel = self.max_relative_penetration
         text = (
             f"fine {self.pattern} at {np.array2string(self.path.point, precision=4)}: "
-            f"{self.dofs} DOFs ({self.formulation}, P{self.degree}), {len(ok)} steps ({cuts} cut), "
+            f"{self.dofs} DOFs ({self.formulation}, P{self.degree}"
+            + (f", ball r {self.fine_extent:g}" if self.fine_extent is not None else "")
+            + f"), {len(ok)} steps ({cuts} cut), "
             f"{self.newton_iterations} Newton its, {self.wall_time:.1f} s, "
             f"{len(self.recorded)}/{len(self.recorded) + len(self.missing)} examples, "
             f"max penetration {pen:.3g} (max {100 * rel:.2f} % of the depth)"
@@ -270,601 +299,102 @@ class FineSolve:
         return text
 
 
-# -- PETSc options ----------------------------------------------------------------------
+
+# -- the kept problem ----------------------------------------------------------------------
 
 
-def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
-    """SNES/KSP/PC options for a :class:`~ddenrich.acquisition.config.SolverConfig`.
+@dataclass
+class _Kept:
+    """The last fine problem built (``solver.reuse_problem``) and what it was built for."""
 
-    - ``linear = "mumps"`` / ``"superlu_dist"``: direct LU (``preonly``). With
-      ``lag_jacobian = n > 1`` the LU factors are refreshed every n Newton iterations and
-      used as the preconditioner of GMRES on the current Jacobian (lagged
-      preconditioner: the Jacobian is still assembled every iteration, so Newton stays
-      Newton; only the factorisation, the expensive part, is lagged).
-    - ``linear = "gamg"``: GMRES with smoothed-aggregation AMG (Chebyshev/SOR smoothing)
-      and the six rigid-body modes as the near-nullspace; ``lag_jacobian`` lags the AMG
-      setup the same way.
-    """
-    s = solver_cfg
-    opts = {
-        "snes_type": "newtonls",
-        "snes_linesearch_type": s.line_search,
-        "snes_rtol": s.rtol,
-        "snes_atol": s.atol,
-        "snes_stol": 0.0,
-        "snes_max_it": s.max_newton,
-        "snes_max_funcs": 100000,
-        "snes_lag_preconditioner": s.lag_jacobian,
-    }
-    if s.linear in ("mumps", "superlu_dist"):
-        opts.update({"pc_type": "lu", "pc_factor_mat_solver_type": s.linear})
-        if s.lag_jacobian > 1:
-            opts.update({"ksp_type": "gmres", "ksp_rtol": 1e-10, "ksp_atol": 1e-14, "ksp_max_it": 200, "ksp_gmres_restart": 200})
-        else:
-            opts["ksp_type"] = "preonly"
-        if s.linear == "mumps":
-            opts["mat_mumps_icntl_14"] = 100  # workspace headroom for penalty-stiff rows
-    else:
-        # GMRES, not CG: away from equilibrium the hyperelastic tangent can be indefinite
-        # (CG broke down on 5 of 17 pillow press steps, measured); SOR smoothing halved
-        # the Krylov iterations against Chebyshev/Jacobi.
-        opts.update(
-            {
-                "ksp_type": "gmres",
-                "ksp_gmres_restart": 200,
-                "ksp_rtol": 1e-8,
-                "ksp_atol": 1e-14,
-                "ksp_max_it": 1000,
-                "pc_type": "gamg",
-                "pc_gamg_type": "agg",
-                "pc_gamg_threshold": 0.01,
-                "pc_gamg_agg_nsmooths": 1,
-                "mg_levels_ksp_type": "chebyshev",
-                "mg_levels_pc_type": "sor",
-                "mg_levels_ksp_max_it": 3,
-            }
-        )
-    return opts
+    mesh: object
+    key: tuple
+    frictions: frozenset
+    domain: FineDomain
+    problem: ContactProblem
+    press_states: dict = field(default_factory=dict)  # (point, normal, radius) -> {depth: state}
 
 
-def rigid_body_modes(V) -> "PETSc.NullSpace":
-    """The six rigid-body motions of a vector space V (translations, rotations), orthonormal."""
-    index_map = V.dofmap.index_map
-    bs = V.dofmap.index_map_bs
-    vecs = [dolfinx.la.vector(index_map, bs=bs, dtype=PETSc.ScalarType) for _ in range(6)]
-    b = [v.array for v in vecs]
-    x = V.tabulate_dof_coordinates()
-    n = index_map.size_local + index_map.num_ghosts
-    for i in range(3):
-        b[i][i::3] = 1.0
-    x0, x1, x2 = x[:n, 0], x[:n, 1], x[:n, 2]
-    b[3][0::3], b[3][1::3] = -x1, x0
-    b[4][0::3], b[4][2::3] = x2, -x0
-    b[5][2::3], b[5][1::3] = x1, -x2
-    dolfinx.la.orthonormalize(vecs)
-    petsc_vecs = [
-        PETSc.Vec().createWithArray(v[: bs * index_map.size_local], bsize=bs, comm=V.mesh.comm) for v in b
-    ]
-    return PETSc.NullSpace().create(vectors=petsc_vecs)
+_KEPT: list[_Kept] = []
 
 
-# -- mesh helpers -------------------------------------------------------------------------
+def release_problems() -> None:
+    """Drop the kept fine problem (its matrices and factors), e.g. before a large solve."""
+    _KEPT.clear()
 
 
-def _as_mesh_data(mesh_data):
-    if isinstance(mesh_data, dolfinx.mesh.Mesh):
-        return dolfinx.io.gmsh.MeshData(mesh_data, None, None, None, None, {})
-    return mesh_data
+def _frictions(cfg, path: LoadPath) -> frozenset:
+    """Tangential laws of this path and, when the problem is kept, of every scene pattern."""
+    laws = {s.friction for s in path.stages}
+    if cfg.solver.reuse_problem:
+        for p in cfg.patterns:
+            laws |= {s.friction for s in build_load_path(p, cfg.tool.params, point=path.point, normal=path.normal).stages}
+    return frozenset(laws)
 
 
-def _exterior_facets(msh) -> np.ndarray:
-    tdim = msh.topology.dim
-    msh.topology.create_connectivity(tdim - 1, tdim)
-    return dolfinx.mesh.exterior_facet_indices(msh.topology)
+def _problem(mesh_data, cfg, frictions: frozenset, point, use_ball: bool) -> tuple[ContactProblem, FineDomain, _Kept | None]:
+    """The problem for this mesh: the kept one when it fits, else a new one (kept if asked)."""
+    from .config import scene_hash
 
-
-def support_facets(mesh_data, support: str) -> np.ndarray:
-    """Local indices of the clamped facets.
-
-    ``support = "bottom"``: a physical surface group named "bottom" or "support" when the
-    mesh has one, else the exterior facets lying in the plane z = min z (within 1e-6 of
-    the object's extent); another name: that physical surface group.
-    """
     msh = mesh_data.mesh
-    tdim = msh.topology.dim
-    groups = dict(getattr(mesh_data, "physical_groups", None) or {})
-    ftags = getattr(mesh_data, "facet_tags", None)
-    names = [support] if support != "bottom" else ["bottom", "support"]
-    for name in names:
-        if name in groups and ftags is not None:
-            dim, tag = groups[name]
-            if dim == tdim - 1:
-                return ftags.find(tag)
-    if support != "bottom":
-        raise ValueError(
-            f"object.support: expected 'bottom', 'none' or a physical surface group of the mesh, got {support!r} "
-            f"(surface groups: {sorted(n for n, g in groups.items() if g[0] == tdim - 1)})"
-        )
-    x = msh.geometry.x
-    comm = msh.comm
-    zmin = comm.allreduce(x[:, 2].min() if len(x) else np.inf, op=MPI.MIN)
-    zmax = comm.allreduce(x[:, 2].max() if len(x) else -np.inf, op=MPI.MAX)
-    tol = 1e-6 * max(zmax - zmin, 1e-300)
-    ext = _exterior_facets(msh)
-    on_plane = dolfinx.mesh.locate_entities_boundary(msh, tdim - 1, lambda p: np.abs(p[2] - zmin) <= tol)
-    return np.intersect1d(ext, on_plane)
-
-
-def gather_nodes(msh, local: np.ndarray):
-    """Gather a set of owned local geometry nodes on every rank, in input (file) order.
-
-    Parameters
-    ----------
-    local : ndarray of int
-        Local geometry node indices (ghosts are dropped).
-
-    Returns
-    -------
-    nodes : ndarray of shape (S,), int64
-        Their input (mesh-file) indices, increasing.
-    points : ndarray of shape (S, 3)
-        Their rest positions.
-    local : ndarray of shape (s,), int32
-        This rank's owned ones.
-    order : ndarray of shape (s,), int64
-        Their rows in ``nodes`` (``gathered[order] = local values``).
-    """
-    comm = msh.comm
-    n_owned = msh.geometry.index_map().size_local
-    local = np.unique(np.asarray(local)).astype(np.int32)
-    local = local[local < n_owned]
-    gidx = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)[local]
-    all_idx = np.concatenate(comm.allgather(gidx))
-    all_pts = np.concatenate(comm.allgather(np.asarray(msh.geometry.x[local], dtype=np.float64)))
-    perm = np.argsort(all_idx, kind="stable")
-    nodes = all_idx[perm]
-    points = all_pts[perm]
-    order = np.searchsorted(nodes, gidx)
-    return nodes, points, local, order
-
-
-def all_nodes(msh):
-    """Every geometry node, gathered in input order (the order of ``meshing.mesh_arrays``)."""
-    return gather_nodes(msh, np.arange(msh.geometry.index_map().size_local, dtype=np.int32))
-
-
-def surface_nodes(msh):
-    """The mesh's surface vertices (nodes of exterior facets), gathered on every rank.
-
-    Returns ``(nodes, points, local, order)`` as :func:`gather_nodes`; ``nodes`` are
-    input (mesh-file) indices, increasing.
-    """
-    tdim = msh.topology.dim
-    ext = _exterior_facets(msh)
-    geo = dolfinx.mesh.entities_to_geometry(msh, tdim - 1, ext)
-    return gather_nodes(msh, geo.ravel())
-
-
-def allreduce_array(comm, array: np.ndarray, op) -> np.ndarray:
-    """Element-wise Allreduce of a numpy array (op = MPI.SUM, MPI.MIN, MPI.MAX)."""
-    array = np.ascontiguousarray(array)
-    out = np.empty_like(array)
-    comm.Allreduce(array, out, op=op)
-    return out
-
-
-def gather_values(comm, local_values: np.ndarray, order: np.ndarray, n: int) -> np.ndarray:
-    """Assemble per-rank rows ``local_values`` (s, k) at rows ``order`` of an (n, k) array on every rank."""
-    k = local_values.shape[1] if local_values.ndim == 2 else 1
-    out = np.zeros((n, k))
-    out[order] = local_values.reshape(-1, k)
-    return allreduce_array(comm, out, MPI.SUM)
-
-
-def node_cells(msh) -> np.ndarray:
-    """A cell containing each local geometry node: (n_nodes,) int32."""
-    dofmap = msh.geometry.dofmaps[0]
-    out = np.full(msh.geometry.x.shape[0], -1, dtype=np.int32)
-    out[dofmap.ravel()] = np.repeat(np.arange(dofmap.shape[0], dtype=np.int32), dofmap.shape[1])
-    return out
-
-
-def values_at_nodes(u, local_nodes, cells) -> np.ndarray:
-    """Values of a Function at local geometry nodes (exact nodal evaluation): (s, bs)."""
-    msh = u.function_space.mesh
-    if len(local_nodes) == 0:
-        return np.zeros((0, u.function_space.dofmap.index_map_bs))
-    return u.eval(msh.geometry.x[local_nodes], cells[local_nodes])
-
-
-def eval_at_points(u, points: np.ndarray, *, padding: float = 0.0) -> np.ndarray:
-    """Evaluate a Function at arbitrary points, in parallel; every rank gets all values.
-
-    Each rank evaluates the points that fall in its owned cells (bounding-box tree +
-    collision); a point in several ranks' cells gets the average. A point outside the
-    mesh (a fine surface vertex beyond the faceted coarse surface) takes the value
-    extrapolated from its closest cell (``compute_closest_entity``; the closest over all
-    ranks wins).
-
-    Parameters
-    ----------
-    u : dolfinx.fem.Function
-    points : ndarray of shape (M, 3)
-        The same array on every rank.
-
-    Returns
-    -------
-    ndarray of shape (M, value_size)
-    """
-    V = u.function_space
-    msh = V.mesh
-    comm = msh.comm
-    tdim = msh.topology.dim
-    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-    bs = int(np.prod(u.ufl_shape)) if u.ufl_shape else 1
-    M = len(pts)
-    n_owned = msh.topology.index_map(tdim).size_local
-    owned = np.arange(n_owned, dtype=np.int32)
-    tree = dolfinx.geometry.bb_tree(msh, tdim, padding=padding, entities=owned)
-    cand = dolfinx.geometry.compute_collisions_points(tree, pts)
-    coll = dolfinx.geometry.compute_colliding_cells(msh, cand, pts)
-    offsets = coll.offsets
-    has = np.diff(offsets) > 0
-    cells = np.full(M, -1, dtype=np.int32)
-    cells[has] = coll.array[offsets[:-1][has]]
-    vals = np.zeros((M, bs))
-    if has.any():
-        vals[has] = u.eval(pts[has], cells[has]).reshape(-1, bs)
-    count = has.astype(np.float64)
-    vals = allreduce_array(comm, vals, MPI.SUM)
-    count = allreduce_array(comm, count, MPI.SUM)
-    miss = count == 0
-    if miss.any():
-        q = pts[miss]
-        if n_owned > 0:
-            mid = dolfinx.geometry.create_midpoint_tree(msh, tdim, owned)
-            closest = dolfinx.geometry.compute_closest_entity(tree, mid, msh, q)
-            d2 = dolfinx.geometry.squared_distance(msh, tdim, closest, q)
-        else:
-            closest = np.full(len(q), -1, dtype=np.int32)
-            d2 = np.full(len(q), np.inf)
-        dmin = allreduce_array(comm, np.asarray(d2, dtype=np.float64), MPI.MIN)
-        rank = np.where(d2 <= dmin, comm.rank, comm.size)
-        winner = allreduce_array(comm, rank.astype(np.int64), MPI.MIN)
-        mine = (winner == comm.rank) & (closest >= 0)
-        extra = np.zeros((len(q), bs))
-        if mine.any():
-            extra[mine] = u.eval(q[mine], closest[mine]).reshape(-1, bs)
-        extra = allreduce_array(comm, extra, MPI.SUM)
-        vals[miss] = extra
-        count[miss] = 1.0
-    return vals / count[:, None]
-
-
-def volume_quadrature_degree(degree: int, q: int) -> int:
-    """Quadrature degree of the strain-energy integrals.
-
-    ``q`` (``solver.quadrature_degree``) for P2 (F is linear in a cell; the DOLFINx
-    snap-through demo shows 4 is enough where UFL estimates 35); for P1 the strain is
-    constant in a cell, psi(F) too, and one point is exact, so degree 1.
-    """
-    return q if degree >= 2 else 1
-
-
-def _min_det_F_expression(u, degree: int):
-    import basix
-
-    msh = u.function_space.mesh
-    points, _ = basix.make_quadrature(basix.CellType.tetrahedron, degree)
-    F = ufl.Identity(3) + ufl.grad(u)
-    return fem.Expression(ufl.det(F), points)
-
-
-def _cells_owned(msh) -> np.ndarray:
-    return np.arange(msh.topology.index_map(msh.topology.dim).size_local, dtype=np.int32)
-
-
-def _residual_homogeneous_bcs(_snes, x, b, u, residual, bcs):
-    """SNES residual F(x) with homogeneous Dirichlet rows b_D = x_D (x satisfies them)."""
-    dolfinx.la.petsc._ghost_update(x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
-    fem.petsc.assign(x, u)
-    with b.localForm() as b_local:
-        b_local.set(0.0)
-    fem.petsc.assemble_vector(b, residual)
-    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    fem.petsc.set_bc(b, bcs, x0=x, alpha=-1.0)
-    b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-
-
-# -- the contact problem --------------------------------------------------------------------
-
-
-class _ContactProblem:
-    """Spaces, forms, SNES and state of one fine solve (internal)."""
-
-    def __init__(self, mesh_data, cfg, path: LoadPath, *, prefix: str):
-        self.cfg = cfg
-        self.path = path
-        msh = mesh_data.mesh
-        self.msh = msh
-        self.comm = msh.comm
-        tdim = msh.topology.dim
-        scfg = cfg.solver
-        self.mixed = scfg.formulation == "mixed"
-        self.degree = 2 if self.mixed else cfg.mesh.degree
-        q = scfg.quadrature_degree
-
-        # Spaces: displacement P_k (or Taylor-Hood P2-P1 u-p)
-        import basix.ufl
-
-        cell = msh.basix_cell()
-        Pu = basix.ufl.element("Lagrange", cell, self.degree, shape=(3,))
-        if self.mixed:
-            Pp = basix.ufl.element("Lagrange", cell, 1)
-            self.W = fem.functionspace(msh, basix.ufl.mixed_element([Pu, Pp]))
-            self.V, to_W = self.W.sub(0).collapse()
-            self.V_to_W = np.asarray(to_W).reshape(-1)  # collapsed (unrolled) dof -> W dof
-        else:
-            self.W = fem.functionspace(msh, Pu)
-            self.V = self.W
-            self.V_to_W = None
-        self.w = fem.Function(self.W, name="state")
-        if self.mixed:
-            u, p = ufl.split(self.w)
-        else:
-            u, p = self.w, None
-        self.u_expr = u
-
-        # Boundary: clamp the support, contact on the rest of the exterior
-        clamp = support_facets(mesh_data, cfg.object.support) if cfg.object.support != "none" else None
-        if clamp is None:
-            raise ValueError("object.support: the contact solve needs a clamped support, got 'none'")
-        n_clamp = self.comm.allreduce(len(clamp), op=MPI.SUM)
-        if n_clamp == 0:
-            raise ValueError(f"object.support: no facets found for support {cfg.object.support!r}")
-        ext = _exterior_facets(msh)
-        free = np.setdiff1d(ext, clamp)
-        facets = np.concatenate([free, clamp]).astype(np.int32)
-        marks = np.concatenate([np.full(len(free), 1, np.int32), np.full(len(clamp), 2, np.int32)])
-        order = np.argsort(facets)
-        self.facet_tags = dolfinx.mesh.meshtags(msh, tdim - 1, facets[order], marks[order])
-        self.free_facets = free
-        Wu = self.W.sub(0) if self.mixed else self.W
-        if self.mixed:
-            clamp_dofs = fem.locate_dofs_topological((self.W.sub(0), self.V), tdim - 1, clamp)
-            zero = fem.Function(self.V)
-            self.bcs = [fem.dirichletbc(zero, clamp_dofs, self.W.sub(0))]
-        else:
-            clamp_dofs = fem.locate_dofs_topological(self.W, tdim - 1, clamp)
-            self.bcs = [fem.dirichletbc(np.zeros(3, dtype=PETSc.ScalarType), clamp_dofs, self.W)]
-        del Wu
-
-        cell_tags = getattr(mesh_data, "cell_tags", None)
-        dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags, metadata={"quadrature_degree": volume_quadrature_degree(self.degree, q)})
-        ds = ufl.Measure("ds", domain=msh, subdomain_data=self.facet_tags, metadata={"quadrature_degree": q})
-        self.ds_free = ds(1)
-
-        # Materials per layer (E, nu as Constants: one compiled form for every value)
-        regions = material_regions(cfg.object, getattr(mesh_data, "physical_groups", None))
-        F = ufl.Identity(3) + ufl.grad(u)
-        self.F = F
-        energy = 0
-        self.material_constants = []
-        for mat, tag in regions:
-            E = fem.Constant(msh, PETSc.ScalarType(mat.E))
-            nu = fem.Constant(msh, PETSc.ScalarType(mat.nu))
-            self.material_constants.append((E, nu))
-            if self.mixed:
-                psi = MIXED_MATERIALS[mat.model].builder(F, p, E, nu)
-            else:
-                psi = MATERIALS[mat.model].builder(F, E, nu)
-            energy = energy + psi * (dx if tag is None else dx(tag))
-        if cell_tags is None and len(regions) > 1:
-            raise ValueError("object.layers: a layered object needs a mesh with cell tags")
-
-        # Contact: penalty k = penalty * E_outer / h_fine
-        E_outer = regions[0][0].E
-        self.k_value = scfg.penalty * E_outer / cfg.mesh.fine_size
-        self.k = fem.Constant(msh, PETSc.ScalarType(self.k_value))
-        self.R = fem.Constant(msh, PETSc.ScalarType(path.radius))
-        self.c = fem.Constant(msh, np.zeros(3, dtype=PETSc.ScalarType))
-        X = ufl.SpatialCoordinate(msh)
-        x = X + u
-        self.x_expr = x
-        energy = energy + contact.normal_penalty_energy(x, self.c, self.R, self.k, self.ds_free)
-
-        frictions = {s.friction for s in path.stages}
-        self.has_tied = "tied" in frictions
-        self.has_coulomb = "coulomb" in frictions
-        if self.has_tied:
-            self.Q1 = fem.functionspace(msh, ("Lagrange", 1))
-            self.chi = fem.Function(self.Q1, name="patch")
-            self.u_ref = fem.Function(self.V)
-            self.c_ref = fem.Constant(msh, np.zeros(3, dtype=PETSc.ScalarType))
-            energy = energy + contact.tied_energy(u, self.u_ref, self.c, self.c_ref, self.chi, self.k, self.ds_free)
-        self.energy = energy
-
-        dw = ufl.TestFunction(self.W)
-        residual = ufl.derivative(energy, self.w, dw)
-        self.friction_traction = None
-        if self.has_coulomb:
-            self.u_n = fem.Function(self.V)
-            self.c_n = fem.Constant(msh, np.zeros(3, dtype=PETSc.ScalarType))
-            self.mu = fem.Constant(msh, PETSc.ScalarType(0.0))
-            self.eps = fem.Constant(msh, PETSc.ScalarType(1.0))
-            v = ufl.split(dw)[0] if self.mixed else dw
-            residual = residual + contact.coulomb_residual(
-                x, u, self.u_n, self.c, self.c_n, self.R, self.k, self.mu, self.eps, v, self.ds_free
-            )
-            n_s = contact.sphere_normal(x, self.c)
-            wv = (u - self.u_n) - (self.c - self.c_n)
-            wT = wv - ufl.dot(wv, n_s) * n_s
-            self.friction_traction = -self.mu * contact.pressure(x, self.c, self.R, self.k) * wT / ufl.sqrt(
-                ufl.dot(wT, wT) + self.eps**2
-            )
-        self.residual = residual
-        jacobian = ufl.derivative(residual, self.w, ufl.TrialFunction(self.W))
-
-        opts = solver_options(scfg, symmetric=not self.has_coulomb)
-        self.problem = fem.petsc.NonlinearProblem(
-            residual, self.w, bcs=self.bcs, J=jacobian, petsc_options_prefix=prefix, petsc_options=opts
-        )
-        self.snes = self.problem.solver
-        # The clamp is homogeneous and every state satisfies it, so the residual needs no
-        # lifting (which costs a Jacobian-kernel pass per residual, ~5x the residual).
-        self.snes.setFunction(
-            _residual_homogeneous_bcs, self.problem.b, kargs={"u": self.w, "residual": self.problem.F, "bcs": self.bcs}
-        )
-        self.snes.setConvergenceHistory(reset=True)
-        if scfg.linear == "gamg":
-            if self.mixed:
-                raise ValueError("solver.linear: 'gamg' needs formulation = 'displacement' (the mixed system is a saddle point); use 'mumps'")
-            self.problem.A.setNearNullSpace(rigid_body_modes(self.W))
-
-        # Quantities of interest
-        tangential = self.friction_traction
-        if self.has_tied:  # the tied patch's traction on the body, -k chi (u - u_ref - (c - c_ref))
-            t_tied = -self.k * self.chi * (u - self.u_ref - (self.c - self.c_ref))
-            tangential = t_tied if tangential is None else tangential + t_tied
-        self.force_forms = [
-            fem.form(f) for f in contact.tool_force(x, self.c, self.R, self.k, self.ds_free, friction=tangential)
-        ]
-        self.u_fun = fem.Function(self.V, name="u")
-        self.det_expr = _min_det_F_expression(self.u_fun, q)
-        self.cells = _cells_owned(msh)
-        # the gap at the contact quadrature points and the corners of every owned free
-        # facet: the penetration, and which facets touch the tool
-        import basix
-
-        pts, _ = basix.make_quadrature(basix.CellType.triangle, q)
-        pts = np.vstack([pts, [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])
-        self.gap_expr = fem.Expression(contact.gap(x, self.c, self.R), pts)
-        msh.topology.create_connectivity(tdim, tdim - 1)
-        n_facets = msh.topology.index_map(tdim - 1).size_local
-        self.owned_free = free[free < n_facets].astype(np.int32)
-        self.free_pairs = np.asarray(
-            fem.compute_integration_domains(fem.IntegralType.exterior_facet, msh.topology, self.owned_free)
-        ).reshape(-1, 2)
-        # surface vertices
-        self.s_nodes, self.s_points, self.s_local, self.s_order = surface_nodes(msh)
-        every = all_nodes(msh)[0]
-        self.s_rows = np.searchsorted(every, self.s_nodes)
-        self.node_cells = node_cells(msh)
-        n_dofs = self.W.dofmap.index_map.size_global * self.W.dofmap.index_map_bs
-        self.dofs = int(n_dofs)
-
-    # -- state -----------------------------------------------------------------------------
-
-    def displacement(self) -> "fem.Function":
-        """The current displacement as a Function of V (a copy for the mixed form)."""
-        if self.mixed:
-            self.u_fun.x.array[:] = self.w.x.array[self.V_to_W]
-        else:
-            self.u_fun.x.array[:] = self.w.x.array
-        self.u_fun.x.scatter_forward()
-        return self.u_fun
-
-    def copy_displacement(self) -> "fem.Function":
-        u = fem.Function(self.V, name="u")
-        u.x.array[:] = self.displacement().x.array
-        return u
-
-    def save(self) -> np.ndarray:
-        return self.w.x.array.copy()
-
-    def restore(self, state: np.ndarray) -> None:
-        self.w.x.array[:] = state
-        self.w.x.scatter_forward()
-
-    # -- measurements ------------------------------------------------------------------------
-
-    def min_det_F(self) -> float:
-        self.displacement()
-        if len(self.cells):
-            vals = self.det_expr.eval(self.msh, self.cells)
-            local = float(np.min(vals)) if np.all(np.isfinite(vals)) else -np.inf
-        else:
-            local = np.inf
-        return self.comm.allreduce(local, op=MPI.MIN)
-
-    def facet_gaps(self) -> np.ndarray:
-        """Gap at the quadrature points and corners of each owned free facet: (f, n_points)."""
-        if len(self.free_pairs) == 0:
-            return np.zeros((0, self.gap_expr.X().shape[0]))
-        return self.gap_expr.eval(self.msh, self.free_pairs).reshape(len(self.free_pairs), -1)
-
-    def penetration(self, gaps=None) -> float:
-        """max(0, -min g) over the contact quadrature points (where the penalty acts)."""
-        gaps = self.facet_gaps() if gaps is None else gaps
-        local = float(max(0.0, -gaps.min())) if gaps.size else 0.0
-        return self.comm.allreduce(local, op=MPI.MAX)
-
-    def contact_facets(self, gaps=None) -> np.ndarray:
-        """Owned free facets with a quadrature point or corner in contact (g <= 0)."""
-        gaps = self.facet_gaps() if gaps is None else gaps
-        return self.owned_free[gaps.min(axis=1) <= 0.0] if gaps.size else self.owned_free[:0]
-
-    def contact_vertices(self, facets) -> np.ndarray:
-        """(S,) bool over the surface vertices: vertices of the given facets (all ranks)."""
-        tdim = self.msh.topology.dim
-        geo = dolfinx.mesh.entities_to_geometry(self.msh, tdim - 1, facets) if len(facets) else np.zeros((0, 3), np.int32)
-        gidx = np.asarray(self.msh.geometry.input_global_indices, dtype=np.int64)[np.unique(geo.ravel()).astype(np.int32)]
-        mark = np.zeros(len(self.s_nodes), dtype=np.int8)
-        rows = np.searchsorted(self.s_nodes, gidx)
-        ok = (rows < len(self.s_nodes)) & (self.s_nodes[np.minimum(rows, len(self.s_nodes) - 1)] == gidx)
-        mark[rows[ok]] = 1
-        return allreduce_array(self.comm, mark, MPI.MAX).astype(bool)
-
-    def force(self) -> np.ndarray:
-        return np.array([self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM) for f in self.force_forms])
-
-    def surface_displacement(self, u=None) -> np.ndarray:
-        u = self.displacement() if u is None else u
-        local = values_at_nodes(u, self.s_local, self.node_cells)
-        return gather_values(self.comm, local, self.s_order, len(self.s_nodes))
-
-    def set_patch(self, centre: np.ndarray) -> int:
-        """chi = 1 at the P1 nodes of the free facets in contact with the tool, else 0.
-
-        Returns the number of patch nodes.
-        """
-        self.c.value[:] = centre
-        facets = self.contact_facets()
-        chi = self.chi.x
-        chi.array[:] = 0.0
-        # collective (it resolves dofs on shared entities): every rank calls it, also one
-        # that owns no contact facet (skipping it there deadlocked a 2-rank shear whose patch
-        # lay on one rank's part of the mesh)
-        dofs = fem.locate_dofs_topological(self.Q1, self.msh.topology.dim - 1, np.asarray(facets, dtype=np.int32))
-        chi.array[dofs] = 1.0
-        chi.scatter_reverse(dolfinx.la.InsertMode.add)
-        np.minimum(chi.array, 1.0, out=chi.array)
-        chi.scatter_forward()
-        n_local = self.Q1.dofmap.index_map.size_local
-        return int(self.comm.allreduce(int(chi.array[:n_local].sum()), op=MPI.SUM))
-
-    # -- one Newton solve ---------------------------------------------------------------------
-
-    def newton(self) -> tuple[int, int, list, int]:
-        """One SNES solve: (reason, Newton iterations, residual norms, linear iterations)."""
-        self.snes.setConvergenceHistory(reset=True)
-        try:
-            self.problem.solve()
-        except PETSc.Error:  # a failed factorisation etc.: a diverged step
-            return -100, self.snes.getIterationNumber(), [], self.snes.getLinearSolveIterations()
-        reason = self.snes.getConvergedReason()
-        its = self.snes.getIterationNumber()
-        hist = self.snes.getConvergenceHistory()[0]
-        return reason, its, [float(r) for r in hist[: its + 1]], self.snes.getLinearSolveIterations()
+    extent = cfg.mesh.fine_extent if use_ball else None
+    where = tuple(np.round(np.asarray(point, dtype=float), 12)) if extent is not None else None
+    key = (scene_hash(cfg, "object", "mesh", "solver"), extent, where)
+    if cfg.solver.reuse_problem and _KEPT:
+        kept = _KEPT[0]
+        if kept.mesh is msh and kept.key == key and frictions <= kept.frictions:
+            return kept.problem, kept.domain, kept
+    _KEPT.clear()  # release the old factors before building the new ones
+    domain = truncated_domain(mesh_data, point, extent, cfg.object.support) if extent is not None else full_domain(mesh_data)
+    cp = ContactProblem(domain.mesh_data, cfg, frictions, prefix=f"ddenrich_fine_{next(_counter)}_",
+                        cut_facets=domain.cut_facets, surface=domain.surface)
+    if not cfg.solver.reuse_problem:
+        return cp, domain, None
+    kept = _Kept(mesh=msh, key=key, frictions=frictions, domain=domain, problem=cp)
+    _KEPT.append(kept)
+    return cp, domain, kept
+
+
+# -- warm starts -----------------------------------------------------------------------------
+
+
+def _path_key(path: LoadPath) -> tuple:
+    return (tuple(np.round(path.point, 12)), tuple(np.round(path.normal, 12)), round(float(path.radius), 12))
+
+
+def _is_press_from_rest(stage: Stage) -> bool:
+    return stage.quantity == "depth" and stage.value_start == 0.0 and stage.friction == "none"
+
+
+def _landings(cfg, stage: Stage, path: LoadPath) -> list[float]:
+    """Load fractions of a press stage at the depths the point's other patterns start from."""
+    depths = set()
+    for p in cfg.patterns:
+        other = build_load_path(p, cfg.tool.params, point=path.point, normal=path.normal)
+        if abs(other.radius - path.radius) > 1e-12 * path.radius:
+            continue
+        depths |= {s.value_end for s in other.stages if _is_press_from_rest(s)}
+        depths |= {s.value(t) for s in other.stages if _is_press_from_rest(s) for t in s.records}
+    return sorted(d / stage.value_end for d in depths if 0.0 < d < stage.value_end * (1 - 1e-12))
+
+
+def _warm_state(kept: _Kept | None, path: LoadPath, stage: Stage):
+    """Stored press states to start a press stage from: (t, state) of the deepest one not
+    beyond the stage's first record (its end without records), and (t, state) of the one
+    before it (the predictor's), or (None, None)."""
+    if kept is None or not _is_press_from_rest(stage):
+        return None, None
+    limit = stage.value(stage.records[0]) if stage.records else stage.value_end
+    states = sorted((ds for ds in kept.press_states.get(_path_key(path), {}).items() if ds[0] <= limit * (1 + 1e-12)),
+                    key=lambda ds: ds[0])
+    if not states:
+        return None, None
+    t_of = lambda d: min(d / stage.value_end, 1.0)  # noqa: E731
+    before = (t_of(states[-2][0]), states[-2][1]) if len(states) > 1 else None
+    return (t_of(states[-1][0]), states[-1][1]), before
 
 
 # -- the driver ------------------------------------------------------------------------------
-
-
-def _reason_text(reason: int) -> str:
-    if reason == -100:
-        return "PETSc error in the linear solve"
-    return _REASONS.get(reason, str(reason))
 
 
 def _step_params(path: LoadPath, stage: Stage, value: float) -> dict:
@@ -880,7 +410,180 @@ def _step_params(path: LoadPath, stage: Stage, value: float) -> dict:
     }
 
 
-def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, paraview_dir=None, log=None) -> FineSolve:
+class _Run:
+    """The state of one :func:`solve_fine` call: records, the far field, the examples."""
+
+    def __init__(self, cp: ContactProblem, path: LoadPath, far_field, log, rank0: bool):
+        self.cp, self.path, self.far_field, self.log, self.rank0 = cp, path, far_field, log, rank0
+        self.steps: list[StepRecord] = []
+        self.recorded: list[RecordedStep] = []
+        self.missing: list[dict] = []
+        self.fields: list = []
+        self.diagnostics: dict = {}
+
+    def press_depth(self, stage: Stage, src: int, t: float) -> float:
+        return stage.value(t) if stage.quantity == "depth" else self.path.stages[src].value_end
+
+    def impose_far_field(self, centre, depth: float) -> None:
+        """u on the cut of a truncated domain: the far field at this tool state."""
+        if self.cp.truncated:
+            self.cp.set_far_field(self.far_field(self.cp.cut_points, self.path, centre, depth))
+
+    def measure(self, rec: StepRecord, depth_now: float):
+        """Penetration, force, pass-through check of a converged step; returns the gaps."""
+        cp = self.cp
+        gaps = cp.facet_gaps()
+        rec.penetration = cp.penetration(gaps)
+        rec.force = cp.force()
+        rec.normal_force = float(-rec.force @ self.path.normal)
+        if rec.penetration > PASS_THROUGH * depth_now:
+            # the surface wrapped around the tool between quadrature points (a mesh too
+            # coarse for the tool): not a solution of the contact problem
+            rec.converged = False
+            rec.reason = f"penetration {rec.penetration:.3g} > {PASS_THROUGH:g} x depth"
+        return gaps
+
+    def surface_displacement(self, u_copy, centre, depth: float) -> np.ndarray:
+        """u at the fine surface vertices: the solution, and the far field outside a ball."""
+        cp = self.cp
+        u_s = cp.surface_displacement(u_copy)
+        if not cp.s_covered.all():
+            out = ~cp.s_covered
+            u_s[out] = self.far_field(cp.s_points[out], self.path, centre, depth)
+        return u_s
+
+    def record(self, si: int, stage: Stage, rec: StepRecord, gaps, centre, depth: float) -> None:
+        cp = self.cp
+        u_copy = cp.copy_displacement()
+        self.recorded.append(RecordedStep(
+            stage=si, quantity=stage.quantity, value=rec.value, params=_step_params(self.path, stage, rec.value),
+            centre=centre.copy(), displacement=self.surface_displacement(u_copy, centre, depth),
+            contact=cp.contact_vertices(cp.contact_facets(gaps)), force=rec.force, normal_force=rec.normal_force,
+            penetration=rec.penetration, min_det_F=rec.min_det_F, step=len(self.steps) - 1,
+        ))
+        self.fields.append(u_copy)
+
+    def mark_missing(self, si: int, stage: Stage, fractions) -> None:
+        for t_rec in fractions:
+            v = stage.value(t_rec)
+            self.missing.append({"stage": si, "quantity": stage.quantity, "value": v, "params": _step_params(self.path, stage, v)})
+
+    def say(self, stage: Stage, rec: StepRecord, t_try: float) -> None:
+        if self.log is not None and self.rank0:
+            self.log(
+                f"  {stage.name} {stage.quantity}={rec.value:.5g} (t={t_try:.4f}, dt={rec.increment:.4f}): {rec.reason}, "
+                f"{rec.iterations} its ({rec.linear_iterations} linear), {rec.time:.2f} s, det F {rec.min_det_F:.3f}, residuals "
+                + " ".join(f"{r:.1e}" for r in rec.residuals)
+            )
+
+
+def _start_stage(run: _Run, cfg, si: int, stage: Stage, start_state) -> None:
+    """Reset the tangential terms of a stage that starts from ``start_state``."""
+    cp = run.cp
+    cp.restore(start_state)
+    if cp.has_tied:
+        cp.chi.x.array[:] = 0.0
+        if stage.friction == "tied":
+            cp.u_ref.x.array[:] = cp.displacement().x.array
+            cp.c_ref.value[:] = stage.start
+            cp.set_patch(stage.start)
+    if cp.has_coulomb:
+        cp.mu.value = stage.mu if stage.friction == "coulomb" else 0.0
+        cp.eps.value = stage.slip * cfg.mesh.fine_size
+        cp.u_n.x.array[:] = cp.displacement().x.array
+        cp.c_n.value[:] = stage.start
+
+
+def _record_stored(run: _Run, cfg, si: int, src: int, stage: Stage, t: float) -> None:
+    """Record the current (stored, converged) state as the example at load fraction t."""
+    cp = run.cp
+    centre = stage.centre(t)
+    depth = run.press_depth(stage, src, t)
+    cp.c.value[:] = centre
+    t0 = time.perf_counter()
+    rec = StepRecord(stage=si, stage_name=stage.name, quantity=stage.quantity, t=t, value=stage.value(t), increment=0.0,
+                     centre=centre.copy(), converged=True, reason="stored state (warm start)", iterations=0,
+                     residuals=[], time=0.0, min_det_F=cp.min_det_F())
+    gaps = run.measure(rec, depth)
+    rec.time = time.perf_counter() - t0
+    run.steps.append(rec)
+    run.say(stage, rec, t)
+    run.record(si, stage, rec, gaps, centre, depth)
+
+
+def _run_stage(run: _Run, cfg, si: int, src: int, stage: Stage, kept: _Kept | None) -> bool:
+    """Step one stage to t = 1; True when it got there (the state is then the stage's end)."""
+    cp, s, msh = run.cp, cfg.solver, run.cp.msh
+    warm, prev = _warm_state(kept, run.path, stage) if s.warm_start else (None, None)
+    # prev: (t, state) of the converged step before the current one (the predictor's)
+    t = 0.0
+    pending = list(stage.records)
+    if warm is not None:
+        t = warm[0]
+        cp.restore(warm[1])
+        if pending and abs(pending[0] - t) < 1e-12:  # a stored state is this record's solution
+            pending.pop(0)
+            _record_stored(run, cfg, si, src, stage, t)
+    landings = _landings(cfg, stage, run.path) if s.warm_start and _is_press_from_rest(stage) else []
+    store = kept.press_states.setdefault(_path_key(run.path), {}) if (kept is not None and s.warm_start and _is_press_from_rest(stage)) else None
+    stepper = StepController(s, cfg.mesh.fine_size, abs(stage.value_end - stage.value_start), list(pending) + landings, start=t)
+    last_det = 1.0
+    while not stepper.done:
+        t_try = stepper.propose()
+        inc = t_try - t
+        state = cp.save()
+        if prev is not None and t - prev[0] > 1e-12:
+            # secant predictor: extrapolate the last two converged states to t_try
+            cp.restore(state + (inc / (t - prev[0])) * (state - prev[1]))
+        centre = stage.centre(t_try)
+        depth_now = run.press_depth(stage, src, t_try)
+        cp.c.value[:] = centre
+        run.impose_far_field(centre, depth_now)
+        t0 = time.perf_counter()
+        reason, its, hist, lin = cp.newton()
+        finite = bool(msh.comm.allreduce(bool(np.all(np.isfinite(cp.w.x.array))), op=MPI.LAND))
+        converged = reason > 0 and finite
+        det = cp.min_det_F() if finite else float("nan")
+        text = _reason_text(reason)
+        if converged and not det > 0:
+            converged, text = False, "det F <= 0"
+        rec = StepRecord(stage=si, stage_name=stage.name, quantity=stage.quantity, t=t_try, value=stage.value(t_try),
+                         increment=inc, centre=centre.copy(), converged=converged, reason=text, iterations=its,
+                         residuals=hist, time=0.0, linear_iterations=lin, min_det_F=det)
+        gaps = run.measure(rec, depth_now) if converged else None
+        converged = rec.converged
+        rec.time = time.perf_counter() - t0
+        run.steps.append(rec)
+        run.say(stage, rec, t_try)
+        if converged:
+            prev = (t, state)
+            t = t_try
+            last_det = det
+            stepper.accept(t_try, its)
+            if cp.has_coulomb and stage.friction == "coulomb":
+                cp.u_n.x.array[:] = cp.displacement().x.array
+                cp.c_n.value[:] = centre
+            if store is not None:
+                store[round(stage.value(t), 12)] = cp.save()
+            if pending and abs(t - pending[0]) < 1e-12:
+                pending.pop(0)
+                run.record(si, stage, rec, gaps, centre, depth_now)
+        else:
+            cp.restore(state)
+            if not stepper.reject(t_try):
+                run.diagnostics = {
+                    "stage": si, "stage_name": stage.name, "quantity": stage.quantity,
+                    "last_converged_load": stage.value(t), "last_converged_t": t,
+                    "attempted_load": stage.value(t_try), "increment": inc, "reason": text, "residuals": hist,
+                    "min_det_F": det, "last_converged_min_det_F": last_det,
+                }
+                run.mark_missing(si, stage, pending)
+                return False
+    return True
+
+
+def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, paraview_dir=None, log=None,
+               far_field=None) -> FineSolve:
     """High-resolution hyperelastic contact solve of one pattern at one acquisition point.
 
     Parameters
@@ -889,8 +592,9 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
         The fine mesh (``.mesh``; ``.cell_tags``/``.physical_groups`` name the layers,
         ``.facet_tags`` may hold the support group). Its communicator is used.
     cfg : SceneConfig
-        Uses ``object`` (materials, layers, support), ``mesh.fine_size`` and
-        ``mesh.degree``, ``tool``, ``solver``.
+        Uses ``object`` (materials, layers, support), ``mesh.fine_size``,
+        ``mesh.degree`` and ``mesh.fine_extent``, ``tool``, ``solver``; with
+        ``solver.reuse_problem`` / ``warm_start``, ``patterns`` (the point's other patterns).
     pattern : PatternConfig
         One ``[[patterns]]`` entry (kind + params).
     point, normal : array of shape (3,)
@@ -905,6 +609,13 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
         recorded step) there.
     log : callable, optional
         Called with one line per attempted step (rank 0 only).
+    far_field : callable, optional
+        ``far_field(points, path, centre, depth) -> (M, 3)``: the displacement at rest
+        positions ``points`` ((M, 3), the same on every rank; collective) when the tool of
+        ``path`` has centre ``centre`` after a press to ``depth`` (e.g.
+        :func:`ddenrich.acquisition.truncation.coarse_far_field`). With
+        ``mesh.fine_extent`` set, the solve runs on the ball of that radius and the far
+        field is prescribed on its cut; without a far field the whole mesh is solved.
 
     Returns
     -------
@@ -918,197 +629,38 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
     if comm is not None and MPI.Comm.Compare(comm, msh.comm) not in (MPI.IDENT, MPI.CONGRUENT):
         raise ValueError("comm: expected the fine mesh's communicator")
     path = build_load_path(pattern, cfg.tool.params, point=point, normal=normal, axis=axis)
-    prefix = f"ddenrich_fine_{next(_counter)}_"
-    cp = _ContactProblem(mesh_data, cfg, path, prefix=prefix)
-    s = cfg.solver
-    rank0 = msh.comm.rank == 0
+    cp, domain, kept = _problem(mesh_data, cfg, _frictions(cfg, path), path.point,
+                                use_ball=cfg.mesh.fine_extent is not None and far_field is not None)
+    cp.use_path(path)
+    run = _Run(cp, path, far_field, log, msh.comm.rank == 0)
+    stage_log = PETSc.Log.Stage("ddenrich fine solve")
+    stage_log.push()
+    try:
+        end_states: dict[int, np.ndarray] = {}
+        stage_ok: dict[int, bool] = {}
+        zero = cp.save()
+        zero[:] = 0.0
+        for si, stage in enumerate(path.stages):
+            src = si - 1 if stage.branch is None else stage.branch
+            if si > 0 and not stage_ok.get(src, False):
+                run.mark_missing(si, stage, stage.records)
+                stage_ok[si] = False
+                continue
+            _start_stage(run, cfg, si, stage, end_states[src] if si > 0 else zero)
+            stage_ok[si] = _run_stage(run, cfg, si, src, stage, kept)
+            if stage_ok[si]:
+                end_states[si] = cp.save()
+    finally:
+        stage_log.pop()
 
-    steps: list[StepRecord] = []
-    recorded: list[RecordedStep] = []
-    missing: list[dict] = []
-    fields: list = []
-    diagnostics: dict = {}
-    end_states: dict[int, np.ndarray] = {}
-    stage_ok: dict[int, bool] = {}
-    zero = cp.save()
-    zero[:] = 0.0
-
-    for si, stage in enumerate(path.stages):
-        src = si - 1 if stage.branch is None else stage.branch
-        if si > 0 and not stage_ok.get(src, False):
-            for t_rec in stage.records:
-                missing.append({"stage": si, "quantity": stage.quantity, "value": stage.value(t_rec), "params": _step_params(path, stage, stage.value(t_rec))})
-            stage_ok[si] = False
-            continue
-        cp.restore(end_states[src] if si > 0 else zero)
-        if cp.has_tied:
-            cp.chi.x.array[:] = 0.0
-            if stage.friction == "tied":
-                cp.u_ref.x.array[:] = cp.displacement().x.array
-                cp.c_ref.value[:] = stage.start
-                cp.set_patch(stage.start)
-        if cp.has_coulomb:
-            cp.mu.value = stage.mu if stage.friction == "coulomb" else 0.0
-            cp.eps.value = stage.slip * cfg.mesh.fine_size
-            cp.u_n.x.array[:] = cp.displacement().x.array
-            cp.c_n.value[:] = stage.start
-
-        t = 0.0
-        span = abs(stage.value_end - stage.value_start)
-        dt = min(s.initial_step, s.first_increment * cfg.mesh.fine_size / span) if span > 0 else s.initial_step
-        dt = max(dt, s.min_step)
-        last_det = 1.0
-        prev = None  # (t, state) of the converged step before the current one (predictor)
-        pending = list(stage.records)
-        ok = True
-        while t < 1.0 - 1e-12:
-            target = next((r for r in pending if r > t + 1e-12), 1.0)
-            t_try = min(t + dt, target)
-            if target - t_try < 0.2 * dt:  # do not leave a sliver before a record
-                t_try = target
-            inc = t_try - t
-            state = cp.save()
-            if prev is not None and t - prev[0] > 1e-12:
-                # secant predictor: extrapolate the last two converged states to t_try
-                cp.restore(state + (inc / (t - prev[0])) * (state - prev[1]))
-            centre = stage.centre(t_try)
-            cp.c.value[:] = centre
-            t0 = time.perf_counter()
-            reason, its, hist, lin = cp.newton()
-            finite = bool(msh.comm.allreduce(bool(np.all(np.isfinite(cp.w.x.array))), op=MPI.LAND))
-            converged = reason > 0 and finite
-            det = cp.min_det_F() if finite else float("nan")
-            text = _reason_text(reason)
-            if converged and not det > 0:
-                converged, text = False, "det F <= 0"
-            rec = StepRecord(
-                stage=si,
-                stage_name=stage.name,
-                quantity=stage.quantity,
-                t=t_try,
-                value=stage.value(t_try),
-                increment=inc,
-                centre=centre.copy(),
-                converged=converged,
-                reason=text,
-                iterations=its,
-                residuals=hist,
-                time=0.0,
-                linear_iterations=lin,
-                min_det_F=det,
-            )
-            if converged:
-                gaps = cp.facet_gaps()
-                rec.penetration = cp.penetration(gaps)
-                rec.force = cp.force()
-                rec.normal_force = float(-rec.force @ path.normal)
-                depth_now = stage.value(t_try) if stage.quantity == "depth" else path.stages[src].value_end
-                if rec.penetration > PASS_THROUGH * depth_now:
-                    # the surface wrapped around the tool between quadrature points (a
-                    # mesh too coarse for the tool): not a solution of the contact problem
-                    converged = rec.converged = False
-                    text = rec.reason = f"penetration {rec.penetration:.3g} > {PASS_THROUGH:g} x depth"
-            rec.time = time.perf_counter() - t0
-            steps.append(rec)
-            if log is not None and rank0:
-                log(
-                    f"  {stage.name} {stage.quantity}={rec.value:.5g} (t={t_try:.4f}, dt={inc:.4f}): {text}, "
-                    f"{its} its ({lin} linear), {rec.time:.2f} s, det F {det:.3f}, residuals "
-                    + " ".join(f"{r:.1e}" for r in hist)
-                )
-            if converged:
-                prev = (t, state)
-                t = t_try
-                last_det = det
-                if cp.has_coulomb and stage.friction == "coulomb":
-                    cp.u_n.x.array[:] = cp.displacement().x.array
-                    cp.c_n.value[:] = centre
-                if pending and abs(t - pending[0]) < 1e-12:
-                    pending.pop(0)
-                    u_copy = cp.copy_displacement()
-                    recorded.append(
-                        RecordedStep(
-                            stage=si,
-                            quantity=stage.quantity,
-                            value=rec.value,
-                            params=_step_params(path, stage, rec.value),
-                            centre=centre.copy(),
-                            displacement=cp.surface_displacement(u_copy),
-                            contact=cp.contact_vertices(cp.contact_facets(gaps)),
-                            force=rec.force,
-                            normal_force=rec.normal_force,
-                            penetration=rec.penetration,
-                            min_det_F=det,
-                            step=len(steps) - 1,
-                        )
-                    )
-                    fields.append(u_copy)
-                if its <= s.easy_iterations:
-                    dt = min(dt * s.grow, s.max_step)
-                else:
-                    dt = min(dt, s.max_step)
-            else:
-                cp.restore(state)
-                dt = inc / 2.0
-                if dt < s.min_step * (1 - 1e-12):
-                    ok = False
-                    diagnostics = {
-                        "stage": si,
-                        "stage_name": stage.name,
-                        "quantity": stage.quantity,
-                        "last_converged_load": stage.value(t),
-                        "last_converged_t": t,
-                        "attempted_load": stage.value(t_try),
-                        "increment": inc,
-                        "reason": text,
-                        "residuals": hist,
-                        "min_det_F": det,
-                        "last_converged_min_det_F": last_det,
-                    }
-                    break
-        stage_ok[si] = ok
-        if ok:
-            end_states[si] = cp.save()
-        else:
-            for t_rec in pending:
-                missing.append({"stage": si, "quantity": stage.quantity, "value": stage.value(t_rec), "params": _step_params(path, stage, stage.value(t_rec))})
-
-    status = "ok" if not missing else "failed"
     result = FineSolve(
-        status=status,
-        pattern=pattern.kind,
-        path=path,
-        steps=steps,
-        recorded=recorded,
-        missing=missing,
-        surface_nodes=cp.s_nodes,
-        surface_vertices=cp.s_rows,
-        surface_points=cp.s_points,
-        dofs=cp.dofs,
-        diagnostics=diagnostics,
-        wall_time=0.0,
-        penalty=cp.k_value,
-        formulation=s.formulation,
-        degree=cp.degree,
-        fields=fields,
+        status="ok" if not run.missing else "failed", pattern=pattern.kind, path=path, steps=run.steps,
+        recorded=run.recorded, missing=run.missing, surface_nodes=cp.s_nodes, surface_vertices=cp.s_rows,
+        surface_points=cp.s_points, dofs=cp.dofs, diagnostics=run.diagnostics, wall_time=0.0, penalty=cp.k_value,
+        formulation=cfg.solver.formulation, degree=cp.degree, fields=run.fields,
+        fine_extent=domain.radius, solved_cells=domain.cells,
     )
-    if paraview_dir is not None and fields:
-        write_fields(msh, fields, Path(paraview_dir) / f"fine_{pattern.kind}.xdmf", name="u")
+    if paraview_dir is not None and run.fields:
+        write_fields(cp.msh, run.fields, Path(paraview_dir) / f"fine_{pattern.kind}.xdmf", name="u")
     result.wall_time = time.perf_counter() - t_start
     return result
-
-
-def write_fields(msh, fields, filename: Path, *, name: str = "u") -> Path:
-    """Write displacement Functions as one XDMF time series (interpolated to P1, t = 0, 1, ...)."""
-    filename = Path(filename)
-    if msh.comm.rank == 0:
-        filename.parent.mkdir(parents=True, exist_ok=True)
-    msh.comm.barrier()
-    V1 = fem.functionspace(msh, ("Lagrange", 1, (3,)))
-    u1 = fem.Function(V1, name=name)
-    with dolfinx.io.XDMFFile(msh.comm, str(filename), "w") as xdmf:
-        xdmf.write_mesh(msh)
-        for i, u in enumerate(fields):
-            u1.interpolate(u)
-            xdmf.write_function(u1, float(i))
-    return filename

@@ -1,0 +1,101 @@
+"""PETSc options of the fine solve: SNES, line search, linear solver, near-nullspace.
+
+:func:`solver_options` turns the ``[solver]`` section into the options of the SNES of one
+fine solve; :func:`rigid_body_modes` is the near-nullspace GAMG needs; :func:`reason_text`
+names SNES converged reasons for diagnostics.
+"""
+
+from __future__ import annotations
+
+from ._fenics import PETSc, dolfinx
+
+__all__ = ["REASONS", "reason_text", "rigid_body_modes", "solver_options"]
+
+#: SNES converged reasons by value (for diagnostics)
+REASONS = {
+    v: k
+    for k, v in vars(PETSc.SNES.ConvergedReason).items()
+    if not k.startswith("_") and isinstance(v, int)
+}
+
+
+def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
+    """SNES/KSP/PC options for a :class:`~ddenrich.acquisition.config.SolverConfig`.
+
+    - ``linear = "mumps"`` / ``"superlu_dist"``: direct LU (``preonly``). With
+      ``lag_jacobian = n > 1`` the LU factors are refreshed every n Newton iterations and
+      used as the preconditioner of GMRES on the current Jacobian (lagged
+      preconditioner: the Jacobian is still assembled every iteration, so Newton stays
+      Newton; only the factorisation, the expensive part, is lagged).
+    - ``linear = "gamg"``: GMRES with smoothed-aggregation AMG (Chebyshev/SOR smoothing)
+      and the six rigid-body modes as the near-nullspace; ``lag_jacobian`` lags the AMG
+      setup the same way.
+    """
+    s = solver_cfg
+    opts = {
+        "snes_type": "newtonls",
+        "snes_linesearch_type": s.line_search,
+        "snes_rtol": s.rtol,
+        "snes_atol": s.atol,
+        "snes_stol": 0.0,
+        "snes_max_it": s.max_newton,
+        "snes_max_funcs": 100000,
+        "snes_lag_preconditioner": s.lag_jacobian,
+    }
+    if s.linear in ("mumps", "superlu_dist"):
+        opts.update({"pc_type": "lu", "pc_factor_mat_solver_type": s.linear})
+        if s.lag_jacobian > 1:
+            opts.update({"ksp_type": "gmres", "ksp_rtol": 1e-10, "ksp_atol": 1e-14, "ksp_max_it": 200, "ksp_gmres_restart": 200})
+        else:
+            opts["ksp_type"] = "preonly"
+        if s.linear == "mumps":
+            opts["mat_mumps_icntl_14"] = 100  # workspace headroom for penalty-stiff rows
+    else:
+        # GMRES, not CG: away from equilibrium the hyperelastic tangent can be indefinite
+        # (CG broke down on 5 of 17 pillow press steps, measured); SOR smoothing halved
+        # the Krylov iterations against Chebyshev/Jacobi.
+        opts.update(
+            {
+                "ksp_type": "gmres",
+                "ksp_gmres_restart": 200,
+                "ksp_rtol": 1e-8,
+                "ksp_atol": 1e-14,
+                "ksp_max_it": 1000,
+                "pc_type": "gamg",
+                "pc_gamg_type": "agg",
+                "pc_gamg_threshold": 0.01,
+                "pc_gamg_agg_nsmooths": 1,
+                "mg_levels_ksp_type": "chebyshev",
+                "mg_levels_pc_type": "sor",
+                "mg_levels_ksp_max_it": 3,
+            }
+        )
+    return opts
+
+
+def rigid_body_modes(V) -> "PETSc.NullSpace":
+    """The six rigid-body motions of a vector space V (translations, rotations), orthonormal."""
+    index_map = V.dofmap.index_map
+    bs = V.dofmap.index_map_bs
+    vecs = [dolfinx.la.vector(index_map, bs=bs, dtype=PETSc.ScalarType) for _ in range(6)]
+    b = [v.array for v in vecs]
+    x = V.tabulate_dof_coordinates()
+    n = index_map.size_local + index_map.num_ghosts
+    for i in range(3):
+        b[i][i::3] = 1.0
+    x0, x1, x2 = x[:n, 0], x[:n, 1], x[:n, 2]
+    b[3][0::3], b[3][1::3] = -x1, x0
+    b[4][0::3], b[4][2::3] = x2, -x0
+    b[5][2::3], b[5][1::3] = x1, -x2
+    dolfinx.la.orthonormalize(vecs)
+    petsc_vecs = [
+        PETSc.Vec().createWithArray(v[: bs * index_map.size_local], bsize=bs, comm=V.mesh.comm) for v in b
+    ]
+    return PETSc.NullSpace().create(vectors=petsc_vecs)
+
+
+def reason_text(reason: int) -> str:
+    """The name of a SNES converged reason (-100: a PETSc error in the linear solve)."""
+    if reason == -100:
+        return "PETSc error in the linear solve"
+    return REASONS.get(reason, str(reason))
