@@ -1,19 +1,51 @@
-"""Acquisition throughput: examples per minute on 1 rank and on 2 MPI ranks, same scene.
+"""Acquisition throughput and accuracy: examples per minute of `ddenrich acquire`, per configuration.
 
-    .venv/bin/python benchmarks/bench_acquire.py [--scene configs/cube.toml] [--points 4]
+    .venv/bin/python benchmarks/bench_acquire.py [--scene configs/pillow.toml] [--points N | --scene-sites]
+                                                 [--configs today new ...] [--no-accuracy]
+                                                 [--mpi 1,2] [--cache DIR]
 
-Runs `ddenrich acquire` three times on copies of the scene (fresh output folders, the
-meshes generated once beforehand so that only the solves are timed): serially, under
-`mpiexec -n 2` with two groups of one rank (two examples solved at once), and with one
-group of two ranks (each example solved on 2 ranks). Prints the wall time and examples per
-minute of each and the ratios to the serial run. A script that prints, not a test.
+Runs `ddenrich acquire` (a subprocess, as a user would) on copies of the scene that differ
+only in [solver] / [mesh] keys, with the meshes generated once beforehand so that only the
+acquisition is timed, and prints for each configuration: examples, wall and CPU seconds,
+examples per minute (wall and CPU) and their ratio to today's pipeline, Newton iterations,
+LU factorisations, the time per Newton iteration split into residual / Jacobian assembly /
+LU factorisation / triangular solves (PETSc's -log_view of the fine solves' log stage), and
+the detail accuracy.
+
+Configurations (:data:`CONFIGS`): ``today`` is the default config as it was before the
+speed work (every lever off), ``new`` the scene as given (the new defaults), and one
+configuration per lever alone: ``rtol`` (solver.rtol 1e-6), ``lag`` (the LU lagged 2 Newton
+iterations, preconditioning GMRES), ``reuse`` (solver.reuse_problem), ``warm``
+(reuse_problem + warm_start: a warm start needs the kept problem), ``ball``
+(mesh.fine_extent).
+
+Accuracy, as the tradeoffs experiment measures it: every example's stamp (the detail
+u_fine - u_coarse in its stamping frame, which depends only on the coarse state, so it is
+the same frame in every configuration) against the reference's stamp of the same key (P2 at
+fine_size 0.012, the tradeoffs study's reference, today's solver settings), RMS over the
+nodes both cover, all examples together, relative to the reference's RMS detail. A
+configuration is within the bound when its error is at most 1.05 x today's. The reference
+is acquired once and kept in ``--cache`` (default ``runs/bench_acquire``; tens of minutes
+on 2 shared cores the first time).
+
+Default run: one contact on the top face (``--points 1``: (0.05, 0.03), the tradeoffs
+point) with the scene's patterns (press 10/20/30 mm, shear 15 mm x 2 drags x 2 directions:
+7 examples), serially; about 5-10 minutes on 2 shared cores. ``--scene-sites`` acquires the
+scene's own sites (the default job: 4 sites, 28 examples; speed only, no reference).
+``--mpi 1,2`` prints the scaling of ``mpiexec -n K ddenrich acquire`` of the new defaults
+on the scene's own sites (K groups of one rank), with the time rank 0 spends writing.
+A script that prints, not a test; compare figures within one run (the load average is
+printed).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import os
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -22,79 +54,302 @@ import time
 import tomllib
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
+#: The default contact (x, y) on the top face: the tradeoffs study's point.
+POINTS = [(0.05, 0.03), (-0.1, -0.06), (0.12, -0.08), (-0.05, 0.09)]
 
-def scene_copy(src: Path, folder: Path, points: int) -> Path:
-    """The scene with its output in ``folder`` and ``points`` explicit acquisition points."""
-    text = src.read_text()
-    data = tomllib.loads(text)
-    out = folder / "out"
-    text = re.sub(r'(?m)^output\s*=.*$', f'output = "{out}"', text, count=1)
-    if points:
-        # points spread over the top face (objects are centred in x, y and stand on z = 0);
-        # they are snapped to the nearest surface vertex
-        obj = data["object"]
-        sx, sy, sz = (float(v) for v in obj.get("size", [obj.get("edge", 2.0)] * 3))
-        grid = [(-0.2, -0.2), (0.2, -0.2), (-0.2, 0.2), (0.2, 0.2), (0.0, 0.0), (0.0, 0.25)]
-        pts = [(sx * f, sy * g, sz) for f, g in grid[:points]]
-        block = "points = [" + ", ".join(f"[{x:.6g}, {y:.6g}, {z:.6g}]" for x, y, z in pts) + "]"
-        if "[sites]" in text:
-            text = text.replace("[sites]", "[sites]\n" + block, 1)
+#: The keys the speed work changed, at their values before it (the "today" pipeline).
+TODAY = {"solver.reuse_problem": False, "solver.warm_start": False, "mesh.fine_extent": None, "solver.rtol": 1e-8,
+         "solver.lag_jacobian": 1}
+
+#: name -> (description, overrides applied to TODAY; None: the scene as given)
+CONFIGS = {
+    "today": ("the default config before the speed work (every lever off)", {}),
+    "rtol": ("solver.rtol 1e-6 alone", {"solver.rtol": 1e-6}),
+    "lag": ("LU lagged 2 Newton its (GMRES on the fresh Jacobian) alone", {"solver.lag_jacobian": 2}),
+    "reuse": ("solver.reuse_problem alone (mesh, forms, sparsity, MUMPS analysis kept per point)",
+              {"solver.reuse_problem": True}),
+    "warm": ("reuse_problem + warm_start (a shear's press starts from the press's states)",
+             {"solver.reuse_problem": True, "solver.warm_start": True}),
+    "ball": ("mesh.fine_extent 0.1 alone (ball around the contact, coarse far field on the cut)",
+             {"mesh.fine_extent": 0.1}),
+    "new": ("the scene as given (the new defaults)", None),
+}
+
+#: The reference of the accuracy (the tradeoffs study's mesh_reference), today's solver.
+REFERENCE = {"mesh.fine_size": 0.012, "mesh.degree": 2}
+
+#: PETSc events of the fine solves, by what they are.
+EVENTS = {"residual": ["SNESFunctionEval"], "Jacobian": ["SNESJacobianEval"],
+          "factorisation": ["MatLUFactorSym", "MatLUFactorNum", "MatCholFctrSym", "MatCholFctrNum"],
+          "solves": ["MatSolve"], "fine total": ["SNESSolve"]}
+
+
+# -- environment --------------------------------------------------------------------------
+
+
+def environment() -> str:
+    """CPU model, CPUs, BLAS of PETSc/MUMPS, load average, git revision."""
+    cpu = ""
+    try:
+        cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                    if line.startswith("model name")), "")
+    except OSError:
+        pass
+    code = ("from mpi4py import MPI\nimport dolfinx, threadpoolctl\n"
+            "print(' | '.join(f\"{i['internal_api']} {i['version']} ({i['architecture']}, {i['num_threads']} thread(s)) \""
+            "f\"{i['filepath'].split('site-packages/')[-1]}\" for i in threadpoolctl.threadpool_info()))")
+    blas = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip()
+    rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    return (f"revision {rev}; cpu {cpu or 'unknown'} x {os.cpu_count()}; load average "
+            f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}\n  BLAS: {blas}")
+
+
+# -- scenes -------------------------------------------------------------------------------
+
+
+def write_scene(base: dict, folder: Path, changes: dict, points) -> Path:
+    """``folder/scene.toml``: the scene dict with ``section.key`` changes (None removes) and points."""
+    from ddenrich.acquisition.experiments.sampling_density import scene_toml
+
+    d = json.loads(json.dumps(base))
+    for dotted, value in changes.items():
+        section, key = dotted.split(".", 1)
+        if value is None:
+            d.get(section, {}).pop(key, None)
         else:
-            text += f"\n[sites]\n{block}\n"
-    path = folder / src.name
-    path.write_text(text)
+            d.setdefault(section, {})[key] = value
+    d["scene"]["output"] = str(folder / "out")
+    if points is not None:
+        d.setdefault("sites", {})["points"] = [list(map(float, p)) for p in points]
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "scene.toml"
+    path.write_text(scene_toml(d, "Written by benchmarks/bench_acquire.py"))
     return path
 
 
-def run(cmd: list[str], env=None) -> tuple[float, str]:
+def top_points(cfg, n: int) -> list:
+    z = float(cfg.object.params.extent()[2])
+    return [(x, y, z) for x, y in POINTS[:n]]
+
+
+def config_changes(name: str) -> dict:
+    over = CONFIGS[name][1]
+    return {} if over is None else {**TODAY, **over}
+
+
+# -- running ------------------------------------------------------------------------------
+
+
+def run(cmd: list[str], env: dict) -> tuple[float, float, str]:
+    """(wall s, CPU s of the child processes, stdout) of a command that must succeed."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    dt = time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
-    return dt, p.stdout
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return wall, cpu, p.stdout
 
 
-def examples_done(stdout: str) -> int:
-    m = re.search(r"(\d+) examples ok", stdout)
-    return int(m.group(1)) if m else 0
+def prepare(scene: Path, env: dict) -> None:
+    """Segment and mesh once (not timed)."""
+    ddenrich = str(BIN / "ddenrich")
+    run([ddenrich, "segment", str(scene)], env)
+    run([ddenrich, "mesh", str(scene)], env)
+
+
+def parse_log_view(path: Path, stage: str = "ddenrich fine solve") -> dict:
+    """{event: (count, seconds)} of one log stage of a PETSc -log_view file (max over ranks)."""
+    out = {}
+    if not path.is_file():
+        return out
+    inside = False
+    for line in path.read_text().splitlines():
+        if line.startswith("--- Event Stage"):
+            inside = line.split(":", 1)[1].strip() == stage
+            continue
+        if inside:
+            parts = line.split()
+            if len(parts) > 4 and re.fullmatch(r"[A-Za-z]\w*", parts[0]) and parts[1].isdigit():
+                out[parts[0]] = (int(parts[1]), float(parts[3]))
+            elif line.startswith("----"):
+                inside = False
+    return out
+
+
+def database_stats(db_path: Path) -> dict:
+    """Examples ok, Newton iterations and steps of the tasks in a database, and its stamps by key."""
+    from ddenrich.database import ExampleDatabase
+
+    stats = {"examples": 0, "newton": 0, "steps": 0, "solve_s": 0.0, "stamps": {}}
+    tasks = {}
+    with ExampleDatabase.open(db_path, "r") as db:
+        for key in db.select(status="ok"):
+            e = db.example(key)
+            stats["examples"] += 1
+            stats["stamps"][key] = (np.asarray(e.stamp), np.asarray(e.mask, bool))
+            task = key.rsplit("/", 2 if "-shear/" in key else 1)[0]
+            tasks[task] = e.solver
+    for s in tasks.values():
+        stats["newton"] += int(s.get("newton_iterations", 0))
+        stats["steps"] += int(s.get("steps", 0))
+        stats["solve_s"] += float(s.get("wall_time", 0.0))
+    stats["tasks"] = len(tasks)
+    return stats
+
+
+def acquire(scene: Path, env: dict, *, mpi: int = 0) -> dict:
+    """Run (and time) ``ddenrich acquire`` of a scene; its database's statistics and PETSc events."""
+    out = scene.parent / "out"
+    log = scene.parent / "log_view.txt"
+    env = {**env, "PETSC_OPTIONS": f"-log_view :{log}"}
+    cmd = ([str(BIN / "mpiexec"), "-n", str(mpi)] if mpi else []) + [str(BIN / "ddenrich"), "acquire", str(scene), "--no-progress"]
+    wall, cpu, stdout = run(cmd, env)
+    db = next(out.glob("*.h5"))
+    stats = database_stats(db)
+    stats.update(wall=wall, cpu=cpu, events=parse_log_view(log), stdout=stdout)
+    return stats
+
+
+def detail_error(stamps: dict, ref: dict) -> float:
+    """sqrt(sum RMS(stamp - ref)^2 / sum RMS(ref)^2) over the keys both have (tradeoffs' metric)."""
+    from ddenrich.acquisition.experiments.tradeoffs import stamp_difference
+
+    num = den = 0.0
+    for key, (st, mk) in stamps.items():
+        if key not in ref:
+            continue
+        diff, rms, _ = stamp_difference(st, mk, *ref[key])
+        num += diff ** 2
+        den += rms ** 2
+    return float(np.sqrt(num / den)) if den > 0 else float("nan")
+
+
+def reference(base: dict, points, env: dict, cache: Path, log) -> dict | None:
+    """The P2 reference's stamps, acquired once into ``cache`` (keyed by the scene's settings)."""
+    changes = {**TODAY, **REFERENCE}
+    digest = hashlib.sha256(json.dumps([base, changes, points], sort_keys=True, default=str).encode()).hexdigest()[:12]
+    folder = cache / f"reference-{digest}"
+    db = folder / "out" / f"{base['scene']['name']}.h5"
+    if not db.is_file():
+        log(f"reference (P2, fine_size 0.012) not in {folder}: acquiring it once (tens of minutes here)")
+        scene = write_scene(base, folder, changes, points)
+        prepare(scene, env)
+        wall, cpu, _ = run([str(BIN / "ddenrich"), "acquire", str(scene), "--no-progress"], env)
+        log(f"reference acquired in {wall:.0f} s wall, {cpu:.0f} s CPU")
+    else:
+        log(f"reference: {db}")
+    return database_stats(db)["stamps"]
+
+
+# -- tables -------------------------------------------------------------------------------
+
+
+def per_newton(r: dict) -> dict:
+    n = max(r["newton"], 1)
+    ev = r["events"]
+    return {name: sum(ev.get(e, (0, 0.0))[1] for e in names) / n * 1e3 for name, names in EVENTS.items()}
+
+
+def factorisations(r: dict) -> int:
+    return sum(r["events"].get(e, (0, 0.0))[0] for e in ("MatLUFactorNum", "MatCholFctrNum"))
+
+
+def print_tables(results: dict, errors: dict) -> None:
+    t0 = results.get("today")
+    print(f"\n{'config':8s} {'examples':>8s} {'wall s':>7s} {'CPU s':>7s} {'ex/min wall':>11s} {'ex/min CPU':>10s} "
+          f"{'x today (wall/CPU)':>18s} {'Newton':>6s} {'LU':>5s} {'steps':>5s} {'detail err':>10s} {'/ today':>7s}")
+    for name, r in results.items():
+        rate_w, rate_c = 60 * r["examples"] / r["wall"], 60 * r["examples"] / r["cpu"]
+        if t0:
+            x = f"{rate_w / (60 * t0['examples'] / t0['wall']):.2f} / {rate_c / (60 * t0['examples'] / t0['cpu']):.2f}"
+        else:
+            x = "-"
+        e = errors.get(name, float("nan"))
+        rel = e / errors["today"] if "today" in errors and errors["today"] > 0 else float("nan")
+        print(f"{name:8s} {r['examples']:8d} {r['wall']:7.1f} {r['cpu']:7.1f} {rate_w:11.2f} {rate_c:10.2f} {x:>18s} "
+              f"{r['newton']:6d} {factorisations(r):5d} {r['steps']:5d} {e:10.4f} {rel:7.3f}")
+    print(f"\ntime per Newton iteration of the fine solves (ms, wall, PETSc log stage 'ddenrich fine solve'):")
+    print(f"{'config':8s} " + " ".join(f"{k:>13s}" for k in EVENTS))
+    for name, r in results.items():
+        pn = per_newton(r)
+        print(f"{name:8s} " + " ".join(f"{pn[k]:13.1f}" for k in EVENTS))
+
+
+def scaling(base: dict, tmp: Path, env: dict, ranks: list[int]) -> None:
+    """Examples per minute of ``mpiexec -n K ddenrich acquire`` (new defaults, the scene's sites)."""
+    print(f"\n## MPI: mpiexec -n K ddenrich acquire, K groups of 1 rank, new defaults, the scene's own sites "
+          f"(load {os.getloadavg()[0]:.2f})")
+    seed = tmp / "mpi-base"
+    scene = write_scene(base, seed, {}, None)
+    prepare(scene, env)
+    rows = []
+    for k in ranks:
+        folder = tmp / f"mpi-{k}"
+        shutil.copytree(seed, folder)
+        s = write_scene(base, folder, {}, None)
+        r = acquire(s, env, mpi=k if k > 1 else 0)
+        writes = [float(x) for x in re.findall(r"writer: ([0-9.]+) s", r["stdout"])]
+        rows.append((k, r, writes))
+    print(f"{'K':>3s} {'examples':>8s} {'wall s':>7s} {'ex/min':>7s} {'speed-up':>8s}")
+    for k, r, writes in rows:
+        rate = 60 * r["examples"] / r["wall"]
+        print(f"{k:3d} {r['examples']:8d} {r['wall']:7.1f} {rate:7.2f} {rows[0][1]['wall'] / r['wall']:8.2f}x"
+              + (f"  (rank 0 writing {writes[0]:.1f} s)" if writes else ""))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scene", type=Path, default=ROOT / "configs" / "cube.toml")
-    ap.add_argument("--points", type=int, default=4, help="acquisition points (explicit, on the top)")
+    ap.add_argument("--scene", type=Path, default=ROOT / "configs" / "pillow.toml")
+    ap.add_argument("--points", type=int, default=1, help=f"contacts on the top face (1-{len(POINTS)})")
+    ap.add_argument("--scene-sites", action="store_true", help="acquire the scene's own sites (no accuracy)")
+    ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    ap.add_argument("--no-accuracy", action="store_true", help="skip the P2 reference comparison")
+    ap.add_argument("--mpi", default=None, help="comma-separated rank counts for the scaling table, e.g. 1,2")
+    ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "bench_acquire", help="where the reference is kept")
     args = ap.parse_args(argv)
-    ddenrich, mpiexec = str(BIN / "ddenrich"), str(BIN / "mpiexec")
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    print(f"scene {args.scene}, {args.points} acquisition points; {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}")
+
+    from ddenrich.acquisition.config import load_scene
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    cfg = load_scene(args.scene)
+    base = cfg.to_dict()
+    base.pop("demo", None)
+    points = None if args.scene_sites else top_points(cfg, args.points)
+    print(f"# bench_acquire: {args.scene}, "
+          + ("the scene's own sites" if points is None else f"{len(points)} contact(s) {points}") + ", serial")
+    print("  " + environment())
+    for name in args.configs:
+        print(f"  {name:6s} {CONFIGS[name][0]}: {config_changes(name) or '(scene as given)'}")
+    results, errors = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        base = Path(tmp) / "base"
-        base.mkdir()
-        scene = scene_copy(args.scene, base, args.points)
-        # mesh once (coarse, segmentation, fine meshes): not part of the timing
-        run([ddenrich, "segment", str(scene)], env)
-        run([ddenrich, "mesh", str(scene)], env)
-        rows = []
-        for label, prefix in (("1 rank", []),
-                              ("2 ranks, 2 groups of 1", [mpiexec, "-n", "2"]),
-                              ("2 ranks, 1 group of 2", [mpiexec, "-n", "2"])):
-            folder = Path(tmp) / label.replace(" ", "_").replace(",", "")
-            shutil.copytree(base, folder)
-            s = scene_copy(args.scene, folder, args.points)
-            extra = ["--ranks-per-example", "2"] if "group of 2" in label else []
-            dt, out = run(prefix + [ddenrich, "acquire", str(s), "--no-progress", *extra], env)
-            n = examples_done(out)
-            rows.append((label, dt, n))
-    t1 = rows[0][1] / max(rows[0][2], 1)
-    print(f"{'run':28s} {'wall s':>8s} {'examples':>9s} {'per min':>8s} {'speed-up':>9s}")
-    for label, dt, n in rows:
-        rate = 60.0 * n / dt if dt > 0 else float("nan")
-        print(f"{label:28s} {dt:8.1f} {n:9d} {rate:8.1f} {t1 / (dt / max(n, 1)):9.2f}x")
+        tmp = Path(tmp)
+        ref = None
+        if not args.no_accuracy and points is not None:
+            ref = reference(base, points, env, args.cache, print)
+        seed = tmp / "seed"
+        prepare(write_scene(base, seed, {}, points), env)
+        for name in args.configs:
+            folder = tmp / name
+            shutil.copytree(seed, folder)
+            scene = write_scene(base, folder, config_changes(name), points)
+            r = acquire(scene, env)
+            results[name] = r
+            if ref is not None:
+                errors[name] = detail_error(r["stamps"], ref)
+            print(f"  {name}: {r['examples']} examples in {r['wall']:.1f} s wall, {r['cpu']:.1f} s CPU, "
+                  f"{r['newton']} Newton its (load {os.getloadavg()[0]:.2f})", flush=True)
+        print_tables(results, errors)
+        if args.mpi:
+            scaling(base, tmp, env, [int(k) for k in args.mpi.split(",")])
+    print(f"\n(load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())})")
     return 0
 
 
