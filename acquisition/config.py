@@ -88,7 +88,9 @@ class ObjectConfig:
 class MeshConfig:
     coarse_size: float = option(doc="element size of the coarse mesh (the real-time simulator's)", unit="length", check=positive)
     fine_size: float = option(doc="element size of the fine mesh within stamp.radius of the acquisition point", unit="length", check=positive)
-    grading: float | None = option(None, doc="distance beyond stamp.radius over which the size grows from fine_size to coarse_size (default stamp.radius)", unit="length", check=positive)
+    fine_radius: float | None = option(None, doc="radius around the acquisition point meshed at fine_size (default the stamp radius, or the tool's reach if larger)", unit="length", check=positive)
+    grading: float | None = option(None, doc="distance beyond the fine radius over which the size grows from fine_size to far_size (default stamp.radius)", unit="length", check=positive)
+    far_size: float | None = option(None, doc="element size of a generated shape's fine mesh beyond the graded zone (default coarse_size; a user mesh keeps its own)", unit="length", check=positive)
     uniform_fine: bool = option(False, doc="mesh the whole object at fine_size (a baseline for the graded mesh)")
     degree: Literal[1, 2] = option(2, doc="Lagrange degree of the fine displacement")
     fine_extent: float | None = option(None, doc="solve the fine problem only on the fine mesh's cells within this distance of the acquisition point, with the coarse counterpart's displacement prescribed on the cut (the detail lives within the stamp; at least sqrt(2) x stamp.radius, the stamp's corners); none: the whole object", unit="length", check=positive)
@@ -97,12 +99,15 @@ class MeshConfig:
     def _validate(self):
         if self.fine_size > self.coarse_size:
             yield "fine_size", f"expected fine_size <= coarse_size ({self.coarse_size}), got {self.fine_size}"
+        if self.far_size is not None and self.far_size < self.fine_size:
+            yield "far_size", f"expected far_size >= fine_size ({self.fine_size}), got {self.far_size}"
 
 
 @dataclass(frozen=True, kw_only=True)
 class SolverConfig:
     formulation: Literal["displacement", "mixed"] = option("displacement", doc="displacement (P1/P2) or mixed u-p (Taylor-Hood P2-P1) for near-incompressible materials")
     linear: Literal["mumps", "superlu_dist", "gamg"] = option("mumps", doc="linear solver of each Newton step: direct MUMPS, direct SuperLU_dist, or CG/GMRES with GAMG and the rigid-body near-nullspace")
+    factorization: Literal["lu", "ldlt"] = option("lu", doc="MUMPS factorisation of the tangent: lu, or ldlt (symmetric indefinite L D L^T, half the flops), used when the tangent is symmetric (no Coulomb friction; else lu)")
     line_search: Literal["l2", "bt", "basic", "cp"] = option("l2", doc="SNES line search (full Newton steps, 'basic', diverge on contact)")
     rtol: float = option(1e-8, doc="relative residual tolerance of Newton", check=in_range(0.0, 1.0, lo_open=True, hi_open=True))
     atol: float = option(1e-10, doc="absolute residual tolerance of Newton", check=positive)

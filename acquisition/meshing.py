@@ -5,9 +5,10 @@ a coarse mesh; the examples come from high-resolution solves):
 
 * the **coarse** mesh, uniform at ``mesh.coarse_size``: what a real-time simulator uses;
 * a **fine** mesh per acquisition point p, graded by gmsh size fields: ``mesh.fine_size``
-  within the fine radius R of p (the stamp radius, or the tool's reach if larger), growing
-  linearly to ``mesh.coarse_size`` over ``mesh.grading`` beyond it ("model only what the
-  scene requires"); ``mesh.uniform_fine`` meshes everything at ``fine_size`` (a baseline).
+  within the fine radius R of p (``mesh.fine_radius``, default the stamp radius, or the
+  tool's reach if larger), growing linearly to ``mesh.far_size`` (default
+  ``mesh.coarse_size``) over ``mesh.grading`` beyond it ("model only what the scene
+  requires"); ``mesh.uniform_fine`` meshes everything at ``fine_size`` (a baseline).
 
 Meshes are written as ``.msh`` (gmsh 4.1) under ``<output>/meshes/``, each with a JSON
 sidecar ``<file>.json`` holding the hash of its inputs; a rerun whose inputs are unchanged
@@ -61,6 +62,7 @@ __all__ = [
     "build_coarse_mesh",
     "build_fine_mesh",
     "check_volume_mesh",
+    "far_size",
     "fine_radius",
     "load_mesh",
     "mesh_arrays",
@@ -618,9 +620,12 @@ def _is_own_file(path: Path) -> bool:
 def fine_radius(cfg) -> float:
     """R: the radius around p meshed at ``fine_size``.
 
-    The stamp radius, or the tool's reach (its radius, or a probe's tip radius, plus the
-    longest drag of a shear pattern) if that is larger.
+    ``mesh.fine_radius`` when given; else the stamp radius, or the tool's reach (its
+    radius, or a probe's tip radius, plus the longest drag of a shear pattern) if that is
+    larger.
     """
+    if cfg.mesh.fine_radius is not None:
+        return float(cfg.mesh.fine_radius)
     tool = cfg.tool.params.radius
     reach = tool
     for pattern in cfg.patterns:
@@ -628,6 +633,11 @@ def fine_radius(cfg) -> float:
         r = getattr(p, "tip_radius", tool)
         reach = max(reach, r + max(getattr(p, "drags", (0.0,))))
     return max(cfg.stamp.radius, reach)
+
+
+def far_size(cfg) -> float:
+    """Element size of a generated fine mesh beyond its graded zone (``mesh.far_size``, default coarse_size)."""
+    return float(cfg.mesh.far_size) if cfg.mesh.far_size is not None else float(cfg.mesh.coarse_size)
 
 
 def point_tag(point) -> str:
@@ -661,6 +671,8 @@ def _inputs(cfg, kind: str, point=None) -> dict:
         d["point"] = [float(v) for v in point]
         d["radius"] = fine_radius(cfg)
         d["grading"] = cfg.mesh.grading if cfg.mesh.grading is not None else cfg.stamp.radius
+        if cfg.mesh.far_size is not None:  # only when set: the files of unchanged configs stay valid
+            d["far_size"] = far_size(cfg)
     return d
 
 
@@ -780,11 +792,11 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
             th = f.add("Threshold")
             f.setNumber(th, "InField", d)
             f.setNumber(th, "SizeMin", m.fine_size)
-            f.setNumber(th, "SizeMax", m.coarse_size)
+            f.setNumber(th, "SizeMax", far_size(cfg))
             f.setNumber(th, "DistMin", radius)
             f.setNumber(th, "DistMax", radius + grading)
             f.setAsBackgroundMesh(th)
-            opt("Mesh.MeshSizeMax", m.coarse_size)
+            opt("Mesh.MeshSizeMax", far_size(cfg))
         gmsh.model.mesh.generate(3)
         seconds = time.perf_counter() - t0
         nodes, tets, q = _qualities(gmsh)
@@ -992,8 +1004,9 @@ def build_fine_mesh(cfg, point, out_dir=None, comm=None, *, tag: str | None = No
     """The fine mesh for the acquisition point p, graded by gmsh size fields.
 
     Element size ``mesh.fine_size`` within :func:`fine_radius` R of p, growing linearly
-    to ``mesh.coarse_size`` at R + ``mesh.grading`` (default ``stamp.radius``) (a gmsh
-    Threshold field on the distance |x - p|). With ``mesh.uniform_fine = true`` the whole
+    to :func:`far_size` (``mesh.far_size``, default ``mesh.coarse_size``) at R +
+    ``mesh.grading`` (default ``stamp.radius``) (a gmsh Threshold field on the distance
+    |x - p|). With ``mesh.uniform_fine = true`` the whole
     object is meshed at ``fine_size`` (one file, ``fine-uniform.msh``, for every point).
 
     Parameters

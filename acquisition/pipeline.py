@@ -61,7 +61,8 @@ EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "c
 #: [solver] keys that change how hard the solver tries, not what a converged solve is:
 #: changing them keeps the examples (so a rerun with --retry-failed can use them).
 SOLVER_ROBUSTNESS_KEYS = ("linear", "line_search", "max_newton", "initial_step", "min_step",
-                          "max_step", "grow", "easy_iterations", "lag_jacobian", "reuse_problem", "warm_start")
+                          "max_step", "grow", "easy_iterations", "lag_jacobian", "reuse_problem", "warm_start",
+                          "factorization")
 #: Sections the object record (quadrature, surface, segmentation) depends on.
 OBJECT_INPUTS = ("object", "mesh", "descriptors", "sites")
 
@@ -575,12 +576,14 @@ class AcquireSummary:
     interrupted: bool = False
     failures: list = field(default_factory=list)
     groups: int = 1
+    write_seconds: float = 0.0
 
     def text(self) -> str:
         lines = [
             f"acquisition: {self.done} tasks solved, {self.failed} failed, {self.skipped} skipped "
             f"(already in the database) of {self.tasks}; {self.examples_ok} examples ok, "
-            f"{self.examples_failed} failed; {format_seconds(self.seconds)} on {self.groups} group(s)",
+            f"{self.examples_failed} failed; {format_seconds(self.seconds)} on {self.groups} group(s) "
+            f"(database writes {self.write_seconds:.1f} s)",
             f"database: {self.database}",
         ]
         for f in self.failures:
@@ -696,7 +699,7 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
             summary.groups = n_groups
         if n_groups > 1 or group.size != world.size:
             coarse = _coarse_on(cfg, group)
-        mine = [t for i, t in enumerate(todo) if i % n_groups == color]
+        mine = share_tasks(todo, n_groups, color, by_point=cfg.solver.reuse_problem)
         bar = Progress(len(todo), "tasks", enabled=rank0 and progress)
         if rank0:
             say(f"acquisition: {len(todo)} tasks to solve ({summary.skipped} already done), "
@@ -704,9 +707,11 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
 
         def commit(task_label: str, examples: list[Example]) -> None:
             ok = sum(e.status == "ok" for e in examples)
+            t_write = time.perf_counter()
             with db.transaction():  # one atomic commit per task
                 for e in examples:
                     db.add_example(e, replace=db.has_example(e.key))
+            summary.write_seconds += time.perf_counter() - t_write
             summary.examples_ok += ok
             summary.examples_failed += len(examples) - ok
             if ok == len(examples):
@@ -729,6 +734,9 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
                     commit(*msg)
 
         others = {r for r in range(world.size) if r != 0 and r % ranks_per_example == 0 and r // ranks_per_example < n_groups}
+        # results go to rank 0 without waiting for it (a blocking send of a large message
+        # waits until rank 0, busy with its own task, posts the receive)
+        sends = []
         # Ctrl-C once: finish the task in flight, then stop. Twice: abandon it (nothing of it
         # is written; the watchdog exits hard if a C library swallowed the interrupt).
         with GracefulInterrupt("finishing the current task; press Ctrl-C again to abandon it",
@@ -746,8 +754,9 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
                         commit(task.label, examples)
                         drain(False, others)
                     else:
-                        world.send((task.label, examples), dest=0, tag=_TAG_RESULT)
+                        sends.append(world.isend((task.label, examples), dest=0, tag=_TAG_RESULT))
             if group.rank == 0 and not rank0:
+                MPI.Request.waitall(sends)
                 world.send(None, dest=0, tag=_TAG_DONE)
             if rank0:
                 drain(True, others)
@@ -760,6 +769,16 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
     summary.interrupted = stop.requested and summary.done + summary.failed + summary.skipped < summary.tasks
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+def share_tasks(tasks: list[Task], n_groups: int, color: int, *, by_point: bool = False) -> list[Task]:
+    """The tasks group ``color`` of ``n_groups`` solves: every n-th task, or with ``by_point``
+    (``solver.reuse_problem``: a point's patterns share one fine problem) every n-th point's
+    tasks, when there are at least as many points as groups."""
+    points = list(dict.fromkeys(t.point for t in tasks))
+    if by_point and len(points) >= n_groups:
+        return [t for t in tasks if points.index(t.point) % n_groups == color]
+    return [t for i, t in enumerate(tasks) if i % n_groups == color]
 
 
 def _coarse_on(cfg, comm):

@@ -64,7 +64,7 @@ POINTS = [(0.05, 0.03), (-0.1, -0.06), (0.12, -0.08), (-0.05, 0.09)]
 
 #: The keys the speed work changed, at their values before it (the "today" pipeline).
 TODAY = {"solver.reuse_problem": False, "solver.warm_start": False, "mesh.fine_extent": None, "solver.rtol": 1e-8,
-         "solver.lag_jacobian": 1}
+         "solver.lag_jacobian": 1, "solver.factorization": "lu", "mesh.far_size": None, "mesh.fine_radius": None}
 
 #: name -> (description, overrides applied to TODAY; None: the scene as given)
 CONFIGS = {
@@ -77,6 +77,12 @@ CONFIGS = {
              {"solver.reuse_problem": True, "solver.warm_start": True}),
     "ball": ("mesh.fine_extent 0.1 alone (ball around the contact, coarse far field on the cut)",
              {"mesh.fine_extent": 0.1}),
+    "ldlt": ("solver.factorization ldlt alone (MUMPS L D L^T of the symmetric tangent)",
+             {"solver.factorization": "ldlt"}),
+    "far": ("mesh.far_size 0.04 alone (the fine mesh's far field at twice the coarse size)",
+            {"mesh.far_size": 0.04}),
+    "radius": ("mesh.fine_radius 0.045 + far_size 0.04 (fine_size within 4.5 cm only)",
+               {"mesh.fine_radius": 0.045, "mesh.far_size": 0.04}),
     "new": ("the scene as given (the new defaults)", None),
 }
 
@@ -235,7 +241,10 @@ def detail_error(stamps: dict, ref: dict) -> float:
 def reference(base: dict, points, env: dict, cache: Path, log) -> dict | None:
     """The P2 reference's stamps, acquired once into ``cache`` (keyed by the scene's settings)."""
     changes = {**TODAY, **REFERENCE}
-    digest = hashlib.sha256(json.dumps([base, changes, points], sort_keys=True, default=str).encode()).hexdigest()[:12]
+    # what the reference's examples depend on (not the keys of the speed work, at their old values)
+    physics = {k: base.get(k) for k in ("object", "tool", "patterns", "stamp", "descriptors", "coarse")}
+    physics.update(coarse_size=base["mesh"]["coarse_size"], penalty=base.get("solver", {}).get("penalty"))
+    digest = hashlib.sha256(json.dumps([physics, REFERENCE, points], sort_keys=True, default=str).encode()).hexdigest()[:12]
     folder = cache / f"reference-{digest}"
     db = folder / "out" / f"{base['scene']['name']}.h5"
     if not db.is_file():
@@ -312,16 +321,31 @@ def main(argv=None) -> int:
     ap.add_argument("--scene-sites", action="store_true", help="acquire the scene's own sites (no accuracy)")
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     ap.add_argument("--no-accuracy", action="store_true", help="skip the P2 reference comparison")
+    ap.add_argument("--press-only", action="store_true", help="only the scene's press patterns (quicker)")
+    ap.add_argument("--try", dest="extra", action="append", default=[], metavar="NAME:section.key=value,...",
+                    help="an extra configuration: today's with these keys changed (values as TOML/JSON scalars)")
     ap.add_argument("--mpi", default=None, help="comma-separated rank counts for the scaling table, e.g. 1,2")
     ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "bench_acquire", help="where the reference is kept")
     args = ap.parse_args(argv)
 
     from ddenrich.acquisition.config import load_scene
 
+    for spec in args.extra:
+        name, _, pairs = spec.partition(":")
+        changes = {}
+        for pair in filter(None, pairs.split(",")):
+            key, _, value = pair.partition("=")
+            changes[key.strip()] = None if value.strip() == "none" else json.loads(value.strip())
+        CONFIGS[name] = (f"extra: {pairs}", changes)
+        args.configs.append(name)
+
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     cfg = load_scene(args.scene)
     base = cfg.to_dict()
     base.pop("demo", None)
+    full_base = base
+    if args.press_only:
+        base = {**base, "patterns": [p for p in base["patterns"] if p["kind"] == "press"]}
     points = None if args.scene_sites else top_points(cfg, args.points)
     print(f"# bench_acquire: {args.scene}, "
           + ("the scene's own sites" if points is None else f"{len(points)} contact(s) {points}") + ", serial")
@@ -333,13 +357,14 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         ref = None
         if not args.no_accuracy and points is not None:
-            ref = reference(base, points, env, args.cache, print)
+            ref = reference(full_base, points, env, args.cache, print)
         seed = tmp / "seed"
         prepare(write_scene(base, seed, {}, points), env)
         for name in args.configs:
             folder = tmp / name
             shutil.copytree(seed, folder)
             scene = write_scene(base, folder, config_changes(name), points)
+            run([str(BIN / "ddenrich"), "mesh", str(scene)], env)  # new meshes only where [mesh] changes them
             r = acquire(scene, env)
             results[name] = r
             if ref is not None:
