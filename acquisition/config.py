@@ -107,6 +107,7 @@ class MeshConfig:
 class SolverConfig:
     formulation: Literal["displacement", "mixed"] = option("displacement", doc="displacement (P1/P2) or mixed u-p (Taylor-Hood P2-P1) for near-incompressible materials")
     linear: Literal["mumps", "superlu_dist", "gamg"] = option("mumps", doc="linear solver of each Newton step: direct MUMPS, direct SuperLU_dist, or CG/GMRES with GAMG and the rigid-body near-nullspace")
+    matrix: Literal["aij", "baij"] = option("aij", doc="PETSc matrix the tangent is assembled into: aij, or baij (3 x 3 blocks of the displacement formulation: half the assembly time, copied into aij for the factorisation)")
     factorization: Literal["lu", "ldlt"] = option("lu", doc="MUMPS factorisation of the tangent: lu, or ldlt (symmetric indefinite L D L^T, half the flops), used when the tangent is symmetric (no Coulomb friction; else lu)")
     line_search: Literal["l2", "bt", "basic", "cp"] = option("l2", doc="SNES line search (full Newton steps, 'basic', diverge on contact)")
     rtol: float = option(1e-8, doc="relative residual tolerance of Newton", check=in_range(0.0, 1.0, lo_open=True, hi_open=True))

@@ -72,6 +72,18 @@ def _residual_satisfied_bcs(_snes, x, b, u, residual, bcs):
     b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
 
+def _jacobian_blocked(_snes, x, J, P, u, jacobian, bcs, blocked):
+    """SNES Jacobian assembled into the 3 x 3 block matrix ``blocked`` (BAIJ inserts a P1/P2
+    displacement tangent in half the time of AIJ, measured) and copied into J (AIJ, what
+    MUMPS factors; the copy keeps J's nonzero pattern, so the symbolic analysis is kept)."""
+    dolfinx.la.petsc._ghost_update(x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+    fem.petsc.assign(x, u)
+    blocked.zeroEntries()
+    fem.petsc.assemble_matrix(blocked, jacobian, bcs, diag=1.0)
+    blocked.assemble()
+    blocked.convert("aij", out=J)
+
+
 class ContactProblem:
     """Spaces, forms, SNES and state of the fine solves on one mesh.
 
@@ -269,10 +281,22 @@ class ContactProblem:
             _residual_satisfied_bcs, self.problem.b, kargs={"u": self.w, "residual": self.problem.F, "bcs": self.bcs}
         )
         self.snes.setConvergenceHistory(reset=True)
+        self.A = self.problem.A
+        if scfg.matrix == "baij" and not self.mixed:
+            # the pattern is filled by a first assembly (an empty preallocated matrix would
+            # be compressed to nothing by its assembly)
+            self._blocked = fem.petsc.create_matrix(self.problem.J, kind="baij")
+            self._blocked.zeroEntries()
+            fem.petsc.assemble_matrix(self._blocked, self.problem.J, self.bcs, diag=1.0)
+            self._blocked.assemble()
+            self.A = PETSc.Mat()
+            self._blocked.convert("aij", out=self.A)
+            self.snes.setJacobian(_jacobian_blocked, self.A, self.A, kargs={
+                "u": self.w, "jacobian": self.problem.J, "bcs": self.bcs, "blocked": self._blocked})
         if scfg.linear == "gamg":
             if self.mixed:
                 raise ValueError("solver.linear: 'gamg' needs formulation = 'displacement' (the mixed system is a saddle point); use 'mumps'")
-            self.problem.A.setNearNullSpace(rigid_body_modes(self.W))
+            self.A.setNearNullSpace(rigid_body_modes(self.W))
 
     def _measurements(self, cfg, tangential):
         """Force forms, det F and gap expressions, the owned free facets."""

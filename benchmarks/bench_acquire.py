@@ -64,7 +64,8 @@ POINTS = [(0.05, 0.03), (-0.1, -0.06), (0.12, -0.08), (-0.05, 0.09)]
 
 #: The keys the speed work changed, at their values before it (the "today" pipeline).
 TODAY = {"solver.reuse_problem": False, "solver.warm_start": False, "mesh.fine_extent": None, "solver.rtol": 1e-8,
-         "solver.lag_jacobian": 1, "solver.factorization": "lu", "mesh.far_size": None, "mesh.fine_radius": None}
+         "solver.lag_jacobian": 1, "solver.factorization": "lu", "solver.matrix": "aij", "mesh.far_size": None,
+         "mesh.fine_radius": None}
 
 #: name -> (description, overrides applied to TODAY; None: the scene as given)
 CONFIGS = {
@@ -79,10 +80,9 @@ CONFIGS = {
              {"mesh.fine_extent": 0.1}),
     "ldlt": ("solver.factorization ldlt alone (MUMPS L D L^T of the symmetric tangent)",
              {"solver.factorization": "ldlt"}),
-    "far": ("mesh.far_size 0.04 alone (the fine mesh's far field at twice the coarse size)",
-            {"mesh.far_size": 0.04}),
-    "radius": ("mesh.fine_radius 0.045 + far_size 0.04 (fine_size within 4.5 cm only)",
-               {"mesh.fine_radius": 0.045, "mesh.far_size": 0.04}),
+    "baij": ("solver.matrix baij alone (the tangent assembled in 3 x 3 blocks)", {"solver.matrix": "baij"}),
+    "far": ("mesh.far_size 0.03 alone (the fine mesh's far field at 1.5 x the coarse size)",
+            {"mesh.far_size": 0.03}),
     "new": ("the scene as given (the new defaults)", None),
 }
 

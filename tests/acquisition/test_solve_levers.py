@@ -3,8 +3,8 @@
 Each option changes how the fine solve gets to the solution, not the solution: the
 truncated domain with the exact far field of a full solve on its cut reproduces the full
 solve inside (and reports the far field outside); a kept problem and a warm-started shear
-give the fresh solves' examples; the lagged LU (GMRES) and a looser Newton tolerance agree
-with a fresh LU to the tolerance. The block and scene are those of ``test_solve.py``, at P1
+give the fresh solves' examples; the lagged LU (GMRES), the L D L^T factorisation of a
+block-assembled tangent and a looser Newton tolerance agree with a fresh LU to the tolerance. The block and scene are those of ``test_solve.py``, at P1
 (seconds a solve).
 """
 
@@ -142,8 +142,9 @@ def test_warm_start_needs_the_kept_problem():
         scene(mesh=P1, solver={"warm_start": True})
 
 
-@pytest.mark.parametrize("keys, tol", [({"lag_jacobian": 2}, 1e-6), ({"rtol": 1e-6}, 1e-4)])
-def test_lagged_lu_and_a_looser_tolerance_agree_with_a_fresh_lu(block, full_press, keys, tol):
+@pytest.mark.parametrize("keys, tol", [({"lag_jacobian": 2}, 1e-6), ({"rtol": 1e-6}, 1e-4),
+                                       ({"factorization": "ldlt", "matrix": "baij"}, 1e-9)])
+def test_lagged_lu_ldlt_and_a_looser_tolerance_agree_with_a_fresh_lu(block, full_press, keys, tol):
     from ddenrich.acquisition.solve import release_problems, solve_fine
 
     cfg, full = full_press
