@@ -107,12 +107,13 @@ class MeshConfig:
 class SolverConfig:
     formulation: Literal["displacement", "mixed"] = option("displacement", doc="displacement (P1/P2) or mixed u-p (Taylor-Hood P2-P1) for near-incompressible materials")
     linear: Literal["mumps", "superlu_dist", "gamg"] = option("mumps", doc="linear solver of each Newton step: direct MUMPS, direct SuperLU_dist, or CG/GMRES with GAMG and the rigid-body near-nullspace")
-    matrix: Literal["aij", "baij"] = option("aij", doc="PETSc matrix the tangent is assembled into: aij, or baij (3 x 3 blocks of the displacement formulation: half the assembly time, copied into aij for the factorisation)")
-    factorization: Literal["lu", "ldlt"] = option("lu", doc="MUMPS factorisation of the tangent: lu, or ldlt (symmetric indefinite L D L^T, half the flops), used when the tangent is symmetric (no Coulomb friction; else lu)")
+    matrix: Literal["aij", "baij"] = option("baij", doc="PETSc matrix the tangent is assembled into: aij, or baij (3 x 3 blocks of the displacement formulation: half the assembly time, copied into aij for the factorisation)")
+    factorization: Literal["lu", "ldlt"] = option("ldlt", doc="MUMPS factorisation of the tangent: lu, or ldlt (symmetric indefinite L D L^T, half the flops), used when the tangent is symmetric (no Coulomb friction; else lu)")
     line_search: Literal["l2", "bt", "basic", "cp"] = option("l2", doc="SNES line search (full Newton steps, 'basic', diverge on contact)")
-    rtol: float = option(1e-8, doc="relative residual tolerance of Newton", check=in_range(0.0, 1.0, lo_open=True, hi_open=True))
+    rtol: float = option(1e-6, doc="relative residual tolerance of Newton (of each load step's initial residual; 1e-6 and 1e-8 give the same stamps to 4 digits on the pillow, 1e-8 costs ~10 % more iterations)", check=in_range(0.0, 1.0, lo_open=True, hi_open=True))
     atol: float = option(1e-10, doc="absolute residual tolerance of Newton", check=positive)
-    max_newton: int = option(30, doc="Newton iterations per load step before the step is cut", check=in_range(1, 1000))
+    divergence: float = option(10.0, doc="a load step whose Newton residual exceeds this factor times its initial residual is cut at once (SNES divergence tolerance): a line-search step into another contact state (the residual jumps 10-300x) does not recover within max_newton", check=in_range(1.0, 1e12, lo_open=True))
+    max_newton: int = option(20, doc="Newton iterations per load step before the step is cut (converged pillow steps take 2-15)", check=in_range(1, 1000))
     initial_step: float = option(0.25, doc="first load increment, as a fraction of the pattern's load", check=in_range(0.0, 1.0, lo_open=True))
     first_increment: float = option(0.5, doc="cap on the first increment of each stage (depth or drag, where no predictor exists yet), as a fraction of mesh.fine_size", check=positive)
     min_step: float = option(1.0 / 256, doc="smallest load increment; below it the example fails", check=in_range(0.0, 1.0, lo_open=True))
@@ -121,8 +122,8 @@ class SolverConfig:
     easy_iterations: int = option(6, doc="a step that converged in at most this many iterations is easy", check=in_range(1, 1000))
     penalty: float = option(100.0, doc="contact penalty k = penalty * E_outer / mesh.fine_size (E of the outermost layer); 100 keeps the penetration at most 0.62 % of the depth on the pillow (50: up to 1.03 %, 20: 1.3 %, measured; Newton iterations alike)", check=positive)
     quadrature_degree: int = option(4, doc="quadrature degree of the hyperelastic forms of P2 / mixed elements and of the contact terms (P1 strain energies use 1 point per cell, which is exact)", check=in_range(1, 20))
-    reuse_problem: bool = option(False, doc="keep the fine mesh and its solver (compiled forms, sparsity, factorisation) for the next pattern at the same acquisition point")
-    warm_start: bool = option(False, doc="start a press (or a shear's press stage) from the deepest converged press state at the same point, and land the press on the depths the point's other patterns start from; needs reuse_problem")
+    reuse_problem: bool = option(True, doc="keep the fine mesh and its solver (compiled forms, sparsity, factorisation) for the next pattern at the same acquisition point")
+    warm_start: bool = option(True, doc="start a press (or a shear's press stage) from the deepest converged press state at the same point, and land the press on the depths the point's other patterns start from; needs reuse_problem")
     lag_jacobian: int = option(1, doc="refresh the preconditioner (LU factors / AMG setup) every this many Newton iterations; the Jacobian is still assembled every iteration and the lagged factors precondition GMRES (1: a fresh factorisation every iteration)", check=in_range(1, 100))
 
     def _validate(self):

@@ -835,7 +835,7 @@ def _build(cfg, kind: str, point, path: Path, comm, verbose: bool, force: bool) 
     meta, reused = _on_root(comm, make)
     keep = kind != "coarse" and cfg.solver.reuse_problem
     if keep and reused and _KEPT_MESH and _KEPT_MESH[0][0] == (str(path), meta.get("hash")) and _KEPT_MESH[0][1] is comm:
-        return _KEPT_MESH[0][2]
+        return dataclasses.replace(_KEPT_MESH[0][2], reused=True)
     data = load_mesh(path, comm, verbose=verbose)
     stats = mesh_stats(data.mesh, min_quality=meta.get("min_quality"), seconds=meta.get("seconds"))
     out = SceneMesh(path=path, data=data, stats=stats, kind=kind, point=None if point is None else tuple(map(float, point)), reused=reused)

@@ -62,7 +62,7 @@ EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "c
 #: changing them keeps the examples (so a rerun with --retry-failed can use them).
 SOLVER_ROBUSTNESS_KEYS = ("linear", "line_search", "max_newton", "initial_step", "min_step",
                           "max_step", "grow", "easy_iterations", "lag_jacobian", "reuse_problem", "warm_start",
-                          "factorization", "matrix")
+                          "factorization", "matrix", "divergence")
 #: Sections the object record (quadrature, surface, segmentation) depends on.
 OBJECT_INPUTS = ("object", "mesh", "descriptors", "sites")
 

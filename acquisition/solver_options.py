@@ -43,6 +43,7 @@ def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
         "snes_atol": s.atol,
         "snes_stol": 0.0,
         "snes_max_it": s.max_newton,
+        "snes_divergence_tolerance": s.divergence,
         "snes_max_funcs": 100000,
         "snes_lag_preconditioner": s.lag_jacobian,
     }

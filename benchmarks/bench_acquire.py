@@ -65,12 +65,16 @@ POINTS = [(0.05, 0.03), (-0.1, -0.06), (0.12, -0.08), (-0.05, 0.09)]
 #: The keys the speed work changed, at their values before it (the "today" pipeline).
 TODAY = {"solver.reuse_problem": False, "solver.warm_start": False, "mesh.fine_extent": None, "solver.rtol": 1e-8,
          "solver.lag_jacobian": 1, "solver.factorization": "lu", "solver.matrix": "aij", "mesh.far_size": None,
-         "mesh.fine_radius": None}
+         "mesh.fine_radius": None, "solver.divergence": 1e4, "solver.max_newton": 30}
 
-#: name -> (description, overrides applied to TODAY; None: the scene as given)
+#: name -> (description, overrides applied to TODAY; None: the scene as given). "main" is
+#: special: the scene file and the code of the ``--main`` revision (``git archive``).
 CONFIGS = {
-    "today": ("the default config before the speed work (every lever off)", {}),
+    "main": ("today's pipeline: the scene and the code of the --main revision", None),
+    "today": ("today's settings with the current code (every lever off)", {}),
     "rtol": ("solver.rtol 1e-6 alone", {"solver.rtol": 1e-6}),
+    "diverge": ("solver.divergence 10 + max_newton 20 alone (a blown-up step is cut at once)",
+                {"solver.divergence": 10.0, "solver.max_newton": 20}),
     "lag": ("LU lagged 2 Newton its (GMRES on the fresh Jacobian) alone", {"solver.lag_jacobian": 2}),
     "reuse": ("solver.reuse_problem alone (mesh, forms, sparsity, MUMPS analysis kept per point)",
               {"solver.reuse_problem": True}),
@@ -146,6 +150,34 @@ def top_points(cfg, n: int) -> list:
 def config_changes(name: str) -> dict:
     over = CONFIGS[name][1]
     return {} if over is None else {**TODAY, **over}
+
+
+def revision_tree(rev: str, tmp: Path) -> tuple[Path, str]:
+    """``git archive`` of a revision's packages as ``<tmp>/rev/ddenrich`` (put it on PYTHONPATH:
+    a subprocess then imports that revision's ddenrich), and its short hash."""
+    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True, capture_output=True,
+                         text=True).stdout.strip()
+    pkg = tmp / "rev" / "ddenrich"
+    pkg.mkdir(parents=True)
+    data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", sha, "acquisition", "database",
+                           "descriptors", "runtime"], check=True, capture_output=True).stdout
+    import io
+    import tarfile
+
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(pkg, filter="data")
+    return pkg.parent, sha
+
+
+def scene_at(rev: str, scene: Path) -> dict:
+    """The scene file as it is at a revision (the current file when it is not in the repository)."""
+    try:
+        rel = scene.resolve().relative_to(ROOT)
+        text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{rel}"], check=True, capture_output=True,
+                              text=True).stdout
+    except (ValueError, subprocess.CalledProcessError):
+        text = scene.read_text()
+    return tomllib.loads(text)
 
 
 # -- running ------------------------------------------------------------------------------
@@ -272,9 +304,10 @@ def factorisations(r: dict) -> int:
 
 
 def print_tables(results: dict, errors: dict) -> None:
-    t0 = results.get("today")
+    base = "main" if "main" in results else "today"
+    t0 = results.get(base)
     print(f"\n{'config':8s} {'examples':>8s} {'wall s':>7s} {'CPU s':>7s} {'ex/min wall':>11s} {'ex/min CPU':>10s} "
-          f"{'x today (wall/CPU)':>18s} {'Newton':>6s} {'LU':>5s} {'steps':>5s} {'detail err':>10s} {'/ today':>7s}")
+          f"{'x ' + base + ' (wall/CPU)':>18s} {'Newton':>6s} {'LU':>5s} {'steps':>5s} {'detail err':>10s} {'/ ' + base:>7s}")
     for name, r in results.items():
         rate_w, rate_c = 60 * r["examples"] / r["wall"], 60 * r["examples"] / r["cpu"]
         if t0:
@@ -282,7 +315,7 @@ def print_tables(results: dict, errors: dict) -> None:
         else:
             x = "-"
         e = errors.get(name, float("nan"))
-        rel = e / errors["today"] if "today" in errors and errors["today"] > 0 else float("nan")
+        rel = e / errors[base] if base in errors and errors[base] > 0 else float("nan")
         print(f"{name:8s} {r['examples']:8d} {r['wall']:7.1f} {r['cpu']:7.1f} {rate_w:11.2f} {rate_c:10.2f} {x:>18s} "
               f"{r['newton']:6d} {factorisations(r):5d} {r['steps']:5d} {e:10.4f} {rel:7.3f}")
     print(f"\ntime per Newton iteration of the fine solves (ms, wall, PETSc log stage 'ddenrich fine solve'):")
@@ -292,26 +325,26 @@ def print_tables(results: dict, errors: dict) -> None:
         print(f"{name:8s} " + " ".join(f"{pn[k]:13.1f}" for k in EVENTS))
 
 
-def scaling(base: dict, tmp: Path, env: dict, ranks: list[int]) -> None:
-    """Examples per minute of ``mpiexec -n K ddenrich acquire`` (new defaults, the scene's sites)."""
-    print(f"\n## MPI: mpiexec -n K ddenrich acquire, K groups of 1 rank, new defaults, the scene's own sites "
+def scaling(runs: dict, tmp: Path, ranks: list[int]) -> None:
+    """Examples per minute of ``mpiexec -n K ddenrich acquire`` on the scene's own sites (K groups of
+    one rank), for each ``runs[name] = (scene dict, env)``; with rank 0's database write time."""
+    print(f"\n## MPI: mpiexec -n K ddenrich acquire, K groups of 1 rank, the scene's own sites "
           f"(load {os.getloadavg()[0]:.2f})")
-    seed = tmp / "mpi-base"
-    scene = write_scene(base, seed, {}, None)
-    prepare(scene, env)
-    rows = []
-    for k in ranks:
-        folder = tmp / f"mpi-{k}"
-        shutil.copytree(seed, folder)
-        s = write_scene(base, folder, {}, None)
-        r = acquire(s, env, mpi=k if k > 1 else 0)
-        writes = [float(x) for x in re.findall(r"writer: ([0-9.]+) s", r["stdout"])]
-        rows.append((k, r, writes))
-    print(f"{'K':>3s} {'examples':>8s} {'wall s':>7s} {'ex/min':>7s} {'speed-up':>8s}")
-    for k, r, writes in rows:
-        rate = 60 * r["examples"] / r["wall"]
-        print(f"{k:3d} {r['examples']:8d} {r['wall']:7.1f} {rate:7.2f} {rows[0][1]['wall'] / r['wall']:8.2f}x"
-              + (f"  (rank 0 writing {writes[0]:.1f} s)" if writes else ""))
+    print(f"{'config':8s} {'K':>3s} {'examples':>8s} {'wall s':>7s} {'CPU s':>7s} {'ex/min':>7s} {'speed-up':>8s} "
+          f"{'writes s':>8s}")
+    for name, (base, env) in runs.items():
+        seed = tmp / f"mpi-{name}"
+        prepare(write_scene(base, seed, {}, None), env)
+        first = None
+        for k in ranks:
+            folder = tmp / f"mpi-{name}-{k}"
+            shutil.copytree(seed, folder)
+            r = acquire(write_scene(base, folder, {}, None), env, mpi=k if k > 1 else 0)
+            writes = re.findall(r"database writes ([0-9.]+) s", r["stdout"])
+            first = first or r["wall"]
+            print(f"{name:8s} {k:3d} {r['examples']:8d} {r['wall']:7.1f} {r['cpu']:7.1f} {60 * r['examples'] / r['wall']:7.2f} "
+                  f"{first / r['wall']:7.2f}x {writes[0] if writes else '-':>8s}  (load {os.getloadavg()[0]:.2f})",
+                  flush=True)
 
 
 def main(argv=None) -> int:
@@ -326,6 +359,7 @@ def main(argv=None) -> int:
                     help="an extra configuration: today's with these keys changed (values as TOML/JSON scalars)")
     ap.add_argument("--mpi", default=None, help="comma-separated rank counts for the scaling table, e.g. 1,2")
     ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "bench_acquire", help="where the reference is kept")
+    ap.add_argument("--main", default="main", help="the revision whose code and scene file are 'main' (today's pipeline)")
     args = ap.parse_args(argv)
 
     from ddenrich.acquisition.config import load_scene
@@ -341,11 +375,14 @@ def main(argv=None) -> int:
 
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     cfg = load_scene(args.scene)
-    base = cfg.to_dict()
+    base = tomllib.loads(args.scene.read_text())  # the keys the file sets (the others: each code's defaults)
     base.pop("demo", None)
-    full_base = base
+    full_base = cfg.to_dict()
+    full_base.pop("demo", None)
+    main_base = scene_at(args.main, args.scene)
     if args.press_only:
-        base = {**base, "patterns": [p for p in base["patterns"] if p["kind"] == "press"]}
+        base["patterns"] = [p for p in base["patterns"] if p["kind"] == "press"]
+        main_base["patterns"] = [p for p in main_base["patterns"] if p["kind"] == "press"]
     points = None if args.scene_sites else top_points(cfg, args.points)
     print(f"# bench_acquire: {args.scene}, "
           + ("the scene's own sites" if points is None else f"{len(points)} contact(s) {points}") + ", serial")
@@ -360,12 +397,19 @@ def main(argv=None) -> int:
             ref = reference(full_base, points, env, args.cache, print)
         seed = tmp / "seed"
         prepare(write_scene(base, seed, {}, points), env)
+        main_env = None
+        if "main" in args.configs:
+            tree, sha = revision_tree(args.main, tmp)
+            main_env = {**env, "PYTHONPATH": os.pathsep.join([str(tree)] + [p for p in [env.get("PYTHONPATH")] if p])}
+            print(f"  main = {args.main} at {sha}")
         for name in args.configs:
             folder = tmp / name
             shutil.copytree(seed, folder)
-            scene = write_scene(base, folder, config_changes(name), points)
-            run([str(BIN / "ddenrich"), "mesh", str(scene)], env)  # new meshes only where [mesh] changes them
-            r = acquire(scene, env)
+            is_main = name == "main"
+            scene = write_scene(main_base if is_main else base, folder, config_changes(name), points)
+            run_env = main_env if is_main else env
+            run([str(BIN / "ddenrich"), "mesh", str(scene)], run_env)  # new meshes only where [mesh] changes them
+            r = acquire(scene, run_env)
             results[name] = r
             if ref is not None:
                 errors[name] = detail_error(r["stamps"], ref)
@@ -373,7 +417,10 @@ def main(argv=None) -> int:
                   f"{r['newton']} Newton its (load {os.getloadavg()[0]:.2f})", flush=True)
         print_tables(results, errors)
         if args.mpi:
-            scaling(base, tmp, env, [int(k) for k in args.mpi.split(",")])
+            runs = {"new": (base, env)}
+            if main_env is not None:
+                runs = {"main": (main_base, main_env), **runs}
+            scaling(runs, tmp, [int(k) for k in args.mpi.split(",")])
     print(f"\n(load average at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())})")
     return 0
 

@@ -25,6 +25,9 @@ TOP, fine_block, scene = _ts.TOP, _ts.fine_block, _ts.scene
 pytestmark = pytest.mark.fenics
 
 P1 = {"coarse_size": 0.025, "fine_size": 0.004, "degree": 1}
+#: The reference solver: every speed option off (a fresh LU of an AIJ tangent each Newton
+#: iteration, rtol 1e-8, a new problem per solve).
+REFERENCE = {"factorization": "lu", "matrix": "aij", "rtol": 1e-8, "reuse_problem": False, "warm_start": False}
 #: A press and a shear whose press depth (6 mm) is not one of the press's depths.
 PATTERNS = [{"kind": "press", "depths": [0.004, 0.008]},
             {"kind": "shear", "depth": 0.006, "drags": [0.004], "directions": 1}]
@@ -52,7 +55,7 @@ def full_press(block):
     from ddenrich.acquisition.solve import release_problems, solve_fine
 
     release_problems()
-    cfg = scene(mesh=P1, patterns=PATTERNS)
+    cfg = scene(mesh=P1, patterns=PATTERNS, solver={"penalty": 100.0, **REFERENCE})
     return cfg, solve_fine(block, cfg, cfg.patterns[0], TOP, [0, 0, 1])
 
 
@@ -139,7 +142,7 @@ def test_warm_start_needs_the_kept_problem():
     from ddenrich.acquisition.config import ConfigError
 
     with pytest.raises(ConfigError, match="solver.warm_start"):
-        scene(mesh=P1, solver={"warm_start": True})
+        scene(mesh=P1, solver={"warm_start": True, "reuse_problem": False})
 
 
 @pytest.mark.parametrize("keys, tol", [({"lag_jacobian": 2}, 1e-6), ({"rtol": 1e-6}, 1e-4),
