@@ -65,7 +65,7 @@ POINTS = [(0.05, 0.03), (-0.1, -0.06), (0.12, -0.08), (-0.05, 0.09)]
 #: The keys the speed work changed, at their values before it (the "today" pipeline).
 TODAY = {"solver.reuse_problem": False, "solver.warm_start": False, "mesh.fine_extent": None, "solver.rtol": 1e-8,
          "solver.lag_jacobian": 1, "solver.factorization": "lu", "solver.matrix": "aij", "mesh.far_size": None,
-         "mesh.fine_radius": None, "solver.divergence": 1e4, "solver.max_newton": 30}
+         "mesh.fine_radius": None, "solver.divergence": 1e4, "solver.max_newton": 30, "solver.line_search": "l2"}
 
 #: name -> (description, overrides applied to TODAY; None: the scene as given). "main" is
 #: special: the scene file and the code of the ``--main`` revision (``git archive``).
@@ -73,6 +73,7 @@ CONFIGS = {
     "main": ("today's pipeline: the scene and the code of the --main revision", None),
     "today": ("today's settings with the current code (every lever off)", {}),
     "rtol": ("solver.rtol 1e-6 alone", {"solver.rtol": 1e-6}),
+    "cp": ("solver.line_search cp alone (critical-point line search)", {"solver.line_search": "cp"}),
     "diverge": ("solver.divergence 10 + max_newton 20 alone (a blown-up step is cut at once)",
                 {"solver.divergence": 10.0, "solver.max_newton": 20}),
     "lag": ("LU lagged 2 Newton its (GMRES on the fresh Jacobian) alone", {"solver.lag_jacobian": 2}),
