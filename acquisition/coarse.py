@@ -44,7 +44,12 @@ from pathlib import Path
 import numpy as np
 import ufl
 
+from ddenrich.descriptors import boundary_surface
+from ddenrich.runtime._coupling import CoarseConstraints, CoarseSurface, Coupling, sphere_sweep
+
 from ._fenics import MPI, PETSc, dolfinx
+from ._rows import nearest_rows
+from .meshing import mesh_arrays
 from .materials import MATERIALS, material_regions
 from .solve import (
     _as_mesh_data,
@@ -62,8 +67,8 @@ from .solve import (
 
 fem = dolfinx.fem
 
-__all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "patch_nodes", "solve_coarse", "sphere_constraint",
-           "tool_constraint"]
+__all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "patch_nodes", "scene_coupling", "solve_coarse",
+           "sphere_constraint"]
 
 _counter = itertools.count()
 
@@ -223,6 +228,8 @@ class CoarseModel:
         self.nodes, self.vertex_points, self._local_nodes, self._order = all_nodes(msh)
         self._cells = node_cells(msh)
         self.dofs = int(V.dofmap.index_map.size_global * 3)
+        self._surface = None
+        self._K = self._ksp = None
 
     def solve(self, chosen: np.ndarray, values: np.ndarray):
         """Solve with the free-surface nodes ``chosen`` displaced by ``values``.
@@ -288,6 +295,99 @@ class CoarseModel:
         del problem
         return step, u_copy
 
+    # -- constraints of a coupling (ddenrich.runtime's contract) --------------------------
+
+    @property
+    def coarse_surface(self) -> CoarseSurface:
+        """The free surface nodes (:attr:`surface_points`) with normals and triangles.
+
+        Normals: the area-weighted vertex normals of the coarse mesh's boundary surface
+        (``descriptors.boundary_surface``); triangles: its triangles whose three corners
+        are all free (degree 1 only; None for P2, whose dofs are not all vertices).
+        Built on first use; the same on every rank.
+        """
+        if self._surface is None:
+            self._surface = _free_surface(self.msh, self.surface_points, self.degree)
+        return self._surface
+
+    def _factorised(self):
+        """The clamped stiffness matrix K, factorised once (MUMPS LU), and its KSP."""
+        if self._ksp is None:
+            if not self.linear:
+                raise ValueError(f"coarse.model: a coupling by linear constraints needs the linear-elastic coarse "
+                                 f"model, got {self.model!r}")
+            self.u.x.array[:] = 0.0
+            K = fem.petsc.assemble_matrix(fem.form(self.jacobian), bcs=[self.bc_clamp])
+            K.assemble()
+            ksp = PETSc.KSP().create(self.msh.comm)
+            ksp.setOperators(K)
+            ksp.setType("preonly")
+            ksp.getPC().setType("lu")
+            ksp.getPC().setFactorSolverType("mumps")
+            ksp.setUp()
+            self._K, self._ksp = K, ksp
+        return self._ksp
+
+    def solve_constraints(self, constraints: CoarseConstraints):
+        """Solve ``K u = C^T lam`` with ``C u = t``: the coarse state under a coupling's constraints.
+
+        ``C`` is ``constraints.weights (x) I_3`` on the free surface nodes
+        ``constraints.nodes`` (rows of :attr:`surface_points`), ``t`` the targets. With K
+        factorised once, ``X = K^-1 C^T`` costs 3C back-substitutions, the Schur
+        complement ``S = C X`` is (3C x 3C), ``lam = S^-1 t`` and ``u = X lam``: the
+        minimum-energy state that satisfies the constraints exactly (for one-node rows,
+        the Dirichlet solution). Linear-elastic coarse model only.
+
+        Returns
+        -------
+        (CoarseStep, dolfinx.fem.Function)
+        """
+        t0 = time.perf_counter()
+        ksp = self._factorised()
+        V, mine = self.V, self._mine
+        nodes = np.asarray(constraints.nodes, dtype=np.int64)
+        W = np.asarray(constraints.weights, dtype=np.float64)
+        C = W.shape[0]
+        local = (nodes >= mine.start) & (nodes < mine.stop)
+        blocks = self.owned_free[nodes[local] - mine.start]
+        b, x = fem.Function(V), fem.Function(V)
+        bs = 3
+        columns = []
+        S = np.zeros((bs * C, bs * C))
+        for c in range(C):
+            for j in range(bs):
+                b.x.array[:] = 0.0
+                b.x.array.reshape(-1, bs)[blocks, j] = W[c, local]
+                ksp.solve(b.x.petsc_vec, x.x.petsc_vec)
+                x.x.scatter_forward()
+                col = x.x.array.copy()
+                columns.append(col)
+                # S[(c', j'), (c, j)] = sum_k W[c', k] x[node_k, j'] (rows summed over ranks)
+                at_nodes = col.reshape(-1, bs)[blocks]  # (k_local, 3)
+                S[:, bs * c + j] = (W[:, local] @ at_nodes).reshape(-1)
+        S = self.msh.comm.allreduce(S, op=MPI.SUM)
+        lam = np.linalg.solve(S, np.asarray(constraints.targets, dtype=np.float64).reshape(-1))
+        u_copy = fem.Function(V, name="u_coarse")
+        u_copy.x.array[:] = np.asarray(columns).T @ lam
+        u_copy.x.scatter_forward()
+        step = CoarseStep(constrained=int(len(nodes)), converged=True, reason="linear constraints",
+                          iterations=1, time=time.perf_counter() - t0)
+        return step, u_copy
+
+    def solve_coupled(self, constraints: CoarseConstraints):
+        """The coarse state under a coupling's constraints: :meth:`solve_constraints` for the
+        linear model; a nonlinear model takes one-node (Dirichlet) constraints only."""
+        if self.linear:
+            return self.solve_constraints(constraints)
+        if not constraints.is_dirichlet:
+            raise ValueError(f"coarse.coupling: {constraints.coupling!r} imposes averaged constraints, which need "
+                             f"coarse.model = 'linear-elastic' (got {self.model!r})")
+        chosen = np.zeros(len(self.surface_points), dtype=bool)
+        chosen[constraints.nodes] = True
+        values = np.zeros((len(self.surface_points), 3))
+        values[constraints.nodes] = constraints.targets
+        return self.solve(chosen, values)
+
     def vertex_values(self, u_fn) -> np.ndarray:
         """A displacement Function at every mesh vertex (mesh_arrays order), on every rank: (P, 3)."""
         return gather_values(self.msh.comm, values_at_nodes(u_fn, self._local_nodes, self._cells),
@@ -327,17 +427,19 @@ def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None, m
         raise ValueError("fine: expected a FineSolve of this process (its displacement fields are missing)")
     cm = model if model is not None else CoarseModel(coarse_mesh_data, cfg)
     X_all = cm.surface_points
+    coupling = scene_coupling(cfg)
+    start = np.asarray(fine.path.point) + fine.path.radius * np.asarray(fine.path.normal)
 
     steps, vertex_u, surface_u, constrained_pts, fields = [], [], [], [], []
     for rec, u_f in zip(fine.recorded, fine.fields):
-        if cfg.coarse.constraint == "tool":  # the tool itself, on the coarse nodes it catches
-            chosen, prescribed = tool_constraint(X_all, fine.path, rec)
+        if coupling is not None:  # the run-time contract (ddenrich.runtime.Coupling)
+            cons = coupling.constraints(fine.path.point, np.asarray(rec.centre) - start, cm.coarse_surface)
         else:  # the fine contact patch's nodes, with the fine displacement
             chosen = patch_nodes(X_all, fine.surface_points, rec.contact, cfg.mesh.fine_size)
-            prescribed = np.zeros((len(X_all), 3))
-            prescribed[chosen] = eval_at_points(u_f, X_all[chosen])
-        constrained_pts.append(X_all[chosen])
-        step, u_copy = cm.solve(chosen, prescribed)
+            nodes = np.flatnonzero(chosen)
+            cons = CoarseConstraints(nodes, np.eye(len(nodes)), eval_at_points(u_f, X_all[nodes]), "patch")
+        constrained_pts.append(X_all[cons.nodes])
+        step, u_copy = cm.solve_coupled(cons)
         steps.append(step)
         fields.append(u_copy)
         vertex_u.append(cm.vertex_values(u_copy))
@@ -360,6 +462,23 @@ def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None, m
         write_fields(msh, fields, Path(paraview_dir) / f"coarse_{fine.pattern}.xdmf", name="u_coarse")
     result.wall_time = time.perf_counter() - t_start
     return result
+
+
+def scene_coupling(cfg) -> Coupling | None:
+    """The scene's coarse coupling as a :class:`~ddenrich.runtime.Coupling` (None for "patch").
+
+    ``coarse.coupling`` (or its older name ``coarse.constraint`` when set); the kernel's
+    width is ``coarse.kernel_width`` coarse spacings (``mesh.coarse_size``), the tool's
+    radius ``tool.radius``.
+    """
+    name = cfg.coarse.effective_coupling
+    if name == "patch":
+        return None
+    if name == "kernel":
+        return Coupling("kernel", width=cfg.coarse.kernel_width * cfg.mesh.coarse_size)
+    if name == "tool":
+        return Coupling("tool", tool_radius=float(cfg.tool.params.radius))
+    return Coupling(name)
 
 
 def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, normal=None, depth=None,
@@ -392,15 +511,9 @@ def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, n
     dist = np.linalg.norm(r, axis=1)
     values = np.zeros_like(X)
     if direction is not None:
-        # swept: within R of the axis of motion, not ahead of the sphere, and not farther
-        # behind its rear surface than the travel (the depth): what the sphere passed through
-        m = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
-        b = r @ m
-        rho2 = np.maximum(dist**2 - b * b, 0.0)
-        half = np.sqrt(np.maximum(radius * radius - rho2, 0.0))
+        # swept: what the sphere passed through on its way, carried along m onto it
         travel = float(depth) if depth is not None and depth > 0 else 0.0
-        chosen = (rho2 < radius * radius) & (b < half) & (b > -half - travel)
-        values[chosen] = (half[chosen] - b[chosen])[:, None] * m
+        chosen, values = sphere_sweep(X, c, radius, direction, travel)
     else:
         # radially onto the sphere; a node at the centre goes down the inward normal
         chosen = dist < radius
@@ -417,32 +530,6 @@ def sphere_constraint(points: np.ndarray, centre, radius: float, contact=None, n
         values[k] = -depth * np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
     return chosen, values
 
-
-
-def tool_constraint(points: np.ndarray, path, rec) -> tuple[np.ndarray, np.ndarray]:
-    """The tool of one recorded fine step as a hard constraint on coarse nodes (``coarse.constraint = "tool"``).
-
-    The sphere (radius ``path.radius``) pressed at ``path.point`` along ``-path.normal`` to
-    the step's depth: :func:`sphere_constraint` with the direction of motion -n (the nodes
-    it swept carried along -n onto it). A drag (shear) then moves that patch with the tool,
-    tied: every chosen node also gets c - c_d, the centre's displacement since the press
-    (c_d = p + (R - d) n). Depends only on the tool and the coarse mesh, not on the fine
-    mesh; a press is what :class:`~ddenrich.acquisition.simulate.CoarseSimulator` imposes.
-
-    Returns
-    -------
-    chosen : ndarray of bool, shape (F,)
-    values : ndarray of shape (F, 3)
-    """
-    p = np.asarray(path.point, dtype=np.float64)
-    n = np.asarray(path.normal, dtype=np.float64)
-    n = n / np.linalg.norm(n)
-    R = float(path.radius)
-    depth = float(rec.params["depth"])
-    pressed = p + (R - depth) * n
-    chosen, values = sphere_constraint(points, pressed, R, contact=p, normal=n, depth=depth, direction=-n)
-    values[chosen] += np.asarray(rec.centre, dtype=np.float64) - pressed
-    return chosen, values
 
 
 def patch_nodes(points: np.ndarray, surface_points: np.ndarray, contact: np.ndarray, h: float) -> np.ndarray:
@@ -504,3 +591,18 @@ def detail(fine, coarse) -> list[np.ndarray]:
             f"coarse: expected the counterpart of the fine solve ({len(fine.recorded)} steps), got {len(coarse.surface_displacement)}"
         )
     return [r.displacement - c for r, c in zip(fine.recorded, coarse.surface_displacement)]
+
+
+def _free_surface(msh, free_points: np.ndarray, degree: int) -> CoarseSurface:
+    """The :class:`CoarseSurface` of a coarse mesh's free surface dofs (see CoarseModel.coarse_surface)."""
+    nodes, tets = mesh_arrays(msh, all_ranks=True)
+    surf = boundary_surface(nodes, tets)
+    at = nearest_rows(surf.points, free_points)  # dof coordinates equal the vertices up to rounding (P1)
+    normals = surf.normals[at]
+    triangles = None
+    if degree == 1:
+        where = np.full(len(surf.points), -1, dtype=np.int64)
+        where[at] = np.arange(len(at))
+        tri = where[surf.triangles]
+        triangles = tri[(tri >= 0).all(axis=1)]
+    return CoarseSurface(free_points, normals, triangles)

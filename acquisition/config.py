@@ -127,7 +127,14 @@ class SolverConfig:
 class CoarseConfig:
     model: Literal["linear-elastic", "neo-hookean"] = option("linear-elastic", doc="the real-time simulator's material model for the coarse counterpart")
     degree: Literal[1, 2] = option(1, doc="Lagrange degree of the coarse displacement")
-    constraint: Literal["tool", "patch"] = option("tool", doc="how the tool constrains the coarse counterpart: tool = the coarse nodes the sphere swept, carried along the press onto it (a drag moves them with it), as the run-time simulator sees it and independent of the fine mesh; patch = the coarse nodes of the fine contact patch, given the fine displacement")
+    coupling: Literal["kernel", "barycentric", "tool", "patch"] = option("kernel", doc="how the tool constrains the coarse model, at acquisition and (the same code, ddenrich.runtime.Coupling) in the run-time simulator: kernel = the kernel-weighted mean displacement of the surface nodes within coarse.kernel_width of the contact equals the tool's motion (continuous in the contact point); barycentric = the contact point, embedded in its coarse surface triangle, moves with the tool (the paper's one-point abstraction); tool = the nodes the sphere swept, carried onto it (a drag moves them with it); patch = the coarse nodes of the fine contact patch, given the fine displacement (acquisition only)")
+    kernel_width: float = option(1.5, doc="support radius of the kernel coupling, in coarse spacings (mesh.coarse_size)", check=in_range(0.5, 20.0))
+    constraint: Literal["tool", "patch"] | None = option(None, doc="older name of coarse.coupling (tool | patch); when set it wins")
+
+    @property
+    def effective_coupling(self) -> str:
+        """``constraint`` when set (the older key), else ``coupling``."""
+        return self.constraint if self.constraint is not None else self.coupling
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -178,6 +185,7 @@ class StampConfig:
     radius: float = option(doc="R: the stamp covers [-R, R]^2 around the contact", unit="length", check=positive)
     resolution: int = option(48, doc="G: the stamp is a G x G grid", check=in_range(4, 1024))
     taper: float = option(0.2, doc="fraction of R over which the stamp tapers to zero at its border", check=in_range(0.0, 1.0))
+    kind: Literal["detail", "fine"] = option("detail", doc="what a stamp stores: detail = u_fine - u_coarse (the paper's d, added to the coarse surface); fine = the fine displacement itself, from which the run time subtracts the simulator's coarse displacement under the taper (so the coarse state's alignment with the contact does not enter the stored field)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -202,6 +210,7 @@ class FitConfig:
 class OutputConfig:
     paraview: bool = option(True, doc="write XDMF/VTX files of meshes, solutions and segmentations")
     figures: bool = option(True, doc="write PNG figures")
+    fine_cache: bool = option(True, doc="keep each fine solve's surface fields under <output>/fine/ (about 1 MB a task), so that changing the coarse coupling or the stamps re-derives the examples without solving again")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -143,7 +143,7 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
     sim = CoarseSimulator(coarse, cfg)
     R = sim.radius
-    u_nodes = sim.touch(p + R * n + delta, contact=p, normal=n, depth=max(float(-delta @ n), 0.0))
+    u_nodes = sim.apply(p, delta)  # the scene's coupling, as at acquisition and in a simulator
     _, tets = mesh_arrays(coarse.mesh)
     u_q = vertex_to_quadrature(u_nodes, tets, cfg.descriptors.quadrature)
     d = cfg.descriptors

@@ -9,8 +9,9 @@ skipping work whose inputs have not changed, so that a rerun resumes:
 2. :func:`plan_tasks`: one :class:`Task` per (acquisition point, pattern); each names
    the keys of the examples it produces. A task whose examples are all in the database is
    skipped (``retry_failed`` redoes those stored as failed).
-3. :func:`run_task`: the fine hyperelastic contact solve, the coarse counterpart, the
-   detail, and per recorded load step the descriptors, the frame and the stamp ->
+3. :func:`~ddenrich.acquisition.task.run_task` (acquisition/task.py): the fine
+   hyperelastic contact solve (cached), the coarse counterpart under the scene's
+   coupling, and per recorded load step the descriptors, the frame and the stamp ->
    :class:`Example` records.
 4. :func:`acquire`: runs the tasks, in parallel when launched under MPI: the world
    communicator is split into groups of ``ranks_per_example`` ranks, each solving its
@@ -38,7 +39,10 @@ from ddenrich.descriptors import (
     stamping_frame,
 )
 
+from ._rows import index_of_rows, nearest_rows  # noqa: F401  (index_of_rows: re-exported)
 from .config import SceneConfig, scene_hash
+from .coarse import CoarseModel
+from .task import Task, example_keys, run_task, vertex_to_quadrature  # noqa: F401  (re-exported)
 from .progress import GracefulInterrupt, Progress, format_seconds
 
 __all__ = [
@@ -251,17 +255,6 @@ def _layer_density(cfg: SceneConfig, scene_mesh, n_cells: int):
     return np.array([by_tag.get(int(t), 1.0) for t in tags[order]])
 
 
-def vertex_to_quadrature(values: np.ndarray, tets: np.ndarray, rule: str) -> np.ndarray:
-    """A nodal field (P, k) at the quadrature points of ``mesh_quadrature(rule)``.
-
-    "vertex": the points are the vertices (identity); "midpoint": the mean of the four
-    vertex values of each tet (exact for P1 fields at the centroid).
-    """
-    if rule == "vertex":
-        return values
-    return values[tets].mean(axis=1)
-
-
 @dataclass(frozen=True)
 class ObjectInfo:
     """What the tasks need of the object, broadcast to every group (small arrays)."""
@@ -319,7 +312,7 @@ def prepare_object(cfg: SceneConfig, db: ExampleDatabase | None, comm, *, log=pr
     if cfg.output.figures:
         plot_segmentation(seg_dir / "regions.png", surf.points, surf.triangles, seg,
                           title=f"{name}: {seg.k} regions")
-    surface_vertices = surf.vertices if rule == "vertex" else _nearest_points(points, surf.points)
+    surface_vertices = surf.vertices if rule == "vertex" else nearest_rows(points, surf.points)
     rec = ObjectRecord(
         name=name, points=points, volumes=volumes, density=density,
         surface_points=surf.points, surface_triangles=surf.triangles, surface_normals=surf.normals,
@@ -342,58 +335,7 @@ def prepare_object(cfg: SceneConfig, db: ExampleDatabase | None, comm, *, log=pr
     return ObjectInfo(rec, tets, rule), seg, coarse
 
 
-def _nearest_points(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """Index of the nearest row of ``points`` for each target (brute force in chunks)."""
-    out = np.empty(len(targets), dtype=np.int64)
-    for s in range(0, len(targets), 512):
-        d = ((targets[s:s + 512, None, :] - points[None, :, :]) ** 2).sum(-1)
-        out[s:s + 512] = d.argmin(axis=1)
-    return out
-
-
 # -- tasks -------------------------------------------------------------------------------
-
-
-def _fmt(v: float) -> str:
-    return f"{v:.6g}"
-
-
-def example_keys(object_name: str, vertex: int, pattern_index: int, pattern) -> list[tuple[str, dict]]:
-    """The examples a (point, pattern) task produces: (key, load) in the solver's order.
-
-    Keys are deterministic and name the acquisition point by its coarse surface vertex, so a
-    changed segmentation (other sites, other site numbers) never mistakes one point's
-    examples for another's: e.g. ``pillow/v00231/p0-press/d0.01`` or
-    ``pillow/v00231/p1-shear/k1/s0.02`` (p: the pattern's index in the config, k: the drag
-    direction index, s: the drag).
-    """
-    base = f"{object_name}/v{vertex:05d}/p{pattern_index}-{pattern.kind}"
-    p = pattern.params
-    if pattern.kind == "shear":
-        return [(f"{base}/k{k}/s{_fmt(s)}", {"direction_index": k, "drag": float(s), "depth": float(p.depth)})
-                for k in range(p.directions) for s in p.drags]
-    return [(f"{base}/d{_fmt(d)}", {"depth": float(d)}) for d in p.depths]
-
-
-@dataclass(frozen=True)
-class Task:
-    """One fine solve: a pattern at an acquisition point; it yields ``keys``."""
-
-    index: int
-    site: int
-    vertex: int
-    point: tuple
-    normal: tuple
-    axis: tuple
-    pattern_index: int
-    kind: str
-    keys: tuple
-    loads: tuple
-
-    @property
-    def label(self) -> str:
-        """``site02/p1-press``: the site (the region's acquisition point) and the pattern."""
-        return f"site{self.site:02d}/p{self.pattern_index}-{self.kind}"
 
 
 def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
@@ -422,134 +364,6 @@ def _task_state(task: Task, db: ExampleDatabase) -> str:
         return "todo"
     statuses = {db.example_info(k)["status"] for k in task.keys}
     return "done" if statuses == {"ok"} else "failed"
-
-
-# -- one task ----------------------------------------------------------------------------
-
-
-def index_of_rows(haystack: np.ndarray, needles: np.ndarray, what: str) -> np.ndarray:
-    """Index into ``haystack`` of each row of ``needles`` (exactly equal points).
-
-    Both come from the same mesh geometry, so the coordinates match bit for bit.
-    Raises RuntimeError naming ``what`` when a point is missing.
-    """
-    h = np.ascontiguousarray(haystack, dtype=np.float64)
-    n = np.ascontiguousarray(needles, dtype=np.float64)
-    row = np.dtype([("x", "f8"), ("y", "f8"), ("z", "f8")])
-    hv, nv = h.view(row).reshape(-1), n.view(row).reshape(-1)
-    order = np.argsort(hv, kind="stable")
-    pos = np.searchsorted(hv[order], nv)
-    pos = np.minimum(pos, len(order) - 1)
-    idx = order[pos]
-    if len(h) == 0 or not np.array_equal(h[idx], n):
-        raise RuntimeError(f"{what}: {int((~np.all(h[idx] == n, axis=1)).sum())} points not found")
-    return idx
-
-
-def _load_of(step_params: dict, kind: str) -> tuple:
-    if kind == "shear":
-        return (int(step_params["direction_index"]), round(float(step_params["drag"]), 12))
-    return (round(float(step_params["depth"]), 12),)
-
-
-def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *, log=None) -> list[Example]:
-    """Stage 3: solve one task on ``comm`` and build its examples (returned on comm rank 0).
-
-    Every key of the task gets an :class:`Example`: "ok" for each converged recorded load
-    step, "failed" (with the solver's diagnostics) for each load the solve did not reach.
-    """
-    from .coarse import detail, solve_coarse
-    from .meshing import build_fine_mesh, mesh_arrays
-    from .solve import solve_fine
-    from .stamps import make_stamp
-
-    t0 = time.perf_counter()
-    pattern = cfg.patterns[task.pattern_index]
-    p = np.array(task.point)
-    n = np.array(task.normal)
-    fine_mesh = build_fine_mesh(cfg, p, comm=comm)
-    pv = cfg.output_dir / "paraview" / task.label.replace("/", "-") if cfg.output.paraview else None
-    fine = solve_fine(fine_mesh.data, cfg, pattern, p, n, None if task.axis is None else np.array(task.axis),
-                      comm=comm, paraview_dir=pv)
-    coarse = solve_coarse(coarse_mesh.data, cfg, fine, comm=comm, paraview_dir=pv)
-    details = detail(fine, coarse)
-    f_nodes, f_tets = mesh_arrays(fine_mesh.mesh)
-    if comm.rank != 0:
-        return []
-
-    rec = obj.record
-    surf = boundary_surface(f_nodes, f_tets)
-    to_solver = index_of_rows(np.asarray(fine.surface_points), surf.points, "fine surface")
-    dcfg = cfg.descriptors
-    site = site_descriptor(rec.points, rec.volumes, p, dcfg.window, dcfg.site_order, density=rec.density,
-                           normalization=dcfg.normalization, cutoff=dcfg.cutoff)
-    solver_stats = {
-        "status": fine.status, "dofs": int(fine.dofs), "steps": len(fine.steps),
-        "accepted_steps": sum(s.converged for s in fine.steps),
-        "newton_iterations": int(fine.newton_iterations), "wall_time": float(fine.wall_time),
-        "max_penetration": float(fine.max_penetration), "penalty": float(fine.penalty),
-        "formulation": fine.formulation, "degree": int(fine.degree),
-        "fine_mesh": {"cells": fine_mesh.stats.cells, "vertices": fine_mesh.stats.vertices,
-                      "h_min": fine_mesh.stats.h_min, "path": str(fine_mesh.path)},
-        "coarse": {"model": coarse.model, "degree": int(coarse.degree), "dofs": int(coarse.dofs),
-                   "status": coarse.status, "wall_time": float(coarse.wall_time),
-                   "constrained": [int(c.constrained) for c in coarse.steps]},
-        "history": [s.as_dict() for s in fine.steps],
-    }
-    by_load = {}
-    for i, r in enumerate(fine.recorded):
-        by_load[_load_of(r.params, task.kind)] = (i, r)
-
-    examples = []
-    for key, load in zip(task.keys, task.loads):
-        hit = by_load.get(_load_of(load, task.kind))
-        if hit is not None and not coarse.steps[hit[0]].converged:
-            hit = None  # the coarse counterpart failed: no detail for this load
-        params = {**_pattern_params(pattern), **load}
-        common = dict(key=key, object=rec.name, pattern=task.kind, contact_point=p, normal=n,
-                      h=dcfg.window, site_order=dcfg.site_order, deformation_order=dcfg.deformation_order,
-                      provenance="solved", attrs={"site": task.site, "vertex": task.vertex,
-                                                  "pattern_index": task.pattern_index})
-        if hit is None:
-            B, rule = stamping_frame(n, site, None, threshold=dcfg.frame_threshold, return_rule=True)
-            examples.append(Example(
-                **common, params=params, frame=B, frame_rule=rule, site=site.in_frame(B).vector,
-                deformation=None, status="failed", solver=solver_stats,
-                diagnostics={**fine.diagnostics, "summary": fine.summary()},
-            ))
-            continue
-        i, r = hit
-        u_vertices = np.asarray(coarse.vertex_displacement[i])
-        u_q = vertex_to_quadrature(u_vertices, obj.tets, obj.rule)
-        deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, dcfg.window, dcfg.deformation_order,
-                                        cutoff=dcfg.cutoff)
-        B, rule = stamping_frame(n, site, deform, threshold=dcfg.frame_threshold, return_rule=True)
-        # the detail in the co-rotated frame R B (R: the MLS rotation at p), so that the
-        # runtime's e = R_p B Psi gives back d at the example's own state (METHOD-NOTES)
-        d = np.asarray(details[i])[to_solver] @ np.asarray(deform.R)
-        stamp, mask = make_stamp(surf.points, surf.triangles, surf.normals, d, p, B,
-                                 cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)
-        examples.append(Example(
-            **common, params=params, frame=B, frame_rule=rule,
-            site=site.in_frame(B).vector, deformation=deform.in_frame(B).vector,
-            stamp=stamp, mask=mask, stamp_radius=cfg.stamp.radius,
-            solver={**solver_stats, "step": int(r.step), "force": np.asarray(r.force).tolist(),
-                    "normal_force": float(r.normal_force), "penetration": float(r.penetration),
-                    "min_det_F": float(r.min_det_F), "tool_centre": np.asarray(r.centre).tolist()},
-            status="ok",
-            diagnostics={"det_F": float(deform.det_F), "inverted": bool(deform.inverted),
-                         "detail_max": float(np.abs(d).max()), "task_time": time.perf_counter() - t0},
-        ))
-    if log:
-        log(fine.summary())
-        log(coarse.summary())
-    return examples
-
-
-def _pattern_params(pattern) -> dict:
-    from ._schema import to_dict
-
-    return to_dict(pattern.params)
 
 
 # -- the batch ---------------------------------------------------------------------------
@@ -731,10 +545,11 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
                                grace=INTERRUPT_GRACE,
                                abandon_message="abandoned the task in flight; finished tasks are saved. "
                                                "Rerun the same command to resume.") as stop:
+            model = CoarseModel(coarse.data, cfg) if mine else None  # one factorisation for all tasks
             for task in mine:
                 if group.allreduce(stop.requested, op=MPI.LOR):  # the whole group stops together
                     break
-                examples = run_task(task, cfg, info, coarse, group)
+                examples = run_task(task, cfg, info, coarse, group, model=model)
                 if stop.abandoned:  # the second Ctrl-C came during the solve (and was swallowed)
                     raise KeyboardInterrupt
                 if group.rank == 0:

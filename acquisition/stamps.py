@@ -41,6 +41,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ddenrich.runtime._stamps import border_taper
+
 __all__ = ["make_stamp", "stamp_nodes", "taper_weights"]
 
 #: Relative tolerance of the point-in-triangle test (nodes on an edge belong to both sides).
@@ -87,12 +89,7 @@ def taper_weights(radius: float, resolution: int, taper: float) -> np.ndarray:
     ndarray of shape (G, G)
         ``W[i, j] = w(phi_i) w(phi_j)``.
     """
-    phi = stamp_nodes(radius, resolution)
-    taper = _check_taper(taper)
-    if taper == 0.0:
-        return np.ones((resolution, resolution))
-    u = np.clip((radius - np.abs(phi)) / (taper * radius), 0.0, 1.0)
-    w = 0.5 * (1.0 - np.cos(np.pi * u))
+    w = border_taper(stamp_nodes(radius, resolution), radius, _check_taper(taper))
     return np.outer(w, w)
 
 

@@ -4,7 +4,11 @@ Public API (docs/INTERFACES.md, ARCHITECTURE.md):
 
 - :class:`Enricher` -- ``Enricher.load(path)``, ``.weights(site, deformation)``,
   ``.bind(points, volumes, surface_points, surface_normals, surface_triangles=None)``
-- :class:`BoundEnricher` -- ``.enrich(contact_point, displacement)`` -> :class:`EnrichResult`
+- :class:`BoundEnricher` -- ``.enrich(contact_point, displacement, surface_displacement=None,
+  tool=None)`` -> :class:`EnrichResult`
+- :class:`Coupling` -- the coarse coupling the examples were made with (``Enricher.coupling``):
+  ``.constraints(contact_point, tool_motion, CoarseSurface(...))`` -> :class:`CoarseConstraints`,
+  the linear constraints a simulator imposes on its coarse model
 - :class:`KernelWidths` -- ``KernelWidths(...).fit(database)``: kernel widths by
   leave-one-out (Rippa's closed form for the RBF blend), writes the folded model
 - :class:`ExampleSet`, :class:`BlendModel` -- the arrays behind them
@@ -14,6 +18,7 @@ Public API (docs/INTERFACES.md, ARCHITECTURE.md):
 Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.database`.
 """
 
+from ._coupling import COUPLINGS, CoarseConstraints, CoarseSurface, Coupling, tool_motion
 from ._enricher import ROTATIONS, BoundEnricher, EnrichResult, Enricher
 from ._errors import (
     ContactError,
@@ -33,6 +38,11 @@ __all__ = [
     "Enricher",
     "BoundEnricher",
     "EnrichResult",
+    "Coupling",
+    "CoarseSurface",
+    "CoarseConstraints",
+    "COUPLINGS",
+    "tool_motion",
     "KernelWidths",
     "ExampleSet",
     "BlendModel",

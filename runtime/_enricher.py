@@ -40,11 +40,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._errors import ContactError, NotFittedError, StaleModelError, as_real_array
+from ._coupling import Coupling
+from ._errors import ContactError, NotFittedError, StaleModelError, as_positive_float, as_real_array
 from ._examples import ExampleSet
 from ._model import BlendModel, _check_choice
-from ._stamps import bilinear_corners
-from ._surface import CellLists, TriangleGeometry, closest_on_triangles, two_ring_triangles, vertex_triangles
+from ._stamps import bilinear_corners, border_taper
+from ._surface import CellLists, TriangleGeometry, closest_on_triangles, match_rows, two_ring_triangles, vertex_triangles
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
@@ -145,6 +146,23 @@ class Enricher:
     @property
     def resolution(self) -> int:
         return self.model.resolution
+
+    @property
+    def stamp_kind(self) -> str:
+        """"detail" (stamps hold u_fine - u_coarse) or "fine" (the fine displacement)."""
+        return str(self.model.descriptor.get("stamp_kind", "detail"))
+
+    @property
+    def coupling(self) -> Coupling | None:
+        """The coarse coupling the examples were made with (:class:`~ddenrich.runtime.Coupling`).
+
+        A simulator imposes ``coupling.constraints(contact_point, tool_motion, surface)``
+        on its coarse model so that its coarse state is built the way the examples' were
+        (docs/METHOD.md §9). None when the database does not record it (the "patch" rule
+        of the acquisition has no run-time counterpart).
+        """
+        data = self.model.descriptor.get("coupling")
+        return Coupling.from_dict(data) if data else None
 
     def __repr__(self) -> str:
         m = self.model
@@ -283,6 +301,9 @@ class EnrichResult:
         The coarse deformation gradient at the contact has det F <= 0.
     site, deformation : ndarray of shape (D,) or (C, D)
         The query descriptors, written in ``frame``.
+    penetration_before, penetration_after : float or None
+        With a ``tool``: the largest depth of an enriched surface vertex inside the tool
+        before and after the enriched surface was projected out of it (length).
     """
 
     offsets: np.ndarray
@@ -296,6 +317,8 @@ class EnrichResult:
     inverted: object
     site: np.ndarray
     deformation: np.ndarray
+    penetration_before: float | None = None
+    penetration_after: float | None = None
 
 
 class BoundEnricher:
@@ -389,6 +412,10 @@ class BoundEnricher:
         self.window = CellLists(P, X, self.cutoff * self.h + self.reach, 0.5 * self.h)
         self.stamp_neighbours = CellLists(P, P, np.sqrt(3.0) * R + self.reach, 0.25 * R)
         self._G = model.resolution
+        self.fine_stamps = str(desc.get("stamp_kind", "detail")) == "fine"
+        self._taper = float(desc.get("taper", 0.2))
+        # the surface vertices' rows among the bound points, when they are bound points
+        self._surface_rows = match_rows(X, P)
         self._site_ranks = list(range(model.site_order + 1))
         self._mu_ranks = [n + 1 for n in range(1, model.deformation_order + 1)]
         self._ranks = self._site_ranks + self._mu_ranks
@@ -402,7 +429,7 @@ class BoundEnricher:
 
     # ------------------------------------------------------------------ per frame
 
-    def enrich(self, contact_point, displacement) -> EnrichResult:
+    def enrich(self, contact_point, displacement, *, surface_displacement=None, tool=None) -> EnrichResult:
         """Enrich one frame: blended detail offsets at the surface vertices.
 
         Parameters
@@ -411,6 +438,16 @@ class BoundEnricher:
             Rest positions of the contact(s) on the surface (projected onto it).
         displacement : array_like of shape (M, 3)
             The coarse displacement at the bound ``points``.
+        surface_displacement : array_like of shape (S, 3), optional
+            The coarse displacement at the bound surface vertices (what the simulator
+            renders: ``s = surface_points + surface_displacement``). Needed by a model of
+            "fine" stamps (the enrichment replaces it under the stamp) and by ``tool``;
+            when the surface vertices are bound points (the same coordinates), it is
+            taken from ``displacement``.
+        tool : (centre, radius) or dict with "centre" and "radius", optional
+            The rigid sphere in contact (deformed configuration, length). The enriched
+            surface is then projected out of it: no vertex ends inside the tool
+            (``EnrichResult.penetration_before`` / ``_after`` report the largest depth).
 
         Returns
         -------
@@ -436,16 +473,35 @@ class BoundEnricher:
         if U.shape != (self.n_points, 3):
             raise ValueError(f"displacement: expected an array of shape ({self.n_points}, 3) (one vector per bound "
                              f"point), got shape {U.shape}")
+        Us = None
+        if surface_displacement is not None:
+            Us = as_real_array(surface_displacement, "surface_displacement", (self.n_surface, 3))
+        elif self._surface_rows is not None and (self.fine_stamps or tool is not None):
+            Us = U[self._surface_rows].astype(np.float64)
+        if Us is None and self.fine_stamps:
+            raise ValueError("surface_displacement: a model of 'fine' stamps needs the coarse displacement at the "
+                             f"{self.n_surface} bound surface vertices (they are not bound points); pass "
+                             "surface_displacement=(S, 3)")
+        sphere = None
+        if tool is not None:
+            sphere = _as_sphere(tool)
+            if Us is None:
+                raise ValueError("surface_displacement: tool= needs the coarse displacement at the bound surface "
+                                 "vertices to place the enriched surface; pass surface_displacement=(S, 3)")
         offsets = np.zeros((self.n_surface, 3))
-        per = [self._one(p, U, offsets) for p in cps]
+        per = [self._one(p, U, offsets, Us) for p in cps]
         touched = per[0][-1] if len(per) == 1 else np.unique(np.concatenate([r[-1] for r in per]))
+        pen = (None, None)
+        if sphere is not None:
+            near = np.unique(np.concatenate([self.stamp_neighbours.row(r[5]) for r in per]))
+            pen = _push_out_of_sphere(self.surface_points[near] + Us[near], offsets, near, *sphere)
         fields = list(zip(*[r[:-1] for r in per]))
         weights, frame, rot, rule, point, vertex, inverted, site, deformation = fields
         if single:
             return EnrichResult(offsets, weights[0], frame[0], rot[0], rule[0], point[0], vertex[0], touched,
-                                inverted[0], site[0], deformation[0])
+                                inverted[0], site[0], deformation[0], *pen)
         return EnrichResult(offsets, np.stack(weights), np.stack(frame), np.stack(rot), tuple(rule), np.stack(point),
-                            np.array(vertex), touched, np.array(inverted), np.stack(site), np.stack(deformation))
+                            np.array(vertex), touched, np.array(inverted), np.stack(site), np.stack(deformation), *pen)
 
     def _locate(self, p: np.ndarray):
         """Nearest vertex, projected point, interpolated world site vector and unit normal."""
@@ -486,7 +542,7 @@ class BoundEnricher:
         return (f"contact_point: expected a point on the bound surface (within {self.reach:.4g} of it), got "
                 f"{np.array2string(p, precision=5)} at distance {dist:.4g}")
 
-    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray):
+    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray, Us: np.ndarray | None):
         from ddenrich.descriptors import (
             SiteDescriptor,
             deformation_descriptor,
@@ -536,9 +592,17 @@ class BoundEnricher:
                 & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE))
         idx = cand[keep]
         if idx.size:
-            index, weight = bilinear_corners(R, self._G, local[keep, :2])
-            psi = model.sample(beta, index, weight)  # (K, 3) local components
-            offsets[idx] += psi @ (Rp @ B).T
+            coords = local[keep, :2]
+            index, weight = bilinear_corners(R, self._G, coords)
+            if self.fine_stamps:
+                # e = R_p B Psi - W P u_coarse: the blended fine field replaces the coarse one
+                # under the taper W and the interpolated mask share P (docs/METHOD.md §8)
+                psi, share = model.sample(beta, index, weight, coverage=True)
+                taper = border_taper(coords[:, 0], R, self._taper) * border_taper(coords[:, 1], R, self._taper)
+                offsets[idx] += psi @ (Rp @ B).T - (taper * share)[:, None] * Us[idx]
+            else:
+                psi = model.sample(beta, index, weight)  # (K, 3) local components
+                offsets[idx] += psi @ (Rp @ B).T
         return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
 
 
@@ -560,3 +624,47 @@ def _largest_spacing(P: np.ndarray, chunk: int = 1 << 22) -> float:
 
 def _bbox_diag(P: np.ndarray) -> float:
     return float(np.linalg.norm(P.max(axis=0) - P.min(axis=0))) if P.size else 0.0
+
+
+def _as_sphere(tool) -> tuple[np.ndarray, float]:
+    """``(centre (3,), radius)`` from ``(centre, radius)`` or ``{"centre": ..., "radius": ...}``."""
+    if isinstance(tool, dict):
+        if set(tool) != {"centre", "radius"}:
+            raise ValueError(f"tool: expected a dict with the keys 'centre' and 'radius', got keys {sorted(tool)}")
+        centre, radius = tool["centre"], tool["radius"]
+    else:
+        try:
+            centre, radius = tool
+        except (TypeError, ValueError):
+            raise TypeError(f"tool: expected (centre, radius) or {{'centre': ..., 'radius': ...}}, got {tool!r}") from None
+    return as_real_array(centre, "tool centre", (3,)), as_positive_float(radius, "tool radius")
+
+
+def _push_out_of_sphere(positions: np.ndarray, offsets: np.ndarray, rows: np.ndarray, centre: np.ndarray,
+                        radius: float) -> tuple[float, float]:
+    """Project the enriched positions ``positions + offsets[rows]`` that lie inside the sphere onto it.
+
+    Changes ``offsets[rows]`` in place; returns the largest depth inside the sphere before
+    and after (after: 0 up to rounding). A vertex exactly at the centre goes out along the
+    mean outward direction of the others (or +z).
+    """
+    y = positions + offsets[rows]
+    r = y - centre
+    dist = np.sqrt(np.einsum("ij,ij->i", r, r))
+    inside = dist < radius
+    before = float(max(0.0, (radius - dist).max())) if len(dist) else 0.0
+    if inside.any():
+        d = dist[inside]
+        direction = np.zeros((int(inside.sum()), 3))
+        ok = d > 1e-12 * radius
+        direction[ok] = r[inside][ok] / d[ok, None]
+        if not ok.all():
+            fallback = r[~inside].sum(axis=0) if (~inside).any() else np.array([0.0, 0.0, 1.0])
+            nrm = np.linalg.norm(fallback)
+            direction[~ok] = fallback / nrm if nrm > 0 else np.array([0.0, 0.0, 1.0])
+        target = centre + radius * direction
+        offsets[rows[inside]] += target - y[inside]
+        y[inside] = target
+    r = y - centre
+    after = float(max(0.0, (radius - np.sqrt(np.einsum("ij,ij->i", r, r))).max())) if len(y) else 0.0
+    return before, after

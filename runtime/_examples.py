@@ -6,13 +6,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._coupling import coupling_from_scene
 from ._errors import EmptyExampleSetError, as_positive_float, as_real_array
 
 __all__ = ["ExampleSet", "site_length", "deformation_length", "DESCRIPTOR_DEFAULTS"]
 
 #: Descriptor settings the runtime needs to recompute descriptors at run time, with the
 #: defaults of the scene config's [descriptors] table (acquisition/config.py).
-DESCRIPTOR_DEFAULTS = {"normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3}
+#: Besides the descriptors': ``stamp_kind`` ("detail": the stamps hold u_fine - u_coarse;
+#: "fine": the fine displacement, from which the run time subtracts the coarse one under
+#: the taper), the stamps' ``taper`` fraction, and the ``coupling`` the examples' coarse
+#: states were made with (``Coupling.to_dict``; None when unknown).
+DESCRIPTOR_DEFAULTS = {"normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3,
+                       "stamp_kind": "detail", "taper": 0.2, "coupling": None}
 
 
 def site_length(order: int) -> int:
@@ -209,6 +215,12 @@ class ExampleSet:
         scene = db.scene or {}
         section = scene.get("descriptors", {}) if isinstance(scene, dict) else {}
         desc = {k: section[k] for k in DESCRIPTOR_DEFAULTS if k in section}
+        stamp = scene.get("stamp", {}) if isinstance(scene, dict) else {}
+        if "kind" in stamp:
+            desc["stamp_kind"] = stamp["kind"]
+        if "taper" in stamp:
+            desc["taper"] = float(stamp["taper"])
+        desc["coupling"] = coupling_from_scene(scene)
         out = cls.from_arrays(
             np.stack([e.site for e in usable]), np.stack([e.deformation for e in usable]),
             np.stack([e.stamp for e in usable]), np.stack([e.mask for e in usable]),

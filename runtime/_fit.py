@@ -567,7 +567,7 @@ class KernelWidths:
                      "amplification_requested": float(self.amplification_requested_grid_[a, b]),
                      "regularization_raised_points": int(raised.sum()), "score": self.score,
                      "truncation_error": float(self.truncation_errors_[a, b])})
-        extra = {"loo_errors": errors, "grid_rho": grid_rho, "grid_u": grid_u,
+        extra = {**model.extra, "loo_errors": errors, "grid_rho": grid_rho, "grid_u": grid_u,
                  "truncation_errors": np.where(np.isfinite(self.truncation_errors_), self.truncation_errors_, -1.0),
                  "regularization_grid": self.regularization_grid_,
                  "amplification_grid": np.where(np.isfinite(self.amplification_grid_), self.amplification_grid_, -1.0),

@@ -343,6 +343,7 @@ class BlendModel:
         n = examples.n
         info: dict = {"n_examples": n, "kernel": kernel, "regularization_requested": lam,
                       "max_amplification": bound}
+        extra: dict = {}
         if blend == "rbf":
             drho2, du2 = keys.pairwise_sq_distances()
             phi = np.exp(log_weights(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u)))
@@ -362,6 +363,9 @@ class BlendModel:
                     + " expected regularization > 0 (e.g. 1e-8) or distinct examples")
             C = spectrum.solve(lam, Y)
             coefficients = C.reshape(examples.stamps.shape)
+            if examples.descriptor.get("stamp_kind") == "fine":  # the interpolated share of the masks
+                extra["unity"] = spectrum.solve(lam, examples.masks.reshape(n, -1).astype(np.float64)).reshape(
+                    examples.masks.shape)
             info["condition"] = spectrum.condition(lam)
             info["min_eigenvalue"] = float(spectrum.L.min())
             flat = C.reshape(n, -1)
@@ -370,10 +374,12 @@ class BlendModel:
             info["coefficient_ratio"] = float(np.abs(C).max()) / top if top > 0 else 0.0
         else:
             coefficients = examples.stamps.copy()
+            if examples.descriptor.get("stamp_kind") == "fine":
+                extra["unity"] = examples.masks.astype(np.float64)
         info["regularization"] = lam
         return cls(keys, np.ascontiguousarray(coefficients), examples.masks.copy(), examples.stamp_radius,
                    sigma_rho, sigma_u, blend, lam, top_k, tuple(examples.keys), examples.h,
-                   examples.site_order, examples.deformation_order, dict(examples.descriptor), info)
+                   examples.site_order, examples.deformation_order, dict(examples.descriptor), info, extra)
 
     # ------------------------------------------------------------------ sizes
 
@@ -570,7 +576,7 @@ class BlendModel:
         coverage = (b @ masks).reshape(G, G) / total if total > 0 else np.zeros((G, G))
         return stamp, np.clip(coverage, 0.0, 1.0)
 
-    def sample(self, beta: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    def sample(self, beta: np.ndarray, index: np.ndarray, weight: np.ndarray, *, coverage: bool = False):
         """The blended stamp at lookup points (mask-aware bilinear), without forming it all.
 
         Parameters
@@ -585,6 +591,10 @@ class BlendModel:
             ``sum_q w_q Psi(q) / max(sum_q w_q f(q), 1/2)`` with Psi, f from
             :meth:`blend_stamp` at the four corner nodes q (see ``sample_stamp``): O(k K)
             when 4K < G^2, else the whole stamp is blended first, O(k G^2).
+        (ndarray of shape (K, 3), ndarray of shape (K,)) with ``coverage=True``
+            "fine" stamps only: plain bilinear lookups of the blended field and of the
+            blended masks ``P = sum_i w~_i mask_i`` (the folded ``extra["unity"]``), the
+            share of the coarse displacement the enrichment replaces (docs/METHOD.md §8).
         """
         idx = self.select(beta)
         if idx is None:
@@ -593,6 +603,13 @@ class BlendModel:
         K = index.shape[0]
         G = self.resolution
         flat_index = index.reshape(1, -1)
+        if coverage:  # "fine" stamps: plain bilinear lookups of the field and of the interpolated mask share
+            unity = self.extra.get("unity")
+            if unity is None:
+                raise ValueError("coverage: only a model of 'fine' stamps (folded with its masks) has the mask share")
+            node = np.einsum("k,kqd->qd", b, self._nodes[idx[:, None], flat_index]).reshape(K, 4, 3)
+            share = (b @ unity.reshape(len(beta), G * G)[idx][:, flat_index[0]]).reshape(K, 4)
+            return np.einsum("kq,kqd->kd", weight, node), np.einsum("kq,kq->k", weight, share)
         absb = np.abs(b)
         total = float(absb.sum())
         if 4 * K < G * G:

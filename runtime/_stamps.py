@@ -15,7 +15,7 @@ import numpy as np
 
 from ._errors import as_positive_float, as_real_array
 
-__all__ = ["stamp_coordinates", "sample_stamp", "bilinear_corners"]
+__all__ = ["stamp_coordinates", "sample_stamp", "bilinear_corners", "border_taper"]
 
 
 def _check_resolution(resolution) -> int:
@@ -126,3 +126,17 @@ def sample_stamp(stamp, radius: float, coords, mask=None) -> np.ndarray:
         den = np.einsum("kc,kc->k", weight, m.reshape(-1)[index])
         value /= np.maximum(den, 0.5)[:, None]
     return value
+
+
+def border_taper(s: np.ndarray, radius: float, taper: float) -> np.ndarray:
+    """The stamp's border taper ``w(s)`` of one coordinate (docs/METHOD.md §8).
+
+    ``w(s) = 1`` for ``|s| <= (1 - taper) R``, ``(1 - cos(pi (R - |s|) / (taper R))) / 2``
+    in the outer band (a raised cosine, C^1), 0 for ``|s| >= R``; all ones for
+    ``taper = 0`` inside ``[-R, R]``. A stamp's taper is the product ``w(phi) w(varphi)``.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    if taper <= 0.0:
+        return (np.abs(s) <= radius).astype(np.float64)
+    u = np.clip((radius - np.abs(s)) / (taper * radius), 0.0, 1.0)
+    return 0.5 * (1.0 - np.cos(np.pi * u))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CellLists", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
+__all__ = ["CellLists", "match_rows", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
            "TriangleGeometry", "project_on_triangles"]
 
 
@@ -290,3 +290,21 @@ class TriangleGeometry:
         k = int(np.argmin(h2))
         bary = np.array([max(u[k], 0.0), max(v[k], 0.0), max(w[k], 0.0)])
         return k, bary / bary.sum(), float(h2[k])
+
+
+def match_rows(haystack: np.ndarray, needles: np.ndarray) -> np.ndarray | None:
+    """Index into ``haystack`` of each row of ``needles`` when every row is there exactly, else None.
+
+    Rows are compared bit for bit (points of one mesh geometry), by sorting a structured
+    view: O((M + S) log M).
+    """
+    h = np.ascontiguousarray(haystack, dtype=np.float64)
+    n = np.ascontiguousarray(needles, dtype=np.float64)
+    if len(h) == 0 or h.shape[1:] != (3,) or n.shape[1:] != (3,):
+        return None
+    row = np.dtype([("x", "f8"), ("y", "f8"), ("z", "f8")])
+    hv, nv = h.view(row).reshape(-1), n.view(row).reshape(-1)
+    order = np.argsort(hv, kind="stable")
+    pos = np.minimum(np.searchsorted(hv[order], nv), len(order) - 1)
+    idx = order[pos]
+    return idx if np.array_equal(h[idx], n) else None

@@ -33,6 +33,7 @@ MODULES = (
     "cut",
     "tradeoffs",
     "stability",
+    "heldout",
 )
 
 

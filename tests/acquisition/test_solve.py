@@ -111,7 +111,7 @@ def press(tmp_path_factory):
     from ddenrich.acquisition.coarse import detail, solve_coarse
     from ddenrich.acquisition.solve import solve_fine
 
-    cfg = scene()
+    cfg = scene(coarse={"coupling": "tool"})
     fine = solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1], [1, 0, 0])
     pv = tmp_path_factory.mktemp("paraview")
     coarse = solve_coarse(coarse_block(), cfg, fine, paraview_dir=pv)
@@ -163,7 +163,7 @@ def test_coarse_counterpart_and_detail_concentrate_around_the_contact(press):
         far = mag[top & (r > 0.05)].mean()
         assert near > 3 * far, (near, far)
         assert np.abs(uc).max() > 0 and uc.shape == coarse.vertex_points.shape
-        # coarse.constraint = "tool" (default): the constrained coarse nodes sit on the sphere,
+        # coarse.coupling = "tool": the constrained coarse nodes sit on the sphere,
         # and the fine surface there (in contact too) differs from them by little
         R = cfg.tool.params.radius
         for p in pts:
@@ -202,7 +202,7 @@ def test_shear_tied_drag_gives_a_finite_detail_and_a_tangential_force():
     from ddenrich.acquisition.coarse import detail, solve_coarse
     from ddenrich.acquisition.solve import solve_fine
 
-    cfg = scene(mesh={"degree": 1})
+    cfg = scene(mesh={"degree": 1}, coarse={"coupling": "tool"})
     fine = solve_fine(fine_block(), cfg, cfg.patterns[1], TOP, [0, 0, 1], [1, 0, 0])
     assert fine.status == "ok", fine.summary()
     (rec,) = fine.recorded

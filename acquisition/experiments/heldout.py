@@ -1,0 +1,242 @@
+"""The held-out yardstick (acquisition/heldout.py) as an experiment: couplings and stamps compared.
+
+For each *variant* (scene overrides: ``coarse.coupling``, ``coarse.kernel_width``,
+``stamp.kind``, more acquisition points, ...) the scene's examples are acquired into a
+database of the variant (the fine solves are cached and shared: a variant that changes
+only the coarse coupling or the stamps re-derives its examples without solving), and the
+kernel widths fitted as ``ddenrich fit`` does. Then held-out contacts, drawn at random
+inside the acquisition regions with loads drawn from the patterns' ranges
+(:func:`~ddenrich.acquisition.heldout.draw_contacts`, seeded), are solved directly with
+the fine model and predicted through the simulator's path by every variant
+(:class:`~ddenrich.acquisition.heldout.Yardstick`). Reported per variant, per region and
+per pattern: the ratio rms|s + e - s_fine| / rms|s - s_fine| over the stamp area (median,
+90th percentile, worst), the absolute error, the share of contacts improved, the oracle,
+the in-database ratio, the penetration into the tool before and after ``enrich``; a
+figure per variant of one unseen contact: a cut through it (coarse, enriched, fine) and
+top views.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._schema import option
+from ._runner import EXPERIMENTS, Context, Result, Table
+
+__all__ = ["HeldoutParams", "run"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class VariantParams:
+    name: str = option(doc="the variant's name (a column of the tables)")
+    set: Any = option(None, doc="scene overrides as dotted keys, e.g. { 'coarse.coupling' = 'tool', 'stamp.kind' = 'fine' }")
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeldoutParams:
+    scene: str = option("configs/pillow.toml", doc="the scene config (its acquisition points and patterns are the training set)")
+    set: Any = option(None, doc="overrides of the scene for every variant (dotted keys)")
+    variants: tuple[VariantParams, ...] = option(doc="what to compare (each its own database)")
+    counts: tuple[int, ...] = option(doc="held-out contacts per acquisition region (region 0 first)")
+    seed: int = option(0, doc="seed of the held-out draw")
+    figure_contact: int = option(0, doc="index of the held-out contact shown in the figures")
+
+
+def _override(cfg, changes: dict):
+    """The scene with dotted keys replaced, validated like a file."""
+    from ..config import parse_scene
+
+    if changes is None:
+        return cfg
+    if not isinstance(changes, dict):
+        raise ValueError(f"set: expected a table of dotted scene keys, got {changes!r}")
+    d = cfg.to_dict()
+    for dotted, value in changes.items():
+        keys = dotted.split(".")
+        node = d
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+        node[keys[-1]] = value
+    out = parse_scene(d, cfg.source)
+    return out
+
+
+def _percentile(values, q):
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=np.float64)
+    return float(np.percentile(v, q)) if v.size else float("nan")
+
+
+def _summary_row(name, scores) -> list:
+    ratios = [s["ratio"] for s in scores]
+    return [name, len(scores), _percentile(ratios, 50), _percentile(ratios, 90), float(np.nanmax(ratios)),
+            1e3 * _percentile([s["error"] for s in scores], 50), 1e3 * _percentile([s["coarse_error"] for s in scores], 50),
+            float(np.mean([s["improved"] for s in scores])), _percentile([s["oracle"] for s in scores], 50),
+            _percentile([s["db_ratio"] for s in scores], 50),
+            1e3 * float(np.nanmax([s["penetration_before"] for s in scores])),
+            1e3 * float(np.nanmax([s["penetration_after"] for s in scores]))]
+
+
+SUMMARY_COLUMNS = ["group", "contacts", "ratio median", "ratio p90", "ratio worst", "error median (mm)",
+                   "coarse error median (mm)", "improved", "oracle median", "in-database median",
+                   "penetration before (mm)", "penetration after (mm)"]
+
+
+@EXPERIMENTS.register("heldout", params=HeldoutParams,
+                      doc="enrichment at unseen contacts against direct fine solves, per coupling and stamp kind")
+def run(params: HeldoutParams, ctx: Context) -> Result:
+    from ddenrich.database import ExampleDatabase
+    from ddenrich.runtime import Enricher
+
+    from .._fenics import MPI
+    from ..coarse import CoarseModel
+    from ..config import load_scene
+    from ..heldout import Yardstick, draw_contacts, heldout_task
+    from ..job import fit_stage
+    from ..meshing import build_coarse_mesh, mesh_arrays
+    from ..pipeline import acquire, prepare_object
+    from ..render import subdivide_surface
+    from ..simulate import CoarseSimulator
+    from ..task import build_examples, coarse_counterparts, solve_task_fine
+
+    t_start = time.perf_counter()
+    base = load_scene(ctx.resolve(params.scene))
+    base = _override(base, {**(params.set or {}), "scene.output": str(ctx.out_dir / "scene")})
+    comm = MPI.COMM_WORLD
+    info, _, coarse = prepare_object(base, None, comm, log=ctx.log)
+    record = info.record
+    _, tets = mesh_arrays(coarse.mesh)
+
+    # the held-out truth: fine solves at random contacts (cached in the scene's fine/ folder)
+    counts = {r: c for r, c in enumerate(params.counts)}
+    contacts = draw_contacts(record, base, counts, seed=params.seed)
+    ctx.log(f"heldout: {len(contacts)} contacts drawn (seed {params.seed}): "
+            + ", ".join(f"region {r}: {sum(c.region == r for c in contacts)}" for r in sorted(counts)))
+    truths = []
+    for c in contacts:
+        t0 = time.perf_counter()
+        fine = solve_task_fine(heldout_task(c, base.scene.name), base, comm)
+        truths.append(fine)
+        ctx.log(f"  truth {c.index:3d} region {c.region} {c.kind} {c.load}: {fine.status} "
+                f"({time.perf_counter() - t0:.1f} s)")
+
+    edge = np.median(np.linalg.norm(record.surface_points[record.surface_triangles[:, 0]]
+                                    - record.surface_points[record.surface_triangles[:, 1]], axis=1))
+    cell = 2 * base.stamp.radius / (base.stamp.resolution - 1)
+    levels = int(np.clip(np.ceil(np.log2(max(edge / (2 * cell), 1.0))), 0, 3))
+    render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals, levels)
+
+    tables, figures, metrics, per_contact = {}, {}, {}, []
+    summary_rows, region_rows, pattern_rows = [], [], []
+    for v in params.variants:
+        cfg = _override(base, v.set)
+        db_path = cfg.output_dir / f"{v.name}.h5"
+        t0 = time.perf_counter()
+        s = acquire(cfg, database=db_path, progress=False, log=lambda *a: None)
+        with ExampleDatabase.open(db_path, "r") as db:
+            n_ok = len(db.select("ok"))
+        fit = fit_stage(dataclasses_replace_output(cfg, cfg.output_dir / v.name), db_path, log=ctx.log)
+        enricher = Enricher.load(db_path)
+        sim = CoarseSimulator(coarse, cfg, coupling=enricher.coupling)
+        yard = Yardstick(enricher, record, tets, sim, render, rule=cfg.descriptors.quadrature)
+        model = CoarseModel(coarse.data, cfg)
+        detail_cfg = _override(cfg, {"stamp.kind": "detail"})
+        ctx.log(f"variant {v.name}: {n_ok} examples ({s.done} tasks solved, {s.skipped} reused; "
+                f"{time.perf_counter() - t0:.0f} s), sigma_rho {fit['sigma_rho']:.3g}, sigma_u {fit['sigma_u']:.3g}")
+        scores = []
+        for c, fine in zip(contacts, truths):
+            if fine.status != "ok" or not fine.steps:
+                continue
+            sc = yard.score(fine)
+            task = heldout_task(c, cfg.scene.name)
+            states = coarse_counterparts(fine, cfg, model)
+            (ex,) = build_examples(task, fine, states, cfg, info)
+            (ex_d,) = build_examples(task, fine, states, detail_cfg, info) if cfg.stamp.kind != "detail" else (ex,)
+            pred, _ = enricher.stamp(ex.site, ex.deformation)
+            m = ex.mask
+            den = np.sqrt((ex_d.stamp[m] ** 2).sum())
+            sc["db_ratio"] = float(np.sqrt(((pred[m] - ex.stamp[m]) ** 2).sum()) / den) if den > 0 else float("nan")
+            sc.update(variant=v.name, contact=c.index, region=c.region, pattern=c.kind, load=c.load)
+            scores.append(sc)
+        summary_rows.append(_summary_row(v.name, scores))
+        for r in sorted({s["region"] for s in scores}):
+            region_rows.append(_summary_row(f"{v.name} / region {r}", [s for s in scores if s["region"] == r]))
+        for k in sorted({s["pattern"] for s in scores}):
+            pattern_rows.append(_summary_row(f"{v.name} / {k}", [s for s in scores if s["pattern"] == k]))
+        metrics[f"{v.name}: ratio median"] = summary_rows[-1][2]
+        metrics[f"{v.name}: examples"] = n_ok
+        for sc in scores:
+            per_contact.append([v.name, sc["contact"], sc["region"], sc["pattern"],
+                                ", ".join(f"{k} {val:.4g}" for k, val in sc["load"].items()), sc["ratio"],
+                                1e3 * sc["error"], 1e3 * sc["coarse_error"], sc["oracle"], sc["db_ratio"],
+                                1e3 * sc["penetration_before"], 1e3 * sc["penetration_after"], sc["frame_rule"]])
+        shown = [sc for sc in scores if sc["contact"] == params.figure_contact]
+        if shown:
+            figures[f"{v.name}: unseen contact {params.figure_contact}"] = plot_cut(
+                ctx.path(f"contact_{v.name}.png"), render, shown[0], base.stamp.radius,
+                title=f"{v.name}: held-out contact {params.figure_contact} ({shown[0]['pattern']}, "
+                      + ", ".join(f"{k} {val:.3g}" for k, val in shown[0]["load"].items()) + ")")
+    tables["summary"] = Table(SUMMARY_COLUMNS, summary_rows, "Runtime path over all held-out contacts, per variant.")
+    tables["per_region"] = Table(SUMMARY_COLUMNS, region_rows, "Per acquisition region.")
+    tables["per_pattern"] = Table(SUMMARY_COLUMNS, pattern_rows, "Per pattern.")
+    tables["contacts"] = Table(["variant", "contact", "region", "pattern", "load", "ratio", "error (mm)",
+                                "coarse error (mm)", "oracle", "in-database", "penetration before (mm)",
+                                "penetration after (mm)", "frame rule"], per_contact, "Every contact.")
+    metrics["held-out contacts"] = len(contacts)
+    metrics["seconds"] = time.perf_counter() - t_start
+    return Result(metrics=metrics, tables=tables, figures=figures)
+
+
+def dataclasses_replace_output(cfg, folder: Path):
+    """The scene with its report folder elsewhere (fit_stage writes under output/report)."""
+    return _override(cfg, {"scene.output": str(folder)})
+
+
+def plot_cut(path: Path, render, score: dict, radius: float, *, title: str = "") -> Path:
+    """A cut through the contact along b_x (coarse, enriched, fine) and top views of each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p, B = np.asarray(score["contact"]), np.asarray(score["frame"])
+    area = score["area"]
+    X = render.points
+    local = (X - p) @ B
+    cell = np.median(np.linalg.norm(X[render.triangles[:, 0]] - X[render.triangles[:, 1]], axis=1))
+    band = area & (np.abs(local[:, 1]) <= 0.6 * cell)
+    order = np.flatnonzero(band)[np.argsort(local[band, 0])]
+    coarse = X + score["coarse"]
+    enriched = coarse + score["offsets"]
+    fine = X + np.where(np.isfinite(score["truth"]), score["truth"], score["coarse"])
+    fig = plt.figure(figsize=(13, 7.5))
+    ax = fig.add_subplot(2, 1, 1)
+    for pos, style, label in ((coarse, "C0--", "coarse s"), (enriched, "C3-", "enriched s + e"), (fine, "k:", "fine")):
+        loc = (pos[order] - p) @ B
+        ax.plot(1e3 * loc[:, 0], 1e3 * loc[:, 2], style, lw=1.8, label=label)
+    ax.set_xlabel("b_x (mm)")
+    ax.set_ylabel("b_z (mm)")
+    ax.set_title(title + f"; ratio {score['ratio']:.2f}, error {1e3 * score['error']:.2f} mm "
+                 f"(coarse {1e3 * score['coarse_error']:.2f} mm)", fontsize=10)
+    ax.legend(loc="lower right")
+    ax.set_aspect("equal", adjustable="datalim")
+    vals = [((pos - X) @ B)[:, 2] for pos in (coarse, enriched, fine)]
+    lim = max(float(np.nanmax(np.abs(v[area]))) for v in vals) if area.any() else 1.0
+    for k, (v, name) in enumerate(zip(vals, ("coarse", "enriched", "fine"))):
+        a = fig.add_subplot(2, 3, 4 + k)
+        tri = render.triangles[area[render.triangles].all(axis=1)]
+        tpc = a.tripcolor(1e3 * local[:, 0], 1e3 * local[:, 1], tri, 1e3 * v, shading="gouraud", cmap="viridis",
+                          vmin=-1e3 * lim, vmax=1e3 * lim)
+        a.set_title(f"{name}: displacement along b_z (mm)", fontsize=9)
+        a.set_aspect("equal")
+        a.set_xlim(-1e3 * radius, 1e3 * radius)
+        a.set_ylim(-1e3 * radius, 1e3 * radius)
+        fig.colorbar(tpc, ax=a, shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

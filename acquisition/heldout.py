@@ -1,0 +1,322 @@
+"""The held-out yardstick: enrichment at contacts no example saw, against direct fine solves.
+
+The product is the predicted detail. This module measures it the way a user would:
+
+1. :func:`draw_contacts` draws contact points at random positions inside the scene's
+   acquisition regions (uniform in area over the coarse surface triangles whose corners all
+   belong to the region and may be acquired; not snapped to vertices), each with one
+   pattern of the scene and a load drawn from that pattern's range (a press depth uniform
+   in [min, max] of its depths; a shear's drag uniform in its drags' range, its direction
+   uniform in angle). Seeded: the same seed gives the same contacts.
+2. :func:`heldout_task` turns a contact into an acquisition :class:`~.task.Task`, so its
+   fine solve (the truth) is the pipeline's own (:func:`~.task.solve_task_fine`, cached).
+3. :class:`Yardstick` predicts each contact the way a simulator would -- the run-time coarse
+   state from the stand-in simulator under the model's coupling, ``bind`` on a render
+   surface, ``enrich`` with the tool -- and compares the enriched surface with the fine
+   surface at the same material points (:func:`fine_at_points`) over the stamp area:
+
+       ratio = rms |s + e - s_fine| / rms |s - s_fine|
+
+   (s the coarse surface, e the offsets; 0 is perfect, 1 is no better than the coarse
+   surface, above 1 worse), the absolute error (length), the *oracle* (the best ratio any
+   single stored stamp reaches in the query's frame), the largest penetration of the
+   enriched surface into the tool before and after ``enrich`` projects it out, and the
+   *in-database* ratio (the contact turned into an example by the acquisition's own path
+   and its stamp predicted from the others in stamp space).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from ddenrich.runtime import Enricher, sample_stamp
+from ddenrich.runtime._coupling import CoarseSurface
+from ddenrich.runtime._surface import closest_on_triangles
+
+from ._rows import index_of_rows
+from .config import PatternConfig, SceneConfig
+from .patterns import tangent_frame
+from .task import Task, vertex_to_quadrature
+
+__all__ = ["Contact", "draw_contacts", "heldout_task", "fine_at_points", "Yardstick", "stamp_area"]
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A held-out contact: where, which pattern, which load.
+
+    ``point``/``normal`` on the coarse surface (the normal interpolated over its triangle),
+    ``region`` its acquisition region, ``pattern`` the scene pattern with the drawn load
+    (a press with one depth, or a shear with one drag and ``directions = 1``), ``axis`` the
+    drag direction's reference (the shear is along ``axis`` projected on the tangent plane),
+    ``load`` the drawn values, ``index`` its number in the draw.
+    """
+
+    index: int
+    region: int
+    point: tuple
+    normal: tuple
+    axis: tuple
+    pattern: PatternConfig
+    pattern_index: int
+    load: dict
+
+    @property
+    def kind(self) -> str:
+        return self.pattern.kind
+
+
+def _allowed_triangles(record, cfg: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Coarse surface triangles whose corners may all be acquired, and their region (-1: mixed)."""
+    tri = record.surface_triangles
+    P = record.surface_points
+    ok = np.ones(len(P), dtype=bool)
+    on_support = record.attrs.get("on_support")
+    if on_support is not None:
+        ok &= ~np.asarray(on_support, dtype=bool)
+    box = cfg.sites.restrict.box
+    if box is not None:
+        lo, hi = np.asarray(box[0]), np.asarray(box[1])
+        ok &= ((P >= lo) & (P <= hi)).all(axis=1)
+    labels = np.asarray(record.labels)
+    lab = labels[tri]
+    same = (lab == lab[:, :1]).all(axis=1)
+    allowed = ok[tri].all(axis=1)
+    return np.flatnonzero(allowed), np.where(same, lab[:, 0], -1)[allowed]
+
+
+def _drawn_pattern(pattern: PatternConfig, rng) -> tuple[PatternConfig, dict, float]:
+    """The pattern with one load drawn from its range; returns (pattern, load, angle)."""
+    p = pattern.params
+    if pattern.kind == "shear":
+        drag = float(rng.uniform(min(p.drags), max(p.drags)))
+        angle = float(rng.uniform(0.0, 2.0 * np.pi))
+        params = dataclasses.replace(p, drags=(drag,), directions=1)
+        return dataclasses.replace(pattern, params=params), {"depth": float(p.depth), "drag": drag,
+                                                              "angle": angle}, angle
+    depths = p.depths
+    depth = float(rng.uniform(min(depths), max(depths)))
+    return dataclasses.replace(pattern, params=dataclasses.replace(p, depths=(depth,))), {"depth": depth}, 0.0
+
+
+def draw_contacts(record, cfg: SceneConfig, counts, *, seed: int = 0, patterns=None) -> list[Contact]:
+    """Held-out contacts inside the acquisition regions (module docstring, step 1).
+
+    Parameters
+    ----------
+    record : ObjectRecord
+        The scene's object (coarse surface, region labels, ``on_support``).
+    cfg : SceneConfig
+    counts : int or dict of int to int
+        Contacts per region (a dict: region -> count; regions not in it get none).
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    patterns : sequence of int, optional
+        Indices of ``cfg.patterns`` to use (cycled over the contacts); default all.
+
+    Returns
+    -------
+    list of Contact
+        In draw order; ``index`` numbers them.
+    """
+    rng = np.random.default_rng(seed)
+    if record.labels is None:
+        raise ValueError("record: the object has no segmentation (run `ddenrich segment` first)")
+    tris, regions = _allowed_triangles(record, cfg)
+    P, N, T = record.surface_points, record.surface_normals, record.surface_triangles
+    surface = CoarseSurface(P, N, T)
+    k = int(np.max(record.labels)) + 1
+    want = {r: int(counts) for r in range(k)} if not isinstance(counts, dict) else {int(r): int(c) for r, c in counts.items()}
+    order = list(range(len(cfg.patterns))) if patterns is None else [int(i) for i in patterns]
+    if not order:
+        raise ValueError("patterns: expected at least one pattern index, got none")
+    out = []
+    for region in sorted(want):
+        mine = tris[regions == region]
+        if want[region] <= 0:
+            continue
+        if mine.size == 0:
+            raise ValueError(f"region {region}: no coarse surface triangle lies inside it and may be acquired "
+                             f"(sites.restrict, the support); draw no contacts there")
+        a, b, c = (P[T[mine, j]] for j in range(3))
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        for j in range(want[region]):
+            t = mine[int(rng.choice(len(mine), p=area / area.sum()))]
+            r1, r2 = np.sqrt(rng.random()), rng.random()
+            lam = np.array([1.0 - r1, r1 * (1.0 - r2), r1 * r2])
+            q, n, _, _ = surface.locate(lam @ P[T[t]])
+            pi = order[len(out) % len(order)]
+            pattern, load, angle = _drawn_pattern(cfg.patterns[pi], rng)
+            bx, by, _ = tangent_frame(n)
+            axis = np.cos(angle) * bx + np.sin(angle) * by
+            out.append(Contact(index=len(out), region=int(region), point=tuple(map(float, q)),
+                               normal=tuple(map(float, n)), axis=tuple(map(float, axis)), pattern=pattern,
+                               pattern_index=pi, load=load))
+    return out
+
+
+def heldout_task(contact: Contact, object_name: str) -> Task:
+    """The acquisition task that solves a held-out contact directly (its keys name it ``heldout``)."""
+    key = f"{object_name}/heldout/c{contact.index:03d}/p{contact.pattern_index}-{contact.kind}"
+    load = {"depth": contact.load["depth"]}
+    if contact.kind == "shear":
+        load = {"direction_index": 0, "drag": contact.load["drag"], "depth": contact.load["depth"]}
+    return Task(index=contact.index, site=-1, vertex=-1, point=contact.point, normal=contact.normal,
+                axis=contact.axis, pattern_index=contact.pattern_index, kind=contact.kind, keys=(key,),
+                loads=(load,), pattern=contact.pattern)
+
+
+def fine_at_points(fine, points: np.ndarray, *, near=None, radius: float | None = None) -> np.ndarray:
+    """The fine displacement of one recorded step at material points (closest point on the fine surface).
+
+    Each point is projected onto the closest triangle of the fine surface (rest
+    configuration) and the fine displacement there is the barycentric combination of the
+    triangle's vertex values (exact for fields linear on the surface).
+
+    Parameters
+    ----------
+    fine : FineResult
+    points : ndarray of shape (K, 3)
+    near : int
+        The recorded step (index into ``fine.steps``).
+    radius : float, optional
+        Only fine triangles within ``radius`` of the points' bounding box are searched.
+
+    Returns
+    -------
+    ndarray of shape (K, 3)
+    """
+    X, T = fine.surface_points, fine.surface_triangles
+    u = np.asarray(fine.steps[0 if near is None else near]["displacement"])
+    tris = np.arange(len(T))
+    if radius is not None and len(points):
+        lo, hi = points.min(axis=0) - radius, points.max(axis=0) + radius
+        centres = X[T].mean(axis=1)
+        tris = np.flatnonzero(((centres >= lo) & (centres <= hi)).all(axis=1))
+    a, b, c = (X[T[tris, j]] for j in range(3))
+    out = np.empty((len(points), 3))
+    for i, p in enumerate(points):
+        d2, bary = closest_on_triangles(p, a, b, c)
+        k = int(np.argmin(d2))
+        out[i] = bary[k] @ u[T[tris[k]]]
+    return out
+
+
+def stamp_area(surface_points, surface_normals, contact, frame, radius: float) -> np.ndarray:
+    """The render vertices a stamp covers: ``|b_x.(x-p)|, |b_y.(x-p)|, |b_z.(x-p)| <= R``, same side."""
+    local = (np.asarray(surface_points) - np.asarray(contact)) @ np.asarray(frame)
+    return (np.abs(local) <= radius).all(axis=1) & (np.asarray(surface_normals) @ np.asarray(frame)[:, 2] > 1e-6)
+
+
+def _rms(v: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.einsum("ij,ij->i", v, v)))) if len(v) else 0.0
+
+
+class Yardstick:
+    """Predict held-out contacts through the simulator's path and score them (module docstring).
+
+    Parameters
+    ----------
+    enricher : Enricher
+        The fitted model under test (its ``coupling`` drives the stand-in simulator).
+    record : ObjectRecord
+        The object the model is bound to (quadrature, coarse surface).
+    tets : ndarray of shape (C, 4)
+        The coarse mesh's cells (the quadrature rule's vertex-to-point map).
+    simulator : CoarseSimulator
+        The stand-in simulator on the scene's coarse mesh, with ``enricher.coupling``.
+    render : RenderSurface
+        The surface that gets the offsets (``render.subdivide_surface`` of the coarse surface).
+    rule : str
+        ``descriptors.quadrature``.
+    """
+
+    def __init__(self, enricher: Enricher, record, tets, simulator, render, rule: str = "vertex"):
+        self.enricher = enricher
+        self.record = record
+        self.tets = tets
+        self.sim = simulator
+        self.render = render
+        self.rule = rule
+        self.bound = enricher.bind(record.points, record.volumes, render.points, render.normals, render.triangles)
+        self.surface_nodes = index_of_rows(simulator.vertex_points, record.surface_points, "coarse surface vertices")
+        self.radius = enricher.stamp_radius
+        self._stamps = None
+
+    def _example_stamps(self):
+        """The stored example stamps and masks (for the oracle), read once."""
+        if self._stamps is None:
+            m = self.enricher.model
+            if m.blend == "shepard":
+                self._stamps = (m.coefficients, m.masks)
+            else:  # the folded coefficients are not stamps: rebuild them, Psi = (Phi + lambda I) C
+                from ddenrich.runtime._kernel import log_weights, width_coefficient
+
+                drho2, du2 = m.keys.pairwise_sq_distances()
+                phi = np.exp(log_weights(drho2, du2, width_coefficient(m.sigma_rho), width_coefficient(m.sigma_u)))
+                A = phi + m.regularization * np.eye(m.n)
+                self._stamps = ((A @ m.coefficients.reshape(m.n, -1)).reshape(m.coefficients.shape), m.masks)
+        return self._stamps
+
+    def coarse_state(self, point, motion):
+        """(u at the quadrature points (M, 3), u at the render points (R, 3)) of the stand-in simulator."""
+        u_nodes = self.sim.apply(point, motion)
+        u_q = vertex_to_quadrature(u_nodes, self.tets, self.rule)
+        return u_q, self.render.interpolate(u_nodes[self.surface_nodes])
+
+    def score(self, fine, step: int = 0, *, oracle: bool = True) -> dict:
+        """Scores of one recorded step of a held-out fine solve (see the module docstring).
+
+        Returns a dict: ``ratio``, ``error`` (rms |s + e - s_fine|), ``coarse_error``
+        (rms |s - s_fine|), ``improved`` (ratio < 1), ``oracle`` (best single-stamp
+        ratio), ``penetration_before`` / ``_after``, ``vertices`` (in the stamp area),
+        ``largest_weight``, ``frame_rule``; and the arrays ``offsets``, ``coarse``, ``truth``,
+        ``area`` for figures.
+        """
+        st = fine.steps[step]
+        motion = fine.motion(step)
+        p = np.asarray(fine.point)
+        u_q, u_s = self.coarse_state(p, motion)
+        res = self.bound.enrich(p, u_q, surface_displacement=u_s, tool=(np.asarray(st["centre"]), fine.radius))
+        area = stamp_area(self.render.points, self.render.normals, res.contact_point, res.frame, self.radius)
+        idx = np.flatnonzero(area)
+        truth = fine_at_points(fine, self.render.points[idx], near=step, radius=0.25 * self.radius)
+        coarse_err = u_s[idx] - truth
+        enriched_err = coarse_err + res.offsets[idx]
+        c_rms, e_rms = _rms(coarse_err), _rms(enriched_err)
+        out = {"ratio": e_rms / c_rms if c_rms > 0 else float("nan"), "error": e_rms, "coarse_error": c_rms,
+               "vertices": int(len(idx)), "penetration_before": res.penetration_before,
+               "penetration_after": res.penetration_after, "frame_rule": res.rule,
+               "largest_weight": float(np.max(res.weights)) if np.size(res.weights) else float("nan")}
+        out["improved"] = bool(out["ratio"] < 1.0)
+        if oracle:
+            out["oracle"] = self._oracle(res, idx, coarse_err, u_s)
+        full_truth = np.full_like(u_s, np.nan)
+        full_truth[idx] = truth
+        out.update(offsets=res.offsets, coarse=u_s, truth=full_truth, area=area, frame=res.frame,
+                   contact=res.contact_point)
+        return out
+
+    def _oracle(self, res, idx, coarse_err, u_s) -> float:
+        """The best ratio a single stored stamp reaches at this contact, in the query's frame."""
+        stamps, masks = self._example_stamps()
+        local = (self.render.points[idx] - res.contact_point) @ res.frame
+        RB = res.rotation @ res.frame
+        c_rms = _rms(coarse_err)
+        fine_kind = self.enricher.stamp_kind == "fine"
+        from ddenrich.runtime._stamps import border_taper
+
+        taper = self.enricher.model.descriptor.get("taper", 0.2)
+        W = border_taper(local[:, 0], self.radius, taper) * border_taper(local[:, 1], self.radius, taper)
+        best = np.inf
+        for j in range(len(stamps)):
+            psi = sample_stamp(stamps[j], self.radius, local[:, :2], mask=masks[j] if not fine_kind else None)
+            e = psi @ RB.T
+            if fine_kind:
+                m = sample_stamp(masks[j][..., None].astype(np.float64), self.radius, local[:, :2])[:, 0]
+                e = e - (W * m)[:, None] * u_s[idx]
+            best = min(best, _rms(coarse_err + e) / c_rms if c_rms > 0 else np.inf)
+        return float(best)
