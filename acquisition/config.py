@@ -145,6 +145,7 @@ class DescriptorConfig:
     normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 (METHOD.md 3); paper: eq. (8), normalised by sum of weights")
     cutoff: float = option(5.0, doc="points with |x - p|/h above this are skipped", check=in_range(1.0, 20.0))
     quadrature: Literal["vertex", "midpoint"] = option("vertex", doc="material quadrature: tet volumes lumped to vertices, or cell midpoints")
+    frame_mode: Literal["blend", "switch"] = option("blend", doc="how the stamping frame's b_x is chosen: blend = the site, drag, deformation-axis and reference directions blended with smooth confidence weights (continuous as a contact slides; the run time also follows the previous frame where no rule is confident); switch = the first rule above its threshold decides (the paper's rule with fallbacks; jumps at the thresholds)")
     frame_threshold: float = option(0.03, doc="tau = |tangential rho_1| / rho_0 below which the frame falls back to the deformation rule (0.02-0.05 suits unstructured gmsh meshes, whose quadrature noise in tau is ~3e-3; METHOD-NOTES 'Stamping frame')", check=in_range(0.0, 1.0))
 
 

@@ -420,7 +420,8 @@ def build_examples(task: Task, fine: FineResult, coarse: list[CoarseState], cfg:
         u_q = vertex_to_quadrature(np.asarray(cs.vertex_displacement), obj.tets, obj.rule)
         deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, dcfg.window, dcfg.deformation_order,
                                         cutoff=dcfg.cutoff)
-        B, rule = stamping_frame(n, site, deform, threshold=dcfg.frame_threshold, return_rule=True)
+        B, rule = stamping_frame(n, site, deform, threshold=dcfg.frame_threshold, return_rule=True,
+                                 mode=dcfg.frame_mode)
         u_f = np.asarray(st["displacement"])
         field_ = u_f if cfg.stamp.kind == "fine" else u_f - np.asarray(cs.surface_displacement)
         # in the co-rotated frame R B (R: the MLS rotation at p), so that the runtime's

@@ -34,8 +34,9 @@ __all__ = [
 STATUSES = ("ok", "failed")
 #: Values of :attr:`Example.provenance`.
 PROVENANCES = ("solved", "imported")
-#: Values of :attr:`Example.frame_rule` (which rule of METHOD.md 5 chose ``b_x``).
-FRAME_RULES = ("site", "deformation", "reference")
+#: Values of :attr:`Example.frame_rule` (which rule of the stamping frame chose ``b_x``):
+#: owned by ddenrich.descriptors.
+from ddenrich.descriptors import FRAME_RULES  # noqa: E402
 
 #: Tolerance of the frame checks (orthonormality, b_z = normal, unit normal).
 FRAME_TOL = 1e-6
@@ -268,7 +269,7 @@ class Example:
         Outward unit surface normal at the contact (``frame[:, 2]``).
     frame : array_like of shape (3, 3)
         Columns ``[b_x, b_y, b_z]``: orthonormal, right-handed, ``b_z = normal``.
-    frame_rule : {"site", "deformation", "reference"}
+    frame_rule : one of ddenrich.descriptors.FRAME_RULES
         Which rule chose ``b_x``.
     site : array_like of shape (D_rho,)
         Flat site descriptor in ``frame``, ``D_rho = sum_{n=0..site_order} 3**n``.

@@ -13,16 +13,31 @@ from ._site import SiteDescriptor
 from ._tensor import rotate_flat
 from ._validation import as_positive_scalar
 
-__all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "FRAME_RULES"]
+__all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "blended_frame",
+           "FRAME_RULES", "FRAME_MODES"]
 
-#: The rules ``stamping_frame`` records, in the order they are tried.
-FRAME_RULES = ("site", "deformation", "reference")
+#: The rules ``stamping_frame`` records: the three of mode "switch" in the order they are
+#: tried, then the two that only mode "blend" uses (the drag, and the previous frame).
+FRAME_RULES = ("site", "deformation", "reference", "drag", "tracked")
+#: "switch": the first well-defined rule decides (a discontinuity at each threshold);
+#: "blend": the rules' directions blended with smooth confidence weights (:func:`blended_frame`).
+FRAME_MODES = ("switch", "blend")
+#: Confidence bands of mode "blend" (smoothstep from the first value to the second):
+#: tau (site rule) in threshold * SITE_BAND; |P t| / |t| (the tangential share of the MLS
+#: translation: a drag) in DRAG_BAND; the relative eigen-gap of the in-plane structure
+#: tensor in AXIS_BAND. A press slid over the face of a gmsh pillow mesh shows tau 0.013-0.016,
+#: eigen-gaps 0.025-0.075 and |P t|/|t| below 0.02 (mesh noise); drags of 5-20 mm at 15 mm
+#: depth gaps 0.07-0.51 (tests/acquisition/test_continuity.py, docs/METHOD.md §5).
+SITE_BAND = (1.0, 2.0)
+DRAG_BAND = (0.05, 0.15)
+AXIS_BAND = (0.1, 0.2)
 #: ||mu|| at or below this (mu is dimensionless) counts as the rest state (the same
 #: default as ``deformation_distance``'s eps).
 REST_NORM = 1e-12
 
 
-def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False):
+def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False, mode="switch",
+                   fallback=None):
     """Stamping frame B = [b_x b_y b_z] at contact point(s) (paper 4.4, METHOD.md 5).
 
     b_z is the unit outward normal and b_y = b_z x b_x; b_x is chosen by the first rule
@@ -68,6 +83,13 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
         Relative threshold of rules 1 and 2 (see above).
     return_rule : bool, default False
         Also return the rule(s) used.
+    mode : {"switch", "blend"}, default "switch"
+        "switch": the rules above. "blend": :func:`blended_frame`, the rules' directions
+        (and the drag: the tangential part of the deformation's MLS translation) blended
+        with smooth confidence weights, so that b_x is continuous in the inputs.
+    fallback : array_like of shape (3,) or (K, 3), optional
+        Mode "blend": the direction used where no rule is confident instead of the
+        reference axis (a simulator's previous frame: temporal coherence).
 
     Returns
     -------
@@ -79,8 +101,9 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
 
     Notes
     -----
-    Switching rules at the threshold is a discontinuity by construction (a tie between
-    rules); away from thresholds and ties each rule is continuous in its inputs.
+    In mode "switch", switching rules at the threshold is a discontinuity by construction
+    (a tie between rules); away from thresholds and ties each rule is continuous in its
+    inputs.
     """
     threshold = as_positive_scalar("threshold", threshold)
     if not isinstance(site, SiteDescriptor):
@@ -103,6 +126,20 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
         ranks = [k + 2 for k in range(deformation.order)]
         vector = deformation.vector
         mu = _world(vector.reshape(K, vector.shape[-1]), deformation.frame, ranks, single)
+    if mode == "blend":
+        t = None if deformation is None or deformation.t is None else np.asarray(deformation.t).reshape(K, 3)
+        f = None if fallback is None else np.asarray(fallback, dtype=np.float64).reshape(K, 3)
+        B = np.empty((K, 3, 3))
+        code = np.empty(K, dtype=np.int8)
+        for k in range(K):
+            B[k], code[k] = blended_frame(n[k], None if rho1 is None else float(rho0[k]),
+                                          None if rho1 is None else rho1[k], None if mu is None else mu[k], ranks,
+                                          None if t is None else t[k], threshold, None if f is None else f[k])
+        if single:
+            return (B[0], FRAME_RULES[code[0]]) if return_rule else B[0]
+        return (B, np.asarray(FRAME_RULES, dtype="<U11")[code]) if return_rule else B
+    if mode != "switch":
+        raise ValueError(f"mode: expected one of {FRAME_MODES}, got {mode!r}")
     return _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule)
 
 
@@ -247,6 +284,98 @@ def frame_rule(n, rho0, rho1, mu, ranks, threshold):
                         flip = (c < 0) if leading == 0.0 else (leading < 0)  # c = e . a1
                     return _frame_from_axis(-e if flip else e, n), 1
     return _frame_from_axis(a1, n), 2
+
+
+def _smoothstep(x: float, lo: float, hi: float) -> float:
+    """0 for x <= lo, 1 for x >= hi, 3 s^2 - 2 s^3 between (C^1)."""
+    if x <= lo:
+        return 0.0
+    if x >= hi:
+        return 1.0
+    s = (x - lo) / (hi - lo)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _wrap(angle: float) -> float:
+    """The angle in (-pi, pi]."""
+    return angle - 2.0 * math.pi * math.ceil((angle - math.pi) / (2.0 * math.pi))
+
+
+def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=None):
+    """The stamping frame of mode "blend": rule directions blended by smooth confidences.
+
+    Four tangent directions, each with a confidence w in [0, 1] (smoothstep over the bands
+    :data:`SITE_BAND`, :data:`DRAG_BAND`, :data:`AXIS_BAND`):
+
+    1. site: ``d_s = P rho_1 / |P rho_1|``, ``w_s`` of tau = ``|P rho_1| / rho_0`` over
+       ``threshold * SITE_BAND`` (P = I - n n^T);
+    2. drag: ``d_t = P t / |P t|`` with t the MLS translation of the coarse state at p (the
+       neighbourhood's mean displacement: a drag moves it sideways), ``w_t`` of ``|P t| / |t|``;
+    3. deformation axis: the principal axis of the in-plane structure tensor of mu (rule 2
+       of :func:`frame_rule`), ``w_a`` of its relative eigen-gap; of its two directions the
+       one nearer the blend so far (an axis has no sign of its own that survives mesh
+       noise: the odd signature of a press is noise, that of a drag only 0.05-0.18 of |mu|);
+    4. fallback: ``fallback`` projected on the tangent plane (a simulator's previous frame),
+       else the reference axis of rule 3 of :func:`frame_rule`.
+
+    The blend works on angles in the tangent plane, from the lowest priority up: starting
+    at the fallback's angle, it turns by ``w_a`` of the way to the axis, then by ``w_t`` of
+    the (remaining, shorter) way to the drag, then by ``w_s`` of the way to the site's
+    direction (the site last: the paper's rule has the last word). A confidence of 1 gives
+    that rule's direction exactly; between, b_x turns continuously -- also between opposite
+    directions (a press near an edge: its translation points out, rho_1 in), where a sum of
+    vectors would cancel. b_x is continuous in the inputs except where an angle to turn
+    through crosses pi while its weight is strictly between 0 and 1 (measure zero), or
+    where the fallback itself jumps.
+
+    Returns
+    -------
+    B : ndarray of shape (3, 3)
+    code : int
+        Index into FRAME_RULES of the term with the largest share ("site", "drag",
+        "deformation", and "reference" or "tracked" for the fallback).
+    """
+    a1 = _reference_tangent(n)
+    a2 = _cross(n, a1)
+    d_f, f_code = a1, 2
+    if fallback is not None:
+        f = np.asarray(fallback, dtype=np.float64)
+        f = f - float(f @ n) * n
+        if math.sqrt(float(f @ f)) > 1e-9:
+            d_f, f_code = f, 4
+    theta = math.atan2(float(d_f @ a2), float(d_f @ a1))
+    w_s = w_t = w_a = 0.0
+    if mu is not None and len(ranks) and mu.size:
+        largest = float(np.abs(mu).max())
+        if largest > 0:
+            m = mu * (1.0 / largest)
+            if largest * math.sqrt(float(m @ m)) > REST_NORM:
+                unfolded = m[_unfolding(tuple(ranks))]
+                t1, t2 = a1 @ unfolded, a2 @ unfolded
+                p, q, r = float(t1 @ t1), float(t1 @ t2), float(t2 @ t2)
+                if p + r > 0:
+                    w_a = _smoothstep(math.hypot(p - r, 2.0 * q) / (p + r), *AXIS_BAND)
+                    if w_a > 0:  # the axis direction nearer theta: a turn of at most pi/2
+                        turn = _wrap(0.5 * math.atan2(2.0 * q, p - r) - theta)
+                        turn = turn - math.pi if turn > 0.5 * math.pi else (turn + math.pi if turn < -0.5 * math.pi else turn)
+                        theta += w_a * turn
+    if translation is not None:
+        t = np.asarray(translation, dtype=np.float64)
+        size = math.sqrt(float(t @ t))
+        if size > 0:
+            tt = t - float(t @ n) * n
+            w_t = _smoothstep(math.sqrt(float(tt @ tt)) / size, *DRAG_BAND)
+            if w_t > 0:
+                theta += w_t * _wrap(math.atan2(float(tt @ a2), float(tt @ a1)) - theta)
+    if rho1 is not None and rho0 is not None and rho0 > 0:
+        tangential = rho1 - float(rho1 @ n) * n
+        length = math.sqrt(float(tangential @ tangential))
+        w_s = _smoothstep(length / rho0, threshold * SITE_BAND[0], threshold * SITE_BAND[1])
+        if w_s > 0:
+            theta += w_s * _wrap(math.atan2(float(tangential @ a2), float(tangential @ a1)) - theta)
+    shares = (w_s, (1 - w_s) * w_t, (1 - w_s) * (1 - w_t) * w_a, (1 - w_s) * (1 - w_t) * (1 - w_a))
+    code = (0, 3, 1, f_code)[int(np.argmax(shares))]
+    return _frame_from_axis(math.cos(theta) * a1 + math.sin(theta) * a2, n), code
 
 
 def odd_signature(mu, ranks, e, n):

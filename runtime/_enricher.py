@@ -40,6 +40,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ddenrich.descriptors import (
+    SiteDescriptor,
+    deformation_descriptor,
+    prepare_window,
+    rotate_flat,
+    site_descriptor,
+    stamping_frame,
+    stamping_frame_from_vectors,
+)
+from ddenrich.descriptors._frame import FRAME_RULES, blended_frame
+
 from ._coupling import Coupling
 from ._errors import ContactError, NotFittedError, StaleModelError, as_positive_float, as_real_array
 from ._examples import ExampleSet
@@ -234,7 +245,7 @@ class Enricher:
     # ------------------------------------------------------------------ binding
 
     def bind(self, points, volumes, surface_points, surface_normals, surface_triangles=None, *,
-             density=None, rotation: str = "mls", fast: bool = True) -> "BoundEnricher":
+             density=None, rotation: str = "mls", fast: bool = True, coherent: bool = True) -> "BoundEnricher":
         """Precompute what does not change from frame to frame for one object.
 
         The object may differ from the one the examples were acquired on (transfer).
@@ -265,13 +276,20 @@ class Enricher:
             ``in_frame``) instead: the same arithmetic with their per-call overheads
             (neighbour search, dataclasses; a few times slower). Both warn alike for
             degenerate windows and inverted states.
+        coherent : bool, default True
+            With a model of frame mode "blend": where no frame rule is confident (a press
+            on a flat face: its anisotropy is mesh noise), each contact keeps the previous
+            frame's b_x instead of the fixed reference axis, so the frame does not turn
+            from frame to frame (:meth:`BoundEnricher.reset` forgets it). Contact i of a
+            call follows contact i of the previous call when it moved less than the window
+            h; farther, it starts afresh.
 
         Returns
         -------
         BoundEnricher
         """
         return BoundEnricher(self, points, volumes, surface_points, surface_normals, surface_triangles,
-                             density=density, rotation=rotation, fast=fast)
+                             density=density, rotation=rotation, fast=fast, coherent=coherent)
 
 
 @dataclass(frozen=True, eq=False)
@@ -343,9 +361,8 @@ class BoundEnricher:
     """
 
     def __init__(self, enricher: Enricher, points, volumes, surface_points, surface_normals,
-                 surface_triangles=None, *, density=None, rotation: str = "mls", fast: bool = True):
-        from ddenrich.descriptors import site_descriptor
-
+                 surface_triangles=None, *, density=None, rotation: str = "mls", fast: bool = True,
+                 coherent: bool = True):
         model = enricher.model
         if model.h is None:
             raise NotFittedError("enricher: the model does not know the descriptors' window h "
@@ -377,6 +394,9 @@ class BoundEnricher:
         self.h = float(model.h)
         self.cutoff = float(desc.get("cutoff", 5.0))
         self.frame_threshold = float(desc.get("frame_threshold", 1e-3))
+        self.frame_mode = str(desc.get("frame_mode", "switch"))
+        self.coherent = bool(coherent) and self.frame_mode == "blend"
+        self._history: dict = {}
         self.normalization = str(desc.get("normalization", "quadrature"))
 
         if surface_triangles is not None:
@@ -428,6 +448,10 @@ class BoundEnricher:
                 f"rotation={self.rotation_mode!r})")
 
     # ------------------------------------------------------------------ per frame
+
+    def reset(self) -> None:
+        """Forget the previous frames (``coherent``): the next call starts afresh."""
+        self._history = {}
 
     def enrich(self, contact_point, displacement, *, surface_displacement=None, tool=None) -> EnrichResult:
         """Enrich one frame: blended detail offsets at the surface vertices.
@@ -489,7 +513,9 @@ class BoundEnricher:
                 raise ValueError("surface_displacement: tool= needs the coarse displacement at the bound surface "
                                  "vertices to place the enriched surface; pass surface_displacement=(S, 3)")
         offsets = np.zeros((self.n_surface, 3))
-        per = [self._one(p, U, offsets, Us) for p in cps]
+        per = [self._one(p, U, offsets, Us, i) for i, p in enumerate(cps)]
+        if self.coherent:
+            self._history = {i: (r[4], r[1][:, 0].copy()) for i, r in enumerate(per)}
         touched = per[0][-1] if len(per) == 1 else np.unique(np.concatenate([r[-1] for r in per]))
         pen = (None, None)
         if sphere is not None:
@@ -542,15 +568,15 @@ class BoundEnricher:
         return (f"contact_point: expected a point on the bound surface (within {self.reach:.4g} of it), got "
                 f"{np.array2string(p, precision=5)} at distance {dist:.4g}")
 
-    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray, Us: np.ndarray | None):
-        from ddenrich.descriptors import (
-            SiteDescriptor,
-            deformation_descriptor,
-            prepare_window,
-            rotate_flat,
-            stamping_frame,
-            stamping_frame_from_vectors,
-        )
+    def _fallback(self, i: int, q: np.ndarray):
+        """The previous frame's b_x of contact i when it moved less than h (coherent mode)."""
+        if not self.coherent or i not in self._history:
+            return None
+        q_prev, b_prev = self._history[i]
+        d = q - q_prev
+        return b_prev if float(d @ d) <= self.h * self.h else None
+
+    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray, Us: np.ndarray | None, i: int = 0):
 
         model = self.model
         v, q, site_vec, normal = self._locate(p)
@@ -568,15 +594,21 @@ class BoundEnricher:
             mu = prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
                                 cutoff=self.cutoff, check=False).descriptor(u_win)
             mu_vec = mu.vector
-            B, rule = stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
-                                                  return_rule=True, check=False)
+            if self.frame_mode == "blend":
+                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, mu.t,
+                                        self.frame_threshold, self._fallback(i, q))
+                rule = FRAME_RULES[code]
+            else:
+                B, rule = stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
+                                                      return_rule=True, check=False)
             both = rotate_flat(np.concatenate([site_vec, mu_vec]), self._ranks, B.T)  # eq. (18), T = B^T
             s_q, d_q = both[:self._site_dim], both[self._site_dim:]
         else:
             mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
                                         order=model.deformation_order, cutoff=self.cutoff)
             site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
-            B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
+            B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True,
+                                     mode=self.frame_mode, fallback=self._fallback(i, q))
             s_q = site.in_frame(B).vector
             d_q = mu.in_frame(B).vector
         Rp = mu.R

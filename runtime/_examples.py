@@ -13,12 +13,13 @@ __all__ = ["ExampleSet", "site_length", "deformation_length", "DESCRIPTOR_DEFAUL
 
 #: Descriptor settings the runtime needs to recompute descriptors at run time, with the
 #: defaults of the scene config's [descriptors] table (acquisition/config.py).
-#: Besides the descriptors': ``stamp_kind`` ("detail": the stamps hold u_fine - u_coarse;
+#: Besides the descriptors' (``frame_mode``: "switch" for databases made before the blended
+#: frame existed): ``stamp_kind`` ("detail": the stamps hold u_fine - u_coarse;
 #: "fine": the fine displacement, from which the run time subtracts the coarse one under
 #: the taper), the stamps' ``taper`` fraction, and the ``coupling`` the examples' coarse
 #: states were made with (``Coupling.to_dict``; None when unknown).
 DESCRIPTOR_DEFAULTS = {"normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3,
-                       "stamp_kind": "detail", "taper": 0.2, "coupling": None}
+                       "frame_mode": "switch", "stamp_kind": "detail", "taper": 0.2, "coupling": None}
 
 
 def site_length(order: int) -> int:

@@ -1,0 +1,135 @@
+"""Temporal coherence: a contact sliding over a foreign mesh gives continuous offsets.
+
+Examples are keyed by real coarse states (the stand-in simulator under the scene's
+coupling on the acquisition mesh: presses and drags at a face-centre, a near-fillet and a
+fillet site of a small pillow) and carry anisotropic stamps (odd in both stamp
+coordinates), so any turn of the stamping frame shows in the offsets. A press then slides
+across the top face, over the fillet and down the side of *another* mesh of the same
+pillow (another element size: the simulator's own mesh), 1 % of the stamp radius per
+frame. The largest frame-to-frame change of the offsets must stay below a quarter of the
+largest offset (a frame flip moves them by up to twice their amplitude).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddenrich.acquisition.config import parse_scene
+
+pytestmark = pytest.mark.fenics
+
+R_STAMP = 0.05
+
+
+def pillow(tmp_path, coarse_size):
+    return parse_scene({
+        "scene": {"name": "pillow", "output": str(tmp_path / f"out{coarse_size}")},
+        "object": {"shape": "pillow", "size": [0.3, 0.2, 0.1], "fillet": 0.03, "support": "bottom",
+                   "material": {"model": "neo-hookean", "E": 5.0e4, "nu": 0.45}},
+        "mesh": {"coarse_size": coarse_size, "fine_size": 0.01, "degree": 1},
+        "descriptors": {"window": 0.03},
+        "tool": {"radius": 0.02},
+        "patterns": [{"kind": "press", "depths": [0.01, 0.02]}],
+        "stamp": {"radius": R_STAMP, "resolution": 24},
+        "output": {"paraview": False, "figures": False},
+    })
+
+
+def anisotropic_stamp(G, amplitude, drag):
+    """Odd in phi and in varphi: a half-turn of the frame reverses it."""
+    from ddenrich.runtime import stamp_coordinates
+
+    phi = stamp_coordinates(R_STAMP, G)
+    X, Y = np.meshgrid(phi, phi, indexing="ij")
+    env = np.clip(1 - np.sqrt(X**2 + Y**2) / R_STAMP, 0, None) ** 2
+    out = np.zeros((G, G, 3))
+    out[..., 0] = amplitude * (0.5 + drag) * np.sin(np.pi * X / R_STAMP) * env
+    out[..., 1] = amplitude * 0.3 * np.sin(np.pi * Y / R_STAMP) * env
+    out[..., 2] = amplitude * (X + 0.5 * Y) / R_STAMP * env
+    return out
+
+
+class Object:
+    """A coarse mesh with its quadrature, surface and stand-in simulator."""
+
+    def __init__(self, cfg):
+        from ddenrich.acquisition._fenics import MPI
+        from ddenrich.acquisition.meshing import build_coarse_mesh, mesh_arrays
+        from ddenrich.acquisition.simulate import CoarseSimulator
+        from ddenrich.acquisition.task import vertex_to_quadrature
+        from ddenrich.acquisition._rows import index_of_rows
+        from ddenrich.descriptors import boundary_surface, mesh_quadrature
+
+        mesh = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
+        nodes, self.tets = mesh_arrays(mesh.mesh)
+        self.points, self.volumes, _ = mesh_quadrature(nodes, self.tets)
+        self.surf = boundary_surface(nodes, self.tets)
+        self.sim = CoarseSimulator(mesh, cfg)
+        self.rows = index_of_rows(self.sim.vertex_points, self.surf.points, "surface")
+        self.to_q = lambda u: vertex_to_quadrature(u, self.tets, "vertex")
+        self.cfg = cfg
+
+    def press(self, p, depth, drag=None):
+        from ddenrich.runtime import tool_motion
+
+        q, n, _, _ = self.sim.surface.locate(p)
+        u = self.sim.apply(q, tool_motion(n, depth, drag))
+        return q, n, self.to_q(u), u[self.rows]
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
+    from ddenrich.runtime import BlendModel, ExampleSet
+
+    tmp = tmp_path_factory.mktemp("continuity")
+    acq = Object(pillow(tmp, 0.02))
+    h, thr = 0.03, acq.cfg.descriptors.frame_threshold
+    sites, defs, stamps = [], [], []
+    for p in ([0.0, 0.0, 0.1], [0.1, 0.02, 0.1], [0.15, 0.0, 0.08]):
+        for depth, drag in ((0.01, None), (0.02, None), (0.015, (0.01, 0.0, 0.0)), (0.015, (0.0, 0.01, 0.0))):
+            q, n, u_q, _ = acq.press(np.array(p), depth, None if drag is None else np.array(drag))
+            s = site_descriptor(acq.points, acq.volumes, q, h)
+            m = deformation_descriptor(acq.points, acq.volumes, u_q, q, h)
+            B = stamping_frame(n, s, m, threshold=thr, mode="blend")
+            sites.append(s.in_frame(B).vector)
+            defs.append(m.in_frame(B).vector)
+            stamps.append(anisotropic_stamp(24, 0.2 * depth, 0.0 if drag is None else 1.0))
+    ex = ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), stamp_radius=R_STAMP, h=h,
+                                descriptor={"frame_threshold": thr, "frame_mode": "blend"})
+    d_rho = np.median(np.linalg.norm(ex.site[:, None] - ex.site[None], axis=-1))
+    model = BlendModel.fit(ex, d_rho, 0.5, metric="ncc+magnitude", regularization=1e-6, top_k=None)
+    foreign = Object(pillow(tmp, 0.016))
+    return model, foreign
+
+
+def slide(foreign, bound, path, depth):
+    offsets, rules = [], []
+    for p in path:
+        q, _, u_q, u_s = foreign.press(p, depth)
+        res = bound.enrich(q, u_q, surface_displacement=u_s)
+        offsets.append(res.offsets.copy())
+        rules.append(res.rule)
+    return np.array(offsets), rules
+
+
+def test_a_press_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuous_offsets(scene):
+    from ddenrich.runtime import Enricher
+
+    model, foreign = scene
+    bound = Enricher(model).bind(foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals,
+                                 foreign.surf.triangles)
+    # from the top face across the +x fillet (centre x = 0.12, z = 0.07) down the side face
+    step = 0.01 * R_STAMP
+    top = [np.array([x, 0.013, 0.1]) for x in np.arange(-0.02, 0.12, step)]
+    arc = [np.array([0.12 + 0.03 * np.sin(t), 0.013, 0.07 + 0.03 * np.cos(t)])
+           for t in np.arange(0.0, np.pi / 2, step / 0.03)]
+    side = [np.array([0.15, 0.013, z]) for z in np.arange(0.07, 0.05, -step)]
+    offsets, rules = slide(foreign, bound, top + arc + side, 0.015)
+    largest = np.linalg.norm(offsets, axis=2).max()
+    assert largest > 0
+    change = np.linalg.norm(np.diff(offsets, axis=0), axis=2).max(axis=1) / largest
+    worst = int(np.argmax(change))
+    assert change.max() <= 0.25, (f"frame {worst}: offsets moved by {change.max():.2f} of the largest offset "
+                                  f"(rules {rules[worst]} -> {rules[worst + 1]})")
