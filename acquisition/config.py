@@ -135,10 +135,10 @@ class DescriptorConfig:
     window: float = option(doc="h, the standard deviation of the Gaussian window", unit="length", check=positive)
     site_order: int = option(3, doc="N_rho, highest order of the site descriptor", check=in_range(0, 6))
     deformation_order: int = option(2, doc="N_u, highest order of the deformation descriptor", check=in_range(1, 6))
-    normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 (METHOD.md 3); paper: eq. (8), normalised by sum of weights")
+    normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 (docs/METHOD.md §3.1); paper: eq. (8), normalised by sum of weights")
     cutoff: float = option(5.0, doc="points with |x - p|/h above this are skipped", check=in_range(1.0, 20.0))
     quadrature: Literal["vertex", "midpoint"] = option("vertex", doc="material quadrature: tet volumes lumped to vertices, or cell midpoints")
-    frame_threshold: float = option(0.03, doc="tau = |tangential rho_1| / rho_0 below which the frame falls back to the deformation rule (0.02-0.05 suits unstructured gmsh meshes, whose quadrature noise in tau is ~3e-3; METHOD-NOTES 'Stamping frame')", check=in_range(0.0, 1.0))
+    frame_threshold: float = option(0.03, doc="tau = |tangential rho_1| / rho_0 below which the frame falls back to the deformation rule (0.02-0.05 suits unstructured gmsh meshes, whose quadrature noise in tau is ~3e-3; docs/METHOD.md §5.4)", check=in_range(0.0, 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -183,7 +183,7 @@ class StampConfig:
 @dataclass(frozen=True, kw_only=True)
 class FitConfig:
     metric: Literal["ncc", "ncc+magnitude"] = option("ncc", doc="deformation distance: the paper's NCC (eq. 14) or NCC with a log-amplitude term")
-    blend: Literal["rbf", "shepard"] = option("rbf", doc="interpolating RBF weights (METHOD.md 7) or normalised Shepard weights")
+    blend: Literal["rbf", "shepard"] = option("rbf", doc="interpolating RBF weights (docs/METHOD.md §7) or normalised Shepard weights")
     regularization: float = option(1e-8, doc="lambda of (Phi + lambda I)", check=non_negative)
     sigma_rho: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_rho", check=positive)
     sigma_u: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_u", check=positive)

@@ -68,7 +68,7 @@ def tied_energy(u, u_ref, c, c_ref, chi, k, ds):
     """Tied-patch energy Pi_T = int 1/2 k chi |u - u_ref - (c - c_ref)|^2 dA (J).
 
     ``chi`` must be a P1 function (a P2 indicator overshoots below 0 between nodes and
-    Newton stalls; measured, ``docs/DOLFINX-0.11.md``).
+    Newton stalls; measured, ``docs/ARCHITECTURE.md §8.4``).
     """
     w = u - u_ref - (c - c_ref)
     return 0.5 * k * chi * ufl.dot(w, w) * ds

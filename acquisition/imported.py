@@ -9,7 +9,7 @@ from the real-time (coarse) simulation with the contact point displaced the same
    point p (outward normal n) and moved by the tool displacement Delta: sphere centre
    c = p + R n + Delta (:class:`~ddenrich.acquisition.simulate.CoarseSimulator`). Its
    displacement u_c gives the deformation descriptor at p, and with the site descriptor the
-   stamping frame B (METHOD.md 4-5), exactly as for a solved example.
+   stamping frame B (docs/METHOD.md §4-§5), exactly as for a solved example.
 2. The detail is a **height field along b_z** (what a displacement map of a scan is): on the
    stamp grid, d = (h_scan - h_coarse) b_z (stored, like every stamp, as B^T R^T d with R
    the coarse MLS rotation at p), where h is the height b_z . (y - p) of the scanned

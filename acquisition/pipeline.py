@@ -1,6 +1,6 @@
 """The acquisition pipeline: scene -> object and sites -> solves -> examples -> database.
 
-Stages (ARCHITECTURE.md, "Data flow"), each reading what the one before wrote and
+Stages (docs/ARCHITECTURE.md §4), each reading what the one before wrote and
 skipping work whose inputs have not changed, so that a rerun resumes:
 
 1. :func:`prepare_object`: the coarse mesh, its vertex-lumped quadrature, its surface,
@@ -525,7 +525,7 @@ def run_task(task: Task, cfg: SceneConfig, obj: ObjectInfo, coarse_mesh, comm, *
                                         cutoff=dcfg.cutoff)
         B, rule = stamping_frame(n, site, deform, threshold=dcfg.frame_threshold, return_rule=True)
         # the detail in the co-rotated frame R B (R: the MLS rotation at p), so that the
-        # runtime's e = R_p B Psi gives back d at the example's own state (METHOD-NOTES)
+        # runtime's e = R_p B Psi gives back d at the example's own state (docs/METHOD.md §8.3)
         d = np.asarray(details[i])[to_solver] @ np.asarray(deform.R)
         stamp, mask = make_stamp(surf.points, surf.triangles, surf.normals, d, p, B,
                                  cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)

@@ -1,7 +1,7 @@
 """A stand-in for the real-time simulator: the coarse model with the tool as a hard constraint.
 
 The paper's run-time coarse simulation imposes the tool's collision points as hard
-constraints (§3). :class:`CoarseSimulator` does that on the scene's coarse mesh with the
+constraints (paper §3). :class:`CoarseSimulator` does that on the scene's coarse mesh with the
 scene's coarse model (linear elastic by default): for a rigid sphere of centre c and
 radius R that moved along the unit direction m (a press: m = -n) by the depth, every
 free-surface node X it swept (inside it, or passed through by it) is carried along m onto

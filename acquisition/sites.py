@@ -1,7 +1,7 @@
 """Site segmentation of the coarse surface and the choice of acquisition points.
 
-METHOD.md 3, 5, 10 and the paper's 6.1 / Fig. 6: the site descriptor (eq. 7, quadrature of
-METHOD.md 3) is evaluated at every surface vertex from the coarse mesh's material
+docs/METHOD.md §3.5, §5, §12.1 and the paper's 6.1 / Fig. 6: the site descriptor (eq. 7, quadrature of
+docs/METHOD.md §3.1) is evaluated at every surface vertex from the coarse mesh's material
 quadrature, written in that vertex's own stamping frame ``B`` (so faces of different
 orientation compare equal), and the flat in-frame vectors are clustered with k-means; the
 Euclidean distance of the flat vectors is d_rho of eq. 9, so k-means minimises exactly
@@ -64,7 +64,7 @@ class Segmentation:
         (D_rho = sum_{n=0..N} 3^n).
     frames : ndarray of shape (S, 3, 3)
         The frame each vector is written in, columns [b_x b_y b_z]: the stamping frame
-        (METHOD.md 5) where the site fixes b_x (rule "site"); where the stamping frame
+        (docs/METHOD.md §5) where the site fixes b_x (rule "site"); where the stamping frame
         fell back to its fixed reference axis, that frame turned about b_z to the
         maximiser of the moment polynomial (:func:`moment_polynomial_angle`), so that
         the vector does not depend on the object's orientation (``reoriented``).
@@ -161,7 +161,7 @@ def segment_sites(
     Parameters
     ----------
     points : array_like of shape (M, 3)
-        Material quadrature points X_m of the coarse mesh (METHOD.md 2; e.g. from
+        Material quadrature points X_m of the coarse mesh (docs/METHOD.md §2; e.g. from
         ``mesh_quadrature(nodes, tets, rule=descriptors_cfg.quadrature)``), length.
     volumes : array_like of shape (M,)
         Their volumes V_m (length^3).

@@ -20,7 +20,7 @@ iterations) grows the next increment by ``solver.grow`` up to ``solver.max_step`
 increment below ``solver.min_step`` ends the stage as failed, with diagnostics, and the
 solve returns (it never raises on divergence). Steps land exactly on the pattern's
 recorded loads (depths, drags), whose converged states are the examples. Measurements and
-defaults: docs/METHOD-NOTES.md, "Acquisition physics".
+defaults: docs/METHOD.md §11.
 
 Entry points: :func:`solve_fine`, then :func:`ddenrich.acquisition.coarse.solve_coarse`
 and :func:`ddenrich.acquisition.coarse.detail`.

@@ -1,6 +1,6 @@
 """Detail stamps: the detail displacement around a contact, rasterised on a G x G grid.
 
-METHOD.md 8. For an example with contact point ``p``, stamping frame
+docs/METHOD.md §8. For an example with contact point ``p``, stamping frame
 ``B = [b_x b_y b_z]`` and detail displacement ``d(x) = u_fine(x) - u_coarse(x)`` at the fine
 surface vertices ``x`` (rest configuration), the stamp holds the local-frame components
 ``B^T d`` at the grid nodes ``(phi_i, phi_j)`` of ``[-R, R]^2``::
@@ -15,7 +15,7 @@ interpolation of the vertex values inside the projected triangle that covers the
 and ``w`` is the border taper. Array index ``[i, j]`` = (b_x coordinate phi_i, b_y
 coordinate phi_j); see docs/INTERFACES.md "Stamps".
 
-Rules (documented in docs/METHOD-NOTES.md "Stamps and sites"):
+Rules (documented in docs/METHOD.md §8.2):
 
 - **Same side.** A triangle takes part only if all three of its vertex normals satisfy
   ``n . b_z > 0``: the far side of a thin object (the underside of a plate, which overlaps
@@ -107,7 +107,7 @@ def make_stamp(
     resolution: int,
     taper: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Rasterise a detail displacement into a stamp in the example's frame (METHOD.md 8).
+    """Rasterise a detail displacement into a stamp in the example's frame (docs/METHOD.md §8.2).
 
     Parameters
     ----------

@@ -34,7 +34,7 @@ __all__ = [
 STATUSES = ("ok", "failed")
 #: Values of :attr:`Example.provenance`.
 PROVENANCES = ("solved", "imported")
-#: Values of :attr:`Example.frame_rule` (which rule of METHOD.md 5 chose ``b_x``).
+#: Values of :attr:`Example.frame_rule` (which rule of docs/METHOD.md §5 chose ``b_x``).
 FRAME_RULES = ("site", "deformation", "reference")
 
 #: Tolerance of the frame checks (orthonormality, b_z = normal, unit normal).
@@ -248,7 +248,7 @@ def _set(obj, name, value):
 class Example:
     """One acquired example: where and how the object was touched, and the detail it showed.
 
-    All vectors are written in the example's own stamping frame ``frame`` (METHOD.md 5);
+    All vectors are written in the example's own stamping frame ``frame`` (docs/METHOD.md §5);
     the stamp holds the detail displacement's frame components ``B^T d`` on the shared grid
     (docs/INTERFACES.md, "Stamps"). Lengths are in the scene's units.
 
@@ -415,7 +415,7 @@ class ObjectRecord:
     name : str
         Unique name in the database (no ``/``).
     points : array_like of shape (M, 3)
-        Quadrature points X_m (METHOD.md 2).
+        Quadrature points X_m (docs/METHOD.md §2).
     volumes : array_like of shape (M,)
         Quadrature volumes V_m >= 0.
     density : array_like of shape (M,)

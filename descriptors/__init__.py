@@ -1,6 +1,6 @@
 """ddenrich.descriptors: Hermite-moment site and deformation descriptors (numpy only).
 
-Functional core (METHOD.md 1-6, docs/METHOD-NOTES.md "Descriptors"):
+Functional core (docs/METHOD.md §1-§6):
 
 * ``hermite_tensors``          multivariate Hermite tensors H_0..H_N (eq. 3)
 * ``site_descriptor``          rho_0..rho_N of the density around p (eqs. 7-8)

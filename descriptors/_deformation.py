@@ -1,5 +1,5 @@
 """The deformation descriptor: Hermite moments of the displacement with the rigid motion
-at the contact point removed (METHOD.md 4, paper eqs. 10-11)."""
+at the contact point removed (docs/METHOD.md §4, paper eqs. 10-11)."""
 
 from __future__ import annotations
 
@@ -179,7 +179,7 @@ class DeformationDescriptor:
 
 
 def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cutoff=5.0):
-    """Deformation descriptor at contact point(s) p (METHOD.md 4, eqs. 10-11).
+    """Deformation descriptor at contact point(s) p (docs/METHOD.md §4, eqs. 10-11).
 
     1. Moving least squares with weights omega_m V_m, r_m = (X_m - p) / h::
 
@@ -192,7 +192,7 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
 
            ubar_m = R^T (X_m + u_m - p - t) - (X_m - p)
 
-    4. Moments, n = 1..N (eq. 11 with the quadrature normalisation of METHOD.md 3)::
+    4. Moments, n = 1..N (eq. 11 with the quadrature normalisation of docs/METHOD.md §3.1)::
 
            mu_n = sum_m (V_m / h^3) omega(r_m) (ubar_m / h) (x) H_n(r_m)
 
@@ -396,7 +396,7 @@ class DeformationWindow:
 
 
 def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) -> DeformationWindow:
-    """Prepare the deformation descriptor's window at one contact point (METHOD.md 4).
+    """Prepare the deformation descriptor's window at one contact point (docs/METHOD.md §4.3).
 
     For a contact point whose descriptor is needed for many displacements (a simulator's
     frames with the contact at rest position p), or just once in a hot loop: the window's

@@ -1,5 +1,5 @@
-"""Dissimilarities of descriptors (paper eqs. 9 and 14, METHOD.md 6), and the feature map of
-the positive definite blending kernel (docs/METHOD-NOTES.md "Runtime")."""
+"""Dissimilarities of descriptors (paper eqs. 9 and 14, docs/METHOD.md §6), and the feature map of
+the positive definite blending kernel (docs/METHOD.md §6.2)."""
 
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
 
         d_u = 1 - <mu, mu'> / (||mu|| ||mu'||),   <mu, mu'> = sum_n mu_n . mu'_n,
 
-    in [0, 2] (0: same shape, 2: opposite fields), with the limits METHOD.md 6 fixes:
+    in [0, 2] (0: same shape, 2: opposite fields), with the limits docs/METHOD.md §6.1 fixes:
     both norms below ``eps`` -> 0, exactly one below ``eps`` -> 1.
 
     ``metric="ncc+magnitude"``: d_u is blind to amplitude (a shallow and a deep dent of

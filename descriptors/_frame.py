@@ -1,4 +1,4 @@
-"""The stamping frame B (paper 4.4, METHOD.md 5), with a recorded rule."""
+"""The stamping frame B (paper §4.4, docs/METHOD.md §5), with a recorded rule."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ REST_NORM = 1e-12
 
 
 def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False):
-    """Stamping frame B = [b_x b_y b_z] at contact point(s) (paper 4.4, METHOD.md 5).
+    """Stamping frame B = [b_x b_y b_z] at contact point(s) (paper §4.4, docs/METHOD.md §5).
 
     b_z is the unit outward normal and b_y = b_z x b_x; b_x is chosen by the first rule
     that is well defined:
@@ -189,7 +189,7 @@ def frame_rules(n, rho0, rho1, mu, ranks, threshold):
 
 
 def frame_rule(n, rho0, rho1, mu, ranks, threshold):
-    """The stamping frame of one contact point (METHOD.md 5, :func:`stamping_frame`).
+    """The stamping frame of one contact point (docs/METHOD.md §5, :func:`stamping_frame`).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Multivariate Hermite tensors H_n (METHOD.md 1, paper eq. 3).
+"""Multivariate Hermite tensors H_n (docs/METHOD.md §1, paper eq. 3).
 
 ``H_n`` is the symmetric order-n tensor whose component with index tuple (i1..in) is
 
@@ -36,7 +36,7 @@ __all__ = ["hermite_tensors"]
 
 
 def hermite_tensors(r, order):
-    """Multivariate Hermite tensors H_0..H_order at points ``r`` (METHOD.md 1, eq. 3).
+    """Multivariate Hermite tensors H_0..H_order at points ``r`` (docs/METHOD.md §1, eq. 3).
 
     Parameters
     ----------

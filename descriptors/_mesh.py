@@ -1,4 +1,4 @@
-"""Quadrature of the material and the boundary surface of a tetrahedral mesh (METHOD.md 2)."""
+"""Quadrature of the material and the boundary surface of a tetrahedral mesh (docs/METHOD.md §2)."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ class Surface:
 
 
 def mesh_quadrature(nodes, tets, rule="vertex", cell_density=None):
-    """Quadrature points, volumes and densities of a tetrahedral mesh (METHOD.md 2).
+    """Quadrature points, volumes and densities of a tetrahedral mesh (docs/METHOD.md §2).
 
     ``rule="vertex"`` (default): each tet's volume |det[x1-x0, x2-x0, x3-x0]| / 6 is split
     equally among its four vertices; the points are all the nodes (a node in no tet gets

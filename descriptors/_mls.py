@@ -1,4 +1,4 @@
-"""The deformation descriptor's arithmetic over prepared windows (METHOD.md 4).
+"""The deformation descriptor's arithmetic over prepared windows (docs/METHOD.md §4).
 
 This is the one implementation of the moving-least-squares fit, the proper polar rotation,
 the removal of the rigid motion and the Hermite moments mu_1..mu_N. It works on *windows in

@@ -1,4 +1,4 @@
-"""The site descriptor: Hermite moments of the material density (METHOD.md 3, eqs. 7-8)."""
+"""The site descriptor: Hermite moments of the material density (docs/METHOD.md §3, eqs. 7-8)."""
 
 from __future__ import annotations
 
@@ -136,7 +136,7 @@ def site_descriptor(
 
     With r_m = (x_m - p) / h and omega(r) = (2 pi)^(-3/2) exp(-|r|^2 / 2):
 
-    ``normalization="quadrature"`` (default, METHOD.md 3), the quadrature of eq. (7)::
+    ``normalization="quadrature"`` (default, docs/METHOD.md §3.1), the quadrature of eq. (7)::
 
         rho_n = sum_m (V_m / h^3) rho_m omega(r_m) H_n(r_m)
 

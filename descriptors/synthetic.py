@@ -4,7 +4,7 @@
   grid cell, Kuhn subdivision), optionally with jittered interior nodes.
 * ``TABLE1_MODES`` / ``table1_displacement``: the eight synthetic deformations of the
   paper's Table 1 (6.2) on a cube of edge 2 centred at the origin, contact at the top
-  centre (0, 0, 1) with normal +z (METHOD.md 10).
+  centre (0, 0, 1) with normal +z (docs/METHOD.md §12.2).
 * ``deformation_mode_table``: the whole Table-1 experiment, the matrix of pairwise
   deformation distances of the eight modes, each descriptor in its own stamping frame.
 

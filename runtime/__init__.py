@@ -1,6 +1,6 @@
 """ddenrich.runtime: the lightweight enrichment module a simulator imports (numpy + h5py).
 
-Public API (docs/INTERFACES.md, ARCHITECTURE.md):
+Public API (docs/INTERFACES.md, docs/ARCHITECTURE.md §6):
 
 - :class:`Enricher` -- ``Enricher.load(path)``, ``.weights(site, deformation)``,
   ``.bind(points, volumes, surface_points, surface_normals, surface_triangles=None)``

@@ -6,7 +6,7 @@
         result = bound.enrich(contact_point, displacement)     # coarse displacement (M, 3)
         enriched_surface = surface_points + displacement_at_surface + result.offsets
 
-Per contact point p (METHOD.md 5-8):
+Per contact point p (docs/METHOD.md §5-§8):
 
 1. p is projected onto the closest surface triangle (barycentric coordinates lambda); the
    site descriptor and the normal there are the barycentric blends of the ones
@@ -22,7 +22,7 @@ Per contact point p (METHOD.md 5-8):
    ``|b_z . (x - p)| <= R``; the same rules as the acquisition's stamps) with stamp
    coordinates ``(phi, varphi) = (b_x . (x - p), b_y . (x - p))`` in ``[-R, R]^2`` gets
 
-       e(x) = R_p B Psi(phi, varphi)            (METHOD.md 8, with the rotation R_p)
+       e(x) = R_p B Psi(phi, varphi)            (docs/METHOD.md §8.3, with the rotation R_p)
 
    where Psi is the blended stamp (bilinear lookup) and ``R_p`` the proper rotation of the
    moving-least-squares fit at p (``rotation="mls"``, the default) or I (``"none"``, the

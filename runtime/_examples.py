@@ -57,7 +57,7 @@ class ExampleSet:
         Window scale of the descriptors (needed to bind an object, not to fit).
     site_order, deformation_order : int
     descriptor : dict
-        normalization, cutoff, frame_threshold of the descriptors (METHOD.md 3-5).
+        normalization, cutoff, frame_threshold of the descriptors (docs/METHOD.md §3-§5).
     skipped : tuple of str
         Keys of 'ok' examples left out because they have no stamp.
     """

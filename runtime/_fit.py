@@ -1,4 +1,4 @@
-"""Kernel widths by leave-one-out cross-validation (METHOD.md 9).
+"""Kernel widths by leave-one-out cross-validation (docs/METHOD.md §10).
 
 For each (sigma_rho, sigma_u) on a log grid, every example's stamp is predicted from the
 other N - 1 examples and the masked RMS stamp error is scored:
@@ -23,7 +23,7 @@ group's columns are reduced by a QR factorisation to at most N columns (an ortho
 change of basis, so the sums are unchanged and no Gram matrix squares the conditioning).
 ``method="brute"`` refits the model N times per grid point instead (the check).
 
-Two additions to METHOD.md 9 (docs/METHOD-NOTES.md "Runtime"): the **stability guard**
+Two additions to plain leave-one-out (docs/METHOD.md §7.3, §10.3): the **stability guard**
 (``max_amplification``) raises lambda per grid point until the folded coefficient stamps are
 at most that many times the largest example stamp (both methods then use that lambda), and
 the widths are chosen by the leave-one-out error **plus** the top-k truncation error at the
@@ -381,7 +381,7 @@ class KernelWidths:
     Parameters
     ----------
     metric : {"ncc", "ncc+magnitude"}, default "ncc"
-        Deformation distance (METHOD.md 6).
+        Deformation distance (docs/METHOD.md §6.1).
     blend : {"rbf", "shepard"}, default "rbf"
     regularization : float, default 1e-8
         lambda >= 0 of ``Phi + lambda I`` (the smallest used; see ``max_amplification``).
@@ -396,10 +396,10 @@ class KernelWidths:
     kernel : {"chordal", "paper"}, default "chordal"
         The positive definite kernel (Gaussian of the chordal distance of the unit
         deformation descriptors, d_k^2 = 2 d_u) or eq. (15) as printed (not positive
-        definite; for the experiments). docs/METHOD-NOTES.md "Runtime".
+        definite; for the experiments). docs/METHOD.md §6.2.
     score : {"runtime", "loo"}, default "runtime"
         What the grid point is chosen by. "loo": the masked leave-one-out RMS error of the
-        full blend (METHOD.md 9). "runtime": that plus the masked RMS truncation error of
+        full blend (docs/METHOD.md §10.1). "runtime": that plus the masked RMS truncation error of
         the run-time top-k blend at the examples' own keys (``truncation_errors_``), so that
         the widths suit the blend the runtime computes: wide kernels couple every example,
         and dropping all but k of them is then far from the full blend (with top_k None or

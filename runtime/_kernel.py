@@ -8,7 +8,7 @@ with the deformation term d_k^2 of the chosen *kernel*:
 - ``kernel="chordal"`` (default): ``d_k = |z(mu) - z(mu')|``, the Euclidean distance of
   :func:`ddenrich.descriptors.deformation_features` (unit descriptor, one extra unit direction
   for the rest state, and for "ncc+magnitude" the log amplitude ``ln(|mu| + eps)``). For
-  "ncc" ``d_k^2 = 2 d_u`` exactly (eq. 14 with the limits of METHOD.md 6). The weight is a
+  "ncc" ``d_k^2 = 2 d_u`` exactly (eq. 14 with the limits of docs/METHOD.md §6.1). The weight is a
   product of Gaussians of Euclidean distances in a feature space, so Phi is positive
   (semi-)definite (Schur product theorem).
 - ``kernel="paper"``: eq. (15) as printed, ``d_k = d_u`` of eq. (14) ("ncc") or
@@ -34,7 +34,7 @@ import numpy as np
 __all__ = ["MAX_ABS", "METRICS", "KERNELS", "DEFAULT_KERNEL", "DeformationKeys", "ExampleKeys", "width_coefficient",
            "log_weights", "normalized"]
 
-#: The deformation metrics (METHOD.md 6).
+#: The deformation metrics (docs/METHOD.md §6.1).
 METRICS = ("ncc", "ncc+magnitude")
 #: The kernels (module docstring): the positive definite default and eq. (15) as printed.
 KERNELS = ("chordal", "paper")
@@ -54,7 +54,7 @@ LOG_FLOOR = -1e300
 #: matters for sigma -> 0: exp(-1e-16 / (2 sigma^2)) at sigma = 1e-12).
 NEAR = 1e-10
 
-#: |mu| below this counts as the rest state (the limits of METHOD.md 6): the default ``eps``
+#: |mu| below this counts as the rest state (the limits of docs/METHOD.md §6.1): the default ``eps``
 #: of ddenrich.descriptors.deformation_distance (a test checks the limits agree).
 EPS = 1e-12
 
@@ -77,7 +77,7 @@ class DeformationKeys:
     norm : ndarray of shape (N,)
         ``|mu_i|``.
     small : ndarray of bool, shape (N,)
-        ``|mu_i| < eps`` (the "no deformation" limit of METHOD.md 6).
+        ``|mu_i| < eps`` (the "no deformation" limit of docs/METHOD.md §6.1).
     """
 
     unit: np.ndarray
@@ -258,7 +258,7 @@ def deformation_eps() -> float:
 
 
 def _ncc(ex: DeformationKeys, q: DeformationKeys, cross: np.ndarray) -> np.ndarray:
-    """eq. (14) with the limits of METHOD.md 6; ``cross`` = <unit_q, unit_i>, shape (..., N)."""
+    """eq. (14) with the limits of docs/METHOD.md §6.1; ``cross`` = <unit_q, unit_i>, shape (..., N)."""
     du = 1.0 - cross
     np.clip(du, 0.0, 2.0, out=du)
     qs = np.asarray(q.small)[..., None] if np.ndim(q.small) else q.small

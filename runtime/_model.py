@@ -9,7 +9,7 @@ with d_k the kernel's deformation distance (:mod:`ddenrich.runtime._kernel`): by
 chordal distance of the unit descriptors (``d_k^2 = 2 d_u``; positive definite), or
 ``kernel="paper"``: d_u itself, eq. (15) as printed.
 
-**rbf** (METHOD.md 7, after SSH14): ``Phi[i, j] = w_j(rho_i, mu_i)``, interpolating weights
+**rbf** (docs/METHOD.md §7.1, after SSH14): ``Phi[i, j] = w_j(rho_i, mu_i)``, interpolating weights
 ``w~ = (Phi + lambda I)^-1 w`` and the blend ``Psi = sum_i w~_i Psi_i`` (eq. 16). Because Phi
 is symmetric, ``Psi = sum_j w_j C_j`` with the coefficient stamps ``C = (Phi + lambda I)^-1 Psi``
 folded offline: a query costs O(N D) for w and O(k G^2) for the blend.
@@ -61,7 +61,7 @@ from ._stamps import bilinear_corners
 __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric", "KernelSpectrum", "compress_rows",
            "stable_regularization", "DEFAULT_MAX_AMPLIFICATION"]
 
-#: The blends (METHOD.md 7).
+#: The blends (docs/METHOD.md §7.1).
 BLENDS = ("rbf", "shepard")
 #: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
 TIE_TOLERANCE = 1e-6

@@ -4,14 +4,14 @@ A cube of edge 2 ([-1, 1]^3, a structured tet mesh, vertex quadrature) is deform
 eight synthetic fields of :data:`ddenrich.descriptors.synthetic.TABLE1_MODES` (rest, bent
 up, bent down, twisted, tapered, stretched, dented, dented rotated about the normal; the
 dent is elongated so that the rotation is visible). At the top centre p = (0, 0, 1) the
-deformation descriptor mu_1..mu_N (N = 2, METHOD.md 4) is written in each mode's own
+deformation descriptor mu_1..mu_N (N = 2, docs/METHOD.md §4) is written in each mode's own
 stamping frame B and the pairwise distances are taken
 (:func:`ddenrich.descriptors.synthetic.deformation_mode_table`):
 
 * ``"ncc"``, eq. (14): d_u = 1 - <mu, mu'> / (|mu| |mu'|), in [0, 2], with the limits
-  of METHOD.md 6 (both at rest: 0; exactly one at rest: 1);
+  of docs/METHOD.md §6.1 (both at rest: 0; exactly one at rest: 1);
 * ``"ncc+magnitude"``: sqrt(d_u^2 + d_m^2) with the relative amplitude difference
-  d_m = ||mu| - |mu'|| / (|mu| + |mu'|) (METHOD.md 6, the amplitude-aware metric).
+  d_m = ||mu| - |mu'|| / (|mu| + |mu'|) (docs/METHOD.md §6.1, the amplitude-aware metric).
 
 **Scaling.** The tables this experiment shows are d_u itself (no scaling). The paper's
 numbers (its caption says "with sigma_mu = 0.8") use a scaling it does not state; they
@@ -284,7 +284,7 @@ rotation invariant about the normal), and bent up against bent down is the large
 entry, d_u = 2, because the two fields are exact opposites. The paper's numbers are
 consistent with a constant multiple of d_u: with c of about 4.2 (the fit) most of its
 entries (about 4.1 to 4.3) are c times d_u = 1, the value of the rest state against anything
-(METHOD.md 6) and of fields orthogonal in the window's inner product (the twist against the
+(docs/METHOD.md §6.1) and of fields orthogonal in the window's inner product (the twist against the
 mirror-symmetric modes), and bent up vs bent down is 8.0 = 1.92 c (ours: exactly 2). Every
 entry that disagrees by more than 0.75 (in the paper's units) involves the tapered or the
 stretched mode (ours: tapered/bent up 0.30, stretched/bent down 0.19, both because those

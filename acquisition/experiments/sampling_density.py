@@ -21,10 +21,10 @@ vertex by the pipeline), one ``press`` pattern with ``depths``, no ParaView outp
 randomly chosen contact points (``"sites"``; N is then the number of examples in them) are
 drawn, the same subsets for every variant (a paired comparison). For each subset and each
 deformation metric in ``metrics`` ("ncc", eq. 14, amplitude blind; "ncc+magnitude",
-amplitude aware, METHOD.md 6) and each blend in ``blends``,
+amplitude aware, docs/METHOD.md §6.1) and each blend in ``blends``,
 :class:`ddenrich.runtime.KernelWidths` (``score = "loo"``, ``top_k`` None: the full blend)
 finds the widths with the smallest leave-one-out RMS stamp error on a ``fit_grid`` x
-``fit_grid`` log grid; that minimum is the point of the curve (METHOD.md 9: masked RMS
+``fit_grid`` log grid; that minimum is the point of the curve (docs/METHOD.md §10.1: masked RMS
 length of the error vector over every covered node of every held-out stamp, in the
 scene's length unit). Reported per N: mean, standard deviation, min and max over the draws;
 the chosen widths; the fit's wall time. The **elbow** of each mean curve is the N farthest

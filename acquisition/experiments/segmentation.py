@@ -4,7 +4,7 @@ For every scene listed in the config (by default the cube, the pillow and the me
 meniscus) the coarse mesh is built (gmsh, ``MPI.COMM_SELF``), the site descriptor of
 order N_rho (default 3) is evaluated at every surface vertex in its own stamping frame and
 the in-frame vectors are clustered with k-means (:func:`ddenrich.acquisition.sites.segment_sites`,
-METHOD.md 3, 5, 10). Each region map is then scored against a geometric ground truth that
+docs/METHOD.md §3.5, §12.1). Each region map is then scored against a geometric ground truth that
 does not use the descriptor at all:
 
 ``role = "cube"``

@@ -1,7 +1,7 @@
 """Experiment ``stability``: numerical behaviour at the extremes (issue 6, deliverable 4).
 
 Every probe drives one input far beyond its usual range and checks that each result is
-either *defined* (finite, with the limits METHOD.md fixes) or a *clear error* (an
+either *defined* (finite, with the limits docs/METHOD.md fixes) or a *clear error* (an
 exception naming the input), never a NaN, and says where accuracy degrades. Probes are
 registered in :data:`PROBES`; the config's ``probes`` key lists which to run.
 
@@ -12,7 +12,7 @@ Descriptor / runtime probes:
     object size, on a real gmsh coarse mesh (the cube of ``configs/cube.toml``). rho_0 at
     a face centre, an edge midpoint and a corner is compared with the exact value for the
     box, ``prod_k (erf((b_k - p_k)/(sqrt 2 h)) - erf((a_k - p_k)/(sqrt 2 h))) / 2``, and
-    with the limits 1/2, 1/4, 1/8 of a small window (METHOD.md 3). The deformation
+    with the limits 1/2, 1/4, 1/8 of a small window (docs/METHOD.md §3.1). The deformation
     descriptor and the stamping frame of a smooth dent are evaluated at the same points;
     the warnings ``ddenrich.descriptors`` gives (under-resolved window, degenerate MLS fit)
     are recorded per h, and invalid windows (0, negative, NaN, infinite) must raise.
@@ -223,7 +223,7 @@ def exact_box_rho0(p, lower, upper, h) -> float:
     """rho_0 of the box [lower, upper] (unit density) at p: the Gaussian window's share inside.
 
     ``prod_k (erf((upper_k - p_k) / (sqrt 2 h)) - erf((lower_k - p_k) / (sqrt 2 h))) / 2``
-    (METHOD.md 3 with the integral taken exactly).
+    (docs/METHOD.md §3.1 with the integral taken exactly).
     """
     s = math.sqrt(2.0) * h
     out = 1.0

@@ -1,4 +1,4 @@
-"""Site segmentation (METHOD.md 10, paper 6.1 / Fig. 6) on small real tet meshes.
+"""Site segmentation (docs/METHOD.md §3.5, §12.1, paper §6.1 / Fig. 6) on small real tet meshes.
 
 References: the geometric classification of a cube's surface vertices (corner: three
 coordinates on the boundary, edge: two, face: one); invariance under a rigid rotation of
@@ -171,7 +171,7 @@ def test_cube_separates_corners_edges_and_faces(which, request):
     table, purity, dominant = separation(unambiguous_classes(surf.points, h), seg.labels)
     assert np.all(purity >= 0.9), table
     assert dominant == {0, 1, 2}, table
-    # the classes' rho_0 (share of the window inside): ~1/8 < ~1/4 < ~1/2 (METHOD.md 3)
+    # the classes' rho_0 (share of the window inside): ~1/8 < ~1/4 < ~1/2 (docs/METHOD.md §3.1)
     classes = unambiguous_classes(surf.points, h)
     rho0 = [seg.vectors[classes == c, 0].mean() for c in range(3)]
     np.testing.assert_allclose(rho0, [1 / 8, 1 / 4, 1 / 2], rtol=0.25)

@@ -1,4 +1,4 @@
-"""Stamps (METHOD.md 8): closed-form detail fields on real triangulated surfaces.
+"""Stamps (docs/METHOD.md §8.2): closed-form detail fields on real triangulated surfaces.
 
 References: linear fields are reproduced exactly (barycentric interpolation is exact for
 them); smooth fields converge at O(h_surface^2) (linear interpolation), checked by the

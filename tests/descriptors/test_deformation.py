@@ -1,4 +1,4 @@
-"""Deformation descriptor (METHOD.md 4) against brute force and exact cases."""
+"""Deformation descriptor (docs/METHOD.md §4) against brute force and exact cases."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Distances (eqs. 9, 14; METHOD.md 6) against explicit formulas and their defined limits."""
+"""Distances (eqs. 9, 14; docs/METHOD.md §6.1) against explicit formulas and their defined limits."""
 
 import numpy as np
 import pytest

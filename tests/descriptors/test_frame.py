@@ -1,4 +1,4 @@
-"""Tensor rotation (eq. 18) and the stamping frame (METHOD.md 5): rules and invariance."""
+"""Tensor rotation (eq. 18) and the stamping frame (docs/METHOD.md §5): rules and invariance."""
 
 import numpy as np
 import pytest

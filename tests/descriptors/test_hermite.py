@@ -1,4 +1,4 @@
-"""Hermite tensors (METHOD.md 1) against Gauss-Hermite quadrature and scipy."""
+"""Hermite tensors (docs/METHOD.md §1) against Gauss-Hermite quadrature and scipy."""
 
 import itertools
 import math

@@ -1,4 +1,4 @@
-"""The light subpackages import without the heavy stack (ARCHITECTURE.md, layering)."""
+"""The light subpackages import without the heavy stack (docs/ARCHITECTURE.md §2)."""
 
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""Quadrature and boundary surface of tet meshes (METHOD.md 2)."""
+"""Quadrature and boundary surface of tet meshes (docs/METHOD.md §2)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Site descriptor (METHOD.md 3) against brute force, closed forms and convergence."""
+"""Site descriptor (docs/METHOD.md §3) against brute force, closed forms and convergence."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Table 1 of the paper rebuilt from the eight synthetic deformation modes (METHOD.md 10)."""
+"""Table 1 of the paper rebuilt from the eight synthetic deformation modes (docs/METHOD.md §12.2)."""
 
 import numpy as np
 import pytest

@@ -16,7 +16,7 @@ from ddenrich.runtime._kernel import ExampleKeys, log_weights, normalized, width
 def _keys(rng, n=30, d_rho=40, d_u=36, metric="ncc", kernel="chordal"):
     site = rng.normal(size=(n, d_rho))
     de = rng.normal(size=(n, d_u)) * rng.uniform(0.01, 3.0, size=(n, 1))
-    de[3] = 0.0  # rest states: the limits of METHOD.md 6
+    de[3] = 0.0  # rest states: the limits of docs/METHOD.md §6.1
     de[7] = 1e-14
     return site, de, ExampleKeys.build(site, de, metric, kernel)
 
