@@ -1,6 +1,6 @@
 """The acquisition pipeline: scene -> object and sites -> solves -> examples -> database.
 
-Stages (ARCHITECTURE.md, "Data flow"), each reading what the one before wrote and
+Stages (docs/ARCHITECTURE.md §4), each reading what the one before wrote and
 skipping work whose inputs have not changed, so that a rerun resumes:
 
 1. :func:`prepare_object`: the coarse mesh, its vertex-lumped quadrature, its surface,

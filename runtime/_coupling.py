@@ -27,7 +27,7 @@ Couplings (:data:`COUPLINGS`):
     slides; with ``width`` of at least ~1.5 coarse spacings it hardly depends on where p
     sits relative to the nodes.
 ``barycentric``
-    The paper's abstraction of the contact as one point (§3; SOFA's barycentric contact
+    The paper's abstraction of the contact as one point (paper §3; SOFA's barycentric contact
     mapping): p is located on its coarse surface triangle with barycentric weights
     lambda, and ``sum_k lambda_k u_k = delta`` on the triangle's three nodes. Continuous
     in p (a vertex leaving the triangle has weight 0), but the dent is as narrow as one
