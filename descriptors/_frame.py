@@ -28,7 +28,7 @@ FRAME_MODES = ("switch", "blend")
 #: tensor in AXIS_BAND. A press slid over the face of a gmsh pillow mesh shows tau 0.013-0.016,
 #: eigen-gaps 0.025-0.075 and |P t|/|t| below 0.02 (mesh noise); drags of 5-20 mm at 15 mm
 #: depth gaps 0.07-0.51 (tests/acquisition/test_continuity.py, docs/METHOD.md §5).
-SITE_BAND = (1.0, 2.0)
+SITE_BAND = (1.0, 4.0)
 DRAG_BAND = (0.05, 0.15)
 AXIS_BAND = (0.1, 0.2)
 #: ||mu|| at or below this (mu is dimensionless) counts as the rest state (the same
@@ -320,13 +320,19 @@ def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=Non
 
     The blend works on angles in the tangent plane, from the lowest priority up: starting
     at the fallback's angle, it turns by ``w_a`` of the way to the axis, then by ``w_t`` of
-    the (remaining, shorter) way to the drag, then by ``w_s`` of the way to the site's
-    direction (the site last: the paper's rule has the last word). A confidence of 1 gives
-    that rule's direction exactly; between, b_x turns continuously -- also between opposite
-    directions (a press near an edge: its translation points out, rho_1 in), where a sum of
-    vectors would cancel. b_x is continuous in the inputs except where an angle to turn
-    through crosses pi while its weight is strictly between 0 and 1 (measure zero), or
-    where the fallback itself jumps.
+    the way to the drag, then by ``w_s`` of the way to the site's direction (the site last:
+    the paper's rule has the last word). A confidence of 1 gives that rule's direction
+    exactly; between, b_x turns continuously -- also between opposite directions (a press
+    near an edge: its translation points out, rho_1 in), where a sum of vectors would cancel.
+
+    Without a fallback each turn takes the shorter way and the axis the direction nearer
+    the blend so far, so b_x is continuous in the inputs except where an angle to turn
+    through crosses pi, or the axis is perpendicular to the blend, while that weight is
+    strictly between 0 and 1. No continuous rule can avoid such a set (blending a direction
+    that turns once around with a fixed one must pass through a cancellation), so with a
+    fallback (the previous frame of a sliding contact) every such choice -- the axis' sign,
+    the sense of each turn -- is the one nearer the fallback: b_x then follows the contact
+    continuously through them.
 
     Returns
     -------
@@ -344,6 +350,18 @@ def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=Non
         if math.sqrt(float(f @ f)) > 1e-9:
             d_f, f_code = f, 4
     theta = math.atan2(float(d_f @ a2), float(d_f @ a1))
+    # the reference that settles every ambiguity (an axis' sign, the sense of a turn between
+    # opposite directions): the previous frame when tracking, else the blend so far
+    previous = theta if f_code == 4 else None
+
+    def turn_towards(theta, target, w):
+        turn = _wrap(target - theta)
+        if previous is None:
+            return theta + w * turn
+        other = turn - math.copysign(2.0 * math.pi, turn)
+        a, b = theta + w * turn, theta + w * other
+        return a if abs(_wrap(a - previous)) <= abs(_wrap(b - previous)) else b
+
     w_s = w_t = w_a = 0.0
     if mu is not None and len(ranks) and mu.size:
         largest = float(np.abs(mu).max())
@@ -355,10 +373,12 @@ def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=Non
                 p, q, r = float(t1 @ t1), float(t1 @ t2), float(t2 @ t2)
                 if p + r > 0:
                     w_a = _smoothstep(math.hypot(p - r, 2.0 * q) / (p + r), *AXIS_BAND)
-                    if w_a > 0:  # the axis direction nearer theta: a turn of at most pi/2
-                        turn = _wrap(0.5 * math.atan2(2.0 * q, p - r) - theta)
-                        turn = turn - math.pi if turn > 0.5 * math.pi else (turn + math.pi if turn < -0.5 * math.pi else turn)
-                        theta += w_a * turn
+                    if w_a > 0:  # of the axis' two directions, the one nearer the reference
+                        axis = 0.5 * math.atan2(2.0 * q, p - r)
+                        ref = theta if previous is None else previous
+                        if abs(_wrap(axis - ref)) > 0.5 * math.pi:
+                            axis += math.pi
+                        theta = turn_towards(theta, axis, w_a)
     if translation is not None:
         t = np.asarray(translation, dtype=np.float64)
         size = math.sqrt(float(t @ t))
@@ -366,13 +386,13 @@ def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=Non
             tt = t - float(t @ n) * n
             w_t = _smoothstep(math.sqrt(float(tt @ tt)) / size, *DRAG_BAND)
             if w_t > 0:
-                theta += w_t * _wrap(math.atan2(float(tt @ a2), float(tt @ a1)) - theta)
+                theta = turn_towards(theta, math.atan2(float(tt @ a2), float(tt @ a1)), w_t)
     if rho1 is not None and rho0 is not None and rho0 > 0:
         tangential = rho1 - float(rho1 @ n) * n
         length = math.sqrt(float(tangential @ tangential))
         w_s = _smoothstep(length / rho0, threshold * SITE_BAND[0], threshold * SITE_BAND[1])
         if w_s > 0:
-            theta += w_s * _wrap(math.atan2(float(tangential @ a2), float(tangential @ a1)) - theta)
+            theta = turn_towards(theta, math.atan2(float(tangential @ a2), float(tangential @ a1)), w_s)
     shares = (w_s, (1 - w_s) * w_t, (1 - w_s) * (1 - w_t) * w_a, (1 - w_s) * (1 - w_t) * (1 - w_a))
     code = (0, 3, 1, f_code)[int(np.argmax(shares))]
     return _frame_from_axis(math.cos(theta) * a1 + math.sin(theta) * a2, n), code

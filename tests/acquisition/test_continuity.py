@@ -80,10 +80,14 @@ class Object:
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
+    return build_scene(tmp_path_factory.mktemp("continuity"))
+
+
+def build_scene(tmp):
+    """(model of 12 synthetic examples on the acquisition mesh, the foreign Object)."""
     from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
     from ddenrich.runtime import BlendModel, ExampleSet
 
-    tmp = tmp_path_factory.mktemp("continuity")
     acq = Object(pillow(tmp, 0.02))
     h, thr = 0.03, acq.cfg.descriptors.frame_threshold
     sites, defs, stamps = [], [], []
@@ -104,14 +108,25 @@ def scene(tmp_path_factory):
     return model, foreign
 
 
-def slide(foreign, bound, path, depth):
+def slide(foreign, bound, path, depth, results=None):
     offsets, rules = [], []
     for p in path:
         q, _, u_q, u_s = foreign.press(p, depth)
         res = bound.enrich(q, u_q, surface_displacement=u_s)
         offsets.append(res.offsets.copy())
         rules.append(res.rule)
+        if results is not None:
+            results.append(res)
     return np.array(offsets), rules
+
+
+def path_over_the_fillet(step):
+    """From the top face across the +x fillet (centre x = 0.12, z = 0.07) down the side face."""
+    top = [np.array([x, 0.013, 0.1]) for x in np.arange(-0.02, 0.12, step)]
+    arc = [np.array([0.12 + 0.03 * np.sin(t), 0.013, 0.07 + 0.03 * np.cos(t)])
+           for t in np.arange(0.0, np.pi / 2, step / 0.03)]
+    side = [np.array([0.15, 0.013, z]) for z in np.arange(0.07, 0.05, -step)]
+    return top + arc + side
 
 
 def test_a_press_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuous_offsets(scene):
@@ -120,16 +135,32 @@ def test_a_press_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuous
     model, foreign = scene
     bound = Enricher(model).bind(foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals,
                                  foreign.surf.triangles)
-    # from the top face across the +x fillet (centre x = 0.12, z = 0.07) down the side face
-    step = 0.01 * R_STAMP
-    top = [np.array([x, 0.013, 0.1]) for x in np.arange(-0.02, 0.12, step)]
-    arc = [np.array([0.12 + 0.03 * np.sin(t), 0.013, 0.07 + 0.03 * np.cos(t)])
-           for t in np.arange(0.0, np.pi / 2, step / 0.03)]
-    side = [np.array([0.15, 0.013, z]) for z in np.arange(0.07, 0.05, -step)]
-    offsets, rules = slide(foreign, bound, top + arc + side, 0.015)
+    results = []
+    offsets, rules = slide(foreign, bound, path_over_the_fillet(0.01 * R_STAMP), 0.015, results)
     largest = np.linalg.norm(offsets, axis=2).max()
     assert largest > 0
     change = np.linalg.norm(np.diff(offsets, axis=0), axis=2).max(axis=1) / largest
     worst = int(np.argmax(change))
     assert change.max() <= 0.25, (f"frame {worst}: offsets moved by {change.max():.2f} of the largest offset "
                                   f"(rules {rules[worst]} -> {rules[worst + 1]})")
+    turns = [np.degrees(np.arccos(np.clip(a.frame[:, 0] @ b.frame[:, 0], -1, 1))) for a, b in zip(results, results[1:])]
+    assert max(turns) < 45.0, max(turns)
+    assert {"site", "tracked"} <= set(rules)  # the path crosses both kinds of neighbourhood
+
+
+def test_the_switching_frame_rule_flickers_on_the_same_slide(scene):
+    """The same examples and slide with the paper's switching rule (mode "switch"): the
+    run-time frame flips on the flat face, where the press's anisotropy is mesh noise (the
+    examples keep their blended frames: only the run-time rule differs)."""
+    from ddenrich.runtime import BlendModel, Enricher
+
+    model, foreign = scene
+    switching = BlendModel(model.keys, model.coefficients, model.masks, model.stamp_radius, model.sigma_rho,
+                           model.sigma_u, model.blend, model.regularization, model.top_k, model.example_keys,
+                           model.h, model.site_order, model.deformation_order,
+                           {**model.descriptor, "frame_mode": "switch"}, model.info, model.extra)
+    bound = Enricher(switching).bind(foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals,
+                                     foreign.surf.triangles)
+    offsets, _ = slide(foreign, bound, path_over_the_fillet(0.01 * R_STAMP)[:200], 0.015)
+    largest = np.linalg.norm(offsets, axis=2).max()
+    assert np.linalg.norm(np.diff(offsets, axis=0), axis=2).max() / largest > 0.5
