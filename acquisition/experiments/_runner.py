@@ -1,9 +1,18 @@
-"""The experiment runner: TOML -> validated params -> run -> results on disk."""
+"""The experiment runner: TOML -> validated params -> run -> results.json -> README.
+
+:func:`run_experiment` runs an experiment and writes, in its output folder,
+``results.json`` (everything the run computed), one Markdown and one CSV file per table,
+the figures, and ``README.md`` rendered from results.json (:mod:`._report`); with a docs
+folder it also publishes results.json, the README and the figures into
+``<docs>/<name>/``, where the README links the hand-written ``READING.md`` and warns when
+its stamp does not match. :func:`render_stored` renders a README from a stored
+results.json without running anything, :func:`restamp_reading` stamps a reading for the
+stored results.
+"""
 
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import platform
 import shutil
@@ -14,7 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from .._schema import ConfigError, Registry, option, parse, to_dict
-from ..progress import format_seconds
+from ._report import config_digest, format_table, render_readme, stamp_reading
+
+__all__ = ["EXPERIMENTS", "ExperimentConfig", "Table", "Result", "Context", "load_experiment", "run_experiment",
+           "render_stored", "restamp_reading", "stored_results", "StaleResultsWarning"]
 
 EXPERIMENTS = Registry("experiment")
 
@@ -37,26 +49,21 @@ class Table:
     caption: str = ""
 
     def markdown(self) -> str:
-        def fmt(v):
-            if isinstance(v, float):
-                return f"{v:.4g}"
-            return str(v)
-
-        lines = ["| " + " | ".join(self.columns) + " |", "|" + "---|" * len(self.columns)]
-        lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in self.rows]
-        if self.caption:
-            lines = [self.caption, ""] + lines
-        return "\n".join(lines) + "\n"
+        return format_table(self.columns, self.rows, self.caption)
 
 
 @dataclass
 class Result:
-    """What an experiment returns: headline metrics, tables, figures and prose."""
+    """What an experiment returns: headline metrics, tables, figures, and the summary.
+
+    ``summary`` is Markdown generated from the run's own numbers (never a hand-written
+    reading: that is ``docs/results/<name>/READING.md``).
+    """
 
     metrics: dict[str, Any] = field(default_factory=dict)
     tables: dict[str, Table] = field(default_factory=dict)
     figures: dict[str, Path] = field(default_factory=dict)  # name -> PNG path (inside out_dir)
-    summary: str = ""  # Markdown: what the experiment shows
+    summary: str = ""
 
 
 @dataclass
@@ -83,6 +90,10 @@ class Context:
         if p.is_absolute() or p.exists() or self.source is None:
             return p
         return self.source.parent / p
+
+
+class StaleResultsWarning(UserWarning):
+    """A stored results.json was computed with another config than the config file's."""
 
 
 def load_experiment(path: str | Path) -> ExperimentConfig:
@@ -137,8 +148,56 @@ def _jsonable(v):
     return v
 
 
+def _payload(cfg: ExperimentConfig, name: str, result: Result, out_dir: Path, elapsed: float) -> dict:
+    figures = {k: str(Path(v).relative_to(out_dir)) if Path(v).is_relative_to(out_dir) else str(v)
+               for k, v in result.figures.items()}
+    return {
+        "experiment": cfg.kind,
+        "name": name,
+        "config": to_dict(cfg),
+        "summary": result.summary.strip(),
+        "metrics": _jsonable(result.metrics),
+        "tables": {k: {"columns": t.columns, "rows": _jsonable(t.rows), "caption": t.caption}
+                   for k, t in result.tables.items()},
+        "figures": figures,
+        "versions": _versions(),
+        "elapsed_s": elapsed,
+    }
+
+
+def _write_tables(out_dir: Path, payload: dict) -> None:
+    for tname, t in payload["tables"].items():
+        (out_dir / f"{tname}.md").write_text(format_table(t["columns"], t["rows"], t["caption"]))
+        with (out_dir / f"{tname}.csv").open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(t["columns"])
+            w.writerows(t["rows"])
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2, allow_nan=False))
+    tmp.replace(path)
+
+
+def _publish(out_dir: Path, dest: Path, payload: dict) -> None:
+    """Copy results.json and the figures to ``dest``; render its README (checking the reading)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for rel in payload["figures"].values():
+        src = out_dir / rel
+        if src.exists():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+    shutil.copy2(out_dir / "results.json", dest / "results.json")
+    (dest / "README.md").write_text(render_readme(payload, reading=dest / "READING.md", readme_dir=dest))
+
+
 def run_experiment(path: str | Path, *, docs: Path | None = None, verbose: bool = True) -> tuple[Path, Result]:
-    """Run the experiment described by ``path``; returns (output folder, result)."""
+    """Run the experiment described by ``path``; returns (output folder, result).
+
+    With ``docs``, the results are also published into ``<docs>/<name>/`` (results.json,
+    figures, README; a READING.md there is linked and its stamp checked).
+    """
     cfg = load_experiment(path)
     path = Path(path)
     name = cfg.name or path.stem
@@ -148,59 +207,55 @@ def run_experiment(path: str | Path, *, docs: Path | None = None, verbose: bool 
     entry = EXPERIMENTS[cfg.kind]
     t0 = time.perf_counter()
     result: Result = entry.builder(cfg.params, ctx)
-    elapsed = time.perf_counter() - t0
-
-    for tname, table in result.tables.items():
-        (out_dir / f"{tname}.md").write_text(table.markdown())
-        with (out_dir / f"{tname}.csv").open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(table.columns)
-            w.writerows(_jsonable(table.rows))
-    figures = {k: str(Path(v).relative_to(out_dir)) if Path(v).is_relative_to(out_dir) else str(v)
-               for k, v in result.figures.items()}
-    payload = {
-        "experiment": cfg.kind,
-        "name": name,
-        "config": to_dict(cfg),
-        "metrics": _jsonable(result.metrics),
-        "tables": {k: {"columns": t.columns, "rows": _jsonable(t.rows), "caption": t.caption}
-                   for k, t in result.tables.items()},
-        "figures": figures,
-        "versions": _versions(),
-        "elapsed_s": elapsed,
-    }
-    tmp = out_dir / "results.json.tmp"
-    tmp.write_text(json.dumps(payload, indent=2, allow_nan=False))
-    tmp.replace(out_dir / "results.json")
-    report = _report(name, cfg, result, figures, elapsed)
-    (out_dir / "README.md").write_text(report)
+    payload = _payload(cfg, name, result, out_dir, time.perf_counter() - t0)
+    _write_tables(out_dir, payload)
+    _write_json(out_dir / "results.json", payload)
+    (out_dir / "README.md").write_text(render_readme(payload, readme_dir=out_dir))
     if docs is not None:
-        dest = Path(docs) / name
-        dest.mkdir(parents=True, exist_ok=True)
-        for rel in figures.values():
-            src = out_dir / rel
-            if src.exists():
-                (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(src, dest / rel)
-        (dest / "README.md").write_text(report)
-        shutil.copy2(out_dir / "results.json", dest / "results.json")
+        _publish(out_dir, Path(docs) / name, payload)
     return out_dir, result
 
 
-def _report(name: str, cfg: ExperimentConfig, result: Result, figures: dict[str, str], elapsed: float) -> str:
-    lines = [f"# Experiment `{name}` ({cfg.kind})", ""]
-    if cfg.description:
-        lines += [cfg.description, ""]
-    if result.summary:
-        lines += [result.summary.strip(), ""]
-    if result.metrics:
-        lines += ["## Headline figures", "", "| metric | value |", "|---|---|"]
-        for k, v in result.metrics.items():
-            lines.append(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")
-        lines.append("")
-    for tname, table in result.tables.items():
-        lines += [f"## {tname}", "", table.markdown()]
-    for fname, rel in figures.items():
-        lines += [f"![{fname}]({rel})", ""]
-    lines += [f"Ran in {format_seconds(elapsed)}. Config: `{to_dict(cfg)}`.", ""]
-    return "\n".join(lines)
+def stored_results(path: str | Path, *, docs: Path | None = None) -> tuple[Path, dict]:
+    """(folder, results.json content) of the stored results of the experiment ``path``:
+    ``<docs>/<name>/`` with ``docs``, else the run folder ``<output>/<name>/``.
+
+    Issues a :class:`StaleResultsWarning` when the stored results were computed with
+    another config than the file's now (see :func:`._report.config_digest`).
+    """
+    import warnings
+
+    cfg = load_experiment(path)
+    name = cfg.name or Path(path).stem
+    folder = (Path(docs) if docs is not None else Path(cfg.output)) / name
+    file = folder / "results.json"
+    if not file.is_file():
+        raise FileNotFoundError(f"{file} does not exist: run the experiment first (ddenrich experiment {path}"
+                                + (" --docs)" if docs is not None else ")"))
+    payload = json.loads(file.read_text())
+    if config_digest(payload["config"]) != config_digest(to_dict(cfg)):
+        warnings.warn(f"{path} has changed since {file} was computed: the stored results are of another "
+                      f"config; rerun the experiment to refresh them", StaleResultsWarning, stacklevel=2)
+    return folder, payload
+
+
+def render_stored(path: str | Path, *, docs: Path | None = None) -> Path:
+    """Render the README of the stored results of ``path`` (:func:`stored_results`) from
+    their results.json; returns the README's path. Nothing is run."""
+    folder, payload = stored_results(path, docs=docs)
+    reading = folder / "READING.md" if docs is not None else None
+    readme = folder / "README.md"
+    readme.write_text(render_readme(payload, reading=reading, readme_dir=folder))
+    return readme
+
+
+def restamp_reading(path: str | Path, *, docs: Path) -> Path:
+    """Stamp ``<docs>/<name>/READING.md`` for the stored results (after a person has reread
+    it against them), then render the README; returns the reading's path."""
+    folder, payload = stored_results(path, docs=docs)
+    reading = folder / "READING.md"
+    if not reading.is_file():
+        raise FileNotFoundError(f"{reading} does not exist: write the reading first")
+    stamp_reading(reading, payload)
+    (folder / "README.md").write_text(render_readme(payload, reading=reading, readme_dir=folder))
+    return reading

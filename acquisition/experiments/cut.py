@@ -18,7 +18,7 @@ coarse mesh, its quadrature and its surface are those of the cut object).
    contact reaches the slot: distance from the contact to the slot's rim < R) and *far*
    from it (the distance is measured in the top plane to the slot's rectangle).
 4. ``compare_uncut``: the uncut pillow is solved directly at exactly the same points
-   (:func:`solve_at_points`, ``pipeline.run_task`` with the given point and the uncut
+   (:func:`._acquire.solve_points`, ``pipeline.run_task`` with the given point and the uncut
    surface's normal), which gives (a) how much the cut changes the true detail (the uncut
    truth, resampled into the cut example's frame, against the cut truth) and (b) the
    model's error on the uncut pillow at the same point (what the cut costs the
@@ -31,39 +31,22 @@ coarse mesh, its quadrature and its surface are those of the cut object).
 
 from __future__ import annotations
 
-import hashlib
-import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .._schema import in_range, non_empty, option, positive
+from .._schema import ConfigError, in_range, non_empty, option, positive
+from ..config import load_scene
+from ._acquire import acquire_scene, describe_load, load_examples, site_index, site_of, solve_points
+from ._evaluate import evaluate, source_model, stamp_figure
+from ._figures import figure, placeholder, save
+from ._options import model_key, model_specs, runtime_model_errors, scene_overrides
 from ._runner import EXPERIMENTS, Context, Result, Table
-from .transfer import (
-    _figure,
-    _median,
-    _models_check,
-    runtime_model_errors,
-    _overrides_check,
-    acquire_scene,
-    describe_load,
-    evaluate,
-    example_table_rows,
-    examples_table,
-    load_examples,
-    mkey,
-    relative_error,
-    scene_folder,
-    scene_variant,
-    site_index,
-    site_of,
-    source_model,
-    stamp_figure,
-)
+from ._scenes import scene_variant
+from ._stats import median_or_none, relative_error, restamp
 
-__all__ = ["CutExperimentParams", "slot_distance", "restamp", "solve_at_points", "run"]
+__all__ = ["CutExperimentParams", "slot_distance", "run"]
 
 Point = tuple[float, float, float]
 
@@ -71,8 +54,8 @@ Point = tuple[float, float, float]
 @dataclass(frozen=True, kw_only=True)
 class CutExperimentParams:
     source: str = option("configs/pillow.toml", doc="the pillow scene whose (uncut) examples are used")
-    overrides: tuple[str, ...] = option((), doc="'section.key=value' overrides (TOML values) of the scene, for the uncut and the cut object alike (coarsened settings)", check=_overrides_check)
-    target_overrides: tuple[str, ...] = option((), doc="overrides of the direct solves on the cut object (and of the uncut reference at the same points), e.g. fewer patterns", check=_overrides_check)
+    overrides: tuple[str, ...] = option((), doc="'section.key=value' overrides (TOML values) of the scene, for the uncut and the cut object alike (coarsened settings)", check=scene_overrides)
+    target_overrides: tuple[str, ...] = option((), doc="overrides of the direct solves on the cut object (and of the uncut reference at the same points), e.g. fewer patterns", check=scene_overrides)
     centre: tuple[float, float] = option((0.05, 0.0), doc="(x, y) of the slot's centre on the top face (object.cut.centre)", unit="length")
     length: float = option(0.12, doc="slot length along x (object.cut.length)", unit="length", check=positive)
     width: float = option(0.006, doc="slot width along y (object.cut.width)", unit="length", check=positive)
@@ -80,9 +63,9 @@ class CutExperimentParams:
     points: tuple[Point, ...] = option(doc="contact points on the cut object (snapped to its nearest coarse surface vertices): near and far from the slot", check=non_empty)
     near: float | None = option(None, doc="a contact closer than this to the slot (in the top plane) counts as near (default: stamp.radius, i.e. the stamp reaches the slot)", unit="length", check=positive)
     compare_uncut: bool = option(True, doc="also solve the uncut pillow at exactly the same points (the detail the cut changes, the model's error there without the cut)")
-    models: tuple[str, ...] = option(("rbf", "shepard", "shepard/ncc+magnitude"), doc="blending models compared, 'blend' or 'blend/metric' as in the transfer experiment (each fitted by leave-one-out on the uncut examples); the first drives the runtime path and the figures", check=lambda v: non_empty(v) or _models_check(v))
+    models: tuple[str, ...] = option(("rbf", "shepard", "shepard/ncc+magnitude"), doc="blending models compared, 'blend' or 'blend/metric' as in the transfer experiment (each fitted by leave-one-out on the uncut examples); the first drives the runtime path and the figures", check=lambda v: non_empty(v) or model_specs(v))
     runtime_path: bool = option(True, doc="bind the uncut model to the cut coarse mesh and enrich the press contacts with the stand-in simulator's coarse state")
-    runtime_model: str | None = option(None, doc="the model (one of models) the runtime path binds (default: the first)", check=lambda v: _models_check([v]))
+    runtime_model: str | None = option(None, doc="the model (one of models) the runtime path binds (default: the first)", check=lambda v: model_specs([v]))
     figure_examples: int = option(4, doc="true vs predicted stamps shown", check=in_range(1, 12))
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
@@ -103,88 +86,6 @@ def slot_distance(points, centre, length: float, width: float) -> np.ndarray:
     return np.where(d < 1e-12 * length, 0.0, d)
 
 
-def restamp(stamp, mask, radius: float, frame_from, frame_to):
-    """A stamp written in frame ``frame_from`` resampled on the grid of ``frame_to``.
-
-    Both frames belong to the same contact point. The grid node (phi, varphi) of
-    ``frame_to`` is the world offset ``phi b_x' + varphi b_y'``; it is looked up (bilinear,
-    mask-aware) in the stamp at ``frame_from^T`` of that offset, and the value's components
-    are rewritten from ``frame_from`` into ``frame_to`` (``B'^T B psi``). Exact when the two
-    frames share b_z (a rotation about the normal) up to the bilinear lookup.
-
-    Returns
-    -------
-    stamp : ndarray of shape (G, G, 3)
-    mask : ndarray of bool, shape (G, G)
-        Nodes whose lookup is covered by more than half.
-    """
-    from ddenrich.runtime import sample_stamp, stamp_coordinates
-
-    st = np.asarray(stamp, dtype=np.float64)
-    m = np.asarray(mask, dtype=bool)
-    G = st.shape[0]
-    B0, B1 = np.asarray(frame_from, dtype=np.float64), np.asarray(frame_to, dtype=np.float64)
-    phi = stamp_coordinates(radius, G)
-    X, Y = np.meshgrid(phi, phi, indexing="ij")
-    world = X.reshape(-1, 1) * B1[:, 0] + Y.reshape(-1, 1) * B1[:, 1]
-    coords = (world @ B0)[:, :2]
-    vals = sample_stamp(st, radius, coords, mask=m) @ B0.T @ B1
-    cover = sample_stamp(np.repeat(m[..., None].astype(np.float64), 3, axis=-1), radius, coords)[:, 0] > 0.5
-    vals[~cover] = 0.0
-    return vals.reshape(G, G, 3), cover.reshape(G, G)
-
-
-# -- direct solves at given points ----------------------------------------------------------
-
-
-def solve_at_points(cfg, points, root: Path, *, log=print):
-    """Every pattern of ``cfg`` solved directly at exactly these points (no snapping).
-
-    ``pipeline.run_task`` with tasks at the given points; the normal and the shear axis
-    are those of the nearest coarse surface vertex. Results are stored (and reused) in a
-    database under the scene's settings folder, named by a hash of the points.
-
-    Returns
-    -------
-    (ObjectRecord, list of Example)
-        Example keys ``<scene>/vNNNNN/...`` and ``attrs["site"]`` with NN the index into
-        ``points`` (not a vertex: the solves are at the points themselves).
-    """
-    from .._fenics import MPI
-    from ..pipeline import Task, example_keys, open_database, prepare_object, run_task
-
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    folder, cfg = scene_folder(cfg, root)
-    digest = hashlib.sha256(json.dumps(np.round(P, 12).tolist()).encode()).hexdigest()[:12]
-    db_path = folder / f"points-{digest}.h5"
-    out = []
-    t0 = time.perf_counter()
-    solved = 0
-    with open_database(cfg, db_path) as db:
-        info, _, coarse = prepare_object(cfg, db, MPI.COMM_SELF, log=lambda *a, **k: None)
-        rec = info.record
-        for i, p in enumerate(P):
-            v = int(np.argmin(np.linalg.norm(rec.surface_points - p, axis=1)))
-            axis = rec.site_frames[v][:, 0] if rec.site_frames is not None else None
-            for pi, pattern in enumerate(cfg.patterns):
-                keys = example_keys(rec.name, i, pi, pattern)
-                if all(db.has_example(k) for k, _ in keys):
-                    out += [db.example(k) for k, _ in keys]
-                    continue
-                task = Task(index=len(out), site=i, vertex=v, point=tuple(map(float, p)),
-                            normal=tuple(map(float, rec.surface_normals[v])),
-                            axis=None if axis is None else tuple(map(float, axis)), pattern_index=pi,
-                            kind=pattern.kind, keys=tuple(k for k, _ in keys), loads=tuple(l for _, l in keys))
-                examples = run_task(task, cfg, info, coarse, MPI.COMM_SELF)
-                with db.transaction():
-                    for e in examples:
-                        db.add_example(e, replace=db.has_example(e.key))
-                out += examples
-                solved += 1
-    log(f"  {cfg.scene.name} at {len(P)} given points: {solved} tasks solved now ({time.perf_counter() - t0:.0f} s)")
-    return rec, out
-
-
 # -- the experiment ---------------------------------------------------------------------------
 
 
@@ -197,15 +98,11 @@ def _cut_item(p: CutExperimentParams) -> str:
                       doc="the uncut pillow's examples on a pillow with a slot cut into it, against direct solves")
 def run(params: CutExperimentParams, ctx: Context) -> Result:
     """Uncut examples on the cut object, near and far from the cut (module docstring)."""
-    from ..config import load_scene
-
     root = ctx.out_dir.parent
     blends = params.models
     base = load_scene(ctx.resolve(params.source))
     uncut_cfg = scene_variant(base, overrides=params.overrides, where="experiment.overrides")
     if uncut_cfg.object.shape != "pillow":
-        from .._schema import ConfigError
-
         raise ConfigError("experiment.source", f"expected a pillow scene (the cut is a pillow option), got shape "
                                                f"{uncut_cfg.object.shape!r}")
     points = "[" + ", ".join(f"[{x!r}, {y!r}, {z!r}]" for x, y, z in params.points) + "]"
@@ -230,7 +127,7 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
     if params.compare_uncut and sites:
         ref_cfg = scene_variant(base, overrides=params.overrides + (f"scene.name='{name}-ref'",) + params.target_overrides,
                                 where="experiment.target_overrides")
-        _, ref = solve_at_points(ref_cfg, [site_points[k] for k in sites], root, log=ctx.log)
+        _, ref = solve_points(ref_cfg, [site_points[k] for k in sites], root=root, log=ctx.log)
         index = dict(enumerate(sites))  # point i of the reference solve -> the cut example's contact
         for e in ref:
             uncut[(index[site_index(e)], e.key.split("/", 2)[2])] = e
@@ -287,21 +184,21 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
                "runtime_max_offset_on_slot_walls": float(max(wall_max)) if wall_max else None}
     for b in blends:
         for where in ("near", "far"):
-            metrics[f"{mkey(b)}_{where}_median"] = _median(groups[where][b])
-            metrics[f"{mkey(b)}_{where}_max"] = float(max(groups[where][b])) if groups[where][b] else None
-        metrics[f"{mkey(b)}_loo_median"] = _median(source.loo_relative[b])
-        metrics[f"{mkey(b)}_site_out_median"] = _median(source.site_out[b])
+            metrics[f"{model_key(b)}_{where}_median"] = median_or_none(groups[where][b])
+            metrics[f"{model_key(b)}_{where}_max"] = float(max(groups[where][b])) if groups[where][b] else None
+        metrics[f"{model_key(b)}_loo_median"] = median_or_none(source.loo_relative[b])
+        metrics[f"{model_key(b)}_site_out_median"] = median_or_none(source.site_out[b])
     for where in ("near", "far"):
-        metrics[f"cut_changes_detail_{where}_median"] = _median(change[where])
-        metrics[f"uncut_same_point_{mkey(b0)}_{where}_median"] = _median(uncut_err[where])
-    metrics["runtime_median"] = _median(s["runtime"])
+        metrics[f"cut_changes_detail_{where}_median"] = median_or_none(change[where])
+        metrics[f"uncut_same_point_{model_key(b0)}_{where}_median"] = median_or_none(uncut_err[where])
+    metrics["runtime_median"] = median_or_none(s["runtime"])
 
     summary_rows = []
     for where in ("near", "far"):
         n = len(groups[where][b0])
-        summary_rows.append([where, n, *[_median(groups[where][b]) if n else "-" for b in blends],
-                             _median(change[where]) if change[where] else "-",
-                             _median(uncut_err[where]) if uncut_err[where] else "-"])
+        summary_rows.append([where, n, *[median_or_none(groups[where][b]) if n else "-" for b in blends],
+                             median_or_none(change[where]) if change[where] else "-",
+                             median_or_none(uncut_err[where]) if uncut_err[where] else "-"])
     tables = {
         "cut": Table(["contacts", "examples", *[f"error on the cut pillow ({b}, median)" for b in blends],
                       "cut vs uncut true detail (median)", f"same point, uncut pillow ({b0}, median)"],
@@ -326,7 +223,7 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
                                          blends, params.figure_examples, params.dpi, label_of=label_of)
         figures["offsets"] = _offsets_figure(ctx.path("offsets.png"), record, s["rows"], params, near_at, params.dpi)
     text = _summary(params, s, groups, change, uncut_err, metrics, blends, near_at)
-    return Result(metrics=metrics, tables=tables, figures=figures, summary=text + "\n\n" + INTERPRETATION)
+    return Result(metrics=metrics, tables=tables, figures=figures, summary=text)
 
 
 def _summary(params, s, groups, change, uncut_err, metrics, blends, near_at) -> str:
@@ -358,50 +255,13 @@ def _summary(params, s, groups, change, uncut_err, metrics, blends, near_at) -> 
     return "\n".join(lines)
 
 
-#: The hand-written reading of the results (of the committed run, docs/results/cut/).
-INTERPRETATION = """\
-**Reading.** *Near the cut the enrichment stays finite and bounded. It carries no
-information the uncut pillow did not have, and with 4 acquisition points it hardly helps
-anywhere.* Nothing is NaN, and the runtime offsets are finite on every vertex of the cut
-mesh (at most 7.2 mm on the 50 slot-wall vertices). The largest runtime offset is 0.80 of
-the largest uncut detail: the blend does not invent amplitude.
-
-Near the slot the uncut examples predict the cut pillow's detail with a median error of
-0.98 (rbf/ncc+magnitude; Shepard 1.00-1.04). Far from it the error is 0.93 (Shepard
-0.96-1.11). The slot changes the true detail near it by 0.97 of itself (median), and no
-uncut example contains that change. Far from the slot (11 cm) the true detail still
-differs by 0.81 between the cut and the uncut pillow: the cut pillow is meshed anew
-everywhere, and the detail d = u_fine - u_coarse depends on where the coarse nodes fall
-under the tool.
-
-The uncut model is no better at the same points of the uncut pillow: 1.24-1.37 with
-Shepard. That is the source's own leave-one-site-out error (0.92-0.98): with the tool
-constraint (this run) the detail at a contact 4 cm or more from the acquired sites is not
-predictable from 28 examples at 4 sites. RBF with its amplification guard keeps the worst
-case at 1.36-1.40; Shepard, which always returns a convex blend of whole stamps, reaches
-3.1-3.2. The runtime path (the source model bound to the cut coarse mesh, the stand-in
-simulator's coarse state, world-space offsets) scores 0.995. With the previous patch rule
-it scored 1.48: the runtime's coarse state now matches the examples', and it is the
-examples' coverage that limits.
-
-In practice, enriching near a cut is safe (finite, bounded by the examples' amplitude) but
-not accurate. Acquire on the cut object, and more densely (docs/results/sampling_density:
-1.41 mm, 44 % of the detail, with 20 contacts x 3 depths), where detail matters. One step
-failed: the 3 cm press on the slot's lip diverged at 2.52 cm (8 step cuts, min det F 0.62)
-and is stored as failed with its diagnostics.
-"""
-
-
 def _offsets_figure(path, record, rows, params, near_at, dpi) -> Path:
     """Top view of the cut pillow near the slot: |runtime offset| and |true detail| for the press nearest the cut."""
     from matplotlib.patches import Rectangle
 
     press = [(e, rt) for e, _, rt in rows if rt is not None]
     if not press:
-        fig = _figure(4, 2, dpi)
-        fig.text(0.1, 0.5, "no press contact", fontsize=9)
-        fig.savefig(path)
-        return Path(path)
+        return placeholder(path, "no press contact", dpi)
     dist = [float(slot_distance(e.contact_point, params.centre, params.length, params.width)[0]) for e, _ in press]
     # the deepest press of the contact nearest the slot, and of the farthest
     order = np.argsort(dist)
@@ -413,7 +273,7 @@ def _offsets_figure(path, record, rows, params, near_at, dpi) -> Path:
     chosen = list(dict.fromkeys(chosen))
     P, T, N = record.surface_points, record.surface_triangles, record.surface_normals
     up = N[T].mean(axis=1)[:, 2] > 0.5
-    fig = _figure(9.0, 3.3 * len(chosen) + 0.3, dpi)
+    fig = figure(9.0, 3.3 * len(chosen) + 0.3, dpi)
     for r, k in enumerate(chosen):
         e, rt = press[k]
         R = float(e.stamp_radius)
@@ -435,8 +295,4 @@ def _offsets_figure(path, record, rows, params, near_at, dpi) -> Path:
                          f"{describe_load(e)}", fontsize=7)
             ax.tick_params(labelsize=6)
             fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="|offset|").ax.tick_params(labelsize=6)
-    fig.tight_layout()
-    fig.savefig(path)
-    from .segmentation import shrink_png
-
-    return shrink_png(path)
+    return save(fig, path)

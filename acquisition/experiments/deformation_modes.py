@@ -35,7 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ddenrich.descriptors.synthetic import TABLE1_MODES, deformation_mode_table
+
 from .._schema import in_range, option, positive
+from ._figures import figure, save
 from ._runner import EXPERIMENTS, Context, Result, Table
 
 __all__ = ["PAPER_TABLE1", "DeformationModesParams", "structure_checks", "fit_scale", "run"]
@@ -162,8 +165,6 @@ def _matrix_table(D, modes, caption, digits=3) -> Table:
                       doc="Table 1: 8 x 8 deformation-descriptor distances of synthetic modes on a cube, beside the paper's")
 def run(params: DeformationModesParams, ctx: Context) -> Result:
     """Compute both tables, compare with the paper, draw the heat maps (module docstring)."""
-    from ddenrich.descriptors.synthetic import TABLE1_MODES, deformation_mode_table
-
     kw = dict(divisions=params.divisions, h=params.window, amplitude=params.amplitude,
               dent_angle=math.radians(params.dent_angle), order=params.order)
     ctx.log(f"cube [-1, 1]^3, {params.divisions}^3 x 6 tets, h = {params.window:g}, N_u = {params.order}, "
@@ -232,14 +233,7 @@ def run(params: DeformationModesParams, ctx: Context) -> Result:
 
 
 def _heatmaps(path, D, M, c, modes, dpi) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(14.5, 4.6), dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = figure(14.5, 4.6, dpi)
     panels = [(D, "ours: d_u (ncc), unscaled", 2.0),
               (PAPER_TABLE1 / c, f"paper's Table 1 / c  (c = {c:.2f})", 2.0),
               (M, "ours: ncc+magnitude", max(2.0, float(M.max())))]
@@ -255,11 +249,7 @@ def _heatmaps(path, D, M, c, modes, dpi) -> Path:
         ax.set_title(title, fontsize=10)
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
     fig.suptitle("Table 1: deformation-descriptor dissimilarities at the top centre of a cube of edge 2", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path)
-    from .segmentation import shrink_png
-
-    return shrink_png(path)
+    return save(fig, path)
 
 
 def _summary(checks, checks_m, fit, fit_m, D, modes) -> str:
@@ -272,26 +262,5 @@ def _summary(checks, checks_m, fit, fit_m, D, modes) -> str:
             f"(d_u = {checks['dented_vs_rotated']:.1e}, rows differ by at most {checks['dented_rows_diff']:.1e}), and bent "
             f"up vs bent down is the largest entry (d_u = {checks['bent_up_down']:.3f}): "
             + ("all four of the paper's properties hold." if ok else "**not all of the paper's properties hold.**"))
-    return head + "\n\n" + INTERPRETATION
+    return head
 
-
-#: The hand-written reading of the results.
-INTERPRETATION = """\
-**Reading.** The structure of Table 1 is reproduced: the matrix is symmetric with a zero
-diagonal, the elongated dent and the same dent turned by 30 degrees about the normal are at
-distance zero (the stamping frame follows the dent's long axis, so the descriptor is
-rotation invariant about the normal), and bent up against bent down is the largest possible
-entry, d_u = 2, because the two fields are exact opposites. The paper's numbers are
-consistent with a constant multiple of d_u: with c of about 4.2 (the fit) most of its
-entries (about 4.1 to 4.3) are c times d_u = 1, the value of the rest state against anything
-(METHOD.md 6) and of fields orthogonal in the window's inner product (the twist against the
-mirror-symmetric modes), and bent up vs bent down is 8.0 = 1.92 c (ours: exactly 2). Every
-entry that disagrees by more than 0.75 (in the paper's units) involves the tapered or the
-stretched mode (ours: tapered/bent up 0.30, stretched/bent down 0.19, both because those
-fields share the dominant mu_1 pattern of the bending), whose exact fields the paper does
-not give; our definitions (ddenrich.descriptors.synthetic.table1_displacement) are one
-reasonable choice, not a reconstruction. The amplitude-aware metric keeps every structural
-property (the rotation changes neither shape nor amplitude), puts the rest state at sqrt 2
-from every mode, and separates modes of the same shape but different amplitude, which d_u
-cannot.
-"""

@@ -39,7 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ddenrich.descriptors import DescriptorWarning
+
 from .._schema import in_range, non_empty, option
+from ._figures import figure, save
 from ._runner import EXPERIMENTS, Context, Result, Table
 
 __all__ = ["RuntimeParams", "PAPER", "environment", "load_benchmark", "run"]
@@ -97,9 +100,7 @@ def environment() -> dict:
 
 
 def _repository_root() -> Path:
-    import ddenrich.acquisition as acq
-
-    return Path(acq.__file__).resolve().parents[1]
+    return Path(__file__).resolve().parents[2]  # acquisition/experiments/<this file>
 
 
 def load_benchmark(path: str = "benchmarks/bench_runtime.py"):
@@ -159,8 +160,6 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
     env = environment()
     ctx.log(f"cpu {env['cpu']} ({env['cores']} cores), load average {env['load_average']:.2f}; BLAS "
             + ", ".join(f"{b['internal_api']} {b['version']} {b['architecture']}" for b in env["blas"]))
-    from ddenrich.descriptors import DescriptorWarning
-
     out = io.StringIO()
     with contextlib.redirect_stdout(out), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DescriptorWarning)
@@ -234,21 +233,14 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
                               caption="Enricher.weights against N (D_rho = 40, D_u = 36, 16 x 16 x 3 stamps), "
                                       "and the same blend by scipy / scikit-learn (N <= 2000)."),
     }
-    fig = _figure(ctx.path("runtime.png"), weights, frame, env, params.dpi)
+    fig = _runtime_figure(ctx.path("runtime.png"), weights, frame, env, params.dpi)
     metrics["descriptor_warnings"] = ", ".join(f"{k} x{v}" for k, v in kinds.items()) or "none"
     return Result(metrics=metrics, tables=tables, figures={"runtime": fig},
                   summary=_summary(weights, frame, env, load_after, text, kinds))
 
 
-def _figure(path, weights, frame, env, dpi) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(10.0, 3.8), dpi=dpi)
-    FigureCanvasAgg(fig)
+def _runtime_figure(path, weights, frame, env, dpi) -> Path:
+    fig = figure(10.0, 3.8, dpi)
     ax = fig.add_subplot(1, 2, 1)
     ns = np.array(sorted(weights))
     for key, label, style in (("weights", "ours: weights", "o-"), ("topk", "ours: weights + top-k blend", "s-"),
@@ -278,11 +270,7 @@ def _figure(path, weights, frame, env, dpi) -> Path:
     else:
         ax2.set_axis_off()
     fig.suptitle(f"{env['cpu']}, load average {env['load_average']:.1f} on {env['cores']} cores", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    from .segmentation import shrink_png
-
-    return shrink_png(path)
+    return save(fig, path)
 
 
 def _summary(weights, frame, env, load_after, text, kinds) -> str:
@@ -304,24 +292,6 @@ def _summary(weights, frame, env, load_after, text, kinds) -> str:
         head += (" Descriptor warnings raised during the benchmark (the pillow scene's window h is at its "
                  "coarse point spacing, see the segmentation experiment): "
                  + ", ".join(f"{k} x{v}" for k, v in kinds.items()) + ".")
-    return (head + "\n\n" + INTERPRETATION + "\n\nThe benchmark's own output (`benchmarks/bench_runtime.py`, "
+    return (head + "\n\nThe benchmark's own output (`benchmarks/bench_runtime.py`, "
             "called by this experiment):\n\n```\n" + text.strip() + "\n```\n")
 
-
-#: The hand-written reading of the results.
-INTERPRETATION = """\
-**Reading.** These are measurements, not pass/fail. The weights of eq. (15) cost
-O(N (D_rho + D_u)), two matrix-vector products against pre-normalised example keys, so at
-N = 1000 they are well below the paper's 0.2 ms, and even N = 10000 costs about what the paper
-reports for 1000. At 5-10 examples the time is the fixed cost of about a dozen numpy calls and
-hardly depends on N: it is of the order of the paper's ~10 us, and the run-time blend of the
-top-k stamps adds about as much again. scipy's RBFInterpolator predicts the same blend as fast
-for a handful of examples; at N = 1000 it is an order of magnitude slower than our weights and
-about as fast as our blend over *all* N coefficient stamps, because forming that blend
-dominates; the top-k blend is what avoids it. KernelRidge pays a fixed overhead of the order
-of a millisecond per call. The enriched pillow frame (contact projection, the deformation
-descriptor from the precomputed window, the frame, the weights, bilinear lookups under the
-stamp) takes a fraction of the paper's 14 ms, but the paper's figure includes its whole
-simulation step, so the comparison only bounds what enrichment adds to a frame. On a shared
-machine every figure is an upper bound; rerun on an idle one for the numbers to quote.
-"""

@@ -40,49 +40,27 @@ metric wins, and, for all examples, the leave-one-out error by press depth
 
 from __future__ import annotations
 
-import json
 import os
-import re
 import time
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from ddenrich.runtime import BLENDS, METRICS, KernelWidths, loo_residuals
+
 from .._schema import ConfigError, in_range, non_empty, option, positive
+from ..config import load_scene
+from ._acquire import acquire_points, press
+from ._figures import figure, save
+from ._geometry import grid_points, on_top_face, top_face
+from ._loo import default_sizes, draw_subsets, elbow, loo_curve
+from ._options import choices
 from ._runner import EXPERIMENTS, Context, Result, Table
+from ._stats import finite_spread, pooled_rms
 
-__all__ = [
-    "SamplingDensityParams",
-    "AcquiredSet",
-    "scene_toml",
-    "grid_points",
-    "top_face",
-    "write_scene",
-    "acquire_examples",
-    "draw_subsets",
-    "loo_curve",
-    "elbow",
-    "detail_rms",
-    "run",
-]
-
-METRIC_NAMES = ("ncc", "ncc+magnitude")
-BLEND_NAMES = ("rbf", "shepard")
-
-
-def _choices(allowed):
-    def check(v):
-        bad = [x for x in v if x not in allowed]
-        if bad:
-            return f"values among {', '.join(map(repr, allowed))} (got {bad[0]!r})"
-        if len(set(v)) != len(v):
-            return "distinct values"
-        return None if v else "at least one entry"
-
-    return check
+__all__ = ["SamplingDensityParams", "run"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -102,8 +80,8 @@ class SamplingDensityParams:
     sizes: tuple[int, ...] = option((), doc="the numbers of examples N of the curve (default: about 16 log-spaced values from 2 to all)")
     draws: int = option(6, doc="random subsets per N (all examples: one)", check=in_range(1, 1000))
     subsets: Literal["examples", "sites"] = option("examples", doc="draw N examples, or all the examples of randomly chosen contact points")
-    metrics: tuple[str, ...] = option(METRIC_NAMES, doc="deformation metrics compared: ncc | ncc+magnitude", check=_choices(METRIC_NAMES))
-    blends: tuple[str, ...] = option(BLEND_NAMES, doc="blends compared: rbf | shepard", check=_choices(BLEND_NAMES))
+    metrics: tuple[str, ...] = option(METRICS, doc="deformation metrics compared: ncc | ncc+magnitude", check=choices(METRICS))
+    blends: tuple[str, ...] = option(BLENDS, doc="blends compared: rbf | shepard", check=choices(BLENDS))
     fit_grid: int = option(13, doc="grid points per kernel width of the leave-one-out search", check=in_range(2, 100))
     sigma_rho: tuple[float, float] | None = option(None, doc="log-grid range of sigma_rho (default: the scene's [fit])", check=positive)
     sigma_u: tuple[float, float] | None = option(None, doc="log-grid range of sigma_u (default: the scene's [fit])", check=positive)
@@ -120,403 +98,6 @@ class SamplingDensityParams:
                 yield key, f"expected [min, max] with min < max, got {list(r)}"
 
 
-# -- the scene ----------------------------------------------------------------------------
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return repr(float(v))
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items() if x is not None) + " }"
-    raise TypeError(f"scene_toml: cannot write {type(v).__name__} {v!r}")
-
-
-def _toml_key(k: str) -> str:
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
-
-
-def _is_table_array(v) -> bool:
-    return isinstance(v, (list, tuple)) and len(v) > 0 and all(isinstance(x, dict) for x in v)
-
-
-def _toml_table(name: str, table: dict, lines: list) -> None:
-    lines.append(f"[{name}]")
-    arrays = []
-    for k, v in table.items():
-        if v is None:
-            continue
-        if _is_table_array(v):
-            arrays.append((k, v))
-        else:
-            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
-    lines.append("")
-    for k, items in arrays:
-        for item in items:
-            lines.append(f"[[{name}.{_toml_key(k)}]]")
-            lines += [f"{_toml_key(a)} = {_toml_value(b)}" for a, b in item.items() if b is not None]
-            lines.append("")
-
-
-def scene_toml(scene: dict, header: str = "") -> str:
-    """A scene dict (``SceneConfig.to_dict()``) as TOML text that ``load_scene`` reads back.
-
-    Top-level keys are tables; lists of tables (``patterns``, ``object.layers``) become
-    ``[[...]]`` arrays; other dicts are inline tables; None values are left out.
-    """
-    lines = [f"# {line}" for line in header.splitlines()] + ([""] if header else [])
-    for section, table in scene.items():
-        if _is_table_array(table):
-            for item in table:
-                lines.append(f"[[{section}]]")
-                lines += [f"{_toml_key(a)} = {_toml_value(b)}" for a, b in item.items() if b is not None]
-                lines.append("")
-        elif isinstance(table, dict):
-            _toml_table(section, table, lines)
-        else:
-            raise TypeError(f"scene_toml: top-level key {section!r} is not a table")
-    return "\n".join(lines)
-
-
-def set_keys(scene: dict, changes: dict) -> dict:
-    """A copy of a scene dict with ``"section.key"`` values replaced (None: left as it is)."""
-    out = json.loads(json.dumps(scene))
-    for dotted, value in changes.items():
-        if value is None:
-            continue
-        section, key = dotted.split(".", 1)
-        out.setdefault(section, {})[key] = value
-    return out
-
-
-def top_face(cfg) -> tuple[np.ndarray, np.ndarray, float]:
-    """(lower (2,), upper (2,), z) of the flat part of a box-shaped object's top face.
-
-    The pillow and the cube span ``[-a/2, a/2] x [-b/2, b/2] x [0, c]``; the flat part of
-    the top lies inside the fillet.
-    """
-    extent = cfg.object.params.extent()
-    if extent is None or cfg.object.shape not in ("pillow", "cube"):
-        raise ConfigError("experiment.scene", f"expected a pillow or cube scene (a box with a flat top), "
-                                              f"got object.shape = {cfg.object.shape!r}")
-    a, b, c = (float(v) for v in extent)
-    f = float(getattr(cfg.object.params, "fillet", 0.0))
-    return np.array([-a / 2 + f, -b / 2 + f]), np.array([a / 2 - f, b / 2 - f]), c
-
-
-def grid_points(lower, upper, grid, jitter: float, rng) -> np.ndarray:
-    """Jittered grid: one point per cell of a ``grid[0] x grid[1]`` grid over the rectangle.
-
-    Each point is its cell's centre moved by ``U(-jitter/2, jitter/2)`` cell widths in x
-    and in y.
-
-    Returns
-    -------
-    ndarray of shape (grid[0] * grid[1], 2)
-        Row-major in (x, y): x varies fastest.
-    """
-    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
-    nx, ny = int(grid[0]), int(grid[1])
-    cell = (upper - lower) / np.array([nx, ny])
-    ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
-    centres = lower + (np.stack([ix.ravel(), iy.ravel()], axis=1) + 0.5) * cell
-    shift = rng.uniform(-0.5 * jitter, 0.5 * jitter, size=centres.shape) * cell
-    return centres + shift
-
-
-@dataclass
-class AcquiredSet:
-    """Examples acquired by :func:`acquire_examples`.
-
-    Attributes
-    ----------
-    cfg : SceneConfig
-        The scene written to ``scene_path``.
-    scene_path, database : Path
-    examples : ExampleSet
-        The usable examples (status ok with a stamp), sorted by key.
-    sites : ndarray of int, shape (N,)
-        Contact-point index of each example (from its key).
-    depths : ndarray of shape (N,)
-        Press depth of each example.
-    points : ndarray of shape (P, 3)
-        The requested contact points; ``snapped`` the surface vertices they were snapped to.
-    failed : list of str
-        Keys of the examples stored as failed.
-    solved : int
-        Tasks solved by this call (0 when everything was in the database).
-    seconds : float
-        Wall time of this call's acquisition; ``solve_seconds`` the fine solves' stored wall
-        times (summed over tasks, whenever they were solved).
-    frame_rules : dict of str to int
-    warnings : dict of str to int
-        Descriptor warnings during the acquisition (category -> count).
-    """
-
-    cfg: object
-    scene_path: Path
-    database: Path
-    examples: object
-    sites: np.ndarray
-    depths: np.ndarray
-    points: np.ndarray
-    snapped: np.ndarray
-    failed: list
-    solved: int
-    seconds: float
-    solve_seconds: float
-    frame_rules: dict
-    warnings: dict = field(default_factory=dict)
-
-
-def write_scene(scene, out_dir: Path, points_xy, depths, *, changes=None, header: str = ""):
-    """Write ``<out_dir>/scene.toml``: a scene with contact points and one press pattern.
-
-    Parameters
-    ----------
-    scene : SceneConfig
-        The base scene (its object, materials, tool, descriptors, stamp, solver).
-    out_dir : Path
-        Receives ``scene.toml``; the scene's output folder is ``<out_dir>/scene``.
-    points_xy : array_like of shape (P, 2)
-        Contact points on the top face (z from :func:`top_face`), ``sites.points``.
-    depths : sequence of float
-        Press depths of the single ``press`` pattern.
-    changes : dict, optional
-        ``{"section.key": value}`` overrides (None values ignored).
-    header : str
-        Comment lines at the top of the file.
-
-    Returns
-    -------
-    cfg : SceneConfig
-        The scene as read back by ``load_scene`` (validated).
-    points : ndarray of shape (P, 3)
-    digest : str
-        The scene's settings (all but the description), to detect a changed scene.
-    """
-    from ..config import load_scene
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    _, _, z = top_face(scene)
-    xy = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
-    pts = np.column_stack([xy, np.full(len(xy), z)])
-    d = scene.to_dict()
-    d = set_keys(d, dict(changes or {}))
-    d["scene"]["output"] = str(out_dir / "scene")
-    d.setdefault("sites", {})["points"] = [[float(v) for v in p] for p in pts]
-    d["patterns"] = [{"kind": "press", "depths": [float(v) for v in depths]}]
-    d["output"] = {"paraview": False, "figures": False}
-    d.pop("demo", None)
-    path = out_dir / "scene.toml"
-    path.write_text(scene_toml(d, header))
-    cfg = load_scene(path)
-    inputs = cfg.to_dict()
-    inputs["scene"].pop("description", None)
-    return cfg, pts, json.dumps(inputs, sort_keys=True)
-
-
-def acquire_examples(scene, out_dir: Path, points_xy, depths, *, changes=None, header: str = "", log=None,
-                     progress: bool = False) -> AcquiredSet:
-    """Write a scene with contact points and press depths (:func:`write_scene`) and acquire
-    it with the pipeline (resumable).
-
-    A database made with different settings (the scene differs from the one recorded in
-    ``<out_dir>/scene/inputs.json``) is started again. Parameters as :func:`write_scene`;
-    ``log`` and ``progress`` are passed to :func:`ddenrich.acquisition.pipeline.acquire`.
-
-    Returns
-    -------
-    AcquiredSet
-    """
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.descriptors import DescriptorWarning
-    from ddenrich.runtime import ExampleSet
-
-    from .._fenics import MPI
-    from ..pipeline import acquire
-    from .transfer import site_index
-
-    log = log or (lambda *a, **k: None)
-    cfg, pts, digest = write_scene(scene, out_dir, points_xy, depths, changes=changes, header=header)
-    path = Path(out_dir) / "scene.toml"
-    sidecar = cfg.output_dir / "inputs.json"
-    restart = not sidecar.is_file() or sidecar.read_text() != digest
-    if restart and cfg.database_path.exists():
-        log(f"  {cfg.database_path}: made with other settings; starting it again")
-    t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DescriptorWarning)
-        summary = acquire(cfg, comm=MPI.COMM_SELF, progress=progress, log=log, restart=restart)
-    seconds = time.perf_counter() - t0
-    sidecar.write_text(digest)
-    counts: dict = {}
-    for w in caught:
-        if issubclass(w.category, DescriptorWarning):
-            counts[w.category.__name__] = counts.get(w.category.__name__, 0) + 1
-    with ExampleDatabase.open(cfg.database_path, "r") as db:
-        examples = ExampleSet.from_database(db)
-        rec = db.object(cfg.scene.name)
-        snapped = rec.surface_points[rec.acquisition_vertices]
-        failed = db.failed()
-        stored = {e.key: e for e in db.examples()}
-    sites = np.array([site_index(stored[k]) for k in examples.keys])
-    depth = np.array([float(stored[k].params["depth"]) for k in examples.keys])
-    rules: dict = {}
-    tasks = {}
-    for k in examples.keys:
-        e = stored[k]
-        rules[e.frame_rule] = rules.get(e.frame_rule, 0) + 1
-        tasks[k.rsplit("/", 1)[0]] = float(e.solver.get("wall_time", 0.0))
-    return AcquiredSet(cfg=cfg, scene_path=path, database=cfg.database_path, examples=examples, sites=sites,
-                       depths=depth, points=pts, snapped=np.asarray(snapped), failed=list(failed),
-                       solved=int(summary.done + summary.failed), seconds=seconds,
-                       solve_seconds=float(sum(tasks.values())), frame_rules=rules, warnings=counts)
-
-
-# -- the curve ----------------------------------------------------------------------------
-
-
-def default_sizes(n: int, count: int = 16) -> list[int]:
-    """About ``count`` log-spaced integers from 2 to n (both included)."""
-    if n < 2:
-        return []
-    return sorted({int(v) for v in np.round(np.geomspace(2, n, count))} | {2, n})
-
-
-def draw_subsets(n: int, sizes, draws: int, rng, *, groups=None) -> dict:
-    """Random subsets of ``range(n)`` per size, the same for every variant.
-
-    Parameters
-    ----------
-    n : int
-    sizes : sequence of int
-        Sizes N (with ``groups``: numbers of groups).
-    draws : int
-        Subsets per size; a size equal to n (or all groups) gets one.
-    groups : ndarray of int, shape (n,), optional
-        Draw whole groups (e.g. all examples of a contact point) instead of single examples.
-
-    Returns
-    -------
-    dict of int to list of ndarray
-        Subset size (number of examples) -> index arrays (sorted). With groups several
-        group counts may give the same size; their draws are pooled.
-    """
-    out: dict = {}
-    if groups is None:
-        for N in sizes:
-            N = int(min(N, n))
-            k = 1 if N == n else draws
-            out.setdefault(N, []).extend(np.sort(rng.choice(n, N, replace=False)) for _ in range(k))
-        return out
-    labels = np.unique(groups)
-    for g in sizes:
-        g = int(min(g, len(labels)))
-        k = 1 if g == len(labels) else draws
-        for _ in range(k):
-            chosen = rng.choice(labels, g, replace=False)
-            idx = np.flatnonzero(np.isin(groups, chosen))
-            if len(idx) >= 2:
-                out.setdefault(len(idx), []).append(idx)
-    return dict(sorted(out.items()))
-
-
-def detail_rms(examples) -> float:
-    """Masked RMS length of the example stamps (the error of predicting no detail)."""
-    m = examples.masks
-    total = float((examples.stamps ** 2).sum())
-    return float(np.sqrt(total / max(int(m.sum()), 1)))
-
-
-def loo_curve(examples, subsets: dict, *, metric: str, blend: str, fit: dict) -> dict:
-    """Leave-one-out error at the LOO-optimal widths for every subset.
-
-    Parameters
-    ----------
-    examples : ExampleSet
-    subsets : dict of int to list of ndarray
-        From :func:`draw_subsets`.
-    metric, blend : str
-    fit : dict
-        ``KernelWidths`` keywords (regularization, sigma_rho, sigma_u, grid, kernel, ...).
-
-    Returns
-    -------
-    dict
-        ``sizes`` (S,); ``errors``, ``sigma_rho``, ``sigma_u``, ``seconds``, ``edge``: lists
-        (per size) of per-draw values; inf where every grid point was singular.
-    """
-    from ddenrich.runtime import KernelWidths, SingularKernelError
-
-    out = {"sizes": [], "errors": [], "sigma_rho": [], "sigma_u": [], "seconds": [], "edge": []}
-    for N, draws in subsets.items():
-        errs, sr, su, secs, edge = [], [], [], [], []
-        for idx in draws:
-            kw = KernelWidths(metric=metric, blend=blend, top_k=None, score="loo", **fit)
-            t0 = time.perf_counter()
-            try:
-                kw.fit(examples.subset(idx))
-            except SingularKernelError:
-                errs.append(float("inf"))
-                sr.append(float("nan"))
-                su.append(float("nan"))
-                edge.append(False)
-            else:
-                errs.append(float(kw.loo_error_))
-                sr.append(float(kw.sigma_rho_))
-                su.append(float(kw.sigma_u_))
-                edge.append(bool(kw.at_grid_edge_))
-            secs.append(time.perf_counter() - t0)
-        out["sizes"].append(int(N))
-        out["errors"].append(errs)
-        out["sigma_rho"].append(sr)
-        out["sigma_u"].append(su)
-        out["seconds"].append(secs)
-        out["edge"].append(edge)
-    return out
-
-
-def elbow(sizes, errors) -> int | None:
-    """The elbow (kneedle) of a decreasing curve: the N farthest below the chord.
-
-    Both axes are normalised to [0, 1] (N from first to last, the error from its minimum to
-    the first value); the elbow maximises ``(1 - x) - y``. None when the curve does not
-    decrease (last value >= first), has fewer than 3 points, or no point lies below the
-    chord.
-    """
-    x = np.asarray(sizes, dtype=float)
-    y = np.asarray(errors, dtype=float)
-    ok = np.isfinite(y)
-    x, y = x[ok], y[ok]
-    if len(x) < 3 or not y[-1] < y[0]:
-        return None
-    xn = (x - x[0]) / (x[-1] - x[0])
-    yn = (y - y.min()) / (y[0] - y.min())
-    below = (1.0 - xn) - yn
-    k = int(np.argmax(below))
-    return int(x[k]) if 0 < k < len(x) - 1 and below[k] > 1e-9 else None
-
-
-def _stats(values) -> tuple[float, float, float, float]:
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if not len(v):
-        return (float("inf"),) * 4
-    return float(v.mean()), float(v.std()), float(v.min()), float(v.max())
-
-
-# -- the experiment -----------------------------------------------------------------------
-
-
 def _label(metric: str, blend: str) -> str:
     return f"{metric} / {blend}"
 
@@ -527,10 +108,8 @@ def run(params: SamplingDensityParams, ctx: Context) -> Result:
     """Acquire the grid of contacts, draw the curves, compare the metrics (module docstring)."""
     from threadpoolctl import threadpool_limits
 
-    from ..config import load_scene
-
     base = load_scene(ctx.resolve(params.scene))
-    lo, hi, z = top_face(base)
+    lo, hi, _ = top_face(base)
     if params.area is not None:
         lo, hi = np.array(params.area[0], float), np.array(params.area[1], float)
     rng = np.random.default_rng(params.seed)
@@ -545,13 +124,10 @@ def run(params: SamplingDensityParams, ctx: Context) -> Result:
     ctx.log(f"sampling_density: {len(xy)} contact points ({params.grid[0]} x {params.grid[1]} jittered grid) x "
             f"{len(params.depths)} depths on {params.scene}; fine {params.fine_size:g} P{params.degree}, "
             f"coarse {params.coarse_size or base.mesh.coarse_size:g} (load {os.getloadavg()[0]:.2f})")
-    try:
-        acq = acquire_examples(base, ctx.out_dir, xy, params.depths, changes=changes, log=ctx.log,
-                               progress=ctx.verbose,
-                               header=f"Written by the sampling_density experiment from {params.scene} "
-                                      "with overrides (acquisition/experiments/sampling_density.py).")
-    except ConfigError as err:
-        raise ConfigError("experiment", f"the overrides make {params.scene} invalid: {err}") from None
+    acq = acquire_points(base, ctx.out_dir, on_top_face(base, xy), [press(params.depths)], changes=changes,
+                         log=ctx.log, progress=ctx.verbose, where="experiment",
+                         header=f"Written by the sampling_density experiment from {params.scene} "
+                                "with overrides (acquisition/experiments/sampling_density.py).")
     ex = acq.examples
     n = ex.n
     ctx.log(f"  {n} usable examples ({len(acq.failed)} failed), {acq.solved} tasks solved now "
@@ -568,7 +144,7 @@ def run(params: SamplingDensityParams, ctx: Context) -> Result:
     if groups is not None and not params.sizes:
         sizes = list(range(1, n_units + 1))
     subsets = draw_subsets(n, sizes, params.draws, rng, groups=groups)
-    ref = detail_rms(ex)
+    ref = pooled_rms(ex.stamps, ex.masks)
 
     curves = {}
     t0 = time.perf_counter()
@@ -587,8 +163,6 @@ def run(params: SamplingDensityParams, ctx: Context) -> Result:
 
 def _by_depth(ex, depths, params, fit) -> dict:
     """LOO residuals of all examples at the LOO-optimal widths, RMS per press depth."""
-    from ddenrich.runtime import KernelWidths, loo_residuals
-
     out = {}
     for metric in params.metrics:
         for blend in params.blends:
@@ -618,7 +192,7 @@ def _result(params, ctx, acq, curves, subsets, by_depth, ref, fit_seconds) -> Re
     means = {}
     for v in variants:
         c = curves[v]
-        m = np.array([_stats(e)[0] for e in c["errors"]])
+        m = np.array([finite_spread(e)[0] for e in c["errors"]])
         means[v] = m
         key = f"{v[0]}_{v[1]}"
         metrics[f"loo_all_{key}"] = float(m[-1])
@@ -646,7 +220,7 @@ def _result(params, ctx, acq, curves, subsets, by_depth, ref, fit_seconds) -> Re
     for i, N in enumerate(sizes):
         row = [N, len(subsets[N])]
         for v in variants:
-            mean, std, mn, mx = _stats(curves[v]["errors"][i])
+            mean, std, mn, mx = finite_spread(curves[v]["errors"][i])
             row += [scale * mean, scale * std]
         for v in variants:
             row.append(float(np.nanmedian(curves[v]["sigma_u"][i])))
@@ -697,20 +271,13 @@ _STYLES = {"rbf": "-", "shepard": "--"}
 
 
 def _figure(path, params, acq, curves, sizes, means, wins, by_depth, ref, scale, unit) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(13.5, 4.0), dpi=params.dpi)
-    FigureCanvasAgg(fig)
+    fig = figure(13.5, 4.0, params.dpi)
     ax1, ax2, ax3 = (fig.add_subplot(1, 3, k) for k in (1, 2, 3))
     x = np.asarray(sizes, float)
     for v, c in curves.items():
         color, ls = _COLORS.get(v[0], "k"), _STYLES.get(v[1], ":")
-        lo = np.array([_stats(e)[2] for e in c["errors"]])
-        hi = np.array([_stats(e)[3] for e in c["errors"]])
+        lo = np.array([finite_spread(e)[2] for e in c["errors"]])
+        hi = np.array([finite_spread(e)[3] for e in c["errors"]])
         ax1.plot(x, scale * means[v], ls, color=color, marker="o", ms=3, lw=1.4, label=_label(*v))
         ax1.fill_between(x, scale * lo, scale * hi, color=color, alpha=0.10 if v[1] == "rbf" else 0.06, lw=0)
         e = elbow(sizes, means[v])
@@ -747,11 +314,7 @@ def _figure(path, params, acq, curves, sizes, means, wins, by_depth, ref, scale,
     ax3.grid(alpha=0.3, axis="y")
     fig.suptitle(f"Sampling density on the pillow: {len(acq.points)} contact points x {len(params.depths)} press depths "
                  f"(fine {params.fine_size:g} P{params.degree})", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-    from .segmentation import shrink_png
-
-    return shrink_png(path)
+    return save(fig, path)
 
 
 def _summary(params, acq, metrics, wins, sizes, means, ref, scale, unit) -> str:
@@ -771,37 +334,5 @@ def _summary(params, acq, metrics, wins, sizes, means, ref, scale, unit) -> str:
         parts.append(f"ncc+magnitude / ncc ({b}): {w['ratio'][-1]:.2f} with all examples, median over N "
                      f"{np.median(w['ratio'][np.isfinite(w['ratio'])]):.2f}; the amplitude-aware metric wins "
                      f"{w['share']:.0%} of the paired draws.")
-    return " ".join(parts[:1]) + "\n\n" + "\n".join(f"- {p}" for p in parts[1:]) + "\n\n" + INTERPRETATION
+    return " ".join(parts[:1]) + "\n\n" + "\n".join(f"- {p}" for p in parts[1:])
 
-
-#: The hand-written reading of the results (of the committed run: 20 contacts x 3 depths,
-#: fine 0.012 P1, coarse 0.02, h = 0.035, coarse.constraint 'tool'; docs/results/sampling_density/).
-INTERPRETATION = """\
-**Reading.** *Since this run the coarse counterpart is built with the tool constraint (the
-default `coarse.constraint = "tool"`), and the detail is larger than before: 3.19 mm RMS,
-against 1.14 mm with the patch rule.* The coarse model no longer receives the fine
-displacement on the patch nodes. It sees only the sphere on the nodes it swept, so the
-detail now holds the whole shape of the dent that the 2 cm coarse mesh cannot represent.
-
-*The amplitude-aware metric still wins with RBF, but by less.* With all 60 examples the
-errors are 1.41 mm against 1.73 mm (44 % against 54 % of the detail). The ratio is
-0.81-0.90 from N = 19 on, and ncc+magnitude wins 67 % of the paired draws. With Shepard the
-metric hardly matters: 2.04 against 2.11 mm, 47 % of the draws. By depth (RBF, all
-examples), ncc+magnitude is much better at 1 and 3 cm (1.08 and 1.20 mm, against 1.83 and
-1.61 mm) and no better at 2 cm (1.83 against 1.76 mm).
-
-*The curve is not monotone at small N.* From 2.19 mm at N = 2 it rises to 2.6-2.7 mm at
-N = 5 (a few examples at different sites and depths mislead more than one or two do). It
-then falls steadily to 1.41 mm at N = 60 (ncc+magnitude / rbf; kneedle elbow at 19) and
-has not flattened: 20 contacts do not sample this detail densely. RBF beats Shepard at
-every N from 8 on (1.41 against 2.04 mm with all examples). Shepard's leave-one-out drives
-sigma_rho to the top of the grid (10: the site term off) and sigma_u to 0.1.
-
-For comparison, the previous committed run used the patch rule: 0.40 mm (35 %) with
-ncc+magnitude, 0.58 mm (51 %) with ncc, and the amplitude-aware metric won 94 % of the
-draws (docs/results/sampling_density at commit 7c6f038). Because the patch rule gave the
-coarse model the fine displacement at the patch nodes, the coarse state absorbed much of
-the dent and left a smaller detail that was easier to predict. But that detail depended
-on the fine mesh: it did not converge under refinement (docs/results/tradeoffs). Cost:
-the 20 fine solves took 208 s, the 344 leave-one-out fits 17 s.
-"""

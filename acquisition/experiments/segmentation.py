@@ -45,24 +45,21 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from .._schema import ConfigError, in_range, non_empty, option, positive
-from ._runner import EXPERIMENTS, Context, Result, Table
+from ddenrich.descriptors import DescriptorWarning
 
-__all__ = [
-    "SceneEntry",
-    "SegmentationParams",
-    "CoarseScene",
-    "coarse_scene",
-    "cube_classes",
-    "vertical_thickness",
-    "purity",
-    "run",
-]
+from .._schema import in_range, non_empty, option, positive
+from ..config import load_scene
+from ..sites import _elbow_scores, _face_labels, choose_k, plot_segmentation, segment_sites, write_segmentation_vtu
+from ._figures import figure, save, shrink_png
+from ._geometry import cube_classes, purity, vertical_thickness
+from ._runner import EXPERIMENTS, Context, Result, Table
+from ._scenes import coarse_scene, override_scene
+
+__all__ = ["SceneEntry", "SegmentationParams", "k_scores", "run"]
 
 #: Names of the cube's geometric classes (``cube_classes`` codes 0, 1, 2).
 CUBE_CLASSES = ("face", "edge", "corner")
@@ -102,199 +99,6 @@ class SegmentationParams:
             yield "scenes", f"expected distinct scene labels, got {labels}"
 
 
-# -- the object -------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class CoarseScene:
-    """A scene's coarse mesh with its material quadrature and boundary surface.
-
-    Attributes
-    ----------
-    cfg : SceneConfig
-        The scene config after the overrides.
-    nodes : ndarray of shape (P, 3)
-    tets : ndarray of int, shape (C, 4)
-    points, volumes, density : ndarrays of shape (M, 3), (M,), (M,)
-        ``mesh_quadrature(nodes, tets, rule=cfg.descriptors.quadrature)``.
-    surface : ddenrich.descriptors.Surface
-    mesh_path : Path
-    seconds : float
-        Wall time of meshing and quadrature.
-    """
-
-    cfg: object
-    nodes: np.ndarray
-    tets: np.ndarray
-    points: np.ndarray
-    volumes: np.ndarray
-    density: np.ndarray
-    surface: object
-    mesh_path: Path
-    seconds: float
-
-
-def override_scene(cfg, *, regions=None, window=None, coarse_size=None, site_order=None):
-    """The scene config with some keys replaced, validated again like a file.
-
-    Parameters
-    ----------
-    cfg : SceneConfig
-    regions, window, coarse_size, site_order : optional
-        ``sites.regions``, ``descriptors.window``, ``mesh.coarse_size``,
-        ``descriptors.site_order``; None keeps the file's value.
-
-    Returns
-    -------
-    SceneConfig
-
-    Raises
-    ------
-    ConfigError
-        The combination is invalid (e.g. ``fine_size > coarse_size``).
-    """
-    from ..config import parse_scene
-
-    d = cfg.to_dict()
-    if regions is not None:
-        d.setdefault("sites", {})["regions"] = regions
-    if window is not None:
-        d["descriptors"]["window"] = window
-    if site_order is not None:
-        d["descriptors"]["site_order"] = site_order
-    if coarse_size is not None:
-        d["mesh"]["coarse_size"] = coarse_size
-        d["mesh"]["fine_size"] = min(d["mesh"]["fine_size"], coarse_size)
-    return parse_scene(d, cfg.source)
-
-
-def coarse_scene(cfg, out_dir, *, log=None) -> CoarseScene:
-    """Build (or reuse) a scene's coarse mesh on this process and its quadrature.
-
-    Parameters
-    ----------
-    cfg : SceneConfig
-    out_dir : path
-        Folder of ``coarse.msh`` (reused when its inputs are unchanged).
-    log : callable, optional
-
-    Returns
-    -------
-    CoarseScene
-    """
-    from ddenrich.descriptors import boundary_surface, mesh_quadrature
-
-    from .._fenics import MPI
-    from ..meshing import build_coarse_mesh, mesh_arrays
-    from ..pipeline import _layer_density
-
-    t0 = time.perf_counter()
-    sm = build_coarse_mesh(cfg, out_dir=out_dir, comm=MPI.COMM_SELF)
-    nodes, tets = mesh_arrays(sm.mesh)
-    density_cells = _layer_density(cfg, sm, len(tets))
-    points, volumes, density = mesh_quadrature(nodes, tets, rule=cfg.descriptors.quadrature,
-                                               cell_density=density_cells)
-    surface = boundary_surface(nodes, tets)
-    seconds = time.perf_counter() - t0
-    if log is not None:
-        log(f"  {cfg.scene.name}: coarse mesh {len(nodes)} nodes, {len(tets)} tets, "
-            f"{len(surface.points)} surface vertices ({'reused' if sm.reused else 'generated'}, {seconds:.1f} s)")
-    return CoarseScene(cfg, nodes, tets, points, volumes, density, surface, Path(sm.path), seconds)
-
-
-# -- geometric ground truth -------------------------------------------------------------
-
-
-def cube_classes(surface_points, lower, upper, radius):
-    """Corner (2), edge (1) or face (0) class of points on the surface of a box.
-
-    Parameters
-    ----------
-    surface_points : ndarray of shape (S, 3)
-    lower, upper : array_like of shape (3,)
-        The box's opposite corners.
-    radius : float
-        A point is a corner point when its two larger plane distances are both below
-        ``radius``, an edge point when only the middle one is.
-
-    Returns
-    -------
-    ndarray of int, shape (S,)
-    """
-    P = np.asarray(surface_points, dtype=np.float64)
-    d = np.minimum(P - np.asarray(lower, float), np.asarray(upper, float) - P)
-    d = np.sort(np.abs(d), axis=1)  # d[:, 0] ~ 0 on the surface
-    edge = d[:, 1] < radius
-    corner = edge & (d[:, 2] < radius)
-    return np.where(corner, 2, np.where(edge, 1, 0)).astype(np.int64)
-
-
-def vertical_thickness(surface_points, surface_normals, triangles, *, chunk=256):
-    """The object's vertical extent through each surface vertex (a height-field thickness).
-
-    A vertical line through each vertex, moved inward by a small distance along the
-    vertex normal's horizontal part (so that vertices on vertical walls are not grazing),
-    is intersected with every surface triangle (2-D point-in-triangle test in the x-y
-    plane, barycentric z); the thickness is the largest minus the smallest z hit.
-
-    Parameters
-    ----------
-    surface_points : ndarray of shape (S, 3)
-    surface_normals : ndarray of shape (S, 3)
-        Outward unit normals.
-    triangles : ndarray of int, shape (T, 3)
-    chunk : int
-        Vertices per vectorised block.
-
-    Returns
-    -------
-    ndarray of shape (S,)
-        0 where the line hits fewer than two triangles.
-    """
-    P = np.asarray(surface_points, dtype=np.float64)
-    N = np.asarray(surface_normals, dtype=np.float64)
-    tri = np.asarray(triangles, dtype=np.int64)
-    scale = float(np.ptp(P, axis=0).max())
-    shift = N.copy()
-    shift[:, 2] = 0.0
-    q = P[:, :2] - 1e-4 * scale * shift[:, :2]
-    A, B, C = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
-    e1, e2 = (B - A)[:, :2], (C - A)[:, :2]
-    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    ok = np.abs(det) > 1e-14 * scale * scale  # vertical triangles are never hit
-    A, B, C, e1, e2, det = A[ok], B[ok], C[ok], e1[ok], e2[ok], det[ok]
-    out = np.zeros(P.shape[0])
-    for s in range(0, P.shape[0], chunk):
-        w = q[s:s + chunk, None, :] - A[None, :, :2]  # (c, T, 2)
-        b1 = (w[..., 0] * e2[:, 1] - w[..., 1] * e2[:, 0]) / det
-        b2 = (e1[:, 0] * w[..., 1] - e1[:, 1] * w[..., 0]) / det
-        hit = (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1)
-        z = A[:, 2] + b1 * (B[:, 2] - A[:, 2]) + b2 * (C[:, 2] - A[:, 2])
-        top = np.where(hit, z, -np.inf).max(axis=1)
-        bottom = np.where(hit, z, np.inf).min(axis=1)
-        both = hit.sum(axis=1) >= 2
-        out[s:s + chunk] = np.where(both, top - bottom, 0.0)
-    return out
-
-
-def purity(labels, classes):
-    """``sum_regions max_class |region ∩ class| / S``: 1 when no region mixes classes.
-
-    Parameters
-    ----------
-    labels, classes : ndarray of int, shape (S,)
-
-    Returns
-    -------
-    float
-    """
-    labels = np.asarray(labels)
-    classes = np.asarray(classes)
-    total = 0
-    for r in np.unique(labels):
-        total += np.bincount(classes[labels == r]).max()
-    return float(total / labels.size)
-
 
 def _majority_regions(labels, truth):
     """Regions in which more than half of the vertices satisfy ``truth``."""
@@ -327,11 +131,6 @@ def run(params: SegmentationParams, ctx: Context) -> Result:
 def _run(params: SegmentationParams, ctx: Context) -> Result:
     from sklearn.metrics import normalized_mutual_info_score
 
-    from ddenrich.descriptors import DescriptorWarning
-
-    from ..config import load_scene
-    from ..sites import plot_segmentation, segment_sites, write_segmentation_vtu
-
     metrics: dict = {}
     objects = []
     rows, score_rows = [], {}
@@ -339,11 +138,8 @@ def _run(params: SegmentationParams, ctx: Context) -> Result:
         where = f"experiment.scenes[{i}]"
         path = ctx.resolve(entry.config)
         base = load_scene(path)
-        try:
-            cfg = override_scene(base, regions=entry.regions, window=entry.window,
-                                 coarse_size=entry.coarse_size, site_order=entry.site_order)
-        except ConfigError as err:
-            raise ConfigError(where, f"the overrides make {entry.config} invalid: {err}") from None
+        cfg = override_scene(base, regions=entry.regions, window=entry.window, coarse_size=entry.coarse_size,
+                             site_order=entry.site_order, where=where)
         label = entry.label or cfg.scene.name
         ctx.log(f"[{label}] {entry.config}: h = {cfg.descriptors.window:g}, coarse_size = {cfg.mesh.coarse_size:g}, "
                 f"k = {cfg.sites.regions}")
@@ -487,8 +283,6 @@ def k_scores(vectors, max_regions: int, seed: int = 0):
     inertias : dict of int to float
         k = 1..max.
     """
-    from ..sites import _elbow_scores, choose_k
-
     Y = np.asarray(vectors, dtype=np.float64)
     k_sil, sil, inertias, _ = choose_k(Y, max_regions, "silhouette", seed)
     inertias = {1: float(((Y - Y.mean(axis=0)) ** 2).sum()), **inertias}
@@ -496,21 +290,6 @@ def k_scores(vectors, max_regions: int, seed: int = 0):
     k_elb = max(elb, key=lambda k: (elb[k], -k))
     return k_sil, sil, k_elb, elb, inertias
 
-
-def shrink_png(path, colors: int = 128):
-    """Re-save a PNG with an adaptive palette of ``colors`` colours (3-4x smaller files).
-
-    Returns
-    -------
-    Path
-    """
-    from PIL import Image
-
-    path = Path(path)
-    with Image.open(path) as im:
-        q = im.convert("RGB").quantize(colors=colors, dither=Image.Dither.NONE)
-    q.save(path, optimize=True)
-    return path
 
 
 def _score_table(score_rows: dict, max_regions: int) -> Table:
@@ -557,22 +336,15 @@ def _draw_surface(ax, P, tri, face_values, colors, *, elev=28, azim=-60):
 
 
 def _face_values(tri, values):
-    from ..sites import _face_labels
-
     return _face_labels(tri, np.asarray(values, dtype=np.int64))
 
 
 def _overview_figure(path, objects, dpi):
     import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from matplotlib.patches import Patch
 
     n = len(objects)
-    fig = Figure(figsize=(4.2 * n, 8.0), dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = figure(4.2 * n, 8.0, dpi)
     region_cmaps = {False: matplotlib.colormaps["tab10"], True: matplotlib.colormaps["tab20"]}
     truth_colors = np.array([(0.78, 0.78, 0.78, 1.0), (0.85, 0.33, 0.10, 1.0), (0.15, 0.35, 0.75, 1.0)])
     for j, o in enumerate(objects):
@@ -595,19 +367,11 @@ def _overview_figure(path, objects, dpi):
             ax2.set_axis_off()
     fig.suptitle("Site-descriptor regions (top) against geometric classes (bottom)", fontsize=11)
     fig.subplots_adjust(left=0.01, right=0.99, top=0.92, bottom=0.02, wspace=0.02, hspace=0.08)
-    fig.savefig(path)
-    return shrink_png(path)
+    return save(fig, path, tight=False)
 
 
 def _scores_figure(path, score_rows, dpi):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9.0, 3.4), dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = figure(9.0, 3.4, dpi)
     ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     for label, (sil, elb, inertias) in score_rows.items():
         ks = sorted(sil)
@@ -624,9 +388,7 @@ def _scores_figure(path, score_rows, dpi):
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    return shrink_png(path)
+    return save(fig, path)
 
 
 def _summary(objects, params) -> str:
@@ -650,29 +412,7 @@ def _summary(objects, params) -> str:
     if notes:
         text += ("Descriptor warnings (the window is at or below the coarse point spacing somewhere): "
                  + "; ".join(notes) + ". ")
-    return text + "\n\n" + INTERPRETATION
+    return text
 
 
 #: The hand-written reading of the results (kept beside the numbers in the report).
-INTERPRETATION = """\
-**Reading.** The site descriptor separates what Fig. 6 of the paper shows, with caveats. On
-the cube the regions are nested bands: corners, edges, then bands of the faces at growing
-distance from the edges, the innermost being the face interior, as in Fig. 6(c) ("flat
-regions at various distances from the edges and corners"). The purity against the
-corner/edge/face classes is high because no region mixes a corner with a face interior; it is
-below 1 only where a band boundary does not coincide with the sharp class cut at
-`class_radius * h`, and the NMI is lower because the face class is split over several bands.
-On the pillow the flat top and bottom form one region that holds all flat-interior vertices
-with rho_0 close to 1/2, the region one example can serve (Fig. 6a); it is not clearly the
-*largest* region, though: the pillow is only four windows tall, so its rounded sides and the
-bands near the fillets hold about as many vertices. On the meniscus (13 regions, as Fig. 6b)
-most vertices thinner than the window fall into regions of their own, but the wedge thins
-continuously, so the descriptor's bands follow the thickness and where "thin" ends is a
-choice (here thinner than h). At the scene files' own coarse sizes (h about the mesh spacing)
-the descriptor warns that the window is under-resolved and the regions pick up the mesh
-pattern (the pillow-scene-mesh panel): the experiment therefore refines the coarse meshes to
-about h/3, and the default pipeline's coarse pillow mesh is at the limit of what the
-descriptor resolves. The silhouette and elbow curves have no sharp optimum (the descriptor
-varies continuously with the distance to the features), so k is a modelling choice, the
-number of example sites one can afford, not a property of the shape.
-"""

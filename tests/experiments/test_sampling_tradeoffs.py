@@ -9,7 +9,6 @@ refinement. Timings are only checked to be positive (measurements, never pass/fa
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from pathlib import Path
@@ -17,24 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.cli import main
-
 ROOT = Path(__file__).resolve().parents[2]
 PILLOW = (ROOT / "configs" / "pillow.toml").as_posix()
 CUBE = (ROOT / "configs" / "cube.toml").as_posix()
-
-
-def _write(tmp_path: Path, name: str, body: str) -> Path:
-    path = tmp_path / f"{name}.toml"
-    path.write_text(f'[experiment]\noutput = "{(tmp_path / "runs").as_posix()}"\n' + body)
-    return path
-
-
-def _run(path: Path) -> dict:
-    assert main(["experiment", str(path), "-q"]) == 0
-    out = path.parent / "runs" / path.stem
-    assert (out / "README.md").is_file()
-    return json.loads((out / "results.json").read_text())
 
 
 def _finite(v) -> bool:
@@ -45,7 +29,7 @@ def _finite(v) -> bool:
 
 
 def test_grid_points_one_per_cell():
-    from ddenrich.acquisition.experiments.sampling_density import grid_points
+    from ddenrich.acquisition.experiments._geometry import grid_points
 
     lo, hi = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
     P = grid_points(lo, hi, (4, 2), 0.5, np.random.default_rng(3))
@@ -63,7 +47,7 @@ def test_grid_points_one_per_cell():
 
 def test_scene_toml_round_trip():
     from ddenrich.acquisition.config import load_scene, parse_scene
-    from ddenrich.acquisition.experiments.sampling_density import scene_toml, set_keys
+    from ddenrich.acquisition.experiments._scenes import scene_toml, set_keys
 
     cfg = load_scene(PILLOW)
     d = set_keys(cfg.to_dict(), {"mesh.fine_size": 0.012, "stamp.resolution": None})
@@ -76,7 +60,7 @@ def test_scene_toml_round_trip():
 
 
 def test_elbow_and_subsets():
-    from ddenrich.acquisition.experiments.sampling_density import default_sizes, draw_subsets, elbow
+    from ddenrich.acquisition.experiments._loo import default_sizes, draw_subsets, elbow
 
     N = np.arange(2, 31)
     assert elbow(N, 1.0 / N) in range(3, 9)  # a sharp knee near the start
@@ -97,7 +81,8 @@ def test_elbow_and_subsets():
 
 
 def test_common_frame_and_stamp_difference():
-    from ddenrich.acquisition.experiments.tradeoffs import common_frame, stamp_difference
+    from ddenrich.acquisition.experiments._stats import stamp_difference
+    from ddenrich.acquisition.experiments.tradeoffs import common_frame
 
     for n in ([0, 0, 1.0], [1.0, 0, 0], [0.3, -0.4, 0.8]):
         B = common_frame(n)
@@ -120,7 +105,7 @@ def test_common_frame_and_stamp_difference():
 
 
 @pytest.mark.fenics
-def test_sampling_density_tiny(tmp_path):
+def test_sampling_density_tiny(experiments):
     body = f"""kind = "sampling_density"
 scene = "{PILLOW}"
 coarse_size = 0.03
@@ -133,7 +118,7 @@ draws = 2
 fit_grid = 5
 dpi = 40
 """
-    res = _run(_write(tmp_path, "sd", body))
+    res = experiments.run("sd", body)
     m = res["metrics"]
     assert m["examples"] == 6 and m["contact_points"] == 3 and m["failed_examples"] == 0
     assert m["detail_rms"] > 0 and m["acquisition_solve_seconds"] > 0
@@ -154,16 +139,16 @@ dpi = 40
     by_depth = res["tables"]["by_depth"]
     assert len(by_depth["rows"]) == 4 and all(_finite(v) for r in by_depth["rows"] for v in r[4:])
     assert 0.0 <= m["magnitude_wins_share_rbf"] <= 1.0
-    assert (tmp_path / "runs" / "sd" / "loo_vs_examples.png").is_file()
-    assert (tmp_path / "runs" / "sd" / "scene.toml").is_file()
+    assert (experiments.output("sd") / "loo_vs_examples.png").is_file()
+    assert (experiments.output("sd") / "scene.toml").is_file()
     # a rerun solves nothing (resumed from the experiment's database)
-    res2 = _run(_write(tmp_path, "sd", body))
+    res2 = experiments.run("sd", body)
     assert res2["metrics"]["examples"] == 6
     assert res2["tables"]["curve"]["rows"] == curve["rows"]
 
 
 @pytest.mark.fenics
-def test_tradeoffs_tiny(tmp_path):
+def test_tradeoffs_tiny(experiments):
     body = f"""kind = "tradeoffs"
 scene = "{PILLOW}"
 cube_scene = "{CUBE}"
@@ -187,7 +172,7 @@ draws = 2
 fit_grid = 4
 dpi = 40
 """
-    res = _run(_write(tmp_path, "to", body))
+    res = experiments.run("to", body)
     m, t = res["metrics"], res["tables"]
     # mesh: finite errors, the fine displacement's decreasing with refinement, none for the reference
     e1, e2 = m["mesh_fine_error_h0.03_P1"], m["mesh_fine_error_h0.02_P1"]
@@ -212,18 +197,18 @@ dpi = 40
     assert ex[0][0] == 2 and ex[-1][0] == 4 and all(_finite(r[2]) for r in ex)
     assert [r[0] for r in t["examples_runtime"]["rows"]] == [2, 4, 20]
     assert all(r[1] > 0 for r in t["examples_runtime"]["rows"])
-    out = tmp_path / "runs" / "to"
+    out = experiments.output("to")
     for name in ("mesh", "graded", "orders", "resolution", "examples", "overview"):
         assert (out / f"{name}.png").is_file()
 
 
-def test_tradeoffs_config_errors(tmp_path, capsys):
-    bad = _write(tmp_path, "bad", 'kind = "tradeoffs"\nstudies = ["mesh", "speed"]\n')
-    assert main(["experiment", str(bad), "-q"]) == 2
+def test_tradeoffs_config_errors(experiments, capsys):
+    assert experiments.main("bad", 'kind = "tradeoffs"\nstudies = ["mesh", "speed"]\n') == 2
     assert "speed" in capsys.readouterr().err
-    bad = _write(tmp_path, "bad2", 'kind = "tradeoffs"\nresolution_max = 97\nresolutions = [10]\n')
-    assert main(["experiment", str(bad), "-q"]) == 2
+    assert experiments.main("bad2", 'kind = "tradeoffs"\nresolution_max = 97\nresolutions = [10]\n') == 2
     assert "resolutions" in capsys.readouterr().err
-    bad = _write(tmp_path, "bad3", 'kind = "sampling_density"\nmetrics = ["ncc", "l2"]\n')
-    assert main(["experiment", str(bad), "-q"]) == 2
+    assert experiments.main("bad3", 'kind = "sampling_density"\nmetrics = ["ncc", "l2"]\n') == 2
     assert "metrics" in capsys.readouterr().err
+    assert experiments.main("bad4", 'kind = "tradeoffs"\nblend = "gauss"\n') == 2
+    err = capsys.readouterr().err
+    assert "blend" in err and "'rbf'" in err

@@ -1,38 +1,21 @@
 """The config-driven experiments segmentation, deformation_modes, runtime_performance and
 stability, run in-process through ``ddenrich experiment`` with tiny settings.
 
-Each test writes a small ``[experiment]`` TOML into tmp_path (output below tmp_path, scene
-paths absolute) and checks the properties the experiment exists to show: Table 1's
-structure, the cube's purity, no NaN anywhere at the extremes. Timings are only checked to
-be present and positive (measurements, never pass/fail).
+Each test writes a small ``[experiment]`` TOML into tmp_path (the ``experiments`` fixture:
+output below tmp_path, scene paths absolute) and checks the properties the experiment
+exists to show: Table 1's structure, the cube's purity, no NaN anywhere at the extremes.
+Timings are only checked to be present and positive (measurements, never pass/fail).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.cli import main
-
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _write(tmp_path: Path, name: str, body: str) -> Path:
-    path = tmp_path / f"{name}.toml"
-    path.write_text(f'[experiment]\noutput = "{(tmp_path / "runs").as_posix()}"\n' + body)
-    return path
-
-
-def _run(path: Path, *extra: str) -> dict:
-    rc = main(["experiment", str(path), "-q", *extra])
-    assert rc == 0
-    out = path.parent / "runs" / path.stem
-    assert (out / "README.md").is_file()
-    return json.loads((out / "results.json").read_text())
 
 
 def _finite(values) -> bool:
@@ -42,9 +25,8 @@ def _finite(values) -> bool:
 # -- deformation_modes ------------------------------------------------------------------
 
 
-def test_deformation_modes_table1_structure(tmp_path):
-    cfg = _write(tmp_path, "table1", 'kind = "deformation_modes"\ndivisions = 16\n')
-    res = _run(cfg, "--docs", str(tmp_path / "docs"))
+def test_deformation_modes_table1_structure(experiments, tmp_path):
+    res = experiments.run("table1", 'kind = "deformation_modes"\ndivisions = 16\n', "--docs", str(tmp_path / "docs"))
     m = res["metrics"]
     for prefix in ("", "magnitude_"):
         assert m[f"{prefix}symmetry_error"] <= 1e-12
@@ -79,9 +61,8 @@ def test_structure_checks_and_fit_fail_on_a_broken_matrix():
     assert b["largest_pair"] == "rest / stretched"
 
 
-def test_bad_experiment_key_is_a_config_error(tmp_path, capsys):
-    cfg = _write(tmp_path, "bad", 'kind = "deformation_modes"\ndivison = 12\n')
-    assert main(["experiment", str(cfg), "-q"]) == 2
+def test_bad_experiment_key_is_a_config_error(experiments, capsys):
+    assert experiments.main("bad", 'kind = "deformation_modes"\ndivison = 12\n') == 2
     assert "divisions" in capsys.readouterr().err  # the nearest valid key is suggested
 
 
@@ -89,7 +70,7 @@ def test_bad_experiment_key_is_a_config_error(tmp_path, capsys):
 
 
 def test_geometric_classes_on_a_box():
-    from ddenrich.acquisition.experiments.segmentation import cube_classes, purity, vertical_thickness
+    from ddenrich.acquisition.experiments._geometry import cube_classes, purity, vertical_thickness
     from ddenrich.descriptors import boundary_surface
     from ddenrich.descriptors.synthetic import box_tet_mesh
 
@@ -107,7 +88,7 @@ def test_geometric_classes_on_a_box():
 
 
 @pytest.mark.fenics
-def test_segmentation_scores_three_objects(tmp_path):
+def test_segmentation_scores_three_objects(experiments):
     body = f"""kind = "segmentation"
 max_regions = 4
 paraview = false
@@ -130,7 +111,7 @@ role = "meniscus"
 label = "meniscus"
 regions = 5
 """
-    res = _run(_write(tmp_path, "seg", body))
+    res = experiments.run("seg", body)
     m = res["metrics"]
     # The cube's regions do not mix corner, edge and face vertices (paper Fig. 6c).
     assert m["cube_purity"] >= 0.85
@@ -143,18 +124,18 @@ regions = 5
         assert 2 <= m[f"{label}_k_by_silhouette"] <= 4 and 1 <= m[f"{label}_k_by_elbow"] <= 4
     scores = res["tables"]["scores"]["rows"]
     assert [row[0] for row in scores] == [1, 2, 3, 4]
-    out = tmp_path / "runs" / "seg"
+    out = experiments.output("seg")
     assert {"cube.png", "pillow.png", "meniscus.png", "overview.png", "k_scores.png"} <= {p.name for p in out.iterdir()}
 
 
-def test_segmentation_rejects_a_bad_override(tmp_path, capsys):
+def test_segmentation_rejects_a_bad_override(experiments, capsys):
     body = f"""kind = "segmentation"
 [[experiment.scenes]]
 config = "{(ROOT / 'configs/cube.toml').as_posix()}"
 role = "cube"
 coarse_size = 5.0
 """
-    assert main(["experiment", str(_write(tmp_path, "segbad", body)), "-q"]) == 2
+    assert experiments.main("segbad", body) == 2
     assert "coarse_size" in capsys.readouterr().err
 
 
@@ -162,7 +143,7 @@ coarse_size = 5.0
 
 
 @pytest.mark.fenics
-def test_stability_no_nan_at_the_extremes(tmp_path):
+def test_stability_no_nan_at_the_extremes(experiments):
     body = f"""kind = "stability"
 scene = "{(ROOT / 'configs/cube.toml').as_posix()}"
 coarse_size = 0.5
@@ -172,7 +153,7 @@ examples = 5
 resolution = 4
 dpi = 40
 """
-    res = _run(_write(tmp_path, "stab", body))
+    res = experiments.run("stab", body)
     m = res["metrics"]
     assert m["nan_count"] == 0
     assert m["failed_checks"] == 0
@@ -184,7 +165,7 @@ dpi = 40
     assert all(r[6] == 0 for r in rows)  # no non-finite weight or blend anywhere
     status = {r[0]: r[2] for r in res["tables"]["probes"]["rows"]}
     assert status["poisson_ratio"] == "available, not run" and status["window"] == "ran"
-    assert "NaN count: 0" in (tmp_path / "runs" / "stab" / "README.md").read_text()
+    assert "NaN count: 0" in (experiments.output("stab") / "README.md").read_text()
 
 
 def test_stability_kernel_widths_extremes_directly():
@@ -206,14 +187,13 @@ def test_stability_kernel_widths_extremes_directly():
     np.testing.assert_allclose(wide.weights(*queries["between"]), 1.0 / ex.n, atol=1e-6)
 
 
-def test_stability_probe_names_are_checked(tmp_path, capsys):
-    from ddenrich.acquisition.experiments.stability import PROBES
+def test_stability_probe_names_are_checked(experiments, capsys):
+    from ddenrich.acquisition.experiments.stability import PROBES, SIDES
 
-    # the solver-side probes are implemented (tests/acquisition/test_stability_solver.py runs them)
-    assert {n for n, p in PROBES.items() if p.side == "solver" and p.fn is not None} == {
-        "poisson_ratio", "indentation_depth", "youngs_modulus"}
-    cfg = _write(tmp_path, "slot", 'kind = "stability"\nprobes = ["window", "poisson_rato"]\n')
-    assert main(["experiment", str(cfg), "-q"]) == 2
+    # the solver-side probes are registered (tests/acquisition/test_stability_solver.py runs them)
+    assert {n for n in PROBES.names() if SIDES[n] == "solver"} == {"poisson_ratio", "indentation_depth",
+                                                                    "youngs_modulus"}
+    assert experiments.main("slot", 'kind = "stability"\nprobes = ["window", "poisson_rato"]\n') == 2
     err = capsys.readouterr().err
     assert "poisson_rato" in err and "poisson_ratio" in err
 
@@ -232,9 +212,8 @@ def test_exact_box_rho0_limits():
 
 
 @pytest.mark.fenics
-def test_runtime_performance_reports_the_paper_beside_ours(tmp_path):
-    cfg = _write(tmp_path, "perf", 'kind = "runtime_performance"\nsizes = [5, 10]\nframes = 3\ndpi = 40\n')
-    res = _run(cfg)
+def test_runtime_performance_reports_the_paper_beside_ours(experiments):
+    res = experiments.run("perf", 'kind = "runtime_performance"\nsizes = [5, 10]\nframes = 3\ndpi = 40\n')
     m = res["metrics"]
     assert _finite([m["weights_N5_us"], m["weights_N10_us"], m["frame_ms"], m["frame_reference_ms"]])
     assert m["weights_N5_us"] > 0 and m["frame_ms"] > 0
@@ -243,4 +222,4 @@ def test_runtime_performance_reports_the_paper_beside_ours(tmp_path):
     figures = [r[0] for r in rows]
     assert "weights of 5 examples" in figures and "whole enriched pillow frame, one contact" in figures
     assert any("14 ms" in r[1] for r in rows)
-    assert (tmp_path / "runs" / "perf" / "benchmark.txt").read_text().strip()
+    assert (experiments.output("perf") / "benchmark.txt").read_text().strip()

@@ -2,8 +2,8 @@
 on tiny scenes (a cube of edge 2 and a 3 x 2 x 0.8 pillow, P1 fine meshes of size 0.1),
 and their helpers.
 
-The two experiments share one output folder (module fixture), so the cube source is
-acquired once. Checked: every reported number is finite, no prediction holds a NaN, the
+The two experiments share one output folder (the ``shared_experiments`` fixture), so the
+cube source is acquired once. Checked: every reported number is finite, no prediction holds a NaN, the
 transferred error of an easy case (the same cube, presses between the source's depths) is
 below the no-enrichment baseline 1, and the uncut examples enrich the cut pillow with finite
 offsets near and far from the slot.
@@ -11,14 +11,10 @@ offsets near and far from the slot.
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-from ddenrich.acquisition.cli import main
 
 CUBE = """
 [scene]
@@ -88,25 +84,11 @@ resolution = 12
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    """Scene files and one experiment output folder shared by the tests of this module."""
-    f = tmp_path_factory.mktemp("transfer")
-    (f / "cube.toml").write_text(CUBE.format(name="cube"))
-    (f / "slab.toml").write_text(PILLOW)
-    return f
-
-
-def _write(folder: Path, name: str, body: str) -> Path:
-    path = folder / f"{name}.toml"
-    path.write_text(f'[experiment]\noutput = "{(folder / "runs").as_posix()}"\ndpi = 40\n' + body)
-    return path
-
-
-def _run(path: Path) -> dict:
-    assert main(["experiment", str(path), "-q"]) == 0
-    out = path.parent / "runs" / path.stem
-    assert (out / "README.md").is_file()
-    return json.loads((out / "results.json").read_text())
+def scenes(shared_experiments):
+    """The tiny cube and slab scene files beside the module's experiment configs."""
+    (shared_experiments.folder / "cube.toml").write_text(CUBE.format(name="cube"))
+    (shared_experiments.folder / "slab.toml").write_text(PILLOW)
+    return shared_experiments
 
 
 def _finite_numbers(metrics: dict) -> bool:
@@ -117,7 +99,8 @@ def _finite_numbers(metrics: dict) -> bool:
 
 
 def test_parse_override_and_relative_error():
-    from ddenrich.acquisition.experiments.transfer import parse_override, relative_error
+    from ddenrich.acquisition.experiments._scenes import parse_override
+    from ddenrich.acquisition.experiments._stats import relative_error
 
     assert parse_override("mesh.fine_size=0.01") == ("mesh.fine_size", 0.01)
     assert parse_override('patterns=[{kind = "press", depths = [0.02]}]') == (
@@ -137,7 +120,8 @@ def test_parse_override_and_relative_error():
 
 
 def test_restamp_turns_a_stamp_about_the_normal_and_slot_distance():
-    from ddenrich.acquisition.experiments.cut import restamp, slot_distance
+    from ddenrich.acquisition.experiments._stats import restamp
+    from ddenrich.acquisition.experiments.cut import slot_distance
     from ddenrich.runtime import stamp_coordinates
 
     R, G = 1.0, 9
@@ -159,27 +143,26 @@ def test_restamp_turns_a_stamp_about_the_normal_and_slot_distance():
     np.testing.assert_allclose(d, [0.0, 1.0, 2.0, math.hypot(1.0, 2.0)])
 
 
-def test_bad_overrides_are_config_errors(folder, capsys):
-    cube = (folder / "cube.toml").as_posix()
-    bad = _write(folder, "bad1", f'kind = "transfer"\n[[experiment.cases]]\nname = "x"\nsource = "{cube}"\n'
-                                 f'target = "{cube}"\noverrides = ["mesh.fine_size"]\n')
-    assert main(["experiment", str(bad), "-q"]) == 2
+def test_bad_overrides_are_config_errors(scenes, capsys):
+    cube = (scenes.folder / "cube.toml").as_posix()
+    assert scenes.main("bad1", f'kind = "transfer"\n[[experiment.cases]]\nname = "x"\nsource = "{cube}"\n'
+                               f'target = "{cube}"\noverrides = ["mesh.fine_size"]\n') == 2
     assert "overrides" in capsys.readouterr().err
     # a valid string that makes an invalid scene: named by its key path, before any solve
-    bad = _write(folder, "bad2", f'kind = "transfer"\n[[experiment.cases]]\nname = "x"\nsource = "{cube}"\n'
-                                 f'target = "{cube}"\ntarget_overrides = ["mesh.fine_size=5.0"]\n')
-    assert main(["experiment", str(bad), "-q"]) == 2
+    assert scenes.main("bad2", f'kind = "transfer"\n[[experiment.cases]]\nname = "x"\nsource = "{cube}"\n'
+                               f'target = "{cube}"\ntarget_overrides = ["mesh.fine_size=5.0"]\n') == 2
     err = capsys.readouterr().err
     assert "experiment.cases[0].target_overrides" in err and "fine_size" in err
-    assert not (folder / "runs" / "_scenes").exists() or not any((folder / "runs" / "_scenes").glob("cube-*/*.h5"))
+    runs = scenes.folder / "runs" / "_scenes"
+    assert not runs.exists() or not any(runs.glob("cube-*/*.h5"))
 
 
 # -- the experiments ----------------------------------------------------------------------
 
 
 @pytest.mark.fenics
-def test_transfer_between_cubes(folder):
-    cube = (folder / "cube.toml").as_posix()
+def test_transfer_between_cubes(scenes):
+    cube = (scenes.folder / "cube.toml").as_posix()
     body = f"""kind = "transfer"
 figure_examples = 2
 
@@ -196,7 +179,7 @@ source = "{cube}"
 target = "{cube}"
 target_overrides = ["scene.name='cube-c'", "object.edge=2.4", "sites.points=[[0.2, 0.1, 2.4]]", 'patterns=[{{kind = "press", depths = [0.1]}}]']
 """
-    res = _run(_write(folder, "transfer", body))
+    res = scenes.run("transfer", body)
     m = res["metrics"]
     assert _finite_numbers(m)
     assert m["nonfinite_predictions"] == 0
@@ -209,13 +192,13 @@ target_overrides = ["scene.name='cube-c'", "object.edge=2.4", "sites.points=[[0.
         assert isinstance(m[key], float) and m[key] >= 0.0
     rows = res["tables"]["examples"]["rows"]
     assert len(rows) == 3 and all(isinstance(r[6], float) and math.isfinite(r[6]) for r in rows)
-    out = folder / "runs" / "transfer"
+    out = scenes.output("transfer")
     assert {"stamps_easy.png", "stamps_bigger.png", "summary.png"} <= {p.name for p in out.iterdir()}
 
 
 @pytest.mark.fenics
-def test_cut_pillow_with_uncut_examples(folder):
-    slab = (folder / "slab.toml").as_posix()
+def test_cut_pillow_with_uncut_examples(scenes):
+    slab = (scenes.folder / "slab.toml").as_posix()
     body = f"""kind = "cut"
 source = "{slab}"
 centre = [0.6, 0.0]
@@ -226,7 +209,7 @@ points = [[0.6, 0.25, 0.8], [-0.9, 0.0, 0.8]]
 target_overrides = ['patterns=[{{kind = "press", depths = [0.1]}}]']
 figure_examples = 2
 """
-    res = _run(_write(folder, "cut", body))
+    res = scenes.run("cut", body)
     m = res["metrics"]
     assert m["nan_count"] == 0 and m["failed"] == 0 and m["examples"] == 2
     assert m["runtime_offsets_finite"] is True and m["slot_wall_vertices"] > 0
@@ -239,5 +222,5 @@ figure_examples = 2
     # the cut remeshes the whole object)
     near_far = {r[1] for r in res["tables"]["contacts"]["rows"]}
     assert near_far == {"near", "far"}
-    out = folder / "runs" / "cut"
+    out = scenes.output("cut")
     assert {"stamps.png", "offsets.png"} <= {p.name for p in out.iterdir()}
