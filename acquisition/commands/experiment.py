@@ -15,6 +15,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .._schema import UsageError
+from ..experiments import EXPERIMENTS, load_all, render_stored, restamp_reading, run_experiment
+
 HELP = "run an experiment described by a TOML file (configs/experiments/*.toml)"
 
 
@@ -34,9 +37,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..cli import UsageError
-    from ..experiments import EXPERIMENTS, load_all, render_stored, restamp_reading, run_experiment
-
     if args.list:
         load_all()
         for name in EXPERIMENTS.names():

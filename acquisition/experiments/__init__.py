@@ -31,46 +31,23 @@ The experiments share one machinery and never import each other:
 
 from __future__ import annotations
 
-import importlib
-
 from ._runner import (
     EXPERIMENTS,
+    MODULES,
     Context,
     ExperimentConfig,
     Result,
     Table,
+    load_all,
     load_experiment,
     render_stored,
     restamp_reading,
     run_experiment,
 )
 
-#: Modules that register experiments (imported on first use of the registry).
-MODULES = (
-    "segmentation",
-    "deformation_modes",
-    "sampling_density",
-    "runtime_performance",
-    "transfer",
-    "cut",
-    "tradeoffs",
-    "stability",
-    "heldout",
-)
-
-
-def load_all() -> None:
-    """Import every experiment module that exists, so that EXPERIMENTS is complete."""
-    for name in MODULES:
-        try:
-            importlib.import_module(f"{__name__}.{name}")
-        except ModuleNotFoundError as err:
-            if err.name != f"{__name__}.{name}":
-                raise
-
-
 __all__ = [
     "EXPERIMENTS",
+    "MODULES",
     "Context",
     "ExperimentConfig",
     "Result",

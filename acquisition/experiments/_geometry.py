@@ -5,7 +5,10 @@ x [0, c]``):
 
 * :func:`top_face` -- the flat part of the top face (inside the fillet) and its height;
 * :func:`grid_points` -- a jittered grid of points over a rectangle (one per cell, seeded);
-* :func:`on_top_face` -- (x, y) points lifted onto the top face, ``(P, 3)``.
+* :func:`on_top_face` -- (x, y) points lifted onto the top face, ``(P, 3)``;
+* :func:`surface_samples` -- points drawn uniformly by area on a triangulated surface
+  (optionally on the triangles of some vertices only, e.g. one region): contacts that are
+  not vertices.
 
 Ground truth that does not use the descriptors, to score a segmentation against:
 
@@ -21,7 +24,8 @@ import numpy as np
 
 from .._schema import ConfigError
 
-__all__ = ["top_face", "grid_points", "on_top_face", "cube_classes", "vertical_thickness", "purity"]
+__all__ = ["top_face", "grid_points", "on_top_face", "surface_samples", "cube_classes", "vertical_thickness",
+           "purity"]
 
 
 def top_face(cfg) -> tuple[np.ndarray, np.ndarray, float]:
@@ -63,6 +67,49 @@ def on_top_face(cfg, points_xy) -> np.ndarray:
     _, _, z = top_face(cfg)
     xy = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     return np.column_stack([xy, np.full(len(xy), z)])
+
+
+def surface_samples(points, triangles, count: int, rng, *, allowed=None) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` points drawn uniformly by area on a triangulated surface.
+
+    A triangle is drawn with probability proportional to its area, then a point uniformly
+    inside it (``A + u (B - A) + v (C - A)`` with ``(u, v)`` uniform on the unit square,
+    folded into the triangle when ``u + v > 1``).
+
+    Parameters
+    ----------
+    points : ndarray of shape (V, 3)
+    triangles : ndarray of int, shape (T, 3)
+    count : int
+    rng : numpy.random.Generator
+    allowed : ndarray of bool, shape (V,), optional
+        Only triangles whose three vertices are allowed (e.g. ``record.labels == r``).
+
+    Returns
+    -------
+    samples : ndarray of shape (count, 3)
+    triangle : ndarray of int, shape (count,)
+        The triangle each sample lies in.
+
+    Raises
+    ------
+    ValueError
+        When no triangle of positive area is allowed.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    A, B, C = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(B - A, C - A), axis=1)
+    if allowed is not None:
+        area = np.where(np.asarray(allowed, dtype=bool)[tri].all(axis=1), area, 0.0)
+    if not area.sum() > 0:
+        raise ValueError("surface_samples: no allowed triangle with a positive area")
+    t = rng.choice(len(tri), size=int(count), p=area / area.sum())
+    u, v = rng.random(int(count)), rng.random(int(count))
+    fold = u + v > 1.0
+    u[fold], v[fold] = 1.0 - u[fold], 1.0 - v[fold]
+    samples = A[t] + u[:, None] * (B[t] - A[t]) + v[:, None] * (C[t] - A[t])
+    return samples, t
 
 
 def cube_classes(surface_points, lower, upper, radius):

@@ -13,6 +13,7 @@ stored results.
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 import platform
 import shutil
@@ -25,15 +26,38 @@ from typing import Any
 from .._schema import ConfigError, Registry, option, parse, to_dict
 from ._report import config_digest, format_table, render_readme, stamp_reading
 
-__all__ = ["EXPERIMENTS", "ExperimentConfig", "Table", "Result", "Context", "load_experiment", "run_experiment",
-           "render_stored", "restamp_reading", "stored_results", "StaleResultsWarning"]
+__all__ = ["EXPERIMENTS", "MODULES", "load_all", "ExperimentConfig", "Table", "Result", "Context", "load_experiment",
+           "run_experiment", "render_stored", "restamp_reading", "stored_results", "StaleResultsWarning"]
 
 EXPERIMENTS = Registry("experiment")
+
+#: Modules (or packages) of this package that register experiments, imported by :func:`load_all`.
+MODULES = (
+    "segmentation",
+    "deformation_modes",
+    "sampling_density",
+    "runtime_performance",
+    "transfer",
+    "cut",
+    "tradeoffs",
+    "stability",
+    "heldout",
+)
+
+
+def load_all() -> None:
+    """Import every experiment module that exists, so that EXPERIMENTS is complete."""
+    for name in MODULES:
+        try:
+            importlib.import_module(f"{__package__}.{name}")
+        except ModuleNotFoundError as err:
+            if err.name != f"{__package__}.{name}":
+                raise
 
 
 @dataclass(frozen=True, kw_only=True)
 class ExperimentConfig:
-    kind: str = option(doc="experiment registry: segmentation | deformation_modes | sampling_density | runtime_performance | transfer | cut | tradeoffs | stability")
+    kind: str = option(doc="the experiment (registry EXPERIMENTS; `ddenrich experiment --list`)")
     params: object = option(None, doc="the experiment's own keys", variant=EXPERIMENTS, key="kind")
     name: str | None = option(None, doc="output folder name (default: the config file's stem)")
     output: str = option("runs/experiments", doc="parent of the output folder, relative to the working directory")
@@ -97,8 +121,7 @@ class StaleResultsWarning(UserWarning):
 
 
 def load_experiment(path: str | Path) -> ExperimentConfig:
-    from . import load_all
-
+    """The validated config of an experiment file (every experiment module loaded first)."""
     load_all()
     path = Path(path)
     if not path.is_file():

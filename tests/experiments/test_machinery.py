@@ -45,6 +45,27 @@ def test_override_scene_caps_the_fine_size(tmp_path):
     assert (tmp_path / "scene.toml").read_text().startswith("# a header")
 
 
+def test_surface_samples_are_uniform_by_area_and_inside_their_triangles():
+    from ddenrich.acquisition.experiments._geometry import surface_samples
+
+    # two triangles in the plane z = 0 (areas 1/2 and 3/8) and a third, not allowed, far away
+    P = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0.25, 1, 0], [5, 5, 5], [6, 5, 5], [5, 6, 5]], float)
+    T = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]])
+    rng = np.random.default_rng(3)
+    allowed = np.array([True] * 4 + [False] * 3)
+    X, t = surface_samples(P, T, 20000, rng, allowed=allowed)
+    assert set(np.unique(t)) == {0, 1}
+    assert np.mean(t == 0) == pytest.approx(0.5 / (0.5 + 0.375), abs=0.015)  # areas 1/2 and 3/8
+    for k in (0, 1):  # barycentric coordinates of every sample in [0, 1]
+        A, B, C = P[T[k]]
+        M = np.column_stack([B - A, C - A])[:2]
+        uv = np.linalg.solve(M, (X[t == k] - A)[:, :2].T).T
+        assert (uv >= -1e-12).all() and (uv.sum(axis=1) <= 1 + 1e-12).all()
+    assert np.allclose(X[:, 2], 0.0)
+    with pytest.raises(ValueError, match="no allowed triangle"):
+        surface_samples(P, T, 3, rng, allowed=np.zeros(7, bool))
+
+
 def test_masked_statistics_against_direct_sums():
     from ddenrich.acquisition.experiments._stats import masked_rms, pooled_rms, ratio_summary
 

@@ -1,4 +1,4 @@
-"""Experiment ``stability``: numerical behaviour at the extremes (issue 6, deliverable 4).
+"""Experiment ``stability``: numerical behaviour at the extremes.
 
 Every probe drives one input far beyond its usual range and checks that each result is
 either *defined* (finite, with the limits METHOD.md fixes) or a *clear error* (an

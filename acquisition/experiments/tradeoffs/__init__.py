@@ -1,4 +1,4 @@
-"""Experiment ``tradeoffs``: what each knob buys, as error against time (issue 6, deliverable 3).
+"""Experiment ``tradeoffs``: what each knob buys, as error against time.
 
 Every study is a function registered in :data:`STUDIES`; the config's ``studies`` key lists
 which to run. Each gives a table, a speed/accuracy figure (error against time) and its
