@@ -43,6 +43,9 @@ NOT_SCANNED = {"CHANGELOG.md", "tests/test_citations.py"}
 PAPER_SECTIONS = {"1", "2", "3", "4", "4.1", "4.2", "4.3", "4.4", "5", "6", "6.1", "6.2", "6.3", "6.4",
                   "6.5", "6.6", "7", "8"}
 #: Documents that must be cited with their path.
+#: File names that stand for a kind of file, not one file: each experiment's hand-written
+#: reading is docs/results/<name>/READING.md.
+GENERIC_NAMES = ("READING.md",)
 DOCUMENT_NAMES = ("METHOD-NOTES", "METHOD", "ARCHITECTURE", "INTERFACES", "DATABASE", "RELIABILITY", "STACK",
                   "CHANGELOG", "DOLFINX-0.11")
 
@@ -181,6 +184,8 @@ def check_text(text: str, citing: Path, root: Path = ROOT, *, first_line: int = 
         name = m.group(1)
         if name.endswith((".py", ".toml")) and "/" not in name:
             continue
+        if name in GENERIC_NAMES or "NAME" in name.split("/")[-1]:
+            continue  # the name of a kind of file (every docs/results/<name>/ has a READING.md)
         target = resolve(name, citing, root)
         if target is None:
             report(m.start(1), name, "no such file in the repository")
