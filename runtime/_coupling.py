@@ -197,7 +197,8 @@ class Coupling:
     width : float, optional
         Kernel support radius (length); required for "kernel".
     tool_radius : float, optional
-        The sphere's radius (length); required for "tool".
+        The sphere's radius (length); required for "tool", recorded for the others (a
+        simulator that keeps the enriched surface out of the tool needs it).
     """
 
     def __init__(self, name: str = DEFAULT_COUPLING, *, width: float | None = None, tool_radius: float | None = None):
@@ -347,9 +348,9 @@ def coupling_from_scene(scene: dict | None) -> dict | None:
         if size is None:
             return None
         out["width"] = float(coarse.get("kernel_width", 1.5)) * float(size)
-    if name == "tool":
-        radius = (scene.get("tool") or {}).get("radius")
-        if radius is None:
-            return None
-        out["tool_radius"] = float(radius)
+    radius = (scene.get("tool") or {}).get("radius")
+    if radius is not None:
+        out["tool_radius"] = float(radius)  # the tool the examples were made with (every coupling)
+    elif name == "tool":
+        return None
     return out

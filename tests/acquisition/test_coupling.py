@@ -129,7 +129,7 @@ def test_acquisition_and_runtime_build_the_same_coarse_state(tmp_path):
         coupling = Coupling.from_dict(coupling_from_scene(db.scene))
         rec = db.object("tiny")
         examples = db.examples(status="ok")
-    assert coupling == Coupling("kernel", width=1.5 * 0.4)
+    assert coupling == Coupling("kernel", width=1.5 * 0.4, tool_radius=0.3)
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
     sim = CoarseSimulator(coarse, cfg, coupling=coupling)
     _, tets = mesh_arrays(coarse.mesh)

@@ -123,7 +123,10 @@ def make_database(path, obj: Slab, ex: ExampleSet, extra, *, fit: bool = False, 
 
     scene = {"scene": {"name": "slab", "units": "m"},
              "descriptors": {"window": obj.h, "site_order": ex.site_order, "deformation_order": ex.deformation_order,
-                             "normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3}}
+                             "normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3},
+             # the coupling the examples' coarse states stand for (a simulator reads it back)
+             "coarse": {"coupling": "kernel", "kernel_width": 1.5}, "mesh": {"coarse_size": 1.0 / 14},
+             "tool": {"shape": "sphere", "radius": 0.1}}
     with ExampleDatabase.create(path, scene=scene, fsync=False) as db:
         db.write_object(ObjectRecord(
             name="slab", points=obj.points, volumes=obj.volumes, density=np.ones(len(obj.volumes)),

@@ -137,7 +137,7 @@ def test_coupling_round_trips_and_is_read_from_a_stored_scene():
         assert Coupling.from_dict(c.to_dict()) == c
     scene = {"coarse": {"coupling": "kernel", "kernel_width": 2.0}, "mesh": {"coarse_size": 0.02},
              "tool": {"shape": "sphere", "radius": 0.02}}
-    assert coupling_from_scene(scene) == {"name": "kernel", "width": pytest.approx(0.04)}
+    assert coupling_from_scene(scene) == {"name": "kernel", "width": pytest.approx(0.04), "tool_radius": 0.02}
     # a database made before couplings existed: the tool rule
     old = {"coarse": {"constraint": "tool"}, "mesh": {"coarse_size": 0.02}, "tool": {"radius": 0.02}}
     assert coupling_from_scene(old) == {"name": "tool", "tool_radius": 0.02}
