@@ -217,6 +217,8 @@ class OutputConfig:
 @dataclass(frozen=True, kw_only=True)
 class DemoConfig:
     frames: int = option(20, doc="frames of the runtime demo's moving contact", check=in_range(1, 100000))
+    heldout: int = option(1, doc="contacts no example saw (random, inside the demo's region, not at vertices) solved directly with the fine model and predicted through the runtime for the report (0: none; each costs one fine solve)", check=in_range(0, 1000))
+    heldout_seed: int = option(0, doc="seed of those contacts", check=non_negative)
 
 
 @dataclass(frozen=True, kw_only=True)

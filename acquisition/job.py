@@ -6,7 +6,9 @@
     runtime demo                    (a contact sliding over the surface, enriched every frame
                                      by ddenrich.runtime on a render surface finer than the
                                      coarse mesh; the coarse state comes from the coarse model
-                                     with the tool as a hard constraint, as a simulator's)
+                                     under the examples' coupling, as a simulator's)
+    unseen contacts                 (demo.heldout contacts no example saw, solved directly and
+                                     predicted through the runtime: the report's yardstick)
     report                          (<output>/report/: README.md, results.json, figures,
                                      ParaView files)
 """
@@ -24,7 +26,7 @@ import numpy as np
 from .config import SceneConfig, scene_hash
 from .progress import format_seconds
 
-__all__ = ["JobResult", "run_job", "fit_stage", "demo_stage"]
+__all__ = ["JobResult", "run_job", "fit_stage", "demo_stage", "heldout_stage"]
 
 
 @dataclass
@@ -36,6 +38,7 @@ class JobResult:
     acquisition: dict = field(default_factory=dict)
     fit: dict = field(default_factory=dict)
     demo: dict = field(default_factory=dict)
+    heldout: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)  # label -> path
 
 
@@ -123,7 +126,7 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
     from ._fenics import MPI
     from .meshing import build_coarse_mesh, mesh_arrays
     from .pipeline import index_of_rows, vertex_to_quadrature
-    from .render import plot_enriched_frame, subdivide_surface, write_surface_series
+    from .render import plot_enriched_frame, write_surface_series
     from .simulate import CoarseSimulator
 
     frames = frames or cfg.demo.frames
@@ -132,31 +135,28 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
         depths = [e.params.get("depth") for e in db.examples() if e.pattern == "press"]
     depth = float(np.median(depths)) if depths else 0.5 * cfg.tool.params.radius
     enricher = Enricher.load(db_path)
-    # a render surface with edges of about a quarter of a stamp cell... at most 3 levels
-    edge = np.median(np.linalg.norm(rec.surface_points[rec.surface_triangles[:, 0]]
-                                    - rec.surface_points[rec.surface_triangles[:, 1]], axis=1))
-    cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
-    levels = int(np.clip(np.ceil(np.log2(max(edge / (2 * cell), 1.0))), 0, 3))
-    render = subdivide_surface(rec.surface_points, rec.surface_triangles, rec.surface_normals, levels)
+    render = _render_surface(cfg, rec)
     t0 = time.perf_counter()
     bound = enricher.bind(rec.points, rec.volumes, render.points, render.normals, render.triangles)
     bind_s = time.perf_counter() - t0
 
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
-    sim = CoarseSimulator(coarse, cfg)
+    sim = CoarseSimulator(coarse, cfg, coupling=enricher.coupling)
     _, tets = mesh_arrays(coarse.mesh)
     surface_nodes = index_of_rows(sim.vertex_points, rec.surface_points, "coarse surface vertices")
     contacts, normals = _path_on_surface(rec, frames)
-    series, enrich_s, sim_s, weights_top, mu_norms = [], [], [], [], []
+    R = float(cfg.tool.params.radius)
+    series, enrich_s, sim_s, weights_top, mu_norms, inside = [], [], [], [], [], []
     for i, (p, n) in enumerate(zip(contacts, normals)):
         t1 = time.perf_counter()
-        u_nodes = sim.press(p, n, depth)  # (P, 3) at the coarse mesh vertices
+        u_nodes = sim.press(p, n, depth)  # (P, 3) at the coarse mesh vertices, under the examples' coupling
         sim_s.append(time.perf_counter() - t1)
         u = vertex_to_quadrature(u_nodes, tets, cfg.descriptors.quadrature)
-        t2 = time.perf_counter()
-        res = bound.enrich(p, u)
-        enrich_s.append(time.perf_counter() - t2)
         u_render = render.interpolate(u_nodes[surface_nodes])
+        t2 = time.perf_counter()
+        res = bound.enrich(p, u, surface_displacement=u_render, tool=(p + (R - depth) * n, R))
+        enrich_s.append(time.perf_counter() - t2)
+        inside.append((res.penetration_before, res.penetration_after))
         coarse_pos = render.points + u_render
         series.append({"positions": coarse_pos + res.offsets, "offset": res.offsets,
                        "coarse": coarse_pos, "u": u_render})
@@ -189,12 +189,88 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
         "largest_weight_median": float(np.nanmedian(weights_top)),
         "frame_max_offset": offsets_max, "frame_largest_weight": weights_top, "frame_shown": shown, "frame_deformation_norm": mu_norms,
         "frames_enriched": int(sum(o > 0.1 * max(offsets_max) for o in offsets_max)) if max(offsets_max) > 0 else 0,
+        "tool_penetration_before_max": float(max(b for b, _ in inside)),
+        "tool_penetration_after_max": float(max(a for _, a in inside)),
+        "coupling": repr(enricher.coupling), "stamp_kind": enricher.stamp_kind,
         "examples": enricher.n_examples, "stamp": f"{cfg.stamp.resolution}x{cfg.stamp.resolution}",
     }
     log(f"demo: {frames} frames on a {len(render.points)}-vertex render surface: enrich "
         f"{demo['enrich_ms_median']:.2f} ms/frame (median), coarse solve {demo['coarse_solve_ms_median']:.0f} ms/frame, "
         f"largest offset {demo['max_offset']:.3g} {cfg.scene.units}")
     return demo, {**files, **figs}
+
+
+def _render_surface(cfg: SceneConfig, rec):
+    """The render surface of the report: the coarse surface subdivided to about half a stamp cell."""
+    from .render import subdivide_surface, subdivision_levels
+
+    cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
+    levels = subdivision_levels(rec.surface_points, rec.surface_triangles, 2 * cell)
+    return subdivide_surface(rec.surface_points, rec.surface_triangles, rec.surface_normals, levels)
+
+
+def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, dict]:
+    """Unseen contacts for the report: solved directly with the fine model, predicted by the runtime.
+
+    ``demo.heldout`` contacts drawn at random (seed ``demo.heldout_seed``) inside the demo's
+    region (the largest up-facing one), with the first pattern and a load drawn from its
+    range (:mod:`ddenrich.acquisition.heldout`); each fine solve is cached like the
+    acquisition's. Returns (figures, files): per contact the ratio
+    rms|s + e - s_fine| / rms|s - s_fine|, the errors, the penetration into the tool before and
+    after ``enrich``, and the figure of the first.
+    """
+    from ddenrich.database import ExampleDatabase
+    from ddenrich.runtime import Enricher
+
+    from ._fenics import MPI
+    from .heldout import Yardstick, draw_contacts, heldout_task
+    from .meshing import build_coarse_mesh, mesh_arrays
+    from .render import plot_heldout_cut
+    from .simulate import CoarseSimulator
+    from .task import solve_task_fine
+
+    if cfg.demo.heldout == 0:
+        return {}, {}
+    with ExampleDatabase.open(db_path, "r") as db:
+        rec = db.object(cfg.scene.name)
+    region = _demo_region(rec)
+    contacts = draw_contacts(rec, cfg, {region: cfg.demo.heldout}, seed=cfg.demo.heldout_seed, patterns=[0])
+    enricher = Enricher.load(db_path)
+    coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
+    _, tets = mesh_arrays(coarse.mesh)
+    render = _render_surface(cfg, rec)
+    yard = Yardstick(enricher, rec, tets, CoarseSimulator(coarse, cfg, coupling=enricher.coupling), render,
+                     rule=cfg.descriptors.quadrature)
+    rows, files = [], {}
+    for c in contacts:
+        t0 = time.perf_counter()
+        fine = solve_task_fine(heldout_task(c, cfg.scene.name), cfg, MPI.COMM_SELF)
+        if fine.status != "ok" or not fine.steps:
+            log(f"held-out contact {c.index}: the fine solve failed ({fine.summary})")
+            continue
+        sc = yard.score(fine)
+        rows.append({"contact": c.index, "point": list(c.point), "load": c.load, "ratio": sc["ratio"],
+                     "error": sc["error"], "coarse_error": sc["coarse_error"], "oracle": sc["oracle"],
+                     "penetration_before": sc["penetration_before"], "penetration_after": sc["penetration_after"],
+                     "seconds": time.perf_counter() - t0})
+        log(f"held-out contact {c.index} at {np.round(c.point, 4).tolist()} ({c.kind}, "
+            + ", ".join(f"{k} {v:.3g}" for k, v in c.load.items()) + f"): ratio {sc['ratio']:.2f}, error "
+            f"{sc['error']:.3g} against {sc['coarse_error']:.3g} {cfg.scene.units} for the coarse surface")
+        if cfg.output.figures and not files:
+            files["unseen contact"] = str(plot_heldout_cut(
+                cfg.output_dir / "report" / "unseen_contact.png", render, sc, cfg.stamp.radius,
+                title=f"{cfg.scene.name}: unseen contact {c.index} ({c.kind}, "
+                      + ", ".join(f"{k} {v:.3g}" for k, v in c.load.items()) + ")"))
+    return {"contacts": rows, "region": int(region)}, files
+
+
+def _demo_region(rec) -> int:
+    """The region of the demo path's centre: the largest region with up-facing vertices."""
+    up = rec.surface_normals[:, 2] > 0.9
+    labels = np.asarray(rec.labels)
+    sizes = np.bincount(labels)
+    candidates = np.unique(labels[up]) if up.any() else np.unique(labels)
+    return int(max(candidates, key=lambda r: sizes[r]))
 
 
 def _task_of(key: str, pattern: str) -> str:
@@ -272,7 +348,8 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
     lines += ["## Runtime demo", ""]
     if d:
         lines += [f"A contact slides across the top in {d['frames']} frames, pressed {d['press_depth']:.3g} "
-                  f"{cfg.scene.units} deep; each frame the coarse model (tool as a hard constraint) gives u, and "
+                  f"{cfg.scene.units} deep; each frame the coarse model under the examples' coupling "
+                  f"({d.get('coupling', '?')}) gives u, and "
                   f"`ddenrich.runtime` enriches a {d['render_vertices']}-vertex render surface "
                   f"({d['render_levels']} subdivisions of the coarse surface) from {d['examples']} examples.", "",
                   "| figure | value |", "|---|---|",
@@ -282,16 +359,37 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
                   f"| coarse solve per frame (not part of the runtime) | {d['coarse_solve_ms_median']:.0f} ms |",
                   f"| largest offset | {d['max_offset']:.3g} {cfg.scene.units} (frame {d.get('frame_shown', '?')}, pictured) |",
                   f"| frames with an offset above 10 % of that | {d.get('frames_enriched', '?')} of {d['frames']} |",
-                  f"| offsets finite in every frame | {d['offsets_finite']} |", ""]
+                  f"| offsets finite in every frame | {d['offsets_finite']} |",
+                  f"| deepest enriched vertex inside the tool, before / after `enrich(tool=...)` | "
+                  f"{d.get('tool_penetration_before_max', float('nan')):.3g} / "
+                  f"{d.get('tool_penetration_after_max', float('nan')):.2g} {cfg.scene.units} |", ""]
         if d.get("frames_enriched", d["frames"]) < d["frames"]:
             mu = d.get("frame_deformation_norm") or [float("nan")]
-            lines += [f"In {d['frames'] - d['frames_enriched']} frames the enrichment is small: the blend finds no "
-                      f"example close in (site, deformation). The coarse model feels the tool only at the nodes it "
-                      f"catches, so at the same depth the deformation descriptor's norm varies from {min(mu):.3g} to "
-                      f"{max(mu):.3g} along the path (a tool about as wide as the coarse spacing); more acquisition "
-                      f"points or a finer coarse mesh cover it. Per-frame figures are in `results.json` (demo).", ""]
+            lines += [f"In {d['frames'] - d['frames_enriched']} frames the enrichment is below 10 % of the largest: "
+                      f"the blend finds no example close in (site, deformation) there. Along the path the deformation "
+                      f"descriptor's norm ranges from {min(mu):.3g} to {max(mu):.3g}. Per-frame figures are in "
+                      f"`results.json` (demo).", ""]
     if result.files.get("enriched frame"):
         lines += [f"![enriched frame]({rel(result.files['enriched frame'])})", ""]
+    h = result.heldout
+    if h.get("contacts"):
+        u = cfg.scene.units
+        lines += ["## Unseen contacts", "",
+                  f"Contacts no example saw, drawn at random inside region {h['region']} (not at vertices, seed "
+                  f"{cfg.demo.heldout_seed}), solved directly with the fine model and predicted through the runtime "
+                  f"(the coarse state from the examples' coupling, `bind`, `enrich` with the tool). The ratio is "
+                  f"rms|s + e - s_fine| / rms|s - s_fine| over the stamp area: 0 is the fine surface, 1 no better "
+                  f"than the coarse one. The yardstick over many contacts and regions is "
+                  f"`configs/experiments/heldout.toml` (docs/results/heldout).", "",
+                  "| contact | load | ratio | error | coarse error | best single example | in the tool before / after enrich |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in h["contacts"]:
+            load = ", ".join(f"{k} {v:.3g}" for k, v in r["load"].items())
+            lines.append(f"| {r['contact']} | {load} | {r['ratio']:.2f} | {r['error']:.3g} {u} | {r['coarse_error']:.3g} {u} "
+                         f"| {r['oracle']:.2f} | {r['penetration_before']:.3g} / {r['penetration_after']:.2g} {u} |")
+        lines.append("")
+        if result.files.get("unseen contact"):
+            lines += [f"![unseen contact]({rel(result.files['unseen contact'])})", ""]
     lines += ["## Files", ""]
     for label, path in result.files.items():
         lines.append(f"- {label}: `{rel(path)}`")
@@ -299,7 +397,7 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
     (out / "README.md").write_text("\n".join(lines))
     payload = {"scene": cfg.scene.name, "config": str(cfg.source), "database": str(cfg.database_path),
                "stages_seconds": result.stages, "acquisition": {k: v for k, v in a.items() if k != "rows"},
-               "tasks": a.get("rows", []), "fit": f, "demo": d, "files": result.files}
+               "tasks": a.get("rows", []), "fit": f, "demo": d, "heldout": result.heldout, "files": result.files}
     tmp = out / "results.json.tmp"
     tmp.write_text(json.dumps(payload, indent=2, default=str))
     tmp.replace(out / "results.json")
@@ -333,6 +431,11 @@ def run_job(cfg: SceneConfig, *, frames: int | None = None, restart: bool = Fals
     result.demo, files = demo_stage(cfg, db_path, frames=frames, log=log)
     result.files.update(files)
     result.stages["demo"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    result.heldout, files = heldout_stage(cfg, db_path, log=log)
+    result.files.update(files)
+    if result.heldout:
+        result.stages["unseen contacts"] = time.perf_counter() - t3
     seg = cfg.output_dir / "segmentation"
     for name, label in (("regions.vtu", "segmentation (ParaView)"), ("regions.png", "segmentation picture")):
         if (seg / name).exists():

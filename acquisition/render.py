@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RenderSurface", "subdivide_surface", "write_surface_series", "plot_enriched_frame"]
+__all__ = ["RenderSurface", "subdivide_surface", "subdivision_levels", "write_surface_series", "plot_enriched_frame", "plot_heldout_cut"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,14 @@ class RenderSurface:
         """A field (S, k) at the coarse surface vertices, at the render points: (R, k)."""
         values = np.asarray(values)
         return np.einsum("rj,rj...->r...", self.weights, values[self.parent])
+
+
+def subdivision_levels(points, triangles, cell: float, *, most: int = 3) -> int:
+    """Midpoint subdivisions that bring the median edge of a surface to at most ``cell``: ceil(log2(edge / cell)), 0..most."""
+    P = np.asarray(points)
+    T = np.asarray(triangles)
+    edge = float(np.median(np.linalg.norm(P[T[:, 0]] - P[T[:, 1]], axis=1))) if len(T) else 0.0
+    return int(np.clip(np.ceil(np.log2(max(edge / cell, 1.0))), 0, most))
 
 
 def subdivide_surface(points, triangles, normals, levels: int) -> RenderSurface:
@@ -173,4 +181,55 @@ def plot_enriched_frame(path: Path, rest, coarse, enriched, triangles, contact, 
         fig.savefig(path)
     finally:
         plt.close(fig)
+    return path
+
+
+def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: str = "") -> Path:
+    """A cut through a held-out contact along b_x (coarse, enriched, fine) and top views of each.
+
+    ``score``: what :meth:`~ddenrich.acquisition.heldout.Yardstick.score` returns (the
+    offsets, coarse and fine displacements at the render points, the stamp area, frame and
+    contact, the ratio and errors). Returns ``path``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p, B = np.asarray(score["contact"]), np.asarray(score["frame"])
+    area = score["area"]
+    X = render.points
+    local = (X - p) @ B
+    cell = np.median(np.linalg.norm(X[render.triangles[:, 0]] - X[render.triangles[:, 1]], axis=1))
+    band = area & (np.abs(local[:, 1]) <= 0.6 * cell)
+    order = np.flatnonzero(band)[np.argsort(local[band, 0])]
+    coarse = X + score["coarse"]
+    enriched = coarse + score["offsets"]
+    fine = X + np.where(np.isfinite(score["truth"]), score["truth"], score["coarse"])
+    fig = plt.figure(figsize=(13, 7.5))
+    ax = fig.add_subplot(2, 1, 1)
+    for pos, style, label in ((coarse, "C0--", "coarse s"), (enriched, "C3-", "enriched s + e"), (fine, "k:", "fine")):
+        loc = (pos[order] - p) @ B
+        ax.plot(1e3 * loc[:, 0], 1e3 * loc[:, 2], style, lw=1.8, label=label)
+    ax.set_xlabel("b_x (mm)")
+    ax.set_ylabel("b_z (mm)")
+    ax.set_title(title + f"; ratio {score['ratio']:.2f}, error {1e3 * score['error']:.2f} mm "
+                 f"(coarse {1e3 * score['coarse_error']:.2f} mm)", fontsize=10)
+    ax.legend(loc="lower right")
+    ax.set_aspect("equal", adjustable="datalim")
+    vals = [((pos - X) @ B)[:, 2] for pos in (coarse, enriched, fine)]
+    lim = max(float(np.nanmax(np.abs(v[area]))) for v in vals) if area.any() else 1.0
+    for k, (v, name) in enumerate(zip(vals, ("coarse", "enriched", "fine"))):
+        a = fig.add_subplot(2, 3, 4 + k)
+        tri = render.triangles[area[render.triangles].all(axis=1)]
+        tpc = a.tripcolor(1e3 * local[:, 0], 1e3 * local[:, 1], tri, 1e3 * v, shading="gouraud", cmap="viridis",
+                          vmin=-1e3 * lim, vmax=1e3 * lim)
+        a.set_title(f"{name}: displacement along b_z (mm)", fontsize=9)
+        a.set_aspect("equal")
+        a.set_xlim(-1e3 * radius, 1e3 * radius)
+        a.set_ylim(-1e3 * radius, 1e3 * radius)
+        fig.colorbar(tpc, ax=a, shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
     return path

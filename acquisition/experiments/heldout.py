@@ -99,7 +99,7 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
     from ..job import fit_stage
     from ..meshing import build_coarse_mesh, mesh_arrays
     from ..pipeline import acquire, prepare_object
-    from ..render import subdivide_surface
+    from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
     from ..simulate import CoarseSimulator
     from ..task import build_examples, coarse_counterparts, solve_task_fine
 
@@ -124,10 +124,8 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
         ctx.log(f"  truth {c.index:3d} region {c.region} {c.kind} {c.load}: {fine.status} "
                 f"({time.perf_counter() - t0:.1f} s)")
 
-    edge = np.median(np.linalg.norm(record.surface_points[record.surface_triangles[:, 0]]
-                                    - record.surface_points[record.surface_triangles[:, 1]], axis=1))
     cell = 2 * base.stamp.radius / (base.stamp.resolution - 1)
-    levels = int(np.clip(np.ceil(np.log2(max(edge / (2 * cell), 1.0))), 0, 3))
+    levels = subdivision_levels(record.surface_points, record.surface_triangles, 2 * cell)
     render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals, levels)
 
     tables, figures, metrics, per_contact = {}, {}, {}, []
@@ -176,7 +174,7 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
                                 1e3 * sc["penetration_before"], 1e3 * sc["penetration_after"], sc["frame_rule"]])
         shown = [sc for sc in scores if sc["contact"] == params.figure_contact]
         if shown:
-            figures[f"{v.name}: unseen contact {params.figure_contact}"] = plot_cut(
+            figures[f"{v.name}: unseen contact {params.figure_contact}"] = plot_heldout_cut(
                 ctx.path(f"contact_{v.name}.png"), render, shown[0], base.stamp.radius,
                 title=f"{v.name}: held-out contact {params.figure_contact} ({shown[0]['pattern']}, "
                       + ", ".join(f"{k} {val:.3g}" for k, val in shown[0]["load"].items()) + ")")
@@ -194,49 +192,3 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
 def dataclasses_replace_output(cfg, folder: Path):
     """The scene with its report folder elsewhere (fit_stage writes under output/report)."""
     return _override(cfg, {"scene.output": str(folder)})
-
-
-def plot_cut(path: Path, render, score: dict, radius: float, *, title: str = "") -> Path:
-    """A cut through the contact along b_x (coarse, enriched, fine) and top views of each."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    p, B = np.asarray(score["contact"]), np.asarray(score["frame"])
-    area = score["area"]
-    X = render.points
-    local = (X - p) @ B
-    cell = np.median(np.linalg.norm(X[render.triangles[:, 0]] - X[render.triangles[:, 1]], axis=1))
-    band = area & (np.abs(local[:, 1]) <= 0.6 * cell)
-    order = np.flatnonzero(band)[np.argsort(local[band, 0])]
-    coarse = X + score["coarse"]
-    enriched = coarse + score["offsets"]
-    fine = X + np.where(np.isfinite(score["truth"]), score["truth"], score["coarse"])
-    fig = plt.figure(figsize=(13, 7.5))
-    ax = fig.add_subplot(2, 1, 1)
-    for pos, style, label in ((coarse, "C0--", "coarse s"), (enriched, "C3-", "enriched s + e"), (fine, "k:", "fine")):
-        loc = (pos[order] - p) @ B
-        ax.plot(1e3 * loc[:, 0], 1e3 * loc[:, 2], style, lw=1.8, label=label)
-    ax.set_xlabel("b_x (mm)")
-    ax.set_ylabel("b_z (mm)")
-    ax.set_title(title + f"; ratio {score['ratio']:.2f}, error {1e3 * score['error']:.2f} mm "
-                 f"(coarse {1e3 * score['coarse_error']:.2f} mm)", fontsize=10)
-    ax.legend(loc="lower right")
-    ax.set_aspect("equal", adjustable="datalim")
-    vals = [((pos - X) @ B)[:, 2] for pos in (coarse, enriched, fine)]
-    lim = max(float(np.nanmax(np.abs(v[area]))) for v in vals) if area.any() else 1.0
-    for k, (v, name) in enumerate(zip(vals, ("coarse", "enriched", "fine"))):
-        a = fig.add_subplot(2, 3, 4 + k)
-        tri = render.triangles[area[render.triangles].all(axis=1)]
-        tpc = a.tripcolor(1e3 * local[:, 0], 1e3 * local[:, 1], tri, 1e3 * v, shading="gouraud", cmap="viridis",
-                          vmin=-1e3 * lim, vmax=1e3 * lim)
-        a.set_title(f"{name}: displacement along b_z (mm)", fontsize=9)
-        a.set_aspect("equal")
-        a.set_xlim(-1e3 * radius, 1e3 * radius)
-        a.set_ylim(-1e3 * radius, 1e3 * radius)
-        fig.colorbar(tpc, ax=a, shrink=0.8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
