@@ -380,7 +380,7 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
                   f"(the coarse state from the examples' coupling, `bind`, `enrich` with the tool). The ratio is "
                   f"rms|s + e - s_fine| / rms|s - s_fine| over the stamp area: 0 is the fine surface, 1 no better "
                   f"than the coarse one. The yardstick over many contacts and regions is "
-                  f"`configs/experiments/heldout.toml` (docs/results/heldout).", "",
+                  f"`configs/experiments/heldout.toml`.", "",
                   "| contact | load | ratio | error | coarse error | best single example | in the tool before / after enrich |",
                   "|---|---|---|---|---|---|---|"]
         for r in h["contacts"]:
