@@ -19,80 +19,15 @@ import numpy as np
 import pytest
 
 from ddenrich.acquisition.cli import main
-
-CUBE = """
-[scene]
-name = "{name}"
-
-[object]
-shape = "cube"
-edge = 2.0
-support = "bottom"
-material = {{ model = "neo-hookean", E = 1.0e5, nu = 0.3 }}
-
-[mesh]
-coarse_size = 0.5
-fine_size = 0.1
-degree = 1
-
-[descriptors]
-window = 0.7
-
-[sites]
-points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0]]
-
-[tool]
-radius = 0.3
-
-[[patterns]]
-kind = "press"
-depths = [0.05, 0.1, 0.15]
-
-[stamp]
-radius = 0.6
-resolution = 12
-"""
-
-PILLOW = """
-[scene]
-name = "slab"
-
-[object]
-shape = "pillow"
-size = [3.0, 2.0, 0.8]
-support = "bottom"
-material = { model = "neo-hookean", E = 1.0e5, nu = 0.3 }
-
-[mesh]
-coarse_size = 0.4
-fine_size = 0.1
-degree = 1
-
-[descriptors]
-window = 0.4
-
-[sites]
-points = [[0.0, 0.0, 0.8], [-0.9, 0.5, 0.8]]
-
-[tool]
-radius = 0.3
-
-[[patterns]]
-kind = "press"
-depths = [0.05, 0.1, 0.15]
-
-[stamp]
-radius = 0.6
-resolution = 12
-"""
-
+from tests.scenes import TINY_CUBE, press, tiny_cube, tiny_pillow
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     """Scene files and one experiment output folder shared by the tests of this module."""
     f = tmp_path_factory.mktemp("transfer")
-    (f / "cube.toml").write_text(CUBE.format(name="cube"))
-    (f / "slab.toml").write_text(PILLOW)
+    tiny_cube(f, name="cube", sites={"points": TINY_CUBE["sites"]["points"]}, solver=None, output=None,
+              patterns=[press(0.05, 0.1, 0.15)], **{"mesh.fine_size": 0.1})
+    tiny_pillow(f, name="slab", output=None)
     return f
 
 

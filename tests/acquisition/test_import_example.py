@@ -8,46 +8,9 @@ import pytest
 
 from ddenrich.acquisition.cli import main
 from ddenrich.database import ExampleDatabase
+from tests.scenes import press, tiny_cube
 
 pytestmark = pytest.mark.fenics
-
-SCENE = """
-[scene]
-name = "scan"
-output = "{out}"
-
-[object]
-shape = "cube"
-edge = 2.0
-material = {{ model = "neo-hookean", E = 1.0e5, nu = 0.3 }}
-
-[mesh]
-coarse_size = 0.4
-fine_size = 0.2
-degree = 1
-
-[descriptors]
-window = 0.6
-
-[sites]
-regions = 2
-
-[tool]
-radius = 0.3
-
-[[patterns]]
-kind = "press"
-depths = [0.1]
-
-[stamp]
-radius = 0.6
-resolution = 25
-taper = 0.2
-
-[output]
-paraview = false
-figures = false
-"""
 
 A, WIDTH = 0.02, 0.15  # the bump written into the "scan": A exp(-r^2 / (2 WIDTH^2)) along the normal
 
@@ -55,8 +18,10 @@ A, WIDTH = 0.02, 0.15  # the bump written into the "scan": A exp(-r^2 / (2 WIDTH
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     folder = tmp_path_factory.mktemp("scan")
-    path = folder / "scan.toml"
-    path.write_text(SCENE.format(out=folder / "out"))
+    path = tiny_cube(folder, name="scan", sites={"regions": 2}, patterns=[press(0.1)], solver=None,
+                     mesh={"coarse_size": 0.4, "fine_size": 0.2, "degree": 1},
+                     stamp={"radius": 0.6, "resolution": 25, "taper": 0.2},
+                     **{"object.support": None, "descriptors.window": 0.6})
     assert main(["segment", str(path)]) == 0
     return path, folder
 

@@ -23,6 +23,7 @@ from ddenrich.acquisition import meshing
 from ddenrich.acquisition._fenics import MPI, dolfinx
 from ddenrich.acquisition.config import load_scene, parse_scene
 from ddenrich.acquisition.meshing import MeshError
+from tests.meshfiles import bad_mesh_file, tet_block, tet_volumes, write_mesh
 
 pytestmark = pytest.mark.fenics
 
@@ -46,11 +47,6 @@ def _scene(tmp_path, obj: dict, mesh: dict | None = None, **sections) -> object:
     return parse_scene(d, tmp_path / "scene.toml")
 
 
-def _volumes(nodes, tets):
-    a, b, c, d = (nodes[tets[:, i]] for i in range(4))
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
-
-
 def _edge_lengths(nodes, tets):
     e = nodes[tets[:, [1, 2, 3, 2, 3, 3]]] - nodes[tets[:, [0, 0, 0, 1, 1, 2]]]
     return np.linalg.norm(e, axis=2).mean(axis=1)
@@ -60,7 +56,7 @@ def _cell_volume_by_group(sm) -> dict[str, float]:
     msh = sm.mesh
     nodes = msh.geometry.x
     tets = msh.geometry.dofmaps[0]
-    vol = np.abs(_volumes(nodes, tets))
+    vol = np.abs(tet_volumes(nodes, tets))
     out = {}
     for name, (dim, tag) in sm.physical_groups.items():
         if dim == 3:
@@ -202,7 +198,7 @@ def test_cube_of_edge_two_is_exact(tmp_path):
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
     assert sm.path == tmp_path / "run" / "meshes" / "coarse.msh"
     nodes, tets = meshing.mesh_arrays(sm.mesh)
-    assert _volumes(nodes, tets).sum() == pytest.approx(8.0, rel=1e-12)
+    assert tet_volumes(nodes, tets).sum() == pytest.approx(8.0, rel=1e-12)
     assert np.allclose(nodes.min(axis=0), [-1, -1, 0]) and np.allclose(nodes.max(axis=0), [1, 1, 2])
     assert _facet_area(sm, "support") == pytest.approx(4.0, rel=1e-12)
     assert _facet_area(sm, "free") == pytest.approx(20.0, rel=1e-12)
@@ -231,7 +227,7 @@ def test_meniscus_volume_and_shape(tmp_path, opening, aspect):
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
     nodes, tets = meshing.mesh_arrays(sm.mesh)
     exact = pappus_meniscus(**params)
-    assert _volumes(nodes, tets).sum() == pytest.approx(exact, rel=0.01)
+    assert tet_volumes(nodes, tets).sum() == pytest.approx(exact, rel=0.01)
     # plan: the C's gap (centred on +x) holds no node; the ring lies between the walls
     x, y, z = nodes.T
     ys = y / aspect
@@ -285,7 +281,7 @@ def test_fine_mesh_is_graded_around_the_point(tmp_path):
     fine = meshing.build_fine_mesh(cfg, p, None, COMM)
     assert fine.path.name == f"fine-{meshing.point_tag(p)}.msh"
     nodes, tets = meshing.mesh_arrays(fine.mesh)
-    assert _volumes(nodes, tets).sum() == pytest.approx(1.0, rel=1e-12)
+    assert tet_volumes(nodes, tets).sum() == pytest.approx(1.0, rel=1e-12)
     d = np.linalg.norm(nodes[tets].mean(axis=1) - p, axis=1)
     h = _edge_lengths(nodes, tets)
     near, far = h[d < 0.1], h[d > 0.2 + 0.2 + 0.05]
@@ -346,47 +342,31 @@ def test_quality_below_the_threshold_is_refused(tmp_path):
 # -- files: .msh and meshio formats, bad inputs -----------------------------------------
 
 
-def _tet_block():
-    """A unit cube split into 6 positive tets (Kuhn triangulation)."""
-    nodes = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], dtype=np.float64)
-    tets = np.array([[0, 1, 3, 7], [0, 1, 7, 5], [0, 5, 7, 4], [0, 3, 2, 7], [0, 2, 6, 7], [0, 6, 4, 7]])
-    vol = _volumes(nodes, tets)
-    tets[vol < 0] = tets[vol < 0][:, [0, 2, 1, 3]]
-    return nodes, tets
-
-
-def _write(path, nodes, cells):
-    import meshio
-
-    meshio.write(str(path), meshio.Mesh(nodes, cells))
-    return path
-
-
 def test_msh_and_meshio_copies_load_to_the_same_mesh(tmp_path):
     cfg = _scene(tmp_path, {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.02}, {"coarse_size": 0.03, "fine_size": 0.01})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
     nodes, tets = meshing.mesh_arrays(sm.mesh)
-    vtu = _write(tmp_path / "copy.vtu", nodes, [("tetra", tets)])
-    xdmf = _write(tmp_path / "copy.xdmf", nodes, [("tetra", tets)])
-    ref = _volumes(nodes, tets).sum()
+    vtu = write_mesh(tmp_path / "copy.vtu", nodes, [("tetra", tets)])
+    xdmf = write_mesh(tmp_path / "copy.xdmf", nodes, [("tetra", tets)])
+    ref = tet_volumes(nodes, tets).sum()
     for f in (sm.path, vtu, xdmf):
         data = meshing.load_mesh(f, COMM)
         n2, t2 = meshing.mesh_arrays(data.mesh)
         assert len(t2) == len(tets)
-        assert _volumes(n2, t2).sum() == pytest.approx(ref, rel=1e-12)
+        assert tet_volumes(n2, t2).sum() == pytest.approx(ref, rel=1e-12)
         assert {"free", "support"} <= set(data.physical_groups)
     # a user-mesh scene: the file is its coarse mesh, with the standard groups
     user = _scene(tmp_path, {"shape": "mesh", "path": str(vtu), "scale": 2.0}, {"coarse_size": 0.03, "fine_size": 0.01})
     um = meshing.build_coarse_mesh(user, tmp_path / "user", COMM)
     n3, t3 = meshing.mesh_arrays(um.mesh)
-    assert _volumes(n3, t3).sum() == pytest.approx(8 * ref, rel=1e-12)
+    assert tet_volumes(n3, t3).sum() == pytest.approx(8 * ref, rel=1e-12)
     assert _facet_area(um, "support") == pytest.approx(4 * _facet_area(sm, "support"), rel=1e-12)
 
 
 def test_named_support_group_of_a_meshio_file(tmp_path):
     import meshio
 
-    nodes, tets = _tet_block()
+    nodes, tets = tet_block()
     bottom = np.array([[0, 3, 1], [0, 2, 3]])  # z = 0, split along the Kuhn diagonal 0-3
     m = meshio.Mesh(nodes, [("tetra", tets), ("triangle", bottom)],
                     cell_sets={"base": [np.array([], dtype=int), np.array([0, 1])]})
@@ -396,57 +376,6 @@ def test_named_support_group_of_a_meshio_file(tmp_path):
     assert data.facet_tags.find(data.physical_groups["support"].tag).size == 2
     with pytest.raises(MeshError, match=r"'lid' is not a physical surface group; valid: 'bottom', 'none', 'base'"):
         meshing.load_mesh(path, COMM, support="lid")
-
-
-def _bad(tmp_path, kind):
-    nodes, tets = _tet_block()
-    if kind == "missing":
-        return tmp_path / "nothere.msh"
-    if kind == "empty-msh":
-        (tmp_path / "empty.msh").write_bytes(b"")
-        return tmp_path / "empty.msh"
-    if kind == "empty-vtu":
-        (tmp_path / "empty.vtu").write_bytes(b"")
-        return tmp_path / "empty.vtu"
-    if kind == "surface-vtu":
-        faces = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6]])
-        return _write(tmp_path / "surface.vtu", nodes, [("triangle", faces)])
-    if kind == "surface-msh":
-        import gmsh
-
-        with meshing._gmsh_model("surf") as g:
-            g.model.occ.addRectangle(0, 0, 0, 1, 1)
-            g.model.occ.synchronize()
-            g.model.addPhysicalGroup(2, [1], name="plate")
-            g.model.mesh.generate(2)
-            gmsh.write(str(tmp_path / "surface.msh"))
-        return tmp_path / "surface.msh"
-    if kind == "inverted":
-        t = tets.copy()
-        t[2] = t[2][[1, 0, 2, 3]]
-        return _write(tmp_path / "inverted.vtu", nodes, [("tetra", t)])
-    if kind == "degenerate":
-        n = np.vstack([nodes, [[0.5, 0.5, 1.0]]])
-        t = np.vstack([tets, [[4, 5, 7, 8]]])  # four points on the plane z = 1
-        return _write(tmp_path / "degenerate.vtu", n, [("tetra", t)])
-    if kind == "bowtie":  # two blocks sharing only the edge x = y = 1
-        both = np.vstack([nodes, nodes + [1.0, 1.0, 0.0]])
-        merged, inverse = np.unique(both, axis=0, return_inverse=True)
-        assert len(merged) == 14
-        return _write(tmp_path / "bowtie.vtu", merged, [("tetra", inverse.ravel()[np.vstack([tets, tets + 8])])])
-    if kind == "three-on-a-face":
-        n = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [0.3, 0.3, 1.0]], dtype=np.float64)
-        t = np.array([[0, 1, 2, 3], [0, 2, 1, 4], [0, 1, 2, 5]])
-        return _write(tmp_path / "three.vtu", n, [("tetra", t)])
-    if kind == "hexahedra":
-        return _write(tmp_path / "hex.vtu", nodes, [("hexahedron", np.array([[0, 1, 3, 2, 4, 5, 7, 6]]))])
-    if kind == "unknown-format":
-        (tmp_path / "mesh.foo").write_text("1 2 3")
-        return tmp_path / "mesh.foo"
-    if kind == "garbage-msh":
-        (tmp_path / "garbage.msh").write_text("this is not a mesh\n")
-        return tmp_path / "garbage.msh"
-    raise KeyError(kind)
 
 
 @pytest.mark.parametrize(
@@ -467,7 +396,7 @@ def _bad(tmp_path, kind):
     ],
 )
 def test_bad_mesh_files_give_specific_errors(tmp_path, kind, error, pattern):
-    path = _bad(tmp_path, kind)
+    path = bad_mesh_file(tmp_path, kind)
     before = sorted(p.name for p in tmp_path.iterdir())
     with pytest.raises(error, match=pattern):
         meshing.load_mesh(path, COMM)
@@ -475,8 +404,8 @@ def test_bad_mesh_files_give_specific_errors(tmp_path, kind, error, pattern):
 
 
 def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
-    nodes, tets = _tet_block()
-    block = _write(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
+    nodes, tets = tet_block()
+    block = write_mesh(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
     cfg = _scene(tmp_path, {"shape": "mesh", "path": "block.vtu"}, {"coarse_size": 1.0, "fine_size": 0.15},
                  stamp={"radius": 0.3}, tool={"shape": "sphere", "radius": 0.05},
                  patterns=[{"kind": "press", "depths": [0.05]}])
@@ -485,7 +414,7 @@ def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
     p = np.array([0.5, 0.5, 1.0])
     fine = meshing.build_fine_mesh(cfg, p, None, COMM)
     n, t = meshing.mesh_arrays(fine.mesh)
-    vol = _volumes(n, t)
+    vol = tet_volumes(n, t)
     assert vol.min() > 0 and vol.sum() == pytest.approx(4.0, rel=1e-12)
     assert set(fine.physical_groups) == {"core", "free", "support"}
     assert _facet_area(fine, "support") == pytest.approx(4.0, rel=1e-12)
@@ -502,7 +431,7 @@ def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
 
 
 def test_bad_user_mesh_scene_names_the_file(tmp_path):
-    path = _bad(tmp_path, "inverted")
+    path = bad_mesh_file(tmp_path, "inverted")
     cfg = _scene(tmp_path, {"shape": "mesh", "path": str(path)}, {"coarse_size": 0.5, "fine_size": 0.25})
     with pytest.raises(MeshError, match="inverted.vtu.*inverted"):
         meshing.build_coarse_mesh(cfg, None, COMM)

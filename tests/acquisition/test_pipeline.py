@@ -15,65 +15,17 @@ import pytest
 
 from ddenrich.acquisition.cli import main
 from ddenrich.database import ExampleDatabase, merge_databases
+from tests.scenes import tiny_cube
 
 pytestmark = pytest.mark.fenics
 
 VENV_BIN = Path(sys.executable).parent
 
-TINY = """
-[scene]
-name = "tiny"
-output = "{out}"
-
-[object]
-shape = "cube"
-edge = 2.0
-support = "bottom"
-material = {{ model = "neo-hookean", E = 1.0e5, nu = 0.3 }}
-
-[mesh]
-coarse_size = 0.5
-fine_size = 0.25
-degree = 1
-
-[descriptors]
-window = 0.7
-
-[sites]
-regions = {regions}
-points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0]]
-
-[tool]
-radius = 0.3
-
-[[patterns]]
-kind = "press"
-depths = [0.05, 0.1]
-
-[solver]
-penalty = 200  # a stiff penalty: the default's penetration fails the pass-through guard on this coarse P1 mesh
-
-[stamp]
-radius = 0.6
-resolution = 12
-
-[output]
-paraview = false
-figures = false
-"""
-
-
-def write_scene(folder: Path, *, regions: int = 2, name: str = "tiny.toml") -> Path:
-    path = folder / name
-    path.write_text(TINY.format(out=folder / "out", regions=regions))
-    return path
-
-
 @pytest.fixture(scope="module")
 def acquired(tmp_path_factory):
     """One acquisition of the tiny scene (2 points x 1 press x 2 depths), shared."""
     folder = tmp_path_factory.mktemp("acquire")
-    scene = write_scene(folder)
+    scene = tiny_cube(folder)
     assert main(["acquire", str(scene), "--no-progress"]) == 0
     return scene, folder / "out" / "tiny.h5"
 
@@ -126,16 +78,13 @@ def test_rerun_resumes_without_solving(acquired, capsys):
 
 def test_changed_physics_is_refused_and_restart_accepted(acquired, tmp_path, capsys):
     scene, db_path = acquired
-    changed = scene.read_text().replace("E = 1.0e5", "E = 2.0e5")
-    other = scene.parent / "changed.toml"
-    other.write_text(changed)
+    other = tiny_cube(scene.parent, file="changed.toml", **{"object.material.E": 2.0e5})
     assert main(["acquire", str(other), "--no-progress"]) == 1
     err = capsys.readouterr().err
     assert "[object]" in err and "--restart" in err
     # --restart starts a new database (in a copy of the scene's folder, not to disturb the
     # shared fixture)
-    copy = tmp_path / "changed.toml"
-    copy.write_text(changed.replace(str(scene.parent / "out"), str(tmp_path / "out")))
+    copy = tiny_cube(tmp_path, file="changed.toml", **{"object.material.E": 2.0e5})
     import shutil
     shutil.copytree(scene.parent / "out", tmp_path / "out")
     assert main(["acquire", str(copy), "--no-progress", "--restart"]) == 0
@@ -144,7 +93,7 @@ def test_changed_physics_is_refused_and_restart_accepted(acquired, tmp_path, cap
 
 
 def test_unwritable_output_is_reported_before_solving(tmp_path, capsys):
-    scene = write_scene(tmp_path)
+    scene = tiny_cube(tmp_path)
     blocker = tmp_path / "out"
     blocker.write_text("a file where the output folder should be")
     t0 = time.perf_counter()
@@ -157,7 +106,7 @@ def test_unwritable_output_is_reported_before_solving(tmp_path, capsys):
 def test_kill_during_acquisition_then_resume(tmp_path):
     """A real `ddenrich acquire` process is killed with SIGKILL once its first task is in
     the database; the file validates, and the rerun solves only the rest."""
-    scene = write_scene(tmp_path)
+    scene = tiny_cube(tmp_path)
     db_path = tmp_path / "out" / "tiny.h5"
     proc = subprocess.Popen([str(VENV_BIN / "ddenrich"), "acquire", str(scene), "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -212,7 +161,7 @@ def test_two_rank_acquisition_equals_one_rank(acquired, tmp_path):
     for r in (1, 2):
         folder = tmp_path / f"r{r}"
         folder.mkdir()
-        scene = write_scene(folder)
+        scene = tiny_cube(folder)
         run = subprocess.run([str(_mpiexec()), "-n", "2", str(VENV_BIN / "ddenrich"), "acquire", str(scene),
                               "--no-progress", "--ranks-per-example", str(r)],
                              capture_output=True, text=True, timeout=600)
@@ -230,7 +179,7 @@ def test_two_rank_acquisition_equals_one_rank(acquired, tmp_path):
 @pytest.mark.slow
 def test_shards_merge_to_the_full_database(acquired, tmp_path):
     _, serial = acquired
-    scene = write_scene(tmp_path)
+    scene = tiny_cube(tmp_path)
     for i in range(2):
         assert main(["acquire", str(scene), "--no-progress", "--shard", f"{i}/2"]) == 0
     shards = sorted((tmp_path / "out").glob("tiny.shard-*-of-2.h5"))
@@ -244,7 +193,7 @@ def test_shards_merge_to_the_full_database(acquired, tmp_path):
 
 
 def test_bad_shard_is_a_usage_error(tmp_path, capsys):
-    scene = write_scene(tmp_path)
+    scene = tiny_cube(tmp_path)
     assert main(["acquire", str(scene), "--shard", "2/2"]) == 2
     assert "--shard" in capsys.readouterr().err
     assert main(["acquire", str(scene), "--ranks-per-example", "0"]) == 2
@@ -258,10 +207,7 @@ def test_run_job_reports_a_finite_enriched_demo_and_resumes(acquired, tmp_path, 
     import shutil
 
     scene, db = acquired
-    text = scene.read_text().replace(f'output = "{scene.parent / "out"}"', f'output = "{tmp_path / "out"}"')
-    text = text.replace("paraview = false", "paraview = true").replace("figures = false", "figures = true")
-    copy = tmp_path / "tiny.toml"
-    copy.write_text(text + "\n[demo]\nframes = 4\n")
+    copy = tiny_cube(tmp_path, output={"paraview": True, "figures": True}, demo={"frames": 4})
     (tmp_path / "out").mkdir()
     shutil.copy(db, tmp_path / "out" / "tiny.h5")
     assert main(["run", str(copy)]) == 0

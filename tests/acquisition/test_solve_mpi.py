@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-HERE = Path(__file__).resolve().parent
+from tests.acquisition import test_solve as ts
+
+ROOT = Path(__file__).resolve().parents[2]  # the repository: tests/ is a package there
 
 _SCRIPT = r"""
 import sys
-sys.path.insert(0, {here!r})
+sys.path.insert(0, {root!r})
 import numpy as np
 from mpi4py import MPI
-import importlib.util
-spec = importlib.util.spec_from_file_location("ts", {test_solve!r})
-ts = importlib.util.module_from_spec(spec); spec.loader.exec_module(ts)
+from tests.acquisition import test_solve as ts
 from ddenrich.acquisition.coarse import detail, solve_coarse
 from ddenrich.acquisition.solve import solve_fine
 
@@ -42,16 +42,9 @@ def test_shear_on_two_ranks_matches_serial(tmp_path):
     from ddenrich.acquisition.coarse import detail, solve_coarse
     from ddenrich.acquisition.solve import solve_fine
 
-    sys.path.insert(0, str(HERE))
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("ts_serial", HERE / "test_solve.py")
-    ts = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ts)
-
     out = tmp_path / "two.npz"
     script = tmp_path / "two_ranks.py"
-    script.write_text(_SCRIPT.format(here=str(HERE), test_solve=str(HERE / "test_solve.py"), out=str(out)))
+    script.write_text(_SCRIPT.format(root=str(ROOT), out=str(out)))
     mpiexec = Path(sys.executable).parent / "mpiexec"
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "MPI", "HYDRA"))}
     run = subprocess.run([str(mpiexec), "-n", "2", sys.executable, str(script)], capture_output=True, text=True, timeout=600, env=env)

@@ -13,48 +13,19 @@ from pathlib import Path
 import pytest
 
 from ddenrich.acquisition.cli import main
+from tests.scenes import press, tiny_cube
 
 pytestmark = pytest.mark.fenics
-
-CUBE = """
-[scene]
-name = "probe"
-
-[object]
-shape = "cube"
-edge = 2.0
-support = "bottom"
-material = { model = "neo-hookean", E = 1.0e5, nu = 0.3 }
-
-[mesh]
-coarse_size = 0.5
-fine_size = 0.15
-degree = 1
-
-[descriptors]
-window = 0.7
-
-[tool]
-radius = 0.3
-
-[solver]
-penalty = 50   # pinned: where the solver gives up depends on it (at 50: between 2 and 3.5 radii, what the depth probe's test needs)
-
-[[patterns]]
-kind = "press"
-depths = [0.1]
-
-[stamp]
-radius = 0.5
-resolution = 10
-"""
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("probes") / "probe.toml"
-    path.write_text(CUBE)
-    return path
+    """The tiny cube meshed finer (0.15), pressed to 0.1 at its top centre (no [sites])."""
+    return tiny_cube(tmp_path_factory.mktemp("probes"), name="probe", sites=None, patterns=[press(0.1)],
+                     # pinned: where the solver gives up depends on it (at 50: between 2 and 3.5
+                     # radii, what the depth probe's test needs)
+                     solver={"penalty": 50},
+                     stamp={"radius": 0.5, "resolution": 10}, output=None, **{"mesh.fine_size": 0.15})
 
 
 def _run(scene: Path, name: str, body: str) -> dict:

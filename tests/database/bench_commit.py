@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from builders import make_example  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
+from tests.builders import make_example  # noqa: E402
 
 from ddenrich.database import ExampleDatabase, ObjectRecord  # noqa: E402
 

@@ -16,10 +16,10 @@ import argparse
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
 
 import numpy as np  # noqa: E402
-from builders import make_example, make_object  # noqa: E402
+from tests.builders import make_example, make_object  # noqa: E402
 
 from ddenrich.database import ExampleDatabase  # noqa: E402
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ddenrich.database import ExampleDatabase
 
-HERE = Path(__file__).resolve().parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository: tests/ is a package there
 
 
 def _digest(path: Path) -> str:
@@ -28,8 +28,8 @@ def test_a_record_too_big_for_the_file_size_limit_is_refused(tmp_path, build):
     limit = path.stat().st_size + 2 * 2**20  # the copy fits; a 6 MiB stamp does not
     script = textwrap.dedent(f"""
         import resource, sys
-        sys.path.insert(0, {str(HERE)!r})
-        import builders
+        sys.path.insert(0, {str(ROOT)!r})
+        from tests import builders
         from ddenrich.database import ExampleDatabase
         resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit}))
         with ExampleDatabase.open({str(path)!r}, "a") as db:

@@ -20,6 +20,7 @@ through ``ExampleDatabase``), tests/runtime/test_bad_input.py (31 runtime inputs
 
 from __future__ import annotations
 
+import math
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -38,11 +39,13 @@ from ddenrich.database import (
     TruncatedDatabaseError,
 )
 from ddenrich.runtime import EmptyExampleSetError, Enricher, KernelWidths, NotFittedError
+from tests import builders, synthetic
+from tests.meshfiles import bad_mesh_file, tet_block, write_mesh
+from tests.reliability._helpers import snapshot
+from tests.scenes import TINY_CUBE, press, tiny_cube
 
 
-
-import ddenrich_tests_reliability_helpers as H  # noqa: E402  (registered by conftest.py)
-builders, meshing_helpers, snapshot, synthetic, tiny_scene = H.builders, H.meshing_helpers, H.snapshot, H.synthetic, H.tiny_scene
+NAN = math.nan
 
 
 # -- the table's vocabulary ----------------------------------------------------------------
@@ -84,8 +87,15 @@ class Workspace:
     root: Path
     shared: dict = field(default_factory=dict)
 
-    def scene(self, *edits, extra: str = "", solver: dict | None = None) -> Path:
-        return tiny_scene(self.root, *edits, extra=extra, solver=solver)
+    def scene(self, edit: tuple[str, str] | None = None, **overrides) -> Path:
+        """The tiny cube in the case's folder with ``overrides`` (tests/scenes.py), then the
+        text ``edit`` (old, new) applied to the file, for TOML that no override can write."""
+        path = tiny_cube(self.root, **overrides)
+        if edit is not None:
+            text = path.read_text()
+            assert edit[0] in text, f"scene edit {edit[0]!r} does not apply"
+            path.write_text(text.replace(*edit, 1))
+        return path
 
     def copy(self, name: str, as_name: str | None = None) -> Path:
         src = self.shared[name]
@@ -99,16 +109,20 @@ def acquire(path) -> list:
     return ["acquire", str(path), "--no-progress"]
 
 
-def config_case(kind: str, edit: tuple[str, str] | None, *says: str, extra: str = "", solver=None) -> Case:
-    """A bad scene config fed to `ddenrich acquire` (the command that would write): exit 2."""
-    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(*([edit] if edit else []), extra=extra,
-                                                                 solver=solver)), 2, says)])
+def config_case(kind: str, overrides: dict, *says: str, edit: tuple[str, str] | None = None) -> Case:
+    """A bad scene config (the tiny cube with ``overrides``, or a text ``edit``) fed to
+    `ddenrich acquire` (the command that would write): exit 2."""
+    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(edit, **overrides)), 2, says)])
 
 
 def mesh_scene(ws: Workspace, kind: str) -> Path:
-    """A TINY scene whose object is the user mesh file test_meshing's ``_bad(kind)`` writes."""
-    bad = meshing_helpers()._bad(ws.root, kind)
-    return ws.scene(('shape = "cube"\nedge = 2.0', f'shape = "mesh"\npath = "{bad.name}"'))
+    """The tiny cube whose object is the bad user mesh file ``bad_mesh_file(kind)`` (tests/meshfiles.py)."""
+    bad = bad_mesh_file(ws.root, kind)
+    return ws.scene(**USER_MESH, **{"object.path": bad.name})
+
+
+#: Overrides that make the tiny cube's object a user mesh (``object.path`` to be added).
+USER_MESH = {"object.shape": "mesh", "object.edge": None}
 
 
 def mesh_file_case(kind: str, *says: str) -> Case:
@@ -182,7 +196,7 @@ P0 = np.array([5 / 14, 5 / 14, 0.0])  # a vertex of the slab's top face
 
 
 def _dent(s):
-    return synthetic().dent(s.points, P0, 0.02, 0.1)
+    return synthetic.dent(s.points, P0, 0.02, 0.1)
 
 
 # -- CLI cases around the fitted database (enrich, fit) ------------------------------------
@@ -217,32 +231,29 @@ def _empty_db(ws) -> Path:
 
 def _failed_only_db(ws) -> Path:
     path = ws.root / "failed.h5"
-    b = builders()
     with ExampleDatabase.create(path, fsync=False) as db:
-        db.write_object(b.make_object())
+        db.write_object(builders.make_object())
         for i in range(3):
-            db.add_example(b.make_example(i, status="failed"))
+            db.add_example(builders.make_example(i, status="failed"))
     return path
 
 
 def _unfitted_db(ws) -> Path:
-    syn, slab = synthetic(), ws.shared["slab"]
-    contacts, loads = syn.default_grid()
-    ex, extra = syn.example_set(slab, contacts[:3], loads[:3])
-    return syn.make_database(ws.root / "unfitted.h5", slab, ex, extra)
+    slab = ws.shared["slab"]
+    contacts, loads = synthetic.default_grid()
+    ex, extra = synthetic.example_set(slab, contacts[:3], loads[:3])
+    return synthetic.make_database(ws.root / "unfitted.h5", slab, ex, extra)
 
 
 def _physics_changed(ws) -> list:
     """A database made by a scene with E = 1e5, then the scene says E = 2e5 (no --restart)."""
-    path = ws.scene(("E = 1.0e5", "E = 2.0e5"))
+    path = ws.scene(**{"object.material.E": 2.0e5})
     (ws.root / "out").mkdir()
-    b = builders()
-    (ws.root / "made").mkdir()
-    scene = tiny_scene(ws.root / "made")  # the E = 1e5 scene that made the database
+    scene = tiny_cube(ws.root / "made")  # the E = 1e5 scene that made the database
     from ddenrich.acquisition.config import load_scene
 
     with ExampleDatabase.create(ws.root / "out" / "tiny.h5", scene=load_scene(scene).to_dict(), fsync=False) as db:
-        db.add_example(b.make_example(0, obj="tiny"))
+        db.add_example(builders.make_example(0, obj="tiny"))
     return [Cli(acquire(path), 1, ("different [object] settings", "its 1 examples would not match", "--restart"))]
 
 
@@ -272,85 +283,85 @@ def point_case(kind: str, point: str, exit: int, *says: str) -> Case:
 
 CASES = [
     # ---- scene configs, through `ddenrich acquire` (nothing may be written: exit 2)
-    config_case("malformed TOML (unclosed table)", ("[mesh]", "[mesh"), "<top level>", "not valid TOML",
-                "Expected ']'", "line 12"),
-    config_case("malformed TOML (duplicate key)", ("degree = 1", "degree = 1\ndegree = 2"), "not valid TOML",
-                "Cannot overwrite a value"),
-    config_case("misspelt section", ("[mesh]", "[meshh]"), "meshh: unknown key", "did you mean 'mesh'?",
+    config_case("malformed TOML (unclosed table)", {}, "<top level>", "not valid TOML", "Expected ']'", "line 11",
+                edit=("[mesh]", "[mesh")),
+    config_case("malformed TOML (duplicate key)", {}, "not valid TOML", "Cannot overwrite a value",
+                edit=("degree = 1", "degree = 1\ndegree = 2")),
+    config_case("misspelt section", {"mesh": None, "meshh": TINY_CUBE["mesh"]}, "meshh: unknown key", "did you mean 'mesh'?",
                 "valid keys here"),
-    config_case("misspelt key", ("fine_size", "fine_sise"), "mesh.fine_sise: unknown key",
+    config_case("misspelt key", {"mesh.fine_size": None, "mesh.fine_sise": 0.25}, "mesh.fine_sise: unknown key",
                 "did you mean 'fine_size'?"),
-    config_case("misspelt material key", ("nu = 0.3", "nuu = 0.3"), "object.material.nuu: unknown key",
+    config_case("misspelt material key", {"object.material.nu": None, "object.material.nuu": 0.3}, "object.material.nuu: unknown key",
                 "did you mean 'nu'?"),
-    config_case("unknown shape", ('shape = "cube"', 'shape = "cubee"'), "object.shape", "expected one of",
+    config_case("unknown shape", {"object.shape": "cubee"}, "object.shape", "expected one of",
                 "'mesh'", "got 'cubee'", "did you mean 'cube'?"),
-    config_case("unknown pattern", ('kind = "press"', 'kind = "pres"'), "patterns[0].kind",
+    config_case("unknown pattern", {"patterns": [{"kind": "pres", "depths": [0.05, 0.1]}]}, "patterns[0].kind",
                 "expected one of 'press', 'shear', 'probe'", "got 'pres'", "did you mean 'press'?"),
-    config_case("string for a number", ("coarse_size = 0.5", 'coarse_size = "big"'), "mesh.coarse_size",
+    config_case("string for a number", {"mesh.coarse_size": "big"}, "mesh.coarse_size",
                 "expected a number", "got 'big'"),
-    config_case("float for an integer", ("resolution = 12", "resolution = 12.5"), "stamp.resolution",
+    config_case("float for an integer", {"stamp.resolution": 12.5}, "stamp.resolution",
                 "expected an integer", "got 12.5"),
-    config_case("string for a boolean", ("paraview = false", 'paraview = "no"'), "output.paraview",
+    config_case("string for a boolean", {"output.paraview": "no"}, "output.paraview",
                 "expected true or false", "got 'no'"),
-    config_case("point of two coordinates", ("[0.0, 0.0, 2.0], [0.5", "[0.0, 0.0], [0.5"), "sites.points[0]",
+    config_case("point of two coordinates", {"sites.points": [[0.0, 0.0], [0.5, 0.25, 2.0]]}, "sites.points[0]",
                 "expected a list of 3 numbers", "got 2 entries"),
-    config_case("list for a number", ("window = 0.7", "window = [0.7]"), "descriptors.window",
+    config_case("list for a number", {"descriptors.window": [0.7]}, "descriptors.window",
                 "expected a number", "got [0.7]"),
-    config_case("negative size", ("edge = 2.0", "edge = -2.0"), "object.edge", "expected a value > 0", "got -2.0"),
-    config_case("zero element size", ("fine_size = 0.25", "fine_size = 0"), "mesh.fine_size",
+    config_case("negative size", {"object.edge": -2.0}, "object.edge", "expected a value > 0", "got -2.0"),
+    config_case("zero element size", {"mesh.fine_size": 0}, "mesh.fine_size",
                 "expected a value > 0", "got 0"),
-    config_case("NaN element size", ("coarse_size = 0.5", "coarse_size = nan"), "mesh.coarse_size",
+    config_case("NaN element size", {"mesh.coarse_size": NAN}, "mesh.coarse_size",
                 "expected a finite number", "got nan"),
-    config_case("negative modulus", ("E = 1.0e5", "E = -1.0e5"), "object.material.E", "expected a value > 0",
+    config_case("negative modulus", {"object.material.E": -1.0e5}, "object.material.E", "expected a value > 0",
                 "got -100000.0"),
-    config_case("zero modulus", ("E = 1.0e5", "E = 0"), "object.material.E", "expected a value > 0", "got 0"),
-    config_case("NaN modulus", ("E = 1.0e5", "E = nan"), "object.material.E", "expected a finite number", "got nan"),
-    config_case("infinite modulus", ("E = 1.0e5", "E = inf"), "object.material.E", "expected a finite number",
+    config_case("zero modulus", {"object.material.E": 0}, "object.material.E", "expected a value > 0", "got 0"),
+    config_case("NaN modulus", {"object.material.E": NAN}, "object.material.E", "expected a finite number", "got nan"),
+    config_case("infinite modulus", {"object.material.E": math.inf}, "object.material.E", "expected a finite number",
                 "got inf"),
-    config_case("Poisson ratio 0.5", ("nu = 0.3", "nu = 0.5"), "object.material.nu",
+    config_case("Poisson ratio 0.5", {"object.material.nu": 0.5}, "object.material.nu",
                 "expected a value in (-1.0, 0.5)", "got 0.5"),
-    config_case("Poisson ratio above 0.5", ("nu = 0.3", "nu = 0.7"), "object.material.nu",
+    config_case("Poisson ratio above 0.5", {"object.material.nu": 0.7}, "object.material.nu",
                 "expected a value in (-1.0, 0.5)", "got 0.7"),
-    config_case("NaN Poisson ratio", ("nu = 0.3", "nu = nan"), "object.material.nu", "expected a finite number"),
-    config_case("negative depth", ("depths = [0.05, 0.1]", "depths = [-0.05, 0.1]"), "patterns[0].depths",
+    config_case("NaN Poisson ratio", {"object.material.nu": NAN}, "object.material.nu", "expected a finite number"),
+    config_case("negative depth", {"patterns": [press(-0.05, 0.1)]}, "patterns[0].depths",
                 "expected a value > 0", "got [-0.05, 0.1]"),
-    config_case("zero depth", ("depths = [0.05, 0.1]", "depths = [0.0, 0.1]"), "patterns[0].depths",
+    config_case("zero depth", {"patterns": [press(0.0, 0.1)]}, "patterns[0].depths",
                 "expected a value > 0", "got [0.0, 0.1]"),
-    config_case("NaN depth", ("depths = [0.05, 0.1]", "depths = [0.05, nan]"), "patterns[0].depths[1]",
+    config_case("NaN depth", {"patterns": [press(0.05, NAN)]}, "patterns[0].depths[1]",
                 "expected a finite number", "got nan"),
-    config_case("depth through the object", ("depths = [0.05, 0.1]", "depths = [0.05, 2.5]"), "patterns[0]",
+    config_case("depth through the object", {"patterns": [press(0.05, 2.5)]}, "patterns[0]",
                 "expected depths smaller than the object's smallest extent (2.0)", "got 2.5"),
-    config_case("depths not increasing", ("depths = [0.05, 0.1]", "depths = [0.1, 0.05]"), "patterns[0].depths",
+    config_case("depths not increasing", {"patterns": [press(0.1, 0.05)]}, "patterns[0].depths",
                 "expected strictly increasing values", "got [0.1, 0.05]"),
-    config_case("no depths", ("depths = [0.05, 0.1]", "depths = []"), "patterns[0].depths",
+    config_case("no depths", {"patterns": [press()]}, "patterns[0].depths",
                 "expected at least one entry", "got []"),
-    config_case("negative window width", ("window = 0.7", "window = -0.7"), "descriptors.window",
+    config_case("negative window width", {"descriptors.window": -0.7}, "descriptors.window",
                 "expected a value > 0", "got -0.7"),
-    config_case("NaN window width", ("window = 0.7", "window = nan"), "descriptors.window",
+    config_case("NaN window width", {"descriptors.window": NAN}, "descriptors.window",
                 "expected a finite number", "got nan"),
-    config_case("zero tool radius", ("radius = 0.3", "radius = 0.0"), "tool.radius", "expected a value > 0",
+    config_case("zero tool radius", {"tool.radius": 0.0}, "tool.radius", "expected a value > 0",
                 "got 0.0"),
-    config_case("stamp radius larger than the object", ("radius = 0.6", "radius = 3.0"), "stamp.radius",
+    config_case("stamp radius larger than the object", {"stamp.radius": 3.0}, "stamp.radius",
                 "expected a stamp radius smaller than the object (2.0)", "got 3.0"),
-    config_case("stamp grid too coarse", ("resolution = 12", "resolution = 2"), "stamp.resolution",
+    config_case("stamp grid too coarse", {"stamp.resolution": 2}, "stamp.resolution",
                 "expected a value in [4, 1024]", "got 2"),
-    config_case("fine mesh coarser than coarse", ("fine_size = 0.25", "fine_size = 0.75"), "mesh.fine_size",
+    config_case("fine mesh coarser than coarse", {"mesh.fine_size": 0.75}, "mesh.fine_size",
                 "expected fine_size <= coarse_size (0.5)", "got 0.75"),
-    config_case("coarse mesh larger than the object", ("coarse_size = 0.5", "coarse_size = 1.5"),
+    config_case("coarse mesh larger than the object", {"mesh.coarse_size": 1.5},
                 "mesh.coarse_size", "expected coarse_size <= half the smallest extent (1.0)", "got 1.5"),
-    config_case("missing required key", ("radius = 0.6\n", ""), "stamp.radius", "missing required key"),
-    config_case("no patterns", ('[[patterns]]\nkind = "press"\ndepths = [0.05, 0.1]\n', ""), "patterns",
+    config_case("missing required key", {"stamp.radius": None}, "stamp.radius", "missing required key"),
+    config_case("no patterns", {"patterns": None}, "patterns",
                 "missing required key"),
-    config_case("kernel width range reversed", None, "fit.sigma_rho", "expected [min, max] with min < max",
-                "got [1.0, 0.1]", extra="\n[fit]\nsigma_rho = [1.0, 0.1]\n"),
-    config_case("NaN kernel width", None, "fit.sigma_u[0]", "expected a finite number", "got nan",
-                extra="\n[fit]\nsigma_u = [nan, 1.0]\n"),
-    config_case("solver floor above the first step", None, "solver.min_step",
-                "expected min_step <= initial_step (0.25)", "got 0.5", solver={"min_step": 0.5}),
-    config_case("layers thicker than the object", ('support = "bottom"', 'support = "bottom"\nlayers = '
-                '[{ name = "skin", thickness = 1.5, material = { E = 1e5, nu = 0.3 } }]'), "object.layers",
+    config_case("kernel width range reversed", {"fit.sigma_rho": [1.0, 0.1]}, "fit.sigma_rho",
+                "expected [min, max] with min < max", "got [1.0, 0.1]"),
+    config_case("NaN kernel width", {"fit.sigma_u": [NAN, 1.0]}, "fit.sigma_u[0]", "expected a finite number",
+                "got nan"),
+    config_case("solver floor above the first step", {"solver.min_step": 0.5}, "solver.min_step",
+                "expected min_step <= initial_step (0.25)", "got 0.5"),
+    config_case("layers thicker than the object",
+                {"object.layers": [{"name": "skin", "thickness": 1.5, "material": {"E": 1e5, "nu": 0.3}}]}, "object.layers",
                 "expected layers thinner in total than half the smallest extent (1.0)", "got 1.5"),
-    config_case("scene name with a space", ('name = "tiny"', 'name = "ti ny"'), "scene.name",
+    config_case("scene name with a space", {"scene.name": "ti ny"}, "scene.name",
                 "expected a name of letters, digits", "got 'ti ny'"),
     Case("missing scene file", "config",
          lambda ws: [Cli(acquire(ws.root / "nothere.toml"), 2, ("scene config", "nothere.toml", "does not exist")),
@@ -476,9 +487,9 @@ def shared(tmp_path_factory, fitted_db, slab):
 
 @pytest.fixture(scope="module")
 def segmented(tmp_path_factory):
-    """The TINY scene segmented (its object in a database, no solve)."""
+    """The tiny cube segmented (its object in a database, no solve)."""
     folder = tmp_path_factory.mktemp("segmented")
-    assert main(["segment", str(tiny_scene(folder))]) == 0
+    assert main(["segment", str(tiny_cube(folder))]) == 0
     return folder / "out" / "tiny.h5"
 
 
@@ -519,11 +530,9 @@ def test_the_catalogue_has_at_least_30_kinds():
 
 @pytest.mark.fenics
 def test_a_valid_user_mesh_passes_the_same_checks(tmp_path, capsys):
-    """The control: the mesh-file checks accept a good file (test_meshing's 6-tet block)."""
-    m = meshing_helpers()
-    nodes, tets = m._tet_block()
-    m._write(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
-    scene = tiny_scene(tmp_path, ('shape = "cube"\nedge = 2.0', 'shape = "mesh"\npath = "block.vtu"'),
-                       ("coarse_size = 0.5", "coarse_size = 1.0"))
+    """The control: the mesh-file checks accept a good file (tests/meshfiles.py's 6-tet block)."""
+    nodes, tets = tet_block()
+    write_mesh(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
+    scene = tiny_cube(tmp_path, **USER_MESH, **{"object.path": "block.vtu", "mesh.coarse_size": 1.0})
     assert main(["check", str(scene)]) == 0
     assert "valid scene 'tiny'" in capsys.readouterr().out

@@ -25,22 +25,20 @@ import pytest
 from ddenrich.acquisition.cli import main
 from ddenrich.acquisition.pipeline import INTERRUPT_GRACE, check_output_dir
 from ddenrich.database import ExampleDatabase
+from tests.reliability._helpers import snapshot
+from tests.scenes import TINY_CUBE, press, tiny_cube
 
 pytestmark = pytest.mark.fenics
 
 VENV_BIN = Path(sys.executable).parent
 
-
-import ddenrich_tests_reliability_helpers as H  # noqa: E402  (registered by conftest.py)
-
-THREE_POINTS = ("points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0]]",
-                "points = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0], [-0.5, 0.5, 2.0]]")
+THREE_POINTS = [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0], [-0.5, 0.5, 2.0]]
 #: small fixed load steps make each task last long enough to be interrupted in the middle
 SLOW = {"penalty": 200, "initial_step": 0.0125, "max_step": 0.0125}
 
 
 def slow_scene(folder: Path) -> Path:
-    return H.tiny_scene(folder, THREE_POINTS, regions=3, solver=SLOW)
+    return tiny_cube(folder, sites={"regions": 3, "points": THREE_POINTS}, solver=SLOW)
 
 
 def keys_by_site(db_path) -> dict:
@@ -206,7 +204,7 @@ def test_too_little_free_space_is_reported_before_solving(tmp_path):
 
 
 def test_a_disk_that_takes_no_byte_is_reported_before_solving(tmp_path):
-    scene = H.tiny_scene(tmp_path)
+    scene = tiny_cube(tmp_path)
     t0 = time.perf_counter()
     run = limited(tmp_path, 0, "acquire", scene, "--no-progress")
     assert run.returncode == 1, run.stdout + run.stderr
@@ -218,18 +216,17 @@ def test_a_disk_that_takes_no_byte_is_reported_before_solving(tmp_path):
 def test_a_disk_full_at_a_commit_loses_nothing_and_the_rerun_resumes(tmp_path):
     """The database holds pattern 0; pattern 1 is added, and the process may not write a file
     64 KiB larger than the database: the commit is refused cleanly (not an HDF5 crash)."""
-    first = H.tiny_scene(tmp_path, name="first.toml", solver={"penalty": 200})
+    first = tiny_cube(tmp_path, file="first.toml")
     assert main(["acquire", str(first), "--no-progress"]) == 0
     db_path = tmp_path / "out" / "tiny.h5"
-    before = H.snapshot(tmp_path / "out")
-    more = H.tiny_scene(tmp_path, ("[stamp]", '[[patterns]]\nkind = "press"\ndepths = [0.15]\n\n[stamp]'),
-                        name="more.toml", solver={"penalty": 200})
+    before = snapshot(tmp_path / "out")
+    more = tiny_cube(tmp_path, file="more.toml", patterns=TINY_CUBE["patterns"] + [press(0.15)])
     run = limited(tmp_path, db_path.stat().st_size + 2**16, "acquire", more, "--no-progress")
     assert run.returncode == 1, run.stdout + run.stderr
     assert "Segmentation fault" not in run.stderr and run.returncode != -signal.SIGSEGV
     assert "not enough room for a commit" in run.stderr and str(db_path.parent) in run.stderr
     assert "ulimit -f" in run.stderr and "rerun the same command to resume" in run.stderr
-    after = H.snapshot(tmp_path / "out")
+    after = snapshot(tmp_path / "out")
     assert after["tiny.h5"] == before["tiny.h5"]  # not a byte of the database changed
     _no_strays(db_path.parent)
 
@@ -263,7 +260,7 @@ def _cannot_mkdir(parent: str) -> bool:
 
 def test_an_unwritable_output_folder_is_reported_before_solving(tmp_path, capsys):
     out = _unwritable(tmp_path)
-    scene = H.tiny_scene(tmp_path, (f'output = "{tmp_path / "out"}"', f'output = "{out}"'))
+    scene = tiny_cube(tmp_path, **{"scene.output": str(out)})
     t0 = time.perf_counter()
     assert main(["acquire", str(scene), "--no-progress"]) == 1
     err = capsys.readouterr().err

@@ -46,10 +46,8 @@ from ddenrich.descriptors import (
 )
 from ddenrich.descriptors.synthetic import box_tet_mesh
 from ddenrich.runtime import Enricher
+from tests import synthetic
 
-
-
-import ddenrich_tests_reliability_helpers as H  # noqa: E402  (registered by conftest.py)
 SETTINGS = settings(max_examples=30, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
@@ -231,7 +229,7 @@ def bound(enricher, slab):
 
 
 def _dent(points, p, depth, width, drag):
-    return H.synthetic().dent(points, p, depth, width, drag)
+    return synthetic.dent(points, p, depth, width, drag)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,

@@ -2,7 +2,7 @@
 diagnostics, the batch goes on, `ddenrich inspect --failed` lists it, and a rerun with
 repaired robustness settings and ``--retry-failed`` solves only the failed tasks.
 
-Real gmsh meshes, DOLFINx solves and HDF5 files on the TINY scene of test_pipeline.py
+Real gmsh meshes, DOLFINx solves and HDF5 files on the tiny cube of tests/scenes.py
 (``[solver] penalty = 200`` so that its coarse P1 mesh resolves the contact).
 
 The failure is made certain rather than likely: Newton gets one iteration per load step
@@ -24,19 +24,18 @@ import pytest
 from ddenrich.acquisition.cli import main
 from ddenrich.acquisition.pipeline import SOLVER_ROBUSTNESS_KEYS
 from ddenrich.database import ExampleDatabase
+from tests.reliability._helpers import snapshot
+from tests.scenes import TINY_CUBE, press, tiny_cube
 
 pytestmark = pytest.mark.fenics
 
-
-import ddenrich_tests_reliability_helpers as H  # noqa: E402  (registered by conftest.py)
-
-SECOND_PATTERN = ("[stamp]", '[[patterns]]\nkind = "press"\ndepths = [0.15]\n\n[stamp]')
 HOPELESS = {"max_newton": 1, "initial_step": 0.125, "min_step": 0.03125}
 
 
 def scene(folder: Path, *, second: bool, solver: dict | None = None, name: str = "tiny.toml") -> Path:
-    edits = [SECOND_PATTERN] if second else []
-    return H.tiny_scene(folder, *edits, name=name, solver={"penalty": 200, **(solver or {})})
+    """The tiny cube (its second pattern a press to 0.15), with these [solver] keys."""
+    patterns = TINY_CUBE["patterns"] + [press(0.15)] if second else TINY_CUBE["patterns"]
+    return tiny_cube(folder, file=name, patterns=patterns, **{f"solver.{k}": v for k, v in (solver or {}).items()})
 
 
 def test_hopeless_settings_are_robustness_keys():
@@ -123,12 +122,12 @@ def test_inspect_lists_the_failures_with_diagnostics(failed_run, capsys):
 
 
 def test_a_plain_rerun_skips_the_failed_tasks_and_says_so(failed_run, capsys):
-    before = H.snapshot(failed_run["db"].parent)
+    before = snapshot(failed_run["db"].parent)
     assert main(["acquire", str(failed_run["hopeless"]), "--no-progress"]) == 1  # failures remain
     out = capsys.readouterr().out
     assert "0 tasks solved, 0 failed, 4 skipped" in out
     assert "2 skipped task(s) are stored as failed" in out and "--retry-failed" in out
-    after = H.snapshot(failed_run["db"].parent)
+    after = snapshot(failed_run["db"].parent)
     assert after["tiny.h5"] == before["tiny.h5"]  # nothing retried, nothing written
 
 

@@ -2,30 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
-import numpy as np
 import pytest
 
-HERE = Path(__file__).parent
-
-
-def load_synthetic():
-    """The helper module ``_synthetic.py`` (loaded by path: pytest runs with importlib mode)."""
-    name = "ddenrich_tests_runtime_synthetic"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, HERE / "_synthetic.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+from tests import synthetic
 
 
 @pytest.fixture(scope="session")
 def syn():
-    return load_synthetic()
+    """The helper module tests/synthetic.py (slab, example sets, databases)."""
+    return synthetic
 
 
 @pytest.fixture(scope="session")
