@@ -3,13 +3,19 @@
 ``main(argv=None) -> int`` parses the arguments and runs one subcommand. Each subcommand
 is a module of :mod:`ddenrich.acquisition.commands` with ``NAME``, ``HELP``,
 ``add_args(parser)`` and ``run(args) -> int``. Library code raises; this is the only
-place where exceptions become messages and exit codes:
+place where exceptions become messages and exit codes, through one table (:data:`FAULTS`),
+the same for every command:
 
-    0  success        1  the work failed (a solve, a file)     2  bad input (config, arguments)
+    0  success
+    1  the work failed: a solve, a database or mesh file that cannot be read or written,
+       no room on the disk (ValueError, TypeError, OSError, RuntimeError)
+    2  bad input: the scene config (ConfigError), the arguments (UsageError: a bad value, a
+       point or contact off the object's surface), a named path that does not exist
     130  interrupted (Ctrl-C); rerunning the same command resumes
 
 argparse's own errors (an unknown option, ``--frames abc``) are returned as 2, not raised
-as SystemExit, so in-process callers always get an exit code. Set DDENRICH_TRACEBACK=1 to print the full traceback of an error.
+as SystemExit, so in-process callers always get an exit code. Set DDENRICH_TRACEBACK=1 to
+print the full traceback of an error.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import importlib
 import os
 import sys
 import traceback
+from dataclasses import dataclass
 
 from ._schema import ConfigError, UsageError
 
@@ -38,6 +45,36 @@ COMMANDS = {
 }
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A class of faults: the exceptions it covers, its exit code and its message
+    (``{command}``: the subcommand, ``{err}``: the exception's message)."""
+
+    name: str
+    errors: tuple
+    exit: int
+    message: str
+
+
+#: One exit code per fault class, for every command. The first row that matches an
+#: exception wins (ConfigError and UsageError are ValueErrors, so they come first); an
+#: exception no row matches is a bug and propagates with its traceback.
+FAULTS = (
+    Fault("interrupted", (KeyboardInterrupt,), EXIT_INTERRUPTED,
+          "\nddenrich {command}: interrupted; finished work is saved. Rerun the same command to resume."),
+    Fault("bad config", (ConfigError,), EXIT_USAGE, "ddenrich {command}: config error: {err}"),
+    Fault("bad input", (UsageError, FileNotFoundError, IsADirectoryError, NotADirectoryError), EXIT_USAGE,
+          "ddenrich {command}: {err}"),
+    Fault("work failed", (ValueError, TypeError, OSError, RuntimeError), EXIT_FAILED,
+          "ddenrich {command}: error: {err}"),
+)
+
+
+def fault_of(err: BaseException) -> Fault | None:
+    """The row of :data:`FAULTS` that covers ``err`` (None: not a fault the CLI reports)."""
+    return next((f for f in FAULTS if isinstance(err, f.errors)), None)
 
 
 def _available_commands() -> dict[str, object]:
@@ -99,19 +136,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args._run(args) or EXIT_OK)
-    except ConfigError as err:
-        _error(f"ddenrich {args.command}: config error: {err}")
-        return EXIT_USAGE
-    except (UsageError, FileNotFoundError, IsADirectoryError, NotADirectoryError) as err:
-        _error(f"ddenrich {args.command}: {err}")
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        _error(f"\nddenrich {args.command}: interrupted; finished work is saved. "
-               "Rerun the same command to resume.")
-        return EXIT_INTERRUPTED
-    except (ValueError, TypeError, OSError, RuntimeError) as err:
-        _error(f"ddenrich {args.command}: error: {err}")
-        return EXIT_FAILED
+    except BaseException as err:
+        fault = fault_of(err)
+        if fault is None:
+            raise
+        _error(fault.message.format(command=args.command, err=err))
+        return fault.exit
 
 
 if __name__ == "__main__":

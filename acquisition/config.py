@@ -240,6 +240,7 @@ class SceneConfig:
                 for depth in _depths(pattern):
                     if depth >= min(extent):
                         yield f"patterns[{i}]", f"expected depths smaller than the object's smallest extent ({min(extent)}), got {depth}"
+            yield from tool_size_errors(self, extent)
 
     @property
     def output_dir(self) -> Path:
@@ -258,6 +259,27 @@ class SceneConfig:
 
     def to_dict(self) -> dict:
         return to_dict(self)
+
+
+#: The largest tool radius, as a fraction of the object's smallest extent (see tool_size_errors).
+MAX_TOOL_FRACTION = 0.5
+
+
+def tool_size_errors(cfg: SceneConfig, extent) -> list[tuple[str, str]]:
+    """(key, message) for each rigid tool larger than the object allows.
+
+    A tool radius (``tool.radius``, and a probe's ``patterns[i].tip_radius``, which replaces
+    it) must be at most ``MAX_TOOL_FRACTION`` = half the object's smallest extent (of its
+    bounding box, ``extent`` (3,)): a larger sphere no longer makes a local contact (a
+    5 m ball on a 0.4 m pillow presses the whole face at once) and its detail cannot fit
+    a stamp. Used by the config's own checks (generated shapes) and, for a user mesh, by
+    :func:`ddenrich.acquisition.pipeline.check_inputs` once the file is read.
+    """
+    limit = MAX_TOOL_FRACTION * min(extent)
+    tools = [("tool.radius", getattr(cfg.tool.params, "radius", None))]
+    tools += [(f"patterns[{i}].tip_radius", getattr(p.params, "tip_radius", None)) for i, p in enumerate(cfg.patterns)]
+    return [(key, f"expected a tool radius <= half the object's smallest extent ({limit}), got {r}")
+            for key, r in tools if r is not None and r > limit]
 
 
 def _depths(pattern: PatternConfig) -> tuple[float, ...]:
@@ -311,7 +333,35 @@ def _markdown_reference() -> str:
     ]
     for key, tp, default, doc in describe(SceneConfig):
         lines.append(f"| `{key}` | {tp} | `{default}` | {doc} |")
+    lines += ["", "## Checks across keys", "",
+              "Besides each key's own type and range, a scene is refused (exit 2, the message names the key) "
+              "when one of these fails. The extent is the object's bounding box (a generated shape's from its "
+              "keys; a user mesh's once `ddenrich check`, `mesh`, `segment` or `acquire` reads the file).", "",
+              "| key | rule |", "|---|---|"]
+    lines += [f"| `{key}` | {rule} |" for key, rule in CROSS_CHECKS]
     return "\n".join(lines) + "\n"
+
+
+#: The checks that relate several keys (documented in docs/CONFIG.md; each is done by a
+#: ``_validate`` above or by :func:`tool_size_errors`).
+CROSS_CHECKS = (
+    ("mesh.fine_size", "at most `mesh.coarse_size`"),
+    ("mesh.coarse_size", "at most half the object's smallest extent"),
+    ("stamp.radius", "smaller than the object's largest extent"),
+    ("patterns[i].depths", "every depth (and a shear's `depth`) smaller than the object's smallest extent"),
+    ("tool.radius", f"at most {MAX_TOOL_FRACTION:g} x the object's smallest extent (half the thickness of a "
+                    "flat object): a larger sphere presses a whole face at once, not a local contact; e.g. on "
+                    "the 0.4 x 0.3 x 0.12 pillow at most 0.06"),
+    ("patterns[i].tip_radius", "a probe's tip radius replaces `tool.radius` and obeys the same bound"),
+    ("object.layers", "thinner in total than half the object's smallest extent; distinct names"),
+    ("object.fillet", "below half the smallest edge (pillow, cube)"),
+    ("object.cut", "its centre on the top face, its depth below the height (pillow)"),
+    ("object.width, object.rim_height, object.concavity", "width < outer_radius, rim_height < height, the upper "
+                                                          "surface above z = 0 (meniscus)"),
+    ("sites.restrict.box", "x0 < x1, y0 < y1, z0 < z1"),
+    ("solver.min_step", "at most `solver.initial_step`, which is at most `solver.max_step`"),
+    ("fit.sigma_rho, fit.sigma_u", "`[min, max]` with min < max"),
+)
 
 
 if __name__ == "__main__":

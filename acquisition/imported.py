@@ -135,7 +135,7 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     dist = np.linalg.norm(S - contact, axis=1)
     v = int(np.argmin(dist))
     if dist[v] > cfg.mesh.coarse_size:
-        raise ValueError(f"--contact: expected a point on the rest surface (within mesh.coarse_size = "
+        raise UsageError(f"--contact: expected a point on the rest surface (within mesh.coarse_size = "
                          f"{cfg.mesh.coarse_size:g}), got {contact.tolist()}, {dist[v]:.4g} {cfg.scene.units} "
                          "from the surface")
     p, n = S[v], rec.surface_normals[v]

@@ -113,22 +113,28 @@ def check_inputs(cfg: SceneConfig) -> None:
     For ``object.shape = "mesh"`` the mesh file is read and checked as the meshing stage
     will (:func:`ddenrich.acquisition.meshing.load_mesh`: it exists, is not empty, is a
     volume mesh, has no inverted or degenerate cells, a manifold boundary, the support
-    group, cells above ``mesh.min_quality``). Writes nothing. Raises
-    :class:`~ddenrich.acquisition.config.ConfigError` at ``object.path``.
+    group, cells above ``mesh.min_quality``), and the tool must fit the mesh's bounding box
+    (:func:`~ddenrich.acquisition.config.tool_size_errors`). Writes nothing. Raises
+    :class:`~ddenrich.acquisition.config.ConfigError` at ``object.path`` (or the tool's key).
     """
     if cfg.object.shape != "mesh":
         return
     from ._fenics import MPI
     from ._schema import ConfigError
+    from .config import tool_size_errors
     from .meshing import MeshError, load_mesh
 
     params = cfg.object.params
+    source = str(cfg.source) if cfg.source is not None else None
     try:
-        load_mesh(cfg.resolve(params.path), MPI.COMM_SELF, support=cfg.object.support, scale=params.scale,
-                  min_quality=cfg.mesh.min_quality)
+        data = load_mesh(cfg.resolve(params.path), MPI.COMM_SELF, support=cfg.object.support, scale=params.scale,
+                         min_quality=cfg.mesh.min_quality)
     except (FileNotFoundError, MeshError) as err:
         raise ConfigError("object.path", f"expected a readable, valid volume mesh file, got {params.path!r}: {err}",
-                          str(cfg.source) if cfg.source is not None else None) from None
+                          source) from None
+    x = data.mesh.geometry.x
+    for key, message in tool_size_errors(cfg, tuple(x.max(axis=0) - x.min(axis=0))):
+        raise ConfigError(key, message, source)
 
 
 # -- database ----------------------------------------------------------------------------
@@ -397,10 +403,15 @@ class Task:
 
 
 def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
-    """Every (acquisition point, pattern) of the scene, in a fixed order."""
+    """Every (acquisition point, pattern) of the scene, in a fixed order; a vertex listed twice
+    (a segmentation stored before duplicates were merged) is planned once."""
     tasks = []
+    seen = set()
     for site, v in enumerate(record.acquisition_vertices):
         v = int(v)
+        if v in seen:
+            continue
+        seen.add(v)
         for pi, pattern in enumerate(cfg.patterns):
             keys = example_keys(record.name, v, pi, pattern)
             axis = record.site_frames[v][:, 0] if record.site_frames is not None else None
@@ -567,6 +578,8 @@ class AcquireSummary:
     skipped_failed: int = 0
     examples_ok: int = 0
     examples_failed: int = 0
+    held_ok: int = 0
+    held_failed: int = 0
     seconds: float = 0.0
     interrupted: bool = False
     failures: list = field(default_factory=list)
@@ -577,7 +590,8 @@ class AcquireSummary:
             f"acquisition: {self.done} tasks solved, {self.failed} failed, {self.skipped} skipped "
             f"(already in the database) of {self.tasks}; {self.examples_ok} examples ok, "
             f"{self.examples_failed} failed; {format_seconds(self.seconds)} on {self.groups} group(s)",
-            f"database: {self.database}",
+            f"database: {self.database} holds {self.held_ok + self.held_failed} examples "
+            f"({self.held_ok} ok, {self.held_failed} failed)",
         ]
         for f in self.failures:
             lines.append(f"  failed: {f}")
@@ -748,6 +762,8 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
             if rank0:
                 drain(True, others)
         group.Free()
+        if rank0:
+            summary.held_ok, summary.held_failed = len(db.select("ok")), len(db.select("failed"))
     finally:
         if db is not None:
             db.close()

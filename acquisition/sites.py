@@ -12,7 +12,9 @@ over centroids ``c``. Regions are only a guide for where to acquire examples (th
 method never uses them): per region the acquisition point is the surface vertex whose
 descriptor is nearest the region's centroid, optionally restricted to a box or a named
 surface group; explicit points in the config override the choice and are snapped to the
-nearest surface vertex.
+nearest surface vertex. Explicit points that snap to the same vertex (the same point given
+twice, or two points closer together than the mesh) are one acquisition point: the first is
+kept and a :class:`DuplicateSiteWarning` names the others.
 
 Choosing k (``sites.regions = "auto"``), ``sites.criterion``:
 
@@ -30,6 +32,7 @@ that need them.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,9 +44,15 @@ __all__ = [
     "choose_k",
     "moment_polynomial_angle",
     "snap_to_vertices",
+    "merge_duplicate_points",
+    "DuplicateSiteWarning",
     "write_segmentation_vtu",
     "plot_segmentation",
 ]
+
+class DuplicateSiteWarning(UserWarning):
+    """Explicit ``sites.points`` that snap to one surface vertex: it is acquired once."""
+
 
 #: Silhouette scores are estimated on at most this many vertices (seeded subsample).
 SILHOUETTE_SAMPLE = 4000
@@ -93,6 +102,9 @@ class Segmentation:
     snap_distances : ndarray of shape (A,)
         Distance from an explicit ``sites.points`` entry to the vertex it was snapped to
         (0 for points chosen by the clustering).
+    point_indices : ndarray of int, shape (A,), or None
+        The ``sites.points`` entry of each acquisition point (entries that snapped to an
+        earlier entry's vertex are merged into it); None when the clustering chose them.
     allowed : ndarray of bool, shape (S,)
         The vertices acquisition points could be chosen from (the restriction).
     skipped_regions : tuple of int
@@ -115,6 +127,7 @@ class Segmentation:
     acquisition_points: np.ndarray = None
     acquisition_regions: np.ndarray = None
     snap_distances: np.ndarray = None
+    point_indices: np.ndarray | None = None
     allowed: np.ndarray = None
     skipped_regions: tuple = ()
     reoriented: np.ndarray = None
@@ -236,8 +249,11 @@ def segment_sites(
 
     if sites_cfg.points:
         ids, dist = snap_to_vertices(P, np.asarray(sites_cfg.points, dtype=np.float64))
+        given = merge_duplicate_points(ids, sites_cfg.points, P)
+        ids, dist = ids[given], dist[given]
         skipped = ()
     else:
+        given = None
         ids, skipped = _nearest_to_centroids(vectors, labels, centroids, mask)
         dist = np.zeros(len(ids))
         if len(ids) == 0:
@@ -248,7 +264,7 @@ def segment_sites(
         labels=labels, vectors=vectors, frames=frames, rules=rules, k=k, centroids=centroids,
         inertia=float(inertia), criterion=criterion, scores=scores, inertias=inertias,
         acquisition_vertices=ids, acquisition_points=P[ids].copy(), acquisition_regions=labels[ids].copy(),
-        snap_distances=dist, allowed=mask, skipped_regions=tuple(skipped), reoriented=reoriented,
+        snap_distances=dist, point_indices=given, allowed=mask, skipped_regions=tuple(skipped), reoriented=reoriented,
     )
 
 
@@ -374,6 +390,45 @@ def snap_to_vertices(surface_points, targets):
     for a, t in enumerate(T):
         ids[a] = np.argmin(((P - t) ** 2).sum(1))
     return ids, np.linalg.norm(P[ids] - T, axis=1)
+
+
+def merge_duplicate_points(ids, points, surface_points) -> np.ndarray:
+    """The explicit points to keep: the first of those that snapped to the same surface vertex.
+
+    Parameters
+    ----------
+    ids : ndarray of int, shape (A,)
+        The vertex each ``sites.points`` entry snapped to (:func:`snap_to_vertices`).
+    points : sequence of (3,)
+        The ``sites.points`` entries, as given (named in the warning).
+    surface_points : ndarray of shape (S, 3)
+
+    Returns
+    -------
+    ndarray of int, shape (A',)
+        Indices into ``points`` of the kept entries, increasing (one per distinct vertex).
+
+    Warns
+    -----
+    DuplicateSiteWarning
+        Naming each dropped entry (its index and value), the entry it duplicates and the vertex.
+    """
+    ids = np.asarray(ids, dtype=np.int64)
+    first: dict[int, int] = {}
+    keep, notes = [], []
+    for a, v in enumerate(ids.tolist()):
+        if v in first:
+            b = first[v]
+            x = surface_points[v]
+            notes.append(f"sites.points[{a}] = {list(points[a])} snaps to the same surface vertex {v} "
+                         f"({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}) as sites.points[{b}] = {list(points[b])}")
+        else:
+            first[v] = a
+            keep.append(a)
+    if notes:
+        warnings.warn("; ".join(notes) + f"; each vertex is acquired once ({len(keep)} acquisition points "
+                      f"from {len(ids)} given)", DuplicateSiteWarning, stacklevel=3)
+    return np.asarray(keep, dtype=np.int64)
 
 
 # -- outputs for people -----------------------------------------------------------------

@@ -14,7 +14,6 @@ entry points each kind is fed through. Nothing here is imported by the package.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import re
 import subprocess
 import sys
@@ -90,14 +89,11 @@ def categorise(ids: list[str]) -> dict[str, list[str]]:
 
 def catalogue() -> Counter:
     """Kinds of the bad-input catalogue by category (its ``CASES`` table)."""
-    folder = ROOT / "tests" / "reliability"
-    for name, path in (("ddenrich_tests_reliability_conftest", folder / "conftest.py"),  # registers the helpers
-                       ("ddenrich_tests_reliability_catalogue", folder / "test_bad_input_catalogue.py")):
-        spec = importlib.util.spec_from_file_location(name, path)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return Counter(c.category for c in mod.CASES)
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))  # tests/ is a package of the repository
+    from tests.reliability import test_bad_input_catalogue
+
+    return Counter(c.category for c in test_bad_input_catalogue.CASES)
 
 
 def main(argv=None) -> int:

@@ -23,7 +23,8 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..cli import UsageError
+    from .._fenics import MPI
+    from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError
     from ..config import load_scene
     from ..pipeline import acquire, parse_shard
 
@@ -31,16 +32,18 @@ def run(args) -> int:
         shard = parse_shard(args.shard)
     except ValueError as err:
         raise UsageError(str(err)) from None
-    if args.ranks_per_example < 1:
-        raise UsageError(f"--ranks-per-example: expected an integer >= 1, got {args.ranks_per_example}")
+    ranks = MPI.COMM_WORLD.size
+    if not 1 <= args.ranks_per_example <= ranks:
+        raise UsageError(f"--ranks-per-example: expected an integer in 1..{ranks} (the number of MPI ranks), "
+                         f"got {args.ranks_per_example}")
     cfg = load_scene(args.scene)
     summary = acquire(cfg, ranks_per_example=args.ranks_per_example, shard=shard,
                       retry_failed=args.retry_failed, restart=args.restart,
                       progress=not args.no_progress)
     if summary is None:  # not MPI rank 0
-        return 0
+        return EXIT_OK
     print(summary.text(), flush=True)
     if summary.interrupted:
-        return 130
+        return EXIT_INTERRUPTED
     # 1 while the database holds failed examples (solved now, or skipped as failed earlier)
-    return 0 if summary.failed == 0 and summary.skipped_failed == 0 else 1
+    return EXIT_OK if summary.failed == 0 and summary.skipped_failed == 0 else EXIT_FAILED

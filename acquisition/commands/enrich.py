@@ -151,9 +151,9 @@ def run(args) -> int:
         try:
             res = bound.enrich(cps if len(cps) > 1 else cps[0], U)
         except ContactError as err:
-            if not args.contact:
+            if not args.contact:  # a stored vertex or example off the bound surface: the database's fault
                 raise
-            raise ContactError(f"--contact{' (with --slide)' if args.slide is not None else ''}: {err}") from None
+            raise UsageError(f"--contact{' (with --slide)' if args.slide is not None else ''}: {err}") from None
         times.append(time.perf_counter() - t0)
         offsets.append(res.offsets)
         weights.append(np.atleast_2d(res.weights))

@@ -59,7 +59,7 @@ def _database_points(cfg):
 
 
 def _check_points(cfg, given) -> None:
-    """Refuse a --point off the object's surface (MeshError) before any file is written.
+    """Refuse a --point off the object's surface (UsageError: bad input) before any file is written.
 
     The fine meshing's test (at most a quarter of ``mesh.coarse_size`` from the surface),
     done up front so that a bad point leaves no coarse mesh behind, and with the distance
@@ -68,7 +68,8 @@ def _check_points(cfg, given) -> None:
     """
     import numpy as np
 
-    from ..meshing import MeshError, _boundary_triangles, _build_geometry, _distance_to_triangles, _gmsh_model
+    from ..cli import UsageError
+    from ..meshing import _boundary_triangles, _build_geometry, _distance_to_triangles, _gmsh_model
 
     limit = 0.25 * cfg.mesh.coarse_size
     with _gmsh_model("points") as gmsh:
@@ -81,7 +82,7 @@ def _check_points(cfg, given) -> None:
             else:
                 dist = _distance_to_faces(gmsh, geo.boundary, p)
             if dist > limit:
-                raise MeshError(f"--point: expected a point on the surface of the object (within {limit:g} "
+                raise UsageError(f"--point: expected a point on the surface of the object (within {limit:g} "
                                 f"{cfg.scene.units}, a quarter of mesh.coarse_size), got {text!r}, "
                                 f"{dist:.4g} {cfg.scene.units} from the surface")
 

@@ -80,7 +80,7 @@ def run(args) -> int:
         print(f"stored labels and acquisition points of object {rec.name!r} in {cfg.database_path}")
     for i, d in enumerate(seg.snap_distances):
         if d > cfg.descriptors.window:
-            print(f"warning: sites.points[{i}] is {d:.3g} {cfg.scene.units} from the surface "
+            print(f"warning: sites.points[{int(seg.point_indices[i])}] is {d:.3g} {cfg.scene.units} from the surface "
                   f"(more than the window h = {cfg.descriptors.window:g})")
     return 0
 

@@ -100,7 +100,7 @@ def test_import_errors_name_the_input(scene, tmp_path, capsys):
     meshio.write(str(tmp_path / "flat.vtu"), meshio.Mesh(np.array([[0, 0, 2.0], [1, 0, 2], [0, 1, 2]]),
                                                          [("triangle", np.array([[0, 1, 2]]))]))
     assert main(["import-example", str(path), "--deformed", str(tmp_path / "flat.vtu"), "--contact", "0,0,5",
-                 "--tool-displacement", "0,0,-0.1"]) == 1
+                 "--tool-displacement", "0,0,-0.1"]) == 2  # bad input, as in every command
     assert "from the surface" in capsys.readouterr().err
 
 

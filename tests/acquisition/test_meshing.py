@@ -501,5 +501,5 @@ def test_cli_mesh_writes_the_coarse_and_fine_meshes(tmp_path, capsys, monkeypatc
     assert (folder / "fine-top.msh").is_file()
     assert main(["mesh", str(scene), "--point", "0,0"]) == 2
     assert "--point: expected X,Y,Z" in capsys.readouterr().err
-    assert main(["mesh", str(scene), "--point", "0,0,1"]) == 1
+    assert main(["mesh", str(scene), "--point", "0,0,1"]) == 2  # a point off the surface: bad input
     assert "from the surface" in capsys.readouterr().err

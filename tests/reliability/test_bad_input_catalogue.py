@@ -4,8 +4,9 @@ Every row is one *kind* of bad input, fed through the entry points a user meets 
 the CLI in-process (``ddenrich.acquisition.cli.main([...])`` -> exit code), plus
 ``Enricher``, ``KernelWidths`` and ``ExampleDatabase`` calls -- and every row checks
 
-(a) the exit code (0 ok, 1 the work failed or refused the input, 2 bad config or
-    arguments) or the exception type;
+(a) the exit code (the CLI's one table, ``cli.FAULTS``: 1 the work failed -- a solve, a
+    database file --, 2 bad input -- the config, the arguments, a point off the surface, a
+    missing path) or the exception type;
 (b) that the message names the key path or the argument, what was expected and what was
     given (``says``: substrings that must all appear);
 (c) that nothing changed on disk: every file and folder of the case's folder (size,
@@ -42,7 +43,7 @@ from ddenrich.runtime import EmptyExampleSetError, Enricher, KernelWidths, NotFi
 from tests import builders, synthetic
 from tests.meshfiles import bad_mesh_file, tet_block, write_mesh
 from tests.reliability._helpers import snapshot
-from tests.scenes import TINY_CUBE, press, tiny_cube
+from tests.scenes import TINY_CUBE, press, tiny_cube, tiny_pillow
 
 
 NAN = math.nan
@@ -123,6 +124,21 @@ def mesh_scene(ws: Workspace, kind: str) -> Path:
 
 #: Overrides that make the tiny cube's object a user mesh (``object.path`` to be added).
 USER_MESH = {"object.shape": "mesh", "object.edge": None}
+
+
+def _every_scene_command(scene: Path, *says: str) -> list:
+    """The calls of every command that loads a scene, each refusing it (exit 2)."""
+    return [Cli(argv, 2, says) for argv in (
+        ["check", scene], ["mesh", scene], ["segment", scene], acquire(scene), ["run", scene, "--no-progress"],
+        ["fit", scene, "--no-figure"],
+        ["import-example", scene, "--deformed", "scan.vtu", "--contact", "0,0,2", "--tool-displacement", "0,0,-0.1"])]
+
+
+def _user_block_scene(ws: Workspace, **overrides) -> Path:
+    """The tiny cube whose object is a user mesh: the 6-tet block scaled to 2 x 2 x 1."""
+    nodes, tets = tet_block()
+    write_mesh(ws.root / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
+    return ws.scene(**USER_MESH, **{"object.path": "block.vtu", "mesh.coarse_size": 0.5}, **overrides)
 
 
 def mesh_file_case(kind: str, *says: str) -> Case:
@@ -341,6 +357,21 @@ CASES = [
                 "expected a finite number", "got nan"),
     config_case("zero tool radius", {"tool.radius": 0.0}, "tool.radius", "expected a value > 0",
                 "got 0.0"),
+    Case("tool larger than the object", "config", lambda ws: _every_scene_command(
+        ws.scene(**{"tool.radius": 5.0}), "tool.radius",
+        "expected a tool radius <= half the object's smallest extent (1.0)", "got 5.0")),
+    Case("tool larger than the pillow", "config", lambda ws: _every_scene_command(
+        tiny_pillow(ws.root, **{"object.size": [0.6, 0.5, 0.4], "tool.radius": 5.0, "mesh.coarse_size": 0.2,
+                                "sites.points": [[0.0, 0.0, 0.4]], "stamp.radius": 0.3, "descriptors.window": 0.1,
+                                "patterns": [press(0.05)]}),
+        "tool.radius", "expected a tool radius <= half the object's smallest extent (0.2)", "got 5.0")),
+    config_case("probe tip larger than the object", {"patterns": [{"kind": "probe", "tip_radius": 1.5, "depths": [0.1]}]},
+                "patterns[0].tip_radius", "expected a tool radius <= half the object's smallest extent (1.0)",
+                "got 1.5"),
+    Case("tool larger than a user mesh", "config", lambda ws: [
+        Cli([cmd, str(_user_block_scene(ws, **{"tool.radius": 0.6}))], 2,
+            ("tool.radius", "expected a tool radius <= half the object's smallest extent (0.5)", "got 0.6"))
+        for cmd in ("check", "mesh", "segment", "acquire")], fenics=True),
     config_case("stamp radius larger than the object", {"stamp.radius": 3.0}, "stamp.radius",
                 "expected a stamp radius smaller than the object (2.0)", "got 3.0"),
     config_case("stamp grid too coarse", {"stamp.resolution": 2}, "stamp.resolution",
@@ -378,18 +409,18 @@ CASES = [
     mesh_file_case("garbage-msh", "gmsh cannot read it"),
 
     # ---- points off the object's surface
-    point_case("on a face's plane, far from the face", "1,0,5", 1, "--point", "expected a point on the surface",
+    point_case("on a face's plane, far from the face", "1,0,5", 2, "--point", "expected a point on the surface",
                "got '1,0,5'", "3 m from the surface"),
-    point_case("inside the object", "0,0,1", 1, "--point", "expected a point on the surface", "got '0,0,1'",
+    point_case("inside the object", "0,0,1", 2, "--point", "expected a point on the surface", "got '0,0,1'",
                "1 m from the surface"),
     point_case("two coordinates", "0,0", 2, "--point: expected X,Y,Z (three numbers)", "got '0,0'"),
-    import_case("contact far from the surface", "0,0,5", "0,0,-0.1", 1, "--contact",
+    import_case("contact far from the surface", "0,0,5", "0,0,-0.1", 2, "--contact",
                 "expected a point on the rest surface", "got [0.0, 0.0, 5.0]", "3 m from the surface"),
     import_case("zero tool displacement", "0,0,2", "0,0,0", 2, "--tool-displacement",
                 "expected a non-zero displacement", "got 0,0,0"),
     import_case("NaN contact", "0,nan,2", "0,0,-0.1", 2, "--contact", "expected three finite numbers",
                 "got '0,nan,2'"),
-    enrich_case("contact far from the surface", lambda r: ["--contact", "0.5", "0.5", "9"], 1, "--contact",
+    enrich_case("contact far from the surface", lambda r: ["--contact", "0.5", "0.5", "9"], 2, "--contact",
                 "expected a point on the bound surface", "[0.5 0.5 9. ]", "at distance 9"),
 
     # ---- command-line arguments
@@ -407,6 +438,9 @@ CASES = [
              "got 1 0.1"),
     fit_case("negative regularisation", ["--regularization", "-1"], 2, "argument --regularization",
              "expected a finite number >= 0", "got '-1'"),
+    Case("more ranks per example than ranks", "arguments",
+         lambda ws: [Cli(acquire(ws.scene()) + ["--ranks-per-example", "2"], 2,
+                         ("--ranks-per-example", "expected an integer in 1..1", "got 2"))]),
     Case("bad shard", "arguments",
          lambda ws: [Cli(acquire(ws.scene()) + ["--shard", "2/2"], 2, ("--shard", "expected I/N with 0 <= I < N",
                                                                         "got 2/2"))]),

@@ -93,7 +93,7 @@ def test_enrich_errors(db_path, tmp_path, capsys):
     assert main(["fit", str(db_path), "--grid", "3", "--no-figure"]) == 0
     assert main(["enrich", str(db_path), "--vertex", "999999"]) == 2
     assert "--vertex: expected surface vertex indices" in capsys.readouterr().err
-    assert main(["enrich", str(db_path), "--contact", "0.5", "0.5", "9.0"]) == 1
+    assert main(["enrich", str(db_path), "--contact", "0.5", "0.5", "9.0"]) == 2  # bad input, as everywhere
     assert "contact_point: expected a point on the bound surface" in capsys.readouterr().err
     np.save(tmp_path / "bad.npy", np.zeros((3, 3)))
     assert main(["enrich", str(db_path), "--displacement", str(tmp_path / "bad.npy")]) == 1
