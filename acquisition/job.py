@@ -65,8 +65,7 @@ def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
     with ExampleDatabase.open(db_path, "a") as db:
         record = db.object(cfg.scene.name) if cfg.scene.name in db.object_names() else None
         settings_kw, floor = apply_transfer_floor(settings_kw, record)
-        kw = KernelWidths(**settings_kw)
-        kw.fit(db)
+        kw = KernelWidths(**settings_kw).fit(db).save(db)
         written = db.model_info()["written"]
     out = {
         "reused": False, "settings": settings, "written": written, "examples": int(kw.n_examples_),

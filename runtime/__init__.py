@@ -6,7 +6,8 @@ Public API (docs/INTERFACES.md, ARCHITECTURE.md):
   ``.bind(points, volumes, surface_points, surface_normals, surface_triangles=None)``
 - :class:`BoundEnricher` -- ``.enrich(contact_point, displacement)`` -> :class:`EnrichResult`
 - :class:`KernelWidths` -- ``KernelWidths(...).fit(database)``: kernel widths by
-  leave-one-out (Rippa's closed form for the RBF blend), writes the folded model
+  leave-one-out (Rippa's closed form for the RBF blend) and the folded model;
+  ``.save(database)`` stores it
 - :class:`ExampleSet`, :class:`BlendModel` -- the arrays behind them
 - :func:`stamp_coordinates`, :func:`sample_stamp` -- the stamp grid convention
 - :func:`loo_errors`, :func:`loo_residuals` -- the cross-validation itself

@@ -33,10 +33,11 @@ examples' own keys (``score="runtime"``), i.e. by what the run-time blend comput
 from __future__ import annotations
 
 import contextlib
+import warnings
 
 import numpy as np
 
-from ._errors import EmptyExampleSetError, NotFittedError, SingularKernelError, as_positive_float
+from ._errors import EmptyExampleSetError, NotFittedError, SingularKernelError, StaleModelError, as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights, normalized, width_coefficient
 from ._model import (
@@ -376,7 +377,9 @@ class KernelWidths:
     defaults of the scene config's ``[fit]`` table, plus ``kernel``, ``max_amplification``
     and ``score``, which have no [fit] key); :meth:`fit` validates them, scores the
     leave-one-out error on a log grid, folds the model at the chosen point and returns
-    ``self``.
+    ``self``, writing nothing; :meth:`save` stores the fitted model in a database::
+
+        KernelWidths(grid=25).fit(db).save(db)
 
     Parameters
     ----------
@@ -483,17 +486,17 @@ class KernelWidths:
         return {"lam": lam, "rho": _grid(self.sigma_rho, "sigma_rho"), "u": _grid(self.sigma_u, "sigma_u"),
                 "top_k": _check_top_k(self.top_k), "bound": check_amplification(self.max_amplification)}
 
-    def fit(self, database, *, write: bool = True) -> "KernelWidths":
-        """Fit to a database (or an :class:`ExampleSet`) and store the model in it.
+    def fit(self, database, *, write: bool | None = None) -> "KernelWidths":
+        """Learn the kernel widths from a database (or an :class:`ExampleSet`); stores nothing.
 
         Parameters
         ----------
         database : ExampleDatabase, str, os.PathLike or ExampleSet
-            A database open for appending, the path of one (opened for appending when
-            ``write``), or arrays.
-        write : bool, default True
-            Write the folded model, the widths and the error surface with
-            ``ExampleDatabase.write_model`` (ignored for an ExampleSet).
+            A database open in any mode, the path of one (opened read-only), or arrays.
+        write : bool, optional
+            Deprecated (a DeprecationWarning): ``True`` also stores the model, as
+            ``fit(database).save(database)`` (ignored for an ExampleSet); ``False`` is what
+            ``fit`` does anyway.
 
         Returns
         -------
@@ -506,6 +509,10 @@ class KernelWidths:
         SingularKernelError
             Every grid point singular.
         """
+        if write is not None:
+            warnings.warn("KernelWidths.fit(write=...) is deprecated: fit only learns; store the model with "
+                          "KernelWidths.save(database), e.g. KernelWidths().fit(db).save(db)",
+                          DeprecationWarning, stacklevel=2)
         params = self._validated()
         if isinstance(database, ExampleSet):
             return self._fit(database, params)
@@ -513,14 +520,53 @@ class KernelWidths:
 
         if isinstance(database, ExampleDatabase):
             self._fit(ExampleSet.from_database(database), params)
-            if write:
-                database.write_model(self.model_.to_arrays(), self.model_.attrs())
-            return self
-        with ExampleDatabase.open(database, "a" if write else "r") as db:
-            self._fit(ExampleSet.from_database(db), params)
-            if write:
-                db.write_model(self.model_.to_arrays(), self.model_.attrs())
+        else:
+            with ExampleDatabase.open(database, "r") as db:
+                self._fit(ExampleSet.from_database(db), params)
+        if write:
+            self.save(database)
         return self
+
+    def save(self, database) -> "KernelWidths":
+        """Store the fitted model, the chosen widths and the error surface in a database.
+
+        Parameters
+        ----------
+        database : ExampleDatabase or str or os.PathLike
+            A database open for appending, or the path of one (opened for appending). Its
+            usable ("ok") examples must be the ones fitted (``example_keys_``, plus the "ok"
+            examples fit skipped for want of a stamp).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        NotFittedError
+            Before :meth:`fit`.
+        StaleModelError
+            The database's "ok" examples are not the ones the model was fitted to (examples
+            were added or removed since, or the model was fitted to other examples); fit again.
+        """
+        self._check_fitted()
+        from ddenrich.database import ExampleDatabase
+
+        if isinstance(database, ExampleDatabase):
+            self._write_model(database)
+        else:
+            with ExampleDatabase.open(database, "a") as db:
+                self._write_model(db)
+        return self
+
+    def _write_model(self, db) -> None:
+        fitted = set(self.example_keys_) | set(self.model_.info.get("skipped", ()))
+        ok = set(db.select("ok"))
+        if ok != fitted:
+            raise StaleModelError(f"database {str(db.path)!r}: expected the {len(fitted)} 'ok' examples the model was "
+                                  f"fitted to, got {len(ok)} ({len(ok - fitted)} not fitted, {len(fitted - ok)} gone); "
+                                  "fit it again")
+        db.write_model(self.model_.to_arrays(), self.model_.attrs())
 
     def fit_arrays(self, site_vectors, deformation_vectors, stamps, masks=None, **kwargs) -> "KernelWidths":
         """Fit to arrays: ``ExampleSet.from_arrays(site_vectors, ..., **kwargs)``; returns self."""

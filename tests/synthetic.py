@@ -145,5 +145,5 @@ def make_database(path, obj: Slab, ex: ExampleSet, extra, *, fit: bool = False, 
                 site_order=ex.site_order, deformation_order=ex.deformation_order, status="failed",
                 diagnostics={"reason": "newton diverged"}))
         if fit:
-            KernelWidths(**fit_kwargs).fit(db)
+            KernelWidths(**fit_kwargs).fit(db).save(db)
     return path

@@ -205,10 +205,10 @@ def run(args) -> int:
     kw = KernelWidths(**fit)
     start = time.perf_counter()
     if args.dry_run:
-        kw.fit(db_path, write=False)
+        kw.fit(db_path)
     else:
-        with ExampleDatabase.open(db_path, "a") as db:
-            kw.fit(db)
+        with ExampleDatabase.open(db_path, "a") as db:  # one lock: no example can come between fit and save
+            kw.fit(db).save(db)
     elapsed = time.perf_counter() - start
     info = kw.model_.info
     print(f"{db_path}: fitted {kw.n_examples_} examples ({kw.blend}, {kw.metric}, lambda={kw.regularization:g}, "
