@@ -18,6 +18,16 @@ from typing import Any
 
 import numpy as np
 
+from ddenrich.descriptors import FRAME_RULES, deformation_length, site_length
+from ddenrich.descriptors._validation import (
+    as_bool_array,
+    as_choice,
+    as_index_array,
+    as_integer,
+    as_positive_float,
+    as_real_array,
+)
+
 from ._errors import RecordError
 
 __all__ = [
@@ -34,8 +44,8 @@ __all__ = [
 STATUSES = ("ok", "failed")
 #: Values of :attr:`Example.provenance`.
 PROVENANCES = ("solved", "imported")
-#: Values of :attr:`Example.frame_rule` (which rule of METHOD.md 5 chose ``b_x``).
-FRAME_RULES = ("site", "deformation", "reference")
+#: Values of :attr:`Example.frame_rule` (which rule of METHOD.md 5 chose ``b_x``): the
+#: descriptors' ``FRAME_RULES``, imported from there.
 
 #: Tolerance of the frame checks (orthonormality, b_z = normal, unit normal).
 FRAME_TOL = 1e-6
@@ -43,14 +53,10 @@ _MAX_KEY = 1024
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
 
-def site_vector_length(order: int) -> int:
-    """D_rho = sum_{n=0..order} 3**n, the length of a flat site descriptor vector."""
-    return sum(3**n for n in range(order + 1))
-
-
-def deformation_vector_length(order: int) -> int:
-    """D_u = sum_{n=1..order} 3**(n+1), the length of a flat deformation descriptor vector."""
-    return sum(3 ** (n + 1) for n in range(1, order + 1))
+#: D_rho = sum_{n=0..order} 3**n and D_u = sum_{n=1..order} 3**(n+1), the lengths of the
+#: flat descriptor vectors: the descriptors' ``site_length`` and ``deformation_length``.
+site_vector_length = site_length
+deformation_vector_length = deformation_length
 
 
 # --------------------------------------------------------------------------- JSON
@@ -111,76 +117,35 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+# The checks are ddenrich.descriptors._validation's, raising RecordError; a None length in a
+# shape is any length >= 1 (a record never holds an empty array).
+
+
 def float_array(value, where: str, shape: tuple, *, finite: bool = True) -> np.ndarray:
     """A read-only float64 copy of ``value`` with ``shape`` (None entries: any size >= 1)."""
-    if isinstance(value, np.ndarray) and value.dtype.kind not in "biuf":
-        raise RecordError(f"{where}: expected a real float array, got dtype {value.dtype}")
-    try:
-        a = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as err:
-        raise RecordError(f"{where}: expected a real float array of shape {_shape_text(shape)}, "
-                          f"got {type(value).__name__} ({err})") from None
-    _check_shape(a, where, shape)
-    if finite and not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))
-        raise RecordError(f"{where}: expected finite values, got {len(bad)} NaN or infinite "
-                          f"entr{'y' if len(bad) == 1 else 'ies'} (first at index {tuple(int(i) for i in bad[0])})")
-    return _readonly(a)
+    a = as_real_array(value, where, shape, finite=finite, nonempty=True, error=RecordError, type_error=RecordError)
+    return _readonly(np.array(a, copy=True))
 
 
 def int_array(value, where: str, shape: tuple, *, low: int | None = None, high: int | None = None) -> np.ndarray:
     """A read-only int64 copy of an integer array of ``shape`` with values in [low, high)."""
-    a = np.asarray(value)
-    if a.size == 0 and a.dtype.kind == "f":
-        a = a.astype(np.int64)
-    if a.dtype.kind not in "iu":
-        raise RecordError(f"{where}: expected an integer array of shape {_shape_text(shape)}, got dtype {a.dtype}")
-    a = np.array(a, dtype=np.int64, copy=True)
-    _check_shape(a, where, shape)
-    if a.size:
-        if low is not None and a.min() < low:
-            raise RecordError(f"{where}: expected indices >= {low}, got {int(a.min())}")
-        if high is not None and a.max() >= high:
-            raise RecordError(f"{where}: expected indices < {high}, got {int(a.max())}")
-    return _readonly(a)
+    a = as_index_array(value, where, shape, low=low, high=high, nonempty=True, error=RecordError,
+                       type_error=RecordError)
+    return _readonly(np.array(a, copy=True))
 
 
 def bool_array(value, where: str, shape: tuple) -> np.ndarray:
-    a = np.asarray(value)
-    if a.dtype != np.bool_:
-        raise RecordError(f"{where}: expected a bool array of shape {_shape_text(shape)}, got dtype {a.dtype}")
-    a = np.array(a, copy=True)
-    _check_shape(a, where, shape)
-    return _readonly(a)
-
-
-def _shape_text(shape: tuple) -> str:
-    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
-
-
-def _check_shape(a: np.ndarray, where: str, shape: tuple) -> None:
-    ok = a.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, a.shape))
-    if ok and any(s is None and n < 1 for s, n in zip(shape, a.shape)):
-        ok = False
-    if not ok:
-        raise RecordError(f"{where}: expected shape {_shape_text(shape)}, got {a.shape}")
+    """A read-only copy of a bool array of ``shape``."""
+    a = as_bool_array(value, where, shape, nonempty=True, error=RecordError, type_error=RecordError)
+    return _readonly(np.array(a, copy=True))
 
 
 def _finite_positive(value, where: str) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise RecordError(f"{where}: expected a positive number, got {value!r}")
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise RecordError(f"{where}: expected a finite positive number, got {v}")
-    return v
+    return as_positive_float(value, where, error=RecordError, type_error=RecordError)
 
 
 def _int(value, where: str, low: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise RecordError(f"{where}: expected an integer >= {low}, got {value!r}")
-    if int(value) < low:
-        raise RecordError(f"{where}: expected an integer >= {low}, got {int(value)}")
-    return int(value)
+    return as_integer(value, where, minimum=low, error=RecordError, type_error=RecordError)
 
 
 def _name(value, where: str, *, slash_ok: bool) -> str:
@@ -196,9 +161,7 @@ def _name(value, where: str, *, slash_ok: bool) -> str:
 
 
 def _choice(value, where: str, choices: tuple) -> str:
-    if value not in choices:
-        raise RecordError(f"{where}: expected one of {', '.join(map(repr, choices))}, got {value!r}")
-    return value
+    return as_choice(value, where, choices, error=RecordError)
 
 
 def _arrays_equal(a, b) -> bool:
@@ -375,7 +338,7 @@ class Example:
             stamp = float_array(self.stamp, w + "stamp", (None, None, 3))
             G = stamp.shape[0]
             if stamp.shape[1] != G or G < 2:
-                raise RecordError(f"{w}stamp: expected shape (G, G, 3) with G >= 2, got {stamp.shape}")
+                raise RecordError(f"{w}stamp: expected an array of shape (G, G, 3) with G >= 2, got shape {stamp.shape}")
             if self.mask is None:
                 raise RecordError(f"{w}mask: expected a bool array of shape ({G}, {G}) with the stamp, got None")
             mask = bool_array(self.mask, w + "mask", (G, G))

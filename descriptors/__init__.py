@@ -17,10 +17,14 @@ Functional core (METHOD.md 1-6, docs/METHOD-NOTES.md "Descriptors"):
                                (``deformation_kernel_distance``: sqrt(2 d_u), ...)
 * ``mesh_quadrature``, ``boundary_surface``   points / volumes / surface of a tet mesh
 
+Shared names the database and the runtime import: ``FRAME_RULES`` (the stamping frame's
+rules), ``DEFORMATION_METRICS``, ``site_length(order)`` and ``deformation_length(order)``
+(the flat vectors' lengths D_rho and D_u).
+
 ``ddenrich.descriptors.synthetic`` holds test objects and the Table-1 deformation modes.
 """
 
-from ._deformation import DeformationDescriptor, DeformationWindow, deformation_descriptor, prepare_window
+from ._deformation import DeformationDescriptor, DeformationWindow, deformation_descriptor, deformation_length, prepare_window
 from ._distance import (
     DEFORMATION_METRICS,
     deformation_distance,
@@ -31,7 +35,7 @@ from ._distance import (
 from ._frame import FRAME_RULES, stamping_frame, stamping_frame_from_vectors
 from ._hermite import hermite_tensors
 from ._mesh import Surface, boundary_surface, mesh_quadrature
-from ._site import SiteDescriptor, site_descriptor
+from ._site import SiteDescriptor, site_descriptor, site_length
 from ._tensor import rotate, rotate_flat
 from ._validation import (
     DegenerateWindowWarning,
@@ -51,6 +55,8 @@ __all__ = [
     "stamping_frame",
     "stamping_frame_from_vectors",
     "FRAME_RULES",
+    "site_length",
+    "deformation_length",
     "rotate",
     "rotate_flat",
     "site_distance",

@@ -66,7 +66,7 @@ def checked_frame(frame, batch: tuple[int, ...]) -> np.ndarray:
     """An orthonormal frame (3, 3) or batch + (3, 3); identity when None."""
     if frame is None or frame is IDENTITY:
         return IDENTITY
-    return np.array(as_frames("frame", frame, batch))
+    return np.array(as_frames(frame, "frame", batch))
 
 
 def change_frame(moments, ranks, batch, frame, B):
@@ -75,7 +75,7 @@ def change_frame(moments, ranks, batch, frame, B):
     With F = frame and B both (3, 3) column bases, the transformation of every index is
     T = B^T F (world components are rotate(G, F); components in B are rotate(W, B^T)).
     """
-    B = as_frames("B", B, batch)
+    B = as_frames(B, "B", batch)
     T = np.swapaxes(B, -1, -2) @ frame
     rotated = tuple(rotate_indices(m, T, r) for m, r in zip(moments, ranks))
     return rotated, np.array(B)

@@ -17,18 +17,24 @@ from ._site import warn_if_under_resolved
 from ._validation import (
     DegenerateWindowWarning,
     InvertedDeformationWarning,
-    as_order,
+    as_integer,
     as_points,
-    as_positive_scalar,
+    as_positive_float,
     as_window_scale,
     as_vectors,
     as_weights,
 )
 
 __all__ = ["DeformationDescriptor", "deformation_descriptor", "DeformationWindow", "prepare_window",
-           "proper_polar_rotation", "MLS_RCOND"]
+           "proper_polar_rotation", "MLS_RCOND", "deformation_length"]
 
 _FIRST, _EXTRA = 1, 1  # mu_1..mu_N, mu_n has rank n + 1
+
+
+def deformation_length(order: int) -> int:
+    """``D_u = sum_{n=1..order} 3**(n+1)``: the length of a flat deformation descriptor vector
+    (0, 9, 36, 117, ...)."""
+    return _base.vector_length(as_integer(order, "order"), _FIRST, _EXTRA)
 _ONE_WINDOW = np.zeros(1, dtype=np.intp)
 _ONE_WINDOW.setflags(write=False)
 
@@ -82,7 +88,7 @@ class DeformationDescriptor:
         batch = _base.batch_shape_of(moments, ranks) if moments else ()
         object.__setattr__(self, "moments", moments)
         object.__setattr__(self, "frame", _base.checked_frame(self.frame, batch))
-        object.__setattr__(self, "h", as_positive_scalar("h", self.h))
+        object.__setattr__(self, "h", as_positive_float(self.h, "h"))
 
     @classmethod
     def _trusted(cls, moments, frame, h, F, R, t, det_F, inverted, degenerate) -> "DeformationDescriptor":
@@ -138,7 +144,7 @@ class DeformationDescriptor:
 
         F, R, t and det_F are unknown (None); inverted and degenerate are False.
         """
-        order = as_order("order", order, minimum=1)
+        order = as_integer(order, "order", minimum=1)
         moments, _ = _base.unflatten("vector", vector, _base.moment_ranks(order, _FIRST, _EXTRA))
         return cls(moments, frame, h)
 
@@ -237,15 +243,15 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
     UnderResolvedWindowWarning
         h below the local point spacing.
     """
-    points = as_points("points", points)
+    points = as_points(points, "points")
     count = points.shape[0]
-    volumes = as_weights("volumes", volumes, count)
-    displacement = as_vectors("displacement", displacement, count)
+    volumes = as_weights(volumes, "volumes", count)
+    displacement = as_vectors(displacement, "displacement", count)
     single = np.asarray(p).shape == (3,)
-    queries = as_points("p", p, allow_single=True).reshape(-1, 3)
+    queries = as_points(p, "p", allow_single=True).reshape(-1, 3)
     h = as_window_scale(h)
-    order = as_order("order", order, minimum=1)
-    cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
+    order = as_integer(order, "order", minimum=1)
+    cutoff = as_positive_float(cutoff, "cutoff", allow_inf=True)
 
     K = queries.shape[0]
     out = _Results(K, order)
@@ -431,15 +437,15 @@ def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) ->
         about degenerate windows and inverted states like ``deformation_descriptor``).
     """
     if check:
-        points = as_points("points", points)
-        volumes = as_weights("volumes", volumes, points.shape[0])
-        p = as_points("p", p, allow_single=True)
+        points = as_points(points, "points")
+        volumes = as_weights(volumes, "volumes", points.shape[0])
+        p = as_points(p, "p", allow_single=True)
         if p.shape != (3,):
             raise ValueError(f"p must have shape (3,) (one contact point; use deformation_descriptor for "
                              f"batches); got shape {p.shape}")
         h = as_window_scale(h)
-        order = as_order("order", order, minimum=1)
-        cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
+        order = as_integer(order, "order", minimum=1)
+        cutoff = as_positive_float(cutoff, "cutoff", allow_inf=True)
     count = points.shape[0]
     d = points - p
     d2 = np.einsum("ij,ij->i", d, d)

@@ -7,7 +7,7 @@ import numpy as np
 
 from ._deformation import DeformationDescriptor
 from ._site import SiteDescriptor
-from ._validation import as_choice, as_positive_scalar
+from ._validation import as_choice, as_positive_float
 
 __all__ = ["site_distance", "deformation_distance", "deformation_features", "deformation_kernel_distance",
            "DEFORMATION_METRICS"]
@@ -81,8 +81,8 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
     -------
     float or ndarray of the broadcast batch shape
     """
-    metric = as_choice("metric", metric, DEFORMATION_METRICS)
-    eps = as_positive_scalar("eps", eps)
+    metric = as_choice(metric, "metric", DEFORMATION_METRICS)
+    eps = as_positive_float(eps, "eps")
     magnitude_weight = _as_weight(magnitude_weight)
     va, vb = _vectors("a", a, DeformationDescriptor), _vectors("b", b, DeformationDescriptor)
     _check_lengths(va, vb)
@@ -142,8 +142,8 @@ def deformation_features(deformation, *, metric="ncc", eps=REST_NORM, magnitude_
     -------
     ndarray of shape (..., D_u + 1) or (..., D_u + 2)
     """
-    metric = as_choice("metric", metric, DEFORMATION_METRICS)
-    eps = as_positive_scalar("eps", eps)
+    metric = as_choice(metric, "metric", DEFORMATION_METRICS)
+    eps = as_positive_float(eps, "eps")
     magnitude_weight = _as_weight(magnitude_weight)
     v = _vectors("deformation", deformation, DeformationDescriptor)
     norm, unit = _scaled_norm(v)

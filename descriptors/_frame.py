@@ -11,7 +11,7 @@ from . import _base
 from ._deformation import DeformationDescriptor
 from ._site import SiteDescriptor
 from ._tensor import rotate_flat
-from ._validation import as_positive_scalar
+from ._validation import as_positive_float
 
 __all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "FRAME_RULES"]
 
@@ -82,7 +82,7 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
     Switching rules at the threshold is a discontinuity by construction (a tie between
     rules); away from thresholds and ties each rule is continuous in its inputs.
     """
-    threshold = as_positive_scalar("threshold", threshold)
+    threshold = as_positive_float(threshold, "threshold")
     if not isinstance(site, SiteDescriptor):
         raise TypeError(f"site must be a SiteDescriptor; got {type(site).__name__}")
     if deformation is not None and not isinstance(deformation, DeformationDescriptor):
@@ -137,7 +137,7 @@ def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-
         B, code = frame_rule(normal, float(site[0]) if site.shape[0] >= 4 else None,
                              site[1:4] if site.shape[0] >= 4 else None, deformation, ranks, threshold)
         return (B, FRAME_RULES[code]) if return_rule else B
-    threshold = as_positive_scalar("threshold", threshold)
+    threshold = as_positive_float(threshold, "threshold")
     n, single = _unit_normals(normal)
     K = n.shape[0]
     site = _flat("site", site, single, K)

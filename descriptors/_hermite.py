@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from ._validation import as_order
+from ._validation import as_integer, as_real_array
 
 __all__ = ["hermite_tensors"]
 
@@ -70,12 +70,8 @@ def hermite_tensors(r, order):
            [ 2.,  3.,  0.],
            [ 0.,  0., -1.]])
     """
-    order = as_order("order", order)
-    r = np.asarray(r, dtype=np.float64)
-    if r.ndim == 0 or r.shape[-1] != 3:
-        raise ValueError(f"r must have shape (..., 3); got shape {r.shape}")
-    if not np.all(np.isfinite(r)):
-        raise ValueError("r must be finite")
+    order = as_integer(order, "order")
+    r = as_real_array(r, "r", (..., 3))
     he = normalized_hermite_1d(r, order)
     batch = r.shape[:-1]
     tensors = []

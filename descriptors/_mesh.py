@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import as_choice, as_points, as_weights
+from ._validation import as_choice, as_index_array, as_points, as_weights
 
 __all__ = ["mesh_quadrature", "boundary_surface", "Surface", "tet_volumes"]
 
@@ -69,10 +69,10 @@ def mesh_quadrature(nodes, tets, rule="vertex", cell_density=None):
     volumes : ndarray of shape (M,)
     density : ndarray of shape (M,)
     """
-    nodes = as_points("nodes", nodes)
-    tets = as_cells("tets", tets, 4, nodes.shape[0])
-    rule = as_choice("rule", rule, QUADRATURE_RULES)
-    density = as_weights("cell_density", cell_density, tets.shape[0], default=1.0)
+    nodes = as_points(nodes, "nodes")
+    tets = as_cells(tets, "tets", 4, nodes.shape[0])
+    rule = as_choice(rule, "rule", QUADRATURE_RULES)
+    density = as_weights(cell_density, "cell_density", tets.shape[0], default=1.0)
     volume = tet_volumes(nodes, tets)
     if rule == "midpoint":
         return nodes[tets].mean(axis=1), volume, density.copy()
@@ -112,8 +112,8 @@ def boundary_surface(nodes, tets):
     -------
     Surface
     """
-    nodes = as_points("nodes", nodes)
-    tets = as_cells("tets", tets, 4, nodes.shape[0])
+    nodes = as_points(nodes, "nodes")
+    tets = as_cells(tets, "tets", 4, nodes.shape[0])
     if tets.shape[0] == 0:
         raise ValueError("tets must hold at least one tetrahedron")
     local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
@@ -146,16 +146,6 @@ def boundary_surface(nodes, tets):
     return Surface(vertices, points, triangles, summed / length[:, None])
 
 
-def as_cells(name, cells, width, n_nodes):
-    """Integer cell array of shape (C, width) with indices in [0, n_nodes)."""
-    arr = np.asarray(cells)
-    if arr.ndim != 2 or arr.shape[1] != width:
-        raise ValueError(f"{name} must have shape (C, {width}); got shape {arr.shape}")
-    if arr.size and not np.issubdtype(arr.dtype, np.integer):
-        raise TypeError(f"{name} must hold integer node indices; got dtype {arr.dtype}")
-    arr = arr.astype(np.intp, copy=False)
-    if arr.size and (arr.min() < 0 or arr.max() >= n_nodes):
-        raise ValueError(
-            f"{name} must index nodes in [0, {n_nodes}); got indices in [{arr.min()}, {arr.max()}]"
-        )
-    return arr
+def as_cells(cells, name, width, n_nodes):
+    """Integer cell array of shape (C, width) with node indices in [0, n_nodes)."""
+    return as_index_array(cells, name, ("C", width), low=0, high=n_nodes).astype(np.intp, copy=False)

@@ -22,17 +22,22 @@ from ._neighbours import segment_starts, window_pairs
 from ._validation import (
     UnderResolvedWindowWarning,
     as_choice,
-    as_order,
+    as_integer,
     as_points,
-    as_positive_scalar,
+    as_positive_float,
     as_window_scale,
     as_weights,
 )
 
-__all__ = ["SiteDescriptor", "site_descriptor"]
+__all__ = ["SiteDescriptor", "site_descriptor", "site_length"]
 
 NORMALIZATIONS = ("quadrature", "paper")
 _FIRST, _EXTRA = 0, 0  # site moments rho_0..rho_N have rank n
+
+
+def site_length(order: int) -> int:
+    """``D_rho = sum_{n=0..order} 3**n``: the length of a flat site descriptor vector (1, 4, 13, 40, ...)."""
+    return _base.vector_length(as_integer(order, "order"), _FIRST, _EXTRA)
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,8 +75,8 @@ class SiteDescriptor:
         batch = _base.batch_shape_of(moments, ranks)
         object.__setattr__(self, "moments", moments)
         object.__setattr__(self, "frame", _base.checked_frame(self.frame, batch))
-        object.__setattr__(self, "h", as_positive_scalar("h", self.h))
-        as_choice("normalization", self.normalization, NORMALIZATIONS)
+        object.__setattr__(self, "h", as_positive_float(self.h, "h"))
+        as_choice(self.normalization, "normalization", NORMALIZATIONS)
 
     @property
     def order(self) -> int:
@@ -100,7 +105,7 @@ class SiteDescriptor:
     @classmethod
     def from_vector(cls, vector, order, h, frame=None, normalization="quadrature") -> "SiteDescriptor":
         """Rebuild a descriptor from its flat ``vector`` (batch + (D_rho,)) written in ``frame``."""
-        order = as_order("order", order)
+        order = as_integer(order, "order")
         moments, _ = _base.unflatten("vector", vector, _base.moment_ranks(order, _FIRST, _EXTRA))
         return cls(moments, frame, h, normalization)
 
@@ -188,16 +193,16 @@ def site_descriptor(
     Neighbours within cutoff * h are found by binning the points on a regular grid (pure
     numpy); the cost is proportional to the number of (contact point, window point) pairs.
     """
-    points = as_points("points", points)
+    points = as_points(points, "points")
     count = points.shape[0]
-    volumes = as_weights("volumes", volumes, count)
-    density = as_weights("density", density, count, default=1.0)
+    volumes = as_weights(volumes, "volumes", count)
+    density = as_weights(density, "density", count, default=1.0)
     single = np.asarray(p).shape == (3,)
-    queries = as_points("p", p, allow_single=True).reshape(-1, 3)
+    queries = as_points(p, "p", allow_single=True).reshape(-1, 3)
     h = as_window_scale(h)
-    order = as_order("order", order)
-    normalization = as_choice("normalization", normalization, NORMALIZATIONS)
-    cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
+    order = as_integer(order, "order")
+    normalization = as_choice(normalization, "normalization", NORMALIZATIONS)
+    cutoff = as_positive_float(cutoff, "cutoff", allow_inf=True)
 
     sums = window_sums(points, density, volumes, queries, h, order, cutoff)
     distinct, volume_weight, spacing_weight = sums["moments"], sums["volume"], sums["spacing"]

@@ -22,7 +22,7 @@ from ._distance import deformation_distance
 from ._frame import stamping_frame
 from ._mesh import mesh_quadrature
 from ._site import site_descriptor
-from ._validation import as_choice, as_points, as_positive_scalar
+from ._validation import as_choice, as_points, as_positive_float
 
 __all__ = [
     "box_tet_mesh",
@@ -152,8 +152,8 @@ def table1_displacement(mode, points, *, amplitude=0.05, dent_angle=np.pi / 6):
     -------
     ndarray of shape (M, 3)
     """
-    mode = as_choice("mode", mode, TABLE1_MODES)
-    X = as_points("points", points)
+    mode = as_choice(mode, "mode", TABLE1_MODES)
+    X = as_points(points, "points")
     a = float(amplitude)
     x, y, z = X[:, 0], X[:, 1], X[:, 2]
     u = np.zeros_like(X)
@@ -228,7 +228,7 @@ def deformation_mode_table(
     -------
     DeformationModeTable
     """
-    h = as_positive_scalar("h", h)
+    h = as_positive_float(h, "h")
     nodes, tets = box_tet_mesh([-1.0] * 3, [1.0] * 3, divisions)
     points, volumes, _ = mesh_quadrature(nodes, tets)
     site = site_descriptor(points, volumes, TABLE1_CONTACT, h, order=3)

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ddenrich.descriptors import deformation_length, site_length
+
 from ._errors import EmptyExampleSetError, as_positive_float, as_real_array
 
 __all__ = ["ExampleSet", "site_length", "deformation_length", "DESCRIPTOR_DEFAULTS"]
@@ -13,16 +15,6 @@ __all__ = ["ExampleSet", "site_length", "deformation_length", "DESCRIPTOR_DEFAUL
 #: Descriptor settings the runtime needs to recompute descriptors at run time, with the
 #: defaults of the scene config's [descriptors] table (acquisition/config.py).
 DESCRIPTOR_DEFAULTS = {"normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3}
-
-
-def site_length(order: int) -> int:
-    """``D_rho = sum_{n=0..N_rho} 3**n`` (the flat site vector's length)."""
-    return sum(3**n for n in range(order + 1))
-
-
-def deformation_length(order: int) -> int:
-    """``D_u = sum_{n=1..N_u} 3**(n+1)`` (the flat deformation vector's length)."""
-    return sum(3 ** (n + 1) for n in range(1, order + 1))
 
 
 def _order_of(length: int, lengths, name: str, what: str) -> int:

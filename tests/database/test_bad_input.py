@@ -138,7 +138,7 @@ def _tamper(path, key, name, value):
 
 @pytest.mark.parametrize("name,value,pattern", [
     ("stamp", np.zeros((16, 16, 3), np.float32), "dtype float64, got float32"),
-    ("site", np.zeros(39), "site: expected shape (40,), got (39,)"),
+    ("site", np.zeros(39), "site: expected an array of shape (40,), got shape (39,)"),
     ("site", np.full(40, np.nan), "site: expected finite values"),
     ("frame", np.ones((3, 3)), "frame: expected orthonormal"),
     ("mask", np.ones((16, 16), np.int8), "dtype bool"),
@@ -172,8 +172,8 @@ G = 8
     (dict(deformation=np.full(36, np.inf)), "deformation: expected finite values"),
     (dict(contact_point=[0, np.nan, 0]), "contact_point: expected finite"),
     (dict(stamp=np.full((G, G, 3), np.nan), mask=np.ones((G, G), bool)), "stamp: expected finite"),
-    (dict(site=np.zeros(39)), "site: expected shape (40,), got (39,)"),
-    (dict(deformation=np.zeros(9)), "deformation: expected shape (36,)"),
+    (dict(site=np.zeros(39)), "site: expected an array of shape (40,), got shape (39,)"),
+    (dict(deformation=np.zeros(9)), "deformation: expected an array of shape (36,)"),
     (dict(site=np.zeros(13), site_order=2, deformation_order=1, deformation=np.zeros(9)), None),  # valid
     (dict(deformation=None), "deformation: expected a vector of shape (36,) for an 'ok' example"),
     (dict(frame=np.diag([1.0, 1.0, 2.0])), "frame: expected orthonormal"),
@@ -184,13 +184,13 @@ G = 8
     (dict(provenance="scanned"), "provenance: expected one of 'solved', 'imported'"),
     (dict(frame_rule="random"), "frame_rule: expected one of 'site', 'deformation', 'reference'"),
     (dict(stamp=None, mask=None, stamp_radius=None), "stamp: expected an array of shape (G, G, 3)"),
-    (dict(stamp=np.zeros((G, G + 1, 3))), "stamp: expected shape (G, G, 3)"),
+    (dict(stamp=np.zeros((G, G + 1, 3))), "stamp: expected an array of shape (G, G, 3)"),
     (dict(mask=np.ones((G, G), np.int64)), "mask: expected a bool array"),
-    (dict(mask=np.ones((G - 1, G - 1), bool)), "mask: expected shape (8, 8)"),
+    (dict(mask=np.ones((G - 1, G - 1), bool)), "mask: expected an array of shape (8, 8)"),
     (dict(mask=np.zeros((G, G), bool)), "stamp: expected 0 where mask is false"),
-    (dict(stamp_radius=0.0), "stamp_radius: expected a finite positive number"),
-    (dict(h=-1.0), "h: expected a finite positive number"),
-    (dict(h="0.03"), "h: expected a positive number"),
+    (dict(stamp_radius=0.0), "stamp_radius: expected a finite number > 0"),
+    (dict(h=-1.0), "h: expected a finite number > 0"),
+    (dict(h="0.03"), "h: expected a real number"),
     (dict(site_order=1.5), "site_order: expected an integer"),
     (dict(params={"depth": np.nan}), "params['depth']: expected a finite number"),
     (dict(params={"tags": {1, 2}}), "params['tags']: expected JSON-able values"),
@@ -199,8 +199,8 @@ G = 8
     (dict(key=""), "Example.key: expected a non-empty string"),
     (dict(key="a\nb"), "printable"),
     (dict(object="a/b"), "object: expected a name without '/'"),
-    (dict(site=np.array(["a"] * 40)), "site: expected a real float array"),
-    (dict(site=np.zeros(40, complex)), "site: expected a real float array"),
+    (dict(site=np.array(["a"] * 40)), "site: expected a real numeric array"),
+    (dict(site=np.zeros(40, complex)), "site: expected a real numeric array"),
 ])
 def test_bad_example_fields(build, changes, pattern):
     if pattern is None:
@@ -235,13 +235,13 @@ def test_records_are_read_only_copies(build):
     (dict(surface_triangles=[[0, 1, -1]]), "expected indices >= 0"),
     (dict(surface_triangles=np.zeros((2, 3))), "surface_triangles: expected an integer array"),
     (dict(volumes=-np.ones(40)), "volumes: expected values >= 0"),
-    (dict(volumes=np.ones(39)), "volumes: expected shape (40,), got (39,)"),
+    (dict(volumes=np.ones(39)), "volumes: expected an array of shape (40,), got shape (39,)"),
     (dict(points=np.full((40, 3), np.nan)), "points: expected finite"),
     (dict(surface_vertices=np.arange(20) + 21), "surface_vertices: expected indices < 40"),
     (dict(labels=np.zeros(20)), "labels: expected an integer array"),
-    (dict(labels=np.zeros(19, int)), "labels: expected shape (20,)"),
+    (dict(labels=np.zeros(19, int)), "labels: expected an array of shape (20,)"),
     (dict(acquisition_vertices=[3, 25]), "acquisition_vertices: expected indices < 20"),
-    (dict(site_vectors=np.zeros((19, 40))), "site_vectors: expected shape (20, N)"),
+    (dict(site_vectors=np.zeros((19, 40))), "site_vectors: expected an array of shape (20, N)"),
     (dict(name="a/b"), "ObjectRecord.name"),
 ])
 def test_bad_object_fields(build, changes, pattern):

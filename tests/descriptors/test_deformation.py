@@ -182,12 +182,12 @@ def test_vector_round_trip_indexing_and_frames(slab, ref, rng):
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"displacement": np.zeros((4, 3))}, ValueError, r"displacement must have shape \(5, 3\)"),
-        ({"displacement": np.full((5, 3), np.inf)}, ValueError, "displacement must be finite"),
-        ({"volumes": np.array([1, 1, -1, 1, 1.0])}, ValueError, "volumes must be non-negative"),
-        ({"h": 0}, ValueError, "h must be"),
-        ({"order": 0}, ValueError, "order must be an integer >= 1"),
-        ({"p": [0, 0]}, ValueError, "p must have shape"),
+        ({"displacement": np.zeros((4, 3))}, ValueError, r"displacement: expected an array of shape \(5, 3\)"),
+        ({"displacement": np.full((5, 3), np.inf)}, ValueError, "displacement: expected finite values"),
+        ({"volumes": np.array([1, 1, -1, 1, 1.0])}, ValueError, "volumes: expected values >= 0"),
+        ({"h": 0}, ValueError, "h: expected"),
+        ({"order": 0}, ValueError, "order: expected an integer >= 1"),
+        ({"p": [0, 0]}, ValueError, "p: expected an array of shape"),
     ],
 )
 def test_invalid_input_names_the_argument(kwargs, error, match, rng):

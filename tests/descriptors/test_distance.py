@@ -102,7 +102,7 @@ def test_deformation_distance_broadcasts_and_accepts_descriptors(rng):
 def test_distance_errors_name_the_problem(rng):
     with pytest.raises(ValueError, match="same vector length"):
         deformation_distance(np.ones(36), np.ones(9))
-    with pytest.raises(ValueError, match="metric must be one of"):
+    with pytest.raises(ValueError, match="metric: expected one of"):
         deformation_distance(np.ones(9), np.ones(9), metric="l2")
     with pytest.raises(ValueError, match="do not broadcast"):
         site_distance(np.ones((3, 4)), np.ones((2, 4)))

@@ -121,8 +121,8 @@ def test_shapes_for_one_point_and_for_batches():
 @pytest.mark.parametrize(
     ("r", "order", "error", "match"),
     [
-        (np.zeros((4, 2)), 2, ValueError, "r must have shape"),
-        (np.array([[np.nan, 0, 0]]), 2, ValueError, "r must be finite"),
+        (np.zeros((4, 2)), 2, ValueError, "r: expected an array of shape"),
+        (np.array([[np.nan, 0, 0]]), 2, ValueError, "r: expected finite values"),
         (np.zeros((4, 3)), -1, ValueError, "order"),
         (np.zeros((4, 3)), 2.5, TypeError, "order"),
     ],

@@ -87,15 +87,15 @@ def test_surface_is_closed_and_consistently_oriented():
 
 def test_mesh_input_errors():
     nodes, tets = box_tet_mesh([0] * 3, [1] * 3, 1)
-    with pytest.raises(ValueError, match=r"tets must have shape \(C, 4\)"):
+    with pytest.raises(ValueError, match=r"tets: expected an array of shape \(C, 4\)"):
         boundary_surface(nodes, tets[:, :3])
-    with pytest.raises(ValueError, match="tets must index nodes"):
+    with pytest.raises(ValueError, match="tets: expected indices < "):
         mesh_quadrature(nodes, tets + 100)
     with pytest.raises(TypeError, match="integer"):
         mesh_quadrature(nodes, tets.astype(float))
-    with pytest.raises(ValueError, match="rule must be one of"):
+    with pytest.raises(ValueError, match="rule: expected one of"):
         mesh_quadrature(nodes, tets, rule="gauss")
-    with pytest.raises(ValueError, match="cell_density must be non-negative"):
+    with pytest.raises(ValueError, match="cell_density: expected values >= 0"):
         mesh_quadrature(nodes, tets, cell_density=-np.ones(len(tets)))
     with pytest.raises(ValueError, match="more than two tets"):
         boundary_surface(nodes, np.vstack([tets, tets[:1]]))

@@ -172,7 +172,7 @@ def test_prepared_window_warns_when_under_resolved_and_checks_its_input(slab):
         near.descriptor(Uc)
     with pytest.raises(ValueError, match=r"p must have shape \(3,\)"):
         prepare_window(X, V, np.zeros((2, 3)), H)
-    with pytest.raises(ValueError, match="h must be"):
+    with pytest.raises(ValueError, match="h: expected"):
         prepare_window(X, V, np.zeros(3), -1.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
