@@ -10,7 +10,8 @@ Public API (docs/INTERFACES.md, docs/ARCHITECTURE.md §6):
   ``.constraints(contact_point, tool_motion, CoarseSurface(...))`` -> :class:`CoarseConstraints`,
   the linear constraints a simulator imposes on its coarse model
 - :class:`KernelWidths` -- ``KernelWidths(...).fit(database)``: kernel widths by
-  leave-one-out (Rippa's closed form for the RBF blend), writes the folded model
+  leave-one-out (Rippa's closed form for the RBF blend) and the folded model;
+  ``.save(database)`` stores it
 - :class:`ExampleSet`, :class:`BlendModel` -- the arrays behind them
 - :func:`stamp_coordinates`, :func:`sample_stamp` -- the stamp grid convention
 - :func:`loo_errors`, :func:`loo_residuals` -- the cross-validation itself
