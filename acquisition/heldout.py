@@ -316,7 +316,8 @@ class Yardstick:
             psi = sample_stamp(stamps[j], self.radius, local[:, :2], mask=masks[j] if not fine_kind else None)
             e = psi @ RB.T
             if fine_kind:
-                m = sample_stamp(masks[j][..., None].astype(np.float64), self.radius, local[:, :2])[:, 0]
+                share = np.repeat(masks[j][..., None], 3, axis=2).astype(np.float64)
+                m = sample_stamp(share, self.radius, local[:, :2])[:, 0]
                 e = e - (W * m)[:, None] * u_s[idx]
             best = min(best, _rms(coarse_err + e) / c_rms if c_rms > 0 else np.inf)
         return float(best)

@@ -98,7 +98,7 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
     from ..heldout import Yardstick, draw_contacts, heldout_task
     from ..job import fit_stage
     from ..meshing import build_coarse_mesh, mesh_arrays
-    from ..pipeline import acquire, prepare_object
+    from ..pipeline import ConfigMismatchError, acquire, prepare_object
     from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
     from ..simulate import CoarseSimulator
     from ..task import build_examples, coarse_counterparts, solve_task_fine
@@ -134,7 +134,10 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
         cfg = _override(base, v.set)
         db_path = cfg.output_dir / f"{v.name}.h5"
         t0 = time.perf_counter()
-        s = acquire(cfg, database=db_path, progress=False, log=lambda *a: None)
+        try:
+            s = acquire(cfg, database=db_path, progress=False, log=lambda *a: None)
+        except ConfigMismatchError:  # other settings: derive the examples again (the fine solves are cached)
+            s = acquire(cfg, database=db_path, progress=False, log=lambda *a: None, restart=True)
         with ExampleDatabase.open(db_path, "r") as db:
             n_ok = len(db.select("ok"))
         fit = fit_stage(dataclasses_replace_output(cfg, cfg.output_dir / v.name), db_path, log=ctx.log)
