@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from ._kernel import GAUSS_NORM, axis_hermite, gaussian_window, segment_products
+from ._mat3 import polar_rotation, well_conditioned_inverse
 
 __all__ = ["WindowSet", "proper_polar_rotation", "hermite_factors", "weighted_hermite", "MLS_RCOND"]
 
@@ -82,21 +83,33 @@ def weighted_hermite(r, weight, order, clip):
     Order <= 2 (the default deformation order) directly: r_j for H_1; r_i r_j, and r_i^2 - 1 on
     the diagonal, for H_2. Higher orders from the 1-D He_k tables (:func:`axis_hermite`).
     """
+    return weighted_rows(r, weight, order, clip)[1:]
+
+
+def weighted_rows(r, weight, order, clip):
+    """``[w, w H_J(r) for every distinct component J of H_1..H_N]``, shape (1 + D_H, P).
+
+    The rows of both window sums: rows 0..3 are ``[w, w r_1, w r_2, w r_3]`` (the fit's design,
+    H_1 = r), rows 1.. the weighted Hermite rows of the moments (:func:`weighted_hermite`).
+    """
     P = r.shape[1]
     if order <= 2 and not clip:
-        hw = np.empty((3 if order == 1 else 9, P))
-        np.multiply(r, weight, out=hw[:3])  # He_1(r_j) = r_j
+        rows = np.empty((4 if order == 1 else 10, P))
+        rows[0] = weight
+        np.multiply(r, weight, out=rows[1:4])  # He_1(r_j) = r_j
         if order == 2:  # triples (2,0,0) (1,1,0) (1,0,1) (0,2,0) (0,1,1) (0,0,2)
             rr = r[_PAIR_I] * r[_PAIR_J]
             rr[_SQUARES] -= 1.0  # He_2(x) = x^2 - 1
-            np.multiply(rr, weight, out=hw[3:])
-        return hw
+            np.multiply(rr, weight, out=rows[4:])
+        return rows
     he = axis_hermite(r, order, clip=clip)
     ab, c, _, _ = hermite_factors(order)
     xy = (he[0] * weight)[:, None, :] * he[1][None, :, :]  # w He_a(r_1) He_b(r_2) for every (a, b)
-    hw = xy.reshape(-1, P)[ab]
-    hw *= he[2][c]
-    return hw
+    rows = np.empty((1 + ab.size, P))
+    rows[0] = weight
+    np.take(xy.reshape(-1, P), ab, axis=0, out=rows[1:])
+    rows[1:] *= he[2][c]
+    return rows
 
 
 _PAIR_I, _PAIR_J = np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])
@@ -159,6 +172,21 @@ class WindowSet:
         ``sum omega V^2 / h^3`` (the resolution check).
     rank : ndarray of int, shape (Q,)
         Directions the window samples (3: a well-posed fit).
+
+    Notes
+    -----
+    The rows ``L = [w, w H_J(r)]`` (:func:`weighted_rows`; rows 0..3 are ``[w, w r]``) give
+    both sums of a displacement in one product per window: ``S = u L^T``, whose first four
+    columns are the fit's ``[sum w u_i, sum w u_i r_j]`` and the rest ``B = sum w u H_J``.
+    With ``A = sum w r H_J`` and ``s = sum w H_J`` (rest configuration, computed here) the
+    moments of the rigid-motion-free displacement ``ubar = R^T (r + u - t) - r`` are
+
+        mu = sum w ubar (x) H = R^T (A + B - t s^T) - A,
+
+    so no per-pair work is left after the product. A single window (Q = 1) does its 3 x 3
+    algebra (the design's inverse, the polar rotation) in closed form
+    (:mod:`ddenrich.descriptors._mat3`) where that is certain to be accurate, and by LAPACK
+    (``eigh``, ``svd``) otherwise and for batches.
     """
 
     def __init__(self, r: np.ndarray, volumes: np.ndarray, h: float, starts: np.ndarray, order: int, clip: bool,
@@ -178,19 +206,43 @@ class WindowSet:
             weight *= GAUSS_NORM * h**-3
         if mask is not None:
             weight *= mask
-        # [w, w r] (P columns): its products with r now (the fit's design) and with u later.
-        left = np.empty((4, P))
-        left[0] = weight
-        np.multiply(r, weight, out=left[1:])
-        self.left = left
-        design = segment_products(r, left, starts)  # (Q, 3, 4): [sum w r_i, sum w r_i r_j]
-        total = np.add.reduceat(weight, starts)
+        rows = weighted_rows(r, weight, order, clip)  # (1 + D_H, P): [w, w r, w H_2.., ...]
+        self.rows = rows
+        full = segment_products(r, rows, starts)  # (Q, 3, 1 + D_H): [sum w r_i, sum w r_i H_J]
+        if Q == 1:
+            total = weight.sum(keepdims=True)
+            self.spacing = (weight @ volumes)[None]
+            self.hermite_sums = rows[1:].sum(axis=1)[None]  # (1, D_H)
+        else:
+            total = np.add.reduceat(weight, starts)
+            self.spacing = np.add.reduceat(weight * volumes, starts)
+            self.hermite_sums = np.add.reduceat(rows[1:], starts, axis=1).T  # (Q, D_H)
         self.total = total
-        self.spacing = (weight @ volumes)[None] if Q == 1 else np.add.reduceat(weight * volumes, starts)
+        self.rest_moments = full[:, :, 1:]  # A = sum w r (x) H_J, (Q, 3, D_H)
+        _, _, self.scale, self.gather = hermite_factors(order)
         self.empty = total <= 0
         self.any_empty = bool(self.empty.any())
         self.safe = np.where(self.empty, 1.0, total)[:, None, None]
-        design /= self.safe
+        self._single = None
+        if Q == 1 and not self.any_empty:
+            design = (full[0, :, :4] * (1.0 / float(total[0]))).tolist()  # [mean r_i, mean r_i r_j]
+            mean_r = [design[0][0], design[1][0], design[2][0]]
+            cov = [0.0] * 9
+            for i in range(3):
+                for j in range(3):
+                    cov[3 * i + j] = 0.5 * ((design[i][1 + j] - mean_r[i] * mean_r[j])
+                                            + (design[j][1 + i] - mean_r[j] * mean_r[i]))
+            inverse = well_conditioned_inverse(cov)
+            if inverse is not None:  # rank 3, cond < 1e3: C_rr^-1 in closed form
+                self._single = (mean_r, inverse)
+                self.rank = _FULL_RANK
+                self.mean_r = self.pinv = None
+                self._design = full[:, :, :4]
+                return
+        self._fit_by_eigh(full[:, :, :4] / self.safe)
+
+    def _fit_by_eigh(self, design):
+        """``C_rr^+`` and the rank from the eigendecomposition (batches, degenerate windows)."""
         mean_r = design[:, :, 0]
         cov_rr = design[:, :, 1:] - mean_r[:, :, None] * mean_r[:, None, :]
         cov_rr += np.swapaxes(cov_rr, 1, 2)
@@ -200,15 +252,12 @@ class WindowSet:
         kept &= eigval[:, -1:] > 0
         if kept.all():  # every window samples all three directions: C_rr^-1
             inverse = 1.0 / eigval
-            self.rank = np.full(Q, 3)
+            self.rank = np.full(self.Q, 3)
         else:
             inverse = np.divide(1.0, eigval, out=np.zeros_like(eigval), where=kept)
             self.rank = kept.sum(axis=1)
         self.pinv = (eigvec * inverse[:, None, :]) @ np.swapaxes(eigvec, 1, 2)  # C_rr^+
         self.mean_r = mean_r[:, :, None]
-        # w H_J(r) for every component J of H_1..H_N (rows), from the 1-D He_k tables.
-        _, _, self.scale, self.gather = hermite_factors(order)
-        self.hw = weighted_hermite(r, weight, order, clip)
 
     def evaluate(self, u: np.ndarray):
         """The descriptors of one displacement.
@@ -237,7 +286,7 @@ class WindowSet:
            a large translation does not cancel).
         2. ``R`` of the polar decomposition of ``F = I + G``.
         3. ``ubar = R^T (r + u - t) - r`` (eq. 10 about p, window units).
-        4. ``mu_n = sum w ubar (x) H_n(r)``.
+        4. ``mu_n = sum w ubar (x) H_n(r)``, i.e. ``R^T (A + B - t s^T) - A`` (class notes).
         """
         starts = self.starts
         if self.run is None:
@@ -246,34 +295,53 @@ class WindowSet:
         else:
             u_ref = u[:, starts]
             u_shift = u - u_ref.take(self.run, axis=1)
-        sums = segment_products(u_shift, self.left, starts)  # (Q, 3, 4): [sum w u_i, sum w u_i r_j]
-        sums /= self.safe
-        mean_u = sums[:, :, :1]
-        G = (sums[:, :, 1:] - mean_u * np.swapaxes(self.mean_r, 1, 2)) @ self.pinv  # C_ur C_rr^+
-        t_shift = (mean_u - G @ self.mean_r)[:, :, 0]
-        if self.any_empty:
-            G[self.empty] = 0.0
-            t_shift[self.empty] = 0.0
-        R, det = proper_polar_rotation(G + _I3, return_det=True)
-        ubar = _rigid_free(self.r, u_shift, R, t_shift, self.run)
-        moments = segment_products(ubar, self.hw, starts).reshape(self.Q, -1)  # (Q, 3 D_H)
-        vectors = moments[:, self.gather]
+        sums = segment_products(u_shift, self.rows, starts)  # (Q, 3, 1 + D_H): [sum w u_i, sum w u_i H_J]
+        fit = self._single_fit(sums) if self._single is not None else None
+        if fit is None:
+            if self.pinv is None:  # a single window whose F is nearly singular: LAPACK, as for batches
+                self._fit_by_eigh(self._design / self.safe)
+            first = sums[:, :, :4] / self.safe  # [mean u_i, mean u_i r_j]
+            mean_u = first[:, :, :1]
+            G = (first[:, :, 1:] - mean_u * np.swapaxes(self.mean_r, 1, 2)) @ self.pinv  # C_ur C_rr^+
+            t_shift = (mean_u - G @ self.mean_r)[:, :, 0]
+            if self.any_empty:
+                G[self.empty] = 0.0
+                t_shift[self.empty] = 0.0
+            R, det = proper_polar_rotation(G + _I3, return_det=True)
+        else:
+            G, R, t_shift, det = fit
+        moved = sums[:, :, 1:]  # B = sum w u (x) H_J
+        moved += self.rest_moments
+        moved -= t_shift[:, :, None] * self.hermite_sums[:, None, :]
+        moments = np.matmul(np.swapaxes(R, 1, 2), moved)
+        moments -= self.rest_moments
+        vectors = moments.reshape(self.Q, -1)[:, self.gather]
         vectors *= self.scale
         return vectors, G, R, t_shift + u_ref.T, det
 
-
-def _rigid_free(r, u, R, t, run):
-    """ubar = R^T (r + u - t) - r per pair (eq. 10 about p, window units); shapes (3, P)."""
-    moved = r + u
-    if run is None:
-        moved -= t[0][:, None]
-        ubar = R[0].T @ moved
-    else:
-        moved -= t.T.take(run, axis=1)
-        Rt = np.swapaxes(R, 1, 2).reshape(-1, 9).T  # rows (i, j) of R^T, (9, Q)
-        ubar = np.zeros_like(moved)
+    def _single_fit(self, sums):
+        """G, R, t, det F of one window from its sums with the closed-form 3 x 3 algebra, or
+        None where F is nearly singular or inverted (the rounding of det F then decides
+        "inverted": the caller uses the batch arithmetic, LAPACK's, for it)."""
+        mean_r, inv = self._single
+        m = (sums[0, :, :4] * (1.0 / float(self.total[0]))).tolist()  # [mean u_i, mean u_i r_j]
+        g = [0.0] * 9
+        t = [0.0] * 3
         for i in range(3):
-            for j in range(3):
-                ubar[i] += Rt[3 * i + j].take(run) * moved[j]
-    ubar -= r
-    return ubar
+            mu = m[i][0]
+            c0 = m[i][1] - mu * mean_r[0]
+            c1 = m[i][2] - mu * mean_r[1]
+            c2 = m[i][3] - mu * mean_r[2]
+            g0 = c0 * inv[0] + c1 * inv[3] + c2 * inv[6]
+            g1 = c0 * inv[1] + c1 * inv[4] + c2 * inv[7]
+            g2 = c0 * inv[2] + c1 * inv[5] + c2 * inv[8]
+            g[3 * i], g[3 * i + 1], g[3 * i + 2] = g0, g1, g2
+            t[i] = mu - (g0 * mean_r[0] + g1 * mean_r[1] + g2 * mean_r[2])
+        rotation, det = polar_rotation([g[0] + 1.0, g[1], g[2], g[3], g[4] + 1.0, g[5], g[6], g[7], g[8] + 1.0])
+        if rotation is None:
+            return None
+        return np.array(g).reshape(1, 3, 3), np.array(rotation).reshape(1, 3, 3), np.array([t]), np.array([det])
+
+
+_FULL_RANK = np.full(1, 3)
+_FULL_RANK.setflags(write=False)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 __all__ = ["rotate", "rotate_flat"]
@@ -72,6 +74,8 @@ def rotate_flat(vector, ranks, T):
         raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {ranks}; got shape {v.shape}")
     if T.shape != (3, 3) and T.shape != v.shape[:-1] + (3, 3):
         raise ValueError(f"T must have shape (3, 3) or {v.shape[:-1] + (3, 3)}; got shape {T.shape}")
+    if v.ndim == 1 and T.ndim == 2 and max(ranks, default=0) <= _KRON_MAX:
+        return _rotate_grouped(v, tuple(ranks), T)
     lead = v.shape[:-1]
     parts, start = [], 0
     powers = [None, T] if T.ndim == 2 else None
@@ -92,6 +96,37 @@ def rotate_flat(vector, ranks, T):
 #: Up to this order a single T acts through its Kronecker power T (x) ... (x) T (3^k x 3^k,
 #: one matrix product); beyond, axis by axis (fewer operations for large tensors).
 _KRON_MAX = 4
+
+
+def _rotate_grouped(v, ranks, T):
+    """:func:`rotate_flat` of one vector by one T: the moments of equal rank gathered into
+    one (n_k, 3^k) block, each block times its Kronecker power (one product per rank)."""
+    out = np.empty(v.shape[0])
+    power = T
+    for k, idx in _rank_groups(ranks):
+        if k == 0:
+            out[idx] = v[idx]
+            continue
+        while power.shape[0] < 3**k:
+            power = _kron(power, T)
+        out[idx] = v[idx] @ power.T
+    return out
+
+
+@functools.cache
+def _rank_groups(ranks):
+    """((k, index of shape (n_k, 3^k)) for every rank k in ``ranks``, ascending): where the
+    n_k moments of rank k sit in the flat vector."""
+    starts, start = {}, 0
+    for k in ranks:
+        starts.setdefault(k, []).append(start)
+        start += 3**k
+    groups = []
+    for k in sorted(starts):
+        idx = np.array([np.arange(s0, s0 + 3**k) for s0 in starts[k]], dtype=np.intp)
+        idx.setflags(write=False)
+        groups.append((k, idx))
+    return tuple(groups)
 
 
 def _kron(P, T):

@@ -44,7 +44,7 @@ from ._errors import ContactError, NotFittedError, StaleModelError, as_real_arra
 from ._examples import ExampleSet
 from ._model import BlendModel, _check_choice
 from ._stamps import bilinear_corners
-from ._surface import CellLists, TriangleGeometry, closest_on_triangles, two_ring_triangles, vertex_triangles
+from ._surface import CellLists, TriangleGeometry, two_ring_triangles, vertex_triangles
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
@@ -469,12 +469,10 @@ class BoundEnricher:
                 if d2[v] > self.reach * self.reach * (1 + 1e-9):
                     raise ContactError(self._far(p, np.sqrt(d2[v])))
                 return v, p, self.site_world[v], self.surface_normals[v]
-            corners = self.triangles[tris]
-            dist2, bary = closest_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
-            k = int(np.argmin(dist2))
-            if dist2[k] > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(dist2[k])))
-            lam, c = bary[k], corners[k]
+            k, lam, dist2 = self._tri_geo.closest(p, tris)  # closest_on_triangles and its argmin
+            if dist2 > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(dist2)))
+            c = self.triangles[tris[k]]
         q = lam @ P[c]
         site = lam @ self.site_world[c]
         n = lam @ self.surface_normals[c]

@@ -65,6 +65,8 @@ __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric", "KernelSpe
 BLENDS = ("rbf", "shepard")
 #: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
 TIE_TOLERANCE = 1e-6
+#: Rounding margin of the fused kernel's "near a key" test (BlendModel._fuse_chordal).
+_FUSED_MARGIN = 1e-12
 #: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
 #: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
 #: printed and are read as ``kernel="paper"``.
@@ -268,7 +270,9 @@ class BlendModel:
         n, G = self.coefficients.shape[:2]
         object.__setattr__(self, "_flat", self.coefficients.reshape(n, G * G * 3))
         object.__setattr__(self, "_nodes", self.coefficients.reshape(n, G * G, 3))
+        object.__setattr__(self, "_node_rows", self.coefficients.reshape(n * G * G, 3))
         object.__setattr__(self, "_maskf", self.masks.reshape(n, G * G).astype(np.float64))
+        object.__setattr__(self, "_mask_rows", self._maskf.reshape(-1))
         object.__setattr__(self, "_partial", not bool(self.masks.all()))
         object.__setattr__(self, "_interp", None)
         dk = self.keys.dkeys
@@ -277,6 +281,7 @@ class BlendModel:
         object.__setattr__(self, "_sqrt_au", math.sqrt(self._a_u))
         object.__setattr__(self, "_eps", deformation_eps())
         object.__setattr__(self, "_any_small", bool(dk.small.any()))
+        object.__setattr__(self, "_fused", None)
         if self.keys.kernel == "chordal":
             # log w_u = -a_u |z - z_j|^2 = 2 a_u <z, z_j> - 2 a_u for the unit features
             # [unit, rest] (both of length 1), minus a_u (m - m_j)^2 for the log amplitude.
@@ -285,11 +290,69 @@ class BlendModel:
             object.__setattr__(self, "_log_norm", np.log(dk.norm + EPS))
             object.__setattr__(self, "_near", -NEAR * self._a_u)
             object.__setattr__(self, "_near_rho", -NEAR * self._a_rho)
+            if n:
+                self._fuse_chordal()
         else:
             object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
             rest = np.where(dk.small, 0.0, 1.0)
             rest2 = rest * rest * (2.0 if self.keys.metric == "ncc+magnitude" else 1.0)
             object.__setattr__(self, "_rest_term", self._a_u * rest2)
+
+    def _fuse_chordal(self):
+        """The chordal kernel's two Gram expansions as one matrix (the hot path's one gemv).
+
+        For a query (rho, mu) away from the rest state, with z = mu / |mu|,
+
+            log w_j = [2 a_rho rho_j, 2 a_u z_j, b_j, -a_rho] . [rho, z, 1, |rho|^2]
+
+        with ``b_j = -a_rho |rho_j|^2 - 2 a_u``: the site term and the unit-feature term of
+        :meth:`_log_kernel_one` summed (their caps at 0 only matter next to a key, where
+        that method is used instead: :meth:`_log_kernel_fused`).
+        """
+        k = self.keys
+        ds, du = k.site.shape[1], k.deformation.shape[1]
+        fused = np.empty((self.n, ds + du + 2))
+        fused[:, :ds] = self._site2a
+        fused[:, ds:ds + du] = self._unit2a
+        fused[:, ds + du] = -self._site_term - 2.0 * self._a_u
+        fused[:, ds + du + 1] = -self._a_rho
+        # A key is "near" a query (the exact recomputation) only if both its site and its
+        # unit-feature term exceed -NEAR a; their sum then exceeds -NEAR (a_rho + a_u). The
+        # margin covers the different rounding of the fused product (|error| <~ 1e-14 of the
+        # magnitudes summed: a_rho (|rho_j|^2 + |rho|^2) + 4 a_u).
+        site_top = float(k.site_sq.max())
+        object.__setattr__(self, "_fused", fused)
+        object.__setattr__(self, "_fused_tail", np.array([1.0, 0.0]))
+        object.__setattr__(self, "_fused_split", ds)
+        object.__setattr__(self, "_near_sum", NEAR * (self._a_rho + self._a_u)
+                           + _FUSED_MARGIN * (self._a_rho * site_top + 4.0 * self._a_u))
+        object.__setattr__(self, "_near_sum_site", _FUSED_MARGIN * self._a_rho)
+        object.__setattr__(self, "_magnitude", k.metric == "ncc+magnitude")
+        object.__setattr__(self, "_log_norm_scaled", math.sqrt(self._a_u) * self._log_norm)
+
+    def _log_kernel_fused(self, s: np.ndarray, d: np.ndarray):
+        """:meth:`_log_kernel_one` for the chordal kernel by one gemv, or None.
+
+        None (use :meth:`_log_kernel_one`) for a query at rest, one whose fused log weights
+        reach the "near a key" bound (``-NEAR (a_rho + a_u)`` and the rounding margin), or
+        non-finite ones. Otherwise every site term and unit-feature term is below
+        ``-NEAR a`` by construction, so the caps and the exact recomputation of
+        :meth:`_log_kernel_one` do nothing and the two agree to rounding.
+        """
+        ss = float(s.dot(s))
+        norm = math.sqrt(float(d.dot(d)))
+        if not norm >= self._eps:
+            return None
+        q = np.concatenate((s, d * (1.0 / norm), self._fused_tail))
+        q[-1] = ss
+        logw = self._fused.dot(q)
+        if not float(logw.max()) <= -(self._near_sum + self._near_sum_site * ss):
+            return None
+        if self._magnitude:  # - a_u (ln(|mu_j| + eps) - ln(|mu| + eps))^2
+            dm = self._log_norm_scaled - self._sqrt_au * math.log(norm + EPS)
+            dm *= dm
+            logw -= dm
+        return logw
 
     # ------------------------------------------------------------------ construction
 
@@ -499,7 +562,9 @@ class BlendModel:
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
         if site.ndim == 1:
-            logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
+            logw = self._log_kernel_fused(site, deformation) if self._fused is not None else None
+            if logw is None:
+                logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
         else:
             logw = self.log_kernel(site, deformation)
         if self.blend == "shepard":
@@ -533,13 +598,12 @@ class BlendModel:
         n = beta.shape[0]
         if k is None or k >= n:
             return None  # every example
-        part = np.argpartition(beta, n - k)[n - k:]
-        threshold = beta[part].min()
+        threshold = float(np.partition(beta, n - k)[n - k])  # the k-th largest weight
         if threshold > 0.0:
             # Keep (near-)ties with the k-th weight: duplicate examples have folded
             # coefficients that cancel in pairs and must be blended together.
-            return np.flatnonzero(beta >= threshold * (1.0 - TIE_TOLERANCE))
-        return part
+            return (beta >= threshold * (1.0 - TIE_TOLERANCE)).nonzero()[0]
+        return np.argpartition(beta, n - k)[n - k:]
 
     def blend_stamp(self, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The blended stamp ``sum_j beta_j C_j`` over :meth:`select` and its coverage.
@@ -587,25 +651,33 @@ class BlendModel:
             when 4K < G^2, else the whole stamp is blended first, O(k G^2).
         """
         idx = self.select(beta)
-        if idx is None:
-            idx = np.arange(beta.shape[0])
-        b = beta[idx]
+        b = beta if idx is None else beta[idx]
         K = index.shape[0]
-        G = self.resolution
-        flat_index = index.reshape(1, -1)
-        absb = np.abs(b)
-        total = float(absb.sum())
-        if 4 * K < G * G:
-            vals = self._nodes[idx[:, None], flat_index]  # (k, 4K, 3)
-            node = np.einsum("k,kqd->qd", b, vals).reshape(K, 4, 3)
-            cover = absb @ self._maskf[idx[:, None], flat_index] if self._partial else None
-        else:
-            node = (b @ self._flat[idx]).reshape(G * G, 3)[index]
-            cover = (absb @ self._maskf[idx])[flat_index[0]] if self._partial else None
+        GG = self._nodes.shape[1]
+        nodes = index.ravel()
+        if 4 * K < GG:  # gather the 4K corner nodes of the k contributing stamps
+            if idx is None:
+                rows = None
+                vals = self._nodes.take(nodes, axis=1)  # (N, 4K, 3)
+            else:  # rows idx, nodes index of the (N G^2, 3) node values
+                rows = (idx[:, None] * GG + nodes).ravel()
+                vals = self._node_rows.take(rows, axis=0)
+            node = (b @ vals.reshape(b.shape[0], -1)).reshape(K, 4, 3)
+        else:  # blend the whole stamp first
+            node = (b @ (self._flat if idx is None else self._flat[idx])).reshape(GG, 3)[index]
         value = np.einsum("kq,kqd->kd", weight, node)
-        if cover is not None and total > 0:
-            den = np.einsum("kq,kq->k", weight, cover.reshape(K, 4)) / total
-            value /= np.maximum(den, 0.5)[:, None]
+        if self._partial:
+            absb = np.abs(b)
+            total = float(absb.sum())
+            if total > 0:
+                if 4 * K >= GG:
+                    cover = (absb @ (self._maskf if idx is None else self._maskf[idx]))[index]
+                elif rows is None:
+                    cover = (absb @ self._maskf.take(nodes, axis=1)).reshape(K, 4)
+                else:
+                    cover = (absb @ self._mask_rows.take(rows).reshape(b.shape[0], -1)).reshape(K, 4)
+                den = np.einsum("kq,kq->k", weight, cover) / total
+                value /= np.maximum(den, 0.5)[:, None]
         return value
 
     # ------------------------------------------------------------------ storage

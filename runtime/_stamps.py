@@ -69,15 +69,20 @@ def bilinear_corners(radius: float, resolution: int, coords: np.ndarray) -> tupl
         point outside ``[-R, R]^2``, so a lookup there gives 0.
     """
     G = resolution
-    u = (coords + radius) * ((G - 1) / (2.0 * radius))  # (K, 2) in grid units, 0..G-1
-    inside = (u >= 0.0).all(axis=1) & (u <= G - 1).all(axis=1)
-    i0 = np.clip(np.floor(u), 0, G - 2).astype(np.int64)
-    f = np.clip(u - i0, 0.0, 1.0)
-    s, t = f[:, 0], f[:, 1]
-    base = i0[:, 0] * G + i0[:, 1]
-    index = base[:, None] + np.array([0, 1, G, G + 1], dtype=np.int64)
-    weight = np.stack([(1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t], axis=1)
-    weight *= inside[:, None]
+    u = coords + radius
+    u *= (G - 1) / (2.0 * radius)  # (K, 2) in grid units, 0..G-1
+    clipped = np.clip(u, 0.0, G - 1)
+    inside = (clipped == u).all(axis=1)  # 0 <= u <= G - 1 in both coordinates
+    i0 = np.minimum(np.floor(clipped), G - 2)
+    f = clipped - i0  # in [0, 1] (equal to u - i0 where inside)
+    i0 = i0.astype(np.int64)
+    index = (i0 @ np.array([G, 1], dtype=np.int64))[:, None] + np.array([0, 1, G, G + 1], dtype=np.int64)
+    st = np.empty((f.shape[0], 2, 2))  # per point and axis: (1 - f, f)
+    np.subtract(1.0, f, out=st[:, :, 0])
+    st[:, :, 1] = f
+    weight = (st[:, 0, :, None] * st[:, 1, None, :]).reshape(-1, 4)  # (1-s)(1-t), (1-s)t, s(1-t), st
+    if not inside.all():
+        weight *= inside[:, None]
     return index, weight
 
 

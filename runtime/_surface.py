@@ -267,6 +267,12 @@ class TriangleGeometry:
         M[:, 2] = nrm
         self.a = a
         self.M = M
+        # the edges (a, b), (b, c), (a, c) in the order of closest_on_triangles: start points,
+        # directions and 1 / |e|^2 (1 for a zero-length edge)
+        self.edge_start = np.ascontiguousarray(points[triangles[:, [0, 1, 0]]])  # (T, 3, 3)
+        self.edge = np.ascontiguousarray(points[triangles[:, [1, 2, 2]]] - self.edge_start)
+        ee = np.einsum("tej,tej->te", self.edge, self.edge)
+        self.edge_inv = 1.0 / np.where(ee > 0, ee, 1.0)
 
     def project(self, p: np.ndarray, tris: np.ndarray, tol: float = 1e-12):
         """The triangle of ``tris`` whose plane projection of p falls inside it, nearest to p.
@@ -290,3 +296,50 @@ class TriangleGeometry:
         k = int(np.argmin(h2))
         bary = np.array([max(u[k], 0.0), max(v[k], 0.0), max(w[k], 0.0)])
         return k, bary / bary.sum(), float(h2[k])
+
+    def closest(self, p: np.ndarray, tris: np.ndarray):
+        """The closest point to p on the triangles ``tris``: :func:`closest_on_triangles` and
+        its argmin, from the bind-time constants.
+
+        Per triangle the candidates are the plane projection (when it falls inside, by
+        ``u, v, w >= 0``) and the closest points of the edges (a, b), (b, c), (a, c); the
+        first smallest squared distance wins, triangles in order, candidates in that order
+        (the same ties as ``closest_on_triangles`` followed by ``argmin``).
+
+        Returns
+        -------
+        k : int
+            Position in ``tris``.
+        bary : ndarray of shape (3,)
+            Barycentric coordinates of the closest point (non-negative, sum 1).
+        d2 : float
+            Its squared distance to p.
+        """
+        T = tris.size
+        ap = p - self.edge_start[tris]  # (T, 3, 3): p - a, p - b, p - a
+        edge = self.edge[tris]
+        t = np.einsum("tej,tej->te", ap, edge)
+        t *= self.edge_inv[tris]
+        np.clip(t, 0.0, 1.0, out=t)
+        ap -= t[:, :, None] * edge  # p minus the closest point of each edge
+        d2 = np.empty((T, 4))
+        np.einsum("tej,tej->te", ap, ap, out=d2[:, 1:])
+        vwh = np.einsum("tkj,tj->tk", self.M[tris], p - self.a[tris])
+        v, w = vwh[:, 0], vwh[:, 1]
+        inside = (v >= 0.0) & (w >= 0.0) & (1.0 - v - w >= 0.0) & self.good[tris]
+        np.copyto(d2[:, 0], np.inf)
+        np.multiply(vwh[:, 2], vwh[:, 2], out=d2[:, 0], where=inside)
+        best = int(d2.argmin())
+        k, which = divmod(best, 4)
+        if which == 0:
+            vk, wk = float(v[k]), float(w[k])
+            bary = np.array([1.0 - vk - wk, vk, wk])
+        else:
+            tk = float(t[k, which - 1])
+            bary = np.zeros(3)
+            i, j = _EDGE_CORNERS[which - 1]
+            bary[i], bary[j] = 1.0 - tk, tk
+        return k, bary, float(d2[k, which])
+
+
+_EDGE_CORNERS = ((0, 1), (1, 2), (0, 2))
