@@ -11,7 +11,7 @@ import numpy as np
 
 from . import _base
 from ._kernel import window_coordinates
-from ._mls import MLS_RCOND, WindowSet, proper_polar_rotation
+from ._mls import MLS_RCOND, WindowSet, proper_polar_rotation, single_window
 from ._neighbours import segment_starts, window_pairs
 from ._site import warn_if_under_resolved
 from ._validation import (
@@ -29,8 +29,6 @@ __all__ = ["DeformationDescriptor", "deformation_descriptor", "DeformationWindow
            "proper_polar_rotation", "MLS_RCOND"]
 
 _FIRST, _EXTRA = 1, 1  # mu_1..mu_N, mu_n has rank n + 1
-_ONE_WINDOW = np.zeros(1, dtype=np.intp)
-_ONE_WINDOW.setflags(write=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -395,6 +393,31 @@ class DeformationWindow:
         return _descriptor(vectors, G, R, t, det, self._windows.rank, self.h, self.order, True, stacklevel=4)
 
 
+    def evaluate(self, displacement: np.ndarray):
+        """The descriptor of :meth:`descriptor` as plain arrays, without checks or warnings.
+
+        For a caller that has validated the displacement (float64 of shape (M, 3), finite at
+        the window points) and needs only the flat vector: the runtime's per-frame call.
+
+        Returns
+        -------
+        vector : ndarray of shape (D_u,)
+            World-frame flat mu_1..mu_N.
+        R : ndarray of shape (3, 3)
+        det_F : float
+        degenerate : bool
+            As in :meth:`descriptor`; where it is True, or ``det_F <= 0``, :meth:`descriptor`
+            also warns (``DegenerateWindowWarning``, ``InvertedDeformationWarning``).
+        """
+        if self._windows is None:
+            return np.zeros(_base.vector_length(self.order, _FIRST, _EXTRA)), np.eye(3), 1.0, True
+        u = displacement if self._windows.all_points else displacement[self.index]
+        window_u = np.empty((3, u.shape[0]))
+        np.multiply(u.T, 1.0 / self.h, out=window_u)  # window units, C order
+        vectors, _, R, _, det = self._windows.evaluate(window_u)
+        return vectors[0], R[0], float(det[0]), self.degenerate
+
+
 def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) -> DeformationWindow:
     """Prepare the deformation descriptor's window at one contact point (METHOD.md 4).
 
@@ -441,36 +464,11 @@ def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) ->
         order = as_order("order", order, minimum=1)
         cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
     count = points.shape[0]
-    d = points - p
-    d2 = np.einsum("ij,ij->i", d, d)
-    d2 *= 1.0 / (h * h)
-    mask = None
-    if cutoff < math.inf:  # |x - p| <= cutoff h, as deformation_descriptor's neighbour search
-        inside = d2 <= cutoff * cutoff
-        index = np.flatnonzero(inside)
-        if 2 * index.size >= count:
-            # Most points are in the window (a neighbour list): keep them all, with the weights
-            # of the others zeroed (exactly the same sums, without gathering every array).
-            mask = inside
-        else:
-            d, d2 = d[index], d2[index]
-    else:
-        index = np.arange(count)
-    rows = count if mask is not None else index.size
-    r = np.empty((3, rows))
-    np.multiply(d.T, 1.0 / h, out=r)  # C order: each coordinate contiguous
-    windows = None
-    if index.size:
-        # clip r for the Hermite factors where a point may lie beyond |r| = 40 (zero weight
-        # there, but He_N(r) must not overflow)
-        clip = cutoff > 40 or (mask is not None and float(d2.max()) > 1600.0)
-        windows = WindowSet(r, volumes if mask is not None else volumes[index], h, _ONE_WINDOW, order,
-                            clip=clip, r2=d2, mask=mask)
-        if check:  # h below the window's point spacing (a property of the rest geometry)
-            total, spacing = float(windows.total[0]), float(windows.spacing[0])
-            if total > 0 and h**3 < spacing / total:
-                warn_if_under_resolved(h, windows.total, windows.spacing)
-        windows.all_points = mask is not None
+    windows, index = single_window(points, volumes, p, h, order, cutoff)
+    if check and windows is not None:  # h below the window's point spacing (a property of the rest geometry)
+        total, spacing = float(windows.total[0]), float(windows.spacing[0])
+        if total > 0 and h**3 < spacing / total:
+            warn_if_under_resolved(h, windows.total, windows.spacing)
     return DeformationWindow(p.copy(), h, order, cutoff, index, count, windows)
 
 

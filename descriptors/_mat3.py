@@ -65,10 +65,11 @@ def polar_rotation(f):
     """The rotation R of the polar decomposition F = R S for det F > 0 (Newton), and det F.
 
     Newton's iteration ``X <- (g X + X^-T / g) / 2`` from X = F converges quadratically to R
-    (the singular values go to 1, the singular vectors stay); ``g = (|X^-1|_F / |X|_F)^(1/2)``
-    while far from it (Higham's scaling), g = 1 once a step changes X by less than 1e-2. It
-    stops after a step below 1e-9 (the error is then ~1e-18 + rounding). F = I gives R = I
-    exactly.
+    (the singular values sigma go to 1 by ``sigma <- (sigma + 1 / sigma) / 2``, the singular
+    vectors stay): after a step of Frobenius size delta the error is ~ delta^2 / 2, so it
+    stops after a step below 1e-8. ``g = (|X^-1|_F / |X|_F)^(1/2)`` (Higham's scaling) while
+    a step exceeds 1e-2 when F is far from a rotation (det F outside (0.5, 2)), g = 1
+    otherwise. F = I gives R = I exactly.
 
     Parameters
     ----------
@@ -83,11 +84,10 @@ def polar_rotation(f):
     det : float
         det F.
     """
-    x = list(f)
+    x00, x01, x02, x10, x11, x12, x20, x21, x22 = f
     det_f = None
-    scaled = True
+    scaled = False
     for _ in range(_MAX_STEPS):
-        x00, x01, x02, x10, x11, x12, x20, x21, x22 = x
         # cofactors: X^-T = cof(X) / det X
         k00 = x11 * x22 - x12 * x21
         k01 = x12 * x20 - x10 * x22
@@ -99,28 +99,30 @@ def polar_rotation(f):
         k21 = x02 * x10 - x00 * x12
         k22 = x00 * x11 - x01 * x10
         det = x00 * k00 + x01 * k01 + x02 * k02
-        if scaled or det_f is None:
-            norm_x = x00 * x00 + x01 * x01 + x02 * x02 + x10 * x10 + x11 * x11 + x12 * x12 + x20 * x20 + x21 * x21 + x22 * x22
         if det_f is None:
             det_f = det
-            # near-singular (or inverted) F: its determinant's sign is LAPACK's to decide
+            norm_x = x00 * x00 + x01 * x01 + x02 * x02 + x10 * x10 + x11 * x11 + x12 * x12 + x20 * x20 + x21 * x21 + x22 * x22
+            # near-singular (or inverted) F: the sign of its determinant is LAPACK's to decide
             if not det > _NEAR_SINGULAR * (norm_x * (1.0 / 3.0)) ** 1.5:
                 return None, det_f
+            scaled = not 0.5 < det < 2.0
         if scaled:
+            norm_x = x00 * x00 + x01 * x01 + x02 * x02 + x10 * x10 + x11 * x11 + x12 * x12 + x20 * x20 + x21 * x21 + x22 * x22
             norm_k = k00 * k00 + k01 * k01 + k02 * k02 + k10 * k10 + k11 * k11 + k12 * k12 + k20 * k20 + k21 * k21 + k22 * k22
             g = math.sqrt(math.sqrt(norm_k) / (det * math.sqrt(norm_x)))  # |X^-1|_F = |cof X|_F / det
             a, b = 0.5 * g, 0.5 / (g * det)
         else:
             a, b = 0.5, 0.5 / det
-        new = [a * x00 + b * k00, a * x01 + b * k01, a * x02 + b * k02,
-               a * x10 + b * k10, a * x11 + b * k11, a * x12 + b * k12,
-               a * x20 + b * k20, a * x21 + b * k21, a * x22 + b * k22]
-        step = max(abs(n - o) for n, o in zip(new, x))
-        x = new
+        n00, n01, n02 = a * x00 + b * k00, a * x01 + b * k01, a * x02 + b * k02
+        n10, n11, n12 = a * x10 + b * k10, a * x11 + b * k11, a * x12 + b * k12
+        n20, n21, n22 = a * x20 + b * k20, a * x21 + b * k21, a * x22 + b * k22
+        step = ((n00 - x00) ** 2 + (n01 - x01) ** 2 + (n02 - x02) ** 2 + (n10 - x10) ** 2 + (n11 - x11) ** 2
+                + (n12 - x12) ** 2 + (n20 - x20) ** 2 + (n21 - x21) ** 2 + (n22 - x22) ** 2)
+        x00, x01, x02, x10, x11, x12, x20, x21, x22 = n00, n01, n02, n10, n11, n12, n20, n21, n22
         if not step < 1e300:  # overflow or NaN: give up
             return None, det_f
-        if step < 1e-2:
-            if not scaled and step < 1e-9:
-                return x, det_f
+        if step < 1e-4:  # |step|_F < 1e-2
+            if not scaled and step < 1e-16:  # |step|_F < 1e-8: error ~1e-16 / 2
+                return [x00, x01, x02, x10, x11, x12, x20, x21, x22], det_f
             scaled = False
     return None, det_f

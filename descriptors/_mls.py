@@ -25,7 +25,8 @@ import numpy as np
 from ._kernel import GAUSS_NORM, axis_hermite, gaussian_window, segment_products
 from ._mat3 import polar_rotation, well_conditioned_inverse
 
-__all__ = ["WindowSet", "proper_polar_rotation", "hermite_factors", "weighted_hermite", "MLS_RCOND"]
+__all__ = ["WindowSet", "single_window", "proper_polar_rotation", "hermite_factors", "weighted_hermite", "weighted_rows",
+           "MLS_RCOND"]
 
 #: Eigenvalues of the window's position covariance below this fraction of the largest
 #: count as missing directions of the moving-least-squares fit.
@@ -97,10 +98,11 @@ def weighted_rows(r, weight, order, clip):
         rows = np.empty((4 if order == 1 else 10, P))
         rows[0] = weight
         np.multiply(r, weight, out=rows[1:4])  # He_1(r_j) = r_j
-        if order == 2:  # triples (2,0,0) (1,1,0) (1,0,1) (0,2,0) (0,1,1) (0,0,2)
-            rr = r[_PAIR_I] * r[_PAIR_J]
-            rr[_SQUARES] -= 1.0  # He_2(x) = x^2 - 1
-            np.multiply(rr, weight, out=rows[4:])
+        if order == 2:  # triples (2,0,0) (1,1,0) (1,0,1) (0,2,0) (0,1,1) (0,0,2): w r_i r_j, i <= j
+            np.multiply(rows[1], r, out=rows[4:7])
+            np.multiply(rows[2], r[1:], out=rows[7:9])
+            np.multiply(rows[3], r[2], out=rows[9])
+            rows[_SQUARES] -= weight  # w He_2(x) = w x^2 - w
         return rows
     he = axis_hermite(r, order, clip=clip)
     ab, c, _, _ = hermite_factors(order)
@@ -112,8 +114,7 @@ def weighted_rows(r, weight, order, clip):
     return rows
 
 
-_PAIR_I, _PAIR_J = np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])
-_SQUARES = np.array([0, 3, 5])
+_SQUARES = np.array([4, 7, 9])  # the rows of w He_2(r_j) among [w, w H_1, w H_2]
 
 
 def proper_polar_rotation(F, *, return_det=False):
@@ -209,20 +210,22 @@ class WindowSet:
         rows = weighted_rows(r, weight, order, clip)  # (1 + D_H, P): [w, w r, w H_2.., ...]
         self.rows = rows
         full = segment_products(r, rows, starts)  # (Q, 3, 1 + D_H): [sum w r_i, sum w r_i H_J]
+        self._weight, self._volumes = weight, volumes
         if Q == 1:
             total = weight.sum(keepdims=True)
-            self.spacing = (weight @ volumes)[None]
+            self._spacing = None  # on first use (the resolution check)
             self.hermite_sums = rows[1:].sum(axis=1)[None]  # (1, D_H)
+            self.any_empty = not float(total[0]) > 0
         else:
             total = np.add.reduceat(weight, starts)
-            self.spacing = np.add.reduceat(weight * volumes, starts)
+            self._spacing = np.add.reduceat(weight * volumes, starts)
             self.hermite_sums = np.add.reduceat(rows[1:], starts, axis=1).T  # (Q, D_H)
+            self.any_empty = bool((total <= 0).any())
         self.total = total
         self.rest_moments = full[:, :, 1:]  # A = sum w r (x) H_J, (Q, 3, D_H)
         _, _, self.scale, self.gather = hermite_factors(order)
         self.empty = total <= 0
-        self.any_empty = bool(self.empty.any())
-        self.safe = np.where(self.empty, 1.0, total)[:, None, None]
+        self.safe = (np.where(self.empty, 1.0, total) if self.any_empty else total)[:, None, None]
         self._single = None
         if Q == 1 and not self.any_empty:
             design = (full[0, :, :4] * (1.0 / float(total[0]))).tolist()  # [mean r_i, mean r_i r_j]
@@ -240,6 +243,13 @@ class WindowSet:
                 self._design = full[:, :, :4]
                 return
         self._fit_by_eigh(full[:, :, :4] / self.safe)
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """``sum omega V^2 / h^3`` per window, shape (Q,) (the resolution check)."""
+        if self._spacing is None:
+            self._spacing = (self._weight @ self._volumes)[None]
+        return self._spacing
 
     def _fit_by_eigh(self, design):
         """``C_rr^+`` and the rank from the eigendecomposition (batches, degenerate windows)."""
@@ -345,3 +355,56 @@ class WindowSet:
 
 _FULL_RANK = np.full(1, 3)
 _FULL_RANK.setflags(write=False)
+_ONE_WINDOW = np.zeros(1, dtype=np.intp)
+_ONE_WINDOW.setflags(write=False)
+
+
+def single_window(points, volumes, p, h, order, cutoff):
+    """The WindowSet of one contact point p over candidate points (no checks).
+
+    The window is the points with ``|x - p| <= cutoff h``. When most candidates are inside
+    (a neighbour list) they are all kept with the weights of the others zeroed (exactly the
+    same sums, without gathering every array); otherwise the window points are gathered.
+
+    Parameters
+    ----------
+    points : ndarray of shape (M, 3)
+    volumes : ndarray of shape (M,)
+    p : ndarray of shape (3,)
+    h, cutoff : float
+    order : int
+
+    Returns
+    -------
+    windows : WindowSet or None
+        None for an empty window. ``windows.all_points``: the M candidates are its pairs (the
+        displacement of all of them is evaluated), else those of ``index``.
+    index : ndarray of int
+        The window points among the candidates, increasing.
+    """
+    count = points.shape[0]
+    d = points - p
+    d2 = np.einsum("ij,ij->i", d, d)
+    d2 *= 1.0 / (h * h)
+    mask = None
+    if cutoff < math.inf:  # |x - p| <= cutoff h, as deformation_descriptor's neighbour search
+        inside = d2 <= cutoff * cutoff
+        index = inside.nonzero()[0]
+        if 2 * index.size >= count:
+            mask = inside
+        else:
+            d, d2 = d[index], d2[index]
+    else:
+        index = np.arange(count)
+    if not index.size:
+        return None, index
+    rows = count if mask is not None else index.size
+    r = np.empty((3, rows))
+    np.multiply(d.T, 1.0 / h, out=r)  # C order: each coordinate contiguous
+    # clip r for the Hermite factors where a point may lie beyond |r| = 40 (zero weight
+    # there, but He_N(r) must not overflow)
+    clip = cutoff > 40 or (mask is not None and float(d2.max()) > 1600.0)
+    windows = WindowSet(r, volumes if mask is not None else volumes[index], h, _ONE_WINDOW, order, clip=clip,
+                        r2=d2, mask=mask)
+    windows.all_points = mask is not None
+    return windows, index

@@ -68,14 +68,14 @@ def rotate_flat(vector, ranks, T):
     """
     v = np.asarray(vector, dtype=np.float64)
     T = np.asarray(T, dtype=np.float64)
-    ranks = list(ranks)
-    size = sum(3**k for k in ranks)
+    ranks = tuple(ranks)
+    groups, size, top = _rank_groups(ranks)
     if v.ndim not in (1, 2) or v.shape[-1] != size:
-        raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {ranks}; got shape {v.shape}")
+        raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {list(ranks)}; got shape {v.shape}")
     if T.shape != (3, 3) and T.shape != v.shape[:-1] + (3, 3):
         raise ValueError(f"T must have shape (3, 3) or {v.shape[:-1] + (3, 3)}; got shape {T.shape}")
-    if v.ndim == 1 and T.ndim == 2 and max(ranks, default=0) <= _KRON_MAX:
-        return _rotate_grouped(v, tuple(ranks), T)
+    if v.ndim == 1 and T.ndim == 2 and top <= _KRON_MAX:
+        return _rotate_grouped(v, groups, T)
     lead = v.shape[:-1]
     parts, start = [], 0
     powers = [None, T] if T.ndim == 2 else None
@@ -98,12 +98,12 @@ def rotate_flat(vector, ranks, T):
 _KRON_MAX = 4
 
 
-def _rotate_grouped(v, ranks, T):
+def _rotate_grouped(v, groups, T):
     """:func:`rotate_flat` of one vector by one T: the moments of equal rank gathered into
     one (n_k, 3^k) block, each block times its Kronecker power (one product per rank)."""
     out = np.empty(v.shape[0])
     power = T
-    for k, idx in _rank_groups(ranks):
+    for k, idx in groups:
         if k == 0:
             out[idx] = v[idx]
             continue
@@ -115,8 +115,16 @@ def _rotate_grouped(v, ranks, T):
 
 @functools.cache
 def _rank_groups(ranks):
-    """((k, index of shape (n_k, 3^k)) for every rank k in ``ranks``, ascending): where the
-    n_k moments of rank k sit in the flat vector."""
+    """Where the moments of each rank sit in a flat vector of moments of ``ranks``.
+
+    Returns
+    -------
+    groups : tuple of (k, index of shape (n_k, 3^k)), ascending k
+    size : int
+        ``sum 3^k``.
+    top : int
+        The largest rank (0 for none).
+    """
     starts, start = {}, 0
     for k in ranks:
         starts.setdefault(k, []).append(start)
@@ -126,7 +134,7 @@ def _rank_groups(ranks):
         idx = np.array([np.arange(s0, s0 + 3**k) for s0 in starts[k]], dtype=np.intp)
         idx.setflags(write=False)
         groups.append((k, idx))
-    return tuple(groups)
+    return tuple(groups), start, max(ranks, default=0)
 
 
 def _kron(P, T):

@@ -35,6 +35,7 @@ Per contact point p (METHOD.md 5-8):
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -393,6 +394,9 @@ class BoundEnricher:
         self._mu_ranks = [n + 1 for n in range(1, model.deformation_order + 1)]
         self._ranks = self._site_ranks + self._mu_ranks
         self._site_dim = model.site_dim
+        import ddenrich.descriptors as descriptors  # the per-frame functions, looked up once
+
+        self._descriptors = descriptors
 
     def __repr__(self) -> str:
         return (f"BoundEnricher(points={self.n_points}, surface={self.n_surface}, "
@@ -485,44 +489,40 @@ class BoundEnricher:
                 f"{np.array2string(p, precision=5)} at distance {dist:.4g}")
 
     def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray):
-        from ddenrich.descriptors import (
-            SiteDescriptor,
-            deformation_descriptor,
-            prepare_window,
-            rotate_flat,
-            stamping_frame,
-            stamping_frame_from_vectors,
-        )
-
+        d = self._descriptors
         model = self.model
         v, q, site_vec, normal = self._locate(p)
         win = self.window.row(v)
         u_win = U[win]
         if u_win.dtype != np.float64:
             u_win = u_win.astype(np.float64)
-        if not np.isfinite(u_win).all():
+        if not math.isfinite(u_win.sum()) and not np.isfinite(u_win).all():  # the sum: one pass
             bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
             raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
         if self.fast:
             # The prepared single-point window (ddenrich.descriptors.prepare_window) over the
             # cell's candidate points, the frame rules and eq. (18) on flat vectors: the same
             # arithmetic as the batch functions below, without their per-call overheads.
-            mu = prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
-                                cutoff=self.cutoff, check=False).descriptor(u_win)
-            mu_vec = mu.vector
-            B, rule = stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
-                                                  return_rule=True, check=False)
-            both = rotate_flat(np.concatenate([site_vec, mu_vec]), self._ranks, B.T)  # eq. (18), T = B^T
+            window = d.prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
+                                      cutoff=self.cutoff, check=False)
+            mu_vec, Rp, det, degenerate = window.evaluate(u_win)
+            inverted = False
+            if degenerate or not det > 0:  # rare: the descriptor, for its warnings
+                mu = window.descriptor(u_win)
+                mu_vec, Rp, inverted = mu.vector, mu.R, bool(mu.inverted)
+            B, rule = d.stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
+                                                    return_rule=True, check=False)
+            both = d.rotate_flat(np.concatenate((site_vec, mu_vec)), self._ranks, B.T)  # eq. (18), T = B^T
             s_q, d_q = both[:self._site_dim], both[self._site_dim:]
         else:
-            mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
-                                        order=model.deformation_order, cutoff=self.cutoff)
-            site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
-            B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
+            mu = d.deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
+                                          order=model.deformation_order, cutoff=self.cutoff)
+            site = d.SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
+            B, rule = d.stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
             s_q = site.in_frame(B).vector
             d_q = mu.in_frame(B).vector
-        Rp = mu.R
-        inverted = bool(mu.inverted)
+            Rp = mu.R
+            inverted = bool(mu.inverted)
         beta = model.weights(s_q, d_q)
         if self.rotation_mode != "mls" or Rp is None:
             Rp = np.eye(3)
@@ -530,8 +530,7 @@ class BoundEnricher:
         cand = self.stamp_neighbours.row(v)
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
         R = model.stamp_radius
-        keep = ((np.abs(local[:, 0]) <= R) & (np.abs(local[:, 1]) <= R) & (np.abs(local[:, 2]) <= R)
-                & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE))
+        keep = (np.abs(local) <= R).all(axis=1) & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE)
         idx = cand[keep]
         if idx.size:
             index, weight = bilinear_corners(R, self._G, local[keep, :2])
