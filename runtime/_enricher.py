@@ -45,7 +45,7 @@ from ._errors import ContactError, NotFittedError, StaleModelError, as_real_arra
 from ._examples import ExampleSet
 from ._model import BlendModel, _check_choice
 from ._stamps import bilinear_corners
-from ._surface import CellLists, TriangleGeometry, two_ring_triangles, vertex_triangles
+from ._surface import CellLists, Csr, TriangleGeometry, two_ring_triangles, vertex_triangles
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
@@ -372,6 +372,7 @@ class BoundEnricher:
             self.candidates = two_ring_triangles(self.triangles, S)
             self.incident = vertex_triangles(self.triangles, S)
             self._tri_geo = TriangleGeometry(P, self.triangles)
+            self._incident_at = _positions_in(self.incident, self.candidates, max(1, self.triangles.shape[0]))
         else:
             self.triangles = None
             self.candidates = None
@@ -461,22 +462,17 @@ class BoundEnricher:
                 raise ContactError(self._far(p, np.sqrt(d2[v])))
             return v, p, self.site_world[v], self.surface_normals[v]
         P = self.surface_points
-        lam = None
-        near = self.incident.row(v)
-        if near.size:
-            k, bary, h2 = self._tri_geo.project(p, near)
-            if k is not None and h2 <= (1e-6 * self.reach) ** 2:  # on the surface: the containing triangle
-                lam, c = bary, self.triangles[near[k]]
-        if lam is None:
-            tris = self.candidates.row(v)
-            if tris.size == 0:
-                if d2[v] > self.reach * self.reach * (1 + 1e-9):
-                    raise ContactError(self._far(p, np.sqrt(d2[v])))
-                return v, p, self.site_world[v], self.surface_normals[v]
-            k, lam, dist2 = self._tri_geo.closest(p, tris)  # closest_on_triangles and its argmin
-            if dist2 > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(dist2)))
-            c = self.triangles[tris[k]]
+        tris = self.candidates.row(v)
+        if tris.size == 0:  # no triangle at v (nor incident to it)
+            if d2[v] > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(d2[v])))
+            return v, p, self.site_world[v], self.surface_normals[v]
+        # the plane projection onto a triangle incident to v when p is on the surface, else
+        # the closest point of the two-ring (closest_on_triangles)
+        k, lam, dist2, projected = self._tri_geo.nearest(p, tris, self._incident_at.row(v), (1e-6 * self.reach) ** 2)
+        if not projected and dist2 > self.reach * self.reach * (1 + 1e-9):
+            raise ContactError(self._far(p, np.sqrt(dist2)))
+        c = self.triangles[tris[k]]
         q = lam @ P[c]
         site = lam @ self.site_world[c]
         n = lam @ self.surface_normals[c]
@@ -537,6 +533,15 @@ class BoundEnricher:
             psi = model.sample(beta, index, weight)  # (K, 3) local components
             offsets[idx] += psi @ (Rp @ B).T
         return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
+
+
+def _positions_in(sub: Csr, full: Csr, width: int) -> Csr:
+    """Per row, the positions of ``sub.row(i)`` within ``full.row(i)`` (both sorted, sub a
+    subset; entries below ``width``)."""
+    rows = np.repeat(np.arange(sub.indptr.size - 1), sub.sizes)
+    full_keys = np.repeat(np.arange(full.indptr.size - 1), full.sizes) * width + full.indices
+    at = np.searchsorted(full_keys, rows * width + sub.indices) - full.indptr[rows]
+    return Csr(sub.indptr, at.astype(np.int64))
 
 
 def _largest_spacing(P: np.ndarray, chunk: int = 1 << 22) -> float:

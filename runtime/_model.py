@@ -67,6 +67,7 @@ BLENDS = ("rbf", "shepard")
 TIE_TOLERANCE = 1e-6
 #: Rounding margin of the fused kernel's "near a key" test (BlendModel._fuse_chordal).
 _FUSED_MARGIN = 1e-12
+_F64 = np.dtype(np.float64)
 #: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
 #: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
 #: printed and are read as ``kernel="paper"``.
@@ -281,6 +282,7 @@ class BlendModel:
         object.__setattr__(self, "_sqrt_au", math.sqrt(self._a_u))
         object.__setattr__(self, "_eps", deformation_eps())
         object.__setattr__(self, "_any_small", bool(dk.small.any()))
+        object.__setattr__(self, "_query_shapes", ((self.keys.site.shape[1],), (self.keys.deformation.shape[1],)))
         object.__setattr__(self, "_fused", None)
         if self.keys.kernel == "chordal":
             # log w_u = -a_u |z - z_j|^2 = 2 a_u <z, z_j> - 2 a_u for the unit features
@@ -474,11 +476,11 @@ class BlendModel:
         """
         site = getattr(site, "vector", site)
         deformation = getattr(deformation, "vector", deformation)
-        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype == np.float64
-                and deformation.dtype == np.float64 and site.shape == (self.site_dim,)
-                and deformation.shape == (self.deformation_dim,)):
-            ss, dd = float(site @ site), float(deformation @ deformation)
-            if ss + dd < 1e200:  # finite and of moderate size: the common case, O(D)
+        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype is _F64
+                and deformation.dtype is _F64 and site.shape == self._query_shapes[0]
+                and deformation.shape == self._query_shapes[1]):
+            # finite and of moderate size (every component below 1e100): the common case, O(D)
+            if float(site.dot(site)) + float(deformation.dot(deformation)) < 1e200:
                 return site, deformation
         s = as_real_array(site, "site", (..., self.site_dim))
         d = as_real_array(deformation, "deformation", (..., self.deformation_dim))

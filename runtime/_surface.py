@@ -226,7 +226,8 @@ def project_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndar
     if not inside.any():
         return None, None, np.inf
     nrm = np.cross(e1, e2)
-    h2 = np.einsum("ij,ij->i", ap, nrm) ** 2 / np.einsum("ij,ij->i", nrm, nrm)
+    nn = np.einsum("ij,ij->i", nrm, nrm)  # 0 only for degenerate triangles (never inside)
+    h2 = np.einsum("ij,ij->i", ap, nrm) ** 2 / np.where(nn > 0, nn, 1.0)
     h2 = np.where(inside, h2, np.inf)
     k = int(np.argmin(h2))
     bary = np.clip(np.array([u[k], v[k], w[k]]), 0.0, None)
@@ -285,17 +286,46 @@ class TriangleGeometry:
         height2 : float
             Squared distance of p to that triangle's plane.
         """
-        ap = p - self.a[tris]
-        vwh = np.einsum("tkj,tj->tk", self.M[tris], ap)
+        return self._inside_nearest(self.plane_coordinates(p, tris), self.good[tris], tol)
+
+    def plane_coordinates(self, p: np.ndarray, tris: np.ndarray) -> np.ndarray:
+        """``(v, w, height) = M (p - a)`` per triangle of ``tris``, shape (T, 3)."""
+        return (self.M[tris] * (p - self.a[tris])[:, None, :]).sum(axis=2)
+
+    @staticmethod
+    def _inside_nearest(vwh, good, tol):
         v, w, hgt = vwh[:, 0], vwh[:, 1], vwh[:, 2]
         u = 1.0 - v - w
-        inside = (u >= -tol) & (v >= -tol) & (w >= -tol) & self.good[tris]
+        inside = (u >= -tol) & (v >= -tol) & (w >= -tol) & good
         if not inside.any():
             return None, None, np.inf
         h2 = np.where(inside, hgt * hgt, np.inf)
         k = int(np.argmin(h2))
         bary = np.array([max(u[k], 0.0), max(v[k], 0.0), max(w[k], 0.0)])
         return k, bary / bary.sum(), float(h2[k])
+
+    def nearest(self, p: np.ndarray, tris: np.ndarray, incident: np.ndarray, height2: float):
+        """The contact's point on the surface: the plane projection onto the triangles
+        ``tris[incident]`` (:meth:`project`) when it is within ``height2`` (squared) of their
+        plane, else the closest point on ``tris`` (:meth:`closest`); one plane product for both.
+
+        Returns
+        -------
+        k : int
+            Position in ``tris``.
+        bary : ndarray of shape (3,)
+        d2 : float
+            Squared distance of p to that point (the plane height for a projection).
+        projected : bool
+        """
+        vwh = self.plane_coordinates(p, tris)
+        good = self.good[tris]
+        if incident.size:
+            k, bary, h2 = self._inside_nearest(vwh[incident], good[incident], 1e-12)
+            if k is not None and h2 <= height2:
+                return int(incident[k]), bary, h2, True
+        k, bary, d2 = self._closest(p, tris, vwh, good)
+        return k, bary, d2, False
 
     def closest(self, p: np.ndarray, tris: np.ndarray):
         """The closest point to p on the triangles ``tris``: :func:`closest_on_triangles` and
@@ -315,20 +345,27 @@ class TriangleGeometry:
         d2 : float
             Its squared distance to p.
         """
+        return self._closest(p, tris, self.plane_coordinates(p, tris), self.good[tris])
+
+    def _closest(self, p, tris, vwh, good):
         T = tris.size
-        ap = p - self.edge_start[tris]  # (T, 3, 3): p - a, p - b, p - a
         edge = self.edge[tris]
-        t = np.einsum("tej,tej->te", ap, edge)
+        diff = np.empty((T, 4, 3))  # p minus the candidate points: projection, 3 edges
+        np.subtract(p, self.edge_start[tris], out=diff[:, 1:])  # p - a, p - b, p - a
+        t = (diff[:, 1:] * edge).sum(axis=2)
         t *= self.edge_inv[tris]
         np.clip(t, 0.0, 1.0, out=t)
-        ap -= t[:, :, None] * edge  # p minus the closest point of each edge
-        d2 = np.empty((T, 4))
-        np.einsum("tej,tej->te", ap, ap, out=d2[:, 1:])
-        vwh = np.einsum("tkj,tj->tk", self.M[tris], p - self.a[tris])
+        v, w = vwh[:, 0:1], vwh[:, 1:2]
+        # the projection a + v (b - a) + w (c - a), its distance from the point itself (not the
+        # plane height: for a nearly degenerate triangle the normal is rounding)
+        np.subtract(diff[:, 1], v * edge[:, 0], out=diff[:, 0])
+        diff[:, 0] -= w * edge[:, 2]
+        diff[:, 1:] -= t[:, :, None] * edge
+        diff *= diff
+        d2 = diff.sum(axis=2)  # (T, 4)
         v, w = vwh[:, 0], vwh[:, 1]
-        inside = (v >= 0.0) & (w >= 0.0) & (1.0 - v - w >= 0.0) & self.good[tris]
-        np.copyto(d2[:, 0], np.inf)
-        np.multiply(vwh[:, 2], vwh[:, 2], out=d2[:, 0], where=inside)
+        inside = (v >= 0.0) & (w >= 0.0) & (1.0 - v - w >= 0.0) & good
+        d2[~inside, 0] = np.inf
         best = int(d2.argmin())
         k, which = divmod(best, 4)
         if which == 0:
