@@ -1,25 +1,28 @@
-"""Benchmarks of ddenrich.runtime (prints; never a timed test).
+"""Benchmarks of ddenrich.runtime's hot path (prints; never a timed test).
 
-    python benchmarks/bench_runtime.py [--full] [--frames 300] [--sizes 10 100 1000 10000]
+    python benchmarks/bench_runtime.py [--compare main] [--sizes 5 10 100 1000 10000] [--full]
 
-1. ``Enricher.weights`` for N = 10, 100, 1000, 10000 examples (D_rho = 40, D_u = 36) against
-   ``scipy.interpolate.RBFInterpolator`` (Gaussian kernel, the same width, smoothing = lambda,
-   no polynomial) and scikit-learn's ``KernelRidge`` (rbf kernel, alpha = lambda) predicting
-   the same blend. The comparison data set has one deformation for every example (d_u = 0),
-   where the kernel is exactly a Gaussian RBF of the site vectors, so all three predict the
-   same stamp: the largest difference is printed. Each figure is printed with its ratio.
-   scipy/scikit-learn at N = 10000 need an N x N dense solve (minutes, ~3 GB); they run with
-   ``--full`` only.
-2. A whole ``BoundEnricher.enrich`` frame on the default scene's pillow (configs/pillow.toml:
-   gmsh coarse mesh when available, else a box of the pillow's size at the coarse size),
-   28 synthetic examples, the scene's window h, stamp radius and resolution; also the
-   ``fast=False`` path (the batch descriptor functions every frame). ``--compare REV`` times
-   git revision REV's runtime in the same run, interleaved (benchmarks/_revision.py).
+Every figure is printed with the CPU model (/proc/cpuinfo) and the BLAS (threadpoolctl, and
+numpy.show_config's BLAS name), all timed calls on one BLAS thread. The previous
+implementation (``--compare REV``, default ``main``: that revision's runtime and descriptors
+loaded from git into this process, benchmarks/_revision.py) and scipy are timed *interleaved*
+with this tree, round by round, so that their ratios are measured under the same load; the
+ratios are medians of the per-round ratios, the times medians over the rounds.
 
-Timings are the median of repeated single calls on one BLAS thread (threadpoolctl), the
-paper's "single 3 GHz core" setting. The BLAS library, its kernel (architecture) and the
-OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE variables are printed first; the machine's load average
-is printed before and after, since a shared machine inflates every figure.
+1. ``Enricher.weights`` (the public call, its per-call validation included) for N examples
+   (D_rho = 40, D_u = 36, keys and query with the descriptors' index symmetry) against ``scipy.interpolate.RBFInterpolator`` (Gaussian kernel of the
+   same width, smoothing = lambda, no polynomial) on the same query and data: one
+   deformation for every example, where the kernel is exactly a Gaussian RBF of the site
+   vectors, so the blend over all N equals scipy's prediction (the largest difference is
+   printed). Also the weights plus the run-time top-k blend (``blend_stamp``) and the blend
+   over all N (what scipy computes). scipy at N = 10000 needs an N x N dense solve (minutes,
+   ~2 GB): with ``--full`` only.
+2. A whole single-contact ``BoundEnricher.enrich`` frame on the default scene's pillow
+   (configs/pillow.toml: its gmsh coarse mesh when gmsh is installed, else a box of its size
+   at its coarse size), 28 synthetic examples, the scene's window h, stamp radius and
+   resolution, a contact circling the top with a dragged dent; bind once, then frames. Also
+   two simultaneous contacts. The largest difference to the previous revision's offsets is
+   printed (the hot path keeps its results to 1e-12).
 """
 
 from __future__ import annotations
@@ -35,120 +38,207 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGET_WEIGHTS_US = 20.0  # N = 1000 (paper: 200 us on a 3 GHz core)
-TARGET_SPEEDUP = 20.0  # against RBFInterpolator
-TARGET_FRAME_MS = 1.5  # a whole pillow frame (paper: 14 ms)
+#: The targets of issue 12 (part 3), on the machine at hand.
+TARGET_WEIGHTS_1000_US = 15.0
+TARGET_WEIGHTS_10_US = 5.0
+TARGET_FRAME_MS = 1.0
+TARGET_SPEEDUP_1000 = 10.0  # against RBFInterpolator
+TARGET_SPEEDUP_10 = 2.0
 
 
-def _median_time(fn, *, min_time=0.3, max_calls=20000) -> float:
-    """Median wall time of single calls (seconds), after a warm-up."""
+# -- the machine -----------------------------------------------------------------------------
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown cpu"
+
+
+_BLAS = {}
+
+
+def blas_name(owner: str = "numpy") -> str:
+    """The BLAS a library calls (threadpoolctl: library, version, kernel): numpy's is the one
+    loaded first (environment() records it before scipy is imported), scipy's the newest."""
+    if owner not in _BLAS:
+        import threadpoolctl
+
+        libs = [f"{lib.get('internal_api')} {lib.get('version')} ({lib.get('architecture')})"
+                for lib in threadpoolctl.threadpool_info() if lib.get("user_api") == "blas"]
+        _BLAS[owner] = (libs[0] if owner == "numpy" else libs[-1]) if libs else "unknown BLAS"
+    return _BLAS[owner]
+
+
+def machine_tag() -> str:
+    """What every figure is printed with."""
+    return f"[{cpu_model()}, numpy BLAS {blas_name()}, 1 BLAS thread]"
+
+
+def environment() -> None:
+    blas_name("numpy")  # before scipy loads its own
+    print("environment")
+    print(f"  python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} cpus, "
+          f"load average {os.getloadavg()[0]:.2f}")
+    print(f"  cpu {cpu_model()}")
+    try:
+        build = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+        print(f"  numpy BLAS (show_config): {build.get('name')} {build.get('version', '')}")
+    except Exception:  # noqa: BLE001
+        pass
+    import threadpoolctl
+
+    for lib in threadpoolctl.threadpool_info():
+        print(f"  threadpoolctl: {lib.get('internal_api')} {lib.get('version')} kernel={lib.get('architecture')} "
+              f"threads={lib.get('num_threads')} ({Path(lib.get('filepath', '')).name})")
+    for var in ("OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+        print(f"  {var}={os.environ.get(var, '(unset)')}")
+
+
+# -- interleaved timing ----------------------------------------------------------------------
+
+
+def _calls_for(fn, budget=2e-3) -> int:
     for _ in range(3):
         fn()
     t0 = time.perf_counter()
     fn()
     one = max(time.perf_counter() - t0, 1e-7)
-    calls = int(min(max_calls, max(15, min_time / one)))
-    samples = np.empty(calls)
-    for i in range(calls):
-        t = time.perf_counter()
-        fn()
-        samples[i] = time.perf_counter() - t
-    return float(np.median(samples))
+    return int(min(2000, max(1, budget / one)))
 
 
-def _environment() -> None:
-    import threadpoolctl
+def interleaved(contenders: dict, rounds: int) -> dict:
+    """Per-call seconds of each contender, timed round by round in rotating order.
 
-    print("environment")
-    print(f"  python {platform.python_version()}, numpy {np.__version__}, machine {platform.machine()}, "
-          f"{os.cpu_count()} cpus; load average {os.getloadavg()[0]:.2f}")
-    cpu = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    print(f"  cpu {cpu or 'unknown'}")
-    for var in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
-        print(f"  {var}={os.environ.get(var, '(unset)')}")
-    for lib in threadpoolctl.threadpool_info():
-        print(f"  BLAS {lib.get('internal_api')} {lib.get('version')} kernel={lib.get('architecture')} "
-              f"threads={lib.get('num_threads')} ({Path(lib.get('filepath', '')).name})")
-
-
-# -- 1. weights ----------------------------------------------------------------------------
+    Returns ``{name: array of per-call times, one per round}``: within a round every
+    contender runs a batch of calls (~2 ms) right after the others, so a ratio of two
+    contenders in one round compares them under the same load.
+    """
+    names = list(contenders)
+    calls = {n: _calls_for(contenders[n]) for n in names}
+    out = {n: np.empty(rounds) for n in names}
+    for r in range(rounds):
+        order = names[r % len(names):] + names[:r % len(names)]
+        for n in order:
+            fn, c = contenders[n], calls[n]
+            t0 = time.perf_counter()
+            for _ in range(c):
+                fn()
+            out[n][r] = (time.perf_counter() - t0) / c
+    return out
 
 
-def bench_weights(sizes, full: bool, rng) -> dict:
+def ratio(samples: dict, a: str, b: str) -> float:
+    """Median over rounds of time(a) / time(b)."""
+    if a not in samples or b not in samples:
+        return float("nan")
+    return float(np.median(samples[a] / samples[b]))
+
+
+def us(t) -> str:
+    return f"{1e6 * t:8.1f}us" if np.isfinite(t) else f"{'--':>10}"
+
+
+# -- 1. weights ------------------------------------------------------------------------------
+
+
+def symmetric_moments(rng, n, blocks) -> np.ndarray:
+    """n random flat descriptor vectors with the descriptors' index symmetry: blocks (rank,
+    free) symmetric in all but their first ``free`` indices (site moments: free 0; deformation
+    moments: free 1), as the mean over the permutations of those indices."""
+    import itertools
+
+    parts = []
+    for rank, free in blocks:
+        t = rng.normal(size=(n,) + (3,) * rank)
+        axes = list(range(t.ndim))
+        perms = list(itertools.permutations(axes[1 + free:]))
+        parts.append((sum(np.transpose(t, axes[:1 + free] + list(p)) for p in perms) / len(perms)).reshape(n, -1))
+    return np.concatenate(parts, axis=1)
+
+
+def _model(runtime, site, de, coefficients, sigma_rho, sigma_u, lam, top_k, fit, stamps=None):
+    """A BlendModel of one runtime version: folded (fit) or with given coefficients."""
+    N, G = coefficients.shape[:2]
+    if fit:
+        ex = runtime.ExampleSet.from_arrays(site, de, stamps)
+        return runtime.BlendModel.fit(ex, sigma_rho, sigma_u, regularization=lam, top_k=top_k)
+    keys = runtime._kernel.ExampleKeys.build(site, de, "ncc")
+    return runtime.BlendModel(keys, coefficients, np.ones((N, G, G), bool), 1.0, sigma_rho, sigma_u, "rbf", lam, top_k,
+                              tuple(f"ex{i}" for i in range(N)), None, 3, 2)
+
+
+def bench_weights(sizes, full: bool, previous, rounds: int, rng) -> dict:
     from scipy.interpolate import RBFInterpolator
-    from sklearn.kernel_ridge import KernelRidge
     from threadpoolctl import threadpool_limits
 
-    from ddenrich.runtime import BlendModel, Enricher, ExampleSet
-    from ddenrich.runtime._kernel import ExampleKeys
+    import ddenrich.runtime as runtime
 
     G, sigma_rho, sigma_u, lam, k = 16, 0.6, 0.4, 1e-8, 8
-    P = 3 * G * G
-    print(f"\n1. weights: D_rho = 40, D_u = 36, blend payload {G}x{G}x3 = {P} values, sigma_rho = {sigma_rho}, "
-          f"lambda = {lam:g}, top_k = {k}; one BLAS thread; median of single calls")
-    header = (f"  {'N':>6} | {'weights':>10} {'+top-k':>10} {'+all N':>10} | {'RBFInterp':>10} {'ratio':>7} "
-              f"{'ratio all':>9} | {'KernelRidge':>11} {'ratio':>7} | {'max diff':>8}")
+    print(f"\n1. Enricher.weights {machine_tag()}; scipy's BLAS {blas_name('scipy')}")
+    print(f"   D_rho = 40, D_u = 36, sigma_rho = {sigma_rho}, lambda = {lam:g}, top_k = {k}, blend payload "
+          f"{G}x{G}x3; median per-call time over {rounds} interleaved rounds; ratios: median of per-round ratios")
+    prev_label = f"prev {previous.rev}" if previous else "prev"
+    header = (f"  {'N':>6} | {'weights':>10} {prev_label:>12} {'prev/this':>9} | {'RBFInterp':>10} {'RBF/this':>8} | "
+              f"{'+top-k':>10} {'prev':>10} | {'+all N':>10} {'RBF/allN':>8} | {'max diff':>8}")
     print(header)
     print("  " + "-" * (len(header) - 2))
     results = {}
     for N in sizes:
-        site = rng.normal(size=(N, 40)) * 0.3
-        de_real = rng.normal(size=(N, 36))
-        de_same = np.tile(rng.normal(size=36), (N, 1))  # d_u = 0: eq. 15 is a Gaussian RBF of the site
+        site = symmetric_moments(rng, N + 1, [(n, 0) for n in range(4)]) * 0.3  # rho_0..rho_3, as descriptors
+        site, q_site = site[:N], site[N]
+        de = np.tile(symmetric_moments(rng, 1, [(2, 1), (3, 1)]), (N, 1))  # one deformation: a Gaussian RBF of the site
         stamps = rng.normal(size=(N, G, G, 3))
-        q_site = rng.normal(size=40) * 0.3
-        q_def = rng.normal(size=36)
-        compare = full or N <= 2000
-        ref = kr = None
-        if compare:
+        q_def = de[0].copy()
+        with_scipy = full or N <= 2000
+        fit = N <= 2000  # folding 10^4 examples is an offline O(N^3) eigendecomposition
+        ref = None
+        if with_scipy:
             ref = RBFInterpolator(site, stamps.reshape(N, -1), kernel="gaussian", epsilon=1 / (np.sqrt(2) * sigma_rho),
                                   smoothing=lam, degree=-1)
-            kr = KernelRidge(alpha=lam, kernel="rbf", gamma=1 / (2 * sigma_rho**2)).fit(site, stamps.reshape(N, -1))
-        if N <= 2000:
-            model = BlendModel.fit(ExampleSet.from_arrays(site, de_same, stamps), sigma_rho, sigma_u,
-                                   regularization=lam, top_k=k)
-        else:  # folding 10^4 examples is an offline O(N^3) eigendecomposition; reuse scipy's coefficients
-            coeff = ref._coeffs.reshape(N, G, G, 3) if ref is not None else rng.normal(size=(N, G, G, 3))
-            model = BlendModel(ExampleKeys.build(site, de_same, "ncc"), np.ascontiguousarray(coeff),
-                               np.ones((N, G, G), bool), 1.0, sigma_rho, sigma_u, "rbf", lam, k,
-                               tuple(f"ex{i}" for i in range(N)), None, 3, 2)
-        full_model = BlendModel(model.keys, model.coefficients, model.masks, 1.0, sigma_rho, sigma_u, "rbf", lam,
-                                None, model.example_keys, None, 3, 2)
-        en = Enricher(model)
-        # the realistic keys (random deformations) cost the same; time those for "weights"
-        en_real = Enricher(BlendModel(ExampleKeys.build(site, de_real, "ncc"), model.coefficients, model.masks, 1.0,
-                                      sigma_rho, sigma_u, "rbf", lam, k, model.example_keys, None, 3, 2))
+        coeff = (ref._coeffs.reshape(N, G, G, 3) if ref is not None and not fit else rng.normal(size=(N, G, G, 3)))
+        model = _model(runtime, site, de, coeff, sigma_rho, sigma_u, lam, k, fit, stamps)
+        everything = runtime.BlendModel(model.keys, model.coefficients, model.masks, 1.0, sigma_rho, sigma_u, "rbf", lam,
+                                        None, model.example_keys, None, 3, 2)
+        en = runtime.Enricher(model)
+        contenders = {
+            "this": lambda: en.weights(q_site, q_def),
+            "topk": lambda: model.blend_stamp(en.weights(q_site, q_def)),
+            "all": lambda: everything.blend_stamp(en.weights(q_site, q_def)),
+        }
+        if previous is not None:
+            pmodel = _model(previous.runtime, site, de, model.coefficients, sigma_rho, sigma_u, lam, k, False)
+            pen = previous.runtime.Enricher(pmodel)
+            contenders["prev"] = lambda: pen.weights(q_site, q_def)
+            contenders["prev topk"] = lambda: pmodel.blend_stamp(pen.weights(q_site, q_def))
         diff = float("nan")
+        if ref is not None:
+            qq = q_site[None, :]
+            contenders["scipy"] = lambda: ref(qq)
+            diff = float(np.abs(everything.blend_stamp(en.weights(q_site, q_def))[0].ravel() - ref(qq)[0]).max())
         with threadpool_limits(1):
-            t_w = _median_time(lambda: en_real.weights(q_site, q_def))
-            t_k = _median_time(lambda: model.blend_stamp(en.weights(q_site, de_same[0])))
-            t_all = _median_time(lambda: full_model.blend_stamp(en.weights(q_site, de_same[0])))
-            t_rbf = t_kr = float("nan")
-            if compare:
-                qq = q_site[None, :]
-                t_rbf = _median_time(lambda: ref(qq), min_time=0.5)
-                t_kr = _median_time(lambda: kr.predict(qq), min_time=0.5)
-                ours = full_model.blend_stamp(en.weights(q_site, de_same[0]))[0].ravel()
-                diff = max(float(np.abs(ours - ref(qq)[0]).max()), float(np.abs(ours - kr.predict(qq)[0]).max()))
-        results[N] = {"weights": t_w, "topk": t_k, "all": t_all, "rbf": t_rbf, "kr": t_kr, "diff": diff}
-        us = lambda t: f"{1e6 * t:8.1f}us" if np.isfinite(t) else f"{'(--full)':>10}"
-        rat = lambda a, b: f"{a / b:6.0f}x" if np.isfinite(a) else f"{'-':>7}"
-        print(f"  {N:>6} | {us(t_w)} {us(t_k)} {us(t_all)} | {us(t_rbf)} {rat(t_rbf, t_w)} {rat(t_rbf, t_all):>9} | "
-              f"{us(t_kr):>11} {rat(t_kr, t_w)} | {diff:8.1e}")
-    print("  weights = Enricher.weights (the O(N D) kernel weights); +top-k = weights and the run-time blend of")
-    print(f"  the {k} largest; +all N = the blend over every example (what RBFInterpolator/KernelRidge compute).")
-    print("  ratio = their single-query prediction time / our weights time; ratio all = / our +all N time.")
+            samples = interleaved(contenders, rounds)
+        med = {n: float(np.median(s)) for n, s in samples.items()}
+        res = {"weights": med["this"], "prev": med.get("prev", np.nan), "scipy": med.get("scipy", np.nan),
+               "topk": med["topk"], "prev topk": med.get("prev topk", np.nan), "all": med["all"],
+               "speedup_prev": ratio(samples, "prev", "this"), "speedup_scipy": ratio(samples, "scipy", "this"),
+               "speedup_scipy_all": ratio(samples, "scipy", "all"), "diff": diff}
+        results[N] = res
+        x = lambda v: f"{v:7.1f}x" if np.isfinite(v) else f"{'--':>8}"
+        print(f"  {N:>6} | {us(res['weights'])} {us(res['prev']):>12} {x(res['speedup_prev']):>9} | {us(res['scipy'])} "
+              f"{x(res['speedup_scipy'])} | {us(res['topk'])} {us(res['prev topk'])} | {us(res['all'])} "
+              f"{x(res['speedup_scipy_all'])} | {diff:8.1e}")
+    print("  weights = Enricher.weights (per-call checks included); +top-k = weights and the run-time blend of the")
+    print(f"  {k} largest (Enricher.stamp's work); +all N = the blend over every example, what RBFInterpolator computes")
+    print("  (max diff: ours against scipy's prediction). N > 2000: scipy with --full only.")
     return results
 
 
-# -- 2. a whole pillow frame ---------------------------------------------------------------
+# -- 2. a whole pillow frame -----------------------------------------------------------------
 
 
 def _pillow_object():
@@ -196,12 +286,10 @@ def _frame_model(runtime, descriptors, X, V, surf, h, R, G, top_k, dent, acq):
             st[..., 2] = depth * 0.2 * np.cos(8 * rr) * np.clip(1 - rr, 0, None) ** 2
             stamps.append(st)
     ex = runtime.ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), stamp_radius=R, h=h)
-    return ex, runtime.BlendModel.fit(ex, 0.05, 0.3, metric="ncc+magnitude", regularization=1e-8, top_k=top_k)
+    return runtime.BlendModel.fit(ex, 0.05, 0.3, metric="ncc+magnitude", regularization=1e-8, top_k=top_k)
 
 
-def bench_frame(frames: int, rng, compare: str | None = None, reps: int = 5) -> dict:
-    """A whole enrich frame on the pillow; with ``compare`` (a git revision) that revision's
-    runtime is timed in the same run, interleaved (benchmarks/_revision.py)."""
+def bench_frame(frames: int, previous, rounds: int) -> dict:
     from threadpoolctl import threadpool_limits
 
     import ddenrich.descriptors as descriptors
@@ -218,109 +306,113 @@ def bench_frame(frames: int, rng, compare: str | None = None, reps: int = 5) -> 
         return g[:, None] * np.array([drag[0], drag[1], -depth])
 
     acq = top[np.argsort(((surf.points[top, :2] - centre[:2]) ** 2).sum(1))[[0, 7, 15, 30]]]
-    versions = [("this tree", runtime, descriptors)]
-    if compare:
-        sys.path.insert(0, str(ROOT / "benchmarks"))
-        from _revision import load_revision
-
-        other = load_revision(compare)
-        versions.append((f"revision {other.rev}", other.runtime, other.descriptors))
-    bound = {}
+    versions = [("this", runtime, descriptors)]
+    if previous is not None:
+        versions.append(("prev", previous.runtime, previous.descriptors))
+    bound, bind_s = {}, {}
     for label, rt, d in versions:
-        ex, model = _frame_model(rt, d, X, V, surf, h, R, G, cfg.fit.top_k, dent, acq)
-        en = rt.Enricher(model)
-        t0 = time.perf_counter()
-        bound[label] = (en.bind(X, V, surf.points, surf.normals, surf.triangles, density=density),
-                        en.bind(X, V, surf.points, surf.normals, surf.triangles, density=density, fast=False),
-                        time.perf_counter() - t0)
+        en = rt.Enricher(_frame_model(rt, d, X, V, surf, h, R, G, cfg.fit.top_k, dent, acq))
+        bind_s[label] = np.inf
+        for _ in range(2):  # the second without the first call's imports
+            t0 = time.perf_counter()
+            bound[label] = en.bind(X, V, surf.points, surf.normals, surf.triangles, density=density)
+            bind_s[label] = min(bind_s[label], time.perf_counter() - t0)
 
     t = np.linspace(0, 2 * np.pi, frames, endpoint=False)
     path = np.column_stack([centre[0] + 0.3 * span[0] * np.cos(t), centre[1] + 0.3 * span[1] * np.sin(t),
                             np.full(frames, centre[2])])
     states = [(p, dent(p, 0.015, h, (0.005 * np.cos(a), 0.005 * np.sin(a)))) for p, a in zip(path, t)]
-    fast0 = bound["this tree"][0]
-    windows, touched = [], []
-    for p, u in states[: min(50, frames)]:
-        r = fast0.enrich(p, u)
-        win = fast0.window.row(r.contact_vertex)
-        windows.append(int((((X[win] - r.contact_point) ** 2).sum(1) <= (fast0.cutoff * h) ** 2).sum()))
+    pairs = [(np.stack([p, states[(i + frames // 2) % frames][0]]), u + states[(i + frames // 2) % frames][1])
+             for i, (p, u) in enumerate(states)]
+    this = bound["this"]
+    diff, windows, touched = 0.0, [], []
+    for p, u in states:
+        r = this.enrich(p, u)
+        if previous is not None:
+            o = bound["prev"].enrich(p, u).offsets
+            diff = max(diff, float(np.abs(r.offsets - o).max() / max(np.abs(o).max(), 1e-300)))
+        win = this.window.row(r.contact_vertex)
+        windows.append(int((((X[win] - r.contact_point) ** 2).sum(1) <= (this.cutoff * h) ** 2).sum()))
         touched.append(r.vertices.size)
-    timings = {label: {"frame": [], "two": [], "reference": []} for label in bound}
+
+    def sweep(b, which):
+        def run():
+            for p, u in which:
+                b.enrich(p, u)
+        return run
+
+    contenders = {}
+    for label, b in bound.items():
+        contenders[label] = sweep(b, states[: min(40, frames)])
+        contenders[label + " two"] = sweep(b, pairs[: min(20, frames)])
     with threadpool_limits(1):
-        for p, u in states:  # warm
-            for fast, _, _ in bound.values():
-                fast.enrich(p, u)
-        for _ in range(reps):  # interleaved, so that both versions see the same machine load
-            for label, (fast, ref, _) in bound.items():
-                samples = np.empty(frames)
-                for i, (p, u) in enumerate(states):
-                    s0 = time.perf_counter()
-                    fast.enrich(p, u)
-                    samples[i] = time.perf_counter() - s0
-                timings[label]["frame"].append(float(np.median(samples)))
-                timings[label]["reference"].append(float(np.median([_one(ref, p, u) for p, u in states[: min(60, frames)]])))
-                timings[label]["two"].append(float(np.median([
-                    _one(fast, np.stack([p, states[(i + frames // 2) % frames][0]]), u + states[(i + frames // 2) % frames][1])
-                    for i, (p, u) in enumerate(states[:60])])))
-    print(f"\n2. a whole enrich frame on the pillow ({source})")
-    print(f"  material points M = {X.shape[0]}, surface vertices S = {surf.points.shape[0]}, triangles {surf.triangles.shape[0]}")
-    print(f"  window h = {h}, cutoff 5h: {np.median(windows):.0f} window points per frame (median; precomputed "
-          f"candidates ~{np.mean(fast0.window.sizes):.0f} per cell)")
-    print(f"  stamp {G}x{G}, R = {R}: {np.median(touched):.0f} surface vertices get offsets per frame")
-    print(f"  examples N = 28, blend rbf over top_k = {cfg.fit.top_k}; bind {1e3 * bound['this tree'][2] / 2:.0f} ms (once)")
-    print(f"  median frame time over {frames} frames; the smallest of {reps} interleaved repetitions")
-    out = {}
-    for label, tm in timings.items():
-        best = {k: min(v) for k, v in tm.items()}
-        print(f"  {label:22s} one contact {1e3 * best['frame']:7.3f} ms, two contacts {1e3 * best['two']:7.3f} ms, "
-              f"batch-API path (fast=False) {1e3 * best['reference']:7.3f} ms")
-        out[label] = best
-    now = out["this tree"]
-    print(f"  one contact: target {TARGET_FRAME_MS} ms -> {TARGET_FRAME_MS / now['frame'] / 1e3:.1f}x under; paper 14 ms -> "
-          f"{14e-3 / now['frame']:.0f}x faster; the batch-API path is {now['reference'] / now['frame']:.1f}x the "
-          f"prepared path")
-    if compare:
-        prev = out[versions[1][0]]
-        print(f"  this tree / {versions[1][0]}: one contact {now['frame'] / prev['frame']:.2f}, two contacts "
-              f"{now['two'] / prev['two']:.2f}, fast=False {now['reference'] / prev['reference']:.2f}")
-    return {**now, **({"previous": out[versions[1][0]]} if compare else {})}
-
-
-def _one(bound, p, u) -> float:
-    s = time.perf_counter()
-    bound.enrich(p, u)
-    return time.perf_counter() - s
+        samples = interleaved(contenders, rounds)
+    per = {"this": min(40, frames), "this two": min(20, frames), "prev": min(40, frames), "prev two": min(20, frames)}
+    med = {n: float(np.median(s)) / per[n] for n, s in samples.items()}
+    print(f"\n2. a whole enrich frame on the pillow {machine_tag()}")
+    print(f"  {source}: material points M = {X.shape[0]}, surface vertices S = {surf.points.shape[0]}, "
+          f"triangles {surf.triangles.shape[0]}")
+    print(f"  window h = {h}, cutoff 5h: {np.median(windows):.0f} window points per frame (median); stamp {G}x{G}, R = {R}: "
+          f"{np.median(touched):.0f} surface vertices get offsets; N = 28 examples, rbf, top_k = {cfg.fit.top_k}")
+    print(f"  bind: this {bind_s['this']:.2f} s" + (f", prev {bind_s['prev']:.2f} s" if "prev" in bind_s else "")
+          + f"; frames: median over {rounds} interleaved rounds of {per['this']} frames (one contact) / "
+            f"{per['this two']} (two contacts)")
+    out = {"frame": med["this"], "two": med["this two"], "bind": bind_s["this"]}
+    print(f"  this tree:        one contact {1e3 * med['this']:7.3f} ms, two contacts {1e3 * med['this two']:7.3f} ms")
+    if previous is not None:
+        out.update(prev=med["prev"], prev_two=med["prev two"], speedup=ratio(samples, "prev", "this"),
+                   speedup_two=ratio(samples, "prev two", "this two"), diff=diff)
+        print(f"  prev {previous.rev}: one contact {1e3 * med['prev']:7.3f} ms, two contacts {1e3 * med['prev two']:7.3f} ms")
+        print(f"  prev / this: one contact {out['speedup']:.2f}x, two contacts {out['speedup_two']:.2f}x; "
+              f"max |offsets - prev offsets| / max |prev offsets| = {diff:.1e} over {frames} frames")
+    return out
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--full", action="store_true", help="also run scipy/scikit-learn at N = 10000 (minutes, ~3 GB)")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
-    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--compare", default="main", metavar="REV",
+                        help="git revision timed interleaved as the previous implementation (default main; 'none': skip)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 100, 1000, 10000])
+    parser.add_argument("--full", action="store_true", help="also run scipy at N = 10000 (minutes, ~2 GB)")
+    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--rounds", type=int, default=15, help="interleaved timing rounds")
     parser.add_argument("--skip-frame", action="store_true")
-    parser.add_argument("--compare", metavar="REV", help="also time the frame of git revision REV in the same run "
-                        "(interleaved; e.g. HEAD~1)")
-    parser.add_argument("--reps", type=int, default=5, help="interleaved repetitions of the frame timing")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(20261214)
-    _environment()
-    w = bench_weights(args.sizes, args.full, rng)
-    f = None if args.skip_frame else bench_frame(args.frames, rng, compare=args.compare, reps=args.reps)
-    print("\nsummary (targets)")
+    environment()
+    previous = None
+    if args.compare.lower() != "none":
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from _revision import load_revision
+
+        try:
+            previous = load_revision(args.compare)
+        except Exception as err:  # noqa: BLE001 - no git, no such revision: time this tree alone
+            print(f"  (no previous revision {args.compare!r}: {type(err).__name__}; timing this tree alone)")
+    w = bench_weights(args.sizes, args.full, previous, args.rounds, rng)
+    f = None if args.skip_frame else bench_frame(args.frames, previous, args.rounds)
+
+    print(f"\nsummary (issue 12 targets) {machine_tag()}")
+    met = lambda ok: "met" if ok else "NOT met"
     if 1000 in w:
-        r = w[1000]
-        print(f"  N = 1000 weights {1e6 * r['weights']:.1f} us (target <= {TARGET_WEIGHTS_US} us: "
-              f"{'met' if 1e6 * r['weights'] <= TARGET_WEIGHTS_US else 'NOT met'}); paper 200 us -> "
-              f"{200e-6 / r['weights']:.0f}x faster")
-        if np.isfinite(r["rbf"]):
-            print(f"  N = 1000 vs RBFInterpolator: {r['rbf'] / r['weights']:.0f}x (weights), {r['rbf'] / r['all']:.0f}x "
-                  f"(whole blend over all N) (target >= {TARGET_SPEEDUP:.0f}x: "
-                  f"{'met' if r['rbf'] / r['weights'] >= TARGET_SPEEDUP else 'NOT met'})")
+        t = 1e6 * w[1000]["weights"]
+        print(f"  N = 1000 weights {t:.1f} us (target <= {TARGET_WEIGHTS_1000_US:g} us: {met(t <= TARGET_WEIGHTS_1000_US)}); "
+              f"RBFInterpolator / this = {w[1000]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_1000:g}x: "
+              f"{met(w[1000]['speedup_scipy'] >= TARGET_SPEEDUP_1000)}); prev / this = {w[1000]['speedup_prev']:.2f}x")
+    small = [n for n in (5, 10) if n in w]
+    for n in small:
+        t = 1e6 * w[n]["weights"]
+        print(f"  N = {n:<4} weights {t:.1f} us (target <= {TARGET_WEIGHTS_10_US:g} us: {met(t <= TARGET_WEIGHTS_10_US)}); "
+              f"RBFInterpolator / this = {w[n]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_10:g}x at N = 10: "
+              f"{met(w[n]['speedup_scipy'] >= TARGET_SPEEDUP_10)}); prev / this = {w[n]['speedup_prev']:.2f}x")
     if f:
-        print(f"  pillow frame {1e3 * f['frame']:.3f} ms (target <= {TARGET_FRAME_MS} ms: "
-              f"{'met' if 1e3 * f['frame'] <= TARGET_FRAME_MS else 'NOT met'})")
-    print(f"  load average at the end {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus"
-          + (" (contended: rerun when the machine is idle)" if os.getloadavg()[0] > 0.8 * (os.cpu_count() or 1) else ""))
+        print(f"  pillow frame (one contact) {1e3 * f['frame']:.3f} ms (target <= {TARGET_FRAME_MS:g} ms: "
+              f"{met(1e3 * f['frame'] <= TARGET_FRAME_MS)})"
+              + (f"; prev / this = {f['speedup']:.2f}x" if "speedup" in f else ""))
+    load = os.getloadavg()[0]
+    print(f"  load average at the end {load:.2f} on {os.cpu_count()} cpus"
+          + (" (contended: the absolute times are upper bounds; the ratios are interleaved)"
+             if load > 0.8 * (os.cpu_count() or 1) else ""))
     return 0
 
 

@@ -27,12 +27,14 @@ coefficients 1/(2 sigma^2) are capped (sigma -> 0), and normalised weights use l
 
 from __future__ import annotations
 
+import functools
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["MAX_ABS", "METRICS", "KERNELS", "DEFAULT_KERNEL", "DeformationKeys", "ExampleKeys", "width_coefficient",
-           "log_weights", "normalized"]
+           "log_weights", "normalized", "symmetric_orbits"]
 
 #: The deformation metrics (METHOD.md 6).
 METRICS = ("ncc", "ncc+magnitude")
@@ -250,6 +252,39 @@ def _pairwise_sq(X: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
         diff = X[i0:i0 + step, None, :] - X[None, :, :]
         out[i0:i0 + step] = np.einsum("ijk,ijk->ij", diff, diff)
     return 0.5 * (out + out.T)
+
+
+@functools.cache
+def symmetric_orbits(site_order: int, deformation_order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The index symmetry of a concatenated flat [site, deformation] vector.
+
+    rho_n (rank n) is symmetric in all its indices (a Hermite moment); mu_n (rank n + 1) in
+    all but the first (the displacement component). Components whose indices are permutations
+    of each other within those symmetric slots form an orbit; for a vector a with that symmetry
+    and any b, ``a . b = sum_J a[rep_J] (sum_{f in J} b_f)``.
+
+    Returns
+    -------
+    rep : ndarray of int, shape (m,)
+        One component of every orbit (the first), in order.
+    member : ndarray of int, shape (D,)
+        The orbit of every component (``0 .. m-1``).
+    """
+    blocks = [(n, 0) for n in range(site_order + 1)] + [(n + 1, 1) for n in range(1, deformation_order + 1)]
+    rep, member, start = [], [], 0
+    for rank, free in blocks:
+        seen = {}
+        for flat, idx in enumerate(itertools.product(range(3), repeat=rank)):
+            key = idx[:free] + tuple(sorted(idx[free:]))
+            if key not in seen:
+                seen[key] = len(rep)
+                rep.append(start + flat)
+            member.append(seen[key])
+        start += 3**rank
+    out = np.array(rep, dtype=np.intp), np.array(member, dtype=np.intp)
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def deformation_eps() -> float:

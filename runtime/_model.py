@@ -52,6 +52,7 @@ from ._kernel import (
     METRICS,
     ExampleKeys,
     deformation_eps,
+    symmetric_orbits,
     log_weights,
     normalized,
     width_coefficient,
@@ -68,6 +69,8 @@ TIE_TOLERANCE = 1e-6
 #: Rounding margin of the fused kernel's "near a key" test (BlendModel._fuse_chordal).
 _FUSED_MARGIN = 1e-12
 _F64 = np.dtype(np.float64)
+#: From this many examples the fused kernel works on the keys' index orbits (_orbit_compression).
+_ORBIT_MIN_N = 256
 #: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
 #: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
 #: printed and are read as ``kernel="paper"``.
@@ -323,7 +326,9 @@ class BlendModel:
         # margin covers the different rounding of the fused product (|error| <~ 1e-14 of the
         # magnitudes summed: a_rho (|rho_j|^2 + |rho|^2) + 4 a_u).
         site_top = float(k.site_sq.max())
-        object.__setattr__(self, "_fused", fused)
+        compress = self._orbit_compression(fused)
+        object.__setattr__(self, "_fused", fused if compress is None else compress[0])
+        object.__setattr__(self, "_fused_query", None if compress is None else compress[1])
         object.__setattr__(self, "_fused_tail", np.array([1.0, 0.0]))
         object.__setattr__(self, "_fused_split", ds)
         object.__setattr__(self, "_near_sum", NEAR * (self._a_rho + self._a_u)
@@ -331,6 +336,33 @@ class BlendModel:
         object.__setattr__(self, "_near_sum_site", _FUSED_MARGIN * self._a_rho)
         object.__setattr__(self, "_magnitude", k.metric == "ncc+magnitude")
         object.__setattr__(self, "_log_norm_scaled", math.sqrt(self._a_u) * self._log_norm)
+
+    def _orbit_compression(self, fused: np.ndarray):
+        """The fused matrix on the index orbits of symmetric keys, and the query's orbit sums.
+
+        Site moments are symmetric tensors and deformation moments symmetric in all but their
+        first index (:func:`symmetric_orbits`): 47 orbits of the 76 components for the default
+        orders. When every key has that symmetry (to 1e-14 of its largest component), ``K q =
+        K_c (C q)`` with K_c the keys' orbit representatives and ``C q`` the query's orbit sums
+        (any query), which reads 49 instead of 78 columns per key. Used from N >= 256 (below,
+        the extra small product costs more than it saves). Returns None or (K_c, C).
+        """
+        k = self.keys
+        ds, du = k.site.shape[1], k.deformation.shape[1]
+        if self.n < _ORBIT_MIN_N or ds != 3 ** (self.site_order + 1) // 2 or du != sum(
+                3 ** (n + 1) for n in range(1, self.deformation_order + 1)):
+            return None
+        rep, member = symmetric_orbits(self.site_order, self.deformation_order)
+        for part, cols in ((fused[:, :ds], slice(0, ds)), (fused[:, ds:ds + du], slice(ds, ds + du))):
+            mirrored = fused[:, rep[member[cols]]]
+            if np.abs(part - mirrored).max() > 1e-14 * max(float(np.abs(part).max()), 1e-300):
+                return None
+        m = rep.size
+        compressed = np.ascontiguousarray(np.concatenate([fused[:, rep], fused[:, ds + du:]], axis=1))
+        C = np.zeros((m + 2, ds + du + 2))
+        C[member, np.arange(ds + du)] = 1.0
+        C[m, ds + du] = C[m + 1, ds + du + 1] = 1.0
+        return compressed, C
 
     def _log_kernel_fused(self, s: np.ndarray, d: np.ndarray):
         """:meth:`_log_kernel_one` for the chordal kernel by one gemv, or None.
@@ -347,6 +379,8 @@ class BlendModel:
             return None
         q = np.concatenate((s, d * (1.0 / norm), self._fused_tail))
         q[-1] = ss
+        if self._fused_query is not None:  # symmetric keys: the query's orbit sums
+            q = self._fused_query.dot(q)
         logw = self._fused.dot(q)
         if not float(logw.max()) <= -(self._near_sum + self._near_sum_site * ss):
             return None

@@ -273,3 +273,41 @@ def test_inverted_frame_warns_and_equals_the_batch_functions(slab, slab_examples
     assert a.inverted and b.inverted and a.rule == b.rule
     np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-13)
     np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-12 * max(np.abs(b.offsets).max(), 1e-300))
+
+
+def _symmetrized(rng, n, site_order=3, deformation_order=2):
+    """Random keys with the descriptors' index symmetry (site moments symmetric, deformation
+    moments symmetric in all but the first index), as sums over the index permutations."""
+    import itertools
+
+    def sym(t, free):
+        axes = list(range(t.ndim))
+        perms = list(itertools.permutations(axes[1 + free:]))
+        return sum(np.transpose(t, axes[:1 + free] + list(p)) for p in perms) / len(perms)
+
+    site = [rng.normal(size=(n,))] + [sym(rng.normal(size=(n,) + (3,) * k), 0) for k in range(1, site_order + 1)]
+    de = [sym(rng.normal(size=(n,) + (3,) * (k + 1)), 1) for k in range(1, deformation_order + 1)]
+    return np.concatenate([a.reshape(n, -1) for a in site], 1), np.concatenate([a.reshape(n, -1) for a in de], 1)
+
+
+@pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
+def test_orbit_compressed_kernel_equals_the_full_one(rng, metric):
+    """N >= 256 keys with the descriptors' symmetry: the kernel on their index orbits (49 of
+    78 columns) equals the per-term kernel and the batch path; keys without it (random
+    arrays) are not compressed."""
+    site, de = _symmetrized(rng, 300)
+    site *= 0.1
+    stamps = rng.normal(size=(300, 3, 3, 3))
+    model = BlendModel.fit(ExampleSet.from_arrays(site, de, stamps), 0.3, 0.5, metric=metric, regularization=1e-3)
+    assert model._fused_query is not None and model._fused.shape[1] == 49
+    S = rng.normal(size=(30, 40)) * 0.1  # arbitrary (unsymmetric) queries
+    D = rng.normal(size=(30, 36))
+    S[:5], D[:5] = site[:5], de[:5] * 2.0  # at keys' sites, same direction
+    batch = model.weights(S, D)
+    for k in range(30):
+        np.testing.assert_allclose(Enricher(model).weights(S[k], D[k]), batch[k], rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(Enricher(model).weights(S[k], D[k]), np.exp(model._log_kernel_one(S[k], D[k])),
+                                   rtol=1e-12, atol=1e-300)
+    plain = BlendModel.fit(ExampleSet.from_arrays(rng.normal(size=(300, 40)), de, stamps), 0.3, 0.5, metric=metric,
+                           regularization=1e-3)
+    assert plain._fused_query is None and plain._fused.shape[1] == 78
