@@ -63,14 +63,17 @@ _BLAS = {}
 
 
 def blas_name(owner: str = "numpy") -> str:
-    """The BLAS a library calls (threadpoolctl: library, version, kernel): numpy's is the one
-    loaded first (environment() records it before scipy is imported), scipy's the newest."""
+    """The BLAS a library calls (threadpoolctl: library, version, kernel): the one shipped in
+    ``numpy.libs`` / ``scipy.libs`` (wheels), else the first one loaded."""
     if owner not in _BLAS:
         import threadpoolctl
 
-        libs = [f"{lib.get('internal_api')} {lib.get('version')} ({lib.get('architecture')})"
-                for lib in threadpoolctl.threadpool_info() if lib.get("user_api") == "blas"]
-        _BLAS[owner] = (libs[0] if owner == "numpy" else libs[-1]) if libs else "unknown BLAS"
+        if owner == "scipy":
+            import scipy.linalg  # noqa: F401 - loads scipy's BLAS
+        libs = [lib for lib in threadpoolctl.threadpool_info() if lib.get("user_api") == "blas"]
+        mine = [lib for lib in libs if f"{owner}.libs" in lib.get("filepath", "")] or libs[:1]
+        _BLAS[owner] = (f"{mine[0].get('internal_api')} {mine[0].get('version')} ({mine[0].get('architecture')})"
+                        if mine else "unknown BLAS")
     return _BLAS[owner]
 
 
@@ -80,7 +83,6 @@ def machine_tag() -> str:
 
 
 def environment() -> None:
-    blas_name("numpy")  # before scipy loads its own
     print("environment")
     print(f"  python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} cpus, "
           f"load average {os.getloadavg()[0]:.2f}")
