@@ -15,13 +15,13 @@ ratios are medians of the per-round ratios, the times medians over the rounds.
    deformation for every example, where the kernel is exactly a Gaussian RBF of the site
    vectors, so the blend over all N equals scipy's prediction (the largest difference is
    printed). Also the weights plus the run-time top-k blend (``blend_stamp``) and the blend
-   over all N (what scipy computes). scipy at N = 10000 needs an N x N dense solve (minutes,
-   ~2 GB): with ``--full`` only.
+   over all N (what scipy computes), and scikit-learn's ``KernelRidge`` (when installed).
+   scipy at N = 10000 needs an N x N dense solve (minutes, ~2 GB): with ``--full`` only.
 2. A whole single-contact ``BoundEnricher.enrich`` frame on the default scene's pillow
    (configs/pillow.toml: its gmsh coarse mesh when gmsh is installed, else a box of its size
    at its coarse size), 28 synthetic examples, the scene's window h, stamp radius and
    resolution, a contact circling the top with a dragged dent; bind once, then frames. Also
-   two simultaneous contacts. The largest difference to the previous revision's offsets is
+   two simultaneous contacts and ``bind(fast=False)`` (the batch descriptor functions). The largest difference to the previous revision's offsets is
    printed (the hot path keeps its results to 1e-12).
 """
 
@@ -174,9 +174,18 @@ def _model(runtime, site, de, coefficients, sigma_rho, sigma_u, lam, top_k, fit,
                               tuple(f"ex{i}" for i in range(N)), None, 3, 2)
 
 
-def bench_weights(sizes, full: bool, previous, rounds: int, rng) -> dict:
+def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: int = 15) -> dict:
+    """Section 1. Returns ``{N: {"weights", "topk", "all", "rbf", "kr", "prev", "prev topk",
+    "speedup_prev", "speedup_scipy", "speedup_scipy_all", "diff"}}`` (seconds per call; "kr":
+    scikit-learn's KernelRidge when installed, else NaN)."""
     from scipy.interpolate import RBFInterpolator
     from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(20261214) if rng is None else rng
+    try:
+        from sklearn.kernel_ridge import KernelRidge
+    except ImportError:
+        KernelRidge = None
 
     import ddenrich.runtime as runtime
 
@@ -221,22 +230,29 @@ def bench_weights(sizes, full: bool, previous, rounds: int, rng) -> dict:
         if ref is not None:
             qq = q_site[None, :]
             contenders["scipy"] = lambda: ref(qq)
-            diff = float(np.abs(everything.blend_stamp(en.weights(q_site, q_def))[0].ravel() - ref(qq)[0]).max())
+            ours = everything.blend_stamp(en.weights(q_site, q_def))[0].ravel()
+            diff = float(np.abs(ours - ref(qq)[0]).max())
+            if KernelRidge is not None:
+                kr = KernelRidge(alpha=lam, kernel="rbf", gamma=1 / (2 * sigma_rho**2)).fit(site, stamps.reshape(N, -1))
+                contenders["kr"] = lambda: kr.predict(qq)
+                diff = max(diff, float(np.abs(ours - kr.predict(qq)[0]).max()))
         with threadpool_limits(1):
             samples = interleaved(contenders, rounds)
         med = {n: float(np.median(s)) for n, s in samples.items()}
-        res = {"weights": med["this"], "prev": med.get("prev", np.nan), "scipy": med.get("scipy", np.nan),
+        res = {"weights": med["this"], "prev": med.get("prev", np.nan), "rbf": med.get("scipy", np.nan),
+               "kr": med.get("kr", np.nan),
                "topk": med["topk"], "prev topk": med.get("prev topk", np.nan), "all": med["all"],
                "speedup_prev": ratio(samples, "prev", "this"), "speedup_scipy": ratio(samples, "scipy", "this"),
                "speedup_scipy_all": ratio(samples, "scipy", "all"), "diff": diff}
         results[N] = res
         x = lambda v: f"{v:7.1f}x" if np.isfinite(v) else f"{'--':>8}"
-        print(f"  {N:>6} | {us(res['weights'])} {us(res['prev']):>12} {x(res['speedup_prev']):>9} | {us(res['scipy'])} "
+        print(f"  {N:>6} | {us(res['weights'])} {us(res['prev']):>12} {x(res['speedup_prev']):>9} | {us(res['rbf'])} "
               f"{x(res['speedup_scipy'])} | {us(res['topk'])} {us(res['prev topk'])} | {us(res['all'])} "
               f"{x(res['speedup_scipy_all'])} | {diff:8.1e}")
     print("  weights = Enricher.weights (per-call checks included); +top-k = weights and the run-time blend of the")
     print(f"  {k} largest (Enricher.stamp's work); +all N = the blend over every example, what RBFInterpolator computes")
-    print("  (max diff: ours against scipy's prediction). N > 2000: scipy with --full only.")
+    print("  (max diff: ours against scipy's and scikit-learn's KernelRidge predictions). N > 2000: scipy with --full")
+    print("  only.")
     return results
 
 
@@ -291,7 +307,10 @@ def _frame_model(runtime, descriptors, X, V, surf, h, R, G, top_k, dent, acq):
     return runtime.BlendModel.fit(ex, 0.05, 0.3, metric="ncc+magnitude", regularization=1e-8, top_k=top_k)
 
 
-def bench_frame(frames: int, previous, rounds: int) -> dict:
+def bench_frame(frames: int, rng=None, previous=None, rounds: int = 15) -> dict:
+    """Section 2. Returns ``{"frame", "two", "reference", "bind"}`` (seconds; "reference": the
+    ``bind(fast=False)`` path, the batch descriptor functions every frame) and, with a
+    previous revision, ``"prev", "prev_two", "speedup", "speedup_two", "diff"``."""
     from threadpoolctl import threadpool_limits
 
     import ddenrich.descriptors as descriptors
@@ -343,13 +362,16 @@ def bench_frame(frames: int, previous, rounds: int) -> dict:
                 b.enrich(p, u)
         return run
 
-    contenders = {}
+    reference = bound["this"].enricher.bind(X, V, surf.points, surf.normals, surf.triangles, density=density,
+                                             fast=False)
+    contenders = {"this ref": sweep(reference, states[: min(10, frames)])}
     for label, b in bound.items():
         contenders[label] = sweep(b, states[: min(40, frames)])
         contenders[label + " two"] = sweep(b, pairs[: min(20, frames)])
     with threadpool_limits(1):
         samples = interleaved(contenders, rounds)
-    per = {"this": min(40, frames), "this two": min(20, frames), "prev": min(40, frames), "prev two": min(20, frames)}
+    per = {"this": min(40, frames), "this two": min(20, frames), "prev": min(40, frames), "prev two": min(20, frames),
+           "this ref": min(10, frames)}
     med = {n: float(np.median(s)) / per[n] for n, s in samples.items()}
     print(f"\n2. a whole enrich frame on the pillow {machine_tag()}")
     print(f"  {source}: material points M = {X.shape[0]}, surface vertices S = {surf.points.shape[0]}, "
@@ -359,8 +381,9 @@ def bench_frame(frames: int, previous, rounds: int) -> dict:
     print(f"  bind: this {bind_s['this']:.2f} s" + (f", prev {bind_s['prev']:.2f} s" if "prev" in bind_s else "")
           + f"; frames: median over {rounds} interleaved rounds of {per['this']} frames (one contact) / "
             f"{per['this two']} (two contacts)")
-    out = {"frame": med["this"], "two": med["this two"], "bind": bind_s["this"]}
-    print(f"  this tree:        one contact {1e3 * med['this']:7.3f} ms, two contacts {1e3 * med['this two']:7.3f} ms")
+    out = {"frame": med["this"], "two": med["this two"], "reference": med["this ref"], "bind": bind_s["this"]}
+    print(f"  this tree:        one contact {1e3 * med['this']:7.3f} ms, two contacts {1e3 * med['this two']:7.3f} ms; "
+          f"bind(fast=False) (the batch descriptor functions every frame) {1e3 * med['this ref']:.3f} ms")
     if previous is not None:
         out.update(prev=med["prev"], prev_two=med["prev two"], speedup=ratio(samples, "prev", "this"),
                    speedup_two=ratio(samples, "prev two", "this two"), diff=diff)
@@ -368,6 +391,10 @@ def bench_frame(frames: int, previous, rounds: int) -> dict:
         print(f"  prev / this: one contact {out['speedup']:.2f}x, two contacts {out['speedup_two']:.2f}x; "
               f"max |offsets - prev offsets| / max |prev offsets| = {diff:.1e} over {frames} frames")
     return out
+
+
+def _prev(speedup: float) -> str:
+    return f"; prev / this = {speedup:.2f}x" if np.isfinite(speedup) else ""
 
 
 def main(argv=None) -> int:
@@ -391,8 +418,8 @@ def main(argv=None) -> int:
             previous = load_revision(args.compare)
         except Exception as err:  # noqa: BLE001 - no git, no such revision: time this tree alone
             print(f"  (no previous revision {args.compare!r}: {type(err).__name__}; timing this tree alone)")
-    w = bench_weights(args.sizes, args.full, previous, args.rounds, rng)
-    f = None if args.skip_frame else bench_frame(args.frames, previous, args.rounds)
+    w = bench_weights(args.sizes, args.full, rng, previous, args.rounds)
+    f = None if args.skip_frame else bench_frame(args.frames, rng, previous, args.rounds)
 
     print(f"\nsummary (issue 12 targets) {machine_tag()}")
     met = lambda ok: "met" if ok else "NOT met"
@@ -400,13 +427,13 @@ def main(argv=None) -> int:
         t = 1e6 * w[1000]["weights"]
         print(f"  N = 1000 weights {t:.1f} us (target <= {TARGET_WEIGHTS_1000_US:g} us: {met(t <= TARGET_WEIGHTS_1000_US)}); "
               f"RBFInterpolator / this = {w[1000]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_1000:g}x: "
-              f"{met(w[1000]['speedup_scipy'] >= TARGET_SPEEDUP_1000)}); prev / this = {w[1000]['speedup_prev']:.2f}x")
+              f"{met(w[1000]['speedup_scipy'] >= TARGET_SPEEDUP_1000)})" + _prev(w[1000]["speedup_prev"]))
     small = [n for n in (5, 10) if n in w]
     for n in small:
         t = 1e6 * w[n]["weights"]
         print(f"  N = {n:<4} weights {t:.1f} us (target <= {TARGET_WEIGHTS_10_US:g} us: {met(t <= TARGET_WEIGHTS_10_US)}); "
               f"RBFInterpolator / this = {w[n]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_10:g}x at N = 10: "
-              f"{met(w[n]['speedup_scipy'] >= TARGET_SPEEDUP_10)}); prev / this = {w[n]['speedup_prev']:.2f}x")
+              f"{met(w[n]['speedup_scipy'] >= TARGET_SPEEDUP_10)})" + _prev(w[n]["speedup_prev"]))
     if f:
         print(f"  pillow frame (one contact) {1e3 * f['frame']:.3f} ms (target <= {TARGET_FRAME_MS:g} ms: "
               f"{met(1e3 * f['frame'] <= TARGET_FRAME_MS)})"

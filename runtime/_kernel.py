@@ -29,12 +29,13 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["MAX_ABS", "METRICS", "KERNELS", "DEFAULT_KERNEL", "DeformationKeys", "ExampleKeys", "width_coefficient",
-           "log_weights", "normalized", "symmetric_orbits"]
+           "log_weights", "normalized", "symmetric_orbits", "FusedChordalKernel"]
 
 #: The deformation metrics (METHOD.md 6).
 METRICS = ("ncc", "ncc+magnitude")
@@ -226,6 +227,102 @@ class ExampleKeys:
         np.fill_diagonal(drho2, 0.0)
         np.fill_diagonal(du2, 0.0)
         return drho2, du2
+
+
+#: Rounding margin of FusedChordalKernel's "near a key" bound, relative to the magnitudes summed.
+FUSED_MARGIN = 1e-12
+#: From this many examples FusedChordalKernel works on the keys' index orbits.
+ORBIT_MIN_N = 256
+
+
+class FusedChordalKernel:
+    """The chordal kernel's log weights of one query in one matrix-vector product.
+
+    For a query (rho, mu) away from the rest state, with z = mu / |mu|,
+
+        log w_j = [2 a_rho rho_j, 2 a_u z_j, b_j, -a_rho] . [rho, z, 1, |rho|^2],
+        b_j = -a_rho |rho_j|^2 - 2 a_u,
+
+    the site term and the unit-feature term of ``BlendModel._log_kernel_one`` summed (minus
+    ``a_u (ln(|mu_j| + eps) - ln(|mu| + eps))^2``, exact, for "ncc+magnitude"). That method
+    caps each term at 0 and recomputes from exact differences where both exceed ``-NEAR a``
+    (next to a key); their sum then exceeds ``-NEAR (a_rho + a_u)``. So where the largest
+    fused log weight stays below that bound, widened by ``FUSED_MARGIN`` of the summed
+    magnitudes ``a_rho (|rho_j|^2 + |rho|^2) + 4 a_u`` for the fused product's rounding, the
+    caps and the recomputation do nothing and the two agree to rounding; elsewhere
+    :meth:`log_weights` returns None and the caller uses the term-by-term path.
+
+    Keys with the descriptors' index symmetry (:func:`symmetric_orbits`; checked to 1e-14 of
+    the largest component) and N >= ``ORBIT_MIN_N``: the product runs on the orbits,
+    ``K q = K_c (C q)`` with K_c the keys' orbit representatives and ``C q`` the query's orbit
+    sums (any query): 49 instead of 78 columns per key for the default orders (below that N
+    the extra small product costs more than it saves).
+
+    Built by :meth:`build` from a model's precomputed terms.
+    """
+
+    def __init__(self, matrix, orbit_sums, a_rho, a_u, near, near_per_site_sq, log_norm_scaled, eps):
+        self.matrix, self.orbit_sums = matrix, orbit_sums
+        self.a_rho, self.sqrt_au = a_rho, math.sqrt(a_u)
+        self.near, self.near_per_site_sq = near, near_per_site_sq
+        self.log_norm_scaled, self.eps = log_norm_scaled, eps
+        self.tail = np.array([1.0, 0.0])
+
+    @classmethod
+    def build(cls, model) -> "FusedChordalKernel":
+        """From a BlendModel's chordal terms (``_site2a``, ``_unit2a``, ``_site_term``, ...)."""
+        k = model.keys
+        a_rho, a_u = model._a_rho, model._a_u
+        ds, du = k.site.shape[1], k.deformation.shape[1]
+        fused = np.empty((k.n, ds + du + 2))
+        fused[:, :ds] = model._site2a
+        fused[:, ds:ds + du] = model._unit2a
+        fused[:, ds + du] = -model._site_term - 2.0 * a_u
+        fused[:, ds + du + 1] = -a_rho
+        orbit_sums = None
+        if k.n >= ORBIT_MIN_N:
+            compressed = _orbit_compression(fused, ds, du, model.site_order, model.deformation_order)
+            if compressed is not None:
+                fused, orbit_sums = compressed
+        near = NEAR * (a_rho + a_u) + FUSED_MARGIN * (a_rho * float(k.site_sq.max()) + 4.0 * a_u)
+        log_norm = math.sqrt(a_u) * model._log_norm if k.metric == "ncc+magnitude" else None
+        return cls(fused, orbit_sums, a_rho, a_u, near, FUSED_MARGIN * a_rho, log_norm, deformation_eps())
+
+    def log_weights(self, s: np.ndarray, d: np.ndarray):
+        """``log w`` (N,) of one checked query (D_rho,), (D_u,), or None (see the class)."""
+        ss = float(s.dot(s))
+        norm = math.sqrt(float(d.dot(d)))
+        if not norm >= self.eps:  # the rest state (or NaN)
+            return None
+        q = np.concatenate((s, d * (1.0 / norm), self.tail))
+        q[-1] = ss
+        if self.orbit_sums is not None:
+            q = self.orbit_sums.dot(q)
+        logw = self.matrix.dot(q)
+        if not float(logw.max()) <= -(self.near + self.near_per_site_sq * ss):
+            return None
+        if self.log_norm_scaled is not None:  # - a_u (ln(|mu_j| + eps) - ln(|mu| + eps))^2
+            dm = self.log_norm_scaled - self.sqrt_au * math.log(norm + EPS)
+            dm *= dm
+            logw -= dm
+        return logw
+
+
+def _orbit_compression(fused, ds, du, site_order, deformation_order):
+    """(the fused matrix on the orbits, the query's orbit-sum matrix), or None when the keys'
+    lengths or values do not have the descriptors' symmetry."""
+    if ds != (3 ** (site_order + 1) - 1) // 2 or du != sum(3 ** (n + 1) for n in range(1, deformation_order + 1)):
+        return None
+    rep, member = symmetric_orbits(site_order, deformation_order)
+    for cols in (slice(0, ds), slice(ds, ds + du)):
+        part = fused[:, cols]
+        if np.abs(part - fused[:, rep[member[cols]]]).max() > 1e-14 * max(float(np.abs(part).max()), 1e-300):
+            return None
+    m = rep.size
+    C = np.zeros((m + 2, ds + du + 2))
+    C[member, np.arange(ds + du)] = 1.0
+    C[m, ds + du] = C[m + 1, ds + du + 1] = 1.0
+    return np.ascontiguousarray(np.concatenate([fused[:, rep], fused[:, ds + du:]], axis=1)), C
 
 
 def _chordal(ex: DeformationKeys, q: DeformationKeys, metric: str) -> np.ndarray:

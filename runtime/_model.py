@@ -51,8 +51,8 @@ from ._kernel import (
     MAX_ABS,
     METRICS,
     ExampleKeys,
+    FusedChordalKernel,
     deformation_eps,
-    symmetric_orbits,
     log_weights,
     normalized,
     width_coefficient,
@@ -66,11 +66,7 @@ __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric", "KernelSpe
 BLENDS = ("rbf", "shepard")
 #: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
 TIE_TOLERANCE = 1e-6
-#: Rounding margin of the fused kernel's "near a key" test (BlendModel._fuse_chordal).
-_FUSED_MARGIN = 1e-12
 _F64 = np.dtype(np.float64)
-#: From this many examples the fused kernel works on the keys' index orbits (_orbit_compression).
-_ORBIT_MIN_N = 256
 #: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
 #: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
 #: printed and are read as ``kernel="paper"``.
@@ -296,99 +292,12 @@ class BlendModel:
             object.__setattr__(self, "_near", -NEAR * self._a_u)
             object.__setattr__(self, "_near_rho", -NEAR * self._a_rho)
             if n:
-                self._fuse_chordal()
+                object.__setattr__(self, "_fused", FusedChordalKernel.build(self))
         else:
             object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
             rest = np.where(dk.small, 0.0, 1.0)
             rest2 = rest * rest * (2.0 if self.keys.metric == "ncc+magnitude" else 1.0)
             object.__setattr__(self, "_rest_term", self._a_u * rest2)
-
-    def _fuse_chordal(self):
-        """The chordal kernel's two Gram expansions as one matrix (the hot path's one gemv).
-
-        For a query (rho, mu) away from the rest state, with z = mu / |mu|,
-
-            log w_j = [2 a_rho rho_j, 2 a_u z_j, b_j, -a_rho] . [rho, z, 1, |rho|^2]
-
-        with ``b_j = -a_rho |rho_j|^2 - 2 a_u``: the site term and the unit-feature term of
-        :meth:`_log_kernel_one` summed (their caps at 0 only matter next to a key, where
-        that method is used instead: :meth:`_log_kernel_fused`).
-        """
-        k = self.keys
-        ds, du = k.site.shape[1], k.deformation.shape[1]
-        fused = np.empty((self.n, ds + du + 2))
-        fused[:, :ds] = self._site2a
-        fused[:, ds:ds + du] = self._unit2a
-        fused[:, ds + du] = -self._site_term - 2.0 * self._a_u
-        fused[:, ds + du + 1] = -self._a_rho
-        # A key is "near" a query (the exact recomputation) only if both its site and its
-        # unit-feature term exceed -NEAR a; their sum then exceeds -NEAR (a_rho + a_u). The
-        # margin covers the different rounding of the fused product (|error| <~ 1e-14 of the
-        # magnitudes summed: a_rho (|rho_j|^2 + |rho|^2) + 4 a_u).
-        site_top = float(k.site_sq.max())
-        compress = self._orbit_compression(fused)
-        object.__setattr__(self, "_fused", fused if compress is None else compress[0])
-        object.__setattr__(self, "_fused_query", None if compress is None else compress[1])
-        object.__setattr__(self, "_fused_tail", np.array([1.0, 0.0]))
-        object.__setattr__(self, "_fused_split", ds)
-        object.__setattr__(self, "_near_sum", NEAR * (self._a_rho + self._a_u)
-                           + _FUSED_MARGIN * (self._a_rho * site_top + 4.0 * self._a_u))
-        object.__setattr__(self, "_near_sum_site", _FUSED_MARGIN * self._a_rho)
-        object.__setattr__(self, "_magnitude", k.metric == "ncc+magnitude")
-        object.__setattr__(self, "_log_norm_scaled", math.sqrt(self._a_u) * self._log_norm)
-
-    def _orbit_compression(self, fused: np.ndarray):
-        """The fused matrix on the index orbits of symmetric keys, and the query's orbit sums.
-
-        Site moments are symmetric tensors and deformation moments symmetric in all but their
-        first index (:func:`symmetric_orbits`): 47 orbits of the 76 components for the default
-        orders. When every key has that symmetry (to 1e-14 of its largest component), ``K q =
-        K_c (C q)`` with K_c the keys' orbit representatives and ``C q`` the query's orbit sums
-        (any query), which reads 49 instead of 78 columns per key. Used from N >= 256 (below,
-        the extra small product costs more than it saves). Returns None or (K_c, C).
-        """
-        k = self.keys
-        ds, du = k.site.shape[1], k.deformation.shape[1]
-        if self.n < _ORBIT_MIN_N or ds != 3 ** (self.site_order + 1) // 2 or du != sum(
-                3 ** (n + 1) for n in range(1, self.deformation_order + 1)):
-            return None
-        rep, member = symmetric_orbits(self.site_order, self.deformation_order)
-        for part, cols in ((fused[:, :ds], slice(0, ds)), (fused[:, ds:ds + du], slice(ds, ds + du))):
-            mirrored = fused[:, rep[member[cols]]]
-            if np.abs(part - mirrored).max() > 1e-14 * max(float(np.abs(part).max()), 1e-300):
-                return None
-        m = rep.size
-        compressed = np.ascontiguousarray(np.concatenate([fused[:, rep], fused[:, ds + du:]], axis=1))
-        C = np.zeros((m + 2, ds + du + 2))
-        C[member, np.arange(ds + du)] = 1.0
-        C[m, ds + du] = C[m + 1, ds + du + 1] = 1.0
-        return compressed, C
-
-    def _log_kernel_fused(self, s: np.ndarray, d: np.ndarray):
-        """:meth:`_log_kernel_one` for the chordal kernel by one gemv, or None.
-
-        None (use :meth:`_log_kernel_one`) for a query at rest, one whose fused log weights
-        reach the "near a key" bound (``-NEAR (a_rho + a_u)`` and the rounding margin), or
-        non-finite ones. Otherwise every site term and unit-feature term is below
-        ``-NEAR a`` by construction, so the caps and the exact recomputation of
-        :meth:`_log_kernel_one` do nothing and the two agree to rounding.
-        """
-        ss = float(s.dot(s))
-        norm = math.sqrt(float(d.dot(d)))
-        if not norm >= self._eps:
-            return None
-        q = np.concatenate((s, d * (1.0 / norm), self._fused_tail))
-        q[-1] = ss
-        if self._fused_query is not None:  # symmetric keys: the query's orbit sums
-            q = self._fused_query.dot(q)
-        logw = self._fused.dot(q)
-        if not float(logw.max()) <= -(self._near_sum + self._near_sum_site * ss):
-            return None
-        if self._magnitude:  # - a_u (ln(|mu_j| + eps) - ln(|mu| + eps))^2
-            dm = self._log_norm_scaled - self._sqrt_au * math.log(norm + EPS)
-            dm *= dm
-            logw -= dm
-        return logw
 
     # ------------------------------------------------------------------ construction
 
@@ -528,7 +437,9 @@ class BlendModel:
         return s, d
 
     def _log_kernel_one(self, s: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """:meth:`log_kernel` for one query (D_rho,), (D_u,): the hot path, ~12 numpy calls.
+        """:meth:`log_kernel` for one query (D_rho,), (D_u,), term by term: the paper kernel's
+        path, and the chordal kernel's where :class:`FusedChordalKernel` does not apply (a
+        query next to a key or at rest).
 
         ``log w = <2 a_rho rho_j, rho> - a_rho |rho_j|^2 - a_rho |rho|^2 - a_u d_k^2`` with the
         site part capped at 0 (d_rho^2 >= 0, against rounding). chordal:
@@ -598,7 +509,7 @@ class BlendModel:
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
         if site.ndim == 1:
-            logw = self._log_kernel_fused(site, deformation) if self._fused is not None else None
+            logw = self._fused.log_weights(site, deformation) if self._fused is not None else None
             if logw is None:
                 logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
         else:

@@ -71,7 +71,7 @@ def test_single_query_weights_equal_the_batch_kernel(rng, syn, metric, blend, si
         if blend == "rbf":
             assert got.max() <= 1.0
         reference = model._log_kernel_one(s, d)
-        logw = model._log_kernel_fused(s, d)
+        logw = model._fused.log_weights(s, d)
         if logw is not None:
             fused += 1
             scale = a_rho * ((ex.site**2).sum(1) + s @ s) + 4 * a_u + np.abs(reference)
@@ -89,7 +89,7 @@ def test_fused_kernel_leaves_every_query_next_to_a_key_to_the_exact_path(rng, sy
     ex = syn.random_example_set(rng, n=8)
     model = BlendModel.fit(ex, 1e-12, 1e-12, regularization=1e-3)
     for j in range(ex.n):
-        assert model._log_kernel_fused(ex.site[j], ex.deformation[j]) is None
+        assert model._fused.log_weights(ex.site[j], ex.deformation[j]) is None
         np.testing.assert_array_equal(Enricher(model).weights(ex.site[j], ex.deformation[j]), np.eye(ex.n)[j])
 
 
@@ -299,7 +299,7 @@ def test_orbit_compressed_kernel_equals_the_full_one(rng, metric):
     site *= 0.1
     stamps = rng.normal(size=(300, 3, 3, 3))
     model = BlendModel.fit(ExampleSet.from_arrays(site, de, stamps), 0.3, 0.5, metric=metric, regularization=1e-3)
-    assert model._fused_query is not None and model._fused.shape[1] == 49
+    assert model._fused.orbit_sums is not None and model._fused.matrix.shape[1] == 49
     S = rng.normal(size=(30, 40)) * 0.1  # arbitrary (unsymmetric) queries
     D = rng.normal(size=(30, 36))
     S[:5], D[:5] = site[:5], de[:5] * 2.0  # at keys' sites, same direction
@@ -310,4 +310,4 @@ def test_orbit_compressed_kernel_equals_the_full_one(rng, metric):
                                    rtol=1e-12, atol=1e-300)
     plain = BlendModel.fit(ExampleSet.from_arrays(rng.normal(size=(300, 40)), de, stamps), 0.3, 0.5, metric=metric,
                            regularization=1e-3)
-    assert plain._fused_query is None and plain._fused.shape[1] == 78
+    assert plain._fused.orbit_sums is None and plain._fused.matrix.shape[1] == 78
