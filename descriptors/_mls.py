@@ -5,13 +5,15 @@ the removal of the rigid motion and the Hermite moments mu_1..mu_N. It works on 
 segment layout*: (contact point, window point) pairs grouped by contact point, as
 :func:`ddenrich.descriptors._neighbours.window_pairs` yields them. Everything that depends on
 the rest configuration only (window coordinates, weights omega V / h^3, the fit's design and
-its pseudo-inverse, the weighted Hermite tensors w H_1..w H_N) is computed once by
-:class:`WindowSet`; :meth:`WindowSet.evaluate` then costs two small matrix products per window,
-a batched 3 x 3 SVD and a gather.
+its pseudo-inverse, the weighted Hermite tensors w H_1..w H_N and their sums) is computed once
+by :class:`WindowSet`; :meth:`WindowSet.evaluate` then costs one small matrix product per
+window, the 3 x 3 polar rotation (closed forms for a single window, :mod:`._mat3`; a batched
+SVD otherwise) and a gather.
 
 ``deformation_descriptor`` builds one WindowSet per batch of pairs (many contact points,
-one displacement); ``prepare_window`` builds one for a single contact point and evaluates it
-for every displacement it is given (the runtime's per-frame path).
+one displacement); ``prepare_window`` builds one for a single contact point
+(:func:`single_window`) and evaluates it for every displacement it is given (the runtime's
+per-frame path).
 """
 
 from __future__ import annotations
