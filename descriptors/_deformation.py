@@ -3,7 +3,6 @@ at the contact point removed (METHOD.md 4, paper eqs. 10-11)."""
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 
@@ -391,7 +390,6 @@ class DeformationWindow:
         vectors, G, R, t, det = self._windows.evaluate(window_u)
         t *= self.h
         return _descriptor(vectors, G, R, t, det, self._windows.rank, self.h, self.order, True, stacklevel=4)
-
 
     def evaluate(self, displacement: np.ndarray):
         """The descriptor of :meth:`descriptor` as plain arrays, without checks or warnings.

@@ -19,7 +19,6 @@ per-frame path).
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 
 import numpy as np
