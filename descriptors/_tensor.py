@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 __all__ = ["rotate", "rotate_flat"]
@@ -66,12 +68,14 @@ def rotate_flat(vector, ranks, T):
     """
     v = np.asarray(vector, dtype=np.float64)
     T = np.asarray(T, dtype=np.float64)
-    ranks = list(ranks)
-    size = sum(3**k for k in ranks)
+    ranks = tuple(ranks)
+    groups, size, top = _rank_groups(ranks)
     if v.ndim not in (1, 2) or v.shape[-1] != size:
-        raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {ranks}; got shape {v.shape}")
+        raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {list(ranks)}; got shape {v.shape}")
     if T.shape != (3, 3) and T.shape != v.shape[:-1] + (3, 3):
         raise ValueError(f"T must have shape (3, 3) or {v.shape[:-1] + (3, 3)}; got shape {T.shape}")
+    if v.ndim == 1 and T.ndim == 2 and top <= _KRON_MAX:
+        return _rotate_grouped(v, groups, T)
     lead = v.shape[:-1]
     parts, start = [], 0
     powers = [None, T] if T.ndim == 2 else None
@@ -92,6 +96,45 @@ def rotate_flat(vector, ranks, T):
 #: Up to this order a single T acts through its Kronecker power T (x) ... (x) T (3^k x 3^k,
 #: one matrix product); beyond, axis by axis (fewer operations for large tensors).
 _KRON_MAX = 4
+
+
+def _rotate_grouped(v, groups, T):
+    """:func:`rotate_flat` of one vector by one T: the moments of equal rank gathered into
+    one (n_k, 3^k) block, each block times its Kronecker power (one product per rank)."""
+    out = np.empty(v.shape[0])
+    power = T
+    for k, idx in groups:
+        if k == 0:
+            out[idx] = v[idx]
+            continue
+        while power.shape[0] < 3**k:
+            power = _kron(power, T)
+        out[idx] = v[idx] @ power.T
+    return out
+
+
+@functools.cache
+def _rank_groups(ranks):
+    """Where the moments of each rank sit in a flat vector of moments of ``ranks``.
+
+    Returns
+    -------
+    groups : tuple of (k, index of shape (n_k, 3^k)), ascending k
+    size : int
+        ``sum 3^k``.
+    top : int
+        The largest rank (0 for none).
+    """
+    starts, start = {}, 0
+    for k in ranks:
+        starts.setdefault(k, []).append(start)
+        start += 3**k
+    groups = []
+    for k in sorted(starts):
+        idx = np.array([np.arange(s0, s0 + 3**k) for s0 in starts[k]], dtype=np.intp)
+        idx.setflags(write=False)
+        groups.append((k, idx))
+    return tuple(groups), start, max(ranks, default=0)
 
 
 def _kron(P, T):

@@ -35,20 +35,14 @@ Per contact point p (docs/METHOD.md §5-§8):
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from ddenrich.descriptors import (
-    SiteDescriptor,
-    deformation_descriptor,
-    prepare_window,
-    rotate_flat,
-    site_descriptor,
-    stamping_frame,
-    stamping_frame_from_vectors,
-)
+import ddenrich.descriptors as descriptors
+from ddenrich.descriptors import site_descriptor
 from ddenrich.descriptors._frame import FRAME_RULES, blended_frame
 
 from ._coupling import Coupling
@@ -56,7 +50,7 @@ from ._errors import ContactError, NotFittedError, StaleModelError, as_positive_
 from ._examples import ExampleSet
 from ._model import BlendModel, _check_choice
 from ._stamps import bilinear_corners, border_taper
-from ._surface import CellLists, TriangleGeometry, closest_on_triangles, match_rows, two_ring_triangles, vertex_triangles
+from ._surface import CellLists, Csr, TriangleGeometry, match_rows, two_ring_triangles, vertex_triangles
 
 __all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
 
@@ -414,6 +408,7 @@ class BoundEnricher:
             self.candidates = two_ring_triangles(self.triangles, S)
             self.incident = vertex_triangles(self.triangles, S)
             self._tri_geo = TriangleGeometry(P, self.triangles)
+            self._incident_at = _positions_in(self.incident, self.candidates, max(1, self.triangles.shape[0]))
         else:
             self.triangles = None
             self.candidates = None
@@ -440,6 +435,8 @@ class BoundEnricher:
         self._mu_ranks = [n + 1 for n in range(1, model.deformation_order + 1)]
         self._ranks = self._site_ranks + self._mu_ranks
         self._site_dim = model.site_dim
+
+        self._descriptors = descriptors
 
     def __repr__(self) -> str:
         return (f"BoundEnricher(points={self.n_points}, surface={self.n_surface}, "
@@ -539,24 +536,17 @@ class BoundEnricher:
                 raise ContactError(self._far(p, np.sqrt(d2[v])))
             return v, p, self.site_world[v], self.surface_normals[v]
         P = self.surface_points
-        lam = None
-        near = self.incident.row(v)
-        if near.size:
-            k, bary, h2 = self._tri_geo.project(p, near)
-            if k is not None and h2 <= (1e-6 * self.reach) ** 2:  # on the surface: the containing triangle
-                lam, c = bary, self.triangles[near[k]]
-        if lam is None:
-            tris = self.candidates.row(v)
-            if tris.size == 0:
-                if d2[v] > self.reach * self.reach * (1 + 1e-9):
-                    raise ContactError(self._far(p, np.sqrt(d2[v])))
-                return v, p, self.site_world[v], self.surface_normals[v]
-            corners = self.triangles[tris]
-            dist2, bary = closest_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
-            k = int(np.argmin(dist2))
-            if dist2[k] > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(dist2[k])))
-            lam, c = bary[k], corners[k]
+        tris = self.candidates.row(v)
+        if tris.size == 0:  # no triangle at v (nor incident to it)
+            if d2[v] > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(d2[v])))
+            return v, p, self.site_world[v], self.surface_normals[v]
+        # the plane projection onto a triangle incident to v when p is on the surface, else
+        # the closest point of the two-ring (closest_on_triangles)
+        k, lam, dist2, projected = self._tri_geo.nearest(p, tris, self._incident_at.row(v), (1e-6 * self.reach) ** 2)
+        if not projected and dist2 > self.reach * self.reach * (1 + 1e-9):
+            raise ContactError(self._far(p, np.sqrt(dist2)))
+        c = self.triangles[tris[k]]
         q = lam @ P[c]
         site = lam @ self.site_world[c]
         n = lam @ self.surface_normals[c]
@@ -577,42 +567,46 @@ class BoundEnricher:
         return b_prev if float(d @ d) <= self.h * self.h else None
 
     def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray, Us: np.ndarray | None, i: int = 0):
-
+        d = self._descriptors
         model = self.model
         v, q, site_vec, normal = self._locate(p)
         win = self.window.row(v)
         u_win = U[win]
         if u_win.dtype != np.float64:
             u_win = u_win.astype(np.float64)
-        if not np.isfinite(u_win).all():
+        if not math.isfinite(u_win.sum()) and not np.isfinite(u_win).all():  # the sum: one pass
             bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
             raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
         if self.fast:
             # The prepared single-point window (ddenrich.descriptors.prepare_window) over the
             # cell's candidate points, the frame rules and eq. (18) on flat vectors: the same
             # arithmetic as the batch functions below, without their per-call overheads.
-            mu = prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
-                                cutoff=self.cutoff, check=False).descriptor(u_win)
-            mu_vec = mu.vector
+            window = d.prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
+                                      cutoff=self.cutoff, check=False)
+            mu_vec, Rp, det, degenerate, t = window.evaluate(u_win)
+            inverted = False
+            if degenerate or not det > 0:  # rare: the descriptor, for its warnings
+                mu = window.descriptor(u_win)
+                mu_vec, Rp, inverted, t = mu.vector, mu.R, bool(mu.inverted), mu.t
             if self.frame_mode == "blend":
-                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, mu.t,
+                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, t,
                                         self.frame_threshold, self._fallback(i, q))
                 rule = FRAME_RULES[code]
             else:
-                B, rule = stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
-                                                      return_rule=True, check=False)
-            both = rotate_flat(np.concatenate([site_vec, mu_vec]), self._ranks, B.T)  # eq. (18), T = B^T
+                B, rule = d.stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
+                                                        return_rule=True, check=False)
+            both = d.rotate_flat(np.concatenate((site_vec, mu_vec)), self._ranks, B.T)  # eq. (18), T = B^T
             s_q, d_q = both[:self._site_dim], both[self._site_dim:]
         else:
-            mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
-                                        order=model.deformation_order, cutoff=self.cutoff)
-            site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
-            B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True,
-                                     mode=self.frame_mode, fallback=self._fallback(i, q))
+            mu = d.deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
+                                          order=model.deformation_order, cutoff=self.cutoff)
+            site = d.SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
+            B, rule = d.stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True,
+                                       mode=self.frame_mode, fallback=self._fallback(i, q))
             s_q = site.in_frame(B).vector
             d_q = mu.in_frame(B).vector
-        Rp = mu.R
-        inverted = bool(mu.inverted)
+            Rp = mu.R
+            inverted = bool(mu.inverted)
         beta = model.weights(s_q, d_q)
         if self.rotation_mode != "mls" or Rp is None:
             Rp = np.eye(3)
@@ -620,8 +614,7 @@ class BoundEnricher:
         cand = self.stamp_neighbours.row(v)
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
         R = model.stamp_radius
-        keep = ((np.abs(local[:, 0]) <= R) & (np.abs(local[:, 1]) <= R) & (np.abs(local[:, 2]) <= R)
-                & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE))
+        keep = (np.abs(local) <= R).all(axis=1) & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE)
         idx = cand[keep]
         if idx.size:
             coords = local[keep, :2]
@@ -636,6 +629,15 @@ class BoundEnricher:
                 psi = model.sample(beta, index, weight)  # (K, 3) local components
                 offsets[idx] += psi @ (Rp @ B).T
         return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
+
+
+def _positions_in(sub: Csr, full: Csr, width: int) -> Csr:
+    """Per row, the positions of ``sub.row(i)`` within ``full.row(i)`` (both sorted, sub a
+    subset; entries below ``width``)."""
+    rows = np.repeat(np.arange(sub.indptr.size - 1), sub.sizes)
+    full_keys = np.repeat(np.arange(full.indptr.size - 1), full.sizes) * width + full.indices
+    at = np.searchsorted(full_keys, rows * width + sub.indices) - full.indptr[rows]
+    return Csr(sub.indptr, at.astype(np.int64))
 
 
 def _largest_spacing(P: np.ndarray, chunk: int = 1 << 22) -> float:

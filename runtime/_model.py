@@ -51,6 +51,7 @@ from ._kernel import (
     MAX_ABS,
     METRICS,
     ExampleKeys,
+    FusedChordalKernel,
     deformation_eps,
     log_weights,
     normalized,
@@ -65,6 +66,7 @@ __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric", "KernelSpe
 BLENDS = ("rbf", "shepard")
 #: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
 TIE_TOLERANCE = 1e-6
+_F64 = np.dtype(np.float64)
 #: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
 #: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
 #: printed and are read as ``kernel="paper"``.
@@ -268,7 +270,9 @@ class BlendModel:
         n, G = self.coefficients.shape[:2]
         object.__setattr__(self, "_flat", self.coefficients.reshape(n, G * G * 3))
         object.__setattr__(self, "_nodes", self.coefficients.reshape(n, G * G, 3))
+        object.__setattr__(self, "_node_rows", self.coefficients.reshape(n * G * G, 3))
         object.__setattr__(self, "_maskf", self.masks.reshape(n, G * G).astype(np.float64))
+        object.__setattr__(self, "_mask_rows", self._maskf.reshape(-1))
         object.__setattr__(self, "_partial", not bool(self.masks.all()))
         object.__setattr__(self, "_interp", None)
         dk = self.keys.dkeys
@@ -277,6 +281,8 @@ class BlendModel:
         object.__setattr__(self, "_sqrt_au", math.sqrt(self._a_u))
         object.__setattr__(self, "_eps", deformation_eps())
         object.__setattr__(self, "_any_small", bool(dk.small.any()))
+        object.__setattr__(self, "_query_shapes", ((self.keys.site.shape[1],), (self.keys.deformation.shape[1],)))
+        object.__setattr__(self, "_fused", None)
         if self.keys.kernel == "chordal":
             # log w_u = -a_u |z - z_j|^2 = 2 a_u <z, z_j> - 2 a_u for the unit features
             # [unit, rest] (both of length 1), minus a_u (m - m_j)^2 for the log amplitude.
@@ -285,6 +291,8 @@ class BlendModel:
             object.__setattr__(self, "_log_norm", np.log(dk.norm + EPS))
             object.__setattr__(self, "_near", -NEAR * self._a_u)
             object.__setattr__(self, "_near_rho", -NEAR * self._a_rho)
+            if n:
+                object.__setattr__(self, "_fused", FusedChordalKernel.build(self))
         else:
             object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
             rest = np.where(dk.small, 0.0, 1.0)
@@ -417,11 +425,11 @@ class BlendModel:
         """
         site = getattr(site, "vector", site)
         deformation = getattr(deformation, "vector", deformation)
-        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype == np.float64
-                and deformation.dtype == np.float64 and site.shape == (self.site_dim,)
-                and deformation.shape == (self.deformation_dim,)):
-            ss, dd = float(site @ site), float(deformation @ deformation)
-            if ss + dd < 1e200:  # finite and of moderate size: the common case, O(D)
+        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype is _F64
+                and deformation.dtype is _F64 and site.shape == self._query_shapes[0]
+                and deformation.shape == self._query_shapes[1]):
+            # finite and of moderate size (every component below 1e100): the common case, O(D)
+            if float(site.dot(site)) + float(deformation.dot(deformation)) < 1e200:
                 return site, deformation
         s = as_real_array(site, "site", (..., self.site_dim))
         d = as_real_array(deformation, "deformation", (..., self.deformation_dim))
@@ -435,7 +443,9 @@ class BlendModel:
         return s, d
 
     def _log_kernel_one(self, s: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """:meth:`log_kernel` for one query (D_rho,), (D_u,): the hot path, ~12 numpy calls.
+        """:meth:`log_kernel` for one query (D_rho,), (D_u,), term by term: the paper kernel's
+        path, and the chordal kernel's where :class:`FusedChordalKernel` does not apply (a
+        query next to a key or at rest).
 
         ``log w = <2 a_rho rho_j, rho> - a_rho |rho_j|^2 - a_rho |rho|^2 - a_u d_k^2`` with the
         site part capped at 0 (d_rho^2 >= 0, against rounding). chordal:
@@ -505,7 +515,9 @@ class BlendModel:
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
         if site.ndim == 1:
-            logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
+            logw = self._fused.log_weights(site, deformation) if self._fused is not None else None
+            if logw is None:
+                logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
         else:
             logw = self.log_kernel(site, deformation)
         if self.blend == "shepard":
@@ -539,13 +551,12 @@ class BlendModel:
         n = beta.shape[0]
         if k is None or k >= n:
             return None  # every example
-        part = np.argpartition(beta, n - k)[n - k:]
-        threshold = beta[part].min()
+        threshold = float(np.partition(beta, n - k)[n - k])  # the k-th largest weight
         if threshold > 0.0:
             # Keep (near-)ties with the k-th weight: duplicate examples have folded
             # coefficients that cancel in pairs and must be blended together.
-            return np.flatnonzero(beta >= threshold * (1.0 - TIE_TOLERANCE))
-        return part
+            return (beta >= threshold * (1.0 - TIE_TOLERANCE)).nonzero()[0]
+        return np.argpartition(beta, n - k)[n - k:]
 
     def blend_stamp(self, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The blended stamp ``sum_j beta_j C_j`` over :meth:`select` and its coverage.
@@ -597,32 +608,42 @@ class BlendModel:
             share of the coarse displacement the enrichment replaces (docs/METHOD.md §8).
         """
         idx = self.select(beta)
-        if idx is None:
-            idx = np.arange(beta.shape[0])
-        b = beta[idx]
+        b = beta if idx is None else beta[idx]
         K = index.shape[0]
-        G = self.resolution
-        flat_index = index.reshape(1, -1)
         if coverage:  # "fine" stamps: plain bilinear lookups of the field and of the interpolated mask share
             unity = self.extra.get("unity")
             if unity is None:
                 raise ValueError("coverage: only a model of 'fine' stamps (folded with its masks) has the mask share")
-            node = np.einsum("k,kqd->qd", b, self._nodes[idx[:, None], flat_index]).reshape(K, 4, 3)
-            share = (b @ unity.reshape(len(beta), G * G)[idx][:, flat_index[0]]).reshape(K, 4)
+            rows = slice(None) if idx is None else idx
+            flat = index.reshape(-1)
+            node = np.einsum("k,kqd->qd", b, self._nodes[rows][:, flat]).reshape(K, 4, 3)
+            share = (b @ unity.reshape(len(beta), -1)[rows][:, flat]).reshape(K, 4)
             return np.einsum("kq,kqd->kd", weight, node), np.einsum("kq,kq->k", weight, share)
-        absb = np.abs(b)
-        total = float(absb.sum())
-        if 4 * K < G * G:
-            vals = self._nodes[idx[:, None], flat_index]  # (k, 4K, 3)
-            node = np.einsum("k,kqd->qd", b, vals).reshape(K, 4, 3)
-            cover = absb @ self._maskf[idx[:, None], flat_index] if self._partial else None
-        else:
-            node = (b @ self._flat[idx]).reshape(G * G, 3)[index]
-            cover = (absb @ self._maskf[idx])[flat_index[0]] if self._partial else None
+        GG = self._nodes.shape[1]
+        nodes = index.ravel()
+        if 4 * K < GG:  # gather the 4K corner nodes of the k contributing stamps
+            if idx is None:
+                rows = None
+                vals = self._nodes.take(nodes, axis=1)  # (N, 4K, 3)
+            else:  # rows idx, nodes index of the (N G^2, 3) node values
+                rows = (idx[:, None] * GG + nodes).ravel()
+                vals = self._node_rows.take(rows, axis=0)
+            node = (b @ vals.reshape(b.shape[0], -1)).reshape(K, 4, 3)
+        else:  # blend the whole stamp first
+            node = (b @ (self._flat if idx is None else self._flat[idx])).reshape(GG, 3)[index]
         value = np.einsum("kq,kqd->kd", weight, node)
-        if cover is not None and total > 0:
-            den = np.einsum("kq,kq->k", weight, cover.reshape(K, 4)) / total
-            value /= np.maximum(den, 0.5)[:, None]
+        if self._partial:
+            absb = np.abs(b)
+            total = float(absb.sum())
+            if total > 0:
+                if 4 * K >= GG:
+                    cover = (absb @ (self._maskf if idx is None else self._maskf[idx]))[index]
+                elif rows is None:
+                    cover = (absb @ self._maskf.take(nodes, axis=1)).reshape(K, 4)
+                else:
+                    cover = (absb @ self._mask_rows.take(rows).reshape(b.shape[0], -1)).reshape(K, 4)
+                den = np.einsum("kq,kq->k", weight, cover) / total
+                value /= np.maximum(den, 0.5)[:, None]
         return value
 
     # ------------------------------------------------------------------ storage

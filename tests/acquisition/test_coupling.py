@@ -142,6 +142,6 @@ def test_acquisition_and_runtime_build_the_same_coarse_state(tmp_path):
         d = cfg.descriptors
         site = site_descriptor(rec.points, rec.volumes, e.contact_point, d.window, d.site_order, density=rec.density,
                                normalization=d.normalization, cutoff=d.cutoff)
-        B = stamping_frame(e.normal, site, mu, threshold=d.frame_threshold)
+        B = stamping_frame(e.normal, site, mu, threshold=d.frame_threshold, mode=d.frame_mode)
         np.testing.assert_allclose(B, e.frame, atol=1e-9)
     assert tool_motion(examples[0].normal, 0.05) @ examples[0].normal == pytest.approx(-0.05)
