@@ -114,7 +114,7 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     from ._fenics import MPI
     from .meshing import build_coarse_mesh, mesh_arrays
     from .pipeline import index_of_rows, vertex_to_quadrature
-    from .render import subdivide_surface
+    from .render import subdivide_surface, subdivision_levels
     from .simulate import CoarseSimulator
     from .stamps import taper_weights
 
@@ -154,9 +154,8 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
 
     # the coarse deformed surface, refined so that its heights are well sampled
     nodes = index_of_rows(sim.vertex_points, S, "coarse surface vertices")
-    edge = np.median(np.linalg.norm(S[rec.surface_triangles[:, 0]] - S[rec.surface_triangles[:, 1]], axis=1))
     cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
-    levels = int(np.clip(np.ceil(np.log2(max(edge / cell, 1.0))), 0, 4))
+    levels = subdivision_levels(S, rec.surface_triangles, cell, most=4)
     render = subdivide_surface(S, rec.surface_triangles, rec.surface_normals, levels)
     moved = render.points + render.interpolate(u_nodes[nodes])
     h_coarse, m_coarse = _heights(moved, render.triangles, render.normals, p, B, cfg)

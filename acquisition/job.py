@@ -134,7 +134,7 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
         depths = [e.params.get("depth") for e in db.examples() if e.pattern == "press"]
     depth = float(np.median(depths)) if depths else 0.5 * cfg.tool.params.radius
     enricher = Enricher.load(db_path)
-    render = _render_surface(cfg, rec)
+    render, levels = _render_surface(cfg, rec)
     t0 = time.perf_counter()
     bound = enricher.bind(rec.points, rec.volumes, render.points, render.normals, render.triangles)
     bind_s = time.perf_counter() - t0
@@ -200,12 +200,12 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
 
 
 def _render_surface(cfg: SceneConfig, rec):
-    """The render surface of the report: the coarse surface subdivided to about half a stamp cell."""
+    """(render surface, levels): the coarse surface subdivided to edges of about two stamp cells."""
     from .render import subdivide_surface, subdivision_levels
 
     cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
     levels = subdivision_levels(rec.surface_points, rec.surface_triangles, 2 * cell)
-    return subdivide_surface(rec.surface_points, rec.surface_triangles, rec.surface_normals, levels)
+    return subdivide_surface(rec.surface_points, rec.surface_triangles, rec.surface_normals, levels), levels
 
 
 def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, dict]:
@@ -237,7 +237,7 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
     enricher = Enricher.load(db_path)
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
     _, tets = mesh_arrays(coarse.mesh)
-    render = _render_surface(cfg, rec)
+    render, _ = _render_surface(cfg, rec)
     yard = Yardstick(enricher, rec, tets, CoarseSimulator(coarse, cfg, coupling=enricher.coupling), render,
                      rule=cfg.descriptors.quadrature)
     rows, files = [], {}

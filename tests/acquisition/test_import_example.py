@@ -27,7 +27,7 @@ def scene(tmp_path_factory):
 
 
 def _scan(cfg, contact, delta, path):
-    """The coarse deformed surface of the same tool displacement, finely subdivided, with a
+    """The coarse deformed surface of the same tool displacement (the scene's coupling), finely subdivided, with a
     Gaussian bump added along the outward normal: an exactly known detail."""
     import meshio
 
@@ -43,7 +43,7 @@ def _scan(cfg, contact, delta, path):
     v = int(np.argmin(np.linalg.norm(S - contact, axis=1)))
     p, n = S[v], rec.surface_normals[v]
     sim = CoarseSimulator(build_coarse_mesh(cfg, comm=MPI.COMM_SELF), cfg)
-    u = sim.touch(p + sim.radius * n + delta, contact=p, normal=n, depth=float(-delta @ n))
+    u = sim.apply(p, delta)  # the scene's coupling: what import-example builds the coarse state with
     nodes = index_of_rows(sim.vertex_points, S, "surface")
     r = subdivide_surface(S, rec.surface_triangles, rec.surface_normals, 4)
     moved = r.points + r.interpolate(u[nodes])
