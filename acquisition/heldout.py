@@ -280,7 +280,8 @@ class Yardstick:
         motion = fine.motion(step)
         p = np.asarray(fine.point)
         u_q, u_s = self.coarse_state(p, motion)
-        res = self.bound.enrich(p, u_q, surface_displacement=u_s, tool=(np.asarray(st["centre"]), fine.radius))
+        res = self.bound.enrich(p, u_q, surface_displacement=u_s, tool=(np.asarray(st["centre"]), fine.radius),
+                                motion=motion)
         area = stamp_area(self.render.points, self.render.normals, res.contact_point, res.frame, self.radius)
         idx = np.flatnonzero(area)
         truth = fine_at_points(fine, self.render.points[idx], near=step, radius=0.25 * self.radius)

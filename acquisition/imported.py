@@ -150,7 +150,8 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     site = site_descriptor(rec.points, rec.volumes, p, d.window, d.site_order, density=rec.density,
                            normalization=d.normalization, cutoff=d.cutoff)
     deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, d.window, d.deformation_order, cutoff=d.cutoff)
-    B, rule = stamping_frame(n, site, deform, threshold=d.frame_threshold, return_rule=True, mode=d.frame_mode)
+    B, rule = stamping_frame(n, site, deform, threshold=d.frame_threshold, return_rule=True, mode=d.frame_mode,
+                             motion=delta)
 
     # the coarse deformed surface, refined so that its heights are well sampled
     nodes = index_of_rows(sim.vertex_points, S, "coarse surface vertices")

@@ -421,7 +421,7 @@ def build_examples(task: Task, fine: FineResult, coarse: list[CoarseState], cfg:
         deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, dcfg.window, dcfg.deformation_order,
                                         cutoff=dcfg.cutoff)
         B, rule = stamping_frame(n, site, deform, threshold=dcfg.frame_threshold, return_rule=True,
-                                 mode=dcfg.frame_mode)
+                                 mode=dcfg.frame_mode, motion=fine.motion(i))
         u_f = np.asarray(st["displacement"])
         field_ = u_f if cfg.stamp.kind == "fine" else u_f - np.asarray(cs.surface_displacement)
         # in the co-rotated frame R B (R: the MLS rotation at p), so that the runtime's

@@ -23,11 +23,12 @@ FRAME_RULES = ("site", "deformation", "reference", "drag", "tracked")
 #: "blend": the rules' directions blended with smooth confidence weights (:func:`blended_frame`).
 FRAME_MODES = ("switch", "blend")
 #: Confidence bands of mode "blend" (smoothstep from the first value to the second):
-#: tau (site rule) in threshold * SITE_BAND; |P t| / |t| (the tangential share of the MLS
-#: translation: a drag) in DRAG_BAND; the relative eigen-gap of the in-plane structure
-#: tensor in AXIS_BAND. A press slid over the face of a gmsh pillow mesh shows tau 0.013-0.016,
-#: eigen-gaps 0.025-0.075 and |P t|/|t| below 0.02 (mesh noise); drags of 5-20 mm at 15 mm
-#: depth gaps 0.07-0.51 (tests/acquisition/test_continuity.py, docs/METHOD.md §5).
+#: tau (site rule) in threshold * SITE_BAND; |P delta| / |delta| (the tangential share of the
+#: tool's motion delta: a drag) in DRAG_BAND; the relative eigen-gap of the in-plane structure
+#: tensor in AXIS_BAND. A press slid over the face of a gmsh pillow mesh shows tau 0.013-0.016
+#: and eigen-gaps 0.025-0.075 (mesh noise); drags of 5-20 mm at 15 mm depth have
+#: |P delta| / |delta| = 0.32-0.8 and gaps 0.07-0.51 (tests/acquisition/test_continuity.py,
+#: docs/METHOD.md §5).
 SITE_BAND = (1.0, 4.0)
 DRAG_BAND = (0.05, 0.15)
 AXIS_BAND = (0.1, 0.2)
@@ -37,7 +38,7 @@ REST_NORM = 1e-12
 
 
 def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False, mode="switch",
-                   fallback=None):
+                   fallback=None, motion=None):
     """Stamping frame B = [b_x b_y b_z] at contact point(s) (paper §4.4, docs/METHOD.md §5).
 
     b_z is the unit outward normal and b_y = b_z x b_x; b_x is chosen by the first rule
@@ -85,11 +86,14 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
         Also return the rule(s) used.
     mode : {"switch", "blend"}, default "switch"
         "switch": the rules above. "blend": :func:`blended_frame`, the rules' directions
-        (and the drag: the tangential part of the deformation's MLS translation) blended
-        with smooth confidence weights, so that b_x is continuous in the inputs.
+        (and the drag: the tangential part of the tool's ``motion``) blended with smooth
+        confidence weights, so that b_x is continuous in the inputs.
     fallback : array_like of shape (3,) or (K, 3), optional
         Mode "blend": the direction used where no rule is confident instead of the
         reference axis (a simulator's previous frame: temporal coherence).
+    motion : array_like of shape (3,) or (K, 3), optional
+        Mode "blend": the tool's displacement since first contact (a press -d n, a drag
+        adds its tangential part); without it there is no drag rule.
 
     Returns
     -------
@@ -127,7 +131,7 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
         vector = deformation.vector
         mu = _world(vector.reshape(K, vector.shape[-1]), deformation.frame, ranks, single)
     if mode == "blend":
-        t = None if deformation is None or deformation.t is None else np.asarray(deformation.t).reshape(K, 3)
+        t = None if motion is None else np.asarray(motion, dtype=np.float64).reshape(K, 3)
         f = None if fallback is None else np.asarray(fallback, dtype=np.float64).reshape(K, 3)
         B = np.empty((K, 3, 3))
         code = np.empty(K, dtype=np.int8)
@@ -301,16 +305,17 @@ def _wrap(angle: float) -> float:
     return angle - 2.0 * math.pi * math.ceil((angle - math.pi) / (2.0 * math.pi))
 
 
-def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=None):
+def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
     """The stamping frame of mode "blend": rule directions blended by smooth confidences.
 
     Four tangent directions, each with a confidence w in [0, 1] (smoothstep over the bands
     :data:`SITE_BAND`, :data:`DRAG_BAND`, :data:`AXIS_BAND`):
 
-    1. site: ``d_s = P rho_1 / |P rho_1|``, ``w_s`` of tau = ``|P rho_1| / rho_0`` over
-       ``threshold * SITE_BAND`` (P = I - n n^T);
-    2. drag: ``d_t = P t / |P t|`` with t the MLS translation of the coarse state at p (the
-       neighbourhood's mean displacement: a drag moves it sideways), ``w_t`` of ``|P t| / |t|``;
+    1. drag: ``d_t = P delta / |P delta|`` with delta the tool's motion since first contact
+       (P = I - n n^T), ``w_t`` of ``|P delta| / |delta|``: a press has none, a drag is
+       exact and continuous in the contact, the same at acquisition and at run time;
+    2. site: ``d_s = P rho_1 / |P rho_1|``, ``w_s`` of tau = ``|P rho_1| / rho_0`` over
+       ``threshold * SITE_BAND`` (the paper's rule);
     3. deformation axis: the principal axis of the in-plane structure tensor of mu (rule 2
        of :func:`frame_rule`), ``w_a`` of its relative eigen-gap; of its two directions the
        one nearer the blend so far (an axis has no sign of its own that survives mesh
@@ -319,11 +324,13 @@ def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=Non
        else the reference axis of rule 3 of :func:`frame_rule`.
 
     The blend works on angles in the tangent plane, from the lowest priority up: starting
-    at the fallback's angle, it turns by ``w_a`` of the way to the axis, then by ``w_t`` of
-    the way to the drag, then by ``w_s`` of the way to the site's direction (the site last:
-    the paper's rule has the last word). A confidence of 1 gives that rule's direction
-    exactly; between, b_x turns continuously -- also between opposite directions (a press
-    near an edge: its translation points out, rho_1 in), where a sum of vectors would cancel.
+    at the fallback's angle, it turns by ``w_a`` of the way to the axis, then by ``w_s`` of
+    the way to the site's direction, then by ``w_t`` of the way to the drag (a drag has the
+    last word: its detail follows the drag direction, so examples dragged one way serve
+    every direction at a site of the same kind; the site descriptor, written in that frame,
+    tells where the edges lie relative to the drag). A confidence of 1 gives that rule's
+    direction exactly; between, b_x turns continuously -- also between opposite directions,
+    where a sum of vectors would cancel.
 
     Without a fallback each turn takes the shorter way and the axis the direction nearer
     the blend so far, so b_x is continuous in the inputs except where an angle to turn
@@ -338,7 +345,7 @@ def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=Non
     -------
     B : ndarray of shape (3, 3)
     code : int
-        Index into FRAME_RULES of the term with the largest share ("site", "drag",
+        Index into FRAME_RULES of the term with the largest share ("drag", "site",
         "deformation", and "reference" or "tracked" for the fallback).
     """
     a1 = _reference_tangent(n)
@@ -379,22 +386,23 @@ def blended_frame(n, rho0, rho1, mu, ranks, translation, threshold, fallback=Non
                         if abs(_wrap(axis - ref)) > 0.5 * math.pi:
                             axis += math.pi
                         theta = turn_towards(theta, axis, w_a)
-    if translation is not None:
-        t = np.asarray(translation, dtype=np.float64)
-        size = math.sqrt(float(t @ t))
-        if size > 0:
-            tt = t - float(t @ n) * n
-            w_t = _smoothstep(math.sqrt(float(tt @ tt)) / size, *DRAG_BAND)
-            if w_t > 0:
-                theta = turn_towards(theta, math.atan2(float(tt @ a2), float(tt @ a1)), w_t)
     if rho1 is not None and rho0 is not None and rho0 > 0:
         tangential = rho1 - float(rho1 @ n) * n
         length = math.sqrt(float(tangential @ tangential))
         w_s = _smoothstep(length / rho0, threshold * SITE_BAND[0], threshold * SITE_BAND[1])
         if w_s > 0:
             theta = turn_towards(theta, math.atan2(float(tangential @ a2), float(tangential @ a1)), w_s)
-    shares = (w_s, (1 - w_s) * w_t, (1 - w_s) * (1 - w_t) * w_a, (1 - w_s) * (1 - w_t) * (1 - w_a))
-    code = (0, 3, 1, f_code)[int(np.argmax(shares))]
+    if motion is not None:
+        t = np.asarray(motion, dtype=np.float64)
+        size = math.sqrt(float(t @ t))
+        if size > 0:
+            tt = t - float(t @ n) * n
+            w_t = _smoothstep(math.sqrt(float(tt @ tt)) / size, *DRAG_BAND)
+            if w_t > 0:
+                theta = turn_towards(theta, math.atan2(float(tt @ a2), float(tt @ a1)), w_t)
+    rest = (1 - w_t) * (1 - w_s)
+    shares = (w_t, (1 - w_t) * w_s, rest * w_a, rest * (1 - w_a))
+    code = (3, 0, 1, f_code)[int(np.argmax(shares))]
     return _frame_from_axis(math.cos(theta) * a1 + math.sin(theta) * a2, n), code
 
 

@@ -137,7 +137,7 @@ def main(argv=None) -> int:
         u_s = u[obj.surface_vertices]
         tool = None if radius is None else (q + radius * n + motion, radius)
         start = time.perf_counter()
-        result = bound.enrich(q, u, surface_displacement=u_s, tool=tool)
+        result = bound.enrich(q, u, surface_displacement=u_s, tool=tool, motion=motion)
         times[k] = time.perf_counter() - start
         enriched = obj.surface_points + u_s + result.offsets  # eq. (1)
         if not np.isfinite(enriched).all():

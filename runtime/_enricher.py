@@ -389,6 +389,8 @@ class BoundEnricher:
         self.cutoff = float(desc.get("cutoff", 5.0))
         self.frame_threshold = float(desc.get("frame_threshold", 1e-3))
         self.frame_mode = str(desc.get("frame_mode", "switch"))
+        coupling = desc.get("coupling") or {}
+        self.tool_radius = None if coupling.get("tool_radius") is None else float(coupling["tool_radius"])
         self.coherent = bool(coherent) and self.frame_mode == "blend"
         self._history: dict = {}
         self.normalization = str(desc.get("normalization", "quadrature"))
@@ -450,7 +452,8 @@ class BoundEnricher:
         """Forget the previous frames (``coherent``): the next call starts afresh."""
         self._history = {}
 
-    def enrich(self, contact_point, displacement, *, surface_displacement=None, tool=None) -> EnrichResult:
+    def enrich(self, contact_point, displacement, *, surface_displacement=None, tool=None,
+               motion=None) -> EnrichResult:
         """Enrich one frame: blended detail offsets at the surface vertices.
 
         Parameters
@@ -469,6 +472,13 @@ class BoundEnricher:
             The rigid sphere in contact (deformed configuration, length). The enriched
             surface is then projected out of it: no vertex ends inside the tool
             (``EnrichResult.penetration_before`` / ``_after`` report the largest depth).
+        motion : array_like of shape (3,) or (C, 3), optional
+            The tool's displacement since first contact (what the simulator gave the
+            coupling: ``tool_motion(normal, depth, drag)``). A model of frame mode "blend"
+            aligns b_x with its tangential part (a drag) as the acquisition did. Without it,
+            and with a ``tool`` and a model that records the tool radius R, it is
+            ``centre - (q + R n)`` (q the projected contact, n its normal); otherwise the
+            frame has no drag rule.
 
         Returns
         -------
@@ -509,8 +519,14 @@ class BoundEnricher:
             if Us is None:
                 raise ValueError("surface_displacement: tool= needs the coarse displacement at the bound surface "
                                  "vertices to place the enriched surface; pass surface_displacement=(S, 3)")
+        motions = [None] * len(cps)
+        if motion is not None:
+            m = as_real_array(motion, "motion", (..., 3))
+            if m.reshape(-1, 3).shape[0] != len(cps):
+                raise ValueError(f"motion: expected one (3,) vector per contact ({len(cps)}), got shape {m.shape}")
+            motions = list(m.reshape(-1, 3))
         offsets = np.zeros((self.n_surface, 3))
-        per = [self._one(p, U, offsets, Us, i) for i, p in enumerate(cps)]
+        per = [self._one(p, U, offsets, Us, i, motions[i], sphere) for i, p in enumerate(cps)]
         if self.coherent:
             self._history = {i: (r[4], r[1][:, 0].copy()) for i, r in enumerate(per)}
         touched = per[0][-1] if len(per) == 1 else np.unique(np.concatenate([r[-1] for r in per]))
@@ -566,10 +582,13 @@ class BoundEnricher:
         d = q - q_prev
         return b_prev if float(d @ d) <= self.h * self.h else None
 
-    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray, Us: np.ndarray | None, i: int = 0):
+    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray, Us: np.ndarray | None, i: int = 0,
+             motion=None, sphere=None):
         d = self._descriptors
         model = self.model
         v, q, site_vec, normal = self._locate(p)
+        if motion is None and sphere is not None and self.tool_radius is not None:
+            motion = sphere[0] - (q + self.tool_radius * normal)  # the tool's centre at first contact was q + R n
         win = self.window.row(v)
         u_win = U[win]
         if u_win.dtype != np.float64:
@@ -583,13 +602,13 @@ class BoundEnricher:
             # arithmetic as the batch functions below, without their per-call overheads.
             window = d.prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
                                       cutoff=self.cutoff, check=False)
-            mu_vec, Rp, det, degenerate, t = window.evaluate(u_win)
+            mu_vec, Rp, det, degenerate, _ = window.evaluate(u_win)
             inverted = False
             if degenerate or not det > 0:  # rare: the descriptor, for its warnings
                 mu = window.descriptor(u_win)
-                mu_vec, Rp, inverted, t = mu.vector, mu.R, bool(mu.inverted), mu.t
+                mu_vec, Rp, inverted = mu.vector, mu.R, bool(mu.inverted)
             if self.frame_mode == "blend":
-                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, t,
+                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, motion,
                                         self.frame_threshold, self._fallback(i, q))
                 rule = FRAME_RULES[code]
             else:
@@ -602,7 +621,7 @@ class BoundEnricher:
                                           order=model.deformation_order, cutoff=self.cutoff)
             site = d.SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
             B, rule = d.stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True,
-                                       mode=self.frame_mode, fallback=self._fallback(i, q))
+                                       mode=self.frame_mode, fallback=self._fallback(i, q), motion=motion)
             s_q = site.in_frame(B).vector
             d_q = mu.in_frame(B).vector
             Rp = mu.R

@@ -71,11 +71,13 @@ class Object:
         self.cfg = cfg
 
     def press(self, p, depth, drag=None):
+        """(q, n, u at the quadrature points, u at the surface vertices, the tool's motion)."""
         from ddenrich.runtime import tool_motion
 
         q, n, _, _ = self.sim.surface.locate(p)
-        u = self.sim.apply(q, tool_motion(n, depth, drag))
-        return q, n, self.to_q(u), u[self.rows]
+        motion = tool_motion(n, depth, drag)
+        u = self.sim.apply(q, motion)
+        return q, n, self.to_q(u), u[self.rows], motion
 
 
 @pytest.fixture(scope="module")
@@ -93,10 +95,10 @@ def build_scene(tmp):
     sites, defs, stamps = [], [], []
     for p in ([0.0, 0.0, 0.1], [0.1, 0.02, 0.1], [0.15, 0.0, 0.08]):
         for depth, drag in ((0.01, None), (0.02, None), (0.015, (0.01, 0.0, 0.0)), (0.015, (0.0, 0.01, 0.0))):
-            q, n, u_q, _ = acq.press(np.array(p), depth, None if drag is None else np.array(drag))
+            q, n, u_q, _, motion = acq.press(np.array(p), depth, None if drag is None else np.array(drag))
             s = site_descriptor(acq.points, acq.volumes, q, h)
             m = deformation_descriptor(acq.points, acq.volumes, u_q, q, h)
-            B = stamping_frame(n, s, m, threshold=thr, mode="blend")
+            B = stamping_frame(n, s, m, threshold=thr, mode="blend", motion=motion)
             sites.append(s.in_frame(B).vector)
             defs.append(m.in_frame(B).vector)
             stamps.append(anisotropic_stamp(24, 0.2 * depth, 0.0 if drag is None else 1.0))
@@ -108,11 +110,13 @@ def build_scene(tmp):
     return model, foreign
 
 
-def slide(foreign, bound, path, depth, results=None):
+def slide(foreign, bound, path, depth, results=None, drag=0.0):
+    """Enrich every point of ``path``; ``drag``: a drag of that length along the path's direction."""
     offsets, rules = [], []
-    for p in path:
-        q, _, u_q, u_s = foreign.press(p, depth)
-        res = bound.enrich(q, u_q, surface_displacement=u_s)
+    for k, p in enumerate(path):
+        ahead = path[min(k + 1, len(path) - 1)] - path[max(k - 1, 0)]
+        q, _, u_q, u_s, motion = foreign.press(p, depth, drag * ahead / np.linalg.norm(ahead) if drag else None)
+        res = bound.enrich(q, u_q, surface_displacement=u_s, motion=motion)
         offsets.append(res.offsets.copy())
         rules.append(res.rule)
         if results is not None:
@@ -129,14 +133,16 @@ def path_over_the_fillet(step):
     return top + arc + side
 
 
-def test_a_press_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuous_offsets(scene):
+@pytest.mark.parametrize("drag", [0.0, 0.01], ids=["press", "drag"])
+def test_a_contact_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuous_offsets(scene, drag):
+    """A press, and a press dragged 1 cm along the path (the drag rule then sets the frame)."""
     from ddenrich.runtime import Enricher
 
     model, foreign = scene
     bound = Enricher(model).bind(foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals,
                                  foreign.surf.triangles)
     results = []
-    offsets, rules = slide(foreign, bound, path_over_the_fillet(0.01 * R_STAMP), 0.015, results)
+    offsets, rules = slide(foreign, bound, path_over_the_fillet(0.01 * R_STAMP), 0.015, results, drag=drag)
     largest = np.linalg.norm(offsets, axis=2).max()
     assert largest > 0
     change = np.linalg.norm(np.diff(offsets, axis=0), axis=2).max(axis=1) / largest
@@ -145,7 +151,10 @@ def test_a_press_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuous
                                   f"(rules {rules[worst]} -> {rules[worst + 1]})")
     turns = [np.degrees(np.arccos(np.clip(a.frame[:, 0] @ b.frame[:, 0], -1, 1))) for a, b in zip(results, results[1:])]
     assert max(turns) < 45.0, max(turns)
-    assert {"site", "tracked"} <= set(rules)  # the path crosses both kinds of neighbourhood
+    if drag:
+        assert set(rules) == {"drag"}
+    else:
+        assert {"site", "tracked"} <= set(rules)  # the path crosses both kinds of neighbourhood
 
 
 def test_the_switching_frame_rule_flickers_on_the_same_slide(scene):
