@@ -165,6 +165,7 @@ class SitesConfig:
     max_regions: int = option(12, doc="largest k tried by 'auto'", check=in_range(2, 100))
     criterion: Literal["silhouette", "elbow"] = option("silhouette", doc="how 'auto' picks k")
     restrict: RestrictConfig = option(RestrictConfig(), doc="acquire only where detail appears")
+    per_region: int = option(1, doc="acquisition points per region: the allowed vertices nearest the centroids of a k-means of the region's own site descriptors with this many clusters (1: the vertex nearest the region's centroid), so that the points cover the region's spread (distances to edges, thicknesses)", check=in_range(1, 100))
     points: tuple[Point, ...] = option((), doc="explicit acquisition points (override the clustering's choice); snapped to the nearest surface vertex")
     seed: int = option(0, doc="k-means random seed", check=non_negative)
 

@@ -52,7 +52,8 @@ class Contact:
     ``region`` its acquisition region, ``pattern`` the scene pattern with the drawn load
     (a press with one depth, or a shear with one drag and ``directions = 1``), ``axis`` the
     drag direction's reference (the shear is along ``axis`` projected on the tangent plane),
-    ``load`` the drawn values, ``index`` its number in the draw.
+    ``load`` the drawn values, ``index`` its number in the draw, ``top`` whether it was drawn
+    on the up-facing face.
     """
 
     index: int
@@ -63,14 +64,16 @@ class Contact:
     pattern: PatternConfig
     pattern_index: int
     load: dict
+    top: bool = False
 
     @property
     def kind(self) -> str:
         return self.pattern.kind
 
 
-def _allowed_triangles(record, cfg: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Coarse surface triangles whose corners may all be acquired, and their region (-1: mixed)."""
+def _allowed_triangles(record, cfg: SceneConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coarse surface triangles whose corners may all be acquired, their region (-1: mixed)
+    and their corners' majority region."""
     tri = record.surface_triangles
     P = record.surface_points
     ok = np.ones(len(P), dtype=bool)
@@ -84,8 +87,9 @@ def _allowed_triangles(record, cfg: SceneConfig) -> tuple[np.ndarray, np.ndarray
     labels = np.asarray(record.labels)
     lab = labels[tri]
     same = (lab == lab[:, :1]).all(axis=1)
+    majority = np.where(lab[:, 1] == lab[:, 2], lab[:, 1], lab[:, 0])
     allowed = ok[tri].all(axis=1)
-    return np.flatnonzero(allowed), np.where(same, lab[:, 0], -1)[allowed]
+    return np.flatnonzero(allowed), np.where(same, lab[:, 0], -1)[allowed], majority[allowed]
 
 
 def _drawn_pattern(pattern: PatternConfig, rng) -> tuple[PatternConfig, dict, float]:
@@ -102,7 +106,11 @@ def _drawn_pattern(pattern: PatternConfig, rng) -> tuple[PatternConfig, dict, fl
     return dataclasses.replace(pattern, params=dataclasses.replace(p, depths=(depth,))), {"depth": depth}, 0.0
 
 
-def draw_contacts(record, cfg: SceneConfig, counts, *, seed: int = 0, patterns=None) -> list[Contact]:
+#: A coarse surface triangle is on the up-facing face when its corners' normals have n_z above this.
+UP_FACING = 0.99
+
+
+def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int = 0, patterns=None) -> list[Contact]:
     """Held-out contacts inside the acquisition regions (module docstring, step 1).
 
     Parameters
@@ -111,7 +119,12 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, seed: int = 0, patterns=N
         The scene's object (coarse surface, region labels, ``on_support``).
     cfg : SceneConfig
     counts : int or dict of int to int
-        Contacts per region (a dict: region -> count; regions not in it get none).
+        Contacts per region (a dict: region -> count; regions not in it get none), drawn on
+        the triangles whose three corners belong to the region.
+    top : int
+        Contacts on the up-facing flat face (triangles whose corner normals all have
+        ``n_z > UP_FACING``), whatever their region (``region`` is the corners' majority),
+        drawn first.
     seed : int
         Seed of ``numpy.random.default_rng``.
     patterns : sequence of int, optional
@@ -125,7 +138,7 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, seed: int = 0, patterns=N
     rng = np.random.default_rng(seed)
     if record.labels is None:
         raise ValueError("record: the object has no segmentation (run `ddenrich segment` first)")
-    tris, regions = _allowed_triangles(record, cfg)
+    tris, regions, majority = _allowed_triangles(record, cfg)
     P, N, T = record.surface_points, record.surface_normals, record.surface_triangles
     surface = CoarseSurface(P, N, T)
     k = int(np.max(record.labels)) + 1
@@ -133,18 +146,21 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, seed: int = 0, patterns=N
     order = list(range(len(cfg.patterns))) if patterns is None else [int(i) for i in patterns]
     if not order:
         raise ValueError("patterns: expected at least one pattern index, got none")
+    up = (N[T[tris]][:, :, 2] > UP_FACING).all(axis=1)
+    groups = [("the up-facing face", tris[up], majority[up], int(top))] if top else []
+    groups += [(f"region {r}", tris[regions == r], np.full(int((regions == r).sum()), r), want[r]) for r in sorted(want)]
     out = []
-    for region in sorted(want):
-        mine = tris[regions == region]
-        if want[region] <= 0:
+    for what, mine, labels_of, count in groups:
+        if count <= 0:
             continue
         if mine.size == 0:
-            raise ValueError(f"region {region}: no coarse surface triangle lies inside it and may be acquired "
+            raise ValueError(f"{what}: no coarse surface triangle lies inside it and may be acquired "
                              f"(sites.restrict, the support); draw no contacts there")
         a, b, c = (P[T[mine, j]] for j in range(3))
         area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        for j in range(want[region]):
-            t = mine[int(rng.choice(len(mine), p=area / area.sum()))]
+        for j in range(count):
+            pick = int(rng.choice(len(mine), p=area / area.sum()))
+            t, region = mine[pick], int(labels_of[pick])
             r1, r2 = np.sqrt(rng.random()), rng.random()
             lam = np.array([1.0 - r1, r1 * (1.0 - r2), r1 * r2])
             q, n, _, _ = surface.locate(lam @ P[T[t]])
@@ -152,9 +168,9 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, seed: int = 0, patterns=N
             pattern, load, angle = _drawn_pattern(cfg.patterns[pi], rng)
             bx, by, _ = tangent_frame(n)
             axis = np.cos(angle) * bx + np.sin(angle) * by
-            out.append(Contact(index=len(out), region=int(region), point=tuple(map(float, q)),
+            out.append(Contact(index=len(out), region=region, point=tuple(map(float, q)),
                                normal=tuple(map(float, n)), axis=tuple(map(float, axis)), pattern=pattern,
-                               pattern_index=pi, load=load))
+                               pattern_index=pi, load=load, top=what == "the up-facing face"))
     return out
 
 

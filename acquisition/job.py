@@ -211,8 +211,8 @@ def _render_surface(cfg: SceneConfig, rec):
 def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, dict]:
     """Unseen contacts for the report: solved directly with the fine model, predicted by the runtime.
 
-    ``demo.heldout`` contacts drawn at random (seed ``demo.heldout_seed``) inside the demo's
-    region (the largest up-facing one), with the first pattern and a load drawn from its
+    ``demo.heldout`` contacts drawn at random (seed ``demo.heldout_seed``) on the up-facing
+    face (else inside the demo's region, the largest up-facing one), with the first pattern and a load drawn from its
     range (:mod:`ddenrich.acquisition.heldout`); each fine solve is cached like the
     acquisition's. Returns (figures, files): per contact the ratio
     rms|s + e - s_fine| / rms|s - s_fine|, the errors, the penetration into the tool before and
@@ -233,7 +233,10 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
     with ExampleDatabase.open(db_path, "r") as db:
         rec = db.object(cfg.scene.name)
     region = _demo_region(rec)
-    contacts = draw_contacts(rec, cfg, {region: cfg.demo.heldout}, seed=cfg.demo.heldout_seed, patterns=[0])
+    try:  # on the up-facing face, where the demo slides
+        contacts = draw_contacts(rec, cfg, {}, top=cfg.demo.heldout, seed=cfg.demo.heldout_seed, patterns=[0])
+    except ValueError:  # an object without one: the demo's region
+        contacts = draw_contacts(rec, cfg, {region: cfg.demo.heldout}, seed=cfg.demo.heldout_seed, patterns=[0])
     enricher = Enricher.load(db_path)
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
     _, tets = mesh_arrays(coarse.mesh)
@@ -374,7 +377,7 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
     if h.get("contacts"):
         u = cfg.scene.units
         lines += ["## Unseen contacts", "",
-                  f"Contacts no example saw, drawn at random inside region {h['region']} (not at vertices, seed "
+                  f"Contacts no example saw, drawn at random on the up-facing face (not at vertices, seed "
                   f"{cfg.demo.heldout_seed}), solved directly with the fine model and predicted through the runtime "
                   f"(the coarse state from the examples' coupling, `bind`, `enrich` with the tool). The ratio is "
                   f"rms|s + e - s_fine| / rms|s - s_fine| over the stamp area: 0 is the fine surface, 1 no better "

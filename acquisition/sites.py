@@ -254,7 +254,7 @@ def segment_sites(
         skipped = ()
     else:
         given = None
-        ids, skipped = _nearest_to_centroids(vectors, labels, centroids, mask)
+        ids, skipped = _nearest_to_centroids(vectors, labels, centroids, mask, sites_cfg.per_region, sites_cfg.seed)
         dist = np.zeros(len(ids))
         if len(ids) == 0:
             raise ValueError("sites.restrict: no surface vertex satisfies the restriction "
@@ -614,15 +614,27 @@ def _relabel(labels: np.ndarray, centroids: np.ndarray):
     return new[labels], centroids[order]
 
 
-def _nearest_to_centroids(Y, labels, centroids, mask):
+def _nearest_to_centroids(Y, labels, centroids, mask, per_region: int = 1, seed: int = 0):
+    """Acquisition vertices: per region the allowed vertex nearest its centroid (in d_rho), or
+    with ``per_region = n > 1`` the allowed vertices nearest the centroids of a k-means with n
+    clusters of the region's allowed vertices (seeded; largest sub-cluster first), so that the
+    points cover the region's spread of site descriptors (distances to edges, thicknesses)."""
     ids, skipped = [], []
     for r in range(centroids.shape[0]):
         cand = np.flatnonzero((labels == r) & mask)
         if cand.size == 0:
             skipped.append(r)
             continue
-        d2 = ((Y[cand] - centroids[r]) ** 2).sum(1)
-        ids.append(int(cand[np.argmin(d2)]))
+        n = min(per_region, len(np.unique(np.round(Y[cand], 12), axis=0)))
+        if n <= 1:
+            d2 = ((Y[cand] - centroids[r]) ** 2).sum(1)
+            ids.append(int(cand[np.argmin(d2)]))
+            continue
+        sub, sub_centroids, _ = _kmeans(Y[cand], n, seed)
+        for c in np.argsort(-np.bincount(sub, minlength=n), kind="stable"):
+            mine = cand[sub == c]
+            d2 = ((Y[mine] - sub_centroids[c]) ** 2).sum(1)
+            ids.append(int(mine[np.argmin(d2)]))
     return np.asarray(ids, dtype=np.int64), skipped
 
 

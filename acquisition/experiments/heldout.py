@@ -42,7 +42,8 @@ class HeldoutParams:
     scene: str = option("configs/pillow.toml", doc="the scene config (its acquisition points and patterns are the training set)")
     set: Any = option(None, doc="overrides of the scene for every variant (dotted keys)")
     variants: tuple[VariantParams, ...] = option(doc="what to compare (each its own database)")
-    counts: tuple[int, ...] = option(doc="held-out contacts per acquisition region (region 0 first)")
+    top: int = option(0, doc="held-out contacts on the up-facing flat face (any region), drawn first")
+    counts: tuple[int, ...] = option((), doc="held-out contacts per acquisition region (region 0 first), on triangles inside the region")
     seed: int = option(0, doc="seed of the held-out draw")
     figure_contact: int = option(0, doc="index of the held-out contact shown in the figures")
 
@@ -98,7 +99,7 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
     from ..heldout import Yardstick, draw_contacts, heldout_task
     from ..job import fit_stage
     from ..meshing import build_coarse_mesh, mesh_arrays
-    from ..pipeline import ConfigMismatchError, acquire, prepare_object
+    from ..pipeline import acquire, prepare_object
     from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
     from ..simulate import CoarseSimulator
     from ..task import build_examples, coarse_counterparts, solve_task_fine
@@ -113,9 +114,10 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
 
     # the held-out truth: fine solves at random contacts (cached in the scene's fine/ folder)
     counts = {r: c for r, c in enumerate(params.counts)}
-    contacts = draw_contacts(record, base, counts, seed=params.seed)
-    ctx.log(f"heldout: {len(contacts)} contacts drawn (seed {params.seed}): "
-            + ", ".join(f"region {r}: {sum(c.region == r for c in contacts)}" for r in sorted(counts)))
+    contacts = draw_contacts(record, base, counts, top=params.top, seed=params.seed)
+    ctx.log(f"heldout: {len(contacts)} contacts drawn (seed {params.seed}): {sum(c.top for c in contacts)} on the "
+            f"up-facing face; " + ", ".join(f"region {r}: {sum(c.region == r and not c.top for c in contacts)}"
+                                            for r in sorted(counts)))
     truths = []
     for c in contacts:
         t0 = time.perf_counter()
@@ -134,10 +136,9 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
         cfg = _override(base, v.set)
         db_path = cfg.output_dir / f"{v.name}.h5"
         t0 = time.perf_counter()
-        try:
-            s = acquire(cfg, database=db_path, progress=False, log=lambda *a: None)
-        except ConfigMismatchError:  # other settings: derive the examples again (the fine solves are cached)
-            s = acquire(cfg, database=db_path, progress=False, log=lambda *a: None, restart=True)
+        # always derived afresh by this code (the fine solves are cached): a database left by
+        # an earlier version could hold frames or stamps of other rules
+        s = acquire(cfg, database=db_path, progress=False, log=lambda *a: None, restart=True)
         with ExampleDatabase.open(db_path, "r") as db:
             n_ok = len(db.select("ok"))
         fit = fit_stage(dataclasses_replace_output(cfg, cfg.output_dir / v.name), db_path, log=ctx.log)
@@ -161,17 +162,24 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
             m = ex.mask
             den = np.sqrt((ex_d.stamp[m] ** 2).sum())
             sc["db_ratio"] = float(np.sqrt(((pred[m] - ex.stamp[m]) ** 2).sum()) / den) if den > 0 else float("nan")
-            sc.update(variant=v.name, contact=c.index, region=c.region, pattern=c.kind, load=c.load)
+            sc.update(variant=v.name, contact=c.index, region=c.region, pattern=c.kind, load=c.load, top=c.top)
             scores.append(sc)
         summary_rows.append(_summary_row(v.name, scores))
+        on_top = [s for s in scores if s["top"]]
+        if on_top:
+            summary_rows.append(_summary_row(f"{v.name} / up-facing face", on_top))
+            metrics[f"{v.name}: up-facing face ratio median"] = summary_rows[-1][2]
+        regional = [s for s in scores if not s["top"]]
+        if regional:
+            summary_rows.append(_summary_row(f"{v.name} / regions", regional))
         for r in sorted({s["region"] for s in scores}):
             region_rows.append(_summary_row(f"{v.name} / region {r}", [s for s in scores if s["region"] == r]))
         for k in sorted({s["pattern"] for s in scores}):
             pattern_rows.append(_summary_row(f"{v.name} / {k}", [s for s in scores if s["pattern"] == k]))
-        metrics[f"{v.name}: ratio median"] = summary_rows[-1][2]
+        metrics[f"{v.name}: ratio median"] = _summary_row(v.name, scores)[2]
         metrics[f"{v.name}: examples"] = n_ok
         for sc in scores:
-            per_contact.append([v.name, sc["contact"], sc["region"], sc["pattern"],
+            per_contact.append([v.name, sc["contact"], "top" if sc["top"] else sc["region"], sc["pattern"],
                                 ", ".join(f"{k} {val:.4g}" for k, val in sc["load"].items()), sc["ratio"],
                                 1e3 * sc["error"], 1e3 * sc["coarse_error"], sc["oracle"], sc["db_ratio"],
                                 1e3 * sc["penetration_before"], 1e3 * sc["penetration_after"], sc["frame_rule"]])
@@ -184,7 +192,7 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
     tables["summary"] = Table(SUMMARY_COLUMNS, summary_rows, "Runtime path over all held-out contacts, per variant.")
     tables["per_region"] = Table(SUMMARY_COLUMNS, region_rows, "Per acquisition region.")
     tables["per_pattern"] = Table(SUMMARY_COLUMNS, pattern_rows, "Per pattern.")
-    tables["contacts"] = Table(["variant", "contact", "region", "pattern", "load", "ratio", "error (mm)",
+    tables["contacts"] = Table(["variant", "contact", "where", "pattern", "load", "ratio", "error (mm)",
                                 "coarse error (mm)", "oracle", "in-database", "penetration before (mm)",
                                 "penetration after (mm)", "frame rule"], per_contact, "Every contact.")
     metrics["held-out contacts"] = len(contacts)
