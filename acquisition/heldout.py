@@ -41,7 +41,8 @@ from .config import PatternConfig, SceneConfig
 from .patterns import tangent_frame
 from .task import Task, vertex_to_quadrature
 
-__all__ = ["Contact", "draw_contacts", "heldout_task", "fine_at_points", "Yardstick", "stamp_area"]
+__all__ = ["Contact", "draw_contacts", "heldout_task", "fine_at_points", "surface_values_at", "phase_sensitivity",
+           "Yardstick", "stamp_area"]
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
     cfg : SceneConfig
     counts : int or dict of int to int
         Contacts per region (a dict: region -> count; regions not in it get none), drawn on
-        the triangles whose three corners belong to the region.
+        the triangles with at least two corners in the region.
     top : int
         Contacts on the up-facing flat face (triangles whose corner normals all have
         ``n_z > UP_FACING``), whatever their region (``region`` is the corners' majority),
@@ -138,7 +139,7 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
     rng = np.random.default_rng(seed)
     if record.labels is None:
         raise ValueError("record: the object has no segmentation (run `ddenrich segment` first)")
-    tris, regions, majority = _allowed_triangles(record, cfg)
+    tris, _, majority = _allowed_triangles(record, cfg)
     P, N, T = record.surface_points, record.surface_normals, record.surface_triangles
     surface = CoarseSurface(P, N, T)
     k = int(np.max(record.labels)) + 1
@@ -148,7 +149,7 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
         raise ValueError("patterns: expected at least one pattern index, got none")
     up = (N[T[tris]][:, :, 2] > UP_FACING).all(axis=1)
     groups = [("the up-facing face", tris[up], majority[up], int(top))] if top else []
-    groups += [(f"region {r}", tris[regions == r], np.full(int((regions == r).sum()), r), want[r]) for r in sorted(want)]
+    groups += [(f"region {r}", tris[majority == r], np.full(int((majority == r).sum()), r), want[r]) for r in sorted(want)]
     out = []
     for what, mine, labels_of, count in groups:
         if count <= 0:
@@ -185,6 +186,27 @@ def heldout_task(contact: Contact, object_name: str) -> Task:
                 loads=(load,), pattern=contact.pattern)
 
 
+def surface_values_at(surface_points, surface_triangles, values, points, *, radius: float | None = None) -> np.ndarray:
+    """A field (S, k) on a triangulated surface at query points: the barycentric combination on
+    each point's closest triangle (exact for fields linear on the surface). ``radius``: only
+    triangles whose centre lies within ``radius`` of the points' bounding box are searched."""
+    X, T = np.asarray(surface_points), np.asarray(surface_triangles)
+    v = np.asarray(values)
+    tris = np.arange(len(T))
+    points = np.asarray(points, dtype=np.float64)
+    if radius is not None and len(points):
+        lo, hi = points.min(axis=0) - radius, points.max(axis=0) + radius
+        centres = X[T].mean(axis=1)
+        tris = np.flatnonzero(((centres >= lo) & (centres <= hi)).all(axis=1))
+    a, b, c = (X[T[tris, j]] for j in range(3))
+    out = np.empty((len(points),) + v.shape[1:])
+    for i, p in enumerate(points):
+        d2, bary = closest_on_triangles(p, a, b, c)
+        k = int(np.argmin(d2))
+        out[i] = bary[k] @ v[T[tris[k]]]
+    return out
+
+
 def fine_at_points(fine, points: np.ndarray, *, near=None, radius: float | None = None) -> np.ndarray:
     """The fine displacement of one recorded step at material points (closest point on the fine surface).
 
@@ -205,20 +227,59 @@ def fine_at_points(fine, points: np.ndarray, *, near=None, radius: float | None 
     -------
     ndarray of shape (K, 3)
     """
-    X, T = fine.surface_points, fine.surface_triangles
     u = np.asarray(fine.steps[0 if near is None else near]["displacement"])
-    tris = np.arange(len(T))
-    if radius is not None and len(points):
-        lo, hi = points.min(axis=0) - radius, points.max(axis=0) + radius
-        centres = X[T].mean(axis=1)
-        tris = np.flatnonzero(((centres >= lo) & (centres <= hi)).all(axis=1))
-    a, b, c = (X[T[tris, j]] for j in range(3))
-    out = np.empty((len(points), 3))
-    for i, p in enumerate(points):
-        d2, bary = closest_on_triangles(p, a, b, c)
-        k = int(np.argmin(d2))
-        out[i] = bary[k] @ u[T[tris[k]]]
-    return out
+    return surface_values_at(fine.surface_points, fine.surface_triangles, u, points, radius=radius)
+
+
+def phase_sensitivity(cfg, contacts, fines, variants, model_of, *, radius: float) -> list[list]:
+    """How much the coarse state and the detail change when the same press moves by a fraction
+    of the coarse spacing (the coupling's phase sensitivity).
+
+    Parameters
+    ----------
+    cfg : SceneConfig
+        The scene (its first recorded loads are compared).
+    contacts : list of ndarray (3,)
+        The press points, the first the reference (e.g. shifted by 0, 1/4, 1/2 spacing).
+    fines : list of FineResult
+        Their fine solves (the same pattern and loads).
+    variants : list of (name, SceneConfig)
+        The couplings to compare.
+    model_of : callable
+        ``model_of(cfg)`` -> the CoarseModel of that variant.
+    radius : float
+        The comparison grid: 21 x 21 points on the tangent plane within ``radius`` of each
+        contact, so that the fields are compared relative to the contact.
+
+    Returns
+    -------
+    list of rows [variant, load, shift index, relative change of u_coarse, of the detail]:
+    ``rms(f_shift - f_0) / rms(f_0)`` over the grid.
+    """
+    from .task import coarse_counterparts
+
+    g = np.linspace(-radius, radius, 21)
+    rows = []
+    for name, vcfg in variants:
+        model = model_of(vcfg)
+        fields = []
+        for p, fine in zip(contacts, fines):
+            grid = np.asarray(p)[None, :] + np.array([[a, b, 0.0] for a in g for b in g])
+            states = coarse_counterparts(fine, vcfg, model)
+            per_load = []
+            for st, cs in zip(fine.steps, states):
+                uc = surface_values_at(fine.surface_points, fine.surface_triangles, cs.surface_displacement, grid,
+                                       radius=0.25 * radius)
+                uf = surface_values_at(fine.surface_points, fine.surface_triangles, st["displacement"], grid,
+                                       radius=0.25 * radius)
+                per_load.append((uc, uf - uc, st["params"]))
+            fields.append(per_load)
+        for j, (uc0, d0, params) in enumerate(fields[0]):
+            for k in range(1, len(fields)):
+                uc, d, _ = fields[k][j]
+                rows.append([name, ", ".join(f"{a} {b:.3g}" for a, b in params.items() if isinstance(b, float)), k,
+                             _rms(uc - uc0) / _rms(uc0), _rms(d - d0) / _rms(d0)])
+    return rows
 
 
 def stamp_area(surface_points, surface_normals, contact, frame, radius: float) -> np.ndarray:

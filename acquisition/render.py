@@ -184,7 +184,7 @@ def plot_enriched_frame(path: Path, rest, coarse, enriched, triangles, contact, 
     return path
 
 
-def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: str = "") -> Path:
+def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: str = "", dpi: int = 110) -> Path:
     """A cut through a held-out contact along b_x (coarse, enriched, fine) and top views of each.
 
     ``score``: what :meth:`~ddenrich.acquisition.heldout.Yardstick.score` returns (the
@@ -230,6 +230,6 @@ def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: s
         a.set_ylim(-1e3 * radius, 1e3 * radius)
         fig.colorbar(tpc, ax=a, shrink=0.8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path

@@ -17,8 +17,8 @@ __all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "fram
            "FRAME_RULES", "FRAME_MODES"]
 
 #: The rules ``stamping_frame`` records: the three of mode "switch" in the order they are
-#: tried, then the two that only mode "blend" uses (the drag, and the previous frame).
-FRAME_RULES = ("site", "deformation", "reference", "drag", "tracked")
+#: tried, then the one that only mode "blend" uses (the drag).
+FRAME_RULES = ("site", "deformation", "reference", "drag")
 #: "switch": the first well-defined rule decides (a discontinuity at each threshold);
 #: "blend": the rules' directions blended with smooth confidence weights (:func:`blended_frame`).
 FRAME_MODES = ("switch", "blend")
@@ -320,11 +320,12 @@ def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
        of :func:`frame_rule`), ``w_a`` of its relative eigen-gap; of its two directions the
        one nearer the blend so far (an axis has no sign of its own that survives mesh
        noise: the odd signature of a press is noise, that of a drag only 0.05-0.18 of |mu|);
-    4. fallback: ``fallback`` projected on the tangent plane (a simulator's previous frame),
-       else the reference axis of rule 3 of :func:`frame_rule`.
+    4. the reference: the tangential part of the world x axis, turning smoothly to the y
+       axis as the normal approaches +-x (:func:`_smooth_reference`; rule 3 of
+       :func:`frame_rule` switches at once at |n_x| = 1/sqrt 2).
 
     The blend works on angles in the tangent plane, from the lowest priority up: starting
-    at the fallback's angle, it turns by ``w_a`` of the way to the axis, then by ``w_s`` of
+    at the reference's angle, it turns by ``w_a`` of the way to the axis, then by ``w_s`` of
     the way to the site's direction, then by ``w_t`` of the way to the drag (a drag has the
     last word: its detail follows the drag direction, so examples dragged one way serve
     every direction at a site of the same kind; the site descriptor, written in that frame,
@@ -332,42 +333,46 @@ def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
     direction exactly; between, b_x turns continuously -- also between opposite directions,
     where a sum of vectors would cancel.
 
-    Without a fallback each turn takes the shorter way and the axis the direction nearer
-    the blend so far, so b_x is continuous in the inputs except where an angle to turn
-    through crosses pi, or the axis is perpendicular to the blend, while that weight is
-    strictly between 0 and 1. No continuous rule can avoid such a set (blending a direction
-    that turns once around with a fixed one must pass through a cancellation), so with a
-    fallback (the previous frame of a sliding contact) every such choice -- the axis' sign,
-    the sense of each turn -- is the one nearer the fallback: b_x then follows the contact
-    continuously through them.
+    Each turn takes the shorter way and the axis the direction nearer the blend so far, so
+    b_x is continuous in the inputs except where an angle to turn through crosses pi, or the
+    axis is perpendicular to the blend, while that weight is strictly between 0 and 1. No
+    continuous rule can avoid such a set (blending a direction that turns once around with
+    a fixed one must pass through a cancellation). ``fallback`` (a sliding contact's
+    previous b_x) settles those choices within :data:`MARGIN` of a tie -- the axis'
+    direction and the sense of each turn nearer the previous frame (hysteresis) -- so that
+    b_x follows the contact continuously through them; away from ties the result is the
+    same as without it, the frame the examples were made with.
 
     Returns
     -------
     B : ndarray of shape (3, 3)
     code : int
         Index into FRAME_RULES of the term with the largest share ("drag", "site",
-        "deformation", and "reference" or "tracked" for the fallback).
+        "deformation", "reference").
     """
     a1 = _reference_tangent(n)
     a2 = _cross(n, a1)
-    d_f, f_code = a1, 2
+    ref = _smooth_reference(n)
+    theta = math.atan2(float(ref @ a2), float(ref @ a1))
+    # the reference that settles every ambiguity (an axis' direction, the sense of a turn
+    # between opposite directions): the previous frame when tracking, else the blend so far
+    previous = None
     if fallback is not None:
         f = np.asarray(fallback, dtype=np.float64)
         f = f - float(f @ n) * n
         if math.sqrt(float(f @ f)) > 1e-9:
-            d_f, f_code = f, 4
-    theta = math.atan2(float(d_f @ a2), float(d_f @ a1))
-    # the reference that settles every ambiguity (an axis' sign, the sense of a turn between
-    # opposite directions): the previous frame when tracking, else the blend so far
-    previous = theta if f_code == 4 else None
+            previous = math.atan2(float(f @ a2), float(f @ a1))
 
     def turn_towards(theta, target, w):
+        # the shorter way, unless the two ways are within MARGIN of a tie and the other one
+        # keeps b_x nearer the previous frame (hysteresis: a static contact keeps the
+        # stateless frame, a sliding one does not flip at the tie)
         turn = _wrap(target - theta)
-        if previous is None:
-            return theta + w * turn
-        other = turn - math.copysign(2.0 * math.pi, turn)
-        a, b = theta + w * turn, theta + w * other
-        return a if abs(_wrap(a - previous)) <= abs(_wrap(b - previous)) else b
+        if previous is not None and math.pi - abs(turn) < MARGIN:
+            other = turn - math.copysign(2.0 * math.pi, turn)
+            if abs(_wrap(theta + w * other - previous)) < abs(_wrap(theta + w * turn - previous)):
+                turn = other
+        return theta + w * turn
 
     w_s = w_t = w_a = 0.0
     if mu is not None and len(ranks) and mu.size:
@@ -380,11 +385,16 @@ def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
                 p, q, r = float(t1 @ t1), float(t1 @ t2), float(t2 @ t2)
                 if p + r > 0:
                     w_a = _smoothstep(math.hypot(p - r, 2.0 * q) / (p + r), *AXIS_BAND)
-                    if w_a > 0:  # of the axis' two directions, the one nearer the reference
+                    if w_a > 0:  # of the axis' two directions, the one nearer the blend so far
                         axis = 0.5 * math.atan2(2.0 * q, p - r)
-                        ref = theta if previous is None else previous
-                        if abs(_wrap(axis - ref)) > 0.5 * math.pi:
-                            axis += math.pi
+                        gap = abs(_wrap(axis - theta))
+                        if gap > 0.5 * math.pi:
+                            axis, gap = axis + math.pi, math.pi - gap
+                        if previous is not None and 0.5 * math.pi - gap < MARGIN:  # near the tie: the one
+                            other = axis + math.pi  # that keeps b_x nearer the previous frame
+                            if abs(_wrap(theta + w_a * _wrap(other - theta) - previous)) < abs(
+                                    _wrap(theta + w_a * _wrap(axis - theta) - previous)):
+                                axis = other
                         theta = turn_towards(theta, axis, w_a)
     if rho1 is not None and rho0 is not None and rho0 > 0:
         tangential = rho1 - float(rho1 @ n) * n
@@ -402,7 +412,7 @@ def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
                 theta = turn_towards(theta, math.atan2(float(tt @ a2), float(tt @ a1)), w_t)
     rest = (1 - w_t) * (1 - w_s)
     shares = (w_t, (1 - w_t) * w_s, rest * w_a, rest * (1 - w_a))
-    code = (3, 0, 1, f_code)[int(np.argmax(shares))]
+    code = (3, 0, 1, 2)[int(np.argmax(shares))]
     return _frame_from_axis(math.cos(theta) * a1 + math.sin(theta) * a2, n), code
 
 
@@ -491,6 +501,29 @@ def _reference_tangent(n):
     t[1 if use_y else 0] += 1.0
     t *= 1.0 / math.sqrt(1.0 - c * c)
     return t
+
+
+#: Mode "blend": within this angle (rad) of a tie (an axis perpendicular to the blend, a turn
+#: of pi), a tracked contact keeps the choice nearer its previous frame.
+MARGIN = math.radians(30.0)
+#: Mode "blend"'s reference turns from the x axis to the y axis as |n_x| goes over this band.
+_REFERENCE_BAND = (0.9, 0.99)
+
+
+def _smooth_reference(n):
+    """The reference direction of mode "blend": ``P e_x + s P e_y`` normalised, s the smoothstep
+    of |n_x| over :data:`_REFERENCE_BAND` (P = I - n n^T): the tangential x axis, turning
+    continuously to the y axis near the poles n = +-e_x where P e_x vanishes (rule 3 of
+    :func:`frame_rule` switches at |n_x| = 1/sqrt 2 at once)."""
+    nx = float(n[0])
+    t = -nx * n
+    t[0] += 1.0
+    s = _smoothstep(abs(nx), *_REFERENCE_BAND)
+    if s > 0:
+        ty = -float(n[1]) * n
+        ty[1] += 1.0
+        t = t + s * ty
+    return t * (1.0 / math.sqrt(float(t @ t)))
 
 
 def _frame_from_axis(b_x, n):

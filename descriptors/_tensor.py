@@ -1,4 +1,4 @@
-"""Change of basis of Cartesian tensors (paper Appendix B, eq. 18; docs/METHOD.md §5.5)."""
+"""Change of basis of Cartesian tensors (paper Appendix B, eq. 18; docs/METHOD.md §5.6)."""
 
 from __future__ import annotations
 

@@ -25,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from .._schema import option
+from ddenrich.runtime import CoarseSurface
+
+from .._schema import in_range, option
 from ._runner import EXPERIMENTS, Context, Result, Table
 
 __all__ = ["HeldoutParams", "run"]
@@ -46,6 +48,9 @@ class HeldoutParams:
     counts: tuple[int, ...] = option((), doc="held-out contacts per acquisition region (region 0 first), on triangles inside the region")
     seed: int = option(0, doc="seed of the held-out draw")
     figure_contact: int = option(0, doc="index of the held-out contact shown in the figures")
+    dpi: int = option(110, doc="resolution of the figures", check=in_range(20, 600))
+    phase_point: tuple[float, float, float] | None = option(None, doc="a point of the up-facing face: the scene's first pattern is solved there and shifted by phase_shifts coarse spacings along x, and each variant's coarse state and detail are compared (none: skipped)")
+    phase_shifts: tuple[float, ...] = option((0.0, 0.25, 0.5), doc="the shifts, in coarse spacings (mesh.coarse_size); the first is the reference")
 
 
 def _override(cfg, changes: dict):
@@ -186,9 +191,11 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
         shown = [sc for sc in scores if sc["contact"] == params.figure_contact]
         if shown:
             figures[f"{v.name}: unseen contact {params.figure_contact}"] = plot_heldout_cut(
-                ctx.path(f"contact_{v.name}.png"), render, shown[0], base.stamp.radius,
+                ctx.path(f"contact_{v.name}.png"), render, shown[0], base.stamp.radius, dpi=params.dpi,
                 title=f"{v.name}: held-out contact {params.figure_contact} ({shown[0]['pattern']}, "
                       + ", ".join(f"{k} {val:.3g}" for k, val in shown[0]["load"].items()) + ")")
+    if params.phase_point is not None:
+        tables["phase"] = _phase_table(params, base, info, coarse, comm, ctx)
     tables["summary"] = Table(SUMMARY_COLUMNS, summary_rows, "Runtime path over all held-out contacts, per variant.")
     tables["per_region"] = Table(SUMMARY_COLUMNS, region_rows, "Per acquisition region.")
     tables["per_pattern"] = Table(SUMMARY_COLUMNS, pattern_rows, "Per pattern.")
@@ -198,6 +205,35 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
     metrics["held-out contacts"] = len(contacts)
     metrics["seconds"] = time.perf_counter() - t_start
     return Result(metrics=metrics, tables=tables, figures=figures)
+
+
+def _phase_table(params, base, info, coarse, comm, ctx) -> Table:
+    """The phase sensitivity of every variant's coupling (acquisition/heldout.py)."""
+    from ..coarse import CoarseModel
+    from ..heldout import phase_sensitivity
+    from ..task import Task, example_keys, solve_task_fine
+
+    record = info.record
+    surface = CoarseSurface(record.surface_points, record.surface_normals, record.surface_triangles)
+    pattern = base.patterns[0]
+    keys = example_keys(base.scene.name, 0, 0, pattern)
+    points, fines = [], []
+    for k, f in enumerate(params.phase_shifts):
+        q, n, _, _ = surface.locate(np.asarray(params.phase_point) + np.array([f * base.mesh.coarse_size, 0.0, 0.0]))
+        task = Task(index=k, site=-1, vertex=-1, point=tuple(map(float, q)), normal=tuple(map(float, n)), axis=None,
+                    pattern_index=0, kind=pattern.kind, keys=tuple(key for key, _ in keys),
+                    loads=tuple(load for _, load in keys))
+        fines.append(solve_task_fine(task, base, comm))
+        points.append(q)
+        ctx.log(f"  phase: shift {f:g} spacing at {np.round(q, 4).tolist()}: {fines[-1].status}")
+    variants = [(v.name, _override(base, v.set)) for v in params.variants]
+    rows = phase_sensitivity(base, points, fines, variants, lambda c: CoarseModel(coarse.data, c),
+                             radius=base.stamp.radius)
+    shifts = list(params.phase_shifts)
+    rows = [[r[0], r[1], shifts[r[2]], r[3], r[4]] for r in rows]
+    return Table(["variant", "load", "shift (coarse spacings)", "u_coarse change", "detail change"], rows,
+                 f"The same {pattern.kind} moved by a fraction of the coarse spacing along x: rms change of the coarse "
+                 f"displacement and of the detail on a grid around the contact, relative to the unshifted one.")
 
 
 def dataclasses_replace_output(cfg, folder: Path):

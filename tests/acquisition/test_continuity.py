@@ -154,7 +154,7 @@ def test_a_contact_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuo
     if drag:
         assert set(rules) == {"drag"}
     else:
-        assert {"site", "tracked"} <= set(rules)  # the path crosses both kinds of neighbourhood
+        assert {"site", "reference"} <= set(rules)  # the path crosses both kinds of neighbourhood
 
 
 def test_the_switching_frame_rule_flickers_on_the_same_slide(scene):

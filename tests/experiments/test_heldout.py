@@ -1,0 +1,133 @@
+"""The held-out yardstick (acquisition/heldout.py) and its experiment, on the tiny cube.
+
+Checked: the draw is seeded, inside the allowed triangles and not at vertices; the truth at
+the render points is the fine solve's own field where the points are fine vertices; an
+acquired contact predicted through the simulator's path with its own load is reproduced
+(ratio far below 1: the yardstick itself adds no error); unseen contacts give finite scores,
+no vertex inside the tool after `enrich`; the experiment writes its tables and figure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.scenes import press, tiny_cube
+
+pytestmark = pytest.mark.fenics
+
+
+@pytest.fixture(scope="module")
+def acquired(tmp_path_factory):
+    """The tiny cube acquired (kernel coupling) and fitted; (cfg, record, tets, coarse mesh)."""
+    from ddenrich.acquisition._fenics import MPI
+    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.job import fit_stage
+    from ddenrich.acquisition.meshing import build_coarse_mesh, mesh_arrays
+    from ddenrich.acquisition.pipeline import acquire
+    from ddenrich.database import ExampleDatabase
+
+    folder = tmp_path_factory.mktemp("heldout")
+    cfg = load_scene(tiny_cube(folder, patterns=[press(0.05, 0.1)], **{"fit.grid": 6}))
+    acquire(cfg, progress=False, log=lambda *a: None)
+    fit_stage(cfg, cfg.database_path, log=lambda *a: None)
+    with ExampleDatabase.open(cfg.database_path, "r") as db:
+        record = db.object("tiny")
+    coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
+    _, tets = mesh_arrays(coarse.mesh)
+    return cfg, record, tets, coarse
+
+
+def _yardstick(acquired, enricher=None):
+    from ddenrich.acquisition.heldout import Yardstick
+    from ddenrich.acquisition.render import subdivide_surface
+    from ddenrich.acquisition.simulate import CoarseSimulator
+    from ddenrich.runtime import Enricher
+
+    cfg, record, tets, coarse = acquired
+    enricher = enricher if enricher is not None else Enricher.load(cfg.database_path)
+    render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals, 1)
+    return Yardstick(enricher, record, tets, CoarseSimulator(coarse, cfg, coupling=enricher.coupling), render)
+
+
+def test_the_draw_is_seeded_off_vertex_and_inside_the_allowed_triangles(acquired):
+    from ddenrich.acquisition.heldout import draw_contacts
+
+    cfg, record, _, _ = acquired
+    a = draw_contacts(record, cfg, {0: 3, 1: 2}, top=4, seed=5)
+    b = draw_contacts(record, cfg, {0: 3, 1: 2}, top=4, seed=5)
+    c = draw_contacts(record, cfg, {0: 3, 1: 2}, top=4, seed=6)
+    assert [x.point for x in a] == [x.point for x in b] and [x.point for x in a] != [x.point for x in c]
+    assert len(a) == 9 and sum(x.top for x in a) == 4
+    P = record.surface_points
+    for x in a:
+        assert np.linalg.norm(P - np.array(x.point), axis=1).min() > 1e-6  # not a vertex
+        assert np.isclose(np.linalg.norm(x.normal), 1.0)
+        lo, hi = cfg.patterns[0].params.depths[0], cfg.patterns[0].params.depths[-1]
+        assert lo <= x.load["depth"] <= hi
+    for x in a:
+        if x.top:
+            assert x.point[2] == pytest.approx(2.0) and x.normal[2] > 0.99  # the cube's top face
+
+
+def test_an_acquired_contact_is_reproduced_through_the_simulators_path(acquired):
+    """The yardstick adds little error of its own: at an acquired contact and load, with
+    kernels so narrow that only the example itself counts (interpolation, no regulariser),
+    the prediction is the example's stamp, and what remains is the discretisation (the stamp
+    grid and the render surface against the fine surface)."""
+    from ddenrich.acquisition._fenics import MPI
+    from ddenrich.acquisition.pipeline import plan_tasks
+    from ddenrich.acquisition.task import solve_task_fine
+    from ddenrich.runtime import Enricher, ExampleSet
+
+    cfg, record, _, _ = acquired
+    examples = ExampleSet.from_database(cfg.database_path)
+    exact = Enricher.from_examples(examples, 1e-4, 1e-4, regularization=0.0, top_k=None,
+                                   metric=cfg.fit.metric)
+    yard = _yardstick(acquired, exact)
+    task = plan_tasks(cfg, record)[0]
+    fine = solve_task_fine(task, cfg, MPI.COMM_SELF)  # the acquisition's own (cached) solve
+    for step in range(len(fine.steps)):
+        sc = yard.score(fine, step)
+        assert sc["coarse_error"] > 0 and np.isfinite(sc["ratio"])
+        assert sc["largest_weight"] == pytest.approx(1.0)
+        assert sc["ratio"] < 0.3, sc["ratio"]
+        assert sc["oracle"] <= sc["ratio"] + 1e-9  # its own stamp is among the single ones
+        assert sc["penetration_after"] <= 1e-12
+    # where the render points are fine surface vertices, the truth is the fine field itself
+    from ddenrich.acquisition.heldout import fine_at_points
+
+    np.testing.assert_allclose(fine_at_points(fine, fine.surface_points[:20], near=0),
+                               fine.steps[0]["displacement"][:20], atol=1e-12)
+
+
+def test_heldout_experiment_reports_ratios_tables_and_a_figure(experiments, tmp_path):
+    scene = tiny_cube(tmp_path, patterns=[press(0.05, 0.1)], **{"fit.grid": 5})
+    res = experiments.run("heldout", f'''
+kind = "heldout"
+scene = "{scene.as_posix()}"
+top = 2
+counts = [1, 0]
+seed = 3
+dpi = 40
+phase_point = [0.1, 0.1, 2.0]
+phase_shifts = [0.0, 0.5]
+
+[[experiment.variants]]
+name = "tool"
+set = {{ "coarse.coupling" = "tool" }}
+
+[[experiment.variants]]
+name = "kernel"
+set = {{ "coarse.coupling" = "kernel" }}
+''')
+    rows = res["tables"]["contacts"]["rows"]
+    assert len(rows) == 2 * 3  # two variants x three contacts
+    cols = res["tables"]["contacts"]["columns"]
+    ratio, after = cols.index("ratio"), cols.index("penetration after (mm)")
+    assert all(np.isfinite(r[ratio]) and r[ratio] >= 0 for r in rows)
+    assert all(r[after] <= 1e-9 for r in rows)
+    assert {r[0].split(" / ")[0] for r in res["tables"]["summary"]["rows"]} == {"tool", "kernel"}
+    phase = res["tables"]["phase"]["rows"]
+    assert len(phase) == 2 * 2 and all(np.isfinite(r[3]) and np.isfinite(r[4]) for r in phase)
+    assert (experiments.output("heldout") / "contact_kernel.png").is_file()
