@@ -687,7 +687,8 @@ def _build_geometry(gmsh, cfg) -> ShapeGeometry:
     obj = cfg.object
     entry = SHAPES[obj.shape]
     layers = tuple((layer.name, layer.thickness) for layer in obj.layers)
-    return entry.builder(obj.params, layers=layers, support=obj.support, source=cfg.resolve)
+    return entry.builder(obj.params, layers=layers, support=obj.support, source=cfg.resolve,
+                         read_mesh_file=add_mesh_file_to_model)
 
 
 def _tag_groups(gmsh, cfg, geo: ShapeGeometry, name: str) -> None:

@@ -1,4 +1,5 @@
-"""Render surfaces and pictures of enriched frames (numpy; matplotlib and meshio inside).
+"""Render surfaces and the report's pictures: enriched frames, the held-out cut, the fit's
+leave-one-out error surface (numpy; matplotlib and meshio inside).
 
 A real-time simulator draws a surface finer than its simulation mesh; the enrichment adds
 detail to that surface (eq. 1: s~ = s + e). :func:`subdivide_surface` makes such a render
@@ -232,4 +233,77 @@ def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: s
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return path
+
+
+def plot_error_surface(kw, path: Path, *, title: str = "") -> Path:
+    """Draw ``kw.loo_errors_`` over the (sigma_u, sigma_rho) grid as a log-log colour map.
+
+    Parameters
+    ----------
+    kw : KernelWidths
+        Fitted.
+    path : pathlib.Path
+        The PNG to write (its folder is created).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    err = np.asarray(kw.loo_errors_, dtype=float)
+    shown = np.ma.masked_invalid(np.where(np.isfinite(err) & (err > 0), np.log10(np.where(err > 0, err, 1.0)), np.nan))
+    fig, ax = plt.subplots(figsize=(6.4, 5.6), dpi=120)
+    try:
+        mesh = ax.pcolormesh(kw.grid_u_, kw.grid_rho_, shown, shading="nearest", cmap="viridis")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(r"$\sigma_u$")
+        ax.set_ylabel(r"$\sigma_\rho$")
+        notes = []
+        lam_grid = getattr(kw, "regularization_grid_", None)
+        bound = getattr(kw, "max_amplification", None)
+        if lam_grid is not None and kw.blend == "rbf":
+            raised = np.asarray(lam_grid) > kw.regularization * (1 + 1e-12)
+            if raised.any():  # hatched: lambda raised by the guard to keep the amplification <= bound
+                ax.contourf(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5, 1.5], colors="none",
+                            hatches=["////"])
+                ax.contour(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5], colors="white",
+                           linewidths=0.8)
+            if bound is not None:
+                notes.append(f"stability guard: coefficient amplification <= {bound:g}; hatched: lambda raised "
+                             f"above {kw.regularization:g} ({int(raised.sum())} of {raised.size} points)")
+                notes.append(f"chosen: lambda {kw.regularization_:.3g}, amplification {kw.amplification_:.3g}")
+            else:
+                notes.append(f"no stability guard: amplification {kw.amplification_:.3g} at the chosen widths")
+        ax.plot([kw.sigma_u_], [kw.sigma_rho_], marker="*", color="red", markersize=14, linestyle="none",
+                label=f"chosen: LOO {kw.loo_error_:.3g}")
+        finite = np.isfinite(err)
+        if finite.any():
+            a, b = np.unravel_index(np.argmin(np.where(finite, err, np.inf)), err.shape)
+            if (kw.grid_rho_[a], kw.grid_u_[b]) != (kw.sigma_rho_, kw.sigma_u_):
+                ax.plot([kw.grid_u_[b]], [kw.grid_rho_[a]], marker="o", color="orange", markersize=8,
+                        linestyle="none", label=f"LOO minimum {err[a, b]:.3g}")
+        if not finite.all():
+            notes.append("blank: singular (inf)")
+        fig.colorbar(mesh, ax=ax, label="log10 leave-one-out RMS stamp error")
+        ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+        kernel = getattr(kw, "kernel", "chordal")
+        score = getattr(kw, "score", "loo")
+        if score == "runtime" and getattr(kw, "top_k", None) is not None:
+            notes.append(f"chosen by LOO + top-{kw.top_k} truncation error at the keys "
+                         f"({kw.top_k_error_:.3g} there)")
+        ax.set_title(title or f"leave-one-out error, {kw.n_examples_} examples\n({kw.blend}, {kw.metric}, "
+                     f"{kernel} kernel)", fontsize=9)
+        if notes:
+            fig.text(0.01, 0.01, "\n".join(notes), fontsize=6.5, va="bottom", ha="left")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout(rect=(0, 0.02 + 0.025 * len(notes), 1, 1))
+        fig.savefig(path)
+    finally:
+        plt.close(fig)
     return path

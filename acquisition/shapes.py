@@ -11,9 +11,11 @@ z axis. The pillow and the cube span [-a/2, a/2] x [-b/2, b/2] x [0, c]; the men
 C is centred on the origin with its opening facing +x. The pillow may carry a slot cut
 into its top face (``cut``: a topology change, for the ``cut`` experiment).
 
-Builders are called as ``builder(params, layers=((name, thickness), ...))`` with the
-layers outermost first (empty: one material); they raise :class:`ValueError` for what the
-shape cannot build.
+Builders are called as ``builder(params, layers=((name, thickness), ...), support=,
+source=, read_mesh_file=)`` with the layers outermost first (empty: one material); a
+builder takes the keywords it needs and ignores the rest (``**kw``). They raise
+:class:`ValueError` for what the shape cannot build. This module imports no other
+acquisition module but the schema: the mesher imports it, never the other way round.
 """
 
 from __future__ import annotations
@@ -329,7 +331,8 @@ def build_meniscus(params: MeniscusParams, *, layers=(), **kw) -> ShapeGeometry:
 
 
 @SHAPES.register("mesh", MeshFileParams)
-def build_mesh_file(params: MeshFileParams, *, layers=(), support="bottom", source=None, **kw) -> ShapeGeometry:
+def build_mesh_file(params: MeshFileParams, *, layers=(), support="bottom", source=None, read_mesh_file=None,
+                    **kw) -> ShapeGeometry:
     """A user's volume mesh read from a file.
 
     The file's tets are put into the current gmsh model as they are (discrete entities,
@@ -337,9 +340,14 @@ def build_mesh_file(params: MeshFileParams, *, layers=(), support="bottom", sour
     cell sets) as material groups and its boundary split into "support" and "free". They
     are the coarse mesh; fine meshes refine them near the acquisition point (see
     :mod:`ddenrich.acquisition.meshing`).
-    """
-    from .meshing import add_mesh_file_to_model
 
+    Reading a mesh file is the mesher's work, and the mesher imports this module, so the
+    mesher hands its reader in: ``read_mesh_file(params, support=, source=)`` is
+    :func:`ddenrich.acquisition.meshing.add_mesh_file_to_model`.
+    """
     if layers:
         raise ValueError("object.layers: a user mesh takes its material groups from the file's physical volumes; remove [[object.layers]]")
-    return add_mesh_file_to_model(params, support=support, source=source)
+    if read_mesh_file is None:
+        raise TypeError("build_mesh_file: expected read_mesh_file (the mesher's reader, "
+                        "ddenrich.acquisition.meshing.add_mesh_file_to_model), got None")
+    return read_mesh_file(params, support=support, source=source)

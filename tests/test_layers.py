@@ -1,0 +1,449 @@
+"""The layers of ddenrich, kept by reading every module's imports (docs/ARCHITECTURE.md §2).
+
+Every module under ``descriptors/``, ``database/``, ``runtime/`` and ``acquisition/``
+(with ``commands/`` and ``experiments/``) is parsed with :mod:`ast`; its imports, at module
+level and inside functions, are resolved to full names (``from ..cli import X`` in
+``ddenrich.acquisition.commands.fit`` is ``ddenrich.acquisition.cli``; ``from . import
+_base`` is the submodule ``_base``, ``from . import name`` a name of the package's
+``__init__``). Dynamic imports (``importlib.import_module``, how the CLI finds its commands
+and the runner its experiments) are not seen. The rules, each a test below:
+
+1. **Layer order.** An arrow reads "is imported by":
+   descriptors <- database <- runtime <- acquisition library <- experiments <- CLI
+   (``acquisition/cli.py`` and ``acquisition/commands/``). A module imports only its own
+   layer or one below: nothing imports the CLI but the CLI, and only the CLI (the
+   ``experiment`` command) and the experiments import ``acquisition.experiments``.
+2. **No cycles** among ddenrich's modules, counting module-level and function-level
+   imports alike: a cycle hidden in a function is still one (``if TYPE_CHECKING:`` blocks
+   do not count; they never run).
+3. **ddenrich's own modules are imported at module top**, with one exception, the rule of
+   lazy imports: a module in :data:`LIGHT` (it must import without the heavy stack: the
+   CLI for ``--help``, the package, the config, ``ddenrich check``) may import inside a
+   function a ddenrich module that is *heavy*, that is whose module-level imports
+   (followed through ddenrich's modules and their parent packages) reach a library of
+   :data:`LAZY`. Nothing else is imported inside a function but the libraries of
+   :data:`LAZY` themselves (standard library, numpy and h5py go at module top).
+   :data:`PENDING` lists the function-level imports still to hoist in modules being
+   edited elsewhere; each entry must still exist.
+4. **The light layers stay light.** descriptors imports the standard library and numpy;
+   database also h5py; runtime also threadpoolctl, inside a function (``KernelWidths.fit``,
+   optional). Every module of :data:`LIGHT` imports no library of :data:`LAZY` at module
+   level, directly or through the modules it imports.
+   ``tests/descriptors/test_imports.py`` and ``tests/runtime/test_simulator.py`` prove the
+   same by importing with the heavy packages blocked.
+
+The checks are functions of a scanned source tree, so the last tests feed them a small
+fake package with each fault and check that it is reported.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Subpackage folder -> full package name (pyproject.toml's package-dir).
+PACKAGES = {
+    "descriptors": "ddenrich.descriptors",
+    "database": "ddenrich.database",
+    "runtime": "ddenrich.runtime",
+    "acquisition": "ddenrich.acquisition",
+}
+
+#: Module-name prefix -> layer; the longest matching prefix wins. An import may point at
+#: its own layer or a lower one.
+LAYERS = {
+    "ddenrich.descriptors": 0,
+    "ddenrich.database": 1,
+    "ddenrich.runtime": 2,
+    "ddenrich.acquisition": 3,
+    "ddenrich.acquisition.experiments": 4,
+    "ddenrich.acquisition.cli": 5,
+    "ddenrich.acquisition.commands": 5,
+}
+LAYER_NAMES = {0: "descriptors", 1: "database", 2: "runtime", 3: "acquisition library",
+               4: "experiments", 5: "CLI"}
+
+#: The heavy libraries: imported inside the function that needs them (or at the top of a
+#: heavy module), never by a light one at module level. mpl_toolkits and PIL come with
+#: matplotlib.
+LAZY = frozenset({
+    "dolfinx", "petsc4py", "mpi4py", "ufl", "basix", "gmsh", "sklearn", "matplotlib",
+    "mpl_toolkits", "PIL", "meshio", "scipy", "threadpoolctl",
+})
+
+#: Third-party libraries each light layer may import (and the standard library).
+LIGHT_LAYER_LIBRARIES = {
+    "ddenrich.descriptors": frozenset({"numpy"}),
+    "ddenrich.database": frozenset({"numpy", "h5py"}),
+    "ddenrich.runtime": frozenset({"numpy", "h5py", "threadpoolctl"}),
+}
+#: Of those, the ones a light layer imports only inside a function (optional extras).
+FUNCTION_LEVEL_ONLY = {"ddenrich.runtime": frozenset({"threadpoolctl"})}
+
+#: Modules that must import without the heavy stack (name or package prefix ending "."),
+#: and why. Only these may import a heavy ddenrich module inside a function.
+LIGHT = {
+    "ddenrich.descriptors.": "the runtime's dependencies: numpy only",
+    "ddenrich.database.": "numpy and h5py",
+    "ddenrich.runtime.": "what a simulator installs: numpy and h5py",
+    "ddenrich.acquisition": "importing the package is cheap",
+    "ddenrich.acquisition._schema": "the config schema, read by every command",
+    "ddenrich.acquisition.config": "`ddenrich check` validates a scene without meshing",
+    "ddenrich.acquisition.cli": "`ddenrich --help` imports the CLI and every command",
+    "ddenrich.acquisition.commands.": "`ddenrich --help` imports every command",
+    "ddenrich.acquisition.experiments": "`ddenrich experiment` (and its --help) imports the runner",
+    "ddenrich.acquisition.experiments._runner": "the registry and the config reader",
+}
+
+#: Function-level imports still to hoist, in modules edited on other branches at the
+#: time of writing: (importer, imported module). Each entry must still match an import;
+#: remove an entry once its import is at module top.
+PENDING: frozenset[tuple[str, str]] = frozenset()
+
+
+@dataclass(frozen=True)
+class Import:
+    """One imported module: ``importer`` (a module name) imports ``target`` at ``path:line``.
+
+    ``target`` is the full name of the module imported (for ``from X import n``: ``X.n``
+    when that is a scanned module, else ``X``); ``in_function`` marks an import inside a
+    function (at any depth); ``text`` is the source line, for messages.
+    """
+
+    importer: str
+    target: str
+    path: Path
+    line: int
+    in_function: bool
+    text: str
+
+    @property
+    def top(self) -> str:
+        """The top-level package of the target (``dolfinx`` for ``dolfinx.fem.petsc``)."""
+        return self.target.split(".")[0]
+
+    def where(self) -> str:
+        return f"{self.importer} ({self.path.name}:{self.line}: {self.text})"
+
+
+@dataclass(frozen=True)
+class Tree:
+    """The scanned source: module name -> file, which modules are packages, the imports."""
+
+    files: dict[str, Path]
+    packages: frozenset[str]
+    imports: tuple[Import, ...]
+    root: str  # the distribution's name, "ddenrich"
+
+    def own(self, name: str) -> bool:
+        return name == self.root or name.startswith(self.root + ".")
+
+
+def module_names(folder: Path, package: str) -> dict[str, Path]:
+    """Module name -> file for every ``.py`` file below ``folder`` (the package ``package``)."""
+    names = {}
+    for path in sorted(folder.rglob("*.py")):
+        parts = list(path.relative_to(folder).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        names[".".join([package, *parts])] = path
+    return names
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+class _ImportVisitor(ast.NodeVisitor):
+    """Collects the imports of one module, with their depth in functions."""
+
+    def __init__(self, module: str, is_package: bool, path: Path, lines: list[str], known: set[str]):
+        self.module, self.path, self.lines, self.known = module, path, lines, known
+        self.package = module if is_package else module.rpartition(".")[0]
+        self.depth = 0
+        self.found: list[Import] = []
+
+    def _add(self, node: ast.stmt, target: str) -> None:
+        text = self.lines[node.lineno - 1].strip()
+        self.found.append(Import(self.module, target, self.path, node.lineno, self.depth > 0, text))
+
+    def visit_FunctionDef(self, node):
+        self.depth += 1
+        self.generic_visit(node)
+        self.depth -= 1
+
+    visit_AsyncFunctionDef = visit_FunctionDef
+    visit_Lambda = visit_FunctionDef
+
+    def visit_If(self, node):
+        if _is_type_checking(node.test):
+            for child in node.orelse:
+                self.visit(child)
+            return
+        self.generic_visit(node)
+
+    def visit_Import(self, node):
+        for alias in node.names:
+            self._add(node, alias.name)
+
+    def visit_ImportFrom(self, node):
+        if node.level:
+            base = self.package.split(".")
+            base = base[: len(base) - (node.level - 1)]
+            base = ".".join(base + ([node.module] if node.module else []))
+        else:
+            base = node.module
+        if base == "__future__":
+            return
+        targets = {f"{base}.{a.name}" if f"{base}.{a.name}" in self.known else base for a in node.names}
+        for target in sorted(targets):
+            self._add(node, target)
+
+
+def scan(folders: dict[str, str], base: Path, root: str = "ddenrich") -> Tree:
+    """Parse every module of the packages ``{folder: package name}`` below ``base``."""
+    files: dict[str, Path] = {}
+    for folder, package in folders.items():
+        files.update(module_names(base / folder, package))
+    packages = frozenset(name for name, path in files.items() if path.name == "__init__.py")
+    imports: list[Import] = []
+    for name, path in files.items():
+        source = path.read_text()
+        visitor = _ImportVisitor(name, name in packages, path, source.splitlines(), set(files))
+        visitor.visit(ast.parse(source, filename=str(path)))
+        imports.extend(visitor.found)
+    return Tree(files, packages, tuple(imports), root)
+
+
+# ---------------------------------------------------------------------------- the rules
+
+
+def _longest_prefix(name: str, table: dict):
+    """The value of ``table``'s longest key that is ``name`` or a package above it."""
+    best = None
+    for key in table:
+        if (name == key or name.startswith(key + ".")) and (best is None or len(key) > len(best)):
+            best = key
+    return None if best is None else table[best]
+
+
+def _light_reason(name: str, light: dict[str, str]) -> str | None:
+    """Why ``name`` must stay light (None: it need not). An entry ending in "." covers the
+    package and every module below it; any other entry names one module."""
+    for entry, reason in sorted(light.items(), key=lambda kv: -len(kv[0])):
+        if name == entry.rstrip(".") or (entry.endswith(".") and name.startswith(entry)):
+            return reason
+    return None
+
+
+def layer_violations(tree: Tree, layers: dict[str, int] = LAYERS) -> list[str]:
+    """Imports of a ddenrich module from a higher layer (docstring rule 1)."""
+    faults = []
+    for imp in tree.imports:
+        if not tree.own(imp.target):
+            continue
+        mine, theirs = _longest_prefix(imp.importer, layers), _longest_prefix(imp.target, layers)
+        if mine is not None and theirs is not None and theirs > mine:
+            faults.append(f"{imp.where()}: the {LAYER_NAMES[mine]} layer imports the "
+                          f"{LAYER_NAMES[theirs]} layer above it")
+    return faults
+
+
+def own_graph(tree: Tree, *, function_level: bool = True) -> dict[str, dict[str, Import]]:
+    """importer -> {imported ddenrich module: the first import of it}."""
+    graph: dict[str, dict[str, Import]] = {name: {} for name in tree.files}
+    for imp in tree.imports:
+        if tree.own(imp.target) and imp.target in tree.files and (function_level or not imp.in_function):
+            graph[imp.importer].setdefault(imp.target, imp)
+    return graph
+
+
+def strongly_connected(graph: dict[str, dict]) -> list[list[str]]:
+    """Tarjan's strongly connected components of ``graph`` with more than one member or a
+    self-edge, each sorted, in sorted order."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(start: str) -> None:  # iterative, so a deep graph cannot hit the recursion limit
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = len(index)
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = len(index)
+                    stack.append(child)
+                    on_stack.add(child)
+                    work.append((child, iter(sorted(graph[child]))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                members = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    members.append(member)
+                    if member == node:
+                        break
+                if len(members) > 1 or node in graph[node]:
+                    found.append(sorted(members))
+
+    for name in sorted(graph):
+        if name not in index:
+            visit(name)
+    return sorted(found)
+
+
+def cycle_violations(tree: Tree) -> list[str]:
+    """Cycles among ddenrich's modules (docstring rule 2), each with the imports that close it."""
+    graph = own_graph(tree)
+    faults = []
+    for members in strongly_connected(graph):
+        inside = set(members)
+        edges = [graph[a][b].where() + f" -> {b}" for a in members for b in sorted(graph[a]) if b in inside]
+        faults.append("import cycle among " + ", ".join(members) + ":\n    " + "\n    ".join(edges))
+    return faults
+
+
+def module_closure(tree: Tree, name: str) -> set[str]:
+    """Every module (ddenrich's and third-party top-level names) that importing ``name``
+    runs at module level: its imports, followed through ddenrich's modules and the parent
+    packages each of them implies."""
+    graph: dict[str, set[str]] = {}
+    for imp in tree.imports:
+        if not imp.in_function:
+            graph.setdefault(imp.importer, set()).add(imp.target if tree.own(imp.target) else imp.top)
+    seen: set[str] = set()
+    todo = [name]
+    while todo:
+        current = todo.pop()
+        if current in seen:
+            continue
+        seen.add(current)
+        parts = current.split(".")
+        todo.extend(".".join(parts[:k]) for k in range(2, len(parts)) if tree.own(current))
+        todo.extend(graph.get(current, ()))
+    return seen
+
+
+def heavy_libraries(tree: Tree, name: str) -> set[str]:
+    """The libraries of :data:`LAZY` that importing ``name`` loads at module level."""
+    return module_closure(tree, name) & LAZY
+
+
+def lazy_violations(tree: Tree, light: dict[str, str] = LIGHT,
+                    pending: frozenset = PENDING) -> list[str]:
+    """Function-level imports the rule of lazy imports does not allow (docstring rule 3)."""
+    faults = []
+    for imp in tree.imports:
+        if not imp.in_function or imp.top in LAZY or (imp.importer, imp.target) in pending:
+            continue
+        if not tree.own(imp.target):
+            faults.append(f"{imp.where()}: only the heavy libraries ({', '.join(sorted(LAZY))}) "
+                          f"are imported inside a function; import {imp.target} at module top")
+        elif _light_reason(imp.importer, light) is None:
+            faults.append(f"{imp.where()}: ddenrich's own modules are imported at module top "
+                          f"({imp.importer} is not a light module)")
+        elif not heavy_libraries(tree, imp.target):
+            faults.append(f"{imp.where()}: {imp.target} imports no heavy library at module "
+                          f"level; import it at module top")
+    return faults
+
+
+def stale_pending(tree: Tree, pending: frozenset = PENDING) -> list[str]:
+    """Entries of ``pending`` that match no function-level import any more."""
+    present = {(imp.importer, imp.target) for imp in tree.imports if imp.in_function}
+    return [f"{a} -> {b}: no such function-level import; remove it from PENDING"
+            for a, b in sorted(pending - present)]
+
+
+def light_violations(tree: Tree, light: dict[str, str] = LIGHT) -> list[str]:
+    """Libraries the light layers and the light modules may not import (docstring rule 4)."""
+    stdlib = set(sys.stdlib_module_names)
+    faults = []
+    for imp in tree.imports:
+        allowed = _longest_prefix(imp.importer, LIGHT_LAYER_LIBRARIES)
+        if allowed is None or tree.own(imp.target) or imp.top in stdlib:
+            continue
+        if imp.top not in allowed:
+            faults.append(f"{imp.where()}: {imp.importer.split('.')[1]} imports only the standard "
+                          f"library and {', '.join(sorted(allowed))}")
+        elif imp.top in (_longest_prefix(imp.importer, FUNCTION_LEVEL_ONLY) or ()) and not imp.in_function:
+            faults.append(f"{imp.where()}: {imp.top} is optional; import it inside the function")
+    for name in sorted(tree.files):
+        reason = _light_reason(name, light)
+        heavy = heavy_libraries(tree, name) if reason is not None else ()
+        if heavy:
+            faults.append(f"{name} must stay light ({reason}) but loads "
+                          f"{', '.join(sorted(heavy))} at import")
+    return faults
+
+
+def _report(faults: list[str]) -> str:
+    return f"{len(faults)} fault(s):\n" + "\n".join(faults)
+
+
+# ------------------------------------------------------------------------- the package
+
+
+@pytest.fixture(scope="module")
+def tree() -> Tree:
+    return scan(PACKAGES, ROOT)
+
+
+def test_the_scan_sees_every_module_and_resolves_relative_imports(tree):
+    assert len(tree.files) == sum(1 for f in PACKAGES for _ in (ROOT / f).rglob("*.py"))
+    assert "ddenrich.acquisition.commands.fit" in tree.files
+    assert "ddenrich.acquisition.experiments.stability.solver" in tree.files
+    targets = {(i.importer, i.target) for i in tree.imports}
+    # from . import _base: the submodule; from ._schema import X: the module
+    assert ("ddenrich.descriptors._site", "ddenrich.descriptors._base") in targets
+    assert ("ddenrich.acquisition", "ddenrich.acquisition._schema") in targets
+
+
+def test_imports_follow_the_layer_order(tree):
+    faults = layer_violations(tree)
+    assert not faults, _report(faults)
+
+
+def test_no_import_cycles(tree):
+    faults = cycle_violations(tree)
+    assert not faults, _report(faults)
+
+
+def test_function_level_imports_are_heavy_libraries_only(tree):
+    faults = lazy_violations(tree)
+    assert not faults, _report(faults)
+
+
+def test_pending_function_level_imports_still_exist(tree):
+    faults = stale_pending(tree)
+    assert not faults, _report(faults)
+
+
+def test_light_layers_and_modules_import_no_heavy_library(tree):
+    faults = light_violations(tree)
+    assert not faults, _report(faults)
+
+
+def test_every_light_entry_names_a_module(tree):
+    for entry in LIGHT:
+        assert any(_light_reason(name, {entry: ""}) is not None for name in tree.files), entry
