@@ -26,6 +26,7 @@ import os
 import sys
 import traceback
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 
 from ._schema import ConfigError, UsageError
 
@@ -104,8 +105,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version("ddenrich")
     except PackageNotFoundError:

@@ -24,6 +24,7 @@ from typing import Literal
 from ._schema import (
     ConfigError,
     both,
+    describe,
     in_range,
     non_negative,
     option,
@@ -332,8 +333,6 @@ def scene_hash(cfg: SceneConfig, *sections: str) -> str:
 
 
 def _markdown_reference() -> str:
-    from ._schema import describe
-
     lines = [
         "# Scene config reference",
         "",

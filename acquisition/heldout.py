@@ -34,6 +34,8 @@ import numpy as np
 
 from ddenrich.runtime import Enricher, sample_stamp
 from ddenrich.runtime._coupling import CoarseSurface
+from ddenrich.runtime._kernel import log_weights, width_coefficient
+from ddenrich.runtime._stamps import border_taper
 from ddenrich.runtime._surface import closest_on_triangles
 
 from ._rows import index_of_rows
@@ -253,8 +255,6 @@ class Yardstick:
             if m.blend == "shepard":
                 self._stamps = (m.coefficients, m.masks)
             else:  # the folded coefficients are not stamps: rebuild them, Psi = (Phi + lambda I) C
-                from ddenrich.runtime._kernel import log_weights, width_coefficient
-
                 drho2, du2 = m.keys.pairwise_sq_distances()
                 phi = np.exp(log_weights(drho2, du2, width_coefficient(m.sigma_rho), width_coefficient(m.sigma_u)))
                 A = phi + m.regularization * np.eye(m.n)
@@ -307,7 +307,6 @@ class Yardstick:
         RB = res.rotation @ res.frame
         c_rms = _rms(coarse_err)
         fine_kind = self.enricher.stamp_kind == "fine"
-        from ddenrich.runtime._stamps import border_taper
 
         taper = self.enricher.model.descriptor.get("taper", 0.2)
         W = border_taper(local[:, 0], self.radius, taper) * border_taper(local[:, 1], self.radius, taper)

@@ -32,7 +32,13 @@ import numpy as np
 from ddenrich.database import Example, ExampleDatabase
 from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
 
+from ._fenics import MPI
 from ._schema import UsageError
+from .meshing import build_coarse_mesh, mesh_arrays
+from .pipeline import index_of_rows, vertex_to_quadrature
+from .render import subdivide_surface
+from .simulate import CoarseSimulator
+from .stamps import make_stamp, taper_weights
 
 __all__ = ["read_surface", "import_example"]
 
@@ -80,8 +86,6 @@ def _vertex_normals(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 def _heights(points, tri, normals, p, B, cfg):
     """Height b_z . (y - p) of a surface on the stamp grid, and its coverage."""
-    from .stamps import make_stamp
-
     stamp, mask = make_stamp(points, tri, normals, points - p, p, B, cfg.stamp.radius,
                              cfg.stamp.resolution, 0.0)
     return stamp[..., 2], mask
@@ -111,13 +115,6 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     -------
     Example
     """
-    from ._fenics import MPI
-    from .meshing import build_coarse_mesh, mesh_arrays
-    from .pipeline import index_of_rows, vertex_to_quadrature
-    from .render import subdivide_surface
-    from .simulate import CoarseSimulator
-    from .stamps import taper_weights
-
     db_path = Path(database) if database is not None else cfg.database_path
     contact = _vec(contact, "--contact")
     delta = _vec(tool_displacement, "--tool-displacement")

@@ -23,8 +23,26 @@ from pathlib import Path
 
 import numpy as np
 
+from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import Enricher, KernelWidths
+
+from ._fenics import MPI
 from .config import SceneConfig, scene_hash
+from .heldout import Yardstick, draw_contacts, heldout_task
+from .meshing import build_coarse_mesh, mesh_arrays
+from .pipeline import acquire, index_of_rows, vertex_to_quadrature
 from .progress import format_seconds
+from .render import (
+    plot_enriched_frame,
+    plot_error_surface,
+    plot_heldout_cut,
+    subdivide_surface,
+    subdivision_levels,
+    write_surface_series,
+)
+from .simulate import CoarseSimulator
+from .sites import apply_transfer_floor
+from .task import solve_task_fine
 
 __all__ = ["JobResult", "run_job", "fit_stage", "demo_stage", "heldout_stage"]
 
@@ -44,11 +62,6 @@ class JobResult:
 
 def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
     """Fit the kernel widths unless the stored model is current for these [fit] settings."""
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import KernelWidths
-
-    from .commands.fit import plot_error_surface
-
     settings = scene_hash(cfg, "fit")
     sidecar = cfg.output_dir / "report" / "fit_stage.json"
     with ExampleDatabase.open(db_path, "r") as db:
@@ -59,7 +72,6 @@ def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
             log(f"fit: reusing the stored model (sigma_rho {saved['sigma_rho']:.4g}, "
                 f"sigma_u {saved['sigma_u']:.4g}, LOO RMS {saved['loo_error']:.4g})")
             return {**saved, "reused": True}
-    from .sites import apply_transfer_floor
 
     f = cfg.fit
     settings_kw = {k: getattr(f, k) for k in ("metric", "blend", "regularization", "sigma_rho", "sigma_u",
@@ -119,15 +131,6 @@ def _path_on_surface(record, frames: int) -> tuple[np.ndarray, np.ndarray]:
 
 def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, log=print) -> tuple[dict, dict]:
     """The runtime demo: enrich a sliding contact; returns (figures, files)."""
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import Enricher
-
-    from ._fenics import MPI
-    from .meshing import build_coarse_mesh, mesh_arrays
-    from .pipeline import index_of_rows, vertex_to_quadrature
-    from .render import plot_enriched_frame, write_surface_series
-    from .simulate import CoarseSimulator
-
     frames = frames or cfg.demo.frames
     with ExampleDatabase.open(db_path, "r") as db:
         rec = db.object(cfg.scene.name)
@@ -201,8 +204,6 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
 
 def _render_surface(cfg: SceneConfig, rec):
     """The render surface of the report: the coarse surface subdivided to about half a stamp cell."""
-    from .render import subdivide_surface, subdivision_levels
-
     cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
     levels = subdivision_levels(rec.surface_points, rec.surface_triangles, 2 * cell)
     return subdivide_surface(rec.surface_points, rec.surface_triangles, rec.surface_normals, levels)
@@ -218,16 +219,6 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
     rms|s + e - s_fine| / rms|s - s_fine|, the errors, the penetration into the tool before and
     after ``enrich``, and the figure of the first.
     """
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import Enricher
-
-    from ._fenics import MPI
-    from .heldout import Yardstick, draw_contacts, heldout_task
-    from .meshing import build_coarse_mesh, mesh_arrays
-    from .render import plot_heldout_cut
-    from .simulate import CoarseSimulator
-    from .task import solve_task_fine
-
     if cfg.demo.heldout == 0:
         return {}, {}
     with ExampleDatabase.open(db_path, "r") as db:
@@ -279,8 +270,6 @@ def _task_of(key: str, pattern: str) -> str:
 
 def _acquisition_table(db_path: Path) -> tuple[dict, list[list]]:
     """Per-task solver statistics and totals, from the database."""
-    from ddenrich.database import ExampleDatabase
-
     with ExampleDatabase.open(db_path, "r") as db:
         examples = db.examples(status=None)
         names = db.object_names()
@@ -406,8 +395,6 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
 def run_job(cfg: SceneConfig, *, frames: int | None = None, restart: bool = False, progress: bool = True,
             log=print) -> JobResult:
     """``ddenrich run``: acquire, fit, demo, report (serial; use ``ddenrich acquire`` under MPI)."""
-    from .pipeline import acquire
-
     result = JobResult(output=cfg.output_dir)
     t0 = time.perf_counter()
     summary = acquire(cfg, restart=restart, progress=progress, log=log)

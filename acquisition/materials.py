@@ -23,6 +23,7 @@ huge penalty on the displacement, which locks low-order elements.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -182,8 +183,6 @@ def material_regions(object_cfg, physical_groups: dict | None, *, model: str | N
     ValueError
         If a layer has no physical volume group in the mesh.
     """
-    import dataclasses
-
     def pick(m):
         return dataclasses.replace(m, model=model) if model is not None else m
 

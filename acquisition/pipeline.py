@@ -26,6 +26,7 @@ import os
 import shutil
 import time
 from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +40,20 @@ from ddenrich.descriptors import (
     stamping_frame,
 )
 
+from ._fenics import MPI, dolfinx
 from ._rows import index_of_rows, nearest_rows  # noqa: F401  (index_of_rows: re-exported)
-from .config import SceneConfig, scene_hash
+from ._schema import ConfigError
+from .config import SceneConfig, scene_hash, tool_size_errors
 from .coarse import CoarseModel
+from .meshing import (
+    SUPPORT_TAG,
+    MeshError,
+    build_coarse_mesh,
+    build_fine_mesh,
+    load_mesh,
+    mesh_arrays,
+)
+from .sites import plot_segmentation, segment_sites, write_segmentation_vtu
 from .task import Task, example_keys, run_task, vertex_to_quadrature  # noqa: F401  (re-exported)
 from .progress import GracefulInterrupt, Progress, format_seconds
 
@@ -123,10 +135,6 @@ def check_inputs(cfg: SceneConfig) -> None:
     """
     if cfg.object.shape != "mesh":
         return
-    from ._fenics import MPI
-    from ._schema import ConfigError
-    from .config import tool_size_errors
-    from .meshing import MeshError, load_mesh
 
     params = cfg.object.params
     source = str(cfg.source) if cfg.source is not None else None
@@ -145,8 +153,6 @@ def check_inputs(cfg: SceneConfig) -> None:
 
 
 def _versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = dict(default_versions())
     for pkg in ("dolfinx-solver-real", "gmsh", "scikit-learn", "meshio"):
         try:
@@ -205,9 +211,6 @@ def open_database(cfg: SceneConfig, path: Path | None = None, *, restart: bool =
 
 def _support_input_nodes(scene_mesh) -> np.ndarray:
     """Input (file) indices of the mesh nodes on the clamped support surface, on rank 0."""
-    from ._fenics import dolfinx
-    from .meshing import SUPPORT_TAG
-
     msh = scene_mesh.mesh
     ft = scene_mesh.facet_tags
     ids = np.zeros(0, dtype=np.int64)
@@ -278,8 +281,6 @@ def prepare_object(cfg: SceneConfig, db: ExampleDatabase | None, comm, *, log=pr
     coarse SceneMesh)`` on rank 0 and ``(None, None, coarse SceneMesh)`` elsewhere.
     Writes the segmentation VTU and PNG under ``<output>/segmentation/``.
     """
-    from .meshing import build_coarse_mesh, mesh_arrays
-
     rank0 = comm.rank == 0
     digest = scene_hash(cfg, *OBJECT_INPUTS)
     name = cfg.scene.name
@@ -307,7 +308,6 @@ def prepare_object(cfg: SceneConfig, db: ExampleDatabase | None, comm, *, log=pr
     if cfg.sites.restrict.group is not None:
         raise ValueError(f"sites.restrict.group: the generated shapes have no surface group "
                          f"{cfg.sites.restrict.group!r}; use sites.restrict.box")
-    from .sites import plot_segmentation, segment_sites, write_segmentation_vtu
 
     seg = segment_sites(points, volumes, surf.points, surf.normals, cfg.descriptors, cfg.sites,
                         density=density, allowed=allowed)
@@ -466,8 +466,6 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
     -------
     AcquireSummary on world rank 0, None on the other ranks.
     """
-    from ._fenics import MPI
-
     world = comm if comm is not None else MPI.COMM_WORLD
     rank0 = world.rank == 0
     say = log if rank0 else (lambda *a, **k: None)
@@ -590,8 +588,6 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
 
 
 def _coarse_on(cfg, comm):
-    from .meshing import build_coarse_mesh
-
     return build_coarse_mesh(cfg, comm=comm)
 
 
@@ -600,9 +596,6 @@ def _build_fine_meshes(cfg: SceneConfig, tasks: list[Task], log) -> None:
 
     Done once before the solves so that MPI groups never generate the same file twice.
     """
-    from ._fenics import MPI
-    from .meshing import build_fine_mesh
-
     seen = set()
     for t in tasks:
         if t.point in seen:

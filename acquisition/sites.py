@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ddenrich.descriptors import site_descriptor, stamping_frame
+
 __all__ = [
     "Segmentation",
     "segment_sites",
@@ -205,8 +207,6 @@ def segment_sites(
         Bad shapes, k larger than the number of distinct descriptors, a group
         restriction without ``allowed``, or a restriction that leaves no vertex.
     """
-    from ddenrich.descriptors import site_descriptor, stamping_frame
-
     X = _array(points, "points", (None, 3))
     V = _array(volumes, "volumes", (X.shape[0],))
     P = _array(surface_points, "surface_points", (None, 3))

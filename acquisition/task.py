@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from ddenrich.database import Example
@@ -34,9 +35,16 @@ from ddenrich.descriptors import (
     site_descriptor,
     stamping_frame,
 )
+from ddenrich.runtime._coupling import CoarseConstraints
+from ddenrich.runtime._surface import closest_on_triangles
 
 from ._rows import index_of_rows
+from ._schema import to_dict
+from .coarse import CoarseModel, patch_nodes, scene_coupling
 from .config import SceneConfig, scene_hash
+from .meshing import build_fine_mesh, mesh_arrays
+from .solve import eval_at_points, solve_fine
+from .stamps import make_stamp
 
 __all__ = ["Task", "FineResult", "CoarseState", "example_keys", "solve_task_fine", "coarse_counterparts",
            "build_examples", "run_task", "fine_cache_path", "vertex_to_quadrature",
@@ -165,8 +173,6 @@ class FineResult:
 
     def save(self, path: Path) -> None:
         """Write to ``path`` (HDF5; atomically: a temporary file renamed into place)."""
-        import h5py
-
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
@@ -188,8 +194,6 @@ class FineResult:
 
     @classmethod
     def load(cls, path: Path) -> "FineResult":
-        import h5py
-
         with h5py.File(path, "r") as f:
             meta = json.loads(f.attrs["meta"])
             arrays = {k: f[k][()] for k in ("point", "normal", "fine_point", "surface_points", "surface_triangles",
@@ -211,7 +215,6 @@ class FineResult:
 def fine_cache_path(cfg: SceneConfig, task: Task) -> Path:
     """``<output>/fine/<digest>.h5``: the digest of the fine physics and the task's contact and loads."""
     pattern = task.pattern_of(cfg)
-    from ._schema import to_dict
 
     inputs = {"scene": scene_hash(cfg, *FINE_INPUTS), "kind": pattern.kind, "params": to_dict(pattern.params),
               "point": [float(x) for x in task.point], "normal": [float(x) for x in task.normal],
@@ -222,8 +225,6 @@ def fine_cache_path(cfg: SceneConfig, task: Task) -> Path:
 
 def _project_on_surface(p: np.ndarray, points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """The closest point of a triangulated surface to ``p``."""
-    from ddenrich.runtime._surface import closest_on_triangles
-
     d2, bary = closest_on_triangles(p, points[triangles[:, 0]], points[triangles[:, 1]], points[triangles[:, 2]])
     k = int(np.argmin(d2))
     return bary[k] @ points[triangles[k]]
@@ -250,9 +251,6 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
     -------
     FineResult on comm rank 0, None elsewhere.
     """
-    from .meshing import build_fine_mesh, mesh_arrays
-    from .solve import eval_at_points, solve_fine
-
     path = fine_cache_path(cfg, task)
     hit = None
     if comm.rank == 0 and cache and path.exists():
@@ -339,11 +337,6 @@ def coarse_counterparts(fine: FineResult, cfg: SceneConfig, model, *, comm=None)
     :meth:`~ddenrich.acquisition.coarse.CoarseModel.solve_constraints` (linear model) or as
     Dirichlet values (``tool`` / ``patch`` with a nonlinear coarse model).
     """
-    from ddenrich.runtime._coupling import CoarseConstraints
-
-    from .coarse import patch_nodes, scene_coupling
-    from .solve import eval_at_points
-
     coupling = scene_coupling(cfg)
     surface = model.coarse_surface
     out = []
@@ -381,8 +374,6 @@ def build_examples(task: Task, fine: FineResult, coarse: list[CoarseState], cfg:
     both in the co-rotated frame R B (R: the MLS rotation of the coarse state at p), so
     that the runtime's ``R_p B Psi`` gives back the stored field at the example's own state.
     """
-    from .stamps import make_stamp
-
     rec = obj.record
     pattern = task.pattern_of(cfg)
     p = np.asarray(fine.point)
@@ -396,7 +387,6 @@ def build_examples(task: Task, fine: FineResult, coarse: list[CoarseState], cfg:
                               "wall_time": float(sum(c.time for c in coarse)),
                               "constrained": [int(c.constrained) for c in coarse]}
     by_load = {_load_of(st["params"], task.kind): i for i, st in enumerate(fine.steps)}
-    from ._schema import to_dict
 
     examples = []
     for key, load in zip(task.keys, task.loads):
@@ -453,8 +443,6 @@ def run_task(task: Task, cfg: SceneConfig, obj, coarse_mesh, comm, *, log=None, 
     here when not given; pass one to reuse its factorisation across tasks). ``cache``:
     use the fine-solve cache (default ``output.fine_cache``).
     """
-    from .coarse import CoarseModel
-
     t0 = time.perf_counter()
     model = model if model is not None else CoarseModel(coarse_mesh.data, cfg)
     need_nodes = cfg.coarse.effective_coupling == "patch"

@@ -12,12 +12,16 @@ writer removes. One writer at a time is enforced with an ``flock`` on ``<path>.l
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
+import json
 import os
 import platform
+import resource
 import shutil
 import uuid
 from collections.abc import Iterator
+from importlib import metadata
 from pathlib import Path
 
 import h5py
@@ -54,9 +58,6 @@ _ROOM_SLACK = 2**20
 
 def record_bytes(record) -> int:
     """A generous estimate of what one record adds to the HDF5 file (arrays, JSON, headers)."""
-    import dataclasses
-    import json
-
     total = 16 * 2**10  # the group, its attributes and B-tree nodes
     for f in dataclasses.fields(record):
         v = getattr(record, f.name)
@@ -75,8 +76,6 @@ def ensure_room(path: Path, need: int, what: str) -> None:
     issues #914, #1775). ``need`` is the size the file at ``path`` will reach. Raises
     OSError naming the folder; nothing has been written.
     """
-    import resource
-
     path = Path(path)
     grow = need - (path.stat().st_size if path.exists() else 0)
     free = shutil.disk_usage(path.parent).free
@@ -90,11 +89,9 @@ def ensure_room(path: Path, need: int, what: str) -> None:
 
 
 def _ddenrich_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
-        return version("ddenrich")
-    except PackageNotFoundError:
+        return metadata.version("ddenrich")
+    except metadata.PackageNotFoundError:
         return "unknown"
 
 

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ddenrich.database import ExampleDatabase
 from ddenrich.descriptors import (
     SiteDescriptor,
     deformation_descriptor,
@@ -104,8 +105,6 @@ class Enricher:
         StaleModelError
             Examples were added or removed after the fit (and not ``allow_stale``).
         """
-        from ddenrich.database import ExampleDatabase
-
         with ExampleDatabase.open(os.fspath(path), "r") as db:
             stored = db.read_model()
             if stored is None:

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ddenrich.database import ExampleDatabase
 from ddenrich.descriptors import deformation_length, site_length
 
 from ._coupling import coupling_from_scene
@@ -178,8 +179,6 @@ class ExampleSet:
         ValueError
             Examples that do not share one stamp grid, window or descriptor orders.
         """
-        from ddenrich.database import ExampleDatabase
-
         if isinstance(database, ExampleDatabase):
             return cls._from_open(database, object, pattern)
         with ExampleDatabase.open(database, "r") as db:

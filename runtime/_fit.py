@@ -37,6 +37,8 @@ import warnings
 
 import numpy as np
 
+from ddenrich.database import ExampleDatabase
+
 from ._errors import EmptyExampleSetError, NotFittedError, SingularKernelError, StaleModelError, as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights, normalized, width_coefficient
@@ -516,7 +518,6 @@ class KernelWidths:
         params = self._validated()
         if isinstance(database, ExampleSet):
             return self._fit(database, params)
-        from ddenrich.database import ExampleDatabase
 
         if isinstance(database, ExampleDatabase):
             self._fit(ExampleSet.from_database(database), params)
@@ -550,7 +551,6 @@ class KernelWidths:
             were added or removed since, or the model was fitted to other examples); fit again.
         """
         self._check_fitted()
-        from ddenrich.database import ExampleDatabase
 
         if isinstance(database, ExampleDatabase):
             self._write_model(database)

@@ -105,7 +105,12 @@ LIGHT = {
 #: Function-level imports still to hoist, in modules edited on other branches at the
 #: time of writing: (importer, imported module). Each entry must still match an import;
 #: remove an entry once its import is at module top.
-PENDING: frozenset[tuple[str, str]] = frozenset()
+PENDING: frozenset[tuple[str, str]] = frozenset({
+    # descriptors/_mls.py (two functions): _hermite is light and imports nothing back
+    ("ddenrich.descriptors._mls", "ddenrich.descriptors._hermite"),
+    # acquisition/contact.py: contact imports ufl at module top and is heavy anyway
+    ("ddenrich.acquisition.contact", "ddenrich.acquisition._fenics"),
+})
 
 
 @dataclass(frozen=True)

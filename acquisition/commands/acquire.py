@@ -6,6 +6,9 @@ K/r groups that solve their share of the examples in parallel; rank 0 writes.
 
 from __future__ import annotations
 
+from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError
+from ..config import load_scene
+
 HELP = "solve the scene's examples (fine contact + coarse counterpart) into its database"
 
 
@@ -24,8 +27,6 @@ def add_args(parser) -> None:
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError
-    from ..config import load_scene
     from ..pipeline import acquire, parse_shard
 
     try:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from ..config import load_scene
+
 HELP = "validate a scene config and print it with every default filled in"
 DESCRIPTION = (
     "Validate a scene config (every key, type and value; unknown keys are answered with the "
@@ -18,8 +20,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..config import load_scene
-
     cfg = load_scene(args.scene)
     if cfg.object.shape == "mesh":
         from ..pipeline import check_inputs

@@ -9,8 +9,16 @@ dent pressed into the surface at the contact (``--dent``).
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
+
+import numpy as np
+
+from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import ContactError, Enricher
+
+from ..cli import UsageError
 
 NAME = "enrich"
 HELP = "enrich a few frames with the fitted model and write the offsets (.npz)"
@@ -49,8 +57,6 @@ def synthetic_dent(points, contacts, normals, depth: float, width: float):
 
     ``u(x) = -sum_c depth exp(-|x - p_c|^2 / (2 width^2)) n_c`` (length units); (M, 3).
     """
-    import numpy as np
-
     u = np.zeros_like(points)
     for p, n in zip(contacts, normals):
         g = np.exp(-((points - p) ** 2).sum(axis=1) / (2.0 * width * width))
@@ -60,10 +66,6 @@ def synthetic_dent(points, contacts, normals, depth: float, width: float):
 
 def _check_numbers(args) -> None:
     """Command-line numbers: finite (argparse's float accepts 'nan' and 'inf'), a width > 0."""
-    import math
-
-    from ..cli import UsageError
-
     for option, values in (("--contact", [v for c in args.contact or () for v in c]), ("--slide", args.slide or ()),
                            ("--dent", () if args.dent is None else (args.dent,)),
                            ("--width", () if args.width is None else (args.width,))):
@@ -77,8 +79,6 @@ def load_displacement(path: Path):
     """The array of a --displacement .npy file (its dtype, shape and values are checked by
     ``bound.enrich``). A missing file raises FileNotFoundError, an unreadable one (not .npy,
     pickled objects) ValueError, both naming the option."""
-    import numpy as np
-
     if not path.is_file():
         raise FileNotFoundError(f"--displacement: expected a .npy file of shape (M, 3), got {str(path)!r}, "
                                 "which does not exist")
@@ -90,13 +90,6 @@ def load_displacement(path: Path):
 
 
 def run(args) -> int:
-    import numpy as np
-
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import ContactError, Enricher
-
-    from ..cli import UsageError
-
     db_path = Path(args.db)
     if not db_path.exists():
         raise FileNotFoundError(f"database {str(db_path)!r} does not exist")

@@ -10,8 +10,18 @@ stability guard's record (where lambda was raised to bound the coefficient ampli
 
 from __future__ import annotations
 
+import argparse
+import math
 import time
 from pathlib import Path
+
+from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import KernelWidths
+
+from ..cli import UsageError
+from ..config import load_scene
+from ..render import plot_error_surface
+from ..sites import apply_transfer_floor
 
 NAME = "fit"
 HELP = "fit the kernel widths by leave-one-out and store the blending model in the database"
@@ -29,9 +39,6 @@ _FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid"
 
 def _number(kind, test, expected: str):
     """An argparse type: ``kind(text)`` that passes ``test``, else the option's own error."""
-    import argparse
-    import math
-
     def convert(text: str):
         try:
             value = kind(text)
@@ -67,13 +74,9 @@ def add_args(parser) -> None:
 
 def _settings(args) -> tuple[Path, dict, bool]:
     """(database path, KernelWidths keywords, figures wanted) from the target and the options."""
-    from ..cli import UsageError
-
     target = Path(args.target)
     figures = True
     if target.suffix.lower() == ".toml":
-        from ..config import load_scene
-
         cfg = load_scene(target)
         db_path = cfg.database_path
         fit = {k: getattr(cfg.fit, k) for k in _FIT_KEYS + ("transfer_floor",)}
@@ -86,7 +89,6 @@ def _settings(args) -> tuple[Path, dict, bool]:
             raise FileNotFoundError(f"database {str(target)!r} does not exist")
         db_path = target
         fit = {}
-        from ddenrich.database import ExampleDatabase
 
         with ExampleDatabase.open(db_path, "r") as db:
             scene = db.scene or {}
@@ -113,11 +115,6 @@ def _settings(args) -> tuple[Path, dict, bool]:
 
 
 def run(args) -> int:
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import KernelWidths
-
-    from ..sites import apply_transfer_floor
-
     db_path, fit, figures = _settings(args)
     if args.sigma_rho is not None or getattr(args, "no_transfer_floor", False):
         fit["transfer_floor"] = False  # an explicit range is taken as given

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ..config import load_scene
+
 HELP = "store a captured or modelled deformed surface as an example (provenance 'imported')"
 DESCRIPTION = (
     "Computes the detail of a deformed surface (a scan registered to the rest surface, or a "
@@ -22,7 +24,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..config import load_scene
     from ..imported import _vec, import_example
 
     contact = _vec(args.contact, "--contact")  # UsageError (exit 2) when not X,Y,Z

@@ -9,6 +9,10 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
+
+from ddenrich.database import ExampleDatabase
+
 HELP = "print an example database's contents: scene, versions, objects, examples, model, failures"
 DESCRIPTION = (
     "Print a summary of an example database (HDF5): the scene and package versions it was made "
@@ -25,8 +29,6 @@ def add_args(parser) -> None:
 
 
 def _example_row(ex) -> dict:
-    import numpy as np
-
     solver = ex.solver
     return {
         "key": ex.key, "object": ex.object, "pattern": ex.pattern, "status": ex.status,
@@ -139,8 +141,6 @@ def format_text(s: dict) -> str:
 
 
 def run(args) -> int:
-    from ddenrich.database import ExampleDatabase
-
     with ExampleDatabase.open(args.db, "r") as db:
         s = collect(db, examples=args.examples, failed=args.failed)
     if args.json:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ddenrich.database import merge_databases
+
 HELP = "join the databases of shards of one scene (acquire --shard i/n) into one"
 DESCRIPTION = (
     "Merge example databases of the same scene (same scene config and schema version) into a new "
@@ -18,8 +20,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ddenrich.database import merge_databases
-
     r = merge_databases(args.output, args.inputs, overwrite=args.overwrite)
     total = sum(r.examples.values())
     print(f"{r.output}: merged {len(r.inputs)} databases: {total} examples "

@@ -2,6 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
+
+from ddenrich.database import ExampleDatabase
+
+from ..cli import UsageError
+from ..config import load_scene
+
 HELP = "mesh a scene: the coarse mesh and the fine mesh of each acquisition point"
 DESCRIPTION = (
     "Write <output>/meshes/coarse.msh and fine-<tag>.msh for each acquisition point, print "
@@ -27,8 +36,6 @@ def add_args(parser) -> None:
 
 
 def _parse_point(text: str):
-    from ..cli import UsageError
-
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
@@ -41,10 +48,6 @@ def _parse_point(text: str):
 def _database_points(cfg):
     """Acquisition points stored in the scene's database, if there is one with them."""
     if not cfg.database_path.is_file():
-        return []
-    try:
-        from ddenrich.database import ExampleDatabase
-    except ImportError:
         return []
     try:
         with ExampleDatabase.open(cfg.database_path, "r") as db:
@@ -66,9 +69,6 @@ def _check_points(cfg, given) -> None:
     to the trimmed faces of a generated shape (a face's projection counts only inside the
     face, else its edges and corners), or to the faceted surface of a user mesh.
     """
-    import numpy as np
-
-    from ..cli import UsageError
     from ..meshing import _boundary_triangles, _build_geometry, _distance_to_triangles, _gmsh_model
 
     limit = 0.25 * cfg.mesh.coarse_size
@@ -89,8 +89,6 @@ def _check_points(cfg, given) -> None:
 
 def _distance_to_faces(gmsh, faces, p) -> float:
     """Distance from p to the union of the (trimmed) OCC faces: faces, their edges, corners."""
-    import numpy as np
-
     best = np.inf
 
     def project(dim, tag):
@@ -116,8 +114,6 @@ def _distance_to_faces(gmsh, faces, p) -> float:
 
 def _surface_nodes(coarse):
     """Coordinates (S, 3) of the coarse mesh's boundary vertices (on every rank)."""
-    import numpy as np
-
     from ..meshing import _boundary_triangles, mesh_arrays
 
     nodes, tets = mesh_arrays(coarse.mesh, all_ranks=True)
@@ -126,8 +122,6 @@ def _surface_nodes(coarse):
 
 def _snap(surface, point):
     """The surface vertex nearest to ``point`` (how sites.points are snapped)."""
-    import numpy as np
-
     return tuple(map(float, surface[np.argmin(np.linalg.norm(surface - np.asarray(point), axis=1))]))
 
 
@@ -139,7 +133,6 @@ def _top_point(surface):
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..config import load_scene
     from ..meshing import build_coarse_mesh, build_fine_mesh, write_xdmf
     from ..pipeline import check_inputs
 
@@ -161,8 +154,6 @@ def run(args) -> int:
         for tag, p in points:
             meshes.append(build_fine_mesh(cfg, p, args.out, comm, tag=tag, verbose=args.verbose, force=args.force))
         if args.uniform and not cfg.mesh.uniform_fine:
-            import dataclasses
-
             ucfg = dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, uniform_fine=True))
             meshes.append(build_fine_mesh(ucfg, points[0][1], args.out, comm, verbose=args.verbose, force=args.force))
     if cfg.output.paraview:

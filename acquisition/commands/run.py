@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from ..cli import UsageError
+from ..config import load_scene
+
 HELP = "run the whole pipeline on a scene (mesh, segment, acquire, fit, runtime demo, report)"
 DESCRIPTION = (
     "Meshes the scene, segments its surface, solves the examples (resuming what an earlier run "
@@ -19,8 +22,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..cli import UsageError
-    from ..config import load_scene
     from ..job import run_job
 
     if args.frames is not None and args.frames < 1:

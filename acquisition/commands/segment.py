@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
+from ..config import load_scene
+
 HELP = "segment the coarse surface into site regions and choose the acquisition points"
 DESCRIPTION = (
     "Builds (or reuses) the scene's coarse mesh, evaluates the site descriptor at every "
@@ -31,7 +35,6 @@ def add_args(parser) -> None:
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..config import load_scene
     from ..pipeline import check_inputs, open_database, prepare_object
 
     cfg = load_scene(args.scene)
@@ -86,8 +89,6 @@ def run(args) -> int:
 
 
 def _record_summary(rec, k: int) -> str:
-    import numpy as np
-
     sizes = np.bincount(rec.labels, minlength=k)
     lines = [f"{'region':>6} {'vertices':>8}"] + [f"{r:>6} {int(n):>8}" for r, n in enumerate(sizes)]
     lines += ["", f"{'point':>5} {'region':>6} {'vertex':>7}  position"]

@@ -38,6 +38,7 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.descriptors import DescriptorWarning
 from ddenrich.runtime import ExampleSet
 
+from .._fenics import MPI
 from ..pipeline import Task, acquire, example_keys, open_database, prepare_object, run_task
 from ._scenes import point_scene, scene_folder, settings_digest
 
@@ -151,7 +152,6 @@ def acquire_points(base, out_dir: Path, points, patterns, *, changes=None, heade
     restart = not sidecar.is_file() or sidecar.read_text() != digest
     if restart and cfg.database_path.exists():
         log(f"  {cfg.database_path}: made with other settings; starting it again")
-    from .._fenics import MPI
 
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -180,8 +180,6 @@ def acquire_points(base, out_dir: Path, points, patterns, *, changes=None, heade
 
 def acquire_scene(cfg, root: Path, *, log=print):
     """Acquire a scene (resuming) in its settings folder; returns (config, database path, summary)."""
-    from .._fenics import MPI
-
     _, cfg = scene_folder(cfg, root)
     summary = acquire(cfg, comm=MPI.COMM_SELF, progress=False, log=_quiet)
     if summary.interrupted:
@@ -234,8 +232,6 @@ def solve_points(cfg, points, *, root: Path | None = None, normals=None, axes=No
         One example per load of every task ("ok", or "failed" with the solver's
         diagnostics), in task order; ``attrs["site"]`` is the index into ``points``.
     """
-    from .._fenics import MPI
-
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     t0 = time.perf_counter()
     if root is None:

@@ -30,8 +30,11 @@ import numpy as np
 from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths, loo_residuals, sample_stamp
 
+from .._fenics import MPI
 from ..job import fit_stage
+from ..meshing import build_coarse_mesh, mesh_arrays
 from ..pipeline import vertex_to_quadrature
+from ..simulate import CoarseSimulator
 from ..sites import apply_transfer_floor
 from ._acquire import acquire_scene, describe_load, site_of
 from ._figures import figure, save
@@ -227,10 +230,6 @@ class RuntimeCheck:
     """
 
     def __init__(self, enricher, cfg, record):
-        from .._fenics import MPI
-        from ..meshing import build_coarse_mesh, mesh_arrays
-        from ..simulate import CoarseSimulator
-
         t0 = time.perf_counter()
         self.enricher = enricher
         self.cfg = cfg

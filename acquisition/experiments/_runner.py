@@ -19,9 +19,13 @@ import platform
 import shutil
 import time
 import tomllib
+import warnings
 from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from .._schema import ConfigError, Registry, option, parse, to_dict
 from ._report import config_digest, format_table, render_readme, stamp_reading
@@ -142,8 +146,6 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
 
 
 def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
     out = {"python": platform.python_version()}
     for pkg in ("ddenrich", "numpy", "h5py", "scipy", "scikit-learn", "dolfinx-solver-real", "gmsh"):
         try:
@@ -154,8 +156,6 @@ def _versions() -> dict[str, str]:
 
 
 def _jsonable(v):
-    import numpy as np
-
     if isinstance(v, dict):
         return {str(k): _jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -246,8 +246,6 @@ def stored_results(path: str | Path, *, docs: Path | None = None) -> tuple[Path,
     Issues a :class:`StaleResultsWarning` when the stored results were computed with
     another config than the file's now (see :func:`._report.config_digest`).
     """
-    import warnings
-
     cfg = load_experiment(path)
     name = cfg.name or Path(path).stem
     folder = (Path(docs) if docs is not None else Path(cfg.output)) / name

@@ -43,8 +43,10 @@ import numpy as np
 
 from ddenrich.descriptors import boundary_surface, mesh_quadrature
 
+from .._fenics import MPI
 from .._schema import ConfigError
 from ..config import load_scene, parse_scene, scene_hash
+from ..meshing import build_coarse_mesh, mesh_arrays
 from ..pipeline import _layer_density  # the pipeline's per-cell layer densities (it has no public name)
 
 __all__ = [
@@ -355,9 +357,6 @@ def coarse_scene(cfg, out_dir, *, log=None) -> CoarseScene:
         Folder of ``coarse.msh`` (reused when its inputs are unchanged).
     log : callable, optional
     """
-    from .._fenics import MPI
-    from ..meshing import build_coarse_mesh, mesh_arrays
-
     t0 = time.perf_counter()
     sm = build_coarse_mesh(cfg, out_dir=out_dir, comm=MPI.COMM_SELF)
     nodes, tets = mesh_arrays(sm.mesh)

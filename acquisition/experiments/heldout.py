@@ -25,7 +25,20 @@ from typing import Any
 
 import numpy as np
 
+from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import Enricher
+
+from .._fenics import MPI
 from .._schema import option
+from ..coarse import CoarseModel
+from ..config import load_scene, parse_scene
+from ..heldout import Yardstick, draw_contacts, heldout_task
+from ..job import fit_stage
+from ..meshing import build_coarse_mesh, mesh_arrays
+from ..pipeline import acquire, prepare_object
+from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
+from ..simulate import CoarseSimulator
+from ..task import build_examples, coarse_counterparts, solve_task_fine
 from ._runner import EXPERIMENTS, Context, Result, Table
 
 __all__ = ["HeldoutParams", "run"]
@@ -49,8 +62,6 @@ class HeldoutParams:
 
 def _override(cfg, changes: dict):
     """The scene with dotted keys replaced, validated like a file."""
-    from ..config import parse_scene
-
     if changes is None:
         return cfg
     if not isinstance(changes, dict):
@@ -89,20 +100,6 @@ SUMMARY_COLUMNS = ["group", "contacts", "ratio median", "ratio p90", "ratio wors
 @EXPERIMENTS.register("heldout", params=HeldoutParams,
                       doc="enrichment at unseen contacts against direct fine solves, per coupling and stamp kind")
 def run(params: HeldoutParams, ctx: Context) -> Result:
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import Enricher
-
-    from .._fenics import MPI
-    from ..coarse import CoarseModel
-    from ..config import load_scene
-    from ..heldout import Yardstick, draw_contacts, heldout_task
-    from ..job import fit_stage
-    from ..meshing import build_coarse_mesh, mesh_arrays
-    from ..pipeline import acquire, prepare_object
-    from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
-    from ..simulate import CoarseSimulator
-    from ..task import build_examples, coarse_counterparts, solve_task_fine
-
     t_start = time.perf_counter()
     base = load_scene(ctx.resolve(params.scene))
     base = _override(base, {**(params.set or {}), "scene.output": str(ctx.out_dir / "scene")})

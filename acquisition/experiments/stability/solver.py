@@ -14,6 +14,7 @@ import numpy as np
 
 from ..._schema import ConfigError
 from ...config import load_scene
+from ...contact import hertz_force
 from .._acquire import solve_points
 from .._figures import figure, save
 from .._runner import Context, Table
@@ -151,8 +152,6 @@ def probe_poisson_ratio(params: StabilityParams, ctx: Context) -> ProbeResult:
     detail stamp of P1 / P2 are compared with it; Hertz's half-space force
     (``contact.hertz_force``, E of the outermost material) is given for scale.
     """
-    from ...contact import hertz_force  # ufl: loaded with the solver
-
     res = ProbeResult()
     base = solver_scene(params, ctx, name="poisson")
     depth = _depth(params, base)

@@ -11,7 +11,11 @@ import numpy as np
 
 from ddenrich.descriptors import boundary_surface
 
+from ..._fenics import MPI
+from ...coarse import detail, solve_coarse
+from ...meshing import build_coarse_mesh, build_fine_mesh, mesh_arrays
 from ...pipeline import index_of_rows
+from ...solve import solve_fine
 from ...stamps import make_stamp
 from .._acquire import press
 from .._figures import figure, save
@@ -82,11 +86,6 @@ def _solve(params, ctx, state, size: float, degree: int, *, uniform: bool = Fals
     result is cached in ``<output>/solves/<label>/solve.npz`` with the scene's settings (a
     rerun with the same settings solves nothing and reports the stored times).
     """
-    from ..._fenics import MPI
-    from ...coarse import detail, solve_coarse
-    from ...meshing import build_coarse_mesh, build_fine_mesh, mesh_arrays
-    from ...solve import solve_fine
-
     key = (round(size, 9), degree, uniform)
     cache = state.setdefault("solves", {})
     if key in cache:
