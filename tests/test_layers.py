@@ -452,3 +452,167 @@ def test_light_layers_and_modules_import_no_heavy_library(tree):
 def test_every_light_entry_names_a_module(tree):
     for entry in LIGHT:
         assert any(_light_reason(name, {entry: ""}) is not None for name in tree.files), entry
+
+
+# ------------------------------------------------------- a fake package: each fault seen
+
+#: A small package with every layer, clean: no check reports anything.
+CLEAN = {
+    "descriptors/__init__.py": "from ._base import flatten\n",
+    "descriptors/_base.py": "import math\n\nimport numpy as np\n\n\ndef flatten(x):\n    return np.ravel(x)\n",
+    "database/__init__.py": "import h5py\n\nfrom ddenrich.descriptors import flatten\n",
+    "runtime/__init__.py": "from ._fit import fit\n",
+    "runtime/_fit.py": (
+        "from ddenrich.database import flatten\n\n\n"
+        "def fit():\n    try:\n        import threadpoolctl\n    except ImportError:\n        threadpoolctl = None\n"
+    ),
+    "acquisition/__init__.py": "from ._schema import ConfigError\n",
+    "acquisition/_schema.py": "class ConfigError(ValueError):\n    pass\n",
+    "acquisition/_fenics.py": "from mpi4py import MPI\nimport dolfinx\n",
+    "acquisition/solve.py": "from ddenrich.runtime import fit\n\nfrom ._fenics import MPI, dolfinx\n",
+    "acquisition/sites.py": "def cluster():\n    from sklearn.cluster import KMeans\n",
+    "acquisition/cli.py": "from ._schema import ConfigError\n",
+    "acquisition/commands/__init__.py": "",
+    "acquisition/commands/run.py": (
+        "from typing import TYPE_CHECKING\n\nfrom ..cli import ConfigError\nfrom ..sites import cluster\n\n"
+        "if TYPE_CHECKING:\n    from ..solve import fit\n\n\n"
+        "def run(args):\n    from ..solve import fit  # heavy: lazy in a light module\n"
+    ),
+    "acquisition/experiments/__init__.py": "EXPERIMENTS = {}\n",
+    "acquisition/experiments/demo.py": "from ..solve import fit\nfrom . import EXPERIMENTS\n",
+    "acquisition/commands/experiment.py": "from ..experiments import EXPERIMENTS\n",
+}
+
+#: The fake package's light modules.
+FAKE_LIGHT = {"ddenrich.descriptors.": "", "ddenrich.database.": "", "ddenrich.runtime.": "",
+              "ddenrich.acquisition": "", "ddenrich.acquisition.cli": "",
+              "ddenrich.acquisition.commands.": ""}
+
+
+def fake_tree(base: Path, changes: dict[str, str] | None = None) -> Tree:
+    """Write :data:`CLEAN` updated by ``changes`` (path -> source) below ``base`` and scan it."""
+    for rel, source in {**CLEAN, **(changes or {})}.items():
+        path = base / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(textwrap.dedent(source))
+    return scan(PACKAGES, base)
+
+
+def all_faults(tree: Tree, pending: frozenset = frozenset()) -> list[str]:
+    return (layer_violations(tree) + cycle_violations(tree) + lazy_violations(tree, FAKE_LIGHT, pending)
+            + stale_pending(tree, pending) + light_violations(tree, FAKE_LIGHT))
+
+
+def test_the_clean_fake_package_has_no_fault(tmp_path):
+    tree = fake_tree(tmp_path)
+    assert not all_faults(tree), _report(all_faults(tree))
+    assert heavy_libraries(tree, "ddenrich.acquisition.experiments.demo") == {"dolfinx", "mpi4py"}
+    assert heavy_libraries(tree, "ddenrich.acquisition.commands.run") == set()
+
+
+def test_a_cycle_is_reported_with_its_members_and_lines(tmp_path):
+    tree = fake_tree(tmp_path, {
+        "acquisition/meshing.py": "from ._fenics import dolfinx\nfrom .shapes import SHAPES\n",
+        "acquisition/shapes.py": "SHAPES = {}\n\n\ndef build():\n    from .meshing import read\n",
+    })
+    faults = cycle_violations(tree)
+    assert len(faults) == 1, _report(faults)
+    assert "ddenrich.acquisition.meshing, ddenrich.acquisition.shapes" in faults[0]
+    assert "meshing.py:2: from .shapes import SHAPES" in faults[0]
+    assert "shapes.py:5: from .meshing import read" in faults[0]
+    # the function-level half is a fault of its own: shapes is not a light module
+    assert any("shapes.py:5" in f for f in lazy_violations(tree, FAKE_LIGHT))
+
+
+def test_a_three_module_cycle_at_module_level(tmp_path):
+    tree = fake_tree(tmp_path, {
+        "database/_a.py": "from . import _b\n",
+        "database/_b.py": "from ._c import x\n",
+        "database/_c.py": "from ddenrich.database._a import y\nx = 1\n",
+    })
+    faults = cycle_violations(tree)
+    assert len(faults) == 1, _report(faults)
+    assert faults[0].startswith("import cycle among ddenrich.database._a, ddenrich.database._b, ddenrich.database._c")
+
+
+def test_a_type_checking_import_closes_no_cycle(tmp_path):
+    tree = fake_tree(tmp_path, {
+        "acquisition/solve.py": CLEAN["acquisition/solve.py"] + (
+            "from typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n    from .commands.run import run\n"),
+    })
+    assert not cycle_violations(tree)
+    assert not layer_violations(tree)
+
+
+@pytest.mark.parametrize("rel, source, expected", [
+    ("database/_store.py", "from ddenrich.runtime import fit\n",
+     "ddenrich.database._store (_store.py:1: from ddenrich.runtime import fit): the database layer imports the runtime layer"),
+    ("descriptors/_site.py", "import numpy as np\n\n\ndef f():\n    from ..database import flatten\n",
+     "ddenrich.descriptors._site (_site.py:5: from ..database import flatten): the descriptors layer imports the database layer"),
+    ("runtime/_model.py", "from ddenrich.acquisition._schema import ConfigError\n",
+     "(_model.py:1: from ddenrich.acquisition._schema import ConfigError): the runtime layer imports the acquisition library layer"),
+    ("acquisition/job.py", "from .commands.run import run\n",
+     "ddenrich.acquisition.job (job.py:1: from .commands.run import run): the acquisition library layer imports the CLI layer"),
+    ("acquisition/job.py", "from . import cli\n",
+     "(job.py:1: from . import cli): the acquisition library layer imports the CLI layer"),
+    ("acquisition/job.py", "from .experiments import demo\n",
+     "(job.py:1: from .experiments import demo): the acquisition library layer imports the experiments layer"),
+    ("acquisition/experiments/demo.py", "import ddenrich.acquisition.commands.run\n",
+     "(demo.py:1: import ddenrich.acquisition.commands.run): the experiments layer imports the CLI layer"),
+])
+def test_an_arrow_against_the_layers_is_reported(tmp_path, rel, source, expected):
+    faults = layer_violations(fake_tree(tmp_path, {rel: source}))
+    assert len(faults) == 1 and expected in faults[0], _report(faults)
+
+
+@pytest.mark.parametrize("rel, source, expected", [
+    # an own light module inside a function, in a module that is not light
+    ("acquisition/job.py", "def f():\n    from .sites import cluster\n",
+     "ddenrich.acquisition.job (job.py:2: from .sites import cluster): ddenrich's own modules are imported at module top"),
+    # an own heavy module inside a function, in a module that is not light
+    ("acquisition/job.py", "def f():\n    from ._fenics import MPI\n",
+     "(job.py:2: from ._fenics import MPI): ddenrich's own modules are imported at module top"),
+    # an own light module inside a function of a light module
+    ("acquisition/commands/run.py", "def run(args):\n    from ..sites import cluster\n",
+     "(run.py:2: from ..sites import cluster): ddenrich.acquisition.sites imports no heavy library at module level"),
+    # numpy (or the standard library) inside a function
+    ("acquisition/job.py", "def f():\n    import numpy as np\n",
+     "(job.py:2: import numpy as np): only the heavy libraries"),
+    ("runtime/_fit.py", "def f():\n    import json\n",
+     "(_fit.py:2: import json): only the heavy libraries"),
+])
+def test_a_function_level_import_the_rule_refuses_is_reported(tmp_path, rel, source, expected):
+    faults = lazy_violations(fake_tree(tmp_path, {rel: source}), FAKE_LIGHT)
+    assert len(faults) == 1 and expected in faults[0], _report(faults)
+
+
+def test_pending_entries_excuse_an_import_and_stale_ones_are_reported(tmp_path):
+    tree = fake_tree(tmp_path, {"acquisition/job.py": "def f():\n    from .sites import cluster\n"})
+    entry = ("ddenrich.acquisition.job", "ddenrich.acquisition.sites")
+    assert not lazy_violations(tree, FAKE_LIGHT, frozenset({entry}))
+    assert not stale_pending(tree, frozenset({entry}))
+    stale = stale_pending(tree, frozenset({entry, ("ddenrich.acquisition.job", "ddenrich.acquisition.solve")}))
+    assert len(stale) == 1 and "ddenrich.acquisition.job -> ddenrich.acquisition.solve" in stale[0]
+
+
+@pytest.mark.parametrize("rel, source, expected", [
+    ("descriptors/_site.py", "import h5py\n",
+     "ddenrich.descriptors._site (_site.py:1: import h5py): descriptors imports only the standard library and numpy"),
+    ("descriptors/_site.py", "def f():\n    import scipy.special\n",
+     "(_site.py:2: import scipy.special): descriptors imports only the standard library and numpy"),
+    ("database/_store.py", "def f():\n    from sklearn.cluster import KMeans\n",
+     "(_store.py:2: from sklearn.cluster import KMeans): database imports only the standard library and h5py, numpy"),
+    ("runtime/_model.py", "import threadpoolctl\n",
+     "(_model.py:1: import threadpoolctl): threadpoolctl is optional; import it inside the function"),
+    ("runtime/_model.py", "import matplotlib.pyplot as plt\n",
+     "runtime imports only the standard library and h5py, numpy, threadpoolctl"),
+    # a light module reaching dolfinx through a module-level import of a heavy module
+    ("acquisition/commands/run.py", "from ..solve import fit\n",
+     "ddenrich.acquisition.commands.run must stay light () but loads dolfinx, mpi4py at import"),
+    # ... or through its parent package
+    ("acquisition/commands/__init__.py", "from .._fenics import MPI\n",
+     "ddenrich.acquisition.commands must stay light () but loads dolfinx, mpi4py at import"),
+])
+def test_a_heavy_import_in_a_light_module_is_reported(tmp_path, rel, source, expected):
+    faults = light_violations(fake_tree(tmp_path, {rel: source}), FAKE_LIGHT)
+    assert any(expected in f for f in faults), _report(faults)
