@@ -39,6 +39,7 @@ fake package with each fault and check that it is reported.
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 import textwrap
 from dataclasses import dataclass
@@ -106,9 +107,11 @@ LIGHT = {
 #: time of writing: (importer, imported module). Each entry must still match an import;
 #: remove an entry once its import is at module top.
 PENDING: frozenset[tuple[str, str]] = frozenset({
-    # descriptors/_mls.py (two functions): _hermite is light and imports nothing back
+    # descriptors/_mls.py, two functions (the runtime and descriptors branch): _hermite
+    # imports neither _mls nor anything heavy, so it can go to the top
     ("ddenrich.descriptors._mls", "ddenrich.descriptors._hermite"),
-    # acquisition/contact.py: contact imports ufl at module top and is heavy anyway
+    # acquisition/contact.py, one function (the solver branch): contact imports ufl at its
+    # top, so it is heavy already and _fenics can go to the top
     ("ddenrich.acquisition.contact", "ddenrich.acquisition._fenics"),
 })
 
@@ -140,10 +143,9 @@ class Import:
 
 @dataclass(frozen=True)
 class Tree:
-    """The scanned source: module name -> file, which modules are packages, the imports."""
+    """The scanned source: module name -> file, and every import."""
 
     files: dict[str, Path]
-    packages: frozenset[str]
     imports: tuple[Import, ...]
     root: str  # the distribution's name, "ddenrich"
 
@@ -186,7 +188,6 @@ class _ImportVisitor(ast.NodeVisitor):
         self.depth -= 1
 
     visit_AsyncFunctionDef = visit_FunctionDef
-    visit_Lambda = visit_FunctionDef
 
     def visit_If(self, node):
         if _is_type_checking(node.test):
@@ -218,14 +219,13 @@ def scan(folders: dict[str, str], base: Path, root: str = "ddenrich") -> Tree:
     files: dict[str, Path] = {}
     for folder, package in folders.items():
         files.update(module_names(base / folder, package))
-    packages = frozenset(name for name, path in files.items() if path.name == "__init__.py")
     imports: list[Import] = []
     for name, path in files.items():
         source = path.read_text()
-        visitor = _ImportVisitor(name, name in packages, path, source.splitlines(), set(files))
+        visitor = _ImportVisitor(name, path.name == "__init__.py", path, source.splitlines(), set(files))
         visitor.visit(ast.parse(source, filename=str(path)))
         imports.extend(visitor.found)
-    return Tree(files, packages, tuple(imports), root)
+    return Tree(files, tuple(imports), root)
 
 
 # ---------------------------------------------------------------------------- the rules
@@ -447,6 +447,28 @@ def test_pending_function_level_imports_still_exist(tree):
 def test_light_layers_and_modules_import_no_heavy_library(tree):
     faults = light_violations(tree)
     assert not faults, _report(faults)
+
+
+def test_help_and_check_run_with_the_heavy_libraries_blocked():
+    """What the static rules promise for the CLI, run: ``ddenrich --help`` (every command
+    module, found by name) and ``ddenrich check`` load none of :data:`LAZY`."""
+    code = textwrap.dedent(f"""
+        import contextlib, io, sys
+        class Block:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in {sorted(LAZY)!r}:
+                    raise ImportError(f"{{name}} is blocked in this test")
+        sys.meta_path.insert(0, Block())
+        from ddenrich.acquisition import cli
+        with contextlib.redirect_stdout(io.StringIO()) as out:
+            codes = [cli.main(["--help"]), cli.main(["check", {str(ROOT / "configs" / "pillow-small.toml")!r}])]
+        assert codes == [0, 0], (codes, out.getvalue())
+        assert "valid scene" in out.getvalue(), out.getvalue()
+        print(sorted(m for m in sys.modules if m.split(".")[0] in {sorted(LAZY)!r}))
+    """)
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
 
 
 def test_every_light_entry_names_a_module(tree):
