@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import ddenrich.descriptors as descriptors
+from ddenrich.database import ExampleDatabase
 from ddenrich.descriptors import site_descriptor
 from ddenrich.descriptors._frame import FRAME_RULES, blended_frame
 
@@ -98,8 +99,6 @@ class Enricher:
         StaleModelError
             Examples were added or removed after the fit (and not ``allow_stale``).
         """
-        from ddenrich.database import ExampleDatabase
-
         with ExampleDatabase.open(os.fspath(path), "r") as db:
             stored = db.read_model()
             if stored is None:

@@ -10,8 +10,18 @@ stability guard's record (where lambda was raised to bound the coefficient ampli
 
 from __future__ import annotations
 
+import argparse
+import math
 import time
 from pathlib import Path
+
+from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import KernelWidths
+
+from ..cli import UsageError
+from ..config import load_scene
+from ..render import plot_error_surface
+from ..sites import apply_transfer_floor
 
 NAME = "fit"
 HELP = "fit the kernel widths by leave-one-out and store the blending model in the database"
@@ -29,9 +39,6 @@ _FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid"
 
 def _number(kind, test, expected: str):
     """An argparse type: ``kind(text)`` that passes ``test``, else the option's own error."""
-    import argparse
-    import math
-
     def convert(text: str):
         try:
             value = kind(text)
@@ -67,13 +74,9 @@ def add_args(parser) -> None:
 
 def _settings(args) -> tuple[Path, dict, bool]:
     """(database path, KernelWidths keywords, figures wanted) from the target and the options."""
-    from ..cli import UsageError
-
     target = Path(args.target)
     figures = True
     if target.suffix.lower() == ".toml":
-        from ..config import load_scene
-
         cfg = load_scene(target)
         db_path = cfg.database_path
         fit = {k: getattr(cfg.fit, k) for k in _FIT_KEYS + ("transfer_floor",)}
@@ -86,7 +89,6 @@ def _settings(args) -> tuple[Path, dict, bool]:
             raise FileNotFoundError(f"database {str(target)!r} does not exist")
         db_path = target
         fit = {}
-        from ddenrich.database import ExampleDatabase
 
         with ExampleDatabase.open(db_path, "r") as db:
             scene = db.scene or {}
@@ -112,86 +114,7 @@ def _settings(args) -> tuple[Path, dict, bool]:
     return db_path, fit, figures
 
 
-def plot_error_surface(kw, path: Path, *, title: str = "") -> Path:
-    """Draw ``kw.loo_errors_`` over the (sigma_u, sigma_rho) grid as a log-log colour map.
-
-    Parameters
-    ----------
-    kw : KernelWidths
-        Fitted.
-    path : pathlib.Path
-        The PNG to write (its folder is created).
-
-    Returns
-    -------
-    pathlib.Path
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    err = np.asarray(kw.loo_errors_, dtype=float)
-    shown = np.ma.masked_invalid(np.where(np.isfinite(err) & (err > 0), np.log10(np.where(err > 0, err, 1.0)), np.nan))
-    fig, ax = plt.subplots(figsize=(6.4, 5.6), dpi=120)
-    try:
-        mesh = ax.pcolormesh(kw.grid_u_, kw.grid_rho_, shown, shading="nearest", cmap="viridis")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel(r"$\sigma_u$")
-        ax.set_ylabel(r"$\sigma_\rho$")
-        notes = []
-        lam_grid = getattr(kw, "regularization_grid_", None)
-        bound = getattr(kw, "max_amplification", None)
-        if lam_grid is not None and kw.blend == "rbf":
-            raised = np.asarray(lam_grid) > kw.regularization * (1 + 1e-12)
-            if raised.any():  # hatched: lambda raised by the guard to keep the amplification <= bound
-                ax.contourf(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5, 1.5], colors="none",
-                            hatches=["////"])
-                ax.contour(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5], colors="white",
-                           linewidths=0.8)
-            if bound is not None:
-                notes.append(f"stability guard: coefficient amplification <= {bound:g}; hatched: lambda raised "
-                             f"above {kw.regularization:g} ({int(raised.sum())} of {raised.size} points)")
-                notes.append(f"chosen: lambda {kw.regularization_:.3g}, amplification {kw.amplification_:.3g}")
-            else:
-                notes.append(f"no stability guard: amplification {kw.amplification_:.3g} at the chosen widths")
-        ax.plot([kw.sigma_u_], [kw.sigma_rho_], marker="*", color="red", markersize=14, linestyle="none",
-                label=f"chosen: LOO {kw.loo_error_:.3g}")
-        finite = np.isfinite(err)
-        if finite.any():
-            a, b = np.unravel_index(np.argmin(np.where(finite, err, np.inf)), err.shape)
-            if (kw.grid_rho_[a], kw.grid_u_[b]) != (kw.sigma_rho_, kw.sigma_u_):
-                ax.plot([kw.grid_u_[b]], [kw.grid_rho_[a]], marker="o", color="orange", markersize=8,
-                        linestyle="none", label=f"LOO minimum {err[a, b]:.3g}")
-        if not finite.all():
-            notes.append("blank: singular (inf)")
-        fig.colorbar(mesh, ax=ax, label="log10 leave-one-out RMS stamp error")
-        ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
-        kernel = getattr(kw, "kernel", "chordal")
-        score = getattr(kw, "score", "loo")
-        if score == "runtime" and getattr(kw, "top_k", None) is not None:
-            notes.append(f"chosen by LOO + top-{kw.top_k} truncation error at the keys "
-                         f"({kw.top_k_error_:.3g} there)")
-        ax.set_title(title or f"leave-one-out error, {kw.n_examples_} examples\n({kw.blend}, {kw.metric}, "
-                     f"{kernel} kernel)", fontsize=9)
-        if notes:
-            fig.text(0.01, 0.01, "\n".join(notes), fontsize=6.5, va="bottom", ha="left")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.tight_layout(rect=(0, 0.02 + 0.025 * len(notes), 1, 1))
-        fig.savefig(path)
-    finally:
-        plt.close(fig)
-    return path
-
-
 def run(args) -> int:
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import KernelWidths
-
-    from ..sites import apply_transfer_floor
-
     db_path, fit, figures = _settings(args)
     if args.sigma_rho is not None or getattr(args, "no_transfer_floor", False):
         fit["transfer_floor"] = False  # an explicit range is taken as given

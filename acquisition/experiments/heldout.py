@@ -25,9 +25,20 @@ from typing import Any
 
 import numpy as np
 
-from ddenrich.runtime import CoarseSurface
+from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import CoarseSurface, Enricher
 
+from .._fenics import MPI
 from .._schema import in_range, option
+from ..coarse import CoarseModel
+from ..config import load_scene, parse_scene
+from ..heldout import Yardstick, draw_contacts, heldout_task, phase_sensitivity
+from ..job import fit_stage
+from ..meshing import build_coarse_mesh, mesh_arrays
+from ..pipeline import acquire, prepare_object
+from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
+from ..simulate import CoarseSimulator
+from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
 from ._runner import EXPERIMENTS, Context, Result, Table
 
 __all__ = ["HeldoutParams", "run"]
@@ -55,8 +66,6 @@ class HeldoutParams:
 
 def _override(cfg, changes: dict):
     """The scene with dotted keys replaced, validated like a file."""
-    from ..config import parse_scene
-
     if changes is None:
         return cfg
     if not isinstance(changes, dict):
@@ -95,20 +104,6 @@ SUMMARY_COLUMNS = ["group", "contacts", "ratio median", "ratio p90", "ratio wors
 @EXPERIMENTS.register("heldout", params=HeldoutParams,
                       doc="enrichment at unseen contacts against direct fine solves, per coupling and stamp kind")
 def run(params: HeldoutParams, ctx: Context) -> Result:
-    from ddenrich.database import ExampleDatabase
-    from ddenrich.runtime import Enricher
-
-    from .._fenics import MPI
-    from ..coarse import CoarseModel
-    from ..config import load_scene
-    from ..heldout import Yardstick, draw_contacts, heldout_task
-    from ..job import fit_stage
-    from ..meshing import build_coarse_mesh, mesh_arrays
-    from ..pipeline import acquire, prepare_object
-    from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
-    from ..simulate import CoarseSimulator
-    from ..task import build_examples, coarse_counterparts, solve_task_fine
-
     t_start = time.perf_counter()
     base = load_scene(ctx.resolve(params.scene))
     base = _override(base, {**(params.set or {}), "scene.output": str(ctx.out_dir / "scene")})
@@ -209,10 +204,6 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
 
 def _phase_table(params, base, info, coarse, comm, ctx) -> Table:
     """The phase sensitivity of every variant's coupling (acquisition/heldout.py)."""
-    from ..coarse import CoarseModel
-    from ..heldout import phase_sensitivity
-    from ..task import Task, example_keys, solve_task_fine
-
     record = info.record
     surface = CoarseSurface(record.surface_points, record.surface_normals, record.surface_triangles)
     pattern = base.patterns[0]
