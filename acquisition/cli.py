@@ -30,19 +30,20 @@ from importlib.metadata import PackageNotFoundError, version
 
 from ._schema import ConfigError, UsageError
 
-#: Subcommands in the order `--help` lists them; each is commands/<module>.py.
+#: Subcommands in the order `--help` lists them: name -> (module commands/<module>.py, one-line help).
+#: Only the module of the command that runs is imported (``ddenrich --help`` imports none).
 COMMANDS = {
-    "run": "run",
-    "mesh": "mesh",
-    "segment": "segment",
-    "acquire": "acquire",
-    "import-example": "import_example",
-    "merge": "merge",
-    "fit": "fit",
-    "enrich": "enrich",
-    "experiment": "experiment",
-    "inspect": "inspect",
-    "check": "check",
+    "run": ("run", "run the whole pipeline on a scene (mesh, segment, acquire, fit, runtime demo, report)"),
+    "mesh": ("mesh", "mesh a scene: the coarse mesh and the fine mesh of each acquisition point"),
+    "segment": ("segment", "segment the coarse surface into site regions and choose the acquisition points"),
+    "acquire": ("acquire", "solve the scene's examples (fine contact + coarse counterpart) into its database"),
+    "import-example": ("import_example", "store a captured or modelled deformed surface as an example (provenance 'imported')"),
+    "merge": ("merge", "join the databases of shards of one scene (acquire --shard i/n) into one"),
+    "fit": ("fit", "fit the kernel widths by leave-one-out and store the blending model in the database"),
+    "enrich": ("enrich", "enrich a few frames with the fitted model and write the offsets (.npz)"),
+    "experiment": ("experiment", "run an experiment described by a TOML file (configs/experiments/*.toml)"),
+    "inspect": ("inspect", "print an example database's contents: scene, versions, objects, examples, model, failures"),
+    "check": ("check", "validate a scene config and print it with every default filled in"),
 }
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -78,30 +79,34 @@ def fault_of(err: BaseException) -> Fault | None:
     return next((f for f in FAULTS if isinstance(err, f.errors)), None)
 
 
-def _available_commands() -> dict[str, object]:
-    mods = {}
-    for name, module in COMMANDS.items():
-        try:
-            mods[name] = importlib.import_module(f"{__package__}.commands.{module}")
-        except ModuleNotFoundError as err:
-            if err.name == f"{__package__}.commands.{module}":
-                continue  # not built yet
-            raise
-    return mods
+def _command_module(name: str):
+    """The module of subcommand ``name`` (imported on demand)."""
+    return importlib.import_module(f"{__package__}.commands.{COMMANDS[name][0]}")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported and gets its arguments (the others
+    are listed with their help line, which is all ``ddenrich --help`` shows)."""
     parser = argparse.ArgumentParser(
         prog="ddenrich",
         description="Offline example generation and training for data-driven deformation enrichment.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, mod in _available_commands().items():
-        p = sub.add_parser(name, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
+    for name, (_, help_line) in COMMANDS.items():
+        if name != command:
+            sub.add_parser(name, help=help_line)
+            continue
+        mod = _command_module(name)
+        p = sub.add_parser(name, help=help_line, description=getattr(mod, "DESCRIPTION", help_line))
         mod.add_args(p)
         p.set_defaults(_run=mod.run)
     return parser
+
+
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first argument that is one), or None."""
+    return next((a for a in argv if a in COMMANDS), None)
 
 
 def _version() -> str:
@@ -125,7 +130,8 @@ def _error(text: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as done:  # argparse: --help, --version (0) or a bad argument (2, already printed)

@@ -1,1 +1,2 @@
-"""One module per ``ddenrich`` subcommand: NAME, HELP, add_args(parser), run(args) -> int."""
+"""One module per ``ddenrich`` subcommand: ``add_args(parser)``, ``run(args) -> int`` and optionally
+``DESCRIPTION``; its name and one-line help are in ``ddenrich.acquisition.cli.COMMANDS``."""

@@ -9,7 +9,6 @@ from __future__ import annotations
 from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError
 from ..config import load_scene
 
-HELP = "solve the scene's examples (fine contact + coarse counterpart) into its database"
 
 
 def add_args(parser) -> None:

@@ -6,7 +6,6 @@ import json
 
 from ..config import load_scene
 
-HELP = "validate a scene config and print it with every default filled in"
 DESCRIPTION = (
     "Validate a scene config (every key, type and value; unknown keys are answered with the "
     "nearest valid one) and print it with every default filled in. For a user mesh "

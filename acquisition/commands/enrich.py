@@ -21,7 +21,6 @@ from ddenrich.runtime import ContactError, Enricher
 from ..cli import UsageError
 
 NAME = "enrich"
-HELP = "enrich a few frames with the fitted model and write the offsets (.npz)"
 DESCRIPTION = (
     "Load the fitted model of DB (see `ddenrich fit`), bind one of its objects and enrich "
     "contact frames: at --contact X Y Z (repeat for several simultaneous contacts), at surface "

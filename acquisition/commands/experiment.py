@@ -18,7 +18,6 @@ from pathlib import Path
 from .._schema import UsageError
 from ..experiments import EXPERIMENTS, load_all, render_stored, restamp_reading, run_experiment
 
-HELP = "run an experiment described by a TOML file (configs/experiments/*.toml)"
 
 
 def add_args(parser) -> None:

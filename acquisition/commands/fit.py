@@ -24,7 +24,6 @@ from ..render import plot_error_surface
 from ..sites import apply_transfer_floor
 
 NAME = "fit"
-HELP = "fit the kernel widths by leave-one-out and store the blending model in the database"
 DESCRIPTION = (
     "Leave-one-out cross-validation of the kernel widths (sigma_rho, sigma_u) of the blending "
     "weights on a log grid (Rippa's closed form for the RBF blend), then the folded model at the "

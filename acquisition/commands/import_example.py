@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from ..config import load_scene
 
-HELP = "store a captured or modelled deformed surface as an example (provenance 'imported')"
 DESCRIPTION = (
     "Computes the detail of a deformed surface (a scan registered to the rest surface, or a "
     "modelled one; any meshio format) against the coarse solve of the same tool displacement, "

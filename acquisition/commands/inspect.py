@@ -13,7 +13,6 @@ import numpy as np
 
 from ddenrich.database import ExampleDatabase
 
-HELP = "print an example database's contents: scene, versions, objects, examples, model, failures"
 DESCRIPTION = (
     "Print a summary of an example database (HDF5): the scene and package versions it was made "
     "with, the objects (quadrature and surface sizes, regions), the examples by pattern and status, "

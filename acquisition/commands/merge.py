@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from ddenrich.database import merge_databases
 
-HELP = "join the databases of shards of one scene (acquire --shard i/n) into one"
 DESCRIPTION = (
     "Merge example databases of the same scene (same scene config and schema version) into a new "
     "database OUT. Objects must agree; an example found in several inputs is kept once when the "

@@ -11,7 +11,6 @@ from ddenrich.database import ExampleDatabase
 from ..cli import UsageError
 from ..config import load_scene
 
-HELP = "mesh a scene: the coarse mesh and the fine mesh of each acquisition point"
 DESCRIPTION = (
     "Write <output>/meshes/coarse.msh and fine-<tag>.msh for each acquisition point, print "
     "their cells, vertices and P1/P2 vector DOFs. Points: --point (repeatable), else the "

@@ -5,7 +5,6 @@ from __future__ import annotations
 from ..cli import UsageError
 from ..config import load_scene
 
-HELP = "run the whole pipeline on a scene (mesh, segment, acquire, fit, runtime demo, report)"
 DESCRIPTION = (
     "Meshes the scene, segments its surface, solves the examples (resuming what an earlier run "
     "finished), fits the kernel widths, enriches a sliding contact with ddenrich.runtime and writes "

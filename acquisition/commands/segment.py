@@ -13,7 +13,6 @@ import numpy as np
 
 from ..config import load_scene
 
-HELP = "segment the coarse surface into site regions and choose the acquisition points"
 DESCRIPTION = (
     "Builds (or reuses) the scene's coarse mesh, evaluates the site descriptor at every "
     "surface vertex in its own frame, clusters the vertices with k-means (k from "
