@@ -29,6 +29,7 @@ import h5py
 import numpy as np
 
 from ddenrich.database import Example
+from ddenrich.database._records import to_jsonable
 from ddenrich.descriptors import (
     boundary_surface,
     deformation_descriptor,
@@ -460,13 +461,5 @@ def run_task(task: Task, cfg: SceneConfig, obj, coarse_mesh, comm, *, log=None, 
 
 
 def _jsonable(value):
-    """Plain JSON types (numpy arrays and scalars converted)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    return value
+    """Plain JSON types (numpy arrays and scalars converted; NaN kept, as JSON text allows)."""
+    return to_jsonable(value, "fine result", allow_nan=True)
