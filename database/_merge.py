@@ -10,9 +10,10 @@ import h5py
 
 from . import _layout as L
 from ._errors import MergeConflictError
+from ._file import _check_folder, _remove_stray_temporaries, _write_new_file
 from ._lock import WriterLock
 from ._records import differing_fields, dumps
-from ._store import ExampleDatabase, _check_folder, _remove_stray_temporaries, _write_new_file
+from ._store import ExampleDatabase
 
 __all__ = ["merge_databases", "MergeReport"]
 

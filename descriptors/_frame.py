@@ -1,4 +1,12 @@
-"""The stamping frame B (paper §4.4, docs/METHOD.md §5), with a recorded rule."""
+"""The stamping frame B (paper §4.4, docs/METHOD.md §5), with a recorded rule.
+
+:func:`stamping_frame` (descriptors in any frame) and :func:`stamping_frame_from_vectors`
+(flat world-frame vectors, the runtime's path), their argument checks, and the rules of mode
+"switch": :func:`frame_rule` (one contact point, the one implementation) with the odd
+signature that fixes the deformation rule's sign. Mode "blend" is
+:mod:`ddenrich.descriptors._frame_blend`; the tangent-plane pieces both modes use are
+:mod:`ddenrich.descriptors._tangent`.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +17,14 @@ import numpy as np
 
 from . import _base
 from ._deformation import DeformationDescriptor
+from ._frame_blend import blended_frame
 from ._site import SiteDescriptor
+from ._tangent import REST_NORM, _cross, _frame_from_axis, _reference_tangent, _unfolding
 from ._tensor import rotate_flat
 from ._validation import as_positive_float
 
-__all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "blended_frame",
-           "FRAME_RULES", "FRAME_MODES"]
+__all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "FRAME_RULES",
+           "FRAME_MODES"]
 
 #: The rules ``stamping_frame`` records: the three of mode "switch" in the order they are
 #: tried, then the one that only mode "blend" uses (the drag).
@@ -22,19 +32,6 @@ FRAME_RULES = ("site", "deformation", "reference", "drag")
 #: "switch": the first well-defined rule decides (a discontinuity at each threshold);
 #: "blend": the rules' directions blended with smooth confidence weights (:func:`blended_frame`).
 FRAME_MODES = ("switch", "blend")
-#: Confidence bands of mode "blend" (smoothstep from the first value to the second):
-#: tau (site rule) in threshold * SITE_BAND; |P delta| / |delta| (the tangential share of the
-#: tool's motion delta: a drag) in DRAG_BAND; the relative eigen-gap of the in-plane structure
-#: tensor in AXIS_BAND. A press slid over the face of a gmsh pillow mesh shows tau 0.013-0.016
-#: and eigen-gaps 0.025-0.075 (mesh noise); drags of 5-20 mm at 15 mm depth have
-#: |P delta| / |delta| = 0.32-0.8 and gaps 0.07-0.51 (tests/acquisition/test_continuity.py,
-#: docs/METHOD.md §5).
-SITE_BAND = (1.0, 4.0)
-DRAG_BAND = (0.05, 0.15)
-AXIS_BAND = (0.1, 0.2)
-#: ||mu|| at or below this (mu is dimensionless) counts as the rest state (the same
-#: default as ``deformation_distance``'s eps).
-REST_NORM = 1e-12
 
 
 def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False, mode="switch",
@@ -290,132 +287,6 @@ def frame_rule(n, rho0, rho1, mu, ranks, threshold):
     return _frame_from_axis(a1, n), 2
 
 
-def _smoothstep(x: float, lo: float, hi: float) -> float:
-    """0 for x <= lo, 1 for x >= hi, 3 s^2 - 2 s^3 between (C^1)."""
-    if x <= lo:
-        return 0.0
-    if x >= hi:
-        return 1.0
-    s = (x - lo) / (hi - lo)
-    return s * s * (3.0 - 2.0 * s)
-
-
-def _wrap(angle: float) -> float:
-    """The angle in (-pi, pi]."""
-    return angle - 2.0 * math.pi * math.ceil((angle - math.pi) / (2.0 * math.pi))
-
-
-def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
-    """The stamping frame of mode "blend": rule directions blended by smooth confidences.
-
-    Four tangent directions, each with a confidence w in [0, 1] (smoothstep over the bands
-    :data:`SITE_BAND`, :data:`DRAG_BAND`, :data:`AXIS_BAND`):
-
-    1. drag: ``d_t = P delta / |P delta|`` with delta the tool's motion since first contact
-       (P = I - n n^T), ``w_t`` of ``|P delta| / |delta|``: a press has none, a drag is
-       exact and continuous in the contact, the same at acquisition and at run time;
-    2. site: ``d_s = P rho_1 / |P rho_1|``, ``w_s`` of tau = ``|P rho_1| / rho_0`` over
-       ``threshold * SITE_BAND`` (the paper's rule);
-    3. deformation axis: the principal axis of the in-plane structure tensor of mu (rule 2
-       of :func:`frame_rule`), ``w_a`` of its relative eigen-gap; of its two directions the
-       one nearer the blend so far (an axis has no sign of its own that survives mesh
-       noise: the odd signature of a press is noise, that of a drag only 0.05-0.18 of |mu|);
-    4. the reference: the tangential part of the world x axis, turning smoothly to the y
-       axis as the normal approaches +-x (:func:`_smooth_reference`; rule 3 of
-       :func:`frame_rule` switches at once at |n_x| = 1/sqrt 2).
-
-    The blend works on angles in the tangent plane, from the lowest priority up: starting
-    at the reference's angle, it turns by ``w_a`` of the way to the axis, then by ``w_s`` of
-    the way to the site's direction, then by ``w_t`` of the way to the drag (a drag has the
-    last word: its detail follows the drag direction, so examples dragged one way serve
-    every direction at a site of the same kind; the site descriptor, written in that frame,
-    tells where the edges lie relative to the drag). A confidence of 1 gives that rule's
-    direction exactly; between, b_x turns continuously -- also between opposite directions,
-    where a sum of vectors would cancel.
-
-    Each turn takes the shorter way and the axis the direction nearer the blend so far, so
-    b_x is continuous in the inputs except where an angle to turn through crosses pi, or the
-    axis is perpendicular to the blend, while that weight is strictly between 0 and 1. No
-    continuous rule can avoid such a set (blending a direction that turns once around with
-    a fixed one must pass through a cancellation). ``fallback`` (a sliding contact's
-    previous b_x) settles those choices within :data:`MARGIN` of a tie -- the axis'
-    direction and the sense of each turn nearer the previous frame (hysteresis) -- so that
-    b_x follows the contact continuously through them; away from ties the result is the
-    same as without it, the frame the examples were made with.
-
-    Returns
-    -------
-    B : ndarray of shape (3, 3)
-    code : int
-        Index into FRAME_RULES of the term with the largest share ("drag", "site",
-        "deformation", "reference").
-    """
-    a1 = _reference_tangent(n)
-    a2 = _cross(n, a1)
-    ref = _smooth_reference(n)
-    theta = math.atan2(float(ref @ a2), float(ref @ a1))
-    # the reference that settles every ambiguity (an axis' direction, the sense of a turn
-    # between opposite directions): the previous frame when tracking, else the blend so far
-    previous = None
-    if fallback is not None:
-        f = np.asarray(fallback, dtype=np.float64)
-        f = f - float(f @ n) * n
-        if math.sqrt(float(f @ f)) > 1e-9:
-            previous = math.atan2(float(f @ a2), float(f @ a1))
-
-    def turn_towards(theta, target, w):
-        # the shorter way, unless the two ways are within MARGIN of a tie and the other one
-        # keeps b_x nearer the previous frame (hysteresis: a static contact keeps the
-        # stateless frame, a sliding one does not flip at the tie)
-        turn = _wrap(target - theta)
-        if previous is not None and math.pi - abs(turn) < MARGIN:
-            other = turn - math.copysign(2.0 * math.pi, turn)
-            if abs(_wrap(theta + w * other - previous)) < abs(_wrap(theta + w * turn - previous)):
-                turn = other
-        return theta + w * turn
-
-    w_s = w_t = w_a = 0.0
-    if mu is not None and len(ranks) and mu.size:
-        largest = float(np.abs(mu).max())
-        if largest > 0:
-            m = mu * (1.0 / largest)
-            if largest * math.sqrt(float(m @ m)) > REST_NORM:
-                unfolded = m[_unfolding(tuple(ranks))]
-                t1, t2 = a1 @ unfolded, a2 @ unfolded
-                p, q, r = float(t1 @ t1), float(t1 @ t2), float(t2 @ t2)
-                if p + r > 0:
-                    w_a = _smoothstep(math.hypot(p - r, 2.0 * q) / (p + r), *AXIS_BAND)
-                    if w_a > 0:  # of the axis' two directions, the one nearer the blend so far
-                        axis = 0.5 * math.atan2(2.0 * q, p - r)
-                        gap = abs(_wrap(axis - theta))
-                        if gap > 0.5 * math.pi:
-                            axis, gap = axis + math.pi, math.pi - gap
-                        if previous is not None and 0.5 * math.pi - gap < MARGIN:  # near the tie: the one
-                            other = axis + math.pi  # that keeps b_x nearer the previous frame
-                            if abs(_wrap(theta + w_a * _wrap(other - theta) - previous)) < abs(
-                                    _wrap(theta + w_a * _wrap(axis - theta) - previous)):
-                                axis = other
-                        theta = turn_towards(theta, axis, w_a)
-    if rho1 is not None and rho0 is not None and rho0 > 0:
-        tangential = rho1 - float(rho1 @ n) * n
-        length = math.sqrt(float(tangential @ tangential))
-        w_s = _smoothstep(length / rho0, threshold * SITE_BAND[0], threshold * SITE_BAND[1])
-        if w_s > 0:
-            theta = turn_towards(theta, math.atan2(float(tangential @ a2), float(tangential @ a1)), w_s)
-    if motion is not None:
-        t = np.asarray(motion, dtype=np.float64)
-        size = math.sqrt(float(t @ t))
-        if size > 0:
-            tt = t - float(t @ n) * n
-            w_t = _smoothstep(math.sqrt(float(tt @ tt)) / size, *DRAG_BAND)
-            if w_t > 0:
-                theta = turn_towards(theta, math.atan2(float(tt @ a2), float(tt @ a1)), w_t)
-    rest = (1 - w_t) * (1 - w_s)
-    shares = (w_t, (1 - w_t) * w_s, rest * w_a, rest * (1 - w_a))
-    code = (3, 0, 1, 2)[int(np.argmax(shares))]
-    return _frame_from_axis(math.cos(theta) * a1 + math.sin(theta) * a2, n), code
-
-
 def odd_signature(mu, ranks, e, n):
     """Sum of the components of mu (flat, world) written in the frame [e, n x e, n] that have
     an odd number of tangential indices (0 or 1); e unit and normal to n.
@@ -472,79 +343,6 @@ def _odd_mask(ranks):
     mask = np.concatenate(out) if out else np.zeros(0)
     mask.setflags(write=False)
     return mask
-
-
-@functools.cache
-def _unfolding(ranks):
-    """Index (3, W) into a flat vector (moments of ``ranks``) whose columns are every
-    moment's unfolding along every index slot: column block (moment, slot) row a holds the
-    components with index a in that slot (the other indices in order)."""
-    blocks, start = [], 0
-    for rank in ranks:
-        flat = np.arange(3**rank).reshape((3,) * rank) + start
-        for slot in range(rank):
-            blocks.append(np.moveaxis(flat, slot, 0).reshape(3, -1))
-        start += 3**rank
-    index = np.concatenate(blocks, axis=1) if blocks else np.zeros((3, 0), dtype=np.intp)
-    index.setflags(write=False)
-    return index
-
-
-def _reference_tangent(n):
-    """Tangential part of e_x (or e_y where |n_x| > 1/sqrt(2)), normalised; n (3,) unit.
-
-    With that axis a and c = a . n (|c| <= 1/sqrt(2) by the choice), |a - c n| = sqrt(1 - c^2).
-    """
-    use_y = abs(float(n[0])) > _SQRT_HALF
-    c = float(n[1]) if use_y else float(n[0])
-    t = n * -c
-    t[1 if use_y else 0] += 1.0
-    t *= 1.0 / math.sqrt(1.0 - c * c)
-    return t
-
-
-#: Mode "blend": within this angle (rad) of a tie (an axis perpendicular to the blend, a turn
-#: of pi), a tracked contact keeps the choice nearer its previous frame.
-MARGIN = math.radians(30.0)
-#: Mode "blend"'s reference turns from the x axis to the y axis as |n_x| goes over this band.
-_REFERENCE_BAND = (0.9, 0.99)
-
-
-def _smooth_reference(n):
-    """The reference direction of mode "blend": ``P e_x + s P e_y`` normalised, s the smoothstep
-    of |n_x| over :data:`_REFERENCE_BAND` (P = I - n n^T): the tangential x axis, turning
-    continuously to the y axis near the poles n = +-e_x where P e_x vanishes (rule 3 of
-    :func:`frame_rule` switches at |n_x| = 1/sqrt 2 at once)."""
-    nx = float(n[0])
-    t = -nx * n
-    t[0] += 1.0
-    s = _smoothstep(abs(nx), *_REFERENCE_BAND)
-    if s > 0:
-        ty = -float(n[1]) * n
-        ty[1] += 1.0
-        t = t + s * ty
-    return t * (1.0 / math.sqrt(float(t @ t)))
-
-
-def _frame_from_axis(b_x, n):
-    """[b_x, n x b_x, n] with b_x re-orthogonalised against n and normalised; (3, 3)."""
-    b_x = b_x - float(b_x @ n) * n
-    b_x *= 1.0 / math.sqrt(float(b_x @ b_x))
-    B = np.empty((3, 3))
-    B[:, 0] = b_x
-    B[:, 1] = _cross(n, b_x)
-    B[:, 2] = n
-    return B
-
-
-_SQRT_HALF = math.sqrt(0.5)
-
-
-def _cross(a, b):
-    """a x b for two 3-vectors (numpy.cross costs ~10 numpy calls)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule):

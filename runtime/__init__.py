@@ -19,8 +19,9 @@ Public API (docs/INTERFACES.md, docs/ARCHITECTURE.md §6):
 Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.database`.
 """
 
+from ._bound import ROTATIONS, BoundEnricher, EnrichResult
 from ._coupling import COUPLINGS, CoarseConstraints, CoarseSurface, Coupling, tool_motion
-from ._enricher import ROTATIONS, BoundEnricher, EnrichResult, Enricher
+from ._enricher import Enricher
 from ._errors import (
     ContactError,
     EmptyExampleSetError,
@@ -30,8 +31,9 @@ from ._errors import (
     StaleModelError,
 )
 from ._examples import ExampleSet
-from ._fit import KernelWidths, loo_errors, loo_residuals
+from ._fit import KernelWidths
 from ._kernel import KERNELS, METRICS
+from ._loo import loo_errors, loo_residuals
 from ._model import BLENDS, BlendModel
 from ._stamps import sample_stamp, stamp_coordinates
 

@@ -1,363 +1,31 @@
-"""Kernel widths by leave-one-out cross-validation (docs/METHOD.md §10).
+"""Kernel widths by leave-one-out cross-validation (docs/METHOD.md §10): :class:`KernelWidths`.
 
-For each (sigma_rho, sigma_u) on a log grid, every example's stamp is predicted from the
-other N - 1 examples and the masked RMS stamp error is scored:
-
-    RMS(sigma_rho, sigma_u) = sqrt( sum_i sum_{g in mask_i} |Psi^(-i)(g) - Psi_i(g)|^2
-                                    / sum_i |mask_i| )
-
-(the RMS length of the error vector over every covered node of every held-out stamp; the
-prediction is the run-time blend of the others with every weight, i.e. without top_k).
-
-**rbf** -- Rippa's closed form: with ``A = Phi + lambda I`` and ``C = A^-1 Psi`` the
-leave-one-out residuals are ``e_i = C_i / (A^-1)_ii`` (one factorisation per grid point
-instead of N). The identity holds for any lambda: the prediction from the others,
-``sum_{j != i} Phi_ij c^(-i)_j`` with ``(A without row/column i) c^(-i) = Psi without i``,
-leaves ``Psi_i - prediction = C_i / (A^-1)_ii``.
-**shepard** -- the residual is ``(I - W) Psi`` with W the row-normalised Phi without its
-diagonal.
-
-Both are ``E = B Psi`` for an N x N matrix B; the masked sums ``sum_g m_ig |E_ig|^2`` are
-evaluated on a compressed Psi: nodes are grouped by which examples cover them, and each
-group's columns are reduced by a QR factorisation to at most N columns (an orthogonal
-change of basis, so the sums are unchanged and no Gram matrix squares the conditioning).
-``method="brute"`` refits the model N times per grid point instead (the check).
-
-Two additions to plain leave-one-out (docs/METHOD.md §7.3, §10.3): the **stability guard**
-(``max_amplification``) raises lambda per grid point until the folded coefficient stamps are
-at most that many times the largest example stamp (both methods then use that lambda), and
-the widths are chosen by the leave-one-out error **plus** the top-k truncation error at the
-examples' own keys (``score="runtime"``), i.e. by what the run-time blend computes.
+``KernelWidths.fit`` scores every (sigma_rho, sigma_u) of a log grid with the leave-one-out
+error of :func:`~ddenrich.runtime._loo.loo_surface` (Rippa's closed form or brute force, the
+stability guard per grid point), chooses the widths by that error **plus** the top-k
+truncation error at the examples' own keys (``score="runtime"``, docs/METHOD.md §10.3), i.e.
+by what the run-time blend computes, and folds the model there; ``save`` stores it.
 """
 
 from __future__ import annotations
 
-import contextlib
 import warnings
 
 import numpy as np
 
 from ddenrich.database import ExampleDatabase
 
-from ._errors import EmptyExampleSetError, NotFittedError, SingularKernelError, StaleModelError, as_positive_float
+from ._errors import NotFittedError, SingularKernelError, StaleModelError, as_positive_float
 from ._examples import ExampleSet
-from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights, normalized, width_coefficient
-from ._model import (
-    BLENDS,
-    TIE_TOLERANCE,
-    DEFAULT_MAX_AMPLIFICATION,
-    BlendModel,
-    KernelSpectrum,
-    _check_choice,
-    _check_top_k,
-    check_amplification,
-    compress_rows,
-    stable_regularization,
-    stamp_scale,
-)
+from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS
+from ._loo import _at_least_two, loo_surface
+from ._model import BLENDS, BlendModel, _check_choice, _check_top_k
+from ._spectrum import DEFAULT_MAX_AMPLIFICATION, check_amplification
 
-__all__ = ["KernelWidths", "loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals", "SCORES"]
+__all__ = ["KernelWidths", "SCORES"]
 
 #: What KernelWidths chooses the widths by (KernelWidths ``score``).
 SCORES = ("runtime", "loo")
-
-
-class MaskedResiduals:
-    """Masked sums of squares of residual stamps ``E = B Y`` for many matrices B.
-
-    Parameters
-    ----------
-    stamps : ndarray of shape (N, G, G, 3)
-        Zero where ``masks`` is False.
-    masks : ndarray of bool, shape (N, G, G)
-
-    Notes
-    -----
-    The sums are grouped exactly, either by the distinct example masks or by the distinct
-    node coverage patterns (whichever gives fewer groups), and each group's columns are
-    compressed by a QR factorisation to at most N (an orthogonal change of basis: the sums
-    are unchanged, no Gram matrix squares the conditioning). Setup O(U N^2 P) (P = 3 G^2,
-    U groups); each :meth:`sse` costs O(U N^3) at most, against O(N^2 P) for forming E.
-    """
-
-    def __init__(self, stamps: np.ndarray, masks: np.ndarray):
-        n, G = stamps.shape[:2]
-        Y = stamps.reshape(n, G * G, 3)
-        m = masks.reshape(n, G * G)
-        self.n = n
-        self.counts = m.sum(axis=1)  # covered nodes per example
-        # Two exact groupings; the one with fewer groups is used (fewer products per grid point):
-        # by the distinct example masks (rows sharing a mask share its covered columns), or
-        # by the distinct node patterns (columns sharing the set of examples covering them).
-        ex_masks, ex_inverse = np.unique(m, axis=0, return_inverse=True)
-        patterns, node_inverse = np.unique(m.T, axis=0, return_inverse=True)
-        self.groups: list[tuple[np.ndarray, np.ndarray]] = []
-        if ex_masks.shape[0] <= patterns.shape[0]:
-            ex_inverse = ex_inverse.ravel()
-            for u in range(ex_masks.shape[0]):
-                rows = np.flatnonzero(ex_inverse == u)
-                cols = np.flatnonzero(ex_masks[u])
-                if cols.size == 0:
-                    continue
-                self.groups.append((rows, self._compress(Y[:, cols, :].reshape(n, -1))))
-        else:
-            node_inverse = node_inverse.ravel()
-            for c in range(patterns.shape[0]):
-                rows = np.flatnonzero(patterns[c])
-                if rows.size == 0:
-                    continue  # nodes no example covers
-                self.groups.append((rows, self._compress(Y[:, node_inverse == c, :].reshape(n, -1))))
-
-    @staticmethod
-    def _compress(F: np.ndarray) -> np.ndarray:
-        """F (N, P) -> an (N, min(N, P)) matrix with the same row products |b F|."""
-        if F.shape[1] > F.shape[0]:
-            F = np.linalg.qr(F.T, mode="r").T  # F = (Q R)^T: |b F| = |b R^T|
-        return np.ascontiguousarray(F)
-
-    def sse(self, B: np.ndarray) -> np.ndarray:
-        """Per-example ``sum_{g in mask_i} |(B Y)_ig|^2``, shape (N,)."""
-        out = np.zeros(self.n)
-        for rows, F in self.groups:
-            R = B[rows] @ F
-            out[rows] += np.einsum("ij,ij->i", R, R)
-        return out
-
-    def rms(self, B: np.ndarray) -> float:
-        total = self.counts.sum()
-        return float(np.sqrt(self.sse(B).sum() / total)) if total else 0.0
-
-
-class _Guard:
-    """What the stability guard needs of the stamps: the row-compressed Psi and its scale."""
-
-    def __init__(self, stamps: np.ndarray, bound: float | None):
-        self.bound = bound
-        n = stamps.shape[0]
-        self.compressed = compress_rows(stamps.reshape(n, -1))
-        self.scale = stamp_scale(stamps)
-
-
-def truncation_matrix(phi: np.ndarray, top_k: int | None) -> np.ndarray | None:
-    """M with ``M_ij = Phi_ij`` for the weights a top-k blend at example i's own key drops
-    (the run-time selection: below the k-th largest of row i, ties within 1e-6 kept), else 0;
-    None when nothing is dropped (top_k None or >= N)."""
-    n = phi.shape[0]
-    if top_k is None or top_k >= n:
-        return None
-    kth = np.partition(phi, n - top_k, axis=1)[:, n - top_k]
-    return np.where(phi < (kth * (1.0 - TIE_TOLERANCE))[:, None], phi, 0.0)
-
-
-def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None, top_k: int | None = None):
-    """B with ``LOO residuals = B Psi`` (rbf: Rippa; shepard: I - W), or None if singular.
-
-    Returns
-    -------
-    B : ndarray of shape (N, N) or None
-    lam_used : float
-        lambda after the stability guard (:func:`stable_regularization`; rbf only).
-    amplification : float
-        Of the fold at lam_used (1 for shepard).
-    requested : float
-        Of the fold at the requested lambda.
-    T : ndarray of shape (N, N) or None
-        ``Psi_top-k(key_i) - Psi_full(key_i) = -(T Psi)_i``: what the run-time top-k blend
-        drops at the examples' own keys (None: nothing dropped).
-    """
-    n = drho2.shape[0]
-    logphi = log_weights(drho2, du2, a_rho, a_u)
-    if blend == "shepard":
-        phi = np.exp(logphi)
-        M = truncation_matrix(phi, top_k)
-        # the run-time shepard weights are normalised over all N, then truncated
-        T = None if M is None else M / phi.sum(axis=1, keepdims=True)
-        np.fill_diagonal(logphi, -np.inf)  # N >= 2: every row keeps a finite entry
-        W = -normalized(logphi)
-        W[np.diag_indices(n)] += 1.0
-        return W, lam, 1.0, 1.0, T  # I - W
-    phi = np.exp(logphi)
-    spectrum = KernelSpectrum(phi)
-    amp = requested = float("nan")
-    if guard is not None:
-        lam, amp, requested = stable_regularization(spectrum, spectrum.V.T @ guard.compressed, guard.scale, lam,
-                                                    guard.bound)
-    if spectrum.singular(lam):
-        return None, lam, float("inf"), float("inf"), None
-    Ainv = spectrum.inverse(lam)
-    d = np.diag(Ainv).copy()
-    if np.any(np.abs(d) <= np.finfo(float).tiny) or not np.isfinite(Ainv).all():
-        return None, lam, float("inf"), float("inf"), None
-    M = truncation_matrix(phi, top_k)
-    return Ainv / d[:, None], lam, amp, requested, (None if M is None else M @ Ainv)
-
-
-def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
-                  metric: str = "ncc", regularization: float = 1e-8, method: str = "rippa",
-                  kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None) -> np.ndarray:
-    """Leave-one-out residual stamps ``Psi_i - Psi^(-i)(key_i)`` (masked).
-
-    Parameters
-    ----------
-    examples : ExampleSet
-        N >= 2 examples.
-    sigma_rho, sigma_u : float
-    blend, metric, regularization, kernel
-        As in :class:`KernelWidths`.
-    method : {"rippa", "brute"}
-        "rippa": the closed form (rbf) / the I - W form (shepard); "brute": refit the
-        model without each example and query it at that example's keys.
-    max_amplification : float or None, default None
-        The stability guard (rbf): lambda is first raised on the whole set until the
-        fold's amplification is at most this (:func:`stable_regularization`); both methods
-        then use that lambda. None: lambda as given.
-
-    Returns
-    -------
-    ndarray of shape (N, G, G, 3)
-        Zero where the held-out example's mask is False.
-
-    Raises
-    ------
-    SingularKernelError
-        ``Phi + lambda I`` (or a leave-one-out subsystem) is singular.
-    """
-    _check_choice(method, ("rippa", "brute"), "method")
-    _check_choice(kernel, KERNELS, "kernel")
-    n = _at_least_two(examples)
-    lam = as_positive_float(regularization, "regularization", allow_zero=True)
-    guard = _Guard(examples.stamps, check_amplification(max_amplification)) if blend == "rbf" else None
-    Y = examples.stamps.reshape(n, -1)
-    keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
-    drho2, du2 = keys.pairwise_sq_distances()
-    B, lam, _, _, _ = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u), blend,
-                                    lam, guard)
-    if method == "rippa":
-        if B is None:
-            raise SingularKernelError(f"regularization: Phi + lambda I is singular at sigma_rho={sigma_rho:g}, "
-                                      f"sigma_u={sigma_u:g}")
-        E = (B @ Y).reshape(examples.stamps.shape)
-    else:
-        E = np.empty_like(examples.stamps)
-        for i in range(n):
-            rest = np.arange(n) != i
-            model = BlendModel.fit(examples.subset(rest), sigma_rho, sigma_u, blend=blend, metric=metric,
-                                   regularization=lam, top_k=None, kernel=kernel)
-            beta = model.weights(examples.site[i], examples.deformation[i])
-            E[i] = examples.stamps[i] - model.blend_stamp(beta)[0]
-    return np.where(examples.masks[..., None], E, 0.0)
-
-
-def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
-               regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
-               max_amplification: float | None = None) -> np.ndarray:
-    """The masked leave-one-out RMS stamp error on a grid of kernel widths.
-
-    Parameters
-    ----------
-    examples : ExampleSet
-        N >= 2 examples.
-    grid_rho : array_like of shape (A,)
-    grid_u : array_like of shape (B,)
-    blend, metric, regularization, method, kernel, max_amplification
-        As in :func:`loo_residuals` (the guard acts per grid point).
-
-    Returns
-    -------
-    ndarray of shape (A, B)
-        ``errors[a, b]`` at ``(grid_rho[a], grid_u[b])``; ``inf`` where the system is
-        singular (never NaN).
-    """
-    return loo_surface(examples, grid_rho, grid_u, blend=blend, metric=metric, regularization=regularization,
-                       method=method, kernel=kernel, max_amplification=max_amplification)["errors"]
-
-
-def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
-                regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
-                max_amplification: float | None = None, top_k: int | None = None) -> dict:
-    """:func:`loo_errors` with the stability guard's record per grid point.
-
-    top_k : int or None
-        Also measure ``truncation``: the masked RMS of (top-k blend - full blend) at the
-        examples' own keys, what the run-time truncation to the k largest weights costs
-        (0 when top_k is None or >= N).
-
-    Returns
-    -------
-    dict of ndarray of shape (A, B)
-        ``errors``; ``truncation``; ``regularization`` (the lambda used, raised by the
-        guard where needed); ``amplification`` (of the fold at that lambda) and
-        ``amplification_requested`` (at the requested lambda; inf where singular).
-    """
-    _check_choice(blend, BLENDS, "blend")
-    _check_choice(metric, METRICS, "metric")
-    _check_choice(method, ("rippa", "brute"), "method")
-    _check_choice(kernel, KERNELS, "kernel")
-    lam = as_positive_float(regularization, "regularization", allow_zero=True)
-    bound = check_amplification(max_amplification) if blend == "rbf" else None
-    _at_least_two(examples)
-    grid_rho = np.asarray(grid_rho, dtype=np.float64)
-    grid_u = np.asarray(grid_u, dtype=np.float64)
-    shape = (grid_rho.size, grid_u.size)
-    out = {"errors": np.full(shape, np.inf), "regularization": np.full(shape, lam),
-           "amplification": np.full(shape, np.inf), "amplification_requested": np.full(shape, np.inf),
-           "truncation": np.zeros(shape)}
-    keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
-    drho2, du2 = keys.pairwise_sq_distances()
-    guard = _Guard(examples.stamps, bound) if blend == "rbf" else None
-    counts = examples.masks.sum()
-    with _small_matrix_blas(examples.n):
-        res = MaskedResiduals(examples.stamps, examples.masks) if method == "rippa" else None
-        res_t = res if res is not None else MaskedResiduals(examples.stamps, examples.masks)
-        for a, sr in enumerate(grid_rho):
-            for b, su in enumerate(grid_u):
-                B, used, amp, requested, T = _residual_matrix(drho2, du2, width_coefficient(sr),
-                                                              width_coefficient(su), blend, lam, guard, top_k)
-                out["regularization"][a, b] = used
-                out["amplification"][a, b] = amp
-                out["amplification_requested"][a, b] = requested
-                if B is None:
-                    continue
-                if T is not None:
-                    t = res_t.rms(T)
-                    out["truncation"][a, b] = t if np.isfinite(t) else np.inf
-                if method == "rippa":
-                    v = res.rms(B)
-                else:
-                    try:
-                        E = loo_residuals(examples, sr, su, blend=blend, metric=metric, regularization=used,
-                                          method="brute", kernel=kernel)
-                    except SingularKernelError:
-                        continue
-                    v = np.sqrt((E * E).sum() / counts) if counts else 0.0
-                out["errors"][a, b] = v if np.isfinite(v) else np.inf
-    return out
-
-
-def _small_matrix_blas(n: int):
-    """One BLAS thread while the grid loop runs on matrices of N <= 512 (if threadpoolctl
-    is installed; it is optional and imported only here).
-
-    Each grid point is an eigendecomposition of an N x N matrix; for small N a
-    multi-threaded OpenBLAS is slower than one thread, dramatically so on a shared machine
-    (measured: eigh of 100 x 100 took 116 ms with 2 threads and 3 ms with 1 while other jobs
-    ran). Large N keeps the library's setting.
-    """
-    if n > 512:
-        return contextlib.nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
-
-
-def _at_least_two(examples) -> int:
-    if not isinstance(examples, ExampleSet):
-        raise TypeError(f"examples: expected an ExampleSet, got {type(examples).__name__}")
-    if examples.n < 2:
-        raise EmptyExampleSetError(f"examples: leave-one-out needs at least 2 examples, got {examples.n}")
-    return examples.n
 
 
 def _grid(value, name) -> tuple[float, float]:
@@ -412,7 +80,7 @@ class KernelWidths:
     max_amplification : float or None, default 100
         Stability guard (rbf): at every grid point lambda is raised (on a log ladder) until
         the largest folded coefficient stamp is at most this many times the largest example
-        stamp (:func:`~ddenrich.runtime._model.stable_regularization`), and the
+        stamp (:func:`~ddenrich.runtime._spectrum.stable_regularization`), and the
         leave-one-out error is scored with that lambda; so the chosen model's coefficients
         are bounded, and queries between near-duplicate keys (where huge opposite
         coefficients would not cancel) or a top-k blend that keeps only some of them cannot

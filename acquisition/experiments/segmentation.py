@@ -53,7 +53,8 @@ from ddenrich.descriptors import DescriptorWarning
 
 from .._schema import in_range, non_empty, option, positive
 from ..config import load_scene
-from ..sites import _elbow_scores, _face_labels, choose_k, plot_segmentation, segment_sites, write_segmentation_vtu
+from ..segmentation_output import _face_labels
+from ..sites import _elbow_scores, choose_k, plot_segmentation, segment_sites, write_segmentation_vtu
 from ._figures import figure, save, shrink_png
 from ._geometry import cube_classes, purity, vertical_thickness
 from ._runner import EXPERIMENTS, Context, Result, Table

@@ -14,7 +14,7 @@ from ddenrich.runtime import (
     loo_errors,
     loo_residuals,
 )
-from ddenrich.runtime._fit import MaskedResiduals
+from ddenrich.runtime._loo import MaskedResiduals
 from ddenrich.runtime._kernel import ExampleKeys
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths
 from ddenrich.runtime._kernel import ExampleKeys, log_weights, width_coefficient
-from ddenrich.runtime._model import KernelSpectrum, compress_rows, stable_regularization, stamp_scale
+from ddenrich.runtime._spectrum import KernelSpectrum, compress_rows, stable_regularization, stamp_scale
 
 SERIES_SITE = (9 / 14, 9 / 14, 0.0)
 
