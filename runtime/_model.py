@@ -30,6 +30,9 @@ covered share of its four corners, ``sum_q w_q Psi_q / max(sum_q w_q f_q, 1/2)``
 next to the edge of the coverage gets the covered value instead of one pulled towards 0, and
 the value fades to 0 continuously where less than half of the lookup is covered. With full
 masks f = 1 and the lookup is plain bilinear.
+
+The fold's linear algebra (the spectrum of Phi) and the stability guard that raises lambda
+are :mod:`ddenrich.runtime._spectrum`; the stored form is :meth:`BlendModel.to_arrays`.
 """
 
 from __future__ import annotations
