@@ -246,7 +246,8 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
         (:attr:`FineResult.at_coarse`, for ``coarse.coupling = "patch"``).
     cache : bool
         Read / write :func:`fine_cache_path` (a cached result is used when it was made
-        with the same physics and, if ``coarse_points`` are asked for, holds them).
+        with the same physics and, if ``coarse_points`` are asked for, holds them; only
+        results with status "ok" are written).
 
     Returns
     -------
@@ -302,7 +303,9 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
                         surface_points=surf.points, surface_triangles=surf.triangles, surface_normals=surf.normals,
                         steps=steps, solver=solver, status=fine.status, diagnostics=_jsonable(fine.diagnostics),
                         summary=fine.summary(), at_coarse=at_coarse)
-    if cache:
+    if cache and result.status == "ok":
+        # only a complete solve: a failed one is solved again on --retry-failed, and a solve
+        # broken off by an interrupt (PETSc reports a failed linear solve) is not a result
         result.save(path)
     return result
 
