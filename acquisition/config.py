@@ -194,7 +194,7 @@ class StampConfig:
 @dataclass(frozen=True, kw_only=True)
 class FitConfig:
     metric: Literal["ncc", "ncc+magnitude"] = option("ncc", doc="deformation distance: the paper's NCC (eq. 14) or NCC with a log-amplitude term")
-    blend: Literal["rbf", "shepard"] = option("rbf", doc="interpolating RBF weights (docs/METHOD.md §7) or normalised Shepard weights")
+    blend: Literal["rbf", "shepard"] = option("shepard", doc="normalised Shepard weights (a convex blend of the examples' stamps, bounded by them at any query) or interpolating RBF weights (docs/METHOD.md §7; the paper's: they reproduce every example at its own key but extrapolate, by up to several times the largest stamp, at contacts between and beyond the examples)")
     regularization: float = option(1e-8, doc="lambda of (Phi + lambda I)", check=non_negative)
     sigma_rho: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_rho", check=positive)
     sigma_u: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_u", check=positive)
