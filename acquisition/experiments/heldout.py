@@ -47,6 +47,7 @@ __all__ = ["HeldoutParams", "run"]
 @dataclass(frozen=True, kw_only=True)
 class VariantParams:
     name: str = option(doc="the variant's name (a column of the tables)")
+    scene: str | None = option(None, doc="another scene config for this variant (e.g. a quality config), written into the experiment's scene folder so that fine solves with the same physics are shared; default the experiment's scene")
     set: Any = option(None, doc="scene overrides as dotted keys, e.g. { 'coarse.coupling' = 'tool', 'stamp.kind' = 'fine' }")
 
 
@@ -133,7 +134,7 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
     tables, figures, metrics, per_contact = {}, {}, {}, []
     summary_rows, region_rows, pattern_rows = [], [], []
     for v in params.variants:
-        cfg = _override(base, v.set)
+        cfg = _variant_scene(v, base, ctx)
         db_path = cfg.output_dir / f"{v.name}.h5"
         t0 = time.perf_counter()
         # always derived afresh by this code (the fine solves are cached): a database left by
@@ -217,7 +218,7 @@ def _phase_table(params, base, info, coarse, comm, ctx) -> Table:
         fines.append(solve_task_fine(task, base, comm))
         points.append(q)
         ctx.log(f"  phase: shift {f:g} spacing at {np.round(q, 4).tolist()}: {fines[-1].status}")
-    variants = [(v.name, _override(base, v.set)) for v in params.variants]
+    variants = [(v.name, _variant_scene(v, base, ctx)) for v in params.variants]
     rows = phase_sensitivity(base, points, fines, variants, lambda c: CoarseModel(coarse.data, c),
                              radius=base.stamp.radius)
     shifts = list(params.phase_shifts)
@@ -225,6 +226,15 @@ def _phase_table(params, base, info, coarse, comm, ctx) -> Table:
     return Table(["variant", "load", "shift (coarse spacings)", "u_coarse change", "detail change"], rows,
                  f"The same {pattern.kind} moved by a fraction of the coarse spacing along x: rms change of the coarse "
                  f"displacement and of the detail on a grid around the contact, relative to the unshifted one.")
+
+
+def _variant_scene(v, base, ctx):
+    """The variant's scene: its own config file or the experiment's, with its overrides, in
+    the experiment's scene folder (shared fine solves)."""
+    cfg = base
+    if v.scene is not None:
+        cfg = _override(load_scene(ctx.resolve(v.scene)), {"scene.output": str(base.output_dir)})
+    return _override(cfg, v.set)
 
 
 def dataclasses_replace_output(cfg, folder: Path):
