@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ._hermite import exponent_triples, full_to_distinct
 from ._kernel import GAUSS_NORM, axis_hermite, gaussian_window, segment_products
 from ._mat3 import polar_rotation, well_conditioned_inverse
 
@@ -57,8 +58,6 @@ def hermite_factors(order: int):
         that gives the flat deformation vector mu_1..mu_N (mu_n[i, j] at ``i 3^n + J``, C
         order; every full component from its triple's row) once multiplied by ``scale``.
     """
-    from ._hermite import exponent_triples, full_to_distinct
-
     ab, c, scale, gather = [], [], [], []
     total = sum((n + 1) * (n + 2) // 2 for n in range(1, order + 1))
     offset = 0

@@ -107,9 +107,6 @@ LIGHT = {
 #: time of writing: (importer, imported module). Each entry must still match an import;
 #: remove an entry once its import is at module top.
 PENDING: frozenset[tuple[str, str]] = frozenset({
-    # descriptors/_mls.py, two functions (the runtime and descriptors branch): _hermite
-    # imports neither _mls nor anything heavy, so it can go to the top
-    ("ddenrich.descriptors._mls", "ddenrich.descriptors._hermite"),
     # acquisition/contact.py, one function (the solver branch): contact imports ufl at its
     # top, so it is heavy already and _fenics can go to the top
     ("ddenrich.acquisition.contact", "ddenrich.acquisition._fenics"),
