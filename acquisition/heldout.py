@@ -2,9 +2,10 @@
 
 The product is the predicted detail. This module measures it the way a user would:
 
-1. :func:`draw_contacts` draws contact points at random positions inside the scene's
-   acquisition regions (uniform in area over the coarse surface triangles whose corners all
-   belong to the region and may be acquired; not snapped to vertices), each with one
+1. :func:`draw_contacts` draws contact points at random positions on the up-facing face
+   and inside the scene's acquisition regions (uniform in area over the coarse surface
+   triangles that may be acquired, with most of their corners in the region; not snapped
+   to vertices), each with one
    pattern of the scene and a load drawn from that pattern's range (a press depth uniform
    in [min, max] of its depths; a shear's drag uniform in its drags' range, its direction
    uniform in angle). Seeded: the same seed gives the same contacts.
@@ -12,7 +13,7 @@ The product is the predicted detail. This module measures it the way a user woul
    fine solve (the truth) is the pipeline's own (:func:`~.task.solve_task_fine`, cached).
 3. :class:`Yardstick` predicts each contact the way a simulator would -- the run-time coarse
    state from the stand-in simulator under the model's coupling, ``bind`` on a render
-   surface, ``enrich`` with the tool -- and compares the enriched surface with the fine
+   surface, ``enrich`` with the tool and its motion -- and compares the enriched surface with the fine
    surface at the same material points (:func:`fine_at_points`) over the stamp area:
 
        ratio = rms |s + e - s_fine| / rms |s - s_fine|
@@ -20,9 +21,11 @@ The product is the predicted detail. This module measures it the way a user woul
    (s the coarse surface, e the offsets; 0 is perfect, 1 is no better than the coarse
    surface, above 1 worse), the absolute error (length), the *oracle* (the best ratio any
    single stored stamp reaches in the query's frame), the largest penetration of the
-   enriched surface into the tool before and after ``enrich`` projects it out, and the
-   *in-database* ratio (the contact turned into an example by the acquisition's own path
-   and its stamp predicted from the others in stamp space).
+   enriched surface into the tool before and after ``enrich`` projects it out; the
+   experiment adds the *in-database* ratio (the contact turned into an example by the
+   acquisition's own path, its stamp predicted in stamp space).
+4. :func:`phase_sensitivity` measures how much a coupling's coarse state and detail change
+   when the same press moves by a fraction of the coarse spacing.
 """
 
 from __future__ import annotations
