@@ -3,13 +3,19 @@
 ``main(argv=None) -> int`` parses the arguments and runs one subcommand. Each subcommand
 is a module of :mod:`ddenrich.acquisition.commands` with ``NAME``, ``HELP``,
 ``add_args(parser)`` and ``run(args) -> int``. Library code raises; this is the only
-place where exceptions become messages and exit codes:
+place where exceptions become messages and exit codes, through one table (:data:`FAULTS`),
+the same for every command:
 
-    0  success        1  the work failed (a solve, a file)     2  bad input (config, arguments)
+    0  success
+    1  the work failed: a solve, a database or mesh file that cannot be read or written,
+       no room on the disk (ValueError, TypeError, OSError, RuntimeError)
+    2  bad input: the scene config (ConfigError), the arguments (UsageError: a bad value, a
+       point or contact off the object's surface), a named path that does not exist
     130  interrupted (Ctrl-C); rerunning the same command resumes
 
 argparse's own errors (an unknown option, ``--frames abc``) are returned as 2, not raised
-as SystemExit, so in-process callers always get an exit code. Set DDENRICH_TRACEBACK=1 to print the full traceback of an error.
+as SystemExit, so in-process callers always get an exit code. Set DDENRICH_TRACEBACK=1 to
+print the full traceback of an error.
 """
 
 from __future__ import annotations
@@ -19,56 +25,91 @@ import importlib
 import os
 import sys
 import traceback
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 
 from ._schema import ConfigError, UsageError
 
-#: Subcommands in the order `--help` lists them; each is commands/<module>.py.
+#: Subcommands in the order `--help` lists them: name -> (module commands/<module>.py, one-line help).
+#: Only the module of the command that runs is imported (``ddenrich --help`` imports none).
 COMMANDS = {
-    "run": "run",
-    "mesh": "mesh",
-    "segment": "segment",
-    "acquire": "acquire",
-    "import-example": "import_example",
-    "merge": "merge",
-    "fit": "fit",
-    "enrich": "enrich",
-    "experiment": "experiment",
-    "inspect": "inspect",
-    "check": "check",
+    "run": ("run", "run the whole pipeline on a scene (mesh, segment, acquire, fit, runtime demo, report)"),
+    "mesh": ("mesh", "mesh a scene: the coarse mesh and the fine mesh of each acquisition point"),
+    "segment": ("segment", "segment the coarse surface into site regions and choose the acquisition points"),
+    "acquire": ("acquire", "solve the scene's examples (fine contact + coarse counterpart) into its database"),
+    "import-example": ("import_example", "store a captured or modelled deformed surface as an example (provenance 'imported')"),
+    "merge": ("merge", "join the databases of shards of one scene (acquire --shard i/n) into one"),
+    "fit": ("fit", "fit the kernel widths by leave-one-out and store the blending model in the database"),
+    "enrich": ("enrich", "enrich a few frames with the fitted model and write the offsets (.npz)"),
+    "experiment": ("experiment", "run an experiment described by a TOML file (configs/experiments/*.toml)"),
+    "inspect": ("inspect", "print an example database's contents: scene, versions, objects, examples, model, failures"),
+    "check": ("check", "validate a scene config and print it with every default filled in"),
 }
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
-def _available_commands() -> dict[str, object]:
-    mods = {}
-    for name, module in COMMANDS.items():
-        try:
-            mods[name] = importlib.import_module(f"{__package__}.commands.{module}")
-        except ModuleNotFoundError as err:
-            if err.name == f"{__package__}.commands.{module}":
-                continue  # not built yet
-            raise
-    return mods
+@dataclass(frozen=True)
+class Fault:
+    """A class of faults: the exceptions it covers, its exit code and its message
+    (``{command}``: the subcommand, ``{err}``: the exception's message)."""
+
+    name: str
+    errors: tuple
+    exit: int
+    message: str
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: One exit code per fault class, for every command. The first row that matches an
+#: exception wins (ConfigError and UsageError are ValueErrors, so they come first); an
+#: exception no row matches is a bug and propagates with its traceback.
+FAULTS = (
+    Fault("interrupted", (KeyboardInterrupt,), EXIT_INTERRUPTED,
+          "\nddenrich {command}: interrupted; finished work is saved. Rerun the same command to resume."),
+    Fault("bad config", (ConfigError,), EXIT_USAGE, "ddenrich {command}: config error: {err}"),
+    Fault("bad input", (UsageError, FileNotFoundError, IsADirectoryError, NotADirectoryError), EXIT_USAGE,
+          "ddenrich {command}: {err}"),
+    Fault("work failed", (ValueError, TypeError, OSError, RuntimeError), EXIT_FAILED,
+          "ddenrich {command}: error: {err}"),
+)
+
+
+def fault_of(err: BaseException) -> Fault | None:
+    """The row of :data:`FAULTS` that covers ``err`` (None: not a fault the CLI reports)."""
+    return next((f for f in FAULTS if isinstance(err, f.errors)), None)
+
+
+def _command_module(name: str):
+    """The module of subcommand ``name`` (imported on demand)."""
+    return importlib.import_module(f"{__package__}.commands.{COMMANDS[name][0]}")
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported and gets its arguments (the others
+    are listed with their help line, which is all ``ddenrich --help`` shows)."""
     parser = argparse.ArgumentParser(
         prog="ddenrich",
         description="Offline example generation and training for data-driven deformation enrichment.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, mod in _available_commands().items():
-        p = sub.add_parser(name, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
+    for name, (_, help_line) in COMMANDS.items():
+        if name != command:
+            sub.add_parser(name, help=help_line)
+            continue
+        mod = _command_module(name)
+        p = sub.add_parser(name, help=help_line, description=getattr(mod, "DESCRIPTION", help_line))
         mod.add_args(p)
         p.set_defaults(_run=mod.run)
     return parser
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first argument that is one), or None."""
+    return next((a for a in argv if a in COMMANDS), None)
 
+
+def _version() -> str:
     try:
         return version("ddenrich")
     except PackageNotFoundError:
@@ -89,7 +130,8 @@ def _error(text: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as done:  # argparse: --help, --version (0) or a bad argument (2, already printed)
@@ -99,19 +141,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args._run(args) or EXIT_OK)
-    except ConfigError as err:
-        _error(f"ddenrich {args.command}: config error: {err}")
-        return EXIT_USAGE
-    except (UsageError, FileNotFoundError, IsADirectoryError, NotADirectoryError) as err:
-        _error(f"ddenrich {args.command}: {err}")
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        _error(f"\nddenrich {args.command}: interrupted; finished work is saved. "
-               "Rerun the same command to resume.")
-        return EXIT_INTERRUPTED
-    except (ValueError, TypeError, OSError, RuntimeError) as err:
-        _error(f"ddenrich {args.command}: error: {err}")
-        return EXIT_FAILED
+    except BaseException as err:
+        fault = fault_of(err)
+        if fault is None:
+            raise
+        _error(fault.message.format(command=args.command, err=err))
+        return fault.exit
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from typing import Literal
 from ._schema import (
     ConfigError,
     both,
+    describe,
     in_range,
     non_negative,
     option,
@@ -139,7 +140,14 @@ class SolverConfig:
 class CoarseConfig:
     model: Literal["linear-elastic", "neo-hookean"] = option("linear-elastic", doc="the real-time simulator's material model for the coarse counterpart")
     degree: Literal[1, 2] = option(1, doc="Lagrange degree of the coarse displacement")
-    constraint: Literal["tool", "patch"] = option("tool", doc="how the tool constrains the coarse counterpart: tool = the coarse nodes the sphere swept, carried along the press onto it (a drag moves them with it), as the run-time simulator sees it and independent of the fine mesh; patch = the coarse nodes of the fine contact patch, given the fine displacement")
+    coupling: Literal["kernel", "barycentric", "tool", "patch"] = option("kernel", doc="how the tool constrains the coarse model, at acquisition and (the same code, ddenrich.runtime.Coupling) in the run-time simulator: kernel = the kernel-weighted mean displacement of the surface nodes within coarse.kernel_width of the contact equals the tool's motion (continuous in the contact point); barycentric = the contact point, embedded in its coarse surface triangle, moves with the tool (the paper's one-point abstraction); tool = the nodes the sphere swept, carried onto it (a drag moves them with it); patch = the coarse nodes of the fine contact patch, given the fine displacement (acquisition only)")
+    kernel_width: float = option(1.5, doc="support radius of the kernel coupling, in coarse spacings (mesh.coarse_size)", check=in_range(0.5, 20.0))
+    constraint: Literal["tool", "patch"] | None = option(None, doc="older name of coarse.coupling (tool | patch); when set it wins")
+
+    @property
+    def effective_coupling(self) -> str:
+        """``constraint`` when set (the older key), else ``coupling``."""
+        return self.constraint if self.constraint is not None else self.coupling
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,10 +155,11 @@ class DescriptorConfig:
     window: float = option(doc="h, the standard deviation of the Gaussian window", unit="length", check=positive)
     site_order: int = option(3, doc="N_rho, highest order of the site descriptor", check=in_range(0, 6))
     deformation_order: int = option(2, doc="N_u, highest order of the deformation descriptor", check=in_range(1, 6))
-    normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 (METHOD.md 3); paper: eq. (8), normalised by sum of weights")
+    normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 (docs/METHOD.md §3.1); paper: eq. (8), normalised by sum of weights")
     cutoff: float = option(5.0, doc="points with |x - p|/h above this are skipped", check=in_range(1.0, 20.0))
     quadrature: Literal["vertex", "midpoint"] = option("vertex", doc="material quadrature: tet volumes lumped to vertices, or cell midpoints")
-    frame_threshold: float = option(0.03, doc="tau = |tangential rho_1| / rho_0 below which the frame falls back to the deformation rule (0.02-0.05 suits unstructured gmsh meshes, whose quadrature noise in tau is ~3e-3; METHOD-NOTES 'Stamping frame')", check=in_range(0.0, 1.0))
+    frame_mode: Literal["blend", "switch"] = option("blend", doc="how the stamping frame's b_x is chosen: blend = the site, drag, deformation-axis and reference directions blended with smooth confidence weights (continuous as a contact slides; the run time also follows the previous frame where no rule is confident); switch = the first rule above its threshold decides (the paper's rule with fallbacks; jumps at the thresholds)")
+    frame_threshold: float = option(0.03, doc="tau = |tangential rho_1| / rho_0 below which the frame falls back to the deformation rule (0.02-0.05 suits unstructured gmsh meshes, whose quadrature noise in tau is ~3e-3; docs/METHOD.md §5.4)", check=in_range(0.0, 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -169,6 +178,7 @@ class SitesConfig:
     max_regions: int = option(12, doc="largest k tried by 'auto'", check=in_range(2, 100))
     criterion: Literal["silhouette", "elbow"] = option("silhouette", doc="how 'auto' picks k")
     restrict: RestrictConfig = option(RestrictConfig(), doc="acquire only where detail appears")
+    per_region: int = option(1, doc="acquisition points per region: the allowed vertices nearest the centroids of a k-means of the region's own site descriptors with this many clusters (1: the vertex nearest the region's centroid), so that the points cover the region's spread (distances to edges, thicknesses)", check=in_range(1, 100))
     points: tuple[Point, ...] = option((), doc="explicit acquisition points (override the clustering's choice); snapped to the nearest surface vertex")
     seed: int = option(0, doc="k-means random seed", check=non_negative)
 
@@ -190,12 +200,13 @@ class StampConfig:
     radius: float = option(doc="R: the stamp covers [-R, R]^2 around the contact", unit="length", check=positive)
     resolution: int = option(48, doc="G: the stamp is a G x G grid", check=in_range(4, 1024))
     taper: float = option(0.2, doc="fraction of R over which the stamp tapers to zero at its border", check=in_range(0.0, 1.0))
+    kind: Literal["detail", "fine"] = option("detail", doc="what a stamp stores: detail = u_fine - u_coarse (the paper's d, added to the coarse surface); fine = the fine displacement itself, from which the run time subtracts the simulator's coarse displacement under the taper (so the coarse state's alignment with the contact does not enter the stored field)")
 
 
 @dataclass(frozen=True, kw_only=True)
 class FitConfig:
     metric: Literal["ncc", "ncc+magnitude"] = option("ncc", doc="deformation distance: the paper's NCC (eq. 14) or NCC with a log-amplitude term")
-    blend: Literal["rbf", "shepard"] = option("rbf", doc="interpolating RBF weights (METHOD.md 7) or normalised Shepard weights")
+    blend: Literal["rbf", "shepard"] = option("shepard", doc="normalised Shepard weights (a convex blend of the examples' stamps, bounded by them at any query) or interpolating RBF weights (docs/METHOD.md §7; the paper's: they reproduce every example at its own key but extrapolate, by up to several times the largest stamp, at contacts between and beyond the examples)")
     regularization: float = option(1e-8, doc="lambda of (Phi + lambda I)", check=non_negative)
     sigma_rho: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_rho", check=positive)
     sigma_u: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_u", check=positive)
@@ -214,11 +225,14 @@ class FitConfig:
 class OutputConfig:
     paraview: bool = option(True, doc="write XDMF/VTX files of meshes, solutions and segmentations")
     figures: bool = option(True, doc="write PNG figures")
+    fine_cache: bool = option(True, doc="keep each fine solve's surface fields under <output>/fine/ (about 1 MB a task), so that changing the coarse coupling or the stamps re-derives the examples without solving again")
 
 
 @dataclass(frozen=True, kw_only=True)
 class DemoConfig:
     frames: int = option(20, doc="frames of the runtime demo's moving contact", check=in_range(1, 100000))
+    heldout: int = option(1, doc="contacts no example saw (random, inside the demo's region, not at vertices) solved directly with the fine model and predicted through the runtime for the report (0: none; each costs one fine solve)", check=in_range(0, 1000))
+    heldout_seed: int = option(0, doc="seed of those contacts", check=non_negative)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -252,6 +266,7 @@ class SceneConfig:
                 for depth in _depths(pattern):
                     if depth >= min(extent):
                         yield f"patterns[{i}]", f"expected depths smaller than the object's smallest extent ({min(extent)}), got {depth}"
+            yield from tool_size_errors(self, extent)
 
     @property
     def output_dir(self) -> Path:
@@ -270,6 +285,27 @@ class SceneConfig:
 
     def to_dict(self) -> dict:
         return to_dict(self)
+
+
+#: The largest tool radius, as a fraction of the object's smallest extent (see tool_size_errors).
+MAX_TOOL_FRACTION = 0.5
+
+
+def tool_size_errors(cfg: SceneConfig, extent) -> list[tuple[str, str]]:
+    """(key, message) for each rigid tool larger than the object allows.
+
+    A tool radius (``tool.radius``, and a probe's ``patterns[i].tip_radius``, which replaces
+    it) must be at most ``MAX_TOOL_FRACTION`` = half the object's smallest extent (of its
+    bounding box, ``extent`` (3,)): a larger sphere no longer makes a local contact (a
+    5 m ball on a 0.4 m pillow presses the whole face at once) and its detail cannot fit
+    a stamp. Used by the config's own checks (generated shapes) and, for a user mesh, by
+    :func:`ddenrich.acquisition.pipeline.check_inputs` once the file is read.
+    """
+    limit = MAX_TOOL_FRACTION * min(extent)
+    tools = [("tool.radius", getattr(cfg.tool.params, "radius", None))]
+    tools += [(f"patterns[{i}].tip_radius", getattr(p.params, "tip_radius", None)) for i, p in enumerate(cfg.patterns)]
+    return [(key, f"expected a tool radius <= half the object's smallest extent ({limit}), got {r}")
+            for key, r in tools if r is not None and r > limit]
 
 
 def _depths(pattern: PatternConfig) -> tuple[float, ...]:
@@ -310,8 +346,6 @@ def scene_hash(cfg: SceneConfig, *sections: str) -> str:
 
 
 def _markdown_reference() -> str:
-    from ._schema import describe
-
     lines = [
         "# Scene config reference",
         "",
@@ -323,7 +357,35 @@ def _markdown_reference() -> str:
     ]
     for key, tp, default, doc in describe(SceneConfig):
         lines.append(f"| `{key}` | {tp} | `{default}` | {doc} |")
+    lines += ["", "## Checks across keys", "",
+              "Besides each key's own type and range, a scene is refused (exit 2, the message names the key) "
+              "when one of these fails. The extent is the object's bounding box (a generated shape's from its "
+              "keys; a user mesh's once `ddenrich check`, `mesh`, `segment` or `acquire` reads the file).", "",
+              "| key | rule |", "|---|---|"]
+    lines += [f"| `{key}` | {rule} |" for key, rule in CROSS_CHECKS]
     return "\n".join(lines) + "\n"
+
+
+#: The checks that relate several keys (documented in docs/CONFIG.md; each is done by a
+#: ``_validate`` above or by :func:`tool_size_errors`).
+CROSS_CHECKS = (
+    ("mesh.fine_size", "at most `mesh.coarse_size`"),
+    ("mesh.coarse_size", "at most half the object's smallest extent"),
+    ("stamp.radius", "smaller than the object's largest extent"),
+    ("patterns[i].depths", "every depth (and a shear's `depth`) smaller than the object's smallest extent"),
+    ("tool.radius", f"at most {MAX_TOOL_FRACTION:g} x the object's smallest extent (half the thickness of a "
+                    "flat object): a larger sphere presses a whole face at once, not a local contact; e.g. on "
+                    "the 0.4 x 0.3 x 0.12 pillow at most 0.06"),
+    ("patterns[i].tip_radius", "a probe's tip radius replaces `tool.radius` and obeys the same bound"),
+    ("object.layers", "thinner in total than half the object's smallest extent; distinct names"),
+    ("object.fillet", "below half the smallest edge (pillow, cube)"),
+    ("object.cut", "its centre on the top face, its depth below the height (pillow)"),
+    ("object.width, object.rim_height, object.concavity", "width < outer_radius, rim_height < height, the upper "
+                                                          "surface above z = 0 (meniscus)"),
+    ("sites.restrict.box", "x0 < x1, y0 < y1, z0 < z1"),
+    ("solver.min_step", "at most `solver.initial_step`, which is at most `solver.max_step`"),
+    ("fit.sigma_rho, fit.sigma_u", "`[min, max]` with min < max"),
+)
 
 
 if __name__ == "__main__":

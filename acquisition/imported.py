@@ -9,7 +9,7 @@ from the real-time (coarse) simulation with the contact point displaced the same
    point p (outward normal n) and moved by the tool displacement Delta: sphere centre
    c = p + R n + Delta (:class:`~ddenrich.acquisition.simulate.CoarseSimulator`). Its
    displacement u_c gives the deformation descriptor at p, and with the site descriptor the
-   stamping frame B (METHOD.md 4-5), exactly as for a solved example.
+   stamping frame B (docs/METHOD.md §4-§5), exactly as for a solved example.
 2. The detail is a **height field along b_z** (what a displacement map of a scan is): on the
    stamp grid, d = (h_scan - h_coarse) b_z (stored, like every stamp, as B^T R^T d with R
    the coarse MLS rotation at p), where h is the height b_z . (y - p) of the scanned
@@ -32,7 +32,13 @@ import numpy as np
 from ddenrich.database import Example, ExampleDatabase
 from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
 
+from ._fenics import MPI
 from ._schema import UsageError
+from .meshing import build_coarse_mesh, mesh_arrays
+from .pipeline import index_of_rows, vertex_to_quadrature
+from .render import subdivide_surface, subdivision_levels
+from .simulate import CoarseSimulator
+from .stamps import make_stamp, taper_weights
 
 __all__ = ["read_surface", "import_example"]
 
@@ -80,8 +86,6 @@ def _vertex_normals(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 def _heights(points, tri, normals, p, B, cfg):
     """Height b_z . (y - p) of a surface on the stamp grid, and its coverage."""
-    from .stamps import make_stamp
-
     stamp, mask = make_stamp(points, tri, normals, points - p, p, B, cfg.stamp.radius,
                              cfg.stamp.resolution, 0.0)
     return stamp[..., 2], mask
@@ -111,13 +115,6 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     -------
     Example
     """
-    from ._fenics import MPI
-    from .meshing import build_coarse_mesh, mesh_arrays
-    from .pipeline import index_of_rows, vertex_to_quadrature
-    from .render import subdivide_surface
-    from .simulate import CoarseSimulator
-    from .stamps import taper_weights
-
     db_path = Path(database) if database is not None else cfg.database_path
     contact = _vec(contact, "--contact")
     delta = _vec(tool_displacement, "--tool-displacement")
@@ -135,7 +132,7 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     dist = np.linalg.norm(S - contact, axis=1)
     v = int(np.argmin(dist))
     if dist[v] > cfg.mesh.coarse_size:
-        raise ValueError(f"--contact: expected a point on the rest surface (within mesh.coarse_size = "
+        raise UsageError(f"--contact: expected a point on the rest surface (within mesh.coarse_size = "
                          f"{cfg.mesh.coarse_size:g}), got {contact.tolist()}, {dist[v]:.4g} {cfg.scene.units} "
                          "from the surface")
     p, n = S[v], rec.surface_normals[v]
@@ -143,20 +140,20 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
     sim = CoarseSimulator(coarse, cfg)
     R = sim.radius
-    u_nodes = sim.touch(p + R * n + delta, contact=p, normal=n, depth=max(float(-delta @ n), 0.0))
+    u_nodes = sim.apply(p, delta)  # the scene's coupling, as at acquisition and in a simulator
     _, tets = mesh_arrays(coarse.mesh)
     u_q = vertex_to_quadrature(u_nodes, tets, cfg.descriptors.quadrature)
     d = cfg.descriptors
     site = site_descriptor(rec.points, rec.volumes, p, d.window, d.site_order, density=rec.density,
                            normalization=d.normalization, cutoff=d.cutoff)
     deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, d.window, d.deformation_order, cutoff=d.cutoff)
-    B, rule = stamping_frame(n, site, deform, threshold=d.frame_threshold, return_rule=True)
+    B, rule = stamping_frame(n, site, deform, threshold=d.frame_threshold, return_rule=True, mode=d.frame_mode,
+                             motion=delta)
 
     # the coarse deformed surface, refined so that its heights are well sampled
     nodes = index_of_rows(sim.vertex_points, S, "coarse surface vertices")
-    edge = np.median(np.linalg.norm(S[rec.surface_triangles[:, 0]] - S[rec.surface_triangles[:, 1]], axis=1))
     cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
-    levels = int(np.clip(np.ceil(np.log2(max(edge / cell, 1.0))), 0, 4))
+    levels = subdivision_levels(S, rec.surface_triangles, cell, most=4)
     render = subdivide_surface(S, rec.surface_triangles, rec.surface_normals, levels)
     moved = render.points + render.interpolate(u_nodes[nodes])
     h_coarse, m_coarse = _heights(moved, render.triangles, render.normals, p, B, cfg)

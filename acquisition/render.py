@@ -1,4 +1,5 @@
-"""Render surfaces and pictures of enriched frames (numpy; matplotlib and meshio inside).
+"""Render surfaces and the report's pictures: enriched frames, the held-out cut, the fit's
+leave-one-out error surface (numpy; matplotlib and meshio inside).
 
 A real-time simulator draws a surface finer than its simulation mesh; the enrichment adds
 detail to that surface (eq. 1: s~ = s + e). :func:`subdivide_surface` makes such a render
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RenderSurface", "subdivide_surface", "write_surface_series", "plot_enriched_frame"]
+__all__ = ["RenderSurface", "subdivide_surface", "subdivision_levels", "write_surface_series", "plot_enriched_frame", "plot_heldout_cut"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,14 @@ class RenderSurface:
         """A field (S, k) at the coarse surface vertices, at the render points: (R, k)."""
         values = np.asarray(values)
         return np.einsum("rj,rj...->r...", self.weights, values[self.parent])
+
+
+def subdivision_levels(points, triangles, cell: float, *, most: int = 3) -> int:
+    """Midpoint subdivisions that bring the median edge of a surface to at most ``cell``: ceil(log2(edge / cell)), 0..most."""
+    P = np.asarray(points)
+    T = np.asarray(triangles)
+    edge = float(np.median(np.linalg.norm(P[T[:, 0]] - P[T[:, 1]], axis=1))) if len(T) else 0.0
+    return int(np.clip(np.ceil(np.log2(max(edge / cell, 1.0))), 0, most))
 
 
 def subdivide_surface(points, triangles, normals, levels: int) -> RenderSurface:
@@ -170,6 +179,130 @@ def plot_enriched_frame(path: Path, rest, coarse, enriched, triangles, contact, 
         fig.tight_layout()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: str = "", dpi: int = 110) -> Path:
+    """A cut through a held-out contact along b_x (coarse, enriched, fine) and top views of each.
+
+    ``score``: what :meth:`~ddenrich.acquisition.heldout.Yardstick.score` returns (the
+    offsets, coarse and fine displacements at the render points, the stamp area, frame and
+    contact, the ratio and errors). Returns ``path``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p, B = np.asarray(score["contact"]), np.asarray(score["frame"])
+    area = score["area"]
+    X = render.points
+    local = (X - p) @ B
+    cell = np.median(np.linalg.norm(X[render.triangles[:, 0]] - X[render.triangles[:, 1]], axis=1))
+    band = area & (np.abs(local[:, 1]) <= 0.6 * cell)
+    order = np.flatnonzero(band)[np.argsort(local[band, 0])]
+    coarse = X + score["coarse"]
+    enriched = coarse + score["offsets"]
+    fine = X + np.where(np.isfinite(score["truth"]), score["truth"], score["coarse"])
+    fig = plt.figure(figsize=(13, 7.5))
+    ax = fig.add_subplot(2, 1, 1)
+    for pos, style, label in ((coarse, "C0--", "coarse s"), (enriched, "C3-", "enriched s + e"), (fine, "k:", "fine")):
+        loc = (pos[order] - p) @ B
+        ax.plot(1e3 * loc[:, 0], 1e3 * loc[:, 2], style, lw=1.8, label=label)
+    ax.set_xlabel("b_x (mm)")
+    ax.set_ylabel("b_z (mm)")
+    ax.set_title(title + f"; ratio {score['ratio']:.2f}, error {1e3 * score['error']:.2f} mm "
+                 f"(coarse {1e3 * score['coarse_error']:.2f} mm)", fontsize=10)
+    ax.legend(loc="lower right")
+    ax.set_aspect("equal", adjustable="datalim")
+    vals = [((pos - X) @ B)[:, 2] for pos in (coarse, enriched, fine)]
+    lim = max(float(np.nanmax(np.abs(v[area]))) for v in vals) if area.any() else 1.0
+    for k, (v, name) in enumerate(zip(vals, ("coarse", "enriched", "fine"))):
+        a = fig.add_subplot(2, 3, 4 + k)
+        tri = render.triangles[area[render.triangles].all(axis=1)]
+        tpc = a.tripcolor(1e3 * local[:, 0], 1e3 * local[:, 1], tri, 1e3 * v, shading="gouraud", cmap="viridis",
+                          vmin=-1e3 * lim, vmax=1e3 * lim)
+        a.set_title(f"{name}: displacement along b_z (mm)", fontsize=9)
+        a.set_aspect("equal")
+        a.set_xlim(-1e3 * radius, 1e3 * radius)
+        a.set_ylim(-1e3 * radius, 1e3 * radius)
+        fig.colorbar(tpc, ax=a, shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def plot_error_surface(kw, path: Path, *, title: str = "") -> Path:
+    """Draw ``kw.loo_errors_`` over the (sigma_u, sigma_rho) grid as a log-log colour map.
+
+    Parameters
+    ----------
+    kw : KernelWidths
+        Fitted.
+    path : pathlib.Path
+        The PNG to write (its folder is created).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    err = np.asarray(kw.loo_errors_, dtype=float)
+    shown = np.ma.masked_invalid(np.where(np.isfinite(err) & (err > 0), np.log10(np.where(err > 0, err, 1.0)), np.nan))
+    fig, ax = plt.subplots(figsize=(6.4, 5.6), dpi=120)
+    try:
+        mesh = ax.pcolormesh(kw.grid_u_, kw.grid_rho_, shown, shading="nearest", cmap="viridis")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(r"$\sigma_u$")
+        ax.set_ylabel(r"$\sigma_\rho$")
+        notes = []
+        lam_grid = getattr(kw, "regularization_grid_", None)
+        bound = getattr(kw, "max_amplification", None)
+        if lam_grid is not None and kw.blend == "rbf":
+            raised = np.asarray(lam_grid) > kw.regularization * (1 + 1e-12)
+            if raised.any():  # hatched: lambda raised by the guard to keep the amplification <= bound
+                ax.contourf(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5, 1.5], colors="none",
+                            hatches=["////"])
+                ax.contour(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5], colors="white",
+                           linewidths=0.8)
+            if bound is not None:
+                notes.append(f"stability guard: coefficient amplification <= {bound:g}; hatched: lambda raised "
+                             f"above {kw.regularization:g} ({int(raised.sum())} of {raised.size} points)")
+                notes.append(f"chosen: lambda {kw.regularization_:.3g}, amplification {kw.amplification_:.3g}")
+            else:
+                notes.append(f"no stability guard: amplification {kw.amplification_:.3g} at the chosen widths")
+        ax.plot([kw.sigma_u_], [kw.sigma_rho_], marker="*", color="red", markersize=14, linestyle="none",
+                label=f"chosen: LOO {kw.loo_error_:.3g}")
+        finite = np.isfinite(err)
+        if finite.any():
+            a, b = np.unravel_index(np.argmin(np.where(finite, err, np.inf)), err.shape)
+            if (kw.grid_rho_[a], kw.grid_u_[b]) != (kw.sigma_rho_, kw.sigma_u_):
+                ax.plot([kw.grid_u_[b]], [kw.grid_rho_[a]], marker="o", color="orange", markersize=8,
+                        linestyle="none", label=f"LOO minimum {err[a, b]:.3g}")
+        if not finite.all():
+            notes.append("blank: singular (inf)")
+        fig.colorbar(mesh, ax=ax, label="log10 leave-one-out RMS stamp error")
+        ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+        kernel = getattr(kw, "kernel", "chordal")
+        score = getattr(kw, "score", "loo")
+        if score == "runtime" and getattr(kw, "top_k", None) is not None:
+            notes.append(f"chosen by LOO + top-{kw.top_k} truncation error at the keys "
+                         f"({kw.top_k_error_:.3g} there)")
+        ax.set_title(title or f"leave-one-out error, {kw.n_examples_} examples\n({kw.blend}, {kw.metric}, "
+                     f"{kernel} kernel)", fontsize=9)
+        if notes:
+            fig.text(0.01, 0.01, "\n".join(notes), fontsize=6.5, va="bottom", ha="left")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.tight_layout(rect=(0, 0.02 + 0.025 * len(notes), 1, 1))
         fig.savefig(path)
     finally:
         plt.close(fig)

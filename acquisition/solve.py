@@ -19,8 +19,7 @@ the stage as failed, with diagnostics, and the solve returns (it never raises on
 divergence). Steps land exactly on the pattern's recorded loads (depths, drags), whose
 converged states are the examples.
 
-What makes a solve cheaper (docs/METHOD-NOTES.md, "Acquisition physics", has the
-measurements and defaults):
+What makes a solve cheaper (docs/METHOD.md §11 has the measurements and defaults):
 
 - ``solver.reuse_problem``: the discrete problem (``fine_problem.ContactProblem``: forms,
   sparsity, MUMPS analysis) is kept for the next pattern at the same point;

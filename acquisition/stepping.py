@@ -7,7 +7,7 @@ increment:
 
 - the first increment of a stage is min(``solver.initial_step``,
   ``solver.first_increment`` x ``mesh.fine_size`` / load span): without a predictor, a
-  first press deeper than an element inverts cells (docs/METHOD-NOTES.md);
+  first press deeper than an element inverts cells (docs/METHOD.md §11);
 - an accepted step that took at most ``solver.easy_iterations`` Newton iterations grows
   the next increment by ``solver.grow``, up to ``solver.max_step``;
 - a rejected step halves the increment; below ``solver.min_step`` the stage fails;

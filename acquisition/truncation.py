@@ -12,20 +12,19 @@ ball takes the far field, so its detail is zero.
 
 Why it pays: on the pillow's graded meshes about half the vertices lie beyond 2 stamp
 radii (the 6 mm skin keeps the far field fine through its thickness), and a sparse LU of a
-3D mesh costs ~ n^2; the measurements are in docs/METHOD-NOTES.md ("Acquisition physics").
+3D mesh costs ~ n^2; the measurements are in docs/METHOD.md §11.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
 from ._fenics import MPI, dolfinx
 from .fields import all_nodes, as_mesh_data, eval_at_points, exterior_facets, support_facets, surface_nodes
 
-__all__ = ["FineDomain", "acquisition_coupling", "coarse_far_field", "full_domain", "shared_coarse_model", "truncated_domain"]
+__all__ = ["FineDomain", "coarse_far_field", "full_domain", "truncated_domain"]
 
 #: Facet tags of a truncated domain's MeshData.
 _SUPPORT_TAG = 2
@@ -184,30 +183,31 @@ def truncated_domain(mesh_data, point, radius: float, support: str) -> FineDomai
     return FineDomain(sub_md, cut.astype(np.int32), (nodes, points, rows), float(radius), n_keep, n_all)
 
 
-def coarse_far_field(coarse_model):
+def coarse_far_field(coarse_model, cfg):
     """The far field of the coarse counterpart: ``far(points, path, centre, depth) -> (M, 3)``.
 
-    For the tool of load path ``path`` at centre c after a press to depth d (the current
-    depth of a press, the press depth of a drag) the coarse model (``coarse.CoarseModel``)
-    is solved with the tool's hard constraint (``coarse.tool_constraint``: the coarse
-    nodes the sphere swept, carried onto it, moved with the tool by a drag), and its
-    displacement is evaluated at ``points`` ((M, 3) rest positions, the same on every
-    rank; collective). The tool rule is used whatever ``coarse.constraint`` says: the patch
-    rule needs the fine solution the far field bounds. Solves are cached per tool state (a
-    cut step asks again; the recorded steps' surface values ask at the same state).
+    For the tool of load path ``path`` at centre c the coarse model (``coarse.CoarseModel``)
+    is solved under the scene's coupling (``coarse.scene_coupling``: the constraints a
+    run-time simulator imposes for the tool's motion c - (p + R n) since first contact; the
+    "tool" coupling for ``coarse.coupling = "patch"``, whose rule needs the fine solution the
+    far field bounds), and its displacement is evaluated at ``points`` ((M, 3) rest
+    positions, the same on every rank; collective). Solves are cached per tool state (a cut
+    step asks again; the recorded steps' surface values ask at the same state).
     """
-    from .coarse import tool_constraint
+    from ..runtime import Coupling
+    from .coarse import scene_coupling
 
+    coupling = scene_coupling(cfg) or Coupling("tool", tool_radius=float(cfg.tool.params.radius))
+    surface = coarse_model.coarse_surface
     cache: dict = {}
-    X = coarse_model.surface_points
 
     def far(points: np.ndarray, path, centre, depth: float) -> np.ndarray:
         c = np.asarray(centre, dtype=np.float64)
-        key = (tuple(np.round(path.point, 12)), tuple(np.round(path.normal, 12)), round(float(path.radius), 12),
-               tuple(np.round(c, 12)), round(float(depth), 12))
+        p, n = np.asarray(path.point, dtype=np.float64), np.asarray(path.normal, dtype=np.float64)
+        key = (tuple(np.round(p, 12)), tuple(np.round(n, 12)), round(float(path.radius), 12), tuple(np.round(c, 12)))
         if key not in cache:
-            chosen, values = tool_constraint(X, path, SimpleNamespace(params={"depth": float(depth)}, centre=c))
-            step, u = coarse_model.solve(chosen, values)
+            motion = c - (p + float(path.radius) * n)
+            step, u = coarse_model.solve_coupled(coupling.constraints(p, motion, surface))
             if not step.converged:
                 raise RuntimeError(f"far field: the coarse model did not converge at depth {depth:g} ({step.reason})")
             if len(cache) >= 32:
@@ -216,35 +216,3 @@ def coarse_far_field(coarse_model):
         return eval_at_points(cache[key], points)
 
     return far
-
-
-#: The coarse model of the last acquisition task: (coarse Mesh, config hash, CoarseModel).
-_COARSE: list = []
-
-
-def shared_coarse_model(coarse_mesh_data, cfg):
-    """A ``coarse.CoarseModel`` of this coarse mesh and config, built once and kept."""
-    from .coarse import CoarseModel
-    from .config import scene_hash
-
-    msh = as_mesh_data(coarse_mesh_data).mesh
-    key = scene_hash(cfg, "object", "coarse", "solver")
-    if _COARSE and _COARSE[0][0] is msh and _COARSE[0][1] == key:
-        return _COARSE[0][2]
-    _COARSE.clear()
-    model = CoarseModel(coarse_mesh_data, cfg)
-    _COARSE.append((msh, key, model))
-    return model
-
-
-def acquisition_coupling(cfg, coarse_mesh_data):
-    """What an acquisition task passes to the fine and coarse solves: (far_field, coarse model).
-
-    ``(None, None)`` with neither ``mesh.fine_extent`` nor ``solver.reuse_problem`` (each
-    solve builds its own, as before); else the kept coarse model (built once per coarse
-    mesh) and, with ``mesh.fine_extent``, its :func:`coarse_far_field`.
-    """
-    if cfg.mesh.fine_extent is None and not cfg.solver.reuse_problem:
-        return None, None
-    model = shared_coarse_model(coarse_mesh_data, cfg)
-    return (coarse_far_field(model) if cfg.mesh.fine_extent is not None else None), model

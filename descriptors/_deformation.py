@@ -1,9 +1,8 @@
 """The deformation descriptor: Hermite moments of the displacement with the rigid motion
-at the contact point removed (METHOD.md 4, paper eqs. 10-11)."""
+at the contact point removed (docs/METHOD.md §4, paper eqs. 10-11)."""
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 
@@ -11,26 +10,30 @@ import numpy as np
 
 from . import _base
 from ._kernel import window_coordinates
-from ._mls import MLS_RCOND, WindowSet, proper_polar_rotation
+from ._mls import MLS_RCOND, WindowSet, proper_polar_rotation, single_window
 from ._neighbours import segment_starts, window_pairs
 from ._site import warn_if_under_resolved
 from ._validation import (
     DegenerateWindowWarning,
     InvertedDeformationWarning,
-    as_order,
+    as_integer,
     as_points,
-    as_positive_scalar,
+    as_positive_float,
     as_window_scale,
     as_vectors,
     as_weights,
 )
 
 __all__ = ["DeformationDescriptor", "deformation_descriptor", "DeformationWindow", "prepare_window",
-           "proper_polar_rotation", "MLS_RCOND"]
+           "proper_polar_rotation", "MLS_RCOND", "deformation_length"]
 
 _FIRST, _EXTRA = 1, 1  # mu_1..mu_N, mu_n has rank n + 1
-_ONE_WINDOW = np.zeros(1, dtype=np.intp)
-_ONE_WINDOW.setflags(write=False)
+
+
+def deformation_length(order: int) -> int:
+    """``D_u = sum_{n=1..order} 3**(n+1)``: the length of a flat deformation descriptor vector
+    (0, 9, 36, 117, ...)."""
+    return _base.vector_length(as_integer(order, "order"), _FIRST, _EXTRA)
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,7 +85,7 @@ class DeformationDescriptor:
         batch = _base.batch_shape_of(moments, ranks) if moments else ()
         object.__setattr__(self, "moments", moments)
         object.__setattr__(self, "frame", _base.checked_frame(self.frame, batch))
-        object.__setattr__(self, "h", as_positive_scalar("h", self.h))
+        object.__setattr__(self, "h", as_positive_float(self.h, "h"))
 
     @classmethod
     def _trusted(cls, moments, frame, h, F, R, t, det_F, inverted, degenerate) -> "DeformationDescriptor":
@@ -138,7 +141,7 @@ class DeformationDescriptor:
 
         F, R, t and det_F are unknown (None); inverted and degenerate are False.
         """
-        order = as_order("order", order, minimum=1)
+        order = as_integer(order, "order", minimum=1)
         moments, _ = _base.unflatten("vector", vector, _base.moment_ranks(order, _FIRST, _EXTRA))
         return cls(moments, frame, h)
 
@@ -179,7 +182,7 @@ class DeformationDescriptor:
 
 
 def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cutoff=5.0):
-    """Deformation descriptor at contact point(s) p (METHOD.md 4, eqs. 10-11).
+    """Deformation descriptor at contact point(s) p (docs/METHOD.md §4, eqs. 10-11).
 
     1. Moving least squares with weights omega_m V_m, r_m = (X_m - p) / h::
 
@@ -192,7 +195,7 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
 
            ubar_m = R^T (X_m + u_m - p - t) - (X_m - p)
 
-    4. Moments, n = 1..N (eq. 11 with the quadrature normalisation of METHOD.md 3)::
+    4. Moments, n = 1..N (eq. 11 with the quadrature normalisation of docs/METHOD.md §3.1)::
 
            mu_n = sum_m (V_m / h^3) omega(r_m) (ubar_m / h) (x) H_n(r_m)
 
@@ -237,15 +240,15 @@ def deformation_descriptor(points, volumes, displacement, p, h, order=2, *, cuto
     UnderResolvedWindowWarning
         h below the local point spacing.
     """
-    points = as_points("points", points)
+    points = as_points(points, "points")
     count = points.shape[0]
-    volumes = as_weights("volumes", volumes, count)
-    displacement = as_vectors("displacement", displacement, count)
+    volumes = as_weights(volumes, "volumes", count)
+    displacement = as_vectors(displacement, "displacement", count)
     single = np.asarray(p).shape == (3,)
-    queries = as_points("p", p, allow_single=True).reshape(-1, 3)
+    queries = as_points(p, "p", allow_single=True).reshape(-1, 3)
     h = as_window_scale(h)
-    order = as_order("order", order, minimum=1)
-    cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
+    order = as_integer(order, "order", minimum=1)
+    cutoff = as_positive_float(cutoff, "cutoff", allow_inf=True)
 
     K = queries.shape[0]
     out = _Results(K, order)
@@ -394,9 +397,35 @@ class DeformationWindow:
         t *= self.h
         return _descriptor(vectors, G, R, t, det, self._windows.rank, self.h, self.order, True, stacklevel=4)
 
+    def evaluate(self, displacement: np.ndarray):
+        """The descriptor of :meth:`descriptor` as plain arrays, without checks or warnings.
+
+        For a caller that has validated the displacement (float64 of shape (M, 3), finite at
+        the window points) and needs only the flat vector: the runtime's per-frame call.
+
+        Returns
+        -------
+        vector : ndarray of shape (D_u,)
+            World-frame flat mu_1..mu_N.
+        R : ndarray of shape (3, 3)
+        det_F : float
+        degenerate : bool
+            As in :meth:`descriptor`; where it is True, or ``det_F <= 0``, :meth:`descriptor`
+            also warns (``DegenerateWindowWarning``, ``InvertedDeformationWarning``).
+        t : ndarray of shape (3,)
+            The MLS translation at p (length, world components).
+        """
+        if self._windows is None:
+            return np.zeros(_base.vector_length(self.order, _FIRST, _EXTRA)), np.eye(3), 1.0, True, np.zeros(3)
+        u = displacement if self._windows.all_points else displacement[self.index]
+        window_u = np.empty((3, u.shape[0]))
+        np.multiply(u.T, 1.0 / self.h, out=window_u)  # window units, C order
+        vectors, _, R, t, det = self._windows.evaluate(window_u)
+        return vectors[0], R[0], float(det[0]), self.degenerate, t[0] * self.h
+
 
 def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) -> DeformationWindow:
-    """Prepare the deformation descriptor's window at one contact point (METHOD.md 4).
+    """Prepare the deformation descriptor's window at one contact point (docs/METHOD.md §4.3).
 
     For a contact point whose descriptor is needed for many displacements (a simulator's
     frames with the contact at rest position p), or just once in a hot loop: the window's
@@ -431,46 +460,21 @@ def prepare_window(points, volumes, p, h, order=2, *, cutoff=5.0, check=True) ->
         about degenerate windows and inverted states like ``deformation_descriptor``).
     """
     if check:
-        points = as_points("points", points)
-        volumes = as_weights("volumes", volumes, points.shape[0])
-        p = as_points("p", p, allow_single=True)
+        points = as_points(points, "points")
+        volumes = as_weights(volumes, "volumes", points.shape[0])
+        p = as_points(p, "p", allow_single=True)
         if p.shape != (3,):
             raise ValueError(f"p must have shape (3,) (one contact point; use deformation_descriptor for "
                              f"batches); got shape {p.shape}")
         h = as_window_scale(h)
-        order = as_order("order", order, minimum=1)
-        cutoff = as_positive_scalar("cutoff", cutoff, allow_inf=True)
+        order = as_integer(order, "order", minimum=1)
+        cutoff = as_positive_float(cutoff, "cutoff", allow_inf=True)
     count = points.shape[0]
-    d = points - p
-    d2 = np.einsum("ij,ij->i", d, d)
-    d2 *= 1.0 / (h * h)
-    mask = None
-    if cutoff < math.inf:  # |x - p| <= cutoff h, as deformation_descriptor's neighbour search
-        inside = d2 <= cutoff * cutoff
-        index = np.flatnonzero(inside)
-        if 2 * index.size >= count:
-            # Most points are in the window (a neighbour list): keep them all, with the weights
-            # of the others zeroed (exactly the same sums, without gathering every array).
-            mask = inside
-        else:
-            d, d2 = d[index], d2[index]
-    else:
-        index = np.arange(count)
-    rows = count if mask is not None else index.size
-    r = np.empty((3, rows))
-    np.multiply(d.T, 1.0 / h, out=r)  # C order: each coordinate contiguous
-    windows = None
-    if index.size:
-        # clip r for the Hermite factors where a point may lie beyond |r| = 40 (zero weight
-        # there, but He_N(r) must not overflow)
-        clip = cutoff > 40 or (mask is not None and float(d2.max()) > 1600.0)
-        windows = WindowSet(r, volumes if mask is not None else volumes[index], h, _ONE_WINDOW, order,
-                            clip=clip, r2=d2, mask=mask)
-        if check:  # h below the window's point spacing (a property of the rest geometry)
-            total, spacing = float(windows.total[0]), float(windows.spacing[0])
-            if total > 0 and h**3 < spacing / total:
-                warn_if_under_resolved(h, windows.total, windows.spacing)
-        windows.all_points = mask is not None
+    windows, index = single_window(points, volumes, p, h, order, cutoff)
+    if check and windows is not None:  # h below the window's point spacing (a property of the rest geometry)
+        total, spacing = float(windows.total[0]), float(windows.spacing[0])
+        if total > 0 and h**3 < spacing / total:
+            warn_if_under_resolved(h, windows.total, windows.spacing)
     return DeformationWindow(p.copy(), h, order, cutoff, index, count, windows)
 
 

@@ -1,5 +1,5 @@
-"""Dissimilarities of descriptors (paper eqs. 9 and 14, METHOD.md 6), and the feature map of
-the positive definite blending kernel (docs/METHOD-NOTES.md "Runtime")."""
+"""Dissimilarities of descriptors (paper eqs. 9 and 14, docs/METHOD.md §6), and the feature map of
+the positive definite blending kernel (docs/METHOD.md §6.2)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 
 from ._deformation import DeformationDescriptor
 from ._site import SiteDescriptor
-from ._validation import as_choice, as_positive_scalar
+from ._validation import as_choice, as_positive_float
 
 __all__ = ["site_distance", "deformation_distance", "deformation_features", "deformation_kernel_distance",
            "DEFORMATION_METRICS"]
@@ -47,7 +47,7 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
 
         d_u = 1 - <mu, mu'> / (||mu|| ||mu'||),   <mu, mu'> = sum_n mu_n . mu'_n,
 
-    in [0, 2] (0: same shape, 2: opposite fields), with the limits METHOD.md 6 fixes:
+    in [0, 2] (0: same shape, 2: opposite fields), with the limits docs/METHOD.md §6.1 fixes:
     both norms below ``eps`` -> 0, exactly one below ``eps`` -> 1.
 
     ``metric="ncc+magnitude"``: d_u is blind to amplitude (a shallow and a deep dent of
@@ -81,8 +81,8 @@ def deformation_distance(a, b, *, metric="ncc", eps=REST_NORM, magnitude_weight=
     -------
     float or ndarray of the broadcast batch shape
     """
-    metric = as_choice("metric", metric, DEFORMATION_METRICS)
-    eps = as_positive_scalar("eps", eps)
+    metric = as_choice(metric, "metric", DEFORMATION_METRICS)
+    eps = as_positive_float(eps, "eps")
     magnitude_weight = _as_weight(magnitude_weight)
     va, vb = _vectors("a", a, DeformationDescriptor), _vectors("b", b, DeformationDescriptor)
     _check_lengths(va, vb)
@@ -142,8 +142,8 @@ def deformation_features(deformation, *, metric="ncc", eps=REST_NORM, magnitude_
     -------
     ndarray of shape (..., D_u + 1) or (..., D_u + 2)
     """
-    metric = as_choice("metric", metric, DEFORMATION_METRICS)
-    eps = as_positive_scalar("eps", eps)
+    metric = as_choice(metric, "metric", DEFORMATION_METRICS)
+    eps = as_positive_float(eps, "eps")
     magnitude_weight = _as_weight(magnitude_weight)
     v = _vectors("deformation", deformation, DeformationDescriptor)
     norm, unit = _scaled_norm(v)

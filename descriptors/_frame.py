@@ -1,4 +1,12 @@
-"""The stamping frame B (paper 4.4, METHOD.md 5), with a recorded rule."""
+"""The stamping frame B (paper §4.4, docs/METHOD.md §5), with a recorded rule.
+
+:func:`stamping_frame` (descriptors in any frame) and :func:`stamping_frame_from_vectors`
+(flat world-frame vectors, the runtime's path), their argument checks, and the rules of mode
+"switch": :func:`frame_rule` (one contact point, the one implementation) with the odd
+signature that fixes the deformation rule's sign. Mode "blend" is
+:mod:`ddenrich.descriptors._frame_blend`; the tangent-plane pieces both modes use are
+:mod:`ddenrich.descriptors._tangent`.
+"""
 
 from __future__ import annotations
 
@@ -9,21 +17,26 @@ import numpy as np
 
 from . import _base
 from ._deformation import DeformationDescriptor
+from ._frame_blend import blended_frame
 from ._site import SiteDescriptor
+from ._tangent import REST_NORM, _cross, _frame_from_axis, _reference_tangent, _unfolding
 from ._tensor import rotate_flat
-from ._validation import as_positive_scalar
+from ._validation import as_positive_float
 
-__all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "FRAME_RULES"]
+__all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "FRAME_RULES",
+           "FRAME_MODES"]
 
-#: The rules ``stamping_frame`` records, in the order they are tried.
-FRAME_RULES = ("site", "deformation", "reference")
-#: ||mu|| at or below this (mu is dimensionless) counts as the rest state (the same
-#: default as ``deformation_distance``'s eps).
-REST_NORM = 1e-12
+#: The rules ``stamping_frame`` records: the three of mode "switch" in the order they are
+#: tried, then the one that only mode "blend" uses (the drag).
+FRAME_RULES = ("site", "deformation", "reference", "drag")
+#: "switch": the first well-defined rule decides (a discontinuity at each threshold);
+#: "blend": the rules' directions blended with smooth confidence weights (:func:`blended_frame`).
+FRAME_MODES = ("switch", "blend")
 
 
-def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False):
-    """Stamping frame B = [b_x b_y b_z] at contact point(s) (paper 4.4, METHOD.md 5).
+def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rule=False, mode="switch",
+                   fallback=None, motion=None):
+    """Stamping frame B = [b_x b_y b_z] at contact point(s) (paper §4.4, docs/METHOD.md §5).
 
     b_z is the unit outward normal and b_y = b_z x b_x; b_x is chosen by the first rule
     that is well defined:
@@ -68,6 +81,16 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
         Relative threshold of rules 1 and 2 (see above).
     return_rule : bool, default False
         Also return the rule(s) used.
+    mode : {"switch", "blend"}, default "switch"
+        "switch": the rules above. "blend": :func:`blended_frame`, the rules' directions
+        (and the drag: the tangential part of the tool's ``motion``) blended with smooth
+        confidence weights, so that b_x is continuous in the inputs.
+    fallback : array_like of shape (3,) or (K, 3), optional
+        Mode "blend": the direction used where no rule is confident instead of the
+        reference axis (a simulator's previous frame: temporal coherence).
+    motion : array_like of shape (3,) or (K, 3), optional
+        Mode "blend": the tool's displacement since first contact (a press -d n, a drag
+        adds its tangential part); without it there is no drag rule.
 
     Returns
     -------
@@ -79,10 +102,11 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
 
     Notes
     -----
-    Switching rules at the threshold is a discontinuity by construction (a tie between
-    rules); away from thresholds and ties each rule is continuous in its inputs.
+    In mode "switch", switching rules at the threshold is a discontinuity by construction
+    (a tie between rules); away from thresholds and ties each rule is continuous in its
+    inputs.
     """
-    threshold = as_positive_scalar("threshold", threshold)
+    threshold = as_positive_float(threshold, "threshold")
     if not isinstance(site, SiteDescriptor):
         raise TypeError(f"site must be a SiteDescriptor; got {type(site).__name__}")
     if deformation is not None and not isinstance(deformation, DeformationDescriptor):
@@ -103,6 +127,20 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
         ranks = [k + 2 for k in range(deformation.order)]
         vector = deformation.vector
         mu = _world(vector.reshape(K, vector.shape[-1]), deformation.frame, ranks, single)
+    if mode == "blend":
+        t = None if motion is None else np.asarray(motion, dtype=np.float64).reshape(K, 3)
+        f = None if fallback is None else np.asarray(fallback, dtype=np.float64).reshape(K, 3)
+        B = np.empty((K, 3, 3))
+        code = np.empty(K, dtype=np.int8)
+        for k in range(K):
+            B[k], code[k] = blended_frame(n[k], None if rho1 is None else float(rho0[k]),
+                                          None if rho1 is None else rho1[k], None if mu is None else mu[k], ranks,
+                                          None if t is None else t[k], threshold, None if f is None else f[k])
+        if single:
+            return (B[0], FRAME_RULES[code[0]]) if return_rule else B[0]
+        return (B, np.asarray(FRAME_RULES, dtype="<U11")[code]) if return_rule else B
+    if mode != "switch":
+        raise ValueError(f"mode: expected one of {FRAME_MODES}, got {mode!r}")
     return _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule)
 
 
@@ -137,7 +175,7 @@ def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-
         B, code = frame_rule(normal, float(site[0]) if site.shape[0] >= 4 else None,
                              site[1:4] if site.shape[0] >= 4 else None, deformation, ranks, threshold)
         return (B, FRAME_RULES[code]) if return_rule else B
-    threshold = as_positive_scalar("threshold", threshold)
+    threshold = as_positive_float(threshold, "threshold")
     n, single = _unit_normals(normal)
     K = n.shape[0]
     site = _flat("site", site, single, K)
@@ -189,7 +227,7 @@ def frame_rules(n, rho0, rho1, mu, ranks, threshold):
 
 
 def frame_rule(n, rho0, rho1, mu, ranks, threshold):
-    """The stamping frame of one contact point (METHOD.md 5, :func:`stamping_frame`).
+    """The stamping frame of one contact point (docs/METHOD.md §5, :func:`stamping_frame`).
 
     Parameters
     ----------
@@ -305,56 +343,6 @@ def _odd_mask(ranks):
     mask = np.concatenate(out) if out else np.zeros(0)
     mask.setflags(write=False)
     return mask
-
-
-@functools.cache
-def _unfolding(ranks):
-    """Index (3, W) into a flat vector (moments of ``ranks``) whose columns are every
-    moment's unfolding along every index slot: column block (moment, slot) row a holds the
-    components with index a in that slot (the other indices in order)."""
-    blocks, start = [], 0
-    for rank in ranks:
-        flat = np.arange(3**rank).reshape((3,) * rank) + start
-        for slot in range(rank):
-            blocks.append(np.moveaxis(flat, slot, 0).reshape(3, -1))
-        start += 3**rank
-    index = np.concatenate(blocks, axis=1) if blocks else np.zeros((3, 0), dtype=np.intp)
-    index.setflags(write=False)
-    return index
-
-
-def _reference_tangent(n):
-    """Tangential part of e_x (or e_y where |n_x| > 1/sqrt(2)), normalised; n (3,) unit.
-
-    With that axis a and c = a . n (|c| <= 1/sqrt(2) by the choice), |a - c n| = sqrt(1 - c^2).
-    """
-    use_y = abs(float(n[0])) > _SQRT_HALF
-    c = float(n[1]) if use_y else float(n[0])
-    t = n * -c
-    t[1 if use_y else 0] += 1.0
-    t *= 1.0 / math.sqrt(1.0 - c * c)
-    return t
-
-
-def _frame_from_axis(b_x, n):
-    """[b_x, n x b_x, n] with b_x re-orthogonalised against n and normalised; (3, 3)."""
-    b_x = b_x - float(b_x @ n) * n
-    b_x *= 1.0 / math.sqrt(float(b_x @ b_x))
-    B = np.empty((3, 3))
-    B[:, 0] = b_x
-    B[:, 1] = _cross(n, b_x)
-    B[:, 2] = n
-    return B
-
-
-_SQRT_HALF = math.sqrt(0.5)
-
-
-def _cross(a, b):
-    """a x b for two 3-vectors (numpy.cross costs ~10 numpy calls)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule):

@@ -1,4 +1,4 @@
-"""Multivariate Hermite tensors H_n (METHOD.md 1, paper eq. 3).
+"""Multivariate Hermite tensors H_n (docs/METHOD.md §1, paper eq. 3).
 
 ``H_n`` is the symmetric order-n tensor whose component with index tuple (i1..in) is
 
@@ -30,13 +30,13 @@ import math
 
 import numpy as np
 
-from ._validation import as_order
+from ._validation import as_integer, as_real_array
 
 __all__ = ["hermite_tensors"]
 
 
 def hermite_tensors(r, order):
-    """Multivariate Hermite tensors H_0..H_order at points ``r`` (METHOD.md 1, eq. 3).
+    """Multivariate Hermite tensors H_0..H_order at points ``r`` (docs/METHOD.md §1, eq. 3).
 
     Parameters
     ----------
@@ -70,12 +70,8 @@ def hermite_tensors(r, order):
            [ 2.,  3.,  0.],
            [ 0.,  0., -1.]])
     """
-    order = as_order("order", order)
-    r = np.asarray(r, dtype=np.float64)
-    if r.ndim == 0 or r.shape[-1] != 3:
-        raise ValueError(f"r must have shape (..., 3); got shape {r.shape}")
-    if not np.all(np.isfinite(r)):
-        raise ValueError("r must be finite")
+    order = as_integer(order, "order")
+    r = as_real_array(r, "r", (..., 3))
     he = normalized_hermite_1d(r, order)
     batch = r.shape[:-1]
     tensors = []

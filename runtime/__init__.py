@@ -1,12 +1,17 @@
 """ddenrich.runtime: the lightweight enrichment module a simulator imports (numpy + h5py).
 
-Public API (docs/INTERFACES.md, ARCHITECTURE.md):
+Public API (docs/INTERFACES.md, docs/ARCHITECTURE.md §6):
 
 - :class:`Enricher` -- ``Enricher.load(path)``, ``.weights(site, deformation)``,
   ``.bind(points, volumes, surface_points, surface_normals, surface_triangles=None)``
-- :class:`BoundEnricher` -- ``.enrich(contact_point, displacement)`` -> :class:`EnrichResult`
+- :class:`BoundEnricher` -- ``.enrich(contact_point, displacement, surface_displacement=None,
+  tool=None)`` -> :class:`EnrichResult`
+- :class:`Coupling` -- the coarse coupling the examples were made with (``Enricher.coupling``):
+  ``.constraints(contact_point, tool_motion, CoarseSurface(...))`` -> :class:`CoarseConstraints`,
+  the linear constraints a simulator imposes on its coarse model
 - :class:`KernelWidths` -- ``KernelWidths(...).fit(database)``: kernel widths by
-  leave-one-out (Rippa's closed form for the RBF blend), writes the folded model
+  leave-one-out (Rippa's closed form for the RBF blend) and the folded model;
+  ``.save(database)`` stores it
 - :class:`ExampleSet`, :class:`BlendModel` -- the arrays behind them
 - :func:`stamp_coordinates`, :func:`sample_stamp` -- the stamp grid convention
 - :func:`loo_errors`, :func:`loo_residuals` -- the cross-validation itself
@@ -14,7 +19,9 @@ Public API (docs/INTERFACES.md, ARCHITECTURE.md):
 Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.database`.
 """
 
-from ._enricher import ROTATIONS, BoundEnricher, EnrichResult, Enricher
+from ._bound import ROTATIONS, BoundEnricher, EnrichResult
+from ._coupling import COUPLINGS, CoarseConstraints, CoarseSurface, Coupling, tool_motion
+from ._enricher import Enricher
 from ._errors import (
     ContactError,
     EmptyExampleSetError,
@@ -24,8 +31,9 @@ from ._errors import (
     StaleModelError,
 )
 from ._examples import ExampleSet
-from ._fit import KernelWidths, loo_errors, loo_residuals
+from ._fit import KernelWidths
 from ._kernel import KERNELS, METRICS
+from ._loo import loo_errors, loo_residuals
 from ._model import BLENDS, BlendModel
 from ._stamps import sample_stamp, stamp_coordinates
 
@@ -33,6 +41,11 @@ __all__ = [
     "Enricher",
     "BoundEnricher",
     "EnrichResult",
+    "Coupling",
+    "CoarseSurface",
+    "CoarseConstraints",
+    "COUPLINGS",
+    "tool_motion",
     "KernelWidths",
     "ExampleSet",
     "BlendModel",

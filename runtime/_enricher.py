@@ -6,53 +6,27 @@
         result = bound.enrich(contact_point, displacement)     # coarse displacement (M, 3)
         enriched_surface = surface_points + displacement_at_surface + result.offsets
 
-Per contact point p (METHOD.md 5-8):
-
-1. p is projected onto the closest surface triangle (barycentric coordinates lambda); the
-   site descriptor and the normal there are the barycentric blends of the ones
-   precomputed at the triangle's vertices at bind time (continuous in p). Without
-   triangles the nearest vertex's are used (piecewise constant in p).
-2. The deformation descriptor at p is computed from the window points (precomputed per
-   grid cell of the surface vertices: every material point that can be within
-   ``cutoff h`` of a contact near a vertex of the cell) with
-   ``ddenrich.descriptors.prepare_window(...).descriptor(u)``.
-3. ``B = stamping_frame(normal, site, deformation)``; both descriptors are written in B and
-   weighed against the examples (:meth:`Enricher.weights`).
-4. Every surface vertex x near p on the contacted side (``n(x) . b_z > 1e-6``,
-   ``|b_z . (x - p)| <= R``; the same rules as the acquisition's stamps) with stamp
-   coordinates ``(phi, varphi) = (b_x . (x - p), b_y . (x - p))`` in ``[-R, R]^2`` gets
-
-       e(x) = R_p B Psi(phi, varphi)            (METHOD.md 8, with the rotation R_p)
-
-   where Psi is the blended stamp (bilinear lookup) and ``R_p`` the proper rotation of the
-   moving-least-squares fit at p (``rotation="mls"``, the default) or I (``"none"``, the
-   paper's e = B Psi). With "mls" the offsets turn with the object: a rigidly rotated
-   coarse state gives rotated offsets, because the descriptors, hence Psi, are invariant.
-   The stamps store ``B_i^T R_i^T d_i`` (R_i: the MLS rotation of the example's own coarse
-   state at p_i; docs/INTERFACES.md "Stamps"), so at an example's own state e = d_i.
-5. Several contacts: their offsets are summed.
+This module holds :class:`Enricher`: the fitted model loaded from a database, its
+properties, the weights and the blended stamp of a query, and :meth:`Enricher.bind`. The
+bound object and the per-frame path (projection of the contact, descriptors, frame, stamp
+offsets, the tool) are :mod:`ddenrich.runtime._bound`.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 
 import numpy as np
 
-from ._errors import ContactError, NotFittedError, StaleModelError, as_real_array
+from ddenrich.database import ExampleDatabase
+
+from ._bound import BoundEnricher
+from ._coupling import Coupling
+from ._errors import NotFittedError, StaleModelError
 from ._examples import ExampleSet
-from ._model import BlendModel, _check_choice
-from ._stamps import bilinear_corners
-from ._surface import CellLists, TriangleGeometry, closest_on_triangles, two_ring_triangles, vertex_triangles
+from ._model import BlendModel
 
-__all__ = ["Enricher", "BoundEnricher", "EnrichResult", "ROTATIONS"]
-
-#: A vertex is on the contacted side when n(x) . b_z exceeds this (not 0: walls exactly
-#: perpendicular to the contact plane must not flip in and out with rounding).
-SAME_SIDE = 1e-6
-#: How offsets follow the coarse rotation at the contact (module docstring, step 4).
-ROTATIONS = ("mls", "none")
+__all__ = ["Enricher"]
 
 
 class Enricher:
@@ -92,8 +66,6 @@ class Enricher:
         StaleModelError
             Examples were added or removed after the fit (and not ``allow_stale``).
         """
-        from ddenrich.database import ExampleDatabase
-
         with ExampleDatabase.open(os.fspath(path), "r") as db:
             stored = db.read_model()
             if stored is None:
@@ -145,6 +117,23 @@ class Enricher:
     @property
     def resolution(self) -> int:
         return self.model.resolution
+
+    @property
+    def stamp_kind(self) -> str:
+        """"detail" (stamps hold u_fine - u_coarse) or "fine" (the fine displacement)."""
+        return str(self.model.descriptor.get("stamp_kind", "detail"))
+
+    @property
+    def coupling(self) -> Coupling | None:
+        """The coarse coupling the examples were made with (:class:`~ddenrich.runtime.Coupling`).
+
+        A simulator imposes ``coupling.constraints(contact_point, tool_motion, surface)``
+        on its coarse model so that its coarse state is built the way the examples' were
+        (docs/METHOD.md §9). None when the database does not record it (the "patch" rule
+        of the acquisition has no run-time counterpart).
+        """
+        data = self.model.descriptor.get("coupling")
+        return Coupling.from_dict(data) if data else None
 
     def __repr__(self) -> str:
         m = self.model
@@ -216,7 +205,7 @@ class Enricher:
     # ------------------------------------------------------------------ binding
 
     def bind(self, points, volumes, surface_points, surface_normals, surface_triangles=None, *,
-             density=None, rotation: str = "mls", fast: bool = True) -> "BoundEnricher":
+             density=None, rotation: str = "mls", fast: bool = True, coherent: bool = True) -> "BoundEnricher":
         """Precompute what does not change from frame to frame for one object.
 
         The object may differ from the one the examples were acquired on (transfer).
@@ -238,7 +227,8 @@ class Enricher:
         density : array_like of shape (M,), optional
             Material density of the site descriptor (default 1).
         rotation : {"mls", "none"}, default "mls"
-            ``e = R_p B Psi`` or the paper's ``e = B Psi`` (module docstring).
+            ``e = R_p B Psi`` or the paper's ``e = B Psi`` (step 4 of the docstring of
+            :mod:`ddenrich.runtime._bound`).
         fast : bool, default True
             Per frame, prepare the deformation window at the contact
             (``ddenrich.descriptors.prepare_window``) and apply the frame rules and eq. (18)
@@ -247,316 +237,18 @@ class Enricher:
             ``in_frame``) instead: the same arithmetic with their per-call overheads
             (neighbour search, dataclasses; a few times slower). Both warn alike for
             degenerate windows and inverted states.
+        coherent : bool, default True
+            With a model of frame mode "blend": where no frame rule is confident (a press
+            on a flat face: its anisotropy is mesh noise), each contact keeps the previous
+            frame's b_x instead of the fixed reference axis, so the frame does not turn
+            from frame to frame (:meth:`BoundEnricher.reset` forgets it). Contact i of a
+            call follows contact i of the previous call when it moved less than the window
+            h; farther, it starts afresh.
 
         Returns
         -------
         BoundEnricher
         """
         return BoundEnricher(self, points, volumes, surface_points, surface_normals, surface_triangles,
-                             density=density, rotation=rotation, fast=fast)
+                             density=density, rotation=rotation, fast=fast, coherent=coherent)
 
-
-@dataclass(frozen=True, eq=False)
-class EnrichResult:
-    """The outcome of one :meth:`BoundEnricher.enrich` call.
-
-    Attributes
-    ----------
-    offsets : ndarray of shape (S, 3)
-        The enrichment e at every bound surface vertex (world components, length), summed
-        over the contacts; 0 away from them. The enriched surface is ``s + offsets``.
-    weights : ndarray of shape (N,) or (C, N)
-        The blend weights of each contact (what :meth:`Enricher.weights` returns).
-    frame : ndarray of shape (3, 3) or (C, 3, 3)
-        The stamping frame B of each contact (rest configuration, columns b_x b_y b_z).
-    rotation : ndarray of shape (3, 3) or (C, 3, 3)
-        The rotation applied to the offsets (R_p, or I for rotation="none").
-    rule : str or tuple of str
-        Which rule chose b_x ("site", "deformation", "reference").
-    contact_point : ndarray of shape (3,) or (C, 3)
-        The contact projected onto the surface (rest configuration).
-    contact_vertex : int or ndarray of int of shape (C,)
-        The surface vertex nearest to it.
-    vertices : ndarray of int
-        Indices of the surface vertices that received an offset (any contact).
-    inverted : bool or ndarray of bool of shape (C,)
-        The coarse deformation gradient at the contact has det F <= 0.
-    site, deformation : ndarray of shape (D,) or (C, D)
-        The query descriptors, written in ``frame``.
-    """
-
-    offsets: np.ndarray
-    weights: np.ndarray
-    frame: np.ndarray
-    rotation: np.ndarray
-    rule: object
-    contact_point: np.ndarray
-    contact_vertex: object
-    vertices: np.ndarray
-    inverted: object
-    site: np.ndarray
-    deformation: np.ndarray
-
-
-class BoundEnricher:
-    """An :class:`Enricher` bound to one object (built by :meth:`Enricher.bind`).
-
-    Attributes
-    ----------
-    enricher : Enricher
-    n_points, n_surface : int
-        M and S.
-    reach : float
-        Largest distance from a contact to its nearest vertex that is accepted (the
-        longest surface edge, or the largest nearest-neighbour spacing without triangles).
-    window : CellLists
-        ``window.row(v)``: the material points within ``cutoff h + reach`` of the cell (edge
-        h/2) of surface vertex v.
-    stamp_neighbours : CellLists
-        ``stamp_neighbours.row(v)``: the surface vertices within ``sqrt(3) R + reach`` of
-        the cell (edge R/4) of vertex v.
-    site_world : ndarray of shape (S, D_rho)
-        Site descriptors at the surface vertices, world frame.
-    """
-
-    def __init__(self, enricher: Enricher, points, volumes, surface_points, surface_normals,
-                 surface_triangles=None, *, density=None, rotation: str = "mls", fast: bool = True):
-        from ddenrich.descriptors import site_descriptor
-
-        model = enricher.model
-        if model.h is None:
-            raise NotFittedError("enricher: the model does not know the descriptors' window h "
-                                 "(built from arrays without h=...); bind needs it")
-        self.enricher = enricher
-        self.model = model
-        self.rotation_mode = _check_choice(rotation, ROTATIONS, "rotation")
-        self.fast = bool(fast)
-        X = as_real_array(points, "points", (None, 3))
-        M = X.shape[0]
-        if M == 0:
-            raise ValueError("points: expected at least one material point, got shape (0, 3)")
-        V = as_real_array(volumes, "volumes", (M,))
-        if (V < 0).any():
-            raise ValueError(f"volumes: expected non-negative volumes, got min {V.min():g}")
-        P = as_real_array(surface_points, "surface_points", (None, 3))
-        S = P.shape[0]
-        if S == 0:
-            raise ValueError("surface_points: expected at least one surface vertex, got shape (0, 3)")
-        Nrm = as_real_array(surface_normals, "surface_normals", (S, 3))
-        length = np.linalg.norm(Nrm, axis=1)
-        if (length <= 0).any():
-            raise ValueError(f"surface_normals: expected non-zero normals, got a zero normal at vertex "
-                             f"{int(np.flatnonzero(length <= 0)[0])}")
-        Nrm = Nrm / length[:, None]
-        self.points, self.volumes, self.surface_points, self.surface_normals = X, V, P, Nrm
-        self.n_points, self.n_surface = M, S
-        desc = model.descriptor
-        self.h = float(model.h)
-        self.cutoff = float(desc.get("cutoff", 5.0))
-        self.frame_threshold = float(desc.get("frame_threshold", 1e-3))
-        self.normalization = str(desc.get("normalization", "quadrature"))
-
-        if surface_triangles is not None:
-            tri = np.asarray(surface_triangles)
-            if tri.dtype.kind not in "iu":
-                raise TypeError(f"surface_triangles: expected an integer array, got dtype {tri.dtype}")
-            if tri.ndim != 2 or tri.shape[1] != 3:
-                raise ValueError(f"surface_triangles: expected an array of shape (T, 3), got shape {tri.shape}")
-            if tri.size and (tri.min() < 0 or tri.max() >= S):
-                raise ValueError(f"surface_triangles: expected indices in 0..{S - 1}, got range "
-                                 f"{tri.min()}..{tri.max()}")
-            self.triangles = np.ascontiguousarray(tri, dtype=np.int64)
-            edges = P[self.triangles[:, [1, 2, 0]]] - P[self.triangles]
-            self.reach = float(np.sqrt((edges**2).sum(-1)).max()) if tri.size else 0.0
-            self.candidates = two_ring_triangles(self.triangles, S)
-            self.incident = vertex_triangles(self.triangles, S)
-            self._tri_geo = TriangleGeometry(P, self.triangles)
-        else:
-            self.triangles = None
-            self.candidates = None
-            self.incident = None
-            self.reach = _largest_spacing(P)
-        self.reach = max(self.reach, 1e-12 * max(1.0, _bbox_diag(P)))
-
-        # Site descriptors at every surface vertex (world frame), computed once.
-        site = site_descriptor(X, V, P, self.h, order=model.site_order, density=density,
-                               normalization=self.normalization, cutoff=self.cutoff)
-        self.site_world = np.ascontiguousarray(site.vector)
-        # Neighbour lists.
-        # Neighbour lists per grid cell of the surface vertices (memory independent of S):
-        # the window of any contact within `reach` of a vertex is in that vertex's cell list.
-        R = model.stamp_radius
-        self.window = CellLists(P, X, self.cutoff * self.h + self.reach, 0.5 * self.h)
-        self.stamp_neighbours = CellLists(P, P, np.sqrt(3.0) * R + self.reach, 0.25 * R)
-        self._G = model.resolution
-        self._site_ranks = list(range(model.site_order + 1))
-        self._mu_ranks = [n + 1 for n in range(1, model.deformation_order + 1)]
-        self._ranks = self._site_ranks + self._mu_ranks
-        self._site_dim = model.site_dim
-
-    def __repr__(self) -> str:
-        return (f"BoundEnricher(points={self.n_points}, surface={self.n_surface}, "
-                f"window candidates ~{float(np.mean(self.window.sizes)):.0f}, "
-                f"stamp candidates ~{float(np.mean(self.stamp_neighbours.sizes)):.0f} per cell, "
-                f"rotation={self.rotation_mode!r})")
-
-    # ------------------------------------------------------------------ per frame
-
-    def enrich(self, contact_point, displacement) -> EnrichResult:
-        """Enrich one frame: blended detail offsets at the surface vertices.
-
-        Parameters
-        ----------
-        contact_point : array_like of shape (3,) or (C, 3)
-            Rest positions of the contact(s) on the surface (projected onto it).
-        displacement : array_like of shape (M, 3)
-            The coarse displacement at the bound ``points``.
-
-        Returns
-        -------
-        EnrichResult
-            ``offsets`` (S, 3) summed over the contacts; per-contact fields with a leading
-            C axis when ``contact_point`` is (C, 3).
-
-        Raises
-        ------
-        ContactError
-            A contact farther than ``reach`` from every surface vertex.
-        ValueError, TypeError
-            Wrong shapes, NaN, non-real dtypes (the argument is named).
-        """
-        cp = as_real_array(contact_point, "contact_point", (..., 3))
-        if cp.ndim > 2:
-            raise ValueError(f"contact_point: expected shape (3,) or (C, 3), got shape {cp.shape}")
-        single = cp.ndim == 1
-        cps = cp.reshape(-1, 3)
-        U = np.asarray(displacement)
-        if U.dtype.kind not in "fiu":
-            raise TypeError(f"displacement: expected a real numeric array, got dtype {U.dtype}")
-        if U.shape != (self.n_points, 3):
-            raise ValueError(f"displacement: expected an array of shape ({self.n_points}, 3) (one vector per bound "
-                             f"point), got shape {U.shape}")
-        offsets = np.zeros((self.n_surface, 3))
-        per = [self._one(p, U, offsets) for p in cps]
-        touched = per[0][-1] if len(per) == 1 else np.unique(np.concatenate([r[-1] for r in per]))
-        fields = list(zip(*[r[:-1] for r in per]))
-        weights, frame, rot, rule, point, vertex, inverted, site, deformation = fields
-        if single:
-            return EnrichResult(offsets, weights[0], frame[0], rot[0], rule[0], point[0], vertex[0], touched,
-                                inverted[0], site[0], deformation[0])
-        return EnrichResult(offsets, np.stack(weights), np.stack(frame), np.stack(rot), tuple(rule), np.stack(point),
-                            np.array(vertex), touched, np.array(inverted), np.stack(site), np.stack(deformation))
-
-    def _locate(self, p: np.ndarray):
-        """Nearest vertex, projected point, interpolated world site vector and unit normal."""
-        diff = self.surface_points - p
-        d2 = np.einsum("ij,ij->i", diff, diff)
-        v = int(np.argmin(d2))
-        if self.triangles is None:
-            if d2[v] > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(d2[v])))
-            return v, p, self.site_world[v], self.surface_normals[v]
-        P = self.surface_points
-        lam = None
-        near = self.incident.row(v)
-        if near.size:
-            k, bary, h2 = self._tri_geo.project(p, near)
-            if k is not None and h2 <= (1e-6 * self.reach) ** 2:  # on the surface: the containing triangle
-                lam, c = bary, self.triangles[near[k]]
-        if lam is None:
-            tris = self.candidates.row(v)
-            if tris.size == 0:
-                if d2[v] > self.reach * self.reach * (1 + 1e-9):
-                    raise ContactError(self._far(p, np.sqrt(d2[v])))
-                return v, p, self.site_world[v], self.surface_normals[v]
-            corners = self.triangles[tris]
-            dist2, bary = closest_on_triangles(p, P[corners[:, 0]], P[corners[:, 1]], P[corners[:, 2]])
-            k = int(np.argmin(dist2))
-            if dist2[k] > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(dist2[k])))
-            lam, c = bary[k], corners[k]
-        q = lam @ P[c]
-        site = lam @ self.site_world[c]
-        n = lam @ self.surface_normals[c]
-        norm = np.sqrt(n @ n)
-        n = n / norm if norm > 0 else self.surface_normals[v]
-        return v, q, site, n
-
-    def _far(self, p, dist) -> str:
-        return (f"contact_point: expected a point on the bound surface (within {self.reach:.4g} of it), got "
-                f"{np.array2string(p, precision=5)} at distance {dist:.4g}")
-
-    def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray):
-        from ddenrich.descriptors import (
-            SiteDescriptor,
-            deformation_descriptor,
-            prepare_window,
-            rotate_flat,
-            stamping_frame,
-            stamping_frame_from_vectors,
-        )
-
-        model = self.model
-        v, q, site_vec, normal = self._locate(p)
-        win = self.window.row(v)
-        u_win = U[win]
-        if u_win.dtype != np.float64:
-            u_win = u_win.astype(np.float64)
-        if not np.isfinite(u_win).all():
-            bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
-            raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
-        if self.fast:
-            # The prepared single-point window (ddenrich.descriptors.prepare_window) over the
-            # cell's candidate points, the frame rules and eq. (18) on flat vectors: the same
-            # arithmetic as the batch functions below, without their per-call overheads.
-            mu = prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
-                                cutoff=self.cutoff, check=False).descriptor(u_win)
-            mu_vec = mu.vector
-            B, rule = stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
-                                                  return_rule=True, check=False)
-            both = rotate_flat(np.concatenate([site_vec, mu_vec]), self._ranks, B.T)  # eq. (18), T = B^T
-            s_q, d_q = both[:self._site_dim], both[self._site_dim:]
-        else:
-            mu = deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
-                                        order=model.deformation_order, cutoff=self.cutoff)
-            site = SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
-            B, rule = stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True)
-            s_q = site.in_frame(B).vector
-            d_q = mu.in_frame(B).vector
-        Rp = mu.R
-        inverted = bool(mu.inverted)
-        beta = model.weights(s_q, d_q)
-        if self.rotation_mode != "mls" or Rp is None:
-            Rp = np.eye(3)
-        # Surface vertices on the stamp.
-        cand = self.stamp_neighbours.row(v)
-        local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
-        R = model.stamp_radius
-        keep = ((np.abs(local[:, 0]) <= R) & (np.abs(local[:, 1]) <= R) & (np.abs(local[:, 2]) <= R)
-                & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE))
-        idx = cand[keep]
-        if idx.size:
-            index, weight = bilinear_corners(R, self._G, local[keep, :2])
-            psi = model.sample(beta, index, weight)  # (K, 3) local components
-            offsets[idx] += psi @ (Rp @ B).T
-        return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
-
-
-def _largest_spacing(P: np.ndarray, chunk: int = 1 << 22) -> float:
-    """max over vertices of the distance to the nearest other vertex (0 for one vertex)."""
-    S = P.shape[0]
-    if S < 2:
-        return 0.0
-    sq = np.einsum("ij,ij->i", P, P)
-    step = max(1, chunk // S)
-    best = 0.0
-    for s0 in range(0, S, step):
-        q = P[s0:s0 + step]
-        d2 = sq[s0:s0 + step, None] + sq[None, :] - 2.0 * (q @ P.T)
-        d2[np.arange(q.shape[0]), np.arange(s0, s0 + q.shape[0])] = np.inf
-        best = max(best, float(np.sqrt(max(d2.min(axis=1).max(), 0.0))))
-    return best
-
-
-def _bbox_diag(P: np.ndarray) -> float:
-    return float(np.linalg.norm(P.max(axis=0) - P.min(axis=0))) if P.size else 0.0

@@ -6,23 +6,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ddenrich.database import ExampleDatabase
+from ddenrich.descriptors import deformation_length, site_length
+
+from ._coupling import coupling_from_scene
 from ._errors import EmptyExampleSetError, as_positive_float, as_real_array
 
 __all__ = ["ExampleSet", "site_length", "deformation_length", "DESCRIPTOR_DEFAULTS"]
 
 #: Descriptor settings the runtime needs to recompute descriptors at run time, with the
 #: defaults of the scene config's [descriptors] table (acquisition/config.py).
-DESCRIPTOR_DEFAULTS = {"normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3}
-
-
-def site_length(order: int) -> int:
-    """``D_rho = sum_{n=0..N_rho} 3**n`` (the flat site vector's length)."""
-    return sum(3**n for n in range(order + 1))
-
-
-def deformation_length(order: int) -> int:
-    """``D_u = sum_{n=1..N_u} 3**(n+1)`` (the flat deformation vector's length)."""
-    return sum(3 ** (n + 1) for n in range(1, order + 1))
+#: Besides the descriptors' (``frame_mode``: "switch" for databases made before the blended
+#: frame existed): ``stamp_kind`` ("detail": the stamps hold u_fine - u_coarse;
+#: "fine": the fine displacement, from which the run time subtracts the coarse one under
+#: the taper), the stamps' ``taper`` fraction, and the ``coupling`` the examples' coarse
+#: states were made with (``Coupling.to_dict``; None when unknown).
+DESCRIPTOR_DEFAULTS = {"normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3,
+                       "frame_mode": "switch", "stamp_kind": "detail", "taper": 0.2, "coupling": None}
 
 
 def _order_of(length: int, lengths, name: str, what: str) -> int:
@@ -57,7 +57,7 @@ class ExampleSet:
         Window scale of the descriptors (needed to bind an object, not to fit).
     site_order, deformation_order : int
     descriptor : dict
-        normalization, cutoff, frame_threshold of the descriptors (METHOD.md 3-5).
+        normalization, cutoff, frame_threshold of the descriptors (docs/METHOD.md §3-§5).
     skipped : tuple of str
         Keys of 'ok' examples left out because they have no stamp.
     """
@@ -179,8 +179,6 @@ class ExampleSet:
         ValueError
             Examples that do not share one stamp grid, window or descriptor orders.
         """
-        from ddenrich.database import ExampleDatabase
-
         if isinstance(database, ExampleDatabase):
             return cls._from_open(database, object, pattern)
         with ExampleDatabase.open(database, "r") as db:
@@ -209,6 +207,12 @@ class ExampleSet:
         scene = db.scene or {}
         section = scene.get("descriptors", {}) if isinstance(scene, dict) else {}
         desc = {k: section[k] for k in DESCRIPTOR_DEFAULTS if k in section}
+        stamp = scene.get("stamp", {}) if isinstance(scene, dict) else {}
+        if "kind" in stamp:
+            desc["stamp_kind"] = stamp["kind"]
+        if "taper" in stamp:
+            desc["taper"] = float(stamp["taper"])
+        desc["coupling"] = coupling_from_scene(scene)
         out = cls.from_arrays(
             np.stack([e.site for e in usable]), np.stack([e.deformation for e in usable]),
             np.stack([e.stamp for e in usable]), np.stack([e.mask for e in usable]),

@@ -9,7 +9,7 @@ with d_k the kernel's deformation distance (:mod:`ddenrich.runtime._kernel`): by
 chordal distance of the unit descriptors (``d_k^2 = 2 d_u``; positive definite), or
 ``kernel="paper"``: d_u itself, eq. (15) as printed.
 
-**rbf** (METHOD.md 7, after SSH14): ``Phi[i, j] = w_j(rho_i, mu_i)``, interpolating weights
+**rbf** (docs/METHOD.md §7.1, after SSH14): ``Phi[i, j] = w_j(rho_i, mu_i)``, interpolating weights
 ``w~ = (Phi + lambda I)^-1 w`` and the blend ``Psi = sum_i w~_i Psi_i`` (eq. 16). Because Phi
 is symmetric, ``Psi = sum_j w_j C_j`` with the coefficient stamps ``C = (Phi + lambda I)^-1 Psi``
 folded offline: a query costs O(N D) for w and O(k G^2) for the blend.
@@ -30,6 +30,9 @@ covered share of its four corners, ``sum_q w_q Psi_q / max(sum_q w_q f_q, 1/2)``
 next to the edge of the coverage gets the covered value instead of one pulled towards 0, and
 the value fades to 0 continuously where less than half of the lookup is covered. With full
 masks f = 1 and the lookup is plain bilinear.
+
+The fold's linear algebra (the spectrum of Phi) and the stability guard that raises lambda
+are :mod:`ddenrich.runtime._spectrum`; the stored form is :meth:`BlendModel.to_arrays`.
 """
 
 from __future__ import annotations
@@ -51,163 +54,33 @@ from ._kernel import (
     MAX_ABS,
     METRICS,
     ExampleKeys,
+    FusedChordalKernel,
     deformation_eps,
     log_weights,
     normalized,
     width_coefficient,
 )
-from ._stamps import bilinear_corners
+from ._spectrum import (
+    KernelSpectrum,
+    check_amplification,
+    compress_rows,
+    solve_symmetric,
+    stable_regularization,
+    stamp_scale,
+)
 
-__all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT", "solve_symmetric", "KernelSpectrum", "compress_rows",
-           "stable_regularization", "DEFAULT_MAX_AMPLIFICATION"]
+__all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT"]
 
-#: The blends (METHOD.md 7).
+#: The blends (docs/METHOD.md §7.1).
 BLENDS = ("rbf", "shepard")
 #: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
 TIE_TOLERANCE = 1e-6
+_F64 = np.dtype(np.float64)
 #: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
 #: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
 #: printed and are read as ``kernel="paper"``.
 MODEL_FORMAT = 2
 READABLE_FORMATS = (1, 2)
-#: Default bound of the coefficient amplification (KernelWidths.max_amplification).
-DEFAULT_MAX_AMPLIFICATION = 100.0
-#: Steps per decade of the regularisation ladder of :func:`stable_regularization`.
-_LADDER_STEPS = 2
-
-
-def solve_symmetric(A: np.ndarray, Y: np.ndarray, *, what: str = "Phi + lambda I") -> tuple[np.ndarray, float]:
-    """``A^-1 Y`` for a symmetric A by its eigendecomposition, with a singularity check.
-
-    Parameters
-    ----------
-    A : ndarray of shape (N, N), symmetric
-    Y : ndarray of shape (N, P)
-
-    Returns
-    -------
-    X : ndarray of shape (N, P)
-    cond : float
-        ``max |eig| / min |eig|``.
-
-    Raises
-    ------
-    SingularKernelError
-        ``min |eig| <= N eps max |eig|``.
-    """
-    lam, V = np.linalg.eigh(A)
-    mag = np.abs(lam)
-    top = float(mag.max()) if mag.size else 1.0
-    low = float(mag.min()) if mag.size else 1.0
-    if low <= A.shape[0] * np.finfo(float).eps * top:
-        raise SingularKernelError(f"{what}: singular (smallest |eigenvalue| {low:.3g}, largest {top:.3g})")
-    return V @ ((V.T @ Y) / lam[:, None]), top / low
-
-
-class KernelSpectrum:
-    """``Phi = V diag(L) V^T`` once, and from it ``(Phi + lambda I)^-1`` for any lambda.
-
-    Parameters
-    ----------
-    phi : ndarray of shape (N, N), symmetric
-    """
-
-    def __init__(self, phi: np.ndarray):
-        self.L, self.V = np.linalg.eigh(phi)
-        self.n = phi.shape[0]
-
-    def shifted(self, lam: float) -> np.ndarray:
-        """The eigenvalues of ``Phi + lambda I``."""
-        return self.L + lam
-
-    def singular(self, lam: float) -> bool:
-        """``min |L + lambda| <= N eps max |L + lambda|`` (the singularity test of the fold)."""
-        mag = np.abs(self.L + lam)
-        return not mag.size or bool(mag.min() <= self.n * np.finfo(float).eps * mag.max())
-
-    def condition(self, lam: float) -> float:
-        mag = np.abs(self.L + lam)
-        return float(mag.max() / mag.min()) if mag.size and mag.min() > 0 else float("inf")
-
-    def inverse(self, lam: float) -> np.ndarray:
-        """``(Phi + lambda I)^-1`` (symmetric)."""
-        return (self.V / (self.L + lam)) @ self.V.T
-
-    def solve(self, lam: float, Y: np.ndarray) -> np.ndarray:
-        """``(Phi + lambda I)^-1 Y`` for Y (N, P)."""
-        return self.V @ ((self.V.T @ Y) / (self.L + lam)[:, None])
-
-    def amplification(self, lam: float, projected: np.ndarray, scale: float) -> float:
-        """``max_j |C_j| / scale`` with ``C = (Phi + lambda I)^-1 Psi``.
-
-        ``projected`` is ``V^T Psi_c`` for a row-compressed Psi (:func:`compress_rows`: the
-        same row norms of any product), so the coefficient stamps' norms cost O(N^2 r).
-        inf when singular.
-        """
-        if self.singular(lam) or not scale > 0:
-            return float("inf") if self.singular(lam) else 0.0
-        rows = (self.V / (self.L + lam)) @ projected
-        value = float(np.sqrt(np.einsum("ij,ij->i", rows, rows).max())) / scale
-        return value if np.isfinite(value) else float("inf")
-
-
-def compress_rows(Y: np.ndarray) -> np.ndarray:
-    """Y (N, P) -> an (N, min(N, P)) matrix Y_c with ``|b Y| = |b Y_c|`` for every b (QR)."""
-    if Y.shape[1] > Y.shape[0]:
-        Y = np.linalg.qr(Y.T, mode="r").T  # Y = (Q R)^T: |b Y| = |b R^T|
-    return np.ascontiguousarray(Y)
-
-
-def stamp_scale(stamps: np.ndarray) -> float:
-    """``max_i |Psi_i|``: the largest Frobenius norm of an example stamp (N, ...)."""
-    flat = stamps.reshape(stamps.shape[0], -1)
-    return float(np.sqrt(np.einsum("ij,ij->i", flat, flat).max())) if flat.size else 0.0
-
-
-def stable_regularization(spectrum: KernelSpectrum, projected: np.ndarray, scale: float, lam: float,
-                          bound: float | None) -> tuple[float, float, float]:
-    """The smallest lambda' >= lambda (on a log ladder) whose fold has amplification <= bound.
-
-    The amplification of the fold is ``a(lambda) = max_j |C_j| / max_i |Psi_i|`` with
-    ``C = (Phi + lambda I)^-1 Psi`` (stamp norms over all nodes): the largest coefficient
-    stamp against the largest example stamp (1 for Phi = I). Near-duplicate keys with
-    different stamps make it huge (their coefficients are ~ dPsi / (1 - Phi_ij) with
-    opposite signs): they cancel at the keys, but not at queries between them, nor when
-    top-k keeps only one of them.
-
-    The ladder is lambda, then ``max(lambda, 1e-12) 10^(k/2)``, k = 1, 2, ... up to
-    ``lambda_hi = max(0, -min L) + sqrt(N) / bound``, where the bound holds for certain
-    (``|C_j| <= |A^-1|_2 |Psi|_F <= sqrt(N) max |Psi_i| / min(L + lambda)``); the ladder is
-    bisected (the amplification decreases with lambda for a positive definite Phi).
-
-    Returns
-    -------
-    lam_used : float
-    amplification_used : float
-        a(lam_used).
-    amplification_requested : float
-        a(lambda) (inf where Phi + lambda I is singular).
-    """
-    first = spectrum.amplification(lam, projected, scale)
-    if bound is None or first <= bound:
-        return lam, first, first
-    n = spectrum.n
-    top = max(0.0, -float(spectrum.L.min())) + math.sqrt(n) / bound
-    start = max(lam, 1e-12)
-    count = max(0, int(math.ceil(_LADDER_STEPS * math.log10(max(top / start, 1.0)))))
-    ladder = [start * 10.0 ** (k / _LADDER_STEPS) for k in range(1, count)] + [max(top, start)]
-    lo, hi = -1, len(ladder) - 1  # ladder[hi] satisfies the bound (up to rounding)
-    values = {}
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        values[mid] = spectrum.amplification(ladder[mid], projected, scale)
-        if values[mid] <= bound:
-            hi = mid
-        else:
-            lo = mid
-    used = ladder[hi]
-    amp = values[hi] if hi in values else spectrum.amplification(used, projected, scale)
-    return used, amp, first
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,7 +141,9 @@ class BlendModel:
         n, G = self.coefficients.shape[:2]
         object.__setattr__(self, "_flat", self.coefficients.reshape(n, G * G * 3))
         object.__setattr__(self, "_nodes", self.coefficients.reshape(n, G * G, 3))
+        object.__setattr__(self, "_node_rows", self.coefficients.reshape(n * G * G, 3))
         object.__setattr__(self, "_maskf", self.masks.reshape(n, G * G).astype(np.float64))
+        object.__setattr__(self, "_mask_rows", self._maskf.reshape(-1))
         object.__setattr__(self, "_partial", not bool(self.masks.all()))
         object.__setattr__(self, "_interp", None)
         dk = self.keys.dkeys
@@ -277,6 +152,8 @@ class BlendModel:
         object.__setattr__(self, "_sqrt_au", math.sqrt(self._a_u))
         object.__setattr__(self, "_eps", deformation_eps())
         object.__setattr__(self, "_any_small", bool(dk.small.any()))
+        object.__setattr__(self, "_query_shapes", ((self.keys.site.shape[1],), (self.keys.deformation.shape[1],)))
+        object.__setattr__(self, "_fused", None)
         if self.keys.kernel == "chordal":
             # log w_u = -a_u |z - z_j|^2 = 2 a_u <z, z_j> - 2 a_u for the unit features
             # [unit, rest] (both of length 1), minus a_u (m - m_j)^2 for the log amplitude.
@@ -285,6 +162,8 @@ class BlendModel:
             object.__setattr__(self, "_log_norm", np.log(dk.norm + EPS))
             object.__setattr__(self, "_near", -NEAR * self._a_u)
             object.__setattr__(self, "_near_rho", -NEAR * self._a_rho)
+            if n:
+                object.__setattr__(self, "_fused", FusedChordalKernel.build(self))
         else:
             object.__setattr__(self, "_unit_scaled", np.ascontiguousarray(math.sqrt(self._a_u) * dk.unit))
             rest = np.where(dk.small, 0.0, 1.0)
@@ -343,6 +222,7 @@ class BlendModel:
         n = examples.n
         info: dict = {"n_examples": n, "kernel": kernel, "regularization_requested": lam,
                       "max_amplification": bound}
+        extra: dict = {}
         if blend == "rbf":
             drho2, du2 = keys.pairwise_sq_distances()
             phi = np.exp(log_weights(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u)))
@@ -362,6 +242,9 @@ class BlendModel:
                     + " expected regularization > 0 (e.g. 1e-8) or distinct examples")
             C = spectrum.solve(lam, Y)
             coefficients = C.reshape(examples.stamps.shape)
+            if examples.descriptor.get("stamp_kind") == "fine":  # the interpolated share of the masks
+                extra["unity"] = spectrum.solve(lam, examples.masks.reshape(n, -1).astype(np.float64)).reshape(
+                    examples.masks.shape)
             info["condition"] = spectrum.condition(lam)
             info["min_eigenvalue"] = float(spectrum.L.min())
             flat = C.reshape(n, -1)
@@ -370,10 +253,12 @@ class BlendModel:
             info["coefficient_ratio"] = float(np.abs(C).max()) / top if top > 0 else 0.0
         else:
             coefficients = examples.stamps.copy()
+            if examples.descriptor.get("stamp_kind") == "fine":
+                extra["unity"] = examples.masks.astype(np.float64)
         info["regularization"] = lam
         return cls(keys, np.ascontiguousarray(coefficients), examples.masks.copy(), examples.stamp_radius,
                    sigma_rho, sigma_u, blend, lam, top_k, tuple(examples.keys), examples.h,
-                   examples.site_order, examples.deformation_order, dict(examples.descriptor), info)
+                   examples.site_order, examples.deformation_order, dict(examples.descriptor), info, extra)
 
     # ------------------------------------------------------------------ sizes
 
@@ -411,11 +296,11 @@ class BlendModel:
         """
         site = getattr(site, "vector", site)
         deformation = getattr(deformation, "vector", deformation)
-        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype == np.float64
-                and deformation.dtype == np.float64 and site.shape == (self.site_dim,)
-                and deformation.shape == (self.deformation_dim,)):
-            ss, dd = float(site @ site), float(deformation @ deformation)
-            if ss + dd < 1e200:  # finite and of moderate size: the common case, O(D)
+        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype is _F64
+                and deformation.dtype is _F64 and site.shape == self._query_shapes[0]
+                and deformation.shape == self._query_shapes[1]):
+            # finite and of moderate size (every component below 1e100): the common case, O(D)
+            if float(site.dot(site)) + float(deformation.dot(deformation)) < 1e200:
                 return site, deformation
         s = as_real_array(site, "site", (..., self.site_dim))
         d = as_real_array(deformation, "deformation", (..., self.deformation_dim))
@@ -429,7 +314,9 @@ class BlendModel:
         return s, d
 
     def _log_kernel_one(self, s: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """:meth:`log_kernel` for one query (D_rho,), (D_u,): the hot path, ~12 numpy calls.
+        """:meth:`log_kernel` for one query (D_rho,), (D_u,), term by term: the paper kernel's
+        path, and the chordal kernel's where :class:`FusedChordalKernel` does not apply (a
+        query next to a key or at rest).
 
         ``log w = <2 a_rho rho_j, rho> - a_rho |rho_j|^2 - a_rho |rho|^2 - a_u d_k^2`` with the
         site part capped at 0 (d_rho^2 >= 0, against rounding). chordal:
@@ -499,7 +386,9 @@ class BlendModel:
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
         if site.ndim == 1:
-            logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
+            logw = self._fused.log_weights(site, deformation) if self._fused is not None else None
+            if logw is None:
+                logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
         else:
             logw = self.log_kernel(site, deformation)
         if self.blend == "shepard":
@@ -533,13 +422,12 @@ class BlendModel:
         n = beta.shape[0]
         if k is None or k >= n:
             return None  # every example
-        part = np.argpartition(beta, n - k)[n - k:]
-        threshold = beta[part].min()
+        threshold = float(np.partition(beta, n - k)[n - k])  # the k-th largest weight
         if threshold > 0.0:
             # Keep (near-)ties with the k-th weight: duplicate examples have folded
             # coefficients that cancel in pairs and must be blended together.
-            return np.flatnonzero(beta >= threshold * (1.0 - TIE_TOLERANCE))
-        return part
+            return (beta >= threshold * (1.0 - TIE_TOLERANCE)).nonzero()[0]
+        return np.argpartition(beta, n - k)[n - k:]
 
     def blend_stamp(self, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The blended stamp ``sum_j beta_j C_j`` over :meth:`select` and its coverage.
@@ -570,7 +458,7 @@ class BlendModel:
         coverage = (b @ masks).reshape(G, G) / total if total > 0 else np.zeros((G, G))
         return stamp, np.clip(coverage, 0.0, 1.0)
 
-    def sample(self, beta: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    def sample(self, beta: np.ndarray, index: np.ndarray, weight: np.ndarray, *, coverage: bool = False):
         """The blended stamp at lookup points (mask-aware bilinear), without forming it all.
 
         Parameters
@@ -585,27 +473,48 @@ class BlendModel:
             ``sum_q w_q Psi(q) / max(sum_q w_q f(q), 1/2)`` with Psi, f from
             :meth:`blend_stamp` at the four corner nodes q (see ``sample_stamp``): O(k K)
             when 4K < G^2, else the whole stamp is blended first, O(k G^2).
+        (ndarray of shape (K, 3), ndarray of shape (K,)) with ``coverage=True``
+            "fine" stamps only: plain bilinear lookups of the blended field and of the
+            blended masks ``P = sum_i w~_i mask_i`` (the folded ``extra["unity"]``), the
+            share of the coarse displacement the enrichment replaces (docs/METHOD.md §8).
         """
         idx = self.select(beta)
-        if idx is None:
-            idx = np.arange(beta.shape[0])
-        b = beta[idx]
+        b = beta if idx is None else beta[idx]
         K = index.shape[0]
-        G = self.resolution
-        flat_index = index.reshape(1, -1)
-        absb = np.abs(b)
-        total = float(absb.sum())
-        if 4 * K < G * G:
-            vals = self._nodes[idx[:, None], flat_index]  # (k, 4K, 3)
-            node = np.einsum("k,kqd->qd", b, vals).reshape(K, 4, 3)
-            cover = absb @ self._maskf[idx[:, None], flat_index] if self._partial else None
-        else:
-            node = (b @ self._flat[idx]).reshape(G * G, 3)[index]
-            cover = (absb @ self._maskf[idx])[flat_index[0]] if self._partial else None
+        if coverage:  # "fine" stamps: plain bilinear lookups of the field and of the interpolated mask share
+            unity = self.extra.get("unity")
+            if unity is None:
+                raise ValueError("coverage: only a model of 'fine' stamps (folded with its masks) has the mask share")
+            rows = slice(None) if idx is None else idx
+            flat = index.reshape(-1)
+            node = np.einsum("k,kqd->qd", b, self._nodes[rows][:, flat]).reshape(K, 4, 3)
+            share = (b @ unity.reshape(len(beta), -1)[rows][:, flat]).reshape(K, 4)
+            return np.einsum("kq,kqd->kd", weight, node), np.einsum("kq,kq->k", weight, share)
+        GG = self._nodes.shape[1]
+        nodes = index.ravel()
+        if 4 * K < GG:  # gather the 4K corner nodes of the k contributing stamps
+            if idx is None:
+                rows = None
+                vals = self._nodes.take(nodes, axis=1)  # (N, 4K, 3)
+            else:  # rows idx, nodes index of the (N G^2, 3) node values
+                rows = (idx[:, None] * GG + nodes).ravel()
+                vals = self._node_rows.take(rows, axis=0)
+            node = (b @ vals.reshape(b.shape[0], -1)).reshape(K, 4, 3)
+        else:  # blend the whole stamp first
+            node = (b @ (self._flat if idx is None else self._flat[idx])).reshape(GG, 3)[index]
         value = np.einsum("kq,kqd->kd", weight, node)
-        if cover is not None and total > 0:
-            den = np.einsum("kq,kq->k", weight, cover.reshape(K, 4)) / total
-            value /= np.maximum(den, 0.5)[:, None]
+        if self._partial:
+            absb = np.abs(b)
+            total = float(absb.sum())
+            if total > 0:
+                if 4 * K >= GG:
+                    cover = (absb @ (self._maskf if idx is None else self._maskf[idx]))[index]
+                elif rows is None:
+                    cover = (absb @ self._maskf.take(nodes, axis=1)).reshape(K, 4)
+                else:
+                    cover = (absb @ self._mask_rows.take(rows).reshape(b.shape[0], -1)).reshape(K, 4)
+                den = np.einsum("kq,kq->k", weight, cover) / total
+                value /= np.maximum(den, 0.5)[:, None]
         return value
 
     # ------------------------------------------------------------------ storage
@@ -693,20 +602,6 @@ def _check_choice(value, choices, name):
     if value not in choices:
         raise ValueError(f"{name}: expected one of {list(choices)}, got {value!r}")
     return value
-
-
-def check_amplification(value):
-    """None, or a finite number >= 1 (the stability guard's bound)."""
-    if value is None:
-        return None
-    try:
-        bound = float(value)
-    except (TypeError, ValueError):
-        bound = float("nan")
-    if isinstance(value, (bool, np.bool_)) or not (np.isfinite(bound) and bound >= 1.0):
-        raise ValueError(f"max_amplification: expected a number >= 1 or None, got {value!r}")
-    return bound
-
 
 def _check_top_k(top_k):
     if top_k is None:

@@ -15,7 +15,7 @@ import numpy as np
 
 from ._errors import as_positive_float, as_real_array
 
-__all__ = ["stamp_coordinates", "sample_stamp", "bilinear_corners"]
+__all__ = ["stamp_coordinates", "sample_stamp", "bilinear_corners", "border_taper"]
 
 
 def _check_resolution(resolution) -> int:
@@ -69,15 +69,20 @@ def bilinear_corners(radius: float, resolution: int, coords: np.ndarray) -> tupl
         point outside ``[-R, R]^2``, so a lookup there gives 0.
     """
     G = resolution
-    u = (coords + radius) * ((G - 1) / (2.0 * radius))  # (K, 2) in grid units, 0..G-1
-    inside = (u >= 0.0).all(axis=1) & (u <= G - 1).all(axis=1)
-    i0 = np.clip(np.floor(u), 0, G - 2).astype(np.int64)
-    f = np.clip(u - i0, 0.0, 1.0)
-    s, t = f[:, 0], f[:, 1]
-    base = i0[:, 0] * G + i0[:, 1]
-    index = base[:, None] + np.array([0, 1, G, G + 1], dtype=np.int64)
-    weight = np.stack([(1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t], axis=1)
-    weight *= inside[:, None]
+    u = coords + radius
+    u *= (G - 1) / (2.0 * radius)  # (K, 2) in grid units, 0..G-1
+    clipped = np.clip(u, 0.0, G - 1)
+    inside = (clipped == u).all(axis=1)  # 0 <= u <= G - 1 in both coordinates
+    i0 = np.minimum(np.floor(clipped), G - 2)
+    f = clipped - i0  # in [0, 1] (equal to u - i0 where inside)
+    i0 = i0.astype(np.int64)
+    index = (i0 @ np.array([G, 1], dtype=np.int64))[:, None] + np.array([0, 1, G, G + 1], dtype=np.int64)
+    st = np.empty((f.shape[0], 2, 2))  # per point and axis: (1 - f, f)
+    np.subtract(1.0, f, out=st[:, :, 0])
+    st[:, :, 1] = f
+    weight = (st[:, 0, :, None] * st[:, 1, None, :]).reshape(-1, 4)  # (1-s)(1-t), (1-s)t, s(1-t), st
+    if not inside.all():
+        weight *= inside[:, None]
     return index, weight
 
 
@@ -126,3 +131,17 @@ def sample_stamp(stamp, radius: float, coords, mask=None) -> np.ndarray:
         den = np.einsum("kc,kc->k", weight, m.reshape(-1)[index])
         value /= np.maximum(den, 0.5)[:, None]
     return value
+
+
+def border_taper(s: np.ndarray, radius: float, taper: float) -> np.ndarray:
+    """The stamp's border taper ``w(s)`` of one coordinate (docs/METHOD.md §8).
+
+    ``w(s) = 1`` for ``|s| <= (1 - taper) R``, ``(1 - cos(pi (R - |s|) / (taper R))) / 2``
+    in the outer band (a raised cosine, C^1), 0 for ``|s| >= R``; all ones for
+    ``taper = 0`` inside ``[-R, R]``. A stamp's taper is the product ``w(phi) w(varphi)``.
+    """
+    s = np.asarray(s, dtype=np.float64)
+    if taper <= 0.0:
+        return (np.abs(s) <= radius).astype(np.float64)
+    u = np.clip((radius - np.abs(s)) / (taper * radius), 0.0, 1.0)
+    return 0.5 * (1.0 - np.cos(np.pi * u))

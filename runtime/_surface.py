@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CellLists", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
+__all__ = ["CellLists", "match_rows", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
            "TriangleGeometry", "project_on_triangles"]
 
 
@@ -226,7 +226,8 @@ def project_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndar
     if not inside.any():
         return None, None, np.inf
     nrm = np.cross(e1, e2)
-    h2 = np.einsum("ij,ij->i", ap, nrm) ** 2 / np.einsum("ij,ij->i", nrm, nrm)
+    nn = np.einsum("ij,ij->i", nrm, nrm)  # 0 only for degenerate triangles (never inside)
+    h2 = np.einsum("ij,ij->i", ap, nrm) ** 2 / np.where(nn > 0, nn, 1.0)
     h2 = np.where(inside, h2, np.inf)
     k = int(np.argmin(h2))
     bary = np.clip(np.array([u[k], v[k], w[k]]), 0.0, None)
@@ -267,6 +268,12 @@ class TriangleGeometry:
         M[:, 2] = nrm
         self.a = a
         self.M = M
+        # the edges (a, b), (b, c), (a, c) in the order of closest_on_triangles: start points,
+        # directions and 1 / |e|^2 (1 for a zero-length edge)
+        self.edge_start = np.ascontiguousarray(points[triangles[:, [0, 1, 0]]])  # (T, 3, 3)
+        self.edge = np.ascontiguousarray(points[triangles[:, [1, 2, 2]]] - self.edge_start)
+        ee = np.einsum("tej,tej->te", self.edge, self.edge)
+        self.edge_inv = 1.0 / np.where(ee > 0, ee, 1.0)
 
     def project(self, p: np.ndarray, tris: np.ndarray, tol: float = 1e-12):
         """The triangle of ``tris`` whose plane projection of p falls inside it, nearest to p.
@@ -279,14 +286,115 @@ class TriangleGeometry:
         height2 : float
             Squared distance of p to that triangle's plane.
         """
-        ap = p - self.a[tris]
-        vwh = np.einsum("tkj,tj->tk", self.M[tris], ap)
+        return self._inside_nearest(self.plane_coordinates(p, tris), self.good[tris], tol)
+
+    def plane_coordinates(self, p: np.ndarray, tris: np.ndarray) -> np.ndarray:
+        """``(v, w, height) = M (p - a)`` per triangle of ``tris``, shape (T, 3)."""
+        return (self.M[tris] * (p - self.a[tris])[:, None, :]).sum(axis=2)
+
+    @staticmethod
+    def _inside_nearest(vwh, good, tol):
         v, w, hgt = vwh[:, 0], vwh[:, 1], vwh[:, 2]
         u = 1.0 - v - w
-        inside = (u >= -tol) & (v >= -tol) & (w >= -tol) & self.good[tris]
+        inside = (u >= -tol) & (v >= -tol) & (w >= -tol) & good
         if not inside.any():
             return None, None, np.inf
         h2 = np.where(inside, hgt * hgt, np.inf)
         k = int(np.argmin(h2))
         bary = np.array([max(u[k], 0.0), max(v[k], 0.0), max(w[k], 0.0)])
         return k, bary / bary.sum(), float(h2[k])
+
+    def nearest(self, p: np.ndarray, tris: np.ndarray, incident: np.ndarray, height2: float):
+        """The contact's point on the surface: the plane projection onto the triangles
+        ``tris[incident]`` (:meth:`project`) when it is within ``height2`` (squared) of their
+        plane, else the closest point on ``tris`` (:meth:`closest`); one plane product for both.
+
+        Returns
+        -------
+        k : int
+            Position in ``tris``.
+        bary : ndarray of shape (3,)
+        d2 : float
+            Squared distance of p to that point (the plane height for a projection).
+        projected : bool
+        """
+        vwh = self.plane_coordinates(p, tris)
+        good = self.good[tris]
+        if incident.size:
+            k, bary, h2 = self._inside_nearest(vwh[incident], good[incident], 1e-12)
+            if k is not None and h2 <= height2:
+                return int(incident[k]), bary, h2, True
+        k, bary, d2 = self._closest(p, tris, vwh, good)
+        return k, bary, d2, False
+
+    def closest(self, p: np.ndarray, tris: np.ndarray):
+        """The closest point to p on the triangles ``tris``: :func:`closest_on_triangles` and
+        its argmin, from the bind-time constants.
+
+        Per triangle the candidates are the plane projection (when it falls inside, by
+        ``u, v, w >= 0``) and the closest points of the edges (a, b), (b, c), (a, c); the
+        first smallest squared distance wins, triangles in order, candidates in that order
+        (the same ties as ``closest_on_triangles`` followed by ``argmin``).
+
+        Returns
+        -------
+        k : int
+            Position in ``tris``.
+        bary : ndarray of shape (3,)
+            Barycentric coordinates of the closest point (non-negative, sum 1).
+        d2 : float
+            Its squared distance to p.
+        """
+        return self._closest(p, tris, self.plane_coordinates(p, tris), self.good[tris])
+
+    def _closest(self, p, tris, vwh, good):
+        T = tris.size
+        edge = self.edge[tris]
+        diff = np.empty((T, 4, 3))  # p minus the candidate points: projection, 3 edges
+        np.subtract(p, self.edge_start[tris], out=diff[:, 1:])  # p - a, p - b, p - a
+        t = (diff[:, 1:] * edge).sum(axis=2)
+        t *= self.edge_inv[tris]
+        np.clip(t, 0.0, 1.0, out=t)
+        v, w = vwh[:, 0:1], vwh[:, 1:2]
+        # the projection a + v (b - a) + w (c - a), its distance from the point itself (not the
+        # plane height: for a nearly degenerate triangle the normal is rounding)
+        np.subtract(diff[:, 1], v * edge[:, 0], out=diff[:, 0])
+        diff[:, 0] -= w * edge[:, 2]
+        diff[:, 1:] -= t[:, :, None] * edge
+        diff *= diff
+        d2 = diff.sum(axis=2)  # (T, 4)
+        v, w = vwh[:, 0], vwh[:, 1]
+        inside = (v >= 0.0) & (w >= 0.0) & (1.0 - v - w >= 0.0) & good
+        d2[~inside, 0] = np.inf
+        best = int(d2.argmin())
+        k, which = divmod(best, 4)
+        if which == 0:
+            vk, wk = float(v[k]), float(w[k])
+            bary = np.array([1.0 - vk - wk, vk, wk])
+        else:
+            tk = float(t[k, which - 1])
+            bary = np.zeros(3)
+            i, j = _EDGE_CORNERS[which - 1]
+            bary[i], bary[j] = 1.0 - tk, tk
+        return k, bary, float(d2[k, which])
+
+
+_EDGE_CORNERS = ((0, 1), (1, 2), (0, 2))
+
+
+def match_rows(haystack: np.ndarray, needles: np.ndarray) -> np.ndarray | None:
+    """Index into ``haystack`` of each row of ``needles`` when every row is there exactly, else None.
+
+    Rows are compared bit for bit (points of one mesh geometry), by sorting a structured
+    view: O((M + S) log M).
+    """
+    h = np.ascontiguousarray(haystack, dtype=np.float64)
+    n = np.ascontiguousarray(needles, dtype=np.float64)
+    if len(h) == 0 or h.shape[1:] != (3,) or n.shape[1:] != (3,):
+        return None
+    row = np.dtype([("x", "f8"), ("y", "f8"), ("z", "f8")])
+    hv, nv = h.view(row).reshape(-1), n.view(row).reshape(-1)
+    order = np.argsort(hv, kind="stable")
+    pos = np.minimum(np.searchsorted(hv[order], nv), len(order) - 1)
+    idx = order[pos]
+    return idx if np.array_equal(h[idx], n) else None

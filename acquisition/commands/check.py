@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-HELP = "validate a scene config and print it with every default filled in"
+from ..config import load_scene
+
 DESCRIPTION = (
     "Validate a scene config (every key, type and value; unknown keys are answered with the "
     "nearest valid one) and print it with every default filled in. For a user mesh "
@@ -18,8 +19,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..config import load_scene
-
     cfg = load_scene(args.scene)
     if cfg.object.shape == "mesh":
         from ..pipeline import check_inputs

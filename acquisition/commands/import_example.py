@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-HELP = "store a captured or modelled deformed surface as an example (provenance 'imported')"
+from ..config import load_scene
+
 DESCRIPTION = (
     "Computes the detail of a deformed surface (a scan registered to the rest surface, or a "
     "modelled one; any meshio format) against the coarse solve of the same tool displacement, "
@@ -22,7 +23,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..config import load_scene
     from ..imported import _vec, import_example
 
     contact = _vec(args.contact, "--contact")  # UsageError (exit 2) when not X,Y,Z

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-HELP = "join the databases of shards of one scene (acquire --shard i/n) into one"
+from ddenrich.database import merge_databases
+
 DESCRIPTION = (
     "Merge example databases of the same scene (same scene config and schema version) into a new "
     "database OUT. Objects must agree; an example found in several inputs is kept once when the "
@@ -18,8 +19,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ddenrich.database import merge_databases
-
     r = merge_databases(args.output, args.inputs, overwrite=args.overwrite)
     total = sum(r.examples.values())
     print(f"{r.output}: merged {len(r.inputs)} databases: {total} examples "

@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-HELP = "mesh a scene: the coarse mesh and the fine mesh of each acquisition point"
+import dataclasses
+
+import numpy as np
+
+from ddenrich.database import ExampleDatabase
+
+from ..cli import UsageError
+from ..config import load_scene
+
 DESCRIPTION = (
     "Write <output>/meshes/coarse.msh and fine-<tag>.msh for each acquisition point, print "
     "their cells, vertices and P1/P2 vector DOFs. Points: --point (repeatable), else the "
@@ -27,8 +35,6 @@ def add_args(parser) -> None:
 
 
 def _parse_point(text: str):
-    from ..cli import UsageError
-
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
@@ -43,10 +49,6 @@ def _database_points(cfg):
     if not cfg.database_path.is_file():
         return []
     try:
-        from ddenrich.database import ExampleDatabase
-    except ImportError:
-        return []
-    try:
         with ExampleDatabase.open(cfg.database_path, "r") as db:
             for name in db.object_names():
                 rec = db.object(name)
@@ -59,16 +61,14 @@ def _database_points(cfg):
 
 
 def _check_points(cfg, given) -> None:
-    """Refuse a --point off the object's surface (MeshError) before any file is written.
+    """Refuse a --point off the object's surface (UsageError: bad input) before any file is written.
 
     The fine meshing's test (at most a quarter of ``mesh.coarse_size`` from the surface),
     done up front so that a bad point leaves no coarse mesh behind, and with the distance
     to the trimmed faces of a generated shape (a face's projection counts only inside the
     face, else its edges and corners), or to the faceted surface of a user mesh.
     """
-    import numpy as np
-
-    from ..meshing import MeshError, _boundary_triangles, _build_geometry, _distance_to_triangles, _gmsh_model
+    from ..meshing import _boundary_triangles, _build_geometry, _distance_to_triangles, _gmsh_model
 
     limit = 0.25 * cfg.mesh.coarse_size
     with _gmsh_model("points") as gmsh:
@@ -81,15 +81,13 @@ def _check_points(cfg, given) -> None:
             else:
                 dist = _distance_to_faces(gmsh, geo.boundary, p)
             if dist > limit:
-                raise MeshError(f"--point: expected a point on the surface of the object (within {limit:g} "
+                raise UsageError(f"--point: expected a point on the surface of the object (within {limit:g} "
                                 f"{cfg.scene.units}, a quarter of mesh.coarse_size), got {text!r}, "
                                 f"{dist:.4g} {cfg.scene.units} from the surface")
 
 
 def _distance_to_faces(gmsh, faces, p) -> float:
     """Distance from p to the union of the (trimmed) OCC faces: faces, their edges, corners."""
-    import numpy as np
-
     best = np.inf
 
     def project(dim, tag):
@@ -115,8 +113,6 @@ def _distance_to_faces(gmsh, faces, p) -> float:
 
 def _surface_nodes(coarse):
     """Coordinates (S, 3) of the coarse mesh's boundary vertices (on every rank)."""
-    import numpy as np
-
     from ..meshing import _boundary_triangles, mesh_arrays
 
     nodes, tets = mesh_arrays(coarse.mesh, all_ranks=True)
@@ -125,8 +121,6 @@ def _surface_nodes(coarse):
 
 def _snap(surface, point):
     """The surface vertex nearest to ``point`` (how sites.points are snapped)."""
-    import numpy as np
-
     return tuple(map(float, surface[np.argmin(np.linalg.norm(surface - np.asarray(point), axis=1))]))
 
 
@@ -138,7 +132,6 @@ def _top_point(surface):
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..config import load_scene
     from ..meshing import build_coarse_mesh, build_fine_mesh, write_xdmf
     from ..pipeline import check_inputs
 
@@ -160,8 +153,6 @@ def run(args) -> int:
         for tag, p in points:
             meshes.append(build_fine_mesh(cfg, p, args.out, comm, tag=tag, verbose=args.verbose, force=args.force))
         if args.uniform and not cfg.mesh.uniform_fine:
-            import dataclasses
-
             ucfg = dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, uniform_fine=True))
             meshes.append(build_fine_mesh(ucfg, points[0][1], args.out, comm, verbose=args.verbose, force=args.force))
     if cfg.output.paraview:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-HELP = "run the whole pipeline on a scene (mesh, segment, acquire, fit, runtime demo, report)"
+from ..cli import UsageError
+from ..config import load_scene
+
 DESCRIPTION = (
     "Meshes the scene, segments its surface, solves the examples (resuming what an earlier run "
     "finished), fits the kernel widths, enriches a sliding contact with ddenrich.runtime and writes "
@@ -19,8 +21,6 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..cli import UsageError
-    from ..config import load_scene
     from ..job import run_job
 
     if args.frames is not None and args.frames < 1:

@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import time
 
-HELP = "segment the coarse surface into site regions and choose the acquisition points"
+import numpy as np
+
+from ..config import load_scene
+
 DESCRIPTION = (
     "Builds (or reuses) the scene's coarse mesh, evaluates the site descriptor at every "
     "surface vertex in its own frame, clusters the vertices with k-means (k from "
@@ -31,7 +34,6 @@ def add_args(parser) -> None:
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..config import load_scene
     from ..pipeline import check_inputs, open_database, prepare_object
 
     cfg = load_scene(args.scene)
@@ -80,14 +82,12 @@ def run(args) -> int:
         print(f"stored labels and acquisition points of object {rec.name!r} in {cfg.database_path}")
     for i, d in enumerate(seg.snap_distances):
         if d > cfg.descriptors.window:
-            print(f"warning: sites.points[{i}] is {d:.3g} {cfg.scene.units} from the surface "
+            print(f"warning: sites.points[{int(seg.point_indices[i])}] is {d:.3g} {cfg.scene.units} from the surface "
                   f"(more than the window h = {cfg.descriptors.window:g})")
     return 0
 
 
 def _record_summary(rec, k: int) -> str:
-    import numpy as np
-
     sizes = np.bincount(rec.labels, minlength=k)
     lines = [f"{'region':>6} {'vertices':>8}"] + [f"{r:>6} {int(n):>8}" for r, n in enumerate(sizes)]
     lines += ["", f"{'point':>5} {'region':>6} {'vertex':>7}  position"]

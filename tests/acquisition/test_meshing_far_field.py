@@ -8,15 +8,13 @@ default keeps the files of before; a changed one regenerates them).
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-_spec = importlib.util.spec_from_file_location("_test_meshing_helpers", Path(__file__).with_name("test_meshing.py"))
-_tm = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_tm)
+from tests.meshfiles import tet_volumes
+
+from . import test_meshing as _tm
 
 pytestmark = pytest.mark.fenics
 
@@ -37,7 +35,7 @@ def test_far_size_coarsens_only_beyond_the_graded_zone(tmp_path):
     far = _tm._graded_scene(tmp_path / "b", far_size=0.4)
     fine0, _, _, d0, h0 = _mesh(base)
     fine1, nodes, tets, d1, h1 = _mesh(far)
-    assert _tm._volumes(nodes, tets).sum() == pytest.approx(1.0, rel=1e-12)
+    assert tet_volumes(nodes, tets).sum() == pytest.approx(1.0, rel=1e-12)
     near0, near1 = h0[d0 < 0.1], h1[d1 < 0.1]
     assert abs(near1.mean() - near0.mean()) < 0.15 * near0.mean()  # the fine zone is unchanged
     beyond = d1 > 0.2 + 0.2 + 0.1

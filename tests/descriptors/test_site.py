@@ -1,4 +1,4 @@
-"""Site descriptor (METHOD.md 3) against brute force, closed forms and convergence."""
+"""Site descriptor (docs/METHOD.md §3) against brute force, closed forms and convergence."""
 
 import numpy as np
 import pytest
@@ -160,21 +160,21 @@ def test_single_descriptor_has_no_len():
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"points": np.zeros((5, 2))}, ValueError, "points must have shape"),
-        ({"points": np.full((5, 3), np.nan)}, ValueError, "points must be finite"),
-        ({"volumes": -np.ones(5)}, ValueError, "volumes must be non-negative"),
-        ({"volumes": np.ones(4)}, ValueError, r"volumes must have shape \(5,\)"),
-        ({"p": np.zeros((2, 2))}, ValueError, "p must have shape"),
-        ({"h": 0.0}, ValueError, "h must be a positive"),
-        ({"h": -1.0}, ValueError, "h must be a positive"),
-        ({"h": np.nan}, ValueError, "h must be a positive"),
-        ({"h": np.inf}, ValueError, "h must be a positive finite"),
+        ({"points": np.zeros((5, 2))}, ValueError, "points: expected an array of shape"),
+        ({"points": np.full((5, 3), np.nan)}, ValueError, "points: expected finite values"),
+        ({"volumes": -np.ones(5)}, ValueError, "volumes: expected values >= 0"),
+        ({"volumes": np.ones(4)}, ValueError, r"volumes: expected an array of shape \(5,\)"),
+        ({"p": np.zeros((2, 2))}, ValueError, "p: expected an array of shape"),
+        ({"h": 0.0}, ValueError, "h: expected a finite number > 0"),
+        ({"h": -1.0}, ValueError, "h: expected a finite number > 0"),
+        ({"h": np.nan}, ValueError, "h: expected a finite number > 0"),
+        ({"h": np.inf}, ValueError, "h: expected a finite number > 0"),
         ({"h": 1e-200}, ValueError, "rescale the lengths"),
-        ({"h": True}, TypeError, "h must be a positive real"),
+        ({"h": True}, TypeError, "h: expected a real number"),
         ({"order": -1}, ValueError, "order"),
-        ({"density": np.ones(3)}, ValueError, "density must have shape"),
-        ({"density": -np.ones(5)}, ValueError, "density must be non-negative"),
-        ({"normalization": "mean"}, ValueError, "normalization must be one of"),
+        ({"density": np.ones(3)}, ValueError, "density: expected an array of shape"),
+        ({"density": -np.ones(5)}, ValueError, "density: expected values >= 0"),
+        ({"normalization": "mean"}, ValueError, "normalization: expected one of"),
         ({"cutoff": 0.0}, ValueError, "cutoff"),
     ],
 )
