@@ -6,15 +6,16 @@ constraints while the real-time simulation runs". For every recorded fine step w
 therefore solve the coarse mesh (``coarse.model``, linear elastic by default) with
 
 - the support clamped (u = 0), as in the fine solve;
-- the tool imposed as a Dirichlet condition on the coarse nodes it catches
-  (``coarse.coupling = "tool"``; :func:`sphere_constraint`): the nodes the
-  sphere swept on its way in are carried along the press onto it, and a drag moves them
-  with the tool (tied). This is what the stand-in simulator imposes at run time, and it
-  does not depend on the fine mesh. Before it was the default, the patch rule below made
-  the detail of one press differ by 0.5-0.8 of itself between fine meshes whose u_fine
-  agreed to 0.08 (docs/results/tradeoffs), and the runtime's coarse state differ from the
-  examples'.
-- or (``coarse.constraint = "patch"``) the fine contact patch as a Dirichlet condition: the fine contact patch is the set of
+- the tool coupled to the coarse surface by ``coarse.coupling``, exactly as a run-time
+  simulator couples it (:class:`ddenrich.runtime.Coupling`, solved by
+  :meth:`CoarseModel.solve_constraints`: Lagrange multipliers, one factorisation per
+  model): ``kernel`` (the default) moves a smooth Gaussian-weighted average of the surface
+  nodes near the contact with the tool, so the coarse state does not depend on where the
+  contact falls between nodes (docs/METHOD.md §5.5 has the phase measurements);
+  ``barycentric`` moves the contact's point in its coarse surface triangle; ``tool``
+  (:func:`sphere_constraint`, the rule of earlier versions) carries the nodes the sphere
+  swept onto it and moves them with a drag;
+- or (``coarse.coupling = "patch"``) the fine contact patch as a Dirichlet condition: the fine contact patch is the set of
   fine surface vertices of the free facets with a contact quadrature point (g <= 0, see
   ``RecordedStep.contact``); a coarse free-surface node X_c is in it when its nearest fine
   surface vertex (rest positions, within ``mesh.fine_size``) is, and gets the fine

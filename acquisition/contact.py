@@ -28,6 +28,8 @@ from __future__ import annotations
 import numpy as np
 import ufl
 
+from ._fenics import dolfinx
+
 __all__ = [
     "coulomb_residual",
     "gap",
@@ -134,8 +136,6 @@ def hertz_block(comm, *, half_width: float, height: float, fine_size: float, fin
     "support" (the bottom face z = -H) and "free" (the rest of the boundary).
     """
     import gmsh
-
-    from ._fenics import dolfinx
 
     grading = fine_radius if grading is None else grading
     if comm.rank == 0:

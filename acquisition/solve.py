@@ -58,6 +58,7 @@ from .fields import (  # noqa: F401  (re-exported: the helpers lived here first)
     values_at_nodes,
     write_fields,
 )
+from .config import scene_hash
 from .fine_problem import ContactProblem, volume_quadrature_degree  # noqa: F401
 from .patterns import LoadPath, Stage, build_load_path
 from .solver_options import REASONS as _REASONS, reason_text as _reason_text, rigid_body_modes, solver_options  # noqa: F401
@@ -333,8 +334,6 @@ def _frictions(cfg, path: LoadPath) -> frozenset:
 
 def _problem(mesh_data, cfg, frictions: frozenset, point, use_ball: bool) -> tuple[ContactProblem, FineDomain, _Kept | None]:
     """The problem for this mesh: the kept one when it fits, else a new one (kept if asked)."""
-    from .config import scene_hash
-
     msh = mesh_data.mesh
     extent = cfg.mesh.fine_extent if use_ball else None
     where = tuple(np.round(np.asarray(point, dtype=float), 12)) if extent is not None else None
@@ -612,7 +611,7 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
         ``far_field(points, path, centre, depth) -> (M, 3)``: the displacement at rest
         positions ``points`` ((M, 3), the same on every rank; collective) when the tool of
         ``path`` has centre ``centre`` after a press to ``depth`` (e.g.
-        :func:`ddenrich.acquisition.truncation.coarse_far_field`). With
+        :func:`ddenrich.acquisition.task.coarse_far_field`). With
         ``mesh.fine_extent`` set, the solve runs on the ball of that radius and the far
         field is prescribed on its cut; without a far field the whole mesh is solved.
 

@@ -36,7 +36,7 @@ from ddenrich.descriptors import (
     site_descriptor,
     stamping_frame,
 )
-from ddenrich.runtime._coupling import CoarseConstraints
+from ddenrich.runtime._coupling import CoarseConstraints, Coupling
 from ddenrich.runtime._surface import closest_on_triangles
 
 from ._rows import index_of_rows
@@ -46,10 +46,9 @@ from .config import SceneConfig, scene_hash
 from .meshing import build_fine_mesh, mesh_arrays
 from .solve import eval_at_points, solve_fine
 from .stamps import make_stamp
-from .truncation import coarse_far_field
 
 __all__ = ["Task", "FineResult", "CoarseState", "example_keys", "solve_task_fine", "coarse_counterparts",
-           "build_examples", "run_task", "fine_cache_path", "vertex_to_quadrature",
+           "build_examples", "run_task", "fine_cache_path", "vertex_to_quadrature", "coarse_far_field",
            "FINE_INPUTS"]
 
 #: Scene sections a fine solve depends on (with the task's pattern, point and normal).
@@ -256,7 +255,7 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
         results with status "ok" are written).
     far_field : callable, optional
         The coarse far field on the cut of a truncated fine domain (``mesh.fine_extent``;
-        :func:`~ddenrich.acquisition.truncation.coarse_far_field`).
+        :func:`coarse_far_field`).
 
     Returns
     -------
@@ -367,6 +366,38 @@ def coarse_counterparts(fine: FineResult, cfg: SceneConfig, model, *, comm=None)
         out.append(CoarseState(model.vertex_values(u), eval_at_points(u, fine.surface_points), int(step.constrained),
                                bool(step.converged), step.reason, float(step.time)))
     return out
+
+
+def coarse_far_field(coarse_model, cfg):
+    """The far field of the coarse counterpart: ``far(points, path, centre, depth) -> (M, 3)``.
+
+    For the tool of load path ``path`` at centre c the coarse model (``coarse.CoarseModel``)
+    is solved under the scene's coupling (``coarse.scene_coupling``: the constraints a
+    run-time simulator imposes for the tool's motion c - (p + R n) since first contact; the
+    "tool" coupling for ``coarse.coupling = "patch"``, whose rule needs the fine solution the
+    far field bounds), and its displacement is evaluated at ``points`` ((M, 3) rest
+    positions, the same on every rank; collective). Solves are cached per tool state (a cut
+    step asks again; the recorded steps' surface values ask at the same state).
+    """
+    coupling = scene_coupling(cfg) or Coupling("tool", tool_radius=float(cfg.tool.params.radius))
+    surface = coarse_model.coarse_surface
+    cache: dict = {}
+
+    def far(points: np.ndarray, path, centre, depth: float) -> np.ndarray:
+        c = np.asarray(centre, dtype=np.float64)
+        p, n = np.asarray(path.point, dtype=np.float64), np.asarray(path.normal, dtype=np.float64)
+        key = (tuple(np.round(p, 12)), tuple(np.round(n, 12)), round(float(path.radius), 12), tuple(np.round(c, 12)))
+        if key not in cache:
+            motion = c - (p + float(path.radius) * n)
+            step, u = coarse_model.solve_coupled(coupling.constraints(p, motion, surface))
+            if not step.converged:
+                raise RuntimeError(f"far field: the coarse model did not converge at depth {depth:g} ({step.reason})")
+            if len(cache) >= 32:
+                cache.pop(next(iter(cache)))
+            cache[key] = u
+        return eval_at_points(cache[key], points)
+
+    return far
 
 
 def _load_of(step_params: dict, kind: str) -> tuple:

@@ -5,7 +5,8 @@ stamp around the contact, and the coarse counterpart already models the far fiel
 ``mesh.fine_extent = r`` the fine solve runs on the cells of the fine mesh whose midpoint
 lies within r of the acquisition point p (a ball cut out of the graded mesh,
 :func:`truncated_domain`), with the displacement on the cut prescribed: u = u_far(X), the
-coarse counterpart's displacement under the same tool state (:func:`coarse_far_field`).
+coarse counterpart's displacement under the same tool state
+(``ddenrich.acquisition.task.coarse_far_field``).
 The clamped support and the free (contact) surface keep their conditions where the ball
 meets them. Results are still reported on the whole fine surface: a vertex outside the
 ball takes the far field, so its detail is zero.
@@ -24,7 +25,7 @@ import numpy as np
 from ._fenics import MPI, dolfinx
 from .fields import all_nodes, as_mesh_data, eval_at_points, exterior_facets, support_facets, surface_nodes
 
-__all__ = ["FineDomain", "coarse_far_field", "full_domain", "truncated_domain"]
+__all__ = ["FineDomain", "full_domain", "truncated_domain"]
 
 #: Facet tags of a truncated domain's MeshData.
 _SUPPORT_TAG = 2
@@ -181,38 +182,3 @@ def truncated_domain(mesh_data, point, radius: float, support: str) -> FineDomai
     nodes, points, _, _ = surface_nodes(msh)
     rows = np.searchsorted(all_nodes(msh)[0], nodes)
     return FineDomain(sub_md, cut.astype(np.int32), (nodes, points, rows), float(radius), n_keep, n_all)
-
-
-def coarse_far_field(coarse_model, cfg):
-    """The far field of the coarse counterpart: ``far(points, path, centre, depth) -> (M, 3)``.
-
-    For the tool of load path ``path`` at centre c the coarse model (``coarse.CoarseModel``)
-    is solved under the scene's coupling (``coarse.scene_coupling``: the constraints a
-    run-time simulator imposes for the tool's motion c - (p + R n) since first contact; the
-    "tool" coupling for ``coarse.coupling = "patch"``, whose rule needs the fine solution the
-    far field bounds), and its displacement is evaluated at ``points`` ((M, 3) rest
-    positions, the same on every rank; collective). Solves are cached per tool state (a cut
-    step asks again; the recorded steps' surface values ask at the same state).
-    """
-    from ..runtime import Coupling
-    from .coarse import scene_coupling
-
-    coupling = scene_coupling(cfg) or Coupling("tool", tool_radius=float(cfg.tool.params.radius))
-    surface = coarse_model.coarse_surface
-    cache: dict = {}
-
-    def far(points: np.ndarray, path, centre, depth: float) -> np.ndarray:
-        c = np.asarray(centre, dtype=np.float64)
-        p, n = np.asarray(path.point, dtype=np.float64), np.asarray(path.normal, dtype=np.float64)
-        key = (tuple(np.round(p, 12)), tuple(np.round(n, 12)), round(float(path.radius), 12), tuple(np.round(c, 12)))
-        if key not in cache:
-            motion = c - (p + float(path.radius) * n)
-            step, u = coarse_model.solve_coupled(coupling.constraints(p, motion, surface))
-            if not step.converged:
-                raise RuntimeError(f"far field: the coarse model did not converge at depth {depth:g} ({step.reason})")
-            if len(cache) >= 32:
-                cache.pop(next(iter(cache)))
-            cache[key] = u
-        return eval_at_points(cache[key], points)
-
-    return far

@@ -124,7 +124,7 @@ def environment() -> str:
 
 
 def write_scene(base: dict, folder: Path, changes: dict, points) -> Path:
-    """``folder/scene.toml``: the scene dict with ``section.key`` changes (None removes) and points."""
+    """Write ``scene.toml`` into ``folder``: the scene dict with ``section.key`` changes (None removes) and points."""
     from ddenrich.acquisition.experiments.sampling_density import scene_toml
 
     d = json.loads(json.dumps(base))

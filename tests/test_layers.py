@@ -106,11 +106,7 @@ LIGHT = {
 #: Function-level imports still to hoist, in modules edited on other branches at the
 #: time of writing: (importer, imported module). Each entry must still match an import;
 #: remove an entry once its import is at module top.
-PENDING: frozenset[tuple[str, str]] = frozenset({
-    # acquisition/contact.py, one function (the solver branch): contact imports ufl at its
-    # top, so it is heavy already and _fenics can go to the top
-    ("ddenrich.acquisition.contact", "ddenrich.acquisition._fenics"),
-})
+PENDING: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)
