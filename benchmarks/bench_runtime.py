@@ -216,8 +216,11 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
         everything = runtime.BlendModel(model.keys, model.coefficients, model.masks, 1.0, sigma_rho, sigma_u, "rbf", lam,
                                         None, model.example_keys, None, 3, 2)
         en = runtime.Enricher(model)
+        flat_keys, flat_query = np.ascontiguousarray(np.hstack([site, de])), np.concatenate([q_site, q_def])
         contenders = {
             "this": lambda: en.weights(q_site, q_def),
+            # the floor of any numpy implementation: one product of the keys, one exp, no checks
+            "floor": lambda: np.exp(flat_keys.dot(flat_query)),
             "topk": lambda: model.blend_stamp(en.weights(q_site, q_def)),
             "all": lambda: everything.blend_stamp(en.weights(q_site, q_def)),
         }
@@ -239,7 +242,7 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
         with threadpool_limits(1):
             samples = interleaved(contenders, rounds)
         med = {n: float(np.median(s)) for n, s in samples.items()}
-        res = {"weights": med["this"], "prev": med.get("prev", np.nan), "rbf": med.get("scipy", np.nan),
+        res = {"weights": med["this"], "floor": med["floor"], "prev": med.get("prev", np.nan), "rbf": med.get("scipy", np.nan),
                "kr": med.get("kr", np.nan),
                "topk": med["topk"], "prev topk": med.get("prev topk", np.nan), "all": med["all"],
                "speedup_prev": ratio(samples, "prev", "this"), "speedup_scipy": ratio(samples, "scipy", "this"),
@@ -249,6 +252,8 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
         print(f"  {N:>6} | {us(res['weights'])} {us(res['prev']):>12} {x(res['speedup_prev']):>9} | {us(res['rbf'])} "
               f"{x(res['speedup_scipy'])} | {us(res['topk'])} {us(res['prev topk'])} | {us(res['all'])} "
               f"{x(res['speedup_scipy_all'])} | {diff:8.1e}")
+    print("  numpy floor (exp(K q), one matrix-vector product of the N x 76 keys and one exp, no checks): "
+          + ", ".join(f"N = {n}: {us(r['floor']).strip()}" for n, r in results.items()))
     print("  weights = Enricher.weights (per-call checks included); +top-k = weights and the run-time blend of the")
     print(f"  {k} largest (Enricher.stamp's work); +all N = the blend over every example, what RBFInterpolator computes")
     print("  (max diff: ours against scipy's and scikit-learn's KernelRidge predictions). N > 2000: scipy with --full")
@@ -428,6 +433,8 @@ def main(argv=None) -> int:
         print(f"  N = 1000 weights {t:.1f} us (target <= {TARGET_WEIGHTS_1000_US:g} us: {met(t <= TARGET_WEIGHTS_1000_US)}); "
               f"RBFInterpolator / this = {w[1000]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_1000:g}x: "
               f"{met(w[1000]['speedup_scipy'] >= TARGET_SPEEDUP_1000)})" + _prev(w[1000]["speedup_prev"]))
+    floors = ", ".join(f"N = {n} {1e6 * w[n]['floor']:.1f} us" for n in (5, 10, 1000) if n in w)
+    print(f"  numpy floor on this machine (exp(K q) alone): {floors}: a target below it needs compiled code")
     small = [n for n in (5, 10) if n in w]
     for n in small:
         t = 1e6 * w[n]["weights"]
