@@ -125,7 +125,7 @@ def environment() -> str:
 
 def write_scene(base: dict, folder: Path, changes: dict, points) -> Path:
     """Write ``scene.toml`` into ``folder``: the scene dict with ``section.key`` changes (None removes) and points."""
-    from ddenrich.acquisition.experiments.sampling_density import scene_toml
+    from ddenrich.acquisition.experiments._scenes import scene_toml
 
     d = json.loads(json.dumps(base))
     for dotted, value in changes.items():
@@ -259,7 +259,7 @@ def acquire(scene: Path, env: dict, *, mpi: int = 0) -> dict:
 
 def detail_error(stamps: dict, ref: dict) -> float:
     """sqrt(sum RMS(stamp - ref)^2 / sum RMS(ref)^2) over the keys both have (tradeoffs' metric)."""
-    from ddenrich.acquisition.experiments.tradeoffs import stamp_difference
+    from ddenrich.acquisition.experiments._stats import stamp_difference
 
     num = den = 0.0
     for key, (st, mk) in stamps.items():
