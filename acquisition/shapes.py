@@ -343,7 +343,7 @@ def build_mesh_file(params: MeshFileParams, *, layers=(), support="bottom", sour
 
     Reading a mesh file is the mesher's work, and the mesher imports this module, so the
     mesher hands its reader in: ``read_mesh_file(params, support=, source=)`` is
-    :func:`ddenrich.acquisition.meshing.add_mesh_file_to_model`.
+    :func:`ddenrich.acquisition.mesh_files.add_mesh_file_to_model`.
     """
     if layers:
         raise ValueError("object.layers: a user mesh takes its material groups from the file's physical volumes; remove [[object.layers]]")

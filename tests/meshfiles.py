@@ -59,9 +59,9 @@ def bad_mesh_file(folder: Path, kind: str) -> Path:
     if kind == "surface-msh":
         import gmsh
 
-        from ddenrich.acquisition import meshing
+        from ddenrich.acquisition import mesh_files
 
-        with meshing._gmsh_model("surf") as g:
+        with mesh_files._gmsh_model("surf") as g:
             g.model.occ.addRectangle(0, 0, 0, 1, 1)
             g.model.occ.synchronize()
             g.model.addPhysicalGroup(2, [1], name="plate")

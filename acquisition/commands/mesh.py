@@ -68,7 +68,8 @@ def _check_points(cfg, given) -> None:
     to the trimmed faces of a generated shape (a face's projection counts only inside the
     face, else its edges and corners), or to the faceted surface of a user mesh.
     """
-    from ..meshing import _boundary_triangles, _build_geometry, _distance_to_triangles, _gmsh_model
+    from ..mesh_files import _boundary_triangles, _gmsh_model
+    from ..meshing import _build_geometry, _distance_to_triangles
 
     limit = 0.25 * cfg.mesh.coarse_size
     with _gmsh_model("points") as gmsh:
@@ -113,7 +114,8 @@ def _distance_to_faces(gmsh, faces, p) -> float:
 
 def _surface_nodes(coarse):
     """Coordinates (S, 3) of the coarse mesh's boundary vertices (on every rank)."""
-    from ..meshing import _boundary_triangles, mesh_arrays
+    from ..mesh_files import _boundary_triangles
+    from ..mesh_views import mesh_arrays
 
     nodes, tets = mesh_arrays(coarse.mesh, all_ranks=True)
     return nodes[np.unique(_boundary_triangles(tets))]

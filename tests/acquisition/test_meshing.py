@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddenrich.acquisition import meshing
+from ddenrich.acquisition import mesh_files, meshing
 from ddenrich.acquisition._fenics import MPI, dolfinx
 from ddenrich.acquisition.config import load_scene, parse_scene
 from ddenrich.acquisition.meshing import MeshError
@@ -250,7 +250,7 @@ def test_occ_geometry_of_the_meniscus_matches_pappus():
     from ddenrich.acquisition.shapes import MeniscusParams, build_meniscus
 
     p = MeniscusParams(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=110.0)
-    with meshing._gmsh_model("occ") as g:
+    with mesh_files._gmsh_model("occ") as g:
         geo = build_meniscus(p)
         mass = sum(gmsh.model.occ.getMass(3, t) for t in geo.volumes["core"])
     assert mass == pytest.approx(pappus_meniscus(0.02, 0.009, 0.007, 0.0012, 110.0, 1.0, 0.3), rel=1e-6)
