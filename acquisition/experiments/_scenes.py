@@ -47,7 +47,7 @@ from .._fenics import MPI
 from .._schema import ConfigError
 from ..config import load_scene, parse_scene, scene_hash
 from ..meshing import build_coarse_mesh, mesh_arrays
-from ..pipeline import _layer_density  # the pipeline's per-cell layer densities (it has no public name)
+from ..object_stage import _layer_density  # the object stage's per-cell layer densities (it has no public name)
 
 __all__ = [
     "SETTINGS",
