@@ -31,8 +31,9 @@ next to the edge of the coverage gets the covered value instead of one pulled to
 the value fades to 0 continuously where less than half of the lookup is covered. With full
 masks f = 1 and the lookup is plain bilinear.
 
-The fold's linear algebra (the spectrum of Phi) and the stability guard that raises lambda
-are :mod:`ddenrich.runtime._spectrum`; the stored form is :meth:`BlendModel.to_arrays`.
+The fold is :mod:`ddenrich.runtime._fold`; its linear algebra (the spectrum of Phi) and the
+stability guard that raises lambda are :mod:`ddenrich.runtime._spectrum`; the stored form is
+:meth:`BlendModel.to_arrays`.
 """
 
 from __future__ import annotations
@@ -44,8 +45,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._errors import LegacyModelWarning, NotFittedError, SingularKernelError, as_positive_float, as_real_array
+from ._errors import LegacyModelWarning, NotFittedError, as_positive_float, as_real_array
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
+from ._fold import fold
 from ._kernel import (
     DEFAULT_KERNEL,
     EPS,
@@ -60,14 +62,7 @@ from ._kernel import (
     normalized,
     width_coefficient,
 )
-from ._spectrum import (
-    KernelSpectrum,
-    check_amplification,
-    compress_rows,
-    solve_symmetric,
-    stable_regularization,
-    stamp_scale,
-)
+from ._spectrum import check_amplification, solve_symmetric
 
 __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT"]
 
@@ -222,39 +217,7 @@ class BlendModel:
         n = examples.n
         info: dict = {"n_examples": n, "kernel": kernel, "regularization_requested": lam,
                       "max_amplification": bound}
-        extra: dict = {}
-        if blend == "rbf":
-            drho2, du2 = keys.pairwise_sq_distances()
-            phi = np.exp(log_weights(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u)))
-            spectrum = KernelSpectrum(phi)
-            Y = examples.stamps.reshape(n, -1)
-            scale = stamp_scale(examples.stamps)
-            if bound is not None:
-                lam, _, requested = stable_regularization(spectrum, spectrum.V.T @ compress_rows(Y), scale, lam, bound)
-                info["amplification_requested"] = requested
-            if spectrum.singular(lam):
-                mag = np.abs(spectrum.shifted(lam))
-                dup = _duplicates(drho2, du2, examples.keys)
-                raise SingularKernelError(
-                    f"regularization: Phi + lambda I with lambda = {lam:g} is singular"
-                    + (f"; duplicate examples (identical descriptors): {dup}" if dup else "")
-                    + f" (Phi + lambda I: singular (smallest |eigenvalue| {mag.min():.3g}, largest {mag.max():.3g}));"
-                    + " expected regularization > 0 (e.g. 1e-8) or distinct examples")
-            C = spectrum.solve(lam, Y)
-            coefficients = C.reshape(examples.stamps.shape)
-            if examples.descriptor.get("stamp_kind") == "fine":  # the interpolated share of the masks
-                extra["unity"] = spectrum.solve(lam, examples.masks.reshape(n, -1).astype(np.float64)).reshape(
-                    examples.masks.shape)
-            info["condition"] = spectrum.condition(lam)
-            info["min_eigenvalue"] = float(spectrum.L.min())
-            flat = C.reshape(n, -1)
-            info["amplification"] = (float(np.sqrt(np.einsum("ij,ij->i", flat, flat).max())) / scale) if scale > 0 else 0.0
-            top = float(np.abs(examples.stamps).max())
-            info["coefficient_ratio"] = float(np.abs(C).max()) / top if top > 0 else 0.0
-        else:
-            coefficients = examples.stamps.copy()
-            if examples.descriptor.get("stamp_kind") == "fine":
-                extra["unity"] = examples.masks.astype(np.float64)
+        coefficients, extra, lam = fold(keys, examples, blend, sigma_rho, sigma_u, lam, bound, info)
         info["regularization"] = lam
         return cls(keys, np.ascontiguousarray(coefficients), examples.masks.copy(), examples.stamp_radius,
                    sigma_rho, sigma_u, blend, lam, top_k, tuple(examples.keys), examples.h,
@@ -609,11 +572,6 @@ def _check_top_k(top_k):
     if isinstance(top_k, (bool, np.bool_)) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
         raise ValueError(f"top_k: expected an integer >= 1 or None, got {top_k!r}")
     return int(top_k)
-
-
-def _duplicates(drho2, du2, keys, limit: int = 5) -> list:
-    i, j = np.nonzero(np.triu((drho2 == 0.0) & (du2 == 0.0), 1))
-    return [(keys[a], keys[b]) for a, b in zip(i[:limit], j[:limit])]
 
 
 def _jsonable(d: dict) -> dict:
