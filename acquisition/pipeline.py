@@ -22,7 +22,6 @@ skipping work whose inputs have not changed, so that a rerun resumes:
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import shutil
 import time
@@ -33,7 +32,6 @@ from pathlib import Path
 import numpy as np
 
 from ddenrich.database import Example, ExampleDatabase, ObjectRecord, default_versions
-from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
 
 from ._fenics import MPI
 from ._rows import index_of_rows  # noqa: F401  (re-exported)
