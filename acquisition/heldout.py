@@ -351,8 +351,8 @@ class Yardstick:
         Returns a dict: ``ratio``, ``error`` (rms |s + e - s_fine|), ``coarse_error``
         (rms |s - s_fine|), ``improved`` (ratio < 1), ``oracle`` (best single-stamp
         ratio), ``penetration_before`` / ``_after``, ``vertices`` (in the stamp area),
-        ``largest_weight``, ``frame_rule``; and the arrays ``offsets``, ``coarse``, ``truth``,
-        ``area`` for figures.
+        ``largest_weight``, ``frame_rule``; and for figures the arrays ``offsets``, ``coarse``,
+        ``truth``, ``area``, the ``frame`` and the ``contact_point`` (3,) on the coarse surface.
         """
         st = fine.steps[step]
         motion = fine.motion(step)
@@ -376,7 +376,7 @@ class Yardstick:
         full_truth = np.full_like(u_s, np.nan)
         full_truth[idx] = truth
         out.update(offsets=res.offsets, coarse=u_s, truth=full_truth, area=area, frame=res.frame,
-                   contact=res.contact_point)
+                   contact_point=res.contact_point)
         return out
 
     def _oracle(self, res, idx, coarse_err, u_s) -> float:

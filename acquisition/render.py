@@ -197,10 +197,13 @@ def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: s
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p, B = np.asarray(score["contact"]), np.asarray(score["frame"])
+    p, B = np.asarray(score["contact_point"], dtype=np.float64), np.asarray(score["frame"])
     area = score["area"]
     X = render.points
     local = (X - p) @ B
+    if area.any() and float(np.abs(local[area][:, :2]).max()) > 1.01 * radius:
+        raise ValueError(f"score['contact_point'] = {p.tolist()}: the stamp area does not lie within the stamp "
+                         f"radius {radius:g} of it (a score of another contact?)")
     cell = np.median(np.linalg.norm(X[render.triangles[:, 0]] - X[render.triangles[:, 1]], axis=1))
     band = area & (np.abs(local[:, 1]) <= 0.6 * cell)
     order = np.flatnonzero(band)[np.argsort(local[band, 0])]
