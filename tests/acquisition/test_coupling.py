@@ -17,24 +17,17 @@ import pytest
 
 from ddenrich.acquisition.config import parse_scene
 
+from tests.scenes import TINY_CUBE, scene_data
+
 pytestmark = pytest.mark.fenics
 
 
 def cube_scene(tmp_path, **coarse):
-    return parse_scene({
-        "scene": {"name": "tiny", "output": str(tmp_path / "out")},
-        "object": {"shape": "cube", "edge": 2.0, "support": "bottom",
-                   "material": {"model": "neo-hookean", "E": 1.0e5, "nu": 0.3}},
-        "mesh": {"coarse_size": 0.4, "fine_size": 0.25, "degree": 1},
-        "descriptors": {"window": 0.7},
-        "sites": {"regions": 2, "points": [[0.0, 0.0, 2.0], [0.5, 0.25, 2.0]]},
-        "tool": {"radius": 0.3},
-        "patterns": [{"kind": "press", "depths": [0.05, 0.1]}],
-        "solver": {"penalty": 200},
-        "stamp": {"radius": 0.6, "resolution": 12},
-        "coarse": coarse,
-        "output": {"paraview": False, "figures": False},
-    })
+    """The tiny cube at coarse size 0.4 (``coarse`` keys as overrides)."""
+    overrides = {"mesh": {"coarse_size": 0.4, "fine_size": 0.25, "degree": 1}}
+    if coarse:
+        overrides["coarse"] = coarse
+    return parse_scene(scene_data(TINY_CUBE, tmp_path, "tiny", overrides))
 
 
 @pytest.fixture(scope="module")
