@@ -6,7 +6,7 @@ Python file it reads only the prose: comments and string literals, except a lite
 nothing but one file name (``"README.md"`` is a value the code uses, not a citation). It finds
 
 - file references: ``docs/METHOD.md``, ``acquisition/coarse.py``, ``configs/pillow.toml``, a
-  bare ``NAME.md``; each must exist relative to the repository root or to the citing file's
+  bare Markdown file name; each must exist relative to the repository root or to the citing file's
   folder, and inside the repository (``../shared/design/METHOD.md`` does not count). ``.py``
   and ``.toml`` names count only with a folder (a bare ``conftest.py`` is ambiguous);
 - folders under ``docs/`` (``docs/results/cut``): they must exist;
@@ -17,7 +17,7 @@ nothing but one file name (``"README.md"`` is a value the code uses, not a citat
 - a bare ``§N`` in a Markdown file is a section of that file; in Python and TOML files it must
   say whose section it is (``docs/X.md §N`` or ``paper §N``);
 - ``paper §N`` (and ``paper N.M``): N must be a section of the paper (1-8, 4.1-4.4, 6.1-6.6);
-- a document named without its path (``METHOD-NOTES``, ``ARCHITECTURE``, ``METHOD 5``) is
+- a document named without its path (``ARCHITECTURE``, ``INTERFACES``, ``METHOD 5``) is
   reported: say which file.
 
 ``CHANGELOG.md`` is history (names of their time, some removed since) and this file holds
@@ -46,8 +46,7 @@ PAPER_SECTIONS = {"1", "2", "3", "4", "4.1", "4.2", "4.3", "4.4", "5", "6", "6.1
 #: File names that stand for a kind of file, not one file: each experiment's hand-written
 #: reading is docs/results/<name>/READING.md.
 GENERIC_NAMES = ("READING.md",)
-DOCUMENT_NAMES = ("METHOD-NOTES", "METHOD", "ARCHITECTURE", "INTERFACES", "DATABASE", "RELIABILITY", "STACK",
-                  "CHANGELOG", "DOLFINX-0.11")
+DOCUMENT_NAMES = ("METHOD", "ARCHITECTURE", "INTERFACES", "DATABASE", "RELIABILITY", "STACK", "CHANGELOG")
 
 _NUMBER = r"\d+(?:\.\d+)*"
 _PATH = re.compile(r"(?<![\w./\-])((?:\.{1,2}/)*(?:[\w.\-]+/)*[\w.\-]+\.(?:md|py|toml))(?![\w/\-])")
@@ -340,17 +339,18 @@ def test_bare_sections_paper_sections_and_bare_names(tmp_path):
     assert _reported(check_text("as §5 shows", doc, root), "'§5'", "in this file")
     assert _reported(check_text("(paper §9)", doc, root), "the paper has no such section")
     assert _reported(check_text("see §2 above", root / "pkg" / "mod.py", root), "whose section?")
-    assert _reported(check_text("rule (METHOD-NOTES) and METHOD 5", doc, root), "'METHOD-NOTES'", "'METHOD'")
+    assert _reported(check_text("rule (INTERFACES) and METHOD 5", doc, root), "'INTERFACES'", "'METHOD'")
 
 
 def test_python_files_are_read_for_prose_only(tmp_path):
     root = _tiny_repository(tmp_path)
     source = root / "pkg" / "cites.py"
-    source.write_text('"""Module; see docs/B.md."""\nPATH = "NOTES.md"  # but docs/A.md §7 here\n'
+    value = "NOTE" + "S.md"  # a file name the code uses (built here so this file cites nothing)
+    source.write_text(f'"""Module; see docs/B.md."""\nPATH = "{value}"  # but docs/A.md §7 here\n'
                       'name = f"{stem}.md"\n')
     problems = check_file(source, root)
     assert _reported(problems, "cites.py:1: 'docs/B.md'", "cites.py:2: 'docs/A.md §7'")
-    assert len(problems) == 2  # the literal "NOTES.md" and the f-string are code, not citations
+    assert len(problems) == 2  # the literal file name and the f-string are code, not citations
 
 
 def test_folders_under_docs_must_exist(tmp_path):
