@@ -1,24 +1,29 @@
 """Argument checks of the segmentation's array inputs (float arrays of a given shape, triangle
-index arrays), shared by :mod:`ddenrich.acquisition.sites` and
-:mod:`ddenrich.acquisition.segmentation_output`."""
+index arrays), shared by :mod:`ddenrich.acquisition.sites`,
+:mod:`ddenrich.acquisition.segmentation_output` and :mod:`ddenrich.acquisition.stamps`."""
 
 from __future__ import annotations
 
 import numpy as np
 
 
-
 def _array(value, name: str, shape: tuple) -> np.ndarray:
+    """``value`` as a finite float64 array of ``shape`` (None: any length), else TypeError /
+    ValueError naming ``name``."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise TypeError(f"{name}: expected a float array, got {type(value).__name__}") from None
+        raise TypeError(f"{name}: expected a float array of shape {shape_text(shape)}, got {type(value).__name__}") from None
     if arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape)):
-        want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + (",)" if len(shape) == 1 else ")")
-        raise ValueError(f"{name}: expected an array of shape {want}, got shape {arr.shape}")
+        raise ValueError(f"{name}: expected an array of shape {shape_text(shape)}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected finite values, got NaN or inf")
     return arr
+
+
+def shape_text(shape: tuple) -> str:
+    """``(n, 3)`` for ``(None, 3)``."""
+    return "(" + ", ".join("n" if s is None else str(s) for s in shape) + (",)" if len(shape) == 1 else ")")
 
 
 def _triangles(triangles, n: int) -> np.ndarray:

@@ -43,6 +43,8 @@ import numpy as np
 
 from ddenrich.runtime._stamps import border_taper
 
+from ._arrays import _array
+
 __all__ = ["make_stamp", "stamp_nodes", "taper_weights"]
 
 #: Relative tolerance of the point-in-triangle test (nodes on an edge belong to both sides).
@@ -143,12 +145,12 @@ def make_stamp(
     the grid nodes inside their projected bounding boxes. Rules for same side, depth,
     folds and taper: see the module docstring.
     """
-    X = _as_array(surface_points, "surface_points", (None, 3))
+    X = _array(surface_points, "surface_points", (None, 3))
     S = X.shape[0]
     tri = _as_triangles(triangles, S)
-    N = _as_array(normals, "normals", (S, 3))
-    D = _as_array(detail, "detail", (S, 3))
-    p = _as_array(p, "p", (3,))
+    N = _array(normals, "normals", (S, 3))
+    D = _array(detail, "detail", (S, 3))
+    p = _array(p, "p", (3,))
     B = _as_frame(B)
     radius, G = _check_grid(radius, resolution)
     taper = _check_taper(taper)
@@ -251,22 +253,6 @@ def make_stamp(
 # -- validation -------------------------------------------------------------------------
 
 
-def _as_array(value, name: str, shape: tuple) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name}: expected a float array of shape {_fmt(shape)}, got {type(value).__name__}") from None
-    if arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape)):
-        raise ValueError(f"{name}: expected an array of shape {_fmt(shape)}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: expected finite values, got NaN or inf")
-    return arr
-
-
-def _fmt(shape: tuple) -> str:
-    return "(" + ", ".join("n" if s is None else str(s) for s in shape) + (",)" if len(shape) == 1 else ")")
-
-
 def _as_triangles(triangles, n_points: int) -> np.ndarray:
     tri = np.asarray(triangles)
     if tri.ndim != 2 or tri.shape[1] != 3:
@@ -283,7 +269,7 @@ def _as_triangles(triangles, n_points: int) -> np.ndarray:
 
 
 def _as_frame(B) -> np.ndarray:
-    B = _as_array(B, "B", (3, 3))
+    B = _array(B, "B", (3, 3))
     err = np.abs(B.T @ B - np.eye(3)).max()
     if err > 1e-8:
         raise ValueError(f"B: expected orthonormal columns [b_x b_y b_z], got |B^T B - I| = {err:.2e}")
