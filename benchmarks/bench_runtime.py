@@ -104,7 +104,22 @@ def environment() -> None:
 # -- interleaved timing ----------------------------------------------------------------------
 
 
+def compiled(fn):
+    """Mark a contender to be timed with the compiled weights on (``use_compiled(True)``
+    before each of its batches, off before every other contender's)."""
+    fn.compiled = True
+    return fn
+
+
+def _backend_for(fn) -> None:
+    from ddenrich.runtime import _compiled
+
+    if getattr(fn, "compiled", False) or _compiled.compiled_enabled():
+        _compiled.use_compiled(getattr(fn, "compiled", False))
+
+
 def _calls_for(fn, budget=2e-3) -> int:
+    _backend_for(fn)
     for _ in range(3):
         fn()
     t0 = time.perf_counter()
@@ -127,10 +142,12 @@ def interleaved(contenders: dict, rounds: int) -> dict:
         order = names[r % len(names):] + names[:r % len(names)]
         for n in order:
             fn, c = contenders[n], calls[n]
+            _backend_for(fn)
             t0 = time.perf_counter()
             for _ in range(c):
                 fn()
             out[n][r] = (time.perf_counter() - t0) / c
+    _backend_for(lambda: None)  # the numpy default again
     return out
 
 
@@ -190,6 +207,10 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
     import ddenrich.runtime as runtime
 
     G, sigma_rho, sigma_u, lam, k = 16, 0.6, 0.4, 1e-8, 8
+    with_compiled = runtime._compiled.available()
+    if with_compiled:
+        runtime.use_compiled(True)  # compile now, not inside a timed round
+        runtime.use_compiled(False)
     print(f"\n1. Enricher.weights {machine_tag()}; scipy's BLAS {blas_name('scipy')}")
     print(f"   D_rho = 40, D_u = 36, sigma_rho = {sigma_rho}, lambda = {lam:g}, top_k = {k}, blend payload "
           f"{G}x{G}x3; median per-call time over {rounds} interleaved rounds; ratios: median of per-round ratios")
@@ -224,6 +245,8 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
             "topk": lambda: model.blend_stamp(en.weights(q_site, q_def)),
             "all": lambda: everything.blend_stamp(en.weights(q_site, q_def)),
         }
+        if with_compiled:
+            contenders["compiled"] = compiled(lambda: en.weights(q_site, q_def))
         if previous is not None:
             pmodel = _model(previous.runtime, site, de, model.coefficients, sigma_rho, sigma_u, lam, k, False)
             pen = previous.runtime.Enricher(pmodel)
@@ -242,7 +265,8 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
         with threadpool_limits(1):
             samples = interleaved(contenders, rounds)
         med = {n: float(np.median(s)) for n, s in samples.items()}
-        res = {"weights": med["this"], "floor": med["floor"], "prev": med.get("prev", np.nan), "rbf": med.get("scipy", np.nan),
+        res = {"weights": med["this"], "floor": med["floor"], "compiled": med.get("compiled", np.nan),
+               "speedup_scipy_compiled": ratio(samples, "scipy", "compiled"), "prev": med.get("prev", np.nan), "rbf": med.get("scipy", np.nan),
                "kr": med.get("kr", np.nan),
                "topk": med["topk"], "prev topk": med.get("prev topk", np.nan), "all": med["all"],
                "speedup_prev": ratio(samples, "prev", "this"), "speedup_scipy": ratio(samples, "scipy", "this"),
@@ -252,6 +276,12 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
         print(f"  {N:>6} | {us(res['weights'])} {us(res['prev']):>12} {x(res['speedup_prev']):>9} | {us(res['rbf'])} "
               f"{x(res['speedup_scipy'])} | {us(res['topk'])} {us(res['prev topk'])} | {us(res['all'])} "
               f"{x(res['speedup_scipy_all'])} | {diff:8.1e}")
+    if with_compiled:
+        print("  compiled (ddenrich.runtime.use_compiled: numba, one loop, the same checks): "
+              + ", ".join(f"N = {n}: {us(r['compiled']).strip()} (RBF/compiled {r['speedup_scipy_compiled']:.1f}x)"
+                          for n, r in results.items()))
+    else:
+        print("  compiled path: numba not installed (pip install ddenrich[compiled])")
     print("  numpy floor (exp(K q), one matrix-vector product of the N x 76 keys and one exp, no checks): "
           + ", ".join(f"N = {n}: {us(r['floor']).strip()}" for n, r in results.items()))
     print("  weights = Enricher.weights (per-call checks included); +top-k = weights and the run-time blend of the")
@@ -373,10 +403,14 @@ def bench_frame(frames: int, rng=None, previous=None, rounds: int = 15) -> dict:
     for label, b in bound.items():
         contenders[label] = sweep(b, states[: min(40, frames)])
         contenders[label + " two"] = sweep(b, pairs[: min(20, frames)])
+    if runtime._compiled.available():
+        runtime.use_compiled(True)
+        runtime.use_compiled(False)
+        contenders["this compiled"] = compiled(sweep(this, states[: min(40, frames)]))
     with threadpool_limits(1):
         samples = interleaved(contenders, rounds)
     per = {"this": min(40, frames), "this two": min(20, frames), "prev": min(40, frames), "prev two": min(20, frames),
-           "this ref": min(10, frames)}
+           "this ref": min(10, frames), "this compiled": min(40, frames)}
     med = {n: float(np.median(s)) / per[n] for n, s in samples.items()}
     print(f"\n2. a whole enrich frame on the pillow {machine_tag()}")
     print(f"  {source}: material points M = {X.shape[0]}, surface vertices S = {surf.points.shape[0]}, "
@@ -386,9 +420,12 @@ def bench_frame(frames: int, rng=None, previous=None, rounds: int = 15) -> dict:
     print(f"  bind: this {bind_s['this']:.2f} s" + (f", prev {bind_s['prev']:.2f} s" if "prev" in bind_s else "")
           + f"; frames: median over {rounds} interleaved rounds of {per['this']} frames (one contact) / "
             f"{per['this two']} (two contacts)")
-    out = {"frame": med["this"], "two": med["this two"], "reference": med["this ref"], "bind": bind_s["this"]}
+    out = {"frame": med["this"], "two": med["this two"], "reference": med["this ref"], "bind": bind_s["this"],
+           "compiled": med.get("this compiled", np.nan)}
     print(f"  this tree:        one contact {1e3 * med['this']:7.3f} ms, two contacts {1e3 * med['this two']:7.3f} ms; "
           f"bind(fast=False) (the batch descriptor functions every frame) {1e3 * med['this ref']:.3f} ms")
+    if np.isfinite(out["compiled"]):
+        print(f"  compiled weights: one contact {1e3 * out['compiled']:7.3f} ms")
     if previous is not None:
         out.update(prev=med["prev"], prev_two=med["prev two"], speedup=ratio(samples, "prev", "this"),
                    speedup_two=ratio(samples, "prev two", "this two"), diff=diff)
@@ -441,6 +478,13 @@ def main(argv=None) -> int:
         print(f"  N = {n:<4} weights {t:.1f} us (target <= {TARGET_WEIGHTS_10_US:g} us: {met(t <= TARGET_WEIGHTS_10_US)}); "
               f"RBFInterpolator / this = {w[n]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_10:g}x at N = 10: "
               f"{met(w[n]['speedup_scipy'] >= TARGET_SPEEDUP_10)})" + _prev(w[n]["speedup_prev"]))
+    for n in [n for n in (5, 10, 1000) if n in w and np.isfinite(w[n]["compiled"])]:
+        t = 1e6 * w[n]["compiled"]
+        target = TARGET_WEIGHTS_1000_US if n == 1000 else TARGET_WEIGHTS_10_US
+        factor = TARGET_SPEEDUP_1000 if n == 1000 else TARGET_SPEEDUP_10
+        print(f"  compiled: N = {n:<4} weights {t:.1f} us (target <= {target:g} us: {met(t <= target)}); "
+              f"RBFInterpolator / compiled = {w[n]['speedup_scipy_compiled']:.1f}x (target >= {factor:g}x: "
+              f"{met(w[n]['speedup_scipy_compiled'] >= factor)})")
     if f:
         print(f"  pillow frame (one contact) {1e3 * f['frame']:.3f} ms (target <= {TARGET_FRAME_MS:g} ms: "
               f"{met(1e3 * f['frame'] <= TARGET_FRAME_MS)})"

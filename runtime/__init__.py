@@ -15,10 +15,14 @@ Public API (docs/INTERFACES.md, docs/ARCHITECTURE.md §6):
 - :class:`ExampleSet`, :class:`BlendModel` -- the arrays behind them
 - :func:`stamp_coordinates`, :func:`sample_stamp` -- the stamp grid convention
 - :func:`loo_errors`, :func:`loo_residuals` -- the cross-validation itself
+- :func:`use_compiled` -- the optional compiled single-query weights (numba, the
+  ``compiled`` extra; numpy stays the default and the reference)
 
-Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.database`.
+Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.database` (numba
+only after ``use_compiled(True)`` or ``DDENRICH_COMPILED=1``).
 """
 
+from ._compiled import compiled_enabled, use_compiled
 from ._bound import ROTATIONS, BoundEnricher, EnrichResult
 from ._coupling import COUPLINGS, CoarseConstraints, CoarseSurface, Coupling, tool_motion
 from ._enricher import Enricher
@@ -53,6 +57,8 @@ __all__ = [
     "sample_stamp",
     "loo_errors",
     "loo_residuals",
+    "use_compiled",
+    "compiled_enabled",
     "METRICS",
     "KERNELS",
     "BLENDS",

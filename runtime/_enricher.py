@@ -174,8 +174,7 @@ class Enricher:
         ValueError, TypeError
             Wrong length, NaN, or a non-real dtype (the argument is named).
         """
-        s, d = self.model.check_query(site, deformation)
-        return self.model.weights(s, d)
+        return self.model.query_weights(site, deformation)
 
     def interpolating_weights(self, site, deformation) -> np.ndarray:
         """The weights on the example stamps: ``Psi = sum_i w~_i Psi_i``, shape (N,) or (K, N).

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _compiled
+
 __all__ = ["MAX_ABS", "METRICS", "KERNELS", "DEFAULT_KERNEL", "DeformationKeys", "ExampleKeys", "width_coefficient",
            "log_weights", "normalized", "symmetric_orbits", "FusedChordalKernel"]
 
@@ -262,11 +264,17 @@ class FusedChordalKernel:
     """
 
     def __init__(self, matrix, orbit_sums, a_rho, a_u, near, near_per_site_sq, log_norm_scaled, eps):
-        self.matrix, self.orbit_sums = matrix, orbit_sums
+        # column-major: numpy's gemv reads an (N, m) Fortran array ~25 % faster at N = 1000
+        self.matrix, self.orbit_sums = np.asfortranarray(matrix), orbit_sums
         self.a_rho, self.sqrt_au = a_rho, math.sqrt(a_u)
         self.near, self.near_per_site_sq = near, near_per_site_sq
         self.log_norm_scaled, self.eps = log_norm_scaled, eps
-        self.tail = np.array([1.0, 0.0])
+        self.eps_sq = eps * eps
+        width = matrix.shape[1] if orbit_sums is None else orbit_sums.shape[1]
+        self.members = _compiled.orbit_members(orbit_sums, width)
+        self.log_norm_or_empty = np.empty(0) if log_norm_scaled is None else np.ascontiguousarray(log_norm_scaled)
+        self.params = {shepard: _compiled.kernel_parameters(self.eps_sq, near, near_per_site_sq, self.sqrt_au, EPS,
+                                                            LOG_FLOOR, shepard) for shepard in (False, True)}
 
     @classmethod
     def build(cls, model) -> "FusedChordalKernel":
@@ -288,24 +296,100 @@ class FusedChordalKernel:
         log_norm = math.sqrt(a_u) * model._log_norm if k.metric == "ncc+magnitude" else None
         return cls(fused, orbit_sums, a_rho, a_u, near, FUSED_MARGIN * a_rho, log_norm, deformation_eps())
 
-    def log_weights(self, s: np.ndarray, d: np.ndarray):
-        """``log w`` (N,) of one checked query (D_rho,), (D_u,), or None (see the class)."""
+    def weights(self, s: np.ndarray, d: np.ndarray, shepard: bool):
+        """The blend weights of one query, or None where :meth:`log_weights` is None or the
+        query is not finite and below ``MAX_ABS`` (the caller then checks it and takes the
+        term-by-term path).
+
+        ``s``, ``d``: float64 vectors of the keys' lengths (the caller checks type and shape).
+        shepard: ``w / sum w`` by log-sum-exp (as :func:`normalized`, the maximum known from
+        the near-key test), else ``w = exp(log w)`` (rbf).
+        """
         ss = float(s.dot(s))
-        norm = math.sqrt(float(d.dot(d)))
-        if not norm >= self.eps:  # the rest state (or NaN)
+        dd = float(d.dot(d))
+        if not (ss + dd < 1e200 and dd >= self.eps_sq):  # NaN, huge, or the rest state
             return None
-        q = np.concatenate((s, d * (1.0 / norm), self.tail))
+        norm = math.sqrt(dd)
+        q = np.empty(self.ds + self.du + 2)
+        q[:self.ds] = s
+        np.multiply(d, 1.0 / norm, out=q[self.ds:self.ds + self.du])
+        q[-2] = 1.0
         q[-1] = ss
         if self.orbit_sums is not None:
             q = self.orbit_sums.dot(q)
         logw = self.matrix.dot(q)
-        if not float(logw.max()) <= -(self.near + self.near_per_site_sq * ss):
+        top = float(logw.max())
+        if not top <= -(self.near + self.near_per_site_sq * ss):
             return None
         if self.log_norm_scaled is not None:  # - a_u (ln(|mu_j| + eps) - ln(|mu| + eps))^2
             dm = self.log_norm_scaled - self.sqrt_au * math.log(norm + EPS)
             dm *= dm
             logw -= dm
-        return logw
+            top = float(logw.max())
+        if not shepard:
+            np.maximum(logw, LOG_FLOOR, out=logw)
+            return np.exp(logw, out=logw)
+        logw -= top
+        w = np.exp(logw, out=logw)
+        w *= 1.0 / float(w.sum())
+        return w
+
+    def log_weights(self, s: np.ndarray, d: np.ndarray):
+        """``log w`` (N,) of one checked query (D_rho,), (D_u,), or None (see the class)."""
+        found = self._log_weights_top(s, d)
+        return None if found is None else found[0]
+
+    def weights(self, s: np.ndarray, d: np.ndarray, shepard: bool):
+        """The blend weights of one query, or None where :meth:`log_weights` is None or the
+        query is not finite and below ``MAX_ABS`` (the caller then checks it and takes the
+        term-by-term path).
+
+        ``s``, ``d``: float64 vectors of the keys' lengths (the caller checks type and shape).
+        shepard: ``w / sum w`` by log-sum-exp (as :func:`normalized`, the maximum known from
+        the near-key test), else ``w = exp(log w)`` (rbf).
+        """
+        compiled = _compiled.kernel()
+        if compiled is not None:  # the same steps in one compiled loop (runtime/_compiled.py)
+            w = compiled(s, d, self.matrix, self.members, self.log_norm_or_empty, self.params[shepard])
+            return w if w.shape[0] else None
+        found = self._log_weights_top(s, d)
+        if found is None:
+            return None
+        logw, top = found
+        if not shepard:
+            np.maximum(logw, LOG_FLOOR, out=logw)
+            return np.exp(logw, out=logw)
+        logw -= top
+        w = np.exp(logw, out=logw)
+        w *= 1.0 / float(w.sum())
+        return w
+
+    def _log_weights_top(self, s: np.ndarray, d: np.ndarray):
+        """``(log w, max log w)``, or None: the query at rest, not finite, at or above
+        ``MAX_ABS`` (sum of squares >= 1e200), or next to a key (the class docstring)."""
+        ss = float(s.dot(s))
+        dd = float(d.dot(d))
+        if not (ss + dd < 1e200 and dd >= self.eps_sq):
+            return None
+        norm = math.sqrt(dd)
+        ds, du = s.shape[0], d.shape[0]
+        q = np.empty(ds + du + 2)
+        q[:ds] = s
+        np.multiply(d, 1.0 / norm, out=q[ds:ds + du])
+        q[-2] = 1.0
+        q[-1] = ss
+        if self.orbit_sums is not None:
+            q = self.orbit_sums.dot(q)
+        logw = self.matrix.dot(q)
+        top = float(logw.max())
+        if not top <= -(self.near + self.near_per_site_sq * ss):
+            return None
+        if self.log_norm_scaled is not None:  # - a_u (ln(|mu_j| + eps) - ln(|mu| + eps))^2
+            dm = self.log_norm_scaled - self.sqrt_au * math.log(norm + EPS)
+            dm *= dm
+            logw -= dm
+            top = float(logw.max())
+        return logw, top
 
 
 def _orbit_compression(fused, ds, du, site_order, deformation_order):

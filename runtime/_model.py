@@ -342,6 +342,21 @@ class BlendModel:
         drho2, du2 = self.keys.sq_distances(site, deformation)
         return log_weights(drho2, du2, self._a_rho, self._a_u)
 
+    def query_weights(self, site, deformation) -> np.ndarray:
+        """:meth:`weights` of an unchecked query (what ``Enricher.weights`` calls).
+
+        One float64 query of the keys' lengths takes the fused product, which checks it on
+        the way (finite, below MAX_ABS: the sum of squares it needs anyway); anything else,
+        and a query the fused product declines, goes through :meth:`check_query`.
+        """
+        if (self._fused is not None and type(site) is np.ndarray and type(deformation) is np.ndarray
+                and site.dtype is _F64 and deformation.dtype is _F64 and site.shape == self._query_shapes[0]
+                and deformation.shape == self._query_shapes[1]):
+            w = self._fused.weights(site, deformation, self.blend == "shepard")
+            if w is not None:
+                return w
+        return self.weights(*self.check_query(site, deformation))
+
     def weights(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
         """The blend weights beta of checked query vectors (see the module docstring).
 
@@ -349,9 +364,11 @@ class BlendModel:
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
         if site.ndim == 1:
-            logw = self._fused.log_weights(site, deformation) if self._fused is not None else None
-            if logw is None:
-                logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
+            if self._fused is not None:
+                w = self._fused.weights(site, deformation, self.blend == "shepard")
+                if w is not None:
+                    return w
+            logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
         else:
             logw = self.log_kernel(site, deformation)
         if self.blend == "shepard":

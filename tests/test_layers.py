@@ -26,8 +26,8 @@ and the runner its experiments) are not seen. The rules, each a test below:
    :data:`PENDING` lists the function-level imports still to hoist in modules being
    edited elsewhere; each entry must still exist.
 4. **The light layers stay light.** descriptors imports the standard library and numpy;
-   database also h5py; runtime also threadpoolctl, inside a function (``KernelWidths.fit``,
-   optional). Every module of :data:`LIGHT` imports no library of :data:`LAZY` at module
+   database also h5py; runtime also threadpoolctl and numba, inside a function
+   (``KernelWidths.fit``, ``use_compiled``; optional). Every module of :data:`LIGHT` imports no library of :data:`LAZY` at module
    level, directly or through the modules it imports.
    ``tests/descriptors/test_imports.py`` and ``tests/runtime/test_simulator.py`` prove the
    same by importing with the heavy packages blocked.
@@ -76,17 +76,17 @@ LAYER_NAMES = {0: "descriptors", 1: "database", 2: "runtime", 3: "acquisition li
 #: matplotlib.
 LAZY = frozenset({
     "dolfinx", "petsc4py", "mpi4py", "ufl", "basix", "gmsh", "sklearn", "matplotlib",
-    "mpl_toolkits", "PIL", "meshio", "scipy", "threadpoolctl",
+    "mpl_toolkits", "PIL", "meshio", "scipy", "threadpoolctl", "numba",
 })
 
 #: Third-party libraries each light layer may import (and the standard library).
 LIGHT_LAYER_LIBRARIES = {
     "ddenrich.descriptors": frozenset({"numpy"}),
     "ddenrich.database": frozenset({"numpy", "h5py"}),
-    "ddenrich.runtime": frozenset({"numpy", "h5py", "threadpoolctl"}),
+    "ddenrich.runtime": frozenset({"numpy", "h5py", "threadpoolctl", "numba"}),
 }
 #: Of those, the ones a light layer imports only inside a function (optional extras).
-FUNCTION_LEVEL_ONLY = {"ddenrich.runtime": frozenset({"threadpoolctl"})}
+FUNCTION_LEVEL_ONLY = {"ddenrich.runtime": frozenset({"threadpoolctl", "numba"})}
 
 #: Modules that must import without the heavy stack (name or package prefix ending "."),
 #: and why. Only these may import a heavy ddenrich module inside a function.
@@ -620,7 +620,7 @@ def test_pending_entries_excuse_an_import_and_stale_ones_are_reported(tmp_path):
     ("runtime/_model.py", "import threadpoolctl\n",
      "(_model.py:1: import threadpoolctl): threadpoolctl is optional; import it inside the function"),
     ("runtime/_model.py", "import matplotlib.pyplot as plt\n",
-     "runtime imports only the standard library and h5py, numpy, threadpoolctl"),
+     "runtime imports only the standard library and h5py, numba, numpy, threadpoolctl"),
     # a light module reaching dolfinx through a module-level import of a heavy module
     ("acquisition/commands/run.py", "from ..solve import fit\n",
      "ddenrich.acquisition.commands.run must stay light () but loads dolfinx, mpi4py at import"),
