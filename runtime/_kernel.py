@@ -296,44 +296,6 @@ class FusedChordalKernel:
         log_norm = math.sqrt(a_u) * model._log_norm if k.metric == "ncc+magnitude" else None
         return cls(fused, orbit_sums, a_rho, a_u, near, FUSED_MARGIN * a_rho, log_norm, deformation_eps())
 
-    def weights(self, s: np.ndarray, d: np.ndarray, shepard: bool):
-        """The blend weights of one query, or None where :meth:`log_weights` is None or the
-        query is not finite and below ``MAX_ABS`` (the caller then checks it and takes the
-        term-by-term path).
-
-        ``s``, ``d``: float64 vectors of the keys' lengths (the caller checks type and shape).
-        shepard: ``w / sum w`` by log-sum-exp (as :func:`normalized`, the maximum known from
-        the near-key test), else ``w = exp(log w)`` (rbf).
-        """
-        ss = float(s.dot(s))
-        dd = float(d.dot(d))
-        if not (ss + dd < 1e200 and dd >= self.eps_sq):  # NaN, huge, or the rest state
-            return None
-        norm = math.sqrt(dd)
-        q = np.empty(self.ds + self.du + 2)
-        q[:self.ds] = s
-        np.multiply(d, 1.0 / norm, out=q[self.ds:self.ds + self.du])
-        q[-2] = 1.0
-        q[-1] = ss
-        if self.orbit_sums is not None:
-            q = self.orbit_sums.dot(q)
-        logw = self.matrix.dot(q)
-        top = float(logw.max())
-        if not top <= -(self.near + self.near_per_site_sq * ss):
-            return None
-        if self.log_norm_scaled is not None:  # - a_u (ln(|mu_j| + eps) - ln(|mu| + eps))^2
-            dm = self.log_norm_scaled - self.sqrt_au * math.log(norm + EPS)
-            dm *= dm
-            logw -= dm
-            top = float(logw.max())
-        if not shepard:
-            np.maximum(logw, LOG_FLOOR, out=logw)
-            return np.exp(logw, out=logw)
-        logw -= top
-        w = np.exp(logw, out=logw)
-        w *= 1.0 / float(w.sum())
-        return w
-
     def log_weights(self, s: np.ndarray, d: np.ndarray):
         """``log w`` (N,) of one checked query (D_rho,), (D_u,), or None (see the class)."""
         found = self._log_weights_top(s, d)

@@ -2,7 +2,8 @@
 
 The compiled loop must return what the numpy fused kernel returns, decline the same queries
 (next to a key, at rest, NaN, huge), and leave the public results unchanged, for every width
-the hot-path tests use and for keys on the index orbits (N >= 256). numba is in the test
+the hot-path tests use and for keys on the index orbits (N >= 256). The per-call validation
+with the compiled path on is tested in test_hot_path.py. numba is in the test
 extra, so these run in CI; the import error without it is checked by hiding the module.
 """
 
@@ -16,14 +17,6 @@ import pytest
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet, _compiled
 
 from .test_hot_path import _near_key_queries, _symmetrized
-
-
-@pytest.fixture
-def compiled():
-    """The compiled path on for one test, off afterwards."""
-    previous = _compiled.use_compiled(True)
-    yield
-    _compiled.use_compiled(previous)
 
 
 def _both(model, s, d):
@@ -94,23 +87,6 @@ def test_compiled_weights_on_the_index_orbits(rng, metric):
         ref, got, _, got_public = _both(model, S[k], D[k])
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-300)
         np.testing.assert_allclose(got_public, batch[k], rtol=1e-12, atol=1e-300)
-
-
-def test_compiled_path_keeps_the_validation(rng, syn, compiled):
-    """NaN, huge, infinite and complex queries still raise, naming the argument; a good one
-    gives the numpy path's weights."""
-    en = Enricher(BlendModel.fit(syn.random_example_set(rng, n=5), 0.3, 0.4))
-    s, d = rng.normal(size=40), rng.normal(size=36)
-    for bad, match in ((np.full(40, np.nan), "site"), (np.full(40, 1e150), "site")):
-        with pytest.raises(ValueError, match=match):
-            en.weights(bad, d)
-    with pytest.raises(ValueError, match="deformation"):
-        en.weights(s, np.r_[d[:-1], np.inf])
-    with pytest.raises(TypeError, match="deformation"):
-        en.weights(s, d.astype(complex))
-    w = en.weights(s, d)
-    _compiled.use_compiled(False)
-    np.testing.assert_allclose(w, en.weights(s, d), rtol=1e-12, atol=1e-300)
 
 
 def test_use_compiled_reports_the_previous_setting_and_a_missing_numba(monkeypatch):

@@ -22,7 +22,7 @@ from ddenrich.descriptors import (
     deformation_descriptor,
     stamping_frame,
 )
-from ddenrich.runtime import BlendModel, Enricher, ExampleSet, sample_stamp
+from ddenrich.runtime import BlendModel, Enricher, ExampleSet, sample_stamp, use_compiled
 from ddenrich.runtime._stamps import bilinear_corners
 from ddenrich.runtime._surface import TriangleGeometry, closest_on_triangles, project_on_triangles
 
@@ -93,11 +93,23 @@ def test_fused_kernel_leaves_every_query_next_to_a_key_to_the_exact_path(rng, sy
         np.testing.assert_array_equal(Enricher(model).weights(ex.site[j], ex.deformation[j]), np.eye(ex.n)[j])
 
 
-def test_single_query_validation_is_kept(rng, syn):
-    """The cheap per-call checks still name the argument: NaN, huge, wrong length, dtype."""
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
+def test_single_query_validation_is_kept(rng, syn, compiled):
+    """The cheap per-call checks still name the argument: NaN, huge, wrong length, dtype;
+    with the compiled weights too (runtime/_compiled.py), whose good answer is numpy's."""
     model = BlendModel.fit(syn.random_example_set(rng, n=5), 0.3, 0.4)
     en = Enricher(model)
     s, d = rng.normal(size=40), rng.normal(size=36)
+    reference = en.weights(s, d)
+    previous = use_compiled(compiled)
+    try:
+        _check_validation(en, s, d)
+        np.testing.assert_allclose(en.weights(s, d), reference, rtol=1e-12, atol=1e-300)
+    finally:
+        use_compiled(previous)
+
+
+def _check_validation(en, s, d):
     for bad, match in ((np.full(40, np.nan), "site"), (np.full(40, 1e150), "site"), (np.zeros(39), "site")):
         with pytest.raises(ValueError, match=match):
             en.weights(bad, d)
