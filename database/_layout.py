@@ -12,7 +12,13 @@ import json
 import urllib.parse
 from datetime import datetime, timezone
 
-import h5py
+try:
+    import h5py
+except ValueError as err:  # h5py bound to another HDF5 that was loaded first (its type table fails)
+    raise ImportError(
+        f"h5py failed to initialise ({err}): another HDF5 library was loaded before it. With numba "
+        "installed, `import dolfinx.fem.petsc` loads the DOLFINx wheel's HDF5 with global symbols; "
+        "import ddenrich (or h5py) before dolfinx, or use ddenrich.acquisition._fenics, which does") from err
 import numpy as np
 
 from . import _faults
