@@ -213,6 +213,7 @@ class FitConfig:
     grid: int = option(25, doc="grid points per width", check=in_range(2, 400))
     top_k: int = option(8, doc="blend only the k largest weights at run time", check=in_range(1, 100000))
     transfer_floor: bool = option(True, doc="keep sigma_rho at least the median d_rho between a region's vertices and its acquisition point, so examples transfer within their region (leave-one-out alone, with examples at a few sites, favours a sigma_rho below every cross-site distance: no transfer at all)")
+    cv: Literal["example", "point"] = option("example", doc="what the width fit's cross-validation holds out: one example (leave-one-out) or every example of its acquisition point (leave-one-point-out: it scores the widths at points no example saw, as the runtime meets them; docs/METHOD.md §10.4)")
 
     def _validate(self):
         for key in ("sigma_rho", "sigma_u"):

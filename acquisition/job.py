@@ -75,7 +75,7 @@ def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
 
     f = cfg.fit
     settings_kw = {k: getattr(f, k) for k in ("metric", "blend", "regularization", "sigma_rho", "sigma_u",
-                                              "grid", "top_k", "transfer_floor")}
+                                              "grid", "top_k", "transfer_floor", "cv")}
     t0 = time.perf_counter()
     with ExampleDatabase.open(db_path, "a") as db:
         record = db.object(cfg.scene.name) if cfg.scene.name in db.object_names() else None

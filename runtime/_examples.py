@@ -60,6 +60,11 @@ class ExampleSet:
         normalization, cutoff, frame_threshold of the descriptors (docs/METHOD.md §3-§5).
     skipped : tuple of str
         Keys of 'ok' examples left out because they have no stamp.
+    groups : ndarray of int, shape (N,), or None
+        The acquisition point of every example (examples of one object solved at one contact
+        point share a group; ``0 .. n_groups - 1`` in order of first appearance), what
+        leave-one-point-out cross-validation holds out together (``KernelWidths(cv="point")``).
+        None: every example is its own point.
     """
 
     site: np.ndarray
@@ -73,6 +78,12 @@ class ExampleSet:
     deformation_order: int = 2
     descriptor: dict = field(default_factory=lambda: dict(DESCRIPTOR_DEFAULTS))
     skipped: tuple = ()
+    groups: np.ndarray | None = None
+
+    @property
+    def n_groups(self) -> int:
+        """The number of acquisition points (N when ``groups`` is None)."""
+        return self.n if self.groups is None else int(self.groups.max()) + 1 if self.n else 0
 
     @property
     def n(self) -> int:
@@ -84,7 +95,8 @@ class ExampleSet:
 
     @classmethod
     def from_arrays(cls, site_vectors, deformation_vectors, stamps, masks=None, *, stamp_radius=1.0,
-                    keys=None, h=None, site_order=None, deformation_order=None, descriptor=None) -> "ExampleSet":
+                    keys=None, h=None, site_order=None, deformation_order=None, descriptor=None,
+                    groups=None) -> "ExampleSet":
         """Validate arrays into an :class:`ExampleSet`.
 
         Parameters
@@ -101,6 +113,9 @@ class ExampleSet:
             Inferred from the vector lengths when not given.
         descriptor : dict, optional
             normalization / cutoff / frame_threshold (defaults of the scene config).
+        groups : array_like of shape (N,), optional
+            Any labels (ints or strings) of the examples' acquisition points; stored as
+            ``0 .. n_groups - 1`` in order of first appearance. Default: one point each.
 
         Raises
         ------
@@ -159,7 +174,8 @@ class ExampleSet:
             if unknown:
                 raise ValueError(f"descriptor: expected keys among {sorted(desc)}, got {sorted(unknown)}")
             desc.update(descriptor)
-        return cls(site, deformation, st, mk, R, keys, h, int(site_order), int(deformation_order), desc)
+        return cls(site, deformation, st, mk, R, keys, h, int(site_order), int(deformation_order), desc,
+                   groups=_group_ids(groups, n))
 
     @classmethod
     def from_database(cls, database, *, object=None, pattern=None) -> "ExampleSet":
@@ -217,13 +233,32 @@ class ExampleSet:
             np.stack([e.site for e in usable]), np.stack([e.deformation for e in usable]),
             np.stack([e.stamp for e in usable]), np.stack([e.mask for e in usable]),
             stamp_radius=first.stamp_radius, keys=[e.key for e in usable], h=first.h,
-            site_order=first.site_order, deformation_order=first.deformation_order, descriptor=desc)
+            site_order=first.site_order, deformation_order=first.deformation_order, descriptor=desc,
+            groups=[(e.object, *np.asarray(e.contact_point, dtype=np.float64).tolist()) for e in usable])
         return cls(out.site, out.deformation, out.stamps, out.masks, out.stamp_radius, out.keys, out.h,
-                   out.site_order, out.deformation_order, out.descriptor, skipped)
+                   out.site_order, out.deformation_order, out.descriptor, skipped, out.groups)
 
     def subset(self, index) -> "ExampleSet":
         """The examples ``index`` (an integer array or a boolean mask) as a new set."""
         idx = np.arange(self.n)[index]
         return ExampleSet(self.site[idx], self.deformation[idx], self.stamps[idx], self.masks[idx],
                           self.stamp_radius, tuple(self.keys[i] for i in idx), self.h, self.site_order,
-                          self.deformation_order, dict(self.descriptor), self.skipped)
+                          self.deformation_order, dict(self.descriptor), self.skipped,
+                          None if self.groups is None else _group_ids(self.groups[idx], idx.size))
+
+
+def _group_ids(labels, n: int) -> np.ndarray | None:
+    """``0 .. n_groups - 1`` for the labels of n examples, in order of first appearance
+    (None for None). Labels are any hashable values (tuples of an object name and a point)."""
+    if labels is None:
+        return None
+    labels = list(labels.tolist() if isinstance(labels, np.ndarray) else labels)
+    if len(labels) != n:
+        raise ValueError(f"groups: expected {n} labels, got {len(labels)}")
+    ids: dict = {}
+    out = np.empty(n, dtype=np.int64)
+    for i, label in enumerate(labels):
+        key = tuple(label) if isinstance(label, list) else label
+        out[i] = ids.setdefault(key, len(ids))
+    out.setflags(write=False)
+    return out

@@ -18,7 +18,7 @@ from ddenrich.database import ExampleDatabase
 from ._errors import NotFittedError, SingularKernelError, StaleModelError, as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS
-from ._loo import _at_least_two, loo_surface
+from ._loo import CV_MODES, _at_least_two, loo_surface
 from ._model import BLENDS, BlendModel, _check_choice, _check_top_k
 from ._spectrum import DEFAULT_MAX_AMPLIFICATION, check_amplification
 
@@ -77,6 +77,13 @@ class KernelWidths:
         the widths suit the blend the runtime computes: wide kernels couple every example,
         and dropping all but k of them is then far from the full blend (with top_k None or
         >= N both scores are the same).
+    cv : {"example", "point"}, default "example"
+        What the cross-validation holds out: one example (leave-one-out), or every example
+        of its acquisition point (leave-one-point-out; the examples' ``groups``, read from
+        the database). "point" scores the widths the way the runtime meets contacts, at
+        points no example was acquired at: leave-one-out keeps the held-out example's
+        neighbours in load at the same point, and with a dense load series it rewards
+        widths too narrow to transfer (docs/METHOD.md §10.4).
     max_amplification : float or None, default 100
         Stability guard (rbf): at every grid point lambda is raised (on a log ladder) until
         the largest folded coefficient stamp is at most this many times the largest example
@@ -122,7 +129,7 @@ class KernelWidths:
 
     def __init__(self, *, metric="ncc", blend="rbf", regularization=1e-8, sigma_rho=(1e-3, 1e1),
                  sigma_u=(1e-3, 1e1), grid=25, top_k=8, method="rippa", kernel=DEFAULT_KERNEL,
-                 max_amplification=DEFAULT_MAX_AMPLIFICATION, score="runtime"):
+                 max_amplification=DEFAULT_MAX_AMPLIFICATION, score="runtime", cv="example"):
         self.metric = metric
         self.blend = blend
         self.regularization = regularization
@@ -134,12 +141,13 @@ class KernelWidths:
         self.kernel = kernel
         self.max_amplification = max_amplification
         self.score = score
+        self.cv = cv
 
     def get_params(self) -> dict:
         """The constructor's keyword arguments (scikit-learn style)."""
         return {k: getattr(self, k) for k in ("metric", "blend", "regularization", "sigma_rho", "sigma_u",
                                               "grid", "top_k", "method", "kernel", "max_amplification",
-                                              "score")}
+                                              "score", "cv")}
 
     def __repr__(self) -> str:
         return f"KernelWidths({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
@@ -150,6 +158,7 @@ class KernelWidths:
         _check_choice(self.method, ("rippa", "brute"), "method")
         _check_choice(self.kernel, KERNELS, "kernel")
         _check_choice(self.score, SCORES, "score")
+        _check_choice(self.cv, CV_MODES, "cv")
         lam = as_positive_float(self.regularization, "regularization", allow_zero=True)
         if isinstance(self.grid, (bool, np.bool_)) or not isinstance(self.grid, (int, np.integer)) or self.grid < 1:
             raise ValueError(f"grid: expected an integer >= 1, got {self.grid!r}")
@@ -247,7 +256,7 @@ class KernelWidths:
         bound = params["bound"] if self.blend == "rbf" else None
         surface = loo_surface(examples, grid_rho, grid_u, blend=self.blend, metric=self.metric,
                               regularization=params["lam"], method=self.method, kernel=self.kernel,
-                              max_amplification=bound, top_k=params["top_k"])
+                              max_amplification=bound, top_k=params["top_k"], cv=self.cv)
         errors = surface["errors"]
         scores = errors + surface["truncation"] if self.score == "runtime" else errors
         finite = np.isfinite(scores)
@@ -279,7 +288,8 @@ class KernelWidths:
                      "sigma_u_range": list(params["u"]), "regularization_requested": params["lam"],
                      "max_amplification": bound,
                      "amplification_requested": float(self.amplification_requested_grid_[a, b]),
-                     "regularization_raised_points": int(raised.sum()), "score": self.score,
+                     "regularization_raised_points": int(raised.sum()), "score": self.score, "cv": self.cv,
+                     "cv_points": int(examples.n_groups),
                      "truncation_error": float(self.truncation_errors_[a, b])})
         extra = {**model.extra, "loo_errors": errors, "grid_rho": grid_rho, "grid_u": grid_u,
                  "truncation_errors": np.where(np.isfinite(self.truncation_errors_), self.truncation_errors_, -1.0),

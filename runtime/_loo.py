@@ -42,7 +42,11 @@ from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights,
 from ._model import BLENDS, TIE_TOLERANCE, BlendModel, _check_choice
 from ._spectrum import KernelSpectrum, check_amplification, compress_rows, stable_regularization, stamp_scale
 
-__all__ = ["loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals"]
+__all__ = ["loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals", "CV_MODES", "holdout_groups"]
+
+#: What cross-validation holds out: one example ("example", leave-one-out) or every example
+#: of its acquisition point ("point", leave-one-point-out: docs/METHOD.md §10.4).
+CV_MODES = ("example", "point")
 
 
 class MaskedResiduals:
@@ -132,8 +136,14 @@ def truncation_matrix(phi: np.ndarray, top_k: int | None) -> np.ndarray | None:
     return np.where(phi < (kth * (1.0 - TIE_TOLERANCE))[:, None], phi, 0.0)
 
 
-def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None, top_k: int | None = None):
+def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None, top_k: int | None = None,
+                     groups: np.ndarray | None = None):
     """B with ``LOO residuals = B Psi`` (rbf: Rippa; shepard: I - W), or None if singular.
+
+    groups: hold out every example of the held-out one's group (leave-one-point-out):
+    shepard drops the group's weights from W's row; rbf uses the block form of Rippa's
+    identity, ``E_G = ((A^-1)_GG)^-1 (A^-1 Psi)_G`` (the Schur complement of the others),
+    which for one-example groups is ``C_i / (A^-1)_ii``.
 
     Returns
     -------
@@ -155,7 +165,10 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
         M = truncation_matrix(phi, top_k)
         # the run-time shepard weights are normalised over all N, then truncated
         T = None if M is None else M / phi.sum(axis=1, keepdims=True)
-        np.fill_diagonal(logphi, -np.inf)  # N >= 2: every row keeps a finite entry
+        if groups is None:
+            np.fill_diagonal(logphi, -np.inf)  # N >= 2: every row keeps a finite entry
+        else:  # >= 2 groups: every row keeps a finite entry
+            logphi[groups[:, None] == groups[None, :]] = -np.inf
         W = -normalized(logphi)
         W[np.diag_indices(n)] += 1.0
         return W, lam, 1.0, 1.0, T  # I - W
@@ -172,12 +185,50 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
     if np.any(np.abs(d) <= np.finfo(float).tiny) or not np.isfinite(Ainv).all():
         return None, lam, float("inf"), float("inf"), None
     M = truncation_matrix(phi, top_k)
-    return Ainv / d[:, None], lam, amp, requested, (None if M is None else M @ Ainv)
+    T = None if M is None else M @ Ainv
+    if groups is None:
+        return Ainv / d[:, None], lam, amp, requested, T
+    B = np.empty_like(Ainv)
+    for members in _members(groups):
+        block = Ainv[np.ix_(members, members)]
+        try:
+            B[members] = np.linalg.solve(block, Ainv[members])
+        except np.linalg.LinAlgError:
+            return None, lam, float("inf"), float("inf"), None
+    if not np.isfinite(B).all():
+        return None, lam, float("inf"), float("inf"), None
+    return B, lam, amp, requested, T
+
+
+def _members(groups: np.ndarray) -> list[np.ndarray]:
+    """The example indices of every group, in group order."""
+    order = np.argsort(groups, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(groups[order])) + 1)
+
+
+def holdout_groups(examples: ExampleSet, cv: str) -> np.ndarray | None:
+    """What the cross-validation holds out together: None for "example" (leave-one-out),
+    the examples' acquisition points for "point" (None where every example is its own).
+
+    Raises
+    ------
+    ValueError
+        cv "point" with every example at one acquisition point (nothing would be left to
+        predict from).
+    """
+    _check_choice(cv, CV_MODES, "cv")
+    if cv == "example" or examples.groups is None or examples.n_groups == examples.n:
+        return None
+    if examples.n_groups < 2:
+        raise ValueError(f"cv: 'point' holds out every example of an acquisition point and needs examples at 2 "
+                         f"or more points, got {examples.n} examples at 1; use cv='example'")
+    return np.asarray(examples.groups)
 
 
 def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
                   metric: str = "ncc", regularization: float = 1e-8, method: str = "rippa",
-                  kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None) -> np.ndarray:
+                  kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None,
+                  cv: str = "example") -> np.ndarray:
     """Leave-one-out residual stamps ``Psi_i - Psi^(-i)(key_i)`` (masked).
 
     Parameters
@@ -194,6 +245,9 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
         The stability guard (rbf): lambda is first raised on the whole set until the
         fold's amplification is at most this (:func:`stable_regularization`); both methods
         then use that lambda. None: lambda as given.
+    cv : {"example", "point"}, default "example"
+        Hold out one example, or every example of its acquisition point
+        (``examples.groups``; :func:`holdout_groups`).
 
     Returns
     -------
@@ -208,13 +262,14 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     _check_choice(method, ("rippa", "brute"), "method")
     _check_choice(kernel, KERNELS, "kernel")
     n = _at_least_two(examples)
+    groups = holdout_groups(examples, cv)
     lam = as_positive_float(regularization, "regularization", allow_zero=True)
     guard = _Guard(examples.stamps, check_amplification(max_amplification)) if blend == "rbf" else None
     Y = examples.stamps.reshape(n, -1)
     keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
     B, lam, _, _, _ = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u), blend,
-                                    lam, guard)
+                                    lam, guard, groups=groups)
     if method == "rippa":
         if B is None:
             raise SingularKernelError(f"regularization: Phi + lambda I is singular at sigma_rho={sigma_rho:g}, "
@@ -223,7 +278,7 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     else:
         E = np.empty_like(examples.stamps)
         for i in range(n):
-            rest = np.arange(n) != i
+            rest = np.arange(n) != i if groups is None else groups != groups[i]
             model = BlendModel.fit(examples.subset(rest), sigma_rho, sigma_u, blend=blend, metric=metric,
                                    regularization=lam, top_k=None, kernel=kernel)
             beta = model.weights(examples.site[i], examples.deformation[i])
@@ -233,7 +288,7 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
 
 def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
                regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
-               max_amplification: float | None = None) -> np.ndarray:
+               max_amplification: float | None = None, cv: str = "example") -> np.ndarray:
     """The masked leave-one-out RMS stamp error on a grid of kernel widths.
 
     Parameters
@@ -242,7 +297,7 @@ def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", me
         N >= 2 examples.
     grid_rho : array_like of shape (A,)
     grid_u : array_like of shape (B,)
-    blend, metric, regularization, method, kernel, max_amplification
+    blend, metric, regularization, method, kernel, max_amplification, cv
         As in :func:`loo_residuals` (the guard acts per grid point).
 
     Returns
@@ -252,12 +307,12 @@ def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", me
         singular (never NaN).
     """
     return loo_surface(examples, grid_rho, grid_u, blend=blend, metric=metric, regularization=regularization,
-                       method=method, kernel=kernel, max_amplification=max_amplification)["errors"]
+                       method=method, kernel=kernel, max_amplification=max_amplification, cv=cv)["errors"]
 
 
 def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
                 regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
-                max_amplification: float | None = None, top_k: int | None = None) -> dict:
+                max_amplification: float | None = None, top_k: int | None = None, cv: str = "example") -> dict:
     """:func:`loo_errors` with the stability guard's record per grid point.
 
     top_k : int or None
@@ -279,6 +334,7 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
     lam = as_positive_float(regularization, "regularization", allow_zero=True)
     bound = check_amplification(max_amplification) if blend == "rbf" else None
     _at_least_two(examples)
+    groups = holdout_groups(examples, cv)
     grid_rho = np.asarray(grid_rho, dtype=np.float64)
     grid_u = np.asarray(grid_u, dtype=np.float64)
     shape = (grid_rho.size, grid_u.size)
@@ -295,7 +351,8 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
         for a, sr in enumerate(grid_rho):
             for b, su in enumerate(grid_u):
                 B, used, amp, requested, T = _residual_matrix(drho2, du2, width_coefficient(sr),
-                                                              width_coefficient(su), blend, lam, guard, top_k)
+                                                              width_coefficient(su), blend, lam, guard, top_k,
+                                                              groups)
                 out["regularization"][a, b] = used
                 out["amplification"][a, b] = amp
                 out["amplification_requested"][a, b] = requested
@@ -309,7 +366,7 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
                 else:
                     try:
                         E = loo_residuals(examples, sr, su, blend=blend, metric=metric, regularization=used,
-                                          method="brute", kernel=kernel)
+                                          method="brute", kernel=kernel, cv=cv)
                     except SingularKernelError:
                         continue
                     v = np.sqrt((E * E).sum() / counts) if counts else 0.0

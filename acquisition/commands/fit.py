@@ -33,7 +33,7 @@ DESCRIPTION = (
 )
 
 #: [fit] keys of the scene config and the KernelWidths keywords they set.
-_FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k")
+_FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k", "cv")
 
 
 def _number(kind, test, expected: str):
@@ -63,6 +63,8 @@ def add_args(parser) -> None:
     parser.add_argument("--grid", type=_number(int, lambda v: v >= 1, "an integer >= 1"), help="grid points per width")
     parser.add_argument("--top-k", type=_number(int, lambda v: v >= 1, "an integer >= 1"),
                         help="run-time blend over the k largest weights")
+    parser.add_argument("--cv", choices=("example", "point"),
+                        help="hold out one example or every example of its acquisition point (default: [fit].cv)")
     parser.add_argument("--no-transfer-floor", action="store_true",
                         help="let sigma_rho go below the regions' site spread ([fit].transfer_floor = false)")
     parser.add_argument("--brute-force", action="store_true", help="refit N times per grid point instead of Rippa's formula (a check)")
@@ -99,7 +101,7 @@ def _settings(args) -> tuple[Path, dict, bool]:
             raise UsageError(f"{option}: expected MIN <= MAX, got {value[0]:g} {value[1]:g}")
     for key, value in (("metric", args.metric), ("blend", args.blend), ("regularization", args.regularization),
                        ("sigma_rho", args.sigma_rho), ("sigma_u", args.sigma_u), ("grid", args.grid),
-                       ("top_k", args.top_k)):
+                       ("top_k", args.top_k), ("cv", args.cv)):
         if value is not None:
             fit[key] = tuple(value) if isinstance(value, list) else value
     for key, value in (("kernel", getattr(args, "kernel", None)), ("score", getattr(args, "score", None)),

@@ -18,15 +18,16 @@ from ddenrich.runtime._loo import MaskedResiduals
 from ddenrich.runtime._kernel import ExampleKeys
 
 
-def _numpy_loo(ex: ExampleSet, sr, su, lam, metric, blend):
-    """Independent reference: for each i, solve the (N-1)-system with numpy.linalg.solve."""
+def _numpy_loo(ex: ExampleSet, sr, su, lam, metric, blend, groups=None):
+    """Independent reference: for each i, solve the system of the examples left (all but i,
+    or all outside i's group) with numpy.linalg.solve."""
     keys = ExampleKeys.build(ex.site, ex.deformation, metric)
     drho2, du2 = keys.pairwise_sq_distances()
     Phi = np.exp(-drho2 / (2 * sr**2) - du2 / (2 * su**2))
     Y = ex.stamps.reshape(ex.n, -1)
     E = np.empty_like(Y)
     for i in range(ex.n):
-        o = np.flatnonzero(np.arange(ex.n) != i)
+        o = np.flatnonzero(np.arange(ex.n) != i if groups is None else np.asarray(groups) != groups[i])
         if blend == "rbf":
             c = np.linalg.solve(Phi[np.ix_(o, o)] + lam * np.eye(o.size), Y[o])
             E[i] = Y[i] - Phi[i, o] @ c
