@@ -86,7 +86,7 @@ def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
         "reused": False, "settings": settings, "written": written, "examples": int(kw.n_examples_),
         "sigma_rho": float(kw.sigma_rho_), "sigma_u": float(kw.sigma_u_), "loo_error": float(kw.loo_error_),
         "at_grid_edge": bool(kw.at_grid_edge_), "seconds": time.perf_counter() - t0,
-        "blend": f.blend, "metric": f.metric, "sigma_rho_floor": floor,
+        "blend": f.blend, "metric": f.metric, "sigma_rho_floor": floor, "cv": f.cv,
     }
     if cfg.output.figures:
         out["figure"] = str(plot_error_surface(kw, cfg.output_dir / "report" / "fit_error_surface.png"))
@@ -94,7 +94,8 @@ def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
     sidecar.write_text(json.dumps(out, indent=2))
     log(f"fit: {out['examples']} examples, sigma_rho {out['sigma_rho']:.4g}"
         + (f" (floor {floor:.3g}: the regions' site spread)" if floor else "")
-        + f", sigma_u {out['sigma_u']:.4g}, LOO RMS {out['loo_error']:.4g} ({format_seconds(out['seconds'])})")
+        + f", sigma_u {out['sigma_u']:.4g}, LOO RMS {out['loo_error']:.4g}"
+        + (" (leave-one-point-out)" if f.cv == "point" else "") + f" ({format_seconds(out['seconds'])})")
     return out
 
 

@@ -142,7 +142,8 @@ def run(args) -> int:
     print(f"  widths   sigma_rho = {kw.sigma_rho_:.4g}, sigma_u = {kw.sigma_u_:.4g} "
           f"(grid {len(kw.grid_rho_)} x {len(kw.grid_u_)}: sigma_rho {kw.grid_rho_[0]:.3g}..{kw.grid_rho_[-1]:.3g}, "
           f"sigma_u {kw.grid_u_[0]:.3g}..{kw.grid_u_[-1]:.3g})")
-    print(f"  LOO RMS  {kw.loo_error_:.4g} (masked stamp error, length units); kernel {kw.kernel}, "
+    held = "leave-one-out" if kw.cv == "example" else f"leave-one-point-out over {info.get('cv_points', '?')} points"
+    print(f"  LOO RMS  {kw.loo_error_:.4g} (masked stamp error, length units; {held}); kernel {kw.kernel}, "
           f"chosen by {'LOO + top-k truncation' if kw.score == 'runtime' else 'LOO'}")
     if kw.at_grid_edge_:
         print("  note     the minimum lies on the border of the grid; widen --sigma-rho / --sigma-u")

@@ -40,6 +40,23 @@ def test_fit_dry_run_and_brute_force_write_nothing(db_path, capsys, tmp_path):
         assert db.read_model() is None
 
 
+def test_fit_holds_out_whole_points_with_cv_point(db_path, capsys):
+    """--cv point: the 12 slab examples sit at 4 contact points; the fit says so and stores it,
+    and its error is larger than leave-one-out's (the same point's loads are held out too)."""
+    assert main(["fit", str(db_path), "--grid", "5", "--cv", "point"]) == 0
+    out = capsys.readouterr().out
+    assert "leave-one-point-out over 4 points" in out
+    with ExampleDatabase.open(db_path) as db:
+        point = db.read_model()[1]
+    assert main(["fit", str(db_path), "--grid", "5", "--cv", "example"]) == 0
+    assert "(masked stamp error, length units; leave-one-out)" in capsys.readouterr().out
+    with ExampleDatabase.open(db_path) as db:
+        example = db.read_model()[1]
+    point, example = point["info"], example["info"]
+    assert point["cv"] == "point" and point["cv_points"] == 4 and example["cv"] == "example"
+    assert point["loo_error"] > example["loo_error"]
+
+
 def test_fit_through_the_scene_config(tmp_path, syn, slab, slab_examples, capsys):
     ex, extra = slab_examples
     text = (ROOT / "configs" / "pillow.toml").read_text()
