@@ -12,7 +12,7 @@ dispatch overhead whatever N is:
     w = exp(log w - max) / sum   (shepard)   or   exp(max(log w, LOG_FLOOR))   (rbf)
 
 A declined query returns None, exactly where the numpy form does, and the caller takes the
-term-by-term path. ``tests/runtime/test_compiled.py`` checks both forms agree to 1e-12 on the
+term-by-term path. Above ``MAX_N`` examples the numpy form runs (its BLAS product is faster). ``tests/runtime/test_compiled.py`` checks both forms agree to 1e-12 on the
 hot-path tests' queries (widths from 1e-30 to 1e4, keys at rest, duplicates, N >= 256 on the
 orbits). benchmarks/bench_runtime.py times it beside the numpy path and scipy.
 """
@@ -28,6 +28,10 @@ __all__ = ["available", "use_compiled", "compiled_enabled"]
 
 #: Environment variable that switches the compiled path on at import ("1").
 ENV = "DDENRICH_COMPILED"
+#: Largest N the compiled loop takes: above it OpenBLAS's gemv reads the keys faster
+#: (benchmarks/bench_runtime.py: 0.40 ms compiled against 0.29 ms numpy at N = 10000,
+#: 34 against 48 us at N = 1000; docs/METHOD.md §8.5).
+MAX_N = 4096
 
 _state = {"enabled": False, "kernel": None}
 

@@ -311,7 +311,7 @@ class FusedChordalKernel:
         the near-key test), else ``w = exp(log w)`` (rbf).
         """
         compiled = _compiled.kernel()
-        if compiled is not None:  # the same steps in one compiled loop (runtime/_compiled.py)
+        if compiled is not None and self.matrix.shape[0] <= _compiled.MAX_N:  # one compiled loop
             w = compiled(s, d, self.matrix, self.members, self.log_norm_or_empty, self.params[shepard])
             return w if w.shape[0] else None
         found = self._log_weights_top(s, d)
