@@ -83,7 +83,9 @@ class ExampleSet:
     @property
     def n_groups(self) -> int:
         """The number of acquisition points (N when ``groups`` is None)."""
-        return self.n if self.groups is None else int(self.groups.max()) + 1 if self.n else 0
+        if self.groups is None or self.n == 0:
+            return self.n
+        return int(self.groups.max()) + 1  # ids are 0 .. n_groups - 1
 
     @property
     def n(self) -> int:

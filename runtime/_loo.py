@@ -42,7 +42,7 @@ from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights,
 from ._model import BLENDS, TIE_TOLERANCE, BlendModel, _check_choice
 from ._spectrum import KernelSpectrum, check_amplification, compress_rows, stable_regularization, stamp_scale
 
-__all__ = ["loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals", "CV_MODES", "holdout_groups"]
+__all__ = ["loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals", "CV_MODES", "Holdout", "holdout_for"]
 
 #: What cross-validation holds out: one example ("example", leave-one-out) or every example
 #: of its acquisition point ("point", leave-one-point-out: docs/METHOD.md §10.4).
@@ -136,14 +136,41 @@ def truncation_matrix(phi: np.ndarray, top_k: int | None) -> np.ndarray | None:
     return np.where(phi < (kth * (1.0 - TIE_TOLERANCE))[:, None], phi, 0.0)
 
 
+class Holdout:
+    """What cross-validation leaves out with each example: itself (``groups`` None) or every
+    example of its acquisition point. Built once per fit; every grid point reuses it.
+
+    Attributes
+    ----------
+    groups : ndarray of int, shape (N,), or None
+    mask : ndarray of bool, shape (N, N), or None
+        ``mask[i, j]``: example j is left out when i is predicted (None: the diagonal).
+    members : list of ndarray
+        The example indices of every group (empty for leave-one-out).
+    """
+
+    def __init__(self, groups: np.ndarray | None):
+        self.groups = groups
+        if groups is None:
+            self.mask, self.members = None, []
+            return
+        self.mask = groups[:, None] == groups[None, :]
+        order = np.argsort(groups, kind="stable")
+        self.members = np.split(order, np.flatnonzero(np.diff(groups[order])) + 1)
+
+    def rest(self, i: int, n: int) -> np.ndarray:
+        """The examples left to predict example i from (boolean, shape (N,))."""
+        return np.arange(n) != i if self.mask is None else ~self.mask[i]
+
+
 def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None, top_k: int | None = None,
-                     groups: np.ndarray | None = None):
+                     holdout: Holdout | None = None):
     """B with ``LOO residuals = B Psi`` (rbf: Rippa; shepard: I - W), or None if singular.
 
-    groups: hold out every example of the held-out one's group (leave-one-point-out):
-    shepard drops the group's weights from W's row; rbf uses the block form of Rippa's
-    identity, ``E_G = ((A^-1)_GG)^-1 (A^-1 Psi)_G`` (the Schur complement of the others),
-    which for one-example groups is ``C_i / (A^-1)_ii``.
+    holdout with groups: hold out every example of the held-out one's group
+    (leave-one-point-out): shepard drops the group's weights from W's row; rbf uses the block
+    form of Rippa's identity, ``E_G = ((A^-1)_GG)^-1 (A^-1 Psi)_G`` (the Schur complement of
+    the others), which for one-example groups is ``C_i / (A^-1)_ii``.
 
     Returns
     -------
@@ -165,10 +192,10 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
         M = truncation_matrix(phi, top_k)
         # the run-time shepard weights are normalised over all N, then truncated
         T = None if M is None else M / phi.sum(axis=1, keepdims=True)
-        if groups is None:
+        if holdout is None or holdout.mask is None:
             np.fill_diagonal(logphi, -np.inf)  # N >= 2: every row keeps a finite entry
         else:  # >= 2 groups: every row keeps a finite entry
-            logphi[groups[:, None] == groups[None, :]] = -np.inf
+            logphi[holdout.mask] = -np.inf
         W = -normalized(logphi)
         W[np.diag_indices(n)] += 1.0
         return W, lam, 1.0, 1.0, T  # I - W
@@ -186,10 +213,10 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
         return None, lam, float("inf"), float("inf"), None
     M = truncation_matrix(phi, top_k)
     T = None if M is None else M @ Ainv
-    if groups is None:
+    if holdout is None or holdout.mask is None:
         return Ainv / d[:, None], lam, amp, requested, T
     B = np.empty_like(Ainv)
-    for members in _members(groups):
+    for members in holdout.members:
         block = Ainv[np.ix_(members, members)]
         try:
             B[members] = np.linalg.solve(block, Ainv[members])
@@ -200,15 +227,10 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
     return B, lam, amp, requested, T
 
 
-def _members(groups: np.ndarray) -> list[np.ndarray]:
-    """The example indices of every group, in group order."""
-    order = np.argsort(groups, kind="stable")
-    return np.split(order, np.flatnonzero(np.diff(groups[order])) + 1)
-
-
-def holdout_groups(examples: ExampleSet, cv: str) -> np.ndarray | None:
-    """What the cross-validation holds out together: None for "example" (leave-one-out),
-    the examples' acquisition points for "point" (None where every example is its own).
+def holdout_for(examples: ExampleSet, cv: str) -> Holdout:
+    """What the cross-validation holds out together: each example alone for "example"
+    (leave-one-out), every example of its acquisition point for "point" (the same as
+    leave-one-out where every example is its own point).
 
     Raises
     ------
@@ -218,11 +240,11 @@ def holdout_groups(examples: ExampleSet, cv: str) -> np.ndarray | None:
     """
     _check_choice(cv, CV_MODES, "cv")
     if cv == "example" or examples.groups is None or examples.n_groups == examples.n:
-        return None
+        return Holdout(None)
     if examples.n_groups < 2:
         raise ValueError(f"cv: 'point' holds out every example of an acquisition point and needs examples at 2 "
                          f"or more points, got {examples.n} examples at 1; use cv='example'")
-    return np.asarray(examples.groups)
+    return Holdout(np.asarray(examples.groups))
 
 
 def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
@@ -247,7 +269,7 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
         then use that lambda. None: lambda as given.
     cv : {"example", "point"}, default "example"
         Hold out one example, or every example of its acquisition point
-        (``examples.groups``; :func:`holdout_groups`).
+        (``examples.groups``; :func:`holdout_for`).
 
     Returns
     -------
@@ -262,14 +284,14 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     _check_choice(method, ("rippa", "brute"), "method")
     _check_choice(kernel, KERNELS, "kernel")
     n = _at_least_two(examples)
-    groups = holdout_groups(examples, cv)
+    holdout = holdout_for(examples, cv)
     lam = as_positive_float(regularization, "regularization", allow_zero=True)
     guard = _Guard(examples.stamps, check_amplification(max_amplification)) if blend == "rbf" else None
     Y = examples.stamps.reshape(n, -1)
     keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
     B, lam, _, _, _ = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u), blend,
-                                    lam, guard, groups=groups)
+                                    lam, guard, holdout=holdout)
     if method == "rippa":
         if B is None:
             raise SingularKernelError(f"regularization: Phi + lambda I is singular at sigma_rho={sigma_rho:g}, "
@@ -278,7 +300,7 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     else:
         E = np.empty_like(examples.stamps)
         for i in range(n):
-            rest = np.arange(n) != i if groups is None else groups != groups[i]
+            rest = holdout.rest(i, n)
             model = BlendModel.fit(examples.subset(rest), sigma_rho, sigma_u, blend=blend, metric=metric,
                                    regularization=lam, top_k=None, kernel=kernel)
             beta = model.weights(examples.site[i], examples.deformation[i])
@@ -334,7 +356,7 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
     lam = as_positive_float(regularization, "regularization", allow_zero=True)
     bound = check_amplification(max_amplification) if blend == "rbf" else None
     _at_least_two(examples)
-    groups = holdout_groups(examples, cv)
+    holdout = holdout_for(examples, cv)
     grid_rho = np.asarray(grid_rho, dtype=np.float64)
     grid_u = np.asarray(grid_u, dtype=np.float64)
     shape = (grid_rho.size, grid_u.size)
@@ -352,7 +374,7 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
             for b, su in enumerate(grid_u):
                 B, used, amp, requested, T = _residual_matrix(drho2, du2, width_coefficient(sr),
                                                               width_coefficient(su), blend, lam, guard, top_k,
-                                                              groups)
+                                                              holdout)
                 out["regularization"][a, b] = used
                 out["amplification"][a, b] = amp
                 out["amplification_requested"][a, b] = requested

@@ -259,9 +259,7 @@ class BlendModel:
         """
         site = getattr(site, "vector", site)
         deformation = getattr(deformation, "vector", deformation)
-        if (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype is _F64
-                and deformation.dtype is _F64 and site.shape == self._query_shapes[0]
-                and deformation.shape == self._query_shapes[1]):
+        if self._plain_query(site, deformation):
             # finite and of moderate size (every component below 1e100): the common case, O(D)
             if float(site.dot(site)) + float(deformation.dot(deformation)) < 1e200:
                 return site, deformation
@@ -349,13 +347,18 @@ class BlendModel:
         the way (finite, below MAX_ABS: the sum of squares it needs anyway); anything else,
         and a query the fused product declines, goes through :meth:`check_query`.
         """
-        if (self._fused is not None and type(site) is np.ndarray and type(deformation) is np.ndarray
-                and site.dtype is _F64 and deformation.dtype is _F64 and site.shape == self._query_shapes[0]
-                and deformation.shape == self._query_shapes[1]):
+        if self._fused is not None and self._plain_query(site, deformation):
             w = self._fused.weights(site, deformation, self.blend == "shepard")
             if w is not None:
                 return w
+            return self._weights_by_terms(*self.check_query(site, deformation))  # declined: no second try
         return self.weights(*self.check_query(site, deformation))
+
+    def _plain_query(self, site, deformation) -> bool:
+        """One float64 query vector of each of the keys' lengths (the per-frame case)."""
+        return (type(site) is np.ndarray and type(deformation) is np.ndarray and site.dtype is _F64
+                and deformation.dtype is _F64 and site.shape == self._query_shapes[0]
+                and deformation.shape == self._query_shapes[1])
 
     def weights(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
         """The blend weights beta of checked query vectors (see the module docstring).
@@ -363,11 +366,16 @@ class BlendModel:
         rbf: the kernel weights w_j (in [0, 1]) that multiply the folded coefficient stamps
         C_j. shepard: ``w_j / sum w`` (log-sum-exp), multiplying the example stamps.
         """
+        if site.ndim == 1 and self._fused is not None:
+            w = self._fused.weights(site, deformation, self.blend == "shepard")
+            if w is not None:
+                return w
+        return self._weights_by_terms(site, deformation)
+
+    def _weights_by_terms(self, site: np.ndarray, deformation: np.ndarray) -> np.ndarray:
+        """:meth:`weights` without the fused product: term by term for one query, the batch
+        kernel for K."""
         if site.ndim == 1:
-            if self._fused is not None:
-                w = self._fused.weights(site, deformation, self.blend == "shepard")
-                if w is not None:
-                    return w
             logw = self._log_kernel_one(site, deformation)  # finite (keys and query below MAX_ABS)
         else:
             logw = self.log_kernel(site, deformation)
