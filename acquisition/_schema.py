@@ -167,6 +167,13 @@ def _all(v, pred) -> bool:
 # -- parsing ------------------------------------------------------------------------
 
 
+def _plural(name: str) -> str:
+    """'a number' -> 'numbers'; 'a list of 2 numbers' -> 'lists of 2 numbers'."""
+    name = name.removeprefix("a ").removeprefix("an ")
+    head, sep, rest = name.partition(" of ")
+    return f"{head}s{sep}{rest}" if sep else f"{name}s"
+
+
 def _type_name(tp) -> str:
     origin = typing.get_origin(tp)
     if tp is float:
@@ -182,8 +189,8 @@ def _type_name(tp) -> str:
     if origin is tuple:
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
-            return f"a list of {_type_name(args[0]).removeprefix('a ').removeprefix('an ')}s"
-        return f"a list of {len(args)} {_type_name(args[0]).removeprefix('a ').removeprefix('an ')}s"
+            return f"a list of {_plural(_type_name(args[0]))}"
+        return f"a list of {len(args)} {_plural(_type_name(args[0]))}"
     if dataclasses.is_dataclass(tp):
         return "a table"
     if origin in (typing.Union, types.UnionType):

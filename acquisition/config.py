@@ -181,6 +181,16 @@ class SitesConfig:
     per_region: int = option(1, doc="acquisition points per region: the allowed vertices nearest the centroids of a k-means of the region's own site descriptors with this many clusters (1: the vertex nearest the region's centroid), so that the points cover the region's spread (distances to edges, thicknesses)", check=in_range(1, 100))
     points: tuple[Point, ...] = option((), doc="explicit acquisition points (override the clustering's choice); snapped to the nearest surface vertex")
     seed: int = option(0, doc="k-means random seed", check=non_negative)
+    offsets: tuple[tuple[float, float], ...] = option((), doc="sub-element phases: every acquisition point is also acquired at these offsets (a, b), in coarse spacings (mesh.coarse_size) along its site frame's b_x and b_y, projected onto the coarse surface (keys v<vertex>o<j>, j from 1). A contact between coarse vertices meets another coarse state than one at a vertex (docs/METHOD.md §12.9); examples at several phases let the deformation key pick the nearest", check=in_range(-1.0, 1.0))
+
+    def _validate(self):
+        seen = set()
+        for j, (a, b) in enumerate(self.offsets):
+            if a == 0.0 and b == 0.0:
+                yield "offsets", f"offsets[{j}] = [0, 0] is the acquisition point itself (always acquired); remove it"
+            elif (a, b) in seen:
+                yield "offsets", f"offsets[{j}] = [{a:g}, {b:g}] is given twice"
+            seen.add((a, b))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -338,9 +348,21 @@ def load_scene(path: str | Path) -> SceneConfig:
     return parse_scene(data, path)
 
 
-def scene_hash(cfg: SceneConfig, *sections: str) -> str:
-    """A short stable hash of the named sections (all when none): a stage's inputs."""
+#: Keys that only plan tasks (which points are solved), not the object or its segmentation:
+#: left out of a stage's hash when absent-equivalent (empty), so that a scene written before
+#: they existed keeps its digest.
+PLAN_ONLY_KEYS = {"sites": ("offsets",)}
+
+
+def scene_hash(cfg: SceneConfig, *sections: str, plan: bool = True) -> str:
+    """A short stable hash of the named sections (all when none): a stage's inputs.
+
+    :data:`PLAN_ONLY_KEYS` are dropped when empty (an empty list hashes as if unset), and
+    always with ``plan=False`` (a stage they do not enter: the object and its segmentation)."""
     d = cfg.to_dict()
+    for section, keys in PLAN_ONLY_KEYS.items():
+        if isinstance(d.get(section), dict):
+            d[section] = {k: v for k, v in d[section].items() if not (k in keys and (not v or not plan))}
     if sections:
         d = {k: d.get(k) for k in sections}
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]

@@ -103,7 +103,7 @@ def prepare_object(cfg: SceneConfig, db: ExampleDatabase | None, comm, *, log=pr
     Writes the segmentation VTU and PNG under ``<output>/segmentation/``.
     """
     rank0 = comm.rank == 0
-    digest = scene_hash(cfg, *OBJECT_INPUTS)
+    digest = scene_hash(cfg, *OBJECT_INPUTS, plan=False)
     name = cfg.scene.name
     coarse = build_coarse_mesh(cfg, comm=comm)
     nodes, tets = mesh_arrays(coarse.mesh)

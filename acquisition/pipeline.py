@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ddenrich.database import Example, ExampleDatabase, ObjectRecord, default_versions
+from ddenrich.runtime._coupling import CoarseSurface
 
 from ._fenics import MPI
 from ._rows import index_of_rows  # noqa: F401  (re-exported)
@@ -39,6 +40,7 @@ from ._schema import ConfigError
 from .config import SceneConfig, tool_size_errors
 from .coarse import CoarseModel
 from .meshing import MeshError, build_coarse_mesh, build_fine_mesh, load_mesh
+from .patterns import tangent_frame
 from .object_stage import OBJECT_INPUTS, ObjectInfo, prepare_object  # noqa: F401  (re-exported)
 from .task import Task, example_keys, run_task, vertex_to_quadrature  # noqa: F401  (re-exported)
 from .progress import GracefulInterrupt, Progress, format_seconds
@@ -53,6 +55,7 @@ __all__ = [
     "example_keys",
     "open_database",
     "parse_shard",
+    "phase_points",
     "plan_tasks",
     "prepare_object",
     "run_task",
@@ -195,8 +198,10 @@ def open_database(cfg: SceneConfig, path: Path | None = None, *, restart: bool =
 
 
 def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
-    """Every (acquisition point, pattern) of the scene, in a fixed order; a vertex listed twice
-    (a segmentation stored before duplicates were merged) is planned once."""
+    """Every (acquisition point, phase, pattern) of the scene, in a fixed order; a vertex listed
+    twice (a segmentation stored before duplicates were merged) is planned once.
+
+    Phases: the point itself, then each of ``sites.offsets`` (:func:`phase_points`)."""
     tasks = []
     seen = set()
     for site, v in enumerate(record.acquisition_vertices):
@@ -204,18 +209,43 @@ def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
         if v in seen:
             continue
         seen.add(v)
-        for pi, pattern in enumerate(cfg.patterns):
-            keys = example_keys(record.name, v, pi, pattern)
-            axis = record.site_frames[v][:, 0] if record.site_frames is not None else None
-            tasks.append(Task(
-                index=len(tasks), site=site, vertex=v,
-                point=tuple(map(float, record.surface_points[v])),
-                normal=tuple(map(float, record.surface_normals[v])),
-                axis=None if axis is None else tuple(map(float, axis)),
-                pattern_index=pi, kind=pattern.kind,
-                keys=tuple(k for k, _ in keys), loads=tuple(l for _, l in keys),
-            ))
+        for j, (p, n, axis) in enumerate(phase_points(cfg, record, v)):
+            for pi, pattern in enumerate(cfg.patterns):
+                keys = example_keys(record.name, v, pi, pattern, offset=j)
+                tasks.append(Task(
+                    index=len(tasks), site=site, vertex=v,
+                    point=tuple(map(float, p)), normal=tuple(map(float, n)),
+                    axis=None if axis is None else tuple(map(float, axis)),
+                    pattern_index=pi, kind=pattern.kind,
+                    keys=tuple(k for k, _ in keys), loads=tuple(l for _, l in keys), offset=j,
+                ))
     return tasks
+
+
+def phase_points(cfg: SceneConfig, record: ObjectRecord, vertex: int) -> list[tuple]:
+    """The contacts acquired for one acquisition point: ``(point, normal, axis)`` of the
+    vertex itself, then of each ``sites.offsets`` entry (a, b).
+
+    An offset's point is q = p + h (a b_x + b b_y) (h = ``mesh.coarse_size``, b_x, b_y the
+    vertex's site frame; without stored frames the tangent frame of its normal), projected
+    onto the coarse surface (closest point; its normal interpolated over the triangle). Its
+    shear axis is b_x projected onto the new tangent plane, so every phase drags the same way.
+    """
+    p = np.asarray(record.surface_points[vertex], dtype=np.float64)
+    n = np.asarray(record.surface_normals[vertex], dtype=np.float64)
+    frame = record.site_frames[vertex] if record.site_frames is not None else None
+    axis = None if frame is None else np.asarray(frame[:, 0], dtype=np.float64)
+    out = [(p, n, axis)]
+    offsets = cfg.sites.offsets
+    if not offsets:
+        return out
+    bx, by, _ = tangent_frame(n, axis)
+    surface = CoarseSurface(record.surface_points, record.surface_normals, record.surface_triangles)
+    h = float(cfg.mesh.coarse_size)
+    for a, b in offsets:
+        q, m, _, _ = surface.locate(p + h * (a * bx + b * by))
+        out.append((q, m, None if axis is None else tangent_frame(m, bx)[0]))
+    return out
 
 
 def _task_state(task: Task, db: ExampleDatabase) -> str:

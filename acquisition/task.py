@@ -59,16 +59,18 @@ def _fmt(v: float) -> str:
     return f"{v:.6g}"
 
 
-def example_keys(object_name: str, vertex: int, pattern_index: int, pattern) -> list[tuple[str, dict]]:
+def example_keys(object_name: str, vertex: int, pattern_index: int, pattern, offset: int = 0) -> list[tuple[str, dict]]:
     """The examples a (point, pattern) task produces: (key, load) in the solver's order.
 
     Keys are deterministic and name the acquisition point by its coarse surface vertex, so a
     changed segmentation (other sites, other site numbers) never mistakes one point's
     examples for another's: e.g. ``pillow/v00231/p0-press/d0.01`` or
     ``pillow/v00231/p1-shear/k1/s0.02`` (p: the pattern's index in the config, k: the drag
-    direction index, s: the drag).
+    direction index, s: the drag). A sub-element phase of the point (``sites.offsets``,
+    ``offset`` j >= 1) is ``v00231o<j>``.
     """
-    base = f"{object_name}/v{vertex:05d}/p{pattern_index}-{pattern.kind}"
+    point = f"v{vertex:05d}" + (f"o{offset}" if offset else "")
+    base = f"{object_name}/{point}/p{pattern_index}-{pattern.kind}"
     p = pattern.params
     if pattern.kind == "shear":
         return [(f"{base}/k{k}/s{_fmt(s)}", {"direction_index": k, "drag": float(s), "depth": float(p.depth)})
@@ -83,7 +85,8 @@ class Task:
     ``point`` and ``normal`` are the contact on the coarse surface (rest configuration)
     and its outward normal; ``axis`` the in-plane direction shear directions count from.
     ``pattern`` overrides ``cfg.patterns[pattern_index]`` (held-out contacts draw their
-    own loads).
+    own loads). ``offset``: the sub-element phase of the acquisition point (``sites.offsets``;
+    0 the point itself, j >= 1 its j-th offset).
     """
 
     index: int
@@ -97,11 +100,14 @@ class Task:
     keys: tuple
     loads: tuple
     pattern: object = None
+    offset: int = 0
 
     @property
     def label(self) -> str:
-        """``site02/p1-press``: the site (the region's acquisition point) and the pattern."""
-        return f"site{self.site:02d}/p{self.pattern_index}-{self.kind}"
+        """``site02/p1-press``: the site (the region's acquisition point) and the pattern
+        (``site02o1/...`` at the point's first offset)."""
+        phase = f"o{self.offset}" if self.offset else ""
+        return f"site{self.site:02d}{phase}/p{self.pattern_index}-{self.kind}"
 
     def pattern_of(self, cfg: SceneConfig):
         return self.pattern if self.pattern is not None else cfg.patterns[self.pattern_index]
@@ -441,7 +447,7 @@ def build_examples(task: Task, fine: FineResult, coarse: list[CoarseState], cfg:
         common = dict(key=key, object=rec.name, pattern=task.kind, contact_point=p, normal=n,
                       h=dcfg.window, site_order=dcfg.site_order, deformation_order=dcfg.deformation_order,
                       provenance="solved", attrs={"site": task.site, "vertex": task.vertex,
-                                                  "pattern_index": task.pattern_index})
+                                                  "pattern_index": task.pattern_index, "offset": task.offset})
         if i is None:
             B, rule = stamping_frame(n, site, None, threshold=dcfg.frame_threshold, return_rule=True)
             examples.append(Example(
