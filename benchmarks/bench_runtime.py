@@ -376,7 +376,7 @@ def bench_frame(frames: int, rng=None, previous=None, rounds: int = 15) -> dict:
 
     t = np.linspace(0, 2 * np.pi, frames, endpoint=False)
     path = np.column_stack([centre[0] + 0.3 * span[0] * np.cos(t), centre[1] + 0.3 * span[1] * np.sin(t),
-                            np.full(frames, centre[2])])
+                            np.full(frames, surf.points[top, 2].max())])  # on the top face
     states = [(p, dent(p, 0.015, h, (0.005 * np.cos(a), 0.005 * np.sin(a)))) for p, a in zip(path, t)]
     pairs = [(np.stack([p, states[(i + frames // 2) % frames][0]]), u + states[(i + frames // 2) % frames][1])
              for i, (p, u) in enumerate(states)]

@@ -214,13 +214,33 @@ class WindowSet:
         if Q == 1:
             total = weight.sum(keepdims=True)
             self._spacing = None  # on first use (the resolution check)
-            self.hermite_sums = rows[1:].sum(axis=1)[None]  # (1, D_H)
-            self.any_empty = not float(total[0]) > 0
+            hermite_sums = rows[1:].sum(axis=1)[None]  # (1, D_H)
         else:
             total = np.add.reduceat(weight, starts)
             self._spacing = np.add.reduceat(weight * volumes, starts)
-            self.hermite_sums = np.add.reduceat(rows[1:], starts, axis=1).T  # (Q, D_H)
-            self.any_empty = bool((total <= 0).any())
+            hermite_sums = np.add.reduceat(rows[1:], starts, axis=1).T  # (Q, D_H)
+        self._from_sums(full, hermite_sums, total)
+
+    @classmethod
+    def from_sums(cls, full: np.ndarray, hermite_sums: np.ndarray, total: float, order: int) -> "WindowSet":
+        """One window (Q = 1) from its rest sums, computed elsewhere (the runtime's compiled
+        loop): ``full`` (3, 1 + D_H) = ``[sum w r_i, sum w r_i H_J]``, ``hermite_sums`` (D_H,)
+        = ``sum w H_J``, ``total`` = ``sum w`` (w = omega V / h^3). Its displacement sums go to
+        :meth:`evaluate_sums`; it has no ``rows`` (:meth:`evaluate` needs them) and no
+        ``spacing``."""
+        self = cls.__new__(cls)
+        self.r, self.starts, self.order, self.P, self.Q = None, _ONE_WINDOW, order, 0, 1
+        self.all_points, self.run, self.rows = False, None, None
+        self._weight = self._volumes = None
+        self._spacing = None
+        self._from_sums(np.asarray(full)[None], np.asarray(hermite_sums)[None], np.array([float(total)]))
+        return self
+
+    def _from_sums(self, full: np.ndarray, hermite_sums: np.ndarray, total: np.ndarray) -> None:
+        """The fit's design and the rest moments from the rest sums (Q, 3, 1 + D_H), (Q, D_H), (Q,)."""
+        Q, order = self.Q, self.order
+        self.hermite_sums = hermite_sums
+        self.any_empty = (not float(total[0]) > 0) if Q == 1 else bool((total <= 0).any())
         self.total = total
         self.rest_moments = full[:, :, 1:]  # A = sum w r (x) H_J, (Q, 3, D_H)
         _, _, self.scale, self.gather = hermite_factors(order)
@@ -306,6 +326,13 @@ class WindowSet:
             u_ref = u[:, starts]
             u_shift = u - u_ref.take(self.run, axis=1)
         sums = segment_products(u_shift, self.rows, starts)  # (Q, 3, 1 + D_H): [sum w u_i, sum w u_i H_J]
+        return self.evaluate_sums(sums, u_ref.T)
+
+    def evaluate_sums(self, sums: np.ndarray, u_ref: np.ndarray):
+        """:meth:`evaluate` from the displacement sums (Q, 3, 1 + D_H) = ``[sum w (u_i - u_ref_i),
+        sum w (u_i - u_ref_i) H_J]`` (window units) and the reference displacement u_ref (Q, 3)
+        they were taken about (any value: it only keeps a large translation from cancelling).
+        ``sums`` is overwritten."""
         fit = self._single_fit(sums) if self._single is not None else None
         if fit is None:
             if self.pinv is None:  # a single window whose F is nearly singular: LAPACK, as for batches
@@ -327,7 +354,7 @@ class WindowSet:
         moments -= self.rest_moments
         vectors = moments.reshape(self.Q, -1)[:, self.gather]
         vectors *= self.scale
-        return vectors, G, R, t_shift + u_ref.T, det
+        return vectors, G, R, t_shift + u_ref, det
 
     def _single_fit(self, sums):
         """G, R, t, det F of one window from its sums with the closed-form 3 x 3 algebra, or

@@ -43,6 +43,9 @@ import numpy as np
 import ddenrich.descriptors as descriptors
 from ddenrich.descriptors import FRAME_RULES, site_descriptor
 from ddenrich.descriptors._frame_blend import blended_frame
+from ddenrich.descriptors._mls import WindowSet
+
+from . import _compiled
 
 from ._errors import ContactError, NotFittedError, as_positive_float, as_real_array
 from ._model import _check_choice
@@ -320,18 +323,24 @@ class BoundEnricher:
 
     def _locate(self, p: np.ndarray):
         """Nearest vertex, projected point, interpolated world site vector and unit normal."""
-        diff = self.surface_points - p
-        d2 = np.einsum("ij,ij->i", diff, diff)
-        v = int(np.argmin(d2))
+        kernels = _compiled.window_kernels()
+        if kernels is not None:
+            v, d2v = kernels[1](self.surface_points, p)
+            v = int(v)
+        else:
+            diff = self.surface_points - p
+            d2 = np.einsum("ij,ij->i", diff, diff)
+            v = int(np.argmin(d2))
+            d2v = d2[v]
         if self.triangles is None:
-            if d2[v] > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(d2[v])))
+            if d2v > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(d2v)))
             return v, p, self.site_world[v], self.surface_normals[v]
         P = self.surface_points
         tris = self.candidates.row(v)
         if tris.size == 0:  # no triangle at v (nor incident to it)
-            if d2[v] > self.reach * self.reach * (1 + 1e-9):
-                raise ContactError(self._far(p, np.sqrt(d2[v])))
+            if d2v > self.reach * self.reach * (1 + 1e-9):
+                raise ContactError(self._far(p, np.sqrt(d2v)))
             return v, p, self.site_world[v], self.surface_normals[v]
         # the plane projection onto a triangle incident to v when p is on the surface, else
         # the closest point of the two-ring (closest_on_triangles)
@@ -358,6 +367,29 @@ class BoundEnricher:
         d = q - q_prev
         return b_prev if float(d @ d) <= self.h * self.h else None
 
+    def _compiled_window(self, win: np.ndarray, q: np.ndarray, U: np.ndarray):
+        """``(mu_vec, R_p)`` of the contact's window from the compiled one-pass sums
+        (ddenrich.runtime._compiled), or None where the numpy form must run: the compiled path
+        off, an order above 2, a cutoff above MAX_WINDOW_CUTOFF, a displacement that is not
+        C-ordered float64 or not finite on the window (the numpy form names the bad row), an
+        empty, degenerate or inverted window (the numpy form warns)."""
+        kernels = _compiled.window_kernels()
+        order = self.model.deformation_order
+        if (kernels is None or order > 2 or self.cutoff > _compiled.MAX_WINDOW_CUTOFF or U.dtype != np.float64
+                or not U.flags.c_contiguous):
+            return None
+        params = self.__dict__.get("_window_params")
+        if params is None:
+            params = self._window_params = _compiled.window_parameters(self.h, self.cutoff, order)
+        full, hermite, total, sums, ref, count, finite = kernels[0](self.points, self.volumes, win, q, U, params)
+        if not finite or count == 0:
+            return None
+        windows = WindowSet.from_sums(full, hermite, total, order)
+        vectors, _, R, _, det = windows.evaluate_sums(sums[None], ref[None])
+        if windows.rank[0] < 3 or not det[0] > 0:
+            return None
+        return vectors[0], R[0]
+
     def _one(self, p: np.ndarray, U: np.ndarray, offsets: np.ndarray, Us: np.ndarray | None, i: int = 0,
              motion=None, sphere=None):
         d = self._descriptors
@@ -366,13 +398,18 @@ class BoundEnricher:
         if motion is None and sphere is not None and self.tool_radius is not None:
             motion = sphere[0] - (q + self.tool_radius * normal)  # the tool's centre at first contact was q + R n
         win = self.window.row(v)
-        u_win = U[win]
-        if u_win.dtype != np.float64:
-            u_win = u_win.astype(np.float64)
-        if not math.isfinite(u_win.sum()) and not np.isfinite(u_win).all():  # the sum: one pass
-            bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
-            raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
-        if self.fast:
+        compiled = self._compiled_window(win, q, U) if self.fast else None
+        if compiled is not None:
+            mu_vec, Rp = compiled
+            inverted = False
+        else:
+            u_win = U[win]
+            if u_win.dtype != np.float64:
+                u_win = u_win.astype(np.float64)
+            if not math.isfinite(u_win.sum()) and not np.isfinite(u_win).all():  # the sum: one pass
+                bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
+                raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
+        if self.fast and compiled is None:
             # The prepared single-point window (ddenrich.descriptors.prepare_window) over the
             # cell's candidate points, the frame rules and eq. (18) on flat vectors: the same
             # arithmetic as the batch functions below, without their per-call overheads.
@@ -383,6 +420,7 @@ class BoundEnricher:
             if degenerate or not det > 0:  # rare: the descriptor, for its warnings
                 mu = window.descriptor(u_win)
                 mu_vec, Rp, inverted = mu.vector, mu.R, bool(mu.inverted)
+        if self.fast:
             if self.frame_mode == "blend":
                 B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, motion,
                                         self.frame_threshold, self._fallback(i, q))

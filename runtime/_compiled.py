@@ -1,9 +1,19 @@
-"""The optional compiled path of the single-query weights (numba; ``pip install ddenrich[compiled]``).
+"""The optional compiled path of the per-frame hot spots (numba; ``pip install ddenrich[compiled]``).
 
-numpy stays the reference and the default: :func:`use_compiled` switches the fused chordal
-kernel (:class:`ddenrich.runtime._kernel.FusedChordalKernel`) to one compiled loop that does
-what its numpy form does in ~10 array calls, each of which costs ~1 us of interpreter and
-dispatch overhead whatever N is:
+numpy stays the reference and the default. :func:`use_compiled` switches three hot spots of
+``BoundEnricher.enrich`` to compiled loops:
+
+1. the single-query weights (below);
+2. the deformation descriptor's window at the contact (:func:`_build_window_kernels`): the
+   rest and displacement sums of ddenrich.descriptors._mls.WindowSet in one pass over the
+   window's points instead of ~20 array passes (the 3 x 3 algebra after them is numpy's own,
+   ``WindowSet.from_sums`` / ``evaluate_sums``; empty, degenerate or inverted windows and
+   non-finite displacements go to the numpy form, which warns or names the bad row);
+3. the contact's nearest surface vertex.
+
+The weights: the fused chordal kernel (:class:`ddenrich.runtime._kernel.FusedChordalKernel`)
+becomes one compiled loop that does what its numpy form does in ~10 array calls, each of
+which costs ~1 us of interpreter and dispatch overhead whatever N is:
 
     |rho|^2, |mu|^2           (finite, below MAX_ABS, not at rest; else: declined)
     q = [rho, mu/|mu|, 1, |rho|^2]  summed onto the keys' index orbits where they have them
@@ -14,7 +24,8 @@ dispatch overhead whatever N is:
 A declined query returns None, exactly where the numpy form does, and the caller takes the
 term-by-term path. Above ``MAX_N`` examples the numpy form runs (its BLAS product is faster). ``tests/runtime/test_compiled.py`` checks both forms agree to 1e-12 on the
 hot-path tests' queries (widths from 1e-30 to 1e4, keys at rest, duplicates, N >= 256 on the
-orbits). benchmarks/bench_runtime.py times it beside the numpy path and scipy.
+orbits); tests/runtime/test_hot_path.py checks whole frames on both paths against the batch
+functions. benchmarks/bench_runtime.py times it beside the numpy path and scipy.
 """
 
 from __future__ import annotations
@@ -26,6 +37,11 @@ import numpy as np
 
 __all__ = ["available", "use_compiled", "compiled_enabled"]
 
+#: Gaussian window normalisation (2 pi)^(-3/2) (ddenrich.descriptors._kernel.GAUSS_NORM).
+_GAUSS_NORM = (2.0 * math.pi) ** -1.5
+#: The compiled window takes cutoffs up to this (the numpy form clips the Hermite factors above).
+MAX_WINDOW_CUTOFF = 40.0
+
 #: Environment variable that switches the compiled path on at import ("1").
 ENV = "DDENRICH_COMPILED"
 #: Largest N the compiled loop takes: above it OpenBLAS's gemv reads the keys faster
@@ -33,7 +49,7 @@ ENV = "DDENRICH_COMPILED"
 #: 34 against 48 us at N = 1000; docs/METHOD.md §8.5).
 MAX_N = 4096
 
-_state = {"enabled": False, "kernel": None}
+_state = {"enabled": False, "kernel": None, "window": None, "nearest": None}
 
 
 def available() -> bool:
@@ -63,8 +79,10 @@ def use_compiled(enabled: bool = True) -> bool:
     """
     previous = _state["enabled"]
     if enabled and _state["kernel"] is None:
-        _state["kernel"] = _build_kernel()
-        _warm_up(_state["kernel"])
+        numba = _numba()
+        _state["kernel"] = _build_kernel(numba)
+        _state["window"], _state["nearest"] = _build_window_kernels(numba)
+        _warm_up(_state["kernel"], _state["window"], _state["nearest"])
     _state["enabled"] = bool(enabled)
     return previous
 
@@ -73,6 +91,17 @@ def kernel():
     """The compiled loop when the compiled path is on, else None: ``fused_weights(s, d, matrix,
     members, log_norm, params)`` -> the weights, or an empty array where the query is declined."""
     return _state["kernel"] if _state["enabled"] else None
+
+
+def window_kernels():
+    """``(window_sums, nearest_row)`` when the compiled path is on, else None (module
+    :func:`_build_window_kernels`)."""
+    return (_state["window"], _state["nearest"]) if _state["enabled"] else None
+
+
+def window_parameters(h: float, cutoff: float, order: int) -> np.ndarray:
+    """The compiled window's scalars: [1/h, cutoff^2, (2 pi)^(-3/2) h^-3, order]."""
+    return np.array([1.0 / h, cutoff * cutoff, _GAUSS_NORM * h**-3, float(order)])
 
 
 def orbit_members(orbit_sums, width: int) -> np.ndarray:
@@ -84,13 +113,89 @@ def orbit_members(orbit_sums, width: int) -> np.ndarray:
     return np.ascontiguousarray(np.argmax(orbit_sums, axis=0).astype(np.int64))
 
 
-def _build_kernel():
+def _numba():
     try:
         import numba
     except ImportError as err:
         raise ImportError("use_compiled: numba is not installed; install the extra with "
                           "`pip install ddenrich[compiled]` (or call use_compiled(False))") from err
+    return numba
 
+
+def _build_window_kernels(numba):
+    """The deformation descriptor's single window in one pass (orders 1 and 2, cutoff <= 40).
+
+    ``window_sums(points, volumes, rows, q, U, params)`` visits the candidate ``rows`` of
+    the bound points once and returns, over those with |x - q| <= cutoff h (r = (x - q)/h,
+    w = (2 pi)^(-3/2) exp(-|r|^2/2) V / h^3, L = [w, w H_J(r)] the rows of
+    ddenrich.descriptors._mls.weighted_rows, H_1 = r, H_2 = r_i r_j - delta_ij):
+
+        full = sum r L^T (3, 1 + D_H)    hermite = sum w H_J (D_H,)    total = sum w
+        sums = sum (u - u_ref) L^T (3, 1 + D_H), u = U / h, u_ref the first window point's
+
+    with u_ref, the window's size and whether U is finite on every candidate row: what
+    ``WindowSet.from_sums`` and ``evaluate_sums`` turn into the descriptor. The numpy form
+    makes the same sums in ~20 array passes over the window.
+
+    ``nearest_row(P, p)`` -> (argmin_i |P_i - p|^2, that squared distance), first minimum.
+    """
+
+    @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+    def window_sums(points, volumes, rows, q, U, params):
+        inv_h, c2, scale, order = params[0], params[1], params[2], int(params[3])
+        width = 4 if order == 1 else 10
+        full = np.zeros((3, width))
+        sums = np.zeros((3, width))
+        hermite = np.zeros(width - 1)
+        ref = np.zeros(3)
+        row = np.empty(width)
+        total, check, count = 0.0, 0.0, 0
+        q0, q1, q2 = q[0], q[1], q[2]
+        for k in range(rows.shape[0]):
+            m = rows[k]
+            u0, u1, u2 = U[m, 0] * inv_h, U[m, 1] * inv_h, U[m, 2] * inv_h
+            check += u0 + u1 + u2
+            r0, r1, r2 = (points[m, 0] - q0) * inv_h, (points[m, 1] - q1) * inv_h, (points[m, 2] - q2) * inv_h
+            d2 = r0 * r0 + r1 * r1 + r2 * r2
+            if d2 > c2:
+                continue
+            if count == 0:
+                ref[0], ref[1], ref[2] = u0, u1, u2
+            count += 1
+            w = math.exp(-0.5 * d2) * volumes[m] * scale
+            row[0], row[1], row[2], row[3] = w, w * r0, w * r1, w * r2
+            if order == 2:  # (2,0,0) (1,1,0) (1,0,1) (0,2,0) (0,1,1) (0,0,2), He_2(x) = x^2 - 1
+                row[4], row[5], row[6] = row[1] * r0 - w, row[1] * r1, row[1] * r2
+                row[7], row[8], row[9] = row[2] * r1 - w, row[2] * r2, row[3] * r2 - w
+            v0, v1, v2 = u0 - ref[0], u1 - ref[1], u2 - ref[2]
+            total += w
+            for j in range(width):
+                x = row[j]
+                full[0, j] += r0 * x
+                full[1, j] += r1 * x
+                full[2, j] += r2 * x
+                sums[0, j] += v0 * x
+                sums[1, j] += v1 * x
+                sums[2, j] += v2 * x
+            for j in range(1, width):
+                hermite[j - 1] += row[j]
+        return full, hermite, total, sums, ref, count, math.isfinite(check)
+
+    @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+    def nearest_row(P, p):
+        best, at = np.inf, 0
+        p0, p1, p2 = p[0], p[1], p[2]
+        for i in range(P.shape[0]):
+            a, b, c = P[i, 0] - p0, P[i, 1] - p1, P[i, 2] - p2
+            d = a * a + b * b + c * c
+            if d < best:
+                best, at = d, i
+        return at, best
+
+    return window_sums, nearest_row
+
+
+def _build_kernel(numba):
     @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
     def fused_weights(s, d, matrix, members, log_norm, params):
         eps_sq, near, near_per_site_sq, sqrt_au, eps, log_floor, shepard = (
@@ -150,10 +255,13 @@ def _build_kernel():
     return fused_weights
 
 
-def _warm_up(fused_weights) -> None:
-    """Compile for the argument types the fused kernel passes (one call on a 1 x 4 matrix)."""
+def _warm_up(fused_weights, window_sums, nearest_row) -> None:
+    """Compile for the argument types the runtime passes (one call each on tiny arrays)."""
     fused_weights(np.ones(1), np.ones(1), np.asfortranarray(np.full((1, 4), -1.0)), np.arange(4, dtype=np.int64),
                   np.empty(0), kernel_parameters(1e-24, 0.0, 0.0, 1.0, 1e-12, -1e300, True))
+    X = np.eye(3)
+    window_sums(X, np.ones(3), np.arange(3, dtype=np.int64), np.zeros(3), X, window_parameters(1.0, 5.0, 2))
+    nearest_row(X, np.zeros(3))
 
 
 def kernel_parameters(eps_sq, near, near_per_site_sq, sqrt_au, eps, log_floor, shepard) -> np.ndarray:

@@ -239,11 +239,20 @@ def _reference_frame(model, bound, slab, p, u):
     return offsets, beta, B, mu.R, q
 
 
+@pytest.fixture(params=[False, True], ids=["numpy", "compiled"])
+def path(request):
+    """The frame's arithmetic: numpy, or the compiled path (runtime/_compiled.py: the weights,
+    the nearest vertex and the deformation window's one-pass sums)."""
+    previous = use_compiled(request.param)
+    yield request.param
+    use_compiled(previous)
+
+
 @pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
-def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric):
+def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric, path):
     """A whole frame (contacts on and just off the surface, dents with drags) equals the
     reference assembled from the batch functions to 1e-12 (offsets relative to their
-    largest), with top-k and with partial masks."""
+    largest), with top-k and with partial masks; on the numpy and the compiled path."""
     ex, _ = slab_examples
     masks = ex.masks.copy()
     masks[::3, :4] = False
@@ -257,6 +266,8 @@ def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric)
         p = np.array([rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8), 0.0 if trial % 2 else 0.01])
         u = syn.dent(slab.points, p, rng.uniform(0.005, 0.03), rng.uniform(0.06, 0.14), rng.uniform(-0.02, 0.02, size=2))
         res = bound.enrich(p, u)
+        if path:  # the frame took the compiled window (not its numpy fallback)
+            assert bound._compiled_window(bound.window.row(res.contact_vertex), res.contact_point, u) is not None
         offsets, beta, B, R, q = _reference_frame(model, bound, slab, p, u)
         scale = np.abs(offsets).max()
         assert scale > 0
@@ -267,9 +278,9 @@ def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric)
         np.testing.assert_allclose(res.contact_point, q, rtol=0, atol=1e-14)
 
 
-def test_inverted_frame_warns_and_equals_the_batch_functions(slab, slab_examples):
+def test_inverted_frame_warns_and_equals_the_batch_functions(slab, slab_examples, path):
     """det F <= 0 at the contact: the frame goes through the descriptor (its warning) and
-    equals the batch path (fast=False)."""
+    equals the batch path (fast=False); the compiled window hands it to numpy."""
     ex, _ = slab_examples
     model = BlendModel.fit(ex, 0.05, 0.5, metric="ncc+magnitude", regularization=1e-6)
     args = (slab.points, slab.volumes, slab.surface_points, slab.surface_normals, slab.surface_triangles)
