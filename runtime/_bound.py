@@ -445,6 +445,15 @@ class BoundEnricher:
             Rp = np.eye(3)
         # Surface vertices on the stamp.
         cand = self.stamp_neighbours.row(v)
+        stamp_offsets = None if self.fine_stamps else _compiled.stamp_kernel()
+        if stamp_offsets is not None:  # the lines below in one compiled pass
+            selected = model.select(beta)
+            selected = np.arange(beta.shape[0]) if selected is None else selected
+            idx = stamp_offsets(cand, self.surface_points, self.surface_normals, q, B, float(model.stamp_radius),
+                                int(self._G), SAME_SIDE, selected.astype(np.int64, copy=False), beta[selected],
+                                model._nodes, model._maskf, bool(model._partial), np.ascontiguousarray((Rp @ B).T),
+                                offsets)
+            return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
         R = model.stamp_radius
         keep = (np.abs(local) <= R).all(axis=1) & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE)

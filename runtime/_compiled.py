@@ -9,7 +9,10 @@ numpy stays the reference and the default. :func:`use_compiled` switches three h
    window's points instead of ~20 array passes (the 3 x 3 algebra after them is numpy's own,
    ``WindowSet.from_sums`` / ``evaluate_sums``; empty, degenerate or inverted windows and
    non-finite displacements go to the numpy form, which warns or names the bad row);
-3. the contact's nearest surface vertex.
+3. the contact's nearest surface vertex;
+4. the stamp lookup at the surface vertices around the contact ("detail" stamps;
+   :func:`_build_stamp_kernel`): the stamp coordinates, the bilinear corners, the top-k
+   blend with its mask renormalisation and the rotation into the world, in one pass.
 
 The weights: the fused chordal kernel (:class:`ddenrich.runtime._kernel.FusedChordalKernel`)
 becomes one compiled loop that does what its numpy form does in ~10 array calls, each of
@@ -49,7 +52,7 @@ ENV = "DDENRICH_COMPILED"
 #: 34 against 48 us at N = 1000; docs/METHOD.md §8.5).
 MAX_N = 4096
 
-_state = {"enabled": False, "kernel": None, "window": None, "nearest": None}
+_state = {"enabled": False, "kernel": None, "window": None, "nearest": None, "stamp": None}
 
 
 def available() -> bool:
@@ -82,7 +85,8 @@ def use_compiled(enabled: bool = True) -> bool:
         numba = _numba()
         _state["kernel"] = _build_kernel(numba)
         _state["window"], _state["nearest"] = _build_window_kernels(numba)
-        _warm_up(_state["kernel"], _state["window"], _state["nearest"])
+        _state["stamp"] = _build_stamp_kernel(numba)
+        _warm_up(_state["kernel"], _state["window"], _state["nearest"], _state["stamp"])
     _state["enabled"] = bool(enabled)
     return previous
 
@@ -97,6 +101,11 @@ def window_kernels():
     """``(window_sums, nearest_row)`` when the compiled path is on, else None (module
     :func:`_build_window_kernels`)."""
     return (_state["window"], _state["nearest"]) if _state["enabled"] else None
+
+
+def stamp_kernel():
+    """``stamp_offsets`` (:func:`_build_stamp_kernel`) when the compiled path is on, else None."""
+    return _state["stamp"] if _state["enabled"] else None
 
 
 def window_parameters(h: float, cutoff: float, order: int) -> np.ndarray:
@@ -195,6 +204,85 @@ def _build_window_kernels(numba):
     return window_sums, nearest_row
 
 
+def _build_stamp_kernel(numba):
+    """The stamp's offsets at the surface vertices around the contact in one pass.
+
+    ``stamp_offsets(cand, P, normals, q, B, R, G, same_side, selected, b, nodes, masks,
+    partial, M, offsets)`` does what BoundEnricher._one does with ~10 numpy calls for
+    "detail" stamps: per candidate vertex c, local = (P_c - q) B; kept where
+    |local| <= R componentwise and normals_c . b_z > same_side; the bilinear corners of
+    (local_x, local_y) in the G x G grid (ddenrich.runtime._stamps.bilinear_corners: 0 outside
+    [0, G-1]^2 after scaling); psi = sum_q w_q sum_j b_j nodes[selected_j, q] over the
+    corners q, divided by max(sum_q w_q sum_j |b_j| masks[selected_j, q] / sum_j |b_j|, 1/2)
+    where some mask is partial (BlendModel.sample); offsets_c += psi M. Returns the kept
+    vertices, in candidate order.
+    """
+
+    @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+    def stamp_offsets(cand, P, normals, q, B, R, G, same_side, selected, b, nodes, masks, partial, M, offsets):
+        kept = np.empty(cand.shape[0], dtype=np.int64)
+        n_kept = 0
+        scale = (G - 1) / (2.0 * R)
+        top = G - 1.0
+        k = selected.shape[0]
+        absb = 0.0
+        for j in range(k):
+            absb += abs(b[j])
+        corner = np.empty(4, dtype=np.int64)
+        weight = np.empty(4)
+        for c in range(cand.shape[0]):
+            v = cand[c]
+            d0, d1, d2 = P[v, 0] - q[0], P[v, 1] - q[1], P[v, 2] - q[2]
+            x = d0 * B[0, 0] + d1 * B[1, 0] + d2 * B[2, 0]
+            y = d0 * B[0, 1] + d1 * B[1, 1] + d2 * B[2, 1]
+            z = d0 * B[0, 2] + d1 * B[1, 2] + d2 * B[2, 2]
+            if abs(x) > R or abs(y) > R or abs(z) > R:
+                continue
+            if normals[v, 0] * B[0, 2] + normals[v, 1] * B[1, 2] + normals[v, 2] * B[2, 2] <= same_side:
+                continue
+            kept[n_kept] = v
+            n_kept += 1
+            ux, uy = (x + R) * scale, (y + R) * scale
+            cx, cy = min(max(ux, 0.0), top), min(max(uy, 0.0), top)
+            inside = cx == ux and cy == uy
+            ix, iy = min(math.floor(cx), G - 2), min(math.floor(cy), G - 2)
+            fx, fy = cx - ix, cy - iy
+            base = int(ix) * G + int(iy)
+            corner[0], corner[1], corner[2], corner[3] = base, base + 1, base + G, base + G + 1
+            if inside:
+                weight[0], weight[1] = (1.0 - fx) * (1.0 - fy), (1.0 - fx) * fy
+                weight[2], weight[3] = fx * (1.0 - fy), fx * fy
+            else:
+                weight[0] = weight[1] = weight[2] = weight[3] = 0.0
+            p0 = p1 = p2 = 0.0
+            cover = 0.0
+            for t in range(4):
+                w = weight[t]
+                n = corner[t]
+                a0 = a1 = a2 = 0.0
+                f = 0.0
+                for j in range(k):
+                    e = selected[j]
+                    bj = b[j]
+                    a0 += bj * nodes[e, n, 0]
+                    a1 += bj * nodes[e, n, 1]
+                    a2 += bj * nodes[e, n, 2]
+                    if partial:
+                        f += abs(bj) * masks[e, n]
+                p0 += w * a0
+                p1 += w * a1
+                p2 += w * a2
+                cover += w * f
+            if partial and absb > 0.0:
+                den = max(cover / absb, 0.5)
+                p0, p1, p2 = p0 / den, p1 / den, p2 / den
+            for i in range(3):
+                offsets[v, i] += p0 * M[0, i] + p1 * M[1, i] + p2 * M[2, i]
+        return kept[:n_kept]
+
+    return stamp_offsets
+
+
 def _build_kernel(numba):
     @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
     def fused_weights(s, d, matrix, members, log_norm, params):
@@ -255,13 +343,16 @@ def _build_kernel(numba):
     return fused_weights
 
 
-def _warm_up(fused_weights, window_sums, nearest_row) -> None:
+def _warm_up(fused_weights, window_sums, nearest_row, stamp_offsets) -> None:
     """Compile for the argument types the runtime passes (one call each on tiny arrays)."""
     fused_weights(np.ones(1), np.ones(1), np.asfortranarray(np.full((1, 4), -1.0)), np.arange(4, dtype=np.int64),
                   np.empty(0), kernel_parameters(1e-24, 0.0, 0.0, 1.0, 1e-12, -1e300, True))
     X = np.eye(3)
     window_sums(X, np.ones(3), np.arange(3, dtype=np.int64), np.zeros(3), X, window_parameters(1.0, 5.0, 2))
     nearest_row(X, np.zeros(3))
+    for partial in (False, True):
+        stamp_offsets(np.arange(3, dtype=np.int64), X, X, np.zeros(3), X, 1.0, 2, 1e-6, np.zeros(1, dtype=np.int64),
+                      np.ones(1), np.zeros((1, 4, 3)), np.ones((1, 4)), partial, X, np.zeros((3, 3)))
 
 
 def kernel_parameters(eps_sq, near, near_per_site_sq, sqrt_au, eps, log_floor, shepard) -> np.ndarray:
