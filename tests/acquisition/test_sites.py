@@ -20,7 +20,7 @@ from ddenrich.acquisition.sites import (
     write_segmentation_vtu,
 )
 
-descriptors = pytest.importorskip("ddenrich.descriptors")
+import ddenrich.descriptors as descriptors  # noqa: E402
 
 # -- meshes -----------------------------------------------------------------------------
 
@@ -78,7 +78,7 @@ def contingency(a, b):
 
 def gmsh_cube(size):
     """An unstructured gmsh tet mesh of the cube [-1, 1]^3 with element size ``size``."""
-    gmsh = pytest.importorskip("gmsh")
+    import gmsh
     own = not gmsh.isInitialized()
     if own:
         gmsh.initialize()

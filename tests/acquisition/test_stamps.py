@@ -384,7 +384,7 @@ def test_no_triangle_near_the_contact_gives_an_empty_stamp():
 def test_runtime_lookup_reads_the_stamp_with_the_same_convention(rng):
     # A field linear in the local coordinates is bilinear on the grid, so the runtime's
     # bilinear lookup at any point of the square returns it exactly.
-    runtime = pytest.importorskip("ddenrich.runtime")
+    import ddenrich.runtime as runtime
     R, G = 0.8, 17
     np.testing.assert_allclose(runtime.stamp_coordinates(R, G), stamp_nodes(R, G), rtol=0, atol=1e-15)
     Q = rotation([0.3, -0.2, 1.0], 0.9)

@@ -77,7 +77,7 @@ def test_rbf_blend_equals_scipy_rbfinterpolator(rng):
 
 
 def test_rbf_blend_equals_sklearn_kernel_ridge(rng):
-    kr = pytest.importorskip("sklearn.kernel_ridge")
+    import sklearn.kernel_ridge as kr  # a test dependency: missing, the test fails (never skips)
     n = 20
     site = rng.normal(size=(n, 4))
     de = np.tile(np.eye(3).ravel(), (n, 1))
