@@ -20,9 +20,10 @@ ratios are medians of the per-round ratios, the times medians over the rounds.
 2. A whole single-contact ``BoundEnricher.enrich`` frame on the default scene's pillow
    (configs/pillow.toml: its gmsh coarse mesh when gmsh is installed, else a box of its size
    at its coarse size), 28 synthetic examples, the scene's window h, stamp radius and
-   resolution, a contact circling the top with a dragged dent; bind once, then frames. Also
-   two simultaneous contacts and ``bind(fast=False)`` (the batch descriptor functions). The largest difference to the previous revision's offsets is
-   printed (the hot path keeps its results to 1e-12).
+   resolution, a contact circling the top face with a dragged dent; bind once, then frames.
+   Also two simultaneous contacts, ``bind(fast=False)`` (the batch descriptor functions) and,
+   with numba installed, the compiled path (``use_compiled``). The largest difference to the
+   previous revision's offsets is printed (the hot path keeps its results to 1e-12).
 """
 
 from __future__ import annotations
@@ -425,7 +426,8 @@ def bench_frame(frames: int, rng=None, previous=None, rounds: int = 15) -> dict:
     print(f"  this tree:        one contact {1e3 * med['this']:7.3f} ms, two contacts {1e3 * med['this two']:7.3f} ms; "
           f"bind(fast=False) (the batch descriptor functions every frame) {1e3 * med['this ref']:.3f} ms")
     if np.isfinite(out["compiled"]):
-        print(f"  compiled weights: one contact {1e3 * out['compiled']:7.3f} ms")
+        print(f"  compiled path (weights, window, nearest vertex, stamp lookup): one contact "
+              f"{1e3 * out['compiled']:7.3f} ms; numpy / compiled {ratio(samples, 'this', 'this compiled'):.2f}x")
     if previous is not None:
         out.update(prev=med["prev"], prev_two=med["prev two"], speedup=ratio(samples, "prev", "this"),
                    speedup_two=ratio(samples, "prev two", "this two"), diff=diff)
@@ -489,6 +491,9 @@ def main(argv=None) -> int:
         print(f"  pillow frame (one contact) {1e3 * f['frame']:.3f} ms (target <= {TARGET_FRAME_MS:g} ms: "
               f"{met(1e3 * f['frame'] <= TARGET_FRAME_MS)})"
               + (f"; prev / this = {f['speedup']:.2f}x" if "speedup" in f else ""))
+        if np.isfinite(f["compiled"]):
+            print(f"  compiled: pillow frame (one contact) {1e3 * f['compiled']:.3f} ms (target <= {TARGET_FRAME_MS:g} ms: "
+                  f"{met(1e3 * f['compiled'] <= TARGET_FRAME_MS)})")
     load = os.getloadavg()[0]
     print(f"  load average at the end {load:.2f} on {os.cpu_count()} cpus"
           + (" (contended: the absolute times are upper bounds; the ratios are interleaved)"
