@@ -502,5 +502,5 @@ def _build_fine_meshes(cfg: SceneConfig, tasks: list[Task], log) -> None:
         m = build_fine_mesh(cfg, np.array(t.point), comm=MPI.COMM_SELF)
         if not m.reused:
             dofs = m.stats.p1_dofs if cfg.mesh.degree == 1 else m.stats.p2_dofs
-            log(f"fine mesh for site{t.site:02d}: {m.stats.cells} cells, {dofs} P{cfg.mesh.degree} DOFs "
+            log(f"fine mesh for {t.label.split('/')[0]}: {m.stats.cells} cells, {dofs} P{cfg.mesh.degree} DOFs "
                 f"({format_seconds(m.stats.seconds or 0.0)})")
