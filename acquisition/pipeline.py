@@ -204,12 +204,13 @@ def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
     Phases: the point itself, then each of ``sites.offsets`` (:func:`phase_points`)."""
     tasks = []
     seen = set()
+    surface = CoarseSurface(record.surface_points, record.surface_normals, record.surface_triangles)
     for site, v in enumerate(record.acquisition_vertices):
         v = int(v)
         if v in seen:
             continue
         seen.add(v)
-        for j, (p, n, axis) in enumerate(phase_points(cfg, record, v)):
+        for j, (p, n, axis) in enumerate(phase_points(cfg, record, v, surface)):
             for pi, pattern in enumerate(cfg.patterns):
                 keys = example_keys(record.name, v, pi, pattern, offset=j)
                 tasks.append(Task(
@@ -222,9 +223,10 @@ def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
     return tasks
 
 
-def phase_points(cfg: SceneConfig, record: ObjectRecord, vertex: int) -> list[tuple]:
+def phase_points(cfg: SceneConfig, record: ObjectRecord, vertex: int, surface: CoarseSurface | None = None) -> list[tuple]:
     """The contacts acquired for one acquisition point: ``(point, normal, axis)`` of the
-    vertex itself, then of each ``sites.offsets`` entry (a, b).
+    vertex itself, then of each ``sites.offsets`` entry (a, b). ``surface``: the record's
+    coarse surface, when the caller has built it.
 
     An offset's point is q = p + h (a b_x + b b_y) (h = ``mesh.coarse_size``, b_x, b_y the
     vertex's site frame; without stored frames the tangent frame of its normal), projected
@@ -240,7 +242,8 @@ def phase_points(cfg: SceneConfig, record: ObjectRecord, vertex: int) -> list[tu
     if not offsets:
         return out
     bx, by, _ = tangent_frame(n, axis)
-    surface = CoarseSurface(record.surface_points, record.surface_normals, record.surface_triangles)
+    if surface is None:
+        surface = CoarseSurface(record.surface_points, record.surface_normals, record.surface_triangles)
     h = float(cfg.mesh.coarse_size)
     for a, b in offsets:
         q, m, _, _ = surface.locate(p + h * (a * bx + b * by))

@@ -166,6 +166,8 @@ class BoundEnricher:
         desc = model.descriptor
         self.h = float(model.h)
         self.cutoff = float(desc.get("cutoff", 5.0))
+        # the compiled window's scalars (runtime/_compiled.py), whether or not it is on
+        self._window_params = _compiled.window_parameters(self.h, self.cutoff, model.deformation_order)
         self.frame_threshold = float(desc.get("frame_threshold", 1e-3))
         self.frame_mode = str(desc.get("frame_mode", "switch"))
         coupling = desc.get("coupling") or {}
@@ -378,10 +380,8 @@ class BoundEnricher:
         if (kernels is None or order > 2 or self.cutoff > _compiled.MAX_WINDOW_CUTOFF or U.dtype != np.float64
                 or not U.flags.c_contiguous):
             return None
-        params = self.__dict__.get("_window_params")
-        if params is None:
-            params = self._window_params = _compiled.window_parameters(self.h, self.cutoff, order)
-        full, hermite, total, sums, ref, count, finite = kernels[0](self.points, self.volumes, win, q, U, params)
+        full, hermite, total, sums, ref, count, finite = kernels[0](self.points, self.volumes, win, q, U,
+                                                                    self._window_params)
         if not finite or count == 0:
             return None
         windows = WindowSet.from_sums(full, hermite, total, order)
@@ -399,28 +399,28 @@ class BoundEnricher:
             motion = sphere[0] - (q + self.tool_radius * normal)  # the tool's centre at first contact was q + R n
         win = self.window.row(v)
         compiled = self._compiled_window(win, q, U) if self.fast else None
-        if compiled is not None:
-            mu_vec, Rp = compiled
-            inverted = False
-        else:
+        if compiled is None:
             u_win = U[win]
             if u_win.dtype != np.float64:
                 u_win = u_win.astype(np.float64)
             if not math.isfinite(u_win.sum()) and not np.isfinite(u_win).all():  # the sum: one pass
                 bad = win[np.flatnonzero(~np.isfinite(u_win).all(axis=1))[0]]
                 raise ValueError(f"displacement: expected finite values, got {U[bad]} at displacement[{bad}]")
-        if self.fast and compiled is None:
-            # The prepared single-point window (ddenrich.descriptors.prepare_window) over the
-            # cell's candidate points, the frame rules and eq. (18) on flat vectors: the same
-            # arithmetic as the batch functions below, without their per-call overheads.
-            window = d.prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
-                                      cutoff=self.cutoff, check=False)
-            mu_vec, Rp, det, degenerate, _ = window.evaluate(u_win)
-            inverted = False
-            if degenerate or not det > 0:  # rare: the descriptor, for its warnings
-                mu = window.descriptor(u_win)
-                mu_vec, Rp, inverted = mu.vector, mu.R, bool(mu.inverted)
         if self.fast:
+            # The prepared single-point window (ddenrich.descriptors.prepare_window) over the
+            # cell's candidate points (or its compiled sums), the frame rules and eq. (18) on
+            # flat vectors: the same arithmetic as the batch functions below, without their
+            # per-call overheads.
+            inverted = False
+            if compiled is not None:
+                mu_vec, Rp = compiled
+            else:
+                window = d.prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
+                                          cutoff=self.cutoff, check=False)
+                mu_vec, Rp, det, degenerate, _ = window.evaluate(u_win)
+                if degenerate or not det > 0:  # rare: the descriptor, for its warnings
+                    mu = window.descriptor(u_win)
+                    mu_vec, Rp, inverted = mu.vector, mu.R, bool(mu.inverted)
             if self.frame_mode == "blend":
                 B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, motion,
                                         self.frame_threshold, self._fallback(i, q))

@@ -38,10 +38,10 @@ import os
 
 import numpy as np
 
+from ddenrich.descriptors._kernel import GAUSS_NORM
+
 __all__ = ["available", "use_compiled", "compiled_enabled"]
 
-#: Gaussian window normalisation (2 pi)^(-3/2) (ddenrich.descriptors._kernel.GAUSS_NORM).
-_GAUSS_NORM = (2.0 * math.pi) ** -1.5
 #: The compiled window takes cutoffs up to this (the numpy form clips the Hermite factors above).
 MAX_WINDOW_CUTOFF = 40.0
 
@@ -110,7 +110,7 @@ def stamp_kernel():
 
 def window_parameters(h: float, cutoff: float, order: int) -> np.ndarray:
     """The compiled window's scalars: [1/h, cutoff^2, (2 pi)^(-3/2) h^-3, order]."""
-    return np.array([1.0 / h, cutoff * cutoff, _GAUSS_NORM * h**-3, float(order)])
+    return np.array([1.0 / h, cutoff * cutoff, GAUSS_NORM * h**-3, float(order)])
 
 
 def orbit_members(orbit_sums, width: int) -> np.ndarray:

@@ -245,7 +245,10 @@ def _unwritable(tmp_path: Path) -> Path:
         return folder / "out"
     if Path("/sys").is_dir() and _cannot_mkdir("/sys"):
         return Path("/sys/ddenrich-reliability-test/out")
-    pytest.skip("no location that root cannot write on this machine")
+    # a property of the machine, not of ddenrich: root ignores permissions, so the test needs
+    # a read-only place such as /sys; in a container that mounts /sys writable there is none
+    pytest.skip("running as root with no read-only location (/sys is writable here): "
+                "an unwritable output folder cannot be staged")
 
 
 def _cannot_mkdir(parent: str) -> bool:
