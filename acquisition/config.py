@@ -224,12 +224,19 @@ class FitConfig:
     top_k: int = option(8, doc="blend only the k largest weights at run time", check=in_range(1, 100000))
     transfer_floor: bool = option(True, doc="keep sigma_rho at least the median d_rho between a region's vertices and its acquisition point, so examples transfer within their region (leave-one-out alone, with examples at a few sites, favours a sigma_rho below every cross-site distance: no transfer at all)")
     cv: Literal["example", "point"] = option("example", doc="what the width fit's cross-validation holds out: one example (leave-one-out) or every example of its acquisition point (leave-one-point-out: it scores the widths at points no example saw, as the runtime meets them; docs/METHOD.md §10.4)")
+    load_scaling: Literal["none", "below", "linear"] = option("below", doc="how the blended detail follows the load: 'below' shrinks it linearly with the query's deformation amplitude below the blend's, to 0 at rest (no pop at first contact), 'linear' also grows it beyond, up to load_scale_max times; 'none' is the plain blend, which cannot go below its shallowest example (docs/METHOD.md §7.7)")
+    load_scale_max: float = option(1.5, doc="the largest factor of load_scaling = 'linear'", check=in_range(1.0, 1e6))
 
     def _validate(self):
         for key in ("sigma_rho", "sigma_u"):
             lo, hi = getattr(self, key)
             if not lo < hi:
                 yield key, f"expected [min, max] with min < max, got {[lo, hi]}"
+
+
+#: The [fit] keys that are KernelWidths keyword arguments (transfer_floor is applied before).
+FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k", "cv", "load_scaling",
+            "load_scale_max")
 
 
 @dataclass(frozen=True, kw_only=True)

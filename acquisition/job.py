@@ -27,7 +27,7 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import Enricher, KernelWidths
 
 from ._fenics import MPI
-from .config import SceneConfig, scene_hash
+from .config import FIT_KEYS, SceneConfig, scene_hash
 from .heldout import Yardstick, draw_contacts, heldout_task
 from .meshing import build_coarse_mesh, mesh_arrays
 from .pipeline import acquire, index_of_rows, vertex_to_quadrature
@@ -74,8 +74,7 @@ def fit_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> dict:
             return {**saved, "reused": True}
 
     f = cfg.fit
-    settings_kw = {k: getattr(f, k) for k in ("metric", "blend", "regularization", "sigma_rho", "sigma_u",
-                                              "grid", "top_k", "transfer_floor", "cv")}
+    settings_kw = {k: getattr(f, k) for k in FIT_KEYS + ("transfer_floor",)}
     t0 = time.perf_counter()
     with ExampleDatabase.open(db_path, "a") as db:
         record = db.object(cfg.scene.name) if cfg.scene.name in db.object_names() else None

@@ -95,6 +95,9 @@ class EnrichResult:
     penetration_before, penetration_after : float or None
         With a ``tool``: the largest depth of an enriched surface vertex inside the tool
         before and after the enriched surface was projected out of it (length).
+    load_scale : float or ndarray of shape (C,)
+        The factor the blended stamp was multiplied by (:meth:`BlendModel.load_scale`; 1 for
+        a model without load scaling, 0 at rest).
     """
 
     offsets: np.ndarray
@@ -110,6 +113,7 @@ class EnrichResult:
     deformation: np.ndarray
     penetration_before: float | None = None
     penetration_after: float | None = None
+    load_scale: object = 1.0
 
 
 class BoundEnricher:
@@ -316,12 +320,13 @@ class BoundEnricher:
             near = np.unique(np.concatenate([self.stamp_neighbours.row(r[5]) for r in per]))
             pen = _push_out_of_sphere(self.surface_points[near] + Us[near], offsets, near, *sphere)
         fields = list(zip(*[r[:-1] for r in per]))
-        weights, frame, rot, rule, point, vertex, inverted, site, deformation = fields
+        weights, frame, rot, rule, point, vertex, inverted, site, deformation, scale = fields
         if single:
             return EnrichResult(offsets, weights[0], frame[0], rot[0], rule[0], point[0], vertex[0], touched,
-                                inverted[0], site[0], deformation[0], *pen)
+                                inverted[0], site[0], deformation[0], *pen, scale[0])
         return EnrichResult(offsets, np.stack(weights), np.stack(frame), np.stack(rot), tuple(rule), np.stack(point),
-                            np.array(vertex), touched, np.array(inverted), np.stack(site), np.stack(deformation), *pen)
+                            np.array(vertex), touched, np.array(inverted), np.stack(site), np.stack(deformation), *pen,
+                            np.array(scale))
 
     def _locate(self, p: np.ndarray):
         """Nearest vertex, projected point, interpolated world site vector and unit normal."""
@@ -441,6 +446,7 @@ class BoundEnricher:
             Rp = mu.R
             inverted = bool(mu.inverted)
         beta = model.weights(s_q, d_q)
+        scale = model.load_scale(beta, d_q)
         if self.rotation_mode != "mls" or Rp is None:
             Rp = np.eye(3)
         # Surface vertices on the stamp.
@@ -450,10 +456,10 @@ class BoundEnricher:
             selected = model.select(beta)
             selected = np.arange(beta.shape[0]) if selected is None else selected
             idx = stamp_offsets(cand, self.surface_points, self.surface_normals, q, B, float(model.stamp_radius),
-                                int(self._G), SAME_SIDE, selected.astype(np.int64, copy=False), beta[selected],
-                                model._nodes, model._maskf, bool(model._partial), np.ascontiguousarray((Rp @ B).T),
-                                offsets)
-            return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
+                                int(self._G), SAME_SIDE, selected.astype(np.int64, copy=False),
+                                beta[selected] * scale, model._nodes, model._maskf, bool(model._partial),
+                                np.ascontiguousarray((Rp @ B).T), offsets)
+            return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, scale, idx)
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
         R = model.stamp_radius
         keep = (np.abs(local) <= R).all(axis=1) & (self.surface_normals[cand] @ B[:, 2] > SAME_SIDE)
@@ -466,11 +472,11 @@ class BoundEnricher:
                 # under the taper W and the interpolated mask share P (docs/METHOD.md §8)
                 psi, share = model.sample(beta, index, weight, coverage=True)
                 taper = border_taper(coords[:, 0], R, self._taper) * border_taper(coords[:, 1], R, self._taper)
-                offsets[idx] += psi @ (Rp @ B).T - (taper * share)[:, None] * Us[idx]
+                offsets[idx] += scale * (psi @ (Rp @ B).T) - (taper * share)[:, None] * Us[idx]
             else:
                 psi = model.sample(beta, index, weight)  # (K, 3) local components
-                offsets[idx] += psi @ (Rp @ B).T
-        return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, idx)
+                offsets[idx] += scale * (psi @ (Rp @ B).T)
+        return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, scale, idx)
 
 
 def _positions_in(sub: Csr, full: Csr, width: int) -> Csr:

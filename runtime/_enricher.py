@@ -191,7 +191,8 @@ class Enricher:
         Returns
         -------
         stamp : ndarray of shape (G, G, 3)
-            Local-frame components on the stamp grid (``stamp_coordinates(R, G)``).
+            Local-frame components on the stamp grid (``stamp_coordinates(R, G)``), times the
+            model's load scale (:meth:`BlendModel.load_scale`).
         coverage : ndarray of shape (G, G), values in [0, 1]
             The weighted share of the contributing examples that cover each node
             (``sample_stamp(stamp, R, coords, mask=coverage)`` is the run-time lookup).
@@ -199,7 +200,9 @@ class Enricher:
         s, d = self.model.check_query(site, deformation)
         if s.ndim != 1:
             raise ValueError(f"site: expected one query of shape ({self.model.site_dim},), got shape {s.shape}")
-        return self.model.blend_stamp(self.model.weights(s, d))
+        beta = self.model.weights(s, d)
+        stamp, coverage = self.model.blend_stamp(beta)
+        return stamp * self.model.load_scale(beta, d), coverage
 
     # ------------------------------------------------------------------ binding
 

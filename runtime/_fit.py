@@ -18,6 +18,7 @@ from ddenrich.database import ExampleDatabase
 from ._errors import NotFittedError, SingularKernelError, StaleModelError, as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS
+from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS
 from ._loo import CV_MODES, _at_least_two, loo_surface
 from ._model import BLENDS, BlendModel, _check_choice, _check_top_k
 from ._spectrum import DEFAULT_MAX_AMPLIFICATION, check_amplification
@@ -92,6 +93,11 @@ class KernelWidths:
         are bounded, and queries between near-duplicate keys (where huge opposite
         coefficients would not cancel) or a top-k blend that keeps only some of them cannot
         explode. None: no guard.
+    load_scaling : {"none", "below", "linear"}, default "none"
+        How the blended detail follows the query's load (:meth:`BlendModel.load_scale`,
+        docs/METHOD.md §7.7); the cross-validation predicts with it.
+    load_scale_max : float, default 1.5
+        The largest factor of "linear".
 
     Attributes
     ----------
@@ -129,7 +135,8 @@ class KernelWidths:
 
     def __init__(self, *, metric="ncc", blend="rbf", regularization=1e-8, sigma_rho=(1e-3, 1e1),
                  sigma_u=(1e-3, 1e1), grid=25, top_k=8, method="rippa", kernel=DEFAULT_KERNEL,
-                 max_amplification=DEFAULT_MAX_AMPLIFICATION, score="runtime", cv="example"):
+                 max_amplification=DEFAULT_MAX_AMPLIFICATION, score="runtime", cv="example", load_scaling="none",
+                 load_scale_max=DEFAULT_LOAD_SCALE_MAX):
         self.metric = metric
         self.blend = blend
         self.regularization = regularization
@@ -142,12 +149,14 @@ class KernelWidths:
         self.max_amplification = max_amplification
         self.score = score
         self.cv = cv
+        self.load_scaling = load_scaling
+        self.load_scale_max = load_scale_max
 
     def get_params(self) -> dict:
         """The constructor's keyword arguments (scikit-learn style)."""
         return {k: getattr(self, k) for k in ("metric", "blend", "regularization", "sigma_rho", "sigma_u",
                                               "grid", "top_k", "method", "kernel", "max_amplification",
-                                              "score", "cv")}
+                                              "score", "cv", "load_scaling", "load_scale_max")}
 
     def __repr__(self) -> str:
         return f"KernelWidths({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
@@ -159,6 +168,7 @@ class KernelWidths:
         _check_choice(self.kernel, KERNELS, "kernel")
         _check_choice(self.score, SCORES, "score")
         _check_choice(self.cv, CV_MODES, "cv")
+        _check_choice(self.load_scaling, LOAD_SCALINGS, "load_scaling")
         lam = as_positive_float(self.regularization, "regularization", allow_zero=True)
         if isinstance(self.grid, (bool, np.bool_)) or not isinstance(self.grid, (int, np.integer)) or self.grid < 1:
             raise ValueError(f"grid: expected an integer >= 1, got {self.grid!r}")
@@ -256,7 +266,8 @@ class KernelWidths:
         bound = params["bound"] if self.blend == "rbf" else None
         surface = loo_surface(examples, grid_rho, grid_u, blend=self.blend, metric=self.metric,
                               regularization=params["lam"], method=self.method, kernel=self.kernel,
-                              max_amplification=bound, top_k=params["top_k"], cv=self.cv)
+                              max_amplification=bound, top_k=params["top_k"], cv=self.cv,
+                              load_scaling=self.load_scaling, load_scale_max=self.load_scale_max)
         errors = surface["errors"]
         scores = errors + surface["truncation"] if self.score == "runtime" else errors
         finite = np.isfinite(scores)
@@ -275,7 +286,8 @@ class KernelWidths:
         self.regularization_ = float(self.regularization_grid_[a, b])
         # Fold with the lambda the cross-validation used at the chosen point (the guard's).
         model = BlendModel.fit(examples, self.sigma_rho_, self.sigma_u_, blend=self.blend, metric=self.metric,
-                               regularization=self.regularization_, top_k=params["top_k"], kernel=self.kernel)
+                               regularization=self.regularization_, top_k=params["top_k"], kernel=self.kernel,
+                               load_scaling=self.load_scaling, load_scale_max=self.load_scale_max)
         self.amplification_ = float(model.info.get("amplification", 1.0))
         self.top_k_error_ = _truncation_error(model, examples)
         self.n_examples_ = examples.n
@@ -297,9 +309,7 @@ class KernelWidths:
                  "amplification_grid": np.where(np.isfinite(self.amplification_grid_), self.amplification_grid_, -1.0),
                  "amplification_requested_grid": np.where(np.isfinite(self.amplification_requested_grid_),
                                                           self.amplification_requested_grid_, -1.0)}
-        self.model_ = BlendModel(model.keys, model.coefficients, model.masks, model.stamp_radius, model.sigma_rho,
-                                 model.sigma_u, model.blend, model.regularization, model.top_k, model.example_keys,
-                                 model.h, model.site_order, model.deformation_order, model.descriptor, info, extra)
+        self.model_ = model.with_settings(info=info, extra=extra)
         return self
 
     def _check_fitted(self):

@@ -39,6 +39,7 @@ import numpy as np
 from ._errors import EmptyExampleSetError, SingularKernelError, as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights, normalized, width_coefficient
+from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS, loo_load_scales, scale_limit
 from ._model import BLENDS, TIE_TOLERANCE, BlendModel, _check_choice
 from ._spectrum import KernelSpectrum, check_amplification, compress_rows, stable_regularization, stamp_scale
 
@@ -164,8 +165,15 @@ class Holdout:
 
 
 def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None, top_k: int | None = None,
-                     holdout: Holdout | None = None):
+                     holdout: Holdout | None = None, scaling: tuple | None = None):
     """B with ``LOO residuals = B Psi`` (rbf: Rippa; shepard: I - W), or None if singular.
+
+    scaling : (norms (N,), s_max) or None
+        The load scaling (:mod:`ddenrich.runtime._load`): each held-out prediction P_i is
+        multiplied by ``s_i = clip(|mu_i| / m_i, 0, s_max)``, m_i the mean |mu_j| of the
+        examples it is predicted from, weighted by the row of the kernel that predicts it
+        (shepard: W; rbf: Phi without the held-out entries), so ``B = I - diag(s) (I - B0)``;
+        the truncation term is scaled by the s of the examples' own full rows.
 
     holdout with groups: hold out every example of the held-out one's group
     (leave-one-point-out): shepard drops the group's weights from W's row; rbf uses the block
@@ -196,9 +204,14 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
             np.fill_diagonal(logphi, -np.inf)  # N >= 2: every row keeps a finite entry
         else:  # >= 2 groups: every row keeps a finite entry
             logphi[holdout.mask] = -np.inf
-        W = -normalized(logphi)
-        W[np.diag_indices(n)] += 1.0
-        return W, lam, 1.0, 1.0, T  # I - W
+        W = normalized(logphi)
+        if scaling is not None:
+            s = loo_load_scales(W, *scaling)
+            W *= s[:, None]
+            T = None if T is None else T * loo_load_scales(phi, *scaling)[:, None]
+        B = -W
+        B[np.diag_indices(n)] += 1.0
+        return B, lam, 1.0, 1.0, T  # I - W
     phi = np.exp(logphi)
     spectrum = KernelSpectrum(phi)
     amp = requested = float("nan")
@@ -214,16 +227,23 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
     M = truncation_matrix(phi, top_k)
     T = None if M is None else M @ Ainv
     if holdout is None or holdout.mask is None:
-        return Ainv / d[:, None], lam, amp, requested, T
-    B = np.empty_like(Ainv)
-    for members in holdout.members:
-        block = Ainv[np.ix_(members, members)]
-        try:
-            B[members] = np.linalg.solve(block, Ainv[members])
-        except np.linalg.LinAlgError:
+        B = Ainv / d[:, None]
+    else:
+        B = np.empty_like(Ainv)
+        for members in holdout.members:
+            block = Ainv[np.ix_(members, members)]
+            try:
+                B[members] = np.linalg.solve(block, Ainv[members])
+            except np.linalg.LinAlgError:
+                return None, lam, float("inf"), float("inf"), None
+        if not np.isfinite(B).all():
             return None, lam, float("inf"), float("inf"), None
-    if not np.isfinite(B).all():
-        return None, lam, float("inf"), float("inf"), None
+    if scaling is not None:
+        rows = phi.copy()
+        rows[np.eye(n, dtype=bool) if holdout is None or holdout.mask is None else holdout.mask] = 0.0
+        s = loo_load_scales(rows, *scaling)
+        B = np.eye(n) - s[:, None] * (np.eye(n) - B)
+        T = None if T is None else T * loo_load_scales(phi, *scaling)[:, None]
     return B, lam, amp, requested, T
 
 
@@ -250,7 +270,8 @@ def holdout_for(examples: ExampleSet, cv: str) -> Holdout:
 def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
                   metric: str = "ncc", regularization: float = 1e-8, method: str = "rippa",
                   kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None,
-                  cv: str = "example") -> np.ndarray:
+                  cv: str = "example", load_scaling: str = "none",
+                  load_scale_max: float = DEFAULT_LOAD_SCALE_MAX) -> np.ndarray:
     """Leave-one-out residual stamps ``Psi_i - Psi^(-i)(key_i)`` (masked).
 
     Parameters
@@ -270,6 +291,8 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     cv : {"example", "point"}, default "example"
         Hold out one example, or every example of its acquisition point
         (``examples.groups``; :func:`holdout_for`).
+    load_scaling, load_scale_max
+        The run-time load scaling of the prediction (:meth:`BlendModel.load_scale`).
 
     Returns
     -------
@@ -290,8 +313,9 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     Y = examples.stamps.reshape(n, -1)
     keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
+    scaling = _scaling(keys, load_scaling, load_scale_max)
     B, lam, _, _, _ = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u), blend,
-                                    lam, guard, holdout=holdout)
+                                       lam, guard, holdout=holdout, scaling=scaling)
     if method == "rippa":
         if B is None:
             raise SingularKernelError(f"regularization: Phi + lambda I is singular at sigma_rho={sigma_rho:g}, "
@@ -302,15 +326,18 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
         for i in range(n):
             rest = holdout.rest(i, n)
             model = BlendModel.fit(examples.subset(rest), sigma_rho, sigma_u, blend=blend, metric=metric,
-                                   regularization=lam, top_k=None, kernel=kernel)
+                                   regularization=lam, top_k=None, kernel=kernel, load_scaling=load_scaling,
+                                   load_scale_max=load_scale_max)
             beta = model.weights(examples.site[i], examples.deformation[i])
-            E[i] = examples.stamps[i] - model.blend_stamp(beta)[0]
+            scale = model.load_scale(beta, examples.deformation[i])
+            E[i] = examples.stamps[i] - scale * model.blend_stamp(beta)[0]
     return np.where(examples.masks[..., None], E, 0.0)
 
 
 def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
                regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
-               max_amplification: float | None = None, cv: str = "example") -> np.ndarray:
+               max_amplification: float | None = None, cv: str = "example", load_scaling: str = "none",
+               load_scale_max: float = DEFAULT_LOAD_SCALE_MAX) -> np.ndarray:
     """The masked leave-one-out RMS stamp error on a grid of kernel widths.
 
     Parameters
@@ -319,7 +346,7 @@ def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", me
         N >= 2 examples.
     grid_rho : array_like of shape (A,)
     grid_u : array_like of shape (B,)
-    blend, metric, regularization, method, kernel, max_amplification, cv
+    blend, metric, regularization, method, kernel, max_amplification, cv, load_scaling, load_scale_max
         As in :func:`loo_residuals` (the guard acts per grid point).
 
     Returns
@@ -329,12 +356,14 @@ def loo_errors(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", me
         singular (never NaN).
     """
     return loo_surface(examples, grid_rho, grid_u, blend=blend, metric=metric, regularization=regularization,
-                       method=method, kernel=kernel, max_amplification=max_amplification, cv=cv)["errors"]
+                       method=method, kernel=kernel, max_amplification=max_amplification, cv=cv,
+                       load_scaling=load_scaling, load_scale_max=load_scale_max)["errors"]
 
 
 def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", metric: str = "ncc",
                 regularization: float = 1e-8, method: str = "rippa", kernel: str = DEFAULT_KERNEL,
-                max_amplification: float | None = None, top_k: int | None = None, cv: str = "example") -> dict:
+                max_amplification: float | None = None, top_k: int | None = None, cv: str = "example",
+                load_scaling: str = "none", load_scale_max: float = DEFAULT_LOAD_SCALE_MAX) -> dict:
     """:func:`loo_errors` with the stability guard's record per grid point.
 
     top_k : int or None
@@ -365,6 +394,7 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
            "truncation": np.zeros(shape)}
     keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
+    scaling = _scaling(keys, load_scaling, load_scale_max)
     guard = _Guard(examples.stamps, bound) if blend == "rbf" else None
     counts = examples.masks.sum()
     with _small_matrix_blas(examples.n):
@@ -374,7 +404,7 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
             for b, su in enumerate(grid_u):
                 B, used, amp, requested, T = _residual_matrix(drho2, du2, width_coefficient(sr),
                                                               width_coefficient(su), blend, lam, guard, top_k,
-                                                              holdout)
+                                                              holdout, scaling)
                 out["regularization"][a, b] = used
                 out["amplification"][a, b] = amp
                 out["amplification_requested"][a, b] = requested
@@ -388,12 +418,20 @@ def loo_surface(examples: ExampleSet, grid_rho, grid_u, *, blend: str = "rbf", m
                 else:
                     try:
                         E = loo_residuals(examples, sr, su, blend=blend, metric=metric, regularization=used,
-                                          method="brute", kernel=kernel, cv=cv)
+                                          method="brute", kernel=kernel, cv=cv, load_scaling=load_scaling,
+                                          load_scale_max=load_scale_max)
                     except SingularKernelError:
                         continue
                     v = np.sqrt((E * E).sum() / counts) if counts else 0.0
                 out["errors"][a, b] = v if np.isfinite(v) else np.inf
     return out
+
+
+def _scaling(keys: ExampleKeys, mode: str, scale_max: float) -> tuple | None:
+    """(norms, s_max) of the load scaling for :func:`_residual_matrix`, None for "none"."""
+    _check_choice(mode, LOAD_SCALINGS, "load_scaling")
+    limit = scale_limit(mode, scale_max)
+    return None if limit is None else (keys.dkeys.norm, limit)
 
 
 def _small_matrix_blas(n: int):

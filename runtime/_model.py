@@ -38,6 +38,7 @@ stability guard that raises lambda are :mod:`ddenrich.runtime._spectrum`; the st
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -62,6 +63,7 @@ from ._kernel import (
     normalized,
     width_coefficient,
 )
+from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS, load_scale, scale_limit
 from ._spectrum import check_amplification, solve_symmetric
 
 __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT"]
@@ -110,6 +112,11 @@ class BlendModel:
         Fit diagnostics (condition number, LOO error, ...); stored as attrs.
     extra : dict of str to ndarray
         Extra arrays stored with the model (the LOO error surface and its grids).
+    load_scaling : {"none", "below", "linear"}
+        How the blended stamp follows the query's load (:meth:`load_scale`,
+        :mod:`ddenrich.runtime._load`); "none" is the plain blend.
+    load_scale_max : float
+        The largest factor of "linear" (>= 1).
     """
 
     keys: ExampleKeys
@@ -128,8 +135,13 @@ class BlendModel:
     descriptor: dict = field(default_factory=lambda: dict(DESCRIPTOR_DEFAULTS))
     info: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    load_scaling: str = "none"
+    load_scale_max: float = DEFAULT_LOAD_SCALE_MAX
 
     def __post_init__(self):
+        _check_choice(self.load_scaling, LOAD_SCALINGS, "load_scaling")
+        object.__setattr__(self, "load_scale_max", _check_scale_max(self.load_scale_max))
+        object.__setattr__(self, "_load_limit", scale_limit(self.load_scaling, self.load_scale_max))
         # Derived, for the hot path: 1/(2 sigma^2) and the flat coefficient views.
         object.__setattr__(self, "_a_rho", width_coefficient(self.sigma_rho))
         object.__setattr__(self, "_a_u", width_coefficient(self.sigma_u))
@@ -170,7 +182,8 @@ class BlendModel:
     @classmethod
     def fit(cls, examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
             metric: str = "ncc", regularization: float = 1e-8, top_k: int | None = 8,
-            kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None) -> "BlendModel":
+            kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None, load_scaling: str = "none",
+            load_scale_max: float = DEFAULT_LOAD_SCALE_MAX) -> "BlendModel":
         """Fold the coefficient stamps for fixed kernel widths.
 
         Parameters
@@ -191,6 +204,10 @@ class BlendModel:
             rbf: raise lambda (:func:`stable_regularization`) until the largest coefficient
             stamp is at most this many times the largest example stamp. None: use lambda as
             given. ``KernelWidths`` passes its bound (default 100).
+        load_scaling : {"none", "below", "linear"}, default "none"
+            How the blend follows the query's load (:meth:`load_scale`).
+        load_scale_max : float, default 1.5
+            s_max of "linear" (>= 1).
 
         Raises
         ------
@@ -210,6 +227,8 @@ class BlendModel:
         _check_choice(blend, BLENDS, "blend")
         _check_choice(metric, METRICS, "metric")
         _check_choice(kernel, KERNELS, "kernel")
+        _check_choice(load_scaling, LOAD_SCALINGS, "load_scaling")
+        load_scale_max = _check_scale_max(load_scale_max)
         lam = as_positive_float(regularization, "regularization", allow_zero=True)
         bound = check_amplification(max_amplification)
         top_k = _check_top_k(top_k)
@@ -221,7 +240,12 @@ class BlendModel:
         info["regularization"] = lam
         return cls(keys, np.ascontiguousarray(coefficients), examples.masks.copy(), examples.stamp_radius,
                    sigma_rho, sigma_u, blend, lam, top_k, tuple(examples.keys), examples.h,
-                   examples.site_order, examples.deformation_order, dict(examples.descriptor), info, extra)
+                   examples.site_order, examples.deformation_order, dict(examples.descriptor), info, extra,
+                   load_scaling, load_scale_max)
+
+    def with_settings(self, **changes) -> "BlendModel":
+        """A copy with some fields replaced (``dataclasses.replace``), e.g. ``top_k=None``."""
+        return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ sizes
 
@@ -417,6 +441,27 @@ class BlendModel:
             return (beta >= threshold * (1.0 - TIE_TOLERANCE)).nonzero()[0]
         return np.argpartition(beta, n - k)[n - k:]
 
+    def load_scale(self, beta: np.ndarray, deformation: np.ndarray) -> float:
+        """The factor s(q) the blended stamp of a query is multiplied by (``load_scaling``).
+
+        ``s = clip(|mu_q| / m, 0, s_max)`` with ``m`` the mean ``|mu_j|`` of the examples
+        :meth:`select` keeps, weighted by ``|beta_j|`` (:func:`ddenrich.runtime._load.load_scale`):
+        1 for "none", 0 for a query at rest, continuous in the query.
+
+        Parameters
+        ----------
+        beta : ndarray of shape (N,)
+            :meth:`weights` of the query.
+        deformation : ndarray of shape (D_u,)
+            The query's deformation vector (any frame: only its norm enters).
+        """
+        if self._load_limit is None:
+            return 1.0
+        idx = self.select(beta)
+        norms = self.keys.dkeys.norm
+        b, n = (beta, norms) if idx is None else (beta[idx], norms[idx])
+        return load_scale(float(np.sqrt(deformation @ deformation)), b, n, self._load_limit)
+
     def blend_stamp(self, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The blended stamp ``sum_j beta_j C_j`` over :meth:`select` and its coverage.
 
@@ -526,6 +571,8 @@ class BlendModel:
             "descriptor": dict(self.descriptor),
             "example_keys": list(self.example_keys),
             "info": _jsonable(self.info),
+            "load_scaling": self.load_scaling,
+            "load_scale_max": self.load_scale_max,
         }
 
     def to_arrays(self) -> dict:
@@ -574,7 +621,10 @@ class BlendModel:
                        tuple(attrs.get("example_keys", [f"ex{i:04d}" for i in range(n)])),
                        None if attrs.get("h") is None else float(attrs["h"]), int(attrs["site_order"]),
                        int(attrs["deformation_order"]), {**DESCRIPTOR_DEFAULTS, **attrs.get("descriptor", {})},
-                       dict(attrs.get("info", {})), extra)
+                       dict(attrs.get("info", {})), extra,
+                       # models stored before the load scaling blend plainly
+                       str(attrs.get("load_scaling", "none")),
+                       float(attrs.get("load_scale_max", DEFAULT_LOAD_SCALE_MAX)))
             if fmt == 1:
                 warnings.warn(f"{where}: a format-1 model, folded with eq. (15) as printed (kernel 'paper') and "
                               f"without the stability guard, so its coefficient stamps may be unbounded; refit it "
@@ -590,6 +640,13 @@ def _check_choice(value, choices, name):
     if value not in choices:
         raise ValueError(f"{name}: expected one of {list(choices)}, got {value!r}")
     return value
+
+def _check_scale_max(value) -> float:
+    v = as_positive_float(value, "load_scale_max")
+    if not 1.0 <= v < 1e6:
+        raise ValueError(f"load_scale_max: expected a factor in [1, 1e6), got {value!r}")
+    return v
+
 
 def _check_top_k(top_k):
     if top_k is None:

@@ -19,7 +19,7 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import KernelWidths
 
 from ..cli import UsageError
-from ..config import load_scene
+from ..config import FIT_KEYS, load_scene
 from ..render import plot_error_surface
 from ..sites import apply_transfer_floor
 
@@ -33,7 +33,7 @@ DESCRIPTION = (
 )
 
 #: [fit] keys of the scene config and the KernelWidths keywords they set.
-_FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k", "cv")
+_FIT_KEYS = FIT_KEYS
 
 
 def _number(kind, test, expected: str):
@@ -65,6 +65,8 @@ def add_args(parser) -> None:
                         help="run-time blend over the k largest weights")
     parser.add_argument("--cv", choices=("example", "point"),
                         help="hold out one example or every example of its acquisition point (default: [fit].cv)")
+    parser.add_argument("--load-scaling", choices=("none", "below", "linear"),
+                        help="how the blended detail follows the load (default: [fit].load_scaling; docs/METHOD.md §7.7)")
     parser.add_argument("--no-transfer-floor", action="store_true",
                         help="let sigma_rho go below the regions' site spread ([fit].transfer_floor = false)")
     parser.add_argument("--brute-force", action="store_true", help="refit N times per grid point instead of Rippa's formula (a check)")
@@ -101,7 +103,7 @@ def _settings(args) -> tuple[Path, dict, bool]:
             raise UsageError(f"{option}: expected MIN <= MAX, got {value[0]:g} {value[1]:g}")
     for key, value in (("metric", args.metric), ("blend", args.blend), ("regularization", args.regularization),
                        ("sigma_rho", args.sigma_rho), ("sigma_u", args.sigma_u), ("grid", args.grid),
-                       ("top_k", args.top_k), ("cv", args.cv)):
+                       ("top_k", args.top_k), ("cv", args.cv), ("load_scaling", args.load_scaling)):
         if value is not None:
             fit[key] = tuple(value) if isinstance(value, list) else value
     for key, value in (("kernel", getattr(args, "kernel", None)), ("score", getattr(args, "score", None)),

@@ -231,12 +231,25 @@ def _reference_frame(model, bound, slab, p, u):
     s_q, d_q = site.in_frame(B).vector, mu.in_frame(B).vector
     beta = model.weights(s_q[None], d_q[None])[0]
     stamp, coverage = model.blend_stamp(beta)
+    stamp = stamp * _reference_load_scale(model, beta, d_q)
     local = (P - q) @ B
     R = model.stamp_radius
     keep = (np.abs(local) <= R).all(axis=1) & (N @ B[:, 2] > 1e-6)
     offsets = np.zeros_like(P)
     offsets[keep] = sample_stamp(stamp, R, local[keep, :2], mask=coverage) @ (mu.R @ B).T
     return offsets, beta, B, mu.R, q
+
+
+def _reference_load_scale(model, beta, d_q):
+    """docs/METHOD.md §7.7 written out: |mu_q| over the |beta|-weighted mean |mu_j| of the
+    selected examples, clipped to [0, s_max] (1 without scaling)."""
+    if model.load_scaling == "none":
+        return 1.0
+    idx = model.select(beta)
+    idx = np.arange(model.n) if idx is None else idx
+    b = np.abs(beta[idx])
+    m = b @ np.linalg.norm(model.keys.deformation[idx], axis=1) / b.sum()
+    return min(np.linalg.norm(d_q) / m, 1.0 if model.load_scaling == "below" else model.load_scale_max)
 
 
 @pytest.fixture(params=[False, True], ids=["numpy", "compiled"])
@@ -249,7 +262,8 @@ def path(request):
 
 
 @pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
-def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric, path):
+@pytest.mark.parametrize("load_scaling", ["none", "below", "linear"])
+def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric, load_scaling, path):
     """A whole frame (contacts on and just off the surface, dents with drags) equals the
     reference assembled from the batch functions to 1e-12 (offsets relative to their
     largest), with top-k and with partial masks; on the numpy and the compiled path."""
@@ -259,7 +273,7 @@ def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric,
     ex = ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps * masks[..., None], masks,
                                 stamp_radius=ex.stamp_radius, h=ex.h, site_order=ex.site_order,
                                 deformation_order=ex.deformation_order)
-    model = BlendModel.fit(ex, 0.05, 0.5, metric=metric, regularization=1e-6, top_k=5)
+    model = BlendModel.fit(ex, 0.05, 0.5, metric=metric, regularization=1e-6, top_k=5, load_scaling=load_scaling)
     bound = Enricher(model).bind(slab.points, slab.volumes, slab.surface_points, slab.surface_normals,
                                  slab.surface_triangles)
     for trial in range(10):
