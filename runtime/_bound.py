@@ -445,8 +445,7 @@ class BoundEnricher:
             d_q = mu.in_frame(B).vector
             Rp = mu.R
             inverted = bool(mu.inverted)
-        beta = model.weights(s_q, d_q)
-        scale = model.load_scale(beta, d_q)
+        beta, scale = model.scaled_weights(s_q, d_q)
         if self.rotation_mode != "mls" or Rp is None:
             Rp = np.eye(3)
         # Surface vertices on the stamp.

@@ -200,9 +200,9 @@ class Enricher:
         s, d = self.model.check_query(site, deformation)
         if s.ndim != 1:
             raise ValueError(f"site: expected one query of shape ({self.model.site_dim},), got shape {s.shape}")
-        beta = self.model.weights(s, d)
+        beta, scale = self.model.scaled_weights(s, d)
         stamp, coverage = self.model.blend_stamp(beta)
-        return stamp * self.model.load_scale(beta, d), coverage
+        return stamp * scale, coverage
 
     # ------------------------------------------------------------------ binding
 

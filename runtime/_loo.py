@@ -323,13 +323,14 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
         E = (B @ Y).reshape(examples.stamps.shape)
     else:
         E = np.empty_like(examples.stamps)
+        moving = keys.dkeys.norm[~keys.dkeys.small]  # the whole set's load floor, as the closed form's
+        floor = float(moving.min()) if moving.size else 0.0
         for i in range(n):
             rest = holdout.rest(i, n)
             model = BlendModel.fit(examples.subset(rest), sigma_rho, sigma_u, blend=blend, metric=metric,
                                    regularization=lam, top_k=None, kernel=kernel, load_scaling=load_scaling,
-                                   load_scale_max=load_scale_max)
-            beta = model.weights(examples.site[i], examples.deformation[i])
-            scale = model.load_scale(beta, examples.deformation[i])
+                                   load_scale_max=load_scale_max, load_floor=floor)
+            beta, scale = model.scaled_weights(examples.site[i], examples.deformation[i])
             E[i] = examples.stamps[i] - scale * model.blend_stamp(beta)[0]
     return np.where(examples.masks[..., None], E, 0.0)
 

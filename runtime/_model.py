@@ -117,6 +117,10 @@ class BlendModel:
         :mod:`ddenrich.runtime._load`); "none" is the plain blend.
     load_scale_max : float
         The largest factor of "linear" (>= 1).
+    load_floor : float or None
+        The smallest |mu_j| of the examples not at rest (None: computed from the keys). Below
+        it a query's weights are those of its deformation rescaled to this amplitude
+        (:meth:`scaled_weights`).
     """
 
     keys: ExampleKeys
@@ -137,11 +141,17 @@ class BlendModel:
     extra: dict = field(default_factory=dict)
     load_scaling: str = "none"
     load_scale_max: float = DEFAULT_LOAD_SCALE_MAX
+    load_floor: float | None = None
 
     def __post_init__(self):
         _check_choice(self.load_scaling, LOAD_SCALINGS, "load_scaling")
         object.__setattr__(self, "load_scale_max", _check_scale_max(self.load_scale_max))
         object.__setattr__(self, "_load_limit", scale_limit(self.load_scaling, self.load_scale_max))
+        if self.load_floor is None:
+            moving = self.keys.dkeys.norm[~self.keys.dkeys.small]
+            object.__setattr__(self, "load_floor", float(moving.min()) if moving.size else 0.0)
+        elif not (math.isfinite(self.load_floor) and self.load_floor >= 0):
+            raise ValueError(f"load_floor: expected a finite amplitude >= 0, got {self.load_floor!r}")
         # Derived, for the hot path: 1/(2 sigma^2) and the flat coefficient views.
         object.__setattr__(self, "_a_rho", width_coefficient(self.sigma_rho))
         object.__setattr__(self, "_a_u", width_coefficient(self.sigma_u))
@@ -183,7 +193,7 @@ class BlendModel:
     def fit(cls, examples: ExampleSet, sigma_rho: float, sigma_u: float, *, blend: str = "rbf",
             metric: str = "ncc", regularization: float = 1e-8, top_k: int | None = 8,
             kernel: str = DEFAULT_KERNEL, max_amplification: float | None = None, load_scaling: str = "none",
-            load_scale_max: float = DEFAULT_LOAD_SCALE_MAX) -> "BlendModel":
+            load_scale_max: float = DEFAULT_LOAD_SCALE_MAX, load_floor: float | None = None) -> "BlendModel":
         """Fold the coefficient stamps for fixed kernel widths.
 
         Parameters
@@ -208,6 +218,10 @@ class BlendModel:
             How the blend follows the query's load (:meth:`load_scale`).
         load_scale_max : float, default 1.5
             s_max of "linear" (>= 1).
+        load_floor : float, optional
+            The amplitude below which query weights are frozen (:meth:`scaled_weights`);
+            default the smallest |mu_j| of these examples not at rest (a cross-validation
+            refit passes the whole set's).
 
         Raises
         ------
@@ -241,7 +255,7 @@ class BlendModel:
         return cls(keys, np.ascontiguousarray(coefficients), examples.masks.copy(), examples.stamp_radius,
                    sigma_rho, sigma_u, blend, lam, top_k, tuple(examples.keys), examples.h,
                    examples.site_order, examples.deformation_order, dict(examples.descriptor), info, extra,
-                   load_scaling, load_scale_max)
+                   load_scaling, load_scale_max, load_floor)
 
     def with_settings(self, **changes) -> "BlendModel":
         """A copy with some fields replaced (``dataclasses.replace``), e.g. ``top_k=None``."""
@@ -441,6 +455,28 @@ class BlendModel:
             return (beta >= threshold * (1.0 - TIE_TOLERANCE)).nonzero()[0]
         return np.argpartition(beta, n - k)[n - k:]
 
+    def scaled_weights(self, site: np.ndarray, deformation: np.ndarray) -> tuple[np.ndarray, float]:
+        """``(beta, s)`` of one query: its blend weights and :meth:`load_scale`.
+
+        With load scaling, a query whose amplitude ``a = |mu_q|`` is below ``load_floor`` (the
+        smallest amplitude of the examples) is weighed as its deformation rescaled to that
+        amplitude (the same shape; only the magnitude term of the kernel sees the change),
+        so below the examples the blend keeps its stamps and ``s`` shrinks linearly with
+        ``a`` to 0 at rest. Without the freeze the magnitude term would hand a shallow
+        query to whichever example is smallest anywhere, whatever its site, and the detail
+        would grow faster than the load at first touch. Without load scaling this is
+        :meth:`query_weights` and 1.
+        """
+        if self._load_limit is None:
+            return self.query_weights(site, deformation), 1.0
+        d = np.asarray(deformation, dtype=np.float64)
+        a = float(np.sqrt(d @ d)) if d.ndim == 1 else float("nan")
+        if 0.0 < a < self.load_floor:
+            beta = self.query_weights(site, d * (self.load_floor / a))
+        else:
+            beta = self.query_weights(site, deformation)
+        return beta, self.load_scale(beta, d)
+
     def load_scale(self, beta: np.ndarray, deformation: np.ndarray) -> float:
         """The factor s(q) the blended stamp of a query is multiplied by (``load_scaling``).
 
@@ -573,6 +609,7 @@ class BlendModel:
             "info": _jsonable(self.info),
             "load_scaling": self.load_scaling,
             "load_scale_max": self.load_scale_max,
+            "load_floor": self.load_floor,
         }
 
     def to_arrays(self) -> dict:
@@ -624,7 +661,8 @@ class BlendModel:
                        dict(attrs.get("info", {})), extra,
                        # models stored before the load scaling blend plainly
                        str(attrs.get("load_scaling", "none")),
-                       float(attrs.get("load_scale_max", DEFAULT_LOAD_SCALE_MAX)))
+                       float(attrs.get("load_scale_max", DEFAULT_LOAD_SCALE_MAX)),
+                       None if attrs.get("load_floor") is None else float(attrs["load_floor"]))
             if fmt == 1:
                 warnings.warn(f"{where}: a format-1 model, folded with eq. (15) as printed (kernel 'paper') and "
                               f"without the stability guard, so its coefficient stamps may be unbounded; refit it "

@@ -86,7 +86,7 @@ def scene(tmp_path_factory):
 
 
 def build_scene(tmp):
-    """(model of 12 synthetic examples on the acquisition mesh, the foreign Object)."""
+    """(model of 12 synthetic examples on the acquisition mesh, the foreign Object, the examples)."""
     from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
     from ddenrich.runtime import BlendModel, ExampleSet
 
@@ -107,7 +107,7 @@ def build_scene(tmp):
     d_rho = np.median(np.linalg.norm(ex.site[:, None] - ex.site[None], axis=-1))
     model = BlendModel.fit(ex, d_rho, 0.5, metric="ncc+magnitude", regularization=1e-6, top_k=None)
     foreign = Object(pillow(tmp, 0.016))
-    return model, foreign
+    return model, foreign, ex
 
 
 def slide(foreign, bound, path, depth, results=None, drag=0.0):
@@ -138,7 +138,7 @@ def test_a_contact_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuo
     """A press, and a press dragged 1 cm along the path (the drag rule then sets the frame)."""
     from ddenrich.runtime import Enricher
 
-    model, foreign = scene
+    model, foreign, _ = scene
     bound = Enricher(model).bind(foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals,
                                  foreign.surf.triangles)
     results = []
@@ -163,7 +163,7 @@ def test_the_switching_frame_rule_flickers_on_the_same_slide(scene):
     examples keep their blended frames: only the run-time rule differs)."""
     from ddenrich.runtime import BlendModel, Enricher
 
-    model, foreign = scene
+    model, foreign, _ = scene
     switching = BlendModel(model.keys, model.coefficients, model.masks, model.stamp_radius, model.sigma_rho,
                            model.sigma_u, model.blend, model.regularization, model.top_k, model.example_keys,
                            model.h, model.site_order, model.deformation_order,
@@ -173,3 +173,39 @@ def test_the_switching_frame_rule_flickers_on_the_same_slide(scene):
     offsets, _ = slide(foreign, bound, path_over_the_fillet(0.01 * R_STAMP)[:200], 0.015)
     largest = np.linalg.norm(offsets, axis=2).max()
     assert np.linalg.norm(np.diff(offsets, axis=0), axis=2).max() / largest > 0.5
+
+
+def ramp(foreign, bound, p, largest_depth, step=0.0005):
+    """A press at ``p`` from 0 to ``largest_depth`` and back to 0, ``step`` a frame: the
+    offsets of every frame (F, S, 3)."""
+    up = np.arange(0.0, largest_depth + 0.5 * step, step)
+    out = []
+    for depth in np.concatenate([up, up[-2::-1]]):
+        q, _, u_q, u_s, motion = foreign.press(p, depth)
+        out.append(bound.enrich(q, u_q, surface_displacement=u_s, motion=motion).offsets.copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("where", [[0.031, -0.012, 0.1], [0.128, 0.005, 0.095]], ids=["top", "fillet"])
+def test_a_press_ramped_from_rest_and_released_starts_and_ends_at_zero(scene, where):
+    """The load scaling (docs/METHOD.md §7.7) on the foreign mesh: a press 0 -> 2 cm -> 0,
+    0.5 mm a frame. At rest the offsets are 0 (<= 1 % of the largest), no frame changes them
+    by more than 0.1 of the largest, and the release retraces the press (the runtime is
+    stateless in the load). The plain blend shows the pop the scaling removes: at rest it
+    already adds the shallowest example's detail."""
+    from ddenrich.runtime import BlendModel, Enricher
+
+    model, foreign, ex = scene
+    model = BlendModel.fit(ex, model.sigma_rho, model.sigma_u, blend="shepard", metric="ncc+magnitude", top_k=None)
+    scaled = model.with_settings(load_scaling="below")
+    args = (foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals, foreign.surf.triangles)
+    offsets = ramp(foreign, Enricher(scaled).bind(*args), np.array(where), 0.02)
+    size = np.linalg.norm(offsets, axis=2).max(axis=1)
+    largest = size.max()
+    assert largest > 0
+    assert size[0] <= 0.01 * largest and size[-1] <= 0.01 * largest
+    change = np.linalg.norm(np.diff(offsets, axis=0), axis=2).max(axis=1) / largest
+    assert change.max() <= 0.1, f"frame {int(np.argmax(change))}: {change.max():.3f} of the largest offset"
+    np.testing.assert_allclose(offsets[::-1], offsets, rtol=0, atol=1e-12 * largest)
+    plain = ramp(foreign, Enricher(model).bind(*args), np.array(where), 0.02)
+    assert np.linalg.norm(plain[0], axis=1).max() > 0.2 * largest

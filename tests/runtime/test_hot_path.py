@@ -229,7 +229,9 @@ def _reference_frame(model, bound, slab, p, u):
     site = SiteDescriptor.from_vector(site_vec, model.site_order, model.h)
     B = stamping_frame(n, site, mu)
     s_q, d_q = site.in_frame(B).vector, mu.in_frame(B).vector
-    beta = model.weights(s_q[None], d_q[None])[0]
+    a = np.linalg.norm(d_q)
+    weighed = d_q * (model.load_floor / a) if model.load_scaling != "none" and 0 < a < model.load_floor else d_q
+    beta = model.weights(s_q[None], weighed[None])[0]
     stamp, coverage = model.blend_stamp(beta)
     stamp = stamp * _reference_load_scale(model, beta, d_q)
     local = (P - q) @ B
@@ -242,7 +244,8 @@ def _reference_frame(model, bound, slab, p, u):
 
 def _reference_load_scale(model, beta, d_q):
     """docs/METHOD.md §7.7 written out: |mu_q| over the |beta|-weighted mean |mu_j| of the
-    selected examples, clipped to [0, s_max] (1 without scaling)."""
+    selected examples, clipped to [0, s_max] (1 without scaling); beta of the query weighed
+    at the load floor when it lies below."""
     if model.load_scaling == "none":
         return 1.0
     idx = model.select(beta)

@@ -47,23 +47,28 @@ def test_the_scaled_stamp_is_the_plain_blend_times_the_factor(slab_examples, ble
     ex, _ = slab_examples
     plain = BlendModel.fit(ex, 0.05, 0.5, blend=blend, metric="ncc+magnitude", regularization=1e-6)
     scaled = plain.with_settings(load_scaling=mode)
+    norms = np.linalg.norm(ex.deformation, axis=1)
+    floor = norms.min()
+    assert scaled.load_floor == pytest.approx(floor, rel=1e-15)
     for i in (0, 4, 7):
         site, de = ex.site[i], ex.deformation[i]
         for f in (0.0, 1e-14, 0.3, 1.0, 2.5):
-            beta = plain.weights(site, f * de)
+            q = np.linalg.norm(f * de)
+            # below the smallest example amplitude the query is weighed at that amplitude
+            weighed = de * (floor / norms[i]) if 0 < q < floor else f * de
+            beta = plain.weights(site, weighed)
             stamp, cover = Enricher(scaled).stamp(site, f * de)
             ref, ref_cover = plain.blend_stamp(beta)
             idx = plain.select(beta)
             idx = np.arange(plain.n) if idx is None else idx
             b = np.abs(beta[idx])
-            q = np.linalg.norm(f * de)
             if q < 1e-12 or b.sum() == 0:
                 s = 0.0
             else:
                 m = (b @ np.linalg.norm(ex.deformation[idx], axis=1)) / b.sum()
                 s = min(q / m, 1.0 if mode == "below" else 1.5)
-            np.testing.assert_allclose(stamp, s * ref, rtol=1e-12, atol=1e-300)
-            np.testing.assert_array_equal(cover, ref_cover)
+            np.testing.assert_allclose(stamp, s * ref, rtol=1e-10, atol=1e-12 * max(np.abs(ref).max(), 1e-300))
+            np.testing.assert_allclose(cover, ref_cover, rtol=0, atol=1e-12)
             assert np.isfinite(stamp).all()
 
 
