@@ -334,47 +334,67 @@ class CoarseModel:
         """Solve ``K u = C^T lam`` with ``C u = t``: the coarse state under a coupling's constraints.
 
         ``C`` is ``constraints.weights (x) I_3`` on the free surface nodes
-        ``constraints.nodes`` (rows of :attr:`surface_points`), ``t`` the targets. With K
-        factorised once, ``X = K^-1 C^T`` costs 3C back-substitutions, the Schur
-        complement ``S = C X`` is (3C x 3C), ``lam = S^-1 t`` and ``u = X lam``: the
+        ``constraints.nodes`` (rows of :attr:`surface_points`), ``t`` the targets: the
         minimum-energy state that satisfies the constraints exactly (for one-node rows,
-        the Dirichlet solution). Linear-elastic coarse model only.
+        the Dirichlet solution; :meth:`solve_rows`). Linear-elastic coarse model only.
 
         Returns
         -------
         (CoarseStep, dolfinx.fem.Function)
         """
-        t0 = time.perf_counter()
-        ksp = self._factorised()
-        V, mine = self.V, self._mine
         nodes = np.asarray(constraints.nodes, dtype=np.int64)
         W = np.asarray(constraints.weights, dtype=np.float64)
         C = W.shape[0]
+        rows = np.zeros((3 * C, len(nodes), 3))
+        for j in range(3):
+            rows[j::3, :, j] = W  # row (c, j): sum_k W[c, k] u_j[node_k]
+        targets = np.asarray(constraints.targets, dtype=np.float64).reshape(-1)
+        step, u, _ = self.solve_rows(nodes, rows, targets, reason="linear constraints")
+        return step, u
+
+    def solve_rows(self, nodes, rows, targets, *, reason: str = "linear rows"):
+        """Solve ``K u = A^T lam`` with ``A u = t`` for scalar constraint rows.
+
+        Row r reads ``sum_k rows[r, k] . u[nodes[k]] = targets[r]`` (``rows`` (R, K, 3),
+        ``nodes`` (K,) rows of :attr:`surface_points`). With K factorised once,
+        ``X = K^-1 A^T`` costs R back-substitutions, ``S = A X`` is (R x R), ``lam = S^-1 t``
+        and ``u = X lam``; ``lam[r]`` is the force of row r (along its coefficients).
+        Linear-elastic coarse model only.
+
+        Returns
+        -------
+        (CoarseStep, dolfinx.fem.Function, ndarray of shape (R,))
+        """
+        t0 = time.perf_counter()
+        ksp = self._factorised()
+        V, mine = self.V, self._mine
+        nodes = np.asarray(nodes, dtype=np.int64)
+        A = np.asarray(rows, dtype=np.float64)
+        R = A.shape[0]
         local = (nodes >= mine.start) & (nodes < mine.stop)
         blocks = self.owned_free[nodes[local] - mine.start]
         b, x = fem.Function(V), fem.Function(V)
         bs = 3
         columns = []
-        S = np.zeros((bs * C, bs * C))
-        for c in range(C):
-            for j in range(bs):
-                b.x.array[:] = 0.0
-                b.x.array.reshape(-1, bs)[blocks, j] = W[c, local]
-                ksp.solve(b.x.petsc_vec, x.x.petsc_vec)
-                x.x.scatter_forward()
-                col = x.x.array.copy()
-                columns.append(col)
-                # S[(c', j'), (c, j)] = sum_k W[c', k] x[node_k, j'] (rows summed over ranks)
-                at_nodes = col.reshape(-1, bs)[blocks]  # (k_local, 3)
-                S[:, bs * c + j] = (W[:, local] @ at_nodes).reshape(-1)
+        S = np.zeros((R, R))
+        A_local = A[:, local, :]  # (R, k_local, 3)
+        for r in range(R):
+            b.x.array[:] = 0.0
+            b.x.array.reshape(-1, bs)[blocks] = A_local[r]
+            ksp.solve(b.x.petsc_vec, x.x.petsc_vec)
+            x.x.scatter_forward()
+            col = x.x.array.copy()
+            columns.append(col)
+            # S[r', r] = sum_k A[r', k] . x[node_k] (summed over ranks)
+            S[:, r] = np.einsum("rkd,kd->r", A_local, col.reshape(-1, bs)[blocks])
         S = self.msh.comm.allreduce(S, op=MPI.SUM)
-        lam = np.linalg.solve(S, np.asarray(constraints.targets, dtype=np.float64).reshape(-1))
+        lam = np.linalg.solve(S, np.asarray(targets, dtype=np.float64).reshape(-1)) if R else np.zeros(0)
         u_copy = fem.Function(V, name="u_coarse")
-        u_copy.x.array[:] = np.asarray(columns).T @ lam
+        u_copy.x.array[:] = np.asarray(columns).T @ lam if R else 0.0
         u_copy.x.scatter_forward()
-        step = CoarseStep(constrained=int(len(nodes)), converged=True, reason="linear constraints",
-                          iterations=1, time=time.perf_counter() - t0)
-        return step, u_copy
+        step = CoarseStep(constrained=int(len(nodes)), converged=True, reason=reason, iterations=1,
+                          time=time.perf_counter() - t0)
+        return step, u_copy, lam
 
     def solve_coupled(self, constraints: CoarseConstraints):
         """The coarse state under a coupling's constraints: :meth:`solve_constraints` for the
@@ -389,6 +409,11 @@ class CoarseModel:
         values = np.zeros((len(self.surface_points), 3))
         values[constraints.nodes] = constraints.targets
         return self.solve(chosen, values)
+
+    def surface_values(self, u_fn) -> np.ndarray:
+        """A displacement Function at the free surface nodes (:attr:`surface_points` order), on every rank: (F, 3)."""
+        local = u_fn.x.array.reshape(-1, 3)[self.owned_free]
+        return np.concatenate(self.msh.comm.allgather(local))
 
     def vertex_values(self, u_fn) -> np.ndarray:
         """A displacement Function at every mesh vertex (mesh_arrays order), on every rank: (P, 3)."""
