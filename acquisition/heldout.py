@@ -43,6 +43,7 @@ from ddenrich.runtime._surface import closest_on_triangles
 
 from ._rows import index_of_rows
 from .config import PatternConfig, SceneConfig
+from .native_contact import NATIVE_RULES, native_state
 from .patterns import tangent_frame
 from .task import Task, coarse_counterparts, vertex_to_quadrature
 
@@ -98,25 +99,56 @@ def _allowed_triangles(record, cfg: SceneConfig) -> tuple[np.ndarray, np.ndarray
     return np.flatnonzero(allowed), np.where(same, lab[:, 0], -1)[allowed], majority[allowed]
 
 
-def _drawn_pattern(pattern: PatternConfig, rng) -> tuple[PatternConfig, dict, float]:
-    """The pattern with one load drawn from its range; returns (pattern, load, angle)."""
+#: How held-out loads are drawn (:func:`draw_contacts`): "range" from the patterns' acquired
+#: ranges (yardstick v1); "zero" from first touch (v2: shallow, in-range and beyond).
+LOAD_DRAWS = ("range", "zero")
+#: v2 loads: a press records a shallow depth in SHALLOW x its smallest acquired depth and one
+#: in [SHALLOW[1] x smallest, BEYOND x largest]; a shear presses to DEPTH_SPREAD x its depth
+#: and drags DRAG_SPREAD x its largest drag, in a uniform direction.
+SHALLOW = (0.1, 0.5)
+BEYOND = 1.2
+DEPTH_SPREAD = (0.5, 1.5)
+DRAG_SPREAD = (0.1, BEYOND)
+
+
+def _drawn_pattern(pattern: PatternConfig, rng, loads: str = "range") -> tuple[PatternConfig, dict, float]:
+    """The pattern with its load(s) drawn (``loads``: :data:`LOAD_DRAWS`); returns (pattern, load, angle).
+
+    "range": a press depth uniform in [min, max] of its depths; a drag uniform in its drags'
+    range at the pattern's depth. "zero": a press records two depths, one shallow (uniform in
+    :data:`SHALLOW` x the smallest acquired depth) and one uniform in [SHALLOW[1] x smallest,
+    BEYOND x largest]; a shear presses to a depth uniform in :data:`DEPTH_SPREAD` x its depth,
+    then drags a length uniform in :data:`DRAG_SPREAD` x its largest drag. Directions are
+    uniform in angle.
+    """
+    if loads not in LOAD_DRAWS:
+        raise ValueError(f"loads: expected one of {list(LOAD_DRAWS)}, got {loads!r}")
     p = pattern.params
     if pattern.kind == "shear":
-        drag = float(rng.uniform(min(p.drags), max(p.drags)))
+        if loads == "zero":
+            depth = float(p.depth * rng.uniform(*DEPTH_SPREAD))
+            drag = float(max(p.drags) * rng.uniform(*DRAG_SPREAD))
+        else:
+            depth, drag = float(p.depth), float(rng.uniform(min(p.drags), max(p.drags)))
         angle = float(rng.uniform(0.0, 2.0 * np.pi))
-        params = dataclasses.replace(p, drags=(drag,), directions=1)
-        return dataclasses.replace(pattern, params=params), {"depth": float(p.depth), "drag": drag,
-                                                              "angle": angle}, angle
-    depths = p.depths
-    depth = float(rng.uniform(min(depths), max(depths)))
-    return dataclasses.replace(pattern, params=dataclasses.replace(p, depths=(depth,))), {"depth": depth}, 0.0
+        params = dataclasses.replace(p, depth=depth, drags=(drag,), directions=1)
+        return dataclasses.replace(pattern, params=params), {"depth": depth, "drag": drag, "angle": angle}, angle
+    lo, hi = min(p.depths), max(p.depths)
+    if loads == "zero":
+        depths = tuple(sorted((float(lo * rng.uniform(*SHALLOW)), float(rng.uniform(SHALLOW[1] * lo, BEYOND * hi)))))
+        load = {"depths": list(depths)}
+    else:
+        depths = (float(rng.uniform(lo, hi)),)
+        load = {"depth": depths[0]}
+    return dataclasses.replace(pattern, params=dataclasses.replace(p, depths=depths)), load, 0.0
 
 
 #: A coarse surface triangle is on the up-facing face when its corners' normals have n_z above this.
 UP_FACING = 0.99
 
 
-def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int = 0, patterns=None) -> list[Contact]:
+def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int = 0, patterns=None,
+                  loads: str = "range", exclude=None, exclude_radius: float = 0.0) -> list[Contact]:
     """Held-out contacts inside the acquisition regions (module docstring, step 1).
 
     Parameters
@@ -135,6 +167,13 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
         Seed of ``numpy.random.default_rng``.
     patterns : sequence of int, optional
         Indices of ``cfg.patterns`` to use (cycled over the contacts); default all.
+    loads : {"range", "zero"}
+        How the loads are drawn (:func:`_drawn_pattern`).
+    exclude : array_like of shape (K, 3), optional
+        Points no contact may come within ``exclude_radius`` of (the acquisition points:
+        a held-out contact is then never a near-copy of an example); a draw that lands
+        closer is drawn again (up to 1000 times, then a ValueError).
+    exclude_radius : float
 
     Returns
     -------
@@ -153,6 +192,7 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
     if not order:
         raise ValueError("patterns: expected at least one pattern index, got none")
     up = (N[T[tris]][:, :, 2] > UP_FACING).all(axis=1)
+    far = None if exclude is None or exclude_radius <= 0 else np.asarray(exclude, dtype=np.float64).reshape(-1, 3)
     groups = [("the up-facing face", tris[up], majority[up], int(top))] if top else []
     groups += [(f"region {r}", tris[majority == r], np.full(int((majority == r).sum()), r), want[r]) for r in sorted(want)]
     out = []
@@ -165,13 +205,19 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
         a, b, c = (P[T[mine, j]] for j in range(3))
         area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
         for j in range(count):
-            pick = int(rng.choice(len(mine), p=area / area.sum()))
-            t, region = mine[pick], int(labels_of[pick])
-            r1, r2 = np.sqrt(rng.random()), rng.random()
-            lam = np.array([1.0 - r1, r1 * (1.0 - r2), r1 * r2])
-            q, n, _, _ = surface.locate(lam @ P[T[t]])
+            for attempt in range(1000):
+                pick = int(rng.choice(len(mine), p=area / area.sum()))
+                t, region = mine[pick], int(labels_of[pick])
+                r1, r2 = np.sqrt(rng.random()), rng.random()
+                lam = np.array([1.0 - r1, r1 * (1.0 - r2), r1 * r2])
+                q, n, _, _ = surface.locate(lam @ P[T[t]])
+                if far is None or np.min(np.sum((far - q) ** 2, axis=1)) >= exclude_radius ** 2:
+                    break
+            else:
+                raise ValueError(f"exclude_radius: no point of {what} lies {exclude_radius:g} or farther from "
+                                 f"every excluded point in 1000 draws; use a smaller radius")
             pi = order[len(out) % len(order)]
-            pattern, load, angle = _drawn_pattern(cfg.patterns[pi], rng)
+            pattern, load, angle = _drawn_pattern(cfg.patterns[pi], rng, loads)
             bx, by, _ = tangent_frame(n)
             axis = np.cos(angle) * bx + np.sin(angle) * by
             out.append(Contact(index=len(out), region=region, point=tuple(map(float, q)),
@@ -181,14 +227,19 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
 
 
 def heldout_task(contact: Contact, object_name: str) -> Task:
-    """The acquisition task that solves a held-out contact directly (its keys name it ``heldout``)."""
+    """The acquisition task that solves a held-out contact directly (its keys name it ``heldout``;
+    a press that records several depths has one key per depth, ``.../d<j>``)."""
     key = f"{object_name}/heldout/c{contact.index:03d}/p{contact.pattern_index}-{contact.kind}"
-    load = {"depth": contact.load["depth"]}
     if contact.kind == "shear":
-        load = {"direction_index": 0, "drag": contact.load["drag"], "depth": contact.load["depth"]}
+        keys = (key,)
+        loads = ({"direction_index": 0, "drag": contact.load["drag"], "depth": contact.load["depth"]},)
+    else:
+        depths = contact.pattern.params.depths
+        keys = (key,) if len(depths) == 1 else tuple(f"{key}/d{j}" for j in range(len(depths)))
+        loads = tuple({"depth": float(d)} for d in depths)
     return Task(index=contact.index, site=-1, vertex=-1, point=contact.point, normal=contact.normal,
-                axis=contact.axis, pattern_index=contact.pattern_index, kind=contact.kind, keys=(key,),
-                loads=(load,), pattern=contact.pattern)
+                axis=contact.axis, pattern_index=contact.pattern_index, kind=contact.kind, keys=keys,
+                loads=loads, pattern=contact.pattern)
 
 
 def surface_values_at(surface_points, surface_triangles, values, points, *, radius: float | None = None) -> np.ndarray:
@@ -312,9 +363,16 @@ class Yardstick:
         The surface that gets the offsets (``render.subdivide_surface`` of the coarse surface).
     rule : str
         ``descriptors.quadrature``.
+    baselines : sequence of str
+        The simulator's own contacts to score the coarse surface of besides the coupling's
+        (:data:`~ddenrich.acquisition.native_contact.NATIVE_RULES`; none by default).
     """
 
-    def __init__(self, enricher: Enricher, record, tets, simulator, render, rule: str = "vertex"):
+    def __init__(self, enricher: Enricher, record, tets, simulator, render, rule: str = "vertex", baselines=()):
+        for b in baselines:
+            if b not in NATIVE_RULES:
+                raise ValueError(f"baselines: expected rules of {list(NATIVE_RULES)}, got {b!r}")
+        self.baselines = tuple(baselines)
         self.enricher = enricher
         self.record = record
         self.tets = tets
@@ -345,15 +403,27 @@ class Yardstick:
         u_q = vertex_to_quadrature(u_nodes, self.tets, self.rule)
         return u_q, self.render.interpolate(u_nodes[self.surface_nodes])
 
-    def score(self, fine, step: int = 0, *, oracle: bool = True) -> dict:
+    def native_surface(self, rule: str, point, normal, motion) -> np.ndarray:
+        """The render surface's displacement (R, 3) under the simulator's own contact ``rule``."""
+        u_nodes = native_state(self.sim.model, rule, point, normal, motion, self.sim.radius)
+        return self.render.interpolate(u_nodes[self.surface_nodes])
+
+    def score(self, fine, step: int = 0, *, oracle: bool = True, fresh: bool = True) -> dict:
         """Scores of one recorded step of a held-out fine solve (see the module docstring).
+
+        ``fresh``: forget the previous frames first (``BoundEnricher.reset``: each contact
+        on its own); False continues them (a release after the press).
 
         Returns a dict: ``ratio``, ``error`` (rms |s + e - s_fine|), ``coarse_error``
         (rms |s - s_fine|), ``improved`` (ratio < 1), ``oracle`` (best single-stamp
         ratio), ``penetration_before`` / ``_after``, ``vertices`` (in the stamp area),
-        ``largest_weight``, ``frame_rule``; and for figures the arrays ``offsets``, ``coarse``,
-        ``truth``, ``area``, the ``frame`` and the ``contact_point`` (3,) on the coarse surface.
+        ``largest_weight``, ``frame_rule``, ``load_scale``; per baseline rule b
+        ``native_error_<b>`` (rms |s_b - s_fine| of the simulator's own contact on the
+        same area); and for figures the arrays ``offsets``, ``coarse``, ``truth``, ``area``,
+        the ``frame`` and the ``contact_point`` (3,) on the coarse surface.
         """
+        if fresh:
+            self.bound.reset()
         st = fine.steps[step]
         motion = fine.motion(step)
         p = np.asarray(fine.point)
@@ -369,7 +439,11 @@ class Yardstick:
         out = {"ratio": e_rms / c_rms if c_rms > 0 else float("nan"), "error": e_rms, "coarse_error": c_rms,
                "vertices": int(len(idx)), "penetration_before": res.penetration_before,
                "penetration_after": res.penetration_after, "frame_rule": res.rule,
-               "largest_weight": float(np.max(res.weights)) if np.size(res.weights) else float("nan")}
+               "largest_weight": float(np.max(res.weights)) if np.size(res.weights) else float("nan"),
+               "load_scale": float(res.load_scale)}
+        for rule in self.baselines:
+            native = self.native_surface(rule, p, fine.normal, motion)
+            out[f"native_error_{rule}"] = _rms(native[idx] - truth)
         out["improved"] = bool(out["ratio"] < 1.0)
         if oracle:
             out["oracle"] = self._oracle(res, idx, coarse_err, u_s)

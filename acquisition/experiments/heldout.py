@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from ..config import load_scene, parse_scene
 from ..heldout import Yardstick, draw_contacts, heldout_task, phase_sensitivity
 from ..job import fit_stage
 from ..meshing import build_coarse_mesh, mesh_arrays
-from ..pipeline import acquire, prepare_object
+from ..pipeline import acquire, plan_tasks, prepare_object
 from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
 from ..simulate import CoarseSimulator
 from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
@@ -58,7 +58,13 @@ class HeldoutParams:
     variants: tuple[VariantParams, ...] = option(doc="what to compare (each its own database)")
     top: int = option(0, doc="held-out contacts on the up-facing flat face (any region), drawn first")
     counts: tuple[int, ...] = option((), doc="held-out contacts per acquisition region (region 0 first), on triangles inside the region")
-    seed: int = option(0, doc="seed of the held-out draw")
+    seed: int = option(0, doc="seed of the held-out draw (the validation set when test_seed is given)")
+    test_seed: int | None = option(None, doc="seed of a second, disjoint draw: the test set, scored by test_variants only and reported as the headline (none: one draw)")
+    test_variants: tuple[str, ...] = option((), doc="the variants scored on the test set (default: the first)")
+    loads: Literal["range", "zero"] = option("range", doc="how loads are drawn: 'range' from the patterns' acquired ranges (yardstick v1); 'zero' from first touch, a press recording a shallow and a full-range depth, shears at spread depths and drags (acquisition/heldout.py)")
+    exclude: float = option(0.0, doc="no contact within this many coarse spacings of an acquisition point (or its phases)", check=in_range(0.0, 100.0))
+    baselines: tuple[str, ...] = option((), doc="the simulator's own contacts the enriched surface is also compared with: 'tool' (the swept-node rule) and/or 'contact' (frictionless node-on-sphere contact); the headline ratio is against the better of them")
+    release: bool = option(False, doc="also score every press withdrawn: its recorded depths in reverse order after the deepest, the runtime's frame history carried on")
     figure_contact: int = option(0, doc="index of the held-out contact shown in the figures")
     dpi: int = option(110, doc="resolution of the figures", check=in_range(20, 600))
     phase_point: tuple[float, float, float] | None = option(None, doc="a point of the up-facing face: the scene's first pattern is solved there and shifted by phase_shifts coarse spacings along x, and each variant's coarse state and detail are compared (none: skipped)")
@@ -92,7 +98,7 @@ def _summary_row(name, scores) -> list:
     return [name, len(scores), _percentile(ratios, 50), _percentile(ratios, 90), float(np.nanmax(ratios)),
             1e3 * _percentile([s["error"] for s in scores], 50), 1e3 * _percentile([s["coarse_error"] for s in scores], 50),
             float(np.mean([s["improved"] for s in scores])), _percentile([s["oracle"] for s in scores], 50),
-            _percentile([s["db_ratio"] for s in scores], 50),
+            _percentile([s.get("db_ratio", np.nan) for s in scores], 50),
             1e3 * float(np.nanmax([s["penetration_before"] for s in scores])),
             1e3 * float(np.nanmax([s["penetration_after"] for s in scores]))]
 
@@ -100,6 +106,49 @@ def _summary_row(name, scores) -> list:
 SUMMARY_COLUMNS = ["group", "contacts", "ratio median", "ratio p90", "ratio worst", "error median (mm)",
                    "coarse error median (mm)", "improved", "oracle median", "in-database median",
                    "penetration before (mm)", "penetration after (mm)"]
+
+NATIVE_COLUMNS = ["group", "loads", "native rule", "ratio to native median", "p90", "worst", "worse than native",
+                  "strict ratio median", "enriched error median (mm)", "native error median (mm)",
+                  "kernel coarse error median (mm)", "ratio to kernel coarse median"]
+
+
+def native_rule(scores, baselines) -> str | None:
+    """The simulator's own contact a user would pick: the baseline rule with the lower median
+    coarse error over these scores (None without baselines)."""
+    if not baselines:
+        return None
+    return min(baselines, key=lambda b: _percentile([s[f"native_error_{b}"] for s in scores], 50))
+
+
+def _native_row(name, scores, baselines) -> list:
+    """Against the simulator's own contact: ratio = enriched error / native error (the rule of
+    :func:`native_rule` for this group), and the strict ratio against the per-load better rule."""
+    rule = native_rule(scores, baselines)
+    native = np.array([s[f"native_error_{rule}"] for s in scores])
+    best = np.array([min(s[f"native_error_{b}"] for b in baselines) for s in scores])
+    err = np.array([s["error"] for s in scores])
+    ratio = err / native
+    return [name, len(scores), rule, _percentile(ratio, 50), _percentile(ratio, 90), float(np.nanmax(ratio)),
+            float(np.mean(ratio > 1.0)), _percentile(err / best, 50), 1e3 * _percentile(err, 50),
+            1e3 * _percentile(native, 50), 1e3 * _percentile([s["coarse_error"] for s in scores], 50),
+            _percentile([s["ratio"] for s in scores], 50)]
+
+
+def _groups(name, scores, shallow_depth):
+    """(label, scores) of every reported group: all, up-facing face, regions, each region,
+    each pattern, and for loads from zero the shallow loads, the loads beyond the acquired
+    range and the releases."""
+    out = [(name, scores)]
+    for label, keep in ((" / up-facing face", lambda s: s["top"]), (" / regions", lambda s: not s["top"])):
+        part = [s for s in scores if keep(s)]
+        if part:
+            out.append((name + label, part))
+    for label, keep in ((" / shallow", lambda s: s["shallow"]), (" / beyond", lambda s: s["beyond"]),
+                        (" / release", lambda s: s["release"])):
+        part = [s for s in scores if keep(s)]
+        if part:
+            out.append((name + label, part))
+    return out
 
 
 @EXPERIMENTS.register("heldout", params=HeldoutParams,
@@ -114,25 +163,23 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
     _, tets = mesh_arrays(coarse.mesh)
 
     # the held-out truth: fine solves at random contacts (cached in the scene's fine/ folder)
-    counts = {r: c for r, c in enumerate(params.counts)}
-    contacts = draw_contacts(record, base, counts, top=params.top, seed=params.seed)
-    ctx.log(f"heldout: {len(contacts)} contacts drawn (seed {params.seed}): {sum(c.top for c in contacts)} on the "
-            f"up-facing face; " + ", ".join(f"region {r}: {sum(c.region == r and not c.top for c in contacts)}"
-                                            for r in sorted(counts)))
-    truths = []
-    for c in contacts:
-        t0 = time.perf_counter()
-        fine = solve_task_fine(heldout_task(c, base.scene.name), base, comm)
-        truths.append(fine)
-        ctx.log(f"  truth {c.index:3d} region {c.region} {c.kind} {c.load}: {fine.status} "
-                f"({time.perf_counter() - t0:.1f} s)")
+    acquired = np.array([t.point for t in plan_tasks(base, record)])
+    sets = {"validation": _draw(params, params.seed, base, record, acquired, comm, ctx)}
+    if params.test_seed is not None:
+        sets["test"] = _draw(params, params.test_seed, base, record, acquired, comm, ctx)
+    tested = set(params.test_variants or [params.variants[0].name])
+    unknown = tested - {v.name for v in params.variants}
+    if unknown:
+        raise ValueError(f"test_variants: expected names of variants, got {sorted(unknown)}")
 
     cell = 2 * base.stamp.radius / (base.stamp.resolution - 1)
     levels = subdivision_levels(record.surface_points, record.surface_triangles, 2 * cell)
     render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals, levels)
+    press_depths = [d for pt in base.patterns if pt.kind != "shear" for d in pt.params.depths]
+    limits = (0.5 * min(press_depths), max(press_depths)) if press_depths else (0.0, np.inf)
 
     tables, figures, metrics, per_contact = {}, {}, {}, []
-    summary_rows, region_rows, pattern_rows = [], [], []
+    rows = {k: {"summary": [], "region": [], "pattern": [], "native": []} for k in sets}
     for v in params.variants:
         cfg = _variant_scene(v, base, ctx)
         db_path = cfg.output_dir / f"{v.name}.h5"
@@ -145,62 +192,136 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
         fit = fit_stage(dataclasses_replace_output(cfg, cfg.output_dir / v.name), db_path, log=ctx.log)
         enricher = Enricher.load(db_path)
         sim = CoarseSimulator(coarse, cfg, coupling=enricher.coupling)
-        yard = Yardstick(enricher, record, tets, sim, render, rule=cfg.descriptors.quadrature)
+        yard = Yardstick(enricher, record, tets, sim, render, rule=cfg.descriptors.quadrature,
+                         baselines=params.baselines)
         model = CoarseModel(coarse.data, cfg)
-        detail_cfg = _override(cfg, {"stamp.kind": "detail"})
         ctx.log(f"variant {v.name}: {n_ok} examples ({s.done} tasks solved, {s.skipped} reused; "
                 f"{time.perf_counter() - t0:.0f} s), sigma_rho {fit['sigma_rho']:.3g}, sigma_u {fit['sigma_u']:.3g}")
-        scores = []
-        for c, fine in zip(contacts, truths):
-            if fine.status != "ok" or not fine.steps:
+        for set_name, (contacts, truths) in sets.items():
+            if set_name == "test" and v.name not in tested:
                 continue
-            sc = yard.score(fine)
-            task = heldout_task(c, cfg.scene.name)
-            states = coarse_counterparts(fine, cfg, model)
-            (ex,) = build_examples(task, fine, states, cfg, info)
-            (ex_d,) = build_examples(task, fine, states, detail_cfg, info) if cfg.stamp.kind != "detail" else (ex,)
+            scores = _score_set(params, cfg, info, model, enricher, yard, contacts, truths, limits)
+            label = v.name if set_name == "validation" else f"{v.name} [test]"
+            for sc in scores:
+                sc.update(variant=label)
+            _add_rows(rows[set_name], label, scores, params.baselines, limits, metrics)
+            per_contact += [_contact_row(sc) for sc in scores]
+            metrics[f"{label}: examples"] = n_ok
+            shown = [sc for sc in scores if sc["contact"] == params.figure_contact and not sc["release"]]
+            if shown and set_name == "validation":
+                figures[f"{v.name}: unseen contact {params.figure_contact}"] = plot_heldout_cut(
+                    ctx.path(f"contact_{v.name}.png"), render, shown[-1], base.stamp.radius, dpi=params.dpi,
+                    title=f"{v.name}: held-out contact {params.figure_contact} ({shown[-1]['pattern']}, "
+                          + ", ".join(f"{k} {val:.3g}" for k, val in shown[-1]["load"].items()) + ")")
+    if params.phase_point is not None:
+        tables["phase"] = _phase_table(params, base, info, coarse, comm, ctx)
+    for set_name, r in rows.items():
+        suffix = "" if set_name == "validation" else "_test"
+        what = "the validation draw" if "test" in sets and set_name == "validation" else (
+            "the test draw (the headline)" if set_name == "test" else "all held-out contacts")
+        tables["summary" + suffix] = Table(SUMMARY_COLUMNS, r["summary"],
+                                           f"Runtime path over {what}, per variant: the ratio to the kernel "
+                                           f"coupling's coarse surface.")
+        if params.baselines:
+            tables["native" + suffix] = Table(NATIVE_COLUMNS, r["native"],
+                                              f"Against the simulator's own contact over {what}: the enriched "
+                                              f"error over the native coarse surface's (the better rule of "
+                                              f"{', '.join(params.baselines)} per group; strict: the better per load).")
+        tables["per_region" + suffix] = Table(SUMMARY_COLUMNS, r["region"], "Per acquisition region.")
+        tables["per_pattern" + suffix] = Table(SUMMARY_COLUMNS, r["pattern"], "Per pattern.")
+    native_cols = [f"native {b} (mm)" for b in params.baselines]
+    tables["contacts"] = Table(["variant", "contact", "where", "pattern", "load", "ratio", "error (mm)",
+                                "coarse error (mm)"] + native_cols + ["oracle", "in-database", "load scale",
+                                                                       "penetration before (mm)",
+                                                                       "penetration after (mm)", "frame rule"],
+                               per_contact, "Every scored load.")
+    for set_name, (contacts, _) in sets.items():
+        metrics[f"held-out contacts ({set_name})" if len(sets) > 1 else "held-out contacts"] = len(contacts)
+    metrics["seconds"] = time.perf_counter() - t_start
+    return Result(metrics=metrics, tables=tables, figures=figures)
+
+
+def _draw(params, seed, base, record, acquired, comm, ctx):
+    """(contacts, their fine solves) of one seeded draw."""
+    counts = {r: c for r, c in enumerate(params.counts)}
+    contacts = draw_contacts(record, base, counts, top=params.top, seed=seed, loads=params.loads, exclude=acquired,
+                             exclude_radius=params.exclude * base.mesh.coarse_size)
+    ctx.log(f"heldout: {len(contacts)} contacts drawn (seed {seed}, loads {params.loads!r}): "
+            f"{sum(c.top for c in contacts)} on the up-facing face; "
+            + ", ".join(f"region {r}: {sum(c.region == r and not c.top for c in contacts)}" for r in sorted(counts)))
+    truths = []
+    for c in contacts:
+        t0 = time.perf_counter()
+        fine = solve_task_fine(heldout_task(c, base.scene.name), base, comm)
+        truths.append(fine)
+        ctx.log(f"  truth {c.index:3d} region {c.region} {c.kind} {c.load}: {fine.status} "
+                f"({time.perf_counter() - t0:.1f} s)")
+    return contacts, truths
+
+
+def _score_set(params, cfg, info, model, enricher, yard, contacts, truths, limits) -> list[dict]:
+    """Every recorded load of every contact through the runtime path (and the releases)."""
+    detail_cfg = _override(cfg, {"stamp.kind": "detail"})
+    scores = []
+    for c, fine in zip(contacts, truths):
+        if fine.status != "ok" or not fine.steps:
+            continue
+        task = heldout_task(c, cfg.scene.name)
+        states = coarse_counterparts(fine, cfg, model)
+        examples = build_examples(task, fine, states, cfg, info)
+        details = build_examples(task, fine, states, detail_cfg, info) if cfg.stamp.kind != "detail" else examples
+        order = [(k, False) for k in range(len(fine.steps))]
+        if params.release and c.kind != "shear" and len(fine.steps) > 1:
+            order += [(k, True) for k in range(len(fine.steps) - 2, -1, -1)]
+        for k, released in order:
+            sc = yard.score(fine, k, fresh=(k == 0 and not released))
+            ex, ex_d = examples[k], details[k]
             pred, _ = enricher.stamp(ex.site, ex.deformation)
             m = ex.mask
             den = np.sqrt((ex_d.stamp[m] ** 2).sum())
             sc["db_ratio"] = float(np.sqrt(((pred[m] - ex.stamp[m]) ** 2).sum()) / den) if den > 0 else float("nan")
-            sc.update(variant=v.name, contact=c.index, region=c.region, pattern=c.kind, load=c.load, top=c.top)
+            depth = float(fine.steps[k]["params"].get("depth", np.nan))
+            load = {key: val for key, val in fine.steps[k]["params"].items() if isinstance(val, float)}
+            sc.update(contact=c.index, region=c.region, pattern=c.kind, load=load, top=c.top, release=released,
+                      shallow=c.kind != "shear" and depth < limits[0],
+                      beyond=c.kind != "shear" and depth > limits[1] * (1 + 1e-9))
+            for key in ("offsets", "coarse", "truth", "area"):
+                if released:
+                    sc.pop(key)
             scores.append(sc)
-        summary_rows.append(_summary_row(v.name, scores))
-        on_top = [s for s in scores if s["top"]]
+    return scores
+
+
+def _add_rows(rows, label, scores, baselines, limits, metrics) -> None:
+    loading = [s for s in scores if not s["release"]]
+    for name, part in _groups(label, scores, limits[0]):
+        rows["summary"].append(_summary_row(name, part if name.endswith("release") else
+                                            [s for s in part if not s["release"]]))
+        if baselines:
+            rows["native"].append(_native_row(name, part if name.endswith("release") else
+                                              [s for s in part if not s["release"]], baselines))
+    metrics[f"{label}: ratio median"] = _summary_row(label, loading)[2]
+    on_top = [s for s in loading if s["top"]]
+    if on_top:
+        metrics[f"{label}: up-facing face ratio median"] = _summary_row(label, on_top)[2]
+    if baselines:
+        metrics[f"{label}: ratio to native median"] = _native_row(label, loading, baselines)[3]
         if on_top:
-            summary_rows.append(_summary_row(f"{v.name} / up-facing face", on_top))
-            metrics[f"{v.name}: up-facing face ratio median"] = summary_rows[-1][2]
-        regional = [s for s in scores if not s["top"]]
-        if regional:
-            summary_rows.append(_summary_row(f"{v.name} / regions", regional))
-        for r in sorted({s["region"] for s in scores}):
-            region_rows.append(_summary_row(f"{v.name} / region {r}", [s for s in scores if s["region"] == r]))
-        for k in sorted({s["pattern"] for s in scores}):
-            pattern_rows.append(_summary_row(f"{v.name} / {k}", [s for s in scores if s["pattern"] == k]))
-        metrics[f"{v.name}: ratio median"] = _summary_row(v.name, scores)[2]
-        metrics[f"{v.name}: examples"] = n_ok
-        for sc in scores:
-            per_contact.append([v.name, sc["contact"], "top" if sc["top"] else sc["region"], sc["pattern"],
-                                ", ".join(f"{k} {val:.4g}" for k, val in sc["load"].items()), sc["ratio"],
-                                1e3 * sc["error"], 1e3 * sc["coarse_error"], sc["oracle"], sc["db_ratio"],
-                                1e3 * sc["penetration_before"], 1e3 * sc["penetration_after"], sc["frame_rule"]])
-        shown = [sc for sc in scores if sc["contact"] == params.figure_contact]
-        if shown:
-            figures[f"{v.name}: unseen contact {params.figure_contact}"] = plot_heldout_cut(
-                ctx.path(f"contact_{v.name}.png"), render, shown[0], base.stamp.radius, dpi=params.dpi,
-                title=f"{v.name}: held-out contact {params.figure_contact} ({shown[0]['pattern']}, "
-                      + ", ".join(f"{k} {val:.3g}" for k, val in shown[0]["load"].items()) + ")")
-    if params.phase_point is not None:
-        tables["phase"] = _phase_table(params, base, info, coarse, comm, ctx)
-    tables["summary"] = Table(SUMMARY_COLUMNS, summary_rows, "Runtime path over all held-out contacts, per variant.")
-    tables["per_region"] = Table(SUMMARY_COLUMNS, region_rows, "Per acquisition region.")
-    tables["per_pattern"] = Table(SUMMARY_COLUMNS, pattern_rows, "Per pattern.")
-    tables["contacts"] = Table(["variant", "contact", "where", "pattern", "load", "ratio", "error (mm)",
-                                "coarse error (mm)", "oracle", "in-database", "penetration before (mm)",
-                                "penetration after (mm)", "frame rule"], per_contact, "Every contact.")
-    metrics["held-out contacts"] = len(contacts)
-    metrics["seconds"] = time.perf_counter() - t_start
-    return Result(metrics=metrics, tables=tables, figures=figures)
+            metrics[f"{label}: up-facing face ratio to native median"] = _native_row(label, on_top, baselines)[3]
+    for r in sorted({s["region"] for s in loading}):
+        rows["region"].append(_summary_row(f"{label} / region {r}", [s for s in loading if s["region"] == r]))
+    for k in sorted({s["pattern"] for s in loading}):
+        rows["pattern"].append(_summary_row(f"{label} / {k}", [s for s in loading if s["pattern"] == k]))
+
+
+def _contact_row(sc) -> list:
+    native = [1e3 * sc[k] for k in sorted(sc) if k.startswith("native_error_")]
+    where = ("top" if sc["top"] else sc["region"])
+    pattern = sc["pattern"] + (" (release)" if sc["release"] else "")
+    return ([sc["variant"], sc["contact"], where, pattern, ", ".join(f"{k} {val:.4g}" for k, val in sc["load"].items()),
+             sc["ratio"], 1e3 * sc["error"], 1e3 * sc["coarse_error"]] + native
+            + [sc["oracle"], sc["db_ratio"], sc["load_scale"], 1e3 * sc["penetration_before"],
+               1e3 * sc["penetration_after"], sc["frame_rule"]])
 
 
 def _phase_table(params, base, info, coarse, comm, ctx) -> Table:

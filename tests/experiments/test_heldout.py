@@ -131,3 +131,81 @@ set = {{ "coarse.coupling" = "kernel" }}
     phase = res["tables"]["phase"]["rows"]
     assert len(phase) == 2 * 2 and all(np.isfinite(r[3]) and np.isfinite(r[4]) for r in phase)
     assert (experiments.output("heldout") / "contact_kernel.png").is_file()
+
+
+def test_loads_from_zero_are_shallow_in_range_and_beyond_and_keep_away_from_the_examples(acquired):
+    """Yardstick v2's draw: every press records a shallow depth (below half the smallest
+    acquired) and one up to 1.2 x the largest; no contact within the exclusion radius of
+    an acquisition point; seeded."""
+    from ddenrich.acquisition.heldout import BEYOND, SHALLOW, draw_contacts, heldout_task
+    from ddenrich.acquisition.pipeline import plan_tasks
+
+    cfg, record, _, _ = acquired
+    points = np.array([t.point for t in plan_tasks(cfg, record)])
+    radius = cfg.mesh.coarse_size
+    kw = dict(top=6, seed=2, loads="zero", exclude=points, exclude_radius=radius)
+    a = draw_contacts(record, cfg, {0: 4, 1: 4}, **kw)
+    b = draw_contacts(record, cfg, {0: 4, 1: 4}, **kw)
+    assert [x.point for x in a] == [x.point for x in b] and [x.load for x in a] == [x.load for x in b]
+    lo, hi = min(cfg.patterns[0].params.depths), max(cfg.patterns[0].params.depths)
+    for x in a:
+        assert np.linalg.norm(points - np.array(x.point), axis=1).min() >= radius
+        shallow, other = x.load["depths"]
+        assert SHALLOW[0] * lo <= shallow <= SHALLOW[1] * lo < other <= BEYOND * hi or (
+            SHALLOW[1] * lo <= other <= shallow)  # sorted: the other may fall below the shallow one
+        task = heldout_task(x, "tiny")
+        assert [load["depth"] for load in task.loads] == sorted(x.load["depths"]) and len(set(task.keys)) == 2
+    with pytest.raises(ValueError, match="exclude_radius"):
+        draw_contacts(record, cfg, {0: 1}, seed=2, exclude=points, exclude_radius=100.0)
+    with pytest.raises(ValueError, match="loads: expected one of"):
+        draw_contacts(record, cfg, {0: 1}, seed=2, loads="random")
+
+
+def test_yardstick_v2_scores_a_test_draw_against_the_simulators_own_contact(experiments, tmp_path):
+    """Two disjoint draws (validation: every variant; test: the first), loads from zero with
+    their releases, and the native contacts' errors beside the kernel coarse surface's."""
+    scene = tiny_cube(tmp_path, patterns=[press(0.05, 0.1)], **{"fit.grid": 5})
+    res = experiments.run("heldout", f'''
+kind = "heldout"
+scene = "{scene.as_posix()}"
+top = 2
+counts = [1, 0]
+seed = 3
+test_seed = 4
+loads = "zero"
+exclude = 0.5
+baselines = ["tool", "contact"]
+release = true
+dpi = 40
+
+[[experiment.variants]]
+name = "kernel"
+set = {{ "fit.load_scaling" = "below" }}
+
+[[experiment.variants]]
+name = "plain"
+set = {{ "fit.load_scaling" = "none" }}
+''')
+    tables = res["tables"]
+    rows = tables["contacts"]["rows"]
+    cols = tables["contacts"]["columns"]
+    assert {"native tool (mm)", "native contact (mm)"} <= set(cols)
+    variants = [r[0] for r in rows]
+    # 3 contacts x 2 depths + 3 releases of the shallower depth, per variant and set
+    assert variants.count("kernel") == variants.count("plain") == variants.count("kernel [test]") == 9
+    assert "plain [test]" not in variants
+    native = tables["native_test"]["rows"]
+    assert native[0][0] == "kernel [test]" and native[0][2] in ("tool", "contact")
+    assert all(np.isfinite(r[3]) and r[3] > 0 for r in native)
+    pattern, scale = cols.index("pattern"), cols.index("load scale")
+    releases = [r for r in rows if r[pattern].endswith("(release)")]
+    assert len(releases) == 9
+    # the release retraces the press up to the frame's history (where no frame rule is confident
+    # the coherent runtime keeps the deeper press's b_x): close to the same error at the same depth
+    err = cols.index("error (mm)")
+    for r in releases:
+        twin = [q for q in rows if q[:2] == r[:2] and q[4] == r[4] and not q[pattern].endswith("(release)")]
+        assert len(twin) == 1 and twin[0][err] == pytest.approx(r[err], rel=0.1)
+    # the plain blend never scales; with the scaling the shallow loads are scaled down
+    assert all(r[scale] == 1.0 for r in rows if r[0] == "plain")
+    assert min(r[scale] for r in rows if r[0] == "kernel") < 1.0
