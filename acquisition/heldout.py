@@ -463,6 +463,7 @@ class Yardstick:
 
         taper = self.enricher.model.descriptor.get("taper", 0.2)
         W = border_taper(local[:, 0], self.radius, taper) * border_taper(local[:, 1], self.radius, taper)
+        depth = border_taper(local[:, 2], self.radius, taper)[:, None]  # the runtime's depth taper
         best = np.inf
         for j in range(len(stamps)):
             psi = sample_stamp(stamps[j], self.radius, local[:, :2], mask=masks[j] if not fine_kind else None)
@@ -471,5 +472,6 @@ class Yardstick:
                 share = np.repeat(masks[j][..., None], 3, axis=2).astype(np.float64)
                 m = sample_stamp(share, self.radius, local[:, :2])[:, 0]
                 e = e - (W * m)[:, None] * u_s[idx]
+            e = depth * e
             best = min(best, _rms(coarse_err + e) / c_rms if c_rms > 0 else np.inf)
         return float(best)

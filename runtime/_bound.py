@@ -17,7 +17,12 @@ Per contact point p (docs/METHOD.md §5-§8):
    ``|b_z . (x - p)| <= R``; the same rules as the acquisition's stamps) with stamp
    coordinates ``(phi, varphi) = (b_x . (x - p), b_y . (x - p))`` in ``[-R, R]^2`` gets
 
-       e(x) = R_p B Psi(phi, varphi)            (docs/METHOD.md §8.3, with the rotation R_p)
+       e(x) = s w(z) R_p B Psi(phi, varphi)     (docs/METHOD.md §8.3, with the rotation R_p)
+
+   with s the load scale (docs/METHOD.md §7.7) and w(z) the depth taper of z = b_z . (x - p)
+   (``border_taper`` with the stamp's taper band: 1 down to (1 - taper) R below the tangent
+   plane, 0 at R), so that a vertex of a curved surface entering the stamp's depth range
+   as the contact slides does not switch its offset on at once.
 
    where Psi is the blended stamp (bilinear lookup) and ``R_p`` the proper rotation of the
    moving-least-squares fit at p (``rotation="mls"``, the default) or I (``"none"``, the
@@ -457,7 +462,7 @@ class BoundEnricher:
             idx = stamp_offsets(cand, self.surface_points, self.surface_normals, q, B, float(model.stamp_radius),
                                 int(self._G), SAME_SIDE, selected.astype(np.int64, copy=False),
                                 beta[selected] * scale, model._nodes, model._maskf, bool(model._partial),
-                                np.ascontiguousarray((Rp @ B).T), offsets)
+                                np.ascontiguousarray((Rp @ B).T), self._taper, offsets)
             return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, scale, idx)
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
         R = model.stamp_radius
@@ -466,15 +471,17 @@ class BoundEnricher:
         if idx.size:
             coords = local[keep, :2]
             index, weight = bilinear_corners(R, self._G, coords)
+            # the depth taper: vertices far below the tangent plane fade out instead of being cut
+            depth = border_taper(local[keep, 2], R, self._taper)[:, None]
             if self.fine_stamps:
                 # e = R_p B Psi - W P u_coarse: the blended fine field replaces the coarse one
                 # under the taper W and the interpolated mask share P (docs/METHOD.md §8)
                 psi, share = model.sample(beta, index, weight, coverage=True)
                 taper = border_taper(coords[:, 0], R, self._taper) * border_taper(coords[:, 1], R, self._taper)
-                offsets[idx] += scale * (psi @ (Rp @ B).T) - (taper * share)[:, None] * Us[idx]
+                offsets[idx] += depth * (scale * (psi @ (Rp @ B).T) - (taper * share)[:, None] * Us[idx])
             else:
                 psi = model.sample(beta, index, weight)  # (K, 3) local components
-                offsets[idx] += scale * (psi @ (Rp @ B).T)
+                offsets[idx] += (depth * scale) * (psi @ (Rp @ B).T)
         return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, scale, idx)
 
 

@@ -208,18 +208,19 @@ def _build_stamp_kernel(numba):
     """The stamp's offsets at the surface vertices around the contact in one pass.
 
     ``stamp_offsets(cand, P, normals, q, B, R, G, same_side, selected, b, nodes, masks,
-    partial, M, offsets)`` does what BoundEnricher._one does with ~10 numpy calls for
+    partial, M, taper, offsets)`` does what BoundEnricher._one does with ~10 numpy calls for
     "detail" stamps: per candidate vertex c, local = (P_c - q) B; kept where
     |local| <= R componentwise and normals_c . b_z > same_side; the bilinear corners of
     (local_x, local_y) in the G x G grid (ddenrich.runtime._stamps.bilinear_corners: 0 outside
     [0, G-1]^2 after scaling); psi = sum_q w_q sum_j b_j nodes[selected_j, q] over the
     corners q, divided by max(sum_q w_q sum_j |b_j| masks[selected_j, q] / sum_j |b_j|, 1/2)
-    where some mask is partial (BlendModel.sample); offsets_c += psi M. Returns the kept
-    vertices, in candidate order.
+    where some mask is partial (BlendModel.sample); offsets_c += w(local_z) psi M with the
+    depth taper w (ddenrich.runtime._stamps.border_taper of local_z, band ``taper``). Returns
+    the kept vertices, in candidate order.
     """
 
     @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-    def stamp_offsets(cand, P, normals, q, B, R, G, same_side, selected, b, nodes, masks, partial, M, offsets):
+    def stamp_offsets(cand, P, normals, q, B, R, G, same_side, selected, b, nodes, masks, partial, M, taper, offsets):
         kept = np.empty(cand.shape[0], dtype=np.int64)
         n_kept = 0
         scale = (G - 1) / (2.0 * R)
@@ -276,6 +277,10 @@ def _build_stamp_kernel(numba):
             if partial and absb > 0.0:
                 den = max(cover / absb, 0.5)
                 p0, p1, p2 = p0 / den, p1 / den, p2 / den
+            if taper > 0.0:  # the depth taper: a raised cosine over |z| in [(1 - taper) R, R]
+                u = min(max((R - abs(z)) / (taper * R), 0.0), 1.0)
+                wz = 0.5 * (1.0 - math.cos(math.pi * u))
+                p0, p1, p2 = p0 * wz, p1 * wz, p2 * wz
             for i in range(3):
                 offsets[v, i] += p0 * M[0, i] + p1 * M[1, i] + p2 * M[2, i]
         return kept[:n_kept]
@@ -352,7 +357,7 @@ def _warm_up(fused_weights, window_sums, nearest_row, stamp_offsets) -> None:
     nearest_row(X, np.zeros(3))
     for partial in (False, True):
         stamp_offsets(np.arange(3, dtype=np.int64), X, X, np.zeros(3), X, 1.0, 2, 1e-6, np.zeros(1, dtype=np.int64),
-                      np.ones(1), np.zeros((1, 4, 3)), np.ones((1, 4)), partial, X, np.zeros((3, 3)))
+                      np.ones(1), np.zeros((1, 4, 3)), np.ones((1, 4)), partial, X, 0.2, np.zeros((3, 3)))
 
 
 def kernel_parameters(eps_sq, near, near_per_site_sq, sqrt_au, eps, log_floor, shepard) -> np.ndarray:

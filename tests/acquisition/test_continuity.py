@@ -149,8 +149,20 @@ def test_a_contact_sliding_over_face_and_fillet_of_a_foreign_mesh_gives_continuo
     worst = int(np.argmax(change))
     assert change.max() <= 0.25, (f"frame {worst}: offsets moved by {change.max():.2f} of the largest offset "
                                   f"(rules {rules[worst]} -> {rules[worst + 1]})")
-    turns = [np.degrees(np.arccos(np.clip(a.frame[:, 0] @ b.frame[:, 0], -1, 1))) for a, b in zip(results, results[1:])]
+    turns = np.array([np.degrees(np.arccos(np.clip(a.frame[:, 0] @ b.frame[:, 0], -1, 1)))
+                      for a, b in zip(results, results[1:])])
     assert max(turns) < 45.0, max(turns)
+    # No frame stands out of the slide's own pace where the frame turns less than 2 degrees
+    # (vertices entering the stamp's depth range fade in: the depth taper, docs/METHOD.md §8.4):
+    # 2x the median change. Where the frame turns through the site/deformation transitions on
+    # the fillet (up to 14 degrees a frame without a drag, docs/METHOD.md §5.5), 5x.
+    median = np.median(change)
+    steady = turns < 2.0
+    assert steady.sum() > 0.5 * len(turns)
+    assert change[steady].max() <= 2.0 * median, (
+        f"frame {int(np.flatnonzero(steady)[np.argmax(change[steady])])}: "
+        f"{change[steady].max() / median:.2f} x the median change")
+    assert change.max() <= 5.0 * median, f"frame {worst}: {change.max() / median:.2f} x the median change"
     if drag:
         assert set(rules) == {"drag"}
     else:

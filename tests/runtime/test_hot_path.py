@@ -23,6 +23,7 @@ from ddenrich.descriptors import (
     stamping_frame,
 )
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet, sample_stamp, use_compiled
+from ddenrich.runtime._stamps import border_taper
 from ddenrich.runtime._stamps import bilinear_corners
 from ddenrich.runtime._surface import TriangleGeometry, closest_on_triangles, project_on_triangles
 
@@ -238,7 +239,8 @@ def _reference_frame(model, bound, slab, p, u):
     R = model.stamp_radius
     keep = (np.abs(local) <= R).all(axis=1) & (N @ B[:, 2] > 1e-6)
     offsets = np.zeros_like(P)
-    offsets[keep] = sample_stamp(stamp, R, local[keep, :2], mask=coverage) @ (mu.R @ B).T
+    depth = border_taper(local[keep, 2], R, model.descriptor.get("taper", 0.2))[:, None]  # docs/METHOD.md §8.4
+    offsets[keep] = depth * (sample_stamp(stamp, R, local[keep, :2], mask=coverage) @ (mu.R @ B).T)
     return offsets, beta, B, mu.R, q
 
 
