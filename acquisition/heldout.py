@@ -450,8 +450,29 @@ class Yardstick:
         full_truth = np.full_like(u_s, np.nan)
         full_truth[idx] = truth
         out.update(offsets=res.offsets, coarse=u_s, truth=full_truth, area=area, frame=res.frame,
-                   contact_point=res.contact_point)
+                   contact_point=res.contact_point, rotation=res.rotation, weights=res.weights, site=res.site,
+                   deformation=res.deformation)
         return out
+
+    def stamp_error(self, sc: dict, stamp: np.ndarray, mask=None, *, angle: float = 0.0, frame=None) -> float:
+        """rms |s + e - s_fine| over a scored contact's stamp area when the offsets are one
+        detail stamp (local components, G x G x 3) looked up the runtime's way: in the
+        contact's frame (or ``frame``), turned by ``angle`` (rad) about b_z, co-rotated by the
+        contact's R_p, with the depth taper; no projection out of the tool.
+
+        ``sc``: what :meth:`score` returned for the contact. A stamp turned by theta is
+        ``Rz(theta) Psi(Rz(-theta) xi)`` (xi the stamp coordinates).
+        """
+        B = np.asarray(sc["frame"] if frame is None else frame)
+        area = np.flatnonzero(sc["area"])
+        local = (self.render.points[area] - sc["contact_point"]) @ B
+        c, s = np.cos(angle), np.sin(angle)
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        xi = local[:, :2] @ turn[:2, :2]  # Rz(-theta) xi, as rows
+        psi = sample_stamp(stamp, self.radius, xi, mask=mask) @ turn.T
+        taper = self.enricher.model.descriptor.get("taper", 0.2)
+        e = border_taper(local[:, 2], self.radius, taper)[:, None] * (psi @ (np.asarray(sc["rotation"]) @ B).T)
+        return _rms(sc["coarse"][area] - sc["truth"][area] + e)
 
     def _oracle(self, res, idx, coarse_err, u_s) -> float:
         """The best ratio a single stored stamp reaches at this contact, in the query's frame."""

@@ -209,3 +209,52 @@ set = {{ "fit.load_scaling" = "none" }}
     # the plain blend never scales; with the scaling the shallow loads are scaled down
     assert all(r[scale] == 1.0 for r in rows if r[0] == "plain")
     assert min(r[scale] for r in rows if r[0] == "kernel") < 1.0
+
+
+def test_a_stamp_scored_the_runtime_way(acquired):
+    """Yardstick.stamp_error: a zero stamp leaves exactly the coarse error; a full turn is no
+    turn; with a model that reproduces its examples, the acquired contact's own stamp gives
+    the runtime's error (the enriched surface is that stamp) up to the projection out of the tool."""
+    from ddenrich.acquisition._fenics import MPI
+    from ddenrich.acquisition.coarse import CoarseModel
+    from ddenrich.acquisition.pipeline import plan_tasks, prepare_object
+    from ddenrich.acquisition.task import build_examples, coarse_counterparts, solve_task_fine
+    from ddenrich.runtime import Enricher, ExampleSet
+
+    cfg, record, _, coarse = acquired
+    exact = Enricher.from_examples(ExampleSet.from_database(cfg.database_path), 1e-4, 1e-4, regularization=0.0,
+                                   top_k=None, metric=cfg.fit.metric)
+    yard = _yardstick(acquired, exact)
+    task = plan_tasks(cfg, record)[0]
+    fine = solve_task_fine(task, cfg, MPI.COMM_SELF)
+    info, _, _ = prepare_object(cfg, None, MPI.COMM_SELF, log=lambda *a: None)
+    own = build_examples(task, fine, coarse_counterparts(fine, cfg, CoarseModel(coarse.data, cfg)), cfg, info)
+    sc = yard.score(fine, 1)
+    G = cfg.stamp.resolution
+    assert yard.stamp_error(sc, np.zeros((G, G, 3))) == pytest.approx(sc["coarse_error"], rel=1e-12)
+    ex = own[1]
+    a, b = yard.stamp_error(sc, ex.stamp, ex.mask), yard.stamp_error(sc, ex.stamp, ex.mask, angle=2 * np.pi)
+    assert a == pytest.approx(b, rel=1e-9)
+    assert a == pytest.approx(sc["error"], rel=0.05) and a < 0.5 * sc["coarse_error"]
+    assert yard.stamp_error(sc, ex.stamp, ex.mask, angle=np.pi) > a  # a half turn of a real stamp is worse
+
+
+def test_error_budget_experiment_splits_the_error(experiments, tmp_path):
+    scene = tiny_cube(tmp_path, patterns=[press(0.05, 0.1)], **{"fit.grid": 5})
+    res = experiments.run("error_budget", f'''
+kind = "error_budget"
+scene = "{scene.as_posix()}"
+top = 2
+counts = [1, 0]
+seed = 4
+exclude = 0.5
+local = 2
+rotations = 8
+''')
+    budget = {r[0]: r for r in res["tables"]["budget"]["rows"]}
+    for term in ("own stamp", "local examples", "blend", "best turn of the blend", "runtime", "native contact"):
+        assert np.isfinite(budget[term][2]) and budget[term][2] >= 0
+    assert budget["best turn of the blend"][2] <= budget["blend"][2] + 1e-12  # the turns include 0
+    assert budget["local examples"][1] == 4  # two contacts with local examples, two depths each
+    loads = res["tables"]["loads"]["rows"]
+    assert len(loads) == 6
