@@ -469,8 +469,10 @@ class BlendModel:
         """
         if self._load_limit is None:
             return self.query_weights(site, deformation), 1.0
-        d = np.asarray(deformation, dtype=np.float64)
-        a = float(np.sqrt(d @ d)) if d.ndim == 1 else float("nan")
+        d = np.asarray(getattr(deformation, "vector", deformation), dtype=np.float64)
+        if d.ndim != 1:
+            raise ValueError(f"deformation: expected one query of shape ({self.deformation_dim},), got shape {d.shape}")
+        a = float(np.sqrt(d @ d))
         if 0.0 < a < self.load_floor:
             beta = self.query_weights(site, d * (self.load_floor / a))
         else:
