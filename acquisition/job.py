@@ -315,7 +315,7 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
         f"Stages: " + ", ".join(f"{k} {format_seconds(v)}" for k, v in result.stages.items()) + ".", "",
         "## Segmentation", "",
         f"{a.get('regions', '?')} regions of the coarse surface (k-means on in-frame site descriptors, h = "
-        f"{cfg.descriptors.window:g} {cfg.scene.units}); one acquisition point per region.", "",
+        f"{cfg.descriptors.window:g} {cfg.scene.units}); {_points_per_region(cfg)}.", "",
     ]
     seg_png = cfg.output_dir / "segmentation" / "regions.png"
     if seg_png.exists():
@@ -434,3 +434,11 @@ def run_job(cfg: SceneConfig, *, frames: int | None = None, restart: bool = Fals
     result.files["report"] = str(report)
     log(f"report: {report}")
     return result
+
+
+def _points_per_region(cfg: SceneConfig) -> str:
+    """How the report names the acquisition points: per region, or listed in the config."""
+    if cfg.sites.points:
+        return f"{len(cfg.sites.points)} acquisition points listed in the config"
+    k = cfg.sites.per_region
+    return f"{k} acquisition point{'s' if k != 1 else ''} per region"
