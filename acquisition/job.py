@@ -29,6 +29,7 @@ from ddenrich.runtime import Enricher, KernelWidths
 from ._fenics import MPI
 from .config import FIT_KEYS, SceneConfig, scene_hash
 from .heldout import Yardstick, draw_contacts, heldout_task
+from .native_contact import NATIVE_RULES
 from .meshing import build_coarse_mesh, mesh_arrays
 from .pipeline import acquire, index_of_rows, vertex_to_quadrature
 from .progress import format_seconds
@@ -233,7 +234,7 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
     _, tets = mesh_arrays(coarse.mesh)
     render, _ = _render_surface(cfg, rec)
     yard = Yardstick(enricher, rec, tets, CoarseSimulator(coarse, cfg, coupling=enricher.coupling), render,
-                     rule=cfg.descriptors.quadrature)
+                     rule=cfg.descriptors.quadrature, baselines=NATIVE_RULES)
     rows, files = [], {}
     for c in contacts:
         t0 = time.perf_counter()
@@ -242,13 +243,16 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
             log(f"held-out contact {c.index}: the fine solve failed ({fine.summary})")
             continue
         sc = yard.score(fine)
+        native = min(sc[f"native_error_{b}"] for b in NATIVE_RULES)  # the better of the simulator's own contacts
         rows.append({"contact": c.index, "point": list(c.point), "load": c.load, "ratio": sc["ratio"],
                      "error": sc["error"], "coarse_error": sc["coarse_error"], "oracle": sc["oracle"],
+                     "native_error": native, "native_ratio": sc["error"] / native if native > 0 else float("nan"),
                      "penetration_before": sc["penetration_before"], "penetration_after": sc["penetration_after"],
                      "seconds": time.perf_counter() - t0})
         log(f"held-out contact {c.index} at {np.round(c.point, 4).tolist()} ({c.kind}, "
-            + ", ".join(f"{k} {v:.3g}" for k, v in c.load.items()) + f"): ratio {sc['ratio']:.2f}, error "
-            f"{sc['error']:.3g} against {sc['coarse_error']:.3g} {cfg.scene.units} for the coarse surface")
+            + ", ".join(f"{k} {v:.3g}" for k, v in c.load.items()) + f"): error {sc['error']:.3g} "
+            f"{cfg.scene.units} against {native:.3g} for the simulator's own contact (ratio "
+            f"{rows[-1]['native_ratio']:.2f}) and {sc['coarse_error']:.3g} for the kernel-coupled coarse surface")
         if cfg.output.figures and not files:
             files["unseen contact"] = str(plot_heldout_cut(
                 cfg.output_dir / "report" / "unseen_contact.png", render, sc, cfg.stamp.radius,
@@ -368,15 +372,18 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
         lines += ["## Unseen contacts", "",
                   f"Contacts no example saw, drawn at random on the up-facing face (not at vertices, seed "
                   f"{cfg.demo.heldout_seed}), solved directly with the fine model and predicted through the runtime "
-                  f"(the coarse state from the examples' coupling, `bind`, `enrich` with the tool). The ratio is "
-                  f"rms|s + e - s_fine| / rms|s - s_fine| over the stamp area: 0 is the fine surface, 1 no better "
-                  f"than the coarse one. The yardstick over many contacts and regions is "
-                  f"`configs/experiments/heldout.toml`.", "",
-                  "| contact | load | ratio | error | coarse error | best single example | in the tool before / after enrich |",
-                  "|---|---|---|---|---|---|---|"]
+                  f"(the coarse state from the examples' coupling, `bind`, `enrich` with the tool). Errors are "
+                  f"rms|s - s_fine| over the stamp area. The baseline is what a simulator shows without "
+                  f"ddenrich, its own contact on the same coarse mesh (the better of the swept-node rule and "
+                  f"frictionless contact); the ratio to it is 0 for the fine surface and 1 for no gain. The "
+                  f"yardstick over many contacts and regions is `configs/experiments/heldout.toml`.", "",
+                  "| contact | load | error | simulator's own contact | ratio to it | kernel coarse error "
+                  "| best single example | in the tool before / after enrich |",
+                  "|---|---|---|---|---|---|---|---|"]
         for r in h["contacts"]:
             load = ", ".join(f"{k} {v:.3g}" for k, v in r["load"].items())
-            lines.append(f"| {r['contact']} | {load} | {r['ratio']:.2f} | {r['error']:.3g} {u} | {r['coarse_error']:.3g} {u} "
+            lines.append(f"| {r['contact']} | {load} | {r['error']:.3g} {u} | {r['native_error']:.3g} {u} "
+                         f"| {r['native_ratio']:.2f} | {r['coarse_error']:.3g} {u} "
                          f"| {r['oracle']:.2f} | {r['penetration_before']:.3g} / {r['penetration_after']:.2g} {u} |")
         lines.append("")
         if result.files.get("unseen contact"):

@@ -220,6 +220,9 @@ def test_run_job_reports_a_finite_enriched_demo_and_resumes(acquired, tmp_path, 
     readme = (report / "README.md").read_text()
     assert "## Runtime demo" in readme and "(frame" in readme
     assert "2 acquisition points listed in the config" in readme  # TINY_CUBE's sites.points
+    (unseen,) = res["heldout"]["contacts"]
+    assert unseen["native_error"] > 0 and unseen["native_ratio"] == pytest.approx(unseen["error"] / unseen["native_error"])
+    assert "simulator's own contact" in readme
     assert (report / "enriched_frame.png").stat().st_size > 0 and (report / "enriched_frames.pvd").is_file()
     capsys.readouterr()
     assert main(["run", str(copy)]) == 0  # the rerun resumes: nothing solved, the model reused
