@@ -21,6 +21,7 @@ from ._frame_blend import blended_frame
 from ._site import SiteDescriptor
 from ._tangent import REST_NORM, _cross, _frame_from_axis, _reference_tangent, _unfolding
 from ._tensor import rotate_flat
+from ._ties import ANGLE_TOL, THRESHOLD_RTOL, exceeds
 from ._validation import as_positive_float
 
 __all__ = ["stamping_frame", "stamping_frame_from_vectors", "frame_rules", "frame_rule", "FRAME_RULES",
@@ -259,7 +260,7 @@ def frame_rule(n, rho0, rho1, mu, ranks, threshold):
     if rho1 is not None:
         tangential = rho1 - float(rho1 @ n) * n
         length = math.sqrt(float(tangential @ tangential))
-        if rho0 > 0 and length > threshold * rho0:
+        if rho0 > 0 and exceeds(length, threshold * rho0):
             return _frame_from_axis(tangential * (1.0 / length), n), 0
     a1 = _reference_tangent(n)
     if mu is not None and len(ranks) and mu.size:
@@ -273,18 +274,25 @@ def frame_rule(n, rho0, rho1, mu, ranks, threshold):
                 t1, t2 = a1 @ unfolded, a2 @ unfolded
                 p, q, r = float(t1 @ t1), float(t1 @ t2), float(t2 @ t2)
                 total = p + r
-                if total > 0 and math.hypot(p - r, 2.0 * q) > threshold * total:
+                if total > 0 and exceeds(math.hypot(p - r, 2.0 * q), threshold * total):
                     angle = 0.5 * math.atan2(2.0 * q, p - r)
                     c, s = math.cos(angle), math.sin(angle)
                     e = c * a1 + s * a2
                     signature = odd_signature(mu, ranks, e, n)
-                    if abs(signature) > threshold * norm:
+                    if exceeds(abs(signature), threshold * norm):
                         flip = signature < 0
                     else:  # the sum cancels: the first significant odd component decides
                         leading = leading_odd_component(mu, ranks, e, n, threshold * norm)
-                        flip = (c < 0) if leading == 0.0 else (leading < 0)  # c = e . a1
+                        flip = _turn_sign(c, s) if leading == 0.0 else (leading < 0)
                     return _frame_from_axis(-e if flip else e, n), 1
     return _frame_from_axis(a1, n), 2
+
+
+def _turn_sign(c, s):
+    """Whether the symmetric deformation's axis e = c a1 + s a2 is flipped: the tie-break
+    ``e . a1 >= 0``, and where e is perpendicular to a1 (``|c| <= ANGLE_TOL``: the sign of c
+    is then rounding) ``e . a2 > 0`` (docs/METHOD.md §5.7)."""
+    return (s < 0) if abs(c) <= ANGLE_TOL else (c < 0)
 
 
 def odd_signature(mu, ranks, e, n):
@@ -324,7 +332,7 @@ def leading_odd_component(mu, ranks, e, n, tolerance):
     B = np.empty((3, 3))
     B[:, 0], B[:, 1], B[:, 2] = e, _cross(n, e), n
     odd = rotate_flat(mu, ranks, B.T)[_odd_mask(tuple(ranks)) > 0]
-    significant = np.flatnonzero(np.abs(odd) > tolerance)
+    significant = np.flatnonzero(np.abs(odd) > tolerance * (1.0 + THRESHOLD_RTOL))  # exceeds()
     return float(odd[significant[0]]) if significant.size else 0.0
 
 

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from ._tangent import REST_NORM, _cross, _frame_from_axis, _reference_tangent, _unfolding
+from ._ties import ANGLE_TOL, angle_tie, first_largest
 
 __all__ = ["blended_frame", "SITE_BAND", "DRAG_BAND", "AXIS_BAND", "MARGIN"]
 
@@ -108,13 +109,14 @@ def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
             previous = math.atan2(float(f @ a2), float(f @ a1))
 
     def turn_towards(theta, target, w):
-        # the shorter way, unless the two ways are within MARGIN of a tie and the other one
-        # keeps b_x nearer the previous frame (hysteresis: a static contact keeps the
-        # stateless frame, a sliding one does not flip at the tie)
-        turn = _wrap(target - theta)
+        # the shorter way (counter-clockwise about n at a turn of pi: _shorter_turn), unless
+        # the two ways are within MARGIN of a tie and the other one keeps b_x nearer the
+        # previous frame (hysteresis: a static contact keeps the stateless frame, a sliding
+        # one does not flip at the tie)
+        turn = _shorter_turn(target - theta)
         if previous is not None and math.pi - abs(turn) < MARGIN:
             other = turn - math.copysign(2.0 * math.pi, turn)
-            if abs(_wrap(theta + w * other - previous)) < abs(_wrap(theta + w * turn - previous)):
+            if _nearer(theta + w * other - previous, theta + w * turn - previous):
                 turn = other
         return theta + w * turn
 
@@ -130,14 +132,12 @@ def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
                 if p + r > 0:
                     w_a = _smoothstep(math.hypot(p - r, 2.0 * q) / (p + r), *AXIS_BAND)
                     if w_a > 0:  # of the axis' two directions, the one nearer the blend so far
-                        axis = 0.5 * math.atan2(2.0 * q, p - r)
+                        axis = _nearer_direction(0.5 * math.atan2(2.0 * q, p - r), theta)
                         gap = abs(_wrap(axis - theta))
-                        if gap > 0.5 * math.pi:
-                            axis, gap = axis + math.pi, math.pi - gap
                         if previous is not None and 0.5 * math.pi - gap < MARGIN:  # near the tie: the one
                             other = axis + math.pi  # that keeps b_x nearer the previous frame
-                            if abs(_wrap(theta + w_a * _wrap(other - theta) - previous)) < abs(
-                                    _wrap(theta + w_a * _wrap(axis - theta) - previous)):
+                            if _nearer(theta + w_a * _wrap(other - theta) - previous,
+                                       theta + w_a * _wrap(axis - theta) - previous):
                                 axis = other
                         theta = turn_towards(theta, axis, w_a)
     if rho1 is not None and rho0 is not None and rho0 > 0:
@@ -156,8 +156,31 @@ def blended_frame(n, rho0, rho1, mu, ranks, motion, threshold, fallback=None):
                 theta = turn_towards(theta, math.atan2(float(tt @ a2), float(tt @ a1)), w_t)
     rest = (1 - w_t) * (1 - w_s)
     shares = (w_t, (1 - w_t) * w_s, rest * w_a, rest * (1 - w_a))
-    code = (3, 0, 1, 2)[int(np.argmax(shares))]
+    code = (3, 0, 1, 2)[first_largest(shares)]  # ties: the first of drag, site, deformation, reference
     return _frame_from_axis(math.cos(theta) * a1 + math.sin(theta) * a2, n), code
+
+
+def _shorter_turn(angle: float) -> float:
+    """The turn through ``angle`` the shorter way, in [-pi, pi]; a turn within ANGLE_TOL of
+    pi either way (opposite directions: rounding picks the sense) is +pi, counter-clockwise
+    about n (docs/METHOD.md §5.7)."""
+    turn = _wrap(angle)
+    return math.pi if angle_tie(abs(turn), math.pi) else turn
+
+
+def _nearer_direction(axis: float, theta: float) -> float:
+    """Of the undirected axis' two directions ``axis`` and ``axis + pi``, the one nearer
+    ``theta``; at a tie (the axis within ANGLE_TOL of perpendicular to theta) the one a
+    quarter turn counter-clockwise from theta (docs/METHOD.md §5.7)."""
+    gap = _wrap(axis - theta)
+    if angle_tie(abs(gap), 0.5 * math.pi):
+        return axis if gap > 0 else axis + math.pi
+    return axis + math.pi if abs(gap) > 0.5 * math.pi else axis
+
+
+def _nearer(a: float, b: float) -> bool:
+    """Whether the angle ``a`` is nearer 0 than ``b`` beyond ANGLE_TOL (a tie keeps b)."""
+    return abs(_wrap(a)) < abs(_wrap(b)) - ANGLE_TOL
 
 
 def _smooth_reference(n):

@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from ._hermite import exponent_triples, full_to_distinct
+from . import _ties
 from ._kernel import GAUSS_NORM, axis_hermite, gaussian_window, segment_products
 from ._mat3 import polar_rotation, well_conditioned_inverse
 
@@ -122,22 +123,50 @@ def proper_polar_rotation(F, *, return_det=False):
 
     F = U diag(s) W^T (SVD); R = U diag(1, 1, d) W^T with d = det(U W^T) = +-1, i.e.
     the proper rotation closest to F in the Frobenius norm (d = sign det F when det F != 0).
-    R = I exactly when F = I. With ``return_det`` also det F.
+    R = I exactly when F = I. With ``return_det`` also det F, 0.0 where it is within
+    ``SINGULAR_RTOL (|F|_F^2 / 3)^(3/2)`` of 0 (:func:`ddenrich.descriptors._ties.singular_det`).
+
+    Where d = -1 the reflected direction is W's last column, unless the smallest singular
+    values tie (:func:`_reflected_direction`: e.g. F = diag(1, 1, -1), whose three equal
+    singular values leave the SVD's basis, hence R, to rounding).
     """
     F = np.asarray(F, dtype=np.float64)
-    U, _, Wt = np.linalg.svd(F)
+    U, s, Wt = np.linalg.svd(F)
     R = U @ Wt
     det = np.linalg.det(F)
-    if not det.min() > 0:  # det U W^T = sign det F = +1 where det F > 0
-        flip = ~(det > 0) & (np.linalg.det(R) < 0)
-        if flip.any():
-            U = U.copy()
-            U[flip, :, 2] *= -1.0
-            R[flip] = U[flip] @ Wt[flip]
+    if not det.min() > 0 or not np.linalg.det(R).min() > 0:  # det U W^T = sign det F = +1 where det F > 0
+        for i in np.flatnonzero(np.linalg.det(R) < 0):
+            w = _reflected_direction(R[i], s[i], Wt[i])
+            R[i] -= 2.0 * np.outer(R[i] @ w, w)  # Q (I - 2 w w^T), Q = U W^T
+        det = _ties.singular_det(det, np.einsum("...ij,...ij->...", F, F))
     exact = (F == _I3).all(axis=(-2, -1))
     if exact.any():
         R[exact] = _I3
     return (R, det) if return_det else R
+
+
+def _reflected_direction(Q, s, Wt):
+    """The unit w with ``R = Q (I - 2 w w^T)`` the proper rotation nearest F = Q W diag(s) W^T
+    (Q = U W^T, det Q = -1): the right singular vector of the smallest singular value.
+
+    Tie rule (docs/METHOD.md §5.7): singular values within ``SINGULAR_RTOL s_max`` of the
+    smallest are tied (:func:`ddenrich.descriptors._ties.singular_tie`); every unit w in
+    their singular space then gives an R as near to F, and the one nearest the identity
+    (largest trace R = tr Q - 2 w^T Q w) wins: w the eigenvector of the smallest eigenvalue
+    of Q's symmetric part on that space; where those eigenvalues tie too (within
+    SINGULAR_RTOL), the projection onto their eigenspace of the world axis with the largest
+    projection, the lowest axis within TIE_RTOL (:func:`ddenrich.descriptors._ties.first_largest`).
+    F = diag(1, 1, -1) gives R = I (w = e_z), F = -I gives diag(1, -1, -1) (w = e_x).
+    """
+    V = Wt[_ties.singular_tie(s)].T  # (3, m): the tied right singular vectors
+    if V.shape[1] > 1:
+        lam, Z = np.linalg.eigh(V.T @ (0.5 * (Q + Q.T)) @ V)
+        V = V @ Z[:, lam - lam[0] <= _ties.SINGULAR_RTOL]
+    if V.shape[1] == 1:
+        return V[:, 0]
+    axis = _ties.first_largest(np.einsum("km,km->k", V, V))  # |P e_k|^2, P = V V^T
+    w = V @ V[axis]
+    return w * (1.0 / math.sqrt(float(w @ w)))
 
 
 class WindowSet:

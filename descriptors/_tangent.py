@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from ._ties import exceeds
+
 #: ||mu|| at or below this (mu is dimensionless) counts as the rest state (the same
 #: default as ``deformation_distance``'s eps).
 REST_NORM = 1e-12
@@ -40,8 +42,10 @@ def _reference_tangent(n):
     """Tangential part of e_x (or e_y where |n_x| > 1/sqrt(2)), normalised; n (3,) unit.
 
     With that axis a and c = a . n (|c| <= 1/sqrt(2) by the choice), |a - c n| = sqrt(1 - c^2).
+    Tie rule (docs/METHOD.md §5.7): |n_x| within a relative 1e-9 of 1/sqrt(2) (a normal at
+    45 degrees, e.g. (1, 1, 0) / sqrt 2, whose last bit is rounding) takes e_x (:func:`exceeds`).
     """
-    use_y = abs(float(n[0])) > _SQRT_HALF
+    use_y = exceeds(abs(float(n[0])), _SQRT_HALF)
     c = float(n[1]) if use_y else float(n[0])
     t = n * -c
     t[1 if use_y else 0] += 1.0
