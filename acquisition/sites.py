@@ -34,12 +34,14 @@ the fit (:func:`apply_transfer_floor`, docs/METHOD.md §10.3) is the regions' si
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ddenrich.descriptors import site_descriptor, stamping_frame
+from ddenrich.descriptors._ties import TIE_RTOL, first_nearest
 
 from ._arrays import _array
 from .segmentation_output import plot_segmentation, write_segmentation_vtu
@@ -371,8 +373,14 @@ def choose_k(vectors, max_regions: int, criterion: str = "silhouette", seed: int
         scores = {k: _silhouette(Y, fits[k][0], seed) for k in ks}
     else:
         scores = _elbow_scores(inertias)
-    best = max(ks, key=lambda k: (scores[k], -k))
-    return best, scores, inertias, fits
+    return _best_k(ks, scores), scores, inertias, fits
+
+
+def _best_k(ks, scores) -> int:
+    """The k of the highest score; ties (scores within TIE_RTOL max(1, |best|), rounding of
+    the inertias): the smallest k (docs/METHOD.md §5.7)."""
+    top = max(scores[k] for k in ks)
+    return min(k for k in ks if scores[k] >= top - TIE_RTOL * max(1.0, abs(top)))
 
 
 def snap_to_vertices(surface_points, targets):
@@ -391,8 +399,9 @@ def snap_to_vertices(surface_points, targets):
     P = _array(surface_points, "surface_points", (None, 3))
     T = _array(targets, "sites.points", (None, 3))
     ids = np.empty(T.shape[0], dtype=np.int64)
-    for a, t in enumerate(T):
-        ids[a] = np.argmin(((P - t) ** 2).sum(1))
+    scale = max(float(np.abs(P).max(initial=0.0)), float(np.abs(T).max(initial=0.0)))
+    for a, t in enumerate(T):  # ties (a point between vertices): the lowest index (docs/METHOD.md §5.7)
+        ids[a] = first_nearest(((P - t) ** 2).sum(1), scale)
     return ids, np.linalg.norm(P[ids] - T, axis=1)
 
 
@@ -473,10 +482,23 @@ def _elbow_scores(inertias: dict) -> dict:
 
 
 def _relabel(labels: np.ndarray, centroids: np.ndarray):
+    """Regions renumbered: largest first; equal sizes by the centroids' components from the
+    last, larger first, components within TIE_RTOL of the centroids' largest magnitude
+    counting as equal (mirror-symmetric regions; docs/METHOD.md §5.7); the k-means' own
+    order last."""
     k = centroids.shape[0]
     sizes = np.bincount(labels, minlength=k)
-    keys = [tuple(-c for c in centroids[r][::-1]) for r in range(k)]
-    order = sorted(range(k), key=lambda r: (-sizes[r], keys[r]))
+    tol = TIE_RTOL * float(np.abs(centroids).max(initial=0.0))
+
+    def before(r: int, t: int) -> int:
+        if sizes[r] != sizes[t]:
+            return -1 if sizes[r] > sizes[t] else 1
+        for a, b in zip(centroids[r][::-1], centroids[t][::-1]):
+            if abs(a - b) > tol:
+                return -1 if a > b else 1
+        return -1 if r < t else (1 if r > t else 0)
+
+    order = sorted(range(k), key=functools.cmp_to_key(before))
     new = np.empty(k, dtype=np.int64)
     new[order] = np.arange(k)
     return new[labels], centroids[order]
@@ -488,21 +510,22 @@ def _nearest_to_centroids(Y, labels, centroids, mask, per_region: int = 1, seed:
     clusters of the region's allowed vertices (seeded; largest sub-cluster first), so that the
     points cover the region's spread of site descriptors (distances to edges, thicknesses)."""
     ids, skipped = [], []
+    scale = float(np.abs(Y).max(initial=0.0))
     for r in range(centroids.shape[0]):
         cand = np.flatnonzero((labels == r) & mask)
         if cand.size == 0:
             skipped.append(r)
             continue
         n = min(per_region, len(np.unique(np.round(Y[cand], 12), axis=0)))
-        if n <= 1:
+        if n <= 1:  # ties: the lowest vertex index (first_nearest)
             d2 = ((Y[cand] - centroids[r]) ** 2).sum(1)
-            ids.append(int(cand[np.argmin(d2)]))
+            ids.append(int(cand[first_nearest(d2, scale)]))
             continue
         sub, sub_centroids, _ = _kmeans(Y[cand], n, seed)
         for c in np.argsort(-np.bincount(sub, minlength=n), kind="stable"):
             mine = cand[sub == c]
             d2 = ((Y[mine] - sub_centroids[c]) ** 2).sum(1)
-            ids.append(int(mine[np.argmin(d2)]))
+            ids.append(int(mine[first_nearest(d2, scale)]))
     return np.asarray(ids, dtype=np.int64), skipped
 
 

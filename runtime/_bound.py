@@ -44,13 +44,15 @@ import ddenrich.descriptors as descriptors
 from ddenrich.descriptors import FRAME_RULES, site_descriptor
 from ddenrich.descriptors._frame_blend import blended_frame
 from ddenrich.descriptors._mls import WindowSet
+from ddenrich.descriptors._ties import TIE_RTOL, first_nearest
 
 from . import _compiled
 
 from ._errors import ContactError, NotFittedError, as_positive_float, as_real_array
 from ._model import _check_choice
 from ._stamps import bilinear_corners, border_taper
-from ._surface import CellLists, Csr, TriangleGeometry, match_rows, two_ring_triangles, vertex_triangles
+from ._surface import (CellLists, Csr, TriangleGeometry, coordinate_scale, match_rows, two_ring_triangles,
+                       vertex_triangles)
 
 if TYPE_CHECKING:
     from ._enricher import Enricher
@@ -162,6 +164,7 @@ class BoundEnricher:
                              f"{int(np.flatnonzero(length <= 0)[0])}")
         Nrm = Nrm / length[:, None]
         self.points, self.volumes, self.surface_points, self.surface_normals = X, V, P, Nrm
+        self._scale = coordinate_scale(P)  # of the nearest-vertex ties
         self.n_points, self.n_surface = M, S
         desc = model.descriptor
         self.h = float(model.h)
@@ -326,13 +329,13 @@ class BoundEnricher:
     def _locate(self, p: np.ndarray):
         """Nearest vertex, projected point, interpolated world site vector and unit normal."""
         kernels = _compiled.window_kernels()
-        if kernels is not None:
-            v, d2v = kernels[1](self.surface_points, p)
+        if kernels is not None:  # the same tie rule (first_nearest), compiled
+            v, d2v = kernels[1](self.surface_points, p, self._scale, TIE_RTOL)
             v = int(v)
         else:
             diff = self.surface_points - p
             d2 = np.einsum("ij,ij->i", diff, diff)
-            v = int(np.argmin(d2))
+            v = first_nearest(d2, self._scale)  # ties: the lowest index (docs/METHOD.md §5.7)
             d2v = d2[v]
         if self.triangles is None:
             if d2v > self.reach * self.reach * (1 + 1e-9):

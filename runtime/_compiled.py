@@ -9,7 +9,8 @@ numpy stays the reference and the default. :func:`use_compiled` switches three h
    window's points instead of ~20 array passes (the 3 x 3 algebra after them is numpy's own,
    ``WindowSet.from_sums`` / ``evaluate_sums``; empty, degenerate or inverted windows and
    non-finite displacements go to the numpy form, which warns or names the bad row);
-3. the contact's nearest surface vertex;
+3. the contact's nearest surface vertex (the tie rule of numpy's path: the lowest index
+   within 1e-12 relative, docs/METHOD.md §5.7);
 4. the stamp lookup at the surface vertices around the contact ("detail" stamps;
    :func:`_build_stamp_kernel`): the stamp coordinates, the bilinear corners, the top-k
    blend with its mask renormalisation and the rotation into the world, in one pass.
@@ -146,7 +147,9 @@ def _build_window_kernels(numba):
     ``WindowSet.from_sums`` and ``evaluate_sums`` turn into the descriptor. The numpy form
     makes the same sums in ~20 array passes over the window.
 
-    ``nearest_row(P, p)`` -> (argmin_i |P_i - p|^2, that squared distance), first minimum.
+    ``nearest_row(P, p, scale, rtol)`` -> (i, |P_i - p|^2): the lowest i whose distance
+    ties with the smallest d (within ``rtol (d + scale)``: the tie rule of
+    ddenrich.descriptors._ties.first_nearest, numpy's path), in two passes.
     """
 
     @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
@@ -191,15 +194,21 @@ def _build_window_kernels(numba):
         return full, hermite, total, sums, ref, count, math.isfinite(check)
 
     @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-    def nearest_row(P, p):
-        best, at = np.inf, 0
+    def nearest_row(P, p, scale, rtol):
+        best = np.inf
         p0, p1, p2 = p[0], p[1], p[2]
         for i in range(P.shape[0]):
             a, b, c = P[i, 0] - p0, P[i, 1] - p1, P[i, 2] - p2
-            d = a * a + b * b + c * c
-            if d < best:
-                best, at = d, i
-        return at, best
+            best = min(best, a * a + b * b + c * c)
+        d = math.sqrt(best)
+        limit = d + rtol * (d + scale)
+        limit *= limit
+        for i in range(P.shape[0]):
+            a, b, c = P[i, 0] - p0, P[i, 1] - p1, P[i, 2] - p2
+            d2 = a * a + b * b + c * c
+            if d2 <= limit:
+                return i, d2
+        return 0, best
 
     return window_sums, nearest_row
 
@@ -349,7 +358,7 @@ def _warm_up(fused_weights, window_sums, nearest_row, stamp_offsets) -> None:
                   np.empty(0), kernel_parameters(1e-24, 0.0, 0.0, 1.0, 1e-12, -1e300, True))
     X = np.eye(3)
     window_sums(X, np.ones(3), np.arange(3, dtype=np.int64), np.zeros(3), X, window_parameters(1.0, 5.0, 2))
-    nearest_row(X, np.zeros(3))
+    nearest_row(X, np.zeros(3), 1.0, 1e-12)
     for partial in (False, True):
         stamp_offsets(np.arange(3, dtype=np.int64), X, X, np.zeros(3), X, 1.0, 2, 1e-6, np.zeros(1, dtype=np.int64),
                       np.ones(1), np.zeros((1, 4, 3)), np.ones((1, 4)), partial, X, np.zeros((3, 3)))

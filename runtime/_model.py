@@ -401,10 +401,14 @@ class BlendModel:
         return beta @ self._interp  # symmetric inverse: (A^-1 w)^T = w^T A^-1
 
     def select(self, beta: np.ndarray) -> np.ndarray:
-        """Indices of the k largest weights (None, meaning all N, when top_k is None or >= N).
+        """Indices of the k largest weights, increasing (None, meaning all N, when top_k is
+        None or >= N).
 
-        Weights within a relative 1e-6 of the k-th largest are kept too (ties: duplicate
-        examples, whose rbf coefficients cancel in pairs, are never split).
+        Tie rules (docs/METHOD.md §5.7): weights within a relative 1e-6 of the k-th largest
+        are kept too (ties: duplicate examples, whose rbf coefficients cancel in pairs, are
+        never split); when the k-th largest weight is 0, the positive weights and the
+        lowest-index zero weights up to k (which zeros is otherwise the partition's
+        algorithm's choice, SIMD-dependent; they add nothing to the blend).
         """
         k = self.top_k
         n = beta.shape[0]
@@ -415,7 +419,9 @@ class BlendModel:
             # Keep (near-)ties with the k-th weight: duplicate examples have folded
             # coefficients that cancel in pairs and must be blended together.
             return (beta >= threshold * (1.0 - TIE_TOLERANCE)).nonzero()[0]
-        return np.argpartition(beta, n - k)[n - k:]
+        positive = beta > 0.0  # fewer than k
+        zeros = np.flatnonzero(~positive)[:k - int(positive.sum())]
+        return np.union1d(np.flatnonzero(positive), zeros)
 
     def blend_stamp(self, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The blended stamp ``sum_j beta_j C_j`` over :meth:`select` and its coverage.

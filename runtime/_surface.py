@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ddenrich.descriptors._ties import first_nearest
+
 __all__ = ["CellLists", "match_rows", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
-           "TriangleGeometry", "project_on_triangles"]
+           "TriangleGeometry", "project_on_triangles", "coordinate_scale"]
 
 
 class Csr:
@@ -106,6 +108,14 @@ def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndar
         Squared distances.
     bary : ndarray of shape (T, 3)
         ``closest = bary[:, 0] a + bary[:, 1] b + bary[:, 2] c`` (non-negative, sum 1).
+
+    Notes
+    -----
+    Per triangle the candidates are the plane projection (when inside) and the closest
+    points of the edges (a, b), (b, c), (a, c); the first of those whose distance ties with
+    the smallest wins (:func:`ddenrich.descriptors._ties.first_nearest`, the coordinates'
+    largest magnitude as the scale; docs/METHOD.md §5.7). The nearest triangle is then
+    ``first_nearest(d2, coordinate_scale(p, a, b, c))``.
     """
     T = a.shape[0]
     ab, ac = b - a, c - a
@@ -135,16 +145,19 @@ def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndar
         bary[:, j] += t
         cand_bary.append(bary)
         cand_ok.append(np.ones(T, dtype=bool))
-    best_d2 = np.full(T, np.inf)
-    best = np.zeros((T, 3))
-    for bary, valid in zip(cand_bary, cand_ok):
+    d2 = np.empty((T, len(cand_bary)))
+    for at, (bary, valid) in enumerate(zip(cand_bary, cand_ok)):
         q = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
-        d2 = np.einsum("ij,ij->i", q - p, q - p)
-        d2 = np.where(valid, d2, np.inf)
-        better = d2 < best_d2
-        best_d2 = np.where(better, d2, best_d2)
-        best[better] = bary[better]
-    return best_d2, best
+        d2[:, at] = np.where(valid, np.einsum("ij,ij->i", q - p, q - p), np.inf)
+    which = first_nearest(d2, coordinate_scale(p, a, b, c))
+    rows = np.arange(T)
+    return d2[rows, which], np.stack(cand_bary)[which, rows]
+
+
+def coordinate_scale(*arrays) -> float:
+    """The largest coordinate magnitude of the arrays (the scale of their rounding, for the
+    distance ties of :func:`ddenrich.descriptors._ties.first_nearest`); 0 for empty arrays."""
+    return max((float(np.abs(x).max()) for x in arrays if np.size(x)), default=0.0)
 
 
 class CellLists:
@@ -229,7 +242,7 @@ def project_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndar
     nn = np.einsum("ij,ij->i", nrm, nrm)  # 0 only for degenerate triangles (never inside)
     h2 = np.einsum("ij,ij->i", ap, nrm) ** 2 / np.where(nn > 0, nn, 1.0)
     h2 = np.where(inside, h2, np.inf)
-    k = int(np.argmin(h2))
+    k = first_nearest(h2, coordinate_scale(p, a, b, c))  # ties: the first (docs/METHOD.md §5.7)
     bary = np.clip(np.array([u[k], v[k], w[k]]), 0.0, None)
     return k, bary / bary.sum(), float(h2[k])
 
@@ -268,6 +281,7 @@ class TriangleGeometry:
         M[:, 2] = nrm
         self.a = a
         self.M = M
+        self.scale = coordinate_scale(points)  # of the distance ties (first_nearest)
         # the edges (a, b), (b, c), (a, c) in the order of closest_on_triangles: start points,
         # directions and 1 / |e|^2 (1 for a zero-length edge)
         self.edge_start = np.ascontiguousarray(points[triangles[:, [0, 1, 0]]])  # (T, 3, 3)
@@ -286,21 +300,21 @@ class TriangleGeometry:
         height2 : float
             Squared distance of p to that triangle's plane.
         """
-        return self._inside_nearest(self.plane_coordinates(p, tris), self.good[tris], tol)
+        return self._inside_nearest(self.plane_coordinates(p, tris), self.good[tris], tol, self.scale)
 
     def plane_coordinates(self, p: np.ndarray, tris: np.ndarray) -> np.ndarray:
         """``(v, w, height) = M (p - a)`` per triangle of ``tris``, shape (T, 3)."""
         return (self.M[tris] * (p - self.a[tris])[:, None, :]).sum(axis=2)
 
     @staticmethod
-    def _inside_nearest(vwh, good, tol):
+    def _inside_nearest(vwh, good, tol, scale):
         v, w, hgt = vwh[:, 0], vwh[:, 1], vwh[:, 2]
         u = 1.0 - v - w
         inside = (u >= -tol) & (v >= -tol) & (w >= -tol) & good
         if not inside.any():
             return None, None, np.inf
         h2 = np.where(inside, hgt * hgt, np.inf)
-        k = int(np.argmin(h2))
+        k = first_nearest(h2, scale)  # ties (coplanar triangles at a shared edge): the first
         bary = np.array([max(u[k], 0.0), max(v[k], 0.0), max(w[k], 0.0)])
         return k, bary / bary.sum(), float(h2[k])
 
@@ -321,7 +335,7 @@ class TriangleGeometry:
         vwh = self.plane_coordinates(p, tris)
         good = self.good[tris]
         if incident.size:
-            k, bary, h2 = self._inside_nearest(vwh[incident], good[incident], 1e-12)
+            k, bary, h2 = self._inside_nearest(vwh[incident], good[incident], 1e-12, self.scale)
             if k is not None and h2 <= height2:
                 return int(incident[k]), bary, h2, True
         k, bary, d2 = self._closest(p, tris, vwh, good)
@@ -332,9 +346,11 @@ class TriangleGeometry:
         its argmin, from the bind-time constants.
 
         Per triangle the candidates are the plane projection (when it falls inside, by
-        ``u, v, w >= 0``) and the closest points of the edges (a, b), (b, c), (a, c); the
-        first smallest squared distance wins, triangles in order, candidates in that order
-        (the same ties as ``closest_on_triangles`` followed by ``argmin``).
+        ``u, v, w >= 0``) and the closest points of the edges (a, b), (b, c), (a, c); per
+        triangle the first candidate whose distance ties with its smallest, then the first
+        triangle whose distance ties with the smallest (:func:`ddenrich.descriptors._ties.first_nearest`,
+        the points' largest coordinate magnitude as the scale): the same rule as
+        ``closest_on_triangles`` followed by ``first_nearest``.
 
         Returns
         -------
@@ -366,8 +382,9 @@ class TriangleGeometry:
         v, w = vwh[:, 0], vwh[:, 1]
         inside = (v >= 0.0) & (w >= 0.0) & (1.0 - v - w >= 0.0) & good
         d2[~inside, 0] = np.inf
-        best = int(d2.argmin())
-        k, which = divmod(best, 4)
+        candidate = first_nearest(d2, self.scale)  # (T,)
+        k = first_nearest(d2[np.arange(T), candidate], self.scale)
+        which = int(candidate[k])
         if which == 0:
             vk, wk = float(v[k]), float(w[k])
             bary = np.array([1.0 - vk - wk, vk, wk])

@@ -144,9 +144,9 @@ def test_compiled_window_sums_equal_the_numpy_window(rng, order):
     bad = U.copy()
     bad[rows[-1], 1] = np.nan
     assert not window_sums(X, V, rows, q, bad, _compiled.window_parameters(h, cutoff, order))[-1]
-    k, d2 = nearest_row(X, q)
+    k, d2 = nearest_row(X, q, 1.0, 1e-12)
     dist = ((X - q) ** 2).sum(axis=1)
-    assert k == int(np.argmin(dist)) and d2 == pytest.approx(dist.min(), rel=1e-14)
+    assert k == int(np.argmin(dist)) and d2 == pytest.approx(dist.min(), rel=1e-14)  # no tie here
 
 
 def test_compiled_frame_names_a_non_finite_displacement(slab, slab_examples):
