@@ -134,11 +134,10 @@ def proper_polar_rotation(F, *, return_det=False):
     U, s, Wt = np.linalg.svd(F)
     R = U @ Wt
     det = np.linalg.det(F)
-    if not det.min() > 0 or not np.linalg.det(R).min() > 0:  # det U W^T = sign det F = +1 where det F > 0
-        for i in np.flatnonzero(np.linalg.det(R) < 0):
-            w = _reflected_direction(R[i], s[i], Wt[i])
-            R[i] -= 2.0 * np.outer(R[i] @ w, w)  # Q (I - 2 w w^T), Q = U W^T
-        det = _ties.singular_det(det, np.einsum("...ij,...ij->...", F, F))
+    for i in np.flatnonzero(np.linalg.det(R) < 0):  # det U W^T = sign det F: where det F < 0
+        w = _reflected_direction(R[i], s[i], Wt[i])
+        R[i] -= 2.0 * np.outer(R[i] @ w, w)  # Q (I - 2 w w^T), Q = U W^T
+    det = _ties.singular_det(det, np.einsum("...ij,...ij->...", F, F))
     exact = (F == _I3).all(axis=(-2, -1))
     if exact.any():
         R[exact] = _I3

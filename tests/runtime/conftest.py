@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from ddenrich.runtime import use_compiled
 from tests import synthetic
 
 
@@ -27,3 +28,12 @@ def slab_examples(syn, slab):
     """
     contacts, loads = syn.default_grid()
     return syn.example_set(slab, contacts, loads)
+
+
+@pytest.fixture(params=[False, True], ids=["numpy", "compiled"])
+def path(request):
+    """The frame's arithmetic: numpy, or the compiled path (runtime/_compiled.py: the weights,
+    the nearest vertex and the deformation window's one-pass sums)."""
+    previous = use_compiled(request.param)
+    yield request.param
+    use_compiled(previous)

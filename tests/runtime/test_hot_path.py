@@ -239,15 +239,6 @@ def _reference_frame(model, bound, slab, p, u):
     return offsets, beta, B, mu.R, q
 
 
-@pytest.fixture(params=[False, True], ids=["numpy", "compiled"])
-def path(request):
-    """The frame's arithmetic: numpy, or the compiled path (runtime/_compiled.py: the weights,
-    the nearest vertex and the deformation window's one-pass sums)."""
-    previous = use_compiled(request.param)
-    yield request.param
-    use_compiled(previous)
-
-
 @pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
 def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric, path):
     """A whole frame (contacts on and just off the surface, dents with drags) equals the
