@@ -484,3 +484,42 @@ def test_segment_command_writes_files_database_and_summary(tmp_path, capsys):
     # a rerun reuses the stored segmentation
     assert main(["segment", str(scene)]) == 0
     assert "stored segmentation" in capsys.readouterr().out
+
+
+# -- tie rules (docs/METHOD.md §5.7): exact ties and ties moved by 1e-15 either way ----------
+
+TIE_SIDES = [0.0, 1e-15, -1e-15]
+
+
+@pytest.mark.parametrize("side", TIE_SIDES)
+def test_region_order_ties_are_decided_by_the_tolerance(side):
+    """Equal sizes and last centroid components equal to 1e-15: the tie goes on to the next
+    component (larger first), region 1 before region 0; 1e-9 apart, the larger last
+    component first (region 0)."""
+    from ddenrich.acquisition.sites import _relabel
+
+    labels = np.array([0, 0, 1, 1, 2])
+    centroids = np.array([[0.2, 1.0], [0.5, 1.0 * (1 + side)], [0.9, 3.0]])
+    new, ordered = _relabel(labels, centroids)
+    np.testing.assert_array_equal(ordered, centroids[[1, 0, 2]])
+    np.testing.assert_array_equal(new, [1, 1, 0, 0, 2])
+    centroids[1, 1] = 1.0 - 1e-9
+    np.testing.assert_array_equal(_relabel(labels, centroids)[1], centroids[[0, 1, 2]])
+
+
+@pytest.mark.parametrize("side", TIE_SIDES)
+def test_best_k_snapped_points_and_nearest_to_centroid_ties_go_to_the_lowest(side):
+    from ddenrich.acquisition.sites import _best_k, _nearest_to_centroids, snap_to_vertices
+
+    assert _best_k([2, 3, 4], {2: 0.5, 3: 0.5 * (1 + side), 4: 0.1}) == 2
+    assert _best_k([2, 3, 4], {2: 0.5 * (1 + side), 3: 0.5, 4: 0.1}) == 2
+    assert _best_k([2, 3, 4], {2: 0.5, 3: 0.5 + 1e-9, 4: 0.1}) == 3
+    P = np.array([[0.3, 0.1, 0.7], [1.3, 0.1, 0.7], [0.8, 2.0, 0.7]])
+    mid = np.array([0.8 * (1 + side), 0.1, 0.7])  # halfway between vertices 0 and 1
+    assert snap_to_vertices(P, mid[None])[0][0] == 0
+    assert snap_to_vertices(P[[1, 0, 2]], mid[None])[0][0] == 0  # the index, not the vertex
+    assert snap_to_vertices(P, (mid + [1e-9, 0.0, 0.0])[None])[0][0] == 1
+    Y = np.array([[0.0, 5.0], [1.0 + side, 0.3], [-1.0, 0.3], [0.2, 0.3 + 1e-6]])
+    ids, _ = _nearest_to_centroids(Y, np.array([1, 0, 0, 1]), np.array([[0.0, 0.3], [0.1, 2.0]]),
+                                   np.ones(4, dtype=bool))
+    np.testing.assert_array_equal(ids, [1, 3])

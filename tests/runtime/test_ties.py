@@ -89,46 +89,66 @@ def test_contact_between_two_vertices_goes_to_the_lower_index(slab, slab_example
 
 # -- the contact's triangle ---------------------------------------------------------------
 
-#: Two triangles sharing the edge (0, 1) on the x axis: a ridge sloping down to +y and -y,
-#: and the same two in one plane.
-RIDGE = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, -0.5], [0.5, -1.0, -0.5]])
-FLAT = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, 0.0], [0.5, -1.0, 0.0]])
+
+
+def _moved(X):
+    """X rotated (0.4 rad about x, then 0.7 about z) and translated by (0.3, 0.7, 0.1): a
+    rigid motion keeps every tie exact and gives each triangle's arithmetic its own rounding."""
+    c, s, c2, s2 = np.cos(0.7), np.sin(0.7), np.cos(0.4), np.sin(0.4)
+    Q = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1.0, 0, 0], [0, c2, -s2], [0, s2, c2]])
+    return np.asarray(X, dtype=float) @ Q.T + np.array([0.3, 0.7, 0.1])
+
+
+#: Two triangles sharing the edge (0, 1), on the x axis before _moved: a ridge sloping down
+#: to +y and -y, and the same two in one plane.
+RIDGE = _moved([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, -0.5], [0.5, -1.0, -0.5]])
+FLAT = _moved([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, 0.0], [0.5, -1.0, 0.0]])
+
+
+#: The two triangles, the second listing the shared edge the other way round (so that its
+#: distances carry other rounding).
+TRIANGLES = np.array([[0, 1, 2], [1, 0, 3]])
+#: Points along the shared edge (its x).
+ALONG = np.linspace(0.05, 0.95, 19)
 
 
 @pytest.mark.parametrize("side", SIDES, ids=SIDE_IDS)
 @pytest.mark.parametrize("order", [(0, 1), (1, 0)], ids=["plus_y_first", "minus_y_first"])
 def test_point_over_a_ridge_goes_to_the_first_triangle(side, order):
-    """p above the ridge (0.5, 0, 0.3), moved in y by 1e-15 relative: both triangles' closest
-    point is the shared edge's (0.5, 0, 0), a tie; the first listed wins on the batch path
-    (closest_on_triangles + first_nearest) and the runtime's (TriangleGeometry.closest and
-    .nearest); p at y = 0.2 projects inside the +y triangle, which wins in either order."""
-    tris = np.array([[0, 1, 2], [0, 1, 3]])[list(order)]
+    """p above the ridge ((x, 0, 0.3) before _moved), moved in y by 1e-15 relative: both triangles' closest
+    point is the shared edge's (x, 0, 0), a tie that rounding would decide; the first listed
+    wins on the batch path (closest_on_triangles + first_nearest) and the runtime's
+    (TriangleGeometry.closest and .nearest); p at y = 0.2 projects inside the +y triangle,
+    which wins in either order."""
+    tris = TRIANGLES[list(order)]
     geo = TriangleGeometry(RIDGE, tris)
     every = np.arange(2)
-    for p, winner in ((np.array([0.5, 0.3 * side, 0.3]), 0), (np.array([0.5, 0.2, 0.3]), order.index(0))):
-        a, b, c = (RIDGE[tris[:, k]] for k in range(3))
+    a, b, c = (RIDGE[tris[:, k]] for k in range(3))
+    cases = [(_moved([x, 0.3 * side, 0.3]), 0, True) for x in ALONG] + [(_moved([0.5, 0.2, 0.3]), order.index(0), False)]
+    for p, winner, tie in cases:
         d2, bary = closest_on_triangles(p, a, b, c)
         k_batch = first_nearest(d2, coordinate_scale(p, a, b, c))
         k, lam, _ = geo.closest(p, every)
         k2, lam2, _, projected = geo.nearest(p, every, np.zeros(0, dtype=np.int64), 1e-20)
         assert k_batch == k == k2 == winner and not projected
-        for weights, t in ((bary[k_batch], tris[k_batch]), (lam, tris[k]), (lam2, tris[k2])):
-            q = weights @ RIDGE[t]
-            if winner == 0 and p[1] < 0.1:
-                np.testing.assert_allclose(q, [0.5, 0.0, 0.0], atol=1e-14)
+        if tie:  # the shared edge's point: x along the edge (0, 1)
+            x = (p - RIDGE[0]) @ (RIDGE[1] - RIDGE[0])
+            for weights, t in ((bary[k_batch], tris[k_batch]), (lam, tris[k]), (lam2, tris[k2])):
+                np.testing.assert_allclose(weights @ RIDGE[t], RIDGE[0] + x * (RIDGE[1] - RIDGE[0]), atol=1e-14)
 
 
 @pytest.mark.parametrize("side", SIDES, ids=SIDE_IDS)
 @pytest.mark.parametrize("order", [(0, 1), (1, 0)], ids=["plus_y_first", "minus_y_first"])
 def test_projection_onto_coplanar_triangles_at_a_shared_edge_goes_to_the_first(side, order):
-    """p = (0.5, +-1e-15 relative, 0.3) over the shared edge of two coplanar triangles: it
+    """p = (x, +-1e-15 relative, 0.3) (before _moved) over the shared edge of two coplanar triangles: it
     projects inside both (barycentric tolerance 1e-12) at the same height, a tie; the first
     listed wins (project_on_triangles, TriangleGeometry.project and .nearest); at y = 0.2
     only the +y triangle contains the projection."""
-    tris = np.array([[0, 1, 2], [0, 1, 3]])[list(order)]
+    tris = TRIANGLES[list(order)]
     geo = TriangleGeometry(FLAT, tris)
     every = np.arange(2)
-    for p, winner in ((np.array([0.5, 0.3 * side, 0.3]), 0), (np.array([0.5, 0.2, 0.3]), order.index(0))):
+    cases = [(_moved([x, 0.3 * side, 0.3]), 0) for x in ALONG] + [(_moved([0.5, 0.2, 0.3]), order.index(0))]
+    for p, winner in cases:
         k_batch, _, h2 = project_on_triangles(p, *(FLAT[tris[:, k]] for k in range(3)))
         k, _, _ = geo.project(p, every)
         k2, _, _, projected = geo.nearest(p, every, every, 1.0)
