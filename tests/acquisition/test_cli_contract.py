@@ -22,6 +22,9 @@ from ddenrich.runtime import ContactError
 from tests import builders
 from tests.scenes import tiny_cube
 
+#: The module imports the acquisition library (DOLFINx, gmsh) at top: every test needs them.
+pytestmark = pytest.mark.fenics
+
 
 @pytest.mark.parametrize("err, code", [
     (ConfigError("mesh.fine_size", "expected a value > 0, got 0"), EXIT_USAGE),

@@ -13,11 +13,14 @@ import importlib.util
 import subprocess
 import sys
 
+import pytest
+
 
 def _run(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.fenics  # imports DOLFINx (in a subprocess)
 def test_ddenrich_imports_h5py_before_dolfinx():
     """Through acquisition/_fenics.py DOLFINx and the database load in either order after it."""
     out = _run("import ddenrich.acquisition._fenics\nimport ddenrich.database\nimport h5py\n"
@@ -27,6 +30,7 @@ def test_ddenrich_imports_h5py_before_dolfinx():
     assert out.stdout.strip() == _run("import h5py; print(h5py.version.hdf5_version)").stdout.strip()
 
 
+@pytest.mark.fenics  # imports DOLFINx (in a subprocess)
 def test_dolfinx_first_gives_a_clear_error_where_it_breaks_h5py():
     """dolfinx.fem.petsc first, then the database: with numba installed, our ImportError
     naming the cause and the fix (not h5py's "Not a datatype"); without numba it works."""

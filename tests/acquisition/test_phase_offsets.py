@@ -19,6 +19,9 @@ from ddenrich.acquisition.pipeline import phase_points, plan_tasks
 from ddenrich.database import ExampleDatabase, ObjectRecord
 from tests.scenes import tiny_cube
 
+#: The module imports the acquisition library (DOLFINx, gmsh) at top: every test needs them.
+pytestmark = pytest.mark.fenics
+
 
 def _flat_record(h: float = 0.5) -> ObjectRecord:
     """A flat square z = 2 of 5 x 5 vertices at spacing h, normals +z, site frames turned 30°."""

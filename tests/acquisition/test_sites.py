@@ -144,6 +144,10 @@ def cube():
     return nodes, tets, surf, seg
 
 
+#: The gmsh cube as a parameter: it needs gmsh (fenics).
+GMSH_CUBE = pytest.param("gcube", marks=pytest.mark.fenics, id="gcube")
+
+
 @pytest.fixture(scope="module")
 def gcube():
     """An unstructured gmsh cube (element size 0.2), h = 0.3, k = 8."""
@@ -162,7 +166,7 @@ def test_cube_classes_reference():
     assert np.bincount(unambiguous_classes(surf.points, H) + 1).tolist() == [386 - 8 - 60 - 150, 8, 12 * 5, 6 * 25]
 
 
-@pytest.mark.parametrize("which", ["cube", "gcube"])
+@pytest.mark.parametrize("which", ["cube", GMSH_CUBE])
 def test_cube_separates_corners_edges_and_faces(which, request):
     # Every region is >= 90 % one class (corner, edge, face) among the vertices whose
     # window sees a single kind of feature, and each class dominates a region of its own.
@@ -205,7 +209,7 @@ def test_faces_of_different_orientation_compare_equal(cube):
     assert spread < 0.05 * gap, (spread, gap)
 
 
-@pytest.mark.parametrize("which", ["cube", "gcube"])
+@pytest.mark.parametrize("which", ["cube", GMSH_CUBE])
 def test_rotating_the_object_gives_the_same_segmentation(which, request, rng):
     nodes, tets, surf, seg = request.getfixturevalue(which)
     h = H if which == "cube" else 0.3
@@ -264,6 +268,7 @@ def test_mirror_ties_at_the_default_threshold(rng):
     assert (table > 0).sum(axis=1).max() == 1
 
 
+@pytest.mark.fenics
 def test_auto_picks_a_sensible_k_on_a_cube(gcube):
     nodes, tets, surf, _ = gcube
     _, seg = segment_mesh(nodes, tets, SitesConfig(regions="auto", max_regions=8, criterion="silhouette"),

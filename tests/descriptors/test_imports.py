@@ -56,6 +56,7 @@ def test_descriptors_import_numpy_only():
         import ddenrich.descriptors, ddenrich.descriptors.synthetic
         third_party = {n.split(".")[0] for n in sys.modules} - set(sys.stdlib_module_names)
         third_party = {n for n in third_party if not n.startswith(("__editable__", "_distutils_hack"))}
+        third_party -= {"sitecustomize"}  # Python's start-up hook (make test-fast's guard, tests/fast_guard)
         third_party -= {"ddenrich", "numpy", "__main__"}
         assert not third_party, sorted(third_party)
         print("ok")

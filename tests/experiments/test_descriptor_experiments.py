@@ -25,6 +25,7 @@ def _finite(values) -> bool:
 # -- deformation_modes ------------------------------------------------------------------
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_deformation_modes_table1_structure(experiments, tmp_path):
     res = experiments.run("table1", 'kind = "deformation_modes"\ndivisions = 16\n', "--docs", str(tmp_path / "docs"))
     m = res["metrics"]
@@ -61,6 +62,7 @@ def test_structure_checks_and_fit_fail_on_a_broken_matrix():
     assert b["largest_pair"] == "rest / stretched"
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_bad_experiment_key_is_a_config_error(experiments, capsys):
     assert experiments.main("bad", 'kind = "deformation_modes"\ndivison = 12\n') == 2
     assert "divisions" in capsys.readouterr().err  # the nearest valid key is suggested
@@ -128,6 +130,7 @@ regions = 5
     assert {"cube.png", "pillow.png", "meniscus.png", "overview.png", "k_scores.png"} <= {p.name for p in out.iterdir()}
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_segmentation_rejects_a_bad_override(experiments, capsys):
     body = f"""kind = "segmentation"
 [[experiment.scenes]]
@@ -168,6 +171,7 @@ dpi = 40
     assert "NaN count: 0" in (experiments.output("stab") / "README.md").read_text()
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_stability_kernel_widths_extremes_directly():
     from ddenrich.acquisition.experiments.stability import synthetic_examples
     from ddenrich.runtime import BlendModel
@@ -187,6 +191,7 @@ def test_stability_kernel_widths_extremes_directly():
     np.testing.assert_allclose(wide.weights(*queries["between"]), 1.0 / ex.n, atol=1e-6)
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_stability_probe_names_are_checked(experiments, capsys):
     from ddenrich.acquisition.experiments.stability import PROBES, SIDES
 
@@ -198,6 +203,7 @@ def test_stability_probe_names_are_checked(experiments, capsys):
     assert "poisson_rato" in err and "poisson_ratio" in err
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_exact_box_rho0_limits():
     from ddenrich.acquisition.experiments.stability import exact_box_rho0
 

@@ -15,6 +15,7 @@ from ddenrich.acquisition.config import load_scene
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_scene_variant_applies_changes_overrides_and_shares():
     from ddenrich.acquisition.experiments._scenes import scene_variant
 
@@ -33,6 +34,7 @@ def test_scene_variant_applies_changes_overrides_and_shares():
     assert err.value.path == "experiment.overrides" and "fine_size" in str(err.value)
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_override_scene_caps_the_fine_size(tmp_path):
     from ddenrich.acquisition.experiments._scenes import override_scene, write_scene
 
@@ -89,6 +91,7 @@ def test_masked_statistics_against_direct_sums():
                                  "improved": None}
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_option_checks_name_what_is_allowed():
     from ddenrich.acquisition.experiments._options import (
         choices,
@@ -113,6 +116,7 @@ def test_option_checks_name_what_is_allowed():
     assert model_key("shepard/ncc+magnitude") == "shepard_magnitude" and model_key("rbf/ncc") == "rbf_ncc"
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_registered_parts_run_in_order_and_merge():
     from ddenrich.acquisition.experiments._options import Part, merge_parts, run_parts
 

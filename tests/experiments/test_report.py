@@ -44,6 +44,7 @@ def test_digests_follow_their_definition():
     assert results_digest(dict(payload, metrics={"a": 1.25, "b": None})) != results_digest(payload)
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_readme_is_rendered_from_results_json(experiments, tmp_path):
     docs = tmp_path / "docs"
     experiments.run("table1", TABLE1, "--docs", str(docs))
@@ -57,6 +58,7 @@ def test_readme_is_rendered_from_results_json(experiments, tmp_path):
     assert "READING.md" not in written
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_a_stale_reading_is_warned_about(experiments, tmp_path):
     docs = tmp_path / "docs"
     experiments.run("table1", TABLE1, "--docs", str(docs))
@@ -95,6 +97,7 @@ def test_a_stale_reading_is_warned_about(experiments, tmp_path):
     assert "does not describe these results" in (folder / "README.md").read_text()
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_from_results_needs_stored_results(experiments, capsys):
     assert experiments.main("never", 'kind = "deformation_modes"\n', "--from-results") == 2
     assert "run the experiment first" in capsys.readouterr().err

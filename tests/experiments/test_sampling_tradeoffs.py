@@ -45,6 +45,7 @@ def test_grid_points_one_per_cell():
     np.testing.assert_allclose(regular[::4, 1], lo[1] + (np.arange(2) + 0.5) * cell[1])
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_scene_toml_round_trip():
     from ddenrich.acquisition.config import load_scene, parse_scene
     from ddenrich.acquisition.experiments._scenes import scene_toml, set_keys
@@ -80,6 +81,7 @@ def test_elbow_and_subsets():
             assert np.all(np.bincount(groups[idx])[np.unique(groups[idx])] == 3)
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_common_frame_and_stamp_difference():
     from ddenrich.acquisition.experiments._stats import stamp_difference
     from ddenrich.acquisition.experiments.tradeoffs import common_frame
@@ -202,6 +204,7 @@ dpi = 40
         assert (out / f"{name}.png").is_file()
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_tradeoffs_config_errors(experiments, capsys):
     assert experiments.main("bad", 'kind = "tradeoffs"\nstudies = ["mesh", "speed"]\n') == 2
     assert "speed" in capsys.readouterr().err

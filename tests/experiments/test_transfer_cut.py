@@ -35,6 +35,7 @@ def _finite_numbers(metrics: dict) -> bool:
 # -- helpers (no solves) ------------------------------------------------------------------
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_parse_override_and_relative_error():
     from ddenrich.acquisition.experiments._scenes import parse_override
     from ddenrich.acquisition.experiments._stats import relative_error
@@ -56,6 +57,7 @@ def test_parse_override_and_relative_error():
     assert relative_error(zero, zero, mask) == 0.0 and relative_error(true, zero, mask) == math.inf
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_restamp_turns_a_stamp_about_the_normal_and_slot_distance():
     from ddenrich.acquisition.experiments._stats import restamp
     from ddenrich.acquisition.experiments.cut import slot_distance
@@ -80,6 +82,7 @@ def test_restamp_turns_a_stamp_about_the_normal_and_slot_distance():
     np.testing.assert_allclose(d, [0.0, 1.0, 2.0, math.hypot(1.0, 2.0)])
 
 
+@pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_bad_overrides_are_config_errors(scenes, capsys):
     cube = (scenes.folder / "cube.toml").as_posix()
     assert scenes.main("bad1", f'kind = "transfer"\n[[experiment.cases]]\nname = "x"\nsource = "{cube}"\n'

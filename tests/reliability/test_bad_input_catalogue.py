@@ -112,8 +112,9 @@ def acquire(path) -> list:
 
 def config_case(kind: str, overrides: dict, *says: str, edit: tuple[str, str] | None = None) -> Case:
     """A bad scene config (the tiny cube with ``overrides``, or a text ``edit``) fed to
-    `ddenrich acquire` (the command that would write): exit 2."""
-    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(edit, **overrides)), 2, says)])
+    `ddenrich acquire` (the command that would write): exit 2. `acquire` imports DOLFINx (its
+    MPI) before it reads the scene: fenics."""
+    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(edit, **overrides)), 2, says)], fenics=True)
 
 
 def mesh_scene(ws: Workspace, kind: str) -> Path:
@@ -359,12 +360,13 @@ CASES = [
                 "got 0.0"),
     Case("tool larger than the object", "config", lambda ws: _every_scene_command(
         ws.scene(**{"tool.radius": 5.0}), "tool.radius",
-        "expected a tool radius <= half the object's smallest extent (1.0)", "got 5.0")),
+        "expected a tool radius <= half the object's smallest extent (1.0)", "got 5.0"), fenics=True),
     Case("tool larger than the pillow", "config", lambda ws: _every_scene_command(
         tiny_pillow(ws.root, **{"object.size": [0.6, 0.5, 0.4], "tool.radius": 5.0, "mesh.coarse_size": 0.2,
                                 "sites.points": [[0.0, 0.0, 0.4]], "stamp.radius": 0.3, "descriptors.window": 0.1,
                                 "patterns": [press(0.05)]}),
-        "tool.radius", "expected a tool radius <= half the object's smallest extent (0.2)", "got 5.0")),
+        "tool.radius", "expected a tool radius <= half the object's smallest extent (0.2)", "got 5.0"),
+        fenics=True),
     config_case("probe tip larger than the object", {"patterns": [{"kind": "probe", "tip_radius": 1.5, "depths": [0.1]}]},
                 "patterns[0].tip_radius", "expected a tool radius <= half the object's smallest extent (1.0)",
                 "got 1.5"),
@@ -396,7 +398,7 @@ CASES = [
                 "expected a name of letters, digits", "got 'ti ny'"),
     Case("missing scene file", "config",
          lambda ws: [Cli(acquire(ws.root / "nothere.toml"), 2, ("scene config", "nothere.toml", "does not exist")),
-                     Cli(["check", str(ws.root / "nothere.toml")], 2, ("does not exist",))]),
+                     Cli(["check", str(ws.root / "nothere.toml")], 2, ("does not exist",))], fenics=True),
 
     # ---- user mesh files (object.shape = "mesh"): `check`, `mesh` and `acquire` refuse them
     mesh_file_case("missing", "nothere.msh", "does not exist"),
@@ -440,10 +442,10 @@ CASES = [
              "expected a finite number >= 0", "got '-1'"),
     Case("more ranks per example than ranks", "arguments",
          lambda ws: [Cli(acquire(ws.scene()) + ["--ranks-per-example", "2"], 2,
-                         ("--ranks-per-example", "expected an integer in 1..1", "got 2"))]),
+                         ("--ranks-per-example", "expected an integer in 1..1", "got 2"))], fenics=True),
     Case("bad shard", "arguments",
          lambda ws: [Cli(acquire(ws.scene()) + ["--shard", "2/2"], 2, ("--shard", "expected I/N with 0 <= I < N",
-                                                                        "got 2/2"))]),
+                                                                        "got 2/2"))], fenics=True),
 
     # ---- runtime inputs: NaN, wrong shapes, wrong dtypes
     enricher_case("NaN site descriptor", lambda e, s: e.weights(np.r_[np.nan, np.zeros(39)], np.ones(36)),
@@ -498,9 +500,9 @@ CASES = [
          lambda ws: [Cli(["enrich", str(p := _unfitted_db(ws))], 1, ("unfitted.h5", "holds no fitted model",
                                                                      "ddenrich fit")),
                      Api(lambda: Enricher.load(p), NotFittedError, ("holds no fitted model", "ddenrich fit"))]),
-    Case("database of other physics", "database", _physics_changed),
+    Case("database of other physics", "database", _physics_changed, fenics=True),
     Case("truncated scene database to acquire", "database",
-         lambda ws: [Cli(acquire(_truncated_scene_db(ws)), 1, ("tiny.h5", "truncated or damaged"))]),
+         lambda ws: [Cli(acquire(_truncated_scene_db(ws)), 1, ("tiny.h5", "truncated or damaged"))], fenics=True),
 ]
 
 
