@@ -242,8 +242,10 @@ def _reference_frame(model, bound, slab, p, u):
 @pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
 def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric, path):
     """A whole frame (contacts on and just off the surface, dents with drags) equals the
-    reference assembled from the batch functions to 1e-12 (offsets relative to their
-    largest), with top-k and with partial masks; on the numpy and the compiled path."""
+    reference assembled from the batch functions (weights to 1e-12, offsets to 1e-11 of their
+    largest: the rbf coefficients of regularization 1e-6 amplify the weights' rounding, up to
+    4e-13, to 1.2e-12 of the offsets with numpy's SSE-only kernels and OpenBLAS's Prescott
+    ones), with top-k and with partial masks; on the numpy and the compiled path."""
     ex, _ = slab_examples
     masks = ex.masks.copy()
     masks[::3, :4] = False
@@ -262,7 +264,7 @@ def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric,
         offsets, beta, B, R, q = _reference_frame(model, bound, slab, p, u)
         scale = np.abs(offsets).max()
         assert scale > 0
-        np.testing.assert_allclose(res.offsets, offsets, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(res.offsets, offsets, rtol=0, atol=1e-11 * scale)
         np.testing.assert_allclose(res.weights, beta, rtol=1e-12, atol=1e-300)
         np.testing.assert_allclose(res.frame, B, rtol=0, atol=1e-13)
         np.testing.assert_allclose(res.rotation, R, rtol=0, atol=1e-13)

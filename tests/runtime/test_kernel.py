@@ -42,7 +42,10 @@ def test_query_distances_equal_the_descriptor_functions(rng, metric, kernel):
                (rng.normal(size=40), de[3]), (site[2], 1e3 * de[2]), (site[4], de[4] * (1 + 1e-9))]
     for s, d in queries:
         drho2, dk2 = keys.sq_distances(s, d)
-        np.testing.assert_allclose(np.sqrt(drho2), site_distance(s, site), rtol=1e-10, atol=1e-7)
+        # the Gram expansion |s|^2 + |s_j|^2 - 2 s . s_j: its rounding, ~1e-16 of those squares,
+        # is the tolerance (its square root at a key, ~1e-7, is the BLAS kernel's last bits)
+        gram = 1e-14 * float((s @ s + (site**2).sum(1)).max())
+        np.testing.assert_allclose(drho2, site_distance(s, site) ** 2, rtol=1e-10, atol=gram)
         np.testing.assert_allclose(dk2, _reference_dk2(d, de, metric, kernel), rtol=1e-12, atol=1e-12)
         if kernel == "chordal":
             np.testing.assert_allclose(dk2, deformation_kernel_distance(d, de, metric=metric) ** 2, rtol=1e-12,
