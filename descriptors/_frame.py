@@ -105,7 +105,10 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
     -----
     In mode "switch", switching rules at the threshold is a discontinuity by construction
     (a tie between rules); away from thresholds and ties each rule is continuous in its
-    inputs.
+    inputs. At the ties themselves the rules of docs/METHOD.md §5.7 decide: "exceeds" means
+    beyond a relative 1e-9 (:func:`ddenrich.descriptors._ties.exceeds`), the reference takes
+    the x axis at |n_x| = 1/sqrt(2), and the last sign tie-break is ``e . a2 > 0`` where
+    ``|e . a1| <= 1e-9``.
     """
     threshold = as_positive_float(threshold, "threshold")
     if not isinstance(site, SiteDescriptor):

@@ -21,8 +21,6 @@ documented winner:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = ["THRESHOLD_RTOL", "TIE_RTOL", "ANGLE_TOL", "SINGULAR_RTOL", "exceeds", "first_nearest",

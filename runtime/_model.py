@@ -401,14 +401,11 @@ class BlendModel:
         return beta @ self._interp  # symmetric inverse: (A^-1 w)^T = w^T A^-1
 
     def select(self, beta: np.ndarray) -> np.ndarray:
-        """Indices of the k largest weights, increasing (None, meaning all N, when top_k is
-        None or >= N).
+        """Indices of the k largest weights, increasing (None, meaning all N, when top_k is None or >= N).
 
-        Tie rules (docs/METHOD.md §5.7): weights within a relative 1e-6 of the k-th largest
-        are kept too (ties: duplicate examples, whose rbf coefficients cancel in pairs, are
-        never split); when the k-th largest weight is 0, the positive weights and the
-        lowest-index zero weights up to k (which zeros is otherwise the partition's
-        algorithm's choice, SIMD-dependent; they add nothing to the blend).
+        Ties (docs/METHOD.md §5.7): weights within a relative 1e-6 of the k-th largest are kept
+        too (duplicate examples, whose rbf coefficients cancel in pairs, are never split); a k-th
+        weight of 0 takes the positive weights and the lowest-index zeros up to k.
         """
         k = self.top_k
         n = beta.shape[0]
