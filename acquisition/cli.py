@@ -8,14 +8,18 @@ the same for every command:
 
     0  success
     1  the work failed: a solve, a database or mesh file that cannot be read or written,
-       no room on the disk (ValueError, TypeError, OSError, RuntimeError)
+       no room on the disk, no memory (ValueError, TypeError, OSError, RuntimeError,
+       MemoryError); and, as the last row, any other exception: an internal error (a bug),
+       reported with its type, never as a traceback
     2  bad input: the scene config (ConfigError), the arguments (UsageError: a bad value, a
        point or contact off the object's surface), a named path that does not exist
     130  interrupted (Ctrl-C); rerunning the same command resumes
 
 argparse's own errors (an unknown option, ``--frames abc``) are returned as 2, not raised
-as SystemExit, so in-process callers always get an exit code. Set DDENRICH_TRACEBACK=1 to
-print the full traceback of an error.
+as SystemExit, so in-process callers always get an exit code. A value that starts with a
+minus sign is a value, not an option, when it reads as a number or a comma-separated list
+of numbers (``--contact -0.11,-0.12,0.12``, ``--slide -1e-3 0 0``; :data:`NUMBER_LIKE`).
+Set DDENRICH_TRACEBACK=1 to print the full traceback of an error.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 import traceback
 from dataclasses import dataclass
@@ -52,7 +57,7 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 @dataclass(frozen=True)
 class Fault:
     """A class of faults: the exceptions it covers, its exit code and its message
-    (``{command}``: the subcommand, ``{err}``: the exception's message)."""
+    (``{command}``: the subcommand, ``{err}``: the exception's message, ``{kind}``: its type)."""
 
     name: str
     errors: tuple
@@ -61,17 +66,38 @@ class Fault:
 
 
 #: One exit code per fault class, for every command. The first row that matches an
-#: exception wins (ConfigError and UsageError are ValueErrors, so they come first); an
-#: exception no row matches is a bug and propagates with its traceback.
+#: exception wins (ConfigError and UsageError are ValueErrors, so they come first). The
+#: last row takes every other Exception: a bug (a KeyError, an OverflowError that no check
+#: turned into a message), reported in one line with its type; SystemExit, GeneratorExit
+#: and other BaseExceptions are no fault and propagate.
 FAULTS = (
     Fault("interrupted", (KeyboardInterrupt,), EXIT_INTERRUPTED,
           "\nddenrich {command}: interrupted; finished work is saved. Rerun the same command to resume."),
     Fault("bad config", (ConfigError,), EXIT_USAGE, "ddenrich {command}: config error: {err}"),
     Fault("bad input", (UsageError, FileNotFoundError, IsADirectoryError, NotADirectoryError), EXIT_USAGE,
           "ddenrich {command}: {err}"),
-    Fault("work failed", (ValueError, TypeError, OSError, RuntimeError), EXIT_FAILED,
+    Fault("work failed", (ValueError, TypeError, OSError, RuntimeError, MemoryError), EXIT_FAILED,
           "ddenrich {command}: error: {err}"),
+    Fault("internal error", (Exception,), EXIT_FAILED,
+          "ddenrich {command}: internal error ({kind}: {err}); this is a bug in ddenrich, please report it "
+          "with the traceback that DDENRICH_TRACEBACK=1 prints"),
 )
+
+#: A command-line token that starts with '-' but is a value: a number (``-1e-3``, ``-.5``,
+#: ``-inf``) or comma-separated numbers (``-0.11,-0.12,0.12``): a minus sign followed by a
+#: digit, a point and a digit, "inf" or "nan". argparse's own test takes only ``-1`` and
+#: ``-0.5`` for numbers, so ``--contact -0.11,-0.12,0.12`` was an unknown option; the CLI's
+#: parsers use this pattern instead (no option of ddenrich looks like it).
+NUMBER_LIKE = re.compile(r"^-(?:\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with :data:`NUMBER_LIKE` as its test of a negative number (subparsers
+    are of the same class)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NUMBER_LIKE
 
 
 def fault_of(err: BaseException) -> Fault | None:
@@ -87,7 +113,7 @@ def _command_module(name: str):
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; only ``command``'s module is imported and gets its arguments (the others
     are listed with their help line, which is all ``ddenrich --help`` shows)."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ddenrich",
         description="Offline example generation and training for data-driven deformation enrichment.",
     )
@@ -145,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         fault = fault_of(err)
         if fault is None:
             raise
-        _error(fault.message.format(command=args.command, err=err))
+        _error(fault.message.format(command=args.command, err=err, kind=type(err).__name__))
         return fault.exit
 
 

@@ -19,8 +19,13 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import ContactError, Enricher
 
 from ..cli import UsageError
+from ._args import bounded, output_file
 
 NAME = "enrich"
+#: The most frames one call enriches (the bound of [demo].frames).
+MAX_FRAMES = 100000
+#: The narrowest synthetic dent, as a fraction of the descriptor window h (--width).
+MIN_WIDTH_FRACTION = 0.01
 DESCRIPTION = (
     "Load the fitted model of DB (see `ddenrich fit`), bind one of its objects and enrich "
     "contact frames: at --contact X Y Z (repeat for several simultaneous contacts), at surface "
@@ -28,7 +33,10 @@ DESCRIPTION = (
     "comes from --displacement U.npy (shape (M, 3) at the object's points) or is a synthetic dent "
     "(--dent DEPTH, --width W). --slide DX DY DZ --frames N moves the contact(s) by that vector over "
     "N frames. The result (offsets per surface vertex and frame, weights, frames, rules) is written "
-    "to --out (default <database folder>/<name>_enrich.npz)."
+    "to --out (default <database folder>/<name>_enrich.npz). Every argument is checked before the "
+    "model is loaded: --dent below the object's smallest extent in magnitude, --width at least "
+    "h / 100 (a narrower dent holds no point of the descriptor window), --frames at most "
+    f"{MAX_FRAMES}, --out a file name ending in .npz."
 )
 
 
@@ -42,13 +50,18 @@ def add_args(parser) -> None:
     where.add_argument("--example", help="contact of this stored example (default: the first acquisition vertex)")
     load = parser.add_argument_group("coarse displacement (one of)")
     load.add_argument("--displacement", type=Path, help=".npy file of shape (M, 3): the coarse displacement at the object's points")
-    load.add_argument("--dent", type=float, help="synthetic Gaussian dent of this depth along -normal at each contact (default: h / 3)")
-    parser.add_argument("--width", type=float, help="width (standard deviation) of the synthetic dent (default: h)")
-    parser.add_argument("--slide", type=float, nargs=3, metavar=("DX", "DY", "DZ"), help="move the contacts by this vector over --frames frames")
-    parser.add_argument("--frames", type=int, default=1, help="frames (default 1; with --slide, at least 2)")
+    load.add_argument("--dent", type=float, help="synthetic Gaussian dent of this depth along -normal at each contact "
+                      "(default: h / 3; |depth| below the object's smallest extent)")
+    parser.add_argument("--width", type=float, help="width (standard deviation) of the synthetic dent (default: h; "
+                        "at least h / 100)")
+    parser.add_argument("--slide", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
+                        help="move the contacts by this vector over --frames frames (they must stay on the surface)")
+    parser.add_argument("--frames", type=bounded(int, lambda v: 1 <= v <= MAX_FRAMES, f"an integer in 1..{MAX_FRAMES}"),
+                        default=1, help=f"frames (default 1; with --slide, at least 2; at most {MAX_FRAMES})")
     parser.add_argument("--rotation", choices=("mls", "none"), default="mls", help="offsets follow the coarse rotation (mls) or not (none)")
     parser.add_argument("--allow-stale", action="store_true", help="use a model fitted to another set of examples")
-    parser.add_argument("--out", type=Path, help="output .npz (default: <database folder>/<name>_enrich.npz)")
+    parser.add_argument("--out", type=Path, help="output file, a name ending in .npz "
+                        "(default: <database folder>/<name>_enrich.npz)")
 
 
 def synthetic_dent(points, contacts, normals, depth: float, width: float):
@@ -74,6 +87,39 @@ def _check_numbers(args) -> None:
         raise UsageError(f"--width: expected a width > 0 (a length, the dent's standard deviation), got {args.width}")
 
 
+def _check_dent(args, points: np.ndarray, h: float) -> None:
+    """--dent and --width against the object: |depth| below the smallest extent of the bounding
+    box of ``points`` (a deeper dent goes through the object; 1e130 overflowed the descriptors),
+    width at least ``MIN_WIDTH_FRACTION`` h (a narrower Gaussian holds no point of the window h,
+    and its square underflows: 0 / 0 at the contact)."""
+    smallest = float((points.max(axis=0) - points.min(axis=0)).min())
+    if args.dent is not None and not abs(args.dent) < smallest:
+        raise UsageError(f"--dent: expected a depth of magnitude below the object's smallest extent "
+                         f"({smallest:.4g}), got {args.dent:g}")
+    if args.width is not None and args.width < MIN_WIDTH_FRACTION * h:
+        raise UsageError(f"--width: expected a width of at least {MIN_WIDTH_FRACTION:g} x the window h "
+                         f"({MIN_WIDTH_FRACTION * h:.4g}), got {args.width:g}")
+
+
+def _object_and_example(db, args, db_path: Path):
+    """The object to bind (--object) and the stored example (--example) named on the command line."""
+    names = db.object_names()
+    if not names:
+        raise UsageError(f"database {str(db_path)!r}: no object is stored; nothing to bind")
+    if args.object is not None and args.object not in names:
+        raise UsageError(f"--object: expected one of the objects stored in {str(db_path)!r} ({names}), "
+                         f"got {args.object!r}")
+    name = args.object or names[0]
+    if args.example is None:
+        return name, db.object(name), None
+    if not db.has_example(args.example):
+        keys = db.keys()
+        hint = f", e.g. {keys[0]!r}" if keys else ""
+        raise UsageError(f"--example: expected the key of an example stored in {str(db_path)!r} ({len(keys)} "
+                         f"stored{hint}; `ddenrich inspect --examples` lists them), got {args.example!r}")
+    return name, db.object(name), db.example(args.example)
+
+
 def load_displacement(path: Path):
     """The array of a --displacement .npy file (its dtype, shape and values are checked by
     ``bound.enrich``). A missing file raises FileNotFoundError, an unreadable one (not .npy,
@@ -97,26 +143,23 @@ def run(args) -> int:
         raise UsageError("--contact, --vertex and --example: expected at most one of them")
     if args.displacement is not None and args.dent is not None:
         raise UsageError("--displacement and --dent: expected at most one of them")
-    if args.frames < 1 or (args.slide is not None and args.frames < 2):
-        raise UsageError(f"--frames: expected an integer >= 1 (>= 2 with --slide), got {args.frames}")
+    if args.slide is not None and args.frames < 2:
+        raise UsageError(f"--frames: expected an integer >= 2 with --slide, got {args.frames}")
     _check_numbers(args)
+    out = output_file(args.out, "--out", ".npz") if args.out is not None else db_path.parent / f"{db_path.stem}_enrich.npz"
     enricher = Enricher.load(db_path, allow_stale=args.allow_stale)
     with ExampleDatabase.open(db_path, "r") as db:
-        names = db.object_names()
-        if not names:
-            raise UsageError(f"database {str(db_path)!r}: no object is stored; nothing to bind")
-        name = args.object or names[0]
-        obj = db.object(name)
-        example = db.example(args.example) if args.example else None
+        name, obj, example = _object_and_example(db, args, db_path)
+    _check_dent(args, obj.points, float(enricher.model.h))
+    S = obj.surface_points.shape[0]
+    bad = [v for v in args.vertex or () if not 0 <= v < S]
+    if bad:
+        raise UsageError(f"--vertex: expected surface vertex indices in 0..{S - 1}, got {bad}")
     bound = enricher.bind(obj.points, obj.volumes, obj.surface_points, obj.surface_normals, obj.surface_triangles,
                           density=obj.density, rotation=args.rotation)
-    S = obj.surface_points.shape[0]
     if args.contact:
         contacts = np.asarray(args.contact, dtype=float)
     elif args.vertex:
-        bad = [v for v in args.vertex if not 0 <= v < S]
-        if bad:
-            raise UsageError(f"--vertex: expected surface vertex indices in 0..{S - 1}, got {bad}")
         contacts = obj.surface_points[np.asarray(args.vertex)]
     elif example is not None:
         contacts = example.contact_point[None, :]
@@ -132,7 +175,7 @@ def run(args) -> int:
     slide = np.zeros(3) if args.slide is None else np.asarray(args.slide, dtype=float)
     steps = np.linspace(0.0, 1.0, args.frames) if args.frames > 1 else np.zeros(1)
     offsets, weights, frames, rules, times, points = [], [], [], [], [], []
-    for s in steps:
+    for k, s in enumerate(steps):
         cps = contacts + s * slide
         if U_file is not None:
             U = U_file
@@ -143,16 +186,19 @@ def run(args) -> int:
         try:
             res = bound.enrich(cps if len(cps) > 1 else cps[0], U)
         except ContactError as err:
+            if k > 0:  # the first frame's contacts were on the surface: the slide took them off
+                raise UsageError(f"--slide: expected a slide that keeps the contacts on the bound surface, got "
+                                 f"{' '.join(f'{v:g}' for v in slide)}: at frame {k + 1} of {len(steps)}, "
+                                 f"{str(err).removeprefix('contact_point: ')}") from None
             if not args.contact:  # a stored vertex or example off the bound surface: the database's fault
                 raise
-            raise UsageError(f"--contact{' (with --slide)' if args.slide is not None else ''}: {err}") from None
+            raise UsageError(f"--contact: {err}") from None
         times.append(time.perf_counter() - t0)
         offsets.append(res.offsets)
         weights.append(np.atleast_2d(res.weights))
         frames.append(res.frame.reshape(-1, 3, 3))
         rules.append(list(res.rule) if isinstance(res.rule, tuple) else [res.rule])
         points.append(np.atleast_2d(res.contact_point))
-    out = args.out or db_path.parent / f"{db_path.stem}_enrich.npz"
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(
         out, offsets=np.stack(offsets), weights=np.stack(weights), frames=np.stack(frames),

@@ -10,8 +10,6 @@ stability guard's record (where lambda was raised to bound the coefficient ampli
 
 from __future__ import annotations
 
-import argparse
-import math
 import time
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from ..cli import UsageError
 from ..config import load_scene
 from ..render import plot_error_surface
 from ..sites import apply_transfer_floor
+from ._args import bounded, output_file
 
 NAME = "fit"
 DESCRIPTION = (
@@ -36,39 +35,25 @@ DESCRIPTION = (
 _FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k", "cv")
 
 
-def _number(kind, test, expected: str):
-    """An argparse type: ``kind(text)`` that passes ``test``, else the option's own error."""
-    def convert(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
-        if (kind is float and not math.isfinite(value)) or not test(value):
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
-        return value
-
-    convert.__name__ = kind.__name__
-    return convert
-
-
 def add_args(parser) -> None:
-    width = _number(float, lambda v: v > 0, "a finite width > 0")
+    width = bounded(float, lambda v: v > 0, "a finite width > 0")
     parser.add_argument("target", metavar="SCENE_OR_DB", help="scene config (.toml) or example database (.h5)")
     parser.add_argument("--metric", choices=("ncc", "ncc+magnitude"), help="deformation distance (default: [fit].metric)")
     parser.add_argument("--blend", choices=("rbf", "shepard"), help="blend (default: [fit].blend)")
-    parser.add_argument("--regularization", type=_number(float, lambda v: v >= 0, "a finite number >= 0"),
+    parser.add_argument("--regularization", type=bounded(float, lambda v: v >= 0, "a finite number >= 0"),
                         help="lambda of Phi + lambda I (default: [fit].regularization)")
     parser.add_argument("--sigma-rho", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_rho")
     parser.add_argument("--sigma-u", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_u")
-    parser.add_argument("--grid", type=_number(int, lambda v: v >= 1, "an integer >= 1"), help="grid points per width")
-    parser.add_argument("--top-k", type=_number(int, lambda v: v >= 1, "an integer >= 1"),
+    parser.add_argument("--grid", type=bounded(int, lambda v: v >= 1, "an integer >= 1"), help="grid points per width")
+    parser.add_argument("--top-k", type=bounded(int, lambda v: v >= 1, "an integer >= 1"),
                         help="run-time blend over the k largest weights")
     parser.add_argument("--cv", choices=("example", "point"),
                         help="hold out one example or every example of its acquisition point (default: [fit].cv)")
     parser.add_argument("--no-transfer-floor", action="store_true",
                         help="let sigma_rho go below the regions' site spread ([fit].transfer_floor = false)")
     parser.add_argument("--brute-force", action="store_true", help="refit N times per grid point instead of Rippa's formula (a check)")
-    parser.add_argument("--png", type=Path, help="error-surface figure (default: <database folder>/figures/<name>_fit.png)")
+    parser.add_argument("--png", type=Path, help="error-surface figure, a file name ending in .png (default: "
+                        "<database folder>/figures/<name>_fit.png); checked before the model is stored")
     parser.add_argument("--no-figure", action="store_true", help="do not draw the figure")
     parser.add_argument("--dry-run", action="store_true", help="fit and print, but write nothing")
 
@@ -115,8 +100,18 @@ def _settings(args) -> tuple[Path, dict, bool]:
     return db_path, fit, figures
 
 
+def _figure_path(args, db_path: Path, figures: bool) -> Path | None:
+    """The error-surface PNG to draw (None: no figure), checked before anything is written."""
+    if not figures or args.no_figure:
+        return None
+    if args.png is not None:
+        return output_file(args.png, "--png", ".png")
+    return db_path.parent / "figures" / f"{db_path.stem}_fit.png"
+
+
 def run(args) -> int:
     db_path, fit, figures = _settings(args)
+    png = _figure_path(args, db_path, figures)
     if args.sigma_rho is not None or getattr(args, "no_transfer_floor", False):
         fit["transfer_floor"] = False  # an explicit range is taken as given
     with ExampleDatabase.open(db_path, "r") as db:
@@ -166,8 +161,7 @@ def run(args) -> int:
         print("  dry run: nothing written")
     else:
         print(f"  written  model, widths and error surface -> {db_path}:/model")
-    if figures and not args.no_figure:
-        png = args.png or (db_path.parent / "figures" / f"{db_path.stem}_fit.png")
+    if png is not None:
         plot_error_surface(kw, png)
         print(f"  figure   {png}")
     return 0

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..cli import UsageError
 from ..config import load_scene
+from ._args import bounded
 
 DESCRIPTION = (
     "Meshes the scene, segments its surface, solves the examples (resuming what an earlier run "
@@ -15,7 +15,8 @@ DESCRIPTION = (
 
 def add_args(parser) -> None:
     parser.add_argument("scene", help="scene config (TOML), e.g. configs/pillow.toml")
-    parser.add_argument("--frames", type=int, default=None, help="frames of the runtime demo (default [demo].frames)")
+    parser.add_argument("--frames", type=bounded(int, lambda v: 1 <= v <= 100000, "an integer in 1..100000"), default=None,
+                        help="frames of the runtime demo (default [demo].frames; at most 100000, as [demo].frames)")
     parser.add_argument("--restart", action="store_true", help="start a new database even if one exists")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -23,8 +24,6 @@ def add_args(parser) -> None:
 def run(args) -> int:
     from ..job import run_job
 
-    if args.frames is not None and args.frames < 1:
-        raise UsageError(f"--frames: expected an integer >= 1, got {args.frames}")
     cfg = load_scene(args.scene)
     result = run_job(cfg, frames=args.frames, restart=args.restart, progress=not args.no_progress)
     print(f"done: report in {result.files['report']}")

@@ -427,7 +427,7 @@ CASES = [
     enrich_case("NaN contact", lambda r: ["--contact", "0", "nan", "0"], 2, "--contact",
                 "expected finite numbers", "nan"),
     enrich_case("zero dent width", lambda r: ["--width", "0"], 2, "--width", "expected a width > 0", "got 0.0"),
-    enrich_case("not an integer", lambda r: ["--frames", "abc"], 2, "argument --frames", "invalid int value",
+    enrich_case("not an integer", lambda r: ["--frames", "abc"], 2, "argument --frames", "expected an integer in 1..100000",
                 "'abc'"),
     enrich_case("vertex out of range", lambda r: ["--vertex", "999999"], 2, "--vertex",
                 "expected surface vertex indices in 0..", "[999999]"),
