@@ -16,12 +16,14 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import tomllib
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
 from typing import Any, Literal
 
-__all__ = ["ConfigError", "UsageError", "Registry", "option", "parse", "to_dict", "describe"]
+__all__ = ["ConfigError", "UsageError", "Registry", "option", "parse", "to_dict", "describe", "read_toml"]
 
 
 class ConfigError(ValueError):
@@ -109,6 +111,52 @@ def option(
     if isinstance(default, (list, dict, set)):
         raise TypeError("use a tuple or a default_factory-free immutable default")
     return dataclasses.field(default=default, metadata=meta)
+
+
+# -- reading a config file ---------------------------------------------------------
+
+
+#: The first bytes of an HDF5 file (an example database given where a config is expected).
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def read_toml(path, what: str = "scene config") -> dict:
+    """The TOML document of the config file ``path`` (``what`` names its role in messages).
+
+    The file must exist (FileNotFoundError), be a file (IsADirectoryError) and hold UTF-8
+    TOML (a UTF-8 byte-order mark is skipped). Anything else raises ConfigError at the top
+    level, naming the file: an HDF5 file (a database), UTF-16 text (its byte-order mark, or
+    NUL bytes), a byte that is not UTF-8 (latin-1, cp1252: the line and column are given),
+    invalid TOML.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{what} {str(path)!r}: expected a TOML file, got a folder")
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {str(path)!r} does not exist")
+    data = path.read_bytes()
+    source = str(path)
+    if data.startswith(HDF5_SIGNATURE):
+        raise ConfigError("", f"expected a TOML text file, got an HDF5 file (an example database? "
+                              "`ddenrich inspect` reads those)", source)
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ConfigError("", "expected UTF-8 text, got UTF-16 (it starts with a UTF-16 byte-order mark); "
+                              "save the file as UTF-8", source)
+    if b"\x00" in data:
+        raise ConfigError("", f"expected UTF-8 text, got a NUL byte at offset {data.index(b'\x00')} (UTF-16 "
+                              "without a byte-order mark, or a binary file); save the file as UTF-8", source)
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        line = data.count(b"\n", 0, err.start) + 1
+        column = err.start - (data.rfind(b"\n", 0, err.start) + 1) + 1
+        raise ConfigError("", f"expected UTF-8 text, got the byte 0x{data[err.start]:02x} at line {line}, column "
+                              f"{column}, which is not UTF-8 (a latin-1 or cp1252 file?); save the file as UTF-8",
+                          source) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError("", f"not valid TOML: {err}", source) from None
 
 
 # -- checks -------------------------------------------------------------------------

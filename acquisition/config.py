@@ -16,7 +16,6 @@ import dataclasses
 import hashlib
 import json
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -30,6 +29,7 @@ from ._schema import (
     option,
     parse,
     positive,
+    read_toml,
     to_dict,
 )
 from .materials import MaterialConfig
@@ -336,16 +336,13 @@ def parse_scene(data: dict, source: str | Path | None = None) -> SceneConfig:
 
 
 def load_scene(path: str | Path) -> SceneConfig:
-    """Read and validate a scene file. Raises ConfigError (bad content) or FileNotFoundError."""
+    """Read and validate a scene file (:func:`~ddenrich.acquisition._schema.read_toml`: UTF-8 TOML).
+
+    Raises ConfigError (bad content, not UTF-8 text, an HDF5 file), FileNotFoundError or
+    IsADirectoryError.
+    """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"scene config {str(path)!r} does not exist")
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError("", f"not valid TOML: {err}", str(path)) from None
-    return parse_scene(data, path)
+    return parse_scene(read_toml(path, "scene config"), path)
 
 
 #: Keys that only plan tasks (which points are solved), not the object or its segmentation:

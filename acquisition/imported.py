@@ -34,7 +34,7 @@ from ddenrich.descriptors import deformation_descriptor, site_descriptor, stampi
 
 from ._fenics import MPI
 from ._schema import UsageError
-from .meshing import build_coarse_mesh, mesh_arrays
+from .meshing import MeshError, build_coarse_mesh, mesh_arrays, read_with_meshio
 from .pipeline import index_of_rows, vertex_to_quadrature
 from .render import subdivide_surface, subdivision_levels
 from .simulate import CoarseSimulator
@@ -46,17 +46,21 @@ __all__ = ["read_surface", "import_example"]
 def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     """Points (V, 3) and triangles (T, 3) of a surface mesh file (any meshio format).
 
-    Quads are split in two; a file without triangles or quads raises ValueError naming it.
+    Quads are split in two; a file without triangles or quads, or one meshio cannot read
+    (meshio calls ``sys.exit`` on some), raises ValueError naming it; a missing file
+    FileNotFoundError, a folder IsADirectoryError, an empty file UsageError.
     """
-    import meshio
-
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"--deformed: expected a surface mesh file, got {str(path)!r}, which is a folder")
     if not path.is_file():
         raise FileNotFoundError(f"deformed surface {str(path)!r} does not exist")
+    if path.stat().st_size == 0:
+        raise UsageError(f"--deformed: expected a surface mesh file, got {str(path)!r}, which is empty (0 bytes)")
     try:
-        m = meshio.read(str(path))
-    except Exception as err:  # meshio raises many kinds
-        raise ValueError(f"deformed surface {str(path)!r}: meshio cannot read it ({err})") from None
+        m = read_with_meshio(path)
+    except MeshError as err:
+        raise ValueError(f"deformed surface {str(path)!r}: {err}") from None
     tris = [c.data for c in m.cells if c.type == "triangle"]
     quads = [c.data for c in m.cells if c.type == "quad"]
     for q in quads:

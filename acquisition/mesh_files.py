@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import io
 import json
 import math
 import os
@@ -39,6 +40,7 @@ __all__ = [
     "add_mesh_file_to_model",
     "check_volume_mesh",
     "load_mesh",
+    "read_with_meshio",
 ]
 
 #: Bumped when the meshing procedure changes, so that old files are regenerated.
@@ -53,6 +55,25 @@ MESHIO_EXTENSIONS = (".vtu", ".vtk", ".xdmf", ".xmf", ".mesh", ".med", ".inp", "
 
 class MeshError(ValueError):
     """A mesh (a file or a generated shape) is unusable; the message names it and why."""
+
+
+def read_with_meshio(path):
+    """``meshio.read(path)``, its failures as one MeshError ("meshio cannot read it (...)").
+
+    meshio raises many kinds of exception, and on some malformed files (an empty or garbled
+    .vtu) prints "Error: Couldn't read file ..." and calls ``sys.exit(1)``: the SystemExit
+    and the printed line become the MeshError's message. The caller prefixes the file's role.
+    """
+    import meshio
+
+    said = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(said):
+            return meshio.read(str(path))
+    except (Exception, SystemExit) as err:
+        printed = said.getvalue().strip()
+        why = printed if isinstance(err, SystemExit) and printed else f"{type(err).__name__}: {err}"
+        raise MeshError(f"meshio cannot read it ({why})") from None
 
 
 # -- gmsh session ------------------------------------------------------------------
@@ -270,12 +291,10 @@ def _read_msh(path: Path, verbose: bool) -> _RawMesh:
 
 def _read_meshio(path: Path) -> _RawMesh:
     """Read any meshio format; cell sets (or gmsh:physical data) become groups."""
-    import meshio
-
     try:
-        m = meshio.read(str(path))
-    except Exception as err:
-        raise MeshError(f"mesh file {str(path)!r}: meshio cannot read it ({type(err).__name__}: {err})") from None
+        m = read_with_meshio(path)
+    except MeshError as err:
+        raise MeshError(f"mesh file {str(path)!r}: {err}") from None
     kinds = [b.type for b in m.cells]
     if "tetra" not in kinds:
         other = ", ".join(sorted(set(kinds))) or "no cells"

@@ -72,6 +72,7 @@ from .mesh_files import (  # noqa: F401  (MESHIO_EXTENSIONS, MeshError, check_vo
     add_mesh_file_to_model,
     check_volume_mesh,
     load_mesh,
+    read_with_meshio,
 )
 from .mesh_views import MeshStats, mesh_arrays, mesh_stats, write_xdmf  # noqa: F401  (re-exported)
 from .shapes import SHAPES, ShapeGeometry

@@ -18,7 +18,6 @@ import json
 import platform
 import shutil
 import time
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .._schema import ConfigError, Registry, option, parse, to_dict
+from .._schema import ConfigError, Registry, option, parse, read_toml, to_dict
 from ._report import config_digest, format_table, render_readme, stamp_reading
 
 __all__ = ["EXPERIMENTS", "MODULES", "load_all", "ExperimentConfig", "Table", "Result", "Context", "load_experiment",
@@ -128,13 +127,7 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
     """The validated config of an experiment file (every experiment module loaded first)."""
     load_all()
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"experiment config {str(path)!r} does not exist")
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError("", f"not valid TOML: {err}", str(path)) from None
+    data = read_toml(path, "experiment config")
     if set(data) != {"experiment"}:
         extra = sorted(set(data) - {"experiment"})
         raise ConfigError(extra[0] if extra else "experiment",
