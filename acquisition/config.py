@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,7 @@ from ._schema import (
     to_dict,
 )
 from .materials import MaterialConfig
+from .mesh_sizes import MAX_CELLS, far_size, fine_radius, graded_cells, grading, uniform_cells
 from .patterns import PATTERNS, TOOLS
 from .shapes import SHAPES
 
@@ -66,6 +68,10 @@ class LayerConfig:
     material: MaterialConfig = option(doc="the layer's material")
 
 
+#: The supports of a generated shape (a user mesh may also name one of its surface groups).
+GENERATED_SUPPORTS = ("bottom", "none")
+
+
 @dataclass(frozen=True, kw_only=True)
 class ObjectConfig:
     shape: str = option(doc="shape registry: pillow | cube | meniscus | mesh")
@@ -75,6 +81,9 @@ class ObjectConfig:
     support: str = option("bottom", doc="the clamped surface: 'bottom' (the lowest face), 'none', or a physical surface group of a user mesh")
 
     def _validate(self):
+        if self.shape != "mesh" and self.support not in GENERATED_SUPPORTS:
+            yield "support", (f"expected one of {', '.join(map(repr, GENERATED_SUPPORTS))} for a generated shape "
+                              f"(named surface groups are a user mesh's), got {self.support!r}")
         names = [layer.name for layer in self.layers]
         if len(set(names)) != len(names):
             yield "layers", f"expected distinct layer names, got {names}"
@@ -266,6 +275,14 @@ class SceneConfig:
     source: Path | None = dataclasses.field(default=None, compare=False, metadata={"internal": True})
 
     def _validate(self):
+        corners = math.sqrt(2.0) * self.stamp.radius
+        if self.mesh.fine_extent is not None and self.mesh.fine_extent < corners:
+            yield "mesh.fine_extent", (f"expected fine_extent >= sqrt(2) x stamp.radius ({corners:.6g}: the stamp's "
+                                       f"corners must lie in the solved ball), got {self.mesh.fine_extent}")
+        if self.sites.restrict.group is not None:
+            yield "sites.restrict.group", ("expected none: the acquisition restricts the points by sites.restrict.box "
+                                           "only (a generated shape has no surface groups, and a user mesh's are not "
+                                           f"read for it), got {self.sites.restrict.group!r}")
         extent = self.object.params.extent()
         if extent is not None:
             span = max(extent)
@@ -277,7 +294,8 @@ class SceneConfig:
                 for depth in _depths(pattern):
                     if depth >= min(extent):
                         yield f"patterns[{i}]", f"expected depths smaller than the object's smallest extent ({min(extent)}), got {depth}"
-            yield from tool_size_errors(self, extent)
+            lower, upper = generated_bounds(extent)
+            yield from object_size_errors(self, lower, upper, extent[0] * extent[1] * extent[2])
 
     @property
     def output_dir(self) -> Path:
@@ -317,6 +335,65 @@ def tool_size_errors(cfg: SceneConfig, extent) -> list[tuple[str, str]]:
     tools += [(f"patterns[{i}].tip_radius", getattr(p.params, "tip_radius", None)) for i, p in enumerate(cfg.patterns)]
     return [(key, f"expected a tool radius <= half the object's smallest extent ({limit}), got {r}")
             for key, r in tools if r is not None and r > limit]
+
+
+def generated_bounds(extent) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The bounding box (lower, upper corner) of a generated shape of ``extent`` (x, y, z):
+    every shape stands on z = 0, centred on the z axis (acquisition/shapes.py)."""
+    ex, ey, ez = (float(v) for v in extent)
+    return (-0.5 * ex, -0.5 * ey, 0.0), (0.5 * ex, 0.5 * ey, ez)
+
+
+def estimated_cells(cfg: SceneConfig, volume: float) -> dict[str, float]:
+    """Estimated cells of the scene's meshes for an object of ``volume``
+    (:mod:`ddenrich.acquisition.mesh_sizes`): ``coarse`` (uniform at ``mesh.coarse_size``) and
+    ``fine`` (one acquisition point's graded mesh, or the uniform one of ``mesh.uniform_fine``).
+    A user mesh's coarse mesh is its file; its fine meshes grade to ``coarse_size``."""
+    m = cfg.mesh
+    if m.uniform_fine:
+        fine = uniform_cells(volume, m.fine_size)
+    else:
+        far = m.coarse_size if cfg.object.shape == "mesh" else far_size(cfg)
+        fine = graded_cells(volume, m.fine_size, fine_radius(cfg), grading(cfg), far)
+    return {"coarse": uniform_cells(volume, m.coarse_size), "fine": fine}
+
+
+def object_size_errors(cfg: SceneConfig, lower, upper, volume: float) -> list[tuple[str, str]]:
+    """(key, message) for each setting the object's size rules out: every check that needs
+    the object's bounding box (``lower``, ``upper`` corners) and volume, for a generated
+    shape (from its keys) and a user mesh (once :func:`ddenrich.acquisition.pipeline.
+    check_inputs` has read the file):
+
+    - the tools (:func:`tool_size_errors`);
+    - a shear's drags below the object's smallest extent (a longer tied drag carries the
+      tool off the object: a 500 m drag on a 2 m cube);
+    - ``sites.restrict.box`` meets the bounding box (a box beside the object allows no vertex);
+    - the estimated cells of the coarse mesh (generated shapes; a user mesh is its own coarse
+      mesh) and of a fine mesh (:func:`estimated_cells`) at most ``MAX_CELLS`` = 5e7.
+    """
+    extent = [b - a for a, b in zip(lower, upper)]
+    smallest = min(extent)
+    errors = list(tool_size_errors(cfg, extent))
+    for i, pattern in enumerate(cfg.patterns):
+        long = [d for d in getattr(pattern.params, "drags", ()) if d >= smallest]
+        if long:
+            errors.append((f"patterns[{i}].drags", f"expected drags smaller than the object's smallest extent "
+                                                   f"({smallest:g}), got {long[-1]}"))
+    box = cfg.sites.restrict.box
+    if box is not None and not all(b0 < u and b1 > l for b0, b1, l, u in zip(box[0], box[1], lower, upper)):
+        corners = [[round(v, 6) for v in lower], [round(v, 6) for v in upper]]
+        errors.append(("sites.restrict.box", f"expected a box that meets the object (its bounding box {corners}), "
+                                             f"got {[list(box[0]), list(box[1])]}"))
+    cells = estimated_cells(cfg, volume)
+    kinds = (("fine", "mesh.fine_size"),) if cfg.object.shape == "mesh" else (("coarse", "mesh.coarse_size"),
+                                                                           ("fine", "mesh.fine_size"))
+    for kind, key in kinds:
+        if cells[kind] > MAX_CELLS:
+            size = cfg.mesh.coarse_size if kind == "coarse" else cfg.mesh.fine_size
+            errors.append((key, f"expected element sizes that give a {kind} mesh of at most {MAX_CELLS:.0e} cells, "
+                                f"got {size:g}: about {cells[kind]:.2g} cells (6 V / size^3 with the object's volume "
+                                f"V = {volume:.4g}; docs/CONFIG.md)"))
+    return errors
 
 
 def _depths(pattern: PatternConfig) -> tuple[float, ...]:
@@ -402,7 +479,20 @@ CROSS_CHECKS = (
     ("object.cut", "its centre on the top face, its depth below the height (pillow)"),
     ("object.width, object.rim_height, object.concavity", "width < outer_radius, rim_height < height, the upper "
                                                           "surface above z = 0 (meniscus)"),
-    ("sites.restrict.box", "x0 < x1, y0 < y1, z0 < z1"),
+    ("sites.restrict.box", "x0 < x1, y0 < y1, z0 < z1, and the box meets the object's bounding box (a generated "
+                           "shape stands on z = 0, centred on the z axis)"),
+    ("sites.restrict.group", "unset: the acquisition restricts its points by `sites.restrict.box` only"),
+    ("object.support", "`'bottom'` or `'none'` for a generated shape; a user mesh may also name one of its "
+                       "physical surface groups"),
+    ("patterns[i].drags", "every drag of a shear smaller than the object's smallest extent (a longer drag "
+                          "carries the tool off the object)"),
+    ("mesh.fine_extent", "at least sqrt(2) x `stamp.radius` (the stamp's corners lie in the solved ball)"),
+    ("mesh.coarse_size, mesh.fine_size", f"the estimated cells of the coarse mesh (generated shapes) and of one "
+                                         f"fine mesh at most {MAX_CELLS:.0e}: 6 V / size^3 for a uniform mesh "
+                                         "(V the object's volume: its bounding box for a generated shape, the "
+                                         "file's cells for a user mesh), and for a graded fine mesh the same "
+                                         "integrated over half balls around the point (acquisition/mesh_sizes.py); "
+                                         "`ddenrich check` prints the estimates"),
     ("solver.min_step", "at most `solver.initial_step`, which is at most `solver.max_step`"),
     ("fit.sigma_rho, fit.sigma_u", "`[min, max]` with min < max"),
 )

@@ -74,6 +74,7 @@ from .mesh_files import (  # noqa: F401  (MESHIO_EXTENSIONS, MeshError, check_vo
     load_mesh,
     read_with_meshio,
 )
+from .mesh_sizes import far_size, fine_radius, grading  # noqa: F401  (far_size, fine_radius: re-exported)
 from .mesh_views import MeshStats, mesh_arrays, mesh_stats, write_xdmf  # noqa: F401  (re-exported)
 from .shapes import SHAPES, ShapeGeometry
 
@@ -143,29 +144,6 @@ class SceneMesh:
 # -- generation --------------------------------------------------------------------
 
 
-def fine_radius(cfg) -> float:
-    """R: the radius around p meshed at ``fine_size``.
-
-    ``mesh.fine_radius`` when given; else the stamp radius, or the tool's reach (its
-    radius, or a probe's tip radius, plus the longest drag of a shear pattern) if that is
-    larger.
-    """
-    if cfg.mesh.fine_radius is not None:
-        return float(cfg.mesh.fine_radius)
-    tool = cfg.tool.params.radius
-    reach = tool
-    for pattern in cfg.patterns:
-        p = pattern.params
-        r = getattr(p, "tip_radius", tool)
-        reach = max(reach, r + max(getattr(p, "drags", (0.0,))))
-    return max(cfg.stamp.radius, reach)
-
-
-def far_size(cfg) -> float:
-    """Element size of a generated fine mesh beyond its graded zone (``mesh.far_size``, default coarse_size)."""
-    return float(cfg.mesh.far_size) if cfg.mesh.far_size is not None else float(cfg.mesh.coarse_size)
-
-
 def point_tag(point) -> str:
     """A short stable name for an acquisition point (8 hex digits of its coordinates)."""
     p = np.asarray(point, dtype=np.float64).reshape(3)
@@ -196,7 +174,7 @@ def _inputs(cfg, kind: str, point=None) -> dict:
     if kind == "fine":
         d["point"] = [float(v) for v in point]
         d["radius"] = fine_radius(cfg)
-        d["grading"] = cfg.mesh.grading if cfg.mesh.grading is not None else cfg.stamp.radius
+        d["grading"] = grading(cfg)
         if cfg.mesh.far_size is not None:  # only when set: the files of unchanged configs stay valid
             d["far_size"] = far_size(cfg)
     return d
@@ -307,7 +285,7 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
                     f"expected a point on the surface (within a quarter of mesh.coarse_size = {m.coarse_size:g})"
                 )
             radius = fine_radius(cfg)
-            grading = m.grading if m.grading is not None else cfg.stamp.radius
+            grade = grading(cfg)
             f = gmsh.model.mesh.field
             d = f.add("MathEval")
             px, py, pz = (repr(float(v)) for v in p)
@@ -317,7 +295,7 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
             f.setNumber(th, "SizeMin", m.fine_size)
             f.setNumber(th, "SizeMax", far_size(cfg))
             f.setNumber(th, "DistMin", radius)
-            f.setNumber(th, "DistMax", radius + grading)
+            f.setNumber(th, "DistMax", radius + grade)
             f.setAsBackgroundMesh(th)
             opt("Mesh.MeshSizeMax", far_size(cfg))
         gmsh.model.mesh.generate(3)
@@ -381,8 +359,8 @@ def _target_size(cfg, kind: str, point):
     if kind == "uniform-fine":
         return lambda d: np.full_like(d, m.fine_size)
     radius = fine_radius(cfg)
-    grading = m.grading if m.grading is not None else cfg.stamp.radius
-    return lambda d: m.fine_size + (m.coarse_size - m.fine_size) * np.clip((d - radius) / grading, 0.0, 1.0)
+    grade = grading(cfg)
+    return lambda d: m.fine_size + (m.coarse_size - m.fine_size) * np.clip((d - radius) / grade, 0.0, 1.0)
 
 
 def _user_mesh(cfg, kind: str, point, path: Path, verbose: bool) -> dict:

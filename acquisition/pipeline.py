@@ -37,9 +37,10 @@ from ddenrich.runtime._coupling import CoarseSurface
 from ._fenics import MPI
 from ._rows import index_of_rows  # noqa: F401  (re-exported)
 from ._schema import ConfigError
-from .config import SceneConfig, tool_size_errors
+from .config import SceneConfig, object_size_errors
 from .coarse import CoarseModel
-from .meshing import MeshError, build_coarse_mesh, build_fine_mesh, load_mesh
+from .mesh_files import _signed_volumes
+from .meshing import MeshError, build_coarse_mesh, build_fine_mesh, load_mesh, mesh_arrays
 from .patterns import tangent_frame
 from .object_stage import OBJECT_INPUTS, ObjectInfo, prepare_object  # noqa: F401  (re-exported)
 from .task import Task, example_keys, run_task, vertex_to_quadrature  # noqa: F401  (re-exported)
@@ -111,18 +112,22 @@ def check_output_dir(path: Path, *, need_bytes: int = 64 * 2**20) -> None:
         )
 
 
-def check_inputs(cfg: SceneConfig) -> None:
+def check_inputs(cfg: SceneConfig) -> float | None:
     """Check the scene's input files, which parsing the config cannot, before anything is written.
 
     For ``object.shape = "mesh"`` the mesh file is read and checked as the meshing stage
     will (:func:`ddenrich.acquisition.meshing.load_mesh`: it exists, is not empty, is a
     volume mesh, has no inverted or degenerate cells, a manifold boundary, the support
-    group, cells above ``mesh.min_quality``), and the tool must fit the mesh's bounding box
-    (:func:`~ddenrich.acquisition.config.tool_size_errors`). Writes nothing. Raises
-    :class:`~ddenrich.acquisition.config.ConfigError` at ``object.path`` (or the tool's key).
+    group, cells above ``mesh.min_quality``), and the rules that need the object's size
+    are applied to its bounding box and volume
+    (:func:`~ddenrich.acquisition.config.object_size_errors`: the tools, the drags,
+    ``sites.restrict.box``, the estimated fine-mesh cells). Writes nothing. Returns the
+    user mesh's volume (None for a generated shape, which the config's own checks cover).
+    Raises :class:`~ddenrich.acquisition.config.ConfigError` at ``object.path`` (or the
+    key a size rule names).
     """
     if cfg.object.shape != "mesh":
-        return
+        return None
 
     params = cfg.object.params
     source = str(cfg.source) if cfg.source is not None else None
@@ -132,9 +137,11 @@ def check_inputs(cfg: SceneConfig) -> None:
     except (FileNotFoundError, MeshError) as err:
         raise ConfigError("object.path", f"expected a readable, valid volume mesh file, got {params.path!r}: {err}",
                           source) from None
-    x = data.mesh.geometry.x
-    for key, message in tool_size_errors(cfg, tuple(x.max(axis=0) - x.min(axis=0))):
+    nodes, tets = mesh_arrays(data.mesh)
+    volume = float(np.abs(_signed_volumes(nodes, tets)).sum())
+    for key, message in object_size_errors(cfg, nodes.min(axis=0).tolist(), nodes.max(axis=0).tolist(), volume):
         raise ConfigError(key, message, source)
+    return volume
 
 
 # -- database ----------------------------------------------------------------------------

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 
-from ..config import load_scene
+from ..config import estimated_cells, load_scene
+from ..mesh_sizes import MAX_CELLS
 
 DESCRIPTION = (
     "Validate a scene config (every key, type and value; unknown keys are answered with the "
     "nearest valid one) and print it with every default filled in. For a user mesh "
-    "(object.shape = \"mesh\") the mesh file is read and checked too. Writes nothing."
+    "(object.shape = \"mesh\") the mesh file is read and checked too. The cells of the meshes are "
+    f"estimated from the object's volume and the element sizes and must be at most {MAX_CELLS:.0e} "
+    "(docs/CONFIG.md). Writes nothing."
 )
 
 
@@ -23,7 +26,11 @@ def run(args) -> int:
     if cfg.object.shape == "mesh":
         from ..pipeline import check_inputs
 
-        check_inputs(cfg)
+        volume = check_inputs(cfg)
+    else:
+        ex, ey, ez = cfg.object.params.extent()
+        volume = ex * ey * ez  # the bounding box: the estimate's volume (config.object_size_errors)
+    cells = estimated_cells(cfg, volume)
     if args.json:
         print(json.dumps(cfg.to_dict(), indent=2))
     else:
@@ -33,6 +40,8 @@ def run(args) -> int:
         print(f"  material {o.material.model} E={o.material.E:g} Pa nu={o.material.nu}"
               + "".join(f"; layer {l.name} {l.thickness:g} {cfg.scene.units}" for l in o.layers))
         print(f"  mesh     coarse {cfg.mesh.coarse_size:g}, fine {cfg.mesh.fine_size:g} {cfg.scene.units}, P{cfg.mesh.degree}")
+        coarse = "the file's" if o.shape == "mesh" else f"~{cells['coarse']:.3g}"
+        print(f"  cells    {coarse} coarse, ~{cells['fine']:.3g} per fine mesh (estimates; at most {MAX_CELLS:.0e})")
         print(f"  patterns " + ", ".join(p.kind for p in cfg.patterns))
         print(f"  output   {cfg.output_dir}")
     return 0
