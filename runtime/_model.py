@@ -48,6 +48,7 @@ import numpy as np
 from ._errors import LegacyModelWarning, NotFittedError, as_positive_float, as_real_array
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
 from ._fold import fold
+from ._model_checks import check_model
 from ._kernel import (
     DEFAULT_KERNEL,
     EPS,
@@ -565,6 +566,7 @@ class BlendModel:
             for name, a in (("site", site), ("deformation", deformation), ("coefficients", coefficients)):
                 if not np.isfinite(a).all():
                     raise ValueError(f"array {name!r} holds NaN or infinite values")
+            check_model(arrays, attrs, site, deformation, coefficients, masks)  # runtime/_model_checks.py
             keys = ExampleKeys.build(site, deformation, attrs["metric"], kernel)
             extra = {k: np.asarray(v) for k, v in arrays.items() if k not in ("site", "deformation", "coefficients", "masks")}
             top_k = attrs.get("top_k")

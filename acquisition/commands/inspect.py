@@ -1,6 +1,7 @@
 """ddenrich inspect DB: print what an example database holds.
 
-Imports only numpy, h5py and :mod:`ddenrich.database`, so it works in a runtime-only
+Imports only numpy, h5py, :mod:`ddenrich.database` and :mod:`ddenrich.runtime` (whose
+``BlendModel.from_arrays`` checks the stored model), so it works in a runtime-only
 environment (no dolfinx, gmsh or scikit-learn).
 """
 
@@ -8,15 +9,19 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 
 from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import BlendModel
 
 DESCRIPTION = (
     "Print a summary of an example database (HDF5): the scene and package versions it was made "
     "with, the objects (quadrature and surface sizes, regions), the examples by pattern and status, "
-    "and the fitted model (widths, leave-one-out error) if any. The whole file is validated first."
+    "and the fitted model (widths, leave-one-out error) if any. The whole file is validated first, the "
+    "model too (its attributes in range, its arrays of the shapes they imply): a damaged one is an "
+    "error (exit 1)."
 )
 
 
@@ -41,11 +46,23 @@ def _example_row(ex) -> dict:
     }
 
 
+def check_stored_model(db) -> list[str]:
+    """Load the stored model as the runtime will (``BlendModel.from_arrays``: ValueError naming
+    the entry when it is damaged); returns its warnings (a format-1 model), [] without a model."""
+    stored = db.read_model()
+    if stored is None:
+        return []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        BlendModel.from_arrays(*stored, where=f"{db.path}: /model")
+    return [str(w.message) for w in caught]
+
+
 def collect(db, *, examples: bool, failed: bool) -> dict:
     """The summary the command prints (a JSON-able dict)."""
     report = db.validate()
     out = db.summary()
-    out["warnings"] = report.warnings
+    out["warnings"] = report.warnings + check_stored_model(db)
     if examples:
         out["example_list"] = [_example_row(ex) for ex in db.examples(status=None)]
     if failed:

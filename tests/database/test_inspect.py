@@ -13,6 +13,7 @@ import pytest
 
 from ddenrich.acquisition.cli import main
 from ddenrich.database import ExampleDatabase
+from ddenrich.runtime import BlendModel, ExampleSet
 
 
 @pytest.fixture
@@ -25,9 +26,11 @@ def db_path(tmp_path, build):
         for i in range(7):
             db.add_example(build.make_example(i))
         db.add_example(build.make_example(7, status="failed"))
-        db.write_model({"coefficients": np.zeros((7, 8, 8, 3))},
-                       {"sigma_rho": 0.125, "sigma_u": 0.25, "blend": "rbf", "example_keys": ["k"] * 50,
-                        "info": {"loo_error": 3.5e-4, "at_grid_edge": False}})
+        # a real model of the 7 ok examples (inspect loads it as the runtime will), with a fit's info
+        model = BlendModel.fit(ExampleSet.from_database(db), 0.125, 0.25, blend="rbf")
+        attrs = model.attrs()
+        attrs["info"].update(loo_error=3.5e-4, at_grid_edge=False)
+        db.write_model(model.to_arrays(), attrs)
     return path
 
 
@@ -38,7 +41,7 @@ def test_summary(db_path, capsys):
                  "object     pillow: 40 quadrature points, 20 surface vertices, 20 triangles; 4 regions",
                  "4 acquisition points", "examples   8 (7 ok, 1 failed)",
                  "press", "shear", "model      fitted", "sigma_rho            0.125", "info.loo_error       0.00035",
-                 "info.at_grid_edge    False", "example_keys         (list of 50)",
+                 "info.at_grid_edge    False", "example_keys         (list of 7)",
                  "coefficients (7, 8, 8, 3) float64"]:
         assert text in out, (text, out)
     assert "STALE" not in out
