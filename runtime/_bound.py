@@ -47,6 +47,8 @@ from ddenrich.descriptors._mls import WindowSet
 
 from . import _compiled
 
+from ._bound_checks import (check_contacts, check_displacement, check_surface_on_material, check_tool, check_triangles,
+                            check_volumes, extreme_vertices)
 from ._errors import ContactError, NotFittedError, as_positive_float, as_real_array
 from ._model import _check_choice
 from ._stamps import bilinear_corners, border_taper
@@ -151,6 +153,7 @@ class BoundEnricher:
         V = as_real_array(volumes, "volumes", (M,))
         if (V < 0).any():
             raise ValueError(f"volumes: expected non-negative volumes, got min {V.min():g}")
+        check_volumes(V)
         P = as_real_array(surface_points, "surface_points", (None, 3))
         S = P.shape[0]
         if S == 0:
@@ -182,6 +185,7 @@ class BoundEnricher:
                 raise TypeError(f"surface_triangles: expected an integer array, got dtype {tri.dtype}")
             if tri.ndim != 2 or tri.shape[1] != 3:
                 raise ValueError(f"surface_triangles: expected an array of shape (T, 3), got shape {tri.shape}")
+            check_triangles(tri)
             if tri.size and (tri.min() < 0 or tri.max() >= S):
                 raise ValueError(f"surface_triangles: expected indices in 0..{S - 1}, got range "
                                  f"{tri.min()}..{tri.max()}")
@@ -203,6 +207,10 @@ class BoundEnricher:
         site = site_descriptor(X, V, P, self.h, order=model.site_order, density=density,
                                normalization=self.normalization, cutoff=self.cutoff)
         self.site_world = np.ascontiguousarray(site.vector)
+        check_surface_on_material(self.site_world[:, 0], P, X, V, self.cutoff * self.h)
+        # the object's size L (the limit of a displacement) and the surface's extreme vertices (the tool check)
+        self.size = _bbox_diag(np.vstack((X, P)))
+        self._extremes = extreme_vertices(P)
         # Neighbour lists.
         # Neighbour lists per grid cell of the surface vertices (memory independent of S):
         # the window of any contact within `reach` of a vertex is in that vertex's cell list.
@@ -279,15 +287,18 @@ class BoundEnricher:
             raise ValueError(f"contact_point: expected shape (3,) or (C, 3), got shape {cp.shape}")
         single = cp.ndim == 1
         cps = cp.reshape(-1, 3)
+        check_contacts(cps)
         U = np.asarray(displacement)
         if U.dtype.kind not in "fiu":
             raise TypeError(f"displacement: expected a real numeric array, got dtype {U.dtype}")
         if U.shape != (self.n_points, 3):
             raise ValueError(f"displacement: expected an array of shape ({self.n_points}, 3) (one vector per bound "
                              f"point), got shape {U.shape}")
+        check_displacement(U, "displacement", self.size)
         Us = None
         if surface_displacement is not None:
             Us = as_real_array(surface_displacement, "surface_displacement", (self.n_surface, 3))
+            check_displacement(Us, "surface_displacement", self.size)
         elif self._surface_rows is not None and (self.fine_stamps or tool is not None):
             Us = U[self._surface_rows].astype(np.float64)
         if Us is None and self.fine_stamps:
@@ -300,6 +311,7 @@ class BoundEnricher:
             if Us is None:
                 raise ValueError("surface_displacement: tool= needs the coarse displacement at the bound surface "
                                  "vertices to place the enriched surface; pass surface_displacement=(S, 3)")
+            check_tool(*sphere, self.model.stamp_radius, self.surface_points + Us, self._extremes)
         motions = [None] * len(cps)
         if motion is not None:
             m = as_real_array(motion, "motion", (..., 3))
@@ -312,9 +324,14 @@ class BoundEnricher:
             self._history = {i: (r[4], r[1][:, 0].copy()) for i, r in enumerate(per)}
         touched = per[0][-1] if len(per) == 1 else np.unique(np.concatenate([r[-1] for r in per]))
         pen = (None, None)
+        changed = touched
         if sphere is not None:
             near = np.unique(np.concatenate([self.stamp_neighbours.row(r[5]) for r in per]))
             pen = _push_out_of_sphere(self.surface_points[near] + Us[near], offsets, near, *sphere)
+            changed = near
+        if not np.isfinite(offsets[changed]).all():  # never NaN out: inputs that passed the checks cannot do this
+            raise FloatingPointError(f"offsets: not finite at {int((~np.isfinite(offsets[changed])).any(axis=1).sum())} "
+                                     "vertices although every input passed its checks; this is a bug in ddenrich")
         fields = list(zip(*[r[:-1] for r in per]))
         weights, frame, rot, rule, point, vertex, inverted, site, deformation = fields
         if single:
