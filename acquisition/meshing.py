@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from ._fenics import MPI, dolfinx
-from .mesh_files import (  # noqa: F401  (MESHIO_EXTENSIONS, MeshError, check_volume_mesh: re-exported)
+from .mesh_files import (  # noqa: F401  (MESHIO_EXTENSIONS, MeshError, check_volume_mesh, read_with_meshio: re-exported)
     FREE_TAG,
     MESHER_VERSION,
     MESHIO_EXTENSIONS,

@@ -22,277 +22,50 @@ through ``ExampleDatabase``), tests/runtime/test_bad_input.py (31 runtime inputs
 from __future__ import annotations
 
 import math
-import shutil
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 
 from ddenrich.acquisition.cli import main
 from ddenrich.database import (
-    ExampleDatabase,
     ForeignFileError,
     NotADatabaseError,
     SchemaVersionError,
     TruncatedDatabaseError,
 )
 from ddenrich.runtime import EmptyExampleSetError, Enricher, KernelWidths, NotFittedError
-from tests import builders, synthetic
-from tests.meshfiles import bad_mesh_file, tet_block, write_mesh
+from tests.meshfiles import tet_block, write_mesh
+from tests.reliability._catalogue import (
+    NAN,
+    P0,
+    USER_MESH,
+    Api,
+    Case,
+    Cli,
+    Workspace,
+    _bind,
+    _dent,
+    _empty_db,
+    _every_scene_command,
+    _failed_only_db,
+    _nan_row,
+    _npy,
+    _physics_changed,
+    _truncated_scene_db,
+    _unfitted_db,
+    _user_block_scene,
+    acquire,
+    config_case,
+    database_case,
+    enrich_case,
+    enricher_case,
+    fit_case,
+    import_case,
+    mesh_file_case,
+    point_case,
+)
 from tests.reliability._helpers import snapshot
 from tests.scenes import TINY_CUBE, press, tiny_cube, tiny_pillow
-
-
-NAN = math.nan
-
-
-# -- the table's vocabulary ----------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Cli:
-    """``main(argv)`` must return ``exit`` and print every string of ``says`` on stderr."""
-
-    argv: list
-    exit: int
-    says: tuple
-
-
-@dataclass(frozen=True)
-class Api:
-    """``call()`` must raise ``error`` whose message holds every string of ``says``."""
-
-    call: Callable
-    error: type
-    says: tuple
-
-
-@dataclass(frozen=True)
-class Case:
-    kind: str
-    category: str  # config | mesh file | off the surface | arguments | runtime | database
-    build: Callable  # (Workspace) -> list of Cli / Api
-    fenics: bool = False
-
-    def param(self):
-        return pytest.param(self, id=self.kind, marks=[pytest.mark.fenics] if self.fenics else [])
-
-
-@dataclass
-class Workspace:
-    """The case's folder and the shared fixtures it may copy in."""
-
-    root: Path
-    shared: dict = field(default_factory=dict)
-
-    def scene(self, edit: tuple[str, str] | None = None, **overrides) -> Path:
-        """The tiny cube in the case's folder with ``overrides`` (tests/scenes.py), then the
-        text ``edit`` (old, new) applied to the file, for TOML that no override can write."""
-        path = tiny_cube(self.root, **overrides)
-        if edit is not None:
-            text = path.read_text()
-            assert edit[0] in text, f"scene edit {edit[0]!r} does not apply"
-            path.write_text(text.replace(*edit, 1))
-        return path
-
-    def copy(self, name: str, as_name: str | None = None) -> Path:
-        src = self.shared[name]
-        dst = self.root / (as_name or src.name)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(src, dst)
-        return dst
-
-
-def acquire(path) -> list:
-    return ["acquire", str(path), "--no-progress"]
-
-
-def config_case(kind: str, overrides: dict, *says: str, edit: tuple[str, str] | None = None) -> Case:
-    """A bad scene config (the tiny cube with ``overrides``, or a text ``edit``) fed to
-    `ddenrich acquire` (the command that would write): exit 2."""
-    return Case(kind, "config", lambda ws: [Cli(acquire(ws.scene(edit, **overrides)), 2, says)])
-
-
-def mesh_scene(ws: Workspace, kind: str) -> Path:
-    """The tiny cube whose object is the bad user mesh file ``bad_mesh_file(kind)`` (tests/meshfiles.py)."""
-    bad = bad_mesh_file(ws.root, kind)
-    return ws.scene(**USER_MESH, **{"object.path": bad.name})
-
-
-#: Overrides that make the tiny cube's object a user mesh (``object.path`` to be added).
-USER_MESH = {"object.shape": "mesh", "object.edge": None}
-
-
-def _every_scene_command(scene: Path, *says: str) -> list:
-    """The calls of every command that loads a scene, each refusing it (exit 2)."""
-    return [Cli(argv, 2, says) for argv in (
-        ["check", scene], ["mesh", scene], ["segment", scene], acquire(scene), ["run", scene, "--no-progress"],
-        ["fit", scene, "--no-figure"],
-        ["import-example", scene, "--deformed", "scan.vtu", "--contact", "0,0,2", "--tool-displacement", "0,0,-0.1"])]
-
-
-def _user_block_scene(ws: Workspace, **overrides) -> Path:
-    """The tiny cube whose object is a user mesh: the 6-tet block scaled to 2 x 2 x 1."""
-    nodes, tets = tet_block()
-    write_mesh(ws.root / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
-    return ws.scene(**USER_MESH, **{"object.path": "block.vtu", "mesh.coarse_size": 0.5}, **overrides)
-
-
-def mesh_file_case(kind: str, *says: str) -> Case:
-    """A bad user mesh file: `check`, `mesh` and `acquire` refuse it at object.path (exit 2)."""
-    def build(ws):
-        scene = mesh_scene(ws, kind)
-        says_all = ("object.path", "expected a readable, valid volume mesh file", *says)
-        return [Cli(["check", str(scene)], 2, says_all), Cli(["mesh", str(scene)], 2, says_all),
-                Cli(acquire(scene), 2, says_all)]
-    return Case(f"mesh file {kind}", "mesh file", build, fenics=True)
-
-
-def database_file(ws: Workspace, kind: str) -> Path:
-    """A damaged or foreign file in place of the fitted database."""
-    path = ws.copy("fitted", "slab.h5")
-    if kind == "truncated":
-        data = path.read_bytes()
-        path.write_bytes(data[: len(data) // 2])
-    elif kind == "foreign":
-        path.unlink()
-        with h5py.File(path, "w") as f:
-            f["mesh/nodes"] = np.zeros((3, 3))
-    elif kind == "text":
-        path.write_text('[scene]\nname = "slab"\n')
-    elif kind == "empty file":
-        path.write_bytes(b"")
-    elif kind.startswith("schema"):
-        with h5py.File(path, "r+") as f:
-            f.attrs["schema_version"] = np.int64(int(kind.split()[1]))
-    return path
-
-
-def database_case(kind: str, error: type, *says: str) -> Case:
-    """A bad database file given to `ddenrich inspect`, `ddenrich fit` and Enricher.load."""
-    def build(ws):
-        path = database_file(ws, kind)
-        return [Cli(["inspect", str(path)], 1, says), Cli(["fit", str(path), "--no-figure"], 1, says),
-                Api(lambda: Enricher.load(path), error, says)]
-    return Case(f"database {kind}", "database", build)
-
-
-# -- runtime inputs (an Enricher loaded from the workspace's copy of the fitted database) ----
-
-
-def enricher_case(kind: str, make_call: Callable, error: type, *says: str) -> Case:
-    def build(ws):
-        path = ws.copy("fitted")
-        slab = ws.shared["slab"]
-
-        def call():
-            enricher = Enricher.load(path)
-            return make_call(enricher, slab)
-        return [Api(call, error, says)]
-    return Case(f"runtime {kind}", "runtime", build)
-
-
-def _bind(e, s, **change):
-    args = dict(points=s.points, volumes=s.volumes, surface_points=s.surface_points,
-                surface_normals=s.surface_normals, surface_triangles=s.surface_triangles)
-    args.update(change)
-    return e.bind(**args)
-
-
-def _nan_row(a):
-    a = np.array(a, dtype=float)
-    a[3] = np.nan
-    return a
-
-
-P0 = np.array([5 / 14, 5 / 14, 0.0])  # a vertex of the slab's top face
-
-
-def _dent(s):
-    return synthetic.dent(s.points, P0, 0.02, 0.1)
-
-
-# -- CLI cases around the fitted database (enrich, fit) ------------------------------------
-
-
-def enrich_case(kind: str, args: Callable, exit: int, *says: str, files: Callable | None = None) -> Case:
-    def build(ws):
-        path = ws.copy("fitted")
-        if files is not None:
-            files(ws.root)
-        return [Cli(["enrich", str(path), *args(ws.root)], exit, says)]
-    return Case(f"enrich {kind}", "runtime" if "displacement" in kind else "arguments", build)
-
-
-def _npy(name, value, **kw):
-    def write(root):
-        np.save(root / name, value, **kw)
-    return write
-
-
-def fit_case(kind: str, args: list, exit: int, *says: str) -> Case:
-    def build(ws):
-        return [Cli(["fit", str(ws.copy("fitted")), "--no-figure", *args], exit, says)]
-    return Case(f"fit {kind}", "arguments", build)
-
-
-def _empty_db(ws) -> Path:
-    path = ws.root / "empty.h5"
-    ExampleDatabase.create(path, fsync=False).close()
-    return path
-
-
-def _failed_only_db(ws) -> Path:
-    path = ws.root / "failed.h5"
-    with ExampleDatabase.create(path, fsync=False) as db:
-        db.write_object(builders.make_object())
-        for i in range(3):
-            db.add_example(builders.make_example(i, status="failed"))
-    return path
-
-
-def _unfitted_db(ws) -> Path:
-    slab = ws.shared["slab"]
-    contacts, loads = synthetic.default_grid()
-    ex, extra = synthetic.example_set(slab, contacts[:3], loads[:3])
-    return synthetic.make_database(ws.root / "unfitted.h5", slab, ex, extra)
-
-
-def _physics_changed(ws) -> list:
-    """A database made by a scene with E = 1e5, then the scene says E = 2e5 (no --restart)."""
-    path = ws.scene(**{"object.material.E": 2.0e5})
-    (ws.root / "out").mkdir()
-    scene = tiny_cube(ws.root / "made")  # the E = 1e5 scene that made the database
-    from ddenrich.acquisition.config import load_scene
-
-    with ExampleDatabase.create(ws.root / "out" / "tiny.h5", scene=load_scene(scene).to_dict(), fsync=False) as db:
-        db.add_example(builders.make_example(0, obj="tiny"))
-    return [Cli(acquire(path), 1, ("different [object] settings", "its 1 examples would not match", "--restart"))]
-
-
-# -- import-example (needs the segmented TINY object) ----------------------------------------
-
-
-def import_case(kind: str, contact: str, delta: str, exit: int, *says: str) -> Case:
-    def build(ws):
-        import meshio
-
-        scene = ws.scene()
-        ws.copy("segmented", "out/tiny.h5")
-        scan = ws.root / "scan.vtu"
-        meshio.write(str(scan), meshio.Mesh(np.array([[0, 0, 1.9], [1, 0, 1.9], [0, 1, 1.9]]),
-                                            [("triangle", np.array([[0, 1, 2]]))]))
-        return [Cli(["import-example", str(scene), "--deformed", str(scan), "--contact", contact,
-                     "--tool-displacement", delta], exit, says)]
-    return Case(f"import-example {kind}", "off the surface", build, fenics=True)
-
-
-def point_case(kind: str, point: str, exit: int, *says: str) -> Case:
-    return Case(f"mesh --point {kind}", "off the surface",
-                lambda ws: [Cli(["mesh", str(ws.scene()), "--point", point], exit, says)], fenics=True)
 
 
 # -- the catalogue --------------------------------------------------------------------------
@@ -502,13 +275,6 @@ CASES = [
     Case("truncated scene database to acquire", "database",
          lambda ws: [Cli(acquire(_truncated_scene_db(ws)), 1, ("tiny.h5", "truncated or damaged"))]),
 ]
-
-
-def _truncated_scene_db(ws) -> Path:
-    scene = ws.scene()
-    (ws.root / "out").mkdir()
-    shutil.copy2(database_file(ws, "truncated"), ws.root / "out" / "tiny.h5")
-    return scene
 
 
 # -- the test ------------------------------------------------------------------------------
