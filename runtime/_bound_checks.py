@@ -76,15 +76,11 @@ def check_contacts(cps: np.ndarray) -> None:
 def check_displacement(U: np.ndarray, name: str, size: float) -> None:
     """``name`` (M, 3): finite, every component at most ``MAX_DISPLACEMENT_FACTOR`` x ``size``.
 
-    One dot product in the common case (the sum of squares bounds every component); the
-    offending row is searched only when it fails.
+    Two reductions in the common case (the largest and the smallest component; a NaN fails
+    both comparisons), no temporary array; the offending row is searched only when they fail.
     """
     limit = MAX_DISPLACEMENT_FACTOR * size
-    flat = U.reshape(-1)
-    if flat.dtype != np.float64:
-        flat = flat.astype(np.float64)
-    total = float(flat @ flat)
-    if total <= limit * limit:
+    if U.size == 0 or (-limit <= float(U.min()) and float(U.max()) <= limit):
         return
     finite = np.isfinite(U).all(axis=1)
     if not finite.all():
@@ -92,8 +88,6 @@ def check_displacement(U: np.ndarray, name: str, size: float) -> None:
         raise ValueError(f"{name}: expected finite values, got {U[bad]} at {name}[{bad}]")
     big = np.abs(U).max(axis=1)
     bad = int(np.argmax(big))
-    if big[bad] <= limit:  # the squares overflowed, not a component
-        return
     raise ValueError(f"{name}: expected components of magnitude at most {MAX_DISPLACEMENT_FACTOR:g} x the bound "
                      f"object's size ({size:.4g}: at most {limit:.4g}), got {float(big[bad]):.4g} at {name}[{bad}] "
                      "(a unit error?)")

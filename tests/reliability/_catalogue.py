@@ -208,10 +208,73 @@ def _npy(name, value, **kw):
     return write
 
 
-def fit_case(kind: str, args: list, exit: int, *says: str) -> Case:
+def fit_case(kind: str, args: list, exit: int, *says: str, files: Callable | None = None) -> Case:
+    """`ddenrich fit` of the fitted database with ``args`` (``{root}``: the case's folder);
+    ``--no-figure`` unless the args name ``--png``."""
     def build(ws):
-        return [Cli(["fit", str(ws.copy("fitted")), "--no-figure", *args], exit, says)]
+        if files is not None:
+            files(ws.root)
+        given = [a.format(root=ws.root) for a in args]
+        figure = [] if "--png" in args else ["--no-figure"]
+        return [Cli(["fit", str(ws.copy("fitted")), *figure, *given], exit, says)]
     return Case(f"fit {kind}", "arguments", build)
+
+
+def _text_file(name: str) -> Callable:
+    """A writer of the regular file ``<root>/<name>`` (an output path that runs under a file)."""
+    return lambda root: (root / name).write_text("notes\n")
+
+
+def _folder_in(name: str) -> Callable:
+    """A writer of the folder ``<root>/<name>``."""
+    return lambda root: (root / name).mkdir()
+
+
+def _folder(ws: Workspace, name: str) -> Path:
+    path = ws.root / name
+    path.mkdir()
+    return path
+
+
+def _npy_of(ws: Workspace, value) -> Path:
+    path = ws.root / "u.npy"
+    np.save(path, value)
+    return path
+
+
+def _far_inf(s):
+    """The dent with an infinite component at the point farthest from the contact (outside its window)."""
+    u = _dent(s)
+    u[int(np.argmax(((s.points - P0) ** 2).sum(axis=1))), 0] = np.inf
+    return u
+
+
+def _edit_array(name: str, change: Callable | None) -> Callable:
+    """An edit of a model: ``arrays[name]`` replaced by ``change(it)``, or deleted (None)."""
+    def edit(arrays, attrs):
+        if change is None:
+            del arrays[name]
+        else:
+            arrays[name] = change(arrays[name])
+    return edit
+
+
+def _latin_experiment(ws: Workspace) -> Path:
+    path = ws.root / "exp.toml"
+    path.write_bytes('[experiment]\nname = "r\u00e9sum\u00e9"\n'.encode("latin-1"))
+    return path
+
+
+def _user_mesh_calls(ws: Workspace, overrides: dict, *says: str) -> list:
+    """The user-mesh block scene with ``overrides``, refused by check, mesh, segment and acquire."""
+    scene = _user_block_scene(ws, **overrides)
+    return [Cli(argv, 2, says) for argv in (["check", scene], ["mesh", scene], ["segment", scene], acquire(scene))]
+
+
+def _garbled_user_mesh(ws: Workspace) -> Path:
+    """The tiny cube whose object is a .vtu file of five bytes (meshio exits on it)."""
+    (ws.root / "garbled.vtu").write_text("hello")
+    return ws.scene(**USER_MESH, **{"object.path": "garbled.vtu"})
 
 
 def _empty_db(ws) -> Path:
@@ -251,18 +314,69 @@ def _physics_changed(ws) -> list:
 # -- import-example (needs the segmented TINY object) ----------------------------------------
 
 
-def import_case(kind: str, contact: str, delta: str, exit: int, *says: str) -> Case:
-    def build(ws):
-        import meshio
+def _one_triangle_scan(path: Path) -> None:
+    import meshio
 
+    meshio.write(str(path), meshio.Mesh(np.array([[0, 0, 1.9], [1, 0, 1.9], [0, 1, 1.9]]),
+                                        [("triangle", np.array([[0, 1, 2]]))]))
+
+
+def import_case(kind: str, contact: str, delta: str, exit: int, *says: str, scan: Callable | None = None,
+                category: str = "off the surface") -> Case:
+    """`ddenrich import-example` of the segmented tiny cube; ``scan(path)`` writes the deformed
+    surface (default: one triangle 0.1 below the top face); the arguments are given as a user
+    types them (``--contact -0.5,0,2``, no ``=``)."""
+    def build(ws):
         scene = ws.scene()
         ws.copy("segmented", "out/tiny.h5")
-        scan = ws.root / "scan.vtu"
-        meshio.write(str(scan), meshio.Mesh(np.array([[0, 0, 1.9], [1, 0, 1.9], [0, 1, 1.9]]),
-                                            [("triangle", np.array([[0, 1, 2]]))]))
-        return [Cli(["import-example", str(scene), "--deformed", str(scan), "--contact", contact,
+        path = ws.root / "scan.vtu"
+        (scan or _one_triangle_scan)(path)
+        return [Cli(["import-example", str(scene), "--deformed", str(path), "--contact", contact,
                      "--tool-displacement", delta], exit, says)]
-    return Case(f"import-example {kind}", "off the surface", build, fenics=True)
+    return Case(f"import-example {kind}", category, build, fenics=True)
+
+
+# -- scene and experiment files that are not UTF-8 TOML ------------------------------------
+
+
+def _scene_bytes(ws: Workspace, name: str, encode: Callable) -> Path:
+    """The tiny cube, with a comment holding an accented letter, written as ``encode(text)``."""
+    text = ws.scene().read_text() + "# un résumé\n"
+    path = ws.root / name
+    path.write_bytes(encode(text))
+    return path
+
+
+def scene_file_case(kind: str, make: Callable, *says: str) -> Case:
+    """A scene file that is not UTF-8 TOML (``make(ws)`` -> its path), given to every command
+    that loads a scene: exit 2, the file named."""
+    return Case(f"scene file {kind}", "config", lambda ws: _every_scene_command(make(ws), *says))
+
+
+# -- damaged fitted models (the database is fine, its /model is not) -------------------------
+
+
+def model_case(kind: str, edit: Callable, *says: str) -> Case:
+    """The fitted database with its model rewritten after ``edit(arrays, attrs)``: `inspect`
+    and `enrich` fail (exit 1), ``Enricher.load`` raises ValueError, each naming the entry."""
+    def build(ws):
+        path = ws.copy("fitted")
+        with ExampleDatabase.open(path, "a", fsync=False) as db:
+            arrays, attrs = db.read_model()
+            edit(arrays, attrs)
+            db.write_model(arrays, attrs)
+        return [Cli(["inspect", str(path)], 1, says), Cli(["enrich", str(path)], 1, says),
+                Api(lambda: Enricher.load(path), ValueError, says)]
+    return Case(f"model {kind}", "database", build)
+
+
+def _set(**changes) -> Callable:
+    """An edit of a model: attributes set (``descriptor__cutoff``: a key of ``descriptor``)."""
+    def edit(arrays, attrs):
+        for key, value in changes.items():
+            table, _, leaf = key.rpartition("__")
+            (attrs[table] if table else attrs)[leaf] = value
+    return edit
 
 
 def point_case(kind: str, point: str, exit: int, *says: str) -> Case:

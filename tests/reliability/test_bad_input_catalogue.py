@@ -45,6 +45,17 @@ from tests.reliability._catalogue import (
     Workspace,
     _bind,
     _dent,
+    _edit_array,
+    _far_inf,
+    _folder,
+    _folder_in,
+    _garbled_user_mesh,
+    _latin_experiment,
+    _npy_of,
+    _scene_bytes,
+    _set,
+    _text_file,
+    _user_mesh_calls,
     _empty_db,
     _every_scene_command,
     _failed_only_db,
@@ -62,7 +73,9 @@ from tests.reliability._catalogue import (
     fit_case,
     import_case,
     mesh_file_case,
+    model_case,
     point_case,
+    scene_file_case,
 )
 from tests.reliability._helpers import snapshot
 from tests.scenes import TINY_CUBE, press, tiny_cube, tiny_pillow
@@ -274,6 +287,186 @@ CASES = [
     Case("database of other physics", "database", _physics_changed),
     Case("truncated scene database to acquire", "database",
          lambda ws: [Cli(acquire(_truncated_scene_db(ws)), 1, ("tiny.h5", "truncated or damaged"))]),
+
+    # ---- (issue 13) 1. errors that were tracebacks at the CLI: the argument is named
+    enrich_case("unknown example key", lambda r: ["--example", "no-such-key"], 2, "--example",
+                "expected the key of an example stored in", "12 stored", "got 'no-such-key'"),
+    enrich_case("unknown object", lambda r: ["--object", "nope"], 2, "--object",
+                "expected one of the objects stored in", "['slab']", "got 'nope'"),
+    enrich_case("dent overflowing the descriptors", lambda r: ["--dent", "1e130"], 2, "--dent",
+                "expected a depth of magnitude below the object's smallest extent (0.4)", "got 1e+130"),
+    enrich_case("frames too large for numpy", lambda r: ["--frames", "100000000000000000000"], 2,
+                "argument --frames", "expected an integer in 1..100000", "got '100000000000000000000'"),
+
+    # ---- 2. non-finite output: refused before any NaN
+    enrich_case("dent of 1e200", lambda r: ["--dent", "1e200"], 2, "--dent", "got 1e+200"),
+    enrich_case("negative dent through the object", lambda r: ["--dent", "-5"], 2, "--dent",
+                "expected a depth of magnitude below the object's smallest extent (0.4)", "got -5"),
+    enricher_case("displacement of 1e300", lambda e, s: _bind(e, s).enrich(P0, _dent(s) * 1e302), ValueError,
+                  "displacement: expected components of magnitude at most 1e+06 x the bound object's size",
+                  "got 2e+300 at displacement["),
+    enricher_case("displacement of 1e130", lambda e, s: _bind(e, s).enrich(P0, _dent(s) * 1e132), ValueError,
+                  "displacement: expected components of magnitude at most 1e+06", "(a unit error?)"),
+    enricher_case("infinite displacement far from the contact", lambda e, s: _bind(e, s).enrich(P0, _far_inf(s)),
+                  ValueError, "displacement: expected finite values, got [", "inf", "at displacement["),
+    enricher_case("surface displacement of 1e300", lambda e, s: _bind(e, s, surface_points=s.surface_points).enrich(
+        P0, _dent(s), surface_displacement=np.full_like(s.surface_points, 1e300)), ValueError,
+        "surface_displacement: expected components of magnitude at most 1e+06", "got 1e+300"),
+    Case("enrich displacement file of 1e300", "runtime", lambda ws: [Cli(
+        ["enrich", str(ws.copy("fitted")), "--displacement", str(_npy_of(ws, np.full((1350, 3), 1e300)))], 1,
+        ("displacement: expected components of magnitude at most 1e+06", "got 1e+300"))]),
+
+    # ---- 3. scene files that are not UTF-8 TOML: named, exit 2
+    scene_file_case("latin-1", lambda ws: _scene_bytes(ws, "latin.toml", lambda t: t.encode("latin-1")),
+                    "latin.toml", "expected UTF-8 text, got the byte 0xe9 at line", "a latin-1 or cp1252 file?"),
+    scene_file_case("UTF-16", lambda ws: _scene_bytes(ws, "wide.toml", lambda t: t.encode("utf-16")),
+                    "wide.toml", "expected UTF-8 text, got UTF-16", "byte-order mark"),
+    scene_file_case("UTF-16 without a byte-order mark", lambda ws: _scene_bytes(ws, "le.toml",
+                                                                                lambda t: t.encode("utf-16-le")),
+                    "le.toml", "expected UTF-8 text, got a NUL byte at offset 1"),
+    scene_file_case("a folder", lambda ws: _folder(ws, "tiny.toml"), "scene config", "tiny.toml",
+                    "expected a TOML file, got a folder"),
+    Case("scene file a database", "config", lambda ws: [
+        Cli([*argv[:1], str(ws.copy("fitted")), *argv[1:]], 2, ("slab.h5", "expected a TOML text file, got an HDF5 "
+                                                                  "file (an example database?"))
+        for argv in (["check"], ["mesh"], ["segment"], ["acquire", "--no-progress"], ["run", "--no-progress"])]),
+    Case("experiment config a folder", "config", lambda ws: [
+        Cli(["experiment", str(_folder(ws, "exp.toml"))], 2, ("experiment config", "exp.toml",
+                                                              "expected a TOML file, got a folder"))]),
+    Case("experiment config in latin-1", "config", lambda ws: [
+        Cli(["experiment", str(_latin_experiment(ws))], 2, ("exp.toml", "expected UTF-8 text", "0xe9"))]),
+
+    # ---- 4. scenes `check` refuses before anything is written (segment wrote meshes and a database)
+    Case("drag longer than the object", "config", lambda ws: _every_scene_command(
+        ws.scene(patterns=[{"kind": "shear", "depth": 0.05, "drags": [500.0], "directions": 1}]), "patterns[0].drags",
+        "expected drags smaller than the object's smallest extent (2)", "got 500.0")),
+    config_case("second drag longer than the cube", {"patterns": [{"kind": "shear", "depth": 0.05, "drags": [0.1, 2.5]}]},
+                "patterns[0].drags", "smallest extent (2)", "got 2.5"),
+    Case("coarse mesh of 1e19 cells", "config", lambda ws: _every_scene_command(
+        ws.scene(**{"mesh.coarse_size": 1e-6, "mesh.fine_size": 1e-6}), "mesh.coarse_size",
+        "expected element sizes that give a coarse mesh of at most 5e+07 cells", "got 1e-06",
+        "about 4.8e+19 cells")),
+    config_case("fine mesh of 3e12 cells", {"mesh.fine_size": 1e-4}, "mesh.fine_size",
+                "a fine mesh of at most 5e+07 cells", "got 0.0001", "about 2.7e+12 cells"),
+    config_case("uniform fine mesh of 6e9 cells", {"mesh.fine_size": 0.002, "mesh.uniform_fine": True},
+                "mesh.fine_size", "a fine mesh of at most 5e+07 cells", "about 6e+09 cells"),
+    config_case("truncated fine domain smaller than the stamp", {"mesh.fine_extent": 0.1}, "mesh.fine_extent",
+                "expected fine_extent >= sqrt(2) x stamp.radius (0.848528", "got 0.1"),
+    Case("support face a cube does not have", "config", lambda ws: _every_scene_command(
+        ws.scene(**{"object.support": "top"}), "object.support",
+        "expected one of 'bottom', 'none' for a generated shape", "got 'top'")),
+    Case("restriction box beside the object", "config", lambda ws: _every_scene_command(
+        ws.scene(**{"sites.restrict": {"box": [[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]]}}), "sites.restrict.box",
+        "expected a box that meets the object (its bounding box [[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])",
+        "got [[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]]")),
+    Case("restriction box below the pillow", "config", lambda ws: [Cli(acquire(tiny_pillow(
+        ws.root, **{"sites.restrict": {"box": [[-2.0, -2.0, -2.0], [2.0, 2.0, -0.5]]}})), 2,
+        ("sites.restrict.box", "its bounding box [[-1.5, -1.0, 0.0], [1.5, 1.0, 0.8]]"))]),
+    Case("restriction to a surface group", "config", lambda ws: _every_scene_command(
+        ws.scene(**{"sites.restrict": {"group": "skin"}}), "sites.restrict.group",
+        "restricts the points by sites.restrict.box only", "got 'skin'")),
+    Case("drag longer than a user mesh", "config", lambda ws: _user_mesh_calls(
+        ws, {"patterns": [{"kind": "shear", "depth": 0.05, "drags": [5.0], "directions": 1}]},
+        "patterns[0].drags", "smallest extent (1)", "got 5.0"), fenics=True),
+    Case("restriction box beside a user mesh", "config", lambda ws: _user_mesh_calls(
+        ws, {"sites.restrict": {"box": [[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]]}}, "sites.restrict.box",
+        "its bounding box [[0.0, 0.0, 0.0], [2.0, 2.0, 1.0]]"), fenics=True),
+    Case("user mesh refined to 3e12 cells", "config", lambda ws: _user_mesh_calls(
+        ws, {"mesh.fine_size": 1e-4}, "mesh.fine_size", "a fine mesh of at most 5e+07 cells",
+        "with the object's volume V = 4"), fenics=True),
+    Case("support group a user mesh does not have", "config", lambda ws: _user_mesh_calls(
+        ws, {"object.support": "clamp"}, "object.path", "object.support = 'clamp' is not a physical surface group"),
+        fenics=True),
+
+    # ---- 5. damaged models: refused on load, by inspect and enrich
+    model_case("negative sigma_rho", _set(sigma_rho=-0.1), "/model", "sigma_rho: expected a finite number > 0",
+               "got -0.1", "refit the model"),
+    model_case("NaN sigma_u", _set(sigma_u=NAN), "sigma_u: expected a finite number > 0", "got nan"),
+    model_case("stamp radius 0", _set(stamp_radius=0.0), "stamp_radius: expected a finite number > 0", "got 0.0"),
+    model_case("top_k 0", _set(top_k=0), "top_k: expected none or an integer >= 1", "got 0"),
+    model_case("negative regularization", _set(regularization=-1e-8), "regularization: expected a finite number >= 0"),
+    model_case("site order 9", _set(site_order=9), "site_order: expected an integer in 0..6", "got 9"),
+    model_case("site array of the wrong width", _edit_array("site", lambda a: a[:, :39]), "array 'site'",
+               "expected shape (12, 40)", "got shape (12, 39)"),
+    model_case("deformation array of the wrong width", _edit_array("deformation", lambda a: a[:, :9]),
+               "array 'deformation'", "expected shape (12, 36)", "got shape (12, 9)"),
+    model_case("coefficients deleted", _edit_array("coefficients", None), "missing entry 'coefficients'",
+               "refit the model (ddenrich fit)"),
+    model_case("resolution unlike the stamps", _set(resolution=48), "resolution: expected the coefficient stamps' "
+                                                                    "grid G = 16", "got 48"),
+    model_case("unknown frame mode", _set(descriptor__frame_mode="twist"), "descriptor.frame_mode: expected one of",
+               "got 'twist'"),
+    model_case("negative window cutoff", _set(descriptor__cutoff=-5.0), "descriptor.cutoff: expected a finite "
+                                                                        "number > 0"),
+    model_case("example keys of another model", _set(example_keys=["a", "b"]), "example_keys: expected a list of "
+                                                                               "12 strings", "got 2 entries"),
+
+    # ---- 6. fit and enrich arguments, all checked before anything is written
+    fit_case("figure under a regular file", ["--png", "{root}/notes.txt/fit.png"], 2, "--png",
+             "which lies under", "notes.txt', a file", files=_text_file("notes.txt")),
+    fit_case("figure without .png", ["--png", "{root}/figure"], 2, "--png: expected a file name ending in .png",
+             "figure'"),
+    enrich_case("output without .npz", lambda r: ["--out", str(r / "result")], 2,
+                "--out: expected a file name ending in .npz", "result'"),
+    enrich_case("output under a regular file", lambda r: ["--out", str(r / "notes.txt" / "x.npz")], 2,
+                "--out", "which lies under", "notes.txt', a file", files=_text_file("notes.txt")),
+    enrich_case("output that is a folder", lambda r: ["--out", str(r / "result.npz")], 2,
+                "--out: expected a file name ending in .npz", "which is a folder", files=_folder_in("result.npz")),
+    enrich_case("slide off the surface", lambda r: ["--slide", "5", "0", "0", "--frames", "3"], 2,
+                "--slide: expected a slide that keeps the contacts on the bound surface", "got 5 0 0",
+                "at frame 2 of 3"),
+    enrich_case("frames written as a float", lambda r: ["--frames", "1e20"], 2, "argument --frames",
+                "expected an integer in 1..100000", "got '1e20'"),
+    enrich_case("slide of one frame", lambda r: ["--slide", "0.1", "0", "0"], 2,
+                "--frames: expected an integer >= 2 with --slide", "got 1"),
+    enrich_case("dent narrower than a point spacing", lambda r: ["--width", "1e-200"], 2,
+                "--width: expected a width of at least 0.01 x the window h (0.0012)", "got 1e-200"),
+    Case("run frames 0", "arguments", lambda ws: [Cli(["run", str(ws.scene()), "--frames", "0"], 2,
+                                                      ("argument --frames", "expected an integer in 1..100000",
+                                                       "got '0'"))]),
+
+    # ---- 7. bind and enrich inputs the runtime could refuse
+    enricher_case("all-zero volumes", lambda e, s: _bind(e, s, volumes=np.zeros_like(s.volumes)), ValueError,
+                  "volumes: expected quadrature volumes with a positive sum", "got all 1350 zero"),
+    enricher_case("surface 100 m from the points", lambda e, s: _bind(e, s, surface_points=s.surface_points + 100.0),
+                  ValueError, "surface_points: expected surface vertices on the material",
+                  "674 of 674 vertices without material", "from the nearest point"),
+    enricher_case("all-zero density", lambda e, s: _bind(e, s).enricher.bind(
+        s.points, s.volumes, s.surface_points, s.surface_normals, s.surface_triangles, density=np.zeros(1350)),
+        ValueError, "surface_points: expected surface vertices on the material", "positive volume and density"),
+    enricher_case("empty triangle array", lambda e, s: _bind(e, s, surface_triangles=np.zeros((0, 3), int)),
+                  ValueError, "surface_triangles: expected at least one triangle", "got shape (0, 3)"),
+    enricher_case("no contact", lambda e, s: _bind(e, s).enrich(np.zeros((0, 3)), _dent(s)), ValueError,
+                  "contact_point: expected at least one contact", "got shape (0, 3)"),
+
+    # ---- 8. units: a tool in mm against a model in m
+    enricher_case("tool radius in mm", lambda e, s: _bind(e, s).enrich(P0, _dent(s), tool=(P0 + [0, 0, 20.0], 20.0)),
+                  ValueError, "tool radius: expected at most 10 x the model's stamp radius (0.3: at most 3)",
+                  "got 20", "a unit error"),
+    enricher_case("tool holding the whole surface", lambda e, s: _bind(e, s).enrich(
+        P0, _dent(s), tool=([0.5, 0.5, -0.2], 2.9)), ValueError,
+        "tool: expected a sphere that does not contain the whole render surface", "all 674 deformed surface vertices"),
+
+    # ---- 9. import-example: meshio's exit, negative coordinates typed as users type them
+    import_case("empty deformed surface", "0,0,2", "0,0,-0.1", 2, "--deformed: expected a surface mesh file",
+                "scan.vtu", "is empty (0 bytes)", scan=lambda p: p.write_bytes(b""), category="arguments"),
+    import_case("garbled deformed surface", "0,0,2", "0,0,-0.1", 1, "deformed surface", "scan.vtu",
+                "meshio cannot read it", "Couldn't read file", scan=lambda p: p.write_text("hello"),
+                category="arguments"),
+    import_case("deformed surface a folder", "0,0,2", "0,0,-0.1", 2, "--deformed", "which is a folder",
+                scan=lambda p: p.mkdir(), category="arguments"),
+    import_case("negative contact off the surface", "-0.5,-0.25,5", "0,0,-0.1", 2, "--contact",
+                "expected a point on the rest surface", "got [-0.5, -0.25, 5.0]", "m from the surface"),
+    import_case("negative zero displacement", "0,0,2", "-0,-0,-0", 2, "--tool-displacement",
+                "expected a non-zero displacement"),
+    import_case("negative contact of two numbers", "-0.5,-0.25", "0,0,-0.1", 2, "--contact",
+                "expected three finite numbers X,Y,Z", "got '-0.5,-0.25'"),
+    point_case("negative point of two numbers", "-1,-1", 2, "--point: expected X,Y,Z (three numbers)", "got '-1,-1'"),
+    point_case("negative point off the surface", "-5,0,0.5", 2, "--point", "expected a point on the surface",
+               "got '-5,0,0.5'", "4 m from the surface"),
+    Case("garbled user mesh file (meshio exits)", "mesh file", lambda ws: [Cli([cmd, str(_garbled_user_mesh(ws))], 2, (
+        "object.path", "expected a readable, valid volume mesh file", "meshio cannot read it",
+        "Couldn't read file")) for cmd in ("check", "mesh", "acquire")], fenics=True),
 ]
 
 
