@@ -479,8 +479,10 @@ CROSS_CHECKS = (
     ("object.cut", "its centre on the top face, its depth below the height (pillow)"),
     ("object.width, object.rim_height, object.concavity", "width < outer_radius, rim_height < height, the upper "
                                                           "surface above z = 0 (meniscus)"),
-    ("sites.restrict.box", "x0 < x1, y0 < y1, z0 < z1, and the box meets the object's bounding box (a generated "
-                           "shape stands on z = 0, centred on the z axis)"),
+    ("sites.restrict.box", "x0 < x1, y0 < y1, z0 < z1; the box meets the object's bounding box (a generated "
+                           "shape stands on z = 0, centred on the z axis) and holds part of its surface (a user "
+                           "mesh's boundary vertex, or the bounding box of a generated shape's face; read by "
+                           "`ddenrich check`, `mesh`, `segment` and `acquire`)"),
     ("sites.restrict.group", "unset: the acquisition restricts its points by `sites.restrict.box` only"),
     ("object.support", "`'bottom'` or `'none'` for a generated shape; a user mesh may also name one of its "
                        "physical surface groups"),

@@ -39,8 +39,8 @@ from ._rows import index_of_rows  # noqa: F401  (re-exported)
 from ._schema import ConfigError
 from .config import SceneConfig, object_size_errors
 from .coarse import CoarseModel
-from .mesh_files import _signed_volumes
-from .meshing import MeshError, build_coarse_mesh, build_fine_mesh, load_mesh, mesh_arrays
+from .mesh_files import _boundary_triangles, _gmsh_model, _signed_volumes
+from .meshing import MeshError, _build_geometry, build_coarse_mesh, build_fine_mesh, load_mesh, mesh_arrays
 from .patterns import tangent_frame
 from .object_stage import OBJECT_INPUTS, ObjectInfo, prepare_object  # noqa: F401  (re-exported)
 from .task import Task, example_keys, run_task, vertex_to_quadrature  # noqa: F401  (re-exported)
@@ -113,7 +113,8 @@ def check_output_dir(path: Path, *, need_bytes: int = 64 * 2**20) -> None:
 
 
 def check_inputs(cfg: SceneConfig) -> float | None:
-    """Check the scene's input files, which parsing the config cannot, before anything is written.
+    """Check the scene's input files and geometry, which parsing the config cannot, before
+    anything is written.
 
     For ``object.shape = "mesh"`` the mesh file is read and checked as the meshing stage
     will (:func:`ddenrich.acquisition.meshing.load_mesh`: it exists, is not empty, is a
@@ -121,16 +122,20 @@ def check_inputs(cfg: SceneConfig) -> float | None:
     group, cells above ``mesh.min_quality``), and the rules that need the object's size
     are applied to its bounding box and volume
     (:func:`~ddenrich.acquisition.config.object_size_errors`: the tools, the drags,
-    ``sites.restrict.box``, the estimated fine-mesh cells). Writes nothing. Returns the
-    user mesh's volume (None for a generated shape, which the config's own checks cover).
-    Raises :class:`~ddenrich.acquisition.config.ConfigError` at ``object.path`` (or the
-    key a size rule names).
+    ``sites.restrict.box``, the estimated fine-mesh cells). For every shape a
+    ``sites.restrict.box`` must hold part of the surface (:func:`_box_surface_error`). Writes
+    nothing. Returns the user mesh's volume (None for a generated shape, whose size rules
+    the config's own checks cover). Raises :class:`~ddenrich.acquisition.config.ConfigError`
+    at ``object.path`` (or the key a rule names).
     """
+    source = str(cfg.source) if cfg.source is not None else None
     if cfg.object.shape != "mesh":
+        error = _box_surface_error(cfg)
+        if error:
+            raise ConfigError("sites.restrict.box", error, source)
         return None
 
     params = cfg.object.params
-    source = str(cfg.source) if cfg.source is not None else None
     try:
         data = load_mesh(cfg.resolve(params.path), MPI.COMM_SELF, support=cfg.object.support, scale=params.scale,
                          min_quality=cfg.mesh.min_quality)
@@ -141,7 +146,32 @@ def check_inputs(cfg: SceneConfig) -> float | None:
     volume = float(np.abs(_signed_volumes(nodes, tets)).sum())
     for key, message in object_size_errors(cfg, nodes.min(axis=0).tolist(), nodes.max(axis=0).tolist(), volume):
         raise ConfigError(key, message, source)
+    error = _box_surface_error(cfg, nodes[np.unique(_boundary_triangles(tets))])
+    if error:
+        raise ConfigError("sites.restrict.box", error, source)
     return volume
+
+
+def _box_surface_error(cfg: SceneConfig, surface_nodes=None) -> str | None:
+    """Why ``sites.restrict.box`` holds no part of the object's surface (None: it does, or
+    there is no box). A user mesh: none of its boundary vertices ``surface_nodes`` is in the
+    box. A generated shape: the box meets the bounding box of none of the shape's boundary
+    faces (its OCC geometry, not meshed: a box inside the object, between its faces). The
+    box outside the object's bounding box is the config's own check."""
+    box = cfg.sites.restrict.box
+    if box is None:
+        return None
+    lo, hi = np.asarray(box, dtype=np.float64)
+    if surface_nodes is not None:
+        inside = bool(np.all((surface_nodes >= lo) & (surface_nodes <= hi), axis=1).any())
+    else:
+        with _gmsh_model("restrict") as gmsh:
+            faces = [gmsh.model.getBoundingBox(2, s) for s in _build_geometry(gmsh, cfg).boundary]
+        inside = any(all(b[k] <= hi[k] and b[k + 3] >= lo[k] for k in range(3)) for b in faces)
+    if inside:
+        return None
+    return (f"expected a box that holds part of the object's surface, got {[list(box[0]), list(box[1])]}, "
+            "which holds none (it lies inside the object, between its faces)")
 
 
 # -- database ----------------------------------------------------------------------------

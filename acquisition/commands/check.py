@@ -23,11 +23,12 @@ def add_args(parser) -> None:
 
 def run(args) -> int:
     cfg = load_scene(args.scene)
-    if cfg.object.shape == "mesh":
+    volume = None
+    if cfg.object.shape == "mesh" or cfg.sites.restrict.box is not None:  # the file, or the geometry, is read
         from ..pipeline import check_inputs
 
         volume = check_inputs(cfg)
-    else:
+    if volume is None:
         ex, ey, ez = cfg.object.params.extent()
         volume = ex * ey * ez  # the bounding box: the estimate's volume (config.object_size_errors)
     cells = estimated_cells(cfg, volume)

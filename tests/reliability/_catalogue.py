@@ -265,10 +265,16 @@ def _latin_experiment(ws: Workspace) -> Path:
     return path
 
 
+def _writing_commands(scene: Path, *says: str) -> list:
+    """`check` and the commands that mesh or segment ``scene`` (mesh, segment, acquire, run),
+    each refusing it (exit 2)."""
+    return [Cli(argv, 2, says) for argv in (["check", scene], ["mesh", scene], ["segment", scene], acquire(scene),
+                                            ["run", scene, "--no-progress"])]
+
+
 def _user_mesh_calls(ws: Workspace, overrides: dict, *says: str) -> list:
-    """The user-mesh block scene with ``overrides``, refused by check, mesh, segment and acquire."""
-    scene = _user_block_scene(ws, **overrides)
-    return [Cli(argv, 2, says) for argv in (["check", scene], ["mesh", scene], ["segment", scene], acquire(scene))]
+    """The user-mesh block scene with ``overrides``, refused by check and the commands that mesh it."""
+    return _writing_commands(_user_block_scene(ws, **overrides), *says)
 
 
 def _garbled_user_mesh(ws: Workspace) -> Path:

@@ -56,6 +56,7 @@ from tests.reliability._catalogue import (
     _set,
     _text_file,
     _user_mesh_calls,
+    _writing_commands,
     _empty_db,
     _every_scene_command,
     _failed_only_db,
@@ -362,6 +363,13 @@ CASES = [
     Case("restriction box below the pillow", "config", lambda ws: [Cli(acquire(tiny_pillow(
         ws.root, **{"sites.restrict": {"box": [[-2.0, -2.0, -2.0], [2.0, 2.0, -0.5]]}})), 2,
         ("sites.restrict.box", "its bounding box [[-1.5, -1.0, 0.0], [1.5, 1.0, 0.8]]"))]),
+    Case("restriction box inside the cube", "config", lambda ws: _writing_commands(
+        ws.scene(**{"sites.restrict": {"box": [[-0.5, -0.5, 0.5], [0.5, 0.5, 1.5]]}}), "sites.restrict.box",
+        "expected a box that holds part of the object's surface", "got [[-0.5, -0.5, 0.5], [0.5, 0.5, 1.5]]",
+        "it lies inside the object"), fenics=True),
+    Case("restriction box inside a user mesh", "config", lambda ws: _user_mesh_calls(
+        ws, {"sites.restrict": {"box": [[0.5, 0.5, 0.25], [1.5, 1.5, 0.75]]}}, "sites.restrict.box",
+        "expected a box that holds part of the object's surface"), fenics=True),
     Case("restriction to a surface group", "config", lambda ws: _every_scene_command(
         ws.scene(**{"sites.restrict": {"group": "skin"}}), "sites.restrict.group",
         "restricts the points by sites.restrict.box only", "got 'skin'")),
