@@ -12,7 +12,8 @@ import errno
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, FAULTS, UsageError, fault_of, main
+from ddenrich.acquisition.cli import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, FAULTS, UsageError, build_parser,
+                                     fault_of, main)
 from ddenrich.acquisition.config import ConfigError, load_scene
 from ddenrich.acquisition.meshing import MeshError
 from ddenrich.acquisition.pipeline import plan_tasks
@@ -98,3 +99,43 @@ def test_points_that_snap_to_one_vertex_are_acquired_once(tmp_path, capsys):
     assert main(["acquire", str(scene), "--no-progress"]) == 0  # the rerun: nothing solved, the same count
     out = capsys.readouterr().out
     assert "0 tasks solved" in out and "holds 4 examples (4 ok, 0 failed)" in out
+
+
+def test_an_unexpected_exception_is_one_line_naming_its_type(monkeypatch, capsys):
+    """The last row of FAULTS: a bug (here a KeyError raised by a command) is exit 1 and one
+    line with the exception's type, no traceback unless DDENRICH_TRACEBACK=1."""
+    from ddenrich.acquisition.cli import _command_module
+
+    def broken(args):
+        raise KeyError("no-such-key")
+
+    monkeypatch.setattr(_command_module("inspect"), "run", broken)
+    monkeypatch.delenv("DDENRICH_TRACEBACK", raising=False)
+    assert main(["inspect", "x.h5"]) == EXIT_FAILED
+    err = capsys.readouterr().err
+    assert "ddenrich inspect: internal error (KeyError: 'no-such-key'); this is a bug" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    monkeypatch.setenv("DDENRICH_TRACEBACK", "1")
+    assert main(["inspect", "x.h5"]) == EXIT_FAILED
+    assert "Traceback" in capsys.readouterr().err
+    assert fault_of(OverflowError()).name == "internal error" and fault_of(MemoryError()).exit == EXIT_FAILED
+
+
+@pytest.mark.parametrize("command, argv, attr, value", [
+    ("import-example", ["--contact", "-0.11,-0.12,0.12"], "contact", "-0.11,-0.12,0.12"),
+    ("import-example", ["--tool-displacement", "-1e-3,0,-.5"], "tool_displacement", "-1e-3,0,-.5"),
+    ("mesh", ["--point", "-0.2,-0.1,0.12"], "point", ["-0.2,-0.1,0.12"]),
+    ("enrich", ["--slide", "-1e-3", "0", "-.5"], "slide", [-1e-3, 0.0, -0.5]),
+    ("enrich", ["--contact", "-1e-2", "-0.5", "-inf"], "contact", [[-1e-2, -0.5, -float("inf")]]),
+])
+def test_negative_numbers_are_values_as_users_type_them(command, argv, attr, value):
+    """Without '=': argparse alone took -0.11,-0.12,0.12 and -1e-3 for unknown options."""
+    base = {"import-example": ["s.toml", "--deformed", "x.vtu", "--contact", "0,0,1", "--tool-displacement", "0,0,-1"],
+            "mesh": ["s.toml"], "enrich": ["db.h5"]}[command]
+    args = build_parser(command).parse_args([command, *base, *argv])
+    assert getattr(args, attr) == value
+
+
+def test_an_unknown_option_is_still_refused(capsys):
+    assert main(["mesh", "s.toml", "-x"]) == EXIT_USAGE
+    assert "unrecognized arguments: -x" in capsys.readouterr().err

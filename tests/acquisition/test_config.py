@@ -123,3 +123,34 @@ def test_config_reference_is_current():
 
     doc = CONFIGS.parent / "docs" / "CONFIG.md"
     assert doc.read_text() == _markdown_reference()
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    """Windows editors save UTF-8 with a byte-order mark: the same scene as without it."""
+    plain = (CONFIGS / "pillow.toml").read_bytes()
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain)
+    assert load_scene(bom).to_dict() == load_scene(CONFIGS / "pillow.toml").to_dict()
+
+
+def test_a_latin1_file_is_refused_at_the_line_and_column_of_its_byte(tmp_path):
+    """The position in the message is the one of the first non-UTF-8 byte, counted here by hand."""
+    text = (CONFIGS / "pillow.toml").read_text().replace('description = "A', 'description = "Un caf\u00e9: a', 1)
+    path = tmp_path / "latin.toml"
+    path.write_bytes(text.encode("latin-1"))
+    line = next(i for i, t in enumerate(text.splitlines(), start=1) if "\u00e9" in t)
+    column = text.splitlines()[line - 1].index("\u00e9") + 1
+    with pytest.raises(ConfigError) as info:
+        load_scene(path)
+    assert info.value.source == str(path) and info.value.path == ""
+    assert f"got the byte 0xe9 at line {line}, column {column}, which is not UTF-8" in str(info.value)
+
+
+def test_a_folder_and_a_database_are_not_scenes(tmp_path):
+    (tmp_path / "scene.toml").mkdir()
+    with pytest.raises(IsADirectoryError, match="scene config .*scene.toml.*expected a TOML file, got a folder"):
+        load_scene(tmp_path / "scene.toml")
+    db = tmp_path / "db.h5"
+    db.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(64))
+    with pytest.raises(ConfigError, match="expected a TOML text file, got an HDF5 file"):
+        load_scene(db)
