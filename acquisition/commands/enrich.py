@@ -122,8 +122,11 @@ def _object_and_example(db, args, db_path: Path):
 
 def load_displacement(path: Path):
     """The array of a --displacement .npy file (its dtype, shape and values are checked by
-    ``bound.enrich``). A missing file raises FileNotFoundError, an unreadable one (not .npy,
-    pickled objects) ValueError, both naming the option."""
+    ``bound.enrich``). A missing file raises FileNotFoundError, a folder IsADirectoryError, an
+    unreadable one (not .npy, pickled objects) ValueError, all naming the option."""
+    if path.is_dir():
+        raise IsADirectoryError(f"--displacement: expected a .npy file of shape (M, 3), got {str(path)!r}, "
+                                "which is a folder")
     if not path.is_file():
         raise FileNotFoundError(f"--displacement: expected a .npy file of shape (M, 3), got {str(path)!r}, "
                                 "which does not exist")

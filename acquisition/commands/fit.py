@@ -31,6 +31,8 @@ DESCRIPTION = (
     "database (.h5; the [fit] table stored with it is used)."
 )
 
+#: The most grid points per width (the bound of [fit].grid): the fit costs grid^2 folds.
+MAX_GRID = 400
 #: [fit] keys of the scene config and the KernelWidths keywords they set.
 _FIT_KEYS = ("metric", "blend", "regularization", "sigma_rho", "sigma_u", "grid", "top_k", "cv")
 
@@ -44,7 +46,8 @@ def add_args(parser) -> None:
                         help="lambda of Phi + lambda I (default: [fit].regularization)")
     parser.add_argument("--sigma-rho", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_rho")
     parser.add_argument("--sigma-u", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_u")
-    parser.add_argument("--grid", type=bounded(int, lambda v: v >= 1, "an integer >= 1"), help="grid points per width")
+    parser.add_argument("--grid", type=bounded(int, lambda v: 1 <= v <= MAX_GRID, f"an integer in 1..{MAX_GRID}"),
+                        help=f"grid points per width (at most {MAX_GRID}, as [fit].grid)")
     parser.add_argument("--top-k", type=bounded(int, lambda v: v >= 1, "an integer >= 1"),
                         help="run-time blend over the k largest weights")
     parser.add_argument("--cv", choices=("example", "point"),

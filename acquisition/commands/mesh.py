@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -10,6 +11,7 @@ from ddenrich.database import ExampleDatabase
 
 from ..cli import UsageError
 from ..config import load_scene
+from ._args import output_folder
 
 DESCRIPTION = (
     "Write <output>/meshes/coarse.msh and fine-<tag>.msh for each acquisition point, print "
@@ -41,6 +43,8 @@ def _parse_point(text: str):
         values = []
     if len(values) != 3:
         raise UsageError(f"--point: expected X,Y,Z (three numbers), got {text!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise UsageError(f"--point: expected X,Y,Z (three finite numbers), got {text!r}")
     return tuple(values)
 
 
@@ -140,6 +144,8 @@ def run(args) -> int:
     comm = MPI.COMM_WORLD
     cfg = load_scene(args.scene)
     points = [(None, _parse_point(p)) for p in args.point]
+    if args.out is not None:
+        output_folder(args.out, "--out")
     check_inputs(cfg)  # a bad mesh file: a config error, before anything is written
     if points and not args.coarse_only:
         _check_points(cfg, list(zip(args.point, (p for _, p in points))))

@@ -230,6 +230,16 @@ def _folder_in(name: str) -> Callable:
     return lambda root: (root / name).mkdir()
 
 
+def _mesh_into_a_file(ws: Workspace) -> list:
+    """`ddenrich mesh --out` naming a regular file, and a folder under it."""
+    scene = ws.scene()
+    notes = ws.root / "notes.txt"
+    notes.write_text("notes\n")
+    return [Cli(["mesh", scene, "--out", notes], 2, ("--out: expected a folder it can create or write to",
+                                                      "notes.txt', which is a file")),
+            Cli(["mesh", scene, "--out", notes / "meshes"], 2, ("--out", "which lies under", "notes.txt', a file"))]
+
+
 def _folder(ws: Workspace, name: str) -> Path:
     path = ws.root / name
     path.mkdir()
