@@ -14,7 +14,11 @@ from pathlib import Path
 
 from .._schema import UsageError
 
-__all__ = ["bounded", "output_file", "output_folder"]
+__all__ = ["MAX_FRAMES", "bounded", "frame_count", "output_file", "output_folder"]
+
+#: The most frames a command enriches (``enrich --frames``, ``run --frames``): the bound of
+#: the scene's ``[demo].frames``.
+MAX_FRAMES = 100000
 
 
 def bounded(kind, test, expected: str):
@@ -32,6 +36,11 @@ def bounded(kind, test, expected: str):
 
     convert.__name__ = kind.__name__
     return convert
+
+
+def frame_count():
+    """The argparse type of a --frames option: an integer in 1..MAX_FRAMES."""
+    return bounded(int, lambda v: 1 <= v <= MAX_FRAMES, f"an integer in 1..{MAX_FRAMES}")
 
 
 def _nearest_existing(path: Path) -> Path:

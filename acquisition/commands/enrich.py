@@ -19,11 +19,9 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import ContactError, Enricher
 
 from ..cli import UsageError
-from ._args import bounded, output_file
+from ._args import MAX_FRAMES, frame_count, output_file
 
 NAME = "enrich"
-#: The most frames one call enriches (the bound of [demo].frames).
-MAX_FRAMES = 100000
 #: The narrowest synthetic dent, as a fraction of the descriptor window h (--width).
 MIN_WIDTH_FRACTION = 0.01
 DESCRIPTION = (
@@ -33,8 +31,8 @@ DESCRIPTION = (
     "comes from --displacement U.npy (shape (M, 3) at the object's points) or is a synthetic dent "
     "(--dent DEPTH, --width W). --slide DX DY DZ --frames N moves the contact(s) by that vector over "
     "N frames. The result (offsets per surface vertex and frame, weights, frames, rules) is written "
-    "to --out (default <database folder>/<name>_enrich.npz). Every argument is checked before the "
-    "model is loaded: --dent below the object's smallest extent in magnitude, --width at least "
+    "to --out (default <database folder>/<name>_enrich.npz). Every argument is checked before anything "
+    "is written: --dent below the object's smallest extent in magnitude, --width at least "
     "h / 100 (a narrower dent holds no point of the descriptor window), --frames at most "
     f"{MAX_FRAMES}, --out a file name ending in .npz."
 )
@@ -56,8 +54,8 @@ def add_args(parser) -> None:
                         "at least h / 100)")
     parser.add_argument("--slide", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
                         help="move the contacts by this vector over --frames frames (they must stay on the surface)")
-    parser.add_argument("--frames", type=bounded(int, lambda v: 1 <= v <= MAX_FRAMES, f"an integer in 1..{MAX_FRAMES}"),
-                        default=1, help=f"frames (default 1; with --slide, at least 2; at most {MAX_FRAMES})")
+    parser.add_argument("--frames", type=frame_count(), default=1,
+                        help=f"frames (default 1; with --slide, at least 2; at most {MAX_FRAMES})")
     parser.add_argument("--rotation", choices=("mls", "none"), default="mls", help="offsets follow the coarse rotation (mls) or not (none)")
     parser.add_argument("--allow-stale", action="store_true", help="use a model fitted to another set of examples")
     parser.add_argument("--out", type=Path, help="output file, a name ending in .npz "
@@ -149,7 +147,7 @@ def run(args) -> int:
     if args.slide is not None and args.frames < 2:
         raise UsageError(f"--frames: expected an integer >= 2 with --slide, got {args.frames}")
     _check_numbers(args)
-    out = output_file(args.out, "--out", ".npz") if args.out is not None else db_path.parent / f"{db_path.stem}_enrich.npz"
+    out = db_path.parent / f"{db_path.stem}_enrich.npz" if args.out is None else output_file(args.out, "--out", ".npz")
     enricher = Enricher.load(db_path, allow_stale=args.allow_stale)
     with ExampleDatabase.open(db_path, "r") as db:
         name, obj, example = _object_and_example(db, args, db_path)

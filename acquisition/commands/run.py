@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..config import load_scene
-from ._args import bounded
+from ._args import MAX_FRAMES, frame_count
 
 DESCRIPTION = (
     "Meshes the scene, segments its surface, solves the examples (resuming what an earlier run "
@@ -15,8 +15,8 @@ DESCRIPTION = (
 
 def add_args(parser) -> None:
     parser.add_argument("scene", help="scene config (TOML), e.g. configs/pillow.toml")
-    parser.add_argument("--frames", type=bounded(int, lambda v: 1 <= v <= 100000, "an integer in 1..100000"), default=None,
-                        help="frames of the runtime demo (default [demo].frames; at most 100000, as [demo].frames)")
+    parser.add_argument("--frames", type=frame_count(), default=None,
+                        help=f"frames of the runtime demo (default [demo].frames; at most {MAX_FRAMES})")
     parser.add_argument("--restart", action="store_true", help="start a new database even if one exists")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
