@@ -379,8 +379,8 @@ def object_size_errors(cfg: SceneConfig, lower, upper, volume: float) -> list[tu
         if long:
             errors.append((f"patterns[{i}].drags", f"expected drags smaller than the object's smallest extent "
                                                    f"({smallest:g}), got {long[-1]}"))
-    box = cfg.sites.restrict.box
-    if box is not None and not all(b0 < u and b1 > l for b0, b1, l, u in zip(box[0], box[1], lower, upper)):
+    box = cfg.sites.restrict.box  # touching counts: the restriction keeps the vertices on its faces
+    if box is not None and not all(b0 <= u and b1 >= l for b0, b1, l, u in zip(box[0], box[1], lower, upper)):
         corners = [[round(v, 6) for v in lower], [round(v, 6) for v in upper]]
         errors.append(("sites.restrict.box", f"expected a box that meets the object (its bounding box {corners}), "
                                              f"got {[list(box[0]), list(box[1])]}"))

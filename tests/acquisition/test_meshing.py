@@ -41,6 +41,7 @@ def _scene(tmp_path, obj: dict, mesh: dict | None = None, **sections) -> object:
         d = tomllib.load(fh)
     d["scene"]["output"] = str(tmp_path / "run")
     d["object"] = {"support": "bottom", "material": {"model": "neo-hookean", "E": 1e5, "nu": 0.4}, **obj}
+    d["sites"].pop("restrict")  # the pillow's (z >= 0.06): these objects are others, some 7 mm tall
     d["mesh"] = {"degree": 2, **(mesh or {})}
     for k, v in sections.items():
         d[k] = v
