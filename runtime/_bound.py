@@ -261,6 +261,9 @@ class BoundEnricher:
             The rigid sphere in contact (deformed configuration, length). The enriched
             surface is then projected out of it: no vertex ends inside the tool
             (``EnrichResult.penetration_before`` / ``_after`` report the largest depth).
+            A radius above ``MAX_TOOL_TO_STAMP`` = 10 x the model's stamp radius, or a
+            sphere that contains every deformed surface vertex, is refused as a unit error
+            (a 2 cm tool given in mm against a model in m).
         motion : array_like of shape (3,) or (C, 3), optional
             The tool's displacement since first contact (what the simulator gave the
             coupling: ``tool_motion(normal, depth, drag)``). A model of frame mode "blend"
@@ -280,7 +283,9 @@ class BoundEnricher:
         ContactError
             A contact farther than ``reach`` from every surface vertex.
         ValueError, TypeError
-            Wrong shapes, NaN, non-real dtypes (the argument is named).
+            Wrong shapes, NaN, non-real dtypes, no contact, a displacement component above
+            ``MAX_DISPLACEMENT_FACTOR`` = 1e6 x the object's size ``self.size``, the tool
+            rules above (the argument is named; :mod:`ddenrich.runtime._bound_checks`).
         """
         cp = as_real_array(contact_point, "contact_point", (..., 3))
         if cp.ndim > 2:

@@ -247,6 +247,13 @@ class Enricher:
         Returns
         -------
         BoundEnricher
+
+        Raises
+        ------
+        ValueError, TypeError
+            Wrong shapes, NaN, non-real dtypes; volumes whose sum is not > 0, an empty
+            ``surface_triangles`` (pass None instead), surface vertices without material
+            within the window's cutoff (:mod:`ddenrich.runtime._bound_checks`).
         """
         return BoundEnricher(self, points, volumes, surface_points, surface_normals, surface_triangles,
                              density=density, rotation=rotation, fast=fast, coherent=coherent)

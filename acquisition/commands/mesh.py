@@ -31,7 +31,8 @@ def add_args(parser) -> None:
     parser.add_argument("--uniform", action="store_true",
                         help="also write the uniform fine mesh (every cell at mesh.fine_size), the baseline")
     parser.add_argument("--coarse-only", action="store_true", help="write the coarse mesh only")
-    parser.add_argument("--out", metavar="DIR", help="folder of the mesh files (default <output>/meshes)")
+    parser.add_argument("--out", metavar="DIR", help="folder of the mesh files (default <output>/meshes); a folder "
+                        "that exists or can be created, checked before anything is written")
     parser.add_argument("--force", action="store_true", help="regenerate even up-to-date files")
     parser.add_argument("--verbose", action="store_true", help="let gmsh print its progress")
 
