@@ -316,7 +316,7 @@ class BoundEnricher:
             if Us is None:
                 raise ValueError("surface_displacement: tool= needs the coarse displacement at the bound surface "
                                  "vertices to place the enriched surface; pass surface_displacement=(S, 3)")
-            check_tool(*sphere, self.model.stamp_radius, self.surface_points + Us, self._extremes)
+            check_tool(*sphere, self.model.stamp_radius, self.surface_points, Us, self._extremes)
         motions = [None] * len(cps)
         if motion is not None:
             m = as_real_array(motion, "motion", (..., 3))

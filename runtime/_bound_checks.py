@@ -99,19 +99,21 @@ def extreme_vertices(P: np.ndarray) -> np.ndarray:
     return np.unique(np.concatenate([P.argmin(axis=0), P.argmax(axis=0)]))
 
 
-def check_tool(centre: np.ndarray, radius: float, stamp_radius: float, surface: np.ndarray,
-               extremes: np.ndarray) -> None:
-    """``tool`` (centre, radius) against the model and the deformed render surface ``surface`` (S, 3)."""
+def check_tool(centre: np.ndarray, radius: float, stamp_radius: float, surface_points: np.ndarray,
+               surface_displacement: np.ndarray, extremes: np.ndarray) -> None:
+    """``tool`` (centre, radius) against the model and the deformed render surface
+    ``surface_points + surface_displacement`` (S, 3): the 6 ``extremes`` first (one of them
+    outside the sphere settles it), every vertex only when all 6 are inside."""
     if radius > MAX_TOOL_TO_STAMP * stamp_radius:
         raise ValueError(f"tool radius: expected at most {MAX_TOOL_TO_STAMP:g} x the model's stamp radius "
                          f"({stamp_radius:.4g}: at most {MAX_TOOL_TO_STAMP * stamp_radius:.4g}), got {radius:g}; "
                          "a unit error (mm for m?)")
     r2 = radius * radius
-    ends = surface[extremes] - centre
-    if (np.einsum("ij,ij->i", ends, ends) >= r2).any():
+    ends = surface_points.take(extremes, axis=0) + surface_displacement.take(extremes, axis=0) - centre
+    if float((ends * ends).sum(axis=1).max()) >= r2:
         return
-    d = surface - centre
-    if (np.einsum("ij,ij->i", d, d) < r2).all():
+    d = surface_points + surface_displacement - centre
+    if float((d * d).sum(axis=1).max()) < r2:
         raise ValueError(f"tool: expected a sphere that does not contain the whole render surface, got centre "
                          f"{np.array2string(centre, precision=4)} and radius {radius:g}, which holds all "
-                         f"{surface.shape[0]} deformed surface vertices; a unit error (mm for m?)")
+                         f"{surface_points.shape[0]} deformed surface vertices; a unit error (mm for m?)")
