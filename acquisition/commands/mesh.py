@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -10,6 +11,7 @@ from ddenrich.database import ExampleDatabase
 
 from ..cli import UsageError
 from ..config import load_scene
+from ._args import output_folder
 
 DESCRIPTION = (
     "Write <output>/meshes/coarse.msh and fine-<tag>.msh for each acquisition point, print "
@@ -29,7 +31,8 @@ def add_args(parser) -> None:
     parser.add_argument("--uniform", action="store_true",
                         help="also write the uniform fine mesh (every cell at mesh.fine_size), the baseline")
     parser.add_argument("--coarse-only", action="store_true", help="write the coarse mesh only")
-    parser.add_argument("--out", metavar="DIR", help="folder of the mesh files (default <output>/meshes)")
+    parser.add_argument("--out", metavar="DIR", help="folder of the mesh files (default <output>/meshes); a folder "
+                        "that exists or can be created, checked before anything is written")
     parser.add_argument("--force", action="store_true", help="regenerate even up-to-date files")
     parser.add_argument("--verbose", action="store_true", help="let gmsh print its progress")
 
@@ -41,6 +44,8 @@ def _parse_point(text: str):
         values = []
     if len(values) != 3:
         raise UsageError(f"--point: expected X,Y,Z (three numbers), got {text!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise UsageError(f"--point: expected X,Y,Z (three finite numbers), got {text!r}")
     return tuple(values)
 
 
@@ -140,6 +145,8 @@ def run(args) -> int:
     comm = MPI.COMM_WORLD
     cfg = load_scene(args.scene)
     points = [(None, _parse_point(p)) for p in args.point]
+    if args.out is not None:
+        output_folder(args.out, "--out")
     check_inputs(cfg)  # a bad mesh file: a config error, before anything is written
     if points and not args.coarse_only:
         _check_points(cfg, list(zip(args.point, (p for _, p in points))))
