@@ -138,12 +138,12 @@ def _top_point(surface):
 
 
 def run(args) -> int:
+    cfg = load_scene(args.scene)  # a bad scene is refused before DOLFINx and gmsh load
     from .._fenics import MPI
     from ..meshing import build_coarse_mesh, build_fine_mesh, write_xdmf
     from ..pipeline import check_inputs
 
     comm = MPI.COMM_WORLD
-    cfg = load_scene(args.scene)
     points = [(None, _parse_point(p)) for p in args.point]
     if args.out is not None:
         output_folder(args.out, "--out")

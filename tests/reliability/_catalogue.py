@@ -367,7 +367,7 @@ def _scene_bytes(ws: Workspace, name: str, encode: Callable) -> Path:
 def scene_file_case(kind: str, make: Callable, *says: str) -> Case:
     """A scene file that is not UTF-8 TOML (``make(ws)`` -> its path), given to every command
     that loads a scene: exit 2, the file named."""
-    return Case(f"scene file {kind}", "config", lambda ws: _every_scene_command(make(ws), *says))
+    return Case(f"scene file {kind}", "config", lambda ws: _every_scene_command(make(ws), *says), fenics=True)
 
 
 # -- damaged fitted models (the database is fine, its /model is not) -------------------------

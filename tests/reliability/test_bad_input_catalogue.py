@@ -336,23 +336,25 @@ CASES = [
     Case("scene file a database", "config", lambda ws: [
         Cli([*argv[:1], str(ws.copy("fitted")), *argv[1:]], 2, ("slab.h5", "expected a TOML text file, got an HDF5 "
                                                                   "file (an example database?"))
-        for argv in (["check"], ["mesh"], ["segment"], ["acquire", "--no-progress"], ["run", "--no-progress"])]),
+        for argv in (["check"], ["mesh"], ["segment"], ["acquire", "--no-progress"], ["run", "--no-progress"])],
+        fenics=True),
     Case("experiment config a folder", "config", lambda ws: [
         Cli(["experiment", str(_folder(ws, "exp.toml"))], 2, ("experiment config", "exp.toml",
-                                                              "expected a TOML file, got a folder"))]),
+                                                              "expected a TOML file, got a folder"))], fenics=True),
     Case("experiment config in latin-1", "config", lambda ws: [
-        Cli(["experiment", str(_latin_experiment(ws))], 2, ("exp.toml", "expected UTF-8 text", "0xe9"))]),
+        Cli(["experiment", str(_latin_experiment(ws))], 2, ("exp.toml", "expected UTF-8 text", "0xe9"))],
+        fenics=True),
 
     # ---- 4. scenes `check` refuses before anything is written (segment wrote meshes and a database)
     Case("drag longer than the object", "config", lambda ws: _every_scene_command(
         ws.scene(patterns=[{"kind": "shear", "depth": 0.05, "drags": [500.0], "directions": 1}]), "patterns[0].drags",
-        "expected drags smaller than the object's smallest extent (2)", "got 500.0")),
+        "expected drags smaller than the object's smallest extent (2)", "got 500.0"), fenics=True),
     config_case("second drag longer than the cube", {"patterns": [{"kind": "shear", "depth": 0.05, "drags": [0.1, 2.5]}]},
                 "patterns[0].drags", "smallest extent (2)", "got 2.5"),
     Case("coarse mesh of 1e19 cells", "config", lambda ws: _every_scene_command(
         ws.scene(**{"mesh.coarse_size": 1e-6, "mesh.fine_size": 1e-6}), "mesh.coarse_size",
         "expected element sizes that give a coarse mesh of at most 5e+07 cells", "got 1e-06",
-        "about 4.8e+19 cells")),
+        "about 4.8e+19 cells"), fenics=True),
     config_case("fine mesh of 3e12 cells", {"mesh.fine_size": 1e-4}, "mesh.fine_size",
                 "a fine mesh of at most 5e+07 cells", "got 0.0001", "about 2.7e+12 cells"),
     config_case("uniform fine mesh of 6e9 cells", {"mesh.fine_size": 0.002, "mesh.uniform_fine": True},
@@ -361,14 +363,14 @@ CASES = [
                 "expected fine_extent >= sqrt(2) x stamp.radius (0.848528", "got 0.1"),
     Case("support face a cube does not have", "config", lambda ws: _every_scene_command(
         ws.scene(**{"object.support": "top"}), "object.support",
-        "expected one of 'bottom', 'none' for a generated shape", "got 'top'")),
+        "expected one of 'bottom', 'none' for a generated shape", "got 'top'"), fenics=True),
     Case("restriction box beside the object", "config", lambda ws: _every_scene_command(
         ws.scene(**{"sites.restrict": {"box": [[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]]}}), "sites.restrict.box",
         "expected a box that meets the object (its bounding box [[-1.0, -1.0, 0.0], [1.0, 1.0, 2.0]])",
-        "got [[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]]")),
+        "got [[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]]"), fenics=True),
     Case("restriction box below the pillow", "config", lambda ws: [Cli(acquire(tiny_pillow(
         ws.root, **{"sites.restrict": {"box": [[-2.0, -2.0, -2.0], [2.0, 2.0, -0.5]]}})), 2,
-        ("sites.restrict.box", "its bounding box [[-1.5, -1.0, 0.0], [1.5, 1.0, 0.8]]"))]),
+        ("sites.restrict.box", "its bounding box [[-1.5, -1.0, 0.0], [1.5, 1.0, 0.8]]"))], fenics=True),
     Case("restriction box inside the cube", "config", lambda ws: _writing_commands(
         ws.scene(**{"sites.restrict": {"box": [[-0.5, -0.5, 0.5], [0.5, 0.5, 1.5]]}}), "sites.restrict.box",
         "expected a box that holds part of the object's surface", "got [[-0.5, -0.5, 0.5], [0.5, 0.5, 1.5]]",
@@ -378,7 +380,7 @@ CASES = [
         "expected a box that holds part of the object's surface"), fenics=True),
     Case("restriction to a surface group", "config", lambda ws: _every_scene_command(
         ws.scene(**{"sites.restrict": {"group": "skin"}}), "sites.restrict.group",
-        "restricts the points by sites.restrict.box only", "got 'skin'")),
+        "restricts the points by sites.restrict.box only", "got 'skin'"), fenics=True),
     Case("drag longer than a user mesh", "config", lambda ws: _user_mesh_calls(
         ws, {"patterns": [{"kind": "shear", "depth": 0.05, "drags": [5.0], "directions": 1}]},
         "patterns[0].drags", "smallest extent (1)", "got 5.0"), fenics=True),
