@@ -34,6 +34,7 @@ __all__ = [
     "coulomb_residual",
     "gap",
     "normal_penalty_energy",
+    "penalty_curvature",
     "pressure",
     "sphere_normal",
     "tied_energy",
@@ -59,6 +60,21 @@ def _negative_part(g):
 def normal_penalty_energy(x, c, R, k, ds):
     """Penalty energy Pi_N = int 1/2 k min(g, 0)^2 dA (J)."""
     return 0.5 * k * _negative_part(gap(x, c, R)) ** 2 * ds
+
+
+def penalty_curvature(x, c, R, k, du, v, ds):
+    """The curvature part of the penalty's tangent (a bilinear form, N/m).
+
+    The second variation of Pi_N is k H(-g) (n_s . du)(n_s . v) + k <g>_- d2g[du, v] with
+    d2g[du, v] = (du . v - (n_s . du)(n_s . v)) / |x - c|: this returns the second term,
+    int k <g>_- (du . v - (n_s . du)(n_s . v)) / |x - c| dA. It is negative semi-definite
+    (<g>_- <= 0) and makes the contact tangent indefinite where the penetration is large
+    relative to the elastic stiffness (a first Newton iterate of a press step); the tangent
+    without it (the Gauss-Newton part) is positive definite.
+    """
+    n_s = sphere_normal(x, c)
+    r = ufl.sqrt(ufl.dot(x - c, x - c))
+    return k * _negative_part(gap(x, c, R)) / r * (ufl.dot(du, v) - ufl.dot(n_s, du) * ufl.dot(n_s, v)) * ds
 
 
 def pressure(x, c, R, k):

@@ -84,6 +84,23 @@ def _jacobian_blocked(_snes, x, J, P, u, jacobian, bcs, blocked):
     blocked.convert("aij", out=J)
 
 
+class KeptPreconditioner:
+    """KSP pre-solve hook of ``solver.refresh_iterations``: keep the preconditioner
+    (factorisation or AMG hierarchy) from one Newton iteration to the next, across load
+    steps, and rebuild it only after a Krylov solve that did not converge within its
+    iteration limit (``ksp_max_it`` = ``refresh_iterations``). SNES marks the preconditioner
+    for a rebuild after every Jacobian assembly (lag 1); this hook, called at the start of
+    each Krylov solve (before its set-up), overrides that. ``rebuilds`` counts the builds."""
+
+    def __init__(self):
+        self.rebuilds = 0
+
+    def __call__(self, ksp, _b, _x):
+        stale = self.rebuilds == 0 or ksp.getConvergedReason() < 0  # the previous solve's reason
+        ksp.getPC().setReusePreconditioner(not stale)
+        self.rebuilds += stale
+
+
 class ContactProblem:
     """Spaces, forms, SNES and state of the fine solves on one mesh.
 
@@ -293,10 +310,38 @@ class ContactProblem:
             self._blocked.convert("aij", out=self.A)
             self.snes.setJacobian(_jacobian_blocked, self.A, self.A, kargs={
                 "u": self.w, "jacobian": self.problem.J, "bcs": self.bcs, "blocked": self._blocked})
-        if scfg.linear == "gamg":
+        if scfg.linear == "gamg" and self.mixed:
+            raise ValueError("solver.linear: 'gamg' needs formulation = 'displacement' (the mixed system is a saddle point); use 'mumps'")
+        self.P = self.A
+        if scfg.preconditioner == "gauss-newton":
             if self.mixed:
-                raise ValueError("solver.linear: 'gamg' needs formulation = 'displacement' (the mixed system is a saddle point); use 'mumps'")
-            self.A.setNearNullSpace(rigid_body_modes(self.W))
+                raise ValueError("solver.preconditioner: 'gauss-newton' needs formulation = 'displacement', got 'mixed'")
+            self._gauss_newton_preconditioner()
+        if scfg.linear == "gamg":
+            self.P.setNearNullSpace(rigid_body_modes(self.W))
+        self.kept_preconditioner = None
+        if scfg.refresh_iterations > 0:
+            self.kept_preconditioner = KeptPreconditioner()
+            self.snes.getKSP().setPreSolve(self.kept_preconditioner)
+
+    def _gauss_newton_preconditioner(self):
+        """P = J - (the penalty's curvature term), rebuilt after each Jacobian assembly (the
+        surface form only; P keeps J's nonzero pattern)."""
+        du, v = ufl.TrialFunction(self.W), ufl.TestFunction(self.W)
+        self._curvature_form = fem.form(contact.penalty_curvature(self.x_expr, self.c, self.R, self.k, du, v, self.ds_free))
+        self._curvature = fem.petsc.create_matrix(self._curvature_form)
+        self.P = self.A.duplicate(copy=True)
+        jacobian, args, kargs = self.snes.getJacobian()[2]
+
+        def both(snes, x, J, P):
+            jacobian(snes, x, J, J, *args, **(kargs or {}))
+            J.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            self._curvature.zeroEntries()
+            fem.petsc.assemble_matrix(self._curvature, self._curvature_form, self.bcs, diag=0.0)
+            self._curvature.assemble()
+            P.axpy(-1.0, self._curvature, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+
+        self.snes.setJacobian(both, self.A, self.P)
 
     def _measurements(self, cfg, tangential):
         """Force forms, det F and gap expressions, the owned free facets."""

@@ -67,7 +67,8 @@ EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "c
 #: changing them keeps the examples (so a rerun with --retry-failed can use them).
 SOLVER_ROBUSTNESS_KEYS = ("linear", "line_search", "max_newton", "initial_step", "min_step",
                           "max_step", "grow", "easy_iterations", "lag_jacobian", "reuse_problem", "warm_start",
-                          "factorization", "matrix", "divergence")
+                          "factorization", "matrix", "divergence", "low_rank", "refresh_iterations", "krylov_rtol",
+                          "inexact", "preconditioner")
 
 _TAG_RESULT, _TAG_DONE = 11, 12
 #: Seconds after a second Ctrl-C before acquire exits hard (status 130) if the interrupt has

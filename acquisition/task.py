@@ -279,7 +279,7 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
     if comm.bcast(hit is not None, root=0):
         return hit if comm.rank == 0 else None
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     pattern = task.pattern_of(cfg)
     p = np.array(task.point, dtype=np.float64)
     n = np.array(task.normal, dtype=np.float64)
@@ -312,6 +312,7 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
         "history": [s.as_dict() for s in fine.steps],
         "missing": [_jsonable(m) for m in fine.missing],
         "task_time": time.perf_counter() - t0,
+        "task_cpu_time": time.process_time() - c0,  # this rank's CPU seconds (a loaded machine stretches the wall time)
     }
     result = FineResult(kind=pattern.kind, point=p, normal=n, fine_point=np.asarray(fine_point), radius=fine.path.radius,
                         surface_points=surf.points, surface_triangles=surf.triangles, surface_normals=surf.normals,

@@ -56,6 +56,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _levers  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -227,7 +230,7 @@ def database_stats(db_path: Path) -> dict:
     """Examples ok, Newton iterations and steps of the tasks in a database, and its stamps by key."""
     from ddenrich.database import ExampleDatabase
 
-    stats = {"examples": 0, "newton": 0, "steps": 0, "solve_s": 0.0, "stamps": {}}
+    stats = {"examples": 0, "newton": 0, "linear": 0, "steps": 0, "solve_s": 0.0, "dofs": 0, "stamps": {}}
     tasks = {}
     with ExampleDatabase.open(db_path, "r") as db:
         for key in db.select(status="ok"):
@@ -240,16 +243,20 @@ def database_stats(db_path: Path) -> dict:
         stats["newton"] += int(s.get("newton_iterations", 0))
         stats["steps"] += int(s.get("steps", 0))
         stats["solve_s"] += float(s.get("wall_time", 0.0))
+        stats["linear"] += sum(int(h.get("linear_iterations", 0)) for h in s.get("history", []))
+        stats["dofs"] = max(stats["dofs"], int(s.get("dofs", 0)))
     stats["tasks"] = len(tasks)
     return stats
 
 
-def acquire(scene: Path, env: dict, *, mpi: int = 0) -> dict:
+def acquire(scene: Path, env: dict, *, mpi: int = 0, ranks_per_example: int = 1) -> dict:
     """Run (and time) ``ddenrich acquire`` of a scene; its database's statistics and PETSc events."""
     out = scene.parent / "out"
     log = scene.parent / "log_view.txt"
     env = {**env, "PETSC_OPTIONS": f"-log_view :{log}"}
     cmd = ([str(BIN / "mpiexec"), "-n", str(mpi)] if mpi else []) + [str(BIN / "ddenrich"), "acquire", str(scene), "--no-progress"]
+    if ranks_per_example > 1:
+        cmd += ["--ranks-per-example", str(ranks_per_example)]
     wall, cpu, stdout = run(cmd, env)
     db = next(out.glob("*.h5"))
     stats = database_stats(db)
@@ -361,6 +368,10 @@ def main(argv=None) -> int:
     ap.add_argument("--mpi", default=None, help="comma-separated rank counts for the scaling table, e.g. 1,2")
     ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "bench_acquire", help="where the reference is kept")
     ap.add_argument("--main", default="main", help="the revision whose code and scene file are 'main' (today's pipeline)")
+    ap.add_argument("--levers", nargs="*", default=None, choices=list(_levers.LEVERS),
+                    help="the solver-lever study of a P2 press instead (benchmarks/_levers.py); no names: all")
+    ap.add_argument("--rerun", nargs="*", default=[], help="with --levers: solve these configurations again")
+    ap.add_argument("--levers-json", default=None, help="with --levers: write the results payload here (results.json)")
     args = ap.parse_args(argv)
 
     from ddenrich.acquisition.config import load_scene
@@ -384,6 +395,12 @@ def main(argv=None) -> int:
     if args.press_only:
         base["patterns"] = [p for p in base["patterns"] if p["kind"] == "press"]
         main_base["patterns"] = [p for p in main_base["patterns"] if p["kind"] == "press"]
+    if args.levers is not None:
+        args.levers = args.levers or list(_levers.LEVERS)
+        base["patterns"] = _levers.PATTERNS
+        print(f"# bench_acquire --levers: {args.scene}, {_levers.PATTERNS} at {_levers.POINT}\n  " + environment())
+        z = float(cfg.object.params.extent()[2])
+        return _levers.study(sys.modules[__name__], args, base, [(*_levers.POINT, z)], env)
     points = None if args.scene_sites else top_points(cfg, args.points)
     print(f"# bench_acquire: {args.scene}, "
           + ("the scene's own sites" if points is None else f"{len(points)} contact(s) {points}") + ", serial")

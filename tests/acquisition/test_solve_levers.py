@@ -3,8 +3,11 @@
 Each option changes how the fine solve gets to the solution, not the solution: the
 truncated domain with the exact far field of a full solve on its cut reproduces the full
 solve inside (and reports the far field outside); a kept problem and a warm-started shear
-give the fresh solves' examples; the lagged LU (GMRES), the L D L^T factorisation of a
-block-assembled tangent and a looser Newton tolerance agree with a fresh LU to the tolerance. The block and scene are those of ``test_solve.py``, at P1
+give the fresh solves' examples; the lagged LU (GMRES), a kept factorisation (GMRES, rebuilt
+when GMRES stalls), MUMPS's block low-rank factorisation, the L D L^T factorisation of a
+block-assembled tangent and a looser Newton tolerance agree with a fresh LU to the tolerance;
+GMRES + GAMG on the Gauss-Newton tangent agrees with the direct solve on a P2 block, and the
+near-nullspace it is given is the six rigid-body motions. The block and scene are those of ``test_solve.py``, at P1
 (seconds a solve).
 """
 
@@ -146,7 +149,9 @@ def test_warm_start_needs_the_kept_problem():
 
 
 @pytest.mark.parametrize("keys, tol", [({"lag_jacobian": 2}, 1e-6), ({"rtol": 1e-6}, 1e-4),
-                                       ({"factorization": "ldlt", "matrix": "baij"}, 1e-9)])
+                                       ({"factorization": "ldlt", "matrix": "baij"}, 1e-9),
+                                       ({"low_rank": 1e-4}, 1e-6), ({"refresh_iterations": 30}, 1e-6),
+                                       ({"refresh_iterations": 30, "low_rank": 1e-4, "inexact": True}, 1e-6)])
 def test_lagged_lu_ldlt_and_a_looser_tolerance_agree_with_a_fresh_lu(block, full_press, keys, tol):
     from ddenrich.acquisition.solve import release_problems, solve_fine
 
@@ -156,3 +161,73 @@ def test_lagged_lu_ldlt_and_a_looser_tolerance_agree_with_a_fresh_lu(block, full
     assert other.status == "ok"
     for a, b in zip(other.recorded, full.recorded):
         assert relative_difference(a.displacement, b.displacement) < tol
+
+
+def test_a_kept_factorisation_is_rebuilt_only_when_gmres_stalls(block, full_press):
+    from ddenrich.acquisition import solve
+
+    cfg, full = full_press
+    kept_cfg = with_keys(cfg, solver={"refresh_iterations": 30, "reuse_problem": True})
+    solve.release_problems()
+    kept = solve.solve_fine(block, kept_cfg, kept_cfg.patterns[0], TOP, [0, 0, 1])
+    problem = solve._KEPT[0].problem
+    solve.release_problems()
+    assert kept.status == "ok"
+    rebuilds = problem.kept_preconditioner.rebuilds
+    # the fresh-LU solve factorises at every Newton iteration; the kept one far less often,
+    # and GMRES then takes more than one iteration per Newton step
+    assert 1 <= rebuilds < kept.newton_iterations / 3
+    assert sum(s.linear_iterations for s in kept.steps) > 2 * kept.newton_iterations
+
+
+def test_the_near_nullspace_is_the_six_rigid_body_motions():
+    """K b = 0 for each of the six vectors, K the assembled stiffness of linear elasticity
+    on an unclamped P2 box (no boundary condition: rigid motions cost no energy); the six
+    are orthonormal and K is not zero on other vectors."""
+    import ufl
+
+    from ddenrich.acquisition._fenics import MPI, PETSc, dolfinx
+    from ddenrich.acquisition.solver_options import rigid_body_modes
+
+    fem = dolfinx.fem
+    msh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0.0, 0.0, 0.0], [1.0, 0.7, 0.4]], [3, 2, 2],
+                                  dolfinx.mesh.CellType.tetrahedron)
+    V = fem.functionspace(msh, ("Lagrange", 2, (3,)))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    eps = lambda w: ufl.sym(ufl.grad(w))  # noqa: E731
+    a = fem.form((2.0 * ufl.inner(eps(u), eps(v)) + 1.5 * ufl.div(u) * ufl.div(v)) * ufl.dx)
+    K = dolfinx.fem.petsc.assemble_matrix(a)
+    K.assemble()
+    modes = rigid_body_modes(V).getVecs()
+    assert len(modes) == 6
+    gram = np.array([[m.dot(n) for n in modes] for m in modes])
+    np.testing.assert_allclose(gram, np.eye(6), atol=1e-12)
+    scale = K.norm(PETSc.NormType.INFINITY)
+    y = modes[0].duplicate()
+    for m in modes:
+        K.mult(m, y)
+        assert y.norm(PETSc.NormType.INFINITY) < 1e-11 * scale
+    other = modes[0].duplicate()
+    other.array[:] = V.tabulate_dof_coordinates()[: len(other.array) // 3, 0].repeat(3) ** 2
+    K.mult(other, y)
+    assert y.norm(PETSc.NormType.INFINITY) > 1e-3 * scale * other.norm(PETSc.NormType.INFINITY)
+
+
+@pytest.mark.slow
+def test_gamg_on_the_gauss_newton_tangent_agrees_with_the_direct_solve_at_p2(block):
+    from ddenrich.acquisition.solve import release_problems, solve_fine
+
+    results = {}
+    for name, keys in (("direct", {}), ("gamg", {"linear": "gamg", "preconditioner": "gauss-newton",
+                                                 "inexact": True})):
+        cfg = scene(mesh={"coarse_size": 0.025, "fine_size": 0.004, "degree": 2},
+                    patterns=[{"kind": "press", "depths": [0.004]}], solver={"penalty": 100.0, "rtol": 1e-8, **keys})
+        release_problems()
+        results[name] = solve_fine(block, cfg, cfg.patterns[0], TOP, [0, 0, 1])
+    direct, gamg = results["direct"], results["gamg"]
+    assert direct.status == gamg.status == "ok" and gamg.dofs == direct.dofs > 10000
+    # the Krylov solves ran (more than one iteration per Newton step)
+    assert sum(s.linear_iterations for s in gamg.steps) > 3 * gamg.newton_iterations
+    # both Newton solves converged to rtol 1e-8: the same equilibrium
+    assert relative_difference(gamg.recorded[0].displacement, direct.recorded[0].displacement) < 1e-6
+    assert gamg.recorded[0].normal_force == pytest.approx(direct.recorded[0].normal_force, rel=1e-6)
