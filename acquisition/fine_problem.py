@@ -316,7 +316,7 @@ class ContactProblem:
         if scfg.preconditioner == "gauss-newton":
             if self.mixed:
                 raise ValueError("solver.preconditioner: 'gauss-newton' needs formulation = 'displacement', got 'mixed'")
-            self._gauss_newton_preconditioner()
+            self.use_gauss_newton_preconditioner()
         if scfg.linear == "gamg":
             self.P.setNearNullSpace(rigid_body_modes(self.W))
         self.kept_preconditioner = None
@@ -324,7 +324,7 @@ class ContactProblem:
             self.kept_preconditioner = KeptPreconditioner()
             self.snes.getKSP().setPreSolve(self.kept_preconditioner)
 
-    def _gauss_newton_preconditioner(self):
+    def use_gauss_newton_preconditioner(self):
         """P = J - (the penalty's curvature term), rebuilt after each Jacobian assembly (the
         surface form only; P keeps J's nonzero pattern)."""
         du, v = ufl.TrialFunction(self.W), ufl.TestFunction(self.W)

@@ -46,6 +46,7 @@ MODULES = (
     "tradeoffs",
     "stability",
     "heldout",
+    "convergence",
 )
 
 

@@ -212,3 +212,41 @@ def test_tradeoffs_config_errors(experiments, capsys):
     assert experiments.main("bad4", 'kind = "tradeoffs"\nblend = "gauss"\n') == 2
     err = capsys.readouterr().err
     assert "blend" in err and "'rbf'" in err
+
+
+def test_convergence_tiny(experiments):
+    """Three P1 levels of a coarsened pillow at one contact: the reference scores 0, the
+    errors are finite, the finer level is closer to the reference than the coarser one,
+    and the ladder's changes are the pooled differences of consecutive levels."""
+    body = f"""kind = "convergence"
+scene = "{PILLOW}"
+points = [[0.05, 0.03, 0.12]]
+press_depths = [0.01]
+drag_depth = 0.01
+drags = [0.01]
+levels = [["coarse", "mesh.coarse_size=0.03", "mesh.fine_size=0.03", "mesh.far_size=0.03", "mesh.degree=1"],
+          ["middle", "mesh.coarse_size=0.03", "mesh.fine_size=0.02", "mesh.far_size=0.03", "mesh.degree=1"],
+          ["fine", "mesh.coarse_size=0.03", "mesh.fine_size=0.012", "mesh.far_size=0.03", "mesh.degree=1"]]
+"""
+    res = experiments.run("conv", body)
+    m, t = res["metrics"], res["tables"]
+    assert m["error_fine"] == 0.0
+    assert _finite(m["error_coarse"]) and _finite(m["error_middle"]) and 0.0 < m["error_middle"] < m["error_coarse"]
+    rows = {r[0]: r for r in t["levels"]["rows"]}
+    assert rows["fine"][3] == 2 and rows["fine"][4] == 0  # a press depth and a drag, none failed
+    assert all(r[6] > 0 for r in rows.values())  # CPU seconds recorded
+    steps = t["changes"]["rows"]
+    assert [s[0] for s in steps] == ["coarse -> middle", "middle -> fine"]
+    assert steps[1][1] == pytest.approx(m["error_middle"])  # the last step is against the reference itself
+    assert m["last_change"] == steps[1][1] and m["converged"] == (steps[1][1] <= 0.05)
+
+
+def test_convergence_levels_are_checked(experiments):
+    body = f"""kind = "convergence"
+scene = "{PILLOW}"
+points = [[0.05, 0.03, 0.12]]
+levels = [["a", "mesh.degree=1"], ["a", "mesh.degree=2"]]
+"""
+    assert experiments.main("bad", body) == 2
+    body2 = body.replace('["a", "mesh.degree=2"]', '["b", "mesh.degree 2"]')
+    assert experiments.main("bad2", body2) == 2
