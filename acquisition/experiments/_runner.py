@@ -46,6 +46,7 @@ MODULES = (
     "stability",
     "heldout",
     "error_budget",
+    "convergence",
 )
 
 
