@@ -30,7 +30,7 @@ therefore solve the coarse mesh (``coarse.model``, linear elastic by default) wi
   constraints).
 
 The detail is then d = u_f - u_c at the fine surface vertices (rest positions), with the
-coarse field evaluated there (:func:`~ddenrich.acquisition.solve.eval_at_points`: points
+coarse field evaluated there (:func:`~ddenrich.acquisition.fields.eval_at_points`: points
 outside the faceted coarse surface take the value extrapolated from the nearest coarse
 cell).
 """
@@ -50,27 +50,30 @@ from ddenrich.runtime._coupling import CoarseConstraints, CoarseSurface
 
 from ._fenics import MPI, PETSc, dolfinx
 from ._rows import nearest_rows
-from .coarse_rules import patch_nodes, scene_coupling, sphere_constraint  # noqa: F401  (re-exported)
-from .meshing import mesh_arrays
+from ._moved import moved
+from .coarse_rules import patch_nodes, scene_coupling
+from .mesh_views import mesh_arrays
 from .materials import MATERIALS, material_regions
-from .solve import (
-    _as_mesh_data,
-    _exterior_facets,
-    _reason_text,
+from .fields import (
+    as_mesh_data as _as_mesh_data,
+    exterior_facets as _exterior_facets,
     all_nodes,
     eval_at_points,
     gather_values,
     node_cells,
     support_facets,
     values_at_nodes,
-    volume_quadrature_degree,
     write_fields,
 )
+from .solver_options import reason_text as _reason_text
+from .fine_problem import volume_quadrature_degree
 
 fem = dolfinx.fem
 
-__all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "patch_nodes", "scene_coupling", "solve_coarse",
-           "sphere_constraint"]
+__all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "solve_coarse"]
+
+#: Names that lived here first (imported from their homes, with a DeprecationWarning).
+__getattr__ = moved(__name__, {"sphere_constraint": "ddenrich.acquisition.coarse_rules"})
 
 _counter = itertools.count()
 
@@ -113,7 +116,7 @@ class CoarseSolve:
     steps : list of CoarseStep
         One per recorded fine step.
     vertex_points : ndarray of shape (P, 3)
-        Coarse mesh vertices, in the order of ``meshing.mesh_arrays(coarse mesh)``.
+        Coarse mesh vertices, in the order of ``mesh_views.mesh_arrays(coarse mesh)``.
     vertex_displacement : list of ndarray of shape (P, 3)
         Coarse displacement at them, per recorded fine step (what the deformation
         descriptor uses).
@@ -188,7 +191,7 @@ class CoarseModel:
         Rest positions of the free-surface nodes (every rank; the order :meth:`solve`'s
         ``chosen`` and ``values`` refer to).
     vertex_points : ndarray of shape (P, 3)
-        All mesh vertices in the order of ``meshing.mesh_arrays``.
+        All mesh vertices in the order of ``mesh_views.mesh_arrays``.
     """
 
     def __init__(self, coarse_mesh_data, cfg):

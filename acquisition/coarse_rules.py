@@ -5,8 +5,7 @@ contract; its constraints are solved by
 :meth:`ddenrich.acquisition.coarse.CoarseModel.solve_constraints`);
 :func:`patch_nodes` is the rule of ``coarse.coupling = "patch"`` (the coarse nodes in the
 fine contact patch) and :func:`sphere_constraint` the older sphere rule. numpy only; the
-physics and the choice of rule are described in :mod:`ddenrich.acquisition.coarse`, which
-re-exports all three.
+physics and the choice of rule are described in :mod:`ddenrich.acquisition.coarse`.
 """
 
 from __future__ import annotations

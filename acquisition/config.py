@@ -23,7 +23,6 @@ from typing import Literal
 
 from ._schema import (
     ConfigError,
-    both,
     describe,
     in_range,
     non_negative,
@@ -39,7 +38,6 @@ from .patterns import PATTERNS, TOOLS
 from .shapes import SHAPES
 
 __all__ = [
-    "ConfigError",
     "SceneConfig",
     "load_scene",
     "parse_scene",

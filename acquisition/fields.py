@@ -112,7 +112,7 @@ def gather_nodes(msh, local: np.ndarray):
 
 
 def all_nodes(msh):
-    """Every geometry node, gathered in input order (the order of ``meshing.mesh_arrays``)."""
+    """Every geometry node, gathered in input order (the order of ``mesh_views.mesh_arrays``)."""
     return gather_nodes(msh, np.arange(msh.geometry.index_map().size_local, dtype=np.int32))
 
 

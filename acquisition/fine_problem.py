@@ -119,7 +119,7 @@ class ContactProblem:
         Local facets of a truncated domain's cut, where u is prescribed (:meth:`set_far_field`).
     surface : tuple (nodes, points, rows), optional
         The surface the results are reported on (input indices, rest positions, rows of
-        ``meshing.mesh_arrays``); default this mesh's exterior. A truncated domain reports
+        ``mesh_views.mesh_arrays``); default this mesh's exterior. A truncated domain reports
         on its parent mesh's surface; the rows it does not cover are ``~covered``.
     """
 

@@ -136,7 +136,7 @@ class FineSolve:
     surface_nodes : ndarray of shape (S,), int64
         Input (mesh-file) indices of the fine surface vertices, increasing.
     surface_vertices : ndarray of shape (S,), int64
-        The same vertices as rows of ``meshing.mesh_arrays(fine mesh)``'s nodes.
+        The same vertices as rows of ``mesh_views.mesh_arrays(fine mesh)``'s nodes.
     surface_points : ndarray of shape (S, 3)
         Their rest positions.
     dofs : int

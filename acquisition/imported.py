@@ -34,8 +34,11 @@ from ddenrich.descriptors import deformation_descriptor, site_descriptor, stampi
 
 from ._fenics import MPI
 from ._schema import UsageError
-from .meshing import MeshError, build_coarse_mesh, mesh_arrays, read_with_meshio
-from .pipeline import index_of_rows, vertex_to_quadrature
+from .meshing import build_coarse_mesh
+from .mesh_files import MeshError, read_with_meshio
+from .mesh_views import mesh_arrays
+from ._rows import index_of_rows
+from .task import vertex_to_quadrature
 from .render import subdivide_surface, subdivision_levels
 from .simulate import CoarseSimulator
 from .stamps import make_stamp, taper_weights

@@ -30,8 +30,11 @@ from ._fenics import MPI
 from .config import FIT_KEYS, SceneConfig, scene_hash
 from .heldout import Yardstick, draw_contacts, heldout_task
 from .native_contact import NATIVE_RULES
-from .meshing import build_coarse_mesh, mesh_arrays
-from .pipeline import acquire, index_of_rows, vertex_to_quadrature
+from .meshing import build_coarse_mesh
+from .mesh_views import mesh_arrays
+from .pipeline import acquire
+from ._rows import index_of_rows
+from .task import vertex_to_quadrature
 from .progress import format_seconds
 from .render import (
     plot_enriched_frame,

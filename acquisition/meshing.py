@@ -35,8 +35,8 @@ average about 1.2-1.3 times the requested size.
 gmsh runs on rank 0 of the communicator only; DOLFINx distributes the mesh. gmsh is quiet
 (``General.Terminal = 0``) unless ``verbose=True``. Reading, checking and writing mesh files
 is :mod:`ddenrich.acquisition.mesh_files`; the numpy views of a mesh (``mesh_stats``,
-``mesh_arrays``, ``write_xdmf``) are :mod:`ddenrich.acquisition.mesh_views`; both are
-re-exported here.
+``mesh_arrays``, ``write_xdmf``) are :mod:`ddenrich.acquisition.mesh_views`; import them
+from there.
 """
 
 from __future__ import annotations
@@ -53,10 +53,10 @@ from pathlib import Path
 import numpy as np
 
 from ._fenics import MPI, dolfinx
-from .mesh_files import (  # noqa: F401  (MESHIO_EXTENSIONS, MeshError, check_volume_mesh, read_with_meshio: re-exported)
+from ._moved import moved
+from .mesh_files import (
     FREE_TAG,
     MESHER_VERSION,
-    MESHIO_EXTENSIONS,
     SUPPORT_TAG,
     MeshError,
     _boundary_triangles,
@@ -72,27 +72,15 @@ from .mesh_files import (  # noqa: F401  (MESHIO_EXTENSIONS, MeshError, check_vo
     add_mesh_file_to_model,
     check_volume_mesh,
     load_mesh,
-    read_with_meshio,
 )
-from .mesh_sizes import far_size, fine_radius, grading  # noqa: F401  (far_size, fine_radius: re-exported)
-from .mesh_views import MeshStats, mesh_arrays, mesh_stats, write_xdmf  # noqa: F401  (re-exported)
+from .mesh_sizes import far_size, fine_radius, grading
+from .mesh_views import MeshStats, mesh_stats
 from .shapes import SHAPES, ShapeGeometry
 
-__all__ = [
-    "MeshError",
-    "MeshStats",
-    "SceneMesh",
-    "build_coarse_mesh",
-    "build_fine_mesh",
-    "check_volume_mesh",
-    "far_size",
-    "fine_radius",
-    "load_mesh",
-    "mesh_arrays",
-    "mesh_stats",
-    "point_tag",
-    "write_xdmf",
-]
+__all__ = ["SceneMesh", "build_coarse_mesh", "build_fine_mesh", "point_tag"]
+
+#: Names that lived here first (imported from their homes, with a DeprecationWarning).
+__getattr__ = moved(__name__, dict.fromkeys(["mesh_arrays", "write_xdmf"], "ddenrich.acquisition.mesh_views"))
 
 
 # -- results -----------------------------------------------------------------------

@@ -20,9 +20,12 @@ from ddenrich.descriptors import boundary_surface, mesh_quadrature
 from ._fenics import dolfinx
 from ._rows import nearest_rows
 from .config import SceneConfig, scene_hash
-from .meshing import SUPPORT_TAG, build_coarse_mesh, mesh_arrays
+from .meshing import build_coarse_mesh
+from .mesh_files import SUPPORT_TAG
+from .mesh_views import mesh_arrays
 from .progress import format_seconds
-from .sites import plot_segmentation, segment_sites, write_segmentation_vtu
+from .sites import segment_sites
+from .segmentation_output import plot_segmentation, write_segmentation_vtu
 
 __all__ = ["OBJECT_INPUTS", "ObjectInfo", "prepare_object"]
 

@@ -35,32 +35,33 @@ from ddenrich.database import Example, ExampleDatabase, ObjectRecord, default_ve
 from ddenrich.runtime._coupling import CoarseSurface
 
 from ._fenics import MPI
-from ._rows import index_of_rows  # noqa: F401  (re-exported)
+from ._moved import moved
 from ._schema import ConfigError
 from .config import SceneConfig, object_size_errors
 from .coarse import CoarseModel
 from .mesh_files import _boundary_triangles, _gmsh_model, _signed_volumes
-from .meshing import MeshError, _build_geometry, build_coarse_mesh, build_fine_mesh, load_mesh, mesh_arrays
+from .meshing import _build_geometry, build_coarse_mesh, build_fine_mesh
+from .mesh_files import MeshError, load_mesh
+from .mesh_views import mesh_arrays
 from .patterns import tangent_frame
-from .object_stage import OBJECT_INPUTS, ObjectInfo, prepare_object  # noqa: F401  (re-exported)
-from .task import Task, example_keys, run_task, vertex_to_quadrature  # noqa: F401  (re-exported)
+from .object_stage import prepare_object
+from .task import Task, example_keys, run_task
 from .progress import GracefulInterrupt, Progress, format_seconds
 
 __all__ = [
     "AcquireSummary",
     "ConfigMismatchError",
-    "Task",
     "acquire",
     "check_inputs",
     "check_output_dir",
-    "example_keys",
     "open_database",
     "parse_shard",
     "phase_points",
     "plan_tasks",
-    "prepare_object",
-    "run_task",
 ]
+
+#: Names that lived here first (imported from their homes, with a DeprecationWarning).
+__getattr__ = moved(__name__, {"vertex_to_quadrature": "ddenrich.acquisition.task"})
 
 #: Config sections whose change invalidates the examples already in a database.
 EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "coarse")

@@ -3,8 +3,8 @@
 :func:`write_segmentation_vtu` writes the regions, the acquisition points and the frames
 on the coarse surface (VTU, meshio); :func:`plot_segmentation` draws the regions from three
 views (PNG, matplotlib). Both take the :class:`~ddenrich.acquisition.sites.Segmentation` of
-:func:`~ddenrich.acquisition.sites.segment_sites` and are re-exported by
-:mod:`ddenrich.acquisition.sites`; meshio and matplotlib are imported inside them.
+:func:`~ddenrich.acquisition.sites.segment_sites`; meshio and matplotlib are imported inside
+them.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ factorised once, a frame costs 3C back-substitutions). Used by the runtime demo 
 ``ddenrich run``, ``import-example`` and the held-out yardstick.
 
 :meth:`CoarseSimulator.touch` keeps the older sphere rule (the nodes inside the sphere,
-pushed onto it; :func:`~ddenrich.acquisition.coarse.sphere_constraint`) for callers that
+pushed onto it; :func:`~ddenrich.acquisition.coarse_rules.sphere_constraint`) for callers that
 place the sphere itself.
 """
 
@@ -21,9 +21,10 @@ import numpy as np
 
 from ddenrich.runtime._coupling import Coupling, tool_motion
 
-from .coarse import CoarseModel, scene_coupling, sphere_constraint
+from .coarse import CoarseModel
+from .coarse_rules import scene_coupling, sphere_constraint
 
-__all__ = ["CoarseSimulator", "sphere_constraint"]
+__all__ = ["CoarseSimulator"]
 
 
 class CoarseSimulator:
@@ -37,7 +38,7 @@ class CoarseSimulator:
         ``coarse`` (model, degree, coupling), ``object`` (materials, support),
         ``tool.params.radius``.
     coupling : ddenrich.runtime.Coupling, optional
-        Default: the scene's (:func:`~ddenrich.acquisition.coarse.scene_coupling`); a
+        Default: the scene's (:func:`~ddenrich.acquisition.coarse_rules.scene_coupling`); a
         loaded model's ``Enricher(...).coupling`` is the same.
     """
 
@@ -80,7 +81,7 @@ class CoarseSimulator:
               direction=None) -> np.ndarray:
         """Coarse displacement (P, 3) with the nodes inside a sphere at ``centre`` pushed onto it.
 
-        The older sphere rule (:func:`~ddenrich.acquisition.coarse.sphere_constraint`),
+        The older sphere rule (:func:`~ddenrich.acquisition.coarse_rules.sphere_constraint`),
         independent of the scene's coupling. ``direction``: the tool's motion (default
         -normal when a normal is given, else the radial rule).
         """

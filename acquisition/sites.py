@@ -28,7 +28,7 @@ Choosing k (``sites.regions = "auto"``), ``sites.criterion``:
 Labels are made deterministic: regions are numbered by decreasing size, ties by the
 centroid's components. scikit-learn is imported inside the functions that need it. The
 outputs for people, :func:`write_segmentation_vtu` and :func:`plot_segmentation`, are
-:mod:`ddenrich.acquisition.segmentation_output` (re-exported here). The transfer floor of
+:mod:`ddenrich.acquisition.segmentation_output`. The transfer floor of
 the fit (:func:`apply_transfer_floor`, docs/METHOD.md §10.3) is the regions' site spread.
 """
 
@@ -44,7 +44,7 @@ from ddenrich.descriptors import site_descriptor, stamping_frame
 from ddenrich.descriptors._ties import TIE_RTOL, first_nearest
 
 from ._arrays import _array
-from .segmentation_output import plot_segmentation, write_segmentation_vtu
+from ._moved import moved
 
 __all__ = [
     "Segmentation",
@@ -54,9 +54,11 @@ __all__ = [
     "snap_to_vertices",
     "merge_duplicate_points",
     "DuplicateSiteWarning",
-    "write_segmentation_vtu",
-    "plot_segmentation",
 ]
+
+#: Names that lived here first (imported from their homes, with a DeprecationWarning).
+__getattr__ = moved(__name__, dict.fromkeys(["plot_segmentation", "write_segmentation_vtu"],
+                                            "ddenrich.acquisition.segmentation_output"))
 
 class DuplicateSiteWarning(UserWarning):
     """Explicit ``sites.points`` that snap to one surface vertex: it is acquired once."""

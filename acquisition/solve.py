@@ -44,43 +44,26 @@ from pathlib import Path
 import numpy as np
 
 from ._fenics import MPI, PETSc, dolfinx
-from .fields import (  # noqa: F401  (re-exported: the helpers lived here first)
-    all_nodes,
-    allreduce_array,
-    as_mesh_data as _as_mesh_data,
-    eval_at_points,
-    exterior_facets as _exterior_facets,
-    gather_nodes,
-    gather_values,
-    node_cells,
-    support_facets,
-    surface_nodes,
-    values_at_nodes,
-    write_fields,
-)
+from ._moved import moved
 from .config import scene_hash
-from .fine_problem import ContactProblem, volume_quadrature_degree  # noqa: F401
-from .fine_records import FineSolve, RecordedStep, StepRecord  # noqa: F401  (re-exported)
+from .fields import as_mesh_data as _as_mesh_data, write_fields
+from .fine_problem import ContactProblem
+from .fine_records import FineSolve, RecordedStep, StepRecord
 from .patterns import LoadPath, Stage, build_load_path
-from .solver_options import REASONS as _REASONS, reason_text as _reason_text, rigid_body_modes, solver_options  # noqa: F401
+from .solver_options import reason_text as _reason_text
 from .stepping import StepController
 from .truncation import FineDomain, full_domain, truncated_domain
 
 fem = dolfinx.fem
 
-__all__ = [
-    "FineSolve",
-    "RecordedStep",
-    "StepRecord",
-    "solve_fine",
-    "solver_options",
-    "surface_nodes",
-    "all_nodes",
-    "gather_nodes",
-    "eval_at_points",
-    "allreduce_array",
-    "release_problems",
-]
+__all__ = ["solve_fine", "release_problems"]
+
+#: Names that lived here first (imported from their homes, with a DeprecationWarning).
+__getattr__ = moved(__name__, {
+    **dict.fromkeys(["all_nodes", "allreduce_array", "eval_at_points", "gather_nodes", "surface_nodes"],
+                    "ddenrich.acquisition.fields"),
+    **dict.fromkeys(["rigid_body_modes", "solver_options"], "ddenrich.acquisition.solver_options"),
+})
 
 #: The problem class (tests patch its methods under this name).
 _ContactProblem = ContactProblem

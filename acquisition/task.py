@@ -41,10 +41,13 @@ from ddenrich.runtime._surface import closest_on_triangles
 
 from ._rows import index_of_rows
 from ._schema import to_dict
-from .coarse import CoarseModel, patch_nodes, scene_coupling
+from .coarse import CoarseModel
+from .coarse_rules import patch_nodes, scene_coupling
 from .config import SceneConfig, scene_hash
-from .meshing import build_fine_mesh, mesh_arrays
-from .solve import eval_at_points, solve_fine
+from .meshing import build_fine_mesh
+from .mesh_views import mesh_arrays
+from .solve import solve_fine
+from .fields import eval_at_points
 from .stamps import make_stamp
 
 __all__ = ["Task", "FineResult", "CoarseState", "example_keys", "solve_task_fine", "coarse_counterparts",

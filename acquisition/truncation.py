@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._fenics import MPI, dolfinx
-from .fields import all_nodes, as_mesh_data, eval_at_points, exterior_facets, support_facets, surface_nodes
+from .fields import all_nodes, as_mesh_data, exterior_facets, support_facets, surface_nodes
 
 __all__ = ["FineDomain", "full_domain", "truncated_domain"]
 
@@ -44,7 +44,7 @@ class FineDomain:
         whole mesh.
     surface : tuple (nodes, points, rows) or None
         The fine mesh's surface vertices (input indices, rest positions, rows of
-        ``meshing.mesh_arrays``) that results are reported on; None: the solved mesh's own.
+        ``mesh_views.mesh_arrays``) that results are reported on; None: the solved mesh's own.
     radius : float or None
         r of the ball (None: the whole mesh).
     cells, parent_cells : int

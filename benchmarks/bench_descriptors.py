@@ -29,7 +29,6 @@ import numpy as np
 import ddenrich.descriptors as current
 from ddenrich.descriptors import (
     boundary_surface,
-    deformation_descriptor,
     mesh_quadrature,
     prepare_window,
     rotate_flat,

@@ -71,7 +71,7 @@ def _load():
 
 def tangents(cfg, point, normal, log):
     """(J, P, F) at the 'start' and 'end' states of the press, and the problem's near-nullspace."""
-    from ddenrich.acquisition import solve
+    from ddenrich.acquisition import patterns, solve, solver_options
     from ddenrich.acquisition.meshing import build_fine_mesh
     from ddenrich.acquisition._fenics import MPI
 
@@ -83,7 +83,7 @@ def tangents(cfg, point, normal, log):
     log(f"press solved: {fine.summary()} ({time.process_time() - t0:.0f} s CPU)")
     cp = solve._KEPT[0].problem
     cp.use_gauss_newton_preconditioner()  # P beside J from now on
-    path = solve.build_load_path(fast.patterns[0], fast.tool.params, point=point, normal=normal)
+    path = patterns.build_load_path(fast.patterns[0], fast.tool.params, point=point, normal=normal)
     stage = path.stages[0]
     states = {r.params["depth"]: f for r, f in zip(fine.recorded, fine.fields)}
     out = {}
@@ -96,7 +96,7 @@ def tangents(cfg, point, normal, log):
         cp.snes.computeFunction(x, F)
         cp.snes.computeJacobian(x, cp.A, cp.P)
         out[name] = (cp.A.copy(), cp.P.copy(), F)
-    nullspace = solve.rigid_body_modes(cp.W)
+    nullspace = solver_options.rigid_body_modes(cp.W)
     return out, nullspace, fine.dofs
 
 
@@ -153,7 +153,8 @@ def main(argv=None) -> int:
     from bench_solver import override, with_pattern
 
     from ddenrich.acquisition.config import load_scene
-    from ddenrich.acquisition.meshing import build_coarse_mesh, mesh_arrays
+    from ddenrich.acquisition.meshing import build_coarse_mesh
+    from ddenrich.acquisition.mesh_views import mesh_arrays
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.descriptors import boundary_surface
 

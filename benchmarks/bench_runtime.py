@@ -306,11 +306,11 @@ def _pillow_object():
     cfg = load_scene(ROOT / "configs" / "pillow.toml")
     source = "gmsh coarse mesh of configs/pillow.toml"
     try:
-        from ddenrich.acquisition import meshing
+        from ddenrich.acquisition import mesh_views, meshing
 
         with tempfile.TemporaryDirectory() as d:
             m = meshing.build_coarse_mesh(cfg, out_dir=d)
-            nodes, tets = meshing.mesh_arrays(m.data.mesh)
+            nodes, tets = mesh_views.mesh_arrays(m.data.mesh)
     except Exception as err:  # no gmsh/dolfinx here: a box of the same size
         size = np.array(cfg.object.params.size)
         div = np.maximum(1, np.round(size / cfg.mesh.coarse_size)).astype(int)

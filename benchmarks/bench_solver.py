@@ -234,7 +234,7 @@ def study_graded(cfg, meshes, point, normal):
     _print(HEADER)
     for pattern in cfg.patterns:
         one = dataclasses.replace(cfg, patterns=(pattern,))
-        from ddenrich.acquisition.solve import eval_at_points
+        from ddenrich.acquisition.fields import eval_at_points
 
         res = {}
         for uniform in (False, True):

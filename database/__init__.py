@@ -20,7 +20,6 @@ from ._errors import (
 from ._layout import FORMAT, SCHEMA_VERSION
 from ._merge import MergeReport, merge_databases
 from ._records import (
-    FRAME_RULES,
     PROVENANCES,
     STATUSES,
     Example,
@@ -28,6 +27,7 @@ from ._records import (
     deformation_vector_length,
     site_vector_length,
 )
+from ddenrich.descriptors import FRAME_RULES
 from ._store import ExampleDatabase, ValidationReport, default_versions
 
 __all__ = [

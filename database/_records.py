@@ -35,7 +35,6 @@ __all__ = [
     "ObjectRecord",
     "STATUSES",
     "PROVENANCES",
-    "FRAME_RULES",
     "site_vector_length",
     "deformation_vector_length",
 ]

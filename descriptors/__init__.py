@@ -19,7 +19,8 @@ Functional core (docs/METHOD.md §1-§6):
 
 Shared names the database and the runtime import: ``FRAME_RULES`` (the stamping frame's
 rules), ``DEFORMATION_METRICS``, ``site_length(order)`` and ``deformation_length(order)``
-(the flat vectors' lengths D_rho and D_u).
+(the flat vectors' lengths D_rho and D_u), and the project's input checks
+``as_real_array(value, name, shape)`` and ``as_positive_float(value, name)``.
 
 ``ddenrich.descriptors.synthetic`` holds test objects and the Table-1 deformation modes.
 """
@@ -42,6 +43,8 @@ from ._validation import (
     DescriptorWarning,
     InvertedDeformationWarning,
     UnderResolvedWindowWarning,
+    as_positive_float,
+    as_real_array,
 )
 
 __all__ = [
@@ -71,4 +74,6 @@ __all__ = [
     "UnderResolvedWindowWarning",
     "DegenerateWindowWarning",
     "InvertedDeformationWarning",
+    "as_real_array",
+    "as_positive_float",
 ]

@@ -10,7 +10,7 @@ import numpy as np
 
 from . import _base
 from ._kernel import window_coordinates
-from ._mls import MLS_RCOND, WindowSet, proper_polar_rotation, single_window
+from ._mls import WindowSet, single_window
 from ._neighbours import segment_starts, window_pairs
 from ._site import warn_if_under_resolved
 from ._validation import (
@@ -25,7 +25,7 @@ from ._validation import (
 )
 
 __all__ = ["DeformationDescriptor", "deformation_descriptor", "DeformationWindow", "prepare_window",
-           "proper_polar_rotation", "MLS_RCOND", "deformation_length"]
+           "deformation_length"]
 
 _FIRST, _EXTRA = 1, 1  # mu_1..mu_N, mu_n has rank n + 1
 

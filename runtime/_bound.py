@@ -55,7 +55,8 @@ from . import _compiled
 
 from ._bound_checks import (check_contacts, check_displacement, check_surface_on_material, check_tool, check_triangles,
                             check_volumes, extreme_vertices)
-from ._errors import ContactError, NotFittedError, as_positive_float, as_real_array
+from ._errors import ContactError, NotFittedError
+from ddenrich.descriptors import as_positive_float, as_real_array
 from ._model import _check_choice
 from ._stamps import bilinear_corners, border_taper
 from ._surface import (CellLists, Csr, TriangleGeometry, coordinate_scale, match_rows, two_ring_triangles,

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._errors import as_positive_float, as_real_array
+from ddenrich.descriptors import as_positive_float, as_real_array
 from ._surface import closest_on_triangles
 
 __all__ = ["COUPLINGS", "DEFAULT_COUPLING", "CoarseConstraints", "CoarseSurface", "Coupling", "wendland", "sphere_sweep",

@@ -2,14 +2,12 @@
 
 Every error subclasses a builtin (``ValueError`` or ``TypeError``) and its message names the
 argument, what was expected and what was given, so a simulator author can fix the call
-without reading the source. The checks (``as_real_array(value, name, shape)``,
-``as_positive_float(value, name)``) are the project's one validation module,
-:mod:`ddenrich.descriptors._validation`, re-exported here under their old import path.
+without reading the source. The input checks (``as_real_array(value, name, shape)``,
+``as_positive_float(value, name)``) are the project's one validation module's, imported from
+:mod:`ddenrich.descriptors`.
 """
 
 from __future__ import annotations
-
-from ddenrich.descriptors._validation import as_positive_float, as_real_array
 
 __all__ = [
     "NotFittedError",
@@ -18,8 +16,6 @@ __all__ = [
     "StaleModelError",
     "ContactError",
     "LegacyModelWarning",
-    "as_real_array",
-    "as_positive_float",
 ]
 
 

@@ -10,9 +10,10 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.descriptors import deformation_length, site_length
 
 from ._coupling import coupling_from_scene
-from ._errors import EmptyExampleSetError, as_positive_float, as_real_array
+from ._errors import EmptyExampleSetError
+from ddenrich.descriptors import as_positive_float, as_real_array
 
-__all__ = ["ExampleSet", "site_length", "deformation_length", "DESCRIPTOR_DEFAULTS"]
+__all__ = ["ExampleSet", "DESCRIPTOR_DEFAULTS"]
 
 #: Descriptor settings the runtime needs to recompute descriptors at run time, with the
 #: defaults of the scene config's [descriptors] table (acquisition/config.py).

@@ -15,7 +15,8 @@ import numpy as np
 
 from ddenrich.database import ExampleDatabase
 
-from ._errors import NotFittedError, SingularKernelError, StaleModelError, as_positive_float
+from ._errors import NotFittedError, SingularKernelError, StaleModelError
+from ddenrich.descriptors import as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS
 from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS

@@ -36,7 +36,8 @@ import contextlib
 
 import numpy as np
 
-from ._errors import EmptyExampleSetError, SingularKernelError, as_positive_float
+from ._errors import EmptyExampleSetError, SingularKernelError
+from ddenrich.descriptors import as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights, normalized, width_coefficient
 from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS, loo_load_scales, scale_limit

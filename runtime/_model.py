@@ -46,7 +46,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._errors import LegacyModelWarning, NotFittedError, as_positive_float, as_real_array
+from ._errors import LegacyModelWarning, NotFittedError
+from ddenrich.descriptors import as_positive_float, as_real_array
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
 from ._fold import fold
 from ._model_checks import check_model

@@ -31,7 +31,7 @@ import numpy as np
 
 from ddenrich.descriptors import deformation_length, site_length
 
-from ._errors import as_positive_float
+from ddenrich.descriptors import as_positive_float
 
 __all__ = ["check_model"]
 

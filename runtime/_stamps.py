@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._errors import as_positive_float, as_real_array
+from ddenrich.descriptors import as_positive_float, as_real_array
 
 __all__ = ["stamp_coordinates", "sample_stamp", "bilinear_corners", "border_taper"]
 

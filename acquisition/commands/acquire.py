@@ -6,7 +6,8 @@ K/r groups that solve their share of the examples in parallel; rank 0 writes.
 
 from __future__ import annotations
 
-from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UsageError
+from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from .._schema import UsageError
 from ..config import load_scene
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import KernelWidths
 
-from ..cli import UsageError
+from .._schema import UsageError
 from ..config import FIT_KEYS, load_scene
 from ..render import plot_error_surface
 from ..sites import apply_transfer_floor

@@ -9,7 +9,7 @@ import numpy as np
 
 from ddenrich.database import ExampleDatabase
 
-from ..cli import UsageError
+from .._schema import UsageError
 from ..config import load_scene
 from ._args import output_folder
 
@@ -140,7 +140,8 @@ def _top_point(surface):
 def run(args) -> int:
     cfg = load_scene(args.scene)  # a bad scene is refused before DOLFINx and gmsh load
     from .._fenics import MPI
-    from ..meshing import build_coarse_mesh, build_fine_mesh, write_xdmf
+    from ..meshing import build_coarse_mesh, build_fine_mesh
+    from ..mesh_views import write_xdmf
     from ..pipeline import check_inputs
 
     comm = MPI.COMM_WORLD

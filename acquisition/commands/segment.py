@@ -34,7 +34,8 @@ def add_args(parser) -> None:
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..pipeline import check_inputs, open_database, prepare_object
+    from ..pipeline import check_inputs, open_database
+    from ..object_stage import prepare_object
 
     cfg = load_scene(args.scene)
     check_inputs(cfg)  # a bad mesh file: a config error, before the database is created

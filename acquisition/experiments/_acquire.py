@@ -39,7 +39,9 @@ from ddenrich.descriptors import DescriptorWarning
 from ddenrich.runtime import ExampleSet
 
 from .._fenics import MPI
-from ..pipeline import Task, acquire, example_keys, open_database, prepare_object, run_task
+from ..pipeline import acquire, open_database
+from ..task import Task, example_keys, run_task
+from ..object_stage import prepare_object
 from ._scenes import point_scene, scene_folder, settings_digest
 
 __all__ = [

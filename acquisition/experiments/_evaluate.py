@@ -32,8 +32,9 @@ from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths, loo
 
 from .._fenics import MPI
 from ..job import fit_stage
-from ..meshing import build_coarse_mesh, mesh_arrays
-from ..pipeline import vertex_to_quadrature
+from ..meshing import build_coarse_mesh
+from ..mesh_views import mesh_arrays
+from ..task import vertex_to_quadrature
 from ..simulate import CoarseSimulator
 from ..sites import apply_transfer_floor
 from ._acquire import acquire_scene, describe_load, site_of

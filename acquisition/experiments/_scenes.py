@@ -46,7 +46,8 @@ from ddenrich.descriptors import boundary_surface, mesh_quadrature
 from .._fenics import MPI
 from .._schema import ConfigError
 from ..config import load_scene, parse_scene, scene_hash
-from ..meshing import build_coarse_mesh, mesh_arrays
+from ..meshing import build_coarse_mesh
+from ..mesh_views import mesh_arrays
 from ..object_stage import _layer_density  # the object stage's per-cell layer densities (it has no public name)
 
 __all__ = [

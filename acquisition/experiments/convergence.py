@@ -22,7 +22,6 @@ error x CPU seconds (closest to converged per unit of cost).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 

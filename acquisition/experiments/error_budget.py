@@ -42,8 +42,9 @@ from ..coarse import CoarseModel
 from ..config import load_scene
 from ..heldout import Yardstick, draw_contacts, heldout_task
 from ..job import fit_stage
-from ..meshing import mesh_arrays
-from ..pipeline import acquire, plan_tasks, prepare_object
+from ..mesh_views import mesh_arrays
+from ..pipeline import acquire, plan_tasks
+from ..object_stage import prepare_object
 from ..render import subdivide_surface, subdivision_levels
 from ..simulate import CoarseSimulator
 from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine

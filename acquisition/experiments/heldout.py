@@ -34,8 +34,9 @@ from ..coarse import CoarseModel
 from ..config import load_scene, parse_scene
 from ..heldout import Yardstick, draw_contacts, heldout_task, phase_sensitivity
 from ..job import fit_stage
-from ..meshing import build_coarse_mesh, mesh_arrays
-from ..pipeline import acquire, plan_tasks, prepare_object
+from ..mesh_views import mesh_arrays
+from ..pipeline import acquire, plan_tasks
+from ..object_stage import prepare_object
 from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
 from ..simulate import CoarseSimulator
 from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine

@@ -35,7 +35,7 @@ does not use the descriptor at all:
 For every scene the silhouette (k = 2..max_regions) and the elbow score (the kneedle
 distance below the inertia chord, k = 1..max_regions) are tabulated, and the k each
 criterion would choose is reported. Figures: one per object
-(:func:`~ddenrich.acquisition.sites.plot_segmentation`, three views), one combined figure
+(:func:`~ddenrich.acquisition.segmentation_output.plot_segmentation`, three views), one combined figure
 (regions above, geometric classes below) and the silhouette/elbow curves; ParaView VTU
 files of the regions stay in the run folder.
 """
@@ -54,7 +54,8 @@ from ddenrich.descriptors import DescriptorWarning
 from .._schema import in_range, non_empty, option, positive
 from ..config import load_scene
 from ..segmentation_output import _face_labels
-from ..sites import _elbow_scores, choose_k, plot_segmentation, segment_sites, write_segmentation_vtu
+from ..sites import _elbow_scores, choose_k, segment_sites
+from ..segmentation_output import plot_segmentation, write_segmentation_vtu
 from ._figures import figure, save, shrink_png
 from ._geometry import cube_classes, purity, vertical_thickness
 from ._runner import EXPERIMENTS, Context, Result, Table

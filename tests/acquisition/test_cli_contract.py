@@ -12,10 +12,19 @@ import errno
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.cli import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, FAULTS, UsageError, build_parser,
-                                     fault_of, main)
-from ddenrich.acquisition.config import ConfigError, load_scene
-from ddenrich.acquisition.meshing import MeshError
+from ddenrich.acquisition.cli import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_USAGE,
+    FAULTS,
+    build_parser,
+    fault_of,
+    main,
+)
+from ddenrich.acquisition._schema import UsageError
+from ddenrich.acquisition.config import load_scene
+from ddenrich.acquisition import ConfigError
+from ddenrich.acquisition.mesh_files import MeshError
 from ddenrich.acquisition.pipeline import plan_tasks
 from ddenrich.acquisition.sites import DuplicateSiteWarning, merge_duplicate_points, snap_to_vertices
 from ddenrich.database import ExampleDatabase, TruncatedDatabaseError

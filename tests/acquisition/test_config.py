@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ddenrich.acquisition.config import ConfigError, load_scene, parse_scene
+from ddenrich.acquisition.config import load_scene, parse_scene
+from ddenrich.acquisition import ConfigError
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -55,7 +55,8 @@ class Object:
 
     def __init__(self, cfg):
         from ddenrich.acquisition._fenics import MPI
-        from ddenrich.acquisition.meshing import build_coarse_mesh, mesh_arrays
+        from ddenrich.acquisition.meshing import build_coarse_mesh
+        from ddenrich.acquisition.mesh_views import mesh_arrays
         from ddenrich.acquisition.simulate import CoarseSimulator
         from ddenrich.acquisition.task import vertex_to_quadrature
         from ddenrich.acquisition._rows import index_of_rows

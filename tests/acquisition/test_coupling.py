@@ -106,7 +106,8 @@ def test_acquisition_and_runtime_build_the_same_coarse_state(tmp_path):
     """The contract: the coupling read back from the database drives the stand-in simulator
     to the coarse state the acquisition used, so the descriptors agree to round-off."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.meshing import build_coarse_mesh, mesh_arrays
+    from ddenrich.acquisition.meshing import build_coarse_mesh
+    from ddenrich.acquisition.mesh_views import mesh_arrays
     from ddenrich.acquisition.pipeline import acquire
     from ddenrich.acquisition.simulate import CoarseSimulator
     from ddenrich.acquisition.task import vertex_to_quadrature

@@ -33,7 +33,7 @@ def _scan(cfg, contact, delta, path):
 
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition.meshing import build_coarse_mesh
-    from ddenrich.acquisition.pipeline import index_of_rows
+    from ddenrich.acquisition._rows import index_of_rows
     from ddenrich.acquisition.render import subdivide_surface
     from ddenrich.acquisition.simulate import CoarseSimulator
 
@@ -110,7 +110,7 @@ def test_sphere_constraint_carries_nodes_along_the_press_onto_the_sphere(depth_o
     rho < sqrt(2 R d - d^2) (rho < R for d >= R) move straight down onto the lower
     hemisphere, u_z = (R - d) - sqrt(R^2 - rho^2); none moves up or sideways (the radial rule
     pushed the centre node up for d > R)."""
-    from ddenrich.acquisition.simulate import sphere_constraint
+    from ddenrich.acquisition.coarse_rules import sphere_constraint
 
     R = 0.3
     d = depth_over_radius * R

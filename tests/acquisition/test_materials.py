@@ -80,7 +80,7 @@ def _patch_reaction(model, lam, E, nu, *, mixed=False, degree=1, n=2, L=0.1):
     import basix.ufl
     import ufl
 
-    from ddenrich.acquisition._fenics import MPI, PETSc, dolfinx
+    from ddenrich.acquisition._fenics import MPI, dolfinx
     from ddenrich.acquisition.materials import MIXED_MATERIALS
 
     fem = dolfinx.fem

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddenrich.acquisition import mesh_files, meshing
+from ddenrich.acquisition import mesh_files, mesh_views, meshing
 from ddenrich.acquisition._fenics import MPI, dolfinx
 from ddenrich.acquisition.config import load_scene, parse_scene
-from ddenrich.acquisition.meshing import MeshError
+from ddenrich.acquisition.mesh_files import MeshError
 from tests.meshfiles import bad_mesh_file, tet_block, tet_volumes, write_mesh
 
 pytestmark = pytest.mark.fenics
@@ -181,7 +181,7 @@ def test_pillow_with_a_slot_cut_through_its_skin(tmp_path):
 
 
 def test_pillow_cut_is_validated(tmp_path):
-    from ddenrich.acquisition.config import ConfigError
+    from ddenrich.acquisition import ConfigError
 
     obj = {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.01}
     for cut, key in (({"centre": [0.0, 0.0], "length": 0.05, "width": 0.01, "depth": 0.06}, "object.cut.depth"),
@@ -198,7 +198,7 @@ def test_cube_of_edge_two_is_exact(tmp_path):
     cfg = _scene(tmp_path, {"shape": "cube"}, {"coarse_size": 0.5, "fine_size": 0.25})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
     assert sm.path == tmp_path / "run" / "meshes" / "coarse.msh"
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     assert tet_volumes(nodes, tets).sum() == pytest.approx(8.0, rel=1e-12)
     assert np.allclose(nodes.min(axis=0), [-1, -1, 0]) and np.allclose(nodes.max(axis=0), [1, 1, 2])
     assert _facet_area(sm, "support") == pytest.approx(4.0, rel=1e-12)
@@ -226,7 +226,7 @@ def test_meniscus_volume_and_shape(tmp_path, opening, aspect):
                  stamp={"radius": 0.005}, tool={"shape": "sphere", "radius": 0.0015},
                  patterns=[{"kind": "press", "depths": [0.0005]}])
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     exact = pappus_meniscus(**params)
     assert tet_volumes(nodes, tets).sum() == pytest.approx(exact, rel=0.01)
     # plan: the C's gap (centred on +x) holds no node; the ring lies between the walls
@@ -281,7 +281,7 @@ def test_fine_mesh_is_graded_around_the_point(tmp_path):
     p = np.array([0.1, -0.1, 1.0])
     fine = meshing.build_fine_mesh(cfg, p, None, COMM)
     assert fine.path.name == f"fine-{meshing.point_tag(p)}.msh"
-    nodes, tets = meshing.mesh_arrays(fine.mesh)
+    nodes, tets = mesh_views.mesh_arrays(fine.mesh)
     assert tet_volumes(nodes, tets).sum() == pytest.approx(1.0, rel=1e-12)
     d = np.linalg.norm(nodes[tets].mean(axis=1) - p, axis=1)
     h = _edge_lengths(nodes, tets)
@@ -292,7 +292,7 @@ def test_fine_mesh_is_graded_around_the_point(tmp_path):
     assert near.mean() < far.mean() / 2.5
     uniform = meshing.build_fine_mesh(_graded_scene(tmp_path, uniform_fine=True), p, None, COMM)
     assert uniform.path.name == "fine-uniform.msh"
-    un, ut = meshing.mesh_arrays(uniform.mesh)
+    un, ut = mesh_views.mesh_arrays(uniform.mesh)
     assert _edge_lengths(un, ut).mean() < 1.5 * 0.07
     assert fine.stats.cells < 0.5 * uniform.stats.cells
     assert {"core", "free", "support"} == set(fine.physical_groups)
@@ -346,20 +346,20 @@ def test_quality_below_the_threshold_is_refused(tmp_path):
 def test_msh_and_meshio_copies_load_to_the_same_mesh(tmp_path):
     cfg = _scene(tmp_path, {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.02}, {"coarse_size": 0.03, "fine_size": 0.01})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     vtu = write_mesh(tmp_path / "copy.vtu", nodes, [("tetra", tets)])
     xdmf = write_mesh(tmp_path / "copy.xdmf", nodes, [("tetra", tets)])
     ref = tet_volumes(nodes, tets).sum()
     for f in (sm.path, vtu, xdmf):
-        data = meshing.load_mesh(f, COMM)
-        n2, t2 = meshing.mesh_arrays(data.mesh)
+        data = mesh_files.load_mesh(f, COMM)
+        n2, t2 = mesh_views.mesh_arrays(data.mesh)
         assert len(t2) == len(tets)
         assert tet_volumes(n2, t2).sum() == pytest.approx(ref, rel=1e-12)
         assert {"free", "support"} <= set(data.physical_groups)
     # a user-mesh scene: the file is its coarse mesh, with the standard groups
     user = _scene(tmp_path, {"shape": "mesh", "path": str(vtu), "scale": 2.0}, {"coarse_size": 0.03, "fine_size": 0.01})
     um = meshing.build_coarse_mesh(user, tmp_path / "user", COMM)
-    n3, t3 = meshing.mesh_arrays(um.mesh)
+    n3, t3 = mesh_views.mesh_arrays(um.mesh)
     assert tet_volumes(n3, t3).sum() == pytest.approx(8 * ref, rel=1e-12)
     assert _facet_area(um, "support") == pytest.approx(4 * _facet_area(sm, "support"), rel=1e-12)
 
@@ -373,10 +373,10 @@ def test_named_support_group_of_a_meshio_file(tmp_path):
                     cell_sets={"base": [np.array([], dtype=int), np.array([0, 1])]})
     path = tmp_path / "block.vtu"
     m.write(str(path))
-    data = meshing.load_mesh(path, COMM, support="base")
+    data = mesh_files.load_mesh(path, COMM, support="base")
     assert data.facet_tags.find(data.physical_groups["support"].tag).size == 2
     with pytest.raises(MeshError, match=r"'lid' is not a physical surface group; valid: 'bottom', 'none', 'base'"):
-        meshing.load_mesh(path, COMM, support="lid")
+        mesh_files.load_mesh(path, COMM, support="lid")
 
 
 @pytest.mark.parametrize(
@@ -400,7 +400,7 @@ def test_bad_mesh_files_give_specific_errors(tmp_path, kind, error, pattern):
     path = bad_mesh_file(tmp_path, kind)
     before = sorted(p.name for p in tmp_path.iterdir())
     with pytest.raises(error, match=pattern):
-        meshing.load_mesh(path, COMM)
+        mesh_files.load_mesh(path, COMM)
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
 
 
@@ -414,7 +414,7 @@ def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
     assert coarse.stats.cells == 6
     p = np.array([0.5, 0.5, 1.0])
     fine = meshing.build_fine_mesh(cfg, p, None, COMM)
-    n, t = meshing.mesh_arrays(fine.mesh)
+    n, t = mesh_views.mesh_arrays(fine.mesh)
     vol = tet_volumes(n, t)
     assert vol.min() > 0 and vol.sum() == pytest.approx(4.0, rel=1e-12)
     assert set(fine.physical_groups) == {"core", "free", "support"}
@@ -444,13 +444,13 @@ _MPI_SCRIPT = """
 import sys
 import numpy as np
 from mpi4py import MPI
-from ddenrich.acquisition import meshing
-data = meshing.load_mesh(sys.argv[1], MPI.COMM_WORLD)
+from ddenrich.acquisition import mesh_files, mesh_views
+data = mesh_files.load_mesh(sys.argv[1], MPI.COMM_WORLD)
 assert data.mesh.topology.index_map(3).size_local < {cells}, "not distributed"
-nodes, tets = meshing.mesh_arrays(data.mesh)
-both = meshing.mesh_arrays(data.mesh, all_ranks=True)
+nodes, tets = mesh_views.mesh_arrays(data.mesh)
+both = mesh_views.mesh_arrays(data.mesh, all_ranks=True)
 assert both[0].shape == (len(np.unique(both[1])), 3)
-stats = meshing.mesh_stats(data.mesh)
+stats = mesh_views.mesh_stats(data.mesh)
 if MPI.COMM_WORLD.rank == 0:
     np.savez(sys.argv[2], nodes=nodes, tets=tets, p2=stats.p2_dofs)
 else:
@@ -462,7 +462,7 @@ else:
 def test_mesh_arrays_agree_on_two_ranks(tmp_path):
     cfg = _scene(tmp_path, {"shape": "cube"}, {"coarse_size": 0.4, "fine_size": 0.2})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     script = tmp_path / "arrays.py"
     script.write_text(_MPI_SCRIPT.format(cells=len(tets)))
     out = tmp_path / "arrays.npz"

@@ -22,10 +22,10 @@ P = np.array([0.1, -0.1, 1.0])
 
 
 def _mesh(cfg):
-    from ddenrich.acquisition import meshing
+    from ddenrich.acquisition import mesh_views, meshing
 
     fine = meshing.build_fine_mesh(cfg, P, None, _tm.COMM)
-    nodes, tets = meshing.mesh_arrays(fine.mesh)
+    nodes, tets = mesh_views.mesh_arrays(fine.mesh)
     d = np.linalg.norm(nodes[tets].mean(axis=1) - P, axis=1)
     return fine, nodes, tets, d, _tm._edge_lengths(nodes, tets)
 
@@ -67,7 +67,7 @@ def test_far_size_left_at_its_default_keeps_the_mesh_files(tmp_path):
 
 
 def test_far_size_below_the_fine_size_is_refused(tmp_path):
-    from ddenrich.acquisition.config import ConfigError
+    from ddenrich.acquisition import ConfigError
 
     with pytest.raises(ConfigError, match="mesh.far_size"):
         _tm._graded_scene(tmp_path, far_size=0.01)

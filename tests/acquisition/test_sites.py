@@ -11,14 +11,8 @@ import numpy as np
 import pytest
 
 from ddenrich.acquisition.config import DescriptorConfig, RestrictConfig, SitesConfig
-from ddenrich.acquisition.sites import (
-    Segmentation,
-    choose_k,
-    moment_polynomial_angle,
-    plot_segmentation,
-    segment_sites,
-    write_segmentation_vtu,
-)
+from ddenrich.acquisition.sites import Segmentation, choose_k, moment_polynomial_angle, segment_sites
+from ddenrich.acquisition.segmentation_output import plot_segmentation, write_segmentation_vtu
 
 import ddenrich.descriptors as descriptors  # noqa: E402
 

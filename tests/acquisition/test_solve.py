@@ -354,7 +354,7 @@ def test_hertz_force_law_on_a_graded_block():
 def test_point_evaluation_across_non_matching_meshes_is_exact_for_linear_fields():
     """eval_at_points reproduces a linear field at points inside, on and outside a mesh."""
     from ddenrich.acquisition._fenics import dolfinx
-    from ddenrich.acquisition.solve import eval_at_points
+    from ddenrich.acquisition.fields import eval_at_points
 
     msh = box(3)
     V = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (3,)))
@@ -368,8 +368,8 @@ def test_point_evaluation_across_non_matching_meshes_is_exact_for_linear_fields(
 
 @pytest.mark.fenics
 def test_surface_vertices_match_mesh_arrays_and_boundary_surface():
-    from ddenrich.acquisition.meshing import mesh_arrays
-    from ddenrich.acquisition.solve import surface_nodes, all_nodes
+    from ddenrich.acquisition.mesh_views import mesh_arrays
+    from ddenrich.acquisition.fields import surface_nodes, all_nodes
     from ddenrich.descriptors import boundary_surface
 
     msh = box(4)

@@ -65,7 +65,7 @@ def full_press(block):
 def exact_far_field(full):
     """far(points, path, centre, depth): the full solve's field at its recorded depths,
     linear in the depth between them (and 0 at rest) for the steps in between."""
-    from ddenrich.acquisition.solve import eval_at_points
+    from ddenrich.acquisition.fields import eval_at_points
 
     depths = np.array([0.0] + [r.params["depth"] for r in full.recorded])
 
@@ -142,7 +142,7 @@ def test_kept_problem_and_warm_start_give_the_fresh_solves_examples(block, full_
 
 
 def test_warm_start_needs_the_kept_problem():
-    from ddenrich.acquisition.config import ConfigError
+    from ddenrich.acquisition import ConfigError
 
     with pytest.raises(ConfigError, match="solver.warm_start"):
         scene(mesh=P1, solver={"warm_start": True, "reuse_problem": False})

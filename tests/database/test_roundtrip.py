@@ -7,7 +7,6 @@ import pytest
 
 from ddenrich.database import (
     DuplicateExampleError,
-    Example,
     ExampleDatabase,
     ReadOnlyError,
     SCHEMA_VERSION,

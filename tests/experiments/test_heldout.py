@@ -23,7 +23,8 @@ def acquired(tmp_path_factory):
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition.config import load_scene
     from ddenrich.acquisition.job import fit_stage
-    from ddenrich.acquisition.meshing import build_coarse_mesh, mesh_arrays
+    from ddenrich.acquisition.meshing import build_coarse_mesh
+    from ddenrich.acquisition.mesh_views import mesh_arrays
     from ddenrich.acquisition.pipeline import acquire
     from ddenrich.database import ExampleDatabase
 
@@ -217,7 +218,8 @@ def test_a_stamp_scored_the_runtime_way(acquired):
     the runtime's error (the enriched surface is that stamp) up to the projection out of the tool."""
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition.coarse import CoarseModel
-    from ddenrich.acquisition.pipeline import plan_tasks, prepare_object
+    from ddenrich.acquisition.pipeline import plan_tasks
+    from ddenrich.acquisition.object_stage import prepare_object
     from ddenrich.acquisition.task import build_examples, coarse_counterparts, solve_task_fine
     from ddenrich.runtime import Enricher, ExampleSet
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths
+from ddenrich.runtime import Enricher, KernelWidths
 from ddenrich.runtime._kernel import ExampleKeys, log_weights, width_coefficient
 from ddenrich.runtime._spectrum import KernelSpectrum, compress_rows, stable_regularization, stamp_scale
 

@@ -13,8 +13,9 @@ from ddenrich.descriptors import boundary_surface
 
 from ..._fenics import MPI
 from ...coarse import detail, solve_coarse
-from ...meshing import build_coarse_mesh, build_fine_mesh, mesh_arrays
-from ...pipeline import index_of_rows
+from ...meshing import build_coarse_mesh, build_fine_mesh
+from ...mesh_views import mesh_arrays
+from ..._rows import index_of_rows
 from ...solve import solve_fine
 from ...stamps import make_stamp
 from .._acquire import press
