@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddenrich.runtime._surface import match_rows
+from ddenrich.runtime import match_rows
 
 __all__ = ["index_of_rows", "nearest_rows"]
 

@@ -46,7 +46,7 @@ import numpy as np
 import ufl
 
 from ddenrich.descriptors import boundary_surface
-from ddenrich.runtime._coupling import CoarseConstraints, CoarseSurface
+from ddenrich.runtime import CoarseConstraints, CoarseSurface
 
 from ._fenics import MPI, PETSc, dolfinx
 from ._rows import nearest_rows

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddenrich.runtime._coupling import Coupling, sphere_sweep
+from ddenrich.runtime import Coupling, sphere_sweep
 
 __all__ = ["patch_nodes", "scene_coupling", "sphere_constraint"]
 

@@ -36,10 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ddenrich.runtime import Enricher, sample_stamp
-from ddenrich.runtime._coupling import CoarseSurface
-from ddenrich.runtime._kernel import log_weights, width_coefficient
-from ddenrich.runtime._stamps import border_taper
-from ddenrich.runtime._surface import closest_on_triangles
+from ddenrich.runtime import CoarseSurface
+from ddenrich.runtime import log_weights, width_coefficient
+from ddenrich.runtime import border_taper
+from ddenrich.runtime import closest_on_triangles
 
 from ._rows import index_of_rows
 from .config import PatternConfig, SceneConfig

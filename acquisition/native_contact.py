@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddenrich.runtime._coupling import Coupling, split_motion
+from ddenrich.runtime import Coupling, split_motion
 
 __all__ = ["NATIVE_RULES", "sphere_contact", "native_state", "ContactInfo"]
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ddenrich.database import Example, ExampleDatabase, ObjectRecord, default_versions
-from ddenrich.runtime._coupling import CoarseSurface
+from ddenrich.runtime import CoarseSurface
 
 from ._fenics import MPI
 from ._moved import moved

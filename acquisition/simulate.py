@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddenrich.runtime._coupling import Coupling, tool_motion
+from ddenrich.runtime import Coupling, tool_motion
 
 from .coarse import CoarseModel
 from .coarse_rules import scene_coupling, sphere_constraint

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ddenrich.descriptors import site_descriptor, stamping_frame
-from ddenrich.descriptors._ties import TIE_RTOL, first_nearest
+from ddenrich.descriptors import TIE_RTOL, first_nearest
 
 from ._arrays import _array
 from ._moved import moved

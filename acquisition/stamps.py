@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddenrich.runtime._stamps import border_taper
+from ddenrich.runtime import border_taper
 
 from ._arrays import _array
 

@@ -29,15 +29,15 @@ import h5py
 import numpy as np
 
 from ddenrich.database import Example
-from ddenrich.database._records import to_jsonable
+from ddenrich.database import to_jsonable
 from ddenrich.descriptors import (
     boundary_surface,
     deformation_descriptor,
     site_descriptor,
     stamping_frame,
 )
-from ddenrich.runtime._coupling import CoarseConstraints, Coupling
-from ddenrich.runtime._surface import closest_on_triangles
+from ddenrich.runtime import CoarseConstraints, Coupling
+from ddenrich.runtime import closest_on_triangles
 
 from ._rows import index_of_rows
 from ._schema import to_dict

@@ -26,6 +26,7 @@ from ._records import (
     ObjectRecord,
     deformation_vector_length,
     site_vector_length,
+    to_jsonable,
 )
 from ddenrich.descriptors import FRAME_RULES
 from ._store import ExampleDatabase, ValidationReport, default_versions
@@ -56,4 +57,5 @@ __all__ = [
     "DatabaseLockedError",
     "ReadOnlyError",
     "MergeConflictError",
+    "to_jsonable",
 ]

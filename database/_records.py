@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ddenrich.descriptors import FRAME_RULES, deformation_length, site_length
-from ddenrich.descriptors._validation import (
+from ddenrich.descriptors import (
     as_bool_array,
     as_choice,
     as_index_array,

@@ -19,8 +19,10 @@ Functional core (docs/METHOD.md §1-§6):
 
 Shared names the database and the runtime import: ``FRAME_RULES`` (the stamping frame's
 rules), ``DEFORMATION_METRICS``, ``site_length(order)`` and ``deformation_length(order)``
-(the flat vectors' lengths D_rho and D_u), and the project's input checks
-``as_real_array(value, name, shape)`` and ``as_positive_float(value, name)``.
+(the flat vectors' lengths D_rho and D_u); the project's input checks (``as_real_array``,
+``as_positive_float``, ``as_index_array``, ``as_bool_array``, ``as_integer``, ``as_choice``);
+the tie rules (``TIE_RTOL``, ``first_nearest``); and what the runtime's bound enricher builds
+on (``blended_frame``, ``WindowSet``, ``GAUSS_NORM``).
 
 ``ddenrich.descriptors.synthetic`` holds test objects and the Table-1 deformation modes.
 """
@@ -34,15 +36,23 @@ from ._distance import (
     site_distance,
 )
 from ._frame import FRAME_RULES, stamping_frame, stamping_frame_from_vectors
+from ._frame_blend import blended_frame
 from ._hermite import hermite_tensors
+from ._kernel import GAUSS_NORM
 from ._mesh import Surface, boundary_surface, mesh_quadrature
+from ._mls import WindowSet
 from ._site import SiteDescriptor, site_descriptor, site_length
 from ._tensor import rotate, rotate_flat
+from ._ties import TIE_RTOL, first_nearest
 from ._validation import (
     DegenerateWindowWarning,
     DescriptorWarning,
     InvertedDeformationWarning,
     UnderResolvedWindowWarning,
+    as_bool_array,
+    as_choice,
+    as_index_array,
+    as_integer,
     as_positive_float,
     as_real_array,
 )
@@ -76,4 +86,13 @@ __all__ = [
     "InvertedDeformationWarning",
     "as_real_array",
     "as_positive_float",
+    "as_index_array",
+    "as_bool_array",
+    "as_integer",
+    "as_choice",
+    "blended_frame",
+    "WindowSet",
+    "GAUSS_NORM",
+    "TIE_RTOL",
+    "first_nearest",
 ]

@@ -17,6 +17,10 @@ Public API (docs/INTERFACES.md, docs/ARCHITECTURE.md §6):
 - :func:`loo_errors`, :func:`loo_residuals` -- the cross-validation itself
 - :func:`use_compiled` -- the optional compiled single-query weights (numba, the
   ``compiled`` extra; numpy stays the default and the reference)
+- shared with the acquisition toolkit: :func:`sphere_sweep`, :func:`split_motion` (the
+  couplings' tool geometry), :class:`ExampleKeys`, :func:`log_weights`,
+  :func:`width_coefficient` (the kernel), :func:`border_taper` (the stamp's taper),
+  :func:`closest_on_triangles`, :func:`match_rows` (surface queries)
 
 Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.database` (numba
 only after ``use_compiled(True)`` or ``DDENRICH_COMPILED=1``).
@@ -24,7 +28,7 @@ only after ``use_compiled(True)`` or ``DDENRICH_COMPILED=1``).
 
 from ._compiled import compiled_enabled, use_compiled
 from ._bound import ROTATIONS, BoundEnricher, EnrichResult
-from ._coupling import COUPLINGS, CoarseConstraints, CoarseSurface, Coupling, tool_motion
+from ._coupling import COUPLINGS, CoarseConstraints, CoarseSurface, Coupling, split_motion, sphere_sweep, tool_motion
 from ._enricher import Enricher
 from ._errors import (
     ContactError,
@@ -36,10 +40,11 @@ from ._errors import (
 )
 from ._examples import ExampleSet
 from ._fit import KernelWidths
-from ._kernel import KERNELS, METRICS
+from ._kernel import KERNELS, METRICS, ExampleKeys, log_weights, width_coefficient
 from ._loo import loo_errors, loo_residuals
 from ._model import BLENDS, BlendModel
-from ._stamps import sample_stamp, stamp_coordinates
+from ._stamps import border_taper, sample_stamp, stamp_coordinates
+from ._surface import closest_on_triangles, match_rows
 
 __all__ = [
     "Enricher",
@@ -69,4 +74,12 @@ __all__ = [
     "StaleModelError",
     "ContactError",
     "LegacyModelWarning",
+    "split_motion",
+    "sphere_sweep",
+    "ExampleKeys",
+    "log_weights",
+    "width_coefficient",
+    "border_taper",
+    "closest_on_triangles",
+    "match_rows",
 ]

@@ -47,9 +47,9 @@ import numpy as np
 
 import ddenrich.descriptors as descriptors
 from ddenrich.descriptors import FRAME_RULES, site_descriptor
-from ddenrich.descriptors._frame_blend import blended_frame
-from ddenrich.descriptors._mls import WindowSet
-from ddenrich.descriptors._ties import TIE_RTOL, first_nearest
+from ddenrich.descriptors import blended_frame
+from ddenrich.descriptors import WindowSet
+from ddenrich.descriptors import TIE_RTOL, first_nearest
 
 from . import _compiled
 

@@ -39,7 +39,7 @@ import os
 
 import numpy as np
 
-from ddenrich.descriptors._kernel import GAUSS_NORM
+from ddenrich.descriptors import GAUSS_NORM
 
 __all__ = ["available", "use_compiled", "compiled_enabled"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddenrich.descriptors._ties import first_nearest
+from ddenrich.descriptors import first_nearest
 
 __all__ = ["CellLists", "match_rows", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
            "TriangleGeometry", "project_on_triangles", "coordinate_scale"]

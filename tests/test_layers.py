@@ -31,6 +31,11 @@ and the runner its experiments) are not seen. The rules, each a test below:
    level, directly or through the modules it imports.
    ``tests/descriptors/test_imports.py`` and ``tests/runtime/test_simulator.py`` prove the
    same by importing with the heavy packages blocked.
+5. **Packages meet through their public API.** A module of one subpackage (descriptors,
+   database, runtime, acquisition) imports no ``_private`` module of another (a module whose
+   name below the subpackage starts with ``_``): ``from ddenrich.runtime._coupling import
+   CoarseSurface`` is refused, ``from ddenrich.runtime import CoarseSurface`` is the way. A
+   name another package needs is made public in its owner's ``__init__`` and ``__all__``.
 
 The checks are functions of a scanned source tree, so the last tests feed them a small
 fake package with each fault and check that it is reported.
@@ -395,6 +400,21 @@ def light_violations(tree: Tree, light: dict[str, str] = LIGHT) -> list[str]:
     return faults
 
 
+def private_violations(tree: Tree) -> list[str]:
+    """Imports of another subpackage's ``_private`` modules (docstring rule 5)."""
+    faults = []
+    for imp in tree.imports:
+        if not tree.own(imp.target):
+            continue
+        mine, theirs = imp.importer.split(".")[:2], imp.target.split(".")
+        if theirs[:2] == mine or not any(part.startswith("_") for part in theirs[2:]):
+            continue
+        owner = ".".join(theirs[:2])
+        faults.append(f"{imp.where()}: {imp.target} is private to {owner}; import the name from "
+                      f"{owner} (make it public in its __init__ and __all__ if it is not)")
+    return faults
+
+
 def _report(faults: list[str]) -> str:
     return f"{len(faults)} fault(s):\n" + "\n".join(faults)
 
@@ -434,6 +454,11 @@ def test_function_level_imports_are_heavy_libraries_only(tree):
 
 def test_pending_function_level_imports_still_exist(tree):
     faults = stale_pending(tree)
+    assert not faults, _report(faults)
+
+
+def test_no_import_of_another_packages_private_modules(tree):
+    faults = private_violations(tree)
     assert not faults, _report(faults)
 
 
@@ -515,7 +540,7 @@ def fake_tree(base: Path, changes: dict[str, str] | None = None) -> Tree:
 
 def all_faults(tree: Tree, pending: frozenset = frozenset()) -> list[str]:
     return (layer_violations(tree) + cycle_violations(tree) + lazy_violations(tree, FAKE_LIGHT, pending)
-            + stale_pending(tree, pending) + light_violations(tree, FAKE_LIGHT))
+            + stale_pending(tree, pending) + light_violations(tree, FAKE_LIGHT) + private_violations(tree))
 
 
 def test_the_clean_fake_package_has_no_fault(tmp_path):
@@ -631,3 +656,28 @@ def test_pending_entries_excuse_an_import_and_stale_ones_are_reported(tmp_path):
 def test_a_heavy_import_in_a_light_module_is_reported(tmp_path, rel, source, expected):
     faults = light_violations(fake_tree(tmp_path, {rel: source}), FAKE_LIGHT)
     assert any(expected in f for f in faults), _report(faults)
+
+
+@pytest.mark.parametrize("rel, source, expected", [
+    ("acquisition/solve.py", "from ddenrich.runtime._fit import fit\n",
+     "ddenrich.acquisition.solve (solve.py:1: from ddenrich.runtime._fit import fit): ddenrich.runtime._fit "
+     "is private to ddenrich.runtime; import the name from ddenrich.runtime"),
+    ("runtime/_fit.py", "import ddenrich.descriptors._base\n",
+     "(_fit.py:1: import ddenrich.descriptors._base): ddenrich.descriptors._base is private to ddenrich.descriptors"),
+    ("database/__init__.py", "from ddenrich.descriptors import _base\n",
+     "(__init__.py:1: from ddenrich.descriptors import _base): ddenrich.descriptors._base is private"),
+    # inside a function too
+    ("acquisition/sites.py", "def cluster():\n    from ddenrich.runtime._fit import fit\n",
+     "(sites.py:2: from ddenrich.runtime._fit import fit): ddenrich.runtime._fit is private"),
+])
+def test_an_import_of_another_packages_private_module_is_reported(tmp_path, rel, source, expected):
+    faults = private_violations(fake_tree(tmp_path, {rel: source}))
+    assert len(faults) == 1 and expected in faults[0], _report(faults)
+
+
+def test_a_private_module_of_the_own_package_is_not_a_fault(tmp_path):
+    tree = fake_tree(tmp_path, {
+        "acquisition/commands/run.py": "from .._schema import ConfigError\nfrom ddenrich.acquisition._fenics import MPI\n",
+        "acquisition/experiments/demo.py": "from .._schema import ConfigError\nfrom ..solve import fit\n",
+    })
+    assert not private_violations(tree), _report(private_violations(tree))

@@ -11,7 +11,7 @@ import numpy as np
 from ddenrich.descriptors import deformation_descriptor, mesh_quadrature, site_descriptor, stamping_frame
 from ddenrich.descriptors.synthetic import box_tet_mesh
 from ddenrich.runtime import BLENDS, METRICS, BlendModel, ExampleSet, SingularKernelError, loo_errors, stamp_coordinates
-from ddenrich.runtime._kernel import ExampleKeys, log_weights, width_coefficient  # the kernel matrix Phi itself
+from ddenrich.runtime import ExampleKeys, log_weights, width_coefficient  # the kernel matrix Phi itself
 
 from .._figures import figure, save
 from .._runner import Context, Table
