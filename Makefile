@@ -3,6 +3,7 @@
 #   make test            run the whole test suite (creates .venv on first use)
 #   make test-fast       the tests that need neither DOLFINx nor gmsh (not marked fenics, slow
 #                        or mpi), with both blocked so that a test lacking its mark fails
+#   make lint            ruff check . (pyflakes, import order, line length; [tool.ruff] in pyproject.toml)
 #   make test-dispatch   tests/runtime and tests/descriptors again with numpy's AVX-512 kernels
 #                        off and OpenBLAS on another core type (tools/cpu_dispatch.py; CI runs it)
 VENV   ?= .venv
@@ -11,7 +12,7 @@ PYTEST ?=
 
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast test-dispatch venv bench clean-venv
+.PHONY: demo test test-fast test-dispatch lint venv bench clean-venv
 
 demo: $(STAMP)
 	$(VENV)/bin/ddenrich run $(SCENE)
@@ -22,6 +23,9 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	DDENRICH_TEST_FAST=1 PYTHONPATH=$(CURDIR)/tests/fast_guard$${PYTHONPATH:+:$$PYTHONPATH} \
 		$(VENV)/bin/python -m pytest -m "not fenics and not slow and not mpi" $(PYTEST)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
 
 test-dispatch: $(STAMP)
 	dispatch=$$($(VENV)/bin/python tools/cpu_dispatch.py) && \

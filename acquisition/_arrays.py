@@ -13,7 +13,8 @@ def _array(value, name: str, shape: tuple) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise TypeError(f"{name}: expected a float array of shape {shape_text(shape)}, got {type(value).__name__}") from None
+        raise TypeError(f"{name}: expected a float array of shape {shape_text(shape)}, got "
+                        f"{type(value).__name__}") from None
     if arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape)):
         raise ValueError(f"{name}: expected an array of shape {shape_text(shape)}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):

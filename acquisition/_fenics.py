@@ -8,10 +8,11 @@ datatype"). ``tests/acquisition/test_import_order.py`` checks both orders in sub
 """
 
 import h5py  # noqa: F401  (must precede dolfinx.fem.petsc; see above)
-from mpi4py import MPI  # noqa: F401  (must precede dolfinx)
+from mpi4py import MPI  # must precede dolfinx
 
-import dolfinx  # noqa: E402
-import dolfinx.fem.petsc  # noqa: E402,F401
-from petsc4py import PETSc  # noqa: E402
+# isort: split
+import dolfinx
+import dolfinx.fem.petsc
+from petsc4py import PETSc
 
 __all__ = ["MPI", "PETSc", "dolfinx"]

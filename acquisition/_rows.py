@@ -17,7 +17,8 @@ def index_of_rows(haystack: np.ndarray, needles: np.ndarray, what: str) -> np.nd
     """
     idx = match_rows(haystack, needles)
     if idx is None:
-        raise RuntimeError(f"{what}: {len(needles)} points, not all of them among the {len(haystack)} expected")
+        raise RuntimeError(f"{what}: {len(needles)} points, not all of them among the {len(haystack)} "
+                           "expected")
     return idx
 
 

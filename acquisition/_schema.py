@@ -137,7 +137,7 @@ def read_toml(path, what: str = "scene config") -> dict:
     data = path.read_bytes()
     source = str(path)
     if data.startswith(HDF5_SIGNATURE):
-        raise ConfigError("", f"expected a TOML text file, got an HDF5 file (an example database? "
+        raise ConfigError("", "expected a TOML text file, got an HDF5 file (an example database? "
                               "`ddenrich inspect` reads those)", source)
     if data.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise ConfigError("", "expected UTF-8 text, got UTF-16 (it starts with a UTF-16 byte-order mark); "
@@ -150,8 +150,9 @@ def read_toml(path, what: str = "scene config") -> dict:
     except UnicodeDecodeError as err:
         line = data.count(b"\n", 0, err.start) + 1
         column = err.start - (data.rfind(b"\n", 0, err.start) + 1) + 1
-        raise ConfigError("", f"expected UTF-8 text, got the byte 0x{data[err.start]:02x} at line {line}, column "
-                              f"{column}, which is not UTF-8 (a latin-1 or cp1252 file?); save the file as UTF-8",
+        raise ConfigError("", f"expected UTF-8 text, got the byte 0x{data[err.start]:02x} at line {line}, "
+                              f"column {column}, which is not UTF-8 (a latin-1 or cp1252 file?); save the "
+                              "file as UTF-8",
                           source) from None
     try:
         return tomllib.loads(text)
@@ -417,7 +418,8 @@ def describe(cls: type, path: str = "") -> list[tuple[str, str, str, str]]:
         unit = f.metadata.get("unit")
         doc = f.metadata.get("doc", "") + (f" [{unit}]" if unit else "")
         inner = tp
-        if typing.get_origin(tp) is tuple and len(typing.get_args(tp)) == 2 and typing.get_args(tp)[1] is Ellipsis:
+        if (typing.get_origin(tp) is tuple and len(typing.get_args(tp)) == 2
+            and typing.get_args(tp)[1] is Ellipsis):
             inner = typing.get_args(tp)[0]
         if dataclasses.is_dataclass(inner):
             rows.append((key_path, _type_name(tp), default, doc))

@@ -15,8 +15,8 @@ therefore solve the coarse mesh (``coarse.model``, linear elastic by default) wi
   ``barycentric`` moves the contact's point in its coarse surface triangle; ``tool``
   (:func:`sphere_constraint`, the rule of earlier versions) carries the nodes the sphere
   swept onto it and moves them with a drag;
-- or (``coarse.coupling = "patch"``) the fine contact patch as a Dirichlet condition: the fine contact patch is the set of
-  fine surface vertices of the free facets with a contact quadrature point (g <= 0, see
+- or (``coarse.coupling = "patch"``) the fine contact patch as a Dirichlet condition: the fine contact patch
+  is the set of fine surface vertices of the free facets with a contact quadrature point (g <= 0, see
   ``RecordedStep.contact``); a coarse free-surface node X_c is in it when its nearest fine
   surface vertex (rest positions, within ``mesh.fine_size``) is, and gets the fine
   displacement u_c(X_c) = u_f(X_c) (u_f evaluated at the coarse node by non-matching
@@ -49,14 +49,10 @@ from ddenrich.descriptors import boundary_surface
 from ddenrich.runtime import CoarseConstraints, CoarseSurface
 
 from ._fenics import MPI, PETSc, dolfinx
-from ._rows import nearest_rows
 from ._moved import moved
+from ._rows import nearest_rows
 from .coarse_rules import patch_nodes, scene_coupling
-from .mesh_views import mesh_arrays
-from .materials import MATERIALS, material_regions
 from .fields import (
-    as_mesh_data as _as_mesh_data,
-    exterior_facets as _exterior_facets,
     all_nodes,
     eval_at_points,
     gather_values,
@@ -65,8 +61,12 @@ from .fields import (
     values_at_nodes,
     write_fields,
 )
-from .solver_options import reason_text as _reason_text
+from .fields import as_mesh_data as _as_mesh_data
+from .fields import exterior_facets as _exterior_facets
 from .fine_problem import volume_quadrature_degree
+from .materials import MATERIALS, material_regions
+from .mesh_views import mesh_arrays
+from .solver_options import reason_text as _reason_text
 
 fem = dolfinx.fem
 
@@ -294,7 +294,8 @@ class CoarseModel:
                     break
                 pending.insert(0, mid)
         n_con = int(msh.comm.allreduce(int(chosen[mine].sum()), op=MPI.SUM))
-        step = CoarseStep(constrained=n_con, converged=ok, reason=reason, iterations=its, time=time.perf_counter() - t0)
+        step = CoarseStep(constrained=n_con, converged=ok, reason=reason, iterations=its,
+                          time=time.perf_counter() - t0)
         u_copy = fem.Function(V, name="u_coarse")
         u_copy.x.array[:] = u.x.array
         del problem
@@ -319,8 +320,8 @@ class CoarseModel:
         """The clamped stiffness matrix K, factorised once (MUMPS LU), and its KSP."""
         if self._ksp is None:
             if not self.linear:
-                raise ValueError(f"coarse.model: a coupling by linear constraints needs the linear-elastic coarse "
-                                 f"model, got {self.model!r}")
+                raise ValueError("coarse.model: a coupling by linear constraints needs the linear-elastic "
+                                 f"coarse model, got {self.model!r}")
             self.u.x.array[:] = 0.0
             K = fem.petsc.assemble_matrix(fem.form(self.jacobian), bcs=[self.bc_clamp])
             K.assemble()
@@ -405,8 +406,8 @@ class CoarseModel:
         if self.linear:
             return self.solve_constraints(constraints)
         if not constraints.is_dirichlet:
-            raise ValueError(f"coarse.coupling: {constraints.coupling!r} imposes averaged constraints, which need "
-                             f"coarse.model = 'linear-elastic' (got {self.model!r})")
+            raise ValueError(f"coarse.coupling: {constraints.coupling!r} imposes averaged constraints, which "
+                             f"need coarse.model = 'linear-elastic' (got {self.model!r})")
         chosen = np.zeros(len(self.surface_points), dtype=bool)
         chosen[constraints.nodes] = True
         values = np.zeros((len(self.surface_points), 3))
@@ -414,7 +415,8 @@ class CoarseModel:
         return self.solve(chosen, values)
 
     def surface_values(self, u_fn) -> np.ndarray:
-        """A displacement Function at the free surface nodes (:attr:`surface_points` order), on every rank: (F, 3)."""
+        """A displacement Function at the free surface nodes (:attr:`surface_points` order), on every rank:
+        (F, 3)."""
         local = u_fn.x.array.reshape(-1, 3)[self.owned_free]
         return np.concatenate(self.msh.comm.allgather(local))
 
@@ -424,7 +426,8 @@ class CoarseModel:
                              self._order, len(self.nodes))
 
 
-def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None, model: CoarseModel | None = None) -> CoarseSolve:
+def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None,
+                 model: CoarseModel | None = None) -> CoarseSolve:
     """The coarse counterpart of every recorded step of a fine solve.
 
     Parameters
@@ -512,7 +515,8 @@ def detail(fine, coarse) -> list[np.ndarray]:
     """
     if len(coarse.surface_displacement) != len(fine.recorded):
         raise ValueError(
-            f"coarse: expected the counterpart of the fine solve ({len(fine.recorded)} steps), got {len(coarse.surface_displacement)}"
+            f"coarse: expected the counterpart of the fine solve ({len(fine.recorded)} steps), got "
+            f"{len(coarse.surface_displacement)}"
         )
     return [r.displacement - c for r, c in zip(fine.recorded, coarse.surface_displacement)]
 

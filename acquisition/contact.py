@@ -143,7 +143,8 @@ def hertz_force(E: float, nu: float, R: float, depth):
     return 4.0 / 3.0 * E / (1.0 - nu * nu) * np.sqrt(R) * np.asarray(depth, dtype=float) ** 1.5
 
 
-def hertz_block(comm, *, half_width: float, height: float, fine_size: float, fine_radius: float, coarse_size: float, grading: float | None = None):
+def hertz_block(comm, *, half_width: float, height: float, fine_size: float, fine_radius: float,
+                coarse_size: float, grading: float | None = None):
     """A block [-w, w]^2 x [-H, 0] meshed by gmsh, fine (``fine_size``) within
     ``fine_radius`` of the origin (the top centre), growing linearly to ``coarse_size``
     over ``grading`` (default ``fine_radius``): the half-space of :func:`hertz_force`.
@@ -180,9 +181,11 @@ def hertz_block(comm, *, half_width: float, height: float, fine_size: float, fin
         fld.setNumber(thr, "DistMin", fine_radius)
         fld.setNumber(thr, "DistMax", fine_radius + grading)
         fld.setAsBackgroundMesh(thr)
-        for key in ("Mesh.MeshSizeExtendFromBoundary", "Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature"):
+        for key in ("Mesh.MeshSizeExtendFromBoundary", "Mesh.MeshSizeFromPoints",
+                    "Mesh.MeshSizeFromCurvature"):
             gmsh.option.setNumber(key, 0)
-        gmsh.model.mesh.embed(0, [point], 2, [f for f in faces if abs(gmsh.model.occ.getCenterOfMass(2, f)[2]) < 1e-9][0])
+        gmsh.model.mesh.embed(0, [point], 2, [f for f in faces
+                                              if abs(gmsh.model.occ.getCenterOfMass(2, f)[2]) < 1e-9][0])
         gmsh.model.mesh.generate(3)
     try:
         data = dolfinx.io.gmsh.model_to_mesh(gmsh.model if comm.rank == 0 else None, comm, 0, gdim=3)

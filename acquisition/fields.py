@@ -65,8 +65,8 @@ def support_facets(mesh_data, support: str) -> np.ndarray:
                 return ftags.find(tag)
     if support != "bottom":
         raise ValueError(
-            f"object.support: expected 'bottom', 'none' or a physical surface group of the mesh, got {support!r} "
-            f"(surface groups: {sorted(n for n, g in groups.items() if g[0] == tdim - 1)})"
+            "object.support: expected 'bottom', 'none' or a physical surface group of the mesh, got "
+            f"{support!r} (surface groups: {sorted(n for n, g in groups.items() if g[0] == tdim - 1)})"
         )
     x = msh.geometry.x
     comm = msh.comm

@@ -19,9 +19,18 @@ from __future__ import annotations
 import numpy as np
 import ufl
 
-from ._fenics import MPI, PETSc, dolfinx
 from . import contact
-from .fields import all_nodes, exterior_facets, gather_nodes, gather_values, node_cells, allreduce_array, support_facets, values_at_nodes
+from ._fenics import MPI, PETSc, dolfinx
+from .fields import (
+    all_nodes,
+    allreduce_array,
+    exterior_facets,
+    gather_nodes,
+    gather_values,
+    node_cells,
+    support_facets,
+    values_at_nodes,
+)
 from .materials import MATERIALS, MIXED_MATERIALS, material_regions
 from .solver_options import rigid_body_modes, solver_options
 
@@ -230,7 +239,8 @@ class ContactProblem:
         q = scfg.quadrature_degree
         u, p = self.u_expr, self.p_expr
         cell_tags = getattr(mesh_data, "cell_tags", None)
-        dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags, metadata={"quadrature_degree": volume_quadrature_degree(self.degree, q)})
+        dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags,
+                         metadata={"quadrature_degree": volume_quadrature_degree(self.degree, q)})
         ds = ufl.Measure("ds", domain=msh, subdomain_data=self.facet_tags, metadata={"quadrature_degree": q})
         self.ds_free = ds(FREE)
 
@@ -244,7 +254,8 @@ class ContactProblem:
             E = fem.Constant(msh, PETSc.ScalarType(mat.E))
             nu = fem.Constant(msh, PETSc.ScalarType(mat.nu))
             self.material_constants.append((E, nu))
-            psi = MIXED_MATERIALS[mat.model].builder(F, p, E, nu) if self.mixed else MATERIALS[mat.model].builder(F, E, nu)
+            psi = (MIXED_MATERIALS[mat.model].builder(F, p, E, nu) if self.mixed
+                   else MATERIALS[mat.model].builder(F, E, nu))
             energy = energy + psi * (dx if tag is None else dx(tag))
         if cell_tags is None and len(regions) > 1:
             raise ValueError("object.layers: a layered object needs a mesh with cell tags")
@@ -263,7 +274,8 @@ class ContactProblem:
             self.chi = fem.Function(self.Q1, name="patch")
             self.u_ref = fem.Function(self.V)
             self.c_ref = fem.Constant(msh, np.zeros(3, dtype=PETSc.ScalarType))
-            energy = energy + contact.tied_energy(u, self.u_ref, self.c, self.c_ref, self.chi, self.k, self.ds_free)
+            energy = energy + contact.tied_energy(u, self.u_ref, self.c, self.c_ref, self.chi, self.k,
+                                                  self.ds_free)
         self.energy = energy
 
         dw = ufl.TestFunction(self.W)
@@ -281,7 +293,8 @@ class ContactProblem:
             n_s = contact.sphere_normal(x, self.c)
             wv = (u - self.u_n) - (self.c - self.c_n)
             wT = wv - ufl.dot(wv, n_s) * n_s
-            tangential = -self.mu * contact.pressure(x, self.c, self.R, self.k) * wT / ufl.sqrt(ufl.dot(wT, wT) + self.eps**2)
+            tangential = -self.mu * contact.pressure(x, self.c, self.R,
+                                                     self.k) * wT / ufl.sqrt(ufl.dot(wT, wT) + self.eps**2)
         if self.has_tied:  # the tied patch's traction on the body, -k chi (u - u_ref - (c - c_ref))
             t_tied = -self.k * self.chi * (u - self.u_ref - (self.c - self.c_ref))
             tangential = t_tied if tangential is None else tangential + t_tied
@@ -295,7 +308,8 @@ class ContactProblem:
         )
         self.snes = self.problem.solver
         self.snes.setFunction(
-            _residual_satisfied_bcs, self.problem.b, kargs={"u": self.w, "residual": self.problem.F, "bcs": self.bcs}
+            _residual_satisfied_bcs, self.problem.b, kargs={"u": self.w, "residual": self.problem.F,
+                                                            "bcs": self.bcs}
         )
         self.snes.setConvergenceHistory(reset=True)
         self.A = self.problem.A
@@ -311,11 +325,13 @@ class ContactProblem:
             self.snes.setJacobian(_jacobian_blocked, self.A, self.A, kargs={
                 "u": self.w, "jacobian": self.problem.J, "bcs": self.bcs, "blocked": self._blocked})
         if scfg.linear == "gamg" and self.mixed:
-            raise ValueError("solver.linear: 'gamg' needs formulation = 'displacement' (the mixed system is a saddle point); use 'mumps'")
+            raise ValueError("solver.linear: 'gamg' needs formulation = 'displacement' (the mixed system is "
+                             "a saddle point); use 'mumps'")
         self.P = self.A
         if scfg.preconditioner == "gauss-newton":
             if self.mixed:
-                raise ValueError("solver.preconditioner: 'gauss-newton' needs formulation = 'displacement', got 'mixed'")
+                raise ValueError("solver.preconditioner: 'gauss-newton' needs formulation = 'displacement', "
+                                 "got 'mixed'")
             self.use_gauss_newton_preconditioner()
         if scfg.linear == "gamg":
             self.P.setNearNullSpace(rigid_body_modes(self.W))
@@ -328,7 +344,8 @@ class ContactProblem:
         """P = J - (the penalty's curvature term), rebuilt after each Jacobian assembly (the
         surface form only; P keeps J's nonzero pattern)."""
         du, v = ufl.TrialFunction(self.W), ufl.TestFunction(self.W)
-        self._curvature_form = fem.form(contact.penalty_curvature(self.x_expr, self.c, self.R, self.k, du, v, self.ds_free))
+        self._curvature_form = fem.form(contact.penalty_curvature(self.x_expr, self.c, self.R, self.k, du, v,
+                                                                  self.ds_free))
         self._curvature = fem.petsc.create_matrix(self._curvature_form)
         self.P = self.A.duplicate(copy=True)
         jacobian, args, kargs = self.snes.getJacobian()[2]
@@ -351,7 +368,8 @@ class ContactProblem:
         tdim = msh.topology.dim
         q = cfg.solver.quadrature_degree
         self.force_forms = [
-            fem.form(f) for f in contact.tool_force(self.x_expr, self.c, self.R, self.k, self.ds_free, friction=tangential)
+            fem.form(f) for f in contact.tool_force(self.x_expr, self.c, self.R, self.k, self.ds_free,
+                                                    friction=tangential)
         ]
         self.u_fun = fem.Function(self.V, name="u")
         self.det_expr = _min_det_F_expression(self.u_fun, q)
@@ -384,7 +402,8 @@ class ContactProblem:
         else:
             self.s_nodes, self.s_points, self.s_rows = surface
             rows = np.searchsorted(self.s_nodes, nodes)
-            if len(nodes) and (rows.max() >= len(self.s_nodes) or not np.array_equal(self.s_nodes[rows], nodes)):
+            if (len(nodes) and (rows.max() >= len(self.s_nodes) or not np.array_equal(self.s_nodes[rows],
+                                                                                      nodes))):
                 raise RuntimeError("truncated domain: its surface is not part of the parent mesh's surface")
             self.s_covered = np.zeros(len(self.s_nodes), dtype=bool)
             self.s_covered[rows] = True
@@ -471,8 +490,10 @@ class ContactProblem:
     def contact_vertices(self, facets) -> np.ndarray:
         """(S,) bool over the surface vertices: vertices of the given facets (all ranks)."""
         tdim = self.msh.topology.dim
-        geo = dolfinx.mesh.entities_to_geometry(self.msh, tdim - 1, facets) if len(facets) else np.zeros((0, 3), np.int32)
-        gidx = np.asarray(self.msh.geometry.input_global_indices, dtype=np.int64)[np.unique(geo.ravel()).astype(np.int32)]
+        geo = (dolfinx.mesh.entities_to_geometry(self.msh, tdim - 1, facets) if len(facets)
+               else np.zeros((0, 3), np.int32))
+        gidx = np.asarray(self.msh.geometry.input_global_indices,
+                          dtype=np.int64)[np.unique(geo.ravel()).astype(np.int32)]
         mark = np.zeros(len(self.s_nodes), dtype=np.int8)
         rows = np.searchsorted(self.s_nodes, gidx)
         ok = (rows < len(self.s_nodes)) & (self.s_nodes[np.minimum(rows, len(self.s_nodes) - 1)] == gidx)
@@ -500,7 +521,8 @@ class ContactProblem:
         # collective (it resolves dofs on shared entities): every rank calls it, also one
         # that owns no contact facet (skipping it there deadlocked a 2-rank shear whose patch
         # lay on one rank's part of the mesh)
-        dofs = fem.locate_dofs_topological(self.Q1, self.msh.topology.dim - 1, np.asarray(facets, dtype=np.int32))
+        dofs = fem.locate_dofs_topological(self.Q1, self.msh.topology.dim - 1,
+                                           np.asarray(facets, dtype=np.int32))
         chi.array[dofs] = 1.0
         chi.scatter_reverse(dolfinx.la.InsertMode.add)
         np.minimum(chi.array, 1.0, out=chi.array)

@@ -35,11 +35,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddenrich.runtime import Enricher, sample_stamp
-from ddenrich.runtime import CoarseSurface
-from ddenrich.runtime import log_weights, width_coefficient
-from ddenrich.runtime import border_taper
-from ddenrich.runtime import closest_on_triangles
+from ddenrich.runtime import (
+    CoarseSurface,
+    Enricher,
+    border_taper,
+    closest_on_triangles,
+    log_weights,
+    sample_stamp,
+    width_coefficient,
+)
 
 from ._rows import index_of_rows
 from .config import PatternConfig, SceneConfig
@@ -47,8 +51,8 @@ from .native_contact import NATIVE_RULES, native_state
 from .patterns import tangent_frame
 from .task import Task, coarse_counterparts, vertex_to_quadrature
 
-__all__ = ["Contact", "draw_contacts", "heldout_task", "fine_at_points", "surface_values_at", "phase_sensitivity",
-           "Yardstick", "stamp_area"]
+__all__ = ["Contact", "draw_contacts", "heldout_task", "fine_at_points", "surface_values_at",
+           "phase_sensitivity", "Yardstick", "stamp_area"]
 
 
 @dataclass(frozen=True)
@@ -132,10 +136,12 @@ def _drawn_pattern(pattern: PatternConfig, rng, loads: str = "range") -> tuple[P
             depth, drag = float(p.depth), float(rng.uniform(min(p.drags), max(p.drags)))
         angle = float(rng.uniform(0.0, 2.0 * np.pi))
         params = dataclasses.replace(p, depth=depth, drags=(drag,), directions=1)
-        return dataclasses.replace(pattern, params=params), {"depth": depth, "drag": drag, "angle": angle}, angle
+        return dataclasses.replace(pattern, params=params), {"depth": depth, "drag": drag,
+                                                             "angle": angle}, angle
     lo, hi = min(p.depths), max(p.depths)
     if loads == "zero":
-        depths = tuple(sorted((float(lo * rng.uniform(*SHALLOW)), float(rng.uniform(SHALLOW[1] * lo, BEYOND * hi)))))
+        depths = tuple(sorted((float(lo * rng.uniform(*SHALLOW)), float(rng.uniform(SHALLOW[1] * lo,
+                                                                                    BEYOND * hi)))))
         load = {"depths": list(depths)}
     else:
         depths = (float(rng.uniform(lo, hi)),)
@@ -187,14 +193,17 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
     P, N, T = record.surface_points, record.surface_normals, record.surface_triangles
     surface = CoarseSurface(P, N, T)
     k = int(np.max(record.labels)) + 1
-    want = {r: int(counts) for r in range(k)} if not isinstance(counts, dict) else {int(r): int(c) for r, c in counts.items()}
+    want = ({r: int(counts) for r in range(k)} if not isinstance(counts, dict)
+            else {int(r): int(c) for r, c in counts.items()})
     order = list(range(len(cfg.patterns))) if patterns is None else [int(i) for i in patterns]
     if not order:
         raise ValueError("patterns: expected at least one pattern index, got none")
     up = (N[T[tris]][:, :, 2] > UP_FACING).all(axis=1)
-    far = None if exclude is None or exclude_radius <= 0 else np.asarray(exclude, dtype=np.float64).reshape(-1, 3)
+    far = (None if exclude is None or exclude_radius <= 0 else np.asarray(exclude,
+                                                                          dtype=np.float64).reshape(-1, 3))
     groups = [("the up-facing face", tris[up], majority[up], int(top))] if top else []
-    groups += [(f"region {r}", tris[majority == r], np.full(int((majority == r).sum()), r), want[r]) for r in sorted(want)]
+    groups += [(f"region {r}", tris[majority == r], np.full(int((majority == r).sum()), r), want[r])
+               for r in sorted(want)]
     out = []
     for what, mine, labels_of, count in groups:
         if count <= 0:
@@ -214,8 +223,8 @@ def draw_contacts(record, cfg: SceneConfig, counts, *, top: int = 0, seed: int =
                 if far is None or np.min(np.sum((far - q) ** 2, axis=1)) >= exclude_radius ** 2:
                     break
             else:
-                raise ValueError(f"exclude_radius: no point of {what} lies {exclude_radius:g} or farther from "
-                                 f"every excluded point in 1000 draws; use a smaller radius")
+                raise ValueError(f"exclude_radius: no point of {what} lies {exclude_radius:g} or farther "
+                                 "from every excluded point in 1000 draws; use a smaller radius")
             pi = order[len(out) % len(order)]
             pattern, load, angle = _drawn_pattern(cfg.patterns[pi], rng, loads)
             bx, by, _ = tangent_frame(n)
@@ -242,7 +251,8 @@ def heldout_task(contact: Contact, object_name: str) -> Task:
                 loads=loads, pattern=contact.pattern)
 
 
-def surface_values_at(surface_points, surface_triangles, values, points, *, radius: float | None = None) -> np.ndarray:
+def surface_values_at(surface_points, surface_triangles, values, points, *,
+                      radius: float | None = None) -> np.ndarray:
     """A field (S, k) on a triangulated surface at query points: the barycentric combination on
     each point's closest triangle (exact for fields linear on the surface). ``radius``: only
     triangles whose centre lies within ``radius`` of the points' bounding box are searched."""
@@ -322,8 +332,8 @@ def phase_sensitivity(cfg, contacts, fines, variants, model_of, *, radius: float
             states = coarse_counterparts(fine, vcfg, model)
             per_load = []
             for st, cs in zip(fine.steps, states):
-                uc = surface_values_at(fine.surface_points, fine.surface_triangles, cs.surface_displacement, grid,
-                                       radius=0.25 * radius)
+                uc = surface_values_at(fine.surface_points, fine.surface_triangles, cs.surface_displacement,
+                                       grid, radius=0.25 * radius)
                 uf = surface_values_at(fine.surface_points, fine.surface_triangles, st["displacement"], grid,
                                        radius=0.25 * radius)
                 per_load.append((uc, uf - uc, st["params"]))
@@ -331,7 +341,8 @@ def phase_sensitivity(cfg, contacts, fines, variants, model_of, *, radius: float
         for j, (uc0, d0, params) in enumerate(fields[0]):
             for k in range(1, len(fields)):
                 uc, d, _ = fields[k][j]
-                rows.append([name, ", ".join(f"{a} {b:.3g}" for a, b in params.items() if isinstance(b, float)), k,
+                rows.append([name, ", ".join(f"{a} {b:.3g}" for a, b in params.items()
+                                             if isinstance(b, float)), k,
                              _rms(uc - uc0) / _rms(uc0), _rms(d - d0) / _rms(d0)])
     return rows
 
@@ -339,7 +350,8 @@ def phase_sensitivity(cfg, contacts, fines, variants, model_of, *, radius: float
 def stamp_area(surface_points, surface_normals, contact, frame, radius: float) -> np.ndarray:
     """The render vertices a stamp covers: ``|b_x.(x-p)|, |b_y.(x-p)|, |b_z.(x-p)| <= R``, same side."""
     local = (np.asarray(surface_points) - np.asarray(contact)) @ np.asarray(frame)
-    return (np.abs(local) <= radius).all(axis=1) & (np.asarray(surface_normals) @ np.asarray(frame)[:, 2] > 1e-6)
+    return ((np.abs(local) <= radius).all(axis=1)
+            & (np.asarray(surface_normals) @ np.asarray(frame)[:, 2] > 1e-6))
 
 
 def _rms(v: np.ndarray) -> float:
@@ -368,7 +380,8 @@ class Yardstick:
         (:data:`~ddenrich.acquisition.native_contact.NATIVE_RULES`; none by default).
     """
 
-    def __init__(self, enricher: Enricher, record, tets, simulator, render, rule: str = "vertex", baselines=()):
+    def __init__(self, enricher: Enricher, record, tets, simulator, render, rule: str = "vertex",
+                 baselines=()):
         for b in baselines:
             if b not in NATIVE_RULES:
                 raise ValueError(f"baselines: expected rules of {list(NATIVE_RULES)}, got {b!r}")
@@ -379,8 +392,10 @@ class Yardstick:
         self.sim = simulator
         self.render = render
         self.rule = rule
-        self.bound = enricher.bind(record.points, record.volumes, render.points, render.normals, render.triangles)
-        self.surface_nodes = index_of_rows(simulator.vertex_points, record.surface_points, "coarse surface vertices")
+        self.bound = enricher.bind(record.points, record.volumes, render.points, render.normals,
+                                   render.triangles)
+        self.surface_nodes = index_of_rows(simulator.vertex_points, record.surface_points,
+                                           "coarse surface vertices")
         self.radius = enricher.stamp_radius
         self._stamps = None
 
@@ -392,7 +407,8 @@ class Yardstick:
                 self._stamps = (m.coefficients, m.masks)
             else:  # the folded coefficients are not stamps: rebuild them, Psi = (Phi + lambda I) C
                 drho2, du2 = m.keys.pairwise_sq_distances()
-                phi = np.exp(log_weights(drho2, du2, width_coefficient(m.sigma_rho), width_coefficient(m.sigma_u)))
+                phi = np.exp(log_weights(drho2, du2, width_coefficient(m.sigma_rho),
+                                         width_coefficient(m.sigma_u)))
                 A = phi + m.regularization * np.eye(m.n)
                 self._stamps = ((A @ m.coefficients.reshape(m.n, -1)).reshape(m.coefficients.shape), m.masks)
         return self._stamps
@@ -428,7 +444,8 @@ class Yardstick:
         motion = fine.motion(step)
         p = np.asarray(fine.point)
         u_q, u_s = self.coarse_state(p, motion)
-        res = self.bound.enrich(p, u_q, surface_displacement=u_s, tool=(np.asarray(st["centre"]), fine.radius),
+        res = self.bound.enrich(p, u_q, surface_displacement=u_s, tool=(np.asarray(st["centre"]),
+                                                                        fine.radius),
                                 motion=motion)
         area = stamp_area(self.render.points, self.render.normals, res.contact_point, res.frame, self.radius)
         idx = np.flatnonzero(area)
@@ -471,7 +488,8 @@ class Yardstick:
         xi = local[:, :2] @ turn[:2, :2]  # Rz(-theta) xi, as rows
         psi = sample_stamp(stamp, self.radius, xi, mask=mask) @ turn.T
         taper = self.enricher.model.descriptor.get("taper", 0.2)
-        e = border_taper(local[:, 2], self.radius, taper)[:, None] * (psi @ (np.asarray(sc["rotation"]) @ B).T)
+        e = border_taper(local[:, 2], self.radius,
+                         taper)[:, None] * (psi @ (np.asarray(sc["rotation"]) @ B).T)
         return _rms(sc["coarse"][area] - sc["truth"][area] + e)
 
     def _oracle(self, res, idx, coarse_err, u_s) -> float:

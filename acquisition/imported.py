@@ -33,15 +33,15 @@ from ddenrich.database import Example, ExampleDatabase
 from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
 
 from ._fenics import MPI
+from ._rows import index_of_rows
 from ._schema import UsageError
-from .meshing import build_coarse_mesh
 from .mesh_files import MeshError, read_with_meshio
 from .mesh_views import mesh_arrays
-from ._rows import index_of_rows
-from .task import vertex_to_quadrature
+from .meshing import build_coarse_mesh
 from .render import subdivide_surface, subdivision_levels
 from .simulate import CoarseSimulator
 from .stamps import make_stamp, taper_weights
+from .task import vertex_to_quadrature
 
 __all__ = ["read_surface", "import_example"]
 
@@ -55,11 +55,13 @@ def read_surface(path) -> tuple[np.ndarray, np.ndarray]:
     """
     path = Path(path)
     if path.is_dir():
-        raise IsADirectoryError(f"--deformed: expected a surface mesh file, got {str(path)!r}, which is a folder")
+        raise IsADirectoryError(f"--deformed: expected a surface mesh file, got {str(path)!r}, which is a "
+                                "folder")
     if not path.is_file():
         raise FileNotFoundError(f"deformed surface {str(path)!r} does not exist")
     if path.stat().st_size == 0:
-        raise UsageError(f"--deformed: expected a surface mesh file, got {str(path)!r}, which is empty (0 bytes)")
+        raise UsageError(f"--deformed: expected a surface mesh file, got {str(path)!r}, which is empty (0 "
+                         "bytes)")
     try:
         m = read_with_meshio(path)
     except MeshError as err:
@@ -126,36 +128,38 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     contact = _vec(contact, "--contact")
     delta = _vec(tool_displacement, "--tool-displacement")
     if np.linalg.norm(delta) == 0:
-        raise UsageError("--tool-displacement: expected a non-zero displacement (the tool must move), got 0,0,0")
+        raise UsageError("--tool-displacement: expected a non-zero displacement (the tool must move), got "
+                         "0,0,0")
     scan, scan_tri = read_surface(deformed)
     if not db_path.exists():
         raise FileNotFoundError(f"database {str(db_path)!r} does not exist; run `ddenrich segment` first")
     with ExampleDatabase.open(db_path, "r") as db:
         if cfg.scene.name not in db.object_names():
-            raise ValueError(f"{db_path}: no object {cfg.scene.name!r}; run `ddenrich segment {cfg.source}` first")
+            raise ValueError(f"{db_path}: no object {cfg.scene.name!r}; run `ddenrich segment {cfg.source}` "
+                             "first")
         rec = db.object(cfg.scene.name)
 
     S = rec.surface_points
     dist = np.linalg.norm(S - contact, axis=1)
     v = int(np.argmin(dist))
     if dist[v] > cfg.mesh.coarse_size:
-        raise UsageError(f"--contact: expected a point on the rest surface (within mesh.coarse_size = "
-                         f"{cfg.mesh.coarse_size:g}), got {contact.tolist()}, {dist[v]:.4g} {cfg.scene.units} "
-                         "from the surface")
+        raise UsageError("--contact: expected a point on the rest surface (within mesh.coarse_size = "
+                         f"{cfg.mesh.coarse_size:g}), got {contact.tolist()}, {dist[v]:.4g} "
+                         f"{cfg.scene.units} from the surface")
     p, n = S[v], rec.surface_normals[v]
 
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
     sim = CoarseSimulator(coarse, cfg)
-    R = sim.radius
     u_nodes = sim.apply(p, delta)  # the scene's coupling, as at acquisition and in a simulator
     _, tets = mesh_arrays(coarse.mesh)
     u_q = vertex_to_quadrature(u_nodes, tets, cfg.descriptors.quadrature)
     d = cfg.descriptors
     site = site_descriptor(rec.points, rec.volumes, p, d.window, d.site_order, density=rec.density,
                            normalization=d.normalization, cutoff=d.cutoff)
-    deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, d.window, d.deformation_order, cutoff=d.cutoff)
-    B, rule = stamping_frame(n, site, deform, threshold=d.frame_threshold, return_rule=True, mode=d.frame_mode,
-                             motion=delta)
+    deform = deformation_descriptor(rec.points, rec.volumes, u_q, p, d.window, d.deformation_order,
+                                    cutoff=d.cutoff)
+    B, rule = stamping_frame(n, site, deform, threshold=d.frame_threshold, return_rule=True,
+                             mode=d.frame_mode, motion=delta)
 
     # the coarse deformed surface, refined so that its heights are well sampled
     nodes = index_of_rows(sim.vertex_points, S, "coarse surface vertices")
@@ -185,8 +189,8 @@ def import_example(cfg, deformed, contact, tool_displacement, *, database=None, 
     name = key or f"{rec.name}/imported/{Path(deformed).stem}"
     example = Example(
         key=name, object=rec.name, pattern="imported",
-        params={"file": str(Path(deformed).resolve()), "contact": p.tolist(), "tool_displacement": delta.tolist(),
-                "depth": float(max(-delta @ n, 0.0))},
+        params={"file": str(Path(deformed).resolve()), "contact": p.tolist(),
+                "tool_displacement": delta.tolist(), "depth": float(max(-delta @ n, 0.0))},
         contact_point=p, normal=n, frame=B, frame_rule=rule,
         site=site.in_frame(B).vector, deformation=deform.in_frame(B).vector,
         h=d.window, site_order=d.site_order, deformation_order=d.deformation_order,

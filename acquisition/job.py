@@ -27,14 +27,13 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import Enricher, KernelWidths
 
 from ._fenics import MPI
+from ._rows import index_of_rows
 from .config import FIT_KEYS, SceneConfig, scene_hash
 from .heldout import Yardstick, draw_contacts, heldout_task
-from .native_contact import NATIVE_RULES
-from .meshing import build_coarse_mesh
 from .mesh_views import mesh_arrays
+from .meshing import build_coarse_mesh
+from .native_contact import NATIVE_RULES
 from .pipeline import acquire
-from ._rows import index_of_rows
-from .task import vertex_to_quadrature
 from .progress import format_seconds
 from .render import (
     plot_enriched_frame,
@@ -46,7 +45,7 @@ from .render import (
 )
 from .simulate import CoarseSimulator
 from .sites import apply_transfer_floor
-from .task import solve_task_fine
+from .task import solve_task_fine, vertex_to_quadrature
 
 __all__ = ["JobResult", "run_job", "fit_stage", "demo_stage", "heldout_stage"]
 
@@ -181,8 +180,8 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
             [{"positions": f["coarse"], "u": f["u"]} for f in series]))
     if cfg.output.figures:
         figs["enriched frame"] = str(plot_enriched_frame(
-            out_dir / "enriched_frame.png", render.points, series[shown]["coarse"], series[shown]["positions"],
-            render.triangles, contacts[shown], normals[shown], cfg.stamp.radius,
+            out_dir / "enriched_frame.png", render.points, series[shown]["coarse"],
+            series[shown]["positions"], render.triangles, contacts[shown], normals[shown], cfg.stamp.radius,
             title=f"{cfg.scene.name}: frame {shown} of {frames} (the largest enrichment), press depth "
                   f"{depth:.3g} {cfg.scene.units}"))
     enrich_ms = 1e3 * np.asarray(enrich_s)
@@ -191,18 +190,21 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
         "quadrature_points": int(len(rec.points)), "bind_seconds": bind_s, "press_depth": depth,
         "enrich_ms_median": float(np.median(enrich_ms)), "enrich_ms_max": float(enrich_ms.max()),
         "coarse_solve_ms_median": float(1e3 * np.median(sim_s)),
-        "max_offset": float(max(offsets_max)), "offsets_finite": bool(all(np.isfinite(f["offset"]).all() for f in series)),
+        "max_offset": float(max(offsets_max)), "offsets_finite": bool(all(np.isfinite(f["offset"]).all()
+                                                                          for f in series)),
         "largest_weight_median": float(np.nanmedian(weights_top)),
-        "frame_max_offset": offsets_max, "frame_largest_weight": weights_top, "frame_shown": shown, "frame_deformation_norm": mu_norms,
-        "frames_enriched": int(sum(o > 0.1 * max(offsets_max) for o in offsets_max)) if max(offsets_max) > 0 else 0,
-        "tool_penetration_before_max": float(max(b for b, _ in inside)),
+        "frame_max_offset": offsets_max, "frame_largest_weight": weights_top, "frame_shown": shown,
+        "frame_deformation_norm": mu_norms, "frames_enriched": int(sum(o > 0.1 * max(offsets_max)
+                                                                       for o in offsets_max))
+        if max(offsets_max) > 0 else 0, "tool_penetration_before_max": float(max(b for b, _ in inside)),
         "tool_penetration_after_max": float(max(a for _, a in inside)),
         "coupling": repr(enricher.coupling), "stamp_kind": enricher.stamp_kind,
         "examples": enricher.n_examples, "stamp": f"{cfg.stamp.resolution}x{cfg.stamp.resolution}",
     }
     log(f"demo: {frames} frames on a {len(render.points)}-vertex render surface: enrich "
-        f"{demo['enrich_ms_median']:.2f} ms/frame (median), coarse solve {demo['coarse_solve_ms_median']:.0f} ms/frame, "
-        f"largest offset {demo['max_offset']:.3g} {cfg.scene.units}")
+        f"{demo['enrich_ms_median']:.2f} ms/frame (median), coarse solve "
+        f"{demo['coarse_solve_ms_median']:.0f} ms/frame, largest offset {demo['max_offset']:.3g} "
+        f"{cfg.scene.units}")
     return demo, {**files, **figs}
 
 
@@ -217,8 +219,8 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
     """Unseen contacts for the report: solved directly with the fine model, predicted by the runtime.
 
     ``demo.heldout`` contacts drawn at random (seed ``demo.heldout_seed``) on the up-facing
-    face (else inside the demo's region, the largest up-facing one), with the first pattern and a load drawn from its
-    range (:mod:`ddenrich.acquisition.heldout`); each fine solve is cached like the
+    face (else inside the demo's region, the largest up-facing one), with the first pattern and a load drawn
+    from its range (:mod:`ddenrich.acquisition.heldout`); each fine solve is cached like the
     acquisition's. Returns (figures, files): per contact the ratio
     rms|s + e - s_fine| / rms|s - s_fine|, the errors, the penetration into the tool before and
     after ``enrich``, and the figure of the first.
@@ -231,7 +233,8 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
     try:  # on the up-facing face, where the demo slides
         contacts = draw_contacts(rec, cfg, {}, top=cfg.demo.heldout, seed=cfg.demo.heldout_seed, patterns=[0])
     except ValueError:  # an object without one: the demo's region
-        contacts = draw_contacts(rec, cfg, {region: cfg.demo.heldout}, seed=cfg.demo.heldout_seed, patterns=[0])
+        contacts = draw_contacts(rec, cfg, {region: cfg.demo.heldout}, seed=cfg.demo.heldout_seed,
+                                 patterns=[0])
     enricher = Enricher.load(db_path)
     coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
     _, tets = mesh_arrays(coarse.mesh)
@@ -246,16 +249,21 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
             log(f"held-out contact {c.index}: the fine solve failed ({fine.summary})")
             continue
         sc = yard.score(fine)
-        native = min(sc[f"native_error_{b}"] for b in NATIVE_RULES)  # the better of the simulator's own contacts
+        # the better of the simulator's own contacts
+        native = min(sc[f"native_error_{b}"] for b in NATIVE_RULES)
         rows.append({"contact": c.index, "point": list(c.point), "load": c.load, "ratio": sc["ratio"],
                      "error": sc["error"], "coarse_error": sc["coarse_error"], "oracle": sc["oracle"],
-                     "native_error": native, "native_ratio": sc["error"] / native if native > 0 else float("nan"),
-                     "penetration_before": sc["penetration_before"], "penetration_after": sc["penetration_after"],
-                     "seconds": time.perf_counter() - t0})
+                     "native_error": native, "native_ratio": sc["error"] / native if native > 0
+                     else float("nan"), "penetration_before": sc["penetration_before"],
+                     "penetration_after": sc["penetration_after"], "seconds": time.perf_counter() - t0})
         log(f"held-out contact {c.index} at {np.round(c.point, 4).tolist()} ({c.kind}, "
             + ", ".join(f"{k} {v:.3g}" for k, v in c.load.items()) + f"): error {sc['error']:.3g} "
-            f"{cfg.scene.units} against {native:.3g} for the simulator's own contact (ratio "
-            f"{rows[-1]['native_ratio']:.2f}) and {sc['coarse_error']:.3g} for the kernel-coupled coarse surface")
+                                                                     f"{cfg.scene.units} against "
+                                                                     f"{native:.3g} for the simulator's own "
+                                                                     "contact (ratio "
+                                                                     f"{rows[-1]['native_ratio']:.2f}) and "
+                                                                     f"{sc['coarse_error']:.3g} for the "
+                                                                     "kernel-coupled coarse surface")
         if cfg.output.figures and not files:
             files["unseen contact"] = str(plot_heldout_cut(
                 cfg.output_dir / "report" / "unseen_contact.png", render, sc, cfg.stamp.radius,
@@ -293,8 +301,9 @@ def _acquisition_table(db_path: Path) -> tuple[dict, list[list]]:
         rel_pen = [e.solver.get("penetration", float("nan")) / e.params["depth"]
                    for e in group if e.status == "ok" and e.params.get("depth")]
         rows.append([task, s.get("status", group[0].status), s.get("dofs", ""), s.get("accepted_steps", ""),
-                     s.get("steps", ""), s.get("newton_iterations", ""), float(s.get("wall_time", float("nan"))),
-                     100 * max(rel_pen) if rel_pen else float("nan")])
+                     s.get("steps", ""), s.get("newton_iterations", ""),
+                     float(s.get("wall_time", float("nan"))), 100 * max(rel_pen) if rel_pen
+                     else float("nan")])
     ok = sum(e.status == "ok" for e in examples)
     totals = {"examples": len(examples), "ok": ok, "failed": len(examples) - ok, "tasks": len(rows),
               "regions": n_regions, "solve_seconds": float(np.nansum([r[6] for r in rows]))}
@@ -303,7 +312,8 @@ def _acquisition_table(db_path: Path) -> tuple[dict, list[list]]:
 
 def _markdown_table(columns, rows) -> str:
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in r) + " |" for r in rows]
+    lines += ["| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in r) + " |"
+              for r in rows]
     return "\n".join(lines)
 
 
@@ -328,18 +338,20 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
     if seg_png.exists():
         lines += [f"![segmentation]({rel(seg_png)})", ""]
     lines += ["## Acquisition", "",
-              f"{a.get('ok', 0)} examples ok, {a.get('failed', 0)} failed, from {a.get('tasks', 0)} fine solves "
-              f"(P{cfg.mesh.degree}, fine size {cfg.mesh.fine_size:g}, solver {cfg.solver.linear}) "
+              f"{a.get('ok', 0)} examples ok, {a.get('failed', 0)} failed, from {a.get('tasks', 0)} fine "
+              f"solves (P{cfg.mesh.degree}, fine size {cfg.mesh.fine_size:g}, solver {cfg.solver.linear}) "
               f"taking {format_seconds(a.get('solve_seconds', 0.0))} in all.", "",
               _markdown_table(["task", "status", "DOFs", "steps", "attempts", "Newton its", "time s",
                                "max penetration % of depth"], a.get("rows", [])), ""]
     lines += ["## Kernel widths (leave-one-out)", ""]
     if f:
         lines += [f"{f.get('examples', '?')} examples, blend `{f.get('blend')}`, metric `{f.get('metric')}`: "
-                  f"sigma_rho = {f.get('sigma_rho', float('nan')):.4g}, sigma_u = {f.get('sigma_u', float('nan')):.4g}, "
+                  f"sigma_rho = {f.get('sigma_rho', float('nan')):.4g}, sigma_u = "
+                  f"{f.get('sigma_u', float('nan')):.4g}, "
                   f"LOO RMS stamp error {f.get('loo_error', float('nan')):.4g} {cfg.scene.units}"
-                  + (f" (sigma_rho at the transfer floor {f['sigma_rho_floor']:.3g}, the median site distance from a "
-                     "region's vertices to its acquisition point)" if f.get("sigma_rho_floor") and f.get("at_grid_edge")
+                  + (f" (sigma_rho at the transfer floor {f['sigma_rho_floor']:.3g}, the median site "
+                     "distance from a region's vertices to its acquisition "
+                     "point)" if f.get("sigma_rho_floor") and f.get("at_grid_edge")
                      else " (minimum on the grid's border)" if f.get("at_grid_edge") else "") + ".", ""]
         if f.get("figure"):
             lines += [f"![LOO error surface]({rel(f['figure'])})", ""]
@@ -349,45 +361,49 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
                   f"{cfg.scene.units} deep; each frame the coarse model under the examples' coupling "
                   f"({d.get('coupling', '?')}) gives u, and "
                   f"`ddenrich.runtime` enriches a {d['render_vertices']}-vertex render surface "
-                  f"({d['render_levels']} subdivisions of the coarse surface) from {d['examples']} examples.", "",
-                  "| figure | value |", "|---|---|",
+                  f"({d['render_levels']} subdivisions of the coarse surface) from {d['examples']} examples.",
+                  "", "| figure | value |", "|---|---|",
                   f"| enrich, median per frame | {d['enrich_ms_median']:.3f} ms |",
                   f"| enrich, slowest frame | {d['enrich_ms_max']:.3f} ms |",
                   f"| bind (once) | {1e3 * d['bind_seconds']:.1f} ms |",
-                  f"| coarse solve per frame (not part of the runtime) | {d['coarse_solve_ms_median']:.0f} ms |",
-                  f"| largest offset | {d['max_offset']:.3g} {cfg.scene.units} (frame {d.get('frame_shown', '?')}, pictured) |",
-                  f"| frames with an offset above 10 % of that | {d.get('frames_enriched', '?')} of {d['frames']} |",
+                  f"| coarse solve per frame (not part of the runtime) | {d['coarse_solve_ms_median']:.0f} "
+                  "ms |",
+                  "| largest offset | "
+                  f"{d['max_offset']:.3g} {cfg.scene.units} (frame {d.get('frame_shown', '?')}, pictured) |",
+                  "| frames with an offset above 10 % of that | "
+                  f"{d.get('frames_enriched', '?')} of {d['frames']} |",
                   f"| offsets finite in every frame | {d['offsets_finite']} |",
                   f"| deepest enriched vertex inside the tool, before / after `enrich(tool=...)` | "
                   f"{d.get('tool_penetration_before_max', float('nan')):.3g} / "
                   f"{d.get('tool_penetration_after_max', float('nan')):.2g} {cfg.scene.units} |", ""]
         if d.get("frames_enriched", d["frames"]) < d["frames"]:
             mu = d.get("frame_deformation_norm") or [float("nan")]
-            lines += [f"In {d['frames'] - d['frames_enriched']} frames the enrichment is below 10 % of the largest: "
-                      f"the blend finds no example close in (site, deformation) there. Along the path the deformation "
-                      f"descriptor's norm ranges from {min(mu):.3g} to {max(mu):.3g}. Per-frame figures are in "
-                      f"`results.json` (demo).", ""]
+            lines += [f"In {d['frames'] - d['frames_enriched']} frames the enrichment is below 10 % of the "
+                      "largest: the blend finds no example close in (site, deformation) there. Along the "
+                      f"path the deformation descriptor's norm ranges from {min(mu):.3g} to {max(mu):.3g}. "
+                      "Per-frame figures are in `results.json` (demo).", ""]
     if result.files.get("enriched frame"):
         lines += [f"![enriched frame]({rel(result.files['enriched frame'])})", ""]
     h = result.heldout
     if h.get("contacts"):
         u = cfg.scene.units
         lines += ["## Unseen contacts", "",
-                  f"Contacts no example saw, drawn at random on the up-facing face (not at vertices, seed "
-                  f"{cfg.demo.heldout_seed}), solved directly with the fine model and predicted through the runtime "
-                  f"(the coarse state from the examples' coupling, `bind`, `enrich` with the tool). Errors are "
-                  f"rms|s - s_fine| over the stamp area. The baseline is what a simulator shows without "
-                  f"ddenrich, its own contact on the same coarse mesh (the better of the swept-node rule and "
-                  f"frictionless contact); the ratio to it is 0 for the fine surface and 1 for no gain. The "
-                  f"yardstick over many contacts and regions is `configs/experiments/heldout.toml`.", "",
+                  "Contacts no example saw, drawn at random on the up-facing face (not at vertices, seed "
+                  f"{cfg.demo.heldout_seed}), solved directly with the fine model and predicted through the "
+                  "runtime (the coarse state from the examples' coupling, `bind`, `enrich` with the tool). "
+                  "Errors are rms|s - s_fine| over the stamp area. The baseline is what a simulator shows "
+                  "without ddenrich, its own contact on the same coarse mesh (the better of the swept-node "
+                  "rule and frictionless contact); the ratio to it is 0 for the fine surface and 1 for no "
+                  "gain. The yardstick over many contacts and regions is "
+                  "`configs/experiments/heldout.toml`.", "",
                   "| contact | load | error | simulator's own contact | ratio to it | kernel coarse error "
                   "| best single example | in the tool before / after enrich |",
                   "|---|---|---|---|---|---|---|---|"]
         for r in h["contacts"]:
             load = ", ".join(f"{k} {v:.3g}" for k, v in r["load"].items())
-            lines.append(f"| {r['contact']} | {load} | {r['error']:.3g} {u} | {r['native_error']:.3g} {u} "
-                         f"| {r['native_ratio']:.2f} | {r['coarse_error']:.3g} {u} "
-                         f"| {r['oracle']:.2f} | {r['penetration_before']:.3g} / {r['penetration_after']:.2g} {u} |")
+            lines.append(f"| {r['contact']} | {load} | {r['error']:.3g} {u} | {r['native_error']:.3g} {u} | "
+                         f"{r['native_ratio']:.2f} | {r['coarse_error']:.3g} {u} | {r['oracle']:.2f} | "
+                         f"{r['penetration_before']:.3g} / {r['penetration_after']:.2g} {u} |")
         lines.append("")
         if result.files.get("unseen contact"):
             lines += [f"![unseen contact]({rel(result.files['unseen contact'])})", ""]
@@ -398,7 +414,8 @@ def write_report(cfg: SceneConfig, result: JobResult) -> Path:
     (out / "README.md").write_text("\n".join(lines))
     payload = {"scene": cfg.scene.name, "config": str(cfg.source), "database": str(cfg.database_path),
                "stages_seconds": result.stages, "acquisition": {k: v for k, v in a.items() if k != "rows"},
-               "tasks": a.get("rows", []), "fit": f, "demo": d, "heldout": result.heldout, "files": result.files}
+               "tasks": a.get("rows", []), "fit": f, "demo": d, "heldout": result.heldout,
+               "files": result.files}
     tmp = out / "results.json.tmp"
     tmp.write_text(json.dumps(payload, indent=2, default=str))
     tmp.replace(out / "results.json")

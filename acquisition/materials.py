@@ -199,6 +199,7 @@ def material_regions(object_cfg, physical_groups: dict | None, *, model: str | N
             )
         regions.append((pick(layer.material), volumes[layer.name]))
     if "core" not in volumes:
-        raise ValueError(f"object.material: expected a physical volume group 'core' in the layered mesh, got {sorted(volumes)}")
+        raise ValueError("object.material: expected a physical volume group 'core' in the layered mesh, got "
+                         f"{sorted(volumes)}")
     regions.append((pick(object_cfg.material), volumes["core"]))
     return regions

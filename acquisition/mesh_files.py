@@ -50,7 +50,8 @@ MESHER_VERSION = 1
 FREE_TAG, SUPPORT_TAG = 1, 2
 
 #: Mesh-file formats read by meshio, by extension (gmsh's .msh is read by gmsh itself).
-MESHIO_EXTENSIONS = (".vtu", ".vtk", ".xdmf", ".xmf", ".mesh", ".med", ".inp", ".off", ".ply", ".stl", ".obj", ".h5m", ".bdf", ".nas", ".f3grid", ".su2", ".dat", ".tet", ".node", ".ele")
+MESHIO_EXTENSIONS = (".vtu", ".vtk", ".xdmf", ".xmf", ".mesh", ".med", ".inp", ".off", ".ply", ".stl", ".obj",
+                     ".h5m", ".bdf", ".nas", ".f3grid", ".su2", ".dat", ".tet", ".node", ".ele")
 
 
 class MeshError(ValueError):
@@ -167,7 +168,8 @@ def check_volume_mesh(nodes, tets, *, name: str, min_quality: float = 0.0, quali
     if tets.ndim != 2 or tets.shape[1] != 4 or len(tets) == 0:
         raise MeshError(f"{name}: not a volume mesh (no tetrahedra)")
     if not np.all(np.isfinite(nodes)):
-        raise MeshError(f"{name}: {int(np.sum(~np.isfinite(nodes).all(axis=1)))} node(s) have NaN or infinite coordinates")
+        raise MeshError(f"{name}: {int(np.sum(~np.isfinite(nodes).all(axis=1)))} node(s) have NaN or "
+                        "infinite coordinates")
     vol = _signed_volumes(nodes, tets)
     edges = nodes[tets[:, [1, 2, 3, 2, 3, 3]]] - nodes[tets[:, [0, 0, 0, 1, 1, 2]]]
     scale = float(np.mean(np.linalg.norm(edges, axis=2))) ** 3 / (6.0 * math.sqrt(2.0))
@@ -195,7 +197,8 @@ def check_volume_mesh(nodes, tets, *, name: str, min_quality: float = 0.0, quali
     faces, counts = _faces(tets)
     if counts.max() > 2:
         n = int(np.sum(counts > 2))
-        raise MeshError(f"{name}: non-manifold: {n} face(s) are shared by more than two cells (e.g. vertices {faces[np.argmax(counts)].tolist()})")
+        raise MeshError(f"{name}: non-manifold: {n} face(s) are shared by more than two cells (e.g. vertices "
+                        f"{faces[np.argmax(counts)].tolist()})")
     bnd = faces[counts == 1]
     e = np.sort(np.concatenate([bnd[:, [0, 1]], bnd[:, [1, 2]], bnd[:, [0, 2]]]), axis=1)
     ue, ec = np.unique(e, axis=0, return_counts=True)
@@ -232,7 +235,8 @@ def _check_file(path: Path) -> None:
         raise MeshError(f"mesh file {str(path)!r} is empty (0 bytes)")
     ext = path.suffix.lower()
     if ext != ".msh" and ext not in MESHIO_EXTENSIONS:
-        raise MeshError(f"mesh file {str(path)!r}: unknown format {ext!r}; valid: .msh, {', '.join(MESHIO_EXTENSIONS)}")
+        raise MeshError(f"mesh file {str(path)!r}: unknown format {ext!r}; valid: .msh, "
+                        f"{', '.join(MESHIO_EXTENSIONS)}")
 
 
 def _read_msh(path: Path, verbose: bool) -> _RawMesh:
@@ -252,7 +256,8 @@ def _read_msh(path: Path, verbose: bool) -> _RawMesh:
         other = types - {4}
         if other:
             names = sorted(gmsh.model.mesh.getElementProperties(t)[0] for t in other)
-            raise MeshError(f"mesh file {str(path)!r}: expected linear tetrahedra, got {', '.join(names)} cells")
+            raise MeshError(f"mesh file {str(path)!r}: expected linear tetrahedra, got {', '.join(names)} "
+                            "cells")
         if 4 not in types:
             n2 = sum(len(t) for t in gmsh.model.mesh.getElements(2)[1])
             raise MeshError(f"mesh file {str(path)!r}: not a volume mesh (no tetrahedra; {n2} surface cells)")
@@ -276,7 +281,8 @@ def _read_msh(path: Path, verbose: bool) -> _RawMesh:
             _, etags, _ = gmsh.model.mesh.getElements(3)
             total = sum(len(t) for t in etags)
             if len(tets) != total or len(np.unique(np.sort(tets, axis=1), axis=0)) != len(tets):
-                raise MeshError(f"mesh file {str(path)!r}: every cell must be in exactly one physical volume; {len(tets)} of {total} cell entries are")
+                raise MeshError(f"mesh file {str(path)!r}: every cell must be in exactly one physical "
+                                f"volume; {len(tets)} of {total} cell entries are")
         else:
             tets = elements(3, 4, [t for _, t in gmsh.model.getEntities(3)])
             cg, names = np.ones(len(tets), dtype=np.int64), {1: "core"}
@@ -341,7 +347,8 @@ def _read_meshio(path: Path) -> _RawMesh:
                     if key in converted:
                         names[int(t)] = set_names[t - 1] if t - 1 < len(set_names) else f"{key}{t - 1}"
                     else:
-                        names[int(t)] = inv.get(int(t), f"{'volume' if kind == 'tetra' else 'surface'}{int(t)}")
+                        names[int(t)] = inv.get(int(t),
+                                                f"{'volume' if kind == 'tetra' else 'surface'}{int(t)}")
         data = [np.asarray(m.cells[i].data, dtype=np.int64) for i in blocks]
         width = 4 if kind == "tetra" else 3
         cells = np.concatenate(data) if data else np.empty((0, width), dtype=np.int64)
@@ -372,7 +379,8 @@ def _read_raw(path: Path, scale: float, verbose: bool) -> _RawMesh:
         new = np.full(len(raw.nodes), -1, dtype=np.int64)
         new[used] = np.arange(len(used))
         ok = np.all(new[raw.triangles] >= 0, axis=1) if len(raw.triangles) else np.zeros(0, bool)
-        raw = dataclasses.replace(raw, nodes=raw.nodes[used], tets=new[raw.tets], triangles=new[raw.triangles[ok]], tri_group=raw.tri_group[ok])
+        raw = dataclasses.replace(raw, nodes=raw.nodes[used], tets=new[raw.tets],
+                                  triangles=new[raw.triangles[ok]], tri_group=raw.tri_group[ok])
     if scale != 1.0:
         raw.nodes = raw.nodes * scale
     return raw
@@ -391,12 +399,14 @@ def _support_faces(raw: _RawMesh, bnd: np.ndarray, support: str, name: str) -> n
         tol = 1e-6 * extent
         mask = np.all(np.abs(z[bnd] - z.min()) <= tol, axis=1)
         if not mask.any():
-            raise MeshError(f"{name}: support = 'bottom' but no boundary face lies on the lowest plane z = {z.min():g}")
+            raise MeshError(f"{name}: support = 'bottom' but no boundary face lies on the lowest plane z = "
+                            f"{z.min():g}")
         return mask
     wanted = [k for k, v in raw.tri_names.items() if v == support]
     if not wanted:
         valid = ", ".join(repr(v) for v in raw.tri_names.values()) or "none in the file"
-        raise MeshError(f"{name}: object.support = {support!r} is not a physical surface group; valid: 'bottom', 'none', {valid}")
+        raise MeshError(f"{name}: object.support = {support!r} is not a physical surface group; valid: "
+                        f"'bottom', 'none', {valid}")
     tagged = {tuple(t) for t in np.sort(raw.triangles[raw.tri_group == wanted[0]], axis=1).tolist()}
     mask = np.array([tuple(t) in tagged for t in bnd.tolist()], dtype=bool)
     if not mask.any():
@@ -450,7 +460,8 @@ def _model_to_meshdata(gmsh, comm):
     return dolfinx.io.gmsh.model_to_mesh(gmsh.model if gmsh is not None else None, comm, 0, gdim=3)
 
 
-def load_mesh(path, comm=None, *, support: str = "bottom", scale: float = 1.0, min_quality: float = 0.0, verbose: bool = False):
+def load_mesh(path, comm=None, *, support: str = "bottom", scale: float = 1.0, min_quality: float = 0.0,
+              verbose: bool = False):
     """Read a tetrahedral volume mesh into DOLFINx.
 
     A ``.msh`` file is read by gmsh; any other format by meshio. A file written by this
@@ -553,7 +564,8 @@ def add_mesh_file_to_model(params, *, support: str = "bottom", source=None) -> S
     bnd = _boundary_triangles(raw.tets)
     mask = _support_faces(raw, bnd, support, name)
     volumes, boundary = _raw_to_model(gmsh, raw, mask, bnd)
-    return ShapeGeometry(volumes=volumes, boundary=boundary, notes={"meshed": True, "name": name, "raw": raw, "support": bnd[mask]})
+    return ShapeGeometry(volumes=volumes, boundary=boundary, notes={"meshed": True, "name": name, "raw": raw,
+                                                                    "support": bnd[mask]})
 
 
 def _sidecar(path: Path) -> Path:

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["CELLS_PER_CUBE", "MAX_CELLS", "fine_radius", "far_size", "grading", "uniform_cells", "graded_cells"]
+__all__ = ["CELLS_PER_CUBE", "MAX_CELLS", "fine_radius", "far_size", "grading", "uniform_cells",
+           "graded_cells"]
 
 #: Tetrahedra per volume size^3 of a mesh of element size ``size`` (gmsh HXT, measured).
 CELLS_PER_CUBE = 6.0
@@ -54,7 +55,8 @@ def fine_radius(cfg) -> float:
 
 
 def far_size(cfg) -> float:
-    """Element size of a generated fine mesh beyond its graded zone (``mesh.far_size``, default coarse_size)."""
+    """Element size of a generated fine mesh beyond its graded zone (``mesh.far_size``, default
+    coarse_size)."""
     return float(cfg.mesh.far_size) if cfg.mesh.far_size is not None else float(cfg.mesh.coarse_size)
 
 

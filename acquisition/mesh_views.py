@@ -31,7 +31,8 @@ class MeshStats:
     h_min, h_max : float
         Shortest and longest cell diameter (scene length unit).
     min_quality : float or None
-        Smallest gmsh quality "minSICN" (signed inverse condition number: 1 regular, 0 flat, < 0 inverted) of the cells, when known.
+        Smallest gmsh quality "minSICN" (signed inverse condition number: 1 regular, 0 flat, < 0 inverted) of
+        the cells, when known.
     seconds : float or None
         Wall time gmsh took to generate the mesh (when it was generated, not reused).
     """
@@ -93,7 +94,8 @@ def mesh_arrays(msh, *, root: int = 0, all_ranks: bool = False):
     comm = msh.comm
     top, geom = msh.topology, msh.geometry
     if top.dim != 3 or top.cell_type != dolfinx.mesh.CellType.tetrahedron:
-        raise MeshError(f"mesh_arrays: expected a tetrahedral mesh, got {top.cell_type.name} cells of dimension {top.dim}")
+        raise MeshError(f"mesh_arrays: expected a tetrahedral mesh, got {top.cell_type.name} cells of "
+                        f"dimension {top.dim}")
     n_cells = top.index_map(3).size_local
     n_nodes = geom.index_map().size_local
     dofmap = geom.dofmaps[0][:n_cells, :4]

@@ -64,8 +64,8 @@ from .mesh_files import (
     _model_to_meshdata,
     _on_root,
     _qualities,
-    _RawMesh,
     _raw_to_model,
+    _RawMesh,
     _sidecar,
     _signed_volumes,
     _write_model,
@@ -205,9 +205,11 @@ def _tag_groups(gmsh, cfg, geo: ShapeGeometry, name: str) -> None:
         tol = 1e-3 * (zmax - zmin)  # OCC bounding boxes are padded by ~1e-7 (absolute)
         sup = [s for s, b in boxes.items() if b[5] - b[2] <= tol and abs(b[2] - zmin) <= tol]
         if not sup:
-            raise MeshError(f"{name}: support = 'bottom' but the shape has no flat face at its lowest z = {zmin:g}")
+            raise MeshError(f"{name}: support = 'bottom' but the shape has no flat face at its lowest z = "
+                            f"{zmin:g}")
     else:
-        raise MeshError(f"{name}: object.support = {support!r}: a generated shape supports 'bottom' or 'none' (named groups are for user meshes)")
+        raise MeshError(f"{name}: object.support = {support!r}: a generated shape supports 'bottom' or "
+                        "'none' (named groups are for user meshes)")
     gmsh.model.addPhysicalGroup(2, [s for s in geo.boundary if s not in sup], tag=FREE_TAG, name="free")
     if sup:
         gmsh.model.addPhysicalGroup(2, sup, tag=SUPPORT_TAG, name="support")
@@ -257,7 +259,8 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
         opt("Mesh.MeshSizeFromCurvature", 0)
         opt("Mesh.MeshSizeExtendFromBoundary", 0)
         opt("Mesh.Algorithm", 6)
-        opt("Mesh.Algorithm3D", 10)  # HXT: far fewer slivers than Delaunay (min SICN 0.25 vs 0.007 on the pillow)
+        # HXT: far fewer slivers than Delaunay (min SICN 0.25 vs 0.007 on the pillow)
+        opt("Mesh.Algorithm3D", 10)
         opt("Mesh.Optimize", 1)
         opt("Mesh.ElementOrder", 1)
         if kind == "coarse":
@@ -269,8 +272,8 @@ def _generate(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
             dist = _distance_to_boundary(gmsh, geo, p)
             if dist > 0.25 * m.coarse_size:
                 raise MeshError(
-                    f"{name}: acquisition point {p.tolist()} is {dist:.4g} from the surface; "
-                    f"expected a point on the surface (within a quarter of mesh.coarse_size = {m.coarse_size:g})"
+                    f"{name}: acquisition point {p.tolist()} is {dist:.4g} from the surface; expected a "
+                    f"point on the surface (within a quarter of mesh.coarse_size = {m.coarse_size:g})"
                 )
             radius = fine_radius(cfg)
             grade = grading(cfg)
@@ -323,11 +326,13 @@ def _build(cfg, kind: str, point, path: Path, comm, verbose: bool, force: bool) 
 
     meta, reused = _on_root(comm, make)
     keep = kind != "coarse" and cfg.solver.reuse_problem
-    if keep and reused and _KEPT_MESH and _KEPT_MESH[0][0] == (str(path), meta.get("hash")) and _KEPT_MESH[0][1] is comm:
+    if (keep and reused and _KEPT_MESH and _KEPT_MESH[0][0] == (str(path), meta.get("hash"))
+        and _KEPT_MESH[0][1] is comm):
         return dataclasses.replace(_KEPT_MESH[0][2], reused=True)
     data = load_mesh(path, comm, verbose=verbose)
     stats = mesh_stats(data.mesh, min_quality=meta.get("min_quality"), seconds=meta.get("seconds"))
-    out = SceneMesh(path=path, data=data, stats=stats, kind=kind, point=None if point is None else tuple(map(float, point)), reused=reused)
+    out = SceneMesh(path=path, data=data, stats=stats, kind=kind,
+                    point=None if point is None else tuple(map(float, point)), reused=reused)
     _KEPT_MESH.clear()
     if keep:
         _KEPT_MESH.append(((str(path), meta.get("hash")), comm, out))
@@ -359,7 +364,6 @@ def _user_mesh(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
     the graded target size at its distance from p; the surface stays the file's faceted
     surface and the material and surface groups carry over to the children.
     """
-    params = cfg.object.params
     t0 = time.perf_counter()
     with _gmsh_model("user", verbose) as gmsh:
         geo = _build_geometry(gmsh, cfg)
@@ -368,7 +372,8 @@ def _user_mesh(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
         check_volume_mesh(raw.nodes, raw.tets, name=name, min_quality=cfg.mesh.min_quality, qualities=q)
         if kind == "coarse":
             _write_model(gmsh, path)
-            return {"seconds": time.perf_counter() - t0, "min_quality": float(q.min()), "cells": int(len(raw.tets)),
+            return {"seconds": time.perf_counter() - t0, "min_quality": float(q.min()),
+                    "cells": int(len(raw.tets)),
                     "mesh_volume": float(_signed_volumes(raw.nodes, raw.tets).sum()), "exact_volume": None}
         data = _model_to_meshdata(gmsh, MPI.COMM_SELF)
     msh, ct, ft = data.mesh, data.cell_tags, data.facet_tags
@@ -377,8 +382,8 @@ def _user_mesh(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
         dist = _distance_to_triangles(p, raw.nodes, _boundary_triangles(raw.tets))
         if dist > 0.25 * cfg.mesh.coarse_size:
             raise MeshError(
-                f"{name}: acquisition point {p.tolist()} is {dist:.4g} from the surface; "
-                f"expected a point on the surface (within a quarter of mesh.coarse_size = {cfg.mesh.coarse_size:g})"
+                f"{name}: acquisition point {p.tolist()} is {dist:.4g} from the surface; expected a point on "
+                f"the surface (within a quarter of mesh.coarse_size = {cfg.mesh.coarse_size:g})"
             )
     target = _target_size(cfg, kind, point)
     for _ in range(16):
@@ -386,7 +391,8 @@ def _user_mesh(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
         cells = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
         x = msh.geometry.x[msh.geometry.dofmaps[0][cells]]
         h = np.linalg.norm(x[:, [1, 2, 3, 2, 3, 3]] - x[:, [0, 0, 0, 1, 1, 2]], axis=2).mean(axis=1)
-        d = np.zeros(len(cells)) if point is None else np.maximum(np.linalg.norm(x.mean(axis=1) - p, axis=1) - h, 0.0)
+        d = (np.zeros(len(cells)) if point is None else np.maximum(np.linalg.norm(x.mean(axis=1) - p,
+                                                                                  axis=1) - h, 0.0))
         size = target(d)
         # mean edge length against the target; a split halves it, so 1.4 lands near 0.7-1.0
         marked = cells[(h > 1.4 * size) & (size < cfg.mesh.coarse_size)]
@@ -415,11 +421,13 @@ def _user_mesh(cfg, kind: str, point, path: Path, verbose: bool) -> dict:
     bnd = _boundary_triangles(tets)
     sup_set = {tuple(t) for t in sup.tolist()}
     mask = np.array([tuple(t) in sup_set for t in bnd.tolist()], dtype=bool)
-    refined = _RawMesh(nodes, tets, cell_group, dict(raw.cell_names), np.empty((0, 3), np.int64), np.empty(0, np.int64), {})
+    refined = _RawMesh(nodes, tets, cell_group, dict(raw.cell_names), np.empty((0, 3), np.int64),
+                       np.empty(0, np.int64), {})
     with _gmsh_model("refined", verbose) as gmsh:
         _raw_to_model(gmsh, refined, mask, bnd)
         _, _, q = _qualities(gmsh)
-        check_volume_mesh(nodes, tets, name=f"{name}, {kind} mesh", min_quality=cfg.mesh.min_quality, qualities=q)
+        check_volume_mesh(nodes, tets, name=f"{name}, {kind} mesh", min_quality=cfg.mesh.min_quality,
+                          qualities=q)
         _write_model(gmsh, path)
     return {"seconds": time.perf_counter() - t0, "min_quality": float(q.min()), "cells": int(len(tets)),
             "mesh_volume": float(_signed_volumes(nodes, tets).sum()), "exact_volume": None}
@@ -429,7 +437,8 @@ def _mesh_dir(cfg, out_dir) -> Path:
     return Path(out_dir) if out_dir is not None else cfg.output_dir / "meshes"
 
 
-def build_coarse_mesh(cfg, out_dir=None, comm=None, *, verbose: bool = False, force: bool = False) -> SceneMesh:
+def build_coarse_mesh(cfg, out_dir=None, comm=None, *, verbose: bool = False,
+                      force: bool = False) -> SceneMesh:
     """The scene's coarse mesh (uniform ``mesh.coarse_size``), generated or reused.
 
     Parameters
@@ -454,7 +463,8 @@ def build_coarse_mesh(cfg, out_dir=None, comm=None, *, verbose: bool = False, fo
     return _build(cfg, "coarse", None, _mesh_dir(cfg, out_dir) / "coarse.msh", comm, verbose, force)
 
 
-def build_fine_mesh(cfg, point, out_dir=None, comm=None, *, tag: str | None = None, verbose: bool = False, force: bool = False) -> SceneMesh:
+def build_fine_mesh(cfg, point, out_dir=None, comm=None, *, tag: str | None = None, verbose: bool = False,
+                    force: bool = False) -> SceneMesh:
     """The fine mesh for the acquisition point p, graded by gmsh size fields.
 
     Element size ``mesh.fine_size`` within :func:`fine_radius` R of p, growing linearly
@@ -483,6 +493,7 @@ def build_fine_mesh(cfg, point, out_dir=None, comm=None, *, tag: str | None = No
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise MeshError(f"point: expected 3 finite coordinates, got {np.asarray(point).tolist()}")
     if cfg.mesh.uniform_fine:
-        return _build(cfg, "uniform-fine", None, _mesh_dir(cfg, out_dir) / "fine-uniform.msh", comm, verbose, force)
+        return _build(cfg, "uniform-fine", None, _mesh_dir(cfg, out_dir) / "fine-uniform.msh", comm, verbose,
+                      force)
     name = f"fine-{tag or point_tag(p)}.msh"
     return _build(cfg, "fine", p, _mesh_dir(cfg, out_dir) / name, comm, verbose, force)

@@ -42,7 +42,8 @@ class ContactInfo:
     ``penetration`` (largest remaining depth inside the sphere, length), ``converged``."""
 
     def __init__(self, iterations: int, active: int, penetration: float, converged: bool):
-        self.iterations, self.active, self.penetration, self.converged = iterations, active, penetration, converged
+        self.iterations, self.active = iterations, active
+        self.penetration, self.converged = penetration, converged
 
     def __repr__(self) -> str:
         return (f"ContactInfo(iterations={self.iterations}, active={self.active}, "
@@ -100,7 +101,8 @@ def sphere_contact(model, centre, radius: float, *, tied: dict | None = None, to
         dist = np.sqrt(np.einsum("ij,ij->i", r, r))
         off = np.abs(dist - radius)  # the linearised gap's error
         turn = np.abs(r / np.maximum(dist, 1e-300)[:, None] - n)  # the normal's change (the slide)
-        if np.array_equal(new, active) and (off.size == 0 or (off.max() <= tol * radius and turn.max() <= tol)):
+        if (np.array_equal(new, active) and (off.size == 0 or (off.max() <= tol * radius
+                                                               and turn.max() <= tol))):
             converged = True
             break
         active = new

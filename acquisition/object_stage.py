@@ -20,12 +20,12 @@ from ddenrich.descriptors import boundary_surface, mesh_quadrature
 from ._fenics import dolfinx
 from ._rows import nearest_rows
 from .config import SceneConfig, scene_hash
-from .meshing import build_coarse_mesh
 from .mesh_files import SUPPORT_TAG
 from .mesh_views import mesh_arrays
+from .meshing import build_coarse_mesh
 from .progress import format_seconds
-from .sites import segment_sites
 from .segmentation_output import plot_segmentation, write_segmentation_vtu
+from .sites import segment_sites
 
 __all__ = ["OBJECT_INPUTS", "ObjectInfo", "prepare_object"]
 
@@ -127,7 +127,8 @@ def prepare_object(cfg: SceneConfig, db: ExampleDatabase | None, comm, *, log=pr
     t0 = time.perf_counter()
     points, volumes, density = mesh_quadrature(nodes, tets, rule=rule, cell_density=density_cells)
     surf = boundary_surface(nodes, tets)
-    on_support = np.isin(inputs[surf.vertices], support) if support is not None else np.zeros(len(surf.vertices), bool)
+    on_support = (np.isin(inputs[surf.vertices], support) if support is not None
+                  else np.zeros(len(surf.vertices), bool))
     allowed = ~on_support
     if cfg.sites.restrict.group is not None:
         raise ValueError(f"sites.restrict.group: the generated shapes have no surface group "

@@ -33,23 +33,32 @@ TOOLS = Registry("tool shape")
 
 @dataclass(frozen=True, kw_only=True)
 class PressParams:
-    depths: tuple[float, ...] = option(doc="indentation depths along the inward normal; one example at each", unit="length", check=both(non_empty, positive, increasing))
+    depths: tuple[float, ...] = option(doc="indentation depths along the inward normal; one example at each",
+                                       unit="length", check=both(non_empty, positive, increasing))
 
 
 @dataclass(frozen=True, kw_only=True)
 class ShearParams:
     depth: float = option(doc="indentation depth before the drag", unit="length", check=positive)
-    drags: tuple[float, ...] = option(doc="tangential drag distances; one example at each", unit="length", check=both(non_empty, positive, increasing))
-    directions: int = option(4, doc="number of drag directions, evenly spaced in the tangent plane from the frame's b_x", check=in_range(1, 64))
-    friction: Literal["tied", "coulomb"] = option("tied", doc="tied: the contact patch sticks to the tool; coulomb: regularised Coulomb slip")
-    mu: float = option(0.5, doc="Coulomb friction coefficient (friction = 'coulomb')", check=in_range(0.0, 10.0))
-    slip: float = option(0.05, doc="regularisation slip length of the Coulomb law, as a fraction of mesh.fine_size (the tangential traction is mu p_N w/sqrt(|w|^2 + eps^2))", check=in_range(1e-6, 10.0))
+    drags: tuple[float, ...] = option(doc="tangential drag distances; one example at each", unit="length",
+                                      check=both(non_empty, positive, increasing))
+    directions: int = option(4, doc="number of drag directions, evenly spaced in the tangent plane from the "
+                                    "frame's b_x", check=in_range(1, 64))
+    friction: Literal["tied", "coulomb"] = option("tied", doc="tied: the contact patch sticks to the tool; "
+                                                              "coulomb: regularised Coulomb slip")
+    mu: float = option(0.5, doc="Coulomb friction coefficient (friction = 'coulomb')",
+                       check=in_range(0.0, 10.0))
+    slip: float = option(0.05, doc="regularisation slip length of the Coulomb law, as a fraction of "
+                                   "mesh.fine_size (the tangential traction is mu p_N w/sqrt(|w|^2 + "
+                                   "eps^2))", check=in_range(1e-6, 10.0))
 
 
 @dataclass(frozen=True, kw_only=True)
 class ProbeParams:
-    tip_radius: float = option(doc="radius of the probe's spherical tip (replaces tool.radius)", unit="length", check=positive)
-    depths: tuple[float, ...] = option(doc="indentation depths; one example at each", unit="length", check=both(non_empty, positive, increasing))
+    tip_radius: float = option(doc="radius of the probe's spherical tip (replaces tool.radius)",
+                               unit="length", check=positive)
+    depths: tuple[float, ...] = option(doc="indentation depths; one example at each", unit="length",
+                                       check=both(non_empty, positive, increasing))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -211,7 +220,8 @@ def shear_path(params: ShearParams, *, point, normal, radius: float, axis=None, 
 
 
 @PATTERNS.register("probe", ProbeParams)
-def probe_path(params: ProbeParams, *, point, normal, radius: float | None = None, axis=None, **kw) -> LoadPath:
+def probe_path(params: ProbeParams, *, point, normal, radius: float | None = None, axis=None,
+               **kw) -> LoadPath:
     """A small tip (radius ``tip_radius``, replacing the tool's) pressed to each depth."""
     p = np.asarray(point, dtype=float)
     n = _unit(normal, "normal")

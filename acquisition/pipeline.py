@@ -37,16 +37,15 @@ from ddenrich.runtime import CoarseSurface
 from ._fenics import MPI
 from ._moved import moved
 from ._schema import ConfigError
-from .config import SceneConfig, object_size_errors
 from .coarse import CoarseModel
-from .mesh_files import _boundary_triangles, _gmsh_model, _signed_volumes
-from .meshing import _build_geometry, build_coarse_mesh, build_fine_mesh
-from .mesh_files import MeshError, load_mesh
+from .config import SceneConfig, object_size_errors
+from .mesh_files import MeshError, _boundary_triangles, _gmsh_model, _signed_volumes, load_mesh
 from .mesh_views import mesh_arrays
-from .patterns import tangent_frame
+from .meshing import _build_geometry, build_coarse_mesh, build_fine_mesh
 from .object_stage import prepare_object
-from .task import Task, example_keys, run_task
+from .patterns import tangent_frame
 from .progress import GracefulInterrupt, Progress, format_seconds
+from .task import Task, example_keys, run_task
 
 __all__ = [
     "AcquireSummary",
@@ -68,9 +67,9 @@ EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "c
 #: [solver] keys that change how hard the solver tries, not what a converged solve is:
 #: changing them keeps the examples (so a rerun with --retry-failed can use them).
 SOLVER_ROBUSTNESS_KEYS = ("linear", "line_search", "max_newton", "initial_step", "min_step",
-                          "max_step", "grow", "easy_iterations", "lag_jacobian", "reuse_problem", "warm_start",
-                          "factorization", "matrix", "divergence", "low_rank", "refresh_iterations", "krylov_rtol",
-                          "inexact", "preconditioner")
+                          "max_step", "grow", "easy_iterations", "lag_jacobian", "reuse_problem",
+                          "warm_start", "factorization", "matrix", "divergence", "low_rank",
+                          "refresh_iterations", "krylov_rtol", "inexact", "preconditioner")
 
 _TAG_RESULT, _TAG_DONE = 11, 12
 #: Seconds after a second Ctrl-C before acquire exits hard (status 130) if the interrupt has
@@ -139,14 +138,16 @@ def check_inputs(cfg: SceneConfig) -> float | None:
 
     params = cfg.object.params
     try:
-        data = load_mesh(cfg.resolve(params.path), MPI.COMM_SELF, support=cfg.object.support, scale=params.scale,
-                         min_quality=cfg.mesh.min_quality)
+        data = load_mesh(cfg.resolve(params.path), MPI.COMM_SELF, support=cfg.object.support,
+                         scale=params.scale, min_quality=cfg.mesh.min_quality)
     except (FileNotFoundError, MeshError) as err:
-        raise ConfigError("object.path", f"expected a readable, valid volume mesh file, got {params.path!r}: {err}",
+        raise ConfigError("object.path",
+                          f"expected a readable, valid volume mesh file, got {params.path!r}: {err}",
                           source) from None
     nodes, tets = mesh_arrays(data.mesh)
     volume = float(np.abs(_signed_volumes(nodes, tets)).sum())
-    for key, message in object_size_errors(cfg, nodes.min(axis=0).tolist(), nodes.max(axis=0).tolist(), volume):
+    for key, message in object_size_errors(cfg, nodes.min(axis=0).tolist(), nodes.max(axis=0).tolist(),
+                                           volume):
         raise ConfigError(key, message, source)
     error = _box_surface_error(cfg, nodes[np.unique(_boundary_triangles(tets))])
     if error:
@@ -262,7 +263,8 @@ def plan_tasks(cfg: SceneConfig, record: ObjectRecord) -> list[Task]:
     return tasks
 
 
-def phase_points(cfg: SceneConfig, record: ObjectRecord, vertex: int, surface: CoarseSurface | None = None) -> list[tuple]:
+def phase_points(cfg: SceneConfig, record: ObjectRecord, vertex: int,
+                 surface: CoarseSurface | None = None) -> list[tuple]:
     """The contacts acquired for one acquisition point: ``(point, normal, axis)`` of the
     vertex itself, then of each ``sites.offsets`` entry (a, b). ``surface``: the record's
     coarse surface, when the caller has built it.
@@ -394,7 +396,8 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
     rank0 = world.rank == 0
     say = log if rank0 else (lambda *a, **k: None)
     if ranks_per_example < 1 or ranks_per_example > world.size:
-        raise ValueError(f"--ranks-per-example: expected 1..{world.size} (the number of ranks), got {ranks_per_example}")
+        raise ValueError(f"--ranks-per-example: expected 1..{world.size} (the number of ranks), got "
+                         f"{ranks_per_example}")
     sh = parse_shard(shard)
     t0 = time.perf_counter()
     db_path = Path(database) if database is not None else shard_database_path(cfg, sh)
@@ -476,7 +479,8 @@ def acquire(cfg: SceneConfig, *, comm=None, ranks_per_example: int = 1, shard=No
                 else:
                     commit(*msg)
 
-        others = {r for r in range(world.size) if r != 0 and r % ranks_per_example == 0 and r // ranks_per_example < n_groups}
+        others = {r for r in range(world.size) if r != 0 and r % ranks_per_example == 0
+                  and r // ranks_per_example < n_groups}
         # results go to rank 0 without waiting for it (a blocking send of a large message
         # waits until rank 0, busy with its own task, posts the receive)
         sends = []
@@ -544,5 +548,5 @@ def _build_fine_meshes(cfg: SceneConfig, tasks: list[Task], log) -> None:
         m = build_fine_mesh(cfg, np.array(t.point), comm=MPI.COMM_SELF)
         if not m.reused:
             dofs = m.stats.p1_dofs if cfg.mesh.degree == 1 else m.stats.p2_dofs
-            log(f"fine mesh for {t.label.split('/')[0]}: {m.stats.cells} cells, {dofs} P{cfg.mesh.degree} DOFs "
-                f"({format_seconds(m.stats.seconds or 0.0)})")
+            log(f"fine mesh for {t.label.split('/')[0]}: {m.stats.cells} cells, {dofs} P{cfg.mesh.degree} "
+                f"DOFs ({format_seconds(m.stats.seconds or 0.0)})")

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RenderSurface", "subdivide_surface", "subdivision_levels", "write_surface_series", "plot_enriched_frame", "plot_heldout_cut"]
+__all__ = ["RenderSurface", "subdivide_surface", "subdivision_levels", "write_surface_series",
+           "plot_enriched_frame", "plot_heldout_cut"]
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,8 @@ class RenderSurface:
 
 
 def subdivision_levels(points, triangles, cell: float, *, most: int = 3) -> int:
-    """Midpoint subdivisions that bring the median edge of a surface to at most ``cell``: ceil(log2(edge / cell)), 0..most."""
+    """Midpoint subdivisions that bring the median edge of a surface to at most ``cell``: ceil(log2(edge /
+    cell)), 0..most."""
     P = np.asarray(points)
     T = np.asarray(triangles)
     edge = float(np.median(np.linalg.norm(P[T[:, 0]] - P[T[:, 1]], axis=1))) if len(T) else 0.0
@@ -121,7 +123,8 @@ def write_surface_series(path: Path, points, triangles, frames: list[dict]) -> P
     for i, frame in enumerate(frames):
         data = {k: np.asarray(v) for k, v in frame.items() if k != "positions"}
         name = folder / f"frame{i:04d}.vtu"
-        meshio.write(str(name), meshio.Mesh(np.asarray(frame["positions"]), [("triangle", np.asarray(triangles))],
+        meshio.write(str(name), meshio.Mesh(np.asarray(frame["positions"]), [("triangle",
+                                                                              np.asarray(triangles))],
                                              point_data=data))
         entries.append(f'    <DataSet timestep="{i}" file="{folder.name}/{name.name}"/>')
     path.write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n'
@@ -185,7 +188,8 @@ def plot_enriched_frame(path: Path, rest, coarse, enriched, triangles, contact, 
     return path
 
 
-def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: str = "", dpi: int = 110) -> Path:
+def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: str = "",
+                     dpi: int = 110) -> Path:
     """A cut through a held-out contact along b_x (coarse, enriched, fine) and top views of each.
 
     ``score``: what :meth:`~ddenrich.acquisition.heldout.Yardstick.score` returns (the
@@ -202,8 +206,8 @@ def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: s
     X = render.points
     local = (X - p) @ B
     if area.any() and float(np.abs(local[area][:, :2]).max()) > 1.01 * radius:
-        raise ValueError(f"score['contact_point'] = {p.tolist()}: the stamp area does not lie within the stamp "
-                         f"radius {radius:g} of it (a score of another contact?)")
+        raise ValueError(f"score['contact_point'] = {p.tolist()}: the stamp area does not lie within the "
+                         f"stamp radius {radius:g} of it (a score of another contact?)")
     cell = np.median(np.linalg.norm(X[render.triangles[:, 0]] - X[render.triangles[:, 1]], axis=1))
     band = area & (np.abs(local[:, 1]) <= 0.6 * cell)
     order = np.flatnonzero(band)[np.argsort(local[band, 0])]
@@ -212,7 +216,8 @@ def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: s
     fine = X + np.where(np.isfinite(score["truth"]), score["truth"], score["coarse"])
     fig = plt.figure(figsize=(13, 7.5))
     ax = fig.add_subplot(2, 1, 1)
-    for pos, style, label in ((coarse, "C0--", "coarse s"), (enriched, "C3-", "enriched s + e"), (fine, "k:", "fine")):
+    for pos, style, label in ((coarse, "C0--", "coarse s"), (enriched, "C3-", "enriched s + e"),
+                              (fine, "k:", "fine")):
         loc = (pos[order] - p) @ B
         ax.plot(1e3 * loc[:, 0], 1e3 * loc[:, 2], style, lw=1.8, label=label)
     ax.set_xlabel("b_x (mm)")
@@ -226,8 +231,8 @@ def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: s
     for k, (v, name) in enumerate(zip(vals, ("coarse", "enriched", "fine"))):
         a = fig.add_subplot(2, 3, 4 + k)
         tri = render.triangles[area[render.triangles].all(axis=1)]
-        tpc = a.tripcolor(1e3 * local[:, 0], 1e3 * local[:, 1], tri, 1e3 * v, shading="gouraud", cmap="viridis",
-                          vmin=-1e3 * lim, vmax=1e3 * lim)
+        tpc = a.tripcolor(1e3 * local[:, 0], 1e3 * local[:, 1], tri, 1e3 * v, shading="gouraud",
+                          cmap="viridis", vmin=-1e3 * lim, vmax=1e3 * lim)
         a.set_title(f"{name}: displacement along b_z (mm)", fontsize=9)
         a.set_aspect("equal")
         a.set_xlim(-1e3 * radius, 1e3 * radius)
@@ -259,7 +264,8 @@ def plot_error_surface(kw, path: Path, *, title: str = "") -> Path:
     import matplotlib.pyplot as plt
 
     err = np.asarray(kw.loo_errors_, dtype=float)
-    shown = np.ma.masked_invalid(np.where(np.isfinite(err) & (err > 0), np.log10(np.where(err > 0, err, 1.0)), np.nan))
+    shown = np.ma.masked_invalid(np.where(np.isfinite(err) & (err > 0), np.log10(np.where(err > 0, err, 1.0)),
+                                          np.nan))
     fig, ax = plt.subplots(figsize=(6.4, 5.6), dpi=120)
     try:
         mesh = ax.pcolormesh(kw.grid_u_, kw.grid_rho_, shown, shading="nearest", cmap="viridis")
@@ -278,11 +284,14 @@ def plot_error_surface(kw, path: Path, *, title: str = "") -> Path:
                 ax.contour(kw.grid_u_, kw.grid_rho_, raised.astype(float), levels=[0.5], colors="white",
                            linewidths=0.8)
             if bound is not None:
-                notes.append(f"stability guard: coefficient amplification <= {bound:g}; hatched: lambda raised "
-                             f"above {kw.regularization:g} ({int(raised.sum())} of {raised.size} points)")
-                notes.append(f"chosen: lambda {kw.regularization_:.3g}, amplification {kw.amplification_:.3g}")
+                notes.append(f"stability guard: coefficient amplification <= {bound:g}; hatched: lambda "
+                             f"raised above {kw.regularization:g} ({int(raised.sum())} of {raised.size} "
+                             "points)")
+                notes.append(f"chosen: lambda {kw.regularization_:.3g}, amplification "
+                             f"{kw.amplification_:.3g}")
             else:
-                notes.append(f"no stability guard: amplification {kw.amplification_:.3g} at the chosen widths")
+                notes.append(f"no stability guard: amplification {kw.amplification_:.3g} at the chosen "
+                             "widths")
         ax.plot([kw.sigma_u_], [kw.sigma_rho_], marker="*", color="red", markersize=14, linestyle="none",
                 label=f"chosen: LOO {kw.loo_error_:.3g}")
         finite = np.isfinite(err)

@@ -73,8 +73,8 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
 
     Each vertex's share of its triangles (the quads between the vertex, the edge
     midpoints and the centroid) is coloured by its region (tab10/tab20 colours), so region
-    borders run along the dual edges; acquisition points are numbered black markers. Views: from (+x, -y, +z), (-x, +y, +z)
-    and from below.
+    borders run along the dual edges; acquisition points are numbered black markers. Views: from (+x, -y,
+    +z), (-x, +y, +z) and from below.
 
     Parameters
     ----------

@@ -40,29 +40,40 @@ class CutParams:
 
     centre: tuple[float, float] = option(doc="(x, y) of the slot's centre on the top face", unit="length")
     length: float = option(doc="extent of the slot along x", unit="length", check=positive)
-    width: float = option(doc="extent of the slot along y (a thin slot: width << length)", unit="length", check=positive)
-    depth: float = option(doc="how deep the slot reaches down from the top face", unit="length", check=positive)
+    width: float = option(doc="extent of the slot along y (a thin slot: width << length)", unit="length",
+                          check=positive)
+    depth: float = option(doc="how deep the slot reaches down from the top face", unit="length",
+                          check=positive)
 
 
 @dataclass(frozen=True, kw_only=True)
 class PillowParams:
-    size: tuple[float, float, float] = option(doc="edge lengths of the box (x, y, z)", unit="length", check=positive)
-    fillet: float = option(0.0, doc="radius of the rounded edges and corners", unit="length", check=non_negative)
-    cut: CutParams | None = option(None, doc="optional slot cut into the top face (removed from every layer), a table with centre = [x, y] (the slot's centre on the top face), length (along x), width (along y) and depth (down from the top face), e.g. cut = { centre = [0.05, 0.0], length = 0.12, width = 0.006, depth = 0.04 }; default none")
+    size: tuple[float, float, float] = option(doc="edge lengths of the box (x, y, z)", unit="length",
+                                              check=positive)
+    fillet: float = option(0.0, doc="radius of the rounded edges and corners", unit="length",
+                           check=non_negative)
+    cut: CutParams | None = option(None, doc="optional slot cut into the top face (removed from every "
+                                             "layer), a table with centre = [x, y] (the slot's centre on the "
+                                             "top face), length (along x), width (along y) and depth (down "
+                                             "from the top face), e.g. cut = { centre = [0.05, 0.0], length "
+                                             "= 0.12, width = 0.006, depth = 0.04 }; default none")
 
     def extent(self) -> tuple[float, float, float]:
         return self.size
 
     def _validate(self):
         if self.fillet >= 0.5 * min(self.size):
-            yield "fillet", f"expected a fillet < half the smallest edge ({0.5 * min(self.size)}), got {self.fillet}"
+            yield "fillet", (f"expected a fillet < half the smallest edge ({0.5 * min(self.size)}), got "
+                             f"{self.fillet}")
         c = self.cut
         if c is not None:
             a, b, h = self.size
             if not (abs(c.centre[0]) < 0.5 * a and abs(c.centre[1]) < 0.5 * b):
-                yield "cut.centre", f"expected a centre on the top face, |x| < {0.5 * a} and |y| < {0.5 * b}, got {list(c.centre)}"
+                yield "cut.centre", (f"expected a centre on the top face, |x| < {0.5 * a} and |y| < "
+                                     f"{0.5 * b}, got {list(c.centre)}")
             if c.depth >= h:
-                yield "cut.depth", f"expected a depth < the height ({h}; the slot must not cut through the support), got {c.depth}"
+                yield "cut.depth", (f"expected a depth < the height ({h}; the slot must not cut through the "
+                                    f"support), got {c.depth}")
             if c.width >= b:
                 yield "cut.width", f"expected a width < the y extent ({b}), got {c.width}"
 
@@ -70,7 +81,8 @@ class PillowParams:
 @dataclass(frozen=True, kw_only=True)
 class CubeParams:
     edge: float = option(2.0, doc="edge length", unit="length", check=positive)
-    fillet: float = option(0.0, doc="radius of the rounded edges and corners", unit="length", check=non_negative)
+    fillet: float = option(0.0, doc="radius of the rounded edges and corners", unit="length",
+                           check=non_negative)
 
     def extent(self) -> tuple[float, float, float]:
         return (self.edge,) * 3
@@ -84,14 +96,20 @@ class CubeParams:
 class MeniscusParams:
     """A C-shaped wedge: tall at the outer wall, thin at the inner rim."""
 
-    side: Literal["medial", "lateral"] = option("medial", doc="which meniscus (a label; the geometry is set by the other keys)")
-    outer_radius: float = option(0.022, doc="radius of the outer wall (in the x-y plane)", unit="length", check=positive)
-    width: float = option(0.010, doc="radial width from the outer wall to the inner rim", unit="length", check=positive)
+    side: Literal["medial", "lateral"] = option("medial", doc="which meniscus (a label; the geometry is set "
+                                                              "by the other keys)")
+    outer_radius: float = option(0.022, doc="radius of the outer wall (in the x-y plane)", unit="length",
+                                 check=positive)
+    width: float = option(0.010, doc="radial width from the outer wall to the inner rim", unit="length",
+                          check=positive)
     height: float = option(0.007, doc="height of the outer wall", unit="length", check=positive)
     rim_height: float = option(0.0012, doc="thickness of the thin inner rim", unit="length", check=positive)
-    opening: float = option(120.0, doc="angular gap of the C", unit="degrees", check=in_range(0.0, 300.0, hi_open=True))
-    aspect: float = option(1.0, doc="plan-view elongation: the shape is stretched by this factor along y (antero-posterior)", check=in_range(0.2, 5.0))
-    concavity: float = option(0.3, doc="sag of the concave upper (femoral) surface, as a fraction of height - rim_height (0: a straight wedge)", check=in_range(0.0, 0.9))
+    opening: float = option(120.0, doc="angular gap of the C", unit="degrees",
+                            check=in_range(0.0, 300.0, hi_open=True))
+    aspect: float = option(1.0, doc="plan-view elongation: the shape is stretched by this factor along y "
+                                    "(antero-posterior)", check=in_range(0.2, 5.0))
+    concavity: float = option(0.3, doc="sag of the concave upper (femoral) surface, as a fraction of height "
+                                       "- rim_height (0: a straight wedge)", check=in_range(0.0, 0.9))
 
     def extent(self) -> tuple[float, float, float]:
         d = 2 * self.outer_radius
@@ -117,12 +135,14 @@ class MeniscusParams:
         if self.rim_height >= self.height:
             yield "rim_height", f"expected rim_height < height ({self.height}), got {self.rim_height}"
         if 0.5 * (self.height + self.rim_height) - self.concavity * (self.height - self.rim_height) <= 0.0:
-            yield "concavity", f"expected the upper surface to stay above z = 0, got concavity {self.concavity}"
+            yield "concavity", ("expected the upper surface to stay above z = 0, got concavity "
+                                f"{self.concavity}")
 
 
 @dataclass(frozen=True, kw_only=True)
 class MeshFileParams:
-    path: str = option(doc="a volume mesh: .msh (read by dolfinx.io.gmsh) or any meshio format; relative to the config file")
+    path: str = option(doc="a volume mesh: .msh (read by dolfinx.io.gmsh) or any meshio format; relative to "
+                           "the config file")
     scale: float = option(1.0, doc="factor applied to the coordinates on reading", check=positive)
 
     def extent(self) -> None:
@@ -159,7 +179,8 @@ def _rounded_box(occ, lo, size, fillet):
         return tag
     occ.synchronize()
     faces = gmsh.model.getBoundary([(3, tag)], combined=False, oriented=False)
-    edges = sorted({abs(c) for f in faces for _, c in gmsh.model.getBoundary([f], combined=False, oriented=False)})
+    edges = sorted({abs(c) for f in faces for _, c in gmsh.model.getBoundary([f], combined=False,
+                                                                             oriented=False)})
     out = occ.fillet([tag], edges, [fillet], removeVolume=True)
     vols = [t for d, t in out if d == 3]
     if len(vols) != 1:
@@ -175,7 +196,8 @@ def rounded_box_volume(size, fillet: float) -> float:
     """
     a, b, c = (s - 2 * fillet for s in size)
     r = fillet
-    return a * b * c + 2 * r * (a * b + b * c + c * a) + math.pi * r * r * (a + b + c) + 4.0 / 3.0 * math.pi * r**3
+    return a * b * c + 2 * r * (a * b + b * c + c * a) + math.pi * r * r * (a + b
+                                                                            + c) + 4.0 / 3.0 * math.pi * r**3
 
 
 def _layered_rounded_box(size, fillet, layers) -> ShapeGeometry:
@@ -251,7 +273,8 @@ def build_pillow(params: PillowParams, *, layers=(), **kw) -> ShapeGeometry:
         geo = _cut_slot(geo, params.size, c)
         a, b, _ = params.size
         r = params.fillet
-        inside = abs(c.centre[0]) + 0.5 * c.length <= 0.5 * a - r and abs(c.centre[1]) + 0.5 * c.width <= 0.5 * b - r
+        inside = (abs(c.centre[0]) + 0.5 * c.length <= 0.5 * a - r and abs(c.centre[1])
+                  + 0.5 * c.width <= 0.5 * b - r)
         # the slot removes exactly its box when it lies within the flat part of the top face
         volume = volume - c.length * c.width * c.depth if inside else None
     geo.exact_volume = volume
@@ -303,7 +326,8 @@ def build_meniscus(params: MeniscusParams, *, layers=(), **kw) -> ShapeGeometry:
     import gmsh
 
     if layers:
-        raise ValueError("object.layers: the meniscus shape has no layers (one material); remove [[object.layers]]")
+        raise ValueError("object.layers: the meniscus shape has no layers (one material); remove "
+                         "[[object.layers]]")
     occ = gmsh.model.occ
     (ri, _), p1, p2, c, p3 = params.profile()
     pts = [occ.addPoint(r, 0.0, z) for r, z in ((ri, 0.0), p1, p2, c, p3)]
@@ -326,7 +350,8 @@ def build_meniscus(params: MeniscusParams, *, layers=(), **kw) -> ShapeGeometry:
     occ.removeAllDuplicates()
     occ.synchronize()
     vols = [t for _, t in gmsh.model.getEntities(3)]
-    boundary = [abs(t) for _, t in gmsh.model.getBoundary([(3, t) for t in vols], combined=True, oriented=False)]
+    boundary = [abs(t) for _, t in gmsh.model.getBoundary([(3, t) for t in vols], combined=True,
+                                                          oriented=False)]
     return ShapeGeometry(volumes={"core": vols}, boundary=boundary, exact_volume=meniscus_volume(params))
 
 
@@ -346,7 +371,8 @@ def build_mesh_file(params: MeshFileParams, *, layers=(), support="bottom", sour
     :func:`ddenrich.acquisition.mesh_files.add_mesh_file_to_model`.
     """
     if layers:
-        raise ValueError("object.layers: a user mesh takes its material groups from the file's physical volumes; remove [[object.layers]]")
+        raise ValueError("object.layers: a user mesh takes its material groups from the file's physical "
+                         "volumes; remove [[object.layers]]")
     if read_mesh_file is None:
         raise TypeError("build_mesh_file: expected read_mesh_file (the mesher's reader, "
                         "ddenrich.acquisition.meshing.add_mesh_file_to_model), got None")

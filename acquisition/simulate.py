@@ -74,7 +74,8 @@ class CoarseSimulator:
         return self.model.vertex_values(u)
 
     def press(self, point, normal, depth: float, *, drag=None) -> np.ndarray:
-        """The tool pressed ``depth`` deep at ``point`` along ``-normal`` (then dragged by ``drag``): (P, 3)."""
+        """The tool pressed ``depth`` deep at ``point`` along ``-normal`` (then dragged by ``drag``): (P,
+        3)."""
         return self.apply(point, tool_motion(normal, depth, drag))
 
     def touch(self, centre, *, radius: float | None = None, contact=None, normal=None, depth=None,

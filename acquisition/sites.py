@@ -40,8 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ddenrich.descriptors import site_descriptor, stamping_frame
-from ddenrich.descriptors import TIE_RTOL, first_nearest
+from ddenrich.descriptors import TIE_RTOL, first_nearest, site_descriptor, stamping_frame
 
 from ._arrays import _array
 from ._moved import moved
@@ -242,14 +241,15 @@ def segment_sites(
     n_distinct = len(np.unique(np.round(vectors, 12), axis=0))
     criterion = None
     if sites_cfg.regions == "auto":
-        k, scores, inertias, fits = choose_k(vectors, sites_cfg.max_regions, sites_cfg.criterion, sites_cfg.seed)
+        k, scores, inertias, fits = choose_k(vectors, sites_cfg.max_regions, sites_cfg.criterion,
+                                             sites_cfg.seed)
         labels, centroids, inertia = fits[k]
         criterion = sites_cfg.criterion
     else:
         k = int(sites_cfg.regions)
         if k > n_distinct:
-            raise ValueError(f"sites.regions: expected k <= {n_distinct} (the number of distinct site descriptors "
-                             f"on {S} surface vertices), got {k}")
+            raise ValueError(f"sites.regions: expected k <= {n_distinct} (the number of distinct site "
+                             f"descriptors on {S} surface vertices), got {k}")
         labels, centroids, inertia = _kmeans(vectors, k, sites_cfg.seed)
         inertias = {k: inertia}
         scores = {k: _silhouette(vectors, labels, sites_cfg.seed)} if 2 <= k < S else {}
@@ -262,7 +262,8 @@ def segment_sites(
         skipped = ()
     else:
         given = None
-        ids, skipped = _nearest_to_centroids(vectors, labels, centroids, mask, sites_cfg.per_region, sites_cfg.seed)
+        ids, skipped = _nearest_to_centroids(vectors, labels, centroids, mask, sites_cfg.per_region,
+                                             sites_cfg.seed)
         dist = np.zeros(len(ids))
         if len(ids) == 0:
             raise ValueError("sites.restrict: no surface vertex satisfies the restriction "
@@ -272,7 +273,8 @@ def segment_sites(
         labels=labels, vectors=vectors, frames=frames, rules=rules, k=k, centroids=centroids,
         inertia=float(inertia), criterion=criterion, scores=scores, inertias=inertias,
         acquisition_vertices=ids, acquisition_points=P[ids].copy(), acquisition_regions=labels[ids].copy(),
-        snap_distances=dist, point_indices=given, allowed=mask, skipped_regions=tuple(skipped), reoriented=reoriented,
+        snap_distances=dist, point_indices=given, allowed=mask, skipped_regions=tuple(skipped),
+        reoriented=reoriented,
     )
 
 
@@ -542,7 +544,8 @@ def _allowed(P: np.ndarray, sites_cfg, allowed) -> np.ndarray:
     else:
         mask = np.asarray(allowed)
         if mask.dtype != np.bool_ or mask.shape != (S,):
-            raise ValueError(f"allowed: expected a bool array of shape ({S},), got dtype {mask.dtype}, shape {mask.shape}")
+            raise ValueError(f"allowed: expected a bool array of shape ({S},), got dtype {mask.dtype}, shape "
+                             f"{mask.shape}")
         mask = mask.copy()
     if restrict.box is not None:
         lo, hi = np.asarray(restrict.box, dtype=np.float64)

@@ -46,7 +46,8 @@ import numpy as np
 from ._fenics import MPI, PETSc, dolfinx
 from ._moved import moved
 from .config import scene_hash
-from .fields import as_mesh_data as _as_mesh_data, write_fields
+from .fields import as_mesh_data as _as_mesh_data
+from .fields import write_fields
 from .fine_problem import ContactProblem
 from .fine_records import FineSolve, RecordedStep, StepRecord
 from .patterns import LoadPath, Stage, build_load_path
@@ -103,11 +104,13 @@ def _frictions(cfg, path: LoadPath) -> frozenset:
     laws = {s.friction for s in path.stages}
     if cfg.solver.reuse_problem:
         for p in cfg.patterns:
-            laws |= {s.friction for s in build_load_path(p, cfg.tool.params, point=path.point, normal=path.normal).stages}
+            laws |= {s.friction for s in build_load_path(p, cfg.tool.params, point=path.point,
+                                                         normal=path.normal).stages}
     return frozenset(laws)
 
 
-def _problem(mesh_data, cfg, frictions: frozenset, point, use_ball: bool) -> tuple[ContactProblem, FineDomain, _Kept | None]:
+def _problem(mesh_data, cfg, frictions: frozenset, point,
+             use_ball: bool) -> tuple[ContactProblem, FineDomain, _Kept | None]:
     """The problem for this mesh: the kept one when it fits, else a new one (kept if asked)."""
     msh = mesh_data.mesh
     extent = cfg.mesh.fine_extent if use_ball else None
@@ -118,7 +121,8 @@ def _problem(mesh_data, cfg, frictions: frozenset, point, use_ball: bool) -> tup
         if kept.mesh is msh and kept.key == key and frictions <= kept.frictions:
             return kept.problem, kept.domain, kept
     _KEPT.clear()  # release the old factors before building the new ones
-    domain = truncated_domain(mesh_data, point, extent, cfg.object.support) if extent is not None else full_domain(mesh_data)
+    domain = (truncated_domain(mesh_data, point, extent, cfg.object.support) if extent is not None
+              else full_domain(mesh_data))
     cp = ContactProblem(domain.mesh_data, cfg, frictions, prefix=f"ddenrich_fine_{next(_counter)}_",
                         cut_facets=domain.cut_facets, surface=domain.surface)
     if not cfg.solver.reuse_problem:
@@ -158,11 +162,12 @@ def _warm_state(kept: _Kept | None, path: LoadPath, stage: Stage):
     if kept is None or not _is_press_from_rest(stage):
         return None, None
     limit = stage.value(stage.records[0]) if stage.records else stage.value_end
-    states = sorted((ds for ds in kept.press_states.get(_path_key(path), {}).items() if ds[0] <= limit * (1 + 1e-12)),
+    states = sorted((ds for ds in kept.press_states.get(_path_key(path), {}).items()
+                     if ds[0] <= limit * (1 + 1e-12)),
                     key=lambda ds: ds[0])
     if not states:
         return None, None
-    t_of = lambda d: min(d / stage.value_end, 1.0)  # noqa: E731
+    t_of = lambda d: min(d / stage.value_end, 1.0)
     before = (t_of(states[-2][0]), states[-2][1]) if len(states) > 1 else None
     return (t_of(states[-1][0]), states[-1][1]), before
 
@@ -229,23 +234,27 @@ class _Run:
         cp = self.cp
         u_copy = cp.copy_displacement()
         self.recorded.append(RecordedStep(
-            stage=si, quantity=stage.quantity, value=rec.value, params=_step_params(self.path, stage, rec.value),
-            centre=centre.copy(), displacement=self.surface_displacement(u_copy, centre, depth),
-            contact=cp.contact_vertices(cp.contact_facets(gaps)), force=rec.force, normal_force=rec.normal_force,
-            penetration=rec.penetration, min_det_F=rec.min_det_F, step=len(self.steps) - 1,
+            stage=si, quantity=stage.quantity, value=rec.value,
+            params=_step_params(self.path, stage, rec.value), centre=centre.copy(),
+            displacement=self.surface_displacement(u_copy, centre, depth),
+            contact=cp.contact_vertices(cp.contact_facets(gaps)), force=rec.force,
+            normal_force=rec.normal_force, penetration=rec.penetration, min_det_F=rec.min_det_F,
+            step=len(self.steps) - 1,
         ))
         self.fields.append(u_copy)
 
     def mark_missing(self, si: int, stage: Stage, fractions) -> None:
         for t_rec in fractions:
             v = stage.value(t_rec)
-            self.missing.append({"stage": si, "quantity": stage.quantity, "value": v, "params": _step_params(self.path, stage, v)})
+            self.missing.append({"stage": si, "quantity": stage.quantity, "value": v,
+                                 "params": _step_params(self.path, stage, v)})
 
     def say(self, stage: Stage, rec: StepRecord, t_try: float) -> None:
         if self.log is not None and self.rank0:
             self.log(
-                f"  {stage.name} {stage.quantity}={rec.value:.5g} (t={t_try:.4f}, dt={rec.increment:.4f}): {rec.reason}, "
-                f"{rec.iterations} its ({rec.linear_iterations} linear), {rec.time:.2f} s, det F {rec.min_det_F:.3f}, residuals "
+                f"  {stage.name} {stage.quantity}={rec.value:.5g} (t={t_try:.4f}, dt={rec.increment:.4f}): "
+                f"{rec.reason}, {rec.iterations} its ({rec.linear_iterations} linear), {rec.time:.2f} s, det "
+                f"F {rec.min_det_F:.3f}, residuals "
                 + " ".join(f"{r:.1e}" for r in rec.residuals)
             )
 
@@ -274,9 +283,9 @@ def _record_stored(run: _Run, cfg, si: int, src: int, stage: Stage, t: float) ->
     depth = run.press_depth(stage, src, t)
     cp.c.value[:] = centre
     t0 = time.perf_counter()
-    rec = StepRecord(stage=si, stage_name=stage.name, quantity=stage.quantity, t=t, value=stage.value(t), increment=0.0,
-                     centre=centre.copy(), converged=True, reason="stored state (warm start)", iterations=0,
-                     residuals=[], time=0.0, min_det_F=cp.min_det_F())
+    rec = StepRecord(stage=si, stage_name=stage.name, quantity=stage.quantity, t=t, value=stage.value(t),
+                     increment=0.0, centre=centre.copy(), converged=True, reason="stored state (warm start)",
+                     iterations=0, residuals=[], time=0.0, min_det_F=cp.min_det_F())
     gaps = run.measure(rec, depth)
     rec.time = time.perf_counter() - t0
     run.steps.append(rec)
@@ -298,8 +307,10 @@ def _run_stage(run: _Run, cfg, si: int, src: int, stage: Stage, kept: _Kept | No
             pending.pop(0)
             _record_stored(run, cfg, si, src, stage, t)
     landings = _landings(cfg, stage, run.path) if s.warm_start and _is_press_from_rest(stage) else []
-    store = kept.press_states.setdefault(_path_key(run.path), {}) if (kept is not None and s.warm_start and _is_press_from_rest(stage)) else None
-    stepper = StepController(s, cfg.mesh.fine_size, abs(stage.value_end - stage.value_start), list(pending) + landings, start=t)
+    store = (kept.press_states.setdefault(_path_key(run.path), {})
+             if (kept is not None and s.warm_start and _is_press_from_rest(stage)) else None)
+    stepper = StepController(s, cfg.mesh.fine_size, abs(stage.value_end - stage.value_start),
+                             list(pending) + landings, start=t)
     last_det = 1.0
     while not stepper.done:
         t_try = stepper.propose()
@@ -320,9 +331,10 @@ def _run_stage(run: _Run, cfg, si: int, src: int, stage: Stage, kept: _Kept | No
         text = _reason_text(reason)
         if converged and not det > 0:
             converged, text = False, "det F <= 0"
-        rec = StepRecord(stage=si, stage_name=stage.name, quantity=stage.quantity, t=t_try, value=stage.value(t_try),
-                         increment=inc, centre=centre.copy(), converged=converged, reason=text, iterations=its,
-                         residuals=hist, time=0.0, linear_iterations=lin, min_det_F=det)
+        rec = StepRecord(stage=si, stage_name=stage.name, quantity=stage.quantity, t=t_try,
+                         value=stage.value(t_try), increment=inc, centre=centre.copy(), converged=converged,
+                         reason=text, iterations=its, residuals=hist, time=0.0, linear_iterations=lin,
+                         min_det_F=det)
         gaps = run.measure(rec, depth_now) if converged else None
         converged = rec.converged
         rec.time = time.perf_counter() - t0
@@ -429,8 +441,8 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
     result = FineSolve(
         status="ok" if not run.missing else "failed", pattern=pattern.kind, path=path, steps=run.steps,
         recorded=run.recorded, missing=run.missing, surface_nodes=cp.s_nodes, surface_vertices=cp.s_rows,
-        surface_points=cp.s_points, dofs=cp.dofs, diagnostics=run.diagnostics, wall_time=0.0, penalty=cp.k_value,
-        formulation=cfg.solver.formulation, degree=cp.degree, fields=run.fields,
+        surface_points=cp.s_points, dofs=cp.dofs, diagnostics=run.diagnostics, wall_time=0.0,
+        penalty=cp.k_value, formulation=cfg.solver.formulation, degree=cp.degree, fields=run.fields,
         fine_extent=domain.radius, solved_cells=domain.cells,
     )
     if paraview_dir is not None and run.fields:

@@ -65,7 +65,8 @@ class StepController:
         """A converged step to ``t_try`` after ``iterations`` Newton iterations."""
         self.t = t_try
         s = self.cfg
-        self.dt = min(self.dt * s.grow, s.max_step) if iterations <= s.easy_iterations else min(self.dt, s.max_step)
+        self.dt = (min(self.dt * s.grow, s.max_step) if iterations <= s.easy_iterations
+                   else min(self.dt, s.max_step))
 
     def reject(self, t_try: float) -> bool:
         """A failed step to ``t_try``: halve the increment. False when it falls below ``min_step``."""

@@ -28,26 +28,24 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ddenrich.database import Example
-from ddenrich.database import to_jsonable
+from ddenrich.database import Example, to_jsonable
 from ddenrich.descriptors import (
     boundary_surface,
     deformation_descriptor,
     site_descriptor,
     stamping_frame,
 )
-from ddenrich.runtime import CoarseConstraints, Coupling
-from ddenrich.runtime import closest_on_triangles
+from ddenrich.runtime import CoarseConstraints, Coupling, closest_on_triangles
 
 from ._rows import index_of_rows
 from ._schema import to_dict
 from .coarse import CoarseModel
 from .coarse_rules import patch_nodes, scene_coupling
 from .config import SceneConfig, scene_hash
-from .meshing import build_fine_mesh
-from .mesh_views import mesh_arrays
-from .solve import solve_fine
 from .fields import eval_at_points
+from .mesh_views import mesh_arrays
+from .meshing import build_fine_mesh
+from .solve import solve_fine
 from .stamps import make_stamp
 
 __all__ = ["Task", "FineResult", "CoarseState", "example_keys", "solve_task_fine", "coarse_counterparts",
@@ -62,7 +60,8 @@ def _fmt(v: float) -> str:
     return f"{v:.6g}"
 
 
-def example_keys(object_name: str, vertex: int, pattern_index: int, pattern, offset: int = 0) -> list[tuple[str, dict]]:
+def example_keys(object_name: str, vertex: int, pattern_index: int, pattern,
+                 offset: int = 0) -> list[tuple[str, dict]]:
     """The examples a (point, pattern) task produces: (key, load) in the solver's order.
 
     Keys are deterministic and name the acquisition point by its coarse surface vertex, so a
@@ -187,16 +186,18 @@ class FineResult:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
         with h5py.File(tmp, "w") as f:
-            for name in ("point", "normal", "fine_point", "surface_points", "surface_triangles", "surface_normals"):
+            for name in ("point", "normal", "fine_point", "surface_points", "surface_triangles",
+                         "surface_normals"):
                 f.create_dataset(name, data=np.asarray(getattr(self, name)))
-            meta = {"kind": self.kind, "radius": float(self.radius), "solver": self.solver, "status": self.status,
-                    "diagnostics": self.diagnostics, "summary": self.summary}
+            meta = {"kind": self.kind, "radius": float(self.radius), "solver": self.solver,
+                    "status": self.status, "diagnostics": self.diagnostics, "summary": self.summary}
             f.attrs["meta"] = json.dumps(_jsonable(meta))
             for i, st in enumerate(self.steps):
                 g = f.create_group(f"step{i:03d}")
                 for k in ("centre", "displacement", "contact", "force"):
                     g.create_dataset(k, data=np.asarray(st[k]))
-                g.attrs["meta"] = json.dumps(_jsonable({k: st[k] for k in st if k not in ("centre", "displacement",
+                g.attrs["meta"] = json.dumps(_jsonable({k: st[k] for k in st if k not in ("centre",
+                                                                                          "displacement",
                                                                                        "contact", "force")}))
                 if self.at_coarse is not None:
                     g.create_dataset("at_coarse", data=np.asarray(self.at_coarse[i]))
@@ -206,8 +207,8 @@ class FineResult:
     def load(cls, path: Path) -> "FineResult":
         with h5py.File(path, "r") as f:
             meta = json.loads(f.attrs["meta"])
-            arrays = {k: f[k][()] for k in ("point", "normal", "fine_point", "surface_points", "surface_triangles",
-                                            "surface_normals")}
+            arrays = {k: f[k][()] for k in ("point", "normal", "fine_point", "surface_points",
+                                            "surface_triangles", "surface_normals")}
             steps, at_coarse = [], []
             for name in sorted(k for k in f if k.startswith("step")):
                 g = f[name]
@@ -218,8 +219,9 @@ class FineResult:
                 at_coarse.append(g["at_coarse"][()] if "at_coarse" in g else None)
         if any(a is None for a in at_coarse) or not at_coarse:
             at_coarse = None
-        return cls(kind=meta["kind"], radius=meta["radius"], steps=steps, solver=meta["solver"], status=meta["status"],
-                   diagnostics=meta["diagnostics"], summary=meta["summary"], at_coarse=at_coarse, **arrays)
+        return cls(kind=meta["kind"], radius=meta["radius"], steps=steps, solver=meta["solver"],
+                   status=meta["status"], diagnostics=meta["diagnostics"], summary=meta["summary"],
+                   at_coarse=at_coarse, **arrays)
 
 
 def fine_cache_path(cfg: SceneConfig, task: Task) -> Path:
@@ -240,7 +242,8 @@ def fine_cache_path(cfg: SceneConfig, task: Task) -> Path:
 
 def _project_on_surface(p: np.ndarray, points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """The closest point of a triangulated surface to ``p``."""
-    d2, bary = closest_on_triangles(p, points[triangles[:, 0]], points[triangles[:, 1]], points[triangles[:, 2]])
+    d2, bary = closest_on_triangles(p, points[triangles[:, 0]], points[triangles[:, 1]],
+                                    points[triangles[:, 2]])
     k = int(np.argmin(d2))
     return bary[k] @ points[triangles[k]]
 
@@ -275,7 +278,8 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
     if comm.rank == 0 and cache and path.exists():
         try:
             hit = FineResult.load(path)
-            if coarse_points is not None and (hit.at_coarse is None or len(hit.at_coarse[0]) != len(coarse_points)):
+            if (coarse_points is not None and (hit.at_coarse is None
+                                               or len(hit.at_coarse[0]) != len(coarse_points))):
                 hit = None
         except (OSError, KeyError, ValueError):  # a damaged cache file is solved again
             hit = None
@@ -291,8 +295,9 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
     surf = boundary_surface(f_nodes, f_tets)
     fine_point = _project_on_surface(p, surf.points, surf.triangles)
     pv = cfg.output_dir / "paraview" / task.label.replace("/", "-") if cfg.output.paraview else None
-    fine = solve_fine(fine_mesh.data, cfg, pattern, fine_point, n, None if task.axis is None else np.array(task.axis),
-                      comm=comm, paraview_dir=pv, log=log, far_field=far_field)
+    fine = solve_fine(fine_mesh.data, cfg, pattern, fine_point, n,
+                      None if task.axis is None else np.array(task.axis), comm=comm, paraview_dir=pv, log=log,
+                      far_field=far_field)
     at_coarse = None
     if coarse_points is not None:
         at_coarse = [eval_at_points(u, np.asarray(coarse_points)) for u in fine.fields]
@@ -300,9 +305,10 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
         return None
     to_solver = index_of_rows(np.asarray(fine.surface_points), surf.points, "fine surface")
     steps = [{"params": dict(r.params), "centre": np.asarray(r.centre, dtype=np.float64),
-              "displacement": np.asarray(r.displacement)[to_solver], "contact": np.asarray(r.contact)[to_solver],
-              "force": np.asarray(r.force, dtype=np.float64), "normal_force": float(r.normal_force),
-              "penetration": float(r.penetration), "min_det_F": float(r.min_det_F), "step": int(r.step)}
+              "displacement": np.asarray(r.displacement)[to_solver],
+              "contact": np.asarray(r.contact)[to_solver], "force": np.asarray(r.force, dtype=np.float64),
+              "normal_force": float(r.normal_force), "penetration": float(r.penetration),
+              "min_det_F": float(r.min_det_F), "step": int(r.step)}
              for r in fine.recorded]
     solver = {
         "status": fine.status, "dofs": int(fine.dofs), "steps": len(fine.steps),
@@ -315,12 +321,13 @@ def solve_task_fine(task: Task, cfg: SceneConfig, comm, *, coarse_points=None, c
         "history": [s.as_dict() for s in fine.steps],
         "missing": [_jsonable(m) for m in fine.missing],
         "task_time": time.perf_counter() - t0,
-        "task_cpu_time": time.process_time() - c0,  # this rank's CPU seconds (a loaded machine stretches the wall time)
+        # this rank's CPU seconds (a loaded machine stretches the wall time)
+        "task_cpu_time": time.process_time() - c0,
     }
-    result = FineResult(kind=pattern.kind, point=p, normal=n, fine_point=np.asarray(fine_point), radius=fine.path.radius,
-                        surface_points=surf.points, surface_triangles=surf.triangles, surface_normals=surf.normals,
-                        steps=steps, solver=solver, status=fine.status, diagnostics=_jsonable(fine.diagnostics),
-                        summary=fine.summary(), at_coarse=at_coarse)
+    result = FineResult(kind=pattern.kind, point=p, normal=n, fine_point=np.asarray(fine_point),
+                        radius=fine.path.radius, surface_points=surf.points, surface_triangles=surf.triangles,
+                        surface_normals=surf.normals, steps=steps, solver=solver, status=fine.status,
+                        diagnostics=_jsonable(fine.diagnostics), summary=fine.summary(), at_coarse=at_coarse)
     if cache and result.status == "ok":
         # only a complete solve: a failed one is solved again on --retry-failed, and a solve
         # broken off by an interrupt (PETSc reports a failed linear solve) is not a result
@@ -373,8 +380,8 @@ def coarse_counterparts(fine: FineResult, cfg: SceneConfig, model, *, comm=None)
         else:
             cons = coupling.constraints(fine.point, fine.motion(i), surface)
         step, u = model.solve_coupled(cons)
-        out.append(CoarseState(model.vertex_values(u), eval_at_points(u, fine.surface_points), int(step.constrained),
-                               bool(step.converged), step.reason, float(step.time)))
+        out.append(CoarseState(model.vertex_values(u), eval_at_points(u, fine.surface_points),
+                               int(step.constrained), bool(step.converged), step.reason, float(step.time)))
     return out
 
 
@@ -396,12 +403,14 @@ def coarse_far_field(coarse_model, cfg):
     def far(points: np.ndarray, path, centre, depth: float) -> np.ndarray:
         c = np.asarray(centre, dtype=np.float64)
         p, n = np.asarray(path.point, dtype=np.float64), np.asarray(path.normal, dtype=np.float64)
-        key = (tuple(np.round(p, 12)), tuple(np.round(n, 12)), round(float(path.radius), 12), tuple(np.round(c, 12)))
+        key = (tuple(np.round(p, 12)), tuple(np.round(n, 12)), round(float(path.radius), 12),
+               tuple(np.round(c, 12)))
         if key not in cache:
             motion = c - (p + float(path.radius) * n)
             step, u = coarse_model.solve_coupled(coupling.constraints(p, motion, surface))
             if not step.converged:
-                raise RuntimeError(f"far field: the coarse model did not converge at depth {depth:g} ({step.reason})")
+                raise RuntimeError(f"far field: the coarse model did not converge at depth {depth:g} "
+                                   f"({step.reason})")
             if len(cache) >= 32:
                 cache.pop(next(iter(cache)))
             cache[key] = u
@@ -437,7 +446,8 @@ def build_examples(task: Task, fine: FineResult, coarse: list[CoarseState], cfg:
                            normalization=dcfg.normalization, cutoff=dcfg.cutoff)
     solver_stats = dict(fine.solver)
     solver_stats["coarse"] = {"coupling": cfg.coarse.effective_coupling, "model": cfg.coarse.model,
-                              "degree": int(cfg.coarse.degree), "status": "ok" if all(c.converged for c in coarse) else "failed",
+                              "degree": int(cfg.coarse.degree), "status": "ok"
+                              if all(c.converged for c in coarse) else "failed",
                               "wall_time": float(sum(c.time for c in coarse)),
                               "constrained": [int(c.constrained) for c in coarse]}
     by_load = {_load_of(st["params"], task.kind): i for i, st in enumerate(fine.steps)}

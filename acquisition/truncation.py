@@ -140,11 +140,13 @@ def truncated_domain(mesh_data, point, radius: float, support: str) -> FineDomai
     if n_keep == n_all:
         return full_domain(md)
     if n_keep == 0:
-        raise ValueError(f"mesh.fine_extent: no fine cell within {radius:g} of the acquisition point {p.tolist()}")
+        raise ValueError(f"mesh.fine_extent: no fine cell within {radius:g} of the acquisition point "
+                         f"{p.tolist()}")
 
     kept, every = _facet_counts(msh, keep)
     cut_parent = np.flatnonzero((kept == 1) & (every == 2)).astype(np.int32)
-    clamp_parent = np.asarray(support_facets(md, support), dtype=np.int32) if support != "none" else np.zeros(0, np.int32)
+    clamp_parent = (np.asarray(support_facets(md, support), dtype=np.int32) if support != "none"
+                    else np.zeros(0, np.int32))
     clamp_parent = clamp_parent[kept[clamp_parent] == 1]
 
     sub, cell_map, vertex_map, _ = dolfinx.mesh.create_submesh(msh, tdim, keep)
@@ -156,7 +158,8 @@ def truncated_domain(mesh_data, point, radius: float, support: str) -> FineDomai
     def on_sub(parent_facets):
         keys = np.sort(_facet_keys(msh, parent_facets))
         pos = np.searchsorted(keys, sub_keys)
-        hit = (pos < len(keys)) & (keys[np.minimum(pos, max(len(keys) - 1, 0))] == sub_keys) if len(keys) else np.zeros(len(sub_keys), bool)
+        hit = ((pos < len(keys)) & (keys[np.minimum(pos, max(len(keys) - 1, 0))] == sub_keys) if len(keys)
+               else np.zeros(len(sub_keys), bool))
         return np.flatnonzero(hit).astype(np.int32)
 
     ext_sub = exterior_facets(sub)

@@ -42,13 +42,16 @@ BASELINE = {"mesh.degree": 2, "mesh.fine_size": 0.006, "mesh.far_size": None}
 #: name -> (what it is, keys changed from BASELINE, ranks: (mpi ranks, ranks per example)).
 LEVERS: dict[str, tuple[str, dict, tuple[int, int]]] = {
     "direct": ("today's P2 at 0.006: MUMPS L D L^T every Newton iteration", {}, (1, 1)),
-    "blr": ("MUMPS block low-rank factorisation, tolerance 1e-4 (solver.low_rank)", {"solver.low_rank": 1e-4}, (1, 1)),
+    "blr": ("MUMPS block low-rank factorisation, tolerance 1e-4 (solver.low_rank)", {"solver.low_rank": 1e-4},
+            (1, 1)),
     "kept": ("the factorisation kept as GMRES preconditioner, rebuilt after a solve not converged in 30 its "
              "(solver.refresh_iterations 30)", {"solver.refresh_iterations": 30}, (1, 1)),
     "kept+blr": ("kept + block low-rank", {"solver.refresh_iterations": 30, "solver.low_rank": 1e-4}, (1, 1)),
     "gamg": ("GMRES + GAMG (rigid-body near-nullspace) built on the Gauss-Newton tangent, Eisenstat-Walker",
-             {"solver.linear": "gamg", "solver.preconditioner": "gauss-newton", "solver.inexact": True}, (1, 1)),
-    "far": ("mesh.far_size 0.03 (the fine mesh's far field at 1.5 x the coarse size)", {"mesh.far_size": 0.03}, (1, 1)),
+             {"solver.linear": "gamg", "solver.preconditioner": "gauss-newton", "solver.inexact": True},
+             (1, 1)),
+    "far": ("mesh.far_size 0.03 (the fine mesh's far field at 1.5 x the coarse size)",
+            {"mesh.far_size": 0.03}, (1, 1)),
 }
 
 
@@ -79,7 +82,8 @@ def run_lever(bench, name: str, base: dict, points, env: dict, cache: Path, *, r
         bench.prepare(scene, env)
         load0 = os.getloadavg()[0]
         r = bench.acquire(scene, env, mpi=ranks[0] if ranks[0] > 1 else 0, ranks_per_example=ranks[1])
-        keep = {k: r[k] for k in ("wall", "cpu", "events", "examples", "newton", "linear", "steps", "dofs", "solve_s")}
+        keep = {k: r[k] for k in ("wall", "cpu", "events", "examples", "newton", "linear", "steps", "dofs",
+                                  "solve_s")}
         keep.update(load_start=load0, load_end=os.getloadavg()[0], when=time.strftime("%Y-%m-%d %H:%M"),
                     environment=bench.environment())
         timing.write_text(json.dumps(keep, indent=1))
@@ -107,9 +111,10 @@ def table(bench, results: dict) -> tuple[list, list]:
     for name, r in results.items():
         err = bench.detail_error(r["stamps"], base["stamps"]) if name != "direct" else 0.0
         per = [bench.detail_error({k: v}, base["stamps"]) for k, v in sorted(r["stamps"].items())]
-        rows.append([name, r["dofs"], round(r["cpu"], 1), round(base["cpu"] / r["cpu"], 2), round(r["wall"], 1),
-                     round(0.5 * (r["load_start"] + r["load_end"]), 2), r["newton"], r["linear"],
-                     factorisations(r["events"]), round(err, 4), " / ".join(f"{e:.4f}" for e in per)])
+        rows.append([name, r["dofs"], round(r["cpu"], 1), round(base["cpu"] / r["cpu"], 2),
+                     round(r["wall"], 1), round(0.5 * (r["load_start"] + r["load_end"]), 2), r["newton"],
+                     r["linear"], factorisations(r["events"]), round(err, 4),
+                     " / ".join(f"{e:.4f}" for e in per)])
     return cols, rows
 
 
@@ -119,26 +124,30 @@ def payload(results: dict, cols, rows, args, elapsed: float) -> dict:
 
     base = rows[0]
     best = min(rows[1:], key=lambda r: r[2]) if len(rows) > 1 else base
-    summary = (f"One press (depths 1 and 2 cm) of the pillow at {list(POINT)} on the top face, P2. Today's direct "
-               f"solve (P2 at 0.006, {base[1]} DOFs) takes {base[2]:.0f} s CPU; the cheapest configuration measured, "
-               f"'{best[0]}', {best[2]:.0f} s ({best[3]:.1f}x), its detail {best[9]:.4f} of the direct detail away.")
+    summary = (f"One press (depths 1 and 2 cm) of the pillow at {list(POINT)} on the top face, P2. Today's "
+               f"direct solve (P2 at 0.006, {base[1]} DOFs) takes {base[2]:.0f} s CPU; the cheapest "
+               f"configuration measured, '{best[0]}', {best[2]:.0f} s ({best[3]:.1f}x), its detail "
+               f"{best[9]:.4f} of the direct detail away.")
     return {
         "experiment": "solver_levers", "name": "solver_levers",
         "config": {"scene": str(args.scene), "point": list(POINT), "patterns": PATTERNS, "baseline": BASELINE,
                    "levers": {k: {"what": LEVERS[k][0], "changes": LEVERS[k][1], "ranks": list(LEVERS[k][2])}
                               for k in results}},
         "summary": summary,
-        "metrics": _jsonable({f"cpu_s_{r[0]}": r[2] for r in rows} | {f"detail_diff_{r[0]}": r[9] for r in rows}),
+        "metrics": _jsonable({f"cpu_s_{r[0]}": r[2] for r in rows} | {f"detail_diff_{r[0]}": r[9]
+                                                                      for r in rows}),
         "tables": {"levers": {"columns": cols, "rows": _jsonable(rows), "caption": (
-            "CPU s: the acquisition's CPU seconds (`ddenrich acquire`, child processes), x direct its ratio to the "
-            "direct solve's; wall s and the load average the run saw (a shared 2-core machine); Newton and Krylov "
-            "iterations of every attempted load step; factorisations: numeric factorisations in the fine solves' "
-            "PETSc log; detail diff: RMS difference of the detail stamps against the direct solve's over the nodes "
-            "both cover, relative to the direct solve's RMS detail.")}},
+            "CPU s: the acquisition's CPU seconds (`ddenrich acquire`, child processes), x direct its ratio "
+            "to the direct solve's; wall s and the load average the run saw (a shared 2-core machine); "
+            "Newton and Krylov iterations of every attempted load step; factorisations: numeric "
+            "factorisations in the fine solves' PETSc log; detail diff: RMS difference of the detail stamps "
+            "against the direct solve's over the nodes both cover, relative to the direct solve's RMS "
+            "detail.")}},
         "figures": {},
         "versions": _versions(),
         "elapsed_s": elapsed,
-        "runs": {k: {"when": v.get("when"), "environment": v.get("environment"), "folder": Path(v["folder"]).name}
+        "runs": {k: {"when": v.get("when"), "environment": v.get("environment"),
+                     "folder": Path(v["folder"]).name}
                  for k, v in results.items()},
     }
 
@@ -148,7 +157,8 @@ def study(bench, args, base: dict, points, env: dict) -> int:
     names = ["direct"] + [n for n in args.levers if n != "direct"]
     results = {}
     for name in names:
-        results[name] = run_lever(bench, name, base, points, env, args.cache, rerun=name in args.rerun, log=print)
+        results[name] = run_lever(bench, name, base, points, env, args.cache, rerun=name in args.rerun,
+                                  log=print)
     cols, rows = table(bench, results)
     print("\n" + " | ".join(cols))
     for r in rows:

@@ -26,12 +26,12 @@ _SUBPACKAGES = ("runtime", "descriptors", "database")
 
 def load_revision(rev: str, root: Path = ROOT) -> SimpleNamespace:
     """Import ``rev``'s runtime, descriptors and database subpackages under a private name."""
-    sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=10", rev], check=True, capture_output=True,
-                         text=True).stdout.strip()
+    sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=10", rev], check=True,
+                         capture_output=True, text=True).stdout.strip()
     name = f"ddrev_{sha}"
     if name not in sys.modules:
-        data = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", sha, *_SUBPACKAGES], check=True,
-                              capture_output=True).stdout
+        data = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", sha, *_SUBPACKAGES],
+                              check=True, capture_output=True).stdout
         base = Path(tempfile.mkdtemp(prefix="ddenrich-rev-"))
         package = base / name
         package.mkdir()

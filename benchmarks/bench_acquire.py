@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _levers  # noqa: E402
+import _levers
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -66,9 +66,10 @@ BIN = Path(sys.executable).parent
 POINTS = [(0.05, 0.03), (-0.1, -0.06), (0.12, -0.08), (-0.05, 0.09)]
 
 #: The keys the speed work changed, at their values before it (the "today" pipeline).
-TODAY = {"solver.reuse_problem": False, "solver.warm_start": False, "mesh.fine_extent": None, "solver.rtol": 1e-8,
-         "solver.lag_jacobian": 1, "solver.factorization": "lu", "solver.matrix": "aij", "mesh.far_size": None,
-         "mesh.fine_radius": None, "solver.divergence": 1e4, "solver.max_newton": 30, "solver.line_search": "l2"}
+TODAY = {"solver.reuse_problem": False, "solver.warm_start": False, "mesh.fine_extent": None,
+         "solver.rtol": 1e-8, "solver.lag_jacobian": 1, "solver.factorization": "lu", "solver.matrix": "aij",
+         "mesh.far_size": None, "mesh.fine_radius": None, "solver.divergence": 1e4, "solver.max_newton": 30,
+         "solver.line_search": "l2"}
 
 #: name -> (description, overrides applied to TODAY; None: the scene as given). "main" is
 #: special: the scene file and the code of the ``--main`` revision (``git archive``).
@@ -114,11 +115,12 @@ def environment() -> str:
                     if line.startswith("model name")), "")
     except OSError:
         pass
-    code = ("from mpi4py import MPI\nimport dolfinx, threadpoolctl\n"
-            "print(' | '.join(f\"{i['internal_api']} {i['version']} ({i['architecture']}, {i['num_threads']} thread(s)) \""
-            "f\"{i['filepath'].split('site-packages/')[-1]}\" for i in threadpoolctl.threadpool_info()))")
+    code = ("from mpi4py import MPI\nimport dolfinx, threadpoolctl\nprint(' | '.join(f\"{i['internal_api']} "
+            "{i['version']} ({i['architecture']}, {i['num_threads']} thread(s)) "
+            "\"f\"{i['filepath'].split('site-packages/')[-1]}\" for i in threadpoolctl.threadpool_info()))")
     blas = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip()
-    rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                         text=True).stdout.strip()
     return (f"revision {rev}; cpu {cpu or 'unknown'} x {os.cpu_count()}; load average "
             f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}\n  BLAS: {blas}")
 
@@ -127,7 +129,8 @@ def environment() -> str:
 
 
 def write_scene(base: dict, folder: Path, changes: dict, points) -> Path:
-    """Write ``scene.toml`` into ``folder``: the scene dict with ``section.key`` changes (None removes) and points."""
+    """Write ``scene.toml`` into ``folder``: the scene dict with ``section.key`` changes (None removes) and
+    points."""
     from ddenrich.acquisition.experiments._scenes import scene_toml
 
     d = json.loads(json.dumps(base))
@@ -159,8 +162,8 @@ def config_changes(name: str) -> dict:
 def revision_tree(rev: str, tmp: Path) -> tuple[Path, str]:
     """``git archive`` of a revision's packages as ``<tmp>/rev/ddenrich`` (put it on PYTHONPATH:
     a subprocess then imports that revision's ddenrich), and its short hash."""
-    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True, capture_output=True,
-                         text=True).stdout.strip()
+    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True,
+                         capture_output=True, text=True).stdout.strip()
     pkg = tmp / "rev" / "ddenrich"
     pkg.mkdir(parents=True)
     data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", sha, "acquisition", "database",
@@ -177,8 +180,8 @@ def scene_at(rev: str, scene: Path) -> dict:
     """The scene file as it is at a revision (the current file when it is not in the repository)."""
     try:
         rel = scene.resolve().relative_to(ROOT)
-        text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{rel}"], check=True, capture_output=True,
-                              text=True).stdout
+        text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{rel}"], check=True,
+                              capture_output=True, text=True).stdout
     except (ValueError, subprocess.CalledProcessError):
         text = scene.read_text()
     return tomllib.loads(text)
@@ -254,7 +257,8 @@ def acquire(scene: Path, env: dict, *, mpi: int = 0, ranks_per_example: int = 1)
     out = scene.parent / "out"
     log = scene.parent / "log_view.txt"
     env = {**env, "PETSC_OPTIONS": f"-log_view :{log}"}
-    cmd = ([str(BIN / "mpiexec"), "-n", str(mpi)] if mpi else []) + [str(BIN / "ddenrich"), "acquire", str(scene), "--no-progress"]
+    cmd = ([str(BIN / "mpiexec"), "-n", str(mpi)] if mpi else []) + [str(BIN / "ddenrich"), "acquire",
+                                                                     str(scene), "--no-progress"]
     if ranks_per_example > 1:
         cmd += ["--ranks-per-example", str(ranks_per_example)]
     wall, cpu, stdout = run(cmd, env)
@@ -284,7 +288,8 @@ def reference(base: dict, points, env: dict, cache: Path, log) -> dict | None:
     # what the reference's examples depend on (not the keys of the speed work, at their old values)
     physics = {k: base.get(k) for k in ("object", "tool", "patterns", "stamp", "descriptors", "coarse")}
     physics.update(coarse_size=base["mesh"]["coarse_size"], penalty=base.get("solver", {}).get("penalty"))
-    digest = hashlib.sha256(json.dumps([physics, REFERENCE, points], sort_keys=True, default=str).encode()).hexdigest()[:12]
+    digest = hashlib.sha256(json.dumps([physics, REFERENCE, points], sort_keys=True,
+                                       default=str).encode()).hexdigest()[:12]
     folder = cache / f"reference-{digest}"
     db = folder / "out" / f"{base['scene']['name']}.h5"
     if not db.is_file():
@@ -314,19 +319,21 @@ def factorisations(r: dict) -> int:
 def print_tables(results: dict, errors: dict) -> None:
     base = "main" if "main" in results else "today"
     t0 = results.get(base)
-    print(f"\n{'config':8s} {'examples':>8s} {'wall s':>7s} {'CPU s':>7s} {'ex/min wall':>11s} {'ex/min CPU':>10s} "
-          f"{'x ' + base + ' (wall/CPU)':>18s} {'Newton':>6s} {'LU':>5s} {'steps':>5s} {'detail err':>10s} {'/ ' + base:>7s}")
+    print(f"\n{'config':8s} {'examples':>8s} {'wall s':>7s} {'CPU s':>7s} {'ex/min wall':>11s} "
+          f"{'ex/min CPU':>10s} {'x ' + base + ' (wall/CPU)':>18s} {'Newton':>6s} {'LU':>5s} {'steps':>5s} "
+          f"{'detail err':>10s} {'/ ' + base:>7s}")
     for name, r in results.items():
         rate_w, rate_c = 60 * r["examples"] / r["wall"], 60 * r["examples"] / r["cpu"]
         if t0:
-            x = f"{rate_w / (60 * t0['examples'] / t0['wall']):.2f} / {rate_c / (60 * t0['examples'] / t0['cpu']):.2f}"
+            x = (f"{rate_w / (60 * t0['examples'] / t0['wall']):.2f} / "
+                 f"{rate_c / (60 * t0['examples'] / t0['cpu']):.2f}")
         else:
             x = "-"
         e = errors.get(name, float("nan"))
         rel = e / errors[base] if base in errors and errors[base] > 0 else float("nan")
-        print(f"{name:8s} {r['examples']:8d} {r['wall']:7.1f} {r['cpu']:7.1f} {rate_w:11.2f} {rate_c:10.2f} {x:>18s} "
-              f"{r['newton']:6d} {factorisations(r):5d} {r['steps']:5d} {e:10.4f} {rel:7.3f}")
-    print(f"\ntime per Newton iteration of the fine solves (ms, wall, PETSc log stage 'ddenrich fine solve'):")
+        print(f"{name:8s} {r['examples']:8d} {r['wall']:7.1f} {r['cpu']:7.1f} {rate_w:11.2f} {rate_c:10.2f} "
+              f"{x:>18s} {r['newton']:6d} {factorisations(r):5d} {r['steps']:5d} {e:10.4f} {rel:7.3f}")
+    print("\ntime per Newton iteration of the fine solves (ms, wall, PETSc log stage 'ddenrich fine solve'):")
     print(f"{'config':8s} " + " ".join(f"{k:>13s}" for k in EVENTS))
     for name, r in results.items():
         pn = per_newton(r)
@@ -338,8 +345,8 @@ def scaling(runs: dict, tmp: Path, ranks: list[int]) -> None:
     one rank), for each ``runs[name] = (scene dict, env)``; with rank 0's database write time."""
     print(f"\n## MPI: mpiexec -n K ddenrich acquire, K groups of 1 rank, the scene's own sites "
           f"(load {os.getloadavg()[0]:.2f})")
-    print(f"{'config':8s} {'K':>3s} {'examples':>8s} {'wall s':>7s} {'CPU s':>7s} {'ex/min':>7s} {'speed-up':>8s} "
-          f"{'writes s':>8s}")
+    print(f"{'config':8s} {'K':>3s} {'examples':>8s} {'wall s':>7s} {'CPU s':>7s} {'ex/min':>7s} "
+          f"{'speed-up':>8s} {'writes s':>8s}")
     for name, (base, env) in runs.items():
         seed = tmp / f"mpi-{name}"
         prepare(write_scene(base, seed, {}, None), env)
@@ -350,8 +357,9 @@ def scaling(runs: dict, tmp: Path, ranks: list[int]) -> None:
             r = acquire(write_scene(base, folder, {}, None), env, mpi=k if k > 1 else 0)
             writes = re.findall(r"database writes ([0-9.]+) s", r["stdout"])
             first = first or r["wall"]
-            print(f"{name:8s} {k:3d} {r['examples']:8d} {r['wall']:7.1f} {r['cpu']:7.1f} {60 * r['examples'] / r['wall']:7.2f} "
-                  f"{first / r['wall']:7.2f}x {writes[0] if writes else '-':>8s}  (load {os.getloadavg()[0]:.2f})",
+            print(f"{name:8s} {k:3d} {r['examples']:8d} {r['wall']:7.1f} {r['cpu']:7.1f} "
+                  f"{60 * r['examples'] / r['wall']:7.2f} {first / r['wall']:7.2f}x "
+                  f"{writes[0] if writes else '-':>8s}  (load {os.getloadavg()[0]:.2f})",
                   flush=True)
 
 
@@ -364,14 +372,19 @@ def main(argv=None) -> int:
     ap.add_argument("--no-accuracy", action="store_true", help="skip the P2 reference comparison")
     ap.add_argument("--press-only", action="store_true", help="only the scene's press patterns (quicker)")
     ap.add_argument("--try", dest="extra", action="append", default=[], metavar="NAME:section.key=value,...",
-                    help="an extra configuration: today's with these keys changed (values as TOML/JSON scalars)")
+                    help="an extra configuration: today's with these keys changed (values as TOML/JSON "
+                         "scalars)")
     ap.add_argument("--mpi", default=None, help="comma-separated rank counts for the scaling table, e.g. 1,2")
-    ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "bench_acquire", help="where the reference is kept")
-    ap.add_argument("--main", default="main", help="the revision whose code and scene file are 'main' (today's pipeline)")
+    ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "bench_acquire",
+                    help="where the reference is kept")
+    ap.add_argument("--main", default="main",
+                    help="the revision whose code and scene file are 'main' (today's pipeline)")
     ap.add_argument("--levers", nargs="*", default=None, choices=list(_levers.LEVERS),
-                    help="the solver-lever study of a P2 press instead (benchmarks/_levers.py); no names: all")
+                    help="the solver-lever study of a P2 press instead (benchmarks/_levers.py); no names: "
+                         "all")
     ap.add_argument("--rerun", nargs="*", default=[], help="with --levers: solve these configurations again")
-    ap.add_argument("--levers-json", default=None, help="with --levers: write the results payload here (results.json)")
+    ap.add_argument("--levers-json", default=None,
+                    help="with --levers: write the results payload here (results.json)")
     args = ap.parse_args(argv)
 
     from ddenrich.acquisition.config import load_scene
@@ -398,12 +411,14 @@ def main(argv=None) -> int:
     if args.levers is not None:
         args.levers = args.levers or list(_levers.LEVERS)
         base["patterns"] = _levers.PATTERNS
-        print(f"# bench_acquire --levers: {args.scene}, {_levers.PATTERNS} at {_levers.POINT}\n  " + environment())
+        print(f"# bench_acquire --levers: {args.scene}, {_levers.PATTERNS} at {_levers.POINT}\n  "
+              + environment())
         z = float(cfg.object.params.extent()[2])
         return _levers.study(sys.modules[__name__], args, base, [(*_levers.POINT, z)], env)
     points = None if args.scene_sites else top_points(cfg, args.points)
     print(f"# bench_acquire: {args.scene}, "
-          + ("the scene's own sites" if points is None else f"{len(points)} contact(s) {points}") + ", serial")
+          + ("the scene's own sites" if points is None else f"{len(points)} contact(s) {points}")
+          + ", serial")
     print("  " + environment())
     for name in args.configs:
         print(f"  {name:6s} {CONFIGS[name][0]}: {config_changes(name) or '(scene as given)'}")
@@ -418,7 +433,8 @@ def main(argv=None) -> int:
         main_env = None
         if "main" in args.configs:
             tree, sha = revision_tree(args.main, tmp)
-            main_env = {**env, "PYTHONPATH": os.pathsep.join([str(tree)] + [p for p in [env.get("PYTHONPATH")] if p])}
+            main_env = {**env, "PYTHONPATH": os.pathsep.join([str(tree)] + [p for p in [env.get("PYTHONPATH")]
+                                                                            if p])}
             print(f"  main = {args.main} at {sha}")
         for name in args.configs:
             folder = tmp / name
@@ -426,7 +442,8 @@ def main(argv=None) -> int:
             is_main = name == "main"
             scene = write_scene(main_base if is_main else base, folder, config_changes(name), points)
             run_env = main_env if is_main else env
-            run([str(BIN / "ddenrich"), "mesh", str(scene)], run_env)  # new meshes only where [mesh] changes them
+            # new meshes only where [mesh] changes them
+            run([str(BIN / "ddenrich"), "mesh", str(scene)], run_env)
             r = acquire(scene, run_env)
             results[name] = r
             if ref is not None:

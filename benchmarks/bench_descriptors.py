@@ -63,7 +63,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=20, help="runs per single-point timing")
     parser.add_argument("--quick", action="store_true", help="fewer runs of the large cases")
-    parser.add_argument("--compare", metavar="REV", help="also time git revision REV's functions (e.g. HEAD~1)")
+    parser.add_argument("--compare", metavar="REV",
+                        help="also time git revision REV's functions (e.g. HEAD~1)")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(0)
     big_repeat = 1 if args.quick else 3
@@ -81,28 +82,31 @@ def main(argv=None):
 
     h, cutoff, m = 0.1, 5.0, 2000
     points, volumes = window_of(m, h, cutoff, rng)
-    u = 0.01 * np.stack([np.sin(points[:, 0] / h), points[:, 1] * points[:, 2] / h, np.cos(points[:, 1] / h)], 1)
+    u = 0.01 * np.stack([np.sin(points[:, 0] / h), points[:, 1] * points[:, 2] / h, np.cos(points[:, 1] / h)],
+                        1)
     p = np.zeros(3)
     inside = np.sum(np.linalg.norm(points - p, axis=1) <= cutoff * h)
     print(f"\n[1] one contact point, M = {inside} window points")
     for label, D in versions:
         t_site = best_of(args.repeat, lambda: D.site_descriptor(points, volumes, p, h))
         t_def = best_of(args.repeat, lambda: D.deformation_descriptor(points, volumes, u, p, h))
-        print(f"    {label:{width}s}  site_descriptor (order 3) {t_site * 1e3:7.3f} ms, deformation_descriptor "
-              f"(order 2) {t_def * 1e3:7.3f} ms")
+        print(f"    {label:{width}s}  site_descriptor (order 3) {t_site * 1e3:7.3f} ms, "
+              f"deformation_descriptor (order 2) {t_def * 1e3:7.3f} ms")
     window = prepare_window(points, volumes, p, h)
     t_prep = best_of(args.repeat, lambda: prepare_window(points, volumes, p, h).descriptor(u))
     t_eval = best_of(args.repeat, lambda: window.descriptor(u))
     site = site_descriptor(points, volumes, p, h)
     mu = window.descriptor(u)
     n = np.array([0.0, 0.0, 1.0])
-    t_frame = best_of(args.repeat, lambda: stamping_frame_from_vectors(n, site.vector, mu.vector, return_rule=True))
+    t_frame = best_of(args.repeat, lambda: stamping_frame_from_vectors(n, site.vector, mu.vector,
+                                                                       return_rule=True))
     rule = stamping_frame_from_vectors(n, site.vector, mu.vector, return_rule=True)[1]
     B = stamping_frame(n, site, mu)
-    t_rot = best_of(args.repeat, lambda: rotate_flat(np.concatenate([site.vector, mu.vector]), [0, 1, 2, 3, 2, 3], B.T))
-    print(f"    prepared API: prepare_window + descriptor {t_prep * 1e3:7.3f} ms, descriptor of a prepared window "
-          f"{t_eval * 1e6:6.1f} us, stamping_frame_from_vectors {t_frame * 1e6:5.1f} us ({rule} rule), "
-          f"rotate_flat of both vectors {t_rot * 1e6:5.1f} us")
+    t_rot = best_of(args.repeat, lambda: rotate_flat(np.concatenate([site.vector, mu.vector]),
+                                                     [0, 1, 2, 3, 2, 3], B.T))
+    print(f"    prepared API: prepare_window + descriptor {t_prep * 1e3:7.3f} ms, descriptor of a prepared "
+          f"window {t_eval * 1e6:6.1f} us, stamping_frame_from_vectors {t_frame * 1e6:5.1f} us ({rule} "
+          f"rule), rotate_flat of both vectors {t_rot * 1e6:5.1f} us")
 
     nodes, tets = box_tet_mesh([0, 0, 0], [1, 1, 1], 36)
     points, volumes, _ = mesh_quadrature(nodes, tets)
@@ -129,8 +133,9 @@ def main(argv=None):
                 times[label].append((t_all, t_mu, time.perf_counter() - start))
         for label, rows in times.items():
             t_all, t_mu, t_frame = np.min(np.array(rows), axis=0)
-            print(f"      {label:{width}s}  site descriptors of all {len(surface.points)} vertices {t_all:6.2f} s, "
-                  f"deformation descriptors {t_mu:6.2f} s, stamping frames {t_frame * 1e3:6.1f} ms")
+            print(f"      {label:{width}s}  site descriptors of all {len(surface.points)} vertices "
+                  f"{t_all:6.2f} s, deformation descriptors {t_mu:6.2f} s, stamping frames "
+                  f"{t_frame * 1e3:6.1f} ms")
     print(f"\nload average at the end {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus")
     return 0
 

@@ -50,7 +50,8 @@ VARIANTS = {
     "mumps blr 1e-4": ("J", "J", {**LDLT, "mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-4}, False),
     "mumps blr 1e-3": ("J", "J", {**LDLT, "mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-3}, False),
     "kept ldlt + gmres": ("J", "J", {**LDLT, **GMRES}, True),
-    "kept blr 1e-4 + gmres": ("J", "J", {**LDLT, **GMRES, "mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-4}, True),
+    "kept blr 1e-4 + gmres": ("J", "J", {**LDLT, **GMRES, "mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-4},
+                              True),
     "gmres + gamg": ("J", "J", {**GMRES, **GAMG}, False),
     "gmres + gamg on P": ("J", "P", {**GMRES, **GAMG}, False),
     "gmres + gamg on P, threshold 0": ("J", "P", {**GMRES, **GAMG, "pc_gamg_threshold": 0.0}, False),
@@ -72,11 +73,11 @@ def _load():
 def tangents(cfg, point, normal, log):
     """(J, P, F) at the 'start' and 'end' states of the press, and the problem's near-nullspace."""
     from ddenrich.acquisition import patterns, solve, solver_options
-    from ddenrich.acquisition.meshing import build_fine_mesh
     from ddenrich.acquisition._fenics import MPI
+    from ddenrich.acquisition.meshing import build_fine_mesh
 
-    fast = dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, refresh_iterations=30, low_rank=1e-4,
-                                                               reuse_problem=True))
+    fast = dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, refresh_iterations=30,
+                                                               low_rank=1e-4, reuse_problem=True))
     mesh = build_fine_mesh(fast, point, None, MPI.COMM_SELF, force=True)
     t0 = time.process_time()
     fine = solve.solve_fine(mesh.data, fast, fast.patterns[0], point, normal)
@@ -134,8 +135,8 @@ def solve_variant(name, systems, nullspace):
         r = b.duplicate()
         op.mult(x, r)
         r.axpy(-1.0, b)
-        rows.append((system + (" (set up on start)" if kept else ""), setup, solve_s, ksp.getIterationNumber(),
-                     ksp.getConvergedReason(), r.norm() / b.norm()))
+        rows.append((system + (" (set up on start)" if kept else ""), setup, solve_s,
+                     ksp.getIterationNumber(), ksp.getConvergedReason(), r.norm() / b.norm()))
     ksp.destroy()
     for k in opts:
         o.delValue(prefix + k)
@@ -152,10 +153,10 @@ def main(argv=None) -> int:
     from bench_acquire import environment
     from bench_solver import override, with_pattern
 
-    from ddenrich.acquisition.config import load_scene
-    from ddenrich.acquisition.meshing import build_coarse_mesh
-    from ddenrich.acquisition.mesh_views import mesh_arrays
     from ddenrich.acquisition._fenics import MPI
+    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.mesh_views import mesh_arrays
+    from ddenrich.acquisition.meshing import build_coarse_mesh
     from ddenrich.descriptors import boundary_surface
 
     cfg = load_scene(args.scene)
@@ -172,14 +173,17 @@ def main(argv=None) -> int:
         z = float(cfg.object.params.extent()[2])
         i = int(np.argmin(np.linalg.norm(surf.points - np.array([0.05, 0.03, z]), axis=1)))
         point, normal = surf.points[i], surf.normals[i]
-        print(f"# bench_linear: {args.scene}, P{cfg.mesh.degree} at {cfg.mesh.fine_size}, point {point.round(4).tolist()}\n  "
+        print(f"# bench_linear: {args.scene}, P{cfg.mesh.degree} at {cfg.mesh.fine_size}, point "
+              f"{point.round(4).tolist()}\n  "
               + environment(), flush=True)
         systems, nullspace, dofs = tangents(cfg, point, normal, lambda s: print(s, flush=True))
         print(f"\n{dofs} DOFs; CPU seconds (load {_load()})")
-        print(f"{'variant':36s} {'system':24s} {'setup s':>8s} {'solve s':>8s} {'its':>5s} {'reason':>6s} {'rel res':>9s}")
+        print(f"{'variant':36s} {'system':24s} {'setup s':>8s} {'solve s':>8s} {'its':>5s} {'reason':>6s} "
+              f"{'rel res':>9s}")
         for name in args.variants:
             for system, setup, solve_s, its, reason, rel in solve_variant(name, systems, nullspace):
-                print(f"{name:36s} {system:24s} {setup:8.2f} {solve_s:8.2f} {its:5d} {reason:6d} {rel:9.1e}", flush=True)
+                print(f"{name:36s} {system:24s} {setup:8.2f} {solve_s:8.2f} {its:5d} {reason:6d} {rel:9.1e}",
+                      flush=True)
         print(f"(load {_load()})")
     return 0
 

@@ -10,11 +10,11 @@ with this tree, round by round, so that their ratios are measured under the same
 ratios are medians of the per-round ratios, the times medians over the rounds.
 
 1. ``Enricher.weights`` (the public call, its per-call validation included) for N examples
-   (D_rho = 40, D_u = 36, keys and query with the descriptors' index symmetry) against ``scipy.interpolate.RBFInterpolator`` (Gaussian kernel of the
-   same width, smoothing = lambda, no polynomial) on the same query and data: one
-   deformation for every example, where the kernel is exactly a Gaussian RBF of the site
-   vectors, so the blend over all N equals scipy's prediction (the largest difference is
-   printed). Also the weights plus the run-time top-k blend (``blend_stamp``) and the blend
+   (D_rho = 40, D_u = 36, keys and query with the descriptors' index symmetry) against
+   ``scipy.interpolate.RBFInterpolator`` (Gaussian kernel of the same width, smoothing = lambda, no
+   polynomial) on the same query and data: one deformation for every example, where the kernel is exactly a
+   Gaussian RBF of the site vectors, so the blend over all N equals scipy's prediction (the largest
+   difference is printed). Also the weights plus the run-time top-k blend (``blend_stamp``) and the blend
    over all N (what scipy computes), and scikit-learn's ``KernelRidge`` (when installed).
    scipy at N = 10000 needs an N x N dense solve (minutes, ~2 GB): with ``--full`` only.
 2. A whole single-contact ``BoundEnricher.enrich`` frame on the default scene's pillow
@@ -70,10 +70,11 @@ def blas_name(owner: str = "numpy") -> str:
         import threadpoolctl
 
         if owner == "scipy":
-            import scipy.linalg  # noqa: F401 - loads scipy's BLAS
+            import scipy.linalg  # noqa: F401  (loads scipy's BLAS)
         libs = [lib for lib in threadpoolctl.threadpool_info() if lib.get("user_api") == "blas"]
         mine = [lib for lib in libs if f"{owner}.libs" in lib.get("filepath", "")] or libs[:1]
-        _BLAS[owner] = (f"{mine[0].get('internal_api')} {mine[0].get('version')} ({mine[0].get('architecture')})"
+        _BLAS[owner] = (f"{mine[0].get('internal_api')} {mine[0].get('version')} "
+                        f"({mine[0].get('architecture')})"
                         if mine else "unknown BLAS")
     return _BLAS[owner]
 
@@ -91,13 +92,14 @@ def environment() -> None:
     try:
         build = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
         print(f"  numpy BLAS (show_config): {build.get('name')} {build.get('version', '')}")
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
     import threadpoolctl
 
     for lib in threadpoolctl.threadpool_info():
-        print(f"  threadpoolctl: {lib.get('internal_api')} {lib.get('version')} kernel={lib.get('architecture')} "
-              f"threads={lib.get('num_threads')} ({Path(lib.get('filepath', '')).name})")
+        print(f"  threadpoolctl: {lib.get('internal_api')} {lib.get('version')} "
+              f"kernel={lib.get('architecture')} threads={lib.get('num_threads')} "
+              f"({Path(lib.get('filepath', '')).name})")
     for var in ("OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
         print(f"  {var}={os.environ.get(var, '(unset)')}")
 
@@ -177,7 +179,8 @@ def symmetric_moments(rng, n, blocks) -> np.ndarray:
         t = rng.normal(size=(n,) + (3,) * rank)
         axes = list(range(t.ndim))
         perms = list(itertools.permutations(axes[1 + free:]))
-        parts.append((sum(np.transpose(t, axes[:1 + free] + list(p)) for p in perms) / len(perms)).reshape(n, -1))
+        parts.append((sum(np.transpose(t, axes[:1 + free] + list(p))
+                          for p in perms) / len(perms)).reshape(n, -1))
     return np.concatenate(parts, axis=1)
 
 
@@ -188,8 +191,8 @@ def _model(runtime, site, de, coefficients, sigma_rho, sigma_u, lam, top_k, fit,
         ex = runtime.ExampleSet.from_arrays(site, de, stamps)
         return runtime.BlendModel.fit(ex, sigma_rho, sigma_u, regularization=lam, top_k=top_k)
     keys = runtime._kernel.ExampleKeys.build(site, de, "ncc")
-    return runtime.BlendModel(keys, coefficients, np.ones((N, G, G), bool), 1.0, sigma_rho, sigma_u, "rbf", lam, top_k,
-                              tuple(f"ex{i}" for i in range(N)), None, 3, 2)
+    return runtime.BlendModel(keys, coefficients, np.ones((N, G, G), bool), 1.0, sigma_rho, sigma_u, "rbf",
+                              lam, top_k, tuple(f"ex{i}" for i in range(N)), None, 3, 2)
 
 
 def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: int = 15) -> dict:
@@ -214,29 +217,33 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
         runtime.use_compiled(False)
     print(f"\n1. Enricher.weights {machine_tag()}; scipy's BLAS {blas_name('scipy')}")
     print(f"   D_rho = 40, D_u = 36, sigma_rho = {sigma_rho}, lambda = {lam:g}, top_k = {k}, blend payload "
-          f"{G}x{G}x3; median per-call time over {rounds} interleaved rounds; ratios: median of per-round ratios")
+          f"{G}x{G}x3; median per-call time over {rounds} interleaved rounds; ratios: median of per-round "
+          "ratios")
     prev_label = f"prev {previous.rev}" if previous else "prev"
-    header = (f"  {'N':>6} | {'weights':>10} {prev_label:>12} {'prev/this':>9} | {'RBFInterp':>10} {'RBF/this':>8} | "
-              f"{'+top-k':>10} {'prev':>10} | {'+all N':>10} {'RBF/allN':>8} | {'max diff':>8}")
+    header = (f"  {'N':>6} | {'weights':>10} {prev_label:>12} {'prev/this':>9} | {'RBFInterp':>10} "
+              f"{'RBF/this':>8} | {'+top-k':>10} {'prev':>10} | {'+all N':>10} {'RBF/allN':>8} | "
+              f"{'max diff':>8}")
     print(header)
     print("  " + "-" * (len(header) - 2))
     results = {}
     for N in sizes:
         site = symmetric_moments(rng, N + 1, [(n, 0) for n in range(4)]) * 0.3  # rho_0..rho_3, as descriptors
         site, q_site = site[:N], site[N]
-        de = np.tile(symmetric_moments(rng, 1, [(2, 1), (3, 1)]), (N, 1))  # one deformation: a Gaussian RBF of the site
+        # one deformation: a Gaussian RBF of the site
+        de = np.tile(symmetric_moments(rng, 1, [(2, 1), (3, 1)]), (N, 1))
         stamps = rng.normal(size=(N, G, G, 3))
         q_def = de[0].copy()
         with_scipy = full or N <= 2000
         fit = N <= 2000  # folding 10^4 examples is an offline O(N^3) eigendecomposition
         ref = None
         if with_scipy:
-            ref = RBFInterpolator(site, stamps.reshape(N, -1), kernel="gaussian", epsilon=1 / (np.sqrt(2) * sigma_rho),
-                                  smoothing=lam, degree=-1)
-        coeff = (ref._coeffs.reshape(N, G, G, 3) if ref is not None and not fit else rng.normal(size=(N, G, G, 3)))
+            ref = RBFInterpolator(site, stamps.reshape(N, -1), kernel="gaussian",
+                                  epsilon=1 / (np.sqrt(2) * sigma_rho), smoothing=lam, degree=-1)
+        coeff = (ref._coeffs.reshape(N, G, G, 3) if ref is not None and not fit
+                 else rng.normal(size=(N, G, G, 3)))
         model = _model(runtime, site, de, coeff, sigma_rho, sigma_u, lam, k, fit, stamps)
-        everything = runtime.BlendModel(model.keys, model.coefficients, model.masks, 1.0, sigma_rho, sigma_u, "rbf", lam,
-                                        None, model.example_keys, None, 3, 2)
+        everything = runtime.BlendModel(model.keys, model.coefficients, model.masks, 1.0, sigma_rho, sigma_u,
+                                        "rbf", lam, None, model.example_keys, None, 3, 2)
         en = runtime.Enricher(model)
         flat_keys, flat_query = np.ascontiguousarray(np.hstack([site, de])), np.concatenate([q_site, q_def])
         contenders = {
@@ -260,34 +267,40 @@ def bench_weights(sizes, full: bool = False, rng=None, previous=None, rounds: in
             ours = everything.blend_stamp(en.weights(q_site, q_def))[0].ravel()
             diff = float(np.abs(ours - ref(qq)[0]).max())
             if KernelRidge is not None:
-                kr = KernelRidge(alpha=lam, kernel="rbf", gamma=1 / (2 * sigma_rho**2)).fit(site, stamps.reshape(N, -1))
+                kr = KernelRidge(alpha=lam, kernel="rbf",
+                                 gamma=1 / (2 * sigma_rho**2)).fit(site, stamps.reshape(N, -1))
                 contenders["kr"] = lambda: kr.predict(qq)
                 diff = max(diff, float(np.abs(ours - kr.predict(qq)[0]).max()))
         with threadpool_limits(1):
             samples = interleaved(contenders, rounds)
         med = {n: float(np.median(s)) for n, s in samples.items()}
         res = {"weights": med["this"], "floor": med["floor"], "compiled": med.get("compiled", np.nan),
-               "speedup_scipy_compiled": ratio(samples, "scipy", "compiled"), "prev": med.get("prev", np.nan), "rbf": med.get("scipy", np.nan),
-               "kr": med.get("kr", np.nan),
+               "speedup_scipy_compiled": ratio(samples, "scipy", "compiled"), "prev": med.get("prev", np.nan),
+               "rbf": med.get("scipy", np.nan), "kr": med.get("kr", np.nan),
                "topk": med["topk"], "prev topk": med.get("prev topk", np.nan), "all": med["all"],
-               "speedup_prev": ratio(samples, "prev", "this"), "speedup_scipy": ratio(samples, "scipy", "this"),
+               "speedup_prev": ratio(samples, "prev", "this"), "speedup_scipy": ratio(samples, "scipy",
+                                                                                      "this"),
                "speedup_scipy_all": ratio(samples, "scipy", "all"), "diff": diff}
         results[N] = res
         x = lambda v: f"{v:7.1f}x" if np.isfinite(v) else f"{'--':>8}"
-        print(f"  {N:>6} | {us(res['weights'])} {us(res['prev']):>12} {x(res['speedup_prev']):>9} | {us(res['rbf'])} "
-              f"{x(res['speedup_scipy'])} | {us(res['topk'])} {us(res['prev topk'])} | {us(res['all'])} "
-              f"{x(res['speedup_scipy_all'])} | {diff:8.1e}")
+        print(f"  {N:>6} | {us(res['weights'])} {us(res['prev']):>12} {x(res['speedup_prev']):>9} | "
+              f"{us(res['rbf'])} {x(res['speedup_scipy'])} | {us(res['topk'])} {us(res['prev topk'])} | "
+              f"{us(res['all'])} {x(res['speedup_scipy_all'])} | {diff:8.1e}")
     if with_compiled:
         print("  compiled (ddenrich.runtime.use_compiled: numba, one loop, the same checks): "
-              + ", ".join(f"N = {n}: {us(r['compiled']).strip()} (RBF/compiled {r['speedup_scipy_compiled']:.1f}x)"
+              + ", ".join(f"N = {n}: {us(r['compiled']).strip()} (RBF/compiled "
+                          f"{r['speedup_scipy_compiled']:.1f}x)"
                           for n, r in results.items()))
     else:
         print("  compiled path: numba not installed (pip install ddenrich[compiled])")
     print("  numpy floor (exp(K q), one matrix-vector product of the N x 76 keys and one exp, no checks): "
           + ", ".join(f"N = {n}: {us(r['floor']).strip()}" for n, r in results.items()))
-    print("  weights = Enricher.weights (per-call checks included); +top-k = weights and the run-time blend of the")
-    print(f"  {k} largest (Enricher.stamp's work); +all N = the blend over every example, what RBFInterpolator computes")
-    print("  (max diff: ours against scipy's and scikit-learn's KernelRidge predictions). N > 2000: scipy with --full")
+    print("  weights = Enricher.weights (per-call checks included); +top-k = weights and the run-time blend "
+          "of the")
+    print(f"  {k} largest (Enricher.stamp's work); +all N = the blend over every example, what "
+          "RBFInterpolator computes")
+    print("  (max diff: ours against scipy's and scikit-learn's KernelRidge predictions). N > 2000: scipy "
+          "with --full")
     print("  only.")
     return results
 
@@ -329,8 +342,8 @@ def _frame_model(runtime, descriptors, X, V, surf, h, R, G, top_k, dent, acq):
     for v in acq:
         p, n = surf.points[v], surf.normals[v]
         s = descriptors.site_descriptor(X, V, p, h)
-        for depth, drag in ((0.01, (0, 0)), (0.02, (0, 0)), (0.03, (0, 0)), (0.015, (0.01, 0)), (0.015, (0.02, 0)),
-                            (0.015, (0, 0.01)), (0.015, (0, 0.02))):
+        for depth, drag in ((0.01, (0, 0)), (0.02, (0, 0)), (0.03, (0, 0)), (0.015, (0.01, 0)),
+                            (0.015, (0.02, 0)), (0.015, (0, 0.01)), (0.015, (0, 0.02))):
             m = descriptors.deformation_descriptor(X, V, dent(p, depth, h, drag), p, h)
             B = descriptors.stamping_frame(n, s, m)
             sites.append(s.in_frame(B).vector)
@@ -339,7 +352,8 @@ def _frame_model(runtime, descriptors, X, V, surf, h, R, G, top_k, dent, acq):
             st = np.zeros((G, G, 3))
             st[..., 2] = depth * 0.2 * np.cos(8 * rr) * np.clip(1 - rr, 0, None) ** 2
             stamps.append(st)
-    ex = runtime.ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), stamp_radius=R, h=h)
+    ex = runtime.ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), stamp_radius=R,
+                                        h=h)
     return runtime.BlendModel.fit(ex, 0.05, 0.3, metric="ncc+magnitude", regularization=1e-8, top_k=top_k)
 
 
@@ -410,28 +424,33 @@ def bench_frame(frames: int, rng=None, previous=None, rounds: int = 15) -> dict:
         contenders["this compiled"] = compiled(sweep(this, states[: min(40, frames)]))
     with threadpool_limits(1):
         samples = interleaved(contenders, rounds)
-    per = {"this": min(40, frames), "this two": min(20, frames), "prev": min(40, frames), "prev two": min(20, frames),
-           "this ref": min(10, frames), "this compiled": min(40, frames)}
+    per = {"this": min(40, frames), "this two": min(20, frames), "prev": min(40, frames),
+           "prev two": min(20, frames), "this ref": min(10, frames), "this compiled": min(40, frames)}
     med = {n: float(np.median(s)) / per[n] for n, s in samples.items()}
     print(f"\n2. a whole enrich frame on the pillow {machine_tag()}")
     print(f"  {source}: material points M = {X.shape[0]}, surface vertices S = {surf.points.shape[0]}, "
           f"triangles {surf.triangles.shape[0]}")
-    print(f"  window h = {h}, cutoff 5h: {np.median(windows):.0f} window points per frame (median); stamp {G}x{G}, R = {R}: "
-          f"{np.median(touched):.0f} surface vertices get offsets; N = 28 examples, rbf, top_k = {cfg.fit.top_k}")
-    print(f"  bind: this {bind_s['this']:.2f} s" + (f", prev {bind_s['prev']:.2f} s" if "prev" in bind_s else "")
+    print(f"  window h = {h}, cutoff 5h: {np.median(windows):.0f} window points per frame (median); stamp "
+          f"{G}x{G}, R = {R}: {np.median(touched):.0f} surface vertices get offsets; N = 28 examples, rbf, "
+          f"top_k = {cfg.fit.top_k}")
+    print(f"  bind: this {bind_s['this']:.2f} s" + (f", prev {bind_s['prev']:.2f} s" if "prev" in bind_s
+                                                    else "")
           + f"; frames: median over {rounds} interleaved rounds of {per['this']} frames (one contact) / "
             f"{per['this two']} (two contacts)")
     out = {"frame": med["this"], "two": med["this two"], "reference": med["this ref"], "bind": bind_s["this"],
            "compiled": med.get("this compiled", np.nan)}
-    print(f"  this tree:        one contact {1e3 * med['this']:7.3f} ms, two contacts {1e3 * med['this two']:7.3f} ms; "
-          f"bind(fast=False) (the batch descriptor functions every frame) {1e3 * med['this ref']:.3f} ms")
+    print(f"  this tree:        one contact {1e3 * med['this']:7.3f} ms, two contacts "
+          f"{1e3 * med['this two']:7.3f} ms; bind(fast=False) (the batch descriptor functions every frame) "
+          f"{1e3 * med['this ref']:.3f} ms")
     if np.isfinite(out["compiled"]):
-        print(f"  compiled path (weights, window, nearest vertex, stamp lookup): one contact "
-              f"{1e3 * out['compiled']:7.3f} ms; numpy / compiled {ratio(samples, 'this', 'this compiled'):.2f}x")
+        print("  compiled path (weights, window, nearest vertex, stamp lookup): one contact "
+              f"{1e3 * out['compiled']:7.3f} ms; numpy / compiled "
+              f"{ratio(samples, 'this', 'this compiled'):.2f}x")
     if previous is not None:
         out.update(prev=med["prev"], prev_two=med["prev two"], speedup=ratio(samples, "prev", "this"),
                    speedup_two=ratio(samples, "prev two", "this two"), diff=diff)
-        print(f"  prev {previous.rev}: one contact {1e3 * med['prev']:7.3f} ms, two contacts {1e3 * med['prev two']:7.3f} ms")
+        print(f"  prev {previous.rev}: one contact {1e3 * med['prev']:7.3f} ms, two contacts "
+              f"{1e3 * med['prev two']:7.3f} ms")
         print(f"  prev / this: one contact {out['speedup']:.2f}x, two contacts {out['speedup_two']:.2f}x; "
               f"max |offsets - prev offsets| / max |prev offsets| = {diff:.1e} over {frames} frames")
     return out
@@ -444,7 +463,8 @@ def _prev(speedup: float) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--compare", default="main", metavar="REV",
-                        help="git revision timed interleaved as the previous implementation (default main; 'none': skip)")
+                        help="git revision timed interleaved as the previous implementation (default main; "
+                             "'none': skip)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 100, 1000, 10000])
     parser.add_argument("--full", action="store_true", help="also run scipy at N = 10000 (minutes, ~2 GB)")
     parser.add_argument("--frames", type=int, default=120)
@@ -460,7 +480,7 @@ def main(argv=None) -> int:
 
         try:
             previous = load_revision(args.compare)
-        except Exception as err:  # noqa: BLE001 - no git, no such revision: time this tree alone
+        except Exception as err:  # no git, no such revision: time this tree alone
             print(f"  (no previous revision {args.compare!r}: {type(err).__name__}; timing this tree alone)")
     w = bench_weights(args.sizes, args.full, rng, previous, args.rounds)
     f = None if args.skip_frame else bench_frame(args.frames, rng, previous, args.rounds)
@@ -469,16 +489,18 @@ def main(argv=None) -> int:
     met = lambda ok: "met" if ok else "NOT met"
     if 1000 in w:
         t = 1e6 * w[1000]["weights"]
-        print(f"  N = 1000 weights {t:.1f} us (target <= {TARGET_WEIGHTS_1000_US:g} us: {met(t <= TARGET_WEIGHTS_1000_US)}); "
-              f"RBFInterpolator / this = {w[1000]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_1000:g}x: "
+        print(f"  N = 1000 weights {t:.1f} us (target <= {TARGET_WEIGHTS_1000_US:g} us: "
+              f"{met(t <= TARGET_WEIGHTS_1000_US)}); RBFInterpolator / this = "
+              f"{w[1000]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_1000:g}x: "
               f"{met(w[1000]['speedup_scipy'] >= TARGET_SPEEDUP_1000)})" + _prev(w[1000]["speedup_prev"]))
     floors = ", ".join(f"N = {n} {1e6 * w[n]['floor']:.1f} us" for n in (5, 10, 1000) if n in w)
     print(f"  numpy floor on this machine (exp(K q) alone): {floors}: a target below it needs compiled code")
     small = [n for n in (5, 10) if n in w]
     for n in small:
         t = 1e6 * w[n]["weights"]
-        print(f"  N = {n:<4} weights {t:.1f} us (target <= {TARGET_WEIGHTS_10_US:g} us: {met(t <= TARGET_WEIGHTS_10_US)}); "
-              f"RBFInterpolator / this = {w[n]['speedup_scipy']:.1f}x (target >= {TARGET_SPEEDUP_10:g}x at N = 10: "
+        print(f"  N = {n:<4} weights {t:.1f} us (target <= {TARGET_WEIGHTS_10_US:g} us: "
+              f"{met(t <= TARGET_WEIGHTS_10_US)}); RBFInterpolator / this = {w[n]['speedup_scipy']:.1f}x "
+              f"(target >= {TARGET_SPEEDUP_10:g}x at N = 10: "
               f"{met(w[n]['speedup_scipy'] >= TARGET_SPEEDUP_10)})" + _prev(w[n]["speedup_prev"]))
     for n in [n for n in (5, 10, 1000) if n in w and np.isfinite(w[n]["compiled"])]:
         t = 1e6 * w[n]["compiled"]
@@ -492,8 +514,8 @@ def main(argv=None) -> int:
               f"{met(1e3 * f['frame'] <= TARGET_FRAME_MS)})"
               + (f"; prev / this = {f['speedup']:.2f}x" if "speedup" in f else ""))
         if np.isfinite(f["compiled"]):
-            print(f"  compiled: pillow frame (one contact) {1e3 * f['compiled']:.3f} ms (target <= {TARGET_FRAME_MS:g} ms: "
-                  f"{met(1e3 * f['compiled'] <= TARGET_FRAME_MS)})")
+            print(f"  compiled: pillow frame (one contact) {1e3 * f['compiled']:.3f} ms (target <= "
+                  f"{TARGET_FRAME_MS:g} ms: {met(1e3 * f['compiled'] <= TARGET_FRAME_MS)})")
     load = os.getloadavg()[0]
     print(f"  load average at the end {load:.2f} on {os.cpu_count()} cpus"
           + (" (contended: the absolute times are upper bounds; the ratios are interleaved)"

@@ -139,8 +139,8 @@ def row(name, fine):
     t = sum(s.time for s in fine.steps)
     fn = fine.recorded[-1].normal_force if fine.recorded else np.nan
     return (
-        f"{name:<28} {fine.dofs:>7} {len(ok):>5} {len(fine.steps) - len(ok):>4} {its:>6} {lin:>6} "
-        f"{t:>7.1f} {t / max(its, 1):>8.2f} {100 * fine.max_relative_penetration:>8.2f}% {fn:>9.4g} {fine.status:>7}"
+        f"{name:<28} {fine.dofs:>7} {len(ok):>5} {len(fine.steps) - len(ok):>4} {its:>6} {lin:>6} {t:>7.1f} "
+        f"{t / max(its, 1):>8.2f} {100 * fine.max_relative_penetration:>8.2f}% {fn:>9.4g} {fine.status:>7}"
     )
 
 
@@ -152,13 +152,14 @@ MAX_DOFS = [60000]
 
 def study_default(cfg, meshes, point, normal):
     _print(f"\n## default: press and shear at the scene's resolution (load {_load()})")
-    _print(f"mesh.fine_size {cfg.mesh.fine_size}, degree {cfg.mesh.degree}, formulation {cfg.solver.formulation}, "
-           f"linear {cfg.solver.linear}, line search {cfg.solver.line_search}, penalty {cfg.solver.penalty}")
+    _print(f"mesh.fine_size {cfg.mesh.fine_size}, degree {cfg.mesh.degree}, formulation "
+           f"{cfg.solver.formulation}, linear {cfg.solver.linear}, line search {cfg.solver.line_search}, "
+           f"penalty {cfg.solver.penalty}")
     stats = meshes.fine(cfg, point).stats
     dofs = stats.p2_dofs if cfg.mesh.degree == 2 or cfg.solver.formulation == "mixed" else stats.p1_dofs
     if dofs > MAX_DOFS[0]:
-        _print(f"skipped: the fine mesh has {dofs} DOFs (> --max-dofs {MAX_DOFS[0]}; at 2 cores that is tens of "
-               f"minutes a solve). Rerun with --max-dofs {dofs} or e.g. --set mesh.degree=1")
+        _print(f"skipped: the fine mesh has {dofs} DOFs (> --max-dofs {MAX_DOFS[0]}; at 2 cores that is tens "
+               f"of minutes a solve). Rerun with --max-dofs {dofs} or e.g. --set mesh.degree=1")
         return
     _print(HEADER)
     for pattern in cfg.patterns:
@@ -174,9 +175,9 @@ def study_default(cfg, meshes, point, normal):
             r = np.linalg.norm(fine.surface_points - point, axis=1)
             inside = mag[r < cfg.stamp.radius]
             outside = mag[r > 2 * cfg.stamp.radius]
-            _print(f"    {rec.params}: |d| max {mag.max():.4g}, mean within stamp {inside.mean():.4g}, "
-                   f"mean beyond 2 stamp radii {outside.mean() if len(outside) else float('nan'):.4g}; "
-                   f"F_n {rec.normal_force:.4g} N, pen/depth {100 * rec.penetration / rec.params['depth']:.2f} %")
+            _print(f"    {rec.params}: |d| max {mag.max():.4g}, mean within stamp {inside.mean():.4g}, mean "
+                   f"beyond 2 stamp radii {outside.mean() if len(outside) else float('nan'):.4g}; F_n "
+                   f"{rec.normal_force:.4g} N, pen/depth {100 * rec.penetration / rec.params['depth']:.2f} %")
         _print(f"    fine + coarse + detail: {total:.1f} s")
     _print(f"(load {_load()})")
 
@@ -192,10 +193,12 @@ def study_linear(cfg, meshes, point, normal):
         ("gamg (gmres, rigid modes)", {"solver.linear": "gamg"}),
         ("gamg lag 2", {"solver.linear": "gamg", "solver.lag_jacobian": 2}),
     ]
-    _print(f"\n## linear solvers on the press (load {_load()}); fine_size {cfg.mesh.fine_size}, P{cfg.mesh.degree}")
+    _print(f"\n## linear solvers on the press (load {_load()}); fine_size {cfg.mesh.fine_size}, "
+           f"P{cfg.mesh.degree}")
     _print(HEADER)
     for name, over in variants:
-        fine, _, _ = solve(meshes, override(base, **{"solver.linear": "mumps", "solver.lag_jacobian": 1, **over}), point, normal)
+        fine, _, _ = solve(meshes, override(base, **{"solver.linear": "mumps", "solver.lag_jacobian": 1,
+                                                     **over}), point, normal)
         _print(row(name, fine))
     _print(f"(load {_load()})")
 
@@ -206,7 +209,8 @@ LINE_SEARCHES = ["l2", "cp", "bt", "basic"]
 def study_linesearch(cfg, meshes, point, normal):
     press = next(p for p in cfg.patterns if p.kind == "press")
     base = dataclasses.replace(cfg, patterns=(press,))
-    _print(f"\n## line searches on the press (load {_load()}); fine_size {cfg.mesh.fine_size}, P{cfg.mesh.degree}")
+    _print(f"\n## line searches on the press (load {_load()}); fine_size {cfg.mesh.fine_size}, "
+           f"P{cfg.mesh.degree}")
     _print(HEADER)
     for ls in LINE_SEARCHES:
         fine, _, _ = solve(meshes, override(base, **{"solver.line_search": ls}), point, normal)
@@ -225,7 +229,8 @@ def study_resolution(cfg, meshes, point, normal, combos=None):
     for size, degree in combos:
         c = override(base, **{"mesh.fine_size": size, "mesh.degree": degree})
         fine, _, _ = solve(meshes, c, point, normal)
-        _print(row(f"h {size:.4g} P{degree}", fine) + "  " + " ".join(f"{r.normal_force:.4g}" for r in fine.recorded))
+        _print(row(f"h {size:.4g} P{degree}", fine) + "  " + " ".join(f"{r.normal_force:.4g}"
+                                                                      for r in fine.recorded))
     _print(f"(load {_load()})")
 
 
@@ -242,7 +247,7 @@ def study_graded(cfg, meshes, point, normal):
             fine, coarse, details = solve(meshes, c, point, normal, coarse=True)
             res[uniform] = (fine, coarse, details)
             _print(row(f"{pattern.kind} {'uniform' if uniform else 'graded'}", fine))
-        (fg, cg, dg), (fu, cu, du) = res[False], res[True]
+        (fg, cg, dg), (fu, cu, _) = res[False], res[True]
         # compare at the graded mesh's surface vertices within the stamp: the uniform detail
         # there is u_f(uniform) - u_c(its counterpart), both evaluated at those points
         r = np.linalg.norm(fg.surface_points - point, axis=1)
@@ -253,8 +258,9 @@ def study_graded(cfg, meshes, point, normal):
             diff = np.linalg.norm(a[sel] - b, axis=1)
             ref = np.linalg.norm(b, axis=1)
             uf = np.linalg.norm(fg.recorded[k].displacement[sel] - eval_at_points(fu.fields[k], x), axis=1)
-            _print(f"    {fg.recorded[k].params}: fine field |graded - uniform| rms {np.sqrt((uf ** 2).mean()):.3g}; "
-                   f"constrained coarse nodes {cg.steps[k].constrained} vs {cu.steps[k].constrained}")
+            _print(f"    {fg.recorded[k].params}: fine field |graded - uniform| rms "
+                   f"{np.sqrt((uf ** 2).mean()):.3g}; constrained coarse nodes {cg.steps[k].constrained} vs "
+                   f"{cu.steps[k].constrained}")
             _print(f"    {fg.recorded[k].params}: detail |graded - uniform| max {diff.max():.3g}, "
                    f"rms {np.sqrt((diff ** 2).mean()):.3g} (rms |d| {np.sqrt((ref ** 2).mean()):.3g}); "
                    f"F_n {fg.recorded[k].normal_force:.4g} vs {fu.recorded[k].normal_force:.4g} N")
@@ -268,8 +274,8 @@ def study_limits(cfg, meshes, point, normal):
     depths = tuple(round(f * extent, 6) for f in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8))
     fine, _, _ = solve(meshes, with_pattern(cfg, "press", depths=depths), point, normal)
     _print(row("press", fine))
-    _print(f"    deepest converged depth {max((r.value for r in fine.recorded), default=0):.4g} of {depths[-1]} "
-           f"({fine.diagnostics.get('reason', 'all converged')})")
+    _print(f"    deepest converged depth {max((r.value for r in fine.recorded), default=0):.4g} of "
+           f"{depths[-1]} ({fine.diagnostics.get('reason', 'all converged')})")
     shear = next((p for p in cfg.patterns if p.kind == "shear"), None)
     depth = shear.params.depth if shear else 0.1 * extent
     drags = tuple(round(f * extent, 6) for f in (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5))
@@ -277,8 +283,8 @@ def study_limits(cfg, meshes, point, normal):
         c = with_pattern(cfg, "shear", depth=depth, drags=drags, directions=1, friction=friction)
         fine, _, _ = solve(meshes, c, point, normal)
         _print(row(f"shear {friction}", fine))
-        _print(f"    longest converged drag {max((r.value for r in fine.recorded), default=0):.4g} of {drags[-1]} "
-               f"at depth {depth} ({fine.diagnostics.get('reason', 'all converged')})")
+        _print(f"    longest converged drag {max((r.value for r in fine.recorded), default=0):.4g} of "
+               f"{drags[-1]} at depth {depth} ({fine.diagnostics.get('reason', 'all converged')})")
     _print(f"(load {_load()})")
 
 
@@ -291,23 +297,28 @@ def study_nu(cfg, meshes, point, normal):
 
     E, R, depth = 1.0, 0.5, 0.01
     _print(f"\n## near incompressibility on the Hertz block (R {R}, depth {depth}) (load {_load()})")
-    _print(f"{'nu':>6} {'variant':<14} {'DOFs':>7} {'Newton':>6} {'time s':>7} {'F/F_Hertz':>9} {'F/F_mixed':>9} {'status':>7}")
+    _print(f"{'nu':>6} {'variant':<14} {'DOFs':>7} {'Newton':>6} {'time s':>7} {'F/F_Hertz':>9} "
+           f"{'F/F_mixed':>9} {'status':>7}")
     for nu in (0.45, 0.49, 0.499):
         results = {}
-        for name, degree, formulation, h in (("P1", 1, "displacement", 0.02), ("P2", 2, "displacement", 0.04), ("mixed P2-P1", 2, "mixed", 0.04)):
+        for name, degree, formulation, h in (("P1", 1, "displacement", 0.02), ("P2", 2, "displacement", 0.04),
+                                             ("mixed P2-P1", 2, "mixed", 0.04)):
             c = parse_scene({
                 "scene": {"name": "hertz"},
-                "object": {"shape": "cube", "edge": 2.0, "material": {"model": "neo-hookean", "E": E, "nu": nu}},
+                "object": {"shape": "cube", "edge": 2.0, "material": {"model": "neo-hookean", "E": E,
+                                                                      "nu": nu}},
                 "mesh": {"coarse_size": 0.3, "fine_size": h, "degree": degree},
                 "descriptors": {"window": 0.1}, "tool": {"shape": "sphere", "radius": R},
                 "patterns": [{"kind": "press", "depths": [depth]}], "stamp": {"radius": 0.5},
                 "solver": {"penalty": 100.0, "formulation": formulation},
             })
-            md = hertz_block(MPI.COMM_WORLD, half_width=1.0, height=1.0, fine_size=h, fine_radius=0.15, coarse_size=0.3, grading=0.5)
+            md = hertz_block(MPI.COMM_WORLD, half_width=1.0, height=1.0, fine_size=h, fine_radius=0.15,
+                             coarse_size=0.3, grading=0.5)
             t0 = time.perf_counter()
             fine = solve_fine(md, c, c.patterns[0], [0, 0, 0], [0, 0, 1])
             results[name] = (fine, time.perf_counter() - t0)
-        fm = results["mixed P2-P1"][0].recorded[-1].normal_force if results["mixed P2-P1"][0].recorded else np.nan
+        fm = (results["mixed P2-P1"][0].recorded[-1].normal_force if results["mixed P2-P1"][0].recorded
+              else np.nan)
         for name, (fine, t) in results.items():
             f = fine.recorded[-1].normal_force if fine.recorded else np.nan
             _print(f"{nu:>6} {name:<14} {fine.dofs:>7} {fine.newton_iterations:>6} {t:>7.1f} "
@@ -334,7 +345,8 @@ def main(argv=None) -> int:
     parser.add_argument("--point", nargs=3, type=float, default=None)
     parser.add_argument("--out", default=None, help="folder for the meshes (default: a temporary one)")
     parser.add_argument("--line-searches", nargs="+", default=LINE_SEARCHES, help="for the linesearch study")
-    parser.add_argument("--max-dofs", type=int, default=MAX_DOFS[0], help="the default study skips larger fine meshes")
+    parser.add_argument("--max-dofs", type=int, default=MAX_DOFS[0],
+                        help="the default study skips larger fine meshes")
     args = parser.parse_args(argv)
 
     from mpi4py import MPI
@@ -350,7 +362,8 @@ def main(argv=None) -> int:
         point = np.array(args.point)
     _print(f"# bench_solver: {args.scene}, {MPI.COMM_WORLD.size} rank(s), point {point}, load {_load()}")
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(args.out) if args.out else Path(MPI.COMM_WORLD.bcast(tmp if MPI.COMM_WORLD.rank == 0 else None))
+        out = (Path(args.out) if args.out else Path(MPI.COMM_WORLD.bcast(tmp if MPI.COMM_WORLD.rank == 0
+                                                                         else None)))
         meshes = Meshes(out)
         for name in args.study:
             STUDIES[name](cfg, meshes, point, normal)

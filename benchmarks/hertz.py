@@ -48,9 +48,11 @@ def main(argv=None) -> int:
     depths = [0.0025, 0.005, 0.01]
     a_max = np.sqrt(R * depths[-1])
     say = (lambda *a: print(*a, flush=True)) if comm.rank == 0 else (lambda *a: None)
-    say(f"# Hertz: rigid sphere R {R} on a block 4 x 4 x 2, E {E}, nu {nu}, P{args.degree} {args.formulation}, "
-        f"penalty {args.penalty} E/h, depths/R {[d / R for d in depths]}, load {os.getloadavg()[0]:.2f}")
-    say(f"{'h_f':>8} {'cells':>7} {'DOFs':>7} {'a/h_f':>6} " + " ".join(f"{'F/F_H @' + format(d / R, '.3f'):>12}" for d in depths)
+    say(f"# Hertz: rigid sphere R {R} on a block 4 x 4 x 2, E {E}, nu {nu}, P{args.degree} "
+        f"{args.formulation}, penalty {args.penalty} E/h, depths/R {[d / R for d in depths]}, load "
+        f"{os.getloadavg()[0]:.2f}")
+    say(f"{'h_f':>8} {'cells':>7} {'DOFs':>7} {'a/h_f':>6} "
+        + " ".join(f"{'F/F_H @' + format(d / R, '.3f'):>12}" for d in depths)
         + f" {'exponent':>8} {'pen/depth':>9} {'Newton':>6} {'time s':>7}")
     h = a_max / 1.5
     for _ in range(args.levels):
@@ -64,7 +66,8 @@ def main(argv=None) -> int:
             "stamp": {"radius": 0.5},
             "solver": {"penalty": args.penalty, "formulation": args.formulation},
         })
-        md = hertz_block(comm, half_width=2.0, height=2.0, fine_size=h, fine_radius=1.5 * a_max, coarse_size=0.4, grading=1.0)
+        md = hertz_block(comm, half_width=2.0, height=2.0, fine_size=h, fine_radius=1.5 * a_max,
+                         coarse_size=0.4, grading=1.0)
         cells = md.mesh.topology.index_map(3).size_global
         t0 = time.perf_counter()
         fine = solve_fine(md, cfg, cfg.patterns[0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
@@ -74,7 +77,8 @@ def main(argv=None) -> int:
         slope = np.polyfit(np.log(depths[: len(forces)]), np.log(forces), 1)[0] if len(forces) > 1 else np.nan
         pen = max((r.penetration / r.value for r in fine.recorded), default=np.nan)
         say(f"{h:>8.4f} {cells:>7} {fine.dofs:>7} {np.sqrt(R * depths[0]) / h:>6.2f} "
-            + " ".join(f"{x:>12.4f}" for x in ratio) + f" {slope:>8.4f} {100 * pen:>8.2f}% {fine.newton_iterations:>6} {t:>7.1f}"
+            + " ".join(f"{x:>12.4f}" for x in ratio)
+            + f" {slope:>8.4f} {100 * pen:>8.2f}% {fine.newton_iterations:>6} {t:>7.1f}"
             + ("" if fine.status == "ok" else f"  {fine.status}: {fine.diagnostics.get('reason')}"))
         h /= 2**0.5
     say(f"(load {os.getloadavg()[0]:.2f})")

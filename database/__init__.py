@@ -4,6 +4,8 @@ The schema, its version policy and the crash-safety mechanism are documented in
 docs/DATABASE.md. Only numpy and h5py are imported.
 """
 
+from ddenrich.descriptors import FRAME_RULES
+
 from ._errors import (
     CorruptDatabaseError,
     DatabaseError,
@@ -28,7 +30,6 @@ from ._records import (
     site_vector_length,
     to_jsonable,
 )
-from ddenrich.descriptors import FRAME_RULES
 from ._store import ExampleDatabase, ValidationReport, default_versions
 
 __all__ = [

@@ -78,11 +78,13 @@ def ensure_room(path: Path, need: int, what: str) -> None:
     free = shutil.disk_usage(path.parent).free
     limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
     checks = ((free, grow + _ROOM_SLACK, f"the folder {str(path.parent)!r} has {free / 2**20:.1f} MiB free"),
-              (limit, need + _ROOM_SLACK, f"this process may write files of at most {limit / 2**20:.2f} MiB (ulimit -f)"))
+              (limit, need + _ROOM_SLACK,
+               f"this process may write files of at most {limit / 2**20:.2f} MiB (ulimit -f)"))
     for room, wanted, where in checks:
         if room != resource.RLIM_INFINITY and room < wanted:
-            raise NoRoomError(f"{path}: not enough room for {what}: it needs about {wanted / 2**20:.2f} MiB but "
-                          f"{where}; the database is unchanged: free some space and rerun the same command to resume")
+            raise NoRoomError(f"{path}: not enough room for {what}: it needs about {wanted / 2**20:.2f} MiB "
+                              f"but {where}; the database is unchanged: free some space and rerun the same "
+                              "command to resume")
 
 
 def _ddenrich_version() -> str:

@@ -70,7 +70,8 @@ def read_text(group: h5py.Group, name: str, where: str) -> str:
     except KeyError:
         raise CorruptDatabaseError(f"{where}: missing dataset {group.name}/{name}") from None
     if not isinstance(ds, h5py.Dataset) or ds.shape != () or ds.dtype.kind not in "OS":
-        raise CorruptDatabaseError(f"{where}: {ds.name} should be a scalar string dataset, got {_describe(ds)}")
+        raise CorruptDatabaseError(f"{where}: {ds.name} should be a scalar string dataset, got "
+                                   f"{_describe(ds)}")
     value = ds[()]
     return value.decode("utf-8", errors="replace") if isinstance(value, bytes) else str(value)
 
@@ -95,7 +96,8 @@ def _read_array(group: h5py.Group, name: str, kind: str, where: str) -> np.ndarr
         raise CorruptDatabaseError(f"{where}: {group.name}/{name} should be a dataset, got a group")
     want = {"f": np.dtype(np.float64), "i": np.dtype(np.int64), "b": np.dtype(np.bool_)}[kind]
     if ds.dtype != want:
-        raise CorruptDatabaseError(f"{where}: {ds.name} should have dtype {want}, got {ds.dtype} (shape {ds.shape})")
+        raise CorruptDatabaseError(f"{where}: {ds.name} should have dtype {want}, got {ds.dtype} (shape "
+                                   f"{ds.shape})")
     return ds[()]
 
 
@@ -143,11 +145,13 @@ def check_root(f: h5py.File, where: str) -> None:
     _attr(f, "generation", where, (int,))
     scene = read_json(f["meta"], "scene", where)
     if scene is not None and not isinstance(scene, dict):
-        raise CorruptDatabaseError(f"{where}: /meta/scene should hold a JSON object or null, got {type(scene).__name__}")
+        raise CorruptDatabaseError(f"{where}: /meta/scene should hold a JSON object or null, got "
+                                   f"{type(scene).__name__}")
     read_text(f["meta"], "scene_toml", where)
     versions = read_json(f["meta"], "versions", where)
     if not isinstance(versions, dict):
-        raise CorruptDatabaseError(f"{where}: /meta/versions should hold a JSON object, got {type(versions).__name__}")
+        raise CorruptDatabaseError(f"{where}: /meta/versions should hold a JSON object, got "
+                                   f"{type(versions).__name__}")
     if "model" in f and not isinstance(f["model"], h5py.Group):
         raise CorruptDatabaseError(f"{where}: /model should be a group")
 
@@ -215,12 +219,14 @@ def read_example(g: h5py.Group, where: str) -> Example:
     key = _attr(attrs, "key", where, (str,))
     w = f"{where}: example {key!r} ({g.name})"
     if group_name(key) != g.name.rsplit("/", 1)[-1]:
-        raise CorruptDatabaseError(f"{w}: the group name does not match the key (expected {group_name(key)!r})")
+        raise CorruptDatabaseError(f"{w}: the group name does not match the key (expected "
+                                   f"{group_name(key)!r})")
     fields = {n: _attr(attrs, n, where, (str,)) for n in _EXAMPLE_STR_ATTRS}
     fields["h"] = _attr(attrs, "h", where, (float,))
     fields["site_order"] = _attr(attrs, "site_order", where, (int,))
     fields["deformation_order"] = _attr(attrs, "deformation_order", where, (int,))
-    fields["stamp_radius"] = _attr(attrs, "stamp_radius", where, (float,)) if "stamp_radius" in attrs.attrs else None
+    fields["stamp_radius"] = (_attr(attrs, "stamp_radius", where, (float,)) if "stamp_radius" in attrs.attrs
+                              else None)
     members = set(g.keys())
     for name, (kind, required) in _EXAMPLE_ARRAYS.items():
         if name in members:
@@ -279,9 +285,11 @@ def read_model(g: h5py.Group, where: str):
     arrays = {}
     for name, ds in g["arrays"].items():
         if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "biuf":
-            raise CorruptDatabaseError(f"{where}: /model/arrays/{name} should be a numeric dataset, got {_describe(ds)}")
+            raise CorruptDatabaseError(f"{where}: /model/arrays/{name} should be a numeric dataset, got "
+                                       f"{_describe(ds)}")
         arrays[name] = ds[()]
     attrs = read_json(g, "attrs", where)
     if not isinstance(attrs, dict):
-        raise CorruptDatabaseError(f"{where}: /model/attrs should hold a JSON object, got {type(attrs).__name__}")
+        raise CorruptDatabaseError(f"{where}: /model/attrs should hold a JSON object, got "
+                                   f"{type(attrs).__name__}")
     return arrays, attrs

@@ -18,14 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from ddenrich.descriptors import FRAME_RULES, deformation_length, site_length
 from ddenrich.descriptors import (
+    FRAME_RULES,
     as_bool_array,
     as_choice,
     as_index_array,
     as_integer,
     as_positive_float,
     as_real_array,
+    deformation_length,
+    site_length,
 )
 
 from ._errors import RecordError
@@ -122,11 +124,13 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 def float_array(value, where: str, shape: tuple, *, finite: bool = True) -> np.ndarray:
     """A read-only float64 copy of ``value`` with ``shape`` (None entries: any size >= 1)."""
-    a = as_real_array(value, where, shape, finite=finite, nonempty=True, error=RecordError, type_error=RecordError)
+    a = as_real_array(value, where, shape, finite=finite, nonempty=True, error=RecordError,
+                      type_error=RecordError)
     return _readonly(np.array(a, copy=True))
 
 
-def int_array(value, where: str, shape: tuple, *, low: int | None = None, high: int | None = None) -> np.ndarray:
+def int_array(value, where: str, shape: tuple, *, low: int | None = None,
+              high: int | None = None) -> np.ndarray:
     """A read-only int64 copy of an integer array of ``shape`` with values in [low, high)."""
     a = as_index_array(value, where, shape, low=low, high=high, nonempty=True, error=RecordError,
                        type_error=RecordError)
@@ -311,9 +315,11 @@ class Example:
         if err > FRAME_TOL:
             raise RecordError(f"{w}frame: expected orthonormal columns, got |B^T B - I| = {err:.3g}")
         if np.linalg.det(B) < 0:
-            raise RecordError(f"{w}frame: expected a right-handed frame (det +1), got det {np.linalg.det(B):.6g}")
+            raise RecordError(f"{w}frame: expected a right-handed frame (det +1), got det "
+                              f"{np.linalg.det(B):.6g}")
         if float(B[:, 2] @ n) < 1.0 - FRAME_TOL:
-            raise RecordError(f"{w}frame: expected b_z = frame[:, 2] equal to the normal, got b_z . normal = {float(B[:, 2] @ n):.9g}")
+            raise RecordError(f"{w}frame: expected b_z = frame[:, 2] equal to the normal, got b_z . normal = "
+                              f"{float(B[:, 2] @ n):.9g}")
         _set(self, "contact_point", cp)
         _set(self, "normal", n)
         _set(self, "frame", B)
@@ -323,27 +329,33 @@ class Example:
         d_u = deformation_vector_length(self.deformation_order)
         if self.deformation is None:
             if self.status == "ok":
-                raise RecordError(f"{w}deformation: expected a vector of shape ({d_u},) for an 'ok' example, got None")
+                raise RecordError(f"{w}deformation: expected a vector of shape ({d_u},) for an 'ok' example, "
+                                  "got None")
         else:
             _set(self, "deformation", float_array(self.deformation, w + "deformation", (d_u,)))
 
         if self.stamp is None:
             if self.status == "ok":
-                raise RecordError(f"{w}stamp: expected an array of shape (G, G, 3) for an 'ok' example, got None")
+                raise RecordError(f"{w}stamp: expected an array of shape (G, G, 3) for an 'ok' example, got "
+                                  "None")
             if self.mask is not None or self.stamp_radius is not None:
                 raise RecordError(f"{w}mask/stamp_radius: expected None without a stamp, got "
-                                  f"mask={'array' if self.mask is not None else None}, stamp_radius={self.stamp_radius!r}")
+                                  f"mask={'array' if self.mask is not None else None}, "
+                                  f"stamp_radius={self.stamp_radius!r}")
         else:
             stamp = float_array(self.stamp, w + "stamp", (None, None, 3))
             G = stamp.shape[0]
             if stamp.shape[1] != G or G < 2:
-                raise RecordError(f"{w}stamp: expected an array of shape (G, G, 3) with G >= 2, got shape {stamp.shape}")
+                raise RecordError(f"{w}stamp: expected an array of shape (G, G, 3) with G >= 2, got shape "
+                                  f"{stamp.shape}")
             if self.mask is None:
-                raise RecordError(f"{w}mask: expected a bool array of shape ({G}, {G}) with the stamp, got None")
+                raise RecordError(f"{w}mask: expected a bool array of shape ({G}, {G}) with the stamp, got "
+                                  "None")
             mask = bool_array(self.mask, w + "mask", (G, G))
             leak = int(np.count_nonzero(np.any(stamp[~mask] != 0.0, axis=-1)))
             if leak:
-                raise RecordError(f"{w}stamp: expected 0 where mask is false, got nonzero values at {leak} such grid nodes")
+                raise RecordError(f"{w}stamp: expected 0 where mask is false, got nonzero values at {leak} "
+                                  "such grid nodes")
             _set(self, "stamp", stamp)
             _set(self, "mask", mask)
             _set(self, "stamp_radius", _finite_positive(self.stamp_radius, w + "stamp_radius"))
@@ -362,7 +374,8 @@ class Example:
 
     def __repr__(self) -> str:
         g = f"stamp {self.resolution}x{self.resolution}" if self.stamp is not None else "no stamp"
-        return f"Example(key={self.key!r}, object={self.object!r}, pattern={self.pattern!r}, status={self.status!r}, {g})"
+        return (f"Example(key={self.key!r}, object={self.object!r}, pattern={self.pattern!r}, "
+                f"status={self.status!r}, {g})")
 
 
 # --------------------------------------------------------------------------- ObjectRecord
@@ -435,9 +448,11 @@ class ObjectRecord:
         sp = float_array(self.surface_points, w + "surface_points", (None, 3))
         S = sp.shape[0]
         _set(self, "surface_points", sp)
-        _set(self, "surface_triangles", int_array(self.surface_triangles, w + "surface_triangles", (None, 3), low=0, high=S))
+        _set(self, "surface_triangles", int_array(self.surface_triangles, w + "surface_triangles", (None, 3),
+                                                  low=0, high=S))
         _set(self, "surface_normals", float_array(self.surface_normals, w + "surface_normals", (S, 3)))
-        _set(self, "surface_vertices", int_array(self.surface_vertices, w + "surface_vertices", (S,), low=0, high=M))
+        _set(self, "surface_vertices", int_array(self.surface_vertices, w + "surface_vertices", (S,), low=0,
+                                                 high=M))
         if self.site_vectors is not None:
             _set(self, "site_vectors", float_array(self.site_vectors, w + "site_vectors", (S, None)))
         if self.site_frames is not None:
@@ -464,5 +479,5 @@ class ObjectRecord:
 
     def __repr__(self) -> str:
         return (f"ObjectRecord(name={self.name!r}, points={self.points.shape[0]}, "
-                f"surface_points={self.surface_points.shape[0]}, triangles={self.surface_triangles.shape[0]}, "
-                f"regions={self.n_regions})")
+                f"surface_points={self.surface_points.shape[0]}, "
+                f"triangles={self.surface_triangles.shape[0]}, regions={self.n_regions})")

@@ -236,7 +236,8 @@ class ExampleDatabase(AtomicCommits):
         """Root attributes: ddenrich_version, created, modified (UTC ISO 8601), generation."""
         a = self._h.attrs
         return {"schema_version": int(a["schema_version"]), "ddenrich_version": str(a["ddenrich_version"]),
-                "created": str(a["created"]), "modified": str(a["modified"]), "generation": int(a["generation"])}
+                "created": str(a["created"]), "modified": str(a["modified"]),
+                "generation": int(a["generation"])}
 
     # ------------------------------------------------------------------ objects
 
@@ -366,7 +367,8 @@ class ExampleDatabase(AtomicCommits):
         if status is not None and status not in STATUSES:
             raise ValueError(f"status: expected one of {STATUSES} or None, got {status!r}")
         crit = [(0, None if status is None else {status})]
-        for pos, arg, value in ((1, "pattern", pattern), (2, "object", object), (3, "provenance", provenance)):
+        for pos, arg, value in ((1, "pattern", pattern), (2, "object", object),
+                                (3, "provenance", provenance)):
             if value is None:
                 crit.append((pos, None))
             elif isinstance(value, str):
@@ -375,7 +377,8 @@ class ExampleDatabase(AtomicCommits):
                 try:
                     vals = set(value)
                 except TypeError:
-                    raise TypeError(f"{arg}: expected a string, an iterable of strings or None, got {value!r}") from None
+                    raise TypeError(f"{arg}: expected a string, an iterable of strings or None, got "
+                                    f"{value!r}") from None
                 crit.append((pos, vals))
         out = []
         for key, (_name, *rest) in self._get_index().items():
@@ -383,7 +386,8 @@ class ExampleDatabase(AtomicCommits):
                 out.append(key)
         return out
 
-    def examples(self, status: str | None = "ok", pattern=None, object=None, provenance=None) -> list[Example]:
+    def examples(self, status: str | None = "ok", pattern=None, object=None,
+                 provenance=None) -> list[Example]:
         """The examples matching the criteria of :meth:`select`, in sorted key order."""
         return [self.example(k) for k in self.select(status, pattern, object, provenance)]
 
@@ -478,7 +482,8 @@ class ExampleDatabase(AtomicCommits):
             stray = [s for s in stray if s != self._work_path.name]
         if stray:
             warnings.append(f"temporary files of an interrupted writer (removed by the next writer): {stray}")
-        return ValidationReport(self.path, len(objects), counts, model, bool(info and info["stale"]), warnings)
+        return ValidationReport(self.path, len(objects), counts, model, bool(info and info["stale"]),
+                                warnings)
 
     # ------------------------------------------------------------------ summary
 
@@ -497,7 +502,8 @@ class ExampleDatabase(AtomicCommits):
                             "surface_triangles": int(o.surface_triangles.shape[0]),
                             "site_descriptors": o.site_vectors is not None,
                             "regions": regions,
-                            "acquisition_points": None if o.acquisition_vertices is None else int(o.acquisition_vertices.size)})
+                            "acquisition_points": None if o.acquisition_vertices is None
+                            else int(o.acquisition_vertices.size)})
         by_pattern: dict[str, dict[str, int]] = {}
         by_provenance: dict[str, int] = {}
         for key, (_n, status, pattern, _obj, prov) in self._get_index().items():
@@ -508,11 +514,13 @@ class ExampleDatabase(AtomicCommits):
         m = self.read_model()
         if m is not None:
             arrays, attrs = m
-            model = {**self.model_info(), "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
+            model = {**self.model_info(), "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k,
+                                                     v in arrays.items()},
                      "attrs": attrs}
         total = {s: sum(d[s] for d in by_pattern.values()) for s in STATUSES}
         return {"path": str(self.path), **self.info,
-                "scene": {"name": _scene_name(scene), "stored": scene is not None, "toml": bool(self.scene_toml)},
+                "scene": {"name": _scene_name(scene), "stored": scene is not None,
+                          "toml": bool(self.scene_toml)},
                 "versions": self.versions, "objects": objects,
                 "examples": {"total": len(self), **total, "by_pattern": dict(sorted(by_pattern.items())),
                              "by_provenance": by_provenance},
@@ -533,14 +541,17 @@ def _check_meta(scene, scene_toml, versions):
     if scene is not None and not isinstance(scene, dict):
         to_dict = getattr(scene, "to_dict", None)
         if not callable(to_dict):
-            raise RecordError(f"scene: expected a dict or a config with to_dict(), got {type(scene).__name__}")
+            raise RecordError("scene: expected a dict or a config with to_dict(), got "
+                              f"{type(scene).__name__}")
         scene = to_dict()
     scene_d = None if scene is None else json_dict(scene, "scene", allow_nan=False)
     if scene_toml is not None and not isinstance(scene_toml, str):
         raise RecordError(f"scene_toml: expected the TOML text as a str, got {type(scene_toml).__name__}")
     vers = default_versions()
     if versions is not None:
-        if not isinstance(versions, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in versions.items()):
-            raise RecordError(f"versions: expected a dict of package name to version string, got {versions!r}")
+        if (not isinstance(versions, dict) or not all(isinstance(k, str) and isinstance(v, str) for k,
+                                                      v in versions.items())):
+            raise RecordError("versions: expected a dict of package name to version string, got "
+                              f"{versions!r}")
         vers.update(versions)
     return scene_d, scene_toml, vers

@@ -27,7 +27,13 @@ on (``blended_frame``, ``WindowSet``, ``GAUSS_NORM``).
 ``ddenrich.descriptors.synthetic`` holds test objects and the Table-1 deformation modes.
 """
 
-from ._deformation import DeformationDescriptor, DeformationWindow, deformation_descriptor, deformation_length, prepare_window
+from ._deformation import (
+    DeformationDescriptor,
+    DeformationWindow,
+    deformation_descriptor,
+    deformation_length,
+    prepare_window,
+)
 from ._distance import (
     DEFORMATION_METRICS,
     deformation_distance,

@@ -19,9 +19,9 @@ from ._validation import (
     as_integer,
     as_points,
     as_positive_float,
-    as_window_scale,
     as_vectors,
     as_weights,
+    as_window_scale,
 )
 
 __all__ = ["DeformationDescriptor", "deformation_descriptor", "DeformationWindow", "prepare_window",
@@ -300,8 +300,8 @@ def _descriptor(vectors, G, R, t, det_F, rank, h, order, single, stacklevel=5):
         for r in ranks:
             moments.append(v[start:start + 3**r].reshape((3,) * r))
             start += 3**r
-        return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, G[0] + _base.IDENTITY, R[0], t[0],
-                                              det, det <= 0, deg)
+        return DeformationDescriptor._trusted(tuple(moments), _base.IDENTITY, h, G[0] + _base.IDENTITY, R[0],
+                                              t[0], det, det <= 0, deg)
     inverted = det_F <= 0
     degenerate = rank < 3
     if inverted.any() or degenerate.any():
@@ -353,8 +353,8 @@ class DeformationWindow:
         return int(self.index.size)
 
     def __repr__(self) -> str:
-        return (f"DeformationWindow(p={np.array2string(self.p, precision=4)}, h={self.h:g}, order={self.order}, "
-                f"{self.size} window points of {self.n_points}, rank {self.rank})")
+        return (f"DeformationWindow(p={np.array2string(self.p, precision=4)}, h={self.h:g}, "
+                f"order={self.order}, {self.size} window points of {self.n_points}, rank {self.rank})")
 
     def descriptor(self, displacement) -> DeformationDescriptor:
         """The deformation descriptor at p for a displacement of the prepared points.
@@ -374,14 +374,14 @@ class DeformationWindow:
         """
         u = displacement if type(displacement) is np.ndarray else np.asarray(displacement)
         if u.shape != (self.n_points, 3):
-            raise ValueError(f"displacement must have shape ({self.n_points}, 3) to match the prepared points; "
-                             f"got shape {u.shape}")
+            raise ValueError(f"displacement must have shape ({self.n_points}, 3) to match the prepared "
+                             f"points; got shape {u.shape}")
         if u.dtype.kind not in "fiu":
             raise TypeError(f"displacement must be a real numeric array; got dtype {u.dtype}")
         if self._windows is None:  # an empty window: the rest state (degenerate)
-            return _descriptor(np.zeros((1, _base.vector_length(self.order, _FIRST, _EXTRA))), np.zeros((1, 3, 3)),
-                               np.eye(3)[None], np.zeros((1, 3)), np.ones(1), np.zeros(1, dtype=int), self.h,
-                               self.order, True, stacklevel=4)
+            return _descriptor(np.zeros((1, _base.vector_length(self.order, _FIRST, _EXTRA))),
+                               np.zeros((1, 3, 3)), np.eye(3)[None], np.zeros((1, 3)), np.ones(1),
+                               np.zeros(1, dtype=int), self.h, self.order, True, stacklevel=4)
         if self._windows.all_points:
             window_u = np.empty((3, self.n_points))
             np.multiply(u.T, 1.0 / self.h, out=window_u)  # window units, C order
@@ -416,7 +416,8 @@ class DeformationWindow:
             The MLS translation at p (length, world components).
         """
         if self._windows is None:
-            return np.zeros(_base.vector_length(self.order, _FIRST, _EXTRA)), np.eye(3), 1.0, True, np.zeros(3)
+            return np.zeros(_base.vector_length(self.order, _FIRST,
+                                                _EXTRA)), np.eye(3), 1.0, True, np.zeros(3)
         u = displacement if self._windows.all_points else displacement[self.index]
         window_u = np.empty((3, u.shape[0]))
         np.multiply(u.T, 1.0 / self.h, out=window_u)  # window units, C order

@@ -138,8 +138,9 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
         code = np.empty(K, dtype=np.int8)
         for k in range(K):
             B[k], code[k] = blended_frame(n[k], None if rho1 is None else float(rho0[k]),
-                                          None if rho1 is None else rho1[k], None if mu is None else mu[k], ranks,
-                                          None if t is None else t[k], threshold, None if f is None else f[k])
+                                          None if rho1 is None else rho1[k], None if mu is None else mu[k],
+                                          ranks, None if t is None else t[k], threshold,
+                                          None if f is None else f[k])
         if single:
             return (B[0], FRAME_RULES[code[0]]) if return_rule else B[0]
         return (B, np.asarray(FRAME_RULES, dtype="<U11")[code]) if return_rule else B
@@ -148,7 +149,8 @@ def stamping_frame(normal, site, deformation=None, *, threshold=1e-3, return_rul
     return _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule)
 
 
-def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-3, return_rule=False, check=True):
+def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-3, return_rule=False,
+                                check=True):
     """:func:`stamping_frame` from flat world-frame descriptor vectors (the runtime's path).
 
     The same rules and the same arithmetic (:func:`frame_rules`); the descriptors are given
@@ -193,7 +195,8 @@ def stamping_frame_from_vectors(normal, site, deformation=None, *, threshold=1e-
         mu = _flat("deformation", deformation, single, K)
         order = _order_of(mu.shape[1], 1)
         if order is None:
-            raise ValueError(f"deformation must have a deformation-vector length (9, 36, 117, ...); got {mu.shape[1]}")
+            raise ValueError("deformation must have a deformation-vector length (9, 36, 117, ...); got "
+                             f"{mu.shape[1]}")
         ranks = [k + 2 for k in range(order)]
     return _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule)
 
@@ -226,7 +229,8 @@ def frame_rules(n, rho0, rho1, mu, ranks, threshold):
     code = np.empty(K, dtype=np.int8)
     for k in range(K):
         B[k], code[k] = frame_rule(n[k], None if rho1 is None else float(rho0[k]),
-                                   None if rho1 is None else rho1[k], None if mu is None else mu[k], ranks, threshold)
+                                   None if rho1 is None else rho1[k], None if mu is None else mu[k], ranks,
+                                   threshold)
     return B, code
 
 
@@ -358,8 +362,9 @@ def _odd_mask(ranks):
 
 def _rules(n, single, rho0, rho1, mu, ranks, threshold, return_rule):
     if single:
-        B, code = frame_rule(n[0], None if rho1 is None else float(rho0[0]), None if rho1 is None else rho1[0],
-                             None if mu is None else mu[0], ranks, threshold)
+        B, code = frame_rule(n[0], None if rho1 is None else float(rho0[0]),
+                             None if rho1 is None else rho1[0], None if mu is None else mu[0], ranks,
+                             threshold)
         return (B, FRAME_RULES[code]) if return_rule else B
     B, code = frame_rules(n, rho0, rho1, mu, ranks, threshold)
     return (B, np.asarray(FRAME_RULES, dtype="<U11")[code]) if return_rule else B

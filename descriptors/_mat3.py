@@ -101,14 +101,17 @@ def polar_rotation(f):
         det = x00 * k00 + x01 * k01 + x02 * k02
         if det_f is None:
             det_f = det
-            norm_x = x00 * x00 + x01 * x01 + x02 * x02 + x10 * x10 + x11 * x11 + x12 * x12 + x20 * x20 + x21 * x21 + x22 * x22
+            norm_x = (x00 * x00 + x01 * x01 + x02 * x02 + x10 * x10 + x11 * x11 + x12 * x12 + x20 * x20
+                      + x21 * x21 + x22 * x22)
             # near-singular (or inverted) F: the sign of its determinant is LAPACK's to decide
             if not det > _NEAR_SINGULAR * (norm_x * (1.0 / 3.0)) ** 1.5:
                 return None, det_f
             scaled = not 0.5 < det < 2.0
         if scaled:
-            norm_x = x00 * x00 + x01 * x01 + x02 * x02 + x10 * x10 + x11 * x11 + x12 * x12 + x20 * x20 + x21 * x21 + x22 * x22
-            norm_k = k00 * k00 + k01 * k01 + k02 * k02 + k10 * k10 + k11 * k11 + k12 * k12 + k20 * k20 + k21 * k21 + k22 * k22
+            norm_x = (x00 * x00 + x01 * x01 + x02 * x02 + x10 * x10 + x11 * x11 + x12 * x12 + x20 * x20
+                      + x21 * x21 + x22 * x22)
+            norm_k = (k00 * k00 + k01 * k01 + k02 * k02 + k10 * k10 + k11 * k11 + k12 * k12 + k20 * k20
+                      + k21 * k21 + k22 * k22)
             g = math.sqrt(math.sqrt(norm_k) / (det * math.sqrt(norm_x)))  # |X^-1|_F = |cof X|_F / det
             a, b = 0.5 * g, 0.5 / (g * det)
         else:

@@ -23,13 +23,13 @@ import math
 
 import numpy as np
 
-from ._hermite import exponent_triples, full_to_distinct
 from . import _ties
+from ._hermite import exponent_triples, full_to_distinct
 from ._kernel import GAUSS_NORM, axis_hermite, gaussian_window, segment_products
 from ._mat3 import polar_rotation, well_conditioned_inverse
 
-__all__ = ["WindowSet", "single_window", "proper_polar_rotation", "hermite_factors", "weighted_hermite", "weighted_rows",
-           "MLS_RCOND"]
+__all__ = ["WindowSet", "single_window", "proper_polar_rotation", "hermite_factors", "weighted_hermite",
+           "weighted_rows", "MLS_RCOND"]
 
 #: Eigenvalues of the window's position covariance below this fraction of the largest
 #: count as missing directions of the moving-least-squares fit.
@@ -72,7 +72,8 @@ def hermite_factors(order: int):
             gather.extend(int(i * total + offset + k) for k in distinct)
             scale.extend([factor] * 3**n)
         offset += (n + 1) * (n + 2) // 2
-    out = (np.array(ab, dtype=np.intp), np.array(c, dtype=np.intp), np.array(scale), np.array(gather, dtype=np.intp))
+    out = (np.array(ab, dtype=np.intp), np.array(c, dtype=np.intp), np.array(scale),
+           np.array(gather, dtype=np.intp))
     for x in out:
         x.setflags(write=False)
     return out
@@ -218,8 +219,8 @@ class WindowSet:
     (``eigh``, ``svd``) otherwise and for batches.
     """
 
-    def __init__(self, r: np.ndarray, volumes: np.ndarray, h: float, starts: np.ndarray, order: int, clip: bool,
-                 r2: np.ndarray | None = None, mask: np.ndarray | None = None):
+    def __init__(self, r: np.ndarray, volumes: np.ndarray, h: float, starts: np.ndarray, order: int,
+                 clip: bool, r2: np.ndarray | None = None, mask: np.ndarray | None = None):
         P = r.shape[1]
         Q = starts.size
         self.r, self.starts, self.order, self.P, self.Q = r, starts, order, P, Q
@@ -402,10 +403,12 @@ class WindowSet:
             g2 = c0 * inv[2] + c1 * inv[5] + c2 * inv[8]
             g[3 * i], g[3 * i + 1], g[3 * i + 2] = g0, g1, g2
             t[i] = mu - (g0 * mean_r[0] + g1 * mean_r[1] + g2 * mean_r[2])
-        rotation, det = polar_rotation([g[0] + 1.0, g[1], g[2], g[3], g[4] + 1.0, g[5], g[6], g[7], g[8] + 1.0])
+        rotation, det = polar_rotation([g[0] + 1.0, g[1], g[2], g[3], g[4] + 1.0, g[5], g[6], g[7],
+                                        g[8] + 1.0])
         if rotation is None:
             return None
-        return np.array(g).reshape(1, 3, 3), np.array(rotation).reshape(1, 3, 3), np.array([t]), np.array([det])
+        return np.array(g).reshape(1, 3, 3), np.array(rotation).reshape(1, 3,
+                                                                        3), np.array([t]), np.array([det])
 
 
 _FULL_RANK = np.full(1, 3)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _base
-from ._hermite import exponent_triples, expand_symmetric
+from ._hermite import expand_symmetric, exponent_triples
 from ._kernel import (
     axis_hermite,
     distinct_from_sums,
@@ -25,8 +25,8 @@ from ._validation import (
     as_integer,
     as_points,
     as_positive_float,
-    as_window_scale,
     as_weights,
+    as_window_scale,
 )
 
 __all__ = ["SiteDescriptor", "site_descriptor", "site_length"]

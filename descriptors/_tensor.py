@@ -71,7 +71,8 @@ def rotate_flat(vector, ranks, T):
     ranks = tuple(ranks)
     groups, size, top = _rank_groups(ranks)
     if v.ndim not in (1, 2) or v.shape[-1] != size:
-        raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {list(ranks)}; got shape {v.shape}")
+        raise ValueError(f"vector must have shape ({size},) or (K, {size}) for ranks {list(ranks)}; got "
+                         f"shape {v.shape}")
     if T.shape != (3, 3) and T.shape != v.shape[:-1] + (3, 3):
         raise ValueError(f"T must have shape (3, 3) or {v.shape[:-1] + (3, 3)}; got shape {T.shape}")
     if v.ndim == 1 and T.ndim == 2 and top <= _KRON_MAX:

@@ -77,8 +77,9 @@ class InvertedDeformationWarning(DescriptorWarning):
 _REAL_KINDS = "fiu"  # float, signed and unsigned integer; bool, complex, str, object rejected
 
 
-def as_real_array(value, name: str, shape: tuple, *, dtype=np.float64, finite: bool = True, nonempty: bool = False,
-                  error: type = ValueError, type_error: type = TypeError) -> np.ndarray:
+def as_real_array(value, name: str, shape: tuple, *, dtype=np.float64, finite: bool = True,
+                  nonempty: bool = False, error: type = ValueError,
+                  type_error: type = TypeError) -> np.ndarray:
     """``value`` as a C-contiguous real array of the given shape, or a clear error.
 
     Parameters
@@ -108,9 +109,11 @@ def as_real_array(value, name: str, shape: tuple, *, dtype=np.float64, finite: b
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as err:  # ragged nested lists
-        raise type_error(f"{name}: expected a real numeric array, got {type(value).__name__} ({err})") from None
+        raise type_error(f"{name}: expected a real numeric array, got {type(value).__name__} "
+                         f"({err})") from None
     if arr.dtype.kind not in _REAL_KINDS:
-        raise type_error(f"{name}: expected a real numeric array, got dtype {arr.dtype} ({type(value).__name__})")
+        raise type_error(f"{name}: expected a real numeric array, got dtype {arr.dtype} "
+                         f"({type(value).__name__})")
     check_shape(arr.shape, shape, name, nonempty=nonempty, error=error)
     if arr.dtype != dtype or not arr.flags.c_contiguous:
         arr = np.ascontiguousarray(arr, dtype=dtype)
@@ -129,7 +132,8 @@ def shape_text(shape: tuple) -> str:
     return f"({spec}{',' if len(shape) == 1 else ''})"
 
 
-def check_shape(got: tuple, shape: tuple, name: str, *, nonempty: bool = False, error: type = ValueError) -> None:
+def check_shape(got: tuple, shape: tuple, name: str, *, nonempty: bool = False,
+                error: type = ValueError) -> None:
     """Raise ``error`` unless ``got`` matches the spec ``shape`` (see :func:`as_real_array`)."""
     lead = len(shape) > 0 and shape[0] is Ellipsis
     want = shape[1:] if lead else shape
@@ -151,7 +155,8 @@ def check_shape(got: tuple, shape: tuple, name: str, *, nonempty: bool = False, 
 
 
 def as_index_array(value, name: str, shape: tuple, *, low: int | None = None, high: int | None = None,
-                   nonempty: bool = False, error: type = ValueError, type_error: type = TypeError) -> np.ndarray:
+                   nonempty: bool = False, error: type = ValueError,
+                   type_error: type = TypeError) -> np.ndarray:
     """``value`` as an int64 array of ``shape`` with every entry in ``[low, high)``.
 
     An empty float array (``[]``) counts as integer; other non-integer dtypes raise
@@ -161,7 +166,8 @@ def as_index_array(value, name: str, shape: tuple, *, low: int | None = None, hi
     if a.size == 0 and a.dtype.kind == "f":
         a = a.astype(np.int64)
     if a.dtype.kind not in "iu":
-        raise type_error(f"{name}: expected an integer array of shape {shape_text(shape)}, got dtype {a.dtype}")
+        raise type_error(f"{name}: expected an integer array of shape {shape_text(shape)}, got dtype "
+                         f"{a.dtype}")
     check_shape(a.shape, shape, name, nonempty=nonempty, error=error)
     a = np.ascontiguousarray(a, dtype=np.int64)
     if a.size:
@@ -177,7 +183,8 @@ def as_bool_array(value, name: str, shape: tuple, *, nonempty: bool = False, err
     """``value`` as a bool array of ``shape`` (no other dtype is converted)."""
     a = np.asarray(value)
     if a.dtype != np.bool_:
-        raise type_error(f"{name}: expected a bool array, got dtype {a.dtype} (of shape {shape_text(shape)} wanted)")
+        raise type_error(f"{name}: expected a bool array, got dtype {a.dtype} (of shape {shape_text(shape)} "
+                         "wanted)")
     check_shape(a.shape, shape, name, nonempty=nonempty, error=error)
     return a
 
@@ -199,11 +206,13 @@ def as_positive_float(value, name: str, *, allow_zero: bool = False, allow_inf: 
     v = float(value)
     if math.isnan(v) or v < 0 or (v == 0 and not allow_zero) or (math.isinf(v) and not allow_inf):
         bound = ">= 0" if allow_zero else "> 0"
-        raise error(f"{name}: expected {'a number' if allow_inf else 'a finite number'} {bound}, got {value!r}")
+        raise error(f"{name}: expected {'a number' if allow_inf else 'a finite number'} {bound}, got "
+                    f"{value!r}")
     return v
 
 
-def as_integer(value, name: str, *, minimum: int = 0, error: type = ValueError, type_error: type = TypeError) -> int:
+def as_integer(value, name: str, *, minimum: int = 0, error: type = ValueError,
+               type_error: type = TypeError) -> int:
     """``value`` as an int >= ``minimum`` (bool is not an integer here)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
         raise type_error(f"{name}: expected an integer >= {minimum}, got {value!r}")
@@ -267,7 +276,8 @@ def as_frames(value, name: str, batch: tuple[int, ...]) -> np.ndarray:
     """Orthonormal bases (columns) of shape (3, 3) or batch + (3, 3)."""
     arr = as_real_array(value, name, (...,), finite=False)
     if arr.shape != (3, 3) and arr.shape != tuple(batch) + (3, 3):
-        raise ValueError(f"{name}: expected an array of shape (3, 3) or {tuple(batch) + (3, 3)}, got shape {arr.shape}")
+        raise ValueError(f"{name}: expected an array of shape (3, 3) or {tuple(batch) + (3, 3)}, got shape "
+                         f"{arr.shape}")
     _finite(arr, name)
     gram = np.swapaxes(arr, -1, -2) @ arr
     if not np.allclose(gram, np.eye(3), atol=1e-8):

@@ -89,7 +89,8 @@ def main(argv=None) -> int:
     parser.add_argument("database", help="a fitted example database (.h5); see `ddenrich fit`")
     parser.add_argument("--frames", type=int, default=500, help="frames of the moving contact (default 500)")
     parser.add_argument("--object", help="object to bind (default: the first stored)")
-    parser.add_argument("--depth", type=float, help="press depth of the tool (default: 2/3 of the tool radius, "
+    parser.add_argument("--depth", type=float,
+                        help="press depth of the tool (default: 2/3 of the tool radius, "
                                                     "or h/2 when the model does not record the tool)")
     parser.add_argument("--rotation", choices=("mls", "none"), default="mls")
     args = parser.parse_args(argv)

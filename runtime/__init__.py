@@ -26,9 +26,17 @@ Imports only numpy, h5py, :mod:`ddenrich.descriptors` and :mod:`ddenrich.databas
 only after ``use_compiled(True)`` or ``DDENRICH_COMPILED=1``).
 """
 
-from ._compiled import compiled_enabled, use_compiled
 from ._bound import ROTATIONS, BoundEnricher, EnrichResult
-from ._coupling import COUPLINGS, CoarseConstraints, CoarseSurface, Coupling, split_motion, sphere_sweep, tool_motion
+from ._compiled import compiled_enabled, use_compiled
+from ._coupling import (
+    COUPLINGS,
+    CoarseConstraints,
+    CoarseSurface,
+    Coupling,
+    sphere_sweep,
+    split_motion,
+    tool_motion,
+)
 from ._enricher import Enricher
 from ._errors import (
     ContactError,

@@ -46,21 +46,39 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import ddenrich.descriptors as descriptors
-from ddenrich.descriptors import FRAME_RULES, site_descriptor
-from ddenrich.descriptors import blended_frame
-from ddenrich.descriptors import WindowSet
-from ddenrich.descriptors import TIE_RTOL, first_nearest
+from ddenrich.descriptors import (
+    FRAME_RULES,
+    TIE_RTOL,
+    WindowSet,
+    as_positive_float,
+    as_real_array,
+    blended_frame,
+    first_nearest,
+    site_descriptor,
+)
 
 from . import _compiled
-
-from ._bound_checks import (check_contacts, check_displacement, check_surface_on_material, check_tool, check_triangles,
-                            check_volumes, extreme_vertices)
+from ._bound_checks import (
+    check_contacts,
+    check_displacement,
+    check_surface_on_material,
+    check_tool,
+    check_triangles,
+    check_volumes,
+    extreme_vertices,
+)
 from ._errors import ContactError, NotFittedError
-from ddenrich.descriptors import as_positive_float, as_real_array
 from ._model import _check_choice
 from ._stamps import bilinear_corners, border_taper
-from ._surface import (CellLists, Csr, TriangleGeometry, coordinate_scale, match_rows, two_ring_triangles,
-                       vertex_triangles)
+from ._surface import (
+    CellLists,
+    Csr,
+    TriangleGeometry,
+    coordinate_scale,
+    match_rows,
+    two_ring_triangles,
+    vertex_triangles,
+)
 
 if TYPE_CHECKING:
     from ._enricher import Enricher
@@ -197,7 +215,8 @@ class BoundEnricher:
             if tri.dtype.kind not in "iu":
                 raise TypeError(f"surface_triangles: expected an integer array, got dtype {tri.dtype}")
             if tri.ndim != 2 or tri.shape[1] != 3:
-                raise ValueError(f"surface_triangles: expected an array of shape (T, 3), got shape {tri.shape}")
+                raise ValueError("surface_triangles: expected an array of shape (T, 3), got shape "
+                                 f"{tri.shape}")
             check_triangles(tri)
             if tri.size and (tri.min() < 0 or tri.max() >= S):
                 raise ValueError(f"surface_triangles: expected indices in 0..{S - 1}, got range "
@@ -221,7 +240,8 @@ class BoundEnricher:
                                normalization=self.normalization, cutoff=self.cutoff)
         self.site_world = np.ascontiguousarray(site.vector)
         check_surface_on_material(self.site_world[:, 0], P, X, V, self.cutoff * self.h)
-        # the object's size L (the limit of a displacement) and the surface's extreme vertices (the tool check)
+        # the object's size L (the limit of a displacement) and the surface's extreme vertices (the tool
+        # check)
         self.size = _bbox_diag(np.vstack((X, P)))
         self._extremes = extreme_vertices(P)
         # Neighbour lists.
@@ -310,8 +330,8 @@ class BoundEnricher:
         if U.dtype.kind not in "fiu":
             raise TypeError(f"displacement: expected a real numeric array, got dtype {U.dtype}")
         if U.shape != (self.n_points, 3):
-            raise ValueError(f"displacement: expected an array of shape ({self.n_points}, 3) (one vector per bound "
-                             f"point), got shape {U.shape}")
+            raise ValueError(f"displacement: expected an array of shape ({self.n_points}, 3) (one vector per "
+                             f"bound point), got shape {U.shape}")
         check_displacement(U, "displacement", self.size)
         Us = None
         if surface_displacement is not None:
@@ -320,21 +340,23 @@ class BoundEnricher:
         elif self._surface_rows is not None and (self.fine_stamps or tool is not None):
             Us = U[self._surface_rows].astype(np.float64)
         if Us is None and self.fine_stamps:
-            raise ValueError("surface_displacement: a model of 'fine' stamps needs the coarse displacement at the "
-                             f"{self.n_surface} bound surface vertices (they are not bound points); pass "
-                             "surface_displacement=(S, 3)")
+            raise ValueError("surface_displacement: a model of 'fine' stamps needs the coarse displacement "
+                             f"at the {self.n_surface} bound surface vertices (they are not bound points); "
+                             "pass surface_displacement=(S, 3)")
         sphere = None
         if tool is not None:
             sphere = _as_sphere(tool)
             if Us is None:
-                raise ValueError("surface_displacement: tool= needs the coarse displacement at the bound surface "
-                                 "vertices to place the enriched surface; pass surface_displacement=(S, 3)")
+                raise ValueError("surface_displacement: tool= needs the coarse displacement at the bound "
+                                 "surface vertices to place the enriched surface; pass "
+                                 "surface_displacement=(S, 3)")
             check_tool(*sphere, self.model.stamp_radius, self.surface_points, Us, self._extremes)
         motions = [None] * len(cps)
         if motion is not None:
             m = as_real_array(motion, "motion", (..., 3))
             if m.reshape(-1, 3).shape[0] != len(cps):
-                raise ValueError(f"motion: expected one (3,) vector per contact ({len(cps)}), got shape {m.shape}")
+                raise ValueError(f"motion: expected one (3,) vector per contact ({len(cps)}), got shape "
+                                 f"{m.shape}")
             motions = list(m.reshape(-1, 3))
         offsets = np.zeros((self.n_surface, 3))
         per = [self._one(p, U, offsets, Us, i, motions[i], sphere) for i, p in enumerate(cps)]
@@ -347,17 +369,19 @@ class BoundEnricher:
             near = np.unique(np.concatenate([self.stamp_neighbours.row(r[5]) for r in per]))
             pen = _push_out_of_sphere(self.surface_points[near] + Us[near], offsets, near, *sphere)
             changed = near
-        if not np.isfinite(offsets[changed]).all():  # never NaN out: inputs that passed the checks cannot do this
-            raise FloatingPointError(f"offsets: not finite at {int((~np.isfinite(offsets[changed])).any(axis=1).sum())} "
-                                     "vertices although every input passed its checks; this is a bug in ddenrich")
+        # never NaN out: inputs that passed the checks cannot do this
+        if not np.isfinite(offsets[changed]).all():
+            raise FloatingPointError("offsets: not finite at "
+                                     f"{int((~np.isfinite(offsets[changed])).any(axis=1).sum())} vertices "
+                                     "although every input passed its checks; this is a bug in ddenrich")
         fields = list(zip(*[r[:-1] for r in per]))
         weights, frame, rot, rule, point, vertex, inverted, site, deformation, scale = fields
         if single:
             return EnrichResult(offsets, weights[0], frame[0], rot[0], rule[0], point[0], vertex[0], touched,
                                 inverted[0], site[0], deformation[0], *pen, scale[0])
-        return EnrichResult(offsets, np.stack(weights), np.stack(frame), np.stack(rot), tuple(rule), np.stack(point),
-                            np.array(vertex), touched, np.array(inverted), np.stack(site), np.stack(deformation), *pen,
-                            np.array(scale))
+        return EnrichResult(offsets, np.stack(weights), np.stack(frame), np.stack(rot), tuple(rule),
+                            np.stack(point), np.array(vertex), touched, np.array(inverted), np.stack(site),
+                            np.stack(deformation), *pen, np.array(scale))
 
     def _locate(self, p: np.ndarray):
         """Nearest vertex, projected point, interpolated world site vector and unit normal."""
@@ -382,7 +406,8 @@ class BoundEnricher:
             return v, p, self.site_world[v], self.surface_normals[v]
         # the plane projection onto a triangle incident to v when p is on the surface, else
         # the closest point of the two-ring (closest_on_triangles)
-        k, lam, dist2, projected = self._tri_geo.nearest(p, tris, self._incident_at.row(v), (1e-6 * self.reach) ** 2)
+        k, lam, dist2, projected = self._tri_geo.nearest(p, tris, self._incident_at.row(v),
+                                                         (1e-6 * self.reach) ** 2)
         if not projected and dist2 > self.reach * self.reach * (1 + 1e-9):
             raise ContactError(self._far(p, np.sqrt(dist2)))
         c = self.triangles[tris[k]]
@@ -432,7 +457,8 @@ class BoundEnricher:
         model = self.model
         v, q, site_vec, normal = self._locate(p)
         if motion is None and sphere is not None and self.tool_radius is not None:
-            motion = sphere[0] - (q + self.tool_radius * normal)  # the tool's centre at first contact was q + R n
+            # the tool's centre at first contact was q + R n
+            motion = sphere[0] - (q + self.tool_radius * normal)
         win = self.window.row(v)
         compiled = self._compiled_window(win, q, U) if self.fast else None
         if compiled is None:
@@ -451,25 +477,27 @@ class BoundEnricher:
             if compiled is not None:
                 mu_vec, Rp = compiled
             else:
-                window = d.prepare_window(self.points[win], self.volumes[win], q, self.h, model.deformation_order,
-                                          cutoff=self.cutoff, check=False)
+                window = d.prepare_window(self.points[win], self.volumes[win], q, self.h,
+                                          model.deformation_order, cutoff=self.cutoff, check=False)
                 mu_vec, Rp, det, degenerate, _ = window.evaluate(u_win)
                 if degenerate or not det > 0:  # rare: the descriptor, for its warnings
                     mu = window.descriptor(u_win)
                     mu_vec, Rp, inverted = mu.vector, mu.R, bool(mu.inverted)
             if self.frame_mode == "blend":
-                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks, motion,
-                                        self.frame_threshold, self._fallback(i, q))
+                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks,
+                                        motion, self.frame_threshold, self._fallback(i, q))
                 rule = FRAME_RULES[code]
             else:
-                B, rule = d.stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=self.frame_threshold,
-                                                        return_rule=True, check=False)
+                B, rule = d.stamping_frame_from_vectors(normal, site_vec, mu_vec,
+                                                        threshold=self.frame_threshold, return_rule=True,
+                                                        check=False)
             both = d.rotate_flat(np.concatenate((site_vec, mu_vec)), self._ranks, B.T)  # eq. (18), T = B^T
             s_q, d_q = both[:self._site_dim], both[self._site_dim:]
         else:
             mu = d.deformation_descriptor(self.points[win], self.volumes[win], u_win, q, self.h,
                                           order=model.deformation_order, cutoff=self.cutoff)
-            site = d.SiteDescriptor.from_vector(site_vec, model.site_order, self.h, normalization=self.normalization)
+            site = d.SiteDescriptor.from_vector(site_vec, model.site_order, self.h,
+                                                normalization=self.normalization)
             B, rule = d.stamping_frame(normal, site, mu, threshold=self.frame_threshold, return_rule=True,
                                        mode=self.frame_mode, fallback=self._fallback(i, q), motion=motion)
             s_q = site.in_frame(B).vector
@@ -485,10 +513,11 @@ class BoundEnricher:
         if stamp_offsets is not None:  # the lines below in one compiled pass
             selected = model.select(beta)
             selected = np.arange(beta.shape[0]) if selected is None else selected
-            idx = stamp_offsets(cand, self.surface_points, self.surface_normals, q, B, float(model.stamp_radius),
-                                int(self._G), SAME_SIDE, selected.astype(np.int64, copy=False),
-                                beta[selected] * scale, model._nodes, model._maskf, bool(model._partial),
-                                np.ascontiguousarray((Rp @ B).T), self._taper, offsets)
+            idx = stamp_offsets(cand, self.surface_points, self.surface_normals, q, B,
+                                float(model.stamp_radius), int(self._G), SAME_SIDE,
+                                selected.astype(np.int64, copy=False), beta[selected] * scale, model._nodes,
+                                model._maskf, bool(model._partial), np.ascontiguousarray((Rp @ B).T),
+                                self._taper, offsets)
             return (beta, B, Rp, str(rule), q, v, inverted, s_q, d_q, scale, idx)
         local = (self.surface_points[cand] - q) @ B  # (K, 3): phi, varphi, z
         R = model.stamp_radius
@@ -503,7 +532,8 @@ class BoundEnricher:
                 # e = R_p B Psi - W P u_coarse: the blended fine field replaces the coarse one
                 # under the taper W and the interpolated mask share P (docs/METHOD.md §8)
                 psi, share = model.sample(beta, index, weight, coverage=True)
-                taper = border_taper(coords[:, 0], R, self._taper) * border_taper(coords[:, 1], R, self._taper)
+                taper = border_taper(coords[:, 0], R, self._taper) * border_taper(coords[:, 1], R,
+                                                                                  self._taper)
                 offsets[idx] += depth * (scale * (psi @ (Rp @ B).T) - (taper * share)[:, None] * Us[idx])
             else:
                 psi = model.sample(beta, index, weight)  # (K, 3) local components
@@ -544,13 +574,15 @@ def _as_sphere(tool) -> tuple[np.ndarray, float]:
     """``(centre (3,), radius)`` from ``(centre, radius)`` or ``{"centre": ..., "radius": ...}``."""
     if isinstance(tool, dict):
         if set(tool) != {"centre", "radius"}:
-            raise ValueError(f"tool: expected a dict with the keys 'centre' and 'radius', got keys {sorted(tool)}")
+            raise ValueError("tool: expected a dict with the keys 'centre' and 'radius', got keys "
+                             f"{sorted(tool)}")
         centre, radius = tool["centre"], tool["radius"]
     else:
         try:
             centre, radius = tool
         except (TypeError, ValueError):
-            raise TypeError(f"tool: expected (centre, radius) or {{'centre': ..., 'radius': ...}}, got {tool!r}") from None
+            raise TypeError("tool: expected (centre, radius) or {'centre': ..., 'radius': ...}, got "
+                            f"{tool!r}") from None
     return as_real_array(centre, "tool centre", (3,)), as_positive_float(radius, "tool radius")
 
 

@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["MAX_DISPLACEMENT_FACTOR", "MAX_TOOL_TO_STAMP", "check_volumes", "check_triangles",
-           "check_surface_on_material", "check_contacts", "check_displacement", "check_tool", "extreme_vertices"]
+           "check_surface_on_material", "check_contacts", "check_displacement", "check_tool",
+           "extreme_vertices"]
 
 #: The largest coarse displacement component, as a multiple of the bound object's size.
 MAX_DISPLACEMENT_FACTOR = 1.0e6
@@ -60,10 +61,11 @@ def check_surface_on_material(rho0: np.ndarray, surface_points: np.ndarray, poin
     v = int(bare[0])
     solid = points[volumes > 0] if (volumes > 0).any() else points
     dist = float(np.sqrt(((solid - surface_points[v]) ** 2).sum(axis=1).min()))
-    raise ValueError(f"surface_points: expected surface vertices on the material (each within the window's "
+    raise ValueError("surface_points: expected surface vertices on the material (each within the window's "
                      f"cutoff, {reach:.4g}, of a point of positive volume and density), got {bare.size} of "
                      f"{rho0.size} vertices without material there: vertex {v} at "
-                     f"{np.array2string(surface_points[v], precision=4)} is {dist:.4g} from the nearest point")
+                     f"{np.array2string(surface_points[v], precision=4)} is {dist:.4g} from the nearest "
+                     "point")
 
 
 def check_contacts(cps: np.ndarray) -> None:
@@ -88,9 +90,9 @@ def check_displacement(U: np.ndarray, name: str, size: float) -> None:
         raise ValueError(f"{name}: expected finite values, got {U[bad]} at {name}[{bad}]")
     big = np.abs(U).max(axis=1)
     bad = int(np.argmax(big))
-    raise ValueError(f"{name}: expected components of magnitude at most {MAX_DISPLACEMENT_FACTOR:g} x the bound "
-                     f"object's size ({size:.4g}: at most {limit:.4g}), got {float(big[bad]):.4g} at {name}[{bad}] "
-                     "(a unit error?)")
+    raise ValueError(f"{name}: expected components of magnitude at most {MAX_DISPLACEMENT_FACTOR:g} x the "
+                     f"bound object's size ({size:.4g}: at most {limit:.4g}), got {float(big[bad]):.4g} at "
+                     f"{name}[{bad}] (a unit error?)")
 
 
 def extreme_vertices(P: np.ndarray) -> np.ndarray:
@@ -106,14 +108,14 @@ def check_tool(centre: np.ndarray, radius: float, stamp_radius: float, surface_p
     outside the sphere settles it), every vertex only when all 6 are inside."""
     if radius > MAX_TOOL_TO_STAMP * stamp_radius:
         raise ValueError(f"tool radius: expected at most {MAX_TOOL_TO_STAMP:g} x the model's stamp radius "
-                         f"({stamp_radius:.4g}: at most {MAX_TOOL_TO_STAMP * stamp_radius:.4g}), got {radius:g}; "
-                         "a unit error (mm for m?)")
+                         f"({stamp_radius:.4g}: at most {MAX_TOOL_TO_STAMP * stamp_radius:.4g}), got "
+                         f"{radius:g}; a unit error (mm for m?)")
     r2 = radius * radius
     ends = surface_points.take(extremes, axis=0) + surface_displacement.take(extremes, axis=0) - centre
     if float((ends * ends).sum(axis=1).max()) >= r2:
         return
     d = surface_points + surface_displacement - centre
     if float((d * d).sum(axis=1).max()) < r2:
-        raise ValueError(f"tool: expected a sphere that does not contain the whole render surface, got centre "
+        raise ValueError("tool: expected a sphere that does not contain the whole render surface, got centre "
                          f"{np.array2string(centre, precision=4)} and radius {radius:g}, which holds all "
                          f"{surface_points.shape[0]} deformed surface vertices; a unit error (mm for m?)")

@@ -26,10 +26,11 @@ which costs ~1 us of interpreter and dispatch overhead whatever N is:
     w = exp(log w - max) / sum   (shepard)   or   exp(max(log w, LOG_FLOOR))   (rbf)
 
 A declined query returns None, exactly where the numpy form does, and the caller takes the
-term-by-term path. Above ``MAX_N`` examples the numpy form runs (its BLAS product is faster). ``tests/runtime/test_compiled.py`` checks both forms agree to 1e-12 on the
-hot-path tests' queries (widths from 1e-30 to 1e4, keys at rest, duplicates, N >= 256 on the
-orbits); tests/runtime/test_hot_path.py checks whole frames on both paths against the batch
-functions. benchmarks/bench_runtime.py times it beside the numpy path and scipy.
+term-by-term path. Above ``MAX_N`` examples the numpy form runs (its BLAS product is faster).
+``tests/runtime/test_compiled.py`` checks both forms agree to 1e-12 on the hot-path tests' queries (widths
+from 1e-30 to 1e4, keys at rest, duplicates, N >= 256 on the orbits); tests/runtime/test_hot_path.py checks
+whole frames on both paths against the batch functions. benchmarks/bench_runtime.py times it beside the numpy
+path and scipy.
 """
 
 from __future__ import annotations
@@ -229,7 +230,8 @@ def _build_stamp_kernel(numba):
     """
 
     @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-    def stamp_offsets(cand, P, normals, q, B, R, G, same_side, selected, b, nodes, masks, partial, M, taper, offsets):
+    def stamp_offsets(cand, P, normals, q, B, R, G, same_side, selected, b, nodes, masks, partial, M, taper,
+                      offsets):
         kept = np.empty(cand.shape[0], dtype=np.int64)
         n_kept = 0
         scale = (G - 1) / (2.0 * R)
@@ -359,14 +361,16 @@ def _build_kernel(numba):
 
 def _warm_up(fused_weights, window_sums, nearest_row, stamp_offsets) -> None:
     """Compile for the argument types the runtime passes (one call each on tiny arrays)."""
-    fused_weights(np.ones(1), np.ones(1), np.asfortranarray(np.full((1, 4), -1.0)), np.arange(4, dtype=np.int64),
-                  np.empty(0), kernel_parameters(1e-24, 0.0, 0.0, 1.0, 1e-12, -1e300, True))
+    fused_weights(np.ones(1), np.ones(1), np.asfortranarray(np.full((1, 4), -1.0)),
+                  np.arange(4, dtype=np.int64), np.empty(0), kernel_parameters(1e-24, 0.0, 0.0, 1.0, 1e-12,
+                                                                               -1e300, True))
     X = np.eye(3)
     window_sums(X, np.ones(3), np.arange(3, dtype=np.int64), np.zeros(3), X, window_parameters(1.0, 5.0, 2))
     nearest_row(X, np.zeros(3), 1.0, 1e-12)
     for partial in (False, True):
-        stamp_offsets(np.arange(3, dtype=np.int64), X, X, np.zeros(3), X, 1.0, 2, 1e-6, np.zeros(1, dtype=np.int64),
-                      np.ones(1), np.zeros((1, 4, 3)), np.ones((1, 4)), partial, X, 0.2, np.zeros((3, 3)))
+        stamp_offsets(np.arange(3, dtype=np.int64), X, X, np.zeros(3), X, 1.0, 2, 1e-6,
+                      np.zeros(1, dtype=np.int64), np.ones(1), np.zeros((1, 4, 3)), np.ones((1, 4)), partial,
+                      X, 0.2, np.zeros((3, 3)))
 
 
 def kernel_parameters(eps_sq, near, near_per_site_sq, sqrt_au, eps, log_floor, shepard) -> np.ndarray:

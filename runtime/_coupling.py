@@ -49,10 +49,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ddenrich.descriptors import as_positive_float, as_real_array
+
 from ._surface import closest_on_triangles
 
-__all__ = ["COUPLINGS", "DEFAULT_COUPLING", "CoarseConstraints", "CoarseSurface", "Coupling", "wendland", "sphere_sweep",
-           "tool_motion", "split_motion", "coupling_from_scene"]
+__all__ = ["COUPLINGS", "DEFAULT_COUPLING", "CoarseConstraints", "CoarseSurface", "Coupling", "wendland",
+           "sphere_sweep", "tool_motion", "split_motion", "coupling_from_scene"]
 
 #: The couplings a scene can choose (``coarse.coupling``).
 COUPLINGS = ("kernel", "barycentric", "tool")
@@ -151,15 +152,18 @@ class CoarseSurface:
         N = as_real_array(normals, "normals", (len(self.points), 3))
         length = np.sqrt((N * N).sum(axis=1))
         if (length <= 0).any():
-            raise ValueError(f"normals: expected non-zero normals, got a zero normal at node {int(np.argmin(length))}")
+            raise ValueError("normals: expected non-zero normals, got a zero normal at node "
+                             f"{int(np.argmin(length))}")
         self.normals = N / length[:, None]
         self.triangles = None
         if triangles is not None:
             T = np.asarray(triangles)
             if T.ndim != 2 or T.shape[1] != 3 or T.dtype.kind not in "iu":
-                raise ValueError(f"triangles: expected an integer array of shape (T, 3), got {T.dtype} {T.shape}")
+                raise ValueError(f"triangles: expected an integer array of shape (T, 3), got {T.dtype} "
+                                 f"{T.shape}")
             if T.size and (T.min() < 0 or T.max() >= len(self.points)):
-                raise ValueError(f"triangles: expected indices in 0..{len(self.points) - 1}, got {T.min()}..{T.max()}")
+                raise ValueError(f"triangles: expected indices in 0..{len(self.points) - 1}, got "
+                                 f"{T.min()}..{T.max()}")
             self.triangles = np.ascontiguousarray(T, dtype=np.int64)
 
     def __len__(self) -> int:
@@ -201,7 +205,8 @@ class Coupling:
         simulator that keeps the enriched surface out of the tool needs it).
     """
 
-    def __init__(self, name: str = DEFAULT_COUPLING, *, width: float | None = None, tool_radius: float | None = None):
+    def __init__(self, name: str = DEFAULT_COUPLING, *, width: float | None = None,
+                 tool_radius: float | None = None):
         if name not in COUPLINGS:
             raise ValueError(f"coupling: expected one of {', '.join(COUPLINGS)}, got {name!r}")
         self.name = name
@@ -213,7 +218,8 @@ class Coupling:
             raise ValueError("tool_radius: the tool coupling needs the sphere's radius (a length), got None")
 
     def __repr__(self) -> str:
-        extra = {"kernel": f", width={self.width:g}", "tool": f", tool_radius={self.tool_radius:g}"}.get(self.name, "")
+        extra = {"kernel": f", width={self.width:g}",
+                 "tool": f", tool_radius={self.tool_radius:g}"}.get(self.name, "")
         return f"Coupling({self.name!r}{extra})"
 
     def __eq__(self, other) -> bool:
@@ -295,7 +301,8 @@ class Coupling:
         return CoarseConstraints(nodes, np.eye(len(nodes)), targets, "tool")
 
 
-def sphere_sweep(points: np.ndarray, centre, radius: float, direction, travel: float) -> tuple[np.ndarray, np.ndarray]:
+def sphere_sweep(points: np.ndarray, centre, radius: float, direction,
+                 travel: float) -> tuple[np.ndarray, np.ndarray]:
     """The nodes a sphere swept moving ``travel`` along ``direction`` to ``centre``, carried onto it.
 
     A node X is swept when it lies within ``radius`` of the axis of motion m, not ahead of

@@ -73,9 +73,9 @@ class Enricher:
                                      f"run `ddenrich fit {os.fspath(path)}` (or KernelWidths().fit) first")
             info = db.model_info() or {}
             if info.get("stale") and not allow_stale:
-                raise StaleModelError(f"path: the model in {os.fspath(path)!r} was fitted to {info.get('n_examples')} "
-                                      f"'ok' examples, but the examples have changed since; rerun `ddenrich fit` "
-                                      f"(or pass allow_stale=True)")
+                raise StaleModelError(f"path: the model in {os.fspath(path)!r} was fitted to "
+                                      f"{info.get('n_examples')} 'ok' examples, but the examples have "
+                                      "changed since; rerun `ddenrich fit` (or pass allow_stale=True)")
         arrays, attrs = stored
         return cls(BlendModel.from_arrays(arrays, attrs, where=f"{os.fspath(path)}: /model"))
 
@@ -138,8 +138,8 @@ class Enricher:
     def __repr__(self) -> str:
         m = self.model
         return (f"Enricher(n_examples={m.n}, blend={m.blend!r}, metric={m.metric!r}, kernel={m.kernel!r}, "
-                f"sigma_rho={m.sigma_rho:g}, "
-                f"sigma_u={m.sigma_u:g}, top_k={m.top_k}, stamp {m.resolution}x{m.resolution} R={m.stamp_radius:g})")
+                f"sigma_rho={m.sigma_rho:g}, sigma_u={m.sigma_u:g}, top_k={m.top_k}, stamp "
+                f"{m.resolution}x{m.resolution} R={m.stamp_radius:g})")
 
     # ------------------------------------------------------------------ queries
 
@@ -199,7 +199,8 @@ class Enricher:
         """
         s, d = self.model.check_query(site, deformation)
         if s.ndim != 1:
-            raise ValueError(f"site: expected one query of shape ({self.model.site_dim},), got shape {s.shape}")
+            raise ValueError(f"site: expected one query of shape ({self.model.site_dim},), got shape "
+                             f"{s.shape}")
         beta, scale = self.model.scaled_weights(s, d)
         stamp, coverage = self.model.blend_stamp(beta)
         return stamp * scale, coverage
@@ -207,7 +208,8 @@ class Enricher:
     # ------------------------------------------------------------------ binding
 
     def bind(self, points, volumes, surface_points, surface_normals, surface_triangles=None, *,
-             density=None, rotation: str = "mls", fast: bool = True, coherent: bool = True) -> "BoundEnricher":
+             density=None, rotation: str = "mls", fast: bool = True,
+             coherent: bool = True) -> "BoundEnricher":
         """Precompute what does not change from frame to frame for one object.
 
         The object may differ from the one the examples were acquired on (transfer).

@@ -7,11 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ddenrich.database import ExampleDatabase
-from ddenrich.descriptors import deformation_length, site_length
+from ddenrich.descriptors import as_positive_float, as_real_array, deformation_length, site_length
 
 from ._coupling import coupling_from_scene
 from ._errors import EmptyExampleSetError
-from ddenrich.descriptors import as_positive_float, as_real_array
 
 __all__ = ["ExampleSet", "DESCRIPTOR_DEFAULTS"]
 
@@ -159,10 +158,11 @@ class ExampleSet:
             raise ValueError(f"site_vectors: expected length {site_length(site_order)} for site_order "
                              f"{site_order}, got {site.shape[1]}")
         if deformation_order is None:
-            deformation_order = _order_of(deformation.shape[1], deformation_length, "deformation_vectors", "deformation")
+            deformation_order = _order_of(deformation.shape[1], deformation_length, "deformation_vectors",
+                                          "deformation")
         elif deformation_length(deformation_order) != deformation.shape[1]:
-            raise ValueError(f"deformation_vectors: expected length {deformation_length(deformation_order)} for "
-                             f"deformation_order {deformation_order}, got {deformation.shape[1]}")
+            raise ValueError(f"deformation_vectors: expected length {deformation_length(deformation_order)} "
+                             f"for deformation_order {deformation_order}, got {deformation.shape[1]}")
         if keys is None:
             keys = tuple(f"ex{i:04d}" for i in range(n))
         else:
@@ -211,18 +211,21 @@ class ExampleSet:
         if not usable:
             n_failed = len(db.select("failed"))
             raise EmptyExampleSetError(
-                f"database {str(db.path)!r}: expected at least one usable example (status 'ok' with a stamp), "
-                f"got none ({len(db)} stored, {n_failed} failed, {len(skipped)} without a stamp)"
-                + ("" if object is None and pattern is None else f" for object={object!r}, pattern={pattern!r}"))
+                f"database {str(db.path)!r}: expected at least one usable example (status 'ok' with a "
+                f"stamp), got none ({len(db)} stored, {n_failed} failed, {len(skipped)} without a stamp)"
+                + ("" if object is None and pattern is None
+                   else f" for object={object!r}, pattern={pattern!r}"))
         first = usable[0]
         for e in usable[1:]:
             for attr in ("h", "site_order", "deformation_order", "stamp_radius"):
                 if getattr(e, attr) != getattr(first, attr):
                     raise ValueError(f"database {str(db.path)!r}: examples must share one {attr}; "
-                                     f"{first.key!r} has {getattr(first, attr)!r}, {e.key!r} has {getattr(e, attr)!r}")
+                                     f"{first.key!r} has {getattr(first, attr)!r}, {e.key!r} has "
+                                     f"{getattr(e, attr)!r}")
             if e.stamp.shape != first.stamp.shape:
                 raise ValueError(f"database {str(db.path)!r}: examples must share one stamp grid; "
-                                 f"{first.key!r} has shape {first.stamp.shape}, {e.key!r} has {e.stamp.shape}")
+                                 f"{first.key!r} has shape {first.stamp.shape}, {e.key!r} has "
+                                 f"{e.stamp.shape}")
         scene = db.scene or {}
         section = scene.get("descriptors", {}) if isinstance(scene, dict) else {}
         desc = {k: section[k] for k in DESCRIPTOR_DEFAULTS if k in section}

@@ -14,9 +14,9 @@ import warnings
 import numpy as np
 
 from ddenrich.database import ExampleDatabase
+from ddenrich.descriptors import as_positive_float
 
 from ._errors import NotFittedError, SingularKernelError, StaleModelError
-from ddenrich.descriptors import as_positive_float
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS
 from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS
@@ -34,7 +34,8 @@ def _grid(value, name) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a range [min, max] of two positive numbers, got {value!r}") from None
+        raise ValueError(f"{name}: expected a range [min, max] of two positive numbers, got "
+                         f"{value!r}") from None
     as_positive_float(lo, f"{name}[0]")
     as_positive_float(hi, f"{name}[1]")
     if not lo <= hi:
@@ -136,8 +137,8 @@ class KernelWidths:
 
     def __init__(self, *, metric="ncc", blend="rbf", regularization=1e-8, sigma_rho=(1e-3, 1e1),
                  sigma_u=(1e-3, 1e1), grid=25, top_k=8, method="rippa", kernel=DEFAULT_KERNEL,
-                 max_amplification=DEFAULT_MAX_AMPLIFICATION, score="runtime", cv="example", load_scaling="none",
-                 load_scale_max=DEFAULT_LOAD_SCALE_MAX):
+                 max_amplification=DEFAULT_MAX_AMPLIFICATION, score="runtime", cv="example",
+                 load_scaling="none", load_scale_max=DEFAULT_LOAD_SCALE_MAX):
         self.metric = metric
         self.blend = blend
         self.regularization = regularization
@@ -171,7 +172,8 @@ class KernelWidths:
         _check_choice(self.cv, CV_MODES, "cv")
         _check_choice(self.load_scaling, LOAD_SCALINGS, "load_scaling")
         lam = as_positive_float(self.regularization, "regularization", allow_zero=True)
-        if isinstance(self.grid, (bool, np.bool_)) or not isinstance(self.grid, (int, np.integer)) or self.grid < 1:
+        if (isinstance(self.grid, (bool, np.bool_)) or not isinstance(self.grid, (int, np.integer))
+            or self.grid < 1):
             raise ValueError(f"grid: expected an integer >= 1, got {self.grid!r}")
         return {"lam": lam, "rho": _grid(self.sigma_rho, "sigma_rho"), "u": _grid(self.sigma_u, "sigma_u"),
                 "top_k": _check_top_k(self.top_k), "bound": check_amplification(self.max_amplification)}
@@ -251,9 +253,9 @@ class KernelWidths:
         fitted = set(self.example_keys_) | set(self.model_.info.get("skipped", ()))
         ok = set(db.select("ok"))
         if ok != fitted:
-            raise StaleModelError(f"database {str(db.path)!r}: expected the {len(fitted)} 'ok' examples the model was "
-                                  f"fitted to, got {len(ok)} ({len(ok - fitted)} not fitted, {len(fitted - ok)} gone); "
-                                  "fit it again")
+            raise StaleModelError(f"database {str(db.path)!r}: expected the {len(fitted)} 'ok' examples the "
+                                  f"model was fitted to, got {len(ok)} ({len(ok - fitted)} not fitted, "
+                                  f"{len(fitted - ok)} gone); fit it again")
         db.write_model(self.model_.to_arrays(), self.model_.attrs())
 
     def fit_arrays(self, site_vectors, deformation_vectors, stamps, masks=None, **kwargs) -> "KernelWidths":
@@ -273,8 +275,9 @@ class KernelWidths:
         scores = errors + surface["truncation"] if self.score == "runtime" else errors
         finite = np.isfinite(scores)
         if not finite.any():
-            raise SingularKernelError(f"regularization: Phi + lambda I is singular on the whole grid "
-                                      f"(lambda = {params['lam']:g}); expected regularization > 0 or distinct examples")
+            raise SingularKernelError("regularization: Phi + lambda I is singular on the whole grid (lambda "
+                                      f"= {params['lam']:g}); expected regularization > 0 or distinct "
+                                      "examples")
         a, b = np.unravel_index(np.argmin(np.where(finite, scores, np.inf)), scores.shape)
         self.grid_rho_, self.grid_u_, self.loo_errors_ = grid_rho, grid_u, errors
         self.truncation_errors_, self.scores_ = surface["truncation"], scores
@@ -305,9 +308,11 @@ class KernelWidths:
                      "cv_points": int(examples.n_groups),
                      "truncation_error": float(self.truncation_errors_[a, b])})
         extra = {**model.extra, "loo_errors": errors, "grid_rho": grid_rho, "grid_u": grid_u,
-                 "truncation_errors": np.where(np.isfinite(self.truncation_errors_), self.truncation_errors_, -1.0),
+                 "truncation_errors": np.where(np.isfinite(self.truncation_errors_), self.truncation_errors_,
+                                               -1.0),
                  "regularization_grid": self.regularization_grid_,
-                 "amplification_grid": np.where(np.isfinite(self.amplification_grid_), self.amplification_grid_, -1.0),
+                 "amplification_grid": np.where(np.isfinite(self.amplification_grid_),
+                                                self.amplification_grid_, -1.0),
                  "amplification_requested_grid": np.where(np.isfinite(self.amplification_requested_grid_),
                                                           self.amplification_requested_grid_, -1.0)}
         self.model_ = model.with_settings(info=info, extra=extra)

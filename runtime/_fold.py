@@ -62,7 +62,8 @@ def fold(keys: ExampleKeys, examples: ExampleSet, blend: str, sigma_rho: float, 
         Y = examples.stamps.reshape(n, -1)
         scale = stamp_scale(examples.stamps)
         if bound is not None:
-            lam, _, requested = stable_regularization(spectrum, spectrum.V.T @ compress_rows(Y), scale, lam, bound)
+            lam, _, requested = stable_regularization(spectrum, spectrum.V.T @ compress_rows(Y), scale, lam,
+                                                      bound)
             info["amplification_requested"] = requested
         if spectrum.singular(lam):
             mag = np.abs(spectrum.shifted(lam))
@@ -70,7 +71,8 @@ def fold(keys: ExampleKeys, examples: ExampleSet, blend: str, sigma_rho: float, 
             raise SingularKernelError(
                 f"regularization: Phi + lambda I with lambda = {lam:g} is singular"
                 + (f"; duplicate examples (identical descriptors): {dup}" if dup else "")
-                + f" (Phi + lambda I: singular (smallest |eigenvalue| {mag.min():.3g}, largest {mag.max():.3g}));"
+                + f" (Phi + lambda I: singular (smallest |eigenvalue| {mag.min():.3g}, largest "
+                  f"{mag.max():.3g}));"
                 + " expected regularization > 0 (e.g. 1e-8) or distinct examples")
         C = spectrum.solve(lam, Y)
         coefficients = C.reshape(examples.stamps.shape)
@@ -80,7 +82,8 @@ def fold(keys: ExampleKeys, examples: ExampleSet, blend: str, sigma_rho: float, 
         info["condition"] = spectrum.condition(lam)
         info["min_eigenvalue"] = float(spectrum.L.min())
         flat = C.reshape(n, -1)
-        info["amplification"] = (float(np.sqrt(np.einsum("ij,ij->i", flat, flat).max())) / scale) if scale > 0 else 0.0
+        info["amplification"] = ((float(np.sqrt(np.einsum("ij,ij->i", flat, flat).max())) / scale)
+                                 if scale > 0 else 0.0)
         top = float(np.abs(examples.stamps).max())
         info["coefficient_ratio"] = float(np.abs(C).max()) / top if top > 0 else 0.0
     else:

@@ -36,8 +36,8 @@ import numpy as np
 
 from . import _compiled
 
-__all__ = ["MAX_ABS", "METRICS", "KERNELS", "DEFAULT_KERNEL", "DeformationKeys", "ExampleKeys", "width_coefficient",
-           "log_weights", "normalized", "symmetric_orbits", "FusedChordalKernel"]
+__all__ = ["MAX_ABS", "METRICS", "KERNELS", "DEFAULT_KERNEL", "DeformationKeys", "ExampleKeys",
+           "width_coefficient", "log_weights", "normalized", "symmetric_orbits", "FusedChordalKernel"]
 
 #: The deformation metrics (docs/METHOD.md §6.1).
 METRICS = ("ncc", "ncc+magnitude")
@@ -193,7 +193,8 @@ class ExampleKeys:
             du = _with_magnitude(du, self.dkeys, q)
         return drho2, du * du
 
-    def exact_sq_distances(self, site_q: np.ndarray, def_q: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def exact_sq_distances(self, site_q: np.ndarray, def_q: np.ndarray,
+                           idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(d_rho^2, d_k^2)`` of one query to the examples ``idx`` from exact differences
         (chordal kernel; what :meth:`sq_distances` uses next to a key)."""
         q = DeformationKeys.from_vectors(def_q, deformation_eps())
@@ -272,9 +273,11 @@ class FusedChordalKernel:
         self.eps_sq = eps * eps
         width = matrix.shape[1] if orbit_sums is None else orbit_sums.shape[1]
         self.members = _compiled.orbit_members(orbit_sums, width)
-        self.log_norm_or_empty = np.empty(0) if log_norm_scaled is None else np.ascontiguousarray(log_norm_scaled)
-        self.params = {shepard: _compiled.kernel_parameters(self.eps_sq, near, near_per_site_sq, self.sqrt_au, EPS,
-                                                            LOG_FLOOR, shepard) for shepard in (False, True)}
+        self.log_norm_or_empty = (np.empty(0) if log_norm_scaled is None
+                                  else np.ascontiguousarray(log_norm_scaled))
+        self.params = {shepard: _compiled.kernel_parameters(self.eps_sq, near, near_per_site_sq, self.sqrt_au,
+                                                            EPS, LOG_FLOOR, shepard)
+                       for shepard in (False, True)}
 
     @classmethod
     def build(cls, model) -> "FusedChordalKernel":
@@ -357,7 +360,8 @@ class FusedChordalKernel:
 def _orbit_compression(fused, ds, du, site_order, deformation_order):
     """(the fused matrix on the orbits, the query's orbit-sum matrix), or None when the keys'
     lengths or values do not have the descriptors' symmetry."""
-    if ds != (3 ** (site_order + 1) - 1) // 2 or du != sum(3 ** (n + 1) for n in range(1, deformation_order + 1)):
+    if (ds != (3 ** (site_order + 1) - 1) // 2 or du != sum(3 ** (n + 1) for n in range(1, deformation_order
+                                                                                        + 1))):
         return None
     rep, member = symmetric_orbits(site_order, deformation_order)
     for cols in (slice(0, ds), slice(ds, ds + du)):

@@ -36,15 +36,17 @@ import contextlib
 
 import numpy as np
 
-from ._errors import EmptyExampleSetError, SingularKernelError
 from ddenrich.descriptors import as_positive_float
+
+from ._errors import EmptyExampleSetError, SingularKernelError
 from ._examples import ExampleSet
 from ._kernel import DEFAULT_KERNEL, KERNELS, METRICS, ExampleKeys, log_weights, normalized, width_coefficient
 from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS, loo_load_scales, scale_limit
 from ._model import BLENDS, TIE_TOLERANCE, BlendModel, _check_choice
 from ._spectrum import KernelSpectrum, check_amplification, compress_rows, stable_regularization, stamp_scale
 
-__all__ = ["loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals", "CV_MODES", "Holdout", "holdout_for"]
+__all__ = ["loo_errors", "loo_surface", "loo_residuals", "MaskedResiduals", "CV_MODES", "Holdout",
+           "holdout_for"]
 
 #: What cross-validation holds out: one example ("example", leave-one-out) or every example
 #: of its acquisition point ("point", leave-one-point-out: docs/METHOD.md §10.4).
@@ -165,8 +167,8 @@ class Holdout:
         return np.arange(n) != i if self.mask is None else ~self.mask[i]
 
 
-def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None, top_k: int | None = None,
-                     holdout: Holdout | None = None, scaling: tuple | None = None):
+def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = None,
+                     top_k: int | None = None, holdout: Holdout | None = None, scaling: tuple | None = None):
     """B with ``LOO residuals = B Psi`` (rbf: Rippa; shepard: I - W), or None if singular.
 
     scaling : (norms (N,), s_max) or None
@@ -217,8 +219,8 @@ def _residual_matrix(drho2, du2, a_rho, a_u, blend, lam, guard: _Guard | None = 
     spectrum = KernelSpectrum(phi)
     amp = requested = float("nan")
     if guard is not None:
-        lam, amp, requested = stable_regularization(spectrum, spectrum.V.T @ guard.compressed, guard.scale, lam,
-                                                    guard.bound)
+        lam, amp, requested = stable_regularization(spectrum, spectrum.V.T @ guard.compressed, guard.scale,
+                                                    lam, guard.bound)
     if spectrum.singular(lam):
         return None, lam, float("inf"), float("inf"), None
     Ainv = spectrum.inverse(lam)
@@ -263,8 +265,8 @@ def holdout_for(examples: ExampleSet, cv: str) -> Holdout:
     if cv == "example" or examples.groups is None or examples.n_groups == examples.n:
         return Holdout(None)
     if examples.n_groups < 2:
-        raise ValueError(f"cv: 'point' holds out every example of an acquisition point and needs examples at 2 "
-                         f"or more points, got {examples.n} examples at 1; use cv='example'")
+        raise ValueError("cv: 'point' holds out every example of an acquisition point and needs examples at "
+                         f"2 or more points, got {examples.n} examples at 1; use cv='example'")
     return Holdout(np.asarray(examples.groups))
 
 
@@ -315,12 +317,12 @@ def loo_residuals(examples: ExampleSet, sigma_rho: float, sigma_u: float, *, ble
     keys = ExampleKeys.build(examples.site, examples.deformation, metric, kernel)
     drho2, du2 = keys.pairwise_sq_distances()
     scaling = _scaling(keys, load_scaling, load_scale_max)
-    B, lam, _, _, _ = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u), blend,
-                                       lam, guard, holdout=holdout, scaling=scaling)
+    B, lam, _, _, _ = _residual_matrix(drho2, du2, width_coefficient(sigma_rho), width_coefficient(sigma_u),
+                                       blend, lam, guard, holdout=holdout, scaling=scaling)
     if method == "rippa":
         if B is None:
-            raise SingularKernelError(f"regularization: Phi + lambda I is singular at sigma_rho={sigma_rho:g}, "
-                                      f"sigma_u={sigma_u:g}")
+            raise SingularKernelError("regularization: Phi + lambda I is singular at "
+                                      f"sigma_rho={sigma_rho:g}, sigma_u={sigma_u:g}")
         E = (B @ Y).reshape(examples.stamps.shape)
     else:
         E = np.empty_like(examples.stamps)

@@ -46,18 +46,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._errors import LegacyModelWarning, NotFittedError
 from ddenrich.descriptors import as_positive_float, as_real_array
+
+from ._errors import LegacyModelWarning, NotFittedError
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
 from ._fold import fold
-from ._model_checks import check_model
 from ._kernel import (
     DEFAULT_KERNEL,
     EPS,
     KERNELS,
-    NEAR,
     MAX_ABS,
     METRICS,
+    NEAR,
     ExampleKeys,
     FusedChordalKernel,
     deformation_eps,
@@ -66,6 +66,7 @@ from ._kernel import (
     width_coefficient,
 )
 from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS, load_scale, scale_limit
+from ._model_checks import check_model
 from ._spectrum import check_amplification, solve_symmetric
 
 __all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT"]
@@ -171,7 +172,8 @@ class BlendModel:
         object.__setattr__(self, "_sqrt_au", math.sqrt(self._a_u))
         object.__setattr__(self, "_eps", deformation_eps())
         object.__setattr__(self, "_any_small", bool(dk.small.any()))
-        object.__setattr__(self, "_query_shapes", ((self.keys.site.shape[1],), (self.keys.deformation.shape[1],)))
+        object.__setattr__(self, "_query_shapes", ((self.keys.site.shape[1],),
+                                                   (self.keys.deformation.shape[1],)))
         object.__setattr__(self, "_fused", None)
         if self.keys.kernel == "chordal":
             # log w_u = -a_u |z - z_j|^2 = 2 a_u <z, z_j> - 2 a_u for the unit features
@@ -306,8 +308,9 @@ class BlendModel:
         s = as_real_array(site, "site", (..., self.site_dim))
         d = as_real_array(deformation, "deformation", (..., self.deformation_dim))
         if s.ndim > 2 or d.ndim > 2 or s.shape[:-1] != d.shape[:-1]:
-            raise ValueError(f"site, deformation: expected shapes ({self.site_dim},) and ({self.deformation_dim},) "
-                             f"or (K, {self.site_dim}) and (K, {self.deformation_dim}), got {s.shape} and {d.shape}")
+            raise ValueError(f"site, deformation: expected shapes ({self.site_dim},) and "
+                             f"({self.deformation_dim},) or (K, {self.site_dim}) and (K, "
+                             f"{self.deformation_dim}), got {s.shape} and {d.shape}")
         for name, a in (("site", s), ("deformation", d)):
             if a.size and np.abs(a).max() >= MAX_ABS:
                 raise ValueError(f"{name}: expected descriptor components of magnitude below {MAX_ABS:g}, "
@@ -476,7 +479,8 @@ class BlendModel:
             return self.query_weights(site, deformation), 1.0
         d = np.asarray(getattr(deformation, "vector", deformation), dtype=np.float64)
         if d.ndim != 1:
-            raise ValueError(f"deformation: expected one query of shape ({self.deformation_dim},), got shape {d.shape}")
+            raise ValueError(f"deformation: expected one query of shape ({self.deformation_dim},), got shape "
+                             f"{d.shape}")
         a = float(np.sqrt(d @ d))
         if 0.0 < a < self.load_floor:
             beta = self.query_weights(site, d * (self.load_floor / a))
@@ -560,7 +564,8 @@ class BlendModel:
         if coverage:  # "fine" stamps: plain bilinear lookups of the field and of the interpolated mask share
             unity = self.extra.get("unity")
             if unity is None:
-                raise ValueError("coverage: only a model of 'fine' stamps (folded with its masks) has the mask share")
+                raise ValueError("coverage: only a model of 'fine' stamps (folded with its masks) has the "
+                                 "mask share")
             rows = slice(None) if idx is None else idx
             flat = index.reshape(-1)
             node = np.einsum("k,kqd->qd", b, self._nodes[rows][:, flat]).reshape(K, 4, 3)
@@ -642,7 +647,8 @@ class BlendModel:
         try:
             fmt = attrs.get("format")
             if fmt not in READABLE_FORMATS:
-                raise ValueError(f"expected model format {' or '.join(map(str, READABLE_FORMATS))}, got {fmt!r}")
+                raise ValueError(f"expected model format {' or '.join(map(str, READABLE_FORMATS))}, got "
+                                 f"{fmt!r}")
             # format 1 had no kernel attribute: eq. (15) as printed
             kernel = attrs["kernel"] if fmt >= 2 else attrs.get("kernel", "paper")
             site = np.asarray(arrays["site"], dtype=np.float64)
@@ -650,34 +656,39 @@ class BlendModel:
             coefficients = np.ascontiguousarray(arrays["coefficients"], dtype=np.float64)
             masks = np.asarray(arrays["masks"]).astype(bool)
             n = site.shape[0]
-            if deformation.shape[0] != n or coefficients.shape[0] != n or masks.shape != coefficients.shape[:3]:
-                raise ValueError(f"arrays disagree in shape: site {site.shape}, deformation {deformation.shape}, "
-                                 f"coefficients {coefficients.shape}, masks {masks.shape}")
+            if (deformation.shape[0] != n or coefficients.shape[0] != n
+                or masks.shape != coefficients.shape[:3]):
+                raise ValueError(f"arrays disagree in shape: site {site.shape}, deformation "
+                                 f"{deformation.shape}, coefficients {coefficients.shape}, masks "
+                                 f"{masks.shape}")
             for name, a in (("site", site), ("deformation", deformation), ("coefficients", coefficients)):
                 if not np.isfinite(a).all():
                     raise ValueError(f"array {name!r} holds NaN or infinite values")
             check_model(arrays, attrs, site, deformation, coefficients, masks)  # runtime/_model_checks.py
             keys = ExampleKeys.build(site, deformation, attrs["metric"], kernel)
-            extra = {k: np.asarray(v) for k, v in arrays.items() if k not in ("site", "deformation", "coefficients", "masks")}
+            extra = {k: np.asarray(v) for k, v in arrays.items() if k not in ("site", "deformation",
+                                                                              "coefficients", "masks")}
             top_k = attrs.get("top_k")
             model = cls(keys, coefficients, masks, float(attrs["stamp_radius"]), float(attrs["sigma_rho"]),
                        float(attrs["sigma_u"]), _check_choice(attrs["blend"], BLENDS, "blend"),
                        float(attrs["regularization"]), None if top_k is None else int(top_k),
                        tuple(attrs.get("example_keys", [f"ex{i:04d}" for i in range(n)])),
                        None if attrs.get("h") is None else float(attrs["h"]), int(attrs["site_order"]),
-                       int(attrs["deformation_order"]), {**DESCRIPTOR_DEFAULTS, **attrs.get("descriptor", {})},
+                       int(attrs["deformation_order"]), {**DESCRIPTOR_DEFAULTS, **attrs.get("descriptor",
+                                                                                            {})},
                        dict(attrs.get("info", {})), extra,
                        # models stored before the load scaling blend plainly
                        str(attrs.get("load_scaling", "none")),
                        float(attrs.get("load_scale_max", DEFAULT_LOAD_SCALE_MAX)),
                        None if attrs.get("load_floor") is None else float(attrs["load_floor"]))
             if fmt == 1:
-                warnings.warn(f"{where}: a format-1 model, folded with eq. (15) as printed (kernel 'paper') and "
-                              f"without the stability guard, so its coefficient stamps may be unbounded; refit it "
-                              f"(`ddenrich fit`)", LegacyModelWarning, stacklevel=3)
+                warnings.warn(f"{where}: a format-1 model, folded with eq. (15) as printed (kernel 'paper') "
+                              "and without the stability guard, so its coefficient stamps may be unbounded; "
+                              "refit it (`ddenrich fit`)", LegacyModelWarning, stacklevel=3)
             return model
         except KeyError as err:
-            raise ValueError(f"{where}: missing entry {err.args[0]!r}; refit the model (ddenrich fit)") from None
+            raise ValueError(f"{where}: missing entry {err.args[0]!r}; refit the model (ddenrich "
+                             "fit)") from None
         except (ValueError, TypeError) as err:
             raise ValueError(f"{where}: {err}; refit the model (ddenrich fit)") from None
 

@@ -29,9 +29,7 @@ import numbers
 
 import numpy as np
 
-from ddenrich.descriptors import deformation_length, site_length
-
-from ddenrich.descriptors import as_positive_float
+from ddenrich.descriptors import as_positive_float, deformation_length, site_length
 
 __all__ = ["check_model"]
 
@@ -66,7 +64,8 @@ def _check_scalars(attrs: dict) -> tuple[int, int]:
     as_positive_float(attrs["regularization"], "regularization", allow_zero=True, type_error=ValueError)
     _optional_positive(attrs, "h")
     top_k = attrs.get("top_k")
-    if top_k is not None and (isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral) or top_k < 1):
+    if (top_k is not None and (isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral)
+                               or top_k < 1)):
         raise ValueError(f"top_k: expected none or an integer >= 1, got {top_k!r}")
     return (_order(attrs, "site_order", 0, MAX_SITE_ORDER),
             _order(attrs, "deformation_order", 1, MAX_DEFORMATION_ORDER))
@@ -86,8 +85,8 @@ def _check_descriptor(descriptor: dict, arrays: dict) -> None:
         if name in descriptor and descriptor[name] not in choices:
             raise ValueError(f"descriptor.{name}: expected one of {list(choices)}, got {descriptor[name]!r}")
     if descriptor.get("stamp_kind") == "fine" and "unity" not in arrays:
-        raise ValueError("descriptor.stamp_kind: a model of 'fine' stamps needs the array 'unity' (the folded "
-                         "masks), which is missing")
+        raise ValueError("descriptor.stamp_kind: a model of 'fine' stamps needs the array 'unity' (the "
+                         "folded masks), which is missing")
 
 
 def check_model(arrays: dict, attrs: dict, site: np.ndarray, deformation: np.ndarray,
@@ -97,7 +96,8 @@ def check_model(arrays: dict, attrs: dict, site: np.ndarray, deformation: np.nda
     ``arrays`` and ``attrs`` are the stored model; the four arrays as ``from_arrays`` read them."""
     site_order, deformation_order = _check_scalars(attrs)
     if site.ndim != 2 or site.shape[0] < 1:
-        raise ValueError(f"array 'site': expected shape (N, D_rho) with N >= 1 examples, got shape {site.shape}")
+        raise ValueError("array 'site': expected shape (N, D_rho) with N >= 1 examples, got shape "
+                         f"{site.shape}")
     n = site.shape[0]
     _shape("site", site, (n, site_length(site_order)), f"N x the site length of site_order {site_order}")
     _shape("deformation", deformation, (n, deformation_length(deformation_order)),
@@ -112,7 +112,8 @@ def check_model(arrays: dict, attrs: dict, site: np.ndarray, deformation: np.nda
     if resolution is not None and resolution != G:
         raise ValueError(f"resolution: expected the coefficient stamps' grid G = {G}, got {resolution!r}")
     keys = attrs.get("example_keys")
-    if keys is not None and (not isinstance(keys, list) or len(keys) != n or not all(isinstance(k, str) for k in keys)):
+    if (keys is not None and (not isinstance(keys, list) or len(keys) != n
+                              or not all(isinstance(k, str) for k in keys))):
         raise ValueError(f"example_keys: expected a list of {n} strings (one per example), got "
                          f"{len(keys) if isinstance(keys, list) else type(keys).__name__} entries")
     _check_descriptor(attrs.get("descriptor") or {}, arrays)

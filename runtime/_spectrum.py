@@ -25,7 +25,8 @@ DEFAULT_MAX_AMPLIFICATION = 100.0
 #: Steps per decade of the regularisation ladder of :func:`stable_regularization`.
 _LADDER_STEPS = 2
 
-def solve_symmetric(A: np.ndarray, Y: np.ndarray, *, what: str = "Phi + lambda I") -> tuple[np.ndarray, float]:
+def solve_symmetric(A: np.ndarray, Y: np.ndarray, *,
+                    what: str = "Phi + lambda I") -> tuple[np.ndarray, float]:
     """``A^-1 Y`` for a symmetric A by its eigendecomposition, with a singularity check.
 
     Parameters

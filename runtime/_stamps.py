@@ -20,7 +20,8 @@ __all__ = ["stamp_coordinates", "sample_stamp", "bilinear_corners", "border_tape
 
 def _check_resolution(resolution) -> int:
     if isinstance(resolution, (bool, np.bool_)) or not isinstance(resolution, (int, np.integer)):
-        raise TypeError(f"resolution: expected an integer >= 2, got {resolution!r} ({type(resolution).__name__})")
+        raise TypeError(f"resolution: expected an integer >= 2, got {resolution!r} "
+                        f"({type(resolution).__name__})")
     if resolution < 2:
         raise ValueError(f"resolution: expected an integer >= 2, got {resolution}")
     return int(resolution)

@@ -6,8 +6,8 @@ import numpy as np
 
 from ddenrich.descriptors import first_nearest
 
-__all__ = ["CellLists", "match_rows", "radius_neighbours", "vertex_triangles", "two_ring_triangles", "closest_on_triangles", "Csr",
-           "TriangleGeometry", "project_on_triangles", "coordinate_scale"]
+__all__ = ["CellLists", "match_rows", "radius_neighbours", "vertex_triangles", "two_ring_triangles",
+           "closest_on_triangles", "Csr", "TriangleGeometry", "project_on_triangles", "coordinate_scale"]
 
 
 class Csr:
@@ -71,7 +71,8 @@ def radius_neighbours(queries: np.ndarray, points: np.ndarray, radius: float, *,
 def vertex_triangles(triangles: np.ndarray, n_vertices: int) -> Csr:
     """The triangles incident to every vertex."""
     T = triangles.shape[0]
-    return Csr.from_pairs(triangles.ravel().astype(np.int64), np.repeat(np.arange(T, dtype=np.int64), 3), n_vertices)
+    return Csr.from_pairs(triangles.ravel().astype(np.int64), np.repeat(np.arange(T, dtype=np.int64), 3),
+                          n_vertices)
 
 
 def two_ring_triangles(triangles: np.ndarray, n_vertices: int) -> Csr:
@@ -94,7 +95,8 @@ def two_ring_triangles(triangles: np.ndarray, n_vertices: int) -> Csr:
     return Csr.from_pairs(key // T, key % T, n_vertices)
 
 
-def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray,
+                         c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest points of triangles ``(a, b, c)`` to ``p`` as barycentric coordinates.
 
     Parameters

@@ -26,9 +26,11 @@ def module_marks(path) -> set[str]:
     tree = ast.parse(Path(path).read_text(encoding="utf-8"))
     marks = set()
     for node in tree.body:
-        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "pytestmark" for t in node.targets):
+        if (isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "pytestmark"
+                                                 for t in node.targets)):
             for sub in ast.walk(node.value):
-                if isinstance(sub, ast.Attribute) and isinstance(sub.value, ast.Attribute) and sub.value.attr == "mark":
+                if (isinstance(sub, ast.Attribute) and isinstance(sub.value, ast.Attribute)
+                    and sub.value.attr == "mark"):
                     marks.add(sub.attr)
     return marks
 

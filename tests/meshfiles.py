@@ -14,8 +14,8 @@ import numpy as np
 __all__ = ["BAD_KINDS", "tet_volumes", "tet_block", "write_mesh", "bad_mesh_file"]
 
 #: The kinds of bad mesh file :func:`bad_mesh_file` writes.
-BAD_KINDS = ("missing", "empty-msh", "empty-vtu", "surface-vtu", "surface-msh", "inverted", "degenerate", "bowtie",
-             "three-on-a-face", "hexahedra", "unknown-format", "garbage-msh")
+BAD_KINDS = ("missing", "empty-msh", "empty-vtu", "surface-vtu", "surface-msh", "inverted", "degenerate",
+             "bowtie", "three-on-a-face", "hexahedra", "unknown-format", "garbage-msh")
 
 
 def tet_volumes(nodes, tets):
@@ -34,7 +34,8 @@ def tet_block():
 
 
 def write_mesh(path, nodes, cells):
-    """Write a mesh with meshio (format from the suffix); ``cells`` [(type, (C, k) ints)]. Returns ``path``."""
+    """Write a mesh with meshio (format from the suffix); ``cells`` [(type, (C, k) ints)]. Returns
+    ``path``."""
     import meshio
 
     meshio.write(str(path), meshio.Mesh(nodes, cells))
@@ -80,9 +81,11 @@ def bad_mesh_file(folder: Path, kind: str) -> Path:
         both = np.vstack([nodes, nodes + [1.0, 1.0, 0.0]])
         merged, inverse = np.unique(both, axis=0, return_inverse=True)
         assert len(merged) == 14
-        return write_mesh(folder / "bowtie.vtu", merged, [("tetra", inverse.ravel()[np.vstack([tets, tets + 8])])])
+        return write_mesh(folder / "bowtie.vtu", merged, [("tetra", inverse.ravel()[np.vstack([tets, tets
+                                                                                               + 8])])])
     if kind == "three-on-a-face":
-        n = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [0.3, 0.3, 1.0]], dtype=np.float64)
+        n = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [0.3, 0.3, 1.0]],
+                     dtype=np.float64)
         t = np.array([[0, 1, 2, 3], [0, 2, 1, 4], [0, 1, 2, 5]])
         return write_mesh(folder / "three.vtu", n, [("tetra", t)])
     if kind == "hexahedra":

@@ -69,18 +69,21 @@ def press(*depths: float) -> dict:
 
 def tiny_cube(folder, *, name: str = "tiny", file: str | None = None, **overrides) -> Path:
     """Write the tiny cube as ``<folder>/<file or name.toml>``; output ``<folder>/out``."""
-    return write_scene(Path(folder) / (file or f"{name}.toml"), scene_data(TINY_CUBE, folder, name, overrides))
+    return write_scene(Path(folder) / (file or f"{name}.toml"), scene_data(TINY_CUBE, folder, name,
+                                                                           overrides))
 
 
 def tiny_pillow(folder, *, name: str = "pillow", file: str | None = None, **overrides) -> Path:
     """Write the tiny pillow as ``<folder>/<file or name.toml>``; output ``<folder>/out``."""
-    return write_scene(Path(folder) / (file or f"{name}.toml"), scene_data(TINY_PILLOW, folder, name, overrides))
+    return write_scene(Path(folder) / (file or f"{name}.toml"), scene_data(TINY_PILLOW, folder, name,
+                                                                           overrides))
 
 
 def scene_data(base: dict, folder, name: str, overrides: dict) -> dict:
     """A deep copy of ``base`` named ``name``, output ``<folder>/out``, with the overrides applied."""
     data = copy.deepcopy(base)
-    data["scene"] = {"name": name, "output": str(Path(folder) / "out"), **{k: v for k, v in data["scene"].items()
+    data["scene"] = {"name": name, "output": str(Path(folder) / "out"),
+                     **{k: v for k, v in data["scene"].items()
                                                                           if k not in ("name", "output")}}
     for key, value in overrides.items():
         _set(data, key, copy.deepcopy(value))

@@ -115,15 +115,17 @@ def default_grid():
     return cs, ls
 
 
-def make_database(path, obj: Slab, ex: ExampleSet, extra, *, fit: bool = False, failed: int = 0, **fit_kwargs):
+def make_database(path, obj: Slab, ex: ExampleSet, extra, *, fit: bool = False, failed: int = 0,
+                  **fit_kwargs):
     """A scene database written with the database API: the slab object and the examples
     (optionally ``failed`` failed examples and a fitted model). Returns the path."""
     from ddenrich.database import Example, ExampleDatabase, ObjectRecord
     from ddenrich.runtime import KernelWidths
 
     scene = {"scene": {"name": "slab", "units": "m"},
-             "descriptors": {"window": obj.h, "site_order": ex.site_order, "deformation_order": ex.deformation_order,
-                             "normalization": "quadrature", "cutoff": 5.0, "frame_threshold": 1e-3},
+             "descriptors": {"window": obj.h, "site_order": ex.site_order,
+                             "deformation_order": ex.deformation_order, "normalization": "quadrature",
+                             "cutoff": 5.0, "frame_threshold": 1e-3},
              # the coupling the examples' coarse states stand for (a simulator reads it back)
              "coarse": {"coupling": "kernel", "kernel_width": 1.5}, "mesh": {"coarse_size": 1.0 / 14},
              "tool": {"shape": "sphere", "radius": 0.1}}

@@ -171,7 +171,8 @@ def check_text(text: str, citing: Path, root: Path = ROOT, *, first_line: int = 
                seen: list[str] | None = None) -> list[Problem]:
     """Problems of the references in ``text``, a piece of prose of the file ``citing``; every
     file or section reference that resolves is appended to ``seen``."""
-    rel = citing.resolve().relative_to(root.resolve()).as_posix() if citing.is_absolute() else citing.as_posix()
+    rel = (citing.resolve().relative_to(root.resolve()).as_posix() if citing.is_absolute()
+           else citing.as_posix())
     citing = citing if citing.is_absolute() else root / citing
     problems: list[Problem] = []
     claimed: set[int] = set()  # positions of § signs already checked as part of a reference

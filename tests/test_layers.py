@@ -27,8 +27,8 @@ and the runner its experiments) are not seen. The rules, each a test below:
    edited elsewhere; each entry must still exist.
 4. **The light layers stay light.** descriptors imports the standard library and numpy;
    database also h5py; runtime also threadpoolctl and numba, inside a function
-   (``KernelWidths.fit``, ``use_compiled``; optional). Every module of :data:`LIGHT` imports no library of :data:`LAZY` at module
-   level, directly or through the modules it imports.
+   (``KernelWidths.fit``, ``use_compiled``; optional). Every module of :data:`LIGHT` imports no library of
+   :data:`LAZY` at module level, directly or through the modules it imports.
    ``tests/descriptors/test_imports.py`` and ``tests/runtime/test_simulator.py`` prove the
    same by importing with the heavy packages blocked.
 5. **Packages meet through their public API.** A module of one subpackage (descriptors,
@@ -479,7 +479,8 @@ def test_help_and_check_run_with_the_heavy_libraries_blocked():
         sys.meta_path.insert(0, Block())
         from ddenrich.acquisition import cli
         with contextlib.redirect_stdout(io.StringIO()) as out:
-            codes = [cli.main(["--help"]), cli.main(["check", {str(ROOT / "configs" / "pillow-small.toml")!r}])]
+            scene = {str(ROOT / "configs" / "pillow-small.toml")!r}
+            codes = [cli.main(["--help"]), cli.main(["check", scene])]
         assert codes == [0, 0], (codes, out.getvalue())
         assert "valid scene" in out.getvalue(), out.getvalue()
         print(sorted(m for m in sys.modules if m.split(".")[0] in {sorted(LAZY)!r}))
@@ -499,12 +500,13 @@ def test_every_light_entry_names_a_module(tree):
 #: A small package with every layer, clean: no check reports anything.
 CLEAN = {
     "descriptors/__init__.py": "from ._base import flatten\n",
-    "descriptors/_base.py": "import math\n\nimport numpy as np\n\n\ndef flatten(x):\n    return np.ravel(x)\n",
+    "descriptors/_base.py": "import math\n\nimport numpy as np\n\n\ndef flatten(x):\n    return "
+                            "np.ravel(x)\n",
     "database/__init__.py": "import h5py\n\nfrom ddenrich.descriptors import flatten\n",
     "runtime/__init__.py": "from ._fit import fit\n",
     "runtime/_fit.py": (
-        "from ddenrich.database import flatten\n\n\n"
-        "def fit():\n    try:\n        import threadpoolctl\n    except ImportError:\n        threadpoolctl = None\n"
+        "from ddenrich.database import flatten\n\n\ndef fit():\n    try:\n        import threadpoolctl\n    "
+        "except ImportError:\n        threadpoolctl = None\n"
     ),
     "acquisition/__init__.py": "from ._schema import ConfigError\n",
     "acquisition/_schema.py": "class ConfigError(ValueError):\n    pass\n",
@@ -572,7 +574,8 @@ def test_a_three_module_cycle_at_module_level(tmp_path):
     })
     faults = cycle_violations(tree)
     assert len(faults) == 1, _report(faults)
-    assert faults[0].startswith("import cycle among ddenrich.database._a, ddenrich.database._b, ddenrich.database._c")
+    assert faults[0].startswith("import cycle among ddenrich.database._a, ddenrich.database._b, "
+                                "ddenrich.database._c")
 
 
 def test_a_type_checking_import_closes_no_cycle(tmp_path):
@@ -586,17 +589,22 @@ def test_a_type_checking_import_closes_no_cycle(tmp_path):
 
 @pytest.mark.parametrize("rel, source, expected", [
     ("database/_store.py", "from ddenrich.runtime import fit\n",
-     "ddenrich.database._store (_store.py:1: from ddenrich.runtime import fit): the database layer imports the runtime layer"),
+     "ddenrich.database._store (_store.py:1: from ddenrich.runtime import fit): the database layer imports "
+     "the runtime layer"),
     ("descriptors/_site.py", "import numpy as np\n\n\ndef f():\n    from ..database import flatten\n",
-     "ddenrich.descriptors._site (_site.py:5: from ..database import flatten): the descriptors layer imports the database layer"),
+     "ddenrich.descriptors._site (_site.py:5: from ..database import flatten): the descriptors layer imports "
+     "the database layer"),
     ("runtime/_model.py", "from ddenrich.acquisition._schema import ConfigError\n",
-     "(_model.py:1: from ddenrich.acquisition._schema import ConfigError): the runtime layer imports the acquisition library layer"),
+     "(_model.py:1: from ddenrich.acquisition._schema import ConfigError): the runtime layer imports the "
+     "acquisition library layer"),
     ("acquisition/job.py", "from .commands.run import run\n",
-     "ddenrich.acquisition.job (job.py:1: from .commands.run import run): the acquisition library layer imports the CLI layer"),
+     "ddenrich.acquisition.job (job.py:1: from .commands.run import run): the acquisition library layer "
+     "imports the CLI layer"),
     ("acquisition/job.py", "from . import cli\n",
      "(job.py:1: from . import cli): the acquisition library layer imports the CLI layer"),
     ("acquisition/job.py", "from .experiments import demo\n",
-     "(job.py:1: from .experiments import demo): the acquisition library layer imports the experiments layer"),
+     "(job.py:1: from .experiments import demo): the acquisition library layer imports the experiments "
+     "layer"),
     ("acquisition/experiments/demo.py", "import ddenrich.acquisition.commands.run\n",
      "(demo.py:1: import ddenrich.acquisition.commands.run): the experiments layer imports the CLI layer"),
 ])
@@ -608,13 +616,15 @@ def test_an_arrow_against_the_layers_is_reported(tmp_path, rel, source, expected
 @pytest.mark.parametrize("rel, source, expected", [
     # an own light module inside a function, in a module that is not light
     ("acquisition/job.py", "def f():\n    from .sites import cluster\n",
-     "ddenrich.acquisition.job (job.py:2: from .sites import cluster): ddenrich's own modules are imported at module top"),
+     "ddenrich.acquisition.job (job.py:2: from .sites import cluster): ddenrich's own modules are imported "
+     "at module top"),
     # an own heavy module inside a function, in a module that is not light
     ("acquisition/job.py", "def f():\n    from ._fenics import MPI\n",
      "(job.py:2: from ._fenics import MPI): ddenrich's own modules are imported at module top"),
     # an own light module inside a function of a light module
     ("acquisition/commands/run.py", "def run(args):\n    from ..sites import cluster\n",
-     "(run.py:2: from ..sites import cluster): ddenrich.acquisition.sites imports no heavy library at module level"),
+     "(run.py:2: from ..sites import cluster): ddenrich.acquisition.sites imports no heavy library at module "
+     "level"),
     # numpy (or the standard library) inside a function
     ("acquisition/job.py", "def f():\n    import numpy as np\n",
      "(job.py:2: import numpy as np): only the heavy libraries"),
@@ -631,17 +641,20 @@ def test_pending_entries_excuse_an_import_and_stale_ones_are_reported(tmp_path):
     entry = ("ddenrich.acquisition.job", "ddenrich.acquisition.sites")
     assert not lazy_violations(tree, FAKE_LIGHT, frozenset({entry}))
     assert not stale_pending(tree, frozenset({entry}))
-    stale = stale_pending(tree, frozenset({entry, ("ddenrich.acquisition.job", "ddenrich.acquisition.solve")}))
+    stale = stale_pending(tree, frozenset({entry, ("ddenrich.acquisition.job",
+                                                   "ddenrich.acquisition.solve")}))
     assert len(stale) == 1 and "ddenrich.acquisition.job -> ddenrich.acquisition.solve" in stale[0]
 
 
 @pytest.mark.parametrize("rel, source, expected", [
     ("descriptors/_site.py", "import h5py\n",
-     "ddenrich.descriptors._site (_site.py:1: import h5py): descriptors imports only the standard library and numpy"),
+     "ddenrich.descriptors._site (_site.py:1: import h5py): descriptors imports only the standard library "
+     "and numpy"),
     ("descriptors/_site.py", "def f():\n    import scipy.special\n",
      "(_site.py:2: import scipy.special): descriptors imports only the standard library and numpy"),
     ("database/_store.py", "def f():\n    from sklearn.cluster import KMeans\n",
-     "(_store.py:2: from sklearn.cluster import KMeans): database imports only the standard library and h5py, numpy"),
+     "(_store.py:2: from sklearn.cluster import KMeans): database imports only the standard library and "
+     "h5py, numpy"),
     ("runtime/_model.py", "import threadpoolctl\n",
      "(_model.py:1: import threadpoolctl): threadpoolctl is optional; import it inside the function"),
     ("runtime/_model.py", "import matplotlib.pyplot as plt\n",
@@ -663,7 +676,8 @@ def test_a_heavy_import_in_a_light_module_is_reported(tmp_path, rel, source, exp
      "ddenrich.acquisition.solve (solve.py:1: from ddenrich.runtime._fit import fit): ddenrich.runtime._fit "
      "is private to ddenrich.runtime; import the name from ddenrich.runtime"),
     ("runtime/_fit.py", "import ddenrich.descriptors._base\n",
-     "(_fit.py:1: import ddenrich.descriptors._base): ddenrich.descriptors._base is private to ddenrich.descriptors"),
+     "(_fit.py:1: import ddenrich.descriptors._base): ddenrich.descriptors._base is private to "
+     "ddenrich.descriptors"),
     ("database/__init__.py", "from ddenrich.descriptors import _base\n",
      "(__init__.py:1: from ddenrich.descriptors import _base): ddenrich.descriptors._base is private"),
     # inside a function too
@@ -677,7 +691,8 @@ def test_an_import_of_another_packages_private_module_is_reported(tmp_path, rel,
 
 def test_a_private_module_of_the_own_package_is_not_a_fault(tmp_path):
     tree = fake_tree(tmp_path, {
-        "acquisition/commands/run.py": "from .._schema import ConfigError\nfrom ddenrich.acquisition._fenics import MPI\n",
+        "acquisition/commands/run.py": "from .._schema import ConfigError\nfrom ddenrich.acquisition._fenics "
+                                       "import MPI\n",
         "acquisition/experiments/demo.py": "from .._schema import ConfigError\nfrom ..solve import fit\n",
     })
     assert not private_violations(tree), _report(private_violations(tree))

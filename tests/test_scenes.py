@@ -26,7 +26,8 @@ def test_overrides_set_remove_and_create(tmp_path):
     assert data["scene"]["name"] == "other" and data["mesh"]["fine_size"] == 0.1
     assert "regions" not in data["sites"] and "solver" not in data and data["fit"] == {"grid": 3}
     assert data["patterns"] == [{"kind": "press", "depths": [0.1]}]
-    assert TINY_CUBE["mesh"]["fine_size"] == 0.25 and TINY_CUBE["sites"]["regions"] == 2  # not changed in place
+    # not changed in place
+    assert TINY_CUBE["mesh"]["fine_size"] == 0.25 and TINY_CUBE["sites"]["regions"] == 2
     cfg = load_scene(path)
     assert cfg.mesh.fine_size == 0.1 and cfg.sites.regions == 6 and cfg.fit.grid == 3  # 6: the default
 

@@ -32,7 +32,8 @@ except ImportError:  # numpy 1.x
 
 def avx512_targets() -> list[str]:
     """The AVX-512 targets numpy dispatches here (not baseline), in numpy's order."""
-    return [f for f in __cpu_dispatch__ if (f.startswith("AVX512") or f == "X86_V4") and f not in __cpu_baseline__]
+    return [f for f in __cpu_dispatch__ if (f.startswith("AVX512") or f == "X86_V4")
+            and f not in __cpu_baseline__]
 
 
 def openblas_core() -> str | None:

@@ -25,21 +25,29 @@ ROOT = Path(__file__).resolve().parents[1]
 #: (category, node id pattern) in the order they are matched; a test belongs to the first match.
 CATEGORIES = [
     ("bad input: the catalogue", r"tests/reliability/test_bad_input_catalogue\.py::test_bad_input\["),
-    ("bad input: scene configs", r"tests/acquisition/test_config\.py::test_(misspelled|unknown|shape_keys|bad_values|poisson|pattern_errors|cross_field|malformed)"),
-    ("bad input: mesh files", r"tests/acquisition/test_meshing\.py::test_(bad_mesh_files|point_off_the_surface|quality_below|bad_user_mesh)"),
+    ("bad input: scene configs",
+     r"tests/acquisition/test_config\.py::test_(misspelled|unknown|shape_keys|bad_values|poisson|pattern_errors|cross_field|malformed)"),
+    ("bad input: mesh files",
+     r"tests/acquisition/test_meshing\.py::test_(bad_mesh_files|point_off_the_surface|quality_below|bad_user_mesh)"),
     ("bad input: database files and records", r"tests/database/test_bad_input\.py::"),
-    ("bad input: runtime arguments", r"tests/runtime/test_bad_input\.py::test_(bad_|fit_|model_needs|enricher_rejects)"),
-    ("kills (SIGKILL)", r"tests/database/test_crash\.py::test_(kill|random_kills|second_writer)|tests/acquisition/test_pipeline\.py::test_kill"),
-    ("interrupts (SIGINT)", r"tests/database/test_crash\.py::test_ctrl_c|tests/reliability/test_interruptions\.py::test_(one_ctrl_c|a_second_ctrl_c|the_watchdog)"),
+    ("bad input: runtime arguments",
+     r"tests/runtime/test_bad_input\.py::test_(bad_|fit_|model_needs|enricher_rejects)"),
+    ("kills (SIGKILL)",
+     r"tests/database/test_crash\.py::test_(kill|random_kills|second_writer)|tests/acquisition/test_pipeline\.py::test_kill"),
+    ("interrupts (SIGINT)",
+     r"tests/database/test_crash\.py::test_ctrl_c|tests/reliability/test_interruptions\.py::test_(one_ctrl_c|a_second_ctrl_c|the_watchdog)"),
     ("solver failures", r"tests/reliability/test_solver_failures\.py::test_the_failed_acquisition"),
-    ("disk: full or unwritable", r"tests/reliability/test_interruptions\.py::test_(too_little|a_disk|an_unwritable)|tests/acquisition/test_pipeline\.py::test_unwritable"),
-    ("checks of the outcome (no fault of their own)", r"tests/reliability/test_solver_failures\.py::|tests/reliability/test_properties\.py::|tests/reliability/test_bad_input_catalogue\.py::"),
+    ("disk: full or unwritable",
+     r"tests/reliability/test_interruptions\.py::test_(too_little|a_disk|an_unwritable)|tests/acquisition/test_pipeline\.py::test_unwritable"),
+    ("checks of the outcome (no fault of their own)",
+     r"tests/reliability/test_solver_failures\.py::|tests/reliability/test_properties\.py::|tests/reliability/test_bad_input_catalogue\.py::"),
 ]
 
 #: Tests that inject more than one fault (the rest inject one).
 FAULTS_PER_TEST = {
     # two failing tasks, each cut twice down to the floor (3 failed Newton solves each)
-    "tests/reliability/test_solver_failures.py::test_the_failed_acquisition_exits_1_and_names_the_failed_tasks": 2,
+    ("tests/reliability/test_solver_failures.py::"
+     "test_the_failed_acquisition_exits_1_and_names_the_failed_tasks"): 2,
     "tests/reliability/test_interruptions.py::test_a_second_ctrl_c_abandons_the_task_in_flight": 2,
     "tests/reliability/test_interruptions.py::test_the_watchdog_abandons_when_the_interrupt_is_swallowed": 2,
     "tests/database/test_crash.py::test_kill_while_replacing_failed_examples_and_writing_the_model": 2,
@@ -98,7 +106,8 @@ def catalogue() -> Counter:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--run", action="store_true", help="also run the tests and read the random loops' counts")
+    parser.add_argument("--run", action="store_true",
+                        help="also run the tests and read the random loops' counts")
     args = parser.parse_args(argv)
 
     ids = collect()
@@ -130,8 +139,8 @@ def main(argv=None) -> int:
             continue
         print(f"{name:<48} {len(nodes):>6} {faults[name]:>7}")
     injected = sum(v for k, v in faults.items() if not k.startswith("checks"))
-    print(f"{'all faults injected':<48} {sum(len(v) for k, v in groups.items() if not k.startswith('checks')):>6} "
-          f"{injected:>7}")
+    print(f"{'all faults injected':<48} "
+          f"{sum(len(v) for k, v in groups.items() if not k.startswith('checks')):>6} {injected:>7}")
     if args.run:
         for node, n in printed.items():
             print(f"  {node.split('::')[1]}: {n}")
@@ -139,7 +148,8 @@ def main(argv=None) -> int:
         for f in failures:
             print(f"  {f[:200]}")
         print(f"run: {line.strip()} (exit {code}); examples lost: "
-              + ("0 (every test asserts that each committed example is still there)" if code == 0 else "see the failures"))
+              + ("0 (every test asserts that each committed example is still there)" if code == 0
+                 else "see the failures"))
         return code
     print("(random loops counted once each; --run reads how many kills and interrupts they made)")
     return 0

@@ -55,7 +55,8 @@ def _check_writable_under(path: Path, option: str, expected: str) -> None:
     """The nearest existing ancestor of ``path`` (excluded) is a folder this user can write."""
     base = _nearest_existing(path.parent)
     if not base.is_dir():
-        raise UsageError(f"{option}: expected {expected}, got {str(path)!r}, which lies under {str(base)!r}, a file")
+        raise UsageError(f"{option}: expected {expected}, got {str(path)!r}, which lies under {str(base)!r}, "
+                         "a file")
     if not os.access(base, os.W_OK | os.X_OK):
         raise UsageError(f"{option}: expected {expected}, got {str(path)!r}, but the folder {str(base)!r} "
                          "is not writable")

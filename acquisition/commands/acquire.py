@@ -6,10 +6,9 @@ K/r groups that solve their share of the examples in parallel; rank 0 writes.
 
 from __future__ import annotations
 
-from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from .._schema import UsageError
+from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from ..config import load_scene
-
 
 
 def add_args(parser) -> None:
@@ -19,7 +18,8 @@ def add_args(parser) -> None:
     parser.add_argument("--shard", metavar="I/N", default=None,
                         help="take only every N-th task starting at I; writes <name>.shard-I-of-N.h5 "
                              "(join shards with `ddenrich merge`)")
-    parser.add_argument("--retry-failed", action="store_true", help="solve again the examples stored as failed")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="solve again the examples stored as failed")
     parser.add_argument("--restart", action="store_true",
                         help="start a new database even if one exists (the old one is replaced)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

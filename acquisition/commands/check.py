@@ -40,9 +40,11 @@ def run(args) -> int:
         print(f"  object   {o.shape} {o.params}")
         print(f"  material {o.material.model} E={o.material.E:g} Pa nu={o.material.nu}"
               + "".join(f"; layer {l.name} {l.thickness:g} {cfg.scene.units}" for l in o.layers))
-        print(f"  mesh     coarse {cfg.mesh.coarse_size:g}, fine {cfg.mesh.fine_size:g} {cfg.scene.units}, P{cfg.mesh.degree}")
+        print(f"  mesh     coarse {cfg.mesh.coarse_size:g}, fine {cfg.mesh.fine_size:g} {cfg.scene.units}, "
+              f"P{cfg.mesh.degree}")
         coarse = "the file's" if o.shape == "mesh" else f"~{cells['coarse']:.3g}"
-        print(f"  cells    {coarse} coarse, ~{cells['fine']:.3g} per fine mesh (estimates; at most {MAX_CELLS:.0e})")
-        print(f"  patterns " + ", ".join(p.kind for p in cfg.patterns))
+        print(f"  cells    {coarse} coarse, ~{cells['fine']:.3g} per fine mesh (estimates; at most "
+              f"{MAX_CELLS:.0e})")
+        print("  patterns " + ", ".join(p.kind for p in cfg.patterns))
         print(f"  output   {cfg.output_dir}")
     return 0

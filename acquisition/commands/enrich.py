@@ -44,20 +44,28 @@ def add_args(parser) -> None:
     where = parser.add_argument_group("contact (one of)")
     where.add_argument("--contact", type=float, nargs=3, action="append", metavar=("X", "Y", "Z"),
                        help="contact point (rest position on the surface); repeat for several contacts")
-    where.add_argument("--vertex", type=int, action="append", help="contact at this surface vertex; repeatable")
-    where.add_argument("--example", help="contact of this stored example (default: the first acquisition vertex)")
+    where.add_argument("--vertex", type=int, action="append",
+                       help="contact at this surface vertex; repeatable")
+    where.add_argument("--example",
+                       help="contact of this stored example (default: the first acquisition vertex)")
     load = parser.add_argument_group("coarse displacement (one of)")
-    load.add_argument("--displacement", type=Path, help=".npy file of shape (M, 3): the coarse displacement at the object's points")
-    load.add_argument("--dent", type=float, help="synthetic Gaussian dent of this depth along -normal at each contact "
+    load.add_argument("--displacement", type=Path,
+                      help=".npy file of shape (M, 3): the coarse displacement at the object's points")
+    load.add_argument("--dent", type=float,
+                      help="synthetic Gaussian dent of this depth along -normal at each contact "
                       "(default: h / 3; |depth| below the object's smallest extent)")
-    parser.add_argument("--width", type=float, help="width (standard deviation) of the synthetic dent (default: h; "
+    parser.add_argument("--width", type=float,
+                        help="width (standard deviation) of the synthetic dent (default: h; "
                         "at least h / 100)")
     parser.add_argument("--slide", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
-                        help="move the contacts by this vector over --frames frames (they must stay on the surface)")
+                        help="move the contacts by this vector over --frames frames (they must stay on the "
+                             "surface)")
     parser.add_argument("--frames", type=frame_count(), default=1,
                         help=f"frames (default 1; with --slide, at least 2; at most {MAX_FRAMES})")
-    parser.add_argument("--rotation", choices=("mls", "none"), default="mls", help="offsets follow the coarse rotation (mls) or not (none)")
-    parser.add_argument("--allow-stale", action="store_true", help="use a model fitted to another set of examples")
+    parser.add_argument("--rotation", choices=("mls", "none"), default="mls",
+                        help="offsets follow the coarse rotation (mls) or not (none)")
+    parser.add_argument("--allow-stale", action="store_true",
+                        help="use a model fitted to another set of examples")
     parser.add_argument("--out", type=Path, help="output file, a name ending in .npz "
                         "(default: <database folder>/<name>_enrich.npz)")
 
@@ -76,13 +84,15 @@ def synthetic_dent(points, contacts, normals, depth: float, width: float):
 
 def _check_numbers(args) -> None:
     """Command-line numbers: finite (argparse's float accepts 'nan' and 'inf'), a width > 0."""
-    for option, values in (("--contact", [v for c in args.contact or () for v in c]), ("--slide", args.slide or ()),
-                           ("--dent", () if args.dent is None else (args.dent,)),
+    for option, values in (("--contact", [v for c in args.contact or () for v in c]),
+                           ("--slide", args.slide or ()), ("--dent", () if args.dent is None
+                                                           else (args.dent,)),
                            ("--width", () if args.width is None else (args.width,))):
         if not all(math.isfinite(v) for v in values):
             raise UsageError(f"{option}: expected finite numbers, got {' '.join(map(str, values))}")
     if args.width is not None and not args.width > 0:
-        raise UsageError(f"--width: expected a width > 0 (a length, the dent's standard deviation), got {args.width}")
+        raise UsageError("--width: expected a width > 0 (a length, the dent's standard deviation), got "
+                         f"{args.width}")
 
 
 def _check_dent(args, points: np.ndarray, h: float) -> None:
@@ -131,8 +141,8 @@ def load_displacement(path: Path):
     try:
         return np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError) as err:
-        raise ValueError(f"--displacement: expected a .npy file of a real array of shape (M, 3), got {str(path)!r}, "
-                         f"which numpy cannot read ({err})") from None
+        raise ValueError("--displacement: expected a .npy file of a real array of shape (M, 3), got "
+                         f"{str(path)!r}, which numpy cannot read ({err})") from None
 
 
 def run(args) -> int:
@@ -147,7 +157,8 @@ def run(args) -> int:
     if args.slide is not None and args.frames < 2:
         raise UsageError(f"--frames: expected an integer >= 2 with --slide, got {args.frames}")
     _check_numbers(args)
-    out = db_path.parent / f"{db_path.stem}_enrich.npz" if args.out is None else output_file(args.out, "--out", ".npz")
+    out = (db_path.parent / f"{db_path.stem}_enrich.npz" if args.out is None
+           else output_file(args.out, "--out", ".npz"))
     enricher = Enricher.load(db_path, allow_stale=args.allow_stale)
     with ExampleDatabase.open(db_path, "r") as db:
         name, obj, example = _object_and_example(db, args, db_path)
@@ -156,8 +167,8 @@ def run(args) -> int:
     bad = [v for v in args.vertex or () if not 0 <= v < S]
     if bad:
         raise UsageError(f"--vertex: expected surface vertex indices in 0..{S - 1}, got {bad}")
-    bound = enricher.bind(obj.points, obj.volumes, obj.surface_points, obj.surface_normals, obj.surface_triangles,
-                          density=obj.density, rotation=args.rotation)
+    bound = enricher.bind(obj.points, obj.volumes, obj.surface_points, obj.surface_normals,
+                          obj.surface_triangles, density=obj.density, rotation=args.rotation)
     if args.contact:
         contacts = np.asarray(args.contact, dtype=float)
     elif args.vertex:
@@ -188,9 +199,9 @@ def run(args) -> int:
             res = bound.enrich(cps if len(cps) > 1 else cps[0], U)
         except ContactError as err:
             if k > 0:  # the first frame's contacts were on the surface: the slide took them off
-                raise UsageError(f"--slide: expected a slide that keeps the contacts on the bound surface, got "
-                                 f"{' '.join(f'{v:g}' for v in slide)}: at frame {k + 1} of {len(steps)}, "
-                                 f"{str(err).removeprefix('contact_point: ')}") from None
+                raise UsageError("--slide: expected a slide that keeps the contacts on the bound surface, "
+                                 f"got {' '.join(f'{v:g}' for v in slide)}: at frame {k + 1} of "
+                                 f"{len(steps)}, {str(err).removeprefix('contact_point: ')}") from None
             if not args.contact:  # a stored vertex or example off the bound surface: the database's fault
                 raise
             raise UsageError(f"--contact: {err}") from None

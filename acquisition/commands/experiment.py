@@ -19,15 +19,14 @@ from .._schema import UsageError
 from ..experiments import EXPERIMENTS, load_all, render_stored, restamp_reading, run_experiment
 
 
-
 def add_args(parser) -> None:
     parser.add_argument("config", nargs="?", help="experiment config (TOML)")
     parser.add_argument("--docs", nargs="?", const="docs/results", default=None, metavar="DIR",
                         help="also publish results.json, the report and the figures into DIR/<name>/ "
                              "(default docs/results), where the report links DIR/<name>/READING.md")
     parser.add_argument("--from-results", action="store_true",
-                        help="run nothing: render the README from the stored results.json (in DIR/<name>/ with "
-                             "--docs, else in the run folder)")
+                        help="run nothing: render the README from the stored results.json (in DIR/<name>/ "
+                             "with --docs, else in the run folder)")
     parser.add_argument("--stamp-reading", action="store_true",
                         help="run nothing: stamp DIR/<name>/READING.md as describing the stored results.json "
                              "(after a person has reread it against them) and render the README")
@@ -42,7 +41,8 @@ def run(args) -> int:
             print(f"{name:22s} {EXPERIMENTS[name].doc}")
         return 0
     if not args.config:
-        raise UsageError("give an experiment config, e.g. configs/experiments/deformation_modes.toml (or --list)")
+        raise UsageError("give an experiment config, e.g. configs/experiments/deformation_modes.toml (or "
+                         "--list)")
     docs = Path(args.docs) if args.docs else None
     if args.stamp_reading:
         reading = restamp_reading(args.config, docs=docs or Path("docs/results"))

@@ -39,24 +39,32 @@ _FIT_KEYS = FIT_KEYS
 
 def add_args(parser) -> None:
     width = bounded(float, lambda v: v > 0, "a finite width > 0")
-    parser.add_argument("target", metavar="SCENE_OR_DB", help="scene config (.toml) or example database (.h5)")
-    parser.add_argument("--metric", choices=("ncc", "ncc+magnitude"), help="deformation distance (default: [fit].metric)")
+    parser.add_argument("target", metavar="SCENE_OR_DB",
+                        help="scene config (.toml) or example database (.h5)")
+    parser.add_argument("--metric", choices=("ncc", "ncc+magnitude"),
+                        help="deformation distance (default: [fit].metric)")
     parser.add_argument("--blend", choices=("rbf", "shepard"), help="blend (default: [fit].blend)")
     parser.add_argument("--regularization", type=bounded(float, lambda v: v >= 0, "a finite number >= 0"),
                         help="lambda of Phi + lambda I (default: [fit].regularization)")
-    parser.add_argument("--sigma-rho", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_rho")
-    parser.add_argument("--sigma-u", type=width, nargs=2, metavar=("MIN", "MAX"), help="grid range of sigma_u")
-    parser.add_argument("--grid", type=bounded(int, lambda v: 1 <= v <= MAX_GRID, f"an integer in 1..{MAX_GRID}"),
+    parser.add_argument("--sigma-rho", type=width, nargs=2, metavar=("MIN", "MAX"),
+                        help="grid range of sigma_rho")
+    parser.add_argument("--sigma-u", type=width, nargs=2, metavar=("MIN", "MAX"),
+                        help="grid range of sigma_u")
+    parser.add_argument("--grid", type=bounded(int, lambda v: 1 <= v <= MAX_GRID,
+                                               f"an integer in 1..{MAX_GRID}"),
                         help=f"grid points per width (at most {MAX_GRID}, as [fit].grid)")
     parser.add_argument("--top-k", type=bounded(int, lambda v: v >= 1, "an integer >= 1"),
                         help="run-time blend over the k largest weights")
     parser.add_argument("--cv", choices=("example", "point"),
-                        help="hold out one example or every example of its acquisition point (default: [fit].cv)")
+                        help="hold out one example or every example of its acquisition point (default: "
+                             "[fit].cv)")
     parser.add_argument("--load-scaling", choices=("none", "below", "linear"),
-                        help="how the blended detail follows the load (default: [fit].load_scaling; docs/METHOD.md §7.7)")
+                        help="how the blended detail follows the load (default: [fit].load_scaling; "
+                             "docs/METHOD.md §7.7)")
     parser.add_argument("--no-transfer-floor", action="store_true",
                         help="let sigma_rho go below the regions' site spread ([fit].transfer_floor = false)")
-    parser.add_argument("--brute-force", action="store_true", help="refit N times per grid point instead of Rippa's formula (a check)")
+    parser.add_argument("--brute-force", action="store_true",
+                        help="refit N times per grid point instead of Rippa's formula (a check)")
     parser.add_argument("--png", type=Path, help="error-surface figure, a file name ending in .png (default: "
                         "<database folder>/figures/<name>_fit.png); checked before the model is stored")
     parser.add_argument("--no-figure", action="store_true", help="do not draw the figure")
@@ -89,9 +97,10 @@ def _settings(args) -> tuple[Path, dict, bool]:
     for option, value in (("--sigma-rho", args.sigma_rho), ("--sigma-u", args.sigma_u)):
         if value is not None and not value[0] <= value[1]:
             raise UsageError(f"{option}: expected MIN <= MAX, got {value[0]:g} {value[1]:g}")
-    for key, value in (("metric", args.metric), ("blend", args.blend), ("regularization", args.regularization),
-                       ("sigma_rho", args.sigma_rho), ("sigma_u", args.sigma_u), ("grid", args.grid),
-                       ("top_k", args.top_k), ("cv", args.cv), ("load_scaling", args.load_scaling)):
+    for key, value in (("metric", args.metric), ("blend", args.blend),
+                       ("regularization", args.regularization), ("sigma_rho", args.sigma_rho),
+                       ("sigma_u", args.sigma_u), ("grid", args.grid), ("top_k", args.top_k), ("cv", args.cv),
+                       ("load_scaling", args.load_scaling)):
         if value is not None:
             fit[key] = tuple(value) if isinstance(value, list) else value
     for key, value in (("kernel", getattr(args, "kernel", None)), ("score", getattr(args, "score", None)),
@@ -135,21 +144,24 @@ def run(args) -> int:
             kw.fit(db).save(db)
     elapsed = time.perf_counter() - start
     info = kw.model_.info
-    print(f"{db_path}: fitted {kw.n_examples_} examples ({kw.blend}, {kw.metric}, lambda={kw.regularization:g}, "
-          f"{'brute force' if kw.method == 'brute' else 'Rippa'}) in {elapsed:.2f} s")
+    print(f"{db_path}: fitted {kw.n_examples_} examples ({kw.blend}, {kw.metric}, "
+          f"lambda={kw.regularization:g}, {'brute force' if kw.method == 'brute' else 'Rippa'}) in "
+          f"{elapsed:.2f} s")
     if info.get("skipped"):
         print(f"  skipped  {len(info['skipped'])} 'ok' examples without a stamp")
-    print(f"  widths   sigma_rho = {kw.sigma_rho_:.4g}, sigma_u = {kw.sigma_u_:.4g} "
-          f"(grid {len(kw.grid_rho_)} x {len(kw.grid_u_)}: sigma_rho {kw.grid_rho_[0]:.3g}..{kw.grid_rho_[-1]:.3g}, "
-          f"sigma_u {kw.grid_u_[0]:.3g}..{kw.grid_u_[-1]:.3g})")
-    held = "leave-one-out" if kw.cv == "example" else f"leave-one-point-out over {info.get('cv_points', '?')} points"
+    print(f"  widths   sigma_rho = {kw.sigma_rho_:.4g}, sigma_u = {kw.sigma_u_:.4g} (grid "
+          f"{len(kw.grid_rho_)} x {len(kw.grid_u_)}: sigma_rho "
+          f"{kw.grid_rho_[0]:.3g}..{kw.grid_rho_[-1]:.3g}, sigma_u "
+          f"{kw.grid_u_[0]:.3g}..{kw.grid_u_[-1]:.3g})")
+    held = ("leave-one-out" if kw.cv == "example"
+            else f"leave-one-point-out over {info.get('cv_points', '?')} points")
     print(f"  LOO RMS  {kw.loo_error_:.4g} (masked stamp error, length units; {held}); kernel {kw.kernel}, "
           f"chosen by {'LOO + top-k truncation' if kw.score == 'runtime' else 'LOO'}")
     if kw.at_grid_edge_:
         print("  note     the minimum lies on the border of the grid; widen --sigma-rho / --sigma-u")
     if "condition" in info:
-        print(f"  cond     {info['condition']:.3g} (Phi + lambda I at the chosen widths; smallest eigenvalue of Phi "
-              f"{info.get('min_eigenvalue', float('nan')):.3g})")
+        print(f"  cond     {info['condition']:.3g} (Phi + lambda I at the chosen widths; smallest eigenvalue "
+              f"of Phi {info.get('min_eigenvalue', float('nan')):.3g})")
     if kw.blend == "rbf":
         bound = info.get("max_amplification")
         line = f"  guard    amplification (largest coefficient stamp / largest stamp) {kw.amplification_:.3g}"
@@ -159,7 +171,8 @@ def run(args) -> int:
             line += f" <= {bound:g}; lambda {kw.regularization_:.3g}"
             if kw.regularization_ > kw.regularization:
                 line += f" (raised from {kw.regularization:g})"
-            line += f"; lambda raised at {info.get('regularization_raised_points', 0)} of {kw.loo_errors_.size} grid points"
+            line += (f"; lambda raised at {info.get('regularization_raised_points', 0)} of "
+                     f"{kw.loo_errors_.size} grid points")
         print(line)
     print(f"  top-k    k = {kw.top_k}, truncation RMS at the examples' own keys {kw.top_k_error_:.3g}")
     if args.dry_run:

@@ -16,7 +16,8 @@ def add_args(parser) -> None:
     parser.add_argument("scene", help="scene config (TOML)")
     parser.add_argument("--deformed", required=True, metavar="MESH", help="the deformed surface mesh")
     parser.add_argument("--contact", required=True, metavar="X,Y,Z",
-                        help="contact point on the rest surface (negative numbers as typed: -0.11,-0.12,0.12)")
+                        help="contact point on the rest surface (negative numbers as typed: "
+                             "-0.11,-0.12,0.12)")
     parser.add_argument("--tool-displacement", required=True, metavar="DX,DY,DZ",
                         help="how far the tool moved (the contact goes to contact + displacement)")
     parser.add_argument("--key", default=None, help="example key (default <object>/imported/<file stem>)")

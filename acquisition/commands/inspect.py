@@ -28,7 +28,8 @@ DESCRIPTION = (
 def add_args(parser) -> None:
     parser.add_argument("db", help="example database (.h5)")
     parser.add_argument("--examples", action="store_true", help="list every example")
-    parser.add_argument("--failed", action="store_true", help="list the failed examples with their diagnostics")
+    parser.add_argument("--failed", action="store_true",
+                        help="list the failed examples with their diagnostics")
     parser.add_argument("--json", action="store_true", help="print JSON (non-finite numbers as null)")
 
 
@@ -107,7 +108,8 @@ def format_text(s: dict) -> str:
     lines = [f"{s['path']}: ddenrich example database, schema {s['schema_version']}, "
              f"written by ddenrich {s['ddenrich_version']}"]
     scene = s["scene"]
-    lines.append(f"  scene      {scene['name'] or '(unnamed)'}" + ("" if scene["stored"] else " (no scene config stored)")
+    lines.append(f"  scene      {scene['name'] or '(unnamed)'}" + ("" if scene["stored"]
+                                                                   else " (no scene config stored)")
                  + ("" if scene["toml"] else ", no TOML"))
     lines.append(f"  created    {s['created']}, modified {s['modified']} ({s['generation']} commits)")
     lines.append("  versions   " + ", ".join(f"{k} {v}" for k, v in sorted(s["versions"].items())))
@@ -115,10 +117,11 @@ def format_text(s: dict) -> str:
         lines.append("  objects    none")
     for o in s["objects"]:
         reg = "not segmented" if o["regions"] is None else (
-            f"{len(o['regions'])} regions (" + ", ".join(f"{k}: {v}" for k, v in o["regions"].items()) + " vertices)")
+            f"{len(o['regions'])} regions (" + ", ".join(f"{k}: {v}" for k, v in o["regions"].items())
+            + " vertices)")
         acq = "" if o["acquisition_points"] is None else f", {o['acquisition_points']} acquisition points"
-        lines.append(f"  object     {o['name']}: {o['points']} quadrature points, {o['surface_points']} surface "
-                     f"vertices, {o['surface_triangles']} triangles; {reg}{acq}")
+        lines.append(f"  object     {o['name']}: {o['points']} quadrature points, {o['surface_points']} "
+                     f"surface vertices, {o['surface_triangles']} triangles; {reg}{acq}")
     e = s["examples"]
     lines.append(f"  examples   {e['total']} ({e['ok']} ok, {e['failed']} failed)"
                  + "".join(f"; {n} {k}" for k, n in sorted(e["by_provenance"].items())))
@@ -141,11 +144,13 @@ def format_text(s: dict) -> str:
         lines.append(f"  warning    {w}")
     if "example_list" in s:
         lines.append("")
-        lines.append(f"  {'key':<40} {'status':<7} {'rule':<11} {'G':>4} {'|u|':>9} {'max stamp':>10} {'cover':>6} {'steps':>5}")
+        lines.append(f"  {'key':<40} {'status':<7} {'rule':<11} {'G':>4} {'|u|':>9} {'max stamp':>10} "
+                     f"{'cover':>6} {'steps':>5}")
         for r in s["example_list"]:
-            lines.append(f"  {r['key']:<40} {r['status']:<7} {r['frame_rule']:<11} {_fmt_num(r['resolution']):>4} "
-                         f"{_fmt_num(r['deformation_norm']):>9} {_fmt_num(r['stamp_max']):>10} "
-                         f"{_fmt_num(r['coverage']):>6} {_fmt_num(r['steps']):>5}")
+            lines.append(f"  {r['key']:<40} {r['status']:<7} {r['frame_rule']:<11} "
+                         f"{_fmt_num(r['resolution']):>4} {_fmt_num(r['deformation_norm']):>9} "
+                         f"{_fmt_num(r['stamp_max']):>10} {_fmt_num(r['coverage']):>6} "
+                         f"{_fmt_num(r['steps']):>5}")
     if "failed_list" in s:
         lines.append("")
         lines.append(f"  failed examples: {len(s['failed_list'])}")

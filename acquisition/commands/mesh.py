@@ -31,7 +31,8 @@ def add_args(parser) -> None:
     parser.add_argument("--uniform", action="store_true",
                         help="also write the uniform fine mesh (every cell at mesh.fine_size), the baseline")
     parser.add_argument("--coarse-only", action="store_true", help="write the coarse mesh only")
-    parser.add_argument("--out", metavar="DIR", help="folder of the mesh files (default <output>/meshes); a folder "
+    parser.add_argument("--out", metavar="DIR",
+                        help="folder of the mesh files (default <output>/meshes); a folder "
                         "that exists or can be created, checked before anything is written")
     parser.add_argument("--force", action="store_true", help="regenerate even up-to-date files")
     parser.add_argument("--verbose", action="store_true", help="let gmsh print its progress")
@@ -59,7 +60,8 @@ def _database_points(cfg):
                 rec = db.object(name)
                 if rec.acquisition_vertices is not None and len(rec.acquisition_vertices):
                     # indices into the surface vertices; default file tags, as `acquire` uses
-                    return [(None, tuple(map(float, rec.surface_points[v]))) for v in rec.acquisition_vertices]
+                    return [(None, tuple(map(float, rec.surface_points[v])))
+                            for v in rec.acquisition_vertices]
     except (OSError, KeyError, ValueError, AttributeError):
         return []
     return []
@@ -140,8 +142,8 @@ def _top_point(surface):
 def run(args) -> int:
     cfg = load_scene(args.scene)  # a bad scene is refused before DOLFINx and gmsh load
     from .._fenics import MPI
-    from ..meshing import build_coarse_mesh, build_fine_mesh
     from ..mesh_views import write_xdmf
+    from ..meshing import build_coarse_mesh, build_fine_mesh
     from ..pipeline import check_inputs
 
     comm = MPI.COMM_WORLD
@@ -161,10 +163,12 @@ def run(args) -> int:
         if not points:
             points = [("top", _top_point(_surface_nodes(meshes[0])))]
         for tag, p in points:
-            meshes.append(build_fine_mesh(cfg, p, args.out, comm, tag=tag, verbose=args.verbose, force=args.force))
+            meshes.append(build_fine_mesh(cfg, p, args.out, comm, tag=tag, verbose=args.verbose,
+                                          force=args.force))
         if args.uniform and not cfg.mesh.uniform_fine:
             ucfg = dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, uniform_fine=True))
-            meshes.append(build_fine_mesh(ucfg, points[0][1], args.out, comm, verbose=args.verbose, force=args.force))
+            meshes.append(build_fine_mesh(ucfg, points[0][1], args.out, comm, verbose=args.verbose,
+                                          force=args.force))
     if cfg.output.paraview:
         for m in meshes:
             write_xdmf(m.data, m.path.with_suffix(".xdmf"))
@@ -182,8 +186,9 @@ def run(args) -> int:
                   f"{s.h_min:>8.3g} {s.h_max:>8.3g} {q:>7} {t:>7}  {where}{flag}", flush=True)
         fine = meshes[1:]
         reused = sum(m.reused for m in meshes)
-        extra = (f", {len(fine)} fine mesh{'es' if len(fine) != 1 else ''} (largest {max(m.stats.cells for m in fine)} cells, "
-                 f"{max(m.stats.p2_dofs for m in fine)} P2 DOFs)") if fine else ""
+        extra = (f", {len(fine)} fine mesh{'es' if len(fine) != 1 else ''} (largest "
+                 f"{max(m.stats.cells for m in fine)} cells, {max(m.stats.p2_dofs for m in fine)} P2 "
+                 "DOFs)") if fine else ""
         print(f"{cfg.scene.name}: coarse {meshes[0].stats.cells} cells{extra} in {meshes[0].path.parent}"
               f" ({reused} reused{', XDMF written' if cfg.output.paraview else ''})", flush=True)
     return 0

@@ -27,15 +27,16 @@ DESCRIPTION = (
 def add_args(parser) -> None:
     parser.add_argument("scene", help="scene config (TOML)")
     parser.add_argument("--force", action="store_true",
-                        help="segment again even if the database holds a segmentation made with the same inputs")
+                        help="segment again even if the database holds a segmentation made with the same "
+                             "inputs")
     parser.add_argument("--no-database", action="store_true",
                         help="do not read or write the scene database (files and summary only)")
 
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..pipeline import check_inputs, open_database
     from ..object_stage import prepare_object
+    from ..pipeline import check_inputs, open_database
 
     cfg = load_scene(args.scene)
     check_inputs(cfg)  # a bad mesh file: a config error, before the database is created
@@ -83,8 +84,8 @@ def run(args) -> int:
         print(f"stored labels and acquisition points of object {rec.name!r} in {cfg.database_path}")
     for i, d in enumerate(seg.snap_distances):
         if d > cfg.descriptors.window:
-            print(f"warning: sites.points[{int(seg.point_indices[i])}] is {d:.3g} {cfg.scene.units} from the surface "
-                  f"(more than the window h = {cfg.descriptors.window:g})")
+            print(f"warning: sites.points[{int(seg.point_indices[i])}] is {d:.3g} {cfg.scene.units} from the "
+                  f"surface (more than the window h = {cfg.descriptors.window:g})")
     return 0
 
 

@@ -7,8 +7,8 @@ Built on the pipeline's public functions (:mod:`ddenrich.acquisition.pipeline`: 
 :func:`acquire_points`
     A scene variant with explicit contact points and patterns, written as
     ``<out_dir>/scene.toml`` and acquired by ``pipeline.acquire`` into ``<out_dir>/scene/``
-    (the pipeline snaps each point to its nearest coarse surface vertex). A rerun with the same settings solves nothing; changed
-    settings start the database again. Returns an :class:`AcquiredSet`.
+    (the pipeline snaps each point to its nearest coarse surface vertex). A rerun with the same settings
+    solves nothing; changed settings start the database again. Returns an :class:`AcquiredSet`.
 :func:`acquire_scene`
     A scene acquired (resuming) in its settings folder (:func:`._scenes.scene_folder`).
 :func:`solve_points`
@@ -39,9 +39,9 @@ from ddenrich.descriptors import DescriptorWarning
 from ddenrich.runtime import ExampleSet
 
 from .._fenics import MPI
+from ..object_stage import prepare_object
 from ..pipeline import acquire, open_database
 from ..task import Task, example_keys, run_task
-from ..object_stage import prepare_object
 from ._scenes import point_scene, scene_folder, settings_digest
 
 __all__ = [
@@ -171,8 +171,9 @@ def acquire_points(base, out_dir: Path, points, patterns, *, changes=None, heade
     for e in usable:
         rules[e.frame_rule] = rules.get(e.frame_rule, 0) + 1
     tasks = {e.key.rsplit("/", 1)[0]: float(e.solver.get("wall_time", 0.0)) for e in usable}
-    return AcquiredSet(cfg=cfg, scene_path=Path(out_dir) / "scene.toml", database=cfg.database_path, record=rec, examples=examples,
-                       sites=np.array([site_index(e) for e in usable], dtype=int),
+    return AcquiredSet(cfg=cfg, scene_path=Path(out_dir) / "scene.toml", database=cfg.database_path,
+                       record=rec, examples=examples, sites=np.array([site_index(e) for e in usable],
+                                                                     dtype=int),
                        depths=np.array([float(e.params["depth"]) for e in usable]), points=pts,
                        snapped=np.asarray(rec.surface_points[rec.acquisition_vertices]), failed=list(failed),
                        solved=int(summary.done + summary.failed), seconds=seconds,
@@ -208,9 +209,9 @@ def point_tasks(cfg, record, points, *, normals=None, axes=None) -> list[Task]:
         for pi, pattern in enumerate(cfg.patterns):
             keys = example_keys(record.name, i, pi, pattern)
             tasks.append(Task(index=len(tasks), site=i, vertex=v, point=tuple(map(float, p)),
-                              normal=tuple(map(float, n)), axis=None if axis is None else tuple(map(float, axis)),
-                              pattern_index=pi, kind=pattern.kind, keys=tuple(k for k, _ in keys),
-                              loads=tuple(l for _, l in keys)))
+                              normal=tuple(map(float, n)), axis=None if axis is None
+                              else tuple(map(float, axis)), pattern_index=pi, kind=pattern.kind,
+                              keys=tuple(k for k, _ in keys), loads=tuple(l for _, l in keys)))
     return tasks
 
 

@@ -32,11 +32,11 @@ from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths, loo
 
 from .._fenics import MPI
 from ..job import fit_stage
-from ..meshing import build_coarse_mesh
 from ..mesh_views import mesh_arrays
-from ..task import vertex_to_quadrature
+from ..meshing import build_coarse_mesh
 from ..simulate import CoarseSimulator
 from ..sites import apply_transfer_floor
+from ..task import vertex_to_quadrature
 from ._acquire import acquire_scene, describe_load, site_of
 from ._figures import figure, save
 from ._options import parse_model
@@ -141,8 +141,9 @@ def source_model(cfg, root: Path, *, blends=("rbf",), log=print) -> SourceModel:
         if (kind, metric) == (f.blend, f.metric):
             enr = Enricher.load(db_path)  # the model `ddenrich fit` stored
         else:
-            kw = KernelWidths(metric=metric, blend=kind, regularization=f.regularization, sigma_rho=widths["sigma_rho"],
-                              sigma_u=f.sigma_u, grid=f.grid, top_k=f.top_k).fit(examples)
+            kw = KernelWidths(metric=metric, blend=kind, regularization=f.regularization,
+                              sigma_rho=widths["sigma_rho"], sigma_u=f.sigma_u, grid=f.grid,
+                              top_k=f.top_k).fit(examples)
             enr = Enricher(kw.model_)
         m = enr.model
         res = loo_residuals(examples, m.sigma_rho, m.sigma_u, blend=m.blend, metric=m.metric,
@@ -151,8 +152,9 @@ def source_model(cfg, root: Path, *, blends=("rbf",), log=print) -> SourceModel:
         loo[blend] = masked_rms(res, examples.masks) / stamp_rms
         site_out[blend] = leave_site_out(examples, m)
         log(f"  source {cfg.scene.name}, {blend}: {examples.n} examples ({failed} failed), sigma_rho "
-            f"{m.sigma_rho:.3g}, sigma_u {m.sigma_u:.3g}, LOO relative error median {np.median(loo[blend]):.3f}, "
-            f"leave-one-site-out {np.median(site_out[blend]) if site_out[blend].size else float('nan'):.3f}")
+            f"{m.sigma_rho:.3g}, sigma_u {m.sigma_u:.3g}, LOO relative error median "
+            f"{np.median(loo[blend]):.3f}, leave-one-site-out "
+            f"{np.median(site_out[blend]) if site_out[blend].size else float('nan'):.3f}")
     return SourceModel(cfg, db_path, enrichers, examples, failed, loo, site_out, time.perf_counter() - t0)
 
 
@@ -206,12 +208,13 @@ def width_scan(source: SourceModel, examples, blend: str, factors) -> list[dict]
     out = []
     for f in factors:
         sr = float(f) * m.sigma_rho
-        model = BlendModel.fit(ex, sr, m.sigma_u, blend=m.blend, metric=m.metric, regularization=lam, top_k=m.top_k,
-                               kernel=m.kernel, max_amplification=guard)
+        model = BlendModel.fit(ex, sr, m.sigma_u, blend=m.blend, metric=m.metric, regularization=lam,
+                               top_k=m.top_k, kernel=m.kernel, max_amplification=guard)
         enr = Enricher(model)
-        errs = np.array([relative_error(enr.stamp(e.site, e.deformation)[0], e.stamp, e.mask) for e in examples])
-        res = loo_residuals(ex, sr, m.sigma_u, blend=m.blend, metric=m.metric, regularization=model.regularization,
-                            kernel=m.kernel)
+        errs = np.array([relative_error(enr.stamp(e.site, e.deformation)[0], e.stamp, e.mask)
+                         for e in examples])
+        res = loo_residuals(ex, sr, m.sigma_u, blend=m.blend, metric=m.metric,
+                            regularization=model.regularization, kernel=m.kernel)
         out.append({"factor": float(f), "sigma_rho": sr, "errors": errs,
                     "loo": masked_rms(res, ex.masks) / stamp_rms})
     return out
@@ -238,8 +241,9 @@ class RuntimeCheck:
         coarse = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
         self.sim = CoarseSimulator(coarse, cfg)
         _, self.tets = mesh_arrays(coarse.mesh)
-        self.bound = self.enricher.bind(record.points, record.volumes, record.surface_points, record.surface_normals,
-                                        record.surface_triangles, density=record.density)
+        self.bound = self.enricher.bind(record.points, record.volumes, record.surface_points,
+                                        record.surface_normals, record.surface_triangles,
+                                        density=record.density)
         self.seconds = time.perf_counter() - t0
 
     def press(self, example) -> dict:
@@ -301,17 +305,20 @@ def evaluate(source: SourceModel, cfg, record, examples, *, blends, runtime_path
     for e in ok:
         c = {b: compare_example(source, e, b) for b in blends}
         rt = check.press(e) if (check is not None and e.pattern == "press") else None
-        nonfinite += sum(not np.isfinite(v["pred"]).all() for v in c.values()) + (rt is not None and not rt["finite"])
+        nonfinite += sum(not np.isfinite(v["pred"]).all() for v in c.values()) + (rt is not None
+                                                                                  and not rt["finite"])
         rows.append((e, c, rt))
     return {
         "source": source, "rows": rows, "failed": [e for e in examples if e.status != "ok"],
-        "nonfinite": int(nonfinite), "source_max": float(np.linalg.norm(source.examples.stamps, axis=-1).max()),
+        "nonfinite": int(nonfinite), "source_max": float(np.linalg.norm(source.examples.stamps,
+                                                                        axis=-1).max()),
         "errors": {b: np.array([c[b]["error"] for _, c, _ in rows]) for b in blends},
         "best": np.array([c[blends[0]]["best_single"] for _, c, _ in rows]),
         "runtime": np.array([rt["error"] for _, _, rt in rows if rt is not None]),
-        "loo": source.loo_relative, "site_out": source.site_out, "contacts": len({site_of(e.key) for e in examples}),
-        "runtime_model": runtime_model or blends[0],
-        "scan": width_scan(source, [e for e, _, _ in rows], blends[0], width_factors) if (rows and width_factors) else [],
+        "loo": source.loo_relative, "site_out": source.site_out,
+        "contacts": len({site_of(e.key) for e in examples}), "runtime_model": runtime_model or blends[0],
+        "scan": width_scan(source, [e for e, _, _ in rows], blends[0], width_factors)
+        if (rows and width_factors) else [],
     }
 
 
@@ -321,8 +328,8 @@ def example_table_rows(s: dict, blends) -> list:
     b0 = blends[0]
     for e, c, rt in s["rows"]:
         rows.append([e.key, e.pattern, describe_load(e), e.frame_rule, float(np.abs(e.stamp).max()),
-                     *[c[b]["error"] for b in blends], c[b0]["best_single"], c[b0]["largest_weight"], c[b0]["d_rho"],
-                     rt["error"] if rt else "-",
+                     *[c[b]["error"] for b in blends], c[b0]["best_single"], c[b0]["largest_weight"],
+                     c[b0]["d_rho"], rt["error"] if rt else "-",
                      rt["max_offset"] / max(rt["max_true"], 1e-300) if rt else "-"])
     for e in s["failed"]:
         d = e.diagnostics
@@ -352,7 +359,8 @@ def pick_examples(rows: list, count: int) -> list:
     ordered = []
     for group in by_site.values():
         press = sorted((r for r in group if r[0].pattern == "press"), key=lambda r: -r[0].params["depth"])
-        shear = sorted((r for r in group if r[0].pattern != "press"), key=lambda r: -r[0].params.get("drag", 0.0))
+        shear = sorted((r for r in group if r[0].pattern != "press"),
+                       key=lambda r: -r[0].params.get("drag", 0.0))
         ordered.append(press + shear)
     picked = []
     k = 0
@@ -382,12 +390,13 @@ def _stamp_panels(fig, rows, blends, *, label_of=None):
         panels.append((diff, f"|{blends[0]} - true|", "magma", 0.0))
         for k, (img, name, cmap, vmin) in enumerate(panels):
             ax = fig.add_subplot(n, cols, r * cols + k + 1)
-            im = ax.imshow(np.ma.masked_invalid(img).T, origin="lower", extent=ext, cmap=cmap, vmin=vmin, vmax=lim)
+            im = ax.imshow(np.ma.masked_invalid(img).T, origin="lower", extent=ext, cmap=cmap, vmin=vmin,
+                           vmax=lim)
             ax.set_xticks([])
             ax.set_yticks([])
             if k == 0:
-                ax.set_ylabel(label_of(e) if label_of else f"{site_of(e.key)} {e.pattern}\n{describe_load(e)}",
-                              fontsize=7)
+                ax.set_ylabel(label_of(e) if label_of
+                              else f"{site_of(e.key)} {e.pattern}\n{describe_load(e)}", fontsize=7)
             ax.set_title(name, fontsize=7)
             fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02).ax.tick_params(labelsize=6)
 

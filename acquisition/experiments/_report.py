@@ -62,7 +62,8 @@ class StaleReadingWarning(UserWarning):
 
 def canonical_json(obj) -> bytes:
     """``obj`` as canonical JSON: keys sorted, no spaces, UTF-8; NaN is an error."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode()
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                      allow_nan=False).encode()
 
 
 def config_digest(config: dict) -> str:
@@ -79,7 +80,8 @@ def results_digest(payload: dict) -> str:
 
 def reading_stamp(payload: dict) -> str:
     """The stamp line of a reading that describes these results."""
-    return f"<!-- describes: config sha256:{config_digest(payload['config'])} results sha256:{results_digest(payload)} -->"
+    return (f"<!-- describes: config sha256:{config_digest(payload['config'])} results "
+            f"sha256:{results_digest(payload)} -->")
 
 
 def check_reading(reading: Path, payload: dict) -> str | None:
@@ -156,7 +158,8 @@ def render_readme(payload: dict, *, reading: Path | None = None, readme_dir: Pat
         Where the README is written (for the link); default the reading's folder.
     """
     cfg = payload["config"]
-    readme_dir = Path(readme_dir) if readme_dir is not None else (Path(reading).parent if reading else Path("."))
+    readme_dir = (Path(readme_dir) if readme_dir is not None else (Path(reading).parent if reading
+                                                                   else Path(".")))
     lines = [f"# Experiment `{payload['name']}` ({payload['experiment']})", ""]
     if cfg.get("description"):
         lines += [cfg["description"], ""]

@@ -29,8 +29,9 @@ import numpy as np
 from .._schema import ConfigError, Registry, option, parse, read_toml, to_dict
 from ._report import config_digest, format_table, render_readme, stamp_reading
 
-__all__ = ["EXPERIMENTS", "MODULES", "load_all", "ExperimentConfig", "Table", "Result", "Context", "load_experiment",
-           "run_experiment", "render_stored", "restamp_reading", "stored_results", "StaleResultsWarning"]
+__all__ = ["EXPERIMENTS", "MODULES", "load_all", "ExperimentConfig", "Table", "Result", "Context",
+           "load_experiment", "run_experiment", "render_stored", "restamp_reading", "stored_results",
+           "StaleResultsWarning"]
 
 EXPERIMENTS = Registry("experiment")
 
@@ -65,7 +66,8 @@ class ExperimentConfig:
     kind: str = option(doc="the experiment (registry EXPERIMENTS; `ddenrich experiment --list`)")
     params: object = option(None, doc="the experiment's own keys", variant=EXPERIMENTS, key="kind")
     name: str | None = option(None, doc="output folder name (default: the config file's stem)")
-    output: str = option("runs/experiments", doc="parent of the output folder, relative to the working directory")
+    output: str = option("runs/experiments",
+                         doc="parent of the output folder, relative to the working directory")
     description: str = option("", doc="free text, copied into the report")
 
 
@@ -210,7 +212,8 @@ def _publish(out_dir: Path, dest: Path, payload: dict) -> None:
     (dest / "README.md").write_text(render_readme(payload, reading=dest / "READING.md", readme_dir=dest))
 
 
-def run_experiment(path: str | Path, *, docs: Path | None = None, verbose: bool = True) -> tuple[Path, Result]:
+def run_experiment(path: str | Path, *, docs: Path | None = None,
+                   verbose: bool = True) -> tuple[Path, Result]:
     """Run the experiment described by ``path``; returns (output folder, result).
 
     With ``docs``, the results are also published into ``<docs>/<name>/`` (results.json,

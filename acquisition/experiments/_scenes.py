@@ -46,9 +46,11 @@ from ddenrich.descriptors import boundary_surface, mesh_quadrature
 from .._fenics import MPI
 from .._schema import ConfigError
 from ..config import load_scene, parse_scene, scene_hash
-from ..meshing import build_coarse_mesh
 from ..mesh_views import mesh_arrays
-from ..object_stage import _layer_density  # the object stage's per-cell layer densities (it has no public name)
+from ..meshing import build_coarse_mesh
+from ..object_stage import (
+    _layer_density,  # the object stage's per-cell layer densities (it has no public name)
+)
 
 __all__ = [
     "SETTINGS",
@@ -184,7 +186,8 @@ def scene_variant(base, changes: Mapping[str, object] | None = None, *, override
     try:
         return parse_scene(d, base.source)
     except ConfigError as err:
-        raise ConfigError(where, f"the scene {base.scene.name!r} with these settings is not valid: {err}") from None
+        raise ConfigError(where,
+                          f"the scene {base.scene.name!r} with these settings is not valid: {err}") from None
 
 
 def override_scene(cfg, *, regions=None, window=None, coarse_size=None, site_order=None, where="experiment"):
@@ -218,7 +221,8 @@ def _toml_value(v) -> str:
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items() if x is not None) + " }"
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k,
+                                x in v.items() if x is not None) + " }"
     raise TypeError(f"scene_toml: cannot write {type(v).__name__} {v!r}")
 
 
@@ -279,7 +283,8 @@ def write_scene(cfg, path: Path, *, header: str = ""):
     return load_scene(path)
 
 
-def point_scene(base, out_dir: Path, points, patterns, *, changes=None, header: str = "", where: str = "experiment"):
+def point_scene(base, out_dir: Path, points, patterns, *, changes=None, header: str = "",
+                where: str = "experiment"):
     """A variant with explicit contact points and patterns, written as ``<out_dir>/scene.toml``.
 
     Parameters
@@ -305,8 +310,8 @@ def point_scene(base, out_dir: Path, points, patterns, *, changes=None, header: 
     """
     out_dir = Path(out_dir)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    cfg = scene_variant(base, {**dict(changes or {}), "scene.output": str(out_dir / "scene"), "sites.points": pts,
-                               "patterns": list(patterns)}, where=where)
+    cfg = scene_variant(base, {**dict(changes or {}), "scene.output": str(out_dir / "scene"),
+                               "sites.points": pts, "patterns": list(patterns)}, where=where)
     return write_scene(cfg, out_dir / "scene.toml", header=header)
 
 
@@ -367,6 +372,6 @@ def coarse_scene(cfg, out_dir, *, log=None) -> CoarseScene:
     surface = boundary_surface(nodes, tets)
     seconds = time.perf_counter() - t0
     if log is not None:
-        log(f"  {cfg.scene.name}: coarse mesh {len(nodes)} nodes, {len(tets)} tets, "
-            f"{len(surface.points)} surface vertices ({'reused' if sm.reused else 'generated'}, {seconds:.1f} s)")
+        log(f"  {cfg.scene.name}: coarse mesh {len(nodes)} nodes, {len(tets)} tets, {len(surface.points)} "
+            f"surface vertices ({'reused' if sm.reused else 'generated'}, {seconds:.1f} s)")
     return CoarseScene(cfg, nodes, tets, points, volumes, density, surface, Path(sm.path), seconds)

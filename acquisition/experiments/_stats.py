@@ -143,7 +143,8 @@ def ratio_summary(values, baseline: float = 1.0) -> dict:
     v = np.asarray(values, dtype=float).ravel()
     v = v[~np.isnan(v)]
     if not v.size:
-        return {"n": 0, "median": None, "p90": None, "best": None, "worst": None, "below": 0, "improved": None}
+        return {"n": 0, "median": None, "p90": None, "best": None, "worst": None, "below": 0,
+                "improved": None}
     below = int((v < baseline).sum())
     return {"n": int(v.size), "median": float(np.median(v)), "p90": float(np.percentile(v, 90)),
             "best": float(v.min()), "worst": float(v.max()), "below": below, "improved": below / v.size}

@@ -58,14 +58,22 @@ def _levels(value) -> str | None:
 @dataclass(frozen=True, kw_only=True)
 class ConvergenceParams:
     scene: str = option("configs/pillow.toml", doc="the scene whose fine model is studied")
-    points: tuple[Point, ...] = option(doc="contact points (snapped to the nearest coarse surface vertices)", check=non_empty)
-    press_depths: tuple[float, ...] = option((0.01, 0.02), doc="depths of the press pattern", unit="length", check=positive)
+    points: tuple[Point, ...] = option(doc="contact points (snapped to the nearest coarse surface vertices)",
+                                       check=non_empty)
+    press_depths: tuple[float, ...] = option((0.01, 0.02), doc="depths of the press pattern", unit="length",
+                                             check=positive)
     drag_depth: float = option(0.015, doc="press depth of the drag pattern", unit="length", check=positive)
-    drags: tuple[float, ...] = option((0.01,), doc="drag lengths (one direction, tied)", unit="length", check=positive)
-    levels: tuple[tuple[str, ...], ...] = option(doc="the fine models: [name, 'section.key=value', ...] each (TOML values), overriding the scene", check=lambda v: non_empty(v) or _levels(v))
+    drags: tuple[float, ...] = option((0.01,), doc="drag lengths (one direction, tied)", unit="length",
+                                      check=positive)
+    levels: tuple[tuple[str, ...], ...] = option(doc="the fine models: [name, 'section.key=value', ...] each "
+                                                     "(TOML values), overriding the "
+                                                     "scene", check=lambda v: non_empty(v) or _levels(v))
     reference: str | None = option(None, doc="the level taken as converged (default: the last)")
-    ladder: tuple[str, ...] = option((), doc="the refinement sequence whose consecutive changes are reported (default: every level in order)")
-    converged_change: float = option(0.05, doc="the change between the last two levels of the ladder below which the reference counts as converged", check=in_range(0.0, 1.0, lo_open=True))
+    ladder: tuple[str, ...] = option((), doc="the refinement sequence whose consecutive changes are reported "
+                                             "(default: every level in order)")
+    converged_change: float = option(0.05, doc="the change between the last two levels of the ladder below "
+                                               "which the reference counts as "
+                                               "converged", check=in_range(0.0, 1.0, lo_open=True))
 
     def _validate(self):
         names = [level[0] for level in self.levels]
@@ -95,7 +103,8 @@ def _acquired(params, ctx, base, level) -> dict:
                 {"kind": "shear", "depth": params.drag_depth, "drags": list(params.drags), "directions": 1}]
     ctx.log(f"  level {name}: {', '.join(items) or 'the scene as given'}")
     acq = acquire_points(base, ctx.out_dir / "levels" / name, params.points, patterns, changes=changes,
-                         header=f"Written by the convergence experiment (level {name}).", log=ctx.log, where=f"experiment.levels")
+                         header=f"Written by the convergence experiment (level {name}).", log=ctx.log,
+                         where="experiment.levels")
     stamps, tasks = {}, {}
     with ExampleDatabase.open(acq.database, "r") as db:
         for key in db.select(status="ok"):
@@ -120,7 +129,8 @@ def _groups(keys) -> dict:
     return dict(sorted(out.items()))
 
 
-@EXPERIMENTS.register("convergence", ConvergenceParams, "fine-model convergence: detail error of each level against the finest, and its cost")
+@EXPERIMENTS.register("convergence", ConvergenceParams,
+                      "fine-model convergence: detail error of each level against the finest, and its cost")
 def run(params: ConvergenceParams, ctx: Context) -> Result:
     try:
         base = load_scene(ctx.resolve(params.scene))
@@ -153,20 +163,29 @@ def run(params: ConvergenceParams, ctx: Context) -> Result:
     ranked = sorted((r for r in rows if r[0] != ref_name), key=lambda r: r[10])
     res.metrics["per_cost"] = " < ".join(r[0] for r in ranked)
     res.tables["levels"] = Table(
-        ["level", "overrides", "DOFs (largest)", "examples", "failed", "Newton its", "CPU s", "CPU s / example",
-         "wall s", f"error vs {ref_name}", "error x CPU s"] + [f"error, {g}" for g in groups], rows,
-        caption=(f"Each level's detail stamps against the {ref_name} level's, key by key: RMS difference over the "
-                 f"nodes both cover relative to the reference's RMS detail, pooled over the examples (all, per contact "
-                 f"point, per pattern). CPU s: the fine solves' CPU seconds (one rank), wall s their wall seconds on "
-                 f"a shared machine; DOFs of the largest fine mesh."))
+        ["level", "overrides", "DOFs (largest)", "examples", "failed", "Newton its", "CPU s",
+         "CPU s / example", "wall s", f"error vs {ref_name}", "error x CPU s"]
+        + [f"error, {g}" for g in groups], rows, caption=("Each level's detail stamps against the "
+                                                          f"{ref_name} level's, key by key: RMS difference "
+                                                          "over the nodes both cover relative to the "
+                                                          "reference's RMS detail, pooled over the examples "
+                                                          "(all, per contact point, per pattern). CPU s: the "
+                                                          "fine solves' CPU seconds (one rank), wall s their "
+                                                          "wall seconds on a shared machine; DOFs of the "
+                                                          "largest fine mesh."))
     res.tables["changes"] = Table(["step", "change (rel.)", "cost ratio (CPU)"], changes,
-                                  caption="The detail change between consecutive levels of the ladder (relative to "
-                                          "the finer level's RMS detail) and the CPU cost ratio finer / coarser.")
-    res.summary = (f"{len(params.points)} contacts x (press at {', '.join(f'{d:g}' for d in params.press_depths)}, "
-                   f"drag {', '.join(f'{d:g}' for d in params.drags)} at {params.drag_depth:g}), "
-                   f"{ref['examples']} examples a level, against {ref_name} ({ref['dofs']} DOFs, {ref['cpu']:.0f} s CPU). "
+                                  caption="The detail change between consecutive levels of the ladder "
+                                          "(relative to the finer level's RMS detail) and the CPU cost ratio "
+                                          "finer / coarser.")
+    res.summary = (f"{len(params.points)} contacts x (press at "
+                   f"{', '.join(f'{d:g}' for d in params.press_depths)}, drag "
+                   f"{', '.join(f'{d:g}' for d in params.drags)} at {params.drag_depth:g}), "
+                   f"{ref['examples']} examples a level, against {ref_name} ({ref['dofs']} DOFs, "
+                   f"{ref['cpu']:.0f} s CPU). "
                    + "; ".join(f"{r[0]}: {r[9]:.3f} in {r[6]:.0f} s" for r in rows if r[0] != ref_name)
-                   + f". Last change of the ladder {last:.3f} ({'<=' if last <= params.converged_change else '>'} "
-                   f"{params.converged_change:g}: {'converged' if last <= params.converged_change else 'not converged'}). "
+                   + ". Last change of the ladder "
+                     f"{last:.3f} ({'<=' if last <= params.converged_change else '>'} "
+                   f"{params.converged_change:g}: "
+                   f"{'converged' if last <= params.converged_change else 'not converged'}). "
                    f"Closest to converged per unit of cost (error x CPU s): {res.metrics['per_cost']}.")
     return res

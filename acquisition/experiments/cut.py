@@ -54,18 +54,34 @@ Point = tuple[float, float, float]
 @dataclass(frozen=True, kw_only=True)
 class CutExperimentParams:
     source: str = option("configs/pillow.toml", doc="the pillow scene whose (uncut) examples are used")
-    overrides: tuple[str, ...] = option((), doc="'section.key=value' overrides (TOML values) of the scene, for the uncut and the cut object alike (coarsened settings)", check=scene_overrides)
-    target_overrides: tuple[str, ...] = option((), doc="overrides of the direct solves on the cut object (and of the uncut reference at the same points), e.g. fewer patterns", check=scene_overrides)
-    centre: tuple[float, float] = option((0.05, 0.0), doc="(x, y) of the slot's centre on the top face (object.cut.centre)", unit="length")
+    overrides: tuple[str, ...] = option((), doc="'section.key=value' overrides (TOML values) of the scene, "
+                                                "for the uncut and the cut object alike (coarsened "
+                                                "settings)", check=scene_overrides)
+    target_overrides: tuple[str, ...] = option((), doc="overrides of the direct solves on the cut object "
+                                                       "(and of the uncut reference at the same points), "
+                                                       "e.g. fewer patterns", check=scene_overrides)
+    centre: tuple[float, float] = option((0.05, 0.0), doc="(x, y) of the slot's centre on the top face "
+                                                          "(object.cut.centre)", unit="length")
     length: float = option(0.12, doc="slot length along x (object.cut.length)", unit="length", check=positive)
     width: float = option(0.006, doc="slot width along y (object.cut.width)", unit="length", check=positive)
-    depth: float = option(0.04, doc="slot depth from the top face (object.cut.depth)", unit="length", check=positive)
-    points: tuple[Point, ...] = option(doc="contact points on the cut object (snapped to its nearest coarse surface vertices): near and far from the slot", check=non_empty)
-    near: float | None = option(None, doc="a contact closer than this to the slot (in the top plane) counts as near (default: stamp.radius, i.e. the stamp reaches the slot)", unit="length", check=positive)
-    compare_uncut: bool = option(True, doc="also solve the uncut pillow at exactly the same points (the detail the cut changes, the model's error there without the cut)")
-    models: tuple[str, ...] = option(("rbf", "shepard", "shepard/ncc+magnitude"), doc="blending models compared, 'blend' or 'blend/metric' as in the transfer experiment (each fitted by leave-one-out on the uncut examples); the first drives the runtime path and the figures", check=lambda v: non_empty(v) or model_specs(v))
-    runtime_path: bool = option(True, doc="bind the uncut model to the cut coarse mesh and enrich the press contacts with the stand-in simulator's coarse state")
-    runtime_model: str | None = option(None, doc="the model (one of models) the runtime path binds (default: the first)", check=lambda v: model_specs([v]))
+    depth: float = option(0.04, doc="slot depth from the top face (object.cut.depth)", unit="length",
+                          check=positive)
+    points: tuple[Point, ...] = option(doc="contact points on the cut object (snapped to its nearest coarse "
+                                           "surface vertices): near and far from the slot", check=non_empty)
+    near: float | None = option(None, doc="a contact closer than this to the slot (in the top plane) counts "
+                                          "as near (default: stamp.radius, i.e. the stamp reaches the "
+                                          "slot)", unit="length", check=positive)
+    compare_uncut: bool = option(True, doc="also solve the uncut pillow at exactly the same points (the "
+                                           "detail the cut changes, the model's error there without the cut)")
+    models: tuple[str, ...] = option(("rbf", "shepard", "shepard/ncc+magnitude"),
+                                     doc="blending models compared, 'blend' or 'blend/metric' as in the "
+                                         "transfer experiment (each fitted by leave-one-out on the uncut "
+                                         "examples); the first drives the runtime path and the "
+                                         "figures", check=lambda v: non_empty(v) or model_specs(v))
+    runtime_path: bool = option(True, doc="bind the uncut model to the cut coarse mesh and enrich the press "
+                                          "contacts with the stand-in simulator's coarse state")
+    runtime_model: str | None = option(None, doc="the model (one of models) the runtime path binds (default: "
+                                                 "the first)", check=lambda v: model_specs([v]))
     figure_examples: int = option(4, doc="true vs predicted stamps shown", check=in_range(1, 12))
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
@@ -95,7 +111,8 @@ def _cut_item(p: CutExperimentParams) -> str:
 
 
 @EXPERIMENTS.register("cut", CutExperimentParams,
-                      doc="the uncut pillow's examples on a pillow with a slot cut into it, against direct solves")
+                      doc="the uncut pillow's examples on a pillow with a slot cut into it, against direct "
+                          "solves")
 def run(params: CutExperimentParams, ctx: Context) -> Result:
     """Uncut examples on the cut object, near and far from the cut (module docstring)."""
     root = ctx.out_dir.parent
@@ -103,13 +120,13 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
     base = load_scene(ctx.resolve(params.source))
     uncut_cfg = scene_variant(base, overrides=params.overrides, where="experiment.overrides")
     if uncut_cfg.object.shape != "pillow":
-        raise ConfigError("experiment.source", f"expected a pillow scene (the cut is a pillow option), got shape "
-                                               f"{uncut_cfg.object.shape!r}")
+        raise ConfigError("experiment.source", "expected a pillow scene (the cut is a pillow option), got "
+                                               f"shape {uncut_cfg.object.shape!r}")
     points = "[" + ", ".join(f"[{x!r}, {y!r}, {z!r}]" for x, y, z in params.points) + "]"
     name = uncut_cfg.scene.name
     cut_cfg = scene_variant(base, overrides=params.overrides + (_cut_item(params), f"sites.points={points}",
-                                                                 f"scene.name='{name}-cut'") + params.target_overrides,
-                            where="experiment.target_overrides")
+                                                                 f"scene.name='{name}-cut'")
+                            + params.target_overrides, where="experiment.target_overrides")
     ctx.log(f"cut: a slot {params.length:g} x {params.width:g}, {params.depth:g} deep, centred at "
             f"{list(params.centre)} on the top of {name}")
     source = source_model(uncut_cfg, root, blends=blends, log=ctx.log)
@@ -125,8 +142,8 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
     site_points = {site_of(e.key): np.asarray(e.contact_point) for e in examples}
     uncut = {}
     if params.compare_uncut and sites:
-        ref_cfg = scene_variant(base, overrides=params.overrides + (f"scene.name='{name}-ref'",) + params.target_overrides,
-                                where="experiment.target_overrides")
+        ref_cfg = scene_variant(base, overrides=params.overrides + (f"scene.name='{name}-ref'",)
+                                + params.target_overrides, where="experiment.target_overrides")
         _, ref = solve_points(ref_cfg, [site_points[k] for k in sites], root=root, log=ctx.log)
         index = dict(enumerate(sites))  # point i of the reference solve -> the cut example's contact
         for e in ref:
@@ -157,8 +174,8 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
         rows.append([e.key, where, dist, e.pattern, describe_load(e), e.frame_rule,
                      float(np.asarray(e.site)[0]), *[c[b]["error"] for b in blends],
                      ch if ch is not None else "-", ue if ue is not None else "-",
-                     rt["error"] if rt else "-", rt["max_offset"] / max(rt["max_true"], 1e-300) if rt else "-",
-                     (rt["finite"] if rt else "-")])
+                     rt["error"] if rt else "-", rt["max_offset"] / max(rt["max_true"], 1e-300) if rt
+                     else "-", (rt["finite"] if rt else "-")])
     for e in s["failed"]:
         d = e.diagnostics
         dist = float(slot_distance(e.contact_point, params.centre, params.length, params.width)[0])
@@ -169,7 +186,8 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
     # runtime offsets on the slot walls (vertices of the cut surface inside the slot's footprint)
     top = float(uncut_cfg.object.params.size[2])
     P = record.surface_points
-    walls = (slot_distance(P, params.centre, params.length + 1e-9, params.width + 1e-9) <= 1e-9) & (P[:, 2] < top - 1e-9)
+    walls = (slot_distance(P, params.centre, params.length + 1e-9, params.width
+                           + 1e-9) <= 1e-9) & (P[:, 2] < top - 1e-9)
     wall_max = [float(np.linalg.norm(rt["offsets"][walls], axis=1).max()) if walls.any() else 0.0
                 for _, _, rt in s["rows"] if rt is not None]
     ratios = [rt["max_offset"] / max(rt["max_true"], 1e-300) for _, _, rt in s["rows"] if rt is not None]
@@ -179,13 +197,15 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
                "source_examples": int(source.examples.n), "slot_wall_vertices": int(walls.sum()),
                "runtime_offsets_finite": bool(finite),
                "runtime_max_offset_over_true_max": float(max(ratios)) if ratios else None,
-               "runtime_max_offset_over_source_max": (float(max(rt["max_offset"] for _, _, rt in s["rows"] if rt is not None)
+               "runtime_max_offset_over_source_max": (float(max(rt["max_offset"] for _, _,
+                                                                rt in s["rows"] if rt is not None)
                                                        / max(s["source_max"], 1e-300)) if ratios else None),
                "runtime_max_offset_on_slot_walls": float(max(wall_max)) if wall_max else None}
     for b in blends:
         for where in ("near", "far"):
             metrics[f"{model_key(b)}_{where}_median"] = median_or_none(groups[where][b])
-            metrics[f"{model_key(b)}_{where}_max"] = float(max(groups[where][b])) if groups[where][b] else None
+            metrics[f"{model_key(b)}_{where}_max"] = (float(max(groups[where][b])) if groups[where][b]
+                                                      else None)
         metrics[f"{model_key(b)}_loo_median"] = median_or_none(source.loo_relative[b])
         metrics[f"{model_key(b)}_site_out_median"] = median_or_none(source.site_out[b])
     for where in ("near", "far"):
@@ -203,25 +223,29 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
         "cut": Table(["contacts", "examples", *[f"error on the cut pillow ({b}, median)" for b in blends],
                       "cut vs uncut true detail (median)", f"same point, uncut pillow ({b0}, median)"],
                      summary_rows,
-                     caption=(f"Relative RMS stamp error against the direct solve on the cut pillow (no enrichment = "
-                              f"1); near: the contact is closer than {near_at:g} to the slot. The uncut examples' "
-                              f"same-object LOO median: " + ", ".join(f"{b} {np.median(source.loo_relative[b]):.3f}"
+                     caption=("Relative RMS stamp error against the direct solve on the cut pillow (no "
+                              f"enrichment = 1); near: the contact is closer than {near_at:g} to the slot. "
+                              "The uncut examples' same-object LOO "
+                              "median: " + ", ".join(f"{b} {np.median(source.loo_relative[b]):.3f}"
                                                                       for b in blends) + ".")),
         "contacts": Table(["true example (cut pillow)", "near/far", "distance to slot", "pattern", "load",
-                           "frame rule", "rho_0", *[f"error ({b})" for b in blends], "cut vs uncut true detail",
-                           f"uncut pillow, same point ({b0})", "runtime path error", "runtime max offset / true max",
-                           "runtime offsets finite"],
+                           "frame rule", "rho_0", *[f"error ({b})" for b in blends],
+                           "cut vs uncut true detail", f"uncut pillow, same point ({b0})",
+                           "runtime path error", "runtime max offset / true max", "runtime offsets finite"],
                           rows, caption="Every contact on the cut pillow."),
     }
     figures = {}
     if s["rows"]:
         def label_of(e):
             d = float(slot_distance(e.contact_point, params.centre, params.length, params.width)[0])
-            return f"{site_of(e.key)} {'near' if d < near_at else 'far'} ({d:.3g})\n{e.pattern} {describe_load(e)}"
+            return (f"{site_of(e.key)} {'near' if d < near_at else 'far'} ({d:.3g})\n{e.pattern} "
+                    f"{describe_load(e)}")
 
-        figures["stamps"] = stamp_figure(ctx.path("stamps.png"), "uncut examples on the cut pillow", s["rows"],
-                                         blends, params.figure_examples, params.dpi, label_of=label_of)
-        figures["offsets"] = _offsets_figure(ctx.path("offsets.png"), record, s["rows"], params, near_at, params.dpi)
+        figures["stamps"] = stamp_figure(ctx.path("stamps.png"), "uncut examples on the cut pillow",
+                                         s["rows"], blends, params.figure_examples, params.dpi,
+                                         label_of=label_of)
+        figures["offsets"] = _offsets_figure(ctx.path("offsets.png"), record, s["rows"], params, near_at,
+                                             params.dpi)
     text = _summary(params, s, groups, change, uncut_err, metrics, blends, near_at)
     return Result(metrics=metrics, tables=tables, figures=figures, summary=text)
 
@@ -241,28 +265,31 @@ def _summary(params, s, groups, change, uncut_err, metrics, blends, near_at) -> 
         part = ", ".join(f"{b} median {np.median(g[b]):.3f} (max {max(g[b]):.3f})" for b in blends)
         extra = ""
         if change[where]:
-            extra = (f"; the cut changes the true detail by {np.median(change[where]):.3f} (median, relative to the "
-                     f"cut detail); the {b0} model's error at the same points of the uncut pillow is "
+            extra = (f"; the cut changes the true detail by {np.median(change[where]):.3f} (median, relative "
+                     f"to the cut detail); the {b0} model's error at the same points of the uncut pillow is "
                      f"{np.median(uncut_err[where]):.3f}")
         lines.append(f"- **{where}** the cut ({len(g[b0])} examples): error {part}{extra}.")
     if params.runtime_path and metrics.get("runtime_max_offset_over_true_max") is not None:
-        lines.append(f"- Runtime path ({s['runtime_model']}, bound to the cut coarse mesh): offsets finite everywhere: "
-                     f"{metrics['runtime_offsets_finite']}; largest offset / largest true detail of the same contact "
-                     f"{metrics['runtime_max_offset_over_true_max']:.3g}, / largest detail of any uncut example "
-                     f"{metrics['runtime_max_offset_over_source_max']:.3g}; largest offset on the "
-                     f"{metrics['slot_wall_vertices']} slot-wall vertices {metrics['runtime_max_offset_on_slot_walls']:.3g}; "
-                     f"world-space error median {metrics['runtime_median']:.3f}.")
+        lines.append(f"- Runtime path ({s['runtime_model']}, bound to the cut coarse mesh): offsets finite "
+                     f"everywhere: {metrics['runtime_offsets_finite']}; largest offset / largest true detail "
+                     f"of the same contact {metrics['runtime_max_offset_over_true_max']:.3g}, / largest "
+                     f"detail of any uncut example {metrics['runtime_max_offset_over_source_max']:.3g}; "
+                     f"largest offset on the {metrics['slot_wall_vertices']} slot-wall vertices "
+                     f"{metrics['runtime_max_offset_on_slot_walls']:.3g}; world-space error median "
+                     f"{metrics['runtime_median']:.3f}.")
     return "\n".join(lines)
 
 
 def _offsets_figure(path, record, rows, params, near_at, dpi) -> Path:
-    """Top view of the cut pillow near the slot: |runtime offset| and |true detail| for the press nearest the cut."""
+    """Top view of the cut pillow near the slot: |runtime offset| and |true detail| for the press nearest the
+    cut."""
     from matplotlib.patches import Rectangle
 
     press = [(e, rt) for e, _, rt in rows if rt is not None]
     if not press:
         return placeholder(path, "no press contact", dpi)
-    dist = [float(slot_distance(e.contact_point, params.centre, params.length, params.width)[0]) for e, _ in press]
+    dist = [float(slot_distance(e.contact_point, params.centre, params.length, params.width)[0]) for e,
+            _ in press]
     # the deepest press of the contact nearest the slot, and of the farthest
     order = np.argsort(dist)
     chosen = []
@@ -278,21 +305,25 @@ def _offsets_figure(path, record, rows, params, near_at, dpi) -> Path:
         e, rt = press[k]
         R = float(e.stamp_radius)
         p = np.asarray(e.contact_point)
-        vmax = max(float(np.linalg.norm(rt["true_offsets"], axis=1).max()), float(np.linalg.norm(rt["offsets"], axis=1).max()), 1e-30)
+        vmax = max(float(np.linalg.norm(rt["true_offsets"], axis=1).max()),
+                   float(np.linalg.norm(rt["offsets"], axis=1).max()), 1e-30)
         for c, (vals, name) in enumerate(((rt["true_offsets"], "true detail (direct solve, cut pillow)"),
-                                          (rt["offsets"], f"runtime offsets (uncut examples), error {rt['error']:.2f}"))):
+                                          (rt["offsets"],
+                                           f"runtime offsets (uncut examples), error {rt['error']:.2f}"))):
             ax = fig.add_subplot(len(chosen), 2, 2 * r + c + 1)
             mag = np.linalg.norm(vals, axis=1)
-            im = ax.tripcolor(P[:, 0], P[:, 1], T[up], mag, shading="gouraud", cmap="viridis", vmin=0.0, vmax=vmax)
-            ax.add_patch(Rectangle((params.centre[0] - params.length / 2, params.centre[1] - params.width / 2),
+            im = ax.tripcolor(P[:, 0], P[:, 1], T[up], mag, shading="gouraud", cmap="viridis", vmin=0.0,
+                              vmax=vmax)
+            ax.add_patch(Rectangle((params.centre[0] - params.length / 2,
+                                    params.centre[1] - params.width / 2),
                                    params.length, params.width, fill=False, ec="r", lw=1))
             ax.plot(p[0], p[1], "w+", ms=8)
             ax.set_xlim(p[0] - 1.6 * R, p[0] + 1.6 * R)
             ax.set_ylim(p[1] - 1.6 * R, p[1] + 1.6 * R)
             ax.set_aspect("equal")
             d = dist[k]
-            ax.set_title(f"{name}\n{site_of(e.key)} ({'near' if d < near_at else 'far'}, {d:.3g} from the slot), "
-                         f"{describe_load(e)}", fontsize=7)
+            ax.set_title(f"{name}\n{site_of(e.key)} ({'near' if d < near_at else 'far'}, {d:.3g} from the "
+                         f"slot), {describe_load(e)}", fontsize=7)
             ax.tick_params(labelsize=6)
             fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="|offset|").ax.tick_params(labelsize=6)
     return save(fig, path)

@@ -63,9 +63,12 @@ SHORT = ("rest", "up", "down", "twist", "taper", "stretch", "dent", "dent rot")
 @dataclass(frozen=True, kw_only=True)
 class DeformationModesParams:
     divisions: int = option(32, doc="tet-mesh cells per edge of the cube of edge 2", check=in_range(4, 128))
-    window: float = option(0.25, doc="h, the Gaussian window of the descriptors", unit="length", check=positive)
-    amplitude: float = option(0.05, doc="size of every synthetic mode (length, angle or strain; see table1_displacement)", check=positive)
-    dent_angle: float = option(30.0, doc="rotation of 'dented rotated' about the normal", unit="degrees", check=in_range(0.0, 360.0))
+    window: float = option(0.25, doc="h, the Gaussian window of the descriptors", unit="length",
+                           check=positive)
+    amplitude: float = option(0.05, doc="size of every synthetic mode (length, angle or strain; see "
+                                        "table1_displacement)", check=positive)
+    dent_angle: float = option(30.0, doc="rotation of 'dented rotated' about the normal", unit="degrees",
+                               check=in_range(0.0, 360.0))
     order: int = option(2, doc="N_u, highest order of the deformation descriptor", check=in_range(1, 6))
     dpi: int = option(100, doc="resolution of the figure", check=in_range(30, 300))
 
@@ -162,7 +165,8 @@ def _matrix_table(D, modes, caption, digits=3) -> Table:
 
 
 @EXPERIMENTS.register("deformation_modes", DeformationModesParams,
-                      doc="Table 1: 8 x 8 deformation-descriptor distances of synthetic modes on a cube, beside the paper's")
+                      doc="Table 1: 8 x 8 deformation-descriptor distances of synthetic modes on a cube, "
+                          "beside the paper's")
 def run(params: DeformationModesParams, ctx: Context) -> Result:
     """Compute both tables, compare with the paper, draw the heat maps (module docstring)."""
     kw = dict(divisions=params.divisions, h=params.window, amplitude=params.amplitude,
@@ -206,23 +210,27 @@ def run(params: DeformationModesParams, ctx: Context) -> Result:
     side = [[f"{i + 1} {m}"] + [f"{c * D[i, j]:.1f} / {PAPER_TABLE1[i, j]:.1f}" for j in range(8)]
             for i, m in enumerate(modes)]
     tables = {
-        "du": _matrix_table(D, modes, "Ours, d_u of eq. (14) (metric 'ncc'), unscaled: 0 = same shape, 1 = orthogonal "
-                                      "(or exactly one at rest), 2 = opposite fields."),
+        "du": _matrix_table(D, modes, "Ours, d_u of eq. (14) (metric 'ncc'), unscaled: 0 = same shape, 1 = "
+                                      "orthogonal (or exactly one at rest), 2 = opposite fields."),
         "paper": _matrix_table(PAPER_TABLE1, modes, "The paper's Table 1 (scaling not stated; caption: "
                                                     "'d_mu (with sigma_mu = 0.8)').", digits=1),
         "scaled_vs_paper": Table(["mode"] + [f"{j + 1}" for j in range(8)], side,
-                                 caption=f"c * d_u (ours, c = {c:.3f} the least-squares fit) / the paper's entry."),
+                                 caption=f"c * d_u (ours, c = {c:.3f} the least-squares fit) / the paper's "
+                                         "entry."),
         "ncc_magnitude": _matrix_table(M, modes, "Ours, the amplitude-aware metric 'ncc+magnitude': "
-                                                 "sqrt(d_u^2 + d_m^2), d_m = ||mu| - |mu'|| / (|mu| + |mu'|)."),
+                                                 "sqrt(d_u^2 + d_m^2), d_m = ||mu| - |mu'|| / (|mu| + "
+                                                 "|mu'|)."),
         "modes": Table(["mode", "frame rule", "|mu| (ours)"],
                        [[m, r, float(n)] for m, r, n in zip(modes, ncc.rules, ncc.norms)],
-                       caption="Per mode: which rule chose the stamping frame's b_x, and the descriptor's norm."),
+                       caption="Per mode: which rule chose the stamping frame's b_x, and the descriptor's "
+                               "norm."),
         "checks": Table(["check", "ncc", "ncc+magnitude"],
                         [[k, checks[k], checks_m[k]] for k in checks] +
                         [["paper fit c", fit["c"], fit_m["c"]],
                          ["paper fit RMS residual", fit["rms"], fit_m["rms"]],
                          ["paper fit relative residual", fit["relative"], fit_m["relative"]],
-                         ["paper fit largest error (row, col)", f"{fit['max_error']:.2f} at {fit['max_error_at']}",
+                         ["paper fit largest error (row, col)",
+                          f"{fit['max_error']:.2f} at {fit['max_error_at']}",
                           f"{fit_m['max_error']:.2f} at {fit_m['max_error_at']}"],
                          ["Spearman rank correlation with the paper", fit["spearman"], fit_m["spearman"]]],
                         caption="Structural checks of Table 1 and the fit to the paper's numbers."),
@@ -248,19 +256,23 @@ def _heatmaps(path, D, M, c, modes, dpi) -> Path:
         ax.set_yticks(range(8), [f"{i + 1} {SHORT[i]}" for i in range(8)], fontsize=8)
         ax.set_title(title, fontsize=10)
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03)
-    fig.suptitle("Table 1: deformation-descriptor dissimilarities at the top centre of a cube of edge 2", fontsize=11)
+    fig.suptitle("Table 1: deformation-descriptor dissimilarities at the top centre of a cube of edge 2",
+                 fontsize=11)
     return save(fig, path)
 
 
 def _summary(checks, checks_m, fit, fit_m, D, modes) -> str:
-    ok = (checks["symmetry_error"] < 1e-12 and checks["diagonal_max"] < 1e-12 and checks["dented_vs_rotated"] < 1e-6
+    ok = (checks["symmetry_error"] < 1e-12 and checks["diagonal_max"] < 1e-12
+          and checks["dented_vs_rotated"] < 1e-6
           and checks["bent_up_down_largest"])
-    head = (f"The tables show **d_u itself, unscaled** (eq. 14, in [0, 2]); the paper's Table 1 is printed beside it "
-            f"with the least-squares constant c = {fit['c']:.2f} (||c d_u - paper|| is {fit['relative']:.0%} of the "
-            f"paper's norm, RMS {fit['rms']:.2f}; rank correlation {fit['spearman']:.2f}). Structure: symmetric "
-            f"(max |D - D^T| = {checks['symmetry_error']:.1e}), zero diagonal, dented = dented rotated "
-            f"(d_u = {checks['dented_vs_rotated']:.1e}, rows differ by at most {checks['dented_rows_diff']:.1e}), and bent "
-            f"up vs bent down is the largest entry (d_u = {checks['bent_up_down']:.3f}): "
-            + ("all four of the paper's properties hold." if ok else "**not all of the paper's properties hold.**"))
+    head = ("The tables show **d_u itself, unscaled** (eq. 14, in [0, 2]); the paper's Table 1 is printed "
+            f"beside it with the least-squares constant c = {fit['c']:.2f} (||c d_u - paper|| is "
+            f"{fit['relative']:.0%} of the paper's norm, RMS {fit['rms']:.2f}; rank correlation "
+            f"{fit['spearman']:.2f}). Structure: symmetric (max |D - D^T| = {checks['symmetry_error']:.1e}), "
+            f"zero diagonal, dented = dented rotated (d_u = {checks['dented_vs_rotated']:.1e}, rows differ "
+            f"by at most {checks['dented_rows_diff']:.1e}), and bent up vs bent down is the largest entry "
+            f"(d_u = {checks['bent_up_down']:.3f}): "
+            + ("all four of the paper's properties hold." if ok
+               else "**not all of the paper's properties hold.**"))
     return head
 

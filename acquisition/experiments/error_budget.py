@@ -43,8 +43,8 @@ from ..config import load_scene
 from ..heldout import Yardstick, draw_contacts, heldout_task
 from ..job import fit_stage
 from ..mesh_views import mesh_arrays
-from ..pipeline import acquire, plan_tasks
 from ..object_stage import prepare_object
+from ..pipeline import acquire, plan_tasks
 from ..render import subdivide_surface, subdivision_levels
 from ..simulate import CoarseSimulator
 from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
@@ -62,19 +62,25 @@ TERMS = ("own stamp", "own stamp, own frame", "local examples", "blend", "best t
 class BudgetParams:
     scene: str = option("configs/pillow.toml", doc="the scene config (its examples are the model under test)")
     set: Any = option(None, doc="overrides of the scene (dotted keys)")
-    cache_from: str | None = option(None, doc="the name of another experiment (a sibling output folder) whose scene folder holds the fine solves to reuse, e.g. 'heldout'")
+    cache_from: str | None = option(None, doc="the name of another experiment (a sibling output folder) "
+                                              "whose scene folder holds the fine solves to reuse, e.g. "
+                                              "'heldout'")
     top: int = option(0, doc="held-out contacts on the up-facing flat face, drawn first")
     counts: tuple[int, ...] = option((), doc="held-out contacts per acquisition region")
     seed: int = option(0, doc="seed of the draw (the yardstick's test seed gives its test set)")
     loads: Literal["range", "zero"] = option("zero", doc="how the loads are drawn (acquisition/heldout.py)")
-    exclude: float = option(1.0, doc="no contact within this many coarse spacings of an acquisition point", check=in_range(0.0, 100.0))
+    exclude: float = option(1.0, doc="no contact within this many coarse spacings of an acquisition point",
+                            check=in_range(0.0, 100.0))
     baselines: tuple[str, ...] = option(("tool", "contact"), doc="the simulator's own contacts")
-    local: int = option(0, doc="how many of the contacts (the first) also get the local examples: the scene's patterns solved at the contact's own point (two fine solves each)", check=in_range(0, 100000))
+    local: int = option(0, doc="how many of the contacts (the first) also get the local examples: the "
+                               "scene's patterns solved at the contact's own point (two fine solves "
+                               "each)", check=in_range(0, 100000))
     rotations: int = option(24, doc="angles tried for the best turn of the blend", check=in_range(1, 720))
 
 
 @EXPERIMENTS.register("error_budget", params=BudgetParams,
-                      doc="the enriched error at held-out contacts split into discretisation, frame, load interpolation and transfer")
+                      doc="the enriched error at held-out contacts split into discretisation, frame, load "
+                          "interpolation and transfer")
 def run(params: BudgetParams, ctx: Context) -> Result:
     t_start = time.perf_counter()
     folder = ctx.out_dir if params.cache_from is None else ctx.out_dir.parent / params.cache_from
@@ -94,16 +100,19 @@ def run(params: BudgetParams, ctx: Context) -> Result:
     model = enricher.model
     cell = 2 * cfg.stamp.radius / (cfg.stamp.resolution - 1)
     levels = subdivision_levels(record.surface_points, record.surface_triangles, 2 * cell)
-    render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals, levels)
+    render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals,
+                               levels)
     sim = CoarseSimulator(coarse, cfg, coupling=enricher.coupling)
-    yard = Yardstick(enricher, record, tets, sim, render, rule=cfg.descriptors.quadrature, baselines=params.baselines)
+    yard = Yardstick(enricher, record, tets, sim, render, rule=cfg.descriptors.quadrature,
+                     baselines=params.baselines)
     coarse_model = CoarseModel(coarse.data, cfg)
 
     acquired = np.array([t.point for t in plan_tasks(cfg, record)])
     counts = {r: c for r, c in enumerate(params.counts)}
     contacts = draw_contacts(record, cfg, counts, top=params.top, seed=params.seed, loads=params.loads,
                              exclude=acquired, exclude_radius=params.exclude * cfg.mesh.coarse_size)
-    ctx.log(f"error budget: {len(contacts)} contacts (seed {params.seed}), local examples at the first {params.local}")
+    ctx.log(f"error budget: {len(contacts)} contacts (seed {params.seed}), local examples at the first "
+            f"{params.local}")
     angles = np.linspace(0.0, 2.0 * np.pi, params.rotations, endpoint=False)
     rows, per_load = [], []
     with ExampleDatabase.open(db_path, "r") as db:
@@ -135,9 +144,11 @@ def run(params: BudgetParams, ctx: Context) -> Result:
                 terms[f"native {b}"] = sc[f"native_error_{b}"]
             depth = float(fine.steps[k]["params"].get("depth", np.nan))
             per_load.append({"contact": c.index, "top": c.top, "pattern": c.kind, "depth": depth,
-                             "load": {key: v for key, v in fine.steps[k]["params"].items() if isinstance(v, float)},
+                             "load": {key: v for key, v in fine.steps[k]["params"].items()
+                                      if isinstance(v, float)},
                              **terms})
-        ctx.log(f"  contact {c.index:3d} {c.kind} {'top' if c.top else c.region}: {time.perf_counter() - t0:.1f} s")
+        ctx.log(f"  contact {c.index:3d} {c.kind} {'top' if c.top else c.region}: "
+                f"{time.perf_counter() - t0:.1f} s")
     rule = native_rule([{f"native_error_{b}": r[f"native {b}"] for b in params.baselines} for r in per_load],
                        params.baselines)
     for r in per_load:
@@ -176,9 +187,11 @@ def _local_model(contact, cfg, info, coarse_model, model: BlendModel, comm) -> B
         fine = solve_task_fine(task, cfg, comm)
         if fine.status != "ok":
             continue
-        examples += [e for e in build_examples(task, fine, coarse_counterparts(fine, cfg, coarse_model), cfg, info)
+        examples += [e for e in build_examples(task, fine, coarse_counterparts(fine, cfg, coarse_model), cfg,
+                                               info)
                      if e.status == "ok"]
-    ex = ExampleSet.from_arrays(np.array([e.site for e in examples]), np.array([e.deformation for e in examples]),
+    ex = ExampleSet.from_arrays(np.array([e.site for e in examples]), np.array([e.deformation
+                                                                                for e in examples]),
                                 np.array([e.stamp for e in examples]), np.array([e.mask for e in examples]),
                                 stamp_radius=model.stamp_radius, h=model.h, site_order=model.site_order,
                                 deformation_order=model.deformation_order, descriptor=model.descriptor)
@@ -192,15 +205,18 @@ def _budget_table(per_load, what) -> Table:
     total = _percentile([r["runtime"] for r in per_load], 50)
     for t in TERMS:
         med = _percentile([r[t] for r in per_load], 50)
-        rows.append([t, sum(np.isfinite(r[t]) for r in per_load), 1e3 * med, med / total if total > 0 else np.nan])
+        rows.append([t, sum(np.isfinite(r[t]) for r in per_load), 1e3 * med,
+                     med / total if total > 0 else np.nan])
     inc = []
-    for name, hi, lo in (("discretisation", "own stamp", None), ("frame (own stamp)", "own stamp", "own stamp, own frame"),
+    for name, hi, lo in (("discretisation", "own stamp", None), ("frame (own stamp)", "own stamp",
+                                                                 "own stamp, own frame"),
                          ("load interpolation", "local examples", "own stamp"),
                          ("transfer (site, phase)", "blend", "local examples"),
                          ("frame (best turn)", "blend", "best turn of the blend")):
         d = [r[hi] - (0.0 if lo is None else r[lo]) for r in per_load
              if np.isfinite(r[hi]) and (lo is None or np.isfinite(r[lo]))]
-        inc.append([f"{name}: {hi}" + ("" if lo is None else f" - {lo}"), len(d), 1e3 * _percentile(d, 50), np.nan])
+        inc.append([f"{name}: {hi}" + ("" if lo is None else f" - {lo}"), len(d), 1e3 * _percentile(d, 50),
+                    np.nan])
     return Table(["term", "loads", "median (mm)", "of the runtime median"], rows + inc,
                  f"The error of each substitute over {what} (median), and the increments between them "
                  f"(median of the per-load differences).")

@@ -35,8 +35,8 @@ from ..config import load_scene, parse_scene
 from ..heldout import Yardstick, draw_contacts, heldout_task, phase_sensitivity
 from ..job import fit_stage
 from ..mesh_views import mesh_arrays
-from ..pipeline import acquire, plan_tasks
 from ..object_stage import prepare_object
+from ..pipeline import acquire, plan_tasks
 from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
 from ..simulate import CoarseSimulator
 from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
@@ -48,28 +48,52 @@ __all__ = ["HeldoutParams", "run"]
 @dataclass(frozen=True, kw_only=True)
 class VariantParams:
     name: str = option(doc="the variant's name (a column of the tables)")
-    scene: str | None = option(None, doc="another scene config for this variant (e.g. a quality config), written into the experiment's scene folder so that fine solves with the same physics are shared; default the experiment's scene")
-    set: Any = option(None, doc="scene overrides as dotted keys, e.g. { 'coarse.coupling' = 'tool', 'stamp.kind' = 'fine' }")
+    scene: str | None = option(None, doc="another scene config for this variant (e.g. a quality config), "
+                                         "written into the experiment's scene folder so that fine solves "
+                                         "with the same physics are shared; default the experiment's scene")
+    set: Any = option(None, doc="scene overrides as dotted keys, e.g. { 'coarse.coupling' = 'tool', "
+                                "'stamp.kind' = 'fine' }")
 
 
 @dataclass(frozen=True, kw_only=True)
 class HeldoutParams:
-    scene: str = option("configs/pillow.toml", doc="the scene config (its acquisition points and patterns are the training set)")
+    scene: str = option("configs/pillow.toml",
+                        doc="the scene config (its acquisition points and patterns are the training set)")
     set: Any = option(None, doc="overrides of the scene for every variant (dotted keys)")
     variants: tuple[VariantParams, ...] = option(doc="what to compare (each its own database)")
     top: int = option(0, doc="held-out contacts on the up-facing flat face (any region), drawn first")
-    counts: tuple[int, ...] = option((), doc="held-out contacts per acquisition region (region 0 first), on triangles inside the region")
+    counts: tuple[int, ...] = option((), doc="held-out contacts per acquisition region (region 0 first), on "
+                                             "triangles inside the region")
     seed: int = option(0, doc="seed of the held-out draw (the validation set when test_seed is given)")
-    test_seed: int | None = option(None, doc="seed of a second, disjoint draw: the test set, scored by test_variants only and reported as the headline (none: one draw)")
-    test_variants: tuple[str, ...] = option((), doc="the variants scored on the test set (default: the first)")
-    loads: Literal["range", "zero"] = option("range", doc="how loads are drawn: 'range' from the patterns' acquired ranges (yardstick v1); 'zero' from first touch, a press recording a shallow and a full-range depth, shears at spread depths and drags (acquisition/heldout.py)")
-    exclude: float = option(0.0, doc="no contact within this many coarse spacings of an acquisition point (or its phases)", check=in_range(0.0, 100.0))
-    baselines: tuple[str, ...] = option((), doc="the simulator's own contacts the enriched surface is also compared with: 'tool' (the swept-node rule) and/or 'contact' (frictionless node-on-sphere contact); the headline ratio is against the better of them")
-    release: bool = option(False, doc="also score every press withdrawn: its recorded depths in reverse order after the deepest, the runtime's frame history carried on")
+    test_seed: int | None = option(None, doc="seed of a second, disjoint draw: the test set, scored by "
+                                             "test_variants only and reported as the headline (none: one "
+                                             "draw)")
+    test_variants: tuple[str, ...] = option((),
+                                            doc="the variants scored on the test set (default: the first)")
+    loads: Literal["range", "zero"] = option("range", doc="how loads are drawn: 'range' from the patterns' "
+                                                          "acquired ranges (yardstick v1); 'zero' from first "
+                                                          "touch, a press recording a shallow and a "
+                                                          "full-range depth, shears at spread depths and "
+                                                          "drags (acquisition/heldout.py)")
+    exclude: float = option(0.0, doc="no contact within this many coarse spacings of an acquisition point "
+                                     "(or its phases)", check=in_range(0.0, 100.0))
+    baselines: tuple[str, ...] = option((), doc="the simulator's own contacts the enriched surface is also "
+                                                "compared with: 'tool' (the swept-node rule) and/or "
+                                                "'contact' (frictionless node-on-sphere contact); the "
+                                                "headline ratio is against the better of them")
+    release: bool = option(False, doc="also score every press withdrawn: its recorded depths in reverse "
+                                      "order after the deepest, the runtime's frame history carried on")
     figure_contact: int = option(0, doc="index of the held-out contact shown in the figures")
     dpi: int = option(110, doc="resolution of the figures", check=in_range(20, 600))
-    phase_point: tuple[float, float, float] | None = option(None, doc="a point of the up-facing face: the scene's first pattern is solved there and shifted by phase_shifts coarse spacings along x, and each variant's coarse state and detail are compared (none: skipped)")
-    phase_shifts: tuple[float, ...] = option((0.0, 0.25, 0.5), doc="the shifts, in coarse spacings (mesh.coarse_size); the first is the reference")
+    phase_point: tuple[float, float, float] | None = option(None, doc="a point of the up-facing face: the "
+                                                                      "scene's first pattern is solved there "
+                                                                      "and shifted by phase_shifts coarse "
+                                                                      "spacings along x, and each variant's "
+                                                                      "coarse state and detail are compared "
+                                                                      "(none: skipped)")
+    phase_shifts: tuple[float, ...] = option((0.0, 0.25, 0.5), doc="the shifts, in coarse spacings "
+                                                                   "(mesh.coarse_size); the first is the "
+                                                                   "reference")
 
 
 def _override(cfg, changes: dict):
@@ -97,7 +121,8 @@ def _percentile(values, q):
 def _summary_row(name, scores) -> list:
     ratios = [s["ratio"] for s in scores]
     return [name, len(scores), _percentile(ratios, 50), _percentile(ratios, 90), float(np.nanmax(ratios)),
-            1e3 * _percentile([s["error"] for s in scores], 50), 1e3 * _percentile([s["coarse_error"] for s in scores], 50),
+            1e3 * _percentile([s["error"] for s in scores], 50),
+            1e3 * _percentile([s["coarse_error"] for s in scores], 50),
             float(np.mean([s["improved"] for s in scores])), _percentile([s["oracle"] for s in scores], 50),
             _percentile([s.get("db_ratio", np.nan) for s in scores], 50),
             1e3 * float(np.nanmax([s["penetration_before"] for s in scores])),
@@ -108,9 +133,10 @@ SUMMARY_COLUMNS = ["group", "contacts", "ratio median", "ratio p90", "ratio wors
                    "coarse error median (mm)", "improved", "oracle median", "in-database median",
                    "penetration before (mm)", "penetration after (mm)"]
 
-NATIVE_COLUMNS = ["group", "loads", "native rule", "ratio to native median", "p90", "worst", "worse than native",
-                  "strict ratio median", "enriched error median (mm)", "native error median (mm)",
-                  "kernel coarse error median (mm)", "ratio to kernel coarse median"]
+NATIVE_COLUMNS = ["group", "loads", "native rule", "ratio to native median", "p90", "worst",
+                  "worse than native", "strict ratio median", "enriched error median (mm)",
+                  "native error median (mm)", "kernel coarse error median (mm)",
+                  "ratio to kernel coarse median"]
 
 
 def native_rule(scores, baselines) -> str | None:
@@ -153,7 +179,8 @@ def _groups(name, scores, shallow_depth):
 
 
 @EXPERIMENTS.register("heldout", params=HeldoutParams,
-                      doc="enrichment at unseen contacts against direct fine solves, per coupling and stamp kind")
+                      doc="enrichment at unseen contacts against direct fine solves, per coupling and stamp "
+                          "kind")
 def run(params: HeldoutParams, ctx: Context) -> Result:
     t_start = time.perf_counter()
     base = load_scene(ctx.resolve(params.scene))
@@ -175,7 +202,8 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
 
     cell = 2 * base.stamp.radius / (base.stamp.resolution - 1)
     levels = subdivision_levels(record.surface_points, record.surface_triangles, 2 * cell)
-    render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals, levels)
+    render = subdivide_surface(record.surface_points, record.surface_triangles, record.surface_normals,
+                               levels)
     press_depths = [d for pt in base.patterns if pt.kind != "shear" for d in pt.params.depths]
     limits = (0.5 * min(press_depths), max(press_depths)) if press_depths else (0.0, np.inf)
 
@@ -197,7 +225,8 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
                          baselines=params.baselines)
         model = CoarseModel(coarse.data, cfg)
         ctx.log(f"variant {v.name}: {n_ok} examples ({s.done} tasks solved, {s.skipped} reused; "
-                f"{time.perf_counter() - t0:.0f} s), sigma_rho {fit['sigma_rho']:.3g}, sigma_u {fit['sigma_u']:.3g}")
+                f"{time.perf_counter() - t0:.0f} s), sigma_rho {fit['sigma_rho']:.3g}, sigma_u "
+                f"{fit['sigma_u']:.3g}")
         for set_name, (contacts, truths) in sets.items():
             if set_name == "test" and v.name not in tested:
                 continue
@@ -225,16 +254,18 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
                                            f"coupling's coarse surface.")
         if params.baselines:
             tables["native" + suffix] = Table(NATIVE_COLUMNS, r["native"],
-                                              f"Against the simulator's own contact over {what}: the enriched "
-                                              f"error over the native coarse surface's (the better rule of "
-                                              f"{', '.join(params.baselines)} per group; strict: the better per load).")
+                                              f"Against the simulator's own contact over {what}: the "
+                                              "enriched error over the native coarse surface's (the better "
+                                              f"rule of {', '.join(params.baselines)} per group; strict: the "
+                                              "better per load).")
         tables["per_region" + suffix] = Table(SUMMARY_COLUMNS, r["region"], "Per acquisition region.")
         tables["per_pattern" + suffix] = Table(SUMMARY_COLUMNS, r["pattern"], "Per pattern.")
     native_cols = [f"native {b} (mm)" for b in params.baselines]
     tables["contacts"] = Table(["variant", "contact", "where", "pattern", "load", "ratio", "error (mm)",
                                 "coarse error (mm)"] + native_cols + ["oracle", "in-database", "load scale",
                                                                        "penetration before (mm)",
-                                                                       "penetration after (mm)", "frame rule"],
+                                                                       "penetration after (mm)",
+                                                                      "frame rule"],
                                per_contact, "Every scored load.")
     for set_name, (contacts, _) in sets.items():
         metrics[f"held-out contacts ({set_name})" if len(sets) > 1 else "held-out contacts"] = len(contacts)
@@ -245,11 +276,12 @@ def run(params: HeldoutParams, ctx: Context) -> Result:
 def _draw(params, seed, base, record, acquired, comm, ctx):
     """(contacts, their fine solves) of one seeded draw."""
     counts = {r: c for r, c in enumerate(params.counts)}
-    contacts = draw_contacts(record, base, counts, top=params.top, seed=seed, loads=params.loads, exclude=acquired,
-                             exclude_radius=params.exclude * base.mesh.coarse_size)
+    contacts = draw_contacts(record, base, counts, top=params.top, seed=seed, loads=params.loads,
+                             exclude=acquired, exclude_radius=params.exclude * base.mesh.coarse_size)
     ctx.log(f"heldout: {len(contacts)} contacts drawn (seed {seed}, loads {params.loads!r}): "
             f"{sum(c.top for c in contacts)} on the up-facing face; "
-            + ", ".join(f"region {r}: {sum(c.region == r and not c.top for c in contacts)}" for r in sorted(counts)))
+            + ", ".join(f"region {r}: {sum(c.region == r and not c.top for c in contacts)}"
+                        for r in sorted(counts)))
     truths = []
     for c in contacts:
         t0 = time.perf_counter()
@@ -270,7 +302,8 @@ def _score_set(params, cfg, info, model, enricher, yard, contacts, truths, limit
         task = heldout_task(c, cfg.scene.name)
         states = coarse_counterparts(fine, cfg, model)
         examples = build_examples(task, fine, states, cfg, info)
-        details = build_examples(task, fine, states, detail_cfg, info) if cfg.stamp.kind != "detail" else examples
+        details = (build_examples(task, fine, states, detail_cfg, info) if cfg.stamp.kind != "detail"
+                   else examples)
         order = [(k, False) for k in range(len(fine.steps))]
         if params.release and c.kind != "shear" and len(fine.steps) > 1:
             order += [(k, True) for k in range(len(fine.steps) - 2, -1, -1)]
@@ -280,11 +313,12 @@ def _score_set(params, cfg, info, model, enricher, yard, contacts, truths, limit
             pred, _ = enricher.stamp(ex.site, ex.deformation)
             m = ex.mask
             den = np.sqrt((ex_d.stamp[m] ** 2).sum())
-            sc["db_ratio"] = float(np.sqrt(((pred[m] - ex.stamp[m]) ** 2).sum()) / den) if den > 0 else float("nan")
+            sc["db_ratio"] = (float(np.sqrt(((pred[m] - ex.stamp[m]) ** 2).sum()) / den) if den > 0
+                              else float("nan"))
             depth = float(fine.steps[k]["params"].get("depth", np.nan))
             load = {key: val for key, val in fine.steps[k]["params"].items() if isinstance(val, float)}
-            sc.update(contact=c.index, region=c.region, pattern=c.kind, load=load, top=c.top, release=released,
-                      shallow=c.kind != "shear" and depth < limits[0],
+            sc.update(contact=c.index, region=c.region, pattern=c.kind, load=load, top=c.top,
+                      release=released, shallow=c.kind != "shear" and depth < limits[0],
                       beyond=c.kind != "shear" and depth > limits[1] * (1 + 1e-9))
             for key in ("offsets", "coarse", "truth", "area"):
                 if released:
@@ -308,7 +342,8 @@ def _add_rows(rows, label, scores, baselines, limits, metrics) -> None:
     if baselines:
         metrics[f"{label}: ratio to native median"] = _native_row(label, loading, baselines)[3]
         if on_top:
-            metrics[f"{label}: up-facing face ratio to native median"] = _native_row(label, on_top, baselines)[3]
+            metrics[f"{label}: up-facing face ratio to native median"] = _native_row(label, on_top,
+                                                                                     baselines)[3]
     for r in sorted({s["region"] for s in loading}):
         rows["region"].append(_summary_row(f"{label} / region {r}", [s for s in loading if s["region"] == r]))
     for k in sorted({s["pattern"] for s in loading}):
@@ -319,7 +354,8 @@ def _contact_row(sc) -> list:
     native = [1e3 * sc[k] for k in sorted(sc) if k.startswith("native_error_")]
     where = ("top" if sc["top"] else sc["region"])
     pattern = sc["pattern"] + (" (release)" if sc["release"] else "")
-    return ([sc["variant"], sc["contact"], where, pattern, ", ".join(f"{k} {val:.4g}" for k, val in sc["load"].items()),
+    return ([sc["variant"], sc["contact"], where, pattern, ", ".join(f"{k} {val:.4g}" for k,
+                                                                     val in sc["load"].items()),
              sc["ratio"], 1e3 * sc["error"], 1e3 * sc["coarse_error"]] + native
             + [sc["oracle"], sc["db_ratio"], sc["load_scale"], 1e3 * sc["penetration_before"],
                1e3 * sc["penetration_after"], sc["frame_rule"]])
@@ -333,9 +369,10 @@ def _phase_table(params, base, info, coarse, comm, ctx) -> Table:
     keys = example_keys(base.scene.name, 0, 0, pattern)
     points, fines = [], []
     for k, f in enumerate(params.phase_shifts):
-        q, n, _, _ = surface.locate(np.asarray(params.phase_point) + np.array([f * base.mesh.coarse_size, 0.0, 0.0]))
-        task = Task(index=k, site=-1, vertex=-1, point=tuple(map(float, q)), normal=tuple(map(float, n)), axis=None,
-                    pattern_index=0, kind=pattern.kind, keys=tuple(key for key, _ in keys),
+        q, n, _, _ = surface.locate(np.asarray(params.phase_point) + np.array([f * base.mesh.coarse_size, 0.0,
+                                                                               0.0]))
+        task = Task(index=k, site=-1, vertex=-1, point=tuple(map(float, q)), normal=tuple(map(float, n)),
+                    axis=None, pattern_index=0, kind=pattern.kind, keys=tuple(key for key, _ in keys),
                     loads=tuple(load for _, load in keys))
         fines.append(solve_task_fine(task, base, comm))
         points.append(q)
@@ -346,8 +383,9 @@ def _phase_table(params, base, info, coarse, comm, ctx) -> Table:
     shifts = list(params.phase_shifts)
     rows = [[r[0], r[1], shifts[r[2]], r[3], r[4]] for r in rows]
     return Table(["variant", "load", "shift (coarse spacings)", "u_coarse change", "detail change"], rows,
-                 f"The same {pattern.kind} moved by a fraction of the coarse spacing along x: rms change of the coarse "
-                 f"displacement and of the detail on a grid around the contact, relative to the unshifted one.")
+                 f"The same {pattern.kind} moved by a fraction of the coarse spacing along x: rms change of "
+                 "the coarse displacement and of the detail on a grid around the contact, relative to the "
+                 "unshifted one.")
 
 
 def _variant_scene(v, base, ctx):

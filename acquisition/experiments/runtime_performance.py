@@ -53,10 +53,14 @@ PAPER = {"weights_1000": 0.2e-3, "weights_5_10": 10e-6, "frame": 14e-3}
 
 @dataclass(frozen=True, kw_only=True)
 class RuntimeParams:
-    sizes: tuple[int, ...] = option((5, 10, 100, 1000, 10000), doc="numbers of examples N of the weights benchmark (5 or 10 and 1000 are the paper's)", check=non_empty)
-    frames: int = option(300, doc="frames of the moving contact on the pillow (0: skip the frame benchmark)", check=in_range(0, 100000))
+    sizes: tuple[int, ...] = option((5, 10, 100, 1000, 10000), doc="numbers of examples N of the weights "
+                                                                   "benchmark (5 or 10 and 1000 are the "
+                                                                   "paper's)", check=non_empty)
+    frames: int = option(300, doc="frames of the moving contact on the pillow (0: skip the frame benchmark)",
+                         check=in_range(0, 100000))
     seed: int = option(20261214, doc="seed of the synthetic examples")
-    benchmark: str = option("benchmarks/bench_runtime.py", doc="the benchmark script whose functions are called (relative to the repository root)")
+    benchmark: str = option("benchmarks/bench_runtime.py", doc="the benchmark script whose functions are "
+                                                               "called (relative to the repository root)")
     dpi: int = option(100, doc="resolution of the figure", check=in_range(30, 300))
 
     def _validate(self):
@@ -95,7 +99,8 @@ def environment() -> dict:
         "cpu": cpu, "cpu_mhz": mhz, "cores": os.cpu_count(), "machine": platform.machine(),
         "python": platform.python_version(), "numpy": np.__version__, "load_average": os.getloadavg()[0],
         "blas": blas,
-        "env": {v: os.environ.get(v, "") for v in ("OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
+        "env": {v: os.environ.get(v, "") for v in ("OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS",
+                                                   "OMP_NUM_THREADS")},
     }
 
 
@@ -127,8 +132,8 @@ def load_benchmark(path: str = "benchmarks/bench_runtime.py"):
     if not p.is_absolute():
         p = _repository_root() / p
     if not p.is_file():
-        raise FileNotFoundError(f"benchmark: the runtime benchmark {str(p)!r} does not exist; run this experiment "
-                                "from a checkout of the ddenrich repository")
+        raise FileNotFoundError(f"benchmark: the runtime benchmark {str(p)!r} does not exist; run this "
+                                "experiment from a checkout of the ddenrich repository")
     spec = importlib.util.spec_from_file_location("ddenrich_bench_runtime", p)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -152,7 +157,8 @@ def _ms(t) -> str:
 
 
 @EXPERIMENTS.register("runtime_performance", RuntimeParams,
-                      doc="6.3: blend-weight and whole-frame timings beside the paper's (benchmarks/bench_runtime.py)")
+                      doc="6.3: blend-weight and whole-frame timings beside the paper's "
+                          "(benchmarks/bench_runtime.py)")
 def run(params: RuntimeParams, ctx: Context) -> Result:
     """Run the benchmark's functions, tabulate them beside the paper's figures."""
     bench = load_benchmark(params.benchmark)
@@ -188,7 +194,8 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
     rows = []
     if 1000 in weights:
         w = weights[1000]
-        rows.append(["weights of 1000 examples", "0.2 ms", _us(w["weights"]), _x(PAPER["weights_1000"] / w["weights"])])
+        rows.append(["weights of 1000 examples", "0.2 ms", _us(w["weights"]),
+                     _x(PAPER["weights_1000"] / w["weights"])])
         rows.append(["weights + top-k blend, 1000 examples", "-", _us(w["topk"]), ""])
         if math.isfinite(w.get("rbf", float("nan"))):
             rows.append(["scipy RBFInterpolator, 1000 examples (same blend)", "-", _us(w["rbf"]),
@@ -205,8 +212,8 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
         rows.append(["whole enriched pillow frame, one contact", "14 ms (incl. the coarse simulation)",
                      _ms(frame["frame"]), _x(PAPER["frame"] / frame["frame"])])
         rows.append(["whole enriched pillow frame, two contacts", "-", _ms(frame["two"]), ""])
-        rows.append(["pillow frame, reference path (descriptors package every frame)", "-", _ms(frame["reference"]),
-                     ""])
+        rows.append(["pillow frame, reference path (descriptors package every frame)", "-",
+                     _ms(frame["reference"]), ""])
         metrics["frame_ms"] = 1e3 * frame["frame"]
         metrics["frame_two_contacts_ms"] = 1e3 * frame["two"]
         metrics["frame_reference_ms"] = 1e3 * frame["reference"]
@@ -230,8 +237,8 @@ def run(params: RuntimeParams, ctx: Context) -> Result:
                                        f"{env['load_average']:.2f} before, {load_after:.2f} after."),
         "weights_by_n": Table(["N", "weights", "weights + top-k blend", "blend over all N", "RBFInterpolator",
                                "KernelRidge", "max |difference|"], all_rows,
-                              caption="Enricher.weights against N (D_rho = 40, D_u = 36, 16 x 16 x 3 stamps), "
-                                      "and the same blend by scipy / scikit-learn (N <= 2000)."),
+                              caption="Enricher.weights against N (D_rho = 40, D_u = 36, 16 x 16 x 3 "
+                                      "stamps), and the same blend by scipy / scikit-learn (N <= 2000)."),
     }
     fig = _runtime_figure(ctx.path("runtime.png"), weights, frame, env, params.dpi)
     metrics["descriptor_warnings"] = ", ".join(f"{k} x{v}" for k, v in kinds.items()) or "none"
@@ -243,9 +250,10 @@ def _runtime_figure(path, weights, frame, env, dpi) -> Path:
     fig = figure(10.0, 3.8, dpi)
     ax = fig.add_subplot(1, 2, 1)
     ns = np.array(sorted(weights))
-    for key, label, style in (("weights", "ours: weights", "o-"), ("topk", "ours: weights + top-k blend", "s-"),
-                              ("all", "ours: blend over all N", "^-"), ("rbf", "scipy RBFInterpolator", "x--"),
-                              ("kr", "sklearn KernelRidge", "d--")):
+    for key, label, style in (("weights", "ours: weights", "o-"), ("topk", "ours: weights + top-k blend",
+                                                                   "s-"),
+                              ("all", "ours: blend over all N", "^-"),
+                              ("rbf", "scipy RBFInterpolator", "x--"), ("kr", "sklearn KernelRidge", "d--")):
         t = np.array([weights[n].get(key, float("nan")) for n in ns])
         ok = np.isfinite(t)
         if ok.any():
@@ -259,7 +267,8 @@ def _runtime_figure(path, weights, frame, env, dpi) -> Path:
     ax.legend(fontsize=7)
     ax2 = fig.add_subplot(1, 2, 2)
     if frame is not None:
-        names = ["paper\n(incl. simulation)", "ours: one\ncontact", "ours: two\ncontacts", "ours: reference\npath"]
+        names = ["paper\n(incl. simulation)", "ours: one\ncontact", "ours: two\ncontacts",
+                 "ours: reference\npath"]
         vals = [14.0, 1e3 * frame["frame"], 1e3 * frame["two"], 1e3 * frame["reference"]]
         bars = ax2.bar(names, vals, color=["tab:red", "tab:blue", "tab:blue", "tab:gray"])
         for b, v in zip(bars, vals):
@@ -277,16 +286,19 @@ def _summary(weights, frame, env, load_after, text, kinds) -> str:
     parts = []
     if 1000 in weights:
         w = weights[1000]["weights"]
-        parts.append(f"the weights of 1000 examples take {_us(w)} (paper 0.2 ms: {_x(PAPER['weights_1000'] / w)} faster)")
+        parts.append(f"the weights of 1000 examples take {_us(w)} (paper 0.2 ms: "
+                     f"{_x(PAPER['weights_1000'] / w)} faster)")
     for n in (n for n in sorted(weights) if n <= 10):
-        parts.append(f"{n} examples {_us(weights[n]['weights'])} ({_us(weights[n]['topk'])} with the top-k blend; "
-                     f"paper ~10 us)")
+        parts.append(f"{n} examples {_us(weights[n]['weights'])} ({_us(weights[n]['topk'])} with the top-k "
+                     "blend; paper ~10 us)")
     if frame is not None:
         parts.append(f"a whole enriched pillow frame {_ms(frame['frame'])} (paper 14 ms including its coarse "
                      f"simulation, which ours excludes)")
     contended = max(env["load_average"], load_after) > 0.8 * (env["cores"] or 1)
-    head = ("Measured on " + f"{env['cpu']} ({env['cores']} cores, load average {env['load_average']:.2f} before and "
-            f"{load_after:.2f} after" + ("; **contended**: other work shared the cores, so every figure is an upper "
+    head = ("Measured on "
+            + f"{env['cpu']} ({env['cores']} cores, load average {env['load_average']:.2f} before and "
+            f"{load_after:.2f} after"
+            + ("; **contended**: other work shared the cores, so every figure is an upper "
                                          "bound" if contended else "") + "): " + "; ".join(parts) + ".")
     if kinds:
         head += (" Descriptor warnings raised during the benchmark (the pillow scene's window h is at its "

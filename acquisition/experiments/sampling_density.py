@@ -65,26 +65,47 @@ __all__ = ["SamplingDensityParams", "run"]
 
 @dataclass(frozen=True, kw_only=True)
 class SamplingDensityParams:
-    scene: str = option("configs/pillow.toml", doc="the scene whose object, materials, tool, descriptors and stamp are used (a box-shaped object: pillow or cube)")
-    coarse_size: float | None = option(0.02, doc="override mesh.coarse_size (None: the scene's)", unit="length", check=positive)
-    fine_size: float = option(0.012, doc="mesh.fine_size of the acquisition solves", unit="length", check=positive)
+    scene: str = option("configs/pillow.toml", doc="the scene whose object, materials, tool, descriptors and "
+                                                   "stamp are used (a box-shaped object: pillow or cube)")
+    coarse_size: float | None = option(0.02, doc="override mesh.coarse_size (None: the scene's)",
+                                       unit="length", check=positive)
+    fine_size: float = option(0.012, doc="mesh.fine_size of the acquisition solves", unit="length",
+                              check=positive)
     degree: Literal[1, 2] = option(1, doc="mesh.degree of the acquisition solves")
-    resolution: int | None = option(None, doc="override stamp.resolution G (None: the scene's)", check=in_range(4, 1024))
-    site_order: int | None = option(None, doc="override descriptors.site_order (None: the scene's)", check=in_range(0, 6))
-    deformation_order: int | None = option(None, doc="override descriptors.deformation_order (None: the scene's)", check=in_range(1, 6))
-    depths: tuple[float, ...] = option((0.01, 0.02, 0.03), doc="press depths at every contact point (each converged depth is an example)", unit="length", check=lambda v: non_empty(v) or positive(v))
-    grid: tuple[int, int] = option((5, 4), doc="contact points in x and y (one per grid cell)", check=in_range(1, 100))
-    area: tuple[tuple[float, float], tuple[float, float]] | None = option(None, doc="[[x0, y0], [x1, y1]] of the top face covered by the grid (default: the top face inside the fillet)", unit="length")
-    jitter: float = option(0.5, doc="each point is its cell's centre moved by up to jitter/2 of the cell in x and y (uniform, seeded; 0: a regular grid)", check=in_range(0.0, 1.0))
+    resolution: int | None = option(None, doc="override stamp.resolution G (None: the scene's)",
+                                    check=in_range(4, 1024))
+    site_order: int | None = option(None, doc="override descriptors.site_order (None: the scene's)",
+                                    check=in_range(0, 6))
+    deformation_order: int | None = option(None, doc="override descriptors.deformation_order (None: the "
+                                                     "scene's)", check=in_range(1, 6))
+    depths: tuple[float, ...] = option((0.01, 0.02, 0.03),
+                                       doc="press depths at every contact point (each converged depth is an "
+                                           "example)", unit="length", check=lambda v: non_empty(v)
+                                       or positive(v))
+    grid: tuple[int, int] = option((5, 4), doc="contact points in x and y (one per grid cell)",
+                                   check=in_range(1, 100))
+    area: tuple[tuple[float, float], tuple[float, float]] | None = option(None,
+                                                                          doc="[[x0, y0], [x1, y1]] of the "
+                                                                              "top face covered by the grid "
+                                                                              "(default: the top face inside "
+                                                                              "the fillet)", unit="length")
+    jitter: float = option(0.5, doc="each point is its cell's centre moved by up to jitter/2 of the cell in "
+                                    "x and y (uniform, seeded; 0: a regular grid)", check=in_range(0.0, 1.0))
     seed: int = option(0, doc="seed of the jitter and of the random subsets", check=in_range(0, 2**31 - 1))
-    sizes: tuple[int, ...] = option((), doc="the numbers of examples N of the curve (default: about 16 log-spaced values from 2 to all)")
+    sizes: tuple[int, ...] = option((), doc="the numbers of examples N of the curve (default: about 16 "
+                                            "log-spaced values from 2 to all)")
     draws: int = option(6, doc="random subsets per N (all examples: one)", check=in_range(1, 1000))
-    subsets: Literal["examples", "sites"] = option("examples", doc="draw N examples, or all the examples of randomly chosen contact points")
-    metrics: tuple[str, ...] = option(METRICS, doc="deformation metrics compared: ncc | ncc+magnitude", check=choices(METRICS))
+    subsets: Literal["examples", "sites"] = option("examples", doc="draw N examples, or all the examples of "
+                                                                   "randomly chosen contact points")
+    metrics: tuple[str, ...] = option(METRICS, doc="deformation metrics compared: ncc | ncc+magnitude",
+                                      check=choices(METRICS))
     blends: tuple[str, ...] = option(BLENDS, doc="blends compared: rbf | shepard", check=choices(BLENDS))
-    fit_grid: int = option(13, doc="grid points per kernel width of the leave-one-out search", check=in_range(2, 100))
-    sigma_rho: tuple[float, float] | None = option(None, doc="log-grid range of sigma_rho (default: the scene's [fit])", check=positive)
-    sigma_u: tuple[float, float] | None = option(None, doc="log-grid range of sigma_u (default: the scene's [fit])", check=positive)
+    fit_grid: int = option(13, doc="grid points per kernel width of the leave-one-out search",
+                           check=in_range(2, 100))
+    sigma_rho: tuple[float, float] | None = option(None, doc="log-grid range of sigma_rho (default: the "
+                                                             "scene's [fit])", check=positive)
+    sigma_u: tuple[float, float] | None = option(None, doc="log-grid range of sigma_u (default: the scene's "
+                                                           "[fit])", check=positive)
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
     def _validate(self):
@@ -103,7 +124,8 @@ def _label(metric: str, blend: str) -> str:
 
 
 @EXPERIMENTS.register("sampling_density", SamplingDensityParams,
-                      doc="Fig. 7: leave-one-out RMS error against the number of examples on the pillow, both deformation metrics")
+                      doc="Fig. 7: leave-one-out RMS error against the number of examples on the pillow, "
+                          "both deformation metrics")
 def run(params: SamplingDensityParams, ctx: Context) -> Result:
     """Acquire the grid of contacts, draw the curves, compare the metrics (module docstring)."""
     from threadpoolctl import threadpool_limits
@@ -121,8 +143,8 @@ def run(params: SamplingDensityParams, ctx: Context) -> Result:
     if params.coarse_size is None and params.fine_size > base.mesh.coarse_size:
         raise ConfigError("experiment.fine_size", f"expected fine_size <= the scene's coarse_size "
                                                   f"({base.mesh.coarse_size}), got {params.fine_size}")
-    ctx.log(f"sampling_density: {len(xy)} contact points ({params.grid[0]} x {params.grid[1]} jittered grid) x "
-            f"{len(params.depths)} depths on {params.scene}; fine {params.fine_size:g} P{params.degree}, "
+    ctx.log(f"sampling_density: {len(xy)} contact points ({params.grid[0]} x {params.grid[1]} jittered grid) "
+            f"x {len(params.depths)} depths on {params.scene}; fine {params.fine_size:g} P{params.degree}, "
             f"coarse {params.coarse_size or base.mesh.coarse_size:g} (load {os.getloadavg()[0]:.2f})")
     acq = acquire_points(base, ctx.out_dir, on_top_face(base, xy), [press(params.depths)], changes=changes,
                          log=ctx.log, progress=ctx.verbose, where="experiment",
@@ -231,37 +253,43 @@ def _result(params, ctx, acq, curves, subsets, by_depth, ref, fit_seconds) -> Re
     cols += [f"sigma_u {_label(*v)} (median)" for v in variants]
     tables = {
         "curve": Table(cols, rows, caption=(
-            f"Leave-one-out RMS stamp error [{unit}] at the LOO-optimal widths, mean and standard deviation over "
-            f"random subsets of N examples ({params.subsets}; the same subsets for every column), and the median "
-            f"chosen sigma_u. Predicting no detail gives {scale * ref:.4g} {unit} (the examples' RMS detail).")),
+            f"Leave-one-out RMS stamp error [{unit}] at the LOO-optimal widths, mean and standard deviation "
+            f"over random subsets of N examples ({params.subsets}; the same subsets for every column), and "
+            f"the median chosen sigma_u. Predicting no detail gives {scale * ref:.4g} {unit} (the examples' "
+            "RMS detail).")),
     }
     depth_values = sorted({d for v in by_depth for d in by_depth[v]["depth"]})
     tables["by_depth"] = Table(
-        ["metric / blend", "sigma_rho", "sigma_u", "at grid edge"] + [f"depth {d:g} [{unit}]" for d in depth_values]
+        ["metric / blend", "sigma_rho", "sigma_u", "at grid edge"]
+        + [f"depth {d:g} [{unit}]" for d in depth_values]
         + [f"all [{unit}]"],
         [[_label(*v), by_depth[v]["sigma_rho"], by_depth[v]["sigma_u"], by_depth[v]["edge"]]
-         + [scale * by_depth[v]["depth"].get(d, float("nan")) for d in depth_values] + [scale * by_depth[v]["loo"]]
+         + [scale * by_depth[v]["depth"].get(d, float("nan")) for d in depth_values]
+         + [scale * by_depth[v]["loo"]]
          for v in by_depth],
         caption=f"All {n} examples: leave-one-out RMS error by press depth at the LOO-optimal widths.")
     if wins:
         tables["metrics_compared"] = Table(
             ["N"] + [f"ncc+magnitude / ncc ({b})" for b in wins],
             [[N] + [float(wins[b]["ratio"][i]) for b in wins] for i, N in enumerate(sizes)],
-            caption="Ratio of the mean LOO errors, amplitude-aware over amplitude-blind (< 1: the amplitude-aware "
-                    "metric predicts held-out examples better). Share of the paired draws it wins: "
-                    + ", ".join(f"{b} {wins[b]['share']:.0%}" for b in wins if wins[b]["share"] is not None) + ".")
+            caption="Ratio of the mean LOO errors, amplitude-aware over amplitude-blind (< 1: the "
+                    "amplitude-aware metric predicts held-out examples better). Share of the paired draws it "
+                    "wins: "
+                    + ", ".join(f"{b} {wins[b]['share']:.0%}" for b in wins if wins[b]["share"] is not None)
+            + ".")
     snap = np.linalg.norm(acq.snapped - acq.points, axis=1)
     tables["contacts"] = Table(
         ["point", "requested x", "requested y", "snapped to (x, y, z)", "snap distance", "examples"],
         [[i, float(acq.points[i, 0]), float(acq.points[i, 1]),
           ", ".join(f"{v:.4g}" for v in acq.snapped[i]), float(snap[i]), int((acq.sites == i).sum())]
          for i in range(len(acq.points))],
-        caption=f"Contact points (jittered {params.grid[0]} x {params.grid[1]} grid, jitter {params.jitter:g}, seed "
-                f"{params.seed}), snapped to the nearest coarse surface vertex by the pipeline. Frame rules: "
+        caption=f"Contact points (jittered {params.grid[0]} x {params.grid[1]} grid, jitter "
+                f"{params.jitter:g}, seed {params.seed}), snapped to the nearest coarse surface vertex by "
+                "the pipeline. Frame rules: "
                 + ", ".join(f"{k} {v}" for k, v in sorted(acq.frame_rules.items())) + ".")
     metrics["warnings"] = ", ".join(f"{k} x{v}" for k, v in acq.warnings.items()) or "none"
-    figures = {"loo_vs_examples": _figure(ctx.path("loo_vs_examples.png"), params, acq, curves, sizes, means, wins,
-                                          by_depth, ref, scale, unit)}
+    figures = {"loo_vs_examples": _figure(ctx.path("loo_vs_examples.png"), params, acq, curves, sizes, means,
+                                          wins, by_depth, ref, scale, unit)}
     return Result(metrics=metrics, tables=tables, figures=figures,
                   summary=_summary(params, acq, metrics, wins, sizes, means, ref, scale, unit))
 
@@ -286,13 +314,15 @@ def _figure(path, params, acq, curves, sizes, means, wins, by_depth, ref, scale,
     ax1.axhline(scale * ref, color="k", ls=":", lw=0.8, label="no detail (RMS of the stamps)")
     ax1.set_xlabel(f"number of examples N ({params.subsets})")
     ax1.set_ylabel(f"leave-one-out RMS error [{unit}]")
-    ax1.set_title("Fig. 7: LOO error at the LOO-optimal widths\n(mean; band: min-max over draws; square: elbow)",
+    ax1.set_title("Fig. 7: LOO error at the LOO-optimal widths\n(mean; band: min-max over draws; square: "
+                  "elbow)",
                   fontsize=9)
     ax1.set_ylim(0, None)
     ax1.grid(alpha=0.3)
     ax1.legend(fontsize=7)
     for b, w in wins.items():
-        ax2.plot(x, w["ratio"], _STYLES.get(b, ":"), color="k", marker="o", ms=3, label=f"{b} (wins {w['share']:.0%} of draws)")
+        ax2.plot(x, w["ratio"], _STYLES.get(b, ":"), color="k", marker="o", ms=3,
+                 label=f"{b} (wins {w['share']:.0%} of draws)")
     ax2.axhline(1.0, color="gray", lw=0.8)
     ax2.set_xlabel("number of examples N")
     ax2.set_ylabel("mean LOO error: ncc+magnitude / ncc")
@@ -312,8 +342,8 @@ def _figure(path, params, acq, curves, sizes, means, wins, by_depth, ref, scale,
     ax3.set_title(f"all {acq.examples.n} examples: LOO error by depth", fontsize=9)
     ax3.legend(fontsize=7)
     ax3.grid(alpha=0.3, axis="y")
-    fig.suptitle(f"Sampling density on the pillow: {len(acq.points)} contact points x {len(params.depths)} press depths "
-                 f"(fine {params.fine_size:g} P{params.degree})", fontsize=10)
+    fig.suptitle(f"Sampling density on the pillow: {len(acq.points)} contact points x {len(params.depths)} "
+                 f"press depths (fine {params.fine_size:g} P{params.degree})", fontsize=10)
     return save(fig, path)
 
 
@@ -321,14 +351,16 @@ def _summary(params, acq, metrics, wins, sizes, means, ref, scale, unit) -> str:
     n = acq.examples.n
     parts = [f"{n} examples at {metrics['contact_points']} contact points (a jittered {params.grid[0]} x "
              f"{params.grid[1]} grid on the top face) x {len(params.depths)} press depths "
-             f"({', '.join(f'{d:g}' for d in params.depths)} {acq.cfg.scene.units}), acquired by the pipeline "
-             f"(fine {params.fine_size:g} P{params.degree}, coarse {acq.cfg.mesh.coarse_size:g}; fine solves "
-             f"{acq.solve_seconds:.0f} s in total). RMS detail of the stamps: {scale * ref:.3g} {unit}."]
+             f"({', '.join(f'{d:g}' for d in params.depths)} {acq.cfg.scene.units}), acquired by the "
+             f"pipeline (fine {params.fine_size:g} P{params.degree}, coarse {acq.cfg.mesh.coarse_size:g}; "
+             f"fine solves {acq.solve_seconds:.0f} s in total). RMS detail of the stamps: {scale * ref:.3g} "
+             f"{unit}."]
     for v in means:
         key = f"{v[0]}_{v[1]}"
         e = metrics[f"elbow_{key}"]
         parts.append(f"**{_label(*v)}**: LOO RMS {scale * means[v][0]:.3g} {unit} at N = {sizes[0]}, "
-                     f"{scale * means[v][-1]:.3g} {unit} with all {n} ({means[v][-1] / ref:.0%} of the detail); "
+                     f"{scale * means[v][-1]:.3g} {unit} with all {n} ({means[v][-1] / ref:.0%} of the "
+                     "detail); "
                      + (f"elbow at N = {e}." if e is not None else "no elbow (the curve does not decrease)."))
     for b, w in wins.items():
         parts.append(f"ncc+magnitude / ncc ({b}): {w['ratio'][-1]:.2f} with all examples, median over N "

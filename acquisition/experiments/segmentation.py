@@ -53,9 +53,8 @@ from ddenrich.descriptors import DescriptorWarning
 
 from .._schema import in_range, non_empty, option, positive
 from ..config import load_scene
-from ..segmentation_output import _face_labels
+from ..segmentation_output import _face_labels, plot_segmentation, write_segmentation_vtu
 from ..sites import _elbow_scores, choose_k, segment_sites
-from ..segmentation_output import plot_segmentation, write_segmentation_vtu
 from ._figures import figure, save, shrink_png
 from ._geometry import cube_classes, purity, vertical_thickness
 from ._runner import EXPERIMENTS, Context, Result, Table
@@ -69,10 +68,17 @@ CUBE_CLASSES = ("face", "edge", "corner")
 
 @dataclass(frozen=True, kw_only=True)
 class SceneEntry:
-    config: str = option(doc="scene config (TOML): relative to the working directory if it exists there, else to this file")
-    role: Literal["cube", "pillow", "meniscus", "other"] = option(doc="which geometric check scores the regions: cube (corner/edge/face purity), pillow (flat interior), meniscus (thin inner rim), other (none)")
+    config: str = option(doc="scene config (TOML): relative to the working directory if it exists there, "
+                             "else to this file")
+    role: Literal["cube", "pillow", "meniscus", "other"] = option(doc="which geometric check scores the "
+                                                                      "regions: cube (corner/edge/face "
+                                                                      "purity), pillow (flat interior), "
+                                                                      "meniscus (thin inner rim), other "
+                                                                      "(none)")
     label: str | None = option(None, doc="name in tables and figures (default: the scene's name)")
-    regions: int | Literal["auto"] | None = option(None, doc="override sites.regions (k, or 'auto')", check=lambda v: None if v == "auto" or v >= 1 else "an integer >= 1 or 'auto'")
+    regions: int | Literal["auto"] | None = option(None, doc="override sites.regions (k, or 'auto')",
+                                                   check=lambda v: None if v == "auto" or v >= 1
+                                                   else "an integer >= 1 or 'auto'")
     window: float | None = option(None, doc="override descriptors.window (h)", unit="length", check=positive)
     coarse_size: float | None = option(None, doc="override mesh.coarse_size", unit="length", check=positive)
     site_order: int | None = option(None, doc="override descriptors.site_order (N_rho)", check=in_range(0, 6))
@@ -87,11 +93,16 @@ _DEFAULT_SCENES = (
 
 @dataclass(frozen=True, kw_only=True)
 class SegmentationParams:
-    scenes: tuple[SceneEntry, ...] = option(_DEFAULT_SCENES, doc="the objects to segment ([[experiment.scenes]] tables)", check=non_empty)
+    scenes: tuple[SceneEntry, ...] = option(_DEFAULT_SCENES, doc="the objects to segment "
+                                                                 "([[experiment.scenes]] "
+                                                                 "tables)", check=non_empty)
     max_regions: int = option(10, doc="largest k of the silhouette / elbow sweep", check=in_range(2, 50))
-    class_radius: float = option(1.0, doc="cube: corner/edge vertices lie within class_radius * h of a corner/edge", check=positive)
-    flat_margin: float = option(3.0, doc="pillow: flat vertices lie at least flat_margin * h inside the bounding box in x and y", check=positive)
-    rim_thickness: float = option(1.0, doc="meniscus: rim vertices have a local (vertical) thickness below rim_thickness * h", check=positive)
+    class_radius: float = option(1.0, doc="cube: corner/edge vertices lie within class_radius * h of a "
+                                          "corner/edge", check=positive)
+    flat_margin: float = option(3.0, doc="pillow: flat vertices lie at least flat_margin * h inside the "
+                                         "bounding box in x and y", check=positive)
+    rim_thickness: float = option(1.0, doc="meniscus: rim vertices have a local (vertical) thickness below "
+                                           "rim_thickness * h", check=positive)
     paraview: bool = option(True, doc="write a VTU of each object's regions into the run folder")
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
@@ -115,7 +126,8 @@ def _majority_regions(labels, truth):
 
 
 @EXPERIMENTS.register("segmentation", SegmentationParams,
-                      doc="k-means regions of the cube, pillow and meniscus (Fig. 6), scored against geometric classes")
+                      doc="k-means regions of the cube, pillow and meniscus (Fig. 6), scored against "
+                          "geometric classes")
 def run(params: SegmentationParams, ctx: Context) -> Result:
     """Segment every scene, score the regions, draw the figures (module docstring).
 
@@ -123,7 +135,8 @@ def run(params: SegmentationParams, ctx: Context) -> Result:
     ~70x slower on a machine whose cores are busy with other work, and single-threaded
     k-means of a few thousand descriptors takes well under a second.
     """
-    import sklearn.cluster  # noqa: F401  (load its OpenMP runtime first: threadpoolctl limits loaded libraries)
+    # load its OpenMP runtime first: threadpoolctl limits loaded libraries
+    import sklearn.cluster  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1):
@@ -143,16 +156,16 @@ def _run(params: SegmentationParams, ctx: Context) -> Result:
         cfg = override_scene(base, regions=entry.regions, window=entry.window, coarse_size=entry.coarse_size,
                              site_order=entry.site_order, where=where)
         label = entry.label or cfg.scene.name
-        ctx.log(f"[{label}] {entry.config}: h = {cfg.descriptors.window:g}, coarse_size = {cfg.mesh.coarse_size:g}, "
-                f"k = {cfg.sites.regions}")
+        ctx.log(f"[{label}] {entry.config}: h = {cfg.descriptors.window:g}, coarse_size = "
+                f"{cfg.mesh.coarse_size:g}, k = {cfg.sites.regions}")
         scene = coarse_scene(cfg, ctx.out_dir / "meshes" / label, log=ctx.log)
         surf = scene.surface
         h = cfg.descriptors.window
         t0 = time.perf_counter()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", DescriptorWarning)
-            seg = segment_sites(scene.points, scene.volumes, surf.points, surf.normals, cfg.descriptors, cfg.sites,
-                                scene.density)
+            seg = segment_sites(scene.points, scene.volumes, surf.points, surf.normals, cfg.descriptors,
+                                cfg.sites, scene.density)
         seg_seconds = time.perf_counter() - t0
         first: dict = {}
         for w in caught:
@@ -201,10 +214,11 @@ def _run(params: SegmentationParams, ctx: Context) -> Result:
                 flat_recall=float(counts[fr] / max(flat.sum(), 1)),
                 flat_is_largest=bool(fr == big),
                 flat_vertices=int(flat.sum()),
-                regions=[f"flat interior {flat[seg.labels == r].mean():.0%} of the region" for r in range(seg.k)],
+                regions=[f"flat interior {flat[seg.labels == r].mean():.0%} of the region"
+                         for r in range(seg.k)],
             )
-            for key in ("largest_share", "largest_rho0", "flat_region_share", "flat_region_rho0", "flat_recall",
-                        "flat_is_largest"):
+            for key in ("largest_share", "largest_rho0", "flat_region_share", "flat_region_rho0",
+                        "flat_recall", "flat_is_largest"):
                 metrics[f"{label}_{key}"] = row_metrics[key]
         elif entry.role == "meniscus":
             thick = vertical_thickness(P, surf.normals, surf.triangles)
@@ -236,15 +250,18 @@ def _run(params: SegmentationParams, ctx: Context) -> Result:
 
         score = {"cube": lambda m: f"purity {m['purity']:.3f}, NMI {m['nmi']:.3f}",
                  "pillow": lambda m: (f"flat-interior region {m['flat_region']}: {m['flat_recall']:.1%} of "
-                                      f"{m['flat_vertices']} flat vertices, {m['flat_region_share']:.1%} of the surface "
-                                      f"(rho_0 {m['flat_region_rho0']:.3f}), "
+                                      f"{m['flat_vertices']} flat vertices, {m['flat_region_share']:.1%} of "
+                                      f"the surface (rho_0 {m['flat_region_rho0']:.3f}), "
                                       + ("the largest region" if m["flat_is_largest"] else
-                                         f"not the largest ({m['largest_share']:.1%}, rho_0 {m['largest_rho0']:.3f})")),
-                 "meniscus": lambda m: (f"rim recall {m['rim_recall']:.1%}, precision {m['rim_precision']:.1%} "
-                                        f"({m['rim_vertices']} rim vertices, rim regions {m['rim_regions']})"),
+                                         f"not the largest ({m['largest_share']:.1%}, rho_0 "
+                                         f"{m['largest_rho0']:.3f})")),
+                 "meniscus": lambda m: (f"rim recall {m['rim_recall']:.1%}, precision "
+                                        f"{m['rim_precision']:.1%} ({m['rim_vertices']} rim vertices, rim "
+                                        f"regions {m['rim_regions']})"),
                  "other": lambda m: ""}[entry.role](row_metrics)
         rows.append([label, len(scene.nodes), len(P), f"{h:g}", f"{cfg.mesh.coarse_size:g}", int(seg.k),
-                     metrics[f"{label}_silhouette"], score, "; ".join(f"{r}: {int(s)}" for r, s in enumerate(seg.sizes)),
+                     metrics[f"{label}_silhouette"], score, "; ".join(f"{r}: {int(s)}" for r,
+                                                                      s in enumerate(seg.sizes)),
                      ", ".join(sorted({n.split(':')[0] for n in notes})) or "none"])
         ctx.log(f"  k = {seg.k}: {score}")
 
@@ -260,9 +277,10 @@ def _run(params: SegmentationParams, ctx: Context) -> Result:
         [[o["label"], r, int(o["seg"].sizes[r]), float(o["seg"].vectors[o["seg"].labels == r, 0].mean()),
           o["metrics"]["regions"][r] if "regions" in o["metrics"] else ""]
          for o in objects for r in range(o["seg"].k)],
-        caption=(f"Every region: size, mean rho_0 (1/2 flat, 1/4 straight 90 degree edge, 1/8 cube corner) and the "
-                 f"geometric classes it holds (cube: corner/edge within {params.class_radius:g} h; pillow: flat "
-                 f"interior; meniscus: thin rim, thickness < {params.rim_thickness:g} h, and the mean thickness)."))
+        caption=("Every region: size, mean rho_0 (1/2 flat, 1/4 straight 90 degree edge, 1/8 cube corner) "
+                 f"and the geometric classes it holds (cube: corner/edge within {params.class_radius:g} h; "
+                 f"pillow: flat interior; meniscus: thin rim, thickness < {params.rim_thickness:g} h, and "
+                 "the mean thickness)."))
     figures = {o["label"]: o["figure"] for o in objects}
     figures["overview"] = _overview_figure(ctx.path("overview.png"), objects, params.dpi)
     figures["k_scores"] = _scores_figure(ctx.path("k_scores.png"), score_rows, params.dpi)
@@ -307,8 +325,9 @@ def _score_table(score_rows: dict, max_regions: int) -> Table:
             row += [float(sil[k]) if k in sil else "", float(elb[k]) if k in elb else "",
                     float(inertias[k]) if k in inertias else ""]
         rows.append(row)
-    return Table(cols, rows, caption="Per k: mean silhouette (higher is better), elbow score (normalised distance "
-                                     "below the inertia chord; the largest marks the elbow) and k-means inertia.")
+    return Table(cols, rows,
+                 caption="Per k: mean silhouette (higher is better), elbow score (normalised distance below "
+                         "the inertia chord; the largest marks the elbow) and k-means inertia.")
 
 
 # -- figures ----------------------------------------------------------------------------
@@ -362,7 +381,8 @@ def _overview_figure(path, objects, dpi):
         ax2 = fig.add_subplot(2, n, n + j + 1, projection="3d")
         if o["truth"] is not None:
             _draw_surface(ax2, P, tri, _face_values(tri, o["truth"]), truth_colors, elev=elev)
-            ax2.legend(handles=[Patch(color=truth_colors[c], label=name) for c, name in enumerate(o["truth_names"])],
+            ax2.legend(handles=[Patch(color=truth_colors[c], label=name) for c,
+                                name in enumerate(o["truth_names"])],
                        loc="lower left", fontsize=7, frameon=False)
             ax2.set_title(f"{o['label']}: geometric classes", fontsize=10)
         else:
@@ -398,19 +418,22 @@ def _summary(objects, params) -> str:
     for o in objects:
         m = o["metrics"]
         if o["role"] == "cube":
-            parts.append(f"on the **{o['label']}** the {o['seg'].k} regions have purity {m['purity']:.2f} against "
-                         f"the corner/edge/face classes (NMI {m['nmi']:.2f})")
+            parts.append(f"on the **{o['label']}** the {o['seg'].k} regions have purity {m['purity']:.2f} "
+                         f"against the corner/edge/face classes (NMI {m['nmi']:.2f})")
         elif o["role"] == "pillow":
-            parts.append(f"on the **{o['label']}** one region holds {m['flat_recall']:.0%} of the flat-interior "
-                         f"vertices; it covers {m['flat_region_share']:.0%} of the surface with mean rho_0 "
-                         f"{m['flat_region_rho0']:.3f} and is " + ("the largest region" if m["flat_is_largest"] else
-                                                                   f"not the largest ({m['largest_share']:.0%})"))
+            parts.append(f"on the **{o['label']}** one region holds {m['flat_recall']:.0%} of the "
+                         f"flat-interior vertices; it covers {m['flat_region_share']:.0%} of the surface "
+                         f"with mean rho_0 {m['flat_region_rho0']:.3f} and "
+                         "is " + ("the largest region" if m["flat_is_largest"] else
+                                                                   "not the largest "
+                                                                   f"({m['largest_share']:.0%})"))
         elif o["role"] == "meniscus":
-            parts.append(f"on the **{o['label']}** {m['rim_recall']:.0%} of the thin-rim vertices lie in regions "
-                         f"of their own (precision {m['rim_precision']:.0%})")
+            parts.append(f"on the **{o['label']}** {m['rim_recall']:.0%} of the thin-rim vertices lie in "
+                         f"regions of their own (precision {m['rim_precision']:.0%})")
     text = ("Site descriptors (order N_rho, each in its vertex's stamping frame) clustered with k-means. "
             + "; ".join(parts) + ". ")
-    notes = [f"{o['label']}: {', '.join(sorted({n.split(':')[0] for n in o['notes']}))}" for o in objects if o["notes"]]
+    notes = [f"{o['label']}: {', '.join(sorted({n.split(':')[0] for n in o['notes']}))}" for o in objects
+             if o["notes"]]
     if notes:
         text += ("Descriptor warnings (the window is at or below the coarse point spacing somewhere): "
                  + "; ".join(notes) + ". ")

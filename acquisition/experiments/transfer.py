@@ -65,21 +65,44 @@ __all__ = ["TransferCase", "TransferParams", "case_metrics", "case_rows", "run"]
 class TransferCase:
     name: str = option(doc="identifier of the case (metric prefix, figure name)", check=identifier)
     label: str | None = option(None, doc="name in tables and figures (default: 'source -> target')")
-    source: str = option(doc="scene config whose examples are acquired and fitted (relative to the working directory if it exists there, else to this file)")
+    source: str = option(doc="scene config whose examples are acquired and fitted (relative to the working "
+                             "directory if it exists there, else to this file)")
     target: str = option(doc="scene config of the object the examples are used on")
-    share: tuple[str, ...] = option(("descriptors", "tool", "stamp", "patterns"), doc="sections or dotted keys (e.g. 'object.material') copied from the source scene into the target before the overrides")
-    overrides: tuple[str, ...] = option((), doc="'section.key=value' overrides (TOML values) applied to both scenes, e.g. coarsened mesh settings", check=scene_overrides)
-    source_overrides: tuple[str, ...] = option((), doc="overrides of the source scene only (after overrides)", check=scene_overrides)
-    target_overrides: tuple[str, ...] = option((), doc="overrides of the target scene only (after overrides), e.g. 'sites.regions=3' or 'sites.points=[[x, y, z], ...]' for the contact points", check=scene_overrides)
+    share: tuple[str, ...] = option(("descriptors", "tool", "stamp", "patterns"),
+                                    doc="sections or dotted keys (e.g. 'object.material') copied from the "
+                                        "source scene into the target before the overrides")
+    overrides: tuple[str, ...] = option((), doc="'section.key=value' overrides (TOML values) applied to both "
+                                                "scenes, e.g. coarsened mesh settings", check=scene_overrides)
+    source_overrides: tuple[str, ...] = option((), doc="overrides of the source scene only (after overrides)",
+                                               check=scene_overrides)
+    target_overrides: tuple[str, ...] = option((), doc="overrides of the target scene only (after "
+                                                       "overrides), e.g. 'sites.regions=3' or "
+                                                       "'sites.points=[[x, y, z], ...]' for the contact "
+                                                       "points", check=scene_overrides)
 
 
 @dataclass(frozen=True, kw_only=True)
 class TransferParams:
-    cases: tuple[TransferCase, ...] = option(doc="the source -> target pairs ([[experiment.cases]] tables)", check=non_empty)
-    models: tuple[str, ...] = option(("rbf", "shepard", "shepard/ncc+magnitude"), doc="blending models compared, 'blend' or 'blend/metric' (blend rbf | shepard, metric ncc | ncc+magnitude; default metric: the scene's fit.metric), each fitted by leave-one-out on the source examples with the scene's other [fit] settings; the first drives the runtime path, the width scan and the figures", check=lambda v: non_empty(v) or model_specs(v))
-    width_factors: tuple[float, ...] = option((1.0, 2.0, 4.0, 8.0, 16.0, 64.0), doc="site-width scan: sigma_rho multiplied by these factors (sigma_u, lambda request and top_k as fitted; first blend): the transferred error and the source's leave-one-out error at each", check=lambda v: non_empty(v) or positive(v))
-    runtime_path: bool = option(True, doc="also bind the source model to the target's coarse mesh and enrich the press contacts with the stand-in simulator's coarse state (world-space error)")
-    runtime_model: str | None = option(None, doc="the model (one of models) the runtime path binds (default: the first)", check=lambda v: model_specs([v]))
+    cases: tuple[TransferCase, ...] = option(doc="the source -> target pairs ([[experiment.cases]] tables)",
+                                             check=non_empty)
+    models: tuple[str, ...] = option(("rbf", "shepard", "shepard/ncc+magnitude"),
+                                     doc="blending models compared, 'blend' or 'blend/metric' (blend rbf | "
+                                         "shepard, metric ncc | ncc+magnitude; default metric: the scene's "
+                                         "fit.metric), each fitted by leave-one-out on the source examples "
+                                         "with the scene's other [fit] settings; the first drives the "
+                                         "runtime path, the width scan and the "
+                                         "figures", check=lambda v: non_empty(v) or model_specs(v))
+    width_factors: tuple[float, ...] = option((1.0, 2.0, 4.0, 8.0, 16.0, 64.0),
+                                              doc="site-width scan: sigma_rho multiplied by these factors "
+                                                  "(sigma_u, lambda request and top_k as fitted; first "
+                                                  "blend): the transferred error and the source's "
+                                                  "leave-one-out error at "
+                                                  "each", check=lambda v: non_empty(v) or positive(v))
+    runtime_path: bool = option(True, doc="also bind the source model to the target's coarse mesh and enrich "
+                                          "the press contacts with the stand-in simulator's coarse state "
+                                          "(world-space error)")
+    runtime_model: str | None = option(None, doc="the model (one of models) the runtime path binds (default: "
+                                                 "the first)", check=lambda v: model_specs([v]))
     figure_examples: int = option(4, doc="true vs transferred stamps shown per case", check=in_range(1, 12))
     dpi: int = option(100, doc="resolution of the figures", check=in_range(30, 300))
 
@@ -102,19 +125,22 @@ def run(params: TransferParams, ctx: Context) -> Result:
         where = f"experiment.cases[{i}]"
         label = case.label or f"{Path(case.source).stem} -> {Path(case.target).stem}"
         ctx.log(f"case {case.name}: {label}")
-        src_cfg = scene_variant(load_scene(ctx.resolve(case.source)), overrides=case.overrides + case.source_overrides,
-                                where=f"{where}.source_overrides")
-        tgt_cfg = scene_variant(load_scene(ctx.resolve(case.target)), overrides=case.overrides + case.target_overrides,
-                                share_from=src_cfg, share=case.share, where=f"{where}.target_overrides")
+        src_cfg = scene_variant(load_scene(ctx.resolve(case.source)), overrides=case.overrides
+                                + case.source_overrides, where=f"{where}.source_overrides")
+        tgt_cfg = scene_variant(load_scene(ctx.resolve(case.target)), overrides=case.overrides
+                                + case.target_overrides, share_from=src_cfg, share=case.share,
+                                where=f"{where}.target_overrides")
         try:
             source = source_model(src_cfg, root, blends=blends, log=ctx.log)
             tgt_cfg, tgt_db, _ = acquire_scene(tgt_cfg, root, log=ctx.log)
             record, examples = load_examples(tgt_db, tgt_cfg.scene.name)
-            summary = evaluate(source, tgt_cfg, record, examples, blends=blends, runtime_path=params.runtime_path,
-                               width_factors=params.width_factors, runtime_model=params.runtime_model)
+            summary = evaluate(source, tgt_cfg, record, examples, blends=blends,
+                               runtime_path=params.runtime_path, width_factors=params.width_factors,
+                               runtime_model=params.runtime_model)
         except (ConfigError, KeyboardInterrupt):
             raise
-        except Exception as err:  # a case that cannot run (e.g. a mesh gmsh cannot make) is reported, not fatal
+        # a case that cannot run (e.g. a mesh gmsh cannot make) is reported, not fatal
+        except Exception as err:
             ctx.log(f"  case {case.name} FAILED: {type(err).__name__}: {err}")
             errors.append([case.name, label, f"{type(err).__name__}: {err}"])
             metrics[f"{case.name}_error"] = f"{type(err).__name__}: {err}"
@@ -125,8 +151,9 @@ def run(params: TransferParams, ctx: Context) -> Result:
         cases_rows += case_rows(label, summary, blends)
         example_rows += [[case.name, *r] for r in example_table_rows(summary, blends)]
         if summary["rows"]:
-            figures[f"stamps_{case.name}"] = stamp_figure(ctx.path(f"stamps_{case.name}.png"), label, summary["rows"],
-                                                          blends, params.figure_examples, params.dpi)
+            figures[f"stamps_{case.name}"] = stamp_figure(ctx.path(f"stamps_{case.name}.png"), label,
+                                                          summary["rows"], blends, params.figure_examples,
+                                                          params.dpi)
         e = summary["errors"][blends[0]]
         ctx.log(f"  {label}: transferred ({blends[0]}) relative error median "
                 f"{np.median(e) if e.size else float('nan'):.3f} over {e.size} examples (same-object LOO "
@@ -148,7 +175,8 @@ def run(params: TransferParams, ctx: Context) -> Result:
                 metrics[f"{name}_scan_best_loo_median"] = float(np.median(best["loo"]))
     text = summary_text(per_case, blends)
     if errors:
-        tables["failed_cases"] = Table(["case", "label", "error"], errors, caption="Cases that could not run.")
+        tables["failed_cases"] = Table(["case", "label", "error"], errors,
+                                       caption="Cases that could not run.")
         text += "\n" + "\n".join(f"- **{label}**: could not run: {err}" for _, label, err in errors)
     metrics["failed_cases"] = len(errors)
     return Result(metrics=metrics, tables=tables, figures=figures, summary=text)
@@ -178,14 +206,16 @@ def case_rows(label: str, s: dict, blends) -> list:
     for b in blends:
         e = s["errors"][b]
         enr = src.enrichers[b]
-        pat = {k: np.array([c[b]["error"] for ex, c, _ in s["rows"] if (ex.pattern == "press") == (k == "press")])
+        pat = {k: np.array([c[b]["error"] for ex, c, _ in s["rows"]
+                            if (ex.pattern == "press") == (k == "press")])
                for k in ("press", "shear")}
         rows.append([
             label, b, f"{src.examples.n} ({src.failed} failed)", f"{enr.sigma_rho:.3g} / {enr.sigma_u:.3g}",
-            median_or_none(s["loo"][b]), median_or_none(src.site_out[b]) if src.site_out[b].size else "-", s["contacts"],
-            f"{len(s['rows'])} ({len(s['failed'])} failed)",
-            median_or_none(pat["press"]) if pat["press"].size else "-", median_or_none(pat["shear"]) if pat["shear"].size else "-",
-            median_or_none(e) if e.size else "-", f"{float(e.min()):.3g} .. {float(e.max()):.3g}" if e.size else "-",
+            median_or_none(s["loo"][b]), median_or_none(src.site_out[b]) if src.site_out[b].size else "-",
+            s["contacts"], f"{len(s['rows'])} ({len(s['failed'])} failed)",
+            median_or_none(pat["press"]) if pat["press"].size else "-",
+            median_or_none(pat["shear"]) if pat["shear"].size else "-", median_or_none(e) if e.size else "-",
+            f"{float(e.min()):.3g} .. {float(e.max()):.3g}" if e.size else "-",
             f"{int((e < 1).sum())}/{e.size}", median_or_none(s["best"]) if s["best"].size else "-",
             (median_or_none(s["runtime"]) if s["runtime"].size else "-") if b == s["runtime_model"] else "-",
         ])
@@ -196,16 +226,16 @@ def cases_table(rows, blends) -> Table:
     return Table(
         ["case", "model", "source examples", "sigma_rho / sigma_u", "same-object LOO (median)",
          "same-object leave-one-site-out (median)", "target contacts",
-         "target examples", "transferred: press (median)", "transferred: shear (median)", "transferred (median)",
-         "transferred (range)", "below no-enrichment", "best single source example (median)",
-         "runtime path, press (median)"],
+         "target examples", "transferred: press (median)", "transferred: shear (median)",
+         "transferred (median)", "transferred (range)", "below no-enrichment",
+         "best single source example (median)", "runtime path, press (median)"],
         rows,
-        caption=("Relative RMS stamp error over the true stamp's mask (no enrichment = 1). Same-object LOO: each "
-                 "source example predicted from the other source examples (each model at its own LOO-fitted widths); "
-                 "leave-one-site-out: from the examples of the other acquisition points only (a new contact). "
-                 "Best single: the one source stamp closest to the truth. Runtime path: the source model bound to "
-                 "the target's coarse mesh, coarse state from the stand-in simulator, world-space offsets (on the "
-                 "row of the model it binds)."))
+        caption=("Relative RMS stamp error over the true stamp's mask (no enrichment = 1). Same-object LOO: "
+                 "each source example predicted from the other source examples (each model at its own "
+                 "LOO-fitted widths); leave-one-site-out: from the examples of the other acquisition points "
+                 "only (a new contact). Best single: the one source stamp closest to the truth. Runtime "
+                 "path: the source model bound to the target's coarse mesh, coarse state from the stand-in "
+                 "simulator, world-space offsets (on the row of the model it binds)."))
 
 
 def scan_table(per_case: dict, blend: str) -> Table:
@@ -213,12 +243,12 @@ def scan_table(per_case: dict, blend: str) -> Table:
     for s in per_case.values():
         for r in s["scan"]:
             e = r["errors"]
-            rows.append([s["label"], r["factor"], r["sigma_rho"], float(np.median(e)), float(e.min()), float(e.max()),
-                         f"{int((e < 1).sum())}/{e.size}", float(np.median(r["loo"]))])
+            rows.append([s["label"], r["factor"], r["sigma_rho"], float(np.median(e)), float(e.min()),
+                         float(e.max()), f"{int((e < 1).sum())}/{e.size}", float(np.median(r["loo"]))])
     return Table(["case", "sigma_rho factor", "sigma_rho", "transferred (median)", "transferred (min)",
                   "transferred (max)", "below no-enrichment", "same-object LOO (median)"], rows,
-                 caption=(f"The {blend} model refolded with sigma_rho times a factor (sigma_u, lambda request, top_k as "
-                          f"fitted): factor 1 is what leave-one-out on the source chose."))
+                 caption=(f"The {blend} model refolded with sigma_rho times a factor (sigma_u, lambda "
+                          "request, top_k as fitted): factor 1 is what leave-one-out on the source chose."))
 
 
 def scan_figure(path, per_case: dict, blend: str, dpi) -> Path:
@@ -256,11 +286,11 @@ def summary_text(per_case: dict, blends) -> str:
                          f"{median_or_none(s['site_out'][b]) if s['site_out'][b].size else float('nan'):.3f}")
         rt = s["runtime"]
         lines.append(
-            f"- **{s['label']}** ({s['source'].examples.n} source examples, {len(s['rows'])} target examples at "
-            f"{s['contacts']} contacts, {len(s['failed'])} failed): " + "; ".join(parts)
+            f"- **{s['label']}** ({s['source'].examples.n} source examples, {len(s['rows'])} target examples "
+            f"at {s['contacts']} contacts, {len(s['failed'])} failed): " + "; ".join(parts)
             + f"; best single source example median {np.median(s['best']):.3f}"
-            + (f"; runtime path ({s['runtime_model']}, bound to the target, the simulator's coarse state) median "
-               f"{np.median(rt):.3f}" if rt.size else "") + ".")
+            + (f"; runtime path ({s['runtime_model']}, bound to the target, the simulator's coarse state) "
+               f"median {np.median(rt):.3f}" if rt.size else "") + ".")
     return "\n".join(lines)
 
 
@@ -269,7 +299,8 @@ def summary_figure(path, per_case: dict, blends, dpi) -> Path:
     ax = fig.add_subplot(1, 1, 1)
     palette = ("tab:blue", "tab:purple", "tab:red", "tab:cyan")
     colors = {b: palette[i % len(palette)] for i, b in enumerate(blends)}
-    series = [(f"same-object LOO ({b})", ("loo", b), "tab:green" if b == blends[0] else "tab:olive") for b in blends[:2]]
+    series = [(f"same-object LOO ({b})", ("loo", b), "tab:green" if b == blends[0] else "tab:olive")
+              for b in blends[:2]]
     series += [(f"same-object leave-one-site-out ({blends[0]})", ("site_out", blends[0]), "tab:brown")]
     series += [(f"transferred ({b})", ("errors", b), colors.get(b, "tab:blue")) for b in blends]
     series += [("best single source example", ("best", None), "tab:gray"),

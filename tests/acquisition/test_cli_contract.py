@@ -12,6 +12,8 @@ import errno
 import numpy as np
 import pytest
 
+from ddenrich.acquisition import ConfigError
+from ddenrich.acquisition._schema import UsageError
 from ddenrich.acquisition.cli import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -21,9 +23,7 @@ from ddenrich.acquisition.cli import (
     fault_of,
     main,
 )
-from ddenrich.acquisition._schema import UsageError
 from ddenrich.acquisition.config import load_scene
-from ddenrich.acquisition import ConfigError
 from ddenrich.acquisition.mesh_files import MeshError
 from ddenrich.acquisition.pipeline import plan_tasks
 from ddenrich.acquisition.sites import DuplicateSiteWarning, merge_duplicate_points, snap_to_vertices
@@ -80,7 +80,8 @@ def test_distinct_points_merge_silently():
     surface = np.eye(3)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        np.testing.assert_array_equal(merge_duplicate_points(np.array([2, 0, 1]), surface.tolist(), surface), [0, 1, 2])
+        np.testing.assert_array_equal(merge_duplicate_points(np.array([2, 0, 1]), surface.tolist(), surface),
+                                      [0, 1, 2])
 
 
 def test_a_stored_segmentation_with_a_vertex_twice_plans_it_once(tmp_path):
@@ -107,7 +108,8 @@ def test_points_that_snap_to_one_vertex_are_acquired_once(tmp_path, capsys):
     assert "holds 4 examples (4 ok, 0 failed)" in out
     with ExampleDatabase.open(tmp_path / "out" / "tiny.h5") as db:
         assert len(db) == 4
-        assert len(set(db.object("tiny").acquisition_vertices.tolist())) == 2 == len(db.object("tiny").acquisition_vertices)
+        vertices = db.object("tiny").acquisition_vertices
+        assert len(set(vertices.tolist())) == 2 == len(vertices)
     assert main(["acquire", str(scene), "--no-progress"]) == 0  # the rerun: nothing solved, the same count
     out = capsys.readouterr().out
     assert "0 tasks solved" in out and "holds 4 examples (4 ok, 0 failed)" in out
@@ -142,7 +144,8 @@ def test_an_unexpected_exception_is_one_line_naming_its_type(monkeypatch, capsys
 ])
 def test_negative_numbers_are_values_as_users_type_them(command, argv, attr, value):
     """Without '=': argparse alone took -0.11,-0.12,0.12 and -1e-3 for unknown options."""
-    base = {"import-example": ["s.toml", "--deformed", "x.vtu", "--contact", "0,0,1", "--tool-displacement", "0,0,-1"],
+    base = {"import-example": ["s.toml", "--deformed", "x.vtu", "--contact", "0,0,1", "--tool-displacement",
+                               "0,0,-1"],
             "mesh": ["s.toml"], "enrich": ["db.h5"]}[command]
     args = build_parser(command).parse_args([command, *base, *argv])
     assert getattr(args, attr) == value

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from ddenrich.acquisition.config import load_scene, parse_scene
 from ddenrich.acquisition import ConfigError
+from ddenrich.acquisition.config import load_scene, parse_scene
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -136,7 +136,8 @@ def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
 
 def test_a_latin1_file_is_refused_at_the_line_and_column_of_its_byte(tmp_path):
     """The position in the message is the one of the first non-UTF-8 byte, counted here by hand."""
-    text = (CONFIGS / "pillow.toml").read_text().replace('description = "A', 'description = "Un caf\u00e9: a', 1)
+    text = (CONFIGS / "pillow.toml").read_text().replace('description = "A', 'description = "Un caf\u00e9: a',
+                                                         1)
     path = tmp_path / "latin.toml"
     path.write_bytes(text.encode("latin-1"))
     line = next(i for i, t in enumerate(text.splitlines(), start=1) if "\u00e9" in t)
@@ -149,7 +150,8 @@ def test_a_latin1_file_is_refused_at_the_line_and_column_of_its_byte(tmp_path):
 
 def test_a_folder_and_a_database_are_not_scenes(tmp_path):
     (tmp_path / "scene.toml").mkdir()
-    with pytest.raises(IsADirectoryError, match="scene config .*scene.toml.*expected a TOML file, got a folder"):
+    with pytest.raises(IsADirectoryError,
+                       match="scene config .*scene.toml.*expected a TOML file, got a folder"):
         load_scene(tmp_path / "scene.toml")
     db = tmp_path / "db.h5"
     db.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(64))

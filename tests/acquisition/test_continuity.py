@@ -55,11 +55,11 @@ class Object:
 
     def __init__(self, cfg):
         from ddenrich.acquisition._fenics import MPI
-        from ddenrich.acquisition.meshing import build_coarse_mesh
+        from ddenrich.acquisition._rows import index_of_rows
         from ddenrich.acquisition.mesh_views import mesh_arrays
+        from ddenrich.acquisition.meshing import build_coarse_mesh
         from ddenrich.acquisition.simulate import CoarseSimulator
         from ddenrich.acquisition.task import vertex_to_quadrature
-        from ddenrich.acquisition._rows import index_of_rows
         from ddenrich.descriptors import boundary_surface, mesh_quadrature
 
         mesh = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
@@ -116,7 +116,8 @@ def slide(foreign, bound, path, depth, results=None, drag=0.0):
     offsets, rules = [], []
     for k, p in enumerate(path):
         ahead = path[min(k + 1, len(path) - 1)] - path[max(k - 1, 0)]
-        q, _, u_q, u_s, motion = foreign.press(p, depth, drag * ahead / np.linalg.norm(ahead) if drag else None)
+        q, _, u_q, u_s, motion = foreign.press(p, depth, drag * ahead / np.linalg.norm(ahead) if drag
+                                               else None)
         res = bound.enrich(q, u_q, surface_displacement=u_s, motion=motion)
         offsets.append(res.offsets.copy())
         rules.append(res.rule)
@@ -181,8 +182,8 @@ def test_the_switching_frame_rule_flickers_on_the_same_slide(scene):
                            model.sigma_u, model.blend, model.regularization, model.top_k, model.example_keys,
                            model.h, model.site_order, model.deformation_order,
                            {**model.descriptor, "frame_mode": "switch"}, model.info, model.extra)
-    bound = Enricher(switching).bind(foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals,
-                                     foreign.surf.triangles)
+    bound = Enricher(switching).bind(foreign.points, foreign.volumes, foreign.surf.points,
+                                     foreign.surf.normals, foreign.surf.triangles)
     offsets, _ = slide(foreign, bound, path_over_the_fillet(0.01 * R_STAMP)[:200], 0.015)
     largest = np.linalg.norm(offsets, axis=2).max()
     assert np.linalg.norm(np.diff(offsets, axis=0), axis=2).max() / largest > 0.5
@@ -209,9 +210,11 @@ def test_a_press_ramped_from_rest_and_released_starts_and_ends_at_zero(scene, wh
     from ddenrich.runtime import BlendModel, Enricher
 
     model, foreign, ex = scene
-    model = BlendModel.fit(ex, model.sigma_rho, model.sigma_u, blend="shepard", metric="ncc+magnitude", top_k=None)
+    model = BlendModel.fit(ex, model.sigma_rho, model.sigma_u, blend="shepard", metric="ncc+magnitude",
+                           top_k=None)
     scaled = model.with_settings(load_scaling="below")
-    args = (foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals, foreign.surf.triangles)
+    args = (foreign.points, foreign.volumes, foreign.surf.points, foreign.surf.normals,
+            foreign.surf.triangles)
     offsets = ramp(foreign, Enricher(scaled).bind(*args), np.array(where), 0.02)
     size = np.linalg.norm(offsets, axis=2).max(axis=1)
     largest = size.max()

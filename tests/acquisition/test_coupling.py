@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from ddenrich.acquisition.config import parse_scene
-
 from tests.scenes import TINY_CUBE, scene_data
 
 pytestmark = pytest.mark.fenics
@@ -45,7 +44,8 @@ def test_lagrange_solve_with_one_node_rows_is_the_dirichlet_solve(model):
     from ddenrich.runtime import CoarseConstraints, Coupling, tool_motion
 
     cfg, _, cm = model
-    cons = Coupling("tool", tool_radius=0.3).constraints([0.1, 0.05, 2.0], tool_motion([0, 0, 1], 0.2), cm.coarse_surface)
+    cons = Coupling("tool", tool_radius=0.3).constraints([0.1, 0.05, 2.0], tool_motion([0, 0, 1], 0.2),
+                                                         cm.coarse_surface)
     assert cons.is_dirichlet and len(cons.nodes) >= 2
     _, u_lagrange = cm.solve_constraints(cons)
     chosen = np.zeros(len(cm.surface_points), dtype=bool)
@@ -63,7 +63,8 @@ def test_kernel_state_meets_its_constraint_and_is_in_equilibrium_elsewhere(model
     from ddenrich.runtime import Coupling, tool_motion
 
     cfg, _, cm = model
-    cons = Coupling("kernel", width=0.6).constraints([0.13, -0.21, 2.0], tool_motion([0, 0, 1], 0.1, [0.02, 0, 0]),
+    cons = Coupling("kernel", width=0.6).constraints([0.13, -0.21, 2.0], tool_motion([0, 0, 1], 0.1,
+                                                                                     [0.02, 0, 0]),
                                                      cm.coarse_surface)
     assert len(cons.nodes) >= 4
     _, u = cm.solve_constraints(cons)
@@ -93,7 +94,8 @@ def test_kernel_coarse_state_is_continuous_in_the_contact_where_the_tool_rule_ju
     path = [np.array([x, 0.1, 2.0]) for x in np.linspace(-0.3, 0.3, 25)]
     steps = {}
     for coupling in (Coupling("kernel", width=0.6), Coupling("tool", tool_radius=0.3)):
-        states = [cm.vertex_values(cm.solve_constraints(coupling.constraints(p, motion, cm.coarse_surface))[1])
+        states = [cm.vertex_values(cm.solve_constraints(coupling.constraints(p, motion,
+                                                                             cm.coarse_surface))[1])
                   for p in path]
         jumps = [np.abs(a - b).max() for a, b in zip(states[:-1], states[1:])]
         steps[coupling.name] = max(jumps) / 0.15
@@ -106,8 +108,8 @@ def test_acquisition_and_runtime_build_the_same_coarse_state(tmp_path):
     """The contract: the coupling read back from the database drives the stand-in simulator
     to the coarse state the acquisition used, so the descriptors agree to round-off."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.meshing import build_coarse_mesh
     from ddenrich.acquisition.mesh_views import mesh_arrays
+    from ddenrich.acquisition.meshing import build_coarse_mesh
     from ddenrich.acquisition.pipeline import acquire
     from ddenrich.acquisition.simulate import CoarseSimulator
     from ddenrich.acquisition.task import vertex_to_quadrature
@@ -132,10 +134,11 @@ def test_acquisition_and_runtime_build_the_same_coarse_state(tmp_path):
         u_q = vertex_to_quadrature(u, tets, cfg.descriptors.quadrature)
         mu = deformation_descriptor(rec.points, rec.volumes, u_q, e.contact_point, cfg.descriptors.window,
                                     cfg.descriptors.deformation_order, cutoff=cfg.descriptors.cutoff)
-        np.testing.assert_allclose(mu.in_frame(e.frame).vector, e.deformation, atol=1e-10 * np.abs(e.deformation).max())
+        np.testing.assert_allclose(mu.in_frame(e.frame).vector, e.deformation,
+                                   atol=1e-10 * np.abs(e.deformation).max())
         d = cfg.descriptors
-        site = site_descriptor(rec.points, rec.volumes, e.contact_point, d.window, d.site_order, density=rec.density,
-                               normalization=d.normalization, cutoff=d.cutoff)
+        site = site_descriptor(rec.points, rec.volumes, e.contact_point, d.window, d.site_order,
+                               density=rec.density, normalization=d.normalization, cutoff=d.cutoff)
         B = stamping_frame(e.normal, site, mu, threshold=d.frame_threshold, mode=d.frame_mode)
         np.testing.assert_allclose(B, e.frame, atol=1e-9)
     assert tool_motion(examples[0].normal, 0.05) @ examples[0].normal == pytest.approx(-0.05)

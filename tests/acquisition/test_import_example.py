@@ -27,13 +27,14 @@ def scene(tmp_path_factory):
 
 
 def _scan(cfg, contact, delta, path):
-    """The coarse deformed surface of the same tool displacement (the scene's coupling), finely subdivided, with a
+    """The coarse deformed surface of the same tool displacement (the scene's coupling), finely subdivided,
+    with a
     Gaussian bump added along the outward normal: an exactly known detail."""
     import meshio
 
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.meshing import build_coarse_mesh
     from ddenrich.acquisition._rows import index_of_rows
+    from ddenrich.acquisition.meshing import build_coarse_mesh
     from ddenrich.acquisition.render import subdivide_surface
     from ddenrich.acquisition.simulate import CoarseSimulator
 
@@ -75,7 +76,9 @@ def test_imported_stamp_reproduces_the_known_detail(scene, tmp_path):
     X, Y = np.meshgrid(phi, phi, indexing="ij")
     # the frame may be rotated about n, the bump is radially symmetric: compare radially,
     # with the coarse deformed surface's tangential shift of the contact neglected
-    expected = A * np.exp(-(X**2 + Y**2) / (2 * WIDTH**2)) * taper_weights(cfg.stamp.radius, cfg.stamp.resolution, cfg.stamp.taper)
+    expected = A * np.exp(-(X**2 + Y**2) / (2 * WIDTH**2)) * taper_weights(cfg.stamp.radius,
+                                                                           cfg.stamp.resolution,
+                                                                           cfg.stamp.taper)
     assert e.mask[cfg.stamp.resolution // 2, cfg.stamp.resolution // 2]
     # stored as B^T R^T d: the height along the rotated b_z (R ~ I at a centred press)
     local_bz = e.stamp / np.maximum(np.linalg.norm(e.stamp, axis=-1, keepdims=True), 1e-300)
@@ -124,7 +127,8 @@ def test_sphere_constraint_carries_nodes_along_the_press_onto_the_sphere(depth_o
     np.testing.assert_array_equal(chosen, rho < footprint - 1e-12)
     assert chosen.sum() > 1
     np.testing.assert_allclose(values[chosen, :2], 0.0, atol=1e-15)
-    np.testing.assert_allclose(values[chosen, 2], (R - d) - np.sqrt(R**2 - rho[chosen] ** 2), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(values[chosen, 2], (R - d) - np.sqrt(R**2 - rho[chosen] ** 2), rtol=1e-12,
+                               atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(X[chosen] + values[chosen] - c, axis=1), R, rtol=1e-12)
     assert (values[chosen, 2] < 0).all()
     assert values[0 == rho, 2] == pytest.approx(-d)

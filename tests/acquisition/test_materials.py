@@ -14,7 +14,13 @@ import math
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.materials import MATERIALS, MaterialConfig, lame, material_regions, neo_hookean_piola
+from ddenrich.acquisition.materials import (
+    MATERIALS,
+    MaterialConfig,
+    lame,
+    material_regions,
+    neo_hookean_piola,
+)
 
 
 def _psi_neo_hookean(F, E, nu):
@@ -84,7 +90,8 @@ def _patch_reaction(model, lam, E, nu, *, mixed=False, degree=1, n=2, L=0.1):
     from ddenrich.acquisition.materials import MIXED_MATERIALS
 
     fem = dolfinx.fem
-    msh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0, 0, 0], [L, L, L]], [n, n, n], dolfinx.mesh.CellType.tetrahedron)
+    msh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0, 0, 0], [L, L, L]], [n, n, n],
+                                  dolfinx.mesh.CellType.tetrahedron)
     cell = msh.basix_cell()
     Pu = basix.ufl.element("Lagrange", cell, 2 if mixed else degree, shape=(3,))
     if mixed:
@@ -94,7 +101,6 @@ def _patch_reaction(model, lam, E, nu, *, mixed=False, degree=1, n=2, L=0.1):
         u, p = ufl.split(w)
     else:
         W = fem.functionspace(msh, Pu)
-        Vu = W
         w = fem.Function(W)
         u, p = w, None
     F = ufl.Identity(3) + ufl.grad(u)
@@ -107,7 +113,8 @@ def _patch_reaction(model, lam, E, nu, *, mixed=False, degree=1, n=2, L=0.1):
     fdim = 2
     bcs = []
     for axis, where, value in ((0, 0.0, 0.0), (1, 0.0, 0.0), (2, 0.0, 0.0), (0, L, (lam - 1) * L)):
-        facets = dolfinx.mesh.locate_entities_boundary(msh, fdim, lambda x, a=axis, c=where: np.isclose(x[a], c))
+        facets = dolfinx.mesh.locate_entities_boundary(msh, fdim, lambda x, a=axis, c=where: np.isclose(x[a],
+                                                                                                        c))
         sub = W.sub(0).sub(axis) if mixed else W.sub(axis)
         Vs, _ = sub.collapse()
         dofs = fem.locate_dofs_topological((sub, Vs), fdim, facets)
@@ -171,8 +178,9 @@ def test_patch_test_reaction_force_matches_closed_form(model, lam, nu, mixed):
 
 
 def test_material_regions_of_a_layered_object():
-    from ddenrich.acquisition.config import load_scene
     from pathlib import Path
+
+    from ddenrich.acquisition.config import load_scene
 
     cfg = load_scene(Path(__file__).resolve().parents[2] / "configs" / "pillow.toml")
     groups = {"free": (2, 1), "support": (2, 2), "skin": (3, 1), "core": (3, 2)}

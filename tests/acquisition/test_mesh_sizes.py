@@ -29,7 +29,7 @@ def test_the_graded_zone_counts_between_its_ends():
     """A large object: the count lies between the object at the far size plus the fine half
     ball at the fine size (the zone's cells counted at far), and the zone counted at fine."""
     V, fine, R, g, far = 1.0e3, 0.01, 0.1, 0.2, 0.5
-    ball = lambda r: 2.0 / 3.0 * math.pi * r**3  # noqa: E731
+    ball = lambda r: 2.0 / 3.0 * math.pi * r**3
     low = CELLS_PER_CUBE * (ball(R) / fine**3 + (V - ball(R)) / far**3)
     high = CELLS_PER_CUBE * (ball(R + g) / fine**3 + (V - ball(R + g)) / far**3)
     n = graded_cells(V, fine, R, g, far)

@@ -80,7 +80,8 @@ def _facet_area(sm, name) -> float:
 def steiner_rounded_box(a, b, c, r):
     """Volume and area of a box with every edge rounded by r (Minkowski sum with a ball)."""
     a, b, c = a - 2 * r, b - 2 * r, c - 2 * r
-    volume = a * b * c + 2 * r * (a * b + b * c + c * a) + math.pi * r**2 * (a + b + c) + 4 / 3 * math.pi * r**3
+    volume = a * b * c + 2 * r * (a * b + b * c + c * a) + math.pi * r**2 * (a + b
+                                                                             + c) + 4 / 3 * math.pi * r**3
     area = 2 * (a * b + b * c + c * a) + 2 * math.pi * r * (a + b + c) + 4 * math.pi * r**2
     return volume, area
 
@@ -169,12 +170,15 @@ def test_pillow_with_a_slot_cut_through_its_skin(tmp_path):
     # the slot lies in the flat part of the top: it removes L w t of skin and L w (d - t) of core,
     # exactly (plane faces); the rest is the faceting of the rounded edges
     assert 0 < (exact - core - L * w * t) - vols["skin"] < faceting_bound(a, b, c, r, h)
-    assert 0 < (core - L * w * (d - t)) - vols["core"] < faceting_bound(a - 2 * t, b - 2 * t, c - 2 * t, r - t, h)
+    assert 0 < (core - L * w * (d - t)) - vols["core"] < faceting_bound(a - 2 * t, b - 2 * t, c - 2 * t,
+                                                                        r - t, h)
     # the free surface gained the slot's walls (its floor replaces the removed top); no
     # internal faces (a non-conforming skin/core interface would add about the core's area)
-    assert _facet_area(sm, "support") + _facet_area(sm, "free") == pytest.approx(area + 2 * (L + w) * d, rel=0.02)
+    assert _facet_area(sm, "support") + _facet_area(sm, "free") == pytest.approx(area + 2 * (L + w) * d,
+                                                                                 rel=0.02)
     x = sm.mesh.geometry.x
-    inside = (np.abs(x[:, 0] - cx) < L / 2 - 1e-9) & (np.abs(x[:, 1]) < w / 2 - 1e-9) & (x[:, 2] > c - d + 1e-9)
+    inside = (np.abs(x[:, 0] - cx) < L / 2 - 1e-9) & (np.abs(x[:, 1]) < w / 2 - 1e-9) & (x[:, 2] > c - d
+                                                                                         + 1e-9)
     assert not inside.any()
     meta = json.loads(sm.path.with_name(sm.path.name + ".json").read_text())
     assert meta["exact_volume"] == pytest.approx(exact - L * w * d, rel=1e-12)
@@ -184,9 +188,12 @@ def test_pillow_cut_is_validated(tmp_path):
     from ddenrich.acquisition import ConfigError
 
     obj = {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.01}
-    for cut, key in (({"centre": [0.0, 0.0], "length": 0.05, "width": 0.01, "depth": 0.06}, "object.cut.depth"),
-                     ({"centre": [0.15, 0.0], "length": 0.05, "width": 0.01, "depth": 0.02}, "object.cut.centre"),
-                     ({"centre": [0.0, 0.0], "length": 0.05, "width": 0.2, "depth": 0.02}, "object.cut.width"),
+    for cut, key in (({"centre": [0.0, 0.0], "length": 0.05, "width": 0.01, "depth": 0.06},
+                      "object.cut.depth"),
+                     ({"centre": [0.15, 0.0], "length": 0.05, "width": 0.01, "depth": 0.02},
+                      "object.cut.centre"),
+                     ({"centre": [0.0, 0.0], "length": 0.05, "width": 0.2, "depth": 0.02},
+                      "object.cut.width"),
                      # a bad key inside the optional table is reported at the table (the schema's
                      # `X | None` conversion keeps only "expected a table")
                      ({"centre": [0.0, 0.0], "length": -0.05, "width": 0.01, "depth": 0.02}, "object.cut")):
@@ -207,7 +214,8 @@ def test_cube_of_edge_two_is_exact(tmp_path):
     s = sm.stats
     assert s.cells == len(tets) and s.vertices == len(nodes)
     assert s.p1_dofs == 3 * len(nodes)
-    edges = np.unique(np.sort(tets[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2), axis=1), axis=0)
+    pairs = tets[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2)
+    edges = np.unique(np.sort(pairs, axis=1), axis=0)
     assert s.edges == len(edges)
     assert s.p2_dofs == 3 * (len(nodes) + s.edges)
 
@@ -221,7 +229,8 @@ def test_support_none_leaves_the_whole_boundary_free(tmp_path):
 
 @pytest.mark.parametrize("opening, aspect", [(120.0, 1.0), (40.0, 1.25)])
 def test_meniscus_volume_and_shape(tmp_path, opening, aspect):
-    params = dict(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=opening, aspect=aspect, concavity=0.3)
+    params = dict(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=opening,
+                  aspect=aspect, concavity=0.3)
     cfg = _scene(tmp_path, {"shape": "meniscus", **params}, {"coarse_size": 0.0015, "fine_size": 0.0005},
                  stamp={"radius": 0.005}, tool={"shape": "sphere", "radius": 0.0015},
                  patterns=[{"kind": "press", "depths": [0.0005]}])
@@ -251,7 +260,7 @@ def test_occ_geometry_of_the_meniscus_matches_pappus():
     from ddenrich.acquisition.shapes import MeniscusParams, build_meniscus
 
     p = MeniscusParams(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=110.0)
-    with mesh_files._gmsh_model("occ") as g:
+    with mesh_files._gmsh_model("occ"):
         geo = build_meniscus(p)
         mass = sum(gmsh.model.occ.getMass(3, t) for t in geo.volumes["core"])
     assert mass == pytest.approx(pappus_meniscus(0.02, 0.009, 0.007, 0.0012, 110.0, 1.0, 0.3), rel=1e-6)
@@ -262,8 +271,10 @@ def test_shipped_menisci_differ_plausibly():
     lat = load_scene(CONFIGS / "meniscus-lateral.toml").object.params
     assert (med.side, lat.side) == ("medial", "lateral")
     assert lat.opening < med.opening  # the lateral C is more closed
-    v_med = pappus_meniscus(med.outer_radius, med.width, med.height, med.rim_height, med.opening, med.aspect, med.concavity)
-    v_lat = pappus_meniscus(lat.outer_radius, lat.width, lat.height, lat.rim_height, lat.opening, lat.aspect, lat.concavity)
+    v_med = pappus_meniscus(med.outer_radius, med.width, med.height, med.rim_height, med.opening, med.aspect,
+                            med.concavity)
+    v_lat = pappus_meniscus(lat.outer_radius, lat.width, lat.height, lat.rim_height, lat.opening, lat.aspect,
+                            lat.concavity)
     assert v_lat < v_med  # and smaller
 
 
@@ -310,7 +321,8 @@ def test_reruns_reuse_meshes_whose_inputs_are_unchanged(tmp_path):
     assert again.reused and again.path.stat().st_mtime_ns == stamp
     assert again.stats.cells == first.stats.cells
     # a material change does not touch the mesh; a mesh size or the point does
-    soft = dataclasses.replace(cfg, object=dataclasses.replace(cfg.object, material=dataclasses.replace(cfg.object.material, E=1.0)))
+    soft = dataclasses.replace(cfg, object=dataclasses.replace(
+        cfg.object, material=dataclasses.replace(cfg.object.material, E=1.0)))
     assert meshing.build_fine_mesh(soft, p, None, COMM, tag="site00").reused
     finer = dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, fine_size=0.06))
     assert not meshing.build_fine_mesh(finer, p, None, COMM, tag="site00").reused
@@ -335,7 +347,9 @@ def test_gmsh_is_quiet_unless_verbose(tmp_path, capfd):
 
 def test_quality_below_the_threshold_is_refused(tmp_path):
     cfg = _scene(tmp_path, {"shape": "cube"}, {"coarse_size": 0.5, "fine_size": 0.25, "min_quality": 0.99})
-    with pytest.raises(MeshError, match=r"scene 'pillow' \(cube\), coarse mesh: \d+ of \d+ cells have a quality .* below mesh.min_quality = 0.99 \(worst 0\.\d+"):
+    with pytest.raises(MeshError,
+                       match=r"scene 'pillow' \(cube\), coarse mesh: \d+ of \d+ cells have a quality .* "
+                             r"below mesh.min_quality = 0.99 \(worst 0\.\d+"):
         meshing.build_coarse_mesh(cfg, None, COMM)
     assert not (tmp_path / "run" / "meshes" / "coarse.msh").exists()
 
@@ -344,7 +358,8 @@ def test_quality_below_the_threshold_is_refused(tmp_path):
 
 
 def test_msh_and_meshio_copies_load_to_the_same_mesh(tmp_path):
-    cfg = _scene(tmp_path, {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.02}, {"coarse_size": 0.03, "fine_size": 0.01})
+    cfg = _scene(tmp_path, {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.02},
+                 {"coarse_size": 0.03, "fine_size": 0.01})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
     nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     vtu = write_mesh(tmp_path / "copy.vtu", nodes, [("tetra", tets)])
@@ -357,7 +372,8 @@ def test_msh_and_meshio_copies_load_to_the_same_mesh(tmp_path):
         assert tet_volumes(n2, t2).sum() == pytest.approx(ref, rel=1e-12)
         assert {"free", "support"} <= set(data.physical_groups)
     # a user-mesh scene: the file is its coarse mesh, with the standard groups
-    user = _scene(tmp_path, {"shape": "mesh", "path": str(vtu), "scale": 2.0}, {"coarse_size": 0.03, "fine_size": 0.01})
+    user = _scene(tmp_path, {"shape": "mesh", "path": str(vtu), "scale": 2.0},
+                  {"coarse_size": 0.03, "fine_size": 0.01})
     um = meshing.build_coarse_mesh(user, tmp_path / "user", COMM)
     n3, t3 = mesh_views.mesh_arrays(um.mesh)
     assert tet_volumes(n3, t3).sum() == pytest.approx(8 * ref, rel=1e-12)
@@ -375,7 +391,8 @@ def test_named_support_group_of_a_meshio_file(tmp_path):
     m.write(str(path))
     data = mesh_files.load_mesh(path, COMM, support="base")
     assert data.facet_tags.find(data.physical_groups["support"].tag).size == 2
-    with pytest.raises(MeshError, match=r"'lid' is not a physical surface group; valid: 'bottom', 'none', 'base'"):
+    with pytest.raises(MeshError,
+                       match=r"'lid' is not a physical surface group; valid: 'bottom', 'none', 'base'"):
         mesh_files.load_mesh(path, COMM, support="lid")
 
 
@@ -387,10 +404,13 @@ def test_named_support_group_of_a_meshio_file(tmp_path):
         ("empty-vtu", MeshError, r"'.*empty\.vtu' is empty \(0 bytes\)"),
         ("surface-vtu", MeshError, r"surface\.vtu'.*not a volume mesh \(no tetrahedra; found triangle\)"),
         ("surface-msh", MeshError, r"surface\.msh'.*not a volume mesh \(no tetrahedra; \d+ surface cells\)"),
-        ("inverted", MeshError, r"inverted\.vtu'.*1 of 6 cells are inverted \(negative volume; worst -0\.1667, cell 2\)"),
+        ("inverted", MeshError,
+         r"inverted\.vtu'.*1 of 6 cells are inverted \(negative volume; worst -0\.1667, cell 2\)"),
         ("degenerate", MeshError, r"degenerate\.vtu'.*1 of 7 cells are degenerate \(zero volume"),
-        ("bowtie", MeshError, r"bowtie\.vtu'.*non-manifold boundary: 1 boundary edge\(s\) are shared by \[4\] boundary faces"),
-        ("three-on-a-face", MeshError, r"three\.vtu'.*non-manifold: 1 face\(s\) are shared by more than two cells"),
+        ("bowtie", MeshError,
+         r"bowtie\.vtu'.*non-manifold boundary: 1 boundary edge\(s\) are shared by \[4\] boundary faces"),
+        ("three-on-a-face", MeshError,
+         r"three\.vtu'.*non-manifold: 1 face\(s\) are shared by more than two cells"),
         ("hexahedra", MeshError, r"hex\.vtu'.*(expected linear tetrahedra|no tetrahedra)"),
         ("unknown-format", MeshError, r"mesh\.foo'.*unknown format '\.foo'; valid: \.msh, \.vtu"),
         ("garbage-msh", MeshError, r"garbage\.msh'.*(gmsh cannot read it|holds no nodes)"),
@@ -406,7 +426,7 @@ def test_bad_mesh_files_give_specific_errors(tmp_path, kind, error, pattern):
 
 def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
     nodes, tets = tet_block()
-    block = write_mesh(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
+    write_mesh(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
     cfg = _scene(tmp_path, {"shape": "mesh", "path": "block.vtu"}, {"coarse_size": 1.0, "fine_size": 0.15},
                  stamp={"radius": 0.3}, tool={"shape": "sphere", "radius": 0.05},
                  patterns=[{"kind": "press", "depths": [0.05]}])
@@ -426,8 +446,10 @@ def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
     assert h[d > 1.2].mean() > 3 * h[d < 0.15].mean()
     assert fine.stats.cells > 50 * coarse.stats.cells
     # on the surface far from any vertex of the 6-tet block: accepted; inside: refused
-    meshing.build_fine_mesh(dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, fine_size=0.5)), (1.0, 1.0, 1.0), None, COMM)
-    with pytest.raises(MeshError, match=r"is 0\.5 from the surface.*within a quarter of mesh.coarse_size = 1\)"):
+    meshing.build_fine_mesh(dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, fine_size=0.5)),
+                            (1.0, 1.0, 1.0), None, COMM)
+    with pytest.raises(MeshError,
+                       match=r"is 0\.5 from the surface.*within a quarter of mesh.coarse_size = 1\)"):
         meshing.build_fine_mesh(cfg, (1.0, 1.3, 0.5), None, COMM)
 
 
@@ -485,7 +507,8 @@ def test_cli_mesh_writes_the_coarse_and_fine_meshes(tmp_path, capsys, monkeypatc
 
     text = (CONFIGS / "cube.toml").read_text()
     text = text.replace('output = "runs/cube"', f'output = "{tmp_path / "cube"}"')
-    text = text.replace("coarse_size = 0.25", "coarse_size = 0.5").replace("fine_size = 0.05", "fine_size = 0.2")
+    text = text.replace("coarse_size = 0.25", "coarse_size = 0.5").replace("fine_size = 0.05",
+                                                                           "fine_size = 0.2")
     scene = tmp_path / "cube.toml"
     scene.write_text(text)
     assert main(["mesh", str(scene), "--point", "0,0,2"]) == 0
@@ -494,7 +517,8 @@ def test_cli_mesh_writes_the_coarse_and_fine_meshes(tmp_path, capsys, monkeypatc
     tag = meshing.point_tag((0, 0, 2))
     for name in ("coarse.msh", f"fine-{tag}.msh", "coarse.xdmf", f"fine-{tag}.xdmf"):
         assert (folder / name).is_file(), name
-    assert "P2 DOFs" in out and f"fine-{tag}" in out and out.strip().splitlines()[-1].startswith("cube: coarse")
+    assert "P2 DOFs" in out and f"fine-{tag}" in out
+    assert out.strip().splitlines()[-1].startswith("cube: coarse")
     assert main(["mesh", str(scene), "--point", "0,0,2"]) == 0
     assert "(reused)" in capsys.readouterr().out
     # without --point: the top centre of the object

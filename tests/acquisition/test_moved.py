@@ -81,7 +81,8 @@ def test_the_table_lists_every_deprecated_old_path():
     for path in sorted(root.rglob("*.py")):
         tree = ast.parse(path.read_text())
         for node in tree.body:
-            if (isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "__getattr__" for t in node.targets)
+            if (isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "__getattr__"
+                                                     for t in node.targets)
                     and isinstance(node.value, ast.Call) and getattr(node.value.func, "id", "") == "moved"):
                 table = node.value.args[1]
                 code = compile(ast.Expression(table), str(path), "eval")

@@ -19,7 +19,6 @@ def model(tmp_path_factory):
     from ddenrich.acquisition.coarse import CoarseModel
     from ddenrich.acquisition.config import parse_scene
     from ddenrich.acquisition.meshing import build_coarse_mesh
-
     from tests.scenes import TINY_CUBE, scene_data
 
     cfg = parse_scene(scene_data(TINY_CUBE, tmp_path_factory.mktemp("native"), "tiny",
@@ -94,7 +93,8 @@ def test_a_drag_carries_the_tied_nodes_with_the_tool(model):
     drag = np.array([0.08, 0.02, 0.0])
     _, u_press, active, _ = sphere_contact(cm, p + (R - 0.2) * n, R)
     u_all = native_state(cm, "contact", p, n, tool_motion(n, 0.2, drag), R)
-    surface_rows = [int(np.argmin(((cm.vertex_points - x) ** 2).sum(axis=1))) for x in cm.surface_points[active]]
+    surface_rows = [int(np.argmin(((cm.vertex_points - x) ** 2).sum(axis=1)))
+                    for x in cm.surface_points[active]]
     np.testing.assert_allclose(u_all[surface_rows], u_press[active] + drag, atol=1e-9)
     with pytest.raises(ValueError, match="rule: expected one of"):
         native_state(cm, "penalty", p, n, tool_motion(n, 0.2), R)

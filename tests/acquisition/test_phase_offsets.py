@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ddenrich.acquisition import ConfigError
 from ddenrich.acquisition.cli import main
 from ddenrich.acquisition.config import load_scene, scene_hash
-from ddenrich.acquisition import ConfigError
 from ddenrich.acquisition.object_stage import OBJECT_INPUTS
 from ddenrich.acquisition.pipeline import phase_points, plan_tasks
 from ddenrich.database import ExampleDatabase, ObjectRecord

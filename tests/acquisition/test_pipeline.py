@@ -215,13 +215,15 @@ def test_run_job_reports_a_finite_enriched_demo_and_resumes(acquired, tmp_path, 
     res = json.loads((report / "results.json").read_text())
     demo = res["demo"]
     assert demo["frames"] == 4 and demo["offsets_finite"]
-    assert len(demo["frame_max_offset"]) == 4 and demo["max_offset"] == pytest.approx(max(demo["frame_max_offset"]))
+    assert len(demo["frame_max_offset"]) == 4
+    assert demo["max_offset"] == pytest.approx(max(demo["frame_max_offset"]))
     assert demo["max_offset"] > 0 and demo["frame_shown"] == int(np.argmax(demo["frame_max_offset"]))
     readme = (report / "README.md").read_text()
     assert "## Runtime demo" in readme and "(frame" in readme
     assert "2 acquisition points listed in the config" in readme  # TINY_CUBE's sites.points
     (unseen,) = res["heldout"]["contacts"]
-    assert unseen["native_error"] > 0 and unseen["native_ratio"] == pytest.approx(unseen["error"] / unseen["native_error"])
+    assert unseen["native_error"] > 0
+    assert unseen["native_ratio"] == pytest.approx(unseen["error"] / unseen["native_error"])
     assert "simulator's own contact" in readme
     assert (report / "enriched_frame.png").stat().st_size > 0 and (report / "enriched_frames.pvd").is_file()
     capsys.readouterr()

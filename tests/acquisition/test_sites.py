@@ -10,11 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import ddenrich.descriptors as descriptors
 from ddenrich.acquisition.config import DescriptorConfig, RestrictConfig, SitesConfig
-from ddenrich.acquisition.sites import Segmentation, choose_k, moment_polynomial_angle, segment_sites
 from ddenrich.acquisition.segmentation_output import plot_segmentation, write_segmentation_vtu
-
-import ddenrich.descriptors as descriptors  # noqa: E402
+from ddenrich.acquisition.sites import Segmentation, choose_k, moment_polynomial_angle, segment_sites
 
 # -- meshes -----------------------------------------------------------------------------
 
@@ -157,7 +156,8 @@ def test_cube_classes_reference():
     nodes, tets = tet_box([-1, -1, -1], [1, 1, 1], 8)
     surf = descriptors.boundary_surface(nodes, tets)
     assert np.bincount(cube_classes(surf.points)).tolist() == [8, 12 * 7, 6 * 49]
-    assert np.bincount(unambiguous_classes(surf.points, H) + 1).tolist() == [386 - 8 - 60 - 150, 8, 12 * 5, 6 * 25]
+    assert np.bincount(unambiguous_classes(surf.points, H) + 1).tolist() == [386 - 8 - 60 - 150, 8, 12 * 5,
+                                                                             6 * 25]
 
 
 @pytest.mark.parametrize("which", ["cube", GMSH_CUBE])
@@ -218,8 +218,10 @@ def test_rotating_the_object_gives_the_same_segmentation(which, request, rng):
     perm = table.argmax(axis=1)  # region r of the original is region perm[r] after rotation
     np.testing.assert_array_equal(seg.acquisition_regions, np.arange(seg.k))
     np.testing.assert_array_equal(seg_r.acquisition_regions, np.arange(seg.k))
-    d0 = np.linalg.norm(seg.vectors[seg.acquisition_vertices] - seg.centroids[seg.acquisition_regions], axis=1)
-    d1 = np.linalg.norm(seg_r.vectors[seg_r.acquisition_vertices] - seg_r.centroids[seg_r.acquisition_regions], axis=1)
+    d0 = np.linalg.norm(seg.vectors[seg.acquisition_vertices] - seg.centroids[seg.acquisition_regions],
+                        axis=1)
+    d1 = np.linalg.norm(seg_r.vectors[seg_r.acquisition_vertices]
+                        - seg_r.centroids[seg_r.acquisition_regions], axis=1)
     np.testing.assert_allclose(d1[perm], d0, atol=1e-3)
 
 
@@ -280,7 +282,8 @@ def test_auto_picks_a_sensible_k_on_a_cube(gcube):
 
 def test_elbow_criterion_on_a_cube(cube):
     nodes, tets, surf, _ = cube
-    _, seg = segment_mesh(nodes, tets, SitesConfig(regions="auto", max_regions=8, criterion="elbow"), window=H)
+    _, seg = segment_mesh(nodes, tets, SitesConfig(regions="auto", max_regions=8, criterion="elbow"),
+                          window=H)
     assert seg.criterion == "elbow"
     assert sorted(seg.scores) == list(range(1, 9))
     inert = np.array([seg.inertias[k] for k in range(1, 9)])
@@ -318,7 +321,8 @@ def test_moment_polynomial_angle_closed_forms():
     # covariance: turning the moments by g about the axis turns the maximiser by g
     g = 1.1
     R = np.array([[np.cos(g), -np.sin(g), 0], [np.sin(g), np.cos(g), 0], [0, 0, 1]])
-    rho3 = 0.05 * np.einsum("i,j,k->ijk", u, u, u) + 0.02 * np.einsum("i,j,k->ijk", [0, 1, 0], [1, 0, 0], [0, 1, 0])
+    rho3 = 0.05 * np.einsum("i,j,k->ijk", u, u, u) + 0.02 * np.einsum("i,j,k->ijk", [0, 1, 0], [1, 0, 0],
+                                                                      [0, 1, 0])
     base = moment_polynomial_angle((np.ones(1), np.zeros((1, 3)), rho2[None], rho3[None]))[0]
     turned = moment_polynomial_angle((np.ones(1), np.zeros((1, 3)), (R @ rho2 @ R.T)[None],
                                       np.einsum("ia,jb,kc,abc->ijk", R, R, R, rho3)[None]))[0]
@@ -479,7 +483,8 @@ def test_segment_command_writes_files_database_and_summary(tmp_path, capsys):
         rec = db.object("cube")
     assert rec.labels.shape == (rec.surface_points.shape[0],) and set(rec.labels.tolist()) == {0, 1, 2}
     assert len(rec.acquisition_vertices) == 3
-    assert np.all(rec.surface_points[rec.acquisition_vertices][:, 2] > rec.surface_points[:, 2].min())  # off the support
+    # off the support
+    assert np.all(rec.surface_points[rec.acquisition_vertices][:, 2] > rec.surface_points[:, 2].min())
     # a rerun reuses the stored segmentation
     assert main(["segment", str(scene)]) == 0
     assert "stored segmentation" in capsys.readouterr().out

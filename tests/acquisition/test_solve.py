@@ -22,7 +22,8 @@ def scene(**over) -> object:
     """A 16 x 16 x 5 cm block (top face z = 0) pressed at its top centre by a 2 cm sphere."""
     d = {
         "scene": {"name": "block"},
-        "object": {"shape": "cube", "edge": 0.1, "material": {"model": "neo-hookean", "E": 5.0e4, "nu": 0.45}},
+        "object": {"shape": "cube", "edge": 0.1, "material": {"model": "neo-hookean", "E": 5.0e4,
+                                                              "nu": 0.45}},
         "mesh": {"coarse_size": 0.025, "fine_size": 0.004, "degree": 2},
         "descriptors": {"window": 0.01},
         "tool": {"shape": "sphere", "radius": 0.02},
@@ -46,7 +47,8 @@ def fine_block():
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition.contact import hertz_block
 
-    return hertz_block(MPI.COMM_WORLD, half_width=HALF_WIDTH, height=HEIGHT, fine_size=0.004, fine_radius=0.02, coarse_size=0.025, grading=0.03)
+    return hertz_block(MPI.COMM_WORLD, half_width=HALF_WIDTH, height=HEIGHT, fine_size=0.004,
+                       fine_radius=0.02, coarse_size=0.025, grading=0.03)
 
 
 def coarse_block():
@@ -54,7 +56,8 @@ def coarse_block():
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition.contact import hertz_block
 
-    return hertz_block(MPI.COMM_WORLD, half_width=HALF_WIDTH, height=HEIGHT, fine_size=0.025, fine_radius=0.01, coarse_size=0.025, grading=0.01)
+    return hertz_block(MPI.COMM_WORLD, half_width=HALF_WIDTH, height=HEIGHT, fine_size=0.025,
+                       fine_radius=0.01, coarse_size=0.025, grading=0.01)
 
 
 def box(n):
@@ -62,7 +65,8 @@ def box(n):
     from ddenrich.acquisition._fenics import MPI, dolfinx
 
     corners = [[-HALF_WIDTH, -HALF_WIDTH, -HEIGHT], [HALF_WIDTH, HALF_WIDTH, 0.0]]
-    return dolfinx.mesh.create_box(MPI.COMM_WORLD, corners, [n, n, max(1, n // 2)], dolfinx.mesh.CellType.tetrahedron)
+    return dolfinx.mesh.create_box(MPI.COMM_WORLD, corners, [n, n, max(1, n // 2)],
+                                   dolfinx.mesh.CellType.tetrahedron)
 
 
 # -- load paths (pure numpy) ------------------------------------------------------------
@@ -230,7 +234,8 @@ def test_coulomb_friction_bounds_the_tangential_force():
     for mu in (0.0, 0.3):
         cfg = scene(
             mesh={"degree": 1},
-            patterns=[{"kind": "shear", "depth": 0.004, "drags": [0.006], "directions": 1, "friction": "coulomb", "mu": mu}],
+            patterns=[{"kind": "shear", "depth": 0.004, "drags": [0.006], "directions": 1,
+                       "friction": "coulomb", "mu": mu}],
         )
         fine = solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1], [1, 0, 0])
         assert fine.status == "ok", fine.summary()
@@ -247,14 +252,16 @@ def test_coulomb_friction_bounds_the_tangential_force():
 def test_probe_presses_with_the_tip():
     from ddenrich.acquisition.solve import solve_fine
 
-    cfg = scene(mesh={"degree": 1}, patterns=[{"kind": "probe", "tip_radius": 0.008, "depths": [0.004, 0.008]}])
+    cfg = scene(mesh={"degree": 1}, patterns=[{"kind": "probe", "tip_radius": 0.008,
+                                               "depths": [0.004, 0.008]}])
     fine = solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1])
     assert fine.status == "ok", fine.summary()
     assert fine.path.radius == 0.008
     # (P1, contact radius sqrt(8 mm x 4 mm) ~ 1.4 elements: 3.3 % measured; P2 gives 1.2 %)
     assert all(r.penetration < 0.05 * r.value for r in fine.recorded)
     # a smaller tool makes a smaller patch than the 2 cm sphere at the same depth
-    press = solve_fine(fine_block(), cfg_sphere := scene(mesh={"degree": 1}), cfg_sphere.patterns[0], TOP, [0, 0, 1])
+    press = solve_fine(fine_block(), cfg_sphere := scene(mesh={"degree": 1}), cfg_sphere.patterns[0], TOP,
+                       [0, 0, 1])
     assert fine.recorded[-1].contact.sum() < press.recorded[-1].contact.sum()
     assert fine.recorded[-1].normal_force < press.recorded[-1].normal_force
 
@@ -306,7 +313,8 @@ def test_a_step_with_inverted_elements_is_cut(monkeypatch, tmp_path):
     assert not first.converged and first.reason == "det F <= 0"
     assert fine.steps[1].increment == pytest.approx(first.increment / 2)
     assert fine.status == "ok" and fine.steps[-1].converged
-    assert (tmp_path / "pv" / "fine_press.xdmf").is_file() and (tmp_path / "pv" / "fine_press.h5").stat().st_size > 0
+    assert (tmp_path / "pv" / "fine_press.xdmf").is_file()
+    assert (tmp_path / "pv" / "fine_press.h5").stat().st_size > 0
 
 
 # -- Hertz ---------------------------------------------------------------------------------
@@ -337,7 +345,8 @@ def test_hertz_force_law_on_a_graded_block():
             "solver": {"penalty": 100.0},
         }
     )
-    md = hertz_block(MPI.COMM_WORLD, half_width=1.0, height=1.0, fine_size=0.04, fine_radius=0.1, coarse_size=0.3, grading=0.5)
+    md = hertz_block(MPI.COMM_WORLD, half_width=1.0, height=1.0, fine_size=0.04, fine_radius=0.1,
+                     coarse_size=0.3, grading=0.5)
     fine = solve_fine(md, cfg, cfg.patterns[0], [0, 0, 0], [0, 0, 1])
     assert fine.status == "ok", fine.summary()
     forces = np.array([r.normal_force for r in fine.recorded])
@@ -362,14 +371,15 @@ def test_point_evaluation_across_non_matching_meshes_is_exact_for_linear_fields(
     A = np.array([[0.1, 0.2, -0.3], [0.0, 0.5, 0.1], [0.4, -0.2, 0.2]])
     b = np.array([0.01, -0.02, 0.03])
     u.interpolate(lambda x: (A @ x) + b[:, None])
-    pts = np.array([[0.0, 0.0, 0.0], [0.01, -0.02, -0.03], [0.08, 0.08, -0.05], [0.0, 0.0, 0.0003], [0.081, 0.0, -0.02]])
+    pts = np.array([[0.0, 0.0, 0.0], [0.01, -0.02, -0.03], [0.08, 0.08, -0.05], [0.0, 0.0, 0.0003],
+                    [0.081, 0.0, -0.02]])
     assert np.allclose(eval_at_points(u, pts), pts @ A.T + b, atol=1e-12)
 
 
 @pytest.mark.fenics
 def test_surface_vertices_match_mesh_arrays_and_boundary_surface():
+    from ddenrich.acquisition.fields import all_nodes, surface_nodes
     from ddenrich.acquisition.mesh_views import mesh_arrays
-    from ddenrich.acquisition.fields import surface_nodes, all_nodes
     from ddenrich.descriptors import boundary_surface
 
     msh = box(4)

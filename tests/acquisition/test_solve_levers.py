@@ -7,8 +7,8 @@ give the fresh solves' examples; the lagged LU (GMRES), a kept factorisation (GM
 when GMRES stalls), MUMPS's block low-rank factorisation, the L D L^T factorisation of a
 block-assembled tangent and a looser Newton tolerance agree with a fresh LU to the tolerance;
 GMRES + GAMG on the Gauss-Newton tangent agrees with the direct solve on a P2 block, and the
-near-nullspace it is given is the six rigid-body motions. The block and scene are those of ``test_solve.py``, at P1
-(seconds a solve).
+near-nullspace it is given is the six rigid-body motions. The block and scene are those of ``test_solve.py``,
+at P1 (seconds a solve).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-_spec = importlib.util.spec_from_file_location("_test_solve_helpers", Path(__file__).with_name("test_solve.py"))
+_spec = importlib.util.spec_from_file_location("_test_solve_helpers",
+                                               Path(__file__).with_name("test_solve.py"))
 _ts = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_ts)
 TOP, fine_block, scene = _ts.TOP, _ts.fine_block, _ts.scene
@@ -30,7 +31,8 @@ pytestmark = pytest.mark.fenics
 P1 = {"coarse_size": 0.025, "fine_size": 0.004, "degree": 1}
 #: The reference solver: every speed option off (a fresh LU of an AIJ tangent each Newton
 #: iteration, rtol 1e-8, a new problem per solve).
-REFERENCE = {"factorization": "lu", "matrix": "aij", "rtol": 1e-8, "reuse_problem": False, "warm_start": False}
+REFERENCE = {"factorization": "lu", "matrix": "aij", "rtol": 1e-8, "reuse_problem": False,
+             "warm_start": False}
 #: A press and a shear whose press depth (6 mm) is not one of the press's depths.
 PATTERNS = [{"kind": "press", "depths": [0.004, 0.008]},
             {"kind": "shear", "depth": 0.006, "drags": [0.004], "directions": 1}]
@@ -111,7 +113,8 @@ def test_a_ball_holding_no_cell_is_refused(block, full_press):
     cfg, full = full_press
     ball = with_keys(cfg, mesh={"fine_extent": 1e-4})
     with pytest.raises(ValueError, match="mesh.fine_extent"):
-        solve_fine(block, ball, ball.patterns[0], [0.07, 0.07, -0.04], [0, 0, 1], far_field=exact_far_field(full))
+        solve_fine(block, ball, ball.patterns[0], [0.07, 0.07, -0.04], [0, 0, 1],
+                   far_field=exact_far_field(full))
 
 
 def test_kept_problem_and_warm_start_give_the_fresh_solves_examples(block, full_press):
@@ -194,7 +197,7 @@ def test_the_near_nullspace_is_the_six_rigid_body_motions():
                                   dolfinx.mesh.CellType.tetrahedron)
     V = fem.functionspace(msh, ("Lagrange", 2, (3,)))
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    eps = lambda w: ufl.sym(ufl.grad(w))  # noqa: E731
+    eps = lambda w: ufl.sym(ufl.grad(w))
     a = fem.form((2.0 * ufl.inner(eps(u), eps(v)) + 1.5 * ufl.div(u) * ufl.div(v)) * ufl.dx)
     K = dolfinx.fem.petsc.assemble_matrix(a)
     K.assemble()
@@ -221,7 +224,8 @@ def test_gamg_on_the_gauss_newton_tangent_agrees_with_the_direct_solve_at_p2(blo
     for name, keys in (("direct", {}), ("gamg", {"linear": "gamg", "preconditioner": "gauss-newton",
                                                  "inexact": True})):
         cfg = scene(mesh={"coarse_size": 0.025, "fine_size": 0.004, "degree": 2},
-                    patterns=[{"kind": "press", "depths": [0.004]}], solver={"penalty": 100.0, "rtol": 1e-8, **keys})
+                    patterns=[{"kind": "press", "depths": [0.004]}],
+                    solver={"penalty": 100.0, "rtol": 1e-8, **keys})
         release_problems()
         results[name] = solve_fine(block, cfg, cfg.patterns[0], TOP, [0, 0, 1])
     direct, gamg = results["direct"], results["gamg"]

@@ -23,7 +23,8 @@ from tests.acquisition import test_solve as ts
 from ddenrich.acquisition.coarse import detail, solve_coarse
 from ddenrich.acquisition.solve import solve_fine
 
-cfg = ts.scene(mesh={{"degree": 1}}, patterns=[{{"kind": "shear", "depth": 0.004, "drags": [0.004], "directions": 1}}])
+cfg = ts.scene(mesh={{"degree": 1}},
+               patterns=[{{"kind": "shear", "depth": 0.004, "drags": [0.004], "directions": 1}}])
 fine = solve_fine(ts.fine_block(), cfg, cfg.patterns[0], ts.TOP, [0, 0, 1], [1, 0, 0], comm=MPI.COMM_WORLD)
 coarse = solve_coarse(ts.coarse_block(), cfg, fine, comm=MPI.COMM_WORLD)
 d = detail(fine, coarse)
@@ -47,11 +48,13 @@ def test_shear_on_two_ranks_matches_serial(tmp_path):
     script.write_text(_SCRIPT.format(root=str(ROOT), out=str(out)))
     mpiexec = Path(sys.executable).parent / "mpiexec"
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "MPI", "HYDRA"))}
-    run = subprocess.run([str(mpiexec), "-n", "2", sys.executable, str(script)], capture_output=True, text=True, timeout=600, env=env)
+    run = subprocess.run([str(mpiexec), "-n", "2", sys.executable, str(script)], capture_output=True,
+                         text=True, timeout=600, env=env)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     two = np.load(out)
 
-    cfg = ts.scene(mesh={"degree": 1}, patterns=[{"kind": "shear", "depth": 0.004, "drags": [0.004], "directions": 1}])
+    cfg = ts.scene(mesh={"degree": 1}, patterns=[{"kind": "shear", "depth": 0.004, "drags": [0.004],
+                                                  "directions": 1}])
     fine = solve_fine(ts.fine_block(), cfg, cfg.patterns[0], ts.TOP, [0, 0, 1], [1, 0, 0])
     coarse = solve_coarse(ts.coarse_block(), cfg, fine)
     d = detail(fine, coarse)

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
-from tests.builders import make_example  # noqa: E402
-
-from ddenrich.database import ExampleDatabase, ObjectRecord  # noqa: E402
+# the repository
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+from ddenrich.database import ExampleDatabase, ObjectRecord
+from tests.builders import make_example
 
 
 def big_object() -> ObjectRecord:
@@ -34,8 +34,8 @@ def big_object() -> ObjectRecord:
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     return ObjectRecord(name="pillow", points=pts, volumes=np.ones(M), density=np.ones(M),
                         surface_points=pts[:S], surface_triangles=rng.integers(0, S, (2 * S, 3)),
-                        surface_normals=n, surface_vertices=np.arange(S), site_vectors=rng.normal(size=(S, 40)),
-                        labels=rng.integers(0, 6, S))
+                        surface_normals=n, surface_vertices=np.arange(S),
+                        site_vectors=rng.normal(size=(S, 40)), labels=rng.integers(0, 6, S))
 
 
 def one_by_one(path: Path, n: int, G: int, fsync: bool) -> list[float]:
@@ -69,7 +69,8 @@ def main() -> int:
         for fsync in (True, False):
             p = d / f"fsync{fsync}.h5"
             ts = one_by_one(p, a.n, a.G, fsync)
-            print(f"  add_example, fsync={fsync!s:<5}: {fmt(ts)}  total {sum(ts):6.2f} s  file {p.stat().st_size / 2**20:6.2f} MiB")
+            print(f"  add_example, fsync={fsync!s:<5}: {fmt(ts)}  total {sum(ts):6.2f} s  file "
+                  f"{p.stat().st_size / 2**20:6.2f} MiB")
         p = d / "batch.h5"
         examples = [make_example(i, G=a.G) for i in range(a.n)]
         t = time.perf_counter()
@@ -78,7 +79,8 @@ def main() -> int:
             with db.transaction():
                 for ex in examples:
                     db.add_example(ex)
-        print(f"  one transaction of {a.n}: {time.perf_counter() - t:6.2f} s  file {p.stat().st_size / 2**20:6.2f} MiB")
+        print(f"  one transaction of {a.n}: {time.perf_counter() - t:6.2f} s  file "
+              f"{p.stat().st_size / 2**20:6.2f} MiB")
         t = time.perf_counter()
         with ExampleDatabase.open(p) as db:
             got = db.examples()
@@ -95,7 +97,8 @@ def main() -> int:
                     t = time.perf_counter()
                     db.add_example(make_example(i, G=a.G))
                     ts.append(time.perf_counter() - t)
-            print(f"  add_example on a {a.big}-example database ({p.stat().st_size / 2**20:.0f} MiB), fsync=True: {fmt(ts)}")
+            print(f"  add_example on a {a.big}-example database ({p.stat().st_size / 2**20:.0f} MiB), "
+                  f"fsync=True: {fmt(ts)}")
     return 0
 
 

@@ -16,12 +16,13 @@ import argparse
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
+# the repository
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-import numpy as np  # noqa: E402
-from tests.builders import make_example, make_object  # noqa: E402
+import numpy as np
 
-from ddenrich.database import ExampleDatabase  # noqa: E402
+from ddenrich.database import ExampleDatabase
+from tests.builders import make_example, make_object
 
 SCENE = {"scene": {"name": "pillow", "units": "m"}, "stamp": {"radius": 0.05, "resolution": 8}}
 

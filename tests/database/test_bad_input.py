@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from ddenrich.database import (
+    SCHEMA_VERSION,
     CorruptDatabaseError,
     DatabaseError,
     Example,
@@ -17,7 +18,6 @@ from ddenrich.database import (
     ForeignFileError,
     NotADatabaseError,
     RecordError,
-    SCHEMA_VERSION,
     SchemaVersionError,
     TruncatedDatabaseError,
 )
@@ -111,7 +111,8 @@ def test_foreign_format_marker(tmp_path):
 def test_other_schema_version(good_db, version, hint):
     with h5py.File(good_db, "r+") as f:
         f.attrs["schema_version"] = np.int64(version)
-    e = open_fails(good_db, SchemaVersionError, f"schema version {version}", f"reads schema version {SCHEMA_VERSION}", hint)
+    e = open_fails(good_db, SchemaVersionError, f"schema version {version}",
+                   f"reads schema version {SCHEMA_VERSION}", hint)
     assert e.found == version and e.expected == SCHEMA_VERSION
 
 

@@ -76,7 +76,8 @@ def writer(db: Path, n: int, *args: str, fault: str | None = None, sleep: float 
 
 
 def expected_examples(build, n: int, failed=()) -> dict:
-    return {ex.key: ex for ex in (build.make_example(i, status="failed" if i in failed else "ok") for i in range(n))}
+    return {ex.key: ex for ex in (build.make_example(i, status="failed" if i in failed else "ok")
+                                  for i in range(n))}
 
 
 def check_file(db: Path, want: dict, build, *, stray_ok: bool = True):
@@ -141,12 +142,14 @@ def test_kill_while_replacing_failed_examples_and_writing_the_model(tmp_path, bu
 
     # Retrying the failed ones replaces groups, so commits repack the file; kill the 2nd repack.
     retry = writer(db, 6, "--retry", fault="repacked@2")
-    assert retry.killed and retry.done == [build.make_example(1).key] and retry.inflight == build.make_example(4).key
+    assert retry.killed and retry.done == [build.make_example(1).key]
+    assert retry.inflight == build.make_example(4).key
     check_file(db, expected_examples(build, 6, failed=(4,)), build)
 
     # Kill the model's commit (example 4 is retried first: its commit is synced@1).
     model = writer(db, 6, "--retry", "--model", fault="synced@2")
-    assert model.killed and "model written" not in model.lines and "model started" in model.lines and model.done == [build.make_example(4).key]
+    assert model.killed and "model written" not in model.lines and "model started" in model.lines
+    assert model.done == [build.make_example(4).key]
     check_file(db, expected_examples(build, 6), build)
     with ExampleDatabase.open(db) as d:
         assert d.read_model() is None
@@ -179,7 +182,8 @@ def test_random_kills_in_a_loop_lose_nothing_and_redo_nothing(tmp_path, build):
     run = None
     for runs in range(1, 40):
         k = int(rng.integers(0, 3))
-        run = writer(db, n, sleep=0.002, kill_after=k, delay=float(rng.uniform(0.0, 0.03)) if runs > 1 else 0.0)
+        run = writer(db, n, sleep=0.002, kill_after=k, delay=float(rng.uniform(0.0, 0.03)) if runs > 1
+                     else 0.0)
         assert set(run.done).isdisjoint(stored), "an example stored before this run was redone"
         assert set(run.skip) <= stored
         acknowledged |= set(run.done)
@@ -198,8 +202,8 @@ def test_random_kills_in_a_loop_lose_nothing_and_redo_nothing(tmp_path, build):
         assert acknowledged <= stored, sorted(acknowledged - stored)
         assert stored <= acknowledged | in_flight, sorted(stored - acknowledged - in_flight)
     assert run.finished, f"not finished after {runs} runs"
-    print(f"random kills: {runs - 1} kills, {kills_mid_commit} inside add_example, {len(in_flight - acknowledged)} "
-          f"in-flight examples found committed")
+    print(f"random kills: {runs - 1} kills, {kills_mid_commit} inside add_example, "
+          f"{len(in_flight - acknowledged)} in-flight examples found committed")
     assert runs >= 5 and kills_mid_commit >= 3, (runs, kills_mid_commit)  # the kills really hit writes
     check_file(db, all_examples, build, stray_ok=False)
 
@@ -208,12 +212,14 @@ def test_second_writer_gets_a_clear_error_and_the_lock_dies_with_its_process(tmp
     db = tmp_path / "scene.h5"
     ExampleDatabase.create(db).close()
     with ExampleDatabase.open(db, "a"):
-        with pytest.raises(DatabaseLockedError, match=f"open for writing by another writer \\(process {os.getpid()}\\)"):
+        with pytest.raises(DatabaseLockedError,
+                           match=f"open for writing by another writer \\(process {os.getpid()}\\)"):
             ExampleDatabase.open(db, "a")
 
     # A writer process that is slow inside its commits holds the lock; kill -9 frees it.
     env = {**os.environ, "DDENRICH_DB_FAULT_SLEEP": "0.3"}
-    proc = subprocess.Popen([sys.executable, str(WRITER), str(db), "50"], stdout=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen([sys.executable, str(WRITER), str(db), "50"], stdout=subprocess.PIPE, text=True,
+                            env=env)
     try:
         assert proc.stdout.readline().strip() == "opened"
         with pytest.raises(DatabaseLockedError, match=f"process {proc.pid}"):
@@ -263,7 +269,8 @@ def test_ctrl_c_at_random_moments_cleans_up_and_loses_nothing(tmp_path, build):
             restarts += 1
             continue
         interrupted += 1
-        assert proc.returncode == -signal.SIGINT, run  # KeyboardInterrupt propagated (Python re-raises SIGINT)
+        # KeyboardInterrupt propagated (Python re-raises SIGINT)
+        assert proc.returncode == -signal.SIGINT, run
         assert sorted(p.name for p in tmp_path.iterdir()) in (["scene.h5"], [])  # cleaned up
         if db.exists():
             with ExampleDatabase.open(db) as d:

@@ -40,9 +40,9 @@ def test_summary(db_path, capsys):
     for text in ["schema 1", "scene      pillow", "dolfinx 0.11.0", "gmsh 4.15.2",
                  "object     pillow: 40 quadrature points, 20 surface vertices, 20 triangles; 4 regions",
                  "4 acquisition points", "examples   8 (7 ok, 1 failed)",
-                 "press", "shear", "model      fitted", "sigma_rho            0.125", "info.loo_error       0.00035",
-                 "info.at_grid_edge    False", "example_keys         (list of 7)",
-                 "coefficients (7, 8, 8, 3) float64"]:
+                 "press", "shear", "model      fitted", "sigma_rho            0.125",
+                 "info.loo_error       0.00035", "info.at_grid_edge    False",
+                 "example_keys         (list of 7)", "coefficients (7, 8, 8, 3) float64"]:
         assert text in out, (text, out)
     assert "STALE" not in out
 
@@ -88,7 +88,8 @@ def test_errors(tmp_path, capsys):
 
 BLOCKER = textwrap.dedent("""
     import sys
-    BLOCKED = {"dolfinx", "gmsh", "sklearn", "matplotlib", "petsc4py", "mpi4py", "meshio", "scipy", "basix", "ufl"}
+    BLOCKED = {"dolfinx", "gmsh", "sklearn", "matplotlib", "petsc4py", "mpi4py", "meshio", "scipy", "basix",
+               "ufl"}
     class Block:
         def find_spec(self, name, path=None, target=None):
             if name.split(".")[0] in BLOCKED:
@@ -112,7 +113,8 @@ def test_inspect_needs_only_numpy_and_h5py(db_path):
 
 def test_cli_inspect_needs_only_numpy_and_h5py(db_path):
     """Through the CLI entry point, which imports every subcommand module to build --help."""
-    code = BLOCKER + f"from ddenrich.acquisition.cli import main\nsys.exit(main(['inspect', {str(db_path)!r}]))\n"
+    code = BLOCKER + ("from ddenrich.acquisition.cli import main\nsys.exit(main(['inspect', "
+                      f"{str(db_path)!r}]))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "examples   8 (7 ok, 1 failed)" in r.stdout

@@ -17,7 +17,8 @@ SCENE = {"scene": {"name": "pillow"}, "stamp": {"radius": 0.05}}
 
 
 def shard(path, build, indices, *, scene=SCENE, failed=(), obj=None, model=False):
-    with ExampleDatabase.create(path, scene=scene, scene_toml="[scene]\n", versions={"dolfinx": "0.11.0"}) as db:
+    with ExampleDatabase.create(path, scene=scene, scene_toml="[scene]\n",
+                                versions={"dolfinx": "0.11.0"}) as db:
         db.write_object(obj or build.make_object())
         with db.transaction():
             for i in indices:

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from ddenrich.database import (
+    SCHEMA_VERSION,
     DuplicateExampleError,
     ExampleDatabase,
     ReadOnlyError,
-    SCHEMA_VERSION,
 )
 
 

@@ -83,7 +83,7 @@ def box_site_exact(lower, upper, p, h, order):
     """
     a = (np.asarray(lower, float) - p) / h
     b = (np.asarray(upper, float) - p) / h
-    phi = lambda s: np.exp(-s * s / 2) / np.sqrt(2 * np.pi)  # noqa: E731
+    phi = lambda s: np.exp(-s * s / 2) / np.sqrt(2 * np.pi)
 
     def integral(k, j):
         if k == 0:

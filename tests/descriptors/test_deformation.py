@@ -70,7 +70,8 @@ def test_affine_stretch_is_captured_exactly(slab):
     rho = site_descriptor(points, volumes, p, 0.2, order=2)
     np.testing.assert_allclose(d.F, np.eye(3) + A, atol=1e-13)
     np.testing.assert_allclose(d.R, np.eye(3), atol=1e-13)
-    np.testing.assert_allclose(d.moments[0], A @ (np.sqrt(2) * rho.moments[2] + rho.moments[0] * np.eye(3)), atol=1e-13)
+    np.testing.assert_allclose(d.moments[0], A @ (np.sqrt(2) * rho.moments[2] + rho.moments[0] * np.eye(3)),
+                               atol=1e-13)
 
 
 def test_descriptor_rotates_with_the_object(slab, ref, rng):
@@ -182,7 +183,8 @@ def test_vector_round_trip_indexing_and_frames(slab, ref, rng):
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"displacement": np.zeros((4, 3))}, ValueError, r"displacement: expected an array of shape \(5, 3\)"),
+        ({"displacement": np.zeros((4, 3))}, ValueError,
+         r"displacement: expected an array of shape \(5, 3\)"),
         ({"displacement": np.full((5, 3), np.inf)}, ValueError, "displacement: expected finite values"),
         ({"volumes": np.array([1, 1, -1, 1, 1.0])}, ValueError, "volumes: expected values >= 0"),
         ({"h": 0}, ValueError, "h: expected"),

@@ -72,7 +72,8 @@ def test_magnitude_metric_sees_amplitude_where_ncc_is_blind(rng):
     # combination sqrt(du^2 + (w dm)^2)
     other = 2.0 * rng.normal(size=36)
     du = deformation_distance(shallow, other)
-    dm = abs(np.linalg.norm(shallow) - np.linalg.norm(other)) / (np.linalg.norm(shallow) + np.linalg.norm(other))
+    dm = abs(np.linalg.norm(shallow) - np.linalg.norm(other)) / (np.linalg.norm(shallow)
+                                                                 + np.linalg.norm(other))
     got = deformation_distance(shallow, other, metric="ncc+magnitude", magnitude_weight=0.5)
     assert got == pytest.approx(np.hypot(du, 0.5 * dm), rel=1e-13)
 

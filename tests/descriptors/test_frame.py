@@ -61,7 +61,8 @@ def test_rotate_batches_inverts_and_preserves_norms(ref, rng):
     for k in range(4):
         np.testing.assert_allclose(R[k], ref.rotate_brute(G[k], Q[k]), atol=1e-12)
     np.testing.assert_allclose(rotate(R, np.swapaxes(Q, 1, 2)), G, atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(R.reshape(4, -1), axis=1), np.linalg.norm(G.reshape(4, -1), axis=1))
+    np.testing.assert_allclose(np.linalg.norm(R.reshape(4, -1), axis=1),
+                               np.linalg.norm(G.reshape(4, -1), axis=1))
     # one matrix for a whole array rotates every axis of it
     np.testing.assert_allclose(rotate(G[0], Q[0]), R[0])
     with pytest.raises(ValueError, match="T must have shape"):

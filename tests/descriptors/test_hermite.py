@@ -110,7 +110,8 @@ def test_order_25_in_one_axis_matches_scipy():
     x = np.array([-10.0, -1.0, 0.3, 7.0])
     he = normalized_hermite_1d(x, 25)
     for k in range(26):
-        np.testing.assert_allclose(he[:, k], eval_hermitenorm(k, x) / math.sqrt(math.factorial(k)), rtol=1e-10)
+        np.testing.assert_allclose(he[:, k], eval_hermitenorm(k, x) / math.sqrt(math.factorial(k)),
+                                   rtol=1e-10)
 
 
 def test_shapes_for_one_point_and_for_batches():

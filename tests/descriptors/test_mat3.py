@@ -7,11 +7,15 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ddenrich.descriptors import DegenerateWindowWarning, InvertedDeformationWarning, deformation_descriptor
+from ddenrich.descriptors import (
+    DegenerateWindowWarning,
+    InvertedDeformationWarning,
+    deformation_descriptor,
+    mesh_quadrature,
+)
 from ddenrich.descriptors._mat3 import polar_rotation, well_conditioned_inverse
 from ddenrich.descriptors._mls import WindowSet, single_window
 from ddenrich.descriptors.synthetic import box_tet_mesh
-from ddenrich.descriptors import mesh_quadrature
 
 
 def _random_spd(rng, cond):
@@ -71,7 +75,8 @@ def test_polar_rotation_limits():
 
 @pytest.fixture(scope="module")
 def slab():
-    nodes, tets = box_tet_mesh([0, 0, -0.4], [1, 1, 0], (12, 12, 5), jitter=0.15, rng=np.random.default_rng(5))
+    nodes, tets = box_tet_mesh([0, 0, -0.4], [1, 1, 0], (12, 12, 5), jitter=0.15,
+                               rng=np.random.default_rng(5))
     points, volumes, _ = mesh_quadrature(nodes, tets)
     return points, volumes
 
@@ -114,6 +119,7 @@ def test_single_window_equals_the_batch_arithmetic(slab, rng):
                 continue
             assert (det[0] <= 0) == bool(batch.inverted[0])
             scale = max(np.abs(batch.vector[0]).max(), 1e-300)
-            np.testing.assert_allclose(vectors[0], batch.vector[0], rtol=0, atol=1e-12 * scale + 1e-14)  # rigid: ~1e-15
+            # rigid: ~1e-15
+            np.testing.assert_allclose(vectors[0], batch.vector[0], rtol=0, atol=1e-12 * scale + 1e-14)
             np.testing.assert_allclose(R[0], batch.R[0], rtol=0, atol=1e-13)
     assert isinstance(one, WindowSet) and one._single is not None  # the closed forms were used

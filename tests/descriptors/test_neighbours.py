@@ -12,7 +12,8 @@ def test_pairs_equal_the_brute_force_set(radius, direct_limit, rng):
     points = rng.uniform(-1, 1, (300, 3)) * [1.0, 0.5, 0.2]
     queries = np.vstack([rng.uniform(-1.3, 1.3, (30, 3)), points[:10], [[10, 10, 10]]])
     got = set()
-    for pq, pm in window_pairs(points, queries, radius, max_pairs=64, max_dense=256, direct_limit=direct_limit):
+    for pq, pm in window_pairs(points, queries, radius, max_pairs=64, max_dense=256,
+                               direct_limit=direct_limit):
         # every query's pairs are contiguous and complete within a batch
         starts = segment_starts(pq)
         assert len(np.unique(pq)) == len(starts)

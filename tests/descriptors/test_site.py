@@ -80,7 +80,8 @@ def test_moments_converge_at_second_order_as_the_mesh_refines(rule, ref):
         errors.append(np.linalg.norm(d.vector - exact, axis=1))
     errors = np.array(errors)
     rates = np.log2(errors[:-1] / errors[1:])
-    print(f"\n{rule} rule, observed convergence rates (rows: refinements; cols: face, edge, corner, generic):\n{rates}")
+    print(f"\n{rule} rule, observed convergence rates (rows: refinements; cols: face, edge, corner, "
+          f"generic):\n{rates}")
     assert np.all(rates > 1.8) and np.all(rates < 2.3)
     assert np.all(errors[-1] < 2e-3)
     assert np.all(np.diff(errors, axis=0) < 0)
@@ -144,7 +145,8 @@ def test_descriptor_vector_round_trip_and_frames(jittered_box, ref, rng):
     np.testing.assert_array_equal(local.frame, B)
     for k in range(3):
         for n in range(4):
-            np.testing.assert_allclose(local.moments[n][k], ref.rotate_brute(d.moments[n][k], B[k].T), atol=1e-14)
+            np.testing.assert_allclose(local.moments[n][k], ref.rotate_brute(d.moments[n][k], B[k].T),
+                                       atol=1e-14)
     again = local.in_frame(np.eye(3))
     np.testing.assert_allclose(again.vector, d.vector, atol=1e-14)
     # rho_0 and the norm of each moment are frame invariant

@@ -127,7 +127,8 @@ def _every_entry_point(points, volumes, u, p, h=0.2):
 
 
 @pytest.mark.parametrize("side", SIDES, ids=SIDE_IDS)
-@pytest.mark.parametrize("name,F,expected", INVERTED[:2] + INVERTED[3:5], ids=[c[0] for c in INVERTED[:2] + INVERTED[3:5]])
+@pytest.mark.parametrize("name,F,expected", INVERTED[:2] + INVERTED[3:5],
+                         ids=[c[0] for c in INVERTED[:2] + INVERTED[3:5]])
 def test_inverted_window_has_the_documented_rotation_on_every_entry_point(slab, name, F, expected, side):
     """u = (F (1 + side) - I) x: the window's fitted F carries the fit's own rounding too."""
     points, volumes = slab
@@ -164,7 +165,8 @@ def _frames(normal, site_vec, mu_vec, threshold):
     the dataclasses one point at a time and as a batch of two."""
     normal = np.asarray(normal, dtype=float)
     out = [stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=threshold, return_rule=True),
-           stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=threshold, return_rule=True, check=False)]
+           stamping_frame_from_vectors(normal, site_vec, mu_vec, threshold=threshold, return_rule=True,
+                                       check=False)]
     site = SiteDescriptor.from_vector(site_vec, 1, 0.1)
     mu = None if mu_vec is None else DeformationDescriptor.from_vector(mu_vec, 1, 0.1)
     out.append(stamping_frame(normal, site, mu, threshold=threshold, return_rule=True))
@@ -196,7 +198,8 @@ def test_site_rule_at_its_threshold_is_not_used(side):
     """tau = threshold (1 + side): a tie, the site rule is not used (b_x = e_x, "reference");
     tau = threshold (1 + 1e-8): the site rule (b_x along P rho_1 = e_y)."""
     n, t = np.array([0.0, 0.0, 1.0]), 0.03
-    for tau, rule, b_x in ((t * (1 + side), "reference", [1.0, 0.0, 0.0]), (t * (1 + 1e-8), "site", [0.0, 1.0, 0.0])):
+    for tau, rule, b_x in ((t * (1 + side), "reference", [1.0, 0.0, 0.0]),
+                           (t * (1 + 1e-8), "site", [0.0, 1.0, 0.0])):
         site = np.array([2.0, 0.0, 2.0 * tau, 0.3])  # rho_0 = 2, P rho_1 = (0, 2 tau, 0)
         _check_frames(_frames(n, site, None, t), b_x, rule, n)
 
@@ -234,7 +237,8 @@ def test_reference_axis_at_45_degrees_is_x(side):
     """|n_x| = 1/sqrt 2 (1 + side): a tie, rule 3 takes e_x (b_x = (1, -1, 0)/sqrt 2);
     beyond it, e_y (b_x = (-1, 1, 0)/sqrt 2)."""
     site = np.array([2.0, 0.0, 0.0, 0.0])
-    for nx, b_x in ((math.sqrt(0.5) * (1 + side), [1.0, -1.0, 0.0]), (math.sqrt(0.5) * (1 + 1e-8), [-1.0, 1.0, 0.0])):
+    for nx, b_x in ((math.sqrt(0.5) * (1 + side), [1.0, -1.0, 0.0]),
+                    (math.sqrt(0.5) * (1 + 1e-8), [-1.0, 1.0, 0.0])):
         n = np.array([nx, math.sqrt(1.0 - nx * nx), 0.0])
         _check_frames(_frames(n, site, None, 0.03), np.array(b_x) / math.sqrt(2.0), "reference", n, atol=1e-7)
 
@@ -250,7 +254,8 @@ def _blend_frames(n, mu_vec, motion, threshold=0.03):
     out = [(B, FRAME_RULES[code])]
     site = SiteDescriptor.from_vector(np.array([2.0, 0.0, 0.0, 0.0]), 1, 0.1)
     mu = None if mu_vec is None else DeformationDescriptor.from_vector(mu_vec, 1, 0.1)
-    out.append(stamping_frame(n, site, mu, threshold=threshold, return_rule=True, mode="blend", motion=motion))
+    out.append(stamping_frame(n, site, mu, threshold=threshold, return_rule=True, mode="blend",
+                              motion=motion))
     return out
 
 
@@ -262,7 +267,8 @@ def test_blend_turn_of_pi_is_counter_clockwise(side):
     turns the shorter way: b_x near +-e_y as that side says."""
     n = np.array([0.0, 0.0, 1.0])
     normal_part = -math.sqrt(1.0 - 0.01)
-    _check_frames(_blend_frames(n, None, np.array([-0.1, 0.1 * side, normal_part])), [0.0, 1.0, 0.0], "drag", n)
+    _check_frames(_blend_frames(n, None, np.array([-0.1, 0.1 * side, normal_part])), [0.0, 1.0, 0.0], "drag",
+                  n)
     for off in (1e-6, -1e-6):  # the drag at angle pi - off: the turn is +-(pi - off)
         target = math.pi - off if off > 0 else -(math.pi + off)
         half = 0.5 * target
@@ -281,7 +287,9 @@ def test_blend_axis_perpendicular_to_the_blend_takes_the_counter_clockwise_direc
     beta_over_alpha = math.sqrt((1 + gap) / (1 - gap))  # r > p: the axis along e_y
     b_x = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
     _check_frames(_blend_frames(n, _mu_diag(1.0, beta_over_alpha, offdiag=side), None), b_x, "deformation", n)
-    for angle in (1e-6, -1e-6):  # the axis at pi/2 + angle: the nearer direction is at angle - pi/2 for angle > 0
+    # the axis at pi/2 + angle: the nearer direction is at angle - pi/2 for angle > 0
+    for angle in (1e-6, -1e-6):
         axis = 0.5 * math.pi + angle if angle < 0 else angle - 0.5 * math.pi
         expected = [math.cos(0.5 * axis), math.sin(0.5 * axis), 0.0]
-        _check_frames(_blend_frames(n, _mu_diag(1.0, beta_over_alpha, angle=angle), None), expected, "deformation", n)
+        _check_frames(_blend_frames(n, _mu_diag(1.0, beta_over_alpha, angle=angle), None), expected,
+                      "deformation", n)

@@ -14,7 +14,7 @@ import ddenrich.database as database
 import ddenrich.descriptors as descriptors
 from ddenrich.database import RecordError
 from ddenrich.descriptors import _validation as V
-from ddenrich.runtime import _errors, _examples
+from ddenrich.runtime import _examples, _model
 
 ROOT = Path(__file__).resolve().parents[2]
 CHECKS = {name for name in V.__all__ if name.startswith(("as_", "check_"))}
@@ -27,7 +27,8 @@ def test_every_call_passes_the_value_first():
     for folder in ("descriptors", "database", "runtime"):
         for path in sorted((ROOT / folder).glob("*.py")):
             for node in ast.walk(ast.parse(path.read_text())):
-                if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", None)) in CHECKS:
+                if (isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr",
+                                                                                    None)) in CHECKS):
                     first = node.args[0] if node.args else None
                     if isinstance(first, ast.Constant) and isinstance(first.value, str):
                         bad.append(f"{path.name}:{node.lineno}")
@@ -39,7 +40,9 @@ def test_messages_name_the_argument_the_expectation_and_the_value():
         V.as_real_array(np.zeros((4, 2)), "x", (None, 3))
     a = np.zeros((3, 3))
     a[2, 1] = np.inf
-    with pytest.raises(ValueError, match=r"^x: expected finite values, got 1 NaN or infinite entry \(first inf at x\[2, 1\]\)$"):
+    with pytest.raises(ValueError,
+                       match=r"^x: expected finite values, got 1 NaN or infinite entry \(first inf at x\[2, "
+                             r"1\]\)$"):
         V.as_real_array(a, "x", (None, 3))
     with pytest.raises(TypeError, match=r"^x: expected a real numeric array, got list"):
         V.as_real_array([[1.0, 2.0], [3.0]], "x", (None, 2))  # ragged: not numpy's own error
@@ -53,7 +56,8 @@ def test_messages_name_the_argument_the_expectation_and_the_value():
         V.as_positive_float(-1.0, "h")
     with pytest.raises(TypeError, match=r"^h: expected a real number, got True \(bool\)$"):
         V.as_positive_float(True, "h")
-    assert V.as_positive_float(np.array(0.5), "h") == 0.5 and V.as_positive_float(np.inf, "c", allow_inf=True) == np.inf
+    assert V.as_positive_float(np.array(0.5), "h") == 0.5 and V.as_positive_float(np.inf, "c",
+                                                                                  allow_inf=True) == np.inf
 
 
 def test_the_caller_chooses_the_error_classes():
@@ -76,7 +80,8 @@ def test_index_and_bool_arrays():
     np.testing.assert_array_equal(V.as_index_array([[0, 2, 1]], "tri", (None, 3), low=0, high=3), [[0, 2, 1]])
     with pytest.raises(ValueError, match=r"tri: expected indices < 3, got 3"):
         V.as_index_array([[0, 1, 3]], "tri", (None, 3), low=0, high=3)
-    with pytest.raises(TypeError, match=r"tri: expected an integer array of shape \(N, 3\), got dtype float64"):
+    with pytest.raises(TypeError,
+                       match=r"tri: expected an integer array of shape \(N, 3\), got dtype float64"):
         V.as_index_array(np.zeros((1, 3)), "tri", (None, 3))
     with pytest.raises(TypeError, match=r"mask: expected a bool array, got dtype int64"):
         V.as_bool_array(np.ones((2, 2), np.int64), "mask", (2, 2))
@@ -96,5 +101,8 @@ def test_the_other_layers_import_the_shared_names():
     assert database.FRAME_RULES is descriptors.FRAME_RULES
     assert database.site_vector_length is descriptors.site_length
     assert database.deformation_vector_length is descriptors.deformation_length
-    assert _examples.site_length is descriptors.site_length and _examples.deformation_length is descriptors.deformation_length
-    assert _errors.as_real_array is V.as_real_array and _errors.as_positive_float is V.as_positive_float
+    assert _examples.site_length is descriptors.site_length
+    assert _examples.deformation_length is descriptors.deformation_length
+    assert descriptors.as_real_array is V.as_real_array
+    assert descriptors.as_positive_float is V.as_positive_float
+    assert _model.as_real_array is V.as_real_array and _model.as_positive_float is V.as_positive_float

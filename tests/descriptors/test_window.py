@@ -30,7 +30,8 @@ H = 0.12
 @pytest.fixture(scope="module")
 def slab():
     """[0, 1] x [0, 1] x [-0.4, 0], 14 x 14 x 5 cells (jittered), vertex rule."""
-    nodes, tets = box_tet_mesh([0, 0, -0.4], [1, 1, 0], (14, 14, 5), jitter=0.15, rng=np.random.default_rng(7))
+    nodes, tets = box_tet_mesh([0, 0, -0.4], [1, 1, 0], (14, 14, 5), jitter=0.15,
+                               rng=np.random.default_rng(7))
     points, volumes, _ = mesh_quadrature(nodes, tets)
     return points, volumes
 
@@ -64,7 +65,8 @@ def test_prepared_window_equals_the_batch_descriptor(slab, rng, order, cutoff):
     batch = deformation_descriptor(X, V, U, P, H, order=order, cutoff=cutoff)
     for k, p in enumerate(P):
         window = prepare_window(X, V, p, H, order, cutoff=cutoff)
-        assert window.size == int((np.linalg.norm(X - p, axis=1) <= cutoff * H).sum()) and not window.degenerate
+        assert window.size == int((np.linalg.norm(X - p,
+                                                  axis=1) <= cutoff * H).sum()) and not window.degenerate
         _same(window.descriptor(U), batch[k])
         # the window's points gathered, or all points kept with zero weights outside
         assert window._windows.all_points == (2 * window.size >= len(X))
@@ -111,7 +113,8 @@ def test_weighted_hermite_tensors_equal_hermite_tensors(rng):
                     index = (0,) * a + (1,) * b + (2,) * (n - a - b)
                     rows.append(H[n][(slice(None),) + index] * math.sqrt(math.factorial(n)) * w)
         for clip in (False, True):
-            np.testing.assert_allclose(weighted_hermite(r, w, order, clip), np.array(rows), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(weighted_hermite(r, w, order, clip), np.array(rows), rtol=1e-12,
+                                       atol=1e-12)
 
 
 def test_one_window_many_displacements(slab, rng):
@@ -130,7 +133,8 @@ def test_degenerate_inverted_and_empty_windows_match_the_batch_api(rng):
     cases = [
         (sheet, rng.normal(size=(80, 3)) * 0.01, np.zeros(3), DegenerateWindowWarning),
         (rng.uniform(size=(60, 3)), None, None, InvertedDeformationWarning),  # det F < 0
-        (rng.uniform(size=(3, 3)) * 0.01, rng.normal(size=(3, 3)) * 1e-5, np.zeros(3), DegenerateWindowWarning),
+        (rng.uniform(size=(3, 3)) * 0.01, rng.normal(size=(3, 3)) * 1e-5, np.zeros(3),
+         DegenerateWindowWarning),
         (rng.uniform(size=(10, 3)) + 50.0, np.zeros((10, 3)), np.zeros(3), DegenerateWindowWarning),  # empty
     ]
     for X, U, p, warning in cases:
@@ -223,7 +227,8 @@ def test_frame_from_vectors_on_random_moments_and_normals(rng):
     for _ in range(40):
         n = rng.normal(size=3)
         normals.append(n / np.linalg.norm(n))
-        sites.append(np.concatenate([[0.5], rng.normal(size=3) * 10.0 ** rng.uniform(-6, -1), rng.normal(size=36)]))
+        sites.append(np.concatenate([[0.5], rng.normal(size=3) * 10.0 ** rng.uniform(-6, -1),
+                                     rng.normal(size=36)]))
         mus.append(rng.normal(size=36) * 10.0 ** rng.uniform(-3, 0))
     B, rule = stamping_frame_from_vectors(np.array(normals), np.array(sites), np.array(mus), return_rule=True)
     for k in range(40):
@@ -260,16 +265,19 @@ def test_rotate_flat_equals_eq18_per_moment(ref, rng, ranks):
     T = ref.random_rotation(rng)
     parts = [rng.normal(size=(3,) * k) for k in ranks]
     vec = np.concatenate([p.ravel() for p in parts])
-    expect = np.concatenate([ref.rotate_brute(p, T).ravel() if k else p.ravel() for p, k in zip(parts, ranks)])
+    expect = np.concatenate([ref.rotate_brute(p, T).ravel() if k else p.ravel() for p,
+                             k in zip(parts, ranks)])
     np.testing.assert_allclose(rotate_flat(vec, ranks, T), expect, rtol=0, atol=1e-13)
     batch = np.stack([vec, 2 * vec])
     Ts = np.stack([T, T.T])
     got = rotate_flat(batch, ranks, Ts)
     np.testing.assert_allclose(got[1], 2 * rotate_flat(vec, ranks, T.T), rtol=0, atol=1e-13)
-    site = SiteDescriptor.from_vector(np.concatenate([p.ravel() for p in parts]), 3, H) if ranks == [0, 1, 2, 3] else None
+    site = (SiteDescriptor.from_vector(np.concatenate([p.ravel() for p in parts]), 3, H)
+            if ranks == [0, 1, 2, 3] else None)
     if site is not None:
         B = ref.random_rotation(rng)
         np.testing.assert_allclose(rotate_flat(site.vector, ranks, B.T), site.in_frame(B).vector, atol=1e-14)
-        np.testing.assert_allclose(rotate(parts[2], T), rotate_flat(vec, ranks, T)[4:13].reshape(3, 3), atol=1e-14)
+        np.testing.assert_allclose(rotate(parts[2], T), rotate_flat(vec, ranks, T)[4:13].reshape(3, 3),
+                                   atol=1e-14)
     with pytest.raises(ValueError, match="vector must have shape"):
         rotate_flat(vec[:-1], ranks, T)

@@ -27,7 +27,8 @@ def _finite(values) -> bool:
 
 @pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_deformation_modes_table1_structure(experiments, tmp_path):
-    res = experiments.run("table1", 'kind = "deformation_modes"\ndivisions = 16\n', "--docs", str(tmp_path / "docs"))
+    res = experiments.run("table1", 'kind = "deformation_modes"\ndivisions = 16\n', "--docs",
+                          str(tmp_path / "docs"))
     m = res["metrics"]
     for prefix in ("", "magnitude_"):
         assert m[f"{prefix}symmetry_error"] <= 1e-12
@@ -81,7 +82,8 @@ def test_geometric_classes_on_a_box():
     t = vertical_thickness(surf.points, surf.normals, surf.triangles)
     np.testing.assert_allclose(t, 0.4, atol=1e-9)  # a slab: the same height everywhere, walls included
     cls = cube_classes(surf.points, [-1, -1, 0], [1, 1, 0.4], 0.15)
-    corners = np.all(np.isclose(np.abs(surf.points[:, :2]), 1.0), axis=1) & np.isin(surf.points[:, 2], [0.0, 0.4])
+    corners = np.all(np.isclose(np.abs(surf.points[:, :2]), 1.0), axis=1) & np.isin(surf.points[:, 2],
+                                                                                    [0.0, 0.4])
     assert corners.sum() == 8
     assert (cls[corners] == 2).all()
     assert cls[np.argmin(np.linalg.norm(surf.points - [0, 0, 0.4], axis=1))] == 0
@@ -127,7 +129,8 @@ regions = 5
     scores = res["tables"]["scores"]["rows"]
     assert [row[0] for row in scores] == [1, 2, 3, 4]
     out = experiments.output("seg")
-    assert {"cube.png", "pillow.png", "meniscus.png", "overview.png", "k_scores.png"} <= {p.name for p in out.iterdir()}
+    assert {"cube.png", "pillow.png", "meniscus.png", "overview.png",
+            "k_scores.png"} <= {p.name for p in out.iterdir()}
 
 
 @pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)

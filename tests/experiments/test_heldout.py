@@ -23,8 +23,8 @@ def acquired(tmp_path_factory):
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition.config import load_scene
     from ddenrich.acquisition.job import fit_stage
-    from ddenrich.acquisition.meshing import build_coarse_mesh
     from ddenrich.acquisition.mesh_views import mesh_arrays
+    from ddenrich.acquisition.meshing import build_coarse_mesh
     from ddenrich.acquisition.pipeline import acquire
     from ddenrich.database import ExampleDatabase
 
@@ -218,14 +218,14 @@ def test_a_stamp_scored_the_runtime_way(acquired):
     the runtime's error (the enriched surface is that stamp) up to the projection out of the tool."""
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition.coarse import CoarseModel
-    from ddenrich.acquisition.pipeline import plan_tasks
     from ddenrich.acquisition.object_stage import prepare_object
+    from ddenrich.acquisition.pipeline import plan_tasks
     from ddenrich.acquisition.task import build_examples, coarse_counterparts, solve_task_fine
     from ddenrich.runtime import Enricher, ExampleSet
 
     cfg, record, _, coarse = acquired
-    exact = Enricher.from_examples(ExampleSet.from_database(cfg.database_path), 1e-4, 1e-4, regularization=0.0,
-                                   top_k=None, metric=cfg.fit.metric)
+    exact = Enricher.from_examples(ExampleSet.from_database(cfg.database_path), 1e-4, 1e-4,
+                                   regularization=0.0, top_k=None, metric=cfg.fit.metric)
     yard = _yardstick(acquired, exact)
     task = plan_tasks(cfg, record)[0]
     fine = solve_task_fine(task, cfg, MPI.COMM_SELF)
@@ -254,7 +254,8 @@ local = 2
 rotations = 8
 ''')
     budget = {r[0]: r for r in res["tables"]["budget"]["rows"]}
-    for term in ("own stamp", "local examples", "blend", "best turn of the blend", "runtime", "native contact"):
+    for term in ("own stamp", "local examples", "blend", "best turn of the blend", "runtime",
+                 "native contact"):
         assert np.isfinite(budget[term][2]) and budget[term][2] >= 0
     assert budget["best turn of the blend"][2] <= budget["blend"][2] + 1e-12  # the turns include 0
     assert budget["local examples"][1] == 4  # two contacts with local examples, two depths each

@@ -20,7 +20,8 @@ def test_scene_variant_applies_changes_overrides_and_shares():
     from ddenrich.acquisition.experiments._scenes import scene_variant
 
     pillow, cube = load_scene(ROOT / "configs" / "pillow.toml"), load_scene(ROOT / "configs" / "cube.toml")
-    v = scene_variant(cube, {"mesh.coarse_size": 0.3, "stamp.resolution": None, "sites.points": np.array([[0, 0, 2.0]])},
+    v = scene_variant(cube, {"mesh.coarse_size": 0.3, "stamp.resolution": None,
+                             "sites.points": np.array([[0, 0, 2.0]])},
                       overrides=("mesh.fine_size=0.05", 'patterns=[{kind = "press", depths = [0.01]}]'),
                       share_from=pillow, share=("tool",))
     assert v.mesh.coarse_size == 0.3 and v.mesh.fine_size == 0.05
@@ -80,7 +81,8 @@ def test_masked_statistics_against_direct_sums():
         assert masked_rms(stamps, masks)[i] == pytest.approx(math.sqrt((v ** 2).sum() / len(v)))
     allv = stamps[masks]
     assert pooled_rms(stamps, masks) == pytest.approx(math.sqrt((allv ** 2).sum() / len(allv)))
-    assert pooled_rms(stamps, np.zeros_like(masks)) == 0.0 and masked_rms(stamps[0], np.zeros((5, 5), bool)) == 0.0
+    assert pooled_rms(stamps, np.zeros_like(masks)) == 0.0 and masked_rms(stamps[0], np.zeros((5, 5),
+                                                                                              bool)) == 0.0
     errors = rng.random(41) * 2
     s = ratio_summary(list(errors) + [math.inf, math.nan])
     assert s["n"] == 42 and s["worst"] == math.inf  # inf is a (worst) error, NaN is no sample
@@ -105,13 +107,16 @@ def test_option_checks_name_what_is_allowed():
     from ddenrich.runtime import BLENDS, METRICS
 
     assert choices(METRICS)(("ncc",)) is None and "l2" in choices(METRICS)(("ncc", "l2"))
-    assert choices(BLENDS)(("rbf", "rbf")) == "distinct values" and choices(BLENDS)(()) == "at least one entry"
+    assert choices(BLENDS)(("rbf",
+                            "rbf")) == "distinct values" and choices(BLENDS)(()) == "at least one entry"
     assert one_of(BLENDS)("shepard") is None and "'rbf'" in one_of(BLENDS)("gauss")
     reg = Registry("probe")
     reg.register("a", object, "first")(lambda: None)
     assert registered(reg)(("a",)) is None and "(got 'b')" in registered(reg)(("b",))
-    assert scene_overrides(("mesh.fine_size=0.1",)) is None and "TOML" in scene_overrides(("mesh.fine_size=[1,",))
-    assert parse_model("shepard/ncc+magnitude") == ("shepard", "ncc+magnitude") and parse_model("rbf") == ("rbf", None)
+    assert scene_overrides(("mesh.fine_size=0.1",)) is None
+    assert "TOML" in scene_overrides(("mesh.fine_size=[1,",))
+    assert parse_model("shepard/ncc+magnitude") == ("shepard",
+                                                    "ncc+magnitude") and parse_model("rbf") == ("rbf", None)
     assert model_specs(("rbf", "rbf")) == "distinct models" and "blend" in model_specs(("gauss",))
     assert model_key("shepard/ncc+magnitude") == "shepard_magnitude" and model_key("rbf/ncc") == "rbf_ncc"
 

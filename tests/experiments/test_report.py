@@ -27,7 +27,8 @@ TABLE1 = 'kind = "deformation_modes"\ndivisions = 8\ndpi = 30\n'
 
 def _sha(obj) -> str:
     """The digest as the docs define it: SHA-256 of sorted-key JSON without spaces, UTF-8."""
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()).hexdigest()
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"),
+                                     ensure_ascii=False).encode()).hexdigest()
 
 
 def test_digests_follow_their_definition():
@@ -103,7 +104,8 @@ def test_from_results_needs_stored_results(experiments, capsys):
     assert "run the experiment first" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("folder", sorted(p.parent.name for p in (ROOT / "docs" / "results").glob("*/results.json")))
+@pytest.mark.parametrize("folder", sorted(p.parent.name
+                                          for p in (ROOT / "docs" / "results").glob("*/results.json")))
 def test_published_results_are_rendered_and_their_readings_current(folder):
     """Every docs/results/<name>/README.md is its results.json rendered; a READING.md beside it
     describes exactly those results (restamp it after rereading: --stamp-reading)."""

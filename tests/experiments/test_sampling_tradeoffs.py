@@ -234,7 +234,8 @@ levels = [["coarse", "mesh.coarse_size=0.03", "mesh.fine_size=0.03", "mesh.far_s
     res = experiments.run("conv", body)
     m, t = res["metrics"], res["tables"]
     assert m["error_fine"] == 0.0
-    assert _finite(m["error_coarse"]) and _finite(m["error_middle"]) and 0.0 < m["error_middle"] < m["error_coarse"]
+    assert _finite(m["error_coarse"]) and _finite(m["error_middle"])
+    assert 0.0 < m["error_middle"] < m["error_coarse"]
     rows = {r[0]: r for r in t["levels"]["rows"]}
     assert rows["fine"][3] == 2 and rows["fine"][4] == 0  # a press depth and a drag, none failed
     assert all(r[6] > 0 for r in rows.values())  # CPU seconds recorded

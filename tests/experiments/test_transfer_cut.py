@@ -18,6 +18,7 @@ import pytest
 
 from tests.scenes import TINY_CUBE, press, tiny_cube, tiny_pillow
 
+
 @pytest.fixture(scope="module")
 def scenes(shared_experiments):
     """The tiny cube and slab scene files beside the module's experiment configs."""
@@ -78,7 +79,8 @@ def test_restamp_turns_a_stamp_about_the_normal_and_slot_distance():
     np.testing.assert_allclose(moved, expect, atol=1e-12)
     back, _ = restamp(moved, cover, R, B1, B0)
     np.testing.assert_allclose(back, stamp, atol=1e-12)
-    d = slot_distance([[0.0, 0.0, 1.0], [2.0, 0.0, 1.0], [0.0, 3.0, 1.0], [2.0, 3.0, 0.0]], (0.0, 0.0), 2.0, 2.0)
+    d = slot_distance([[0.0, 0.0, 1.0], [2.0, 0.0, 1.0], [0.0, 3.0, 1.0], [2.0, 3.0, 0.0]], (0.0, 0.0), 2.0,
+                      2.0)
     np.testing.assert_allclose(d, [0.0, 1.0, 2.0, math.hypot(1.0, 2.0)])
 
 
@@ -111,13 +113,15 @@ name = "easy"
 label = "cube -> same cube, between depths"
 source = "{cube}"
 target = "{cube}"
-target_overrides = ["scene.name='cube-b'", "sites.points=[[0.0, 0.0, 2.0]]", 'patterns=[{{kind = "press", depths = [0.075, 0.125]}}]']
+target_overrides = ["scene.name='cube-b'", "sites.points=[[0.0, 0.0, 2.0]]",
+                    'patterns=[{{kind = "press", depths = [0.075, 0.125]}}]']
 
 [[experiment.cases]]
 name = "bigger"
 source = "{cube}"
 target = "{cube}"
-target_overrides = ["scene.name='cube-c'", "object.edge=2.4", "sites.points=[[0.2, 0.1, 2.4]]", 'patterns=[{{kind = "press", depths = [0.1]}}]']
+target_overrides = ["scene.name='cube-c'", "object.edge=2.4", "sites.points=[[0.2, 0.1, 2.4]]",
+                    'patterns=[{{kind = "press", depths = [0.1]}}]']
 """
     res = scenes.run("transfer", body)
     m = res["metrics"]

@@ -17,8 +17,8 @@ class FastLoopBlocker:
 
     def find_spec(self, name, path=None, target=None):
         if name.split(".")[0] in BLOCKED:
-            raise ImportError(f"{name}: not importable under make test-fast (tests/fast_guard); a test that needs "
-                              "DOLFINx or gmsh must be marked fenics")
+            raise ImportError(f"{name}: not importable under make test-fast (tests/fast_guard); a test that "
+                              "needs DOLFINx or gmsh must be marked fenics")
         return None
 
 

@@ -105,9 +105,10 @@ USER_MESH = {"object.shape": "mesh", "object.edge": None}
 def _every_scene_command(scene: Path, *says: str) -> list:
     """The calls of every command that loads a scene, each refusing it (exit 2)."""
     return [Cli(argv, 2, says) for argv in (
-        ["check", scene], ["mesh", scene], ["segment", scene], acquire(scene), ["run", scene, "--no-progress"],
-        ["fit", scene, "--no-figure"],
-        ["import-example", scene, "--deformed", "scan.vtu", "--contact", "0,0,2", "--tool-displacement", "0,0,-0.1"])]
+        ["check", scene], ["mesh", scene], ["segment", scene], acquire(scene),
+        ["run", scene, "--no-progress"], ["fit", scene, "--no-figure"],
+        ["import-example", scene, "--deformed", "scan.vtu", "--contact", "0,0,2", "--tool-displacement",
+         "0,0,-0.1"])]
 
 
 def _user_block_scene(ws: Workspace, **overrides) -> Path:
@@ -238,7 +239,8 @@ def _mesh_into_a_file(ws: Workspace) -> list:
     notes.write_text("notes\n")
     return [Cli(["mesh", scene, "--out", notes], 2, ("--out: expected a folder it can create or write to",
                                                       "notes.txt', which is a file")),
-            Cli(["mesh", scene, "--out", notes / "meshes"], 2, ("--out", "which lies under", "notes.txt', a file"))]
+            Cli(["mesh", scene, "--out", notes / "meshes"], 2, ("--out", "which lies under",
+                                                                "notes.txt', a file"))]
 
 
 def _folder(ws: Workspace, name: str) -> Path:
@@ -279,8 +281,8 @@ def _latin_experiment(ws: Workspace) -> Path:
 def _writing_commands(scene: Path, *says: str) -> list:
     """`check` and the commands that mesh or segment ``scene`` (mesh, segment, acquire, run),
     each refusing it (exit 2)."""
-    return [Cli(argv, 2, says) for argv in (["check", scene], ["mesh", scene], ["segment", scene], acquire(scene),
-                                            ["run", scene, "--no-progress"])]
+    return [Cli(argv, 2, says) for argv in (["check", scene], ["mesh", scene], ["segment", scene],
+                                            acquire(scene), ["run", scene, "--no-progress"])]
 
 
 def _user_mesh_calls(ws: Workspace, overrides: dict, *says: str) -> list:
@@ -323,9 +325,11 @@ def _physics_changed(ws) -> list:
     scene = tiny_cube(ws.root / "made")  # the E = 1e5 scene that made the database
     from ddenrich.acquisition.config import load_scene
 
-    with ExampleDatabase.create(ws.root / "out" / "tiny.h5", scene=load_scene(scene).to_dict(), fsync=False) as db:
+    with ExampleDatabase.create(ws.root / "out" / "tiny.h5", scene=load_scene(scene).to_dict(),
+                                fsync=False) as db:
         db.add_example(builders.make_example(0, obj="tiny"))
-    return [Cli(acquire(path), 1, ("different [object] settings", "its 1 examples would not match", "--restart"))]
+    return [Cli(acquire(path), 1, ("different [object] settings", "its 1 examples would not match",
+                                   "--restart"))]
 
 
 # -- import-example (needs the segmented TINY object) ----------------------------------------

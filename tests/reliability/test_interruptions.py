@@ -143,7 +143,8 @@ def test_a_second_ctrl_c_abandons_the_task_in_flight(tmp_path):
     assert sorted(done) == ["site00", "site01", "site02"]
     for key, e in first["site00"].items():
         assert done["site00"][key].solver["wall_time"] == e.solver["wall_time"]
-    _no_strays(db_path.parent)  # a writer killed hard leaves a lock (and maybe a temporary): the rerun cleans up
+    # a writer killed hard leaves a lock (and maybe a temporary): the rerun cleans up
+    _no_strays(db_path.parent)
 
 
 _SWALLOWED = """

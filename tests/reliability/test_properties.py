@@ -147,8 +147,8 @@ def local(points, volumes, u, p, n):
 
 @settings(max_examples=int(__import__("os").environ.get("DDENRICH_HYPOTHESIS_EXAMPLES", 40)), deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(Q=rotations(), c=translations, data=st.data(), depth=st.floats(0.005, 0.05), drag=st.floats(0.01, 0.03),
-       width=st.floats(0.15, 0.4), tangent=st.tuples(*[st.floats(-1, 1)] * 3))
+@given(Q=rotations(), c=translations, data=st.data(), depth=st.floats(0.005, 0.05),
+       drag=st.floats(0.01, 0.03), width=st.floats(0.15, 0.4), tangent=st.tuples(*[st.floats(-1, 1)] * 3))
 def test_descriptors_in_their_frames_are_invariant_under_rigid_motions(block, Q, c, data, depth, drag, width,
                                                                        tangent):
     points, volumes, surf = block
@@ -199,7 +199,8 @@ def test_descriptors_and_frames_are_finite_for_random_valid_inputs(data, n_point
     p = data.draw(arrays(np.float64, 3, elements=st.floats(-10, 10)), label="contact")
     normal = data.draw(arrays(np.float64, 3, elements=st.floats(-1, 1)), label="normal")
     assume(np.linalg.norm(normal) > 1e-3)
-    with warnings.catch_warnings():  # an empty, flat, under-resolved or inverted window is reported, and defined
+    # an empty, flat, under-resolved or inverted window is reported, and defined
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", DescriptorWarning)
         site = site_descriptor(points, volumes, p, h, 3)
         mu = deformation_descriptor(points, volumes, u, p, h, 2)
@@ -237,8 +238,8 @@ def _dent(points, p, depth, width, drag):
 @given(Q=rotations(), c=translations, x=st.floats(0.15, 0.85), y=st.floats(0.15, 0.85),
        depth=st.floats(0.005, 0.04), width=st.floats(0.06, 0.2), drag=st.floats(0.01, 0.03),
        angle=st.floats(0, 2 * np.pi))
-def test_weights_are_invariant_and_offsets_rotate_with_the_object(enricher, bound, slab, Q, c, x, y, depth, width,
-                                                                  drag, angle):
+def test_weights_are_invariant_and_offsets_rotate_with_the_object(enricher, bound, slab, Q, c, x, y, depth,
+                                                                  width, drag, angle):
     """(With a drag: a dent symmetric under the half-turn about the normal leaves the frame's
     sign to the world reference axis, which does not turn with the object -- documented in
     stamping_frame; the descriptor is then the same up to the frame threshold.)"""
@@ -253,7 +254,8 @@ def test_weights_are_invariant_and_offsets_rotate_with_the_object(enricher, boun
         np.testing.assert_allclose(turned.frame, Q @ res.frame @ np.diag([-1.0, -1.0, 1.0]), atol=1e-8)
         event("frame sign tie: half-turn about b_z")
         return
-    np.testing.assert_allclose(turned.weights, res.weights, rtol=0, atol=1e-8 * max(1.0, np.abs(res.weights).max()))
+    np.testing.assert_allclose(turned.weights, res.weights, rtol=0,
+                               atol=1e-8 * max(1.0, np.abs(res.weights).max()))
     scale = max(1e-12, np.abs(res.offsets).max())
     np.testing.assert_allclose(turned.offsets, res.offsets @ Q.T, rtol=0, atol=1e-6 * scale)
     assert np.isfinite(res.offsets).all()

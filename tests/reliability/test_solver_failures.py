@@ -35,7 +35,8 @@ HOPELESS = {"max_newton": 1, "initial_step": 0.125, "min_step": 0.03125}
 def scene(folder: Path, *, second: bool, solver: dict | None = None, name: str = "tiny.toml") -> Path:
     """The tiny cube (its second pattern a press to 0.15), with these [solver] keys."""
     patterns = TINY_CUBE["patterns"] + [press(0.15)] if second else TINY_CUBE["patterns"]
-    return tiny_cube(folder, file=name, patterns=patterns, **{f"solver.{k}": v for k, v in (solver or {}).items()})
+    return tiny_cube(folder, file=name, patterns=patterns, **{f"solver.{k}": v for k, v in (solver
+                                                                                            or {}).items()})
 
 
 def test_hopeless_settings_are_robustness_keys():
@@ -143,5 +144,6 @@ def test_retry_failed_with_repaired_settings_solves_only_the_failed(failed_run, 
         assert now[key].solver["wall_time"] == e.solver["wall_time"]
         np.testing.assert_array_equal(now[key].stamp, e.stamp)
     for key in (k for k, e in r["after"].items() if e.status == "failed"):
-        assert now[key].stamp is not None and now[key].solver["wall_time"] != r["after"][key].solver["wall_time"]
+        assert now[key].stamp is not None
+        assert now[key].solver["wall_time"] != r["after"][key].solver["wall_time"]
         assert np.linalg.norm(now[key].deformation) > 0

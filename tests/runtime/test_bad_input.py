@@ -23,16 +23,24 @@ WEIGHTS_CASES = {
     "site NaN": (np.r_[np.nan, np.zeros(39)], D36, ValueError, "site: expected finite values, got 1 NaN"),
     "site inf": (np.r_[np.inf, np.zeros(39)], D36, ValueError, "site: expected finite values"),
     "deformation NaN": (S40, np.r_[D36[:-1], np.nan], ValueError, "deformation: expected finite values"),
-    "site too short": (np.zeros(39), D36, ValueError, r"site: expected an array of shape \(\.\.\., 40\), got shape \(39,\)"),
-    "deformation too long": (S40, np.ones(37), ValueError, r"deformation: expected an array of shape \(\.\.\., 36\), got shape \(37,\)"),
+    "site too short": (np.zeros(39), D36, ValueError,
+                       r"site: expected an array of shape \(\.\.\., 40\), got shape \(39,\)"),
+    "deformation too long": (S40, np.ones(37), ValueError,
+                             r"deformation: expected an array of shape \(\.\.\., 36\), got shape \(37,\)"),
     "scalar site": (1.0, D36, ValueError, r"site: expected an array of shape \(\.\.\., 40\), got shape \(\)"),
     "batch mismatch": (np.zeros((3, 40)), np.ones((2, 36)), ValueError, "site, deformation: expected shapes"),
-    "3-d batch": (np.zeros((2, 2, 40)), np.ones((2, 2, 36)), ValueError, "site, deformation: expected shapes"),
-    "complex site": (S40.astype(complex), D36, TypeError, "site: expected a real numeric array, got dtype complex128"),
-    "bool deformation": (S40, np.ones(36, bool), TypeError, "deformation: expected a real numeric array, got dtype bool"),
-    "string site": (np.array(["a"] * 40), D36, TypeError, "site: expected a real numeric array, got dtype <U1"),
-    "object site": (np.array([None] * 40, dtype=object), D36, TypeError, "site: expected a real numeric array, got dtype object"),
-    "huge site": (np.full(40, 1e150), D36, ValueError, "site: expected descriptor components of magnitude below 1e\\+100"),
+    "3-d batch": (np.zeros((2, 2, 40)), np.ones((2, 2, 36)), ValueError,
+                  "site, deformation: expected shapes"),
+    "complex site": (S40.astype(complex), D36, TypeError,
+                     "site: expected a real numeric array, got dtype complex128"),
+    "bool deformation": (S40, np.ones(36, bool), TypeError,
+                         "deformation: expected a real numeric array, got dtype bool"),
+    "string site": (np.array(["a"] * 40), D36, TypeError,
+                    "site: expected a real numeric array, got dtype <U1"),
+    "object site": (np.array([None] * 40, dtype=object), D36, TypeError,
+                    "site: expected a real numeric array, got dtype object"),
+    "huge site": (np.full(40, 1e150), D36, ValueError,
+                  "site: expected descriptor components of magnitude below 1e\\+100"),
     "list of str": (["x"] * 40, D36, TypeError, "site: expected a real numeric array"),
 }
 
@@ -53,13 +61,17 @@ def test_integer_and_float32_queries_are_accepted(enricher):
 @pytest.mark.parametrize(
     "kwargs, exc, match",
     [
-        ({"site_vectors": np.zeros((0, 40))}, EmptyExampleSetError, "site_vectors: expected at least one example, got 0"),
+        ({"site_vectors": np.zeros((0, 40))}, EmptyExampleSetError,
+         "site_vectors: expected at least one example, got 0"),
         ({"site_vectors": np.full((3, 40), np.nan)}, ValueError, "site_vectors: expected finite values"),
-        ({"deformation_vectors": np.zeros((2, 36))}, ValueError, r"deformation_vectors: expected an array of shape \(3, N\)"),
-        ({"deformation_vectors": np.zeros((3, 35))}, ValueError, "deformation_vectors: expected a deformation vector length"),
+        ({"deformation_vectors": np.zeros((2, 36))}, ValueError,
+         r"deformation_vectors: expected an array of shape \(3, N\)"),
+        ({"deformation_vectors": np.zeros((3, 35))}, ValueError,
+         "deformation_vectors: expected a deformation vector length"),
         ({"stamps": np.zeros((3, 4, 5, 3))}, ValueError, "stamps: expected an array of shape"),
         ({"stamps": np.zeros((3, 4, 4))}, ValueError, "stamps: expected an array of shape"),
-        ({"masks": np.zeros((3, 4, 4), dtype=float) + 0.5}, TypeError, "masks: expected a bool array, got dtype float64"),
+        ({"masks": np.zeros((3, 4, 4), dtype=float) + 0.5}, TypeError,
+         "masks: expected a bool array, got dtype float64"),
         ({"masks": np.ones((3, 5, 5), bool)}, ValueError, r"masks: expected an array of shape \(3, 4, 4\)"),
         ({"stamp_radius": 0.0}, ValueError, "stamp_radius: expected a finite number > 0, got 0.0"),
         ({"stamp_radius": "1"}, TypeError, "stamp_radius: expected a real number"),
@@ -86,7 +98,8 @@ def test_fit_of_an_empty_database_changes_nothing(tmp_path):
     path = tmp_path / "empty.h5"
     ExampleDatabase.create(path, fsync=False).close()
     before = _digest(path)
-    with pytest.raises(EmptyExampleSetError, match=r"database .*empty\.h5.*expected at least one usable example.*got none"):
+    with pytest.raises(EmptyExampleSetError,
+                       match=r"database .*empty\.h5.*expected at least one usable example.*got none"):
         KernelWidths().fit(path)
     assert _digest(path) == before
 
@@ -154,8 +167,10 @@ def _edited(stored, **attrs):
     ({"example_keys": ["a"]}, r"example_keys: expected a list of \d+ strings"),
     ({"descriptor__taper": 2.0}, r"descriptor.taper: expected a number in \[0, 1\], got 2.0"),
     ({"descriptor__frame_threshold": -0.1}, r"descriptor.frame_threshold: expected a number in \[0, 1\]"),
-    ({"descriptor__normalization": "none"}, r"descriptor.normalization: expected one of \['quadrature', 'paper'\]"),
-    ({"descriptor__stamp_kind": "fine"}, r"descriptor.stamp_kind: a model of 'fine' stamps needs the array 'unity'"),
+    ({"descriptor__normalization": "none"},
+     r"descriptor.normalization: expected one of \['quadrature', 'paper'\]"),
+    ({"descriptor__stamp_kind": "fine"},
+     r"descriptor.stamp_kind: a model of 'fine' stamps needs the array 'unity'"),
 ])
 def test_a_stored_model_out_of_range_is_refused(stored, attrs, match):
     with pytest.raises(ValueError, match=rf"model: {match}.*; refit the model"):
@@ -168,15 +183,18 @@ def test_a_stored_model_of_wrong_shapes_is_refused(stored):
     for name, bad, match in (("site", arrays["site"][:, :-1], rf"array 'site': expected shape \({n}, 40\)"),
                              ("coefficients", arrays["coefficients"][:, :1, :1],
                               r"arrays disagree in shape: .* coefficients \(\d+, 1, 1, 3\)"),
-                             ("masks", arrays["masks"][:, :-1], r"arrays disagree in shape: .* masks \(\d+, 15, 16\)")):
+                             ("masks", arrays["masks"][:, :-1],
+                              r"arrays disagree in shape: .* masks \(\d+, 15, 16\)")):
         with pytest.raises(ValueError, match=match):
             BlendModel.from_arrays({**arrays, name: bad}, attrs)
     one = {**arrays, "coefficients": arrays["coefficients"][:, :1, :1], "masks": arrays["masks"][:, :1, :1]}
     with pytest.raises(ValueError, match=r"array 'coefficients': expected shape \(N, G, G, 3\) with G >= 2"):
         BlendModel.from_arrays(one, attrs)
     with pytest.raises(ValueError, match=r"array 'site': expected shape \(N, D_rho\) with N >= 1"):
-        BlendModel.from_arrays({**arrays, "site": arrays["site"][:0], "deformation": arrays["deformation"][:0],
-                                "coefficients": arrays["coefficients"][:0], "masks": arrays["masks"][:0]}, attrs)
+        BlendModel.from_arrays({**arrays, "site": arrays["site"][:0],
+                                "deformation": arrays["deformation"][:0],
+                                "coefficients": arrays["coefficients"][:0], "masks": arrays["masks"][:0]},
+                               attrs)
 
 
 def test_the_stored_model_itself_loads_to_the_same_weights(stored, enricher):

@@ -63,7 +63,8 @@ def test_fit_through_the_scene_config(tmp_path, syn, slab, slab_examples, capsys
     text = re.sub(r'output = "runs/pillow"', f'output = "{(tmp_path / "run").as_posix()}"', text)
     text += "\n" if "[fit]" in text else ""
     scene = tmp_path / "pillow.toml"
-    scene.write_text(text.replace('metric = "ncc"', 'metric = "ncc+magnitude"').replace("[fit]", "[fit]\ngrid = 4"))
+    scene.write_text(text.replace('metric = "ncc"', 'metric = "ncc+magnitude"').replace("[fit]",
+                                                                                        "[fit]\ngrid = 4"))
     (tmp_path / "run").mkdir()
     syn.make_database(tmp_path / "run" / "pillow.h5", slab, ex, extra)
     assert main(["fit", str(scene)]) == 0
@@ -91,7 +92,10 @@ def test_enrich_writes_offsets(db_path, tmp_path, capsys):
     assert "enriched 3 frame(s)" in text and "ms per frame" in text
     z = np.load(out)
     S = z["surface_points"].shape[0]
-    assert z["offsets"].shape == (3, S, 3) and z["weights"].shape == (3, 2, 12) and z["frames"].shape == (3, 2, 3, 3)
+    assert z["offsets"].shape == (3, S, 3) and z["weights"].shape == (3, 2, 12) and z["frames"].shape == (3,
+                                                                                                          2,
+                                                                                                          3,
+                                                                                                          3)
     assert np.isfinite(z["offsets"]).all() and np.abs(z["offsets"]).max() > 0
     np.testing.assert_allclose(z["contact_points"][-1][0], [0.55, 0.5, 0.0], atol=1e-12)
     # from a displacement file and at a stored example's contact

@@ -80,8 +80,8 @@ def test_compiled_weights_on_the_index_orbits(rng, metric):
     the query onto the orbits itself and matches the numpy kernel and the batch path."""
     site, de = _symmetrized(rng, 300)
     site *= 0.1
-    model = BlendModel.fit(ExampleSet.from_arrays(site, de, rng.normal(size=(300, 3, 3, 3))), 0.3, 0.5, metric=metric,
-                           blend="shepard", regularization=1e-3)
+    model = BlendModel.fit(ExampleSet.from_arrays(site, de, rng.normal(size=(300, 3, 3, 3))), 0.3, 0.5,
+                           metric=metric, blend="shepard", regularization=1e-3)
     assert model._fused.orbit_sums is not None
     S, D = rng.normal(size=(20, 40)) * 0.1, rng.normal(size=(20, 36))
     batch = model.weights(S, D)
@@ -127,7 +127,9 @@ def test_compiled_window_sums_equal_the_numpy_window(rng, order):
         window_sums, nearest_row = _compiled.window_kernels()
     finally:
         _compiled.use_compiled(previous)
-    full, hermite, total, sums, ref, count, finite = window_sums(X, V, rows, q, U, _compiled.window_parameters(h, cutoff, order))
+    full, hermite, total, sums, ref, count, finite = window_sums(X, V, rows, q, U,
+                                                                 _compiled.window_parameters(h, cutoff,
+                                                                                             order))
     numpy_window, index = single_window(X[rows], V[rows], q, h, order, cutoff)
     assert finite and count == index.size and 0 < count < rows.size
     np.testing.assert_allclose(total, numpy_window.total[0], rtol=1e-12)
@@ -135,7 +137,8 @@ def test_compiled_window_sums_equal_the_numpy_window(rng, order):
     np.testing.assert_allclose(hermite, numpy_window.hermite_sums[0], rtol=1e-12, atol=1e-14 * abs(total))
     windows = WindowSet.from_sums(full, hermite, total, order)
     vectors, _, R, t, det = windows.evaluate_sums(sums[None], ref[None])
-    mu, R_ref, det_ref, degenerate, t_ref = prepare_window(X[rows], V[rows], q, h, order, cutoff=cutoff).evaluate(U[rows])
+    mu, R_ref, det_ref, degenerate, t_ref = prepare_window(X[rows], V[rows], q, h, order,
+                                                           cutoff=cutoff).evaluate(U[rows])
     assert not degenerate and windows.rank[0] == 3
     np.testing.assert_allclose(vectors[0], mu, rtol=1e-10, atol=1e-12 * np.abs(mu).max())
     np.testing.assert_allclose(R[0], R_ref, atol=1e-13)
@@ -162,7 +165,8 @@ def test_compiled_frame_names_a_non_finite_displacement(slab, slab_examples):
     u[row, 0] = np.nan
     previous = _compiled.use_compiled(True)
     try:
-        with pytest.raises(ValueError, match=rf"displacement: expected finite values, got .* at displacement\[{row}\]"):
+        with pytest.raises(ValueError,
+                           match=rf"displacement: expected finite values, got .* at displacement\[{row}\]"):
             bound.enrich(p, u)
     finally:
         _compiled.use_compiled(previous)

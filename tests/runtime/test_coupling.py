@@ -13,8 +13,8 @@ import pytest
 
 from ddenrich.descriptors import boundary_surface
 from ddenrich.descriptors.synthetic import box_tet_mesh
-from ddenrich.runtime import Coupling, CoarseSurface, tool_motion
-from ddenrich.runtime._coupling import coupling_from_scene, split_motion, sphere_sweep, wendland
+from ddenrich.runtime import CoarseSurface, Coupling, tool_motion
+from ddenrich.runtime._coupling import coupling_from_scene, sphere_sweep, split_motion, wendland
 
 
 @pytest.fixture(scope="module")

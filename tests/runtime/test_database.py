@@ -152,7 +152,8 @@ def test_save_refuses_a_database_whose_examples_changed_since_fit(db_path):
         e = db.example(db.select("ok")[0])
         db.add_example(dataclasses.replace(e, key="slab/extra/press/l0"))
     before = _sha(db_path)
-    with pytest.raises(StaleModelError, match=r"expected the 12 'ok' examples the model was fitted to, got 13 "
+    with pytest.raises(StaleModelError,
+                       match=r"expected the 12 'ok' examples the model was fitted to, got 13 "
                                               r"\(1 not fitted, 0 gone\); fit it again"):
         kw.save(db_path)
     assert _sha(db_path) == before

@@ -58,7 +58,8 @@ def test_fast_path_equals_the_descriptor_functions(model, slab, slab_examples, b
         a, b = bound.enrich(p, u), ref.enrich(p, u)
         assert a.rule == b.rule
         np.testing.assert_allclose(a.frame, b.frame, atol=1e-11)
-        np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-10 * max(1e-30, np.abs(b.offsets).max()))
+        np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-10 * max(1e-30,
+                                                                                  np.abs(b.offsets).max()))
 
 
 def test_rigidly_rotated_state_gives_rotated_offsets(bound, slab, slab_examples, rng):
@@ -79,7 +80,8 @@ def test_rigidly_rotated_state_gives_rotated_offsets(bound, slab, slab_examples,
     # The paper's e = B Psi (rotation="none") leaves them in the rest orientation instead.
     none = Enricher(bound.model).bind(slab.points, slab.volumes, slab.surface_points, slab.surface_normals,
                                       slab.surface_triangles, rotation="none")
-    np.testing.assert_allclose(none.enrich(p, u_rot).offsets, none.enrich(p, u).offsets, atol=1e-9 * np.abs(a.offsets).max())
+    np.testing.assert_allclose(none.enrich(p, u_rot).offsets, none.enrich(p, u).offsets,
+                               atol=1e-9 * np.abs(a.offsets).max())
 
 
 def test_sliding_contact_changes_offsets_continuously(slab, slab_examples, syn):
@@ -224,7 +226,8 @@ def test_partial_masks_use_the_mask_aware_lookup(slab, slab_examples):
     phi = stamp_coordinates(ex.stamp_radius, ex.resolution)
     half = np.broadcast_to((phi <= ex.stamp_radius / 4)[:, None], ex.masks.shape[1:])
     masks = np.broadcast_to(half, ex.masks.shape).copy()
-    exm = ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps, masks, stamp_radius=ex.stamp_radius, h=ex.h)
+    exm = ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps, masks, stamp_radius=ex.stamp_radius,
+                                 h=ex.h)
     model = BlendModel.fit(exm, 0.02, 0.3, metric="ncc+magnitude", regularization=0.0, top_k=None)
     b = Enricher(model).bind(slab.points, slab.volumes, slab.surface_points, slab.surface_normals,
                              slab.surface_triangles, rotation="none")
@@ -286,12 +289,14 @@ def test_own_detail_is_reproduced_with_mls_rotation_under_the_stamp_convention(s
     np.testing.assert_allclose(res.offsets[keep], d[keep], rtol=0, atol=1e-8 * np.abs(d).max())
     assert np.abs(res.offsets[~keep]).max() == 0.0
     # the older convention (B^T d, no R_i^T) gives R_i d instead
-    old_stamp, _ = make_stamp(slab.surface_points, slab.surface_triangles, slab.surface_normals, d, p, B, R, G, 0.0)
+    old_stamp, _ = make_stamp(slab.surface_points, slab.surface_triangles, slab.surface_normals, d, p, B, R,
+                              G, 0.0)
     old = ExampleSet.from_arrays(own.site, own.deformation, np.concatenate([ex.stamps, old_stamp[None]]),
                                  stamp_radius=R, h=slab.h)
     old_bound = Enricher(BlendModel.fit(old, 0.02, 0.3, metric="ncc+magnitude", regularization=0.0,
-                                        top_k=None)).bind(X, slab.volumes, slab.surface_points, slab.surface_normals,
-                                                          slab.surface_triangles, rotation="mls")
+                                        top_k=None)).bind(X, slab.volumes, slab.surface_points,
+                                                          slab.surface_normals, slab.surface_triangles,
+                                                          rotation="mls")
     got = old_bound.enrich(p, u).offsets[keep]
     np.testing.assert_allclose(got, d[keep] @ R_i.T, rtol=0, atol=1e-8 * np.abs(d).max())
     assert np.abs(got - d[keep]).max() > 0.2 * np.abs(d).max()

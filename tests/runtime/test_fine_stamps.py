@@ -38,10 +38,11 @@ def fine_model(slab, syn):
     for p in ([5 / 14, 7 / 14, 0.0], [9 / 14, 7 / 14, 0.0]):
         p = np.array(p)
         s, d, B, Ri, u, u_f = _fine_example(slab, syn, p)
-        st, mk = make_stamp(slab.surface_points, slab.surface_triangles, slab.surface_normals, u_f @ Ri, p, B, R, G, 0.0)
+        st, mk = make_stamp(slab.surface_points, slab.surface_triangles, slab.surface_normals, u_f @ Ri, p, B,
+                            R, G, 0.0)
         sites.append(s), defs.append(d), stamps.append(st), masks.append(mk), states.append((p, u, u_f, B))
-    ex = ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), np.array(masks), stamp_radius=R,
-                                h=slab.h, descriptor={"stamp_kind": "fine", "taper": 0.0})
+    ex = ExampleSet.from_arrays(np.array(sites), np.array(defs), np.array(stamps), np.array(masks),
+                                stamp_radius=R, h=slab.h, descriptor={"stamp_kind": "fine", "taper": 0.0})
     model = BlendModel.fit(ex, 0.02, 0.05, metric="ncc+magnitude", regularization=0.0, top_k=None)
     return model, states
 
@@ -72,9 +73,9 @@ def test_own_state_gives_the_fine_surface(fine_model, slab):
 def test_far_from_every_example_the_fine_enrichment_vanishes(slab, syn, fine_model):
     """RBF weights underflow far from the keys: e -> 0 (the coarse surface stays), not -u_coarse."""
     model, states = fine_model
-    narrow = BlendModel(model.keys, model.coefficients, model.masks, model.stamp_radius, 1e-9, 1e-9, model.blend,
-                        model.regularization, model.top_k, model.example_keys, model.h, model.site_order,
-                        model.deformation_order, model.descriptor, model.info, model.extra)
+    narrow = BlendModel(model.keys, model.coefficients, model.masks, model.stamp_radius, 1e-9, 1e-9,
+                        model.blend, model.regularization, model.top_k, model.example_keys, model.h,
+                        model.site_order, model.deformation_order, model.descriptor, model.info, model.extra)
     bound = Enricher(narrow).bind(slab.points, slab.volumes, slab.surface_points, slab.surface_normals,
                                   slab.surface_triangles)
     p = np.array([7 / 14, 7 / 14, 0.0])

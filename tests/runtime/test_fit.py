@@ -14,8 +14,8 @@ from ddenrich.runtime import (
     loo_errors,
     loo_residuals,
 )
-from ddenrich.runtime._loo import MaskedResiduals
 from ddenrich.runtime._kernel import ExampleKeys
+from ddenrich.runtime._loo import MaskedResiduals
 
 
 def _numpy_loo(ex: ExampleSet, sr, su, lam, metric, blend, groups=None):
@@ -153,7 +153,8 @@ def test_runtime_score_adds_the_top_k_truncation_at_the_keys(rng, syn, blend):
             diff = model.blend_stamp(beta)[0] - (beta @ model._flat).reshape(ex.stamps.shape[1:])
             sq += float((diff[ex.masks[e]] ** 2).sum())
         assert kw.truncation_errors_[i, j] == pytest.approx(np.sqrt(sq / ex.masks.sum()), rel=1e-8, abs=1e-14)
-    loo = KernelWidths(grid=4, sigma_rho=(0.05, 5), sigma_u=(0.1, 3), top_k=5, blend=blend, score="loo").fit(ex)
+    loo = KernelWidths(grid=4, sigma_rho=(0.05, 5), sigma_u=(0.1, 3), top_k=5, blend=blend,
+                       score="loo").fit(ex)
     np.testing.assert_array_equal(loo.scores_, loo.loo_errors_)
     assert loo.loo_error_ == loo.loo_errors_.min()
 

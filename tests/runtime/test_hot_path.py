@@ -23,8 +23,7 @@ from ddenrich.descriptors import (
     stamping_frame,
 )
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet, sample_stamp, use_compiled
-from ddenrich.runtime._stamps import border_taper
-from ddenrich.runtime._stamps import bilinear_corners
+from ddenrich.runtime._stamps import bilinear_corners, border_taper
 from ddenrich.runtime._surface import TriangleGeometry, closest_on_triangles, project_on_triangles
 
 
@@ -32,11 +31,13 @@ def _near_key_queries(rng, ex, count=40):
     """Random queries, queries at keys, sharing a key's site or deformation, next to a key,
     at rest and at a rest key."""
     n = ex.n
-    out = [(rng.normal(size=ex.site.shape[1]) * 0.1, rng.normal(size=ex.deformation.shape[1])) for _ in range(count)]
+    out = [(rng.normal(size=ex.site.shape[1]) * 0.1, rng.normal(size=ex.deformation.shape[1]))
+           for _ in range(count)]
     for j in range(n):
         s, d = ex.site[j], ex.deformation[j]
-        out += [(s.copy(), d.copy()), (s.copy(), rng.normal(size=d.size)), (rng.normal(size=s.size) * 0.1, d.copy()),
-                (s + 1e-9 * rng.normal(size=s.size), d * (1 + 1e-9)), (s.copy(), 3.0 * d)]
+        out += [(s.copy(), d.copy()), (s.copy(), rng.normal(size=d.size)),
+                (rng.normal(size=s.size) * 0.1, d.copy()), (s + 1e-9 * rng.normal(size=s.size),
+                                                            d * (1 + 1e-9)), (s.copy(), 3.0 * d)]
     out += [(ex.site[0].copy(), np.zeros(ex.deformation.shape[1])), (rng.normal(size=ex.site.shape[1]) * 0.1,
                                                                      np.full(ex.deformation.shape[1], 1e-14))]
     return out
@@ -119,7 +120,8 @@ def _check_validation(en, s, d):
     with pytest.raises(TypeError, match="deformation"):
         en.weights(s, d.astype(complex))
     np.testing.assert_allclose(en.weights(s.astype(np.float32), d.astype(np.float32)),
-                               en.weights(s.astype(np.float32).astype(float), d.astype(np.float32).astype(float)),
+                               en.weights(s.astype(np.float32).astype(float),
+                                          d.astype(np.float32).astype(float)),
                                rtol=1e-15)
 
 
@@ -157,8 +159,10 @@ def test_bilinear_corners_equal_the_formula(rng):
                 continue
             i, j = min(int((x + R) / h), G - 2), min(int((y + R) / h), G - 2)
             s, t = (x + R) / h - i, (y + R) / h - j
-            np.testing.assert_array_equal(idx, [i * G + j, i * G + j + 1, (i + 1) * G + j, (i + 1) * G + j + 1])
-            np.testing.assert_allclose(w, [(1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t], rtol=0, atol=1e-14)
+            np.testing.assert_array_equal(idx, [i * G + j, i * G + j + 1, (i + 1) * G + j,
+                                                (i + 1) * G + j + 1])
+            np.testing.assert_allclose(w, [(1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t], rtol=0,
+                                       atol=1e-14)
 
 
 @pytest.mark.parametrize("top_k", [3, None])
@@ -171,7 +175,8 @@ def test_corner_lookup_equals_the_blended_stamp_with_partial_masks(rng, syn, top
         coords = rng.uniform(-0.55, 0.55, size=(K, 2))
         idx, wgt = bilinear_corners(ex.stamp_radius, 10, coords)
         np.testing.assert_allclose(model.sample(beta, idx, wgt),
-                                   sample_stamp(stamp, ex.stamp_radius, coords, mask=coverage), rtol=1e-12, atol=1e-14)
+                                   sample_stamp(stamp, ex.stamp_radius, coords, mask=coverage), rtol=1e-12,
+                                   atol=1e-14)
 
 
 def test_closest_point_from_bind_time_constants_equals_closest_on_triangles(rng):
@@ -231,7 +236,8 @@ def _reference_frame(model, bound, slab, p, u):
     B = stamping_frame(n, site, mu)
     s_q, d_q = site.in_frame(B).vector, mu.in_frame(B).vector
     a = np.linalg.norm(d_q)
-    weighed = d_q * (model.load_floor / a) if model.load_scaling != "none" and 0 < a < model.load_floor else d_q
+    weighed = (d_q * (model.load_floor / a) if model.load_scaling != "none" and 0 < a < model.load_floor
+               else d_q)
     beta = model.weights(s_q[None], weighed[None])[0]
     stamp, coverage = model.blend_stamp(beta)
     stamp = stamp * _reference_load_scale(model, beta, d_q)
@@ -239,7 +245,8 @@ def _reference_frame(model, bound, slab, p, u):
     R = model.stamp_radius
     keep = (np.abs(local) <= R).all(axis=1) & (N @ B[:, 2] > 1e-6)
     offsets = np.zeros_like(P)
-    depth = border_taper(local[keep, 2], R, model.descriptor.get("taper", 0.2))[:, None]  # docs/METHOD.md §8.4
+    # docs/METHOD.md §8.4
+    depth = border_taper(local[keep, 2], R, model.descriptor.get("taper", 0.2))[:, None]
     offsets[keep] = depth * (sample_stamp(stamp, R, local[keep, :2], mask=coverage) @ (mu.R @ B).T)
     return offsets, beta, B, mu.R, q
 
@@ -271,15 +278,18 @@ def test_frame_equals_the_batch_functions(slab, slab_examples, syn, rng, metric,
     ex = ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps * masks[..., None], masks,
                                 stamp_radius=ex.stamp_radius, h=ex.h, site_order=ex.site_order,
                                 deformation_order=ex.deformation_order)
-    model = BlendModel.fit(ex, 0.05, 0.5, metric=metric, regularization=1e-6, top_k=5, load_scaling=load_scaling)
+    model = BlendModel.fit(ex, 0.05, 0.5, metric=metric, regularization=1e-6, top_k=5,
+                           load_scaling=load_scaling)
     bound = Enricher(model).bind(slab.points, slab.volumes, slab.surface_points, slab.surface_normals,
                                  slab.surface_triangles)
     for trial in range(10):
         p = np.array([rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8), 0.0 if trial % 2 else 0.01])
-        u = syn.dent(slab.points, p, rng.uniform(0.005, 0.03), rng.uniform(0.06, 0.14), rng.uniform(-0.02, 0.02, size=2))
+        u = syn.dent(slab.points, p, rng.uniform(0.005, 0.03), rng.uniform(0.06, 0.14),
+                     rng.uniform(-0.02, 0.02, size=2))
         res = bound.enrich(p, u)
         if path:  # the frame took the compiled window (not its numpy fallback)
-            assert bound._compiled_window(bound.window.row(res.contact_vertex), res.contact_point, u) is not None
+            assert bound._compiled_window(bound.window.row(res.contact_vertex), res.contact_point,
+                                          u) is not None
         offsets, beta, B, R, q = _reference_frame(model, bound, slab, p, u)
         scale = np.abs(offsets).max()
         assert scale > 0
@@ -307,7 +317,8 @@ def test_inverted_frame_warns_and_equals_the_batch_functions(slab, slab_examples
         b = ref.enrich(p, u)
     assert a.inverted and b.inverted and a.rule == b.rule
     np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-13)
-    np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-12 * max(np.abs(b.offsets).max(), 1e-300))
+    np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-12 * max(np.abs(b.offsets).max(),
+                                                                              1e-300))
 
 
 def _symmetrized(rng, n, site_order=3, deformation_order=2):
@@ -320,9 +331,11 @@ def _symmetrized(rng, n, site_order=3, deformation_order=2):
         perms = list(itertools.permutations(axes[1 + free:]))
         return sum(np.transpose(t, axes[:1 + free] + list(p)) for p in perms) / len(perms)
 
-    site = [rng.normal(size=(n,))] + [sym(rng.normal(size=(n,) + (3,) * k), 0) for k in range(1, site_order + 1)]
+    site = [rng.normal(size=(n,))] + [sym(rng.normal(size=(n,) + (3,) * k), 0)
+                                      for k in range(1, site_order + 1)]
     de = [sym(rng.normal(size=(n,) + (3,) * (k + 1)), 1) for k in range(1, deformation_order + 1)]
-    return np.concatenate([a.reshape(n, -1) for a in site], 1), np.concatenate([a.reshape(n, -1) for a in de], 1)
+    return np.concatenate([a.reshape(n, -1) for a in site], 1), np.concatenate([a.reshape(n, -1) for a in de],
+                                                                               1)
 
 
 @pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
@@ -333,7 +346,8 @@ def test_orbit_compressed_kernel_equals_the_full_one(rng, metric):
     site, de = _symmetrized(rng, 300)
     site *= 0.1
     stamps = rng.normal(size=(300, 3, 3, 3))
-    model = BlendModel.fit(ExampleSet.from_arrays(site, de, stamps), 0.3, 0.5, metric=metric, regularization=1e-3)
+    model = BlendModel.fit(ExampleSet.from_arrays(site, de, stamps), 0.3, 0.5, metric=metric,
+                           regularization=1e-3)
     assert model._fused.orbit_sums is not None and model._fused.matrix.shape[1] == 49
     S = rng.normal(size=(30, 40)) * 0.1  # arbitrary (unsymmetric) queries
     D = rng.normal(size=(30, 36))
@@ -341,8 +355,9 @@ def test_orbit_compressed_kernel_equals_the_full_one(rng, metric):
     batch = model.weights(S, D)
     for k in range(30):
         np.testing.assert_allclose(Enricher(model).weights(S[k], D[k]), batch[k], rtol=1e-12, atol=1e-300)
-        np.testing.assert_allclose(Enricher(model).weights(S[k], D[k]), np.exp(model._log_kernel_one(S[k], D[k])),
+        np.testing.assert_allclose(Enricher(model).weights(S[k], D[k]), np.exp(model._log_kernel_one(S[k],
+                                                                                                     D[k])),
                                    rtol=1e-12, atol=1e-300)
-    plain = BlendModel.fit(ExampleSet.from_arrays(rng.normal(size=(300, 40)), de, stamps), 0.3, 0.5, metric=metric,
-                           regularization=1e-3)
+    plain = BlendModel.fit(ExampleSet.from_arrays(rng.normal(size=(300, 40)), de, stamps), 0.3, 0.5,
+                           metric=metric, regularization=1e-3)
     assert plain._fused.orbit_sums is None and plain._fused.matrix.shape[1] == 78

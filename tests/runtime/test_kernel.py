@@ -8,7 +8,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddenrich.descriptors import deformation_distance, deformation_features, deformation_kernel_distance, site_distance
+from ddenrich.descriptors import (
+    deformation_distance,
+    deformation_features,
+    deformation_kernel_distance,
+    site_distance,
+)
 from ddenrich.runtime import KERNELS, METRICS
 from ddenrich.runtime._kernel import ExampleKeys, log_weights, normalized, width_coefficient
 
@@ -48,8 +53,8 @@ def test_query_distances_equal_the_descriptor_functions(rng, metric, kernel):
         np.testing.assert_allclose(drho2, site_distance(s, site) ** 2, rtol=1e-10, atol=gram)
         np.testing.assert_allclose(dk2, _reference_dk2(d, de, metric, kernel), rtol=1e-12, atol=1e-12)
         if kernel == "chordal":
-            np.testing.assert_allclose(dk2, deformation_kernel_distance(d, de, metric=metric) ** 2, rtol=1e-12,
-                                       atol=1e-13)
+            np.testing.assert_allclose(dk2, deformation_kernel_distance(d, de, metric=metric) ** 2,
+                                       rtol=1e-12, atol=1e-13)
 
 
 def test_chordal_feature_distance_is_twice_ncc(rng):
@@ -66,7 +71,8 @@ def test_chordal_feature_distance_is_twice_ncc(rng):
     assert du[10] == pytest.approx(2.0) and du[11] == pytest.approx(0.0, abs=1e-15)
     z = deformation_features(a, metric="ncc+magnitude")
     assert z.shape == (50, 38)
-    np.testing.assert_allclose(np.linalg.norm(z[:, :37], axis=1), 1.0, rtol=1e-14)  # unit or the rest direction
+    # unit or the rest direction
+    np.testing.assert_allclose(np.linalg.norm(z[:, :37], axis=1), 1.0, rtol=1e-14)
     np.testing.assert_allclose(z[:, 37], np.log(np.linalg.norm(a, axis=1) + 1e-12), rtol=1e-14)
 
 

@@ -67,7 +67,8 @@ def test_the_scaled_stamp_is_the_plain_blend_times_the_factor(slab_examples, ble
             else:
                 m = (b @ np.linalg.norm(ex.deformation[idx], axis=1)) / b.sum()
                 s = min(q / m, 1.0 if mode == "below" else 1.5)
-            np.testing.assert_allclose(stamp, s * ref, rtol=1e-10, atol=1e-12 * max(np.abs(ref).max(), 1e-300))
+            np.testing.assert_allclose(stamp, s * ref, rtol=1e-10, atol=1e-12 * max(np.abs(ref).max(),
+                                                                                    1e-300))
             np.testing.assert_allclose(cover, ref_cover, rtol=0, atol=1e-12)
             assert np.isfinite(stamp).all()
 

@@ -103,7 +103,8 @@ def test_shepard_blend_is_the_normalised_average(rng, syn):
     beta = model.weights(s, d)
     np.testing.assert_allclose(beta, w, rtol=1e-12)
     assert beta.sum() == pytest.approx(1.0, abs=1e-14)
-    np.testing.assert_allclose(model.blend_stamp(beta)[0], np.tensordot(w, ex.stamps, axes=1), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(model.blend_stamp(beta)[0], np.tensordot(w, ex.stamps, axes=1), rtol=1e-12,
+                               atol=1e-14)
     np.testing.assert_array_equal(model.interpolating_weights(s, d), beta)
 
 
@@ -152,7 +153,8 @@ def test_top_k_blends_the_k_largest_weights(rng, syn):
 
 def test_top_k_keeps_ties_together():
     beta = np.array([0.9, 0.5, 0.5 * (1 - 1e-9), 0.5, 0.1, 0.05])
-    model = BlendModel.fit(ExampleSet.from_arrays(np.eye(6, 4), np.eye(6, 9), np.zeros((6, 2, 2, 3))), 1.0, 1.0, top_k=2)
+    model = BlendModel.fit(ExampleSet.from_arrays(np.eye(6, 4), np.eye(6, 9), np.zeros((6, 2, 2, 3))), 1.0,
+                           1.0, top_k=2)
     assert sorted(model.select(beta)) == [0, 1, 2, 3]
 
 
@@ -171,17 +173,17 @@ def test_sampled_lookup_equals_the_blended_stamp(rng, syn, blend):
         coords = rng.uniform(-0.6, 0.6, size=(K, 2))
         idx, wgt = bilinear_corners(ex.stamp_radius, 8, coords)
         np.testing.assert_allclose(model.sample(beta, idx, wgt),
-                                   sample_stamp(stamp, ex.stamp_radius, coords, mask=coverage), rtol=1e-12, atol=1e-14)
+                                   sample_stamp(stamp, ex.stamp_radius, coords, mask=coverage), rtol=1e-12,
+                                   atol=1e-14)
 
 
 def test_masked_lookup_renormalises_over_covered_corners():
     """A constant field covered on part of the grid: the mask-aware lookup returns the
     constant wherever at least half of the bilinear weight is covered, and fades to 0
     linearly (continuously) beyond; the plain lookup is pulled towards 0 at the edge."""
-    from ddenrich.runtime import sample_stamp, stamp_coordinates
+    from ddenrich.runtime import sample_stamp
 
     R, G = 1.0, 5
-    phi = stamp_coordinates(R, G)
     mask = np.zeros((G, G), bool)
     mask[:3] = True  # covered for phi <= 0
     st = np.where(mask[..., None], np.array([1.0, 2.0, 3.0]), 0.0)
@@ -220,7 +222,8 @@ def test_duplicates_regularised_and_lambda_zero_error(rng, syn):
     np.testing.assert_allclose(got, 0.5 * (dup.stamps[2] + dup.stamps[8]), rtol=0, atol=1e-6)
     # Other examples are still reproduced.
     for i in (0, 5):
-        np.testing.assert_allclose(model.blend_stamp(model.weights(site[i], de[i]))[0], dup.stamps[i], atol=1e-6)
+        np.testing.assert_allclose(model.blend_stamp(model.weights(site[i], de[i]))[0], dup.stamps[i],
+                                   atol=1e-6)
 
 
 def test_weights_sigma_to_zero_and_infinity(rng, syn):
@@ -289,7 +292,8 @@ def test_storage_round_trip(rng, syn):
     back = BlendModel.from_arrays(model.to_arrays(), attrs)
     s, d = rng.normal(size=40) * 0.1, rng.normal(size=36)
     np.testing.assert_array_equal(back.weights(s, d), model.weights(s, d))
-    np.testing.assert_array_equal(back.blend_stamp(back.weights(s, d))[0], model.blend_stamp(model.weights(s, d))[0])
+    np.testing.assert_array_equal(back.blend_stamp(back.weights(s, d))[0],
+                                  model.blend_stamp(model.weights(s, d))[0])
     assert back.example_keys == model.example_keys and back.top_k == 3 and back.metric == "ncc+magnitude"
 
 

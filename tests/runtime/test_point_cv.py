@@ -21,7 +21,8 @@ GROUPS = [0, 0, 0, 1, 1, 1, 2, 2, 3, 3, 3, 3]
 
 def _grouped(rng, syn, groups=GROUPS):
     ex = syn.random_example_set(rng, n=len(groups))
-    return ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps, ex.masks, stamp_radius=0.5, groups=groups)
+    return ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps, ex.masks, stamp_radius=0.5,
+                                  groups=groups)
 
 
 @pytest.mark.parametrize("metric", ["ncc", "ncc+magnitude"])
@@ -33,13 +34,15 @@ def test_point_holdout_equals_brute_force_and_numpy_reference(rng, syn, metric, 
     ex = _grouped(rng, syn)
     sr, su = 0.3, 0.5
     closed = loo_residuals(ex, sr, su, blend=blend, metric=metric, regularization=lam, cv="point")
-    brute = loo_residuals(ex, sr, su, blend=blend, metric=metric, regularization=lam, method="brute", cv="point")
+    brute = loo_residuals(ex, sr, su, blend=blend, metric=metric, regularization=lam, method="brute",
+                          cv="point")
     ref = _numpy_loo(ex, sr, su, lam, metric, blend, groups=GROUPS)
     scale = np.abs(ref).max()
     np.testing.assert_allclose(closed, brute, rtol=0, atol=1e-10 * scale)
     np.testing.assert_allclose(closed, ref, rtol=0, atol=1e-10 * scale)
     plain = loo_residuals(ex, sr, su, blend=blend, metric=metric, regularization=lam)
-    assert np.abs(plain - closed).max() > 1e-5 * scale  # holding out the point is not leave-one-out (1e5 x the tolerance)
+    # holding out the point is not leave-one-out (1e5 x the tolerance)
+    assert np.abs(plain - closed).max() > 1e-5 * scale
 
 
 @pytest.mark.parametrize("blend", ["rbf", "shepard"])
@@ -64,8 +67,8 @@ def test_duplicates_at_a_point_fool_leave_one_out_not_leave_one_point_out(rng, s
     the other points and reports the real error."""
     base = syn.random_example_set(rng, n=6)
     twice = np.repeat(np.arange(6), 2)
-    ex = ExampleSet.from_arrays(base.site[twice], base.deformation[twice], base.stamps[twice], base.masks[twice],
-                                stamp_radius=0.5, groups=twice)
+    ex = ExampleSet.from_arrays(base.site[twice], base.deformation[twice], base.stamps[twice],
+                                base.masks[twice], stamp_radius=0.5, groups=twice)
     scale = float(np.sqrt((ex.stamps**2).sum() / ex.masks.sum()))
     loo = KernelWidths(blend="shepard", grid=9).fit(ex)
     lopo = KernelWidths(blend="shepard", grid=9, cv="point").fit(ex)
@@ -83,7 +86,8 @@ def test_groups_from_a_database_and_in_subsets(tmp_path, syn, slab_examples, sla
     expected = np.unique(points, axis=0, return_inverse=True)[1].ravel()
     assert got.n_groups == 4
     # same point <=> same group (the labels are in order of first appearance)
-    np.testing.assert_array_equal(got.groups[:, None] == got.groups[None, :], expected[:, None] == expected[None, :])
+    np.testing.assert_array_equal(got.groups[:, None] == got.groups[None, :],
+                                  expected[:, None] == expected[None, :])
     sub = got.subset(got.groups >= 2)
     np.testing.assert_array_equal(sub.groups, got.groups[got.groups >= 2] - 2)
     assert ExampleSet.from_arrays(ex.site, ex.deformation, ex.stamps).groups is None

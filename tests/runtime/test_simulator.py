@@ -11,7 +11,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 #: Run the script with the heavy packages made unimportable.
-BLOCKED = ("scipy", "sklearn", "matplotlib", "dolfinx", "gmsh", "petsc4py", "mpi4py", "meshio", "basix", "ufl")
+BLOCKED = ("scipy", "sklearn", "matplotlib", "dolfinx", "gmsh", "petsc4py", "mpi4py", "meshio", "basix",
+           "ufl")
 _RUNNER = """
 import runpy, sys
 class Block:
@@ -51,6 +52,6 @@ def test_simulator_reports_a_database_without_model(tmp_path, syn, slab, slab_ex
     ex, extra = slab_examples
     path = syn.make_database(tmp_path / "nofit.h5", slab, ex, extra)
     script = str(ROOT / "examples" / "simulator.py")
-    proc = subprocess.run([sys.executable, script, str(path), "--frames", "3"], capture_output=True, text=True,
-                          timeout=300, cwd=ROOT)
+    proc = subprocess.run([sys.executable, script, str(path), "--frames", "3"], capture_output=True,
+                          text=True, timeout=300, cwd=ROOT)
     assert proc.returncode != 0 and "ddenrich fit" in proc.stderr

@@ -76,7 +76,8 @@ def test_the_paper_settings_explode_and_the_guard_alone_bounds_the_coefficients(
     largest stamp at queries between the keys. The guard alone bounds the coefficients."""
     ex, _ = series
     largest = float(np.abs(ex.stamps).max())
-    old = KernelWidths(metric="ncc", top_k=4, grid=13, kernel="paper", max_amplification=None, score="loo").fit(ex)
+    old = KernelWidths(metric="ncc", top_k=4, grid=13, kernel="paper", max_amplification=None,
+                       score="loo").fit(ex)
     assert old.amplification_ > 1e3
     assert _worst_between(old.model_, slab, syn) > 1e3 * largest
     guarded = KernelWidths(metric="ncc", top_k=4, grid=13, kernel="paper", score="loo").fit(ex)

@@ -47,7 +47,8 @@ def test_lookup_reproduces_bilinear_functions_exactly(rng):
     phi = stamp_coordinates(R, G)
     X, Y = np.meshgrid(phi, phi, indexing="ij")
     a = rng.normal(size=(4, 3))
-    f = lambda x, y: a[0] + np.multiply.outer(x, a[1]) + np.multiply.outer(y, a[2]) + np.multiply.outer(x * y, a[3])
+    f = lambda x, y: a[0] + np.multiply.outer(x, a[1]) + np.multiply.outer(y, a[2]) + np.multiply.outer(x * y,
+                                                                                                        a[3])
     st = f(X, Y)
     c = rng.uniform(-R, R, size=(200, 2))
     np.testing.assert_allclose(sample_stamp(st, R, c), f(c[:, 0], c[:, 1]), rtol=0, atol=1e-13)

@@ -16,9 +16,14 @@ import numpy as np
 import pytest
 
 from ddenrich.descriptors import InvertedDeformationWarning
-from ddenrich.runtime import BlendModel, Enricher, ExampleSet
-from ddenrich.runtime._surface import TriangleGeometry, closest_on_triangles, coordinate_scale, project_on_triangles
 from ddenrich.descriptors._ties import first_nearest
+from ddenrich.runtime import BlendModel, Enricher, ExampleSet
+from ddenrich.runtime._surface import (
+    TriangleGeometry,
+    closest_on_triangles,
+    coordinate_scale,
+    project_on_triangles,
+)
 
 SIDES = [0.0, 1e-15, -1e-15]
 SIDE_IDS = ["exact", "plus", "minus"]
@@ -95,7 +100,8 @@ def _moved(X):
     """X rotated (0.4 rad about x, then 0.7 about z) and translated by (0.3, 0.7, 0.1): a
     rigid motion keeps every tie exact and gives each triangle's arithmetic its own rounding."""
     c, s, c2, s2 = np.cos(0.7), np.sin(0.7), np.cos(0.4), np.sin(0.4)
-    Q = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1.0, 0, 0], [0, c2, -s2], [0, s2, c2]])
+    Q = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array([[1.0, 0, 0], [0, c2, -s2],
+                                                                           [0, s2, c2]])
     return np.asarray(X, dtype=float) @ Q.T + np.array([0.3, 0.7, 0.1])
 
 
@@ -124,7 +130,8 @@ def test_point_over_a_ridge_goes_to_the_first_triangle(side, order):
     geo = TriangleGeometry(RIDGE, tris)
     every = np.arange(2)
     a, b, c = (RIDGE[tris[:, k]] for k in range(3))
-    cases = [(_moved([x, 0.3 * side, 0.3]), 0, True) for x in ALONG] + [(_moved([0.5, 0.2, 0.3]), order.index(0), False)]
+    cases = [(_moved([x, 0.3 * side, 0.3]), 0, True) for x in ALONG] + [(_moved([0.5, 0.2, 0.3]),
+                                                                         order.index(0), False)]
     for p, winner, tie in cases:
         d2, bary = closest_on_triangles(p, a, b, c)
         k_batch = first_nearest(d2, coordinate_scale(p, a, b, c))
@@ -134,7 +141,8 @@ def test_point_over_a_ridge_goes_to_the_first_triangle(side, order):
         if tie:  # the shared edge's point: x along the edge (0, 1)
             x = (p - RIDGE[0]) @ (RIDGE[1] - RIDGE[0])
             for weights, t in ((bary[k_batch], tris[k_batch]), (lam, tris[k]), (lam2, tris[k2])):
-                np.testing.assert_allclose(weights @ RIDGE[t], RIDGE[0] + x * (RIDGE[1] - RIDGE[0]), atol=1e-14)
+                np.testing.assert_allclose(weights @ RIDGE[t], RIDGE[0] + x * (RIDGE[1] - RIDGE[0]),
+                                           atol=1e-14)
 
 
 @pytest.mark.parametrize("side", SIDES, ids=SIDE_IDS)
@@ -174,7 +182,8 @@ def _both_paths(slab, slab_examples, u):
 
 @pytest.mark.parametrize("side", SIDES, ids=SIDE_IDS)
 @pytest.mark.parametrize("f_zz", [-1.0, 0.0], ids=["inverted", "singular"])
-def test_inverted_and_singular_frames_follow_the_tie_rule_on_every_path(slab, slab_examples, path, side, f_zz):
+def test_inverted_and_singular_frames_follow_the_tie_rule_on_every_path(slab, slab_examples, path, side,
+                                                                        f_zz):
     """u_z = (f_zz (1 + side) - 1 -+ side) z: F = diag(1, 1, -1) (three tied singular values)
     or diag(1, 1, ~1e-15) (det F rounding-sized): inverted on the fast, batch and compiled
     paths, R = I (the proper rotation nearest the identity; for the singular F the only one
@@ -188,4 +197,5 @@ def test_inverted_and_singular_frames_follow_the_tie_rule_on_every_path(slab, sl
     np.testing.assert_allclose(a.rotation, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(b.rotation, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(a.frame, b.frame, atol=1e-12)
-    np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-12 * max(np.abs(b.offsets).max(), 1e-300))
+    np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-12 * max(np.abs(b.offsets).max(),
+                                                                              1e-300))

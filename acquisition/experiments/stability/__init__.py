@@ -105,7 +105,8 @@ def _log_probe(ctx):
 
 
 @EXPERIMENTS.register("stability", StabilityParams,
-                      doc="numerical stability at the extremes: window h, kernel widths, Poisson ratio, indentation depth, Young's modulus")
+                      doc="numerical stability at the extremes: window h, kernel widths, Poisson ratio, "
+                          "indentation depth, Young's modulus")
 def run(params: StabilityParams, ctx: Context) -> Result:
     """Run the configured probes; NaN count, tables and figures (module docstring)."""
     results = run_parts(PROBES, params.probes, params, ctx, log=ctx.log, done=_log_probe(ctx))
@@ -117,7 +118,8 @@ def run(params: StabilityParams, ctx: Context) -> Result:
     metrics.update(merged)
     tables["probes"] = Table(
         ["probe", "side", "status", "what it drives to the extreme"],
-        [[n, SIDES[n], "ran" if n in results else "available, not run", PROBES[n].doc] for n in PROBES.names()],
+        [[n, SIDES[n], "ran" if n in results else "available, not run", PROBES[n].doc]
+         for n in PROBES.names()],
         caption="The probe registry.")
     errors = [e for r in results.values() for e in r.errors]
     tables["clear_errors"] = Table(["provoked error"], [[e] for e in errors[:40]] + (

@@ -10,8 +10,18 @@ import numpy as np
 
 from ddenrich.descriptors import deformation_descriptor, mesh_quadrature, site_descriptor, stamping_frame
 from ddenrich.descriptors.synthetic import box_tet_mesh
-from ddenrich.runtime import BLENDS, METRICS, BlendModel, ExampleSet, SingularKernelError, loo_errors, stamp_coordinates
-from ddenrich.runtime import ExampleKeys, log_weights, width_coefficient  # the kernel matrix Phi itself
+from ddenrich.runtime import (  # the kernel matrix Phi itself
+    BLENDS,
+    METRICS,
+    BlendModel,
+    ExampleKeys,
+    ExampleSet,
+    SingularKernelError,
+    log_weights,
+    loo_errors,
+    stamp_coordinates,
+    width_coefficient,
+)
 
 from .._figures import figure, save
 from .._runner import Context, Table
@@ -21,8 +31,8 @@ from ._probes import ProbeResult, StabilityParams, register_probe
 __all__ = ["synthetic_examples", "probe_kernel_widths"]
 
 
-def synthetic_examples(n: int = 12, *, resolution: int = 8, zero_deformation: bool = False, duplicates: int = 0,
-                       seed: int = 0):
+def synthetic_examples(n: int = 12, *, resolution: int = 8, zero_deformation: bool = False,
+                       duplicates: int = 0, seed: int = 0):
     """A small example set with real descriptors: Gaussian dents on the top face of a slab.
 
     The slab [0, 1] x [0, 1] x [-0.4, 0] (``box_tet_mesh``, 10 x 10 x 4 cells, h = 0.12).
@@ -81,7 +91,8 @@ def synthetic_examples(n: int = 12, *, resolution: int = 8, zero_deformation: bo
     loads = []
     for _ in range(n):
         angle, mag = rng.uniform(0.0, 2.0 * np.pi), rng.uniform(0.0, 0.02)
-        loads.append((X[rng.choice(top)], 0.02, rng.uniform(0.06, 0.15), mag * np.array([np.cos(angle), np.sin(angle)])))
+        loads.append((X[rng.choice(top)], 0.02, rng.uniform(0.06, 0.15),
+                      mag * np.array([np.cos(angle), np.sin(angle)])))
     rows = [one(*load) for load in loads]
     rows += [rows[i] for i in range(duplicates)]
     site = np.array([r[0] for r in rows])
@@ -123,8 +134,10 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                 stats = dict(points=0, nonfinite=0, sum_err=0.0, wmin=np.inf, wmax=-np.inf, fit_errors=0,
                              blend_nonfinite=0, nearest_ok=None, uniform_ok=None, reproduce=None, cond=0.0,
                              phi_min=np.inf, phi_min_paper=np.inf)
-                pair = ExampleKeys.build(ex.site, ex.deformation, metric).pairwise_sq_distances()  # the default kernel
-                pair_paper = ExampleKeys.build(ex.site, ex.deformation, metric, "paper").pairwise_sq_distances()
+                # the default kernel
+                pair = ExampleKeys.build(ex.site, ex.deformation, metric).pairwise_sq_distances()
+                pair_paper = ExampleKeys.build(ex.site, ex.deformation, metric,
+                                               "paper").pairwise_sq_distances()
                 for sr in grid:
                     for su in grid:
                         stats["points"] += 1
@@ -137,11 +150,13 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                             continue
                         stats["cond"] = max(stats["cond"], float(model.info.get("condition", 0.0)))
                         if blend == "rbf":
-                            phi = np.exp(log_weights(pair[0], pair[1], width_coefficient(sr), width_coefficient(su)))
+                            phi = np.exp(log_weights(pair[0], pair[1], width_coefficient(sr),
+                                                     width_coefficient(su)))
                             stats["phi_min"] = min(stats["phi_min"], float(np.linalg.eigvalsh(phi)[0]))
                             phi = np.exp(log_weights(pair_paper[0], pair_paper[1], width_coefficient(sr),
                                                      width_coefficient(su)))
-                            stats["phi_min_paper"] = min(stats["phi_min_paper"], float(np.linalg.eigvalsh(phi)[0]))
+                            stats["phi_min_paper"] = min(stats["phi_min_paper"],
+                                                         float(np.linalg.eigvalsh(phi)[0]))
                         for qname, (qs, qd) in queries.items():
                             w = model.weights(qs, qd)
                             k, t = nan_count(w)
@@ -193,25 +208,30 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                 if stats["nonfinite"] or stats["blend_nonfinite"]:
                     res.failures.append(f"{case}/{blend}/{metric}: non-finite weights or blends")
                 if blend == "shepard" and stats["sum_err"] > 1e-12:
-                    res.failures.append(f"{case}/{blend}/{metric}: shepard weights sum to 1 +- {stats['sum_err']:.1e}")
+                    res.failures.append(f"{case}/{blend}/{metric}: shepard weights sum to 1 +- "
+                                        f"{stats['sum_err']:.1e}")
                 if blend == "rbf" and (stats["wmin"] < 0 or stats["wmax"] > 1):
                     res.failures.append(f"{case}/{blend}/{metric}: rbf kernel weights outside [0, 1]")
                 if stats["nearest_ok"] is False:
-                    res.failures.append(f"{case}/{blend}/{metric}: sigma -> 0 does not give the nearest example")
+                    res.failures.append(f"{case}/{blend}/{metric}: sigma -> 0 does not give the nearest "
+                                        "example")
                 if stats["uniform_ok"] is False:
-                    res.failures.append(f"{case}/{blend}/{metric}: sigma -> inf does not give uniform weights")
+                    res.failures.append(f"{case}/{blend}/{metric}: sigma -> inf does not give uniform "
+                                        "weights")
                 if not finite.all():
-                    res.failures.append(f"{case}/{blend}/{metric}: LOO error not finite at {int((~finite).sum())} "
-                                        f"grid points")
+                    res.failures.append(f"{case}/{blend}/{metric}: LOO error not finite at "
+                                        f"{int((~finite).sum())} grid points")
                 summary_rows.append([
-                    case, blend, metric, N, stats["points"], stats["fit_errors"], stats["nonfinite"] + stats["blend_nonfinite"],
+                    case, blend, metric, N, stats["points"], stats["fit_errors"],
+                    stats["nonfinite"] + stats["blend_nonfinite"],
                     f"{stats['wmin']:.3g} .. {stats['wmax']:.3g}",
                     f"{stats['sum_err']:.1e}" if blend == "shepard" else "-",
                     {True: "yes", False: "NO", None: "-"}[stats["nearest_ok"]] if blend == "shepard"
                     else (f"{stats['reproduce']:.1e}" if stats["reproduce"] is not None else "-"),
                     {True: "yes", False: "NO", None: "-"}[stats["uniform_ok"]],
                     f"{int(finite.sum())}/{loo.size}",
-                    f"{float(loo[finite].min()):.3g} .. {float(loo[finite].max()):.3g}" if finite.any() else "-",
+                    f"{float(loo[finite].min()):.3g} .. {float(loo[finite].max()):.3g}" if finite.any()
+                    else "-",
                 ])
         # Duplicates with lambda = 0: a clear error (the rbf system is singular).
         if case == "duplicates":
@@ -220,7 +240,8 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
             except SingularKernelError as err:
                 res.errors.append(f"duplicates, rbf, lambda = 0: SingularKernelError: {err}")
             else:
-                res.failures.append("duplicates with lambda = 0: expected SingularKernelError, the fit succeeded")
+                res.failures.append("duplicates with lambda = 0: expected SingularKernelError, the fit "
+                                    "succeeded")
     seconds = time.perf_counter() - t0
 
     # The joint scan sigma_rho = sigma_u = sigma for the distinct examples, and where accuracy degrades.
@@ -233,22 +254,23 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
         z, w = np.unravel_index(np.argmax(loo), loo.shape)
         best[blend] = float(loo[a, b])
         worse = loo > stamps_rms * (1 + 1e-9)
-        part = (f"{blend}: LOO RMS error {loo[a, b]:.3g} at best (sigma_rho = {grid[a]:.0e}, sigma_u = {grid[b]:.0e}), "
-                f"{loo[z, w]:.3g} = {loo[z, w] / stamps_rms:.3g} times the stamps' RMS at worst (sigma_rho = "
-                f"{grid[z]:.0e}, sigma_u = {grid[w]:.0e}); worse than predicting no detail at {int(worse.sum())} of "
-                f"{loo.size} grid points")
+        part = (f"{blend}: LOO RMS error {loo[a, b]:.3g} at best (sigma_rho = {grid[a]:.0e}, sigma_u = "
+                f"{grid[b]:.0e}), {loo[z, w]:.3g} = {loo[z, w] / stamps_rms:.3g} times the stamps' RMS at "
+                f"worst (sigma_rho = {grid[z]:.0e}, sigma_u = {grid[w]:.0e}); worse than predicting no "
+                f"detail at {int(worse.sum())} of {loo.size} grid points")
         if blend == "rbf" and worse.any():
-            part += (f", all with sigma_rho >= {grid[np.flatnonzero(worse.any(axis=1))[0]]:.0e}, where Phi + lambda I "
-                     f"is nearly singular (largest condition number on the grid {conds[('distinct', 'rbf', 'ncc')]:.1e}) "
-                     f"and the interpolation amplifies differences between similar examples. Phi of the "
-                     f"runtime's default (chordal) kernel is positive definite: its smallest eigenvalue on the "
-                     f"grid is {phi_min[('distinct', 'ncc')]:.3g} (ncc), {phi_min[('distinct', 'ncc+magnitude')]:.3g} "
-                     f"(ncc+magnitude), rounding only. With eq. (15) as printed (kernel \"paper\") it is "
+            part += (f", all with sigma_rho >= {grid[np.flatnonzero(worse.any(axis=1))[0]]:.0e}, where Phi + "
+                     "lambda I is nearly singular (largest condition number on the grid "
+                     f"{conds[('distinct', 'rbf', 'ncc')]:.1e}) and the interpolation amplifies differences "
+                     "between similar examples. Phi of the runtime's default (chordal) kernel is positive "
+                     f"definite: its smallest eigenvalue on the grid is {phi_min[('distinct', 'ncc')]:.3g} "
+                     f"(ncc), {phi_min[('distinct', 'ncc+magnitude')]:.3g} (ncc+magnitude), rounding only. "
+                     "With eq. (15) as printed (kernel \"paper\") it is "
                      f"{phi_min[('distinct', 'ncc', 'paper')]:.3g} (ncc), "
-                     f"{phi_min[('distinct', 'ncc+magnitude', 'paper')]:.3g} (ncc+magnitude): not positive definite, "
-                     f"because exp(-d_u^2 / (2 sigma_u^2)) with d_u = 1 - cos = |u - u'|^2 / 2 (unit vectors) is a "
-                     f"Gaussian of the squared chordal distance, not a positive definite kernel, so lambda > 0 alone "
-                     f"does not keep Phi + lambda I away from singular there")
+                     f"{phi_min[('distinct', 'ncc+magnitude', 'paper')]:.3g} (ncc+magnitude): not positive "
+                     "definite, because exp(-d_u^2 / (2 sigma_u^2)) with d_u = 1 - cos = |u - u'|^2 / 2 "
+                     "(unit vectors) is a Gaussian of the squared chordal distance, not a positive definite "
+                     "kernel, so lambda > 0 alone does not keep Phi + lambda I away from singular there")
         text.append(part)
     for i, s_ in enumerate(grid):
         m = BlendModel.fit(ex, s_, s_, blend="shepard", metric="ncc", top_k=None)
@@ -257,12 +279,14 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                           float(loo_maps[("distinct", "shepard", "ncc")][i, i]), float(1.0 / np.sum(w * w)),
                           float(w.max())])
     res.degrades = (
-        f"On the distinct examples (the stamps' RMS is {stamps_rms:.3g}): " + "; ".join(text) + ". As sigma -> 0 "
-        f"each example only sees itself: rbf predicts 0 for a held-out example (LOO error = the stamps' RMS), "
-        f"shepard the nearest example; as sigma -> infinity shepard gives the mean stamp. Every value stays finite.")
+        f"On the distinct examples (the stamps' RMS is {stamps_rms:.3g}): " + "; ".join(text)
+        + ". As sigma -> 0 each example only sees itself: rbf predicts 0 for a held-out example (LOO error = "
+          "the stamps' RMS), shepard the nearest example; as sigma -> infinity shepard gives the mean stamp. "
+          "Every value stays finite.")
     res.metrics.update({"grid_points": int(params.sigma_count**2), "cases": len(cases), "seconds": seconds,
-                        "best_loo_rbf": best["rbf"], "best_loo_shepard": best["shepard"], "stamp_rms": stamps_rms,
-                        "worst_loo_rbf": float(loo_maps[("distinct", "rbf", "ncc")].max()),
+                        "best_loo_rbf": best["rbf"], "best_loo_shepard": best["shepard"],
+                        "stamp_rms": stamps_rms, "worst_loo_rbf": float(loo_maps[("distinct", "rbf",
+                                                                                  "ncc")].max()),
                         "max_condition_rbf": conds[("distinct", "rbf", "ncc")],
                         "phi_min_eigenvalue_ncc": phi_min[("distinct", "ncc")],
                         "phi_min_eigenvalue_magnitude": phi_min[("distinct", "ncc+magnitude")],
@@ -271,15 +295,18 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                         "clear_errors": len(res.errors)})
     res.tables["kernel_widths"] = Table(
         ["case", "blend", "metric", "N", "grid points", "fit errors", "non-finite", "weights range",
-         "max |sum w - 1|", "sigma -> 0: nearest wins / own stamp error", "sigma -> inf: uniform", "LOO finite",
-         "LOO range"],
+         "max |sum w - 1|", "sigma -> 0: nearest wins / own stamp error", "sigma -> inf: uniform",
+         "LOO finite", "LOO range"],
         summary_rows,
         caption=(f"Kernel widths sigma_rho, sigma_u each over {params.sigma_min:g} .. {params.sigma_max:g} "
-                 f"({params.sigma_count} log-spaced values, {params.sigma_count ** 2} pairs), queries: an example's "
-                 f"own key, a new dent between two examples, a far query; rbf with lambda = {lam:g}."))
+                 f"({params.sigma_count} log-spaced values, {params.sigma_count ** 2} pairs), queries: an "
+                 "example's own key, a new dent between two examples, a far query; rbf with lambda = "
+                 f"{lam:g}."))
     res.tables["kernel_scan"] = Table(
-        ["sigma", "LOO RMS rbf", "LOO RMS shepard", "effective N (shepard, 1/sum w^2)", "largest shepard weight"],
-        scan_rows, caption="Distinct examples, metric ncc, sigma_rho = sigma_u = sigma: accuracy against sigma.")
+        ["sigma", "LOO RMS rbf", "LOO RMS shepard", "effective N (shepard, 1/sum w^2)",
+         "largest shepard weight"],
+        scan_rows,
+        caption="Distinct examples, metric ncc, sigma_rho = sigma_u = sigma: accuracy against sigma.")
     res.figures["kernel_widths"] = _kernel_figure(ctx.path("kernel_widths.png"), grid, loo_maps, scan_rows,
                                                   stamps_rms, params.dpi)
     return res
@@ -295,8 +322,8 @@ def _kernel_figure(path, grid, loo_maps, scan_rows, stamps_rms, dpi) -> Path:
     norm = LogNorm(vmin=float(vals.min()), vmax=float(vals.max())) if vals.size else None
     for k, blend in enumerate(BLENDS):
         ax = fig.add_subplot(1, 3, k + 1)
-        im = ax.imshow(loo_maps[("distinct", blend, "ncc")], origin="lower", extent=ext, cmap="viridis", norm=norm,
-                       aspect="auto")
+        im = ax.imshow(loo_maps[("distinct", blend, "ncc")], origin="lower", extent=ext, cmap="viridis",
+                       norm=norm, aspect="auto")
         ax.set_xlabel("log10 sigma_u")
         ax.set_ylabel("log10 sigma_rho")
         ax.set_title(f"LOO RMS error, {blend} (distinct examples, ncc)", fontsize=9)

@@ -22,7 +22,8 @@ from .._scenes import scene_variant
 from .._stats import masked_rms, nan_count, relative_error, restamp
 from ._probes import ProbeResult, StabilityParams, register_probe
 
-__all__ = ["solver_scene", "direct_solve", "probe_poisson_ratio", "probe_indentation_depth", "probe_youngs_modulus"]
+__all__ = ["solver_scene", "direct_solve", "probe_poisson_ratio", "probe_indentation_depth",
+           "probe_youngs_modulus"]
 
 
 def solver_scene(params: StabilityParams, ctx: Context, *overrides: str, name: str):
@@ -33,8 +34,9 @@ def solver_scene(params: StabilityParams, ctx: Context, *overrides: str, name: s
     """
     base = load_scene(ctx.resolve(params.solver_scene))
     if base.object.shape not in ("pillow", "cube"):
-        raise ConfigError("experiment.solver_scene", f"expected a pillow or cube scene (the probes press the centre "
-                                                     f"of the top face), got shape {base.object.shape!r}")
+        raise ConfigError("experiment.solver_scene", "expected a pillow or cube scene (the probes press the "
+                                                     "centre of the top face), got shape "
+                                                     f"{base.object.shape!r}")
     return scene_variant(base, {"scene.output": str(ctx.out_dir / "solver" / name)},
                          overrides=("sites.regions=1",) + params.solver_overrides + tuple(overrides),
                          where="experiment.solver_overrides")
@@ -133,7 +135,8 @@ def _material_overrides(cfg, *, nu=None, scale=None) -> tuple[str, ...]:
 
     items = [f"object.material={table(cfg.object.material)}"]
     if cfg.object.layers:
-        layers = ", ".join(f"{{name = {l.name!r}, thickness = {l.thickness!r}, material = {table(l.material)}}}"
+        layers = ", ".join(f"{{name = {l.name!r}, thickness = {l.thickness!r}, material = "
+                           f"{table(l.material)}}}"
                            for l in cfg.object.layers)
         items.append(f"object.layers=[{layers}]")
     return tuple(items)
@@ -144,7 +147,8 @@ def _depth(params, cfg) -> float:
 
 
 @register_probe("poisson_ratio", "solver",
-                "Poisson ratio 0.3 -> 0.499: P1 against P2 and the mixed u-p formulation (locking), solver statistics")
+                "Poisson ratio 0.3 -> 0.499: P1 against P2 and the mixed u-p formulation (locking), solver "
+                "statistics")
 def probe_poisson_ratio(params: StabilityParams, ctx: Context) -> ProbeResult:
     """One press per (nu, variant) on the same fine mesh: contact force and detail (locking table).
 
@@ -170,7 +174,8 @@ def probe_poisson_ratio(params: StabilityParams, ctx: Context) -> ProbeResult:
             ctx.log(f"  nu {nu:g} {variant}: {ex[0].status}, {seconds:.1f} s")
     degraded = []
     for nu in params.poisson_ratios:
-        ref_variant = "mixed" if "mixed" in params.poisson_variants else ("P2" if "P2" in params.poisson_variants else None)
+        ref_variant = ("mixed" if "mixed" in params.poisson_variants
+                       else ("P2" if "P2" in params.poisson_variants else None))
         ref = out.get((nu, ref_variant), (None, 0))[0] if ref_variant else None
         ref_ok = ref is not None and ref.status == "ok"
         for variant in params.poisson_variants:
@@ -190,33 +195,39 @@ def probe_poisson_ratio(params: StabilityParams, ctx: Context) -> ProbeResult:
                              s["penetration"] / depth, seconds])
             else:
                 d = e.diagnostics
-                rows.append([nu, variant, s.get("dofs", "-"), f"failed: {d.get('reason')}", "-", "-", "-", "-", "-",
-                             "-", s.get("newton_iterations", "-"), f"{s.get('accepted_steps')}/{s.get('steps')}",
-                             "-", "-", seconds])
+                rows.append([nu, variant, s.get("dofs", "-"), f"failed: {d.get('reason')}", "-", "-", "-",
+                             "-", "-", "-", s.get("newton_iterations", "-"),
+                             f"{s.get('accepted_steps')}/{s.get('steps')}", "-", "-", seconds])
                 degraded.append((nu, variant, None, None))
     res.tables["poisson_ratio"] = Table(
-        ["nu", "variant", "DOFs", "status", "normal force F_n", "F_n / Hertz", "F_n / reference", "detail RMS",
-         "max |detail|", "detail change vs reference", "Newton its", "accepted/attempted steps", "min det F",
-         "penetration / depth", "seconds"],
-        rows, caption=(f"Locking: a press {depth:g} deep (tool radius {R:g}) at the top centre of {params.solver_scene} "
-                       f"(with the solver overrides) for every nu and element; the same fine mesh; reference = the "
+        ["nu", "variant", "DOFs", "status", "normal force F_n", "F_n / Hertz", "F_n / reference",
+         "detail RMS", "max |detail|", "detail change vs reference", "Newton its", "accepted/attempted steps",
+         "min det F", "penetration / depth", "seconds"],
+        rows, caption=(f"Locking: a press {depth:g} deep (tool radius {R:g}) at the top centre of "
+                       f"{params.solver_scene} (with the solver overrides) for every nu and element; the "
+                       "same fine mesh; reference = the "
                        f"{'mixed u-p' if 'mixed' in params.poisson_variants else 'P2'} solve of the same nu. "
-                       f"Hertz: the half-space force 4/3 E/(1-nu^2) sqrt(R) d^1.5 for scale (a finite block is "
-                       f"stiffer). Detail = the stamp of u_fine - u_coarse (the coarse model with the same nu)."))
+                       "Hertz: the half-space force 4/3 E/(1-nu^2) sqrt(R) d^1.5 for scale (a finite block "
+                       "is stiffer). Detail = the stamp of u_fine - u_coarse (the coarse model with the same "
+                       "nu)."))
     p1 = [r for r in rows if r[1] == "P1" and isinstance(r[6], float)]
     res.metrics.update({"depth": depth, "solves": len(rows), "failed": sum(r[3] != "ok" for r in rows),
                         "p1_force_over_reference_max": max((r[6] for r in p1), default=None),
-                        "p1_detail_change_max": max((r[9] for r in p1 if isinstance(r[9], float)), default=None)})
+                        "p1_detail_change_max": max((r[9] for r in p1 if isinstance(r[9], float)),
+                                                    default=None)})
     if degraded:
-        parts = [f"{v} at nu = {nu:g} ({'failed' if f is None else f'force x{f:.3g}, detail changed {d:.2g}'})"
+        parts = [f"{v} at nu = {nu:g} "
+                 f"({'failed' if f is None else f'force x{f:.3g}, detail changed {d:.2g}'})"
                  for nu, v, f, d in degraded]
-        first = min(nu for nu, v, *_ in degraded if v == "P1") if any(v == "P1" for _, v, *_ in degraded) else None
-        res.degrades = ((f"P1 departs from the reference by more than {params.solver_tolerance:.0%} from nu = {first:g} "
-                         f"on (locking: the contact force grows and the detail changes); " if first is not None else "")
+        first = (min(nu for nu, v, *_ in degraded if v == "P1") if any(v == "P1" for _, v, *_ in degraded)
+                 else None)
+        res.degrades = ((f"P1 departs from the reference by more than {params.solver_tolerance:.0%} from nu "
+                         f"= {first:g} on (locking: the contact force grows and the detail "
+                         "changes); " if first is not None else "")
                         + "beyond the tolerance: " + "; ".join(parts) + ".")
     else:
-        res.degrades = (f"every variant stays within {params.solver_tolerance:.0%} of the reference force and detail "
-                        f"for nu up to {max(params.poisson_ratios):g} on this mesh.")
+        res.degrades = (f"every variant stays within {params.solver_tolerance:.0%} of the reference force "
+                        f"and detail for nu up to {max(params.poisson_ratios):g} on this mesh.")
     res.figures["poisson_ratio"] = _poisson_figure(ctx.path("poisson_ratio.png"), rows, params, params.dpi)
     return res
 
@@ -265,7 +276,8 @@ def probe_indentation_depth(params: StabilityParams, ctx: Context) -> ProbeResul
             except ConfigError as err:
                 res.errors.append(f"depth {d:g} >= the smallest extent {extent:g}: ConfigError: {err}")
             else:
-                res.failures.append(f"a press {d:g} deep (>= the object's smallest extent {extent:g}) was accepted")
+                res.failures.append(f"a press {d:g} deep (>= the object's smallest extent {extent:g}) was "
+                                    "accepted")
     rows = []
     if fits:
         cfg = solver_scene(params, ctx, _press_pattern(fits), f"solver.min_step={params.depth_min_step!r}",
@@ -280,11 +292,13 @@ def probe_indentation_depth(params: StabilityParams, ctx: Context) -> ProbeResul
             if e.status == "ok":
                 s = e.solver
                 rows.append([d, d / R, "ok", float(s["normal_force"]), s["penetration"] / d, s["min_det_F"],
-                             float(np.abs(e.stamp).max()), _stamp_rms(e), bool(e.diagnostics.get("inverted")), "-"])
+                             float(np.abs(e.stamp).max()), _stamp_rms(e), bool(e.diagnostics.get("inverted")),
+                             "-"])
             else:
                 g = e.diagnostics
                 text = (f"{g.get('reason')}: {g.get('stage_name')} {g.get('quantity')} attempted "
-                        f"{g.get('attempted_load', float('nan')):.4g} (increment {g.get('increment', float('nan')):.3g}), "
+                        f"{g.get('attempted_load', float('nan')):.4g} (increment "
+                        f"{g.get('increment', float('nan')):.3g}), "
                         f"last converged {g.get('last_converged_load', float('nan')):.4g}, min det F there "
                         f"{g.get('last_converged_min_det_F', float('nan')):.3g}")
                 rows.append([d, d / R, "failed", "-", "-", "-", "-", "-", "-", text])
@@ -300,19 +314,22 @@ def probe_indentation_depth(params: StabilityParams, ctx: Context) -> ProbeResul
                             "penetration_over_depth_max": max((r[4] for r in ok), default=None)})
         summary = bad[0][9] if bad else "every depth converged"
         res.degrades = (f"the press converges up to {res.metrics['deepest_converged'] or 0:g} "
-                        f"({res.metrics['deepest_converged_over_radius'] or 0:.3g} tool radii) with penetration up to "
-                        f"{100 * (res.metrics['penetration_over_depth_max'] or 0):.2g} % of the depth and min det F "
+                        f"({res.metrics['deepest_converged_over_radius'] or 0:.3g} tool radii) with "
+                        f"penetration up to {100 * (res.metrics['penetration_over_depth_max'] or 0):.2g} % "
+                        "of the depth and min det F "
                         f"{res.metrics['min_det_F_at_deepest'] if ok else float('nan'):.3g} at the deepest; "
-                        + (f"at {bad[0][0]:g} ({bad[0][1]:.3g} radii) it stops and the failed examples report: "
-                           f"{summary}." if bad else "every requested depth converged.")
-                        + (f" Deeper than the object's smallest extent ({extent:g}) is a config error." if res.errors
+                        + (f"at {bad[0][0]:g} ({bad[0][1]:.3g} radii) it stops and the failed examples "
+                           f"report: {summary}." if bad else "every requested depth converged.")
+                        + (f" Deeper than the object's smallest extent ({extent:g}) is a config error."
+                           if res.errors
                            else ""))
     res.tables["indentation_depth"] = Table(
         ["depth", "depth / tool radius", "status", "normal force F_n", "penetration / depth", "min det F",
          "max |detail|", "detail RMS", "coarse det F <= 0 at p", "what the failed example reports"],
-        rows, caption=(f"One press load path through increasing depths at the top centre of {params.solver_scene} "
-                       f"(tool radius {R:g}, solver.min_step {params.depth_min_step:g}): each depth is an example "
-                       f"of the pipeline (pipeline.run_task), ok or failed with diagnostics."))
+        rows,
+        caption=(f"One press load path through increasing depths at the top centre of {params.solver_scene} "
+                 f"(tool radius {R:g}, solver.min_step {params.depth_min_step:g}): each depth is an example "
+                 "of the pipeline (pipeline.run_task), ok or failed with diagnostics."))
     return res
 
 
@@ -333,7 +350,8 @@ def probe_youngs_modulus(params: StabilityParams, ctx: Context) -> ProbeResult:
     scales = sorted(set(params.moduli_scales) | {1.0})
     out = {}
     for sc in scales:
-        cfg = solver_scene(params, ctx, _press_pattern([depth]), *_material_overrides(base, scale=sc), name="moduli")
+        cfg = solver_scene(params, ctx, _press_pattern([depth]), *_material_overrides(base, scale=sc),
+                           name="moduli")
         t0 = time.perf_counter()
         ex = direct_solve(cfg)
         _account(res, ex)
@@ -348,15 +366,17 @@ def probe_youngs_modulus(params: StabilityParams, ctx: Context) -> ProbeResult:
             f = float(s["normal_force"]) / (sc * float(ref.solver["normal_force"]))
             k = float(s["penalty"]) / (sc * float(ref.solver["penalty"]))
             dst = _stamp_change(e, ref)
-            mu = float(np.linalg.norm(e.deformation - ref.deformation) / max(np.linalg.norm(ref.deformation), 1e-300))
+            mu = float(np.linalg.norm(e.deformation - ref.deformation) / max(np.linalg.norm(ref.deformation),
+                                                                             1e-300))
             if max(abs(f - 1), dst, mu) > params.solver_tolerance:
                 degraded.append((sc, f, dst, mu))
             rows.append([sc, "ok", float(s["normal_force"]), f, k, dst, mu, s["newton_iterations"],
                          f"{s['accepted_steps']}/{s['steps']}", s["penetration"] / depth, seconds])
         else:
             g = e.diagnostics
-            rows.append([sc, f"failed: {g.get('reason', '-')}", "-", "-", "-", "-", "-", s.get("newton_iterations", "-"),
-                         f"{s.get('accepted_steps')}/{s.get('steps')}", "-", seconds])
+            rows.append([sc, f"failed: {g.get('reason', '-')}", "-", "-", "-", "-", "-",
+                         s.get("newton_iterations", "-"), f"{s.get('accepted_steps')}/{s.get('steps')}", "-",
+                         seconds])
             degraded.append((sc, None, None, None))
     okr = [r for r in rows if r[1] == "ok"]
     res.metrics.update({
@@ -367,18 +387,21 @@ def probe_youngs_modulus(params: StabilityParams, ctx: Context) -> ProbeResult:
         "deformation_change_max": max((r[6] for r in okr), default=None)})
     if degraded:
         res.degrades = ("beyond the tolerance: " + "; ".join(
-            f"E x {sc:g} " + ("failed" if f is None else f"(force ratio {f:.4g}, detail change {d:.2g}, descriptor "
-                                                        f"change {m:.2g})") for sc, f, d, m in degraded) + ".")
+            f"E x {sc:g} " + ("failed" if f is None
+                              else f"(force ratio {f:.4g}, detail change {d:.2g}, descriptor "
+                                                        f"change {m:.2g})") for sc, f, d, m in degraded)
+                        + ".")
     else:
-        res.degrades = (f"E x {min(scales):g} .. {max(scales):g} under the same displacement: force / E constant to "
-                        f"{res.metrics['force_ratio_max_deviation']:.1e}, the penalty scales with E "
-                        f"({res.metrics['penalty_ratio_max_deviation']:.1e}), detail and deformation descriptor "
-                        f"unchanged to {res.metrics['detail_change_max']:.1e} and "
+        res.degrades = (f"E x {min(scales):g} .. {max(scales):g} under the same displacement: force / E "
+                        f"constant to {res.metrics['force_ratio_max_deviation']:.1e}, the penalty scales "
+                        f"with E ({res.metrics['penalty_ratio_max_deviation']:.1e}), detail and deformation "
+                        f"descriptor unchanged to {res.metrics['detail_change_max']:.1e} and "
                         f"{res.metrics['deformation_change_max']:.1e} (relative).")
     res.tables["youngs_modulus"] = Table(
         ["E scale s", "status", "normal force F_n", "F_n / (s F_ref)", "penalty k / (s k_ref)",
-         "detail change vs s = 1", "deformation descriptor change vs s = 1", "Newton its", "accepted/attempted steps",
-         "penetration / depth", "seconds"],
-        rows, caption=(f"The same press ({depth:g} deep) with every Young's modulus multiplied by s: a scale-free "
+         "detail change vs s = 1", "deformation descriptor change vs s = 1", "Newton its",
+         "accepted/attempted steps", "penetration / depth", "seconds"],
+        rows,
+        caption=(f"The same press ({depth:g} deep) with every Young's modulus multiplied by s: a scale-free "
                        f"problem under displacement loading, so every ratio should be 1 and every change 0."))
     return res

@@ -57,7 +57,8 @@ def probe_window(params: StabilityParams, ctx: Context) -> ProbeResult:
     # A smooth dent of the top face, width a tenth of the object: the deformation descriptor's input.
     width = 0.1 * size
     u = np.zeros_like(X)
-    u[:, 2] = -0.01 * size * np.exp(-((X[:, :2] - c[:2]) ** 2).sum(1) / (2 * width**2)) * np.exp((X[:, 2] - hi[2]) / width)
+    u[:, 2] = (-0.01 * size * np.exp(-((X[:, :2] - c[:2]) ** 2).sum(1) / (2 * width**2))
+               * np.exp((X[:, 2] - hi[2]) / width))
 
     hs = np.geomspace(params.window_min, params.window_max, params.window_count)
     res = ProbeResult()
@@ -71,8 +72,8 @@ def probe_window(params: StabilityParams, ctx: Context) -> ProbeResult:
             mu = deformation_descriptor(X, V, u, P, h, order=2, cutoff=cfg.descriptors.cutoff)
             frames, rules = [], []
             for i, name in enumerate(sites):
-                B, rule = stamping_frame(normals[name], site[i], mu[i], threshold=cfg.descriptors.frame_threshold,
-                                         return_rule=True)
+                B, rule = stamping_frame(normals[name], site[i], mu[i],
+                                         threshold=cfg.descriptors.frame_threshold, return_rule=True)
                 frames.append(B)
                 rules.append(str(rule))
         kinds = sorted({w.category.__name__ for w in caught if issubclass(w.category, DescriptorWarning)})
@@ -106,27 +107,31 @@ def probe_window(params: StabilityParams, ctx: Context) -> ProbeResult:
     # Where accuracy degrades: the h range where every point is within tolerance of the exact value.
     errs = np.array([[e for (_, _, _, e) in curves[name]] for name in sites])  # (3, H)
     good = np.all(errs <= params.tolerance, axis=0)
-    lim = np.array([[abs(r - limits[name]) / limits[name] for (_, r, _, _) in curves[name]] for name in sites])
+    lim = np.array([[abs(r - limits[name]) / limits[name] for (_, r, _, _) in curves[name]]
+                    for name in sites])
     near_limit = np.all(lim <= params.tolerance, axis=0)
     if good.any():
         g_lo, g_hi = float(hs[good].min()), float(hs[good].max())
         accuracy = (f"rho_0 is within {params.tolerance:.0%} of the exact box value at all three points for "
-                    f"h in [{g_lo:.3g}, {g_hi:.3g}] ({g_lo / spacing:.2g} to {g_hi / spacing:.2g} times the quadrature "
-                    f"spacing {spacing:.3g}); below that the quadrature of a window that holds a few points dominates "
-                    f"(the corner degrades first)")
+                    f"h in [{g_lo:.3g}, {g_hi:.3g}] ({g_lo / spacing:.2g} to {g_hi / spacing:.2g} times the "
+                    f"quadrature spacing {spacing:.3g}); below that the quadrature of a window that holds a "
+                    "few points dominates (the corner degrades first)")
     else:
         g_lo = g_hi = float("nan")
-        accuracy = f"rho_0 is nowhere within {params.tolerance:.0%} of the exact box value at all three points"
+        accuracy = (f"rho_0 is nowhere within {params.tolerance:.0%} of the exact box value at all three "
+                    "points")
     if near_limit.any():
         l_hi = float(hs[near_limit].max())
-        accuracy += (f"; the small-window limits 1/2, 1/4, 1/8 hold (within {params.tolerance:.0%}) up to "
-                     f"h = {l_hi:.3g} = {l_hi / size:.2g} times the object size, beyond which the window sees the "
-                     f"far faces and rho_0 falls towards 0 as (object volume)/(2 pi)^(3/2) h^3 (defined, finite).")
+        accuracy += (f"; the small-window limits 1/2, 1/4, 1/8 hold (within {params.tolerance:.0%}) up to h "
+                     f"= {l_hi:.3g} = {l_hi / size:.2g} times the object size, beyond which the window sees "
+                     "the far faces and rho_0 falls towards 0 as (object volume)/(2 pi)^(3/2) h^3 (defined, "
+                     "finite).")
     else:
         l_hi = float("nan")
         accuracy += "; the small-window limits 1/2, 1/4, 1/8 are not reached at any h tried."
     if warned_at:
-        accuracy += (f" ddenrich.descriptors warns (UnderResolvedWindowWarning) for h <= {max(warned_at):.3g}.")
+        accuracy += (" ddenrich.descriptors warns (UnderResolvedWindowWarning) for h <= "
+                     f"{max(warned_at):.3g}.")
     res.degrades = accuracy
     res.metrics.update({
         "mesh_spacing": spacing, "object_size": size, "h_min": float(hs[0]), "h_max": float(hs[-1]),
@@ -142,11 +147,13 @@ def probe_window(params: StabilityParams, ctx: Context) -> ProbeResult:
     columns += ["mu finite", "frame rules (face/edge/corner)", "warnings"]
     res.tables["window"] = Table(columns, rows, caption=(
         f"Window probe on the coarse mesh of {params.scene} ({len(scene.nodes)} nodes, quadrature spacing "
-        f"{spacing:.3g}, object size {size:g}): rho_0 at three points against the exact box value; frame rules "
-        f"s = site, d = deformation, r = reference."))
-    res.tables["window_errors"] = Table(["input", "result"], [[e.split(":")[0], e.split(": ", 1)[1]] for e in res.errors],
+        f"{spacing:.3g}, object size {size:g}): rho_0 at three points against the exact box value; frame "
+        "rules s = site, d = deformation, r = reference."))
+    res.tables["window_errors"] = Table(["input", "result"], [[e.split(":")[0], e.split(": ", 1)[1]]
+                                                              for e in res.errors],
                                         caption="Invalid windows: each is a clear error.")
-    res.figures["window"] = _window_figure(ctx.path("window.png"), curves, limits, spacing, size, warned_at, params.dpi)
+    res.figures["window"] = _window_figure(ctx.path("window.png"), curves, limits, spacing, size, warned_at,
+                                           params.dpi)
     return res
 
 
@@ -156,7 +163,8 @@ def _window_figure(path, curves, limits, spacing, size, warned_at, dpi) -> Path:
     colors = {"face centre": "tab:blue", "edge midpoint": "tab:orange", "corner": "tab:green"}
     for name, pts in curves.items():
         h = np.array([p[0] for p in pts])
-        ax.loglog(h, np.maximum([p[1] for p in pts], 1e-3), "o", ms=4, color=colors[name], label=f"{name} (mesh)")
+        ax.loglog(h, np.maximum([p[1] for p in pts], 1e-3), "o", ms=4, color=colors[name],
+                  label=f"{name} (mesh)")
         ax.loglog(h, [p[2] for p in pts], "-", color=colors[name], lw=1, label=f"{name} (exact)")
         ax.axhline(limits[name], color=colors[name], ls=":", lw=0.8)
         ax2.loglog(h, np.maximum([p[3] for p in pts], 1e-16), "o-", ms=3, color=colors[name], label=name)

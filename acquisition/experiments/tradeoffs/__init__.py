@@ -86,7 +86,8 @@ __all__ = ["STUDIES", "StudyResult", "TradeoffsParams", "Solve", "common_frame",
 
 
 @EXPERIMENTS.register("tradeoffs", TradeoffsParams,
-                      doc="speed vs accuracy of each knob: mesh size/degree, graded mesh, Hermite orders, stamp resolution, number of examples")
+                      doc="speed vs accuracy of each knob: mesh size/degree, graded mesh, Hermite orders, "
+                          "stamp resolution, number of examples")
 def run(params: TradeoffsParams, ctx: Context) -> Result:
     """Run the listed studies, collect their tables and figures, draw the overview."""
     base = load_scene(ctx.resolve(params.scene))
@@ -104,8 +105,9 @@ def run(params: TradeoffsParams, ctx: Context) -> Result:
     if results:
         figures["overview"] = _overview(ctx.path("overview.png"), results, params.dpi)
     summary = "\n\n".join(f"**{name}.** {r.text}" for name, r in results.items())
-    summary += (f"\n\nTimings on a shared {os.cpu_count()}-core machine (load average {load0[0]:.1f} at the start, "
-                f"{metrics['load_average_end']:.1f} at the end): compare them within one table, not across runs.")
+    summary += (f"\n\nTimings on a shared {os.cpu_count()}-core machine (load average {load0[0]:.1f} at the "
+                f"start, {metrics['load_average_end']:.1f} at the end): compare them within one table, not "
+                "across runs.")
     return Result(metrics=metrics, tables=tables, figures=figures, summary=summary)
 
 
@@ -119,7 +121,8 @@ def _overview(path, results, dpi) -> Path:
             pts = [p for p in pts if p[0] is not None and p[1] is not None and np.isfinite(p[1])]
             if not pts:
                 continue
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3, color=palette[j % len(palette)], label=sname)
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3, color=palette[j % len(palette)],
+                    label=sname)
             for p in pts:
                 ax.annotate(str(p[2]), (p[0], p[1]), fontsize=6, xytext=(2, 2), textcoords="offset points")
         if sp.get("logx"):

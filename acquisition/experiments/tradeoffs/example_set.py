@@ -34,17 +34,18 @@ def _example_set(params, ctx, state):
     rng = np.random.default_rng(params.seed)
     xy = grid_points(lo, hi, params.grid, params.jitter, rng)
     n_rho, n_u = max(params.site_orders), max(params.deformation_orders)
-    ctx.log(f"  example set: {len(xy)} contacts x {len(params.example_depths)} depths, N_rho {n_rho}, N_u {n_u}, "
-            f"G {params.resolution_max} (load {load_average()})")
+    ctx.log(f"  example set: {len(xy)} contacts x {len(params.example_depths)} depths, N_rho {n_rho}, N_u "
+            f"{n_u}, G {params.resolution_max} (load {load_average()})")
     acq = acquire_points(
         base, ctx.out_dir / "examples", on_top_face(base, xy), [press(params.example_depths)],
         changes={"mesh.coarse_size": params.coarse_size, "mesh.fine_size": params.fine_size,
                  "mesh.degree": params.degree, "stamp.resolution": params.resolution_max,
                  "descriptors.site_order": n_rho, "descriptors.deformation_order": n_u},
-        header=f"Written by the tradeoffs experiment (example set) from {params.scene} with overrides.", log=ctx.log,
-        progress=ctx.verbose)
+        header=f"Written by the tradeoffs experiment (example set) from {params.scene} with overrides.",
+        log=ctx.log, progress=ctx.verbose)
     if acq.examples.n < 3:
-        raise RuntimeError(f"tradeoffs: only {acq.examples.n} usable examples in the example set; expected >= 3")
+        raise RuntimeError(f"tradeoffs: only {acq.examples.n} usable examples in the example set; expected "
+                           ">= 3")
     state["examples"] = acq
     return acq
 
@@ -115,7 +116,8 @@ def _runtime_costs(params, acq, ex, *, frame: bool = True) -> dict:
     return out
 
 
-@STUDIES.register("orders", TradeoffsParams, "Hermite orders N_rho and N_u: cube segmentation purity, LOO error, run-time cost")
+@STUDIES.register("orders", TradeoffsParams,
+                  "Hermite orders N_rho and N_u: cube segmentation purity, LOO error, run-time cost")
 def study_orders(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResult:
     import sklearn.cluster  # noqa: F401  (load its OpenMP runtime first, so threadpoolctl limits it)
     from threadpoolctl import threadpool_limits
@@ -128,8 +130,8 @@ def study_orders(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
     seg_rows = []
     seg = {}
     for n_rho in params.site_orders:
-        cfg = override_scene(cube, regions=params.cube_regions, coarse_size=params.cube_coarse_size, site_order=n_rho,
-                             where="experiment.cube_scene")
+        cfg = override_scene(cube, regions=params.cube_regions, coarse_size=params.cube_coarse_size,
+                             site_order=n_rho, where="experiment.cube_scene")
         scene = coarse_scene(cfg, ctx.out_dir / "meshes" / "cube")
         surf = scene.surface
         h = cfg.descriptors.window
@@ -140,25 +142,27 @@ def study_orders(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
                     scene.points, scene.volumes, surf.points, h, n_rho, density=scene.density,
                     normalization=cfg.descriptors.normalization, cutoff=cfg.descriptors.cutoff), 3, warmup=0)
                 t0 = time.perf_counter()
-                sg = segment_sites(scene.points, scene.volumes, surf.points, surf.normals, cfg.descriptors, cfg.sites,
-                                   scene.density)
+                sg = segment_sites(scene.points, scene.volumes, surf.points, surf.normals, cfg.descriptors,
+                                   cfg.sites, scene.density)
                 t_seg = time.perf_counter() - t0
         lo, hi = scene.nodes.min(axis=0), scene.nodes.max(axis=0)
         classes = cube_classes(surf.points, lo, hi, params.class_radius * h)
         pur = purity(sg.labels, classes)
         nmi = float(normalized_mutual_info_score(classes, sg.labels))
         seg[n_rho] = (pur, nmi, t_site / len(surf.points))
-        seg_rows.append([n_rho, sg.vectors.shape[1], len(surf.points), pur, nmi, 1e6 * t_site / len(surf.points),
-                         t_seg])
+        seg_rows.append([n_rho, sg.vectors.shape[1], len(surf.points), pur, nmi,
+                         1e6 * t_site / len(surf.points), t_seg])
         res.metrics[f"cube_purity_Nrho{n_rho}"] = pur
         ctx.log(f"    cube N_rho {n_rho}: purity {pur:.3f}, NMI {nmi:.3f}, site descriptor "
                 f"{1e6 * t_site / len(surf.points):.0f} us/vertex")
     res.tables["orders_segmentation"] = Table(
-        ["N_rho", "D_rho", "surface vertices", "cube purity", "NMI", "site descriptor us/vertex", "segment_sites s"],
-        seg_rows, caption=(f"k-means (k = {params.cube_regions}) on the cube ({params.cube_scene}, coarse size "
-                           f"{params.cube_coarse_size:g}) scored against corner/edge/face classes (within "
-                           f"{params.class_radius:g} h), as in the segmentation experiment; the site descriptor's "
-                           f"batch cost per surface vertex (reference implementation, load {load_average()})."))
+        ["N_rho", "D_rho", "surface vertices", "cube purity", "NMI", "site descriptor us/vertex",
+         "segment_sites s"],
+        seg_rows,
+        caption=(f"k-means (k = {params.cube_regions}) on the cube ({params.cube_scene}, coarse size "
+                 f"{params.cube_coarse_size:g}) scored against corner/edge/face classes (within "
+                 f"{params.class_radius:g} h), as in the segmentation experiment; the site descriptor's "
+                 f"batch cost per surface vertex (reference implementation, load {load_average()})."))
 
     # LOO error of the truncated descriptors
     acq = _example_set(params, ctx, state)
@@ -173,13 +177,15 @@ def study_orders(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
     res.tables["orders_loo"] = Table(
         ["N_rho \\ N_u"] + [f"N_u {n}" for n in params.deformation_orders],
         [[n_rho] + [float(v / ref) for v in loo[a]] for a, n_rho in enumerate(params.site_orders)],
-        caption=(f"LOO RMS error at the LOO-optimal widths ({params.metric}, {params.blend}) relative to the examples' "
-                 f"RMS detail ({ref:.3g}), {acq.examples.n} examples, G = {G}; descriptors truncated from the "
-                 f"acquisition's N_rho = {max(params.site_orders)}, N_u = {max(params.deformation_orders)}."))
+        caption=(f"LOO RMS error at the LOO-optimal widths ({params.metric}, {params.blend}) relative to the "
+                 f"examples' RMS detail ({ref:.3g}), {acq.examples.n} examples, G = {G}; descriptors "
+                 f"truncated from the acquisition's N_rho = {max(params.site_orders)}, N_u = "
+                 f"{max(params.deformation_orders)}."))
     # run-time costs along the two 1-D sweeps
     n_rho0 = 3 if 3 in params.site_orders else params.site_orders[-1]
     n_u0 = 2 if 2 in params.deformation_orders else params.deformation_orders[0]
-    sweep = [(n, n_u0) for n in params.site_orders] + [(n_rho0, n) for n in params.deformation_orders if n != n_u0]
+    sweep = [(n, n_u0) for n in params.site_orders] + [(n_rho0, n) for n in params.deformation_orders
+                                                       if n != n_u0]
     cost_rows, series = [], {"N_rho (N_u = %d)" % n_u0: [], "N_u (N_rho = %d)" % n_rho0: []}
     for n_rho, n_u in sweep:
         c = _runtime_costs(params, acq, _truncated(acq.examples, n_rho, n_u, G))
@@ -200,16 +206,16 @@ def study_orders(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
          "bind us/vertex"], cost_rows,
         caption=(f"Run-time cost of a model at each pair (top_k 8, {acq.examples.n} examples, G = {G}): "
                  f"Enricher.weights and Enricher.stamp (best of {params.repeats} samples, CPU time), a whole "
-                 f"BoundEnricher.enrich frame on the coarse pillow ({len(acq.record.surface_points)} surface vertices; "
-                 f"a synthetic dent), and bind (site descriptors of every surface vertex). One BLAS thread; load "
-                 f"{load_average()}."))
-    res.speed = {"x": "frame time [s]", "y": "LOO error (rel.)", "series": series, "logx": True, "logy": False,
-                 "title": "orders N_rho / N_u"}
+                 f"BoundEnricher.enrich frame on the coarse pillow ({len(acq.record.surface_points)} surface "
+                 "vertices; a synthetic dent), and bind (site descriptors of every surface vertex). One BLAS "
+                 f"thread; load {load_average()}."))
+    res.speed = {"x": "frame time [s]", "y": "LOO error (rel.)", "series": series, "logx": True,
+                 "logy": False, "title": "orders N_rho / N_u"}
     res.figures["orders"] = _orders_figure(ctx.path("orders.png"), params, seg, loo / ref, cost_rows)
     pur = {n: seg[n][0] for n in seg}
     best = min(((a, b) for a in range(loo.shape[0]) for b in range(loo.shape[1])), key=lambda ab: loo[ab])
     res.metrics["best_orders"] = f"{params.site_orders[best[0]]}/{params.deformation_orders[best[1]]}"
-    res.text = (f"Cube purity by N_rho: " + ", ".join(f"{n}: {p:.2f}" for n, p in pur.items()) +
+    res.text = ("Cube purity by N_rho: " + ", ".join(f"{n}: {p:.2f}" for n, p in pur.items()) +
                 f". LOO error (relative) is smallest at N_rho/N_u = {res.metrics['best_orders']} "
                 f"({loo[best] / ref:.3f}); at the defaults 3/2 it is "
                 f"{res.metrics.get('loo_relative_3_2', float('nan')):.3f}.")
@@ -223,7 +229,8 @@ def _orders_figure(path, params, seg, loo_rel, cost_rows) -> Path:
     ax1.plot([1e6 * seg[n][2] for n in ns], [seg[n][0] for n in ns], "o-", color="tab:blue", label="purity")
     ax1.plot([1e6 * seg[n][2] for n in ns], [seg[n][1] for n in ns], "s--", color="tab:orange", label="NMI")
     for n in ns:
-        ax1.annotate(f"N_rho {n}", (1e6 * seg[n][2], seg[n][0]), fontsize=7, xytext=(3, -10), textcoords="offset points")
+        ax1.annotate(f"N_rho {n}", (1e6 * seg[n][2], seg[n][0]), fontsize=7, xytext=(3, -10),
+                     textcoords="offset points")
     ax1.set_xlabel("site descriptor cost [us per vertex]")
     ax1.set_ylabel("cube segmentation score")
     ax1.set_title("segmentation quality vs site descriptor cost", fontsize=9)
@@ -245,7 +252,8 @@ def _orders_figure(path, params, seg, loo_rel, cost_rows) -> Path:
         rows = [r for r in cost_rows if sel(r)]
         ax3.plot([r[5] for r in rows], [r[2] for r in rows], "o-", color=color, label=label)
         for r in rows:
-            ax3.annotate(f"{r[0]}/{r[1]}", (r[5], r[2]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+            ax3.annotate(f"{r[0]}/{r[1]}", (r[5], r[2]), fontsize=7, xytext=(3, 3),
+                         textcoords="offset points")
     ax3.set_xlabel("enriched frame [us] (one contact)")
     ax3.set_ylabel("LOO error / RMS detail")
     ax3.set_title("speed vs accuracy: orders N_rho/N_u", fontsize=9)
@@ -254,7 +262,8 @@ def _orders_figure(path, params, seg, loo_rel, cost_rows) -> Path:
     return save(fig, path)
 
 
-@STUDIES.register("resolution", TradeoffsParams, "stamp resolution G: stamp accuracy against the finest G, run-time blend cost")
+@STUDIES.register("resolution", TradeoffsParams,
+                  "stamp resolution G: stamp accuracy against the finest G, run-time blend cost")
 def study_resolution(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResult:
     from threadpoolctl import threadpool_limits
 
@@ -281,19 +290,22 @@ def study_resolution(params: TradeoffsParams, ctx: Context, state: dict) -> Stud
         sub = _truncated(ex, n_rho, n_u, G)
         with threadpool_limits(limits=1, user_api="blas"):
             c = _runtime_costs(params, acq, sub)
-        rows.append([G, 2 * R / (G - 1), err, c["loo"], c["stamp_us"], c["frame_us"], G * G * 3 * 8 * ex.n / 2**20])
+        rows.append([G, 2 * R / (G - 1), err, c["loo"], c["stamp_us"], c["frame_us"],
+                     G * G * 3 * 8 * ex.n / 2**20])
         if G < Gm:  # G_max against itself is exact by construction
             series["G"].append((1e-6 * c["frame_us"], err, f"{G}"))
         res.metrics[f"error_G{G}"] = err
         res.metrics[f"frame_us_G{G}"] = c["frame_us"]
-        ctx.log(f"    G {G}: lookup error {err:.3g}, stamp blend {c['stamp_us']:.0f} us, frame {c['frame_us']:.0f} us")
+        ctx.log(f"    G {G}: lookup error {err:.3g}, stamp blend {c['stamp_us']:.0f} us, frame "
+                f"{c['frame_us']:.0f} us")
     res.tables["resolution"] = Table(
         ["G", "node spacing", "lookup error vs G_max (rel.)", "LOO error", "stamp blend us", "frame us",
          "model stamps MiB"], rows,
-        caption=(f"Stamps of the {ex.n} examples at G (every k-th node of the G_max = {Gm} stamps: exact), looked up "
-                 f"bilinearly (mask-aware) at the G_max nodes against the G_max stamps: RMS over the covered nodes "
-                 f"relative to their RMS. LOO error at G (absolute, {acq.cfg.scene.units}); Enricher.stamp and a "
-                 f"whole frame (N_rho {n_rho}, N_u {n_u}, top_k 8), best of repeated samples in CPU time, one BLAS thread, load {load_average()}."))
+        caption=(f"Stamps of the {ex.n} examples at G (every k-th node of the G_max = {Gm} stamps: exact), "
+                 "looked up bilinearly (mask-aware) at the G_max nodes against the G_max stamps: RMS over "
+                 "the covered nodes relative to their RMS. LOO error at G (absolute, "
+                 f"{acq.cfg.scene.units}); Enricher.stamp and a whole frame (N_rho {n_rho}, N_u {n_u}, top_k "
+                 f"8), best of repeated samples in CPU time, one BLAS thread, load {load_average()}."))
     res.speed = {"x": "frame time [s]", "y": "stamp lookup error vs G_max (rel.)", "series": series,
                  "logx": True, "logy": True, "title": "stamp resolution G"}
     res.figures["resolution"] = _resolution_figure(ctx.path("resolution.png"), params, rows, Gm)
@@ -302,8 +314,9 @@ def study_resolution(params: TradeoffsParams, ctx: Context, state: dict) -> Stud
         g = np.log([r[0] - 1 for r in fin])
         e = np.log([max(r[2], 1e-16) for r in fin])
         res.metrics["lookup_error_order"] = float(-np.polyfit(g, e, 1)[0])
-    res.text = ("Lookup error against G_max: " + ", ".join(f"G {r[0]}: {r[2]:.2g}" for r in rows if r[0] < Gm) +
-                (f" (order {res.metrics['lookup_error_order']:.2f} in the node spacing)" if "lookup_error_order" in res.metrics else "") +
+    res.text = ("Lookup error against G_max: " + ", ".join(f"G {r[0]}: {r[2]:.2g}" for r in rows if r[0] < Gm)
+                + (f" (order {res.metrics['lookup_error_order']:.2f} in the node spacing)"
+                   if "lookup_error_order" in res.metrics else "") +
                 "; frame cost " + ", ".join(f"G {r[0]}: {r[5]:.0f} us" for r in rows) + ".")
     return res
 
@@ -312,14 +325,16 @@ def _resolution_figure(path, params, rows, Gm) -> Path:
     fig = figure(10.0, 3.8, params.dpi)
     ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     fin = [r for r in rows if r[0] < Gm]
-    ax1.loglog([r[0] for r in fin], [r[2] for r in fin], "o-", color="tab:blue", label="lookup error vs G_max")
+    ax1.loglog([r[0] for r in fin], [r[2] for r in fin], "o-", color="tab:blue",
+               label="lookup error vs G_max")
     ax1.set_xlabel("stamp resolution G")
     ax1.set_ylabel("relative RMS error")
     ax1.set_title(f"stamp accuracy against G_max = {Gm}", fontsize=9)
     ax1.grid(alpha=0.3, which="both")
     ax1.legend(fontsize=8)
     ax2.loglog([r[5] for r in fin], [r[2] for r in fin], "o-", color="tab:red", label="whole frame")
-    ax2.loglog([r[4] for r in fin], [r[2] for r in fin], "s--", color="tab:orange", label="Enricher.stamp (blend)")
+    ax2.loglog([r[4] for r in fin], [r[2] for r in fin], "s--", color="tab:orange",
+               label="Enricher.stamp (blend)")
     for r in fin:
         ax2.annotate(f"G {r[0]}", (r[5], r[2]), fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax2.set_xlabel("run-time cost [us]")
@@ -330,7 +345,8 @@ def _resolution_figure(path, params, rows, Gm) -> Path:
     return save(fig, path)
 
 
-@STUDIES.register("examples", TradeoffsParams, "number of examples N: LOO error against acquisition and run-time cost")
+@STUDIES.register("examples", TradeoffsParams,
+                  "number of examples N: LOO error against acquisition and run-time cost")
 def study_examples(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResult:
     from threadpoolctl import threadpool_limits
 
@@ -355,10 +371,11 @@ def study_examples(params: TradeoffsParams, ctx: Context, state: dict) -> StudyR
             if N > ex.n:  # repeated keys made distinct (the cost depends only on N and D)
                 site = site + 1e-3 * np.abs(ex.site).mean() * rng.standard_normal(site.shape)
                 deform = deform + 1e-3 * np.abs(ex.deformation).mean() * rng.standard_normal(deform.shape)
-            sub = ExampleSet.from_arrays(site, deform, ex.stamps[idx], ex.masks[idx], stamp_radius=ex.stamp_radius,
-                                         h=ex.h, site_order=n_rho, deformation_order=n_u, descriptor=ex.descriptor)
-            model = BlendModel.fit(sub, 0.05, 0.3, blend=params.blend, metric=params.metric, regularization=1e-6,
-                                   top_k=8)
+            sub = ExampleSet.from_arrays(site, deform, ex.stamps[idx], ex.masks[idx],
+                                         stamp_radius=ex.stamp_radius, h=ex.h, site_order=n_rho,
+                                         deformation_order=n_u, descriptor=ex.descriptor)
+            model = BlendModel.fit(sub, 0.05, 0.3, blend=params.blend, metric=params.metric,
+                                   regularization=1e-6, top_k=8)
             enr = Enricher(model)
             s, d = _query(ex)
             costs[N] = (1e6 * median_time(lambda: enr.weights(s, d), params.repeats),
@@ -369,27 +386,33 @@ def study_examples(params: TradeoffsParams, ctx: Context, state: dict) -> StudyR
         e = np.asarray(curve["errors"][i], float)
         e = e[np.isfinite(e)]
         rows.append([N, len(curve["errors"][i]), float(e.mean() / ref) if len(e) else None,
-                     float(e.std() / ref) if len(e) else None, N * per_example, float(np.median(curve["seconds"][i]))])
+                     float(e.std() / ref) if len(e) else None, N * per_example,
+                     float(np.median(curve["seconds"][i]))])
     res.tables["examples_loo"] = Table(
-        ["N", "draws", "LOO error (rel., mean)", "std", "acquisition s (N x per-example solve)", "fit s (LOO search)"],
-        rows, caption=(f"LOO RMS at the LOO-optimal widths ({params.metric}, {params.blend}, {params.fit_grid}^2 "
-                       f"grid) on random subsets of the {ex.n}-example set, relative to its RMS detail "
-                       f"({ref:.3g}); acquisition cost: N x the mean fine-solve time per example "
-                       f"({per_example:.1f} s, as stored; each solve yields {len(params.example_depths)} examples). "
-                       f"Load {load_average()}."))
+        ["N", "draws", "LOO error (rel., mean)", "std", "acquisition s (N x per-example solve)",
+         "fit s (LOO search)"],
+        rows,
+        caption=(f"LOO RMS at the LOO-optimal widths ({params.metric}, {params.blend}, {params.fit_grid}^2 "
+                 f"grid) on random subsets of the {ex.n}-example set, relative to its RMS detail "
+                 f"({ref:.3g}); acquisition cost: N x the mean fine-solve time per example "
+                 f"({per_example:.1f} s, as stored; each solve yields {len(params.example_depths)} "
+                 f"examples). Load {load_average()}."))
     res.tables["examples_runtime"] = Table(
         ["N", "weights us", "weights + top-8 blend us", "keys"],
-        [[N, costs[N][0], costs[N][1], "real" if N <= ex.n else "synthetic (real keys + noise)"] for N in sizes_t],
+        [[N, costs[N][0], costs[N][1], "real" if N <= ex.n else "synthetic (real keys + noise)"]
+         for N in sizes_t],
         caption=(f"Run-time cost against N (D_rho {ex.site.shape[1]}, D_u {ex.deformation.shape[1]}, G "
-                 f"{ex.resolution}): best of {params.repeats} samples in CPU time, one BLAS thread, load {load_average()}."))
+                 f"{ex.resolution}): best of {params.repeats} samples in CPU time, one BLAS thread, load "
+                 f"{load_average()}."))
     series = {"acquisition": [(r[4], r[2], str(r[0])) for r in rows if r[2] is not None]}
-    res.speed = {"x": "acquisition time [s] (N x solve per example)", "y": "LOO error (rel.)", "series": series,
-                 "logx": True, "logy": False, "title": "number of examples N"}
+    res.speed = {"x": "acquisition time [s] (N x solve per example)", "y": "LOO error (rel.)",
+                 "series": series, "logx": True, "logy": False, "title": "number of examples N"}
     res.figures["examples"] = _examples_figure(ctx.path("examples.png"), params, rows, costs, ex.n)
     res.metrics.update({"loo_relative_all": rows[-1][2], "loo_relative_n2": rows[0][2],
                         "weights_us_N1000": costs.get(1000, (None,))[0], "per_example_solve_s": per_example})
-    res.text = (f"LOO error (relative) {rows[0][2]:.2f} at N = {rows[0][0]} to {rows[-1][2]:.2f} at N = {rows[-1][0]}; "
-                f"weights cost " + ", ".join(f"N {N}: {costs[N][0]:.0f} us" for N in sizes_t) + ".")
+    res.text = (f"LOO error (relative) {rows[0][2]:.2f} at N = {rows[0][0]} to {rows[-1][2]:.2f} at N = "
+                f"{rows[-1][0]}; weights "
+                "cost " + ", ".join(f"N {N}: {costs[N][0]:.0f} us" for N in sizes_t) + ".")
     return res
 
 
@@ -409,9 +432,10 @@ def _examples_figure(path, params, rows, costs, n_real) -> Path:
     Ns = sorted(costs)
     ax2.loglog(Ns, [costs[N][0] for N in Ns], "o-", color="tab:red", label="Enricher.weights")
     ax2.loglog(Ns, [costs[N][1] for N in Ns], "s--", color="tab:orange", label="weights + top-8 blend")
-    ax2.loglog([r[0] for r in pts], [1e6 * r[5] for r in pts], "^:", color="tab:gray", label="offline LOO fit")
+    ax2.loglog([r[0] for r in pts], [1e6 * r[5] for r in pts], "^:", color="tab:gray",
+               label="offline LOO fit")
     ax2.axvline(n_real, color="k", ls=":", lw=0.8)
-    ax2.set_xlabel(f"N (right of the dotted line: synthetic keys)")
+    ax2.set_xlabel("N (right of the dotted line: synthetic keys)")
     ax2.set_ylabel("cost [us]")
     ax2.set_title("cost against N", fontsize=9)
     ax2.grid(alpha=0.3, which="both")

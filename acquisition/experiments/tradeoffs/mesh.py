@@ -12,10 +12,10 @@ import numpy as np
 from ddenrich.descriptors import boundary_surface
 
 from ..._fenics import MPI
-from ...coarse import detail, solve_coarse
-from ...meshing import build_coarse_mesh, build_fine_mesh
-from ...mesh_views import mesh_arrays
 from ..._rows import index_of_rows
+from ...coarse import detail, solve_coarse
+from ...mesh_views import mesh_arrays
+from ...meshing import build_coarse_mesh, build_fine_mesh
 from ...solve import solve_fine
 from ...stamps import make_stamp
 from .._acquire import press
@@ -95,16 +95,18 @@ def _solve(params, ctx, state, size: float, degree: int, *, uniform: bool = Fals
     folder = ctx.out_dir / "solves" / label
     pts = on_top_face(state["base"], [params.point])
     cfg = point_scene(state["base"], folder, pts, [press(params.depths)],
-                      changes={"mesh.coarse_size": params.coarse_size, "mesh.fine_size": size, "mesh.degree": degree,
-                               "mesh.uniform_fine": uniform},
-                      header=f"Written by the tradeoffs experiment ({label}) from {params.scene} with overrides.")
+                      changes={"mesh.coarse_size": params.coarse_size, "mesh.fine_size": size,
+                               "mesh.degree": degree, "mesh.uniform_fine": uniform},
+                      header=f"Written by the tradeoffs experiment ({label}) from {params.scene} with "
+                             "overrides.")
     digest = settings_digest(cfg)
     npz, side = folder / "solve.npz", folder / "solve.json"
     if npz.is_file() and side.is_file():
         info = json.loads(side.read_text())
         if info.get("inputs") == digest:
             with np.load(npz) as f:
-                stamps = {k: {float(d): (f[f"{k}_{i}"], f[f"{k}_{i}_mask"]) for i, d in enumerate(info["depths"])}
+                stamps = {k: {float(d): (f[f"{k}_{i}"], f[f"{k}_{i}_mask"]) for i,
+                              d in enumerate(info["depths"])}
                           for k in STAMP_KINDS}
                 frame = f["frame"]
             stats = dict(info["stats"])
@@ -156,8 +158,8 @@ def _solve(params, ctx, state, size: float, degree: int, *, uniform: bool = Fals
     side.write_text(json.dumps({"inputs": digest, "depths": depths, "stats": stats,
                                 "load_average": os.getloadavg()[0]}, indent=1))
     stats["normal_force"] = forces
-    out = Solve(label=label, size=size, degree=degree, uniform=uniform, stamps=stamps, frame=B, solved_now=True,
-                **stats)
+    out = Solve(label=label, size=size, degree=degree, uniform=uniform, stamps=stamps, frame=B,
+                solved_now=True, **stats)
     cache[key] = out
     ctx.log(f"  {label}: {fine.summary()}")
     return out
@@ -188,13 +190,14 @@ def _reference(params, ctx, state) -> Solve:
     return _solve(params, ctx, state, float(s), int(d))
 
 
-@STUDIES.register("mesh", TradeoffsParams, "fine-mesh size and element degree of the acquisition solve against the finest solve")
+@STUDIES.register("mesh", TradeoffsParams,
+                  "fine-mesh size and element degree of the acquisition solve against the finest solve")
 def study_mesh(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResult:
     ref = _reference(params, ctx, state)
     runs = [_solve(params, ctx, state, float(s), int(d)) for s, d in params.mesh_variants]
     if ref.failed:
-        raise RuntimeError(f"tradeoffs: the reference solve {ref.label} failed ({ref.reason}); choose another "
-                           f"mesh_reference")
+        raise RuntimeError(f"tradeoffs: the reference solve {ref.label} failed ({ref.reason}); choose "
+                           "another mesh_reference")
     rows = []
     curves = {"fine": {}, "detail": {}, "force": {}}
     res = StudyResult()
@@ -202,8 +205,9 @@ def study_mesh(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResul
     for r in runs + [ref]:
         is_ref = r is ref
         if r.failed:
-            rows.append([r.label, r.size, r.degree, r.dofs, r.cells, r.solve_seconds, r.mesh_seconds, r.newton,
-                         None, None, None, "/".join(map(str, r.constrained)), None, f"failed: {r.reason}"])
+            rows.append([r.label, r.size, r.degree, r.dofs, r.cells, r.solve_seconds, r.mesh_seconds,
+                         r.newton, None, None, None, "/".join(map(str, r.constrained)), None,
+                         f"failed: {r.reason}"])
             continue
         ef = _errors_against(r, ref, "fine")
         ed = _errors_against(r, ref, "detail")
@@ -229,29 +233,33 @@ def study_mesh(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResul
     res.tables["mesh"] = Table(
         ["variant", "fine size", "degree", "DOFs", "cells", "solve s", "gmsh s", "Newton its",
          "u_fine error (rel.)", "detail error (rel.)", "force error (rel., max over depths)",
-         "coarse nodes constrained (per depth)", f"F_n at {deepest:g} [N]", "u_fine / detail error per depth"],
-        rows, caption=(f"One press at {list(params.point)} (depths {', '.join(f'{d:g}' for d in params.depths)}) on "
-                       f"the graded fine mesh, coarse size {params.coarse_size:g}. Errors against the reference "
-                       f"({ref.label}): RMS difference of the stamps of the fine surface displacement u_fine and of the "
-                       f"detail u_fine - u_coarse (what an example stores), all in one frame, over the nodes both cover, "
-                       f"relative to the reference's RMS, all depths together; force: |F_n - F_n,ref| / F_n,ref. Coarse "
-                       f"nodes constrained: the coarse surface nodes inside the fine contact patch, on which the coarse "
-                       f"counterpart takes the fine displacement (so u_coarse and the detail depend on them). Solve s: "
-                       f"the fine solve's wall time when it was solved (shared machine; load now {load_average()})."))
+         "coarse nodes constrained (per depth)", f"F_n at {deepest:g} [N]",
+         "u_fine / detail error per depth"],
+        rows, caption=(f"One press at {list(params.point)} (depths "
+                       f"{', '.join(f'{d:g}' for d in params.depths)}) on the graded fine mesh, coarse size "
+                       f"{params.coarse_size:g}. Errors against the reference ({ref.label}): RMS difference "
+                       "of the stamps of the fine surface displacement u_fine and of the detail u_fine - "
+                       "u_coarse (what an example stores), all in one frame, over the nodes both cover, "
+                       "relative to the reference's RMS, all depths together; force: |F_n - F_n,ref| / "
+                       "F_n,ref. Coarse nodes constrained: the coarse surface nodes inside the fine contact "
+                       "patch, on which the coarse counterpart takes the fine displacement (so u_coarse and "
+                       "the detail depend on them). Solve s: the fine solve's wall time when it was solved "
+                       f"(shared machine; load now {load_average()})."))
     res.metrics["reference"] = ref.label
     res.metrics["reference_seconds"] = ref.solve_seconds
     res.metrics["reference_dofs"] = ref.dofs
     res.metrics["pareto_fine"] = _best_per_second(curves["fine"])
     res.metrics["pareto_detail"] = _best_per_second(curves["detail"])
     res.metrics["pareto_force"] = _best_per_second(curves["force"])
-    res.speed = {"x": "fine solve time [s]", "y": "u_fine stamp error vs reference (rel.)", "series": curves["fine"],
-                 "logx": True, "logy": True, "title": "mesh: fine size x degree"}
+    res.speed = {"x": "fine solve time [s]", "y": "u_fine stamp error vs reference (rel.)",
+                 "series": curves["fine"], "logx": True, "logy": True, "title": "mesh: fine size x degree"}
     res.figures["mesh"] = _mesh_figure(ctx.path("mesh.png"), curves, ref, params)
-    res.text = (f"Against the {ref.label} reference ({ref.dofs} DOFs, {ref.solve_seconds:.0f} s), errors of u_fine / "
-                f"detail / force: " +
+    res.text = (f"Against the {ref.label} reference ({ref.dofs} DOFs, {ref.solve_seconds:.0f} s), errors of "
+                "u_fine / detail / force: " +
                 "; ".join(f"P{r.degree} {r.size:g}: "
-                          + " / ".join(f"{res.metrics.get(f'{k}_error_h{r.size:g}_P{r.degree}', float('nan')):.2g}"
-                                       for k in ("fine", "detail", "force"))
+                          + " / ".join(
+                              f"{res.metrics.get(f'{k}_error_h{r.size:g}_P{r.degree}', float('nan')):.2g}"
+                              for k in ("fine", "detail", "force"))
                           + f" in {r.solve_seconds:.0f} s" for r in runs)
                 + ". Cheapest-first Pareto front of u_fine error: " + res.metrics["pareto_fine"])
     return res
@@ -294,7 +302,8 @@ def _mesh_figure(path, curves, ref, params) -> Path:
     return save(fig, path)
 
 
-@STUDIES.register("graded", TradeoffsParams, "the graded fine mesh against a uniform fine mesh of the same size")
+@STUDIES.register("graded", TradeoffsParams,
+                  "the graded fine mesh against a uniform fine mesh of the same size")
 def study_graded(params: TradeoffsParams, ctx: Context, state: dict) -> StudyResult:
     ref = _reference(params, ctx, state)
     res = StudyResult()
@@ -311,7 +320,8 @@ def study_graded(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
         eg, eu = _errors_against(g, ref, "fine")["relative"], _errors_against(u, ref, "fine")["relative"]
         dg, du = _errors_against(g, ref, "detail")["relative"], _errors_against(u, ref, "detail")["relative"]
         dmax = max(g.normal_force)
-        rows.append([f"h {s:g} P{d}", g.dofs, u.dofs, g.solve_seconds, u.solve_seconds, diff_f, eg, eu, diff_d, dg, du,
+        rows.append([f"h {s:g} P{d}", g.dofs, u.dofs, g.solve_seconds, u.solve_seconds, diff_f, eg, eu,
+                     diff_d, dg, du,
                      f"{g.normal_force[dmax]:.4g} / {u.normal_force.get(dmax, float('nan')):.4g}",
                      "/".join(map(str, g.constrained)) + " | " + "/".join(map(str, u.constrained)),
                      f"DOFs x{u.dofs / max(g.dofs, 1):.1f}, time x{u.solve_seconds / g.solve_seconds:.1f}"])
@@ -320,25 +330,28 @@ def study_graded(params: TradeoffsParams, ctx: Context, state: dict) -> StudyRes
         key = f"h{s:g}_P{d}"
         res.metrics.update({f"dofs_ratio_{key}": u.dofs / max(g.dofs, 1),
                             f"time_ratio_{key}": u.solve_seconds / g.solve_seconds,
-                            f"graded_vs_uniform_fine_{key}": diff_f, f"graded_vs_uniform_detail_{key}": diff_d,
-                            f"graded_fine_error_{key}": eg, f"uniform_fine_error_{key}": eu})
+                            f"graded_vs_uniform_fine_{key}": diff_f,
+                            f"graded_vs_uniform_detail_{key}": diff_d, f"graded_fine_error_{key}": eg,
+                            f"uniform_fine_error_{key}": eu})
     res.tables["graded"] = Table(
         ["fine size / degree", "graded DOFs", "uniform DOFs", "graded solve s", "uniform solve s",
          "u_fine: graded vs uniform", "u_fine: graded vs ref.", "u_fine: uniform vs ref.",
          "detail: graded vs uniform", "detail: graded vs ref.", "detail: uniform vs ref.",
          "F_n graded / uniform [N]", "coarse nodes constrained graded | uniform", "uniform costs"],
-        rows, caption=(f"Graded (fine within the stamp radius, growing to {params.coarse_size:g} over the grading "
-                       f"distance) against uniform (the whole object at the fine size), same contact and depths as the "
-                       f"mesh study; relative RMS stamp differences (of the second's RMS; reference {ref.label}); F_n "
-                       f"at the deepest press (reference {ref.normal_force[max(ref.normal_force)]:.4g} N). Load now "
-                       f"{load_average()}."))
+        rows,
+        caption=(f"Graded (fine within the stamp radius, growing to {params.coarse_size:g} over the grading "
+                 "distance) against uniform (the whole object at the fine size), same contact and depths as "
+                 "the mesh study; relative RMS stamp differences (of the second's RMS; reference "
+                 f"{ref.label}); F_n at the deepest press (reference "
+                 f"{ref.normal_force[max(ref.normal_force)]:.4g} N). Load now {load_average()}."))
     res.speed = {"x": "fine solve time [s]", "y": "u_fine stamp error vs reference (rel.)", "series": series,
                  "logx": True, "logy": True, "title": "graded vs uniform"}
     res.figures["graded"] = _graded_figure(ctx.path("graded.png"), series, ref, params)
     res.text = " ".join(
-        f"At h {r[0][2:]}: the uniform mesh has {r[2] / max(r[1], 1):.1f}x the DOFs and takes {r[4] / r[3]:.1f}x the "
-        f"time; graded and uniform u_fine differ by {r[5]:.2g} (relative), their errors from the reference are "
-        f"{r[6]:.2g} (graded) and {r[7]:.2g} (uniform); the details differ by {r[8]:.2g}."
+        f"At h {r[0][2:]}: the uniform mesh has {r[2] / max(r[1], 1):.1f}x the DOFs and takes "
+        f"{r[4] / r[3]:.1f}x the time; graded and uniform u_fine differ by {r[5]:.2g} (relative), their "
+        f"errors from the reference are {r[6]:.2g} (graded) and {r[7]:.2g} (uniform); the details differ by "
+        f"{r[8]:.2g}."
         for r in rows if r[5] is not None)
     return res
 
@@ -350,9 +363,11 @@ def _graded_figure(path, series, ref, params) -> Path:
         pts = series[k]
         ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o", color=c, ms=7, label=k)
         for p in pts:
-            ax.annotate(f"{p[2]}, {p[3]} DOFs", (p[0], p[1]), fontsize=7, xytext=(4, 4), textcoords="offset points")
+            ax.annotate(f"{p[2]}, {p[3]} DOFs", (p[0], p[1]), fontsize=7, xytext=(4, 4),
+                        textcoords="offset points")
     for pg, pu in zip(series["graded"], series["uniform"]):
-        ax.annotate("", (pu[0], pu[1]), (pg[0], pg[1]), arrowprops=dict(arrowstyle="->", color="gray", lw=0.8))
+        ax.annotate("", (pu[0], pu[1]), (pg[0], pg[1]), arrowprops=dict(arrowstyle="->", color="gray",
+                                                                        lw=0.8))
     ax.set_xlabel("fine solve wall time [s]")
     ax.set_ylabel(f"u_fine stamp error vs {ref.label} (rel.)")
     ax.set_title("graded vs uniform fine mesh (arrow: same fine size)", fontsize=9)
