@@ -217,6 +217,7 @@ def test_tradeoffs_config_errors(experiments, capsys):
     assert "blend" in err and "'rbf'" in err
 
 
+@pytest.mark.fenics
 def test_convergence_tiny(experiments):
     """Three P1 levels of a coarsened pillow at one contact: the reference scores 0, the
     errors are finite, the finer level is closer to the reference than the coarser one,
