@@ -201,8 +201,8 @@ class SolverConfig:
                                       "relative dropping tolerance (MUMPS CNTL(7); 0: full rank). The "
                                       "factors are approximate (a linear residual of ~6e-6 relative at 1e-4 "
                                       "on the pillow's P2 tangent), Newton converges to the same rtol; 4x "
-                                      "less factorisation time at 126k P2 DOFs (docs/METHOD.md "
-                                      "§11.8)", check=in_range(0.0, 0.1))
+                                      "less factorisation time at 126k P2 DOFs "
+                                      "(docs/METHOD.md §11.8)", check=in_range(0.0, 0.1))
     refresh_iterations: int = option(0, doc="0: the preconditioner follows lag_jacobian. n > 0: "
                                             "Newton-Krylov with a kept preconditioner: the factorisation (or "
                                             "AMG hierarchy) of one Newton iteration preconditions GMRES on "

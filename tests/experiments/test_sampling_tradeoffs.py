@@ -246,6 +246,7 @@ levels = [["coarse", "mesh.coarse_size=0.03", "mesh.fine_size=0.03", "mesh.far_s
     assert m["last_change"] == steps[1][1] and m["converged"] == (steps[1][1] <= 0.05)
 
 
+@pytest.mark.fenics  # the experiment's config check loads the acquisition library
 def test_convergence_levels_are_checked(experiments):
     body = f"""kind = "convergence"
 scene = "{PILLOW}"
