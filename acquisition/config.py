@@ -136,26 +136,21 @@ class MeshConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class SolverConfig:
-    formulation: Literal["displacement", "mixed"] = option("displacement", doc="displacement (P1/P2) or "
-                                                                               "mixed u-p (Taylor-Hood "
-                                                                               "P2-P1) for "
-                                                                               "near-incompressible "
-                                                                               "materials")
-    linear: Literal["mumps", "superlu_dist", "gamg"] = option("mumps", doc="linear solver of each Newton "
-                                                                           "step: direct MUMPS, direct "
-                                                                           "SuperLU_dist, or CG/GMRES with "
-                                                                           "GAMG and the rigid-body "
-                                                                           "near-nullspace")
-    matrix: Literal["aij", "baij"] = option("baij", doc="PETSc matrix the tangent is assembled into: aij, or "
-                                                        "baij (3 x 3 blocks of the displacement formulation: "
-                                                        "half the assembly time, copied into aij for the "
-                                                        "factorisation)")
-    factorization: Literal["lu", "ldlt"] = option("ldlt", doc="MUMPS factorisation of the tangent: lu, or "
-                                                              "ldlt (symmetric indefinite L D L^T, half the "
-                                                              "flops), used when the tangent is symmetric "
-                                                              "(no Coulomb friction; else lu)")
-    line_search: Literal["l2", "bt", "basic", "cp"] = option("l2", doc="SNES line search (full Newton steps, "
-                                                                       "'basic', diverge on contact)")
+    formulation: Literal["displacement", "mixed"] = option(
+        "displacement", doc="displacement (P1/P2) or mixed u-p (Taylor-Hood P2-P1) for near-incompressible "
+                            "materials")
+    linear: Literal["mumps", "superlu_dist", "gamg"] = option(
+        "mumps", doc="linear solver of each Newton step: direct MUMPS, direct SuperLU_dist, or CG/GMRES with "
+                     "GAMG and the rigid-body near-nullspace")
+    matrix: Literal["aij", "baij"] = option(
+        "baij", doc="PETSc matrix the tangent is assembled into: aij, or baij (3 x 3 blocks of the "
+                    "displacement formulation: half the assembly time, copied into aij for the "
+                    "factorisation)")
+    factorization: Literal["lu", "ldlt"] = option(
+        "ldlt", doc="MUMPS factorisation of the tangent: lu, or ldlt (symmetric indefinite L D L^T, half the "
+                    "flops), used when the tangent is symmetric (no Coulomb friction; else lu)")
+    line_search: Literal["l2", "bt", "basic", "cp"] = option(
+        "l2", doc="SNES line search (full Newton steps, " "'basic', diverge on contact)")
     rtol: float = option(1e-6, doc="relative residual tolerance of Newton (of each load step's initial "
                                    "residual; 1e-6 and 1e-8 give the same stamps to 4 digits on the pillow, "
                                    "1e-8 costs ~10 % more "
@@ -217,18 +212,11 @@ class SolverConfig:
     inexact: bool = option(False, doc="inexact Newton: the Krylov tolerance of each Newton iteration chosen "
                                       "by Eisenstat-Walker (PETSc -snes_ksp_ew) instead of krylov_rtol; the "
                                       "nonlinear tolerance rtol is unchanged")
-    preconditioner: Literal["tangent", "gauss-newton"] = option("tangent", doc="the matrix the "
-                                                                               "preconditioner of a Krylov "
-                                                                               "solve is built from: the "
-                                                                               "tangent itself, or its "
-                                                                               "Gauss-Newton part (the "
-                                                                               "tangent without the "
-                                                                               "penalty's curvature term k "
-                                                                               "min(g, 0) (I - n n^T) / |x - "
-                                                                               "c|, which makes the contact "
-                                                                               "tangent indefinite; "
-                                                                               "symmetric positive definite, "
-                                                                               "what AMG needs)")
+    preconditioner: Literal["tangent", "gauss-newton"] = option(
+        "tangent", doc="the matrix the preconditioner of a Krylov solve is built from: the tangent itself, "
+                       "or its Gauss-Newton part (the tangent without the penalty's curvature term k min(g, "
+                       "0) (I - n n^T) / |x - c|, which makes the contact tangent indefinite; symmetric "
+                       "positive definite, what AMG needs)")
 
     def _validate(self):
         if self.min_step > self.initial_step:
@@ -247,30 +235,15 @@ class CoarseConfig:
                                                              doc="the real-time simulator's material model "
                                                                  "for the coarse counterpart")
     degree: Literal[1, 2] = option(1, doc="Lagrange degree of the coarse displacement")
-    coupling: Literal["kernel", "barycentric", "tool", "patch"] = option("kernel",
-                                                                         doc="how the tool constrains the "
-                                                                             "coarse model, at acquisition "
-                                                                             "and (the same code, "
-                                                                             "ddenrich.runtime.Coupling) in "
-                                                                             "the run-time simulator: kernel "
-                                                                             "= the kernel-weighted mean "
-                                                                             "displacement of the surface "
-                                                                             "nodes within "
-                                                                             "coarse.kernel_width of the "
-                                                                             "contact equals the tool's "
-                                                                             "motion (continuous in the "
-                                                                             "contact point); barycentric = "
-                                                                             "the contact point, embedded in "
-                                                                             "its coarse surface triangle, "
-                                                                             "moves with the tool (the "
-                                                                             "paper's one-point "
-                                                                             "abstraction); tool = the nodes "
-                                                                             "the sphere swept, carried onto "
-                                                                             "it (a drag moves them with "
-                                                                             "it); patch = the coarse nodes "
-                                                                             "of the fine contact patch, "
-                                                                             "given the fine displacement "
-                                                                             "(acquisition only)")
+    coupling: Literal["kernel", "barycentric", "tool", "patch"] = option(
+        "kernel", doc="how the tool constrains the coarse model, at acquisition and (the same code, "
+                      "ddenrich.runtime.Coupling) in the run-time simulator: kernel = the kernel-weighted "
+                      "mean displacement of the surface nodes within coarse.kernel_width of the contact "
+                      "equals the tool's motion (continuous in the contact point); barycentric = the contact "
+                      "point, embedded in its coarse surface triangle, moves with the tool (the paper's "
+                      "one-point abstraction); tool = the nodes the sphere swept, carried onto it (a drag "
+                      "moves them with it); patch = the coarse nodes of the fine contact patch, given the "
+                      "fine displacement (acquisition only)")
     kernel_width: float = option(1.5, doc="support radius of the kernel coupling, in coarse spacings "
                                           "(mesh.coarse_size)", check=in_range(0.5, 20.0))
     constraint: Literal["tool", "patch"] | None = option(None, doc="older name of coarse.coupling (tool | "
@@ -289,22 +262,18 @@ class DescriptorConfig:
     site_order: int = option(3, doc="N_rho, highest order of the site descriptor", check=in_range(0, 6))
     deformation_order: int = option(2, doc="N_u, highest order of the deformation descriptor",
                                     check=in_range(1, 6))
-    normalization: Literal["quadrature", "paper"] = option("quadrature", doc="quadrature: sum V_m/h^3 "
-                                                                             "(docs/METHOD.md §3.1); paper: "
-                                                                             "eq. (8), normalised by sum of "
-                                                                             "weights")
+    normalization: Literal["quadrature", "paper"] = option(
+        "quadrature", doc="quadrature: sum V_m/h^3 (docs/METHOD.md §3.1); paper: eq. (8), normalised by sum "
+                          "of weights")
     cutoff: float = option(5.0, doc="points with |x - p|/h above this are skipped", check=in_range(1.0, 20.0))
     quadrature: Literal["vertex", "midpoint"] = option("vertex", doc="material quadrature: tet volumes "
                                                                      "lumped to vertices, or cell midpoints")
-    frame_mode: Literal["blend", "switch"] = option("blend", doc="how the stamping frame's b_x is chosen: "
-                                                                 "blend = the site, drag, deformation-axis "
-                                                                 "and reference directions blended with "
-                                                                 "smooth confidence weights (continuous as a "
-                                                                 "contact slides; the run time also follows "
-                                                                 "the previous frame where no rule is "
-                                                                 "confident); switch = the first rule above "
-                                                                 "its threshold decides (the paper's rule "
-                                                                 "with fallbacks; jumps at the thresholds)")
+    frame_mode: Literal["blend", "switch"] = option(
+        "blend", doc="how the stamping frame's b_x is chosen: blend = the site, drag, deformation-axis and "
+                     "reference directions blended with smooth confidence weights (continuous as a contact "
+                     "slides; the run time also follows the previous frame where no rule is confident); "
+                     "switch = the first rule above its threshold decides (the paper's rule with fallbacks; "
+                     "jumps at the thresholds)")
     frame_threshold: float = option(0.03, doc="tau = |tangential rho_1| / rho_0 below which the frame falls "
                                               "back to the deformation rule (0.02-0.05 suits unstructured "
                                               "gmsh meshes, whose quadrature noise in tau is ~3e-3; "
@@ -340,16 +309,12 @@ class SitesConfig:
     points: tuple[Point, ...] = option((), doc="explicit acquisition points (override the clustering's "
                                                "choice); snapped to the nearest surface vertex")
     seed: int = option(0, doc="k-means random seed", check=non_negative)
-    offsets: tuple[tuple[float, float], ...] = option((), doc="sub-element phases: every acquisition point "
-                                                              "is also acquired at these offsets (a, b), in "
-                                                              "coarse spacings (mesh.coarse_size) along its "
-                                                              "site frame's b_x and b_y, projected onto the "
-                                                              "coarse surface (keys v<vertex>o<j>, j from "
-                                                              "1). A contact between coarse vertices meets "
-                                                              "another coarse state than one at a vertex "
-                                                              "(docs/METHOD.md §12.9); examples at several "
-                                                              "phases let the deformation key pick the "
-                                                              "nearest", check=in_range(-1.0, 1.0))
+    offsets: tuple[tuple[float, float], ...] = option(
+        (), doc="sub-element phases: every acquisition point is also acquired at these offsets (a, b), in "
+                "coarse spacings (mesh.coarse_size) along its site frame's b_x and b_y, projected onto the "
+                "coarse surface (keys v<vertex>o<j>, j from 1). A contact between coarse vertices meets "
+                "another coarse state than one at a vertex (docs/METHOD.md §12.9); examples at several "
+                "phases let the deformation key pick the nearest", check=in_range(-1.0, 1.0))
 
     def _validate(self):
         seen = set()
@@ -381,27 +346,22 @@ class StampConfig:
     resolution: int = option(48, doc="G: the stamp is a G x G grid", check=in_range(4, 1024))
     taper: float = option(0.2, doc="fraction of R over which the stamp tapers to zero at its border",
                           check=in_range(0.0, 1.0))
-    kind: Literal["detail", "fine"] = option("detail", doc="what a stamp stores: detail = u_fine - u_coarse "
-                                                           "(the paper's d, added to the coarse surface); "
-                                                           "fine = the fine displacement itself, from which "
-                                                           "the run time subtracts the simulator's coarse "
-                                                           "displacement under the taper (so the coarse "
-                                                           "state's alignment with the contact does not "
-                                                           "enter the stored field)")
+    kind: Literal["detail", "fine"] = option(
+        "detail", doc="what a stamp stores: detail = u_fine - u_coarse (the paper's d, added to the coarse "
+                      "surface); fine = the fine displacement itself, from which the run time subtracts the "
+                      "simulator's coarse displacement under the taper (so the coarse state's alignment with "
+                      "the contact does not enter the stored field)")
 
 
 @dataclass(frozen=True, kw_only=True)
 class FitConfig:
     metric: Literal["ncc", "ncc+magnitude"] = option("ncc", doc="deformation distance: the paper's NCC (eq. "
                                                                 "14) or NCC with a log-amplitude term")
-    blend: Literal["rbf", "shepard"] = option("shepard", doc="normalised Shepard weights (a convex blend of "
-                                                             "the examples' stamps, bounded by them at any "
-                                                             "query) or interpolating RBF weights "
-                                                             "(docs/METHOD.md §7; the paper's: they "
-                                                             "reproduce every example at its own key but "
-                                                             "extrapolate, by up to several times the "
-                                                             "largest stamp, at contacts between and beyond "
-                                                             "the examples)")
+    blend: Literal["rbf", "shepard"] = option(
+        "shepard", doc="normalised Shepard weights (a convex blend of the examples' stamps, bounded by them "
+                       "at any query) or interpolating RBF weights (docs/METHOD.md §7; the paper's: they "
+                       "reproduce every example at its own key but extrapolate, by up to several times the "
+                       "largest stamp, at contacts between and beyond the examples)")
     regularization: float = option(1e-8, doc="lambda of (Phi + lambda I)", check=non_negative)
     sigma_rho: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_rho", check=positive)
     sigma_u: tuple[float, float] = option((1e-3, 1e1), doc="log-grid range of sigma_u", check=positive)
@@ -412,23 +372,15 @@ class FitConfig:
                                             "their region (leave-one-out alone, with examples at a few "
                                             "sites, favours a sigma_rho below every cross-site distance: no "
                                             "transfer at all)")
-    cv: Literal["example", "point"] = option("example", doc="what the width fit's cross-validation holds "
-                                                            "out: one example (leave-one-out) or every "
-                                                            "example of its acquisition point "
-                                                            "(leave-one-point-out: it scores the widths at "
-                                                            "points no example saw, as the runtime meets "
-                                                            "them; docs/METHOD.md §10.4)")
-    load_scaling: Literal["none", "below", "linear"] = option("below", doc="how the blended detail follows "
-                                                                           "the load: 'below' shrinks it "
-                                                                           "linearly with the query's "
-                                                                           "deformation amplitude below the "
-                                                                           "blend's, to 0 at rest (no pop at "
-                                                                           "first contact), 'linear' also "
-                                                                           "grows it beyond, up to "
-                                                                           "load_scale_max times; 'none' is "
-                                                                           "the plain blend, which cannot go "
-                                                                           "below its shallowest example "
-                                                                           "(docs/METHOD.md §7.7)")
+    cv: Literal["example", "point"] = option(
+        "example", doc="what the width fit's cross-validation holds out: one example (leave-one-out) or "
+                       "every example of its acquisition point (leave-one-point-out: it scores the widths at "
+                       "points no example saw, as the runtime meets them; docs/METHOD.md §10.4)")
+    load_scaling: Literal["none", "below", "linear"] = option(
+        "below", doc="how the blended detail follows the load: 'below' shrinks it linearly with the query's "
+                     "deformation amplitude below the blend's, to 0 at rest (no pop at first contact), "
+                     "'linear' also grows it beyond, up to load_scale_max times; 'none' is the plain blend, "
+                     "which cannot go below its shallowest example (docs/METHOD.md §7.7)")
     load_scale_max: float = option(1.5, doc="the largest factor of load_scaling = 'linear'",
                                    check=in_range(1.0, 1e6))
 

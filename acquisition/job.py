@@ -258,12 +258,9 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
                      "penetration_after": sc["penetration_after"], "seconds": time.perf_counter() - t0})
         log(f"held-out contact {c.index} at {np.round(c.point, 4).tolist()} ({c.kind}, "
             + ", ".join(f"{k} {v:.3g}" for k, v in c.load.items()) + f"): error {sc['error']:.3g} "
-                                                                     f"{cfg.scene.units} against "
-                                                                     f"{native:.3g} for the simulator's own "
-                                                                     "contact (ratio "
-                                                                     f"{rows[-1]['native_ratio']:.2f}) and "
-                                                                     f"{sc['coarse_error']:.3g} for the "
-                                                                     "kernel-coupled coarse surface")
+            f"{cfg.scene.units} against {native:.3g} for the simulator's own contact (ratio "
+            f"{rows[-1]['native_ratio']:.2f}) and {sc['coarse_error']:.3g} for the kernel-coupled coarse "
+            "surface")
         if cfg.output.figures and not files:
             files["unseen contact"] = str(plot_heldout_cut(
                 cfg.output_dir / "report" / "unseen_contact.png", render, sc, cfg.stamp.radius,

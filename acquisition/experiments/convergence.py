@@ -165,14 +165,11 @@ def run(params: ConvergenceParams, ctx: Context) -> Result:
     res.tables["levels"] = Table(
         ["level", "overrides", "DOFs (largest)", "examples", "failed", "Newton its", "CPU s",
          "CPU s / example", "wall s", f"error vs {ref_name}", "error x CPU s"]
-        + [f"error, {g}" for g in groups], rows, caption=("Each level's detail stamps against the "
-                                                          f"{ref_name} level's, key by key: RMS difference "
-                                                          "over the nodes both cover relative to the "
-                                                          "reference's RMS detail, pooled over the examples "
-                                                          "(all, per contact point, per pattern). CPU s: the "
-                                                          "fine solves' CPU seconds (one rank), wall s their "
-                                                          "wall seconds on a shared machine; DOFs of the "
-                                                          "largest fine mesh."))
+        + [f"error, {g}" for g in groups], rows, caption=(
+            f"Each level's detail stamps against the {ref_name} level's, key by key: RMS difference over the "
+            "nodes both cover relative to the reference's RMS detail, pooled over the examples (all, per "
+            "contact point, per pattern). CPU s: the fine solves' CPU seconds (one rank), wall s their wall "
+            "seconds on a shared machine; DOFs of the largest fine mesh."))
     res.tables["changes"] = Table(["step", "change (rel.)", "cost ratio (CPU)"], changes,
                                   caption="The detail change between consecutive levels of the ladder "
                                           "(relative to the finer level's RMS detail) and the CPU cost ratio "

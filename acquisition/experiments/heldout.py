@@ -70,11 +70,10 @@ class HeldoutParams:
                                              "draw)")
     test_variants: tuple[str, ...] = option((),
                                             doc="the variants scored on the test set (default: the first)")
-    loads: Literal["range", "zero"] = option("range", doc="how loads are drawn: 'range' from the patterns' "
-                                                          "acquired ranges (yardstick v1); 'zero' from first "
-                                                          "touch, a press recording a shallow and a "
-                                                          "full-range depth, shears at spread depths and "
-                                                          "drags (acquisition/heldout.py)")
+    loads: Literal["range", "zero"] = option(
+        "range", doc="how loads are drawn: 'range' from the patterns' acquired ranges (yardstick v1); 'zero' "
+                     "from first touch, a press recording a shallow and a full-range depth, shears at spread "
+                     "depths and drags (acquisition/heldout.py)")
     exclude: float = option(0.0, doc="no contact within this many coarse spacings of an acquisition point "
                                      "(or its phases)", check=in_range(0.0, 100.0))
     baselines: tuple[str, ...] = option((), doc="the simulator's own contacts the enriched surface is also "
@@ -85,15 +84,12 @@ class HeldoutParams:
                                       "order after the deepest, the runtime's frame history carried on")
     figure_contact: int = option(0, doc="index of the held-out contact shown in the figures")
     dpi: int = option(110, doc="resolution of the figures", check=in_range(20, 600))
-    phase_point: tuple[float, float, float] | None = option(None, doc="a point of the up-facing face: the "
-                                                                      "scene's first pattern is solved there "
-                                                                      "and shifted by phase_shifts coarse "
-                                                                      "spacings along x, and each variant's "
-                                                                      "coarse state and detail are compared "
-                                                                      "(none: skipped)")
-    phase_shifts: tuple[float, ...] = option((0.0, 0.25, 0.5), doc="the shifts, in coarse spacings "
-                                                                   "(mesh.coarse_size); the first is the "
-                                                                   "reference")
+    phase_point: tuple[float, float, float] | None = option(
+        None, doc="a point of the up-facing face: the scene's first pattern is solved there and shifted by "
+                  "phase_shifts coarse spacings along x, and each variant's coarse state and detail are "
+                  "compared (none: skipped)")
+    phase_shifts: tuple[float, ...] = option(
+        (0.0, 0.25, 0.5), doc="the shifts, in coarse spacings (mesh.coarse_size); the first is the reference")
 
 
 def _override(cfg, changes: dict):

@@ -53,9 +53,9 @@ PAPER = {"weights_1000": 0.2e-3, "weights_5_10": 10e-6, "frame": 14e-3}
 
 @dataclass(frozen=True, kw_only=True)
 class RuntimeParams:
-    sizes: tuple[int, ...] = option((5, 10, 100, 1000, 10000), doc="numbers of examples N of the weights "
-                                                                   "benchmark (5 or 10 and 1000 are the "
-                                                                   "paper's)", check=non_empty)
+    sizes: tuple[int, ...] = option(
+        (5, 10, 100, 1000, 10000), doc="numbers of examples N of the weights benchmark (5 or 10 and 1000 are "
+                                       "the paper's)", check=non_empty)
     frames: int = option(300, doc="frames of the moving contact on the pillow (0: skip the frame benchmark)",
                          check=in_range(0, 100000))
     seed: int = option(20261214, doc="seed of the synthetic examples")

@@ -84,11 +84,9 @@ class SamplingDensityParams:
                                        or positive(v))
     grid: tuple[int, int] = option((5, 4), doc="contact points in x and y (one per grid cell)",
                                    check=in_range(1, 100))
-    area: tuple[tuple[float, float], tuple[float, float]] | None = option(None,
-                                                                          doc="[[x0, y0], [x1, y1]] of the "
-                                                                              "top face covered by the grid "
-                                                                              "(default: the top face inside "
-                                                                              "the fillet)", unit="length")
+    area: tuple[tuple[float, float], tuple[float, float]] | None = option(
+        None, doc="[[x0, y0], [x1, y1]] of the top face covered by the grid (default: the top face inside "
+                  "the fillet)", unit="length")
     jitter: float = option(0.5, doc="each point is its cell's centre moved by up to jitter/2 of the cell in "
                                     "x and y (uniform, seeded; 0: a regular grid)", check=in_range(0.0, 1.0))
     seed: int = option(0, doc="seed of the jitter and of the random subsets", check=in_range(0, 2**31 - 1))

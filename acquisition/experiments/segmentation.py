@@ -70,11 +70,9 @@ CUBE_CLASSES = ("face", "edge", "corner")
 class SceneEntry:
     config: str = option(doc="scene config (TOML): relative to the working directory if it exists there, "
                              "else to this file")
-    role: Literal["cube", "pillow", "meniscus", "other"] = option(doc="which geometric check scores the "
-                                                                      "regions: cube (corner/edge/face "
-                                                                      "purity), pillow (flat interior), "
-                                                                      "meniscus (thin inner rim), other "
-                                                                      "(none)")
+    role: Literal["cube", "pillow", "meniscus", "other"] = option(
+        doc="which geometric check scores the regions: cube (corner/edge/face purity), pillow (flat "
+            "interior), meniscus (thin inner rim), other (none)")
     label: str | None = option(None, doc="name in tables and figures (default: the scene's name)")
     regions: int | Literal["auto"] | None = option(None, doc="override sites.regions (k, or 'auto')",
                                                    check=lambda v: None if v == "auto" or v >= 1
@@ -93,9 +91,8 @@ _DEFAULT_SCENES = (
 
 @dataclass(frozen=True, kw_only=True)
 class SegmentationParams:
-    scenes: tuple[SceneEntry, ...] = option(_DEFAULT_SCENES, doc="the objects to segment "
-                                                                 "([[experiment.scenes]] "
-                                                                 "tables)", check=non_empty)
+    scenes: tuple[SceneEntry, ...] = option(
+        _DEFAULT_SCENES, doc="the objects to segment ([[experiment.scenes]] tables)", check=non_empty)
     max_regions: int = option(10, doc="largest k of the silhouette / elbow sweep", check=in_range(2, 50))
     class_radius: float = option(1.0, doc="cube: corner/edge vertices lie within class_radius * h of a "
                                           "corner/edge", check=positive)

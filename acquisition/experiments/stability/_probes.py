@@ -95,12 +95,9 @@ class StabilityParams:
                                                doc="poisson_ratio probe: the nu values (every layer's "
                                                    "material)", check=lambda v: non_empty(v)
                                                or in_range(0.0, 0.5, hi_open=True)(v))
-    poisson_variants: tuple[Literal["P1", "P2", "mixed"], ...] = option(("P1", "P2", "mixed"),
-                                                                        doc="poisson_ratio probe: P1 / P2 "
-                                                                            "displacement or mixed u-p "
-                                                                            "(Taylor-Hood P2-P1) fine solves "
-                                                                            "on the same fine "
-                                                                            "mesh", check=non_empty)
+    poisson_variants: tuple[Literal["P1", "P2", "mixed"], ...] = option(
+        ("P1", "P2", "mixed"), doc="poisson_ratio probe: P1 / P2 displacement or mixed u-p (Taylor-Hood "
+                                   "P2-P1) fine solves on the same fine mesh", check=non_empty)
     depth_factors: tuple[float, ...] = option((0.25, 0.5, 1.0, 1.5, 2.0, 3.0),
                                               doc="indentation_depth probe: press depths in units of the "
                                                   "tool radius, increasing (one load path, every depth an "

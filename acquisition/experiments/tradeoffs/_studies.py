@@ -55,9 +55,9 @@ class TradeoffsParams:
     coarse_size: float = option(0.02, doc="mesh.coarse_size of every solve (and of the run-time object)",
                                 unit="length", check=positive)
     # mesh / graded
-    point: tuple[float, float] = option((0.05, 0.03), doc="mesh, graded: the contact (x, y) on the top face "
-                                                          "(snapped to the nearest coarse surface "
-                                                          "vertex)", unit="length")
+    point: tuple[float, float] = option(
+        (0.05, 0.03), doc="mesh, graded: the contact (x, y) on the top face (snapped to the nearest coarse "
+                          "surface vertex)", unit="length")
     depths: tuple[float, ...] = option((0.01, 0.02),
                                        doc="mesh, graded: press depths (the stamps of all are compared)",
                                        unit="length", check=lambda v: non_empty(v) or positive(v))
@@ -65,9 +65,9 @@ class TradeoffsParams:
                                                            (0.02, 2), (0.015, 2)),
                                                           doc="mesh: [fine_size, degree] pairs solved",
                                                           check=lambda v: non_empty(v) or _variants(v))
-    mesh_reference: tuple[float, int] = option((0.012, 2), doc="mesh: the [fine_size, degree] of the "
-                                                               "reference solve (the most accurate "
-                                                               "one)", check=lambda v: _variants((v,)))
+    mesh_reference: tuple[float, int] = option(
+        (0.012, 2), doc="mesh: the [fine_size, degree] of the reference solve (the most accurate "
+                        "one)", check=lambda v: _variants((v,)))
     graded_variants: tuple[tuple[float, int], ...] = option(((0.015, 1), (0.01, 1)),
                                                             doc="graded: [fine_size, degree] pairs solved on "
                                                                 "the graded and on the uniform mesh",
@@ -84,10 +84,9 @@ class TradeoffsParams:
     degree: Literal[1, 2] = option(1, doc="mesh.degree of the example set")
     resolution_max: int = option(97, doc="resolution, orders, examples: G of the example set's stamps (the "
                                          "finest G of the resolution study)", check=in_range(5, 513))
-    resolutions: tuple[int, ...] = option((5, 7, 9, 13, 17, 25, 33, 49), doc="resolution: the G compared "
-                                                                             "with resolution_max; each G - "
-                                                                             "1 must divide resolution_max - "
-                                                                             "1", check=non_empty)
+    resolutions: tuple[int, ...] = option(
+        (5, 7, 9, 13, 17, 25, 33, 49), doc="resolution: the G compared with resolution_max; each G - 1 must "
+                                           "divide resolution_max - 1", check=non_empty)
     loo_resolution: int = option(49, doc="orders, examples: the G of the stamps the LOO errors are measured "
                                          "on (a divisor grid of resolution_max)", check=in_range(3, 513))
     site_orders: tuple[int, ...] = option((0, 1, 2, 3, 4), doc="orders: N_rho values",
@@ -107,10 +106,9 @@ class TradeoffsParams:
                         check=one_of(BLENDS))
     fit_grid: int = option(13, doc="grid points per kernel width of the LOO searches", check=in_range(2, 100))
     draws: int = option(4, doc="examples: random subsets per N", check=in_range(1, 1000))
-    timing_sizes: tuple[int, ...] = option((2, 5, 10, 30, 100, 300, 1000), doc="examples: N of the run-time "
-                                                                               "weights timing (synthetic "
-                                                                               "beyond the example "
-                                                                               "set)", check=non_empty)
+    timing_sizes: tuple[int, ...] = option(
+        (2, 5, 10, 30, 100, 300, 1000), doc="examples: N of the run-time weights timing (synthetic beyond "
+                                            "the example set)", check=non_empty)
     repeats: int = option(200, doc="samples per run-time timing (the minimum is reported; each sample "
                                    "averages calls over about 0.2 ms)", check=in_range(3, 100000))
     seed: int = option(0, doc="seed of the jitter, the subsets and the synthetic keys",
