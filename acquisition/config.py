@@ -296,8 +296,9 @@ class RestrictConfig:
 class SitesConfig:
     regions: int | Literal["auto"] = option(6,
                                             doc="k of k-means, or 'auto' (chosen by sites.criterion up to "
-                                                "max_regions)", check=lambda v: None if v == "auto" or v >= 1
-                                            else "an integer >= 1 or 'auto'")
+                                                "max_regions)",
+                                            check=lambda v: (None if v == "auto" or v >= 1
+                                                             else "an integer >= 1 or 'auto'"))
     max_regions: int = option(12, doc="largest k tried by 'auto'", check=in_range(2, 100))
     criterion: Literal["silhouette", "elbow"] = option("silhouette", doc="how 'auto' picks k")
     restrict: RestrictConfig = option(RestrictConfig(), doc="acquire only where detail appears")
@@ -423,8 +424,8 @@ class SceneConfig:
     descriptors: DescriptorConfig = option(doc="Hermite-moment descriptors")
     tool: ToolConfig = option(doc="the rigid tool")
     patterns: tuple[PatternConfig, ...] = option(doc="interaction patterns solved at every acquisition point",
-                                                 check=lambda v: None if v
-                                                 else "at least one [[patterns]] table")
+                                                 check=lambda v: (None if v
+                                                                  else "at least one [[patterns]] table"))
     stamp: StampConfig = option(doc="detail stamps")
     sites: SitesConfig = option(SitesConfig(), doc="site segmentation and acquisition points")
     solver: SolverConfig = option(SolverConfig(), doc="the fine hyperelastic contact solve")

@@ -194,9 +194,10 @@ def demo_stage(cfg: SceneConfig, db_path: Path, *, frames: int | None = None, lo
                                                                           for f in series)),
         "largest_weight_median": float(np.nanmedian(weights_top)),
         "frame_max_offset": offsets_max, "frame_largest_weight": weights_top, "frame_shown": shown,
-        "frame_deformation_norm": mu_norms, "frames_enriched": int(sum(o > 0.1 * max(offsets_max)
-                                                                       for o in offsets_max))
-        if max(offsets_max) > 0 else 0, "tool_penetration_before_max": float(max(b for b, _ in inside)),
+        "frame_deformation_norm": mu_norms,
+        "frames_enriched": (int(sum(o > 0.1 * max(offsets_max) for o in offsets_max))
+                            if max(offsets_max) > 0 else 0),
+        "tool_penetration_before_max": float(max(b for b, _ in inside)),
         "tool_penetration_after_max": float(max(a for _, a in inside)),
         "coupling": repr(enricher.coupling), "stamp_kind": enricher.stamp_kind,
         "examples": enricher.n_examples, "stamp": f"{cfg.stamp.resolution}x{cfg.stamp.resolution}",
@@ -253,8 +254,9 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
         native = min(sc[f"native_error_{b}"] for b in NATIVE_RULES)
         rows.append({"contact": c.index, "point": list(c.point), "load": c.load, "ratio": sc["ratio"],
                      "error": sc["error"], "coarse_error": sc["coarse_error"], "oracle": sc["oracle"],
-                     "native_error": native, "native_ratio": sc["error"] / native if native > 0
-                     else float("nan"), "penetration_before": sc["penetration_before"],
+                     "native_error": native,
+                     "native_ratio": sc["error"] / native if native > 0 else float("nan"),
+                     "penetration_before": sc["penetration_before"],
                      "penetration_after": sc["penetration_after"], "seconds": time.perf_counter() - t0})
         log(f"held-out contact {c.index} at {np.round(c.point, 4).tolist()} ({c.kind}, "
             + ", ".join(f"{k} {v:.3g}" for k, v in c.load.items()) + f"): error {sc['error']:.3g} "
@@ -299,8 +301,8 @@ def _acquisition_table(db_path: Path) -> tuple[dict, list[list]]:
                    for e in group if e.status == "ok" and e.params.get("depth")]
         rows.append([task, s.get("status", group[0].status), s.get("dofs", ""), s.get("accepted_steps", ""),
                      s.get("steps", ""), s.get("newton_iterations", ""),
-                     float(s.get("wall_time", float("nan"))), 100 * max(rel_pen) if rel_pen
-                     else float("nan")])
+                     float(s.get("wall_time", float("nan"))),
+                     100 * max(rel_pen) if rel_pen else float("nan")])
     ok = sum(e.status == "ok" for e in examples)
     totals = {"examples": len(examples), "ok": ok, "failed": len(examples) - ok, "tasks": len(rows),
               "regions": n_regions, "solve_seconds": float(np.nansum([r[6] for r in rows]))}

@@ -446,8 +446,8 @@ def build_examples(task: Task, fine: FineResult, coarse: list[CoarseState], cfg:
                            normalization=dcfg.normalization, cutoff=dcfg.cutoff)
     solver_stats = dict(fine.solver)
     solver_stats["coarse"] = {"coupling": cfg.coarse.effective_coupling, "model": cfg.coarse.model,
-                              "degree": int(cfg.coarse.degree), "status": "ok"
-                              if all(c.converged for c in coarse) else "failed",
+                              "degree": int(cfg.coarse.degree),
+                              "status": "ok" if all(c.converged for c in coarse) else "failed",
                               "wall_time": float(sum(c.time for c in coarse)),
                               "constrained": [int(c.constrained) for c in coarse]}
     by_load = {_load_of(st["params"], task.kind): i for i, st in enumerate(fine.steps)}

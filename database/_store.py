@@ -502,8 +502,8 @@ class ExampleDatabase(AtomicCommits):
                             "surface_triangles": int(o.surface_triangles.shape[0]),
                             "site_descriptors": o.site_vectors is not None,
                             "regions": regions,
-                            "acquisition_points": None if o.acquisition_vertices is None
-                            else int(o.acquisition_vertices.size)})
+                            "acquisition_points": (None if o.acquisition_vertices is None
+                                                   else int(o.acquisition_vertices.size))})
         by_pattern: dict[str, dict[str, int]] = {}
         by_provenance: dict[str, int] = {}
         for key, (_n, status, pattern, _obj, prov) in self._get_index().items():

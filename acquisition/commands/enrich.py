@@ -85,8 +85,8 @@ def synthetic_dent(points, contacts, normals, depth: float, width: float):
 def _check_numbers(args) -> None:
     """Command-line numbers: finite (argparse's float accepts 'nan' and 'inf'), a width > 0."""
     for option, values in (("--contact", [v for c in args.contact or () for v in c]),
-                           ("--slide", args.slide or ()), ("--dent", () if args.dent is None
-                                                           else (args.dent,)),
+                           ("--slide", args.slide or ()),
+                           ("--dent", () if args.dent is None else (args.dent,)),
                            ("--width", () if args.width is None else (args.width,))):
         if not all(math.isfinite(v) for v in values):
             raise UsageError(f"{option}: expected finite numbers, got {' '.join(map(str, values))}")

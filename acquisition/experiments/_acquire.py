@@ -209,9 +209,10 @@ def point_tasks(cfg, record, points, *, normals=None, axes=None) -> list[Task]:
         for pi, pattern in enumerate(cfg.patterns):
             keys = example_keys(record.name, i, pi, pattern)
             tasks.append(Task(index=len(tasks), site=i, vertex=v, point=tuple(map(float, p)),
-                              normal=tuple(map(float, n)), axis=None if axis is None
-                              else tuple(map(float, axis)), pattern_index=pi, kind=pattern.kind,
-                              keys=tuple(k for k, _ in keys), loads=tuple(l for _, l in keys)))
+                              normal=tuple(map(float, n)),
+                              axis=None if axis is None else tuple(map(float, axis)), pattern_index=pi,
+                              kind=pattern.kind, keys=tuple(k for k, _ in keys),
+                              loads=tuple(l for _, l in keys)))
     return tasks
 
 

@@ -317,8 +317,8 @@ def evaluate(source: SourceModel, cfg, record, examples, *, blends, runtime_path
         "runtime": np.array([rt["error"] for _, _, rt in rows if rt is not None]),
         "loo": source.loo_relative, "site_out": source.site_out,
         "contacts": len({site_of(e.key) for e in examples}), "runtime_model": runtime_model or blends[0],
-        "scan": width_scan(source, [e for e, _, _ in rows], blends[0], width_factors)
-        if (rows and width_factors) else [],
+        "scan": (width_scan(source, [e for e, _, _ in rows], blends[0], width_factors)
+                 if (rows and width_factors) else []),
     }
 
 

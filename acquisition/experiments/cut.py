@@ -174,8 +174,9 @@ def run(params: CutExperimentParams, ctx: Context) -> Result:
         rows.append([e.key, where, dist, e.pattern, describe_load(e), e.frame_rule,
                      float(np.asarray(e.site)[0]), *[c[b]["error"] for b in blends],
                      ch if ch is not None else "-", ue if ue is not None else "-",
-                     rt["error"] if rt else "-", rt["max_offset"] / max(rt["max_true"], 1e-300) if rt
-                     else "-", (rt["finite"] if rt else "-")])
+                     rt["error"] if rt else "-",
+                     rt["max_offset"] / max(rt["max_true"], 1e-300) if rt else "-",
+                     (rt["finite"] if rt else "-")])
     for e in s["failed"]:
         d = e.diagnostics
         dist = float(slot_distance(e.contact_point, params.centre, params.length, params.width)[0])

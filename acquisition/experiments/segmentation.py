@@ -75,8 +75,8 @@ class SceneEntry:
             "interior), meniscus (thin inner rim), other (none)")
     label: str | None = option(None, doc="name in tables and figures (default: the scene's name)")
     regions: int | Literal["auto"] | None = option(None, doc="override sites.regions (k, or 'auto')",
-                                                   check=lambda v: None if v == "auto" or v >= 1
-                                                   else "an integer >= 1 or 'auto'")
+                                                   check=lambda v: (None if v == "auto" or v >= 1
+                                                                    else "an integer >= 1 or 'auto'"))
     window: float | None = option(None, doc="override descriptors.window (h)", unit="length", check=positive)
     coarse_size: float | None = option(None, doc="override mesh.coarse_size", unit="length", check=positive)
     site_order: int | None = option(None, doc="override descriptors.site_order (N_rho)", check=in_range(0, 6))

@@ -116,8 +116,8 @@ def slide(foreign, bound, path, depth, results=None, drag=0.0):
     offsets, rules = [], []
     for k, p in enumerate(path):
         ahead = path[min(k + 1, len(path) - 1)] - path[max(k - 1, 0)]
-        q, _, u_q, u_s, motion = foreign.press(p, depth, drag * ahead / np.linalg.norm(ahead) if drag
-                                               else None)
+        q, _, u_q, u_s, motion = foreign.press(p, depth,
+                                               drag * ahead / np.linalg.norm(ahead) if drag else None)
         res = bound.enrich(q, u_q, surface_displacement=u_s, motion=motion)
         offsets.append(res.offsets.copy())
         rules.append(res.rule)

@@ -182,8 +182,8 @@ def test_random_kills_in_a_loop_lose_nothing_and_redo_nothing(tmp_path, build):
     run = None
     for runs in range(1, 40):
         k = int(rng.integers(0, 3))
-        run = writer(db, n, sleep=0.002, kill_after=k, delay=float(rng.uniform(0.0, 0.03)) if runs > 1
-                     else 0.0)
+        run = writer(db, n, sleep=0.002, kill_after=k,
+                     delay=float(rng.uniform(0.0, 0.03)) if runs > 1 else 0.0)
         assert set(run.done).isdisjoint(stored), "an example stored before this run was redone"
         assert set(run.skip) <= stored
         acknowledged |= set(run.done)

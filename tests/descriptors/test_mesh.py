@@ -47,8 +47,8 @@ def test_divergence_theorem_volume_equals_the_tet_volumes(mesh, rng):
     if mesh == "ball":
         nodes, tets = ball_mesh()
     else:
-        nodes, tets = box_tet_mesh([0, 0, 0], [1.5, 1, 0.5], (6, 4, 3), jitter=0.2 if mesh == "jittered"
-                                   else 0, rng=rng)
+        nodes, tets = box_tet_mesh([0, 0, 0], [1.5, 1, 0.5], (6, 4, 3),
+                                   jitter=0.2 if mesh == "jittered" else 0, rng=rng)
     if mesh == "flipped":  # orientation of the tets must not matter
         flip = rng.random(len(tets)) < 0.5
         tets = tets.copy()

@@ -226,12 +226,12 @@ def probe_kernel_widths(params: StabilityParams, ctx: Context) -> ProbeResult:
                     stats["nonfinite"] + stats["blend_nonfinite"],
                     f"{stats['wmin']:.3g} .. {stats['wmax']:.3g}",
                     f"{stats['sum_err']:.1e}" if blend == "shepard" else "-",
-                    {True: "yes", False: "NO", None: "-"}[stats["nearest_ok"]] if blend == "shepard"
-                    else (f"{stats['reproduce']:.1e}" if stats["reproduce"] is not None else "-"),
+                    ({True: "yes", False: "NO", None: "-"}[stats["nearest_ok"]] if blend == "shepard"
+                     else (f"{stats['reproduce']:.1e}" if stats["reproduce"] is not None else "-")),
                     {True: "yes", False: "NO", None: "-"}[stats["uniform_ok"]],
                     f"{int(finite.sum())}/{loo.size}",
-                    f"{float(loo[finite].min()):.3g} .. {float(loo[finite].max()):.3g}" if finite.any()
-                    else "-",
+                    (f"{float(loo[finite].min()):.3g} .. {float(loo[finite].max()):.3g}" if finite.any()
+                     else "-"),
                 ])
         # Duplicates with lambda = 0: a clear error (the rbf system is singular).
         if case == "duplicates":
