@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddenrich.runtime._surface import match_rows
+from ddenrich.runtime import match_rows
 
 __all__ = ["index_of_rows", "nearest_rows"]
 
@@ -17,7 +17,8 @@ def index_of_rows(haystack: np.ndarray, needles: np.ndarray, what: str) -> np.nd
     """
     idx = match_rows(haystack, needles)
     if idx is None:
-        raise RuntimeError(f"{what}: {len(needles)} points, not all of them among the {len(haystack)} expected")
+        raise RuntimeError(f"{what}: {len(needles)} points, not all of them among the {len(haystack)} "
+                           "expected")
     return idx
 
 

@@ -65,8 +65,8 @@ def support_facets(mesh_data, support: str) -> np.ndarray:
                 return ftags.find(tag)
     if support != "bottom":
         raise ValueError(
-            f"object.support: expected 'bottom', 'none' or a physical surface group of the mesh, got {support!r} "
-            f"(surface groups: {sorted(n for n, g in groups.items() if g[0] == tdim - 1)})"
+            "object.support: expected 'bottom', 'none' or a physical surface group of the mesh, got "
+            f"{support!r} (surface groups: {sorted(n for n, g in groups.items() if g[0] == tdim - 1)})"
         )
     x = msh.geometry.x
     comm = msh.comm
@@ -112,7 +112,7 @@ def gather_nodes(msh, local: np.ndarray):
 
 
 def all_nodes(msh):
-    """Every geometry node, gathered in input order (the order of ``meshing.mesh_arrays``)."""
+    """Every geometry node, gathered in input order (the order of ``mesh_views.mesh_arrays``)."""
     return gather_nodes(msh, np.arange(msh.geometry.index_map().size_local, dtype=np.int32))
 
 

@@ -3,8 +3,8 @@
 :func:`write_segmentation_vtu` writes the regions, the acquisition points and the frames
 on the coarse surface (VTU, meshio); :func:`plot_segmentation` draws the regions from three
 views (PNG, matplotlib). Both take the :class:`~ddenrich.acquisition.sites.Segmentation` of
-:func:`~ddenrich.acquisition.sites.segment_sites` and are re-exported by
-:mod:`ddenrich.acquisition.sites`; meshio and matplotlib are imported inside them.
+:func:`~ddenrich.acquisition.sites.segment_sites`; meshio and matplotlib are imported inside
+them.
 """
 
 from __future__ import annotations
@@ -73,8 +73,8 @@ def plot_segmentation(path, surface_points, triangles, seg: Segmentation, *, tit
 
     Each vertex's share of its triangles (the quads between the vertex, the edge
     midpoints and the centroid) is coloured by its region (tab10/tab20 colours), so region
-    borders run along the dual edges; acquisition points are numbered black markers. Views: from (+x, -y, +z), (-x, +y, +z)
-    and from below.
+    borders run along the dual edges; acquisition points are numbered black markers. Views: from (+x, -y,
+    +z), (-x, +y, +z) and from below.
 
     Parameters
     ----------

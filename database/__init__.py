@@ -4,6 +4,8 @@ The schema, its version policy and the crash-safety mechanism are documented in
 docs/DATABASE.md. Only numpy and h5py are imported.
 """
 
+from ddenrich.descriptors import FRAME_RULES
+
 from ._errors import (
     CorruptDatabaseError,
     DatabaseError,
@@ -20,13 +22,13 @@ from ._errors import (
 from ._layout import FORMAT, SCHEMA_VERSION
 from ._merge import MergeReport, merge_databases
 from ._records import (
-    FRAME_RULES,
     PROVENANCES,
     STATUSES,
     Example,
     ObjectRecord,
     deformation_vector_length,
     site_vector_length,
+    to_jsonable,
 )
 from ._store import ExampleDatabase, ValidationReport, default_versions
 
@@ -56,4 +58,5 @@ __all__ = [
     "DatabaseLockedError",
     "ReadOnlyError",
     "MergeConflictError",
+    "to_jsonable",
 ]

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddenrich.acquisition import mesh_files, meshing
+from ddenrich.acquisition import mesh_files, mesh_views, meshing
 from ddenrich.acquisition._fenics import MPI, dolfinx
 from ddenrich.acquisition.config import load_scene, parse_scene
-from ddenrich.acquisition.meshing import MeshError
+from ddenrich.acquisition.mesh_files import MeshError
 from tests.meshfiles import bad_mesh_file, tet_block, tet_volumes, write_mesh
 
 pytestmark = pytest.mark.fenics
@@ -80,7 +80,8 @@ def _facet_area(sm, name) -> float:
 def steiner_rounded_box(a, b, c, r):
     """Volume and area of a box with every edge rounded by r (Minkowski sum with a ball)."""
     a, b, c = a - 2 * r, b - 2 * r, c - 2 * r
-    volume = a * b * c + 2 * r * (a * b + b * c + c * a) + math.pi * r**2 * (a + b + c) + 4 / 3 * math.pi * r**3
+    volume = a * b * c + 2 * r * (a * b + b * c + c * a) + math.pi * r**2 * (a + b
+                                                                             + c) + 4 / 3 * math.pi * r**3
     area = 2 * (a * b + b * c + c * a) + 2 * math.pi * r * (a + b + c) + 4 * math.pi * r**2
     return volume, area
 
@@ -169,24 +170,30 @@ def test_pillow_with_a_slot_cut_through_its_skin(tmp_path):
     # the slot lies in the flat part of the top: it removes L w t of skin and L w (d - t) of core,
     # exactly (plane faces); the rest is the faceting of the rounded edges
     assert 0 < (exact - core - L * w * t) - vols["skin"] < faceting_bound(a, b, c, r, h)
-    assert 0 < (core - L * w * (d - t)) - vols["core"] < faceting_bound(a - 2 * t, b - 2 * t, c - 2 * t, r - t, h)
+    assert 0 < (core - L * w * (d - t)) - vols["core"] < faceting_bound(a - 2 * t, b - 2 * t, c - 2 * t,
+                                                                        r - t, h)
     # the free surface gained the slot's walls (its floor replaces the removed top); no
     # internal faces (a non-conforming skin/core interface would add about the core's area)
-    assert _facet_area(sm, "support") + _facet_area(sm, "free") == pytest.approx(area + 2 * (L + w) * d, rel=0.02)
+    assert _facet_area(sm, "support") + _facet_area(sm, "free") == pytest.approx(area + 2 * (L + w) * d,
+                                                                                 rel=0.02)
     x = sm.mesh.geometry.x
-    inside = (np.abs(x[:, 0] - cx) < L / 2 - 1e-9) & (np.abs(x[:, 1]) < w / 2 - 1e-9) & (x[:, 2] > c - d + 1e-9)
+    inside = (np.abs(x[:, 0] - cx) < L / 2 - 1e-9) & (np.abs(x[:, 1]) < w / 2 - 1e-9) & (x[:, 2] > c - d
+                                                                                         + 1e-9)
     assert not inside.any()
     meta = json.loads(sm.path.with_name(sm.path.name + ".json").read_text())
     assert meta["exact_volume"] == pytest.approx(exact - L * w * d, rel=1e-12)
 
 
 def test_pillow_cut_is_validated(tmp_path):
-    from ddenrich.acquisition.config import ConfigError
+    from ddenrich.acquisition import ConfigError
 
     obj = {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.01}
-    for cut, key in (({"centre": [0.0, 0.0], "length": 0.05, "width": 0.01, "depth": 0.06}, "object.cut.depth"),
-                     ({"centre": [0.15, 0.0], "length": 0.05, "width": 0.01, "depth": 0.02}, "object.cut.centre"),
-                     ({"centre": [0.0, 0.0], "length": 0.05, "width": 0.2, "depth": 0.02}, "object.cut.width"),
+    for cut, key in (({"centre": [0.0, 0.0], "length": 0.05, "width": 0.01, "depth": 0.06},
+                      "object.cut.depth"),
+                     ({"centre": [0.15, 0.0], "length": 0.05, "width": 0.01, "depth": 0.02},
+                      "object.cut.centre"),
+                     ({"centre": [0.0, 0.0], "length": 0.05, "width": 0.2, "depth": 0.02},
+                      "object.cut.width"),
                      # a bad key inside the optional table is reported at the table (the schema's
                      # `X | None` conversion keeps only "expected a table")
                      ({"centre": [0.0, 0.0], "length": -0.05, "width": 0.01, "depth": 0.02}, "object.cut")):
@@ -198,7 +205,7 @@ def test_cube_of_edge_two_is_exact(tmp_path):
     cfg = _scene(tmp_path, {"shape": "cube"}, {"coarse_size": 0.5, "fine_size": 0.25})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
     assert sm.path == tmp_path / "run" / "meshes" / "coarse.msh"
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     assert tet_volumes(nodes, tets).sum() == pytest.approx(8.0, rel=1e-12)
     assert np.allclose(nodes.min(axis=0), [-1, -1, 0]) and np.allclose(nodes.max(axis=0), [1, 1, 2])
     assert _facet_area(sm, "support") == pytest.approx(4.0, rel=1e-12)
@@ -207,7 +214,8 @@ def test_cube_of_edge_two_is_exact(tmp_path):
     s = sm.stats
     assert s.cells == len(tets) and s.vertices == len(nodes)
     assert s.p1_dofs == 3 * len(nodes)
-    edges = np.unique(np.sort(tets[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2), axis=1), axis=0)
+    pairs = tets[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2)
+    edges = np.unique(np.sort(pairs, axis=1), axis=0)
     assert s.edges == len(edges)
     assert s.p2_dofs == 3 * (len(nodes) + s.edges)
 
@@ -221,12 +229,13 @@ def test_support_none_leaves_the_whole_boundary_free(tmp_path):
 
 @pytest.mark.parametrize("opening, aspect", [(120.0, 1.0), (40.0, 1.25)])
 def test_meniscus_volume_and_shape(tmp_path, opening, aspect):
-    params = dict(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=opening, aspect=aspect, concavity=0.3)
+    params = dict(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=opening,
+                  aspect=aspect, concavity=0.3)
     cfg = _scene(tmp_path, {"shape": "meniscus", **params}, {"coarse_size": 0.0015, "fine_size": 0.0005},
                  stamp={"radius": 0.005}, tool={"shape": "sphere", "radius": 0.0015},
                  patterns=[{"kind": "press", "depths": [0.0005]}])
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     exact = pappus_meniscus(**params)
     assert tet_volumes(nodes, tets).sum() == pytest.approx(exact, rel=0.01)
     # plan: the C's gap (centred on +x) holds no node; the ring lies between the walls
@@ -251,7 +260,7 @@ def test_occ_geometry_of_the_meniscus_matches_pappus():
     from ddenrich.acquisition.shapes import MeniscusParams, build_meniscus
 
     p = MeniscusParams(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=110.0)
-    with mesh_files._gmsh_model("occ") as g:
+    with mesh_files._gmsh_model("occ"):
         geo = build_meniscus(p)
         mass = sum(gmsh.model.occ.getMass(3, t) for t in geo.volumes["core"])
     assert mass == pytest.approx(pappus_meniscus(0.02, 0.009, 0.007, 0.0012, 110.0, 1.0, 0.3), rel=1e-6)
@@ -262,8 +271,10 @@ def test_shipped_menisci_differ_plausibly():
     lat = load_scene(CONFIGS / "meniscus-lateral.toml").object.params
     assert (med.side, lat.side) == ("medial", "lateral")
     assert lat.opening < med.opening  # the lateral C is more closed
-    v_med = pappus_meniscus(med.outer_radius, med.width, med.height, med.rim_height, med.opening, med.aspect, med.concavity)
-    v_lat = pappus_meniscus(lat.outer_radius, lat.width, lat.height, lat.rim_height, lat.opening, lat.aspect, lat.concavity)
+    v_med = pappus_meniscus(med.outer_radius, med.width, med.height, med.rim_height, med.opening, med.aspect,
+                            med.concavity)
+    v_lat = pappus_meniscus(lat.outer_radius, lat.width, lat.height, lat.rim_height, lat.opening, lat.aspect,
+                            lat.concavity)
     assert v_lat < v_med  # and smaller
 
 
@@ -281,7 +292,7 @@ def test_fine_mesh_is_graded_around_the_point(tmp_path):
     p = np.array([0.1, -0.1, 1.0])
     fine = meshing.build_fine_mesh(cfg, p, None, COMM)
     assert fine.path.name == f"fine-{meshing.point_tag(p)}.msh"
-    nodes, tets = meshing.mesh_arrays(fine.mesh)
+    nodes, tets = mesh_views.mesh_arrays(fine.mesh)
     assert tet_volumes(nodes, tets).sum() == pytest.approx(1.0, rel=1e-12)
     d = np.linalg.norm(nodes[tets].mean(axis=1) - p, axis=1)
     h = _edge_lengths(nodes, tets)
@@ -292,7 +303,7 @@ def test_fine_mesh_is_graded_around_the_point(tmp_path):
     assert near.mean() < far.mean() / 2.5
     uniform = meshing.build_fine_mesh(_graded_scene(tmp_path, uniform_fine=True), p, None, COMM)
     assert uniform.path.name == "fine-uniform.msh"
-    un, ut = meshing.mesh_arrays(uniform.mesh)
+    un, ut = mesh_views.mesh_arrays(uniform.mesh)
     assert _edge_lengths(un, ut).mean() < 1.5 * 0.07
     assert fine.stats.cells < 0.5 * uniform.stats.cells
     assert {"core", "free", "support"} == set(fine.physical_groups)
@@ -310,7 +321,8 @@ def test_reruns_reuse_meshes_whose_inputs_are_unchanged(tmp_path):
     assert again.reused and again.path.stat().st_mtime_ns == stamp
     assert again.stats.cells == first.stats.cells
     # a material change does not touch the mesh; a mesh size or the point does
-    soft = dataclasses.replace(cfg, object=dataclasses.replace(cfg.object, material=dataclasses.replace(cfg.object.material, E=1.0)))
+    soft = dataclasses.replace(cfg, object=dataclasses.replace(
+        cfg.object, material=dataclasses.replace(cfg.object.material, E=1.0)))
     assert meshing.build_fine_mesh(soft, p, None, COMM, tag="site00").reused
     finer = dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, fine_size=0.06))
     assert not meshing.build_fine_mesh(finer, p, None, COMM, tag="site00").reused
@@ -335,7 +347,9 @@ def test_gmsh_is_quiet_unless_verbose(tmp_path, capfd):
 
 def test_quality_below_the_threshold_is_refused(tmp_path):
     cfg = _scene(tmp_path, {"shape": "cube"}, {"coarse_size": 0.5, "fine_size": 0.25, "min_quality": 0.99})
-    with pytest.raises(MeshError, match=r"scene 'pillow' \(cube\), coarse mesh: \d+ of \d+ cells have a quality .* below mesh.min_quality = 0.99 \(worst 0\.\d+"):
+    with pytest.raises(MeshError,
+                       match=r"scene 'pillow' \(cube\), coarse mesh: \d+ of \d+ cells have a quality .* "
+                             r"below mesh.min_quality = 0.99 \(worst 0\.\d+"):
         meshing.build_coarse_mesh(cfg, None, COMM)
     assert not (tmp_path / "run" / "meshes" / "coarse.msh").exists()
 
@@ -344,22 +358,24 @@ def test_quality_below_the_threshold_is_refused(tmp_path):
 
 
 def test_msh_and_meshio_copies_load_to_the_same_mesh(tmp_path):
-    cfg = _scene(tmp_path, {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.02}, {"coarse_size": 0.03, "fine_size": 0.01})
+    cfg = _scene(tmp_path, {"shape": "pillow", "size": [0.2, 0.15, 0.06], "fillet": 0.02},
+                 {"coarse_size": 0.03, "fine_size": 0.01})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     vtu = write_mesh(tmp_path / "copy.vtu", nodes, [("tetra", tets)])
     xdmf = write_mesh(tmp_path / "copy.xdmf", nodes, [("tetra", tets)])
     ref = tet_volumes(nodes, tets).sum()
     for f in (sm.path, vtu, xdmf):
-        data = meshing.load_mesh(f, COMM)
-        n2, t2 = meshing.mesh_arrays(data.mesh)
+        data = mesh_files.load_mesh(f, COMM)
+        n2, t2 = mesh_views.mesh_arrays(data.mesh)
         assert len(t2) == len(tets)
         assert tet_volumes(n2, t2).sum() == pytest.approx(ref, rel=1e-12)
         assert {"free", "support"} <= set(data.physical_groups)
     # a user-mesh scene: the file is its coarse mesh, with the standard groups
-    user = _scene(tmp_path, {"shape": "mesh", "path": str(vtu), "scale": 2.0}, {"coarse_size": 0.03, "fine_size": 0.01})
+    user = _scene(tmp_path, {"shape": "mesh", "path": str(vtu), "scale": 2.0},
+                  {"coarse_size": 0.03, "fine_size": 0.01})
     um = meshing.build_coarse_mesh(user, tmp_path / "user", COMM)
-    n3, t3 = meshing.mesh_arrays(um.mesh)
+    n3, t3 = mesh_views.mesh_arrays(um.mesh)
     assert tet_volumes(n3, t3).sum() == pytest.approx(8 * ref, rel=1e-12)
     assert _facet_area(um, "support") == pytest.approx(4 * _facet_area(sm, "support"), rel=1e-12)
 
@@ -373,10 +389,11 @@ def test_named_support_group_of_a_meshio_file(tmp_path):
                     cell_sets={"base": [np.array([], dtype=int), np.array([0, 1])]})
     path = tmp_path / "block.vtu"
     m.write(str(path))
-    data = meshing.load_mesh(path, COMM, support="base")
+    data = mesh_files.load_mesh(path, COMM, support="base")
     assert data.facet_tags.find(data.physical_groups["support"].tag).size == 2
-    with pytest.raises(MeshError, match=r"'lid' is not a physical surface group; valid: 'bottom', 'none', 'base'"):
-        meshing.load_mesh(path, COMM, support="lid")
+    with pytest.raises(MeshError,
+                       match=r"'lid' is not a physical surface group; valid: 'bottom', 'none', 'base'"):
+        mesh_files.load_mesh(path, COMM, support="lid")
 
 
 @pytest.mark.parametrize(
@@ -387,10 +404,13 @@ def test_named_support_group_of_a_meshio_file(tmp_path):
         ("empty-vtu", MeshError, r"'.*empty\.vtu' is empty \(0 bytes\)"),
         ("surface-vtu", MeshError, r"surface\.vtu'.*not a volume mesh \(no tetrahedra; found triangle\)"),
         ("surface-msh", MeshError, r"surface\.msh'.*not a volume mesh \(no tetrahedra; \d+ surface cells\)"),
-        ("inverted", MeshError, r"inverted\.vtu'.*1 of 6 cells are inverted \(negative volume; worst -0\.1667, cell 2\)"),
+        ("inverted", MeshError,
+         r"inverted\.vtu'.*1 of 6 cells are inverted \(negative volume; worst -0\.1667, cell 2\)"),
         ("degenerate", MeshError, r"degenerate\.vtu'.*1 of 7 cells are degenerate \(zero volume"),
-        ("bowtie", MeshError, r"bowtie\.vtu'.*non-manifold boundary: 1 boundary edge\(s\) are shared by \[4\] boundary faces"),
-        ("three-on-a-face", MeshError, r"three\.vtu'.*non-manifold: 1 face\(s\) are shared by more than two cells"),
+        ("bowtie", MeshError,
+         r"bowtie\.vtu'.*non-manifold boundary: 1 boundary edge\(s\) are shared by \[4\] boundary faces"),
+        ("three-on-a-face", MeshError,
+         r"three\.vtu'.*non-manifold: 1 face\(s\) are shared by more than two cells"),
         ("hexahedra", MeshError, r"hex\.vtu'.*(expected linear tetrahedra|no tetrahedra)"),
         ("unknown-format", MeshError, r"mesh\.foo'.*unknown format '\.foo'; valid: \.msh, \.vtu"),
         ("garbage-msh", MeshError, r"garbage\.msh'.*(gmsh cannot read it|holds no nodes)"),
@@ -400,13 +420,13 @@ def test_bad_mesh_files_give_specific_errors(tmp_path, kind, error, pattern):
     path = bad_mesh_file(tmp_path, kind)
     before = sorted(p.name for p in tmp_path.iterdir())
     with pytest.raises(error, match=pattern):
-        meshing.load_mesh(path, COMM)
+        mesh_files.load_mesh(path, COMM)
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
 
 
 def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
     nodes, tets = tet_block()
-    block = write_mesh(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
+    write_mesh(tmp_path / "block.vtu", nodes * [2.0, 2.0, 1.0], [("tetra", tets)])
     cfg = _scene(tmp_path, {"shape": "mesh", "path": "block.vtu"}, {"coarse_size": 1.0, "fine_size": 0.15},
                  stamp={"radius": 0.3}, tool={"shape": "sphere", "radius": 0.05},
                  patterns=[{"kind": "press", "depths": [0.05]}])
@@ -414,7 +434,7 @@ def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
     assert coarse.stats.cells == 6
     p = np.array([0.5, 0.5, 1.0])
     fine = meshing.build_fine_mesh(cfg, p, None, COMM)
-    n, t = meshing.mesh_arrays(fine.mesh)
+    n, t = mesh_views.mesh_arrays(fine.mesh)
     vol = tet_volumes(n, t)
     assert vol.min() > 0 and vol.sum() == pytest.approx(4.0, rel=1e-12)
     assert set(fine.physical_groups) == {"core", "free", "support"}
@@ -426,8 +446,10 @@ def test_user_mesh_fine_mesh_refines_near_the_point(tmp_path):
     assert h[d > 1.2].mean() > 3 * h[d < 0.15].mean()
     assert fine.stats.cells > 50 * coarse.stats.cells
     # on the surface far from any vertex of the 6-tet block: accepted; inside: refused
-    meshing.build_fine_mesh(dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, fine_size=0.5)), (1.0, 1.0, 1.0), None, COMM)
-    with pytest.raises(MeshError, match=r"is 0\.5 from the surface.*within a quarter of mesh.coarse_size = 1\)"):
+    meshing.build_fine_mesh(dataclasses.replace(cfg, mesh=dataclasses.replace(cfg.mesh, fine_size=0.5)),
+                            (1.0, 1.0, 1.0), None, COMM)
+    with pytest.raises(MeshError,
+                       match=r"is 0\.5 from the surface.*within a quarter of mesh.coarse_size = 1\)"):
         meshing.build_fine_mesh(cfg, (1.0, 1.3, 0.5), None, COMM)
 
 
@@ -444,13 +466,13 @@ _MPI_SCRIPT = """
 import sys
 import numpy as np
 from mpi4py import MPI
-from ddenrich.acquisition import meshing
-data = meshing.load_mesh(sys.argv[1], MPI.COMM_WORLD)
+from ddenrich.acquisition import mesh_files, mesh_views
+data = mesh_files.load_mesh(sys.argv[1], MPI.COMM_WORLD)
 assert data.mesh.topology.index_map(3).size_local < {cells}, "not distributed"
-nodes, tets = meshing.mesh_arrays(data.mesh)
-both = meshing.mesh_arrays(data.mesh, all_ranks=True)
+nodes, tets = mesh_views.mesh_arrays(data.mesh)
+both = mesh_views.mesh_arrays(data.mesh, all_ranks=True)
 assert both[0].shape == (len(np.unique(both[1])), 3)
-stats = meshing.mesh_stats(data.mesh)
+stats = mesh_views.mesh_stats(data.mesh)
 if MPI.COMM_WORLD.rank == 0:
     np.savez(sys.argv[2], nodes=nodes, tets=tets, p2=stats.p2_dofs)
 else:
@@ -462,7 +484,7 @@ else:
 def test_mesh_arrays_agree_on_two_ranks(tmp_path):
     cfg = _scene(tmp_path, {"shape": "cube"}, {"coarse_size": 0.4, "fine_size": 0.2})
     sm = meshing.build_coarse_mesh(cfg, None, COMM)
-    nodes, tets = meshing.mesh_arrays(sm.mesh)
+    nodes, tets = mesh_views.mesh_arrays(sm.mesh)
     script = tmp_path / "arrays.py"
     script.write_text(_MPI_SCRIPT.format(cells=len(tets)))
     out = tmp_path / "arrays.npz"
@@ -485,7 +507,8 @@ def test_cli_mesh_writes_the_coarse_and_fine_meshes(tmp_path, capsys, monkeypatc
 
     text = (CONFIGS / "cube.toml").read_text()
     text = text.replace('output = "runs/cube"', f'output = "{tmp_path / "cube"}"')
-    text = text.replace("coarse_size = 0.25", "coarse_size = 0.5").replace("fine_size = 0.05", "fine_size = 0.2")
+    text = text.replace("coarse_size = 0.25", "coarse_size = 0.5").replace("fine_size = 0.05",
+                                                                           "fine_size = 0.2")
     scene = tmp_path / "cube.toml"
     scene.write_text(text)
     assert main(["mesh", str(scene), "--point", "0,0,2"]) == 0
@@ -494,7 +517,8 @@ def test_cli_mesh_writes_the_coarse_and_fine_meshes(tmp_path, capsys, monkeypatc
     tag = meshing.point_tag((0, 0, 2))
     for name in ("coarse.msh", f"fine-{tag}.msh", "coarse.xdmf", f"fine-{tag}.xdmf"):
         assert (folder / name).is_file(), name
-    assert "P2 DOFs" in out and f"fine-{tag}" in out and out.strip().splitlines()[-1].startswith("cube: coarse")
+    assert "P2 DOFs" in out and f"fine-{tag}" in out
+    assert out.strip().splitlines()[-1].startswith("cube: coarse")
     assert main(["mesh", str(scene), "--point", "0,0,2"]) == 0
     assert "(reused)" in capsys.readouterr().out
     # without --point: the top centre of the object

@@ -217,6 +217,7 @@ def test_tradeoffs_config_errors(experiments, capsys):
     assert "blend" in err and "'rbf'" in err
 
 
+@pytest.mark.fenics
 def test_convergence_tiny(experiments):
     """Three P1 levels of a coarsened pillow at one contact: the reference scores 0, the
     errors are finite, the finer level is closer to the reference than the coarser one,
@@ -234,7 +235,8 @@ levels = [["coarse", "mesh.coarse_size=0.03", "mesh.fine_size=0.03", "mesh.far_s
     res = experiments.run("conv", body)
     m, t = res["metrics"], res["tables"]
     assert m["error_fine"] == 0.0
-    assert _finite(m["error_coarse"]) and _finite(m["error_middle"]) and 0.0 < m["error_middle"] < m["error_coarse"]
+    assert _finite(m["error_coarse"]) and _finite(m["error_middle"])
+    assert 0.0 < m["error_middle"] < m["error_coarse"]
     rows = {r[0]: r for r in t["levels"]["rows"]}
     assert rows["fine"][3] == 2 and rows["fine"][4] == 0  # a press depth and a drag, none failed
     assert all(r[6] > 0 for r in rows.values())  # CPU seconds recorded
@@ -244,6 +246,7 @@ levels = [["coarse", "mesh.coarse_size=0.03", "mesh.fine_size=0.03", "mesh.far_s
     assert m["last_change"] == steps[1][1] and m["converged"] == (steps[1][1] <= 0.05)
 
 
+@pytest.mark.fenics  # the experiment's config check loads the acquisition library
 def test_convergence_levels_are_checked(experiments):
     body = f"""kind = "convergence"
 scene = "{PILLOW}"

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths
+from ddenrich.runtime import Enricher, KernelWidths
 from ddenrich.runtime._kernel import ExampleKeys, log_weights, width_coefficient
 from ddenrich.runtime._spectrum import KernelSpectrum, compress_rows, stable_regularization, stamp_scale
 
@@ -76,7 +76,8 @@ def test_the_paper_settings_explode_and_the_guard_alone_bounds_the_coefficients(
     largest stamp at queries between the keys. The guard alone bounds the coefficients."""
     ex, _ = series
     largest = float(np.abs(ex.stamps).max())
-    old = KernelWidths(metric="ncc", top_k=4, grid=13, kernel="paper", max_amplification=None, score="loo").fit(ex)
+    old = KernelWidths(metric="ncc", top_k=4, grid=13, kernel="paper", max_amplification=None,
+                       score="loo").fit(ex)
     assert old.amplification_ > 1e3
     assert _worst_between(old.model_, slab, syn) > 1e3 * largest
     guarded = KernelWidths(metric="ncc", top_k=4, grid=13, kernel="paper", score="loo").fit(ex)
