@@ -194,10 +194,9 @@ class SolverConfig:
                                       "every iteration)", check=in_range(1, 100))
     low_rank: float = option(0.0, doc="MUMPS block low-rank (BLR) factorisation of the tangent with this "
                                       "relative dropping tolerance (MUMPS CNTL(7); 0: full rank). The "
-                                      "factors are approximate (a linear residual of ~6e-6 relative at 1e-4 "
-                                      "on the pillow's P2 tangent), Newton converges to the same rtol; 4x "
-                                      "less factorisation time at 126k P2 DOFs "
-                                      "(docs/METHOD.md §11.8)", check=in_range(0.0, 0.1))
+                                      "factors are approximate, Newton converges to the same rtol; at 1e-4 a "
+                                      "P2 pillow solve of 83k DOFs took 3.0x less CPU with its detail "
+                                      "unchanged to 1e-7 (docs/METHOD.md §11.8)", check=in_range(0.0, 0.1))
     refresh_iterations: int = option(0, doc="0: the preconditioner follows lag_jacobian. n > 0: "
                                             "Newton-Krylov with a kept preconditioner: the factorisation (or "
                                             "AMG hierarchy) of one Newton iteration preconditions GMRES on "

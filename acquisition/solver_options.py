@@ -36,8 +36,8 @@ def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
       measured). ``low_rank = eps > 0``: MUMPS's block low-rank factorisation (ICNTL(35) = 2,
       CNTL(7) = eps): off-diagonal blocks compressed to rank-revealing products dropping
       singular values below eps x the block's norm; the solve is then an inexact Newton
-      step (relative linear residual ~6e-6 at eps = 1e-4 on the pillow's 126k-DOF P2
-      tangent, measured; docs/METHOD.md §11.8).
+      step (at eps = 1e-4 a P2 pillow solve of 83k DOFs took 3.0x less CPU, its detail
+      unchanged to 1e-7; docs/METHOD.md §11.8).
       With ``lag_jacobian = n > 1`` the factors are refreshed every n Newton iterations and
       used as the preconditioner of GMRES on the current Jacobian (lagged
       preconditioner: the Jacobian is still assembled every iteration, so Newton stays
