@@ -6,6 +6,6 @@ is cheap: each module imports its heavy library itself, and DOLFINx is always im
 through :mod:`ddenrich.acquisition._fenics` (mpi4py first).
 """
 
-from ._schema import ConfigError
+from .scene._schema import ConfigError
 
 __all__ = ["ConfigError"]

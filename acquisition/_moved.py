@@ -3,10 +3,10 @@
 A module whose names moved keeps them reachable for old code through a module-level
 ``__getattr__`` (PEP 562), built here once for every such module::
 
-    __getattr__ = moved(__name__, {"mesh_arrays": "ddenrich.acquisition.mesh_views"})
+    __getattr__ = moved(__name__, {"mesh_arrays": "ddenrich.acquisition.mesh.views"})
 
-``from ddenrich.acquisition.meshing import mesh_arrays`` then returns the object from its
-home, ``ddenrich.acquisition.mesh_views``, and emits a :class:`DeprecationWarning` that names
+``from ddenrich.acquisition.mesh.meshing import mesh_arrays`` then returns the object from its
+home, ``ddenrich.acquisition.mesh.views``, and emits a :class:`DeprecationWarning` that names
 the new path. The new module is imported only on that access.
 """
 

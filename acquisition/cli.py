@@ -33,7 +33,7 @@ import traceback
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 
-from ._schema import ConfigError, UsageError
+from .scene._schema import ConfigError, UsageError
 
 #: Subcommands in the order `--help` lists them: name -> (module commands/<module>.py, one-line help).
 #: Only the module of the command that runs is imported (``ddenrich --help`` imports none).

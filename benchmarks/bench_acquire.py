@@ -387,7 +387,7 @@ def main(argv=None) -> int:
                     help="with --levers: write the results payload here (results.json)")
     args = ap.parse_args(argv)
 
-    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.scene.config import load_scene
 
     for spec in args.extra:
         name, _, pairs = spec.partition(":")

@@ -72,9 +72,10 @@ def _load():
 
 def tangents(cfg, point, normal, log):
     """(J, P, F) at the 'start' and 'end' states of the press, and the problem's near-nullspace."""
-    from ddenrich.acquisition import patterns, solve, solver_options
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.meshing import build_fine_mesh
+    from ddenrich.acquisition.fine import solve, solver_options
+    from ddenrich.acquisition.mesh.meshing import build_fine_mesh
+    from ddenrich.acquisition.scene import patterns
 
     fast = dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, refresh_iterations=30,
                                                                low_rank=1e-4, reuse_problem=True))
@@ -154,9 +155,9 @@ def main(argv=None) -> int:
     from bench_solver import override, with_pattern
 
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.config import load_scene
-    from ddenrich.acquisition.mesh_views import mesh_arrays
-    from ddenrich.acquisition.meshing import build_coarse_mesh
+    from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
+    from ddenrich.acquisition.mesh.views import mesh_arrays
+    from ddenrich.acquisition.scene.config import load_scene
     from ddenrich.descriptors import boundary_surface
 
     cfg = load_scene(args.scene)

@@ -314,12 +314,13 @@ def _pillow_object():
     from ddenrich.descriptors.synthetic import box_tet_mesh
 
     sys.path.insert(0, str(ROOT))
-    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.scene.config import load_scene
 
     cfg = load_scene(ROOT / "configs" / "pillow.toml")
     source = "gmsh coarse mesh of configs/pillow.toml"
     try:
-        from ddenrich.acquisition import mesh_views, meshing
+        from ddenrich.acquisition.mesh import meshing
+        from ddenrich.acquisition.mesh import views as mesh_views
 
         with tempfile.TemporaryDirectory() as d:
             m = meshing.build_coarse_mesh(cfg, out_dir=d)

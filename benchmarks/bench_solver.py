@@ -72,8 +72,8 @@ def override(cfg, **changes):
 
 def with_pattern(cfg, kind, **params):
     """The scene with its patterns replaced by one pattern."""
-    from ddenrich.acquisition.config import PatternConfig
-    from ddenrich.acquisition.patterns import PATTERNS
+    from ddenrich.acquisition.scene.config import PatternConfig
+    from ddenrich.acquisition.scene.patterns import PATTERNS
 
     entry = PATTERNS[kind]
     return dataclasses.replace(cfg, patterns=(PatternConfig(kind=kind, params=entry.params(**params)),))
@@ -95,7 +95,7 @@ class Meshes:
     def fine(self, cfg, point):
         from mpi4py import MPI
 
-        from ddenrich.acquisition.meshing import build_fine_mesh
+        from ddenrich.acquisition.mesh.meshing import build_fine_mesh
 
         key = ("fine", cfg.mesh.fine_size, cfg.mesh.coarse_size, cfg.mesh.uniform_fine, tuple(point))
         if key not in self.cache:
@@ -105,7 +105,7 @@ class Meshes:
     def coarse(self, cfg):
         from mpi4py import MPI
 
-        from ddenrich.acquisition.meshing import build_coarse_mesh
+        from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
 
         key = ("coarse", cfg.mesh.coarse_size)
         if key not in self.cache:
@@ -115,8 +115,8 @@ class Meshes:
 
 def solve(meshes, cfg, point, normal, *, coarse=False):
     """Fine solve of cfg.patterns[0] (and optionally its coarse counterpart)."""
-    from ddenrich.acquisition.coarse import detail, solve_coarse
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.coarse.model import detail, solve_coarse
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     fm = meshes.fine(cfg, point)
     fine = solve_fine(fm.data, cfg, cfg.patterns[0], point, normal, [1.0, 0.0, 0.0])
@@ -239,7 +239,7 @@ def study_graded(cfg, meshes, point, normal):
     _print(HEADER)
     for pattern in cfg.patterns:
         one = dataclasses.replace(cfg, patterns=(pattern,))
-        from ddenrich.acquisition.fields import eval_at_points
+        from ddenrich.acquisition.fine.fields import eval_at_points
 
         res = {}
         for uniform in (False, True):
@@ -291,9 +291,9 @@ def study_limits(cfg, meshes, point, normal):
 def study_nu(cfg, meshes, point, normal):
     from mpi4py import MPI
 
-    from ddenrich.acquisition.config import parse_scene
-    from ddenrich.acquisition.contact import hertz_block, hertz_force
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.contact import hertz_block, hertz_force
+    from ddenrich.acquisition.fine.solve import solve_fine
+    from ddenrich.acquisition.scene.config import parse_scene
 
     E, R, depth = 1.0, 0.5, 0.01
     _print(f"\n## near incompressibility on the Hertz block (R {R}, depth {depth}) (load {_load()})")
@@ -351,7 +351,7 @@ def main(argv=None) -> int:
 
     from mpi4py import MPI
 
-    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.scene.config import load_scene
 
     LINE_SEARCHES[:] = args.line_searches
     MAX_DOFS[0] = args.max_dofs

@@ -39,9 +39,9 @@ def main(argv=None) -> int:
 
     from mpi4py import MPI
 
-    from ddenrich.acquisition.config import parse_scene
-    from ddenrich.acquisition.contact import hertz_block, hertz_force
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.contact import hertz_block, hertz_force
+    from ddenrich.acquisition.fine.solve import solve_fine
+    from ddenrich.acquisition.scene.config import parse_scene
 
     comm = MPI.COMM_WORLD
     E, nu, R = 1.0, args.nu, 0.5

@@ -8,7 +8,7 @@ returns **linear equality constraints on the coarse surface nodes' displacements
     sum_k W[c, k] u[nodes[k]] = targets[c]        c = 0..C-1 (each a vector in R^3)
 
 (:class:`CoarseConstraints`). The acquisition's coarse counterpart
-(``ddenrich.acquisition.coarse``) and the stand-in simulator impose exactly these; a
+(``ddenrich.acquisition.coarse.model``) and the stand-in simulator impose exactly these; a
 simulator author imposes them in their own coarse model, for instance with Lagrange
 multipliers (solve ``[[K, C^T], [C, 0]] [u, lam] = [f, t]`` with ``C = W (x) I_3`` on the
 nodes' degrees of freedom), which is what ddenrich does, or approximately with stiff

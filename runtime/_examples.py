@@ -15,7 +15,7 @@ from ._errors import EmptyExampleSetError
 __all__ = ["ExampleSet", "DESCRIPTOR_DEFAULTS"]
 
 #: Descriptor settings the runtime needs to recompute descriptors at run time, with the
-#: defaults of the scene config's [descriptors] table (acquisition/config.py).
+#: defaults of the scene config's [descriptors] table (acquisition/scene/config.py).
 #: Besides the descriptors' (``frame_mode``: "switch" for databases made before the blended
 #: frame existed): ``stamp_kind`` ("detail": the stamps hold u_fine - u_coarse;
 #: "fine": the fine displacement, from which the run time subtracts the coarse one under

@@ -6,7 +6,7 @@ A stamp of radius R and resolution G holds values at the nodes
 
 array index ``[i, j]`` = (b_x coordinate phi_i, b_y coordinate phi_j), components in the
 example's frame. Outside ``[-R, R]^2`` a stamp is 0. The acquisition side
-(:func:`ddenrich.acquisition.stamps.make_stamp`) rasterises with the same convention.
+(:func:`ddenrich.acquisition.sites.stamps.make_stamp`) rasterises with the same convention.
 """
 
 from __future__ import annotations

@@ -60,7 +60,7 @@ def bad_mesh_file(folder: Path, kind: str) -> Path:
     if kind == "surface-msh":
         import gmsh
 
-        from ddenrich.acquisition import mesh_files
+        from ddenrich.acquisition.mesh import files as mesh_files
 
         with mesh_files._gmsh_model("surf") as g:
             g.model.occ.addRectangle(0, 0, 0, 1, 1)

@@ -5,7 +5,7 @@ The checker reads every ``.py``, ``.md`` and ``.toml`` file of the repository (n
 Python file it reads only the prose: comments and string literals, except a literal that is
 nothing but one file name (``"README.md"`` is a value the code uses, not a citation). It finds
 
-- file references: ``docs/METHOD.md``, ``acquisition/coarse.py``, ``configs/pillow.toml``, a
+- file references: ``docs/METHOD.md``, ``acquisition/coarse/model.py``, ``configs/pillow.toml``, a
   bare Markdown file name; each must exist relative to the repository root or to the citing file's
   folder, and inside the repository (``../shared/design/METHOD.md`` does not count). ``.py``
   and ``.toml`` names count only with a folder (a bare ``conftest.py`` is ambiguous);
@@ -275,7 +275,7 @@ def test_every_citation_in_the_repository_resolves():
     # the scan finds the citations it is meant to check (a pattern that matched nothing would pass)
     method_sections = [r for r in seen if r.startswith("docs/METHOD.md §")]
     assert len(method_sections) >= 60, len(method_sections)
-    assert "docs/ARCHITECTURE.md §8.4" in seen and "acquisition/coarse.py" in seen
+    assert "docs/ARCHITECTURE.md §8.4" in seen and "acquisition/coarse/model.py" in seen
 
 
 def test_the_scan_covers_code_docs_and_configs():

@@ -7,7 +7,7 @@ import tomllib
 
 import pytest
 
-from ddenrich.acquisition.config import load_scene
+from ddenrich.acquisition.scene.config import load_scene
 from tests.scenes import TINY_CUBE, press, tiny_cube, tiny_pillow, toml_text
 
 

@@ -12,7 +12,7 @@ import math
 import os
 from pathlib import Path
 
-from .._schema import UsageError
+from ..scene._schema import UsageError
 
 __all__ = ["MAX_FRAMES", "bounded", "frame_count", "output_file", "output_folder"]
 

@@ -6,9 +6,9 @@ K/r groups that solve their share of the examples in parallel; rank 0 writes.
 
 from __future__ import annotations
 
-from .._schema import UsageError
 from ..cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
-from ..config import load_scene
+from ..scene._schema import UsageError
+from ..scene.config import load_scene
 
 
 def add_args(parser) -> None:
@@ -27,7 +27,7 @@ def add_args(parser) -> None:
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..pipeline import acquire, parse_shard
+    from ..pipeline.run import acquire, parse_shard
 
     try:
         shard = parse_shard(args.shard)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from ..config import estimated_cells, load_scene
-from ..mesh_sizes import MAX_CELLS
+from ..scene.config import estimated_cells, load_scene
+from ..scene.mesh_sizes import MAX_CELLS
 
 DESCRIPTION = (
     "Validate a scene config (every key, type and value; unknown keys are answered with the "
@@ -25,7 +25,7 @@ def run(args) -> int:
     cfg = load_scene(args.scene)
     volume = None
     if cfg.object.shape == "mesh" or cfg.sites.restrict.box is not None:  # the file, or the geometry, is read
-        from ..pipeline import check_inputs
+        from ..pipeline.run import check_inputs
 
         volume = check_inputs(cfg)
     if volume is None:

@@ -18,7 +18,7 @@ import numpy as np
 from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import ContactError, Enricher
 
-from .._schema import UsageError
+from ..scene._schema import UsageError
 from ._args import MAX_FRAMES, frame_count, output_file
 
 NAME = "enrich"

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._schema import UsageError
 from ..experiments import EXPERIMENTS, load_all, render_stored, restamp_reading, run_experiment
+from ..scene._schema import UsageError
 
 
 def add_args(parser) -> None:

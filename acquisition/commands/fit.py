@@ -16,10 +16,10 @@ from pathlib import Path
 from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import KernelWidths
 
-from .._schema import UsageError
-from ..config import FIT_KEYS, load_scene
-from ..render import plot_error_surface
-from ..sites import apply_transfer_floor
+from ..scene._schema import UsageError
+from ..scene.config import FIT_KEYS, load_scene
+from ..sites.render import plot_error_surface
+from ..sites.segmentation import apply_transfer_floor
 from ._args import bounded, output_file
 
 NAME = "fit"

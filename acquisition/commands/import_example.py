@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..config import load_scene
+from ..scene.config import load_scene
 
 DESCRIPTION = (
     "Computes the detail of a deformed surface (a scan registered to the rest surface, or a "
@@ -25,7 +25,7 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..imported import _vec, import_example
+    from ..pipeline.imported import _vec, import_example
 
     contact = _vec(args.contact, "--contact")  # UsageError (exit 2) when not X,Y,Z
     delta = _vec(args.tool_displacement, "--tool-displacement")

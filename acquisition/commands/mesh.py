@@ -9,8 +9,8 @@ import numpy as np
 
 from ddenrich.database import ExampleDatabase
 
-from .._schema import UsageError
-from ..config import load_scene
+from ..scene._schema import UsageError
+from ..scene.config import load_scene
 from ._args import output_folder
 
 DESCRIPTION = (
@@ -75,8 +75,8 @@ def _check_points(cfg, given) -> None:
     to the trimmed faces of a generated shape (a face's projection counts only inside the
     face, else its edges and corners), or to the faceted surface of a user mesh.
     """
-    from ..mesh_files import _boundary_triangles, _gmsh_model
-    from ..meshing import _build_geometry, _distance_to_triangles
+    from ..mesh.files import _boundary_triangles, _gmsh_model
+    from ..mesh.meshing import _build_geometry, _distance_to_triangles
 
     limit = 0.25 * cfg.mesh.coarse_size
     with _gmsh_model("points") as gmsh:
@@ -121,8 +121,8 @@ def _distance_to_faces(gmsh, faces, p) -> float:
 
 def _surface_nodes(coarse):
     """Coordinates (S, 3) of the coarse mesh's boundary vertices (on every rank)."""
-    from ..mesh_files import _boundary_triangles
-    from ..mesh_views import mesh_arrays
+    from ..mesh.files import _boundary_triangles
+    from ..mesh.views import mesh_arrays
 
     nodes, tets = mesh_arrays(coarse.mesh, all_ranks=True)
     return nodes[np.unique(_boundary_triangles(tets))]
@@ -142,9 +142,9 @@ def _top_point(surface):
 def run(args) -> int:
     cfg = load_scene(args.scene)  # a bad scene is refused before DOLFINx and gmsh load
     from .._fenics import MPI
-    from ..mesh_views import write_xdmf
-    from ..meshing import build_coarse_mesh, build_fine_mesh
-    from ..pipeline import check_inputs
+    from ..mesh.meshing import build_coarse_mesh, build_fine_mesh
+    from ..mesh.views import write_xdmf
+    from ..pipeline.run import check_inputs
 
     comm = MPI.COMM_WORLD
     points = [(None, _parse_point(p)) for p in args.point]

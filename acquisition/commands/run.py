@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..config import load_scene
+from ..scene.config import load_scene
 from ._args import MAX_FRAMES, frame_count
 
 DESCRIPTION = (
@@ -22,7 +22,7 @@ def add_args(parser) -> None:
 
 
 def run(args) -> int:
-    from ..job import run_job
+    from ..pipeline.job import run_job
 
     cfg = load_scene(args.scene)
     result = run_job(cfg, frames=args.frames, restart=args.restart, progress=not args.no_progress)

@@ -1,7 +1,7 @@
 """ddenrich segment SCENE: site regions of the coarse surface and the acquisition points.
 
 This is stage 1 of the acquisition pipeline on its own
-(:func:`ddenrich.acquisition.pipeline.prepare_object`): the same object record, the same
+(:func:`ddenrich.acquisition.pipeline.run.prepare_object`): the same object record, the same
 files, so a later ``ddenrich acquire`` reuses what this wrote.
 """
 
@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from ..config import load_scene
+from ..scene.config import load_scene
 
 DESCRIPTION = (
     "Builds (or reuses) the scene's coarse mesh, evaluates the site descriptor at every "
@@ -35,8 +35,8 @@ def add_args(parser) -> None:
 
 def run(args) -> int:
     from .._fenics import MPI
-    from ..object_stage import prepare_object
-    from ..pipeline import check_inputs, open_database
+    from ..pipeline.object_stage import prepare_object
+    from ..pipeline.run import check_inputs, open_database
 
     cfg = load_scene(args.scene)
     check_inputs(cfg)  # a bad mesh file: a config error, before the database is created

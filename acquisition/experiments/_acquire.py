@@ -1,6 +1,6 @@
 """Examples for the experiments: acquisition of a point set, direct solves at given points.
 
-Built on the pipeline's public functions (:mod:`ddenrich.acquisition.pipeline`: ``acquire``,
+Built on the pipeline's public functions (:mod:`ddenrich.acquisition.pipeline.run`: ``acquire``,
 ``prepare_object``, ``run_task``, ``example_keys``, ``open_database``), on this process
 (``MPI.COMM_SELF``), reusing what a database already holds:
 
@@ -39,9 +39,9 @@ from ddenrich.descriptors import DescriptorWarning
 from ddenrich.runtime import ExampleSet
 
 from .._fenics import MPI
-from ..object_stage import prepare_object
-from ..pipeline import acquire, open_database
-from ..task import Task, example_keys, run_task
+from ..pipeline.object_stage import prepare_object
+from ..pipeline.run import acquire, open_database
+from ..pipeline.task import Task, example_keys, run_task
 from ._scenes import point_scene, scene_folder, settings_digest
 
 __all__ = [

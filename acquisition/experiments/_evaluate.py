@@ -31,12 +31,12 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths, loo_residuals, sample_stamp
 
 from .._fenics import MPI
-from ..job import fit_stage
-from ..mesh_views import mesh_arrays
-from ..meshing import build_coarse_mesh
-from ..simulate import CoarseSimulator
-from ..sites import apply_transfer_floor
-from ..task import vertex_to_quadrature
+from ..coarse.simulate import CoarseSimulator
+from ..mesh.meshing import build_coarse_mesh
+from ..mesh.views import mesh_arrays
+from ..pipeline.job import fit_stage
+from ..pipeline.task import vertex_to_quadrature
+from ..sites.segmentation import apply_transfer_floor
 from ._acquire import acquire_scene, describe_load, site_of
 from ._figures import figure, save
 from ._options import parse_model
@@ -120,7 +120,7 @@ def source_model(cfg, root: Path, *, blends=("rbf",), log=print) -> SourceModel:
 
     ``blends`` are model specs ('blend' or 'blend/metric'). The scene's own model
     (``fit.blend``, ``fit.metric``) is fitted and stored as ``ddenrich run`` does
-    (:func:`~ddenrich.acquisition.job.fit_stage`) and loaded with ``Enricher.load``; the
+    (:func:`~ddenrich.acquisition.pipeline.job.fit_stage`) and loaded with ``Enricher.load``; the
     others are fitted in memory by ``KernelWidths`` with the scene's other ``[fit]`` settings.
     """
     t0 = time.perf_counter()

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._schema import ConfigError
+from ..scene._schema import ConfigError
 
 __all__ = ["top_face", "grid_points", "on_top_face", "surface_samples", "cube_classes", "vertical_thickness",
            "purity"]

@@ -6,7 +6,7 @@ Checks (each ``check(value) -> message | None`` for ``_schema.option(check=...)`
     distinct values among an allowed tuple (import the tuple from where it is defined:
     ``ddenrich.runtime.METRICS`` / ``BLENDS`` / ``KERNELS``), at least one; one such value.
 :func:`registered`
-    distinct names of a :class:`~ddenrich.acquisition._schema.Registry`, at least one.
+    distinct names of a :class:`~ddenrich.acquisition.scene._schema.Registry`, at least one.
 :func:`scene_overrides`
     ``"section.key=value"`` scene overrides (:func:`._scenes.parse_override`).
 :func:`model_specs`, :func:`parse_model`, :func:`model_key`, :func:`runtime_model_errors`
@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 from ddenrich.runtime import BLENDS, METRICS
 
-from .._schema import ConfigError
+from ..scene._schema import ConfigError
 from ._scenes import parse_override
 
 __all__ = [

@@ -35,7 +35,7 @@ import re
 import warnings
 from pathlib import Path
 
-from ..progress import format_seconds
+from ..pipeline.progress import format_seconds
 
 __all__ = [
     "StaleReadingWarning",

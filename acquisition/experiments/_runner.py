@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .._schema import ConfigError, Registry, option, parse, read_toml, to_dict
+from ..scene._schema import ConfigError, Registry, option, parse, read_toml, to_dict
 from ._report import config_digest, format_table, render_readme, stamp_reading
 
 __all__ = ["EXPERIMENTS", "MODULES", "load_all", "ExperimentConfig", "Table", "Result", "Context",

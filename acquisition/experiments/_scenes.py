@@ -44,13 +44,13 @@ import numpy as np
 from ddenrich.descriptors import boundary_surface, mesh_quadrature
 
 from .._fenics import MPI
-from .._schema import ConfigError
-from ..config import load_scene, parse_scene, scene_hash
-from ..mesh_views import mesh_arrays
-from ..meshing import build_coarse_mesh
-from ..object_stage import (
+from ..mesh.meshing import build_coarse_mesh
+from ..mesh.views import mesh_arrays
+from ..pipeline.object_stage import (
     _layer_density,  # the object stage's per-cell layer densities (it has no public name)
 )
+from ..scene._schema import ConfigError
+from ..scene.config import load_scene, parse_scene, scene_hash
 
 __all__ = [
     "SETTINGS",

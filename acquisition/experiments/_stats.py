@@ -1,7 +1,7 @@
 """Masked statistics of detail stamps and of error samples, shared by the experiments.
 
 Stamps are ``(..., G, G, 3)`` vector fields on the stamp grid with boolean masks
-``(..., G, G)`` (a stamp is 0 where its mask is False, :mod:`ddenrich.acquisition.stamps`).
+``(..., G, G)`` (a stamp is 0 where its mask is False, :mod:`ddenrich.acquisition.sites.stamps`).
 Lengths are in the scene's length unit.
 
 Stamp norms and errors

@@ -27,8 +27,8 @@ import numpy as np
 
 from ddenrich.database import ExampleDatabase
 
-from .._schema import ConfigError, in_range, non_empty, option, positive
-from ..config import load_scene
+from ..scene._schema import ConfigError, in_range, non_empty, option, positive
+from ..scene.config import load_scene
 from ._acquire import acquire_points, site_of
 from ._runner import EXPERIMENTS, Context, Result, Table
 from ._scenes import parse_override

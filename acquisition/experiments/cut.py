@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._schema import ConfigError, in_range, non_empty, option, positive
-from ..config import load_scene
+from ..scene._schema import ConfigError, in_range, non_empty, option, positive
+from ..scene.config import load_scene
 from ._acquire import acquire_scene, describe_load, load_examples, site_index, site_of, solve_points
 from ._evaluate import evaluate, source_model, stamp_figure
 from ._figures import figure, placeholder, save

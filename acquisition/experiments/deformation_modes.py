@@ -37,7 +37,7 @@ import numpy as np
 
 from ddenrich.descriptors.synthetic import TABLE1_MODES, deformation_mode_table
 
-from .._schema import in_range, option, positive
+from ..scene._schema import in_range, option, positive
 from ._figures import figure, save
 from ._runner import EXPERIMENTS, Context, Result, Table
 

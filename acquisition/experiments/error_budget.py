@@ -1,6 +1,6 @@
 """The error budget of the enrichment at held-out contacts: where the error comes from.
 
-For every held-out load (the yardstick v2's draw, acquisition/heldout.py) the enriched
+For every held-out load (the yardstick v2's draw, acquisition/pipeline/heldout.py) the enriched
 surface's error through the runtime path is compared with nested substitutes, each scored
 the same way (rms |s + e - s_fine| over the stamp area, :meth:`Yardstick.stamp_error`):
 
@@ -37,17 +37,17 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet
 
 from .._fenics import MPI
-from .._schema import in_range, option
-from ..coarse import CoarseModel
-from ..config import load_scene
-from ..heldout import Yardstick, draw_contacts, heldout_task
-from ..job import fit_stage
-from ..mesh_views import mesh_arrays
-from ..object_stage import prepare_object
-from ..pipeline import acquire, plan_tasks
-from ..render import subdivide_surface, subdivision_levels
-from ..simulate import CoarseSimulator
-from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
+from ..coarse.model import CoarseModel
+from ..coarse.simulate import CoarseSimulator
+from ..mesh.views import mesh_arrays
+from ..pipeline.heldout import Yardstick, draw_contacts, heldout_task
+from ..pipeline.job import fit_stage
+from ..pipeline.object_stage import prepare_object
+from ..pipeline.run import acquire, plan_tasks
+from ..pipeline.task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
+from ..scene._schema import in_range, option
+from ..scene.config import load_scene
+from ..sites.render import subdivide_surface, subdivision_levels
 from ._runner import EXPERIMENTS, Context, Result, Table
 from .heldout import _override, _percentile, dataclasses_replace_output, native_rule
 
@@ -68,7 +68,8 @@ class BudgetParams:
     top: int = option(0, doc="held-out contacts on the up-facing flat face, drawn first")
     counts: tuple[int, ...] = option((), doc="held-out contacts per acquisition region")
     seed: int = option(0, doc="seed of the draw (the yardstick's test seed gives its test set)")
-    loads: Literal["range", "zero"] = option("zero", doc="how the loads are drawn (acquisition/heldout.py)")
+    loads: Literal["range", "zero"] = option("zero",
+                                             doc="how the loads are drawn (acquisition/pipeline/heldout.py)")
     exclude: float = option(1.0, doc="no contact within this many coarse spacings of an acquisition point",
                             check=in_range(0.0, 100.0))
     baselines: tuple[str, ...] = option(("tool", "contact"), doc="the simulator's own contacts")

@@ -1,4 +1,4 @@
-"""The held-out yardstick (acquisition/heldout.py) as an experiment: couplings and stamps compared.
+"""The held-out yardstick (acquisition/pipeline/heldout.py) as an experiment: couplings and stamps compared.
 
 For each *variant* (scene overrides: ``coarse.coupling``, ``coarse.kernel_width``,
 ``stamp.kind``, more acquisition points, ...) the scene's examples are acquired into a
@@ -6,9 +6,9 @@ database of the variant (the fine solves are cached and shared: a variant that c
 only the coarse coupling or the stamps re-derives its examples without solving), and the
 kernel widths fitted as ``ddenrich fit`` does. Then held-out contacts, drawn at random
 inside the acquisition regions with loads drawn from the patterns' ranges
-(:func:`~ddenrich.acquisition.heldout.draw_contacts`, seeded), are solved directly with
+(:func:`~ddenrich.acquisition.pipeline.heldout.draw_contacts`, seeded), are solved directly with
 the fine model and predicted through the simulator's path by every variant
-(:class:`~ddenrich.acquisition.heldout.Yardstick`). Reported per variant, per region and
+(:class:`~ddenrich.acquisition.pipeline.heldout.Yardstick`). Reported per variant, per region and
 per pattern: the ratio rms|s + e - s_fine| / rms|s - s_fine| over the stamp area (median,
 90th percentile, worst), the absolute error, the share of contacts improved, the oracle,
 the in-database ratio, the penetration into the tool before and after ``enrich``; a
@@ -29,17 +29,17 @@ from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import CoarseSurface, Enricher
 
 from .._fenics import MPI
-from .._schema import in_range, option
-from ..coarse import CoarseModel
-from ..config import load_scene, parse_scene
-from ..heldout import Yardstick, draw_contacts, heldout_task, phase_sensitivity
-from ..job import fit_stage
-from ..mesh_views import mesh_arrays
-from ..object_stage import prepare_object
-from ..pipeline import acquire, plan_tasks
-from ..render import plot_heldout_cut, subdivide_surface, subdivision_levels
-from ..simulate import CoarseSimulator
-from ..task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
+from ..coarse.model import CoarseModel
+from ..coarse.simulate import CoarseSimulator
+from ..mesh.views import mesh_arrays
+from ..pipeline.heldout import Yardstick, draw_contacts, heldout_task, phase_sensitivity
+from ..pipeline.job import fit_stage
+from ..pipeline.object_stage import prepare_object
+from ..pipeline.run import acquire, plan_tasks
+from ..pipeline.task import Task, build_examples, coarse_counterparts, example_keys, solve_task_fine
+from ..scene._schema import in_range, option
+from ..scene.config import load_scene, parse_scene
+from ..sites.render import plot_heldout_cut, subdivide_surface, subdivision_levels
 from ._runner import EXPERIMENTS, Context, Result, Table
 
 __all__ = ["HeldoutParams", "run"]
@@ -73,7 +73,7 @@ class HeldoutParams:
     loads: Literal["range", "zero"] = option(
         "range", doc="how loads are drawn: 'range' from the patterns' acquired ranges (yardstick v1); 'zero' "
                      "from first touch, a press recording a shallow and a full-range depth, shears at spread "
-                     "depths and drags (acquisition/heldout.py)")
+                     "depths and drags (acquisition/pipeline/heldout.py)")
     exclude: float = option(0.0, doc="no contact within this many coarse spacings of an acquisition point "
                                      "(or its phases)", check=in_range(0.0, 100.0))
     baselines: tuple[str, ...] = option((), doc="the simulator's own contacts the enriched surface is also "
@@ -358,7 +358,7 @@ def _contact_row(sc) -> list:
 
 
 def _phase_table(params, base, info, coarse, comm, ctx) -> Table:
-    """The phase sensitivity of every variant's coupling (acquisition/heldout.py)."""
+    """The phase sensitivity of every variant's coupling (acquisition/pipeline/heldout.py)."""
     record = info.record
     surface = CoarseSurface(record.surface_points, record.surface_normals, record.surface_triangles)
     pattern = base.patterns[0]

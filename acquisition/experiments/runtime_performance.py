@@ -41,7 +41,7 @@ import numpy as np
 
 from ddenrich.descriptors import DescriptorWarning
 
-from .._schema import in_range, non_empty, option
+from ..scene._schema import in_range, non_empty, option
 from ._figures import figure, save
 from ._runner import EXPERIMENTS, Context, Result, Table
 

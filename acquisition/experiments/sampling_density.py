@@ -10,7 +10,7 @@ cell's centre shifted by a uniform random fraction of at most ``jitter / 2`` of 
 x and y, seeded), each pressed to several ``depths`` so that examples at one point differ
 only in depth. The experiment writes the scene, ``configs/pillow.toml`` with the overrides
 below, as ``<output>/scene.toml`` and acquires it once with the pipeline
-(:func:`ddenrich.acquisition.pipeline.acquire`, resumable: a rerun with the same settings
+(:func:`ddenrich.acquisition.pipeline.run.acquire`, resumable: a rerun with the same settings
 solves nothing; changed settings restart the database) into ``<output>/scene/``.
 Overrides: ``mesh.coarse_size``, ``mesh.fine_size``, ``mesh.degree``, ``stamp.resolution``,
 the descriptor orders, ``sites.points`` (the grid; snapped to the nearest coarse surface
@@ -50,8 +50,8 @@ import numpy as np
 
 from ddenrich.runtime import BLENDS, METRICS, KernelWidths, loo_residuals
 
-from .._schema import ConfigError, in_range, non_empty, option, positive
-from ..config import load_scene
+from ..scene._schema import ConfigError, in_range, non_empty, option, positive
+from ..scene.config import load_scene
 from ._acquire import acquire_points, press
 from ._figures import figure, save
 from ._geometry import grid_points, on_top_face, top_face

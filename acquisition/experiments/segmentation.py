@@ -3,9 +3,9 @@
 For every scene listed in the config (by default the cube, the pillow and the medial
 meniscus) the coarse mesh is built (gmsh, ``MPI.COMM_SELF``), the site descriptor of
 order N_rho (default 3) is evaluated at every surface vertex in its own stamping frame and
-the in-frame vectors are clustered with k-means (:func:`ddenrich.acquisition.sites.segment_sites`,
-docs/METHOD.md §3.5, §12.1). Each region map is then scored against a geometric ground truth that
-does not use the descriptor at all:
+the in-frame vectors are clustered with k-means
+(:func:`ddenrich.acquisition.sites.segmentation.segment_sites`, docs/METHOD.md §3.5, §12.1).
+Each region map is then scored against a geometric ground truth that does not use the descriptor at all:
 
 ``role = "cube"``
     Every surface vertex of the (axis-aligned, box-shaped) object is classed as a
@@ -35,7 +35,7 @@ does not use the descriptor at all:
 For every scene the silhouette (k = 2..max_regions) and the elbow score (the kneedle
 distance below the inertia chord, k = 1..max_regions) are tabulated, and the k each
 criterion would choose is reported. Figures: one per object
-(:func:`~ddenrich.acquisition.segmentation_output.plot_segmentation`, three views), one combined figure
+(:func:`~ddenrich.acquisition.sites.segmentation_output.plot_segmentation`, three views), one combined figure
 (regions above, geometric classes below) and the silhouette/elbow curves; ParaView VTU
 files of the regions stay in the run folder.
 """
@@ -51,10 +51,10 @@ import numpy as np
 
 from ddenrich.descriptors import DescriptorWarning
 
-from .._schema import in_range, non_empty, option, positive
-from ..config import load_scene
-from ..segmentation_output import _face_labels, plot_segmentation, write_segmentation_vtu
-from ..sites import _elbow_scores, choose_k, segment_sites
+from ..scene._schema import in_range, non_empty, option, positive
+from ..scene.config import load_scene
+from ..sites.segmentation import _elbow_scores, choose_k, segment_sites
+from ..sites.segmentation_output import _face_labels, plot_segmentation, write_segmentation_vtu
 from ._figures import figure, save, shrink_png
 from ._geometry import cube_classes, purity, vertical_thickness
 from ._runner import EXPERIMENTS, Context, Result, Table
@@ -288,7 +288,7 @@ def k_scores(vectors, max_regions: int, seed: int = 0):
     """Silhouette (k = 2..max) and elbow (k = 1..max) scores from one k-means sweep.
 
     The same numbers as ``choose_k(..., "silhouette")`` and ``choose_k(..., "elbow")``
-    (:mod:`ddenrich.acquisition.sites`), without fitting every k twice: the elbow's
+    (:mod:`ddenrich.acquisition.sites.segmentation`), without fitting every k twice: the elbow's
     inertia at k = 1 is the total sum of squares about the mean.
 
     Returns

@@ -1,10 +1,10 @@
 """Experiment ``transfer``: examples of one object used on another (paper 6.5, 6.6, Fig. 8, 9).
 
 For every case (``[[experiment.cases]]``) a *source* scene is acquired and fitted
-(:func:`ddenrich.acquisition.pipeline.acquire`, then the scene's ``[fit]``, with the
+(:func:`ddenrich.acquisition.pipeline.run.acquire`, then the scene's ``[fit]``, with the
 coarsened settings of ``overrides`` so that it runs in minutes), and the *target* object
 is solved directly at a few contact points: the same pipeline (``acquire`` =
-:func:`~ddenrich.acquisition.pipeline.run_task` per point and pattern: the fine
+:func:`~ddenrich.acquisition.pipeline.run.run_task` per point and pattern: the fine
 hyperelastic contact solve, its coarse counterpart, the detail and its stamp) on the
 target's scene, whose acquisition points are the contact points (its segmentation's, or
 ``sites.points``). Each converged target step is a *true example*: its site and
@@ -26,7 +26,7 @@ the example set could offer at best without blending).
 The runtime path (``runtime_path = true``): the source model is also bound to the
 target's coarse mesh (``Enricher.bind``: site descriptors computed on the target, paper
 §7) and each press contact is enriched with the coarse displacement of the run-time
-stand-in simulator (:class:`~ddenrich.acquisition.simulate.CoarseSimulator`: the tool
+stand-in simulator (:class:`~ddenrich.acquisition.coarse.simulate.CoarseSimulator`: the tool
 sphere as a hard constraint, as a simulator would). Its offsets at the coarse surface
 vertices are compared with the true stamp looked up at the same vertices in the true
 example's frame, ``B Psi_true(B^T (x - p))`` (rotation R_p ~ I, which holds for presses):
@@ -48,8 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._schema import ConfigError, in_range, non_empty, option, positive
-from ..config import load_scene
+from ..scene._schema import ConfigError, in_range, non_empty, option, positive
+from ..scene.config import load_scene
 from ._acquire import acquire_scene, load_examples
 from ._evaluate import evaluate, example_table_rows, examples_table, source_model, stamp_figure
 from ._figures import figure, save

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from ddenrich.acquisition import ConfigError
-from ddenrich.acquisition._schema import UsageError
 from ddenrich.acquisition.cli import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -23,10 +22,15 @@ from ddenrich.acquisition.cli import (
     fault_of,
     main,
 )
-from ddenrich.acquisition.config import load_scene
-from ddenrich.acquisition.mesh_files import MeshError
-from ddenrich.acquisition.pipeline import plan_tasks
-from ddenrich.acquisition.sites import DuplicateSiteWarning, merge_duplicate_points, snap_to_vertices
+from ddenrich.acquisition.mesh.files import MeshError
+from ddenrich.acquisition.pipeline.run import plan_tasks
+from ddenrich.acquisition.scene._schema import UsageError
+from ddenrich.acquisition.scene.config import load_scene
+from ddenrich.acquisition.sites.segmentation import (
+    DuplicateSiteWarning,
+    merge_duplicate_points,
+    snap_to_vertices,
+)
 from ddenrich.database import ExampleDatabase, TruncatedDatabaseError
 from ddenrich.runtime import ContactError
 from tests import builders

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from ddenrich.acquisition import ConfigError
-from ddenrich.acquisition.config import load_scene, parse_scene
+from ddenrich.acquisition.scene.config import load_scene, parse_scene
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -119,8 +119,8 @@ def test_malformed_toml_and_missing_file(tmp_path):
 
 def test_config_reference_is_current():
     """docs/CONFIG.md is generated from the schema; regenerate it when a key changes:
-    .venv/bin/python -m ddenrich.acquisition.config > docs/CONFIG.md"""
-    from ddenrich.acquisition.config import _markdown_reference
+    .venv/bin/python -m ddenrich.acquisition.scene.config > docs/CONFIG.md"""
+    from ddenrich.acquisition.scene.config import _markdown_reference
 
     doc = CONFIGS.parent / "docs" / "CONFIG.md"
     assert doc.read_text() == _markdown_reference()

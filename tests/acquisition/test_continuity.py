@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.config import parse_scene
+from ddenrich.acquisition.scene.config import parse_scene
 
 pytestmark = pytest.mark.fenics
 
@@ -56,10 +56,10 @@ class Object:
     def __init__(self, cfg):
         from ddenrich.acquisition._fenics import MPI
         from ddenrich.acquisition._rows import index_of_rows
-        from ddenrich.acquisition.mesh_views import mesh_arrays
-        from ddenrich.acquisition.meshing import build_coarse_mesh
-        from ddenrich.acquisition.simulate import CoarseSimulator
-        from ddenrich.acquisition.task import vertex_to_quadrature
+        from ddenrich.acquisition.coarse.simulate import CoarseSimulator
+        from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
+        from ddenrich.acquisition.mesh.views import mesh_arrays
+        from ddenrich.acquisition.pipeline.task import vertex_to_quadrature
         from ddenrich.descriptors import boundary_surface, mesh_quadrature
 
         mesh = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.config import parse_scene
+from ddenrich.acquisition.scene.config import parse_scene
 from tests.scenes import TINY_CUBE, scene_data
 
 pytestmark = pytest.mark.fenics
@@ -32,8 +32,8 @@ def cube_scene(tmp_path, **coarse):
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.coarse import CoarseModel
-    from ddenrich.acquisition.meshing import build_coarse_mesh
+    from ddenrich.acquisition.coarse.model import CoarseModel
+    from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
 
     cfg = cube_scene(tmp_path_factory.mktemp("coupling"))
     mesh = build_coarse_mesh(cfg, comm=MPI.COMM_SELF)
@@ -108,11 +108,11 @@ def test_acquisition_and_runtime_build_the_same_coarse_state(tmp_path):
     """The contract: the coupling read back from the database drives the stand-in simulator
     to the coarse state the acquisition used, so the descriptors agree to round-off."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.mesh_views import mesh_arrays
-    from ddenrich.acquisition.meshing import build_coarse_mesh
-    from ddenrich.acquisition.pipeline import acquire
-    from ddenrich.acquisition.simulate import CoarseSimulator
-    from ddenrich.acquisition.task import vertex_to_quadrature
+    from ddenrich.acquisition.coarse.simulate import CoarseSimulator
+    from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
+    from ddenrich.acquisition.mesh.views import mesh_arrays
+    from ddenrich.acquisition.pipeline.run import acquire
+    from ddenrich.acquisition.pipeline.task import vertex_to_quadrature
     from ddenrich.database import ExampleDatabase
     from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
     from ddenrich.runtime import Coupling, tool_motion

@@ -34,9 +34,9 @@ def _scan(cfg, contact, delta, path):
 
     from ddenrich.acquisition._fenics import MPI
     from ddenrich.acquisition._rows import index_of_rows
-    from ddenrich.acquisition.meshing import build_coarse_mesh
-    from ddenrich.acquisition.render import subdivide_surface
-    from ddenrich.acquisition.simulate import CoarseSimulator
+    from ddenrich.acquisition.coarse.simulate import CoarseSimulator
+    from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
+    from ddenrich.acquisition.sites.render import subdivide_surface
 
     with ExampleDatabase.open(cfg.database_path) as db:
         rec = db.object(cfg.scene.name)
@@ -55,8 +55,8 @@ def _scan(cfg, contact, delta, path):
 
 
 def test_imported_stamp_reproduces_the_known_detail(scene, tmp_path):
-    from ddenrich.acquisition.config import load_scene
-    from ddenrich.acquisition.stamps import stamp_nodes, taper_weights
+    from ddenrich.acquisition.scene.config import load_scene
+    from ddenrich.acquisition.sites.stamps import stamp_nodes, taper_weights
 
     path, _ = scene
     cfg = load_scene(path)
@@ -113,7 +113,7 @@ def test_sphere_constraint_carries_nodes_along_the_press_onto_the_sphere(depth_o
     rho < sqrt(2 R d - d^2) (rho < R for d >= R) move straight down onto the lower
     hemisphere, u_z = (R - d) - sqrt(R^2 - rho^2); none moves up or sideways (the radial rule
     pushed the centre node up for d > R)."""
-    from ddenrich.acquisition.coarse_rules import sphere_constraint
+    from ddenrich.acquisition.coarse.rules import sphere_constraint
 
     R = 0.3
     d = depth_over_radius * R

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.materials import (
+from ddenrich.acquisition.scene.materials import (
     MATERIALS,
     MaterialConfig,
     lame,
@@ -87,7 +87,7 @@ def _patch_reaction(model, lam, E, nu, *, mixed=False, degree=1, n=2, L=0.1):
     import ufl
 
     from ddenrich.acquisition._fenics import MPI, dolfinx
-    from ddenrich.acquisition.materials import MIXED_MATERIALS
+    from ddenrich.acquisition.scene.materials import MIXED_MATERIALS
 
     fem = dolfinx.fem
     msh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0, 0, 0], [L, L, L]], [n, n, n],
@@ -180,7 +180,7 @@ def test_patch_test_reaction_force_matches_closed_form(model, lam, nu, mixed):
 def test_material_regions_of_a_layered_object():
     from pathlib import Path
 
-    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.scene.config import load_scene
 
     cfg = load_scene(Path(__file__).resolve().parents[2] / "configs" / "pillow.toml")
     groups = {"free": (2, 1), "support": (2, 2), "skin": (3, 1), "core": (3, 2)}
@@ -193,7 +193,7 @@ def test_material_regions_of_a_layered_object():
 
 
 def test_every_material_has_a_mixed_form():
-    from ddenrich.acquisition.materials import MIXED_MATERIALS
+    from ddenrich.acquisition.scene.materials import MIXED_MATERIALS
 
     assert set(MATERIALS.names()) == set(MIXED_MATERIALS.names())
     assert MaterialConfig(E=1.0, nu=0.3).model == "neo-hookean"

@@ -1,4 +1,4 @@
-"""The cell counts ``ddenrich check`` estimates (acquisition/mesh_sizes.py) against closed
+"""The cell counts ``ddenrich check`` estimates (acquisition/scene/mesh_sizes.py) against closed
 forms and against the meshes gmsh builds."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from ddenrich.acquisition.config import estimated_cells, load_scene
-from ddenrich.acquisition.mesh_sizes import CELLS_PER_CUBE, graded_cells, uniform_cells
+from ddenrich.acquisition.scene.config import estimated_cells, load_scene
+from ddenrich.acquisition.scene.mesh_sizes import CELLS_PER_CUBE, graded_cells, uniform_cells
 from tests.scenes import tiny_cube, tiny_pillow
 
 
@@ -46,7 +46,7 @@ def test_uniform_fine_estimates_the_whole_object_at_the_fine_size(tmp_path):
 def test_the_estimates_are_within_a_factor_of_two_of_gmsh(tmp_path, scene):
     """The coarse and one fine mesh of each tiny scene, built by gmsh, against the estimate
     from the bounding box's volume (the shapes are boxes: their volume)."""
-    from ddenrich.acquisition.meshing import build_coarse_mesh, build_fine_mesh
+    from ddenrich.acquisition.mesh.meshing import build_coarse_mesh, build_fine_mesh
 
     cfg = load_scene(scene(tmp_path))
     ex, ey, ez = cfg.object.params.extent()

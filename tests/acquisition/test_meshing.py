@@ -19,10 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddenrich.acquisition import mesh_files, mesh_views, meshing
 from ddenrich.acquisition._fenics import MPI, dolfinx
-from ddenrich.acquisition.config import load_scene, parse_scene
-from ddenrich.acquisition.mesh_files import MeshError
+from ddenrich.acquisition.mesh import files as mesh_files
+from ddenrich.acquisition.mesh import meshing
+from ddenrich.acquisition.mesh import views as mesh_views
+from ddenrich.acquisition.mesh.files import MeshError
+from ddenrich.acquisition.scene.config import load_scene, parse_scene
 from tests.meshfiles import bad_mesh_file, tet_block, tet_volumes, write_mesh
 
 pytestmark = pytest.mark.fenics
@@ -257,7 +259,7 @@ def test_meniscus_volume_and_shape(tmp_path, opening, aspect):
 def test_occ_geometry_of_the_meniscus_matches_pappus():
     import gmsh
 
-    from ddenrich.acquisition.shapes import MeniscusParams, build_meniscus
+    from ddenrich.acquisition.scene.shapes import MeniscusParams, build_meniscus
 
     p = MeniscusParams(outer_radius=0.02, width=0.009, height=0.007, rim_height=0.0012, opening=110.0)
     with mesh_files._gmsh_model("occ"):

@@ -22,7 +22,8 @@ P = np.array([0.1, -0.1, 1.0])
 
 
 def _mesh(cfg):
-    from ddenrich.acquisition import mesh_views, meshing
+    from ddenrich.acquisition.mesh import meshing
+    from ddenrich.acquisition.mesh import views as mesh_views
 
     fine = meshing.build_fine_mesh(cfg, P, None, _tm.COMM)
     nodes, tets = mesh_views.mesh_arrays(fine.mesh)
@@ -55,7 +56,7 @@ def test_fine_radius_shrinks_the_fine_zone(tmp_path):
 
 
 def test_far_size_left_at_its_default_keeps_the_mesh_files(tmp_path):
-    from ddenrich.acquisition import meshing
+    from ddenrich.acquisition.mesh import meshing
 
     cfg = _tm._graded_scene(tmp_path)
     first = meshing.build_fine_mesh(cfg, P, None, _tm.COMM)

@@ -45,7 +45,7 @@ def test_the_helper_returns_the_home_object_and_warns_with_the_new_path(monkeypa
 
 
 def test_a_name_that_did_not_move_raises_attribute_error_without_a_warning():
-    sites = importlib.import_module("ddenrich.acquisition.sites")
+    sites = importlib.import_module("ddenrich.acquisition.sites.segmentation")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(AttributeError):

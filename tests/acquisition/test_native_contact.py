@@ -1,4 +1,4 @@
-"""The simulator's own contact (acquisition/native_contact.py), checked by its KKT conditions
+"""The simulator's own contact (acquisition/coarse/native_contact.py), checked by its KKT conditions
 on a real coarse model: the assembled internal force (DOLFINx, independent of the active-set
 solve) vanishes at every free dof but the contact nodes', where it is compressive and along
 the sphere's normal; no node penetrates; every contact node lies on the sphere; and a drag
@@ -16,9 +16,9 @@ pytestmark = pytest.mark.fenics
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.coarse import CoarseModel
-    from ddenrich.acquisition.config import parse_scene
-    from ddenrich.acquisition.meshing import build_coarse_mesh
+    from ddenrich.acquisition.coarse.model import CoarseModel
+    from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
+    from ddenrich.acquisition.scene.config import parse_scene
     from tests.scenes import TINY_CUBE, scene_data
 
     cfg = parse_scene(scene_data(TINY_CUBE, tmp_path_factory.mktemp("native"), "tiny",
@@ -39,7 +39,7 @@ def internal_force(cm, u):
 
 @pytest.mark.parametrize("depth", [0.1, 0.3])
 def test_a_press_meets_the_contact_conditions(model, depth):
-    from ddenrich.acquisition.native_contact import sphere_contact
+    from ddenrich.acquisition.coarse.native_contact import sphere_contact
 
     cm, R = model, 0.4
     centre = np.array([0.06, -0.03, 2.0 + R - depth])
@@ -67,7 +67,7 @@ def test_the_contact_is_no_deeper_than_the_swept_rule_allows(model):
     """Frictionless contact lets the nodes slide off the sphere: the dent is no deeper than
     the sphere's (the largest downward displacement is at most the depth), and it is at
     least as deep as the deepest node the sweep would pick minus its own carry."""
-    from ddenrich.acquisition.native_contact import sphere_contact
+    from ddenrich.acquisition.coarse.native_contact import sphere_contact
 
     cm, R, depth = model, 0.4, 0.2
     centre = np.array([0.0, 0.0, 2.0 + R - depth])
@@ -77,7 +77,7 @@ def test_the_contact_is_no_deeper_than_the_swept_rule_allows(model):
 
 
 def test_nothing_touched_gives_the_rest_state(model):
-    from ddenrich.acquisition.native_contact import sphere_contact
+    from ddenrich.acquisition.coarse.native_contact import sphere_contact
 
     cm, R = model, 0.4
     u, u_s, active, info = sphere_contact(cm, np.array([0.0, 0.0, 2.0 + R + 0.01]), R)
@@ -85,7 +85,7 @@ def test_nothing_touched_gives_the_rest_state(model):
 
 
 def test_a_drag_carries_the_tied_nodes_with_the_tool(model):
-    from ddenrich.acquisition.native_contact import native_state, sphere_contact
+    from ddenrich.acquisition.coarse.native_contact import native_state, sphere_contact
     from ddenrich.runtime import tool_motion
 
     cm, R = model, 0.4

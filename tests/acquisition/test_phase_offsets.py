@@ -14,9 +14,9 @@ import pytest
 
 from ddenrich.acquisition import ConfigError
 from ddenrich.acquisition.cli import main
-from ddenrich.acquisition.config import load_scene, scene_hash
-from ddenrich.acquisition.object_stage import OBJECT_INPUTS
-from ddenrich.acquisition.pipeline import phase_points, plan_tasks
+from ddenrich.acquisition.pipeline.object_stage import OBJECT_INPUTS
+from ddenrich.acquisition.pipeline.run import phase_points, plan_tasks
+from ddenrich.acquisition.scene.config import load_scene, scene_hash
 from ddenrich.database import ExampleDatabase, ObjectRecord
 from tests.scenes import tiny_cube
 

@@ -11,9 +11,14 @@ import numpy as np
 import pytest
 
 import ddenrich.descriptors as descriptors
-from ddenrich.acquisition.config import DescriptorConfig, RestrictConfig, SitesConfig
-from ddenrich.acquisition.segmentation_output import plot_segmentation, write_segmentation_vtu
-from ddenrich.acquisition.sites import Segmentation, choose_k, moment_polynomial_angle, segment_sites
+from ddenrich.acquisition.scene.config import DescriptorConfig, RestrictConfig, SitesConfig
+from ddenrich.acquisition.sites.segmentation import (
+    Segmentation,
+    choose_k,
+    moment_polynomial_angle,
+    segment_sites,
+)
+from ddenrich.acquisition.sites.segmentation_output import plot_segmentation, write_segmentation_vtu
 
 # -- meshes -----------------------------------------------------------------------------
 
@@ -500,7 +505,7 @@ def test_region_order_ties_are_decided_by_the_tolerance(side):
     """Equal sizes and last centroid components equal to 1e-15: the tie goes on to the next
     component (larger first), region 1 before region 0; 1e-9 apart, the larger last
     component first (region 0)."""
-    from ddenrich.acquisition.sites import _relabel
+    from ddenrich.acquisition.sites.segmentation import _relabel
 
     labels = np.array([0, 0, 1, 1, 2])
     centroids = np.array([[0.2, 1.0], [0.5, 1.0 * (1 + side)], [0.9, 3.0]])
@@ -513,7 +518,7 @@ def test_region_order_ties_are_decided_by_the_tolerance(side):
 
 @pytest.mark.parametrize("side", TIE_SIDES)
 def test_best_k_snapped_points_and_nearest_to_centroid_ties_go_to_the_lowest(side):
-    from ddenrich.acquisition.sites import _best_k, _nearest_to_centroids, snap_to_vertices
+    from ddenrich.acquisition.sites.segmentation import _best_k, _nearest_to_centroids, snap_to_vertices
 
     assert _best_k([2, 3, 4], {2: 0.5, 3: 0.5 * (1 + side), 4: 0.1}) == 2
     assert _best_k([2, 3, 4], {2: 0.5 * (1 + side), 3: 0.5, 4: 0.1}) == 2

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.config import parse_scene
-from ddenrich.acquisition.patterns import build_load_path, tangent_frame
+from ddenrich.acquisition.scene.config import parse_scene
+from ddenrich.acquisition.scene.patterns import build_load_path, tangent_frame
 
 TOP = np.array([0.0, 0.0, 0.0])
 HALF_WIDTH, HEIGHT = 0.08, 0.05
@@ -45,7 +45,7 @@ def scene(**over) -> object:
 def fine_block():
     """Graded gmsh block: 4 mm within 2 cm of the top centre, 2.5 cm far away (P2: 13.6k DOFs)."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.contact import hertz_block
+    from ddenrich.acquisition.fine.contact import hertz_block
 
     return hertz_block(MPI.COMM_WORLD, half_width=HALF_WIDTH, height=HEIGHT, fine_size=0.004,
                        fine_radius=0.02, coarse_size=0.025, grading=0.03)
@@ -54,7 +54,7 @@ def fine_block():
 def coarse_block():
     """The same block, uniform 2.5 cm (the real-time simulator's mesh)."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.contact import hertz_block
+    from ddenrich.acquisition.fine.contact import hertz_block
 
     return hertz_block(MPI.COMM_WORLD, half_width=HALF_WIDTH, height=HEIGHT, fine_size=0.025,
                        fine_radius=0.01, coarse_size=0.025, grading=0.01)
@@ -112,8 +112,8 @@ def test_probe_uses_the_tip_radius():
 
 @pytest.fixture(scope="module")
 def press(tmp_path_factory):
-    from ddenrich.acquisition.coarse import detail, solve_coarse
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.coarse.model import detail, solve_coarse
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     cfg = scene(coarse={"coupling": "tool"})
     fine = solve_fine(fine_block(), cfg, cfg.patterns[0], TOP, [0, 0, 1], [1, 0, 0])
@@ -185,7 +185,7 @@ def test_patch_constraint_gives_zero_detail_on_the_constrained_nodes(press):
     displacement, so the detail vanishes there."""
     import dataclasses
 
-    from ddenrich.acquisition.coarse import detail, solve_coarse
+    from ddenrich.acquisition.coarse.model import detail, solve_coarse
 
     cfg, fine, _, _ = press
     cfg = dataclasses.replace(cfg, coarse=dataclasses.replace(cfg.coarse, constraint="patch"))
@@ -203,8 +203,8 @@ def test_patch_constraint_gives_zero_detail_on_the_constrained_nodes(press):
 
 @pytest.mark.fenics
 def test_shear_tied_drag_gives_a_finite_detail_and_a_tangential_force():
-    from ddenrich.acquisition.coarse import detail, solve_coarse
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.coarse.model import detail, solve_coarse
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     cfg = scene(mesh={"degree": 1}, coarse={"coupling": "tool"})
     fine = solve_fine(fine_block(), cfg, cfg.patterns[1], TOP, [0, 0, 1], [1, 0, 0])
@@ -229,7 +229,7 @@ def test_shear_tied_drag_gives_a_finite_detail_and_a_tangential_force():
 @pytest.mark.fenics
 def test_coulomb_friction_bounds_the_tangential_force():
     """Sliding: |F_t| <= mu F_n (regularised law); mu = 0 drags without tangential force."""
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     for mu in (0.0, 0.3):
         cfg = scene(
@@ -250,7 +250,7 @@ def test_coulomb_friction_bounds_the_tangential_force():
 
 @pytest.mark.fenics
 def test_probe_presses_with_the_tip():
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     cfg = scene(mesh={"degree": 1}, patterns=[{"kind": "probe", "tip_radius": 0.008,
                                                "depths": [0.004, 0.008]}])
@@ -271,7 +271,7 @@ def test_probe_presses_with_the_tip():
 
 @pytest.mark.fenics
 def test_step_floor_returns_a_failed_result_with_diagnostics():
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     cfg = scene(
         mesh={"degree": 1},
@@ -297,7 +297,7 @@ def test_a_step_with_inverted_elements_is_cut(monkeypatch, tmp_path):
 
     (The same solve writes its ParaView file.)
     """
-    from ddenrich.acquisition import solve
+    from ddenrich.acquisition.fine import solve
 
     calls = {"n": 0}
     original = solve._ContactProblem.min_det_F
@@ -328,8 +328,8 @@ def test_hertz_force_law_on_a_graded_block():
     (no penalty, a wrong gap, a force linear in delta) fails it.
     """
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.contact import hertz_block, hertz_force
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.contact import hertz_block, hertz_force
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     E, nu, R = 1.0, 0.3, 0.5
     depths = [0.004, 0.008]
@@ -363,7 +363,7 @@ def test_hertz_force_law_on_a_graded_block():
 def test_point_evaluation_across_non_matching_meshes_is_exact_for_linear_fields():
     """eval_at_points reproduces a linear field at points inside, on and outside a mesh."""
     from ddenrich.acquisition._fenics import dolfinx
-    from ddenrich.acquisition.fields import eval_at_points
+    from ddenrich.acquisition.fine.fields import eval_at_points
 
     msh = box(3)
     V = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (3,)))
@@ -378,8 +378,8 @@ def test_point_evaluation_across_non_matching_meshes_is_exact_for_linear_fields(
 
 @pytest.mark.fenics
 def test_surface_vertices_match_mesh_arrays_and_boundary_surface():
-    from ddenrich.acquisition.fields import all_nodes, surface_nodes
-    from ddenrich.acquisition.mesh_views import mesh_arrays
+    from ddenrich.acquisition.fine.fields import all_nodes, surface_nodes
+    from ddenrich.acquisition.mesh.views import mesh_arrays
     from ddenrich.descriptors import boundary_surface
 
     msh = box(4)

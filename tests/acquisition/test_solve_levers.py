@@ -57,7 +57,7 @@ def block():
 
 @pytest.fixture(scope="module")
 def full_press(block):
-    from ddenrich.acquisition.solve import release_problems, solve_fine
+    from ddenrich.acquisition.fine.solve import release_problems, solve_fine
 
     release_problems()
     cfg = scene(mesh=P1, patterns=PATTERNS, solver={"penalty": 100.0, **REFERENCE})
@@ -67,7 +67,7 @@ def full_press(block):
 def exact_far_field(full):
     """far(points, path, centre, depth): the full solve's field at its recorded depths,
     linear in the depth between them (and 0 at rest) for the steps in between."""
-    from ddenrich.acquisition.fields import eval_at_points
+    from ddenrich.acquisition.fine.fields import eval_at_points
 
     depths = np.array([0.0] + [r.params["depth"] for r in full.recorded])
 
@@ -81,7 +81,7 @@ def exact_far_field(full):
 
 
 def test_truncated_domain_with_the_exact_far_field_reproduces_the_full_solve(block, full_press):
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     cfg, full = full_press
     ball = with_keys(cfg, mesh={"fine_extent": 0.03})
@@ -98,7 +98,7 @@ def test_truncated_domain_with_the_exact_far_field_reproduces_the_full_solve(blo
 
 
 def test_truncation_without_a_far_field_solves_the_whole_mesh(block, full_press):
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     cfg, full = full_press
     ball = with_keys(cfg, mesh={"fine_extent": 0.03})
@@ -108,7 +108,7 @@ def test_truncation_without_a_far_field_solves_the_whole_mesh(block, full_press)
 
 
 def test_a_ball_holding_no_cell_is_refused(block, full_press):
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     cfg, full = full_press
     ball = with_keys(cfg, mesh={"fine_extent": 1e-4})
@@ -118,7 +118,7 @@ def test_a_ball_holding_no_cell_is_refused(block, full_press):
 
 
 def test_kept_problem_and_warm_start_give_the_fresh_solves_examples(block, full_press):
-    from ddenrich.acquisition import solve
+    from ddenrich.acquisition.fine import solve
 
     cfg, press = full_press
     solve.release_problems()
@@ -156,7 +156,7 @@ def test_warm_start_needs_the_kept_problem():
                                        ({"low_rank": 1e-4}, 1e-6), ({"refresh_iterations": 30}, 1e-6),
                                        ({"refresh_iterations": 30, "low_rank": 1e-4, "inexact": True}, 1e-6)])
 def test_lagged_lu_ldlt_and_a_looser_tolerance_agree_with_a_fresh_lu(block, full_press, keys, tol):
-    from ddenrich.acquisition.solve import release_problems, solve_fine
+    from ddenrich.acquisition.fine.solve import release_problems, solve_fine
 
     cfg, full = full_press
     release_problems()
@@ -167,7 +167,7 @@ def test_lagged_lu_ldlt_and_a_looser_tolerance_agree_with_a_fresh_lu(block, full
 
 
 def test_a_kept_factorisation_is_rebuilt_only_when_gmres_stalls(block, full_press):
-    from ddenrich.acquisition import solve
+    from ddenrich.acquisition.fine import solve
 
     cfg, full = full_press
     kept_cfg = with_keys(cfg, solver={"refresh_iterations": 30, "reuse_problem": True})
@@ -190,7 +190,7 @@ def test_the_near_nullspace_is_the_six_rigid_body_motions():
     import ufl
 
     from ddenrich.acquisition._fenics import MPI, PETSc, dolfinx
-    from ddenrich.acquisition.solver_options import rigid_body_modes
+    from ddenrich.acquisition.fine.solver_options import rigid_body_modes
 
     fem = dolfinx.fem
     msh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0.0, 0.0, 0.0], [1.0, 0.7, 0.4]], [3, 2, 2],
@@ -218,7 +218,7 @@ def test_the_near_nullspace_is_the_six_rigid_body_motions():
 
 @pytest.mark.slow
 def test_gamg_on_the_gauss_newton_tangent_agrees_with_the_direct_solve_at_p2(block):
-    from ddenrich.acquisition.solve import release_problems, solve_fine
+    from ddenrich.acquisition.fine.solve import release_problems, solve_fine
 
     results = {}
     for name, keys in (("direct", {}), ("gamg", {"linear": "gamg", "preconditioner": "gauss-newton",

@@ -20,8 +20,8 @@ sys.path.insert(0, {root!r})
 import numpy as np
 from mpi4py import MPI
 from tests.acquisition import test_solve as ts
-from ddenrich.acquisition.coarse import detail, solve_coarse
-from ddenrich.acquisition.solve import solve_fine
+from ddenrich.acquisition.coarse.model import detail, solve_coarse
+from ddenrich.acquisition.fine.solve import solve_fine
 
 cfg = ts.scene(mesh={{"degree": 1}},
                patterns=[{{"kind": "shear", "depth": 0.004, "drags": [0.004], "directions": 1}}])
@@ -40,8 +40,8 @@ if MPI.COMM_WORLD.rank == 0:
 @pytest.mark.fenics
 @pytest.mark.mpi
 def test_shear_on_two_ranks_matches_serial(tmp_path):
-    from ddenrich.acquisition.coarse import detail, solve_coarse
-    from ddenrich.acquisition.solve import solve_fine
+    from ddenrich.acquisition.coarse.model import detail, solve_coarse
+    from ddenrich.acquisition.fine.solve import solve_fine
 
     out = tmp_path / "two.npz"
     script = tmp_path / "two_ranks.py"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddenrich.acquisition.stamps import make_stamp, stamp_nodes, taper_weights
+from ddenrich.acquisition.sites.stamps import make_stamp, stamp_nodes, taper_weights
 
 # -- surfaces ---------------------------------------------------------------------------
 

@@ -1,4 +1,4 @@
-"""The held-out yardstick (acquisition/heldout.py) and its experiment, on the tiny cube.
+"""The held-out yardstick (acquisition/pipeline/heldout.py) and its experiment, on the tiny cube.
 
 Checked: the draw is seeded, inside the allowed triangles and not at vertices; the truth at
 the render points is the fine solve's own field where the points are fine vertices; an
@@ -21,11 +21,11 @@ pytestmark = pytest.mark.fenics
 def acquired(tmp_path_factory):
     """The tiny cube acquired (kernel coupling) and fitted; (cfg, record, tets, coarse mesh)."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.config import load_scene
-    from ddenrich.acquisition.job import fit_stage
-    from ddenrich.acquisition.mesh_views import mesh_arrays
-    from ddenrich.acquisition.meshing import build_coarse_mesh
-    from ddenrich.acquisition.pipeline import acquire
+    from ddenrich.acquisition.mesh.meshing import build_coarse_mesh
+    from ddenrich.acquisition.mesh.views import mesh_arrays
+    from ddenrich.acquisition.pipeline.job import fit_stage
+    from ddenrich.acquisition.pipeline.run import acquire
+    from ddenrich.acquisition.scene.config import load_scene
     from ddenrich.database import ExampleDatabase
 
     folder = tmp_path_factory.mktemp("heldout")
@@ -40,9 +40,9 @@ def acquired(tmp_path_factory):
 
 
 def _yardstick(acquired, enricher=None):
-    from ddenrich.acquisition.heldout import Yardstick
-    from ddenrich.acquisition.render import subdivide_surface
-    from ddenrich.acquisition.simulate import CoarseSimulator
+    from ddenrich.acquisition.coarse.simulate import CoarseSimulator
+    from ddenrich.acquisition.pipeline.heldout import Yardstick
+    from ddenrich.acquisition.sites.render import subdivide_surface
     from ddenrich.runtime import Enricher
 
     cfg, record, tets, coarse = acquired
@@ -52,7 +52,7 @@ def _yardstick(acquired, enricher=None):
 
 
 def test_the_draw_is_seeded_off_vertex_and_inside_the_allowed_triangles(acquired):
-    from ddenrich.acquisition.heldout import draw_contacts
+    from ddenrich.acquisition.pipeline.heldout import draw_contacts
 
     cfg, record, _, _ = acquired
     a = draw_contacts(record, cfg, {0: 3, 1: 2}, top=4, seed=5)
@@ -77,8 +77,8 @@ def test_an_acquired_contact_is_reproduced_through_the_simulators_path(acquired)
     the prediction is the example's stamp, and what remains is the discretisation (the stamp
     grid and the render surface against the fine surface)."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.pipeline import plan_tasks
-    from ddenrich.acquisition.task import solve_task_fine
+    from ddenrich.acquisition.pipeline.run import plan_tasks
+    from ddenrich.acquisition.pipeline.task import solve_task_fine
     from ddenrich.runtime import Enricher, ExampleSet
 
     cfg, record, _, _ = acquired
@@ -96,7 +96,7 @@ def test_an_acquired_contact_is_reproduced_through_the_simulators_path(acquired)
         assert sc["oracle"] <= sc["ratio"] + 1e-9  # its own stamp is among the single ones
         assert sc["penetration_after"] <= 1e-12
     # where the render points are fine surface vertices, the truth is the fine field itself
-    from ddenrich.acquisition.heldout import fine_at_points
+    from ddenrich.acquisition.pipeline.heldout import fine_at_points
 
     np.testing.assert_allclose(fine_at_points(fine, fine.surface_points[:20], near=0),
                                fine.steps[0]["displacement"][:20], atol=1e-12)
@@ -138,8 +138,8 @@ def test_loads_from_zero_are_shallow_in_range_and_beyond_and_keep_away_from_the_
     """Yardstick v2's draw: every press records a shallow depth (below half the smallest
     acquired) and one up to 1.2 x the largest; no contact within the exclusion radius of
     an acquisition point; seeded."""
-    from ddenrich.acquisition.heldout import BEYOND, SHALLOW, draw_contacts, heldout_task
-    from ddenrich.acquisition.pipeline import plan_tasks
+    from ddenrich.acquisition.pipeline.heldout import BEYOND, SHALLOW, draw_contacts, heldout_task
+    from ddenrich.acquisition.pipeline.run import plan_tasks
 
     cfg, record, _, _ = acquired
     points = np.array([t.point for t in plan_tasks(cfg, record)])
@@ -217,10 +217,10 @@ def test_a_stamp_scored_the_runtime_way(acquired):
     turn; with a model that reproduces its examples, the acquired contact's own stamp gives
     the runtime's error (the enriched surface is that stamp) up to the projection out of the tool."""
     from ddenrich.acquisition._fenics import MPI
-    from ddenrich.acquisition.coarse import CoarseModel
-    from ddenrich.acquisition.object_stage import prepare_object
-    from ddenrich.acquisition.pipeline import plan_tasks
-    from ddenrich.acquisition.task import build_examples, coarse_counterparts, solve_task_fine
+    from ddenrich.acquisition.coarse.model import CoarseModel
+    from ddenrich.acquisition.pipeline.object_stage import prepare_object
+    from ddenrich.acquisition.pipeline.run import plan_tasks
+    from ddenrich.acquisition.pipeline.task import build_examples, coarse_counterparts, solve_task_fine
     from ddenrich.runtime import Enricher, ExampleSet
 
     cfg, record, _, coarse = acquired

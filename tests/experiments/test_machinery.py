@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddenrich.acquisition._schema import ConfigError, Registry
-from ddenrich.acquisition.config import load_scene
+from ddenrich.acquisition.scene._schema import ConfigError, Registry
+from ddenrich.acquisition.scene.config import load_scene
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -47,8 +47,8 @@ def test_grid_points_one_per_cell():
 
 @pytest.mark.fenics  # needs DOLFINx/gmsh importable (the acquisition library)
 def test_scene_toml_round_trip():
-    from ddenrich.acquisition.config import load_scene, parse_scene
     from ddenrich.acquisition.experiments._scenes import scene_toml, set_keys
+    from ddenrich.acquisition.scene.config import load_scene, parse_scene
 
     cfg = load_scene(PILLOW)
     d = set_keys(cfg.to_dict(), {"mesh.fine_size": 0.012, "stamp.resolution": None})

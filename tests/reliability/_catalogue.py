@@ -323,7 +323,7 @@ def _physics_changed(ws) -> list:
     path = ws.scene(**{"object.material.E": 2.0e5})
     (ws.root / "out").mkdir()
     scene = tiny_cube(ws.root / "made")  # the E = 1e5 scene that made the database
-    from ddenrich.acquisition.config import load_scene
+    from ddenrich.acquisition.scene.config import load_scene
 
     with ExampleDatabase.create(ws.root / "out" / "tiny.h5", scene=load_scene(scene).to_dict(),
                                 fsync=False) as db:

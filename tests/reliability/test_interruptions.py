@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from ddenrich.acquisition.cli import main
-from ddenrich.acquisition.pipeline import INTERRUPT_GRACE, check_output_dir
+from ddenrich.acquisition.pipeline.run import INTERRUPT_GRACE, check_output_dir
 from ddenrich.database import ExampleDatabase
 from tests.reliability._helpers import snapshot
 from tests.scenes import TINY_CUBE, press, tiny_cube
@@ -149,7 +149,7 @@ def test_a_second_ctrl_c_abandons_the_task_in_flight(tmp_path):
 
 _SWALLOWED = """
 import os, signal, sys, time
-from ddenrich.acquisition.progress import GracefulInterrupt
+from ddenrich.acquisition.pipeline.progress import GracefulInterrupt
 with GracefulInterrupt("finishing", grace=0.5, abandon_message="abandoned; rerun to resume") as stop:
     os.kill(os.getpid(), signal.SIGINT)
     time.sleep(0.2)

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from ddenrich.acquisition.cli import main
-from ddenrich.acquisition.pipeline import SOLVER_ROBUSTNESS_KEYS
+from ddenrich.acquisition.pipeline.run import SOLVER_ROBUSTNESS_KEYS
 from ddenrich.database import ExampleDatabase
 from tests.reliability._helpers import snapshot
 from tests.scenes import TINY_CUBE, press, tiny_cube

@@ -245,12 +245,12 @@ def test_partial_masks_use_the_mask_aware_lookup(slab, slab_examples):
 
 def test_own_detail_is_reproduced_with_mls_rotation_under_the_stamp_convention(slab, slab_examples, syn):
     """Stamps store B_i^T R_i^T d_i (R_i: the MLS rotation of the example's coarse state at
-    p_i; docs/INTERFACES.md "Stamps", acquisition/pipeline.py): enriching the example's own
+    p_i; docs/INTERFACES.md "Stamps", acquisition/pipeline/run.py): enriching the example's own
     state with rotation="mls" gives back d_i itself, also when R_i is far from I. The stamp
     is written here as the pipeline does, with ``make_stamp(..., d @ R_i, ...)``; d_i is linear
     in x, so rasterisation and bilinear lookup are exact. With the older B_i^T d_i the
     offsets would be R_i d_i."""
-    from ddenrich.acquisition.stamps import make_stamp
+    from ddenrich.acquisition.sites.stamps import make_stamp
     from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
     from ddenrich.runtime import ExampleSet
 

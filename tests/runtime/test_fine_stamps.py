@@ -31,7 +31,7 @@ def _fine_example(slab, syn, p, depth=0.02):
 
 @pytest.fixture(scope="module")
 def fine_model(slab, syn):
-    from ddenrich.acquisition.stamps import make_stamp
+    from ddenrich.acquisition.sites.stamps import make_stamp
 
     R, G = 0.3, 16
     sites, defs, stamps, masks, states = [], [], [], [], []
@@ -86,7 +86,7 @@ def test_far_from_every_example_the_fine_enrichment_vanishes(slab, syn, fine_mod
 
 
 def test_fine_model_needs_the_surface_displacement_of_a_foreign_surface(fine_model, slab, syn):
-    from ddenrich.acquisition.render import subdivide_surface
+    from ddenrich.acquisition.sites.render import subdivide_surface
 
     model, states = fine_model
     render = subdivide_surface(slab.surface_points, slab.surface_triangles, slab.surface_normals, 1)

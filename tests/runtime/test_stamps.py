@@ -19,7 +19,7 @@ def test_coordinates_follow_the_convention():
 
 def test_coordinates_equal_the_acquisition_side():
     """The acquisition rasterises on the same nodes (one convention, two writers)."""
-    import ddenrich.acquisition.stamps as stamps
+    import ddenrich.acquisition.sites.stamps as stamps
     for R, G in ((0.06, 48), (1.0, 2), (0.3, 17)):
         np.testing.assert_array_equal(stamp_coordinates(R, G), stamps.stamp_nodes(R, G))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from ..._schema import Registry, in_range, increasing, non_empty, option, positive
+from ...scene._schema import Registry, in_range, increasing, non_empty, option, positive
 from .._options import Part, registered, scene_overrides
 
 __all__ = ["PROBES", "SIDES", "register_probe", "ProbeResult", "StabilityParams"]

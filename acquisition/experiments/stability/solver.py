@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..._schema import ConfigError
-from ...config import load_scene
-from ...contact import hertz_force
+from ...fine.contact import hertz_force
+from ...scene._schema import ConfigError
+from ...scene.config import load_scene
 from .._acquire import solve_points
 from .._figures import figure, save
 from .._runner import Context, Table

@@ -10,7 +10,7 @@ import numpy as np
 
 from ddenrich.descriptors import DescriptorWarning, deformation_descriptor, site_descriptor, stamping_frame
 
-from ...config import load_scene
+from ...scene.config import load_scene
 from .._figures import figure, save
 from .._runner import Context, Table
 from .._scenes import coarse_scene, override_scene

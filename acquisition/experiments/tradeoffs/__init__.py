@@ -70,7 +70,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...config import load_scene
+from ...scene.config import load_scene
 from .._figures import figure, save
 from .._geometry import top_face
 from .._options import merge_parts, run_parts

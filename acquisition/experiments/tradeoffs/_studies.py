@@ -11,7 +11,7 @@ import numpy as np
 
 from ddenrich.runtime import BLENDS, METRICS
 
-from ..._schema import Registry, in_range, non_empty, option, positive
+from ...scene._schema import Registry, in_range, non_empty, option, positive
 from .._options import Part, one_of, registered
 
 __all__ = ["STUDIES", "StudyResult", "TradeoffsParams", "median_time", "load_average"]

@@ -11,8 +11,8 @@ import numpy as np
 from ddenrich.descriptors import DescriptorWarning, site_descriptor
 from ddenrich.runtime import BlendModel, Enricher, ExampleSet, KernelWidths, sample_stamp, stamp_coordinates
 
-from ...config import load_scene
-from ...sites import segment_sites
+from ...scene.config import load_scene
+from ...sites.segmentation import segment_sites
 from .._acquire import acquire_points, press
 from .._figures import figure, save
 from .._geometry import cube_classes, grid_points, on_top_face, purity, top_face

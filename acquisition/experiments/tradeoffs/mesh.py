@@ -13,11 +13,11 @@ from ddenrich.descriptors import boundary_surface
 
 from ..._fenics import MPI
 from ..._rows import index_of_rows
-from ...coarse import detail, solve_coarse
-from ...mesh_views import mesh_arrays
-from ...meshing import build_coarse_mesh, build_fine_mesh
-from ...solve import solve_fine
-from ...stamps import make_stamp
+from ...coarse.model import detail, solve_coarse
+from ...fine.solve import solve_fine
+from ...mesh.meshing import build_coarse_mesh, build_fine_mesh
+from ...mesh.views import mesh_arrays
+from ...sites.stamps import make_stamp
 from .._acquire import press
 from .._figures import figure, save
 from .._geometry import on_top_face
@@ -79,7 +79,7 @@ def common_frame(normal) -> np.ndarray:
 def _solve(params, ctx, state, size: float, degree: int, *, uniform: bool = False) -> Solve:
     """Solve (or reload) one press at ``params.point`` with the given fine mesh.
 
-    The steps of :func:`ddenrich.acquisition.pipeline.run_task`: the scene's coarse mesh, the
+    The steps of :func:`ddenrich.acquisition.pipeline.run.run_task`: the scene's coarse mesh, the
     contact snapped to its nearest coarse surface vertex (as the pipeline snaps
     ``sites.points``), the graded (or uniform) fine mesh there, ``solve_fine``,
     ``solve_coarse`` and ``detail``; then the fine displacement, the detail and the coarse

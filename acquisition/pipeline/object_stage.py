@@ -4,7 +4,7 @@
 quadrature (``docs/METHOD.md §2``), its boundary surface, the site segmentation and the
 acquisition points (``docs/METHOD.md §3.5``), and stores them as the database's
 :class:`ObjectRecord`, recomputed only when the sections of :data:`OBJECT_INPUTS` change.
-Re-exported by :mod:`ddenrich.acquisition.pipeline`.
+Re-exported by :mod:`ddenrich.acquisition.pipeline.run`.
 """
 
 from __future__ import annotations
@@ -17,15 +17,15 @@ import numpy as np
 from ddenrich.database import ExampleDatabase, ObjectRecord
 from ddenrich.descriptors import boundary_surface, mesh_quadrature
 
-from ._fenics import dolfinx
-from ._rows import nearest_rows
-from .config import SceneConfig, scene_hash
-from .mesh_files import SUPPORT_TAG
-from .mesh_views import mesh_arrays
-from .meshing import build_coarse_mesh
+from .._fenics import dolfinx
+from .._rows import nearest_rows
+from ..mesh.files import SUPPORT_TAG
+from ..mesh.meshing import build_coarse_mesh
+from ..mesh.views import mesh_arrays
+from ..scene.config import SceneConfig, scene_hash
+from ..sites.segmentation import segment_sites
+from ..sites.segmentation_output import plot_segmentation, write_segmentation_vtu
 from .progress import format_seconds
-from .segmentation_output import plot_segmentation, write_segmentation_vtu
-from .sites import segment_sites
 
 __all__ = ["OBJECT_INPUTS", "ObjectInfo", "prepare_object"]
 

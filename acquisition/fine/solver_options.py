@@ -7,7 +7,7 @@ names SNES converged reasons for diagnostics.
 
 from __future__ import annotations
 
-from ._fenics import PETSc, dolfinx
+from .._fenics import PETSc, dolfinx
 
 __all__ = ["REASONS", "reason_text", "rigid_body_modes", "solver_options", "uses_krylov"]
 
@@ -27,7 +27,7 @@ def uses_krylov(solver_cfg) -> bool:
 
 
 def solver_options(solver_cfg, *, symmetric: bool = True) -> dict:
-    """SNES/KSP/PC options for a :class:`~ddenrich.acquisition.config.SolverConfig`.
+    """SNES/KSP/PC options for a :class:`~ddenrich.acquisition.scene.config.SolverConfig`.
 
     - ``linear = "mumps"`` / ``"superlu_dist"``: direct LU (``preonly``); with MUMPS,
       ``factorization = "ldlt"`` and a symmetric tangent (``symmetric``: no Coulomb

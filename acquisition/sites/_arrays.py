@@ -1,6 +1,6 @@
 """Argument checks of the segmentation's array inputs (float arrays of a given shape, triangle
-index arrays), shared by :mod:`ddenrich.acquisition.sites`,
-:mod:`ddenrich.acquisition.segmentation_output` and :mod:`ddenrich.acquisition.stamps`."""
+index arrays), shared by :mod:`ddenrich.acquisition.sites.segmentation`,
+:mod:`ddenrich.acquisition.sites.segmentation_output` and :mod:`ddenrich.acquisition.sites.stamps`."""
 
 from __future__ import annotations
 

@@ -2,10 +2,10 @@
 
 :func:`scene_coupling` builds the scene's :class:`~ddenrich.runtime.Coupling` (the run-time
 contract; its constraints are solved by
-:meth:`ddenrich.acquisition.coarse.CoarseModel.solve_constraints`);
+:meth:`ddenrich.acquisition.coarse.model.CoarseModel.solve_constraints`);
 :func:`patch_nodes` is the rule of ``coarse.coupling = "patch"`` (the coarse nodes in the
 fine contact patch) and :func:`sphere_constraint` the older sphere rule. numpy only; the
-physics and the choice of rule are described in :mod:`ddenrich.acquisition.coarse`.
+physics and the choice of rule are described in :mod:`ddenrich.acquisition.coarse.model`.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._fenics import MPI, dolfinx
+from .._fenics import MPI, dolfinx
 
 fem = dolfinx.fem
 

@@ -26,16 +26,14 @@ import numpy as np
 from ddenrich.database import ExampleDatabase
 from ddenrich.runtime import Enricher, KernelWidths
 
-from ._fenics import MPI
-from ._rows import index_of_rows
-from .config import FIT_KEYS, SceneConfig, scene_hash
-from .heldout import Yardstick, draw_contacts, heldout_task
-from .mesh_views import mesh_arrays
-from .meshing import build_coarse_mesh
-from .native_contact import NATIVE_RULES
-from .pipeline import acquire
-from .progress import format_seconds
-from .render import (
+from .._fenics import MPI
+from .._rows import index_of_rows
+from ..coarse.native_contact import NATIVE_RULES
+from ..coarse.simulate import CoarseSimulator
+from ..mesh.meshing import build_coarse_mesh
+from ..mesh.views import mesh_arrays
+from ..scene.config import FIT_KEYS, SceneConfig, scene_hash
+from ..sites.render import (
     plot_enriched_frame,
     plot_error_surface,
     plot_heldout_cut,
@@ -43,8 +41,10 @@ from .render import (
     subdivision_levels,
     write_surface_series,
 )
-from .simulate import CoarseSimulator
-from .sites import apply_transfer_floor
+from ..sites.segmentation import apply_transfer_floor
+from .heldout import Yardstick, draw_contacts, heldout_task
+from .progress import format_seconds
+from .run import acquire
 from .task import solve_task_fine, vertex_to_quadrature
 
 __all__ = ["JobResult", "run_job", "fit_stage", "demo_stage", "heldout_stage"]
@@ -221,7 +221,7 @@ def heldout_stage(cfg: SceneConfig, db_path: Path, *, log=print) -> tuple[dict, 
 
     ``demo.heldout`` contacts drawn at random (seed ``demo.heldout_seed``) on the up-facing
     face (else inside the demo's region, the largest up-facing one), with the first pattern and a load drawn
-    from its range (:mod:`ddenrich.acquisition.heldout`); each fine solve is cached like the
+    from its range (:mod:`ddenrich.acquisition.pipeline.heldout`); each fine solve is cached like the
     acquisition's. Returns (figures, files): per contact the ratio
     rms|s + e - s_fine| / rms|s - s_fine|, the errors, the penetration into the tool before and
     after ``enrich``, and the figure of the first.

@@ -192,7 +192,7 @@ def plot_heldout_cut(path: Path, render, score: dict, radius: float, *, title: s
                      dpi: int = 110) -> Path:
     """A cut through a held-out contact along b_x (coarse, enriched, fine) and top views of each.
 
-    ``score``: what :meth:`~ddenrich.acquisition.heldout.Yardstick.score` returns (the
+    ``score``: what :meth:`~ddenrich.acquisition.pipeline.heldout.Yardstick.score` returns (the
     offsets, coarse and fine displacements at the render points, the stamp area, frame and
     contact, the ratio and errors). Returns ``path``.
     """

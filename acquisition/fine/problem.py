@@ -19,8 +19,9 @@ from __future__ import annotations
 import numpy as np
 import ufl
 
+from .._fenics import MPI, PETSc, dolfinx
+from ..scene.materials import MATERIALS, MIXED_MATERIALS, material_regions
 from . import contact
-from ._fenics import MPI, PETSc, dolfinx
 from .fields import (
     all_nodes,
     allreduce_array,
@@ -31,7 +32,6 @@ from .fields import (
     support_facets,
     values_at_nodes,
 )
-from .materials import MATERIALS, MIXED_MATERIALS, material_regions
 from .solver_options import rigid_body_modes, solver_options
 
 fem = dolfinx.fem

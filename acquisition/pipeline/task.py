@@ -37,16 +37,16 @@ from ddenrich.descriptors import (
 )
 from ddenrich.runtime import CoarseConstraints, Coupling, closest_on_triangles
 
-from ._rows import index_of_rows
-from ._schema import to_dict
-from .coarse import CoarseModel
-from .coarse_rules import patch_nodes, scene_coupling
-from .config import SceneConfig, scene_hash
-from .fields import eval_at_points
-from .mesh_views import mesh_arrays
-from .meshing import build_fine_mesh
-from .solve import solve_fine
-from .stamps import make_stamp
+from .._rows import index_of_rows
+from ..coarse.model import CoarseModel
+from ..coarse.rules import patch_nodes, scene_coupling
+from ..fine.fields import eval_at_points
+from ..fine.solve import solve_fine
+from ..mesh.meshing import build_fine_mesh
+from ..mesh.views import mesh_arrays
+from ..scene._schema import to_dict
+from ..scene.config import SceneConfig, scene_hash
+from ..sites.stamps import make_stamp
 
 __all__ = ["Task", "FineResult", "CoarseState", "example_keys", "solve_task_fine", "coarse_counterparts",
            "build_examples", "run_task", "fine_cache_path", "vertex_to_quadrature", "coarse_far_field",
@@ -363,7 +363,7 @@ def coarse_counterparts(fine: FineResult, cfg: SceneConfig, model, *, comm=None)
     point, the tool's motion (:meth:`FineResult.motion`) and the coarse model's free
     surface exactly as a run-time simulator computes them
     (``ddenrich.runtime.Coupling.constraints``) and imposed by
-    :meth:`~ddenrich.acquisition.coarse.CoarseModel.solve_constraints` (linear model) or as
+    :meth:`~ddenrich.acquisition.coarse.model.CoarseModel.solve_constraints` (linear model) or as
     Dirichlet values (``tool`` / ``patch`` with a nonlinear coarse model).
     """
     coupling = scene_coupling(cfg)
@@ -503,7 +503,7 @@ def run_task(task: Task, cfg: SceneConfig, obj, coarse_mesh, comm, *, log=None, 
              cache: bool | None = None) -> list[Example]:
     """Solve one task on ``comm`` and build its examples (returned on comm rank 0).
 
-    ``model``: a :class:`~ddenrich.acquisition.coarse.CoarseModel` on ``coarse_mesh`` (built
+    ``model``: a :class:`~ddenrich.acquisition.coarse.model.CoarseModel` on ``coarse_mesh`` (built
     here when not given; pass one to reuse its factorisation across tasks). ``cache``:
     use the fine-solve cache (default ``output.fine_cache``).
     """

@@ -1,6 +1,6 @@
 """The element sizes of a scene's meshes, and the cell counts they imply (no gmsh needed).
 
-The graded fine mesh of an acquisition point p (``ddenrich.acquisition.meshing``) has the
+The graded fine mesh of an acquisition point p (``ddenrich.acquisition.mesh.meshing``) has the
 element size
 
     s(d) = fine_size                                   d <= R

@@ -6,7 +6,7 @@ stamp around the contact, and the coarse counterpart already models the far fiel
 lies within r of the acquisition point p (a ball cut out of the graded mesh,
 :func:`truncated_domain`), with the displacement on the cut prescribed: u = u_far(X), the
 coarse counterpart's displacement under the same tool state
-(``ddenrich.acquisition.task.coarse_far_field``).
+(``ddenrich.acquisition.pipeline.task.coarse_far_field``).
 The clamped support and the free (contact) surface keep their conditions where the ball
 meets them. Results are still reported on the whole fine surface: a vertex outside the
 ball takes the far field, so its detail is zero.
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._fenics import MPI, dolfinx
+from .._fenics import MPI, dolfinx
 from .fields import all_nodes, as_mesh_data, exterior_facets, support_facets, surface_nodes
 
 __all__ = ["FineDomain", "full_domain", "truncated_domain"]

@@ -1,9 +1,9 @@
 """What a fine solve returns: every attempted load step, the steps that are examples, the result.
 
-:func:`ddenrich.acquisition.solve.solve_fine` returns a :class:`FineSolve`: its
+:func:`ddenrich.acquisition.fine.solve.solve_fine` returns a :class:`FineSolve`: its
 :class:`StepRecord` list (every attempted step, rejected ones included) and its
 :class:`RecordedStep` list (the converged recorded loads, the examples). Re-exported by
-:mod:`ddenrich.acquisition.solve`.
+:mod:`ddenrich.acquisition.fine.solve`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .patterns import LoadPath
+from ..scene.patterns import LoadPath
 
 __all__ = ["FineSolve", "RecordedStep", "StepRecord"]
 
@@ -117,7 +117,7 @@ class RecordedStep:
 
 @dataclass
 class FineSolve:
-    """Result of :func:`~ddenrich.acquisition.solve.solve_fine`.
+    """Result of :func:`~ddenrich.acquisition.fine.solve.solve_fine`.
 
     Attributes
     ----------

@@ -364,16 +364,16 @@ def build_mesh_file(params: MeshFileParams, *, layers=(), support="bottom", sour
     already meshed; ``notes["meshed"]`` is True), with its physical volumes (or meshio
     cell sets) as material groups and its boundary split into "support" and "free". They
     are the coarse mesh; fine meshes refine them near the acquisition point (see
-    :mod:`ddenrich.acquisition.meshing`).
+    :mod:`ddenrich.acquisition.mesh.meshing`).
 
     Reading a mesh file is the mesher's work, and the mesher imports this module, so the
     mesher hands its reader in: ``read_mesh_file(params, support=, source=)`` is
-    :func:`ddenrich.acquisition.mesh_files.add_mesh_file_to_model`.
+    :func:`ddenrich.acquisition.mesh.files.add_mesh_file_to_model`.
     """
     if layers:
         raise ValueError("object.layers: a user mesh takes its material groups from the file's physical "
                          "volumes; remove [[object.layers]]")
     if read_mesh_file is None:
         raise TypeError("build_mesh_file: expected read_mesh_file (the mesher's reader, "
-                        "ddenrich.acquisition.meshing.add_mesh_file_to_model), got None")
+                        "ddenrich.acquisition.mesh.meshing.add_mesh_file_to_model), got None")
     return read_mesh_file(params, support=support, source=source)

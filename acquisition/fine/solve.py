@@ -8,7 +8,7 @@ Physics (rest configuration Omega, free surface Gamma, clamped support Gamma_D):
     Pi_N the penalty on the gap to the rigid sphere, Pi_T the tied patch of a drag and,
     for Coulomb friction, a frictional residual (``contact.py``).
 
-The tool's centre follows a :class:`~ddenrich.acquisition.patterns.LoadPath`. Each stage is
+The tool's centre follows a :class:`~ddenrich.acquisition.scene.patterns.LoadPath`. Each stage is
 traversed by adaptive load stepping (``stepping.py``): an increment of the load fraction is
 tried with SNES Newton (line search ``solver.line_search``; options ``solver_options.py``),
 starting from the secant extrapolation of the last two converged states; a step that does
@@ -30,8 +30,8 @@ What makes a solve cheaper (docs/METHOD.md §11 has the measurements and default
 - ``mesh.fine_extent``: the solve runs on the ball of the fine mesh around the contact,
   the far field prescribed on the cut by the caller (``far_field``; ``truncation.py``).
 
-Entry points: :func:`solve_fine`, then :func:`ddenrich.acquisition.coarse.solve_coarse`
-and :func:`ddenrich.acquisition.coarse.detail`.
+Entry points: :func:`solve_fine`, then :func:`ddenrich.acquisition.coarse.model.solve_coarse`
+and :func:`ddenrich.acquisition.coarse.model.detail`.
 """
 
 from __future__ import annotations
@@ -43,14 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ._fenics import MPI, PETSc, dolfinx
-from ._moved import moved
-from .config import scene_hash
+from .._fenics import MPI, PETSc, dolfinx
+from ..scene.config import scene_hash
+from ..scene.patterns import LoadPath, Stage, build_load_path
 from .fields import as_mesh_data as _as_mesh_data
 from .fields import write_fields
-from .fine_problem import ContactProblem
-from .fine_records import FineSolve, RecordedStep, StepRecord
-from .patterns import LoadPath, Stage, build_load_path
+from .problem import ContactProblem
+from .records import FineSolve, RecordedStep, StepRecord
 from .solver_options import reason_text as _reason_text
 from .stepping import StepController
 from .truncation import FineDomain, full_domain, truncated_domain
@@ -59,12 +58,6 @@ fem = dolfinx.fem
 
 __all__ = ["solve_fine", "release_problems"]
 
-#: Names that lived here first (imported from their homes, with a DeprecationWarning).
-__getattr__ = moved(__name__, {
-    **dict.fromkeys(["all_nodes", "allreduce_array", "eval_at_points", "gather_nodes", "surface_nodes"],
-                    "ddenrich.acquisition.fields"),
-    **dict.fromkeys(["rigid_body_modes", "solver_options"], "ddenrich.acquisition.solver_options"),
-})
 
 #: The problem class (tests patch its methods under this name).
 _ContactProblem = ContactProblem
@@ -398,7 +391,7 @@ def solve_fine(mesh_data, cfg, pattern, point, normal, axis=None, *, comm=None, 
         ``far_field(points, path, centre, depth) -> (M, 3)``: the displacement at rest
         positions ``points`` ((M, 3), the same on every rank; collective) when the tool of
         ``path`` has centre ``centre`` after a press to ``depth`` (e.g.
-        :func:`ddenrich.acquisition.task.coarse_far_field`). With
+        :func:`ddenrich.acquisition.pipeline.task.coarse_far_field`). With
         ``mesh.fine_extent`` set, the solve runs on the ball of that radius and the far
         field is prescribed on its cut; without a far field the whole mesh is solved.
 

@@ -2,8 +2,8 @@
 
 :func:`write_segmentation_vtu` writes the regions, the acquisition points and the frames
 on the coarse surface (VTU, meshio); :func:`plot_segmentation` draws the regions from three
-views (PNG, matplotlib). Both take the :class:`~ddenrich.acquisition.sites.Segmentation` of
-:func:`~ddenrich.acquisition.sites.segment_sites`; meshio and matplotlib are imported inside
+views (PNG, matplotlib). Both take the :class:`~ddenrich.acquisition.sites.segmentation.Segmentation` of
+:func:`~ddenrich.acquisition.sites.segmentation.segment_sites`; meshio and matplotlib are imported inside
 them.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 from ._arrays import _array, _triangles
 
 if TYPE_CHECKING:
-    from .sites import Segmentation
+    from .segmentation import Segmentation
 
 __all__ = ["write_segmentation_vtu", "plot_segmentation"]
 

@@ -7,14 +7,14 @@ from the real-time (coarse) simulation with the contact point displaced the same
 
 1. The coarse model is solved with the rigid tool touching the rest surface at the contact
    point p (outward normal n) and moved by the tool displacement Delta: sphere centre
-   c = p + R n + Delta (:class:`~ddenrich.acquisition.simulate.CoarseSimulator`). Its
+   c = p + R n + Delta (:class:`~ddenrich.acquisition.coarse.simulate.CoarseSimulator`). Its
    displacement u_c gives the deformation descriptor at p, and with the site descriptor the
    stamping frame B (docs/METHOD.md §4-§5), exactly as for a solved example.
 2. The detail is a **height field along b_z** (what a displacement map of a scan is): on the
    stamp grid, d = (h_scan - h_coarse) b_z (stored, like every stamp, as B^T R^T d with R
    the coarse MLS rotation at p), where h is the height b_z . (y - p) of the scanned
    surface and of the coarse deformed surface y = x + u_c(x), each interpolated from its
-   projected triangles (:func:`~ddenrich.acquisition.stamps.make_stamp`). The grid
+   projected triangles (:func:`~ddenrich.acquisition.sites.stamps.make_stamp`). The grid
    coordinates are those of the deformed surfaces; they differ from the rest coordinates of
    a solved example's stamp by the coarse tangential displacement, which is small near a
    press (a documented approximation). The mask is where both surfaces cover the node.
@@ -32,15 +32,15 @@ import numpy as np
 from ddenrich.database import Example, ExampleDatabase
 from ddenrich.descriptors import deformation_descriptor, site_descriptor, stamping_frame
 
-from ._fenics import MPI
-from ._rows import index_of_rows
-from ._schema import UsageError
-from .mesh_files import MeshError, read_with_meshio
-from .mesh_views import mesh_arrays
-from .meshing import build_coarse_mesh
-from .render import subdivide_surface, subdivision_levels
-from .simulate import CoarseSimulator
-from .stamps import make_stamp, taper_weights
+from .._fenics import MPI
+from .._rows import index_of_rows
+from ..coarse.simulate import CoarseSimulator
+from ..mesh.files import MeshError, read_with_meshio
+from ..mesh.meshing import build_coarse_mesh
+from ..mesh.views import mesh_arrays
+from ..scene._schema import UsageError
+from ..sites.render import subdivide_surface, subdivision_levels
+from ..sites.stamps import make_stamp, taper_weights
 from .task import vertex_to_quadrature
 
 __all__ = ["read_surface", "import_example"]

@@ -45,10 +45,10 @@ from ddenrich.runtime import (
     width_coefficient,
 )
 
-from ._rows import index_of_rows
-from .config import PatternConfig, SceneConfig
-from .native_contact import NATIVE_RULES, native_state
-from .patterns import tangent_frame
+from .._rows import index_of_rows
+from ..coarse.native_contact import NATIVE_RULES, native_state
+from ..scene.config import PatternConfig, SceneConfig
+from ..scene.patterns import tangent_frame
 from .task import Task, coarse_counterparts, vertex_to_quadrature
 
 __all__ = ["Contact", "draw_contacts", "heldout_task", "fine_at_points", "surface_values_at",
@@ -377,7 +377,7 @@ class Yardstick:
         ``descriptors.quadrature``.
     baselines : sequence of str
         The simulator's own contacts to score the coarse surface of besides the coupling's
-        (:data:`~ddenrich.acquisition.native_contact.NATIVE_RULES`; none by default).
+        (:data:`~ddenrich.acquisition.coarse.native_contact.NATIVE_RULES`; none by default).
     """
 
     def __init__(self, enricher: Enricher, record, tets, simulator, render, rule: str = "vertex",

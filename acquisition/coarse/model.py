@@ -30,7 +30,7 @@ therefore solve the coarse mesh (``coarse.model``, linear elastic by default) wi
   constraints).
 
 The detail is then d = u_f - u_c at the fine surface vertices (rest positions), with the
-coarse field evaluated there (:func:`~ddenrich.acquisition.fields.eval_at_points`: points
+coarse field evaluated there (:func:`~ddenrich.acquisition.fine.fields.eval_at_points`: points
 outside the faceted coarse surface take the value extrapolated from the nearest coarse
 cell).
 """
@@ -48,11 +48,9 @@ import ufl
 from ddenrich.descriptors import boundary_surface
 from ddenrich.runtime import CoarseConstraints, CoarseSurface
 
-from ._fenics import MPI, PETSc, dolfinx
-from ._moved import moved
-from ._rows import nearest_rows
-from .coarse_rules import patch_nodes, scene_coupling
-from .fields import (
+from .._fenics import MPI, PETSc, dolfinx
+from .._rows import nearest_rows
+from ..fine.fields import (
     all_nodes,
     eval_at_points,
     gather_values,
@@ -61,19 +59,18 @@ from .fields import (
     values_at_nodes,
     write_fields,
 )
-from .fields import as_mesh_data as _as_mesh_data
-from .fields import exterior_facets as _exterior_facets
-from .fine_problem import volume_quadrature_degree
-from .materials import MATERIALS, material_regions
-from .mesh_views import mesh_arrays
-from .solver_options import reason_text as _reason_text
+from ..fine.fields import as_mesh_data as _as_mesh_data
+from ..fine.fields import exterior_facets as _exterior_facets
+from ..fine.problem import volume_quadrature_degree
+from ..fine.solver_options import reason_text as _reason_text
+from ..mesh.views import mesh_arrays
+from ..scene.materials import MATERIALS, material_regions
+from .rules import patch_nodes, scene_coupling
 
 fem = dolfinx.fem
 
 __all__ = ["CoarseModel", "CoarseSolve", "CoarseStep", "detail", "solve_coarse"]
 
-#: Names that lived here first (imported from their homes, with a DeprecationWarning).
-__getattr__ = moved(__name__, {"sphere_constraint": "ddenrich.acquisition.coarse_rules"})
 
 _counter = itertools.count()
 
@@ -176,7 +173,7 @@ class CoarseModel:
     :meth:`solve` prescribes displacements on a subset of the free-surface nodes and
     solves (one linear solve for ``coarse.model = "linear-elastic"``, load-stepped Newton
     otherwise). This is both the coarse counterpart of the fine solves (:func:`solve_coarse`)
-    and the stand-in for a real-time simulator (:mod:`ddenrich.acquisition.simulate`).
+    and the stand-in for a real-time simulator (:mod:`ddenrich.acquisition.coarse.simulate`).
 
     Parameters
     ----------
@@ -437,7 +434,7 @@ def solve_coarse(coarse_mesh_data, cfg, fine, *, comm=None, paraview_dir=None,
     cfg : SceneConfig
         Uses ``coarse.model``, ``coarse.degree``, ``object`` (materials, support).
     fine : FineSolve
-        From :func:`~ddenrich.acquisition.solve.solve_fine` in this process (its
+        From :func:`~ddenrich.acquisition.fine.solve.solve_fine` in this process (its
         ``fields`` are needed).
     comm : MPI communicator, optional
         Must be the coarse mesh's.

@@ -3,14 +3,14 @@
 Stages (docs/ARCHITECTURE.md §4), each reading what the one before wrote and
 skipping work whose inputs have not changed, so that a rerun resumes:
 
-1. :func:`prepare_object` (acquisition/object_stage.py): the coarse mesh, its
+1. :func:`prepare_object` (acquisition/pipeline/object_stage.py): the coarse mesh, its
    vertex-lumped quadrature, its surface, the site segmentation and the acquisition
    points -> an :class:`ObjectRecord` in the database (recomputed only when the sections
    it depends on change).
 2. :func:`plan_tasks`: one :class:`Task` per (acquisition point, pattern); each names
    the keys of the examples it produces. A task whose examples are all in the database is
    skipped (``retry_failed`` redoes those stored as failed).
-3. :func:`~ddenrich.acquisition.task.run_task` (acquisition/task.py): the fine
+3. :func:`~ddenrich.acquisition.pipeline.task.run_task` (acquisition/pipeline/task.py): the fine
    hyperelastic contact solve (cached), the coarse counterpart under the scene's
    coupling, and per recorded load step the descriptors, the frame and the stamp ->
    :class:`Example` records.
@@ -34,16 +34,15 @@ import numpy as np
 from ddenrich.database import Example, ExampleDatabase, ObjectRecord, default_versions
 from ddenrich.runtime import CoarseSurface
 
-from ._fenics import MPI
-from ._moved import moved
-from ._schema import ConfigError
-from .coarse import CoarseModel
-from .config import SceneConfig, object_size_errors
-from .mesh_files import MeshError, _boundary_triangles, _gmsh_model, _signed_volumes, load_mesh
-from .mesh_views import mesh_arrays
-from .meshing import _build_geometry, build_coarse_mesh, build_fine_mesh
+from .._fenics import MPI
+from ..coarse.model import CoarseModel
+from ..mesh.files import MeshError, _boundary_triangles, _gmsh_model, _signed_volumes, load_mesh
+from ..mesh.meshing import _build_geometry, build_coarse_mesh, build_fine_mesh
+from ..mesh.views import mesh_arrays
+from ..scene._schema import ConfigError
+from ..scene.config import SceneConfig, object_size_errors
+from ..scene.patterns import tangent_frame
 from .object_stage import prepare_object
-from .patterns import tangent_frame
 from .progress import GracefulInterrupt, Progress, format_seconds
 from .task import Task, example_keys, run_task
 
@@ -59,8 +58,6 @@ __all__ = [
     "plan_tasks",
 ]
 
-#: Names that lived here first (imported from their homes, with a DeprecationWarning).
-__getattr__ = moved(__name__, {"vertex_to_quadrature": "ddenrich.acquisition.task"})
 
 #: Config sections whose change invalidates the examples already in a database.
 EXAMPLE_INPUTS = ("object", "mesh", "descriptors", "tool", "stamp", "solver", "coarse")
@@ -118,15 +115,15 @@ def check_inputs(cfg: SceneConfig) -> float | None:
     anything is written.
 
     For ``object.shape = "mesh"`` the mesh file is read and checked as the meshing stage
-    will (:func:`ddenrich.acquisition.meshing.load_mesh`: it exists, is not empty, is a
+    will (:func:`ddenrich.acquisition.mesh.meshing.load_mesh`: it exists, is not empty, is a
     volume mesh, has no inverted or degenerate cells, a manifold boundary, the support
     group, cells above ``mesh.min_quality``), and the rules that need the object's size
     are applied to its bounding box and volume
-    (:func:`~ddenrich.acquisition.config.object_size_errors`: the tools, the drags,
+    (:func:`~ddenrich.acquisition.scene.config.object_size_errors`: the tools, the drags,
     ``sites.restrict.box``, the estimated fine-mesh cells). For every shape a
     ``sites.restrict.box`` must hold part of the surface (:func:`_box_surface_error`). Writes
     nothing. Returns the user mesh's volume (None for a generated shape, whose size rules
-    the config's own checks cover). Raises :class:`~ddenrich.acquisition.config.ConfigError`
+    the config's own checks cover). Raises :class:`~ddenrich.acquisition.scene.config.ConfigError`
     at ``object.path`` (or the key a rule names).
     """
     source = str(cfg.source) if cfg.source is not None else None

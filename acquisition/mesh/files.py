@@ -3,17 +3,17 @@
 A user's mesh (``object.shape = "mesh"``; gmsh's ``.msh`` or any meshio format of
 :data:`MESHIO_EXTENSIONS`) is read into plain arrays, checked (:func:`check_volume_mesh`)
 and put into a gmsh model as discrete entities with the physical groups of a scene mesh
-(the table in :mod:`ddenrich.acquisition.meshing`): its physical volumes (or meshio cell
+(the table in :mod:`ddenrich.acquisition.mesh.meshing`): its physical volumes (or meshio cell
 sets) become the material groups, its boundary "free" and "support".
 :func:`load_mesh` reads any such file into DOLFINx; :func:`add_mesh_file_to_model` is the
-reader the "mesh" shape's builder is handed (``acquisition/shapes.py``).
+reader the "mesh" shape's builder is handed (``acquisition/scene/shapes.py``).
 
 Files are read with gmsh itself (``gmsh.merge``) and handed to
 ``dolfinx.io.gmsh.model_to_mesh``, as ``dolfinx.io.gmsh.read_from_msh`` does, so that the
 checks run first and gmsh stays quiet. gmsh runs on rank 0 of the communicator only; an
 error there is raised on every rank.
 
-The meshes :mod:`ddenrich.acquisition.meshing` generates are written here (``.msh``, gmsh
+The meshes :mod:`ddenrich.acquisition.mesh.meshing` generates are written here (``.msh``, gmsh
 4.1 binary, atomically); a file whose JSON sidecar ``<file>.json`` names the current
 :data:`MESHER_VERSION` is loaded as it is, without the checks.
 """
@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._fenics import MPI, dolfinx
-from .shapes import ShapeGeometry
+from .._fenics import MPI, dolfinx
+from ..scene.shapes import ShapeGeometry
 
 __all__ = [
     "MESHIO_EXTENSIONS",

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import ufl
 
-from ._fenics import dolfinx
+from .._fenics import dolfinx
 
 __all__ = [
     "coulomb_residual",

@@ -34,8 +34,8 @@ average about 1.2-1.3 times the requested size.
 
 gmsh runs on rank 0 of the communicator only; DOLFINx distributes the mesh. gmsh is quiet
 (``General.Terminal = 0``) unless ``verbose=True``. Reading, checking and writing mesh files
-is :mod:`ddenrich.acquisition.mesh_files`; the numpy views of a mesh (``mesh_stats``,
-``mesh_arrays``, ``write_xdmf``) are :mod:`ddenrich.acquisition.mesh_views`; import them
+is :mod:`ddenrich.acquisition.mesh.files`; the numpy views of a mesh (``mesh_stats``,
+``mesh_arrays``, ``write_xdmf``) are :mod:`ddenrich.acquisition.mesh.views`; import them
 from there.
 """
 
@@ -52,9 +52,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._fenics import MPI, dolfinx
-from ._moved import moved
-from .mesh_files import (
+from .._fenics import MPI, dolfinx
+from ..scene.mesh_sizes import far_size, fine_radius, grading
+from ..scene.shapes import SHAPES, ShapeGeometry
+from .files import (
     FREE_TAG,
     MESHER_VERSION,
     SUPPORT_TAG,
@@ -73,14 +74,9 @@ from .mesh_files import (
     check_volume_mesh,
     load_mesh,
 )
-from .mesh_sizes import far_size, fine_radius, grading
-from .mesh_views import MeshStats, mesh_stats
-from .shapes import SHAPES, ShapeGeometry
+from .views import MeshStats, mesh_stats
 
 __all__ = ["SceneMesh", "build_coarse_mesh", "build_fine_mesh", "point_tag"]
-
-#: Names that lived here first (imported from their homes, with a DeprecationWarning).
-__getattr__ = moved(__name__, dict.fromkeys(["mesh_arrays", "write_xdmf"], "ddenrich.acquisition.mesh_views"))
 
 
 # -- results -----------------------------------------------------------------------

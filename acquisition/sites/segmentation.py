@@ -28,7 +28,7 @@ Choosing k (``sites.regions = "auto"``), ``sites.criterion``:
 Labels are made deterministic: regions are numbered by decreasing size, ties by the
 centroid's components. scikit-learn is imported inside the functions that need it. The
 outputs for people, :func:`write_segmentation_vtu` and :func:`plot_segmentation`, are
-:mod:`ddenrich.acquisition.segmentation_output`. The transfer floor of
+:mod:`ddenrich.acquisition.sites.segmentation_output`. The transfer floor of
 the fit (:func:`apply_transfer_floor`, docs/METHOD.md §10.3) is the regions' site spread.
 """
 
@@ -43,7 +43,6 @@ import numpy as np
 from ddenrich.descriptors import TIE_RTOL, first_nearest, site_descriptor, stamping_frame
 
 from ._arrays import _array
-from ._moved import moved
 
 __all__ = [
     "Segmentation",
@@ -55,9 +54,6 @@ __all__ = [
     "DuplicateSiteWarning",
 ]
 
-#: Names that lived here first (imported from their homes, with a DeprecationWarning).
-__getattr__ = moved(__name__, dict.fromkeys(["plot_segmentation", "write_segmentation_vtu"],
-                                            "ddenrich.acquisition.segmentation_output"))
 
 class DuplicateSiteWarning(UserWarning):
     """Explicit ``sites.points`` that snap to one surface vertex: it is acquired once."""

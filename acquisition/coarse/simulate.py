@@ -6,12 +6,12 @@ with the scene's coarse model (linear elastic by default): for a contact point p
 tool's motion delta it asks the coupling (``ddenrich.runtime.Coupling``, the scene's
 ``coarse.coupling``: what a real simulator would call) for the linear constraints on the
 coarse surface nodes and solves under them
-(:meth:`~ddenrich.acquisition.coarse.CoarseModel.solve_coupled`; the clamped stiffness is
+(:meth:`~ddenrich.acquisition.coarse.model.CoarseModel.solve_coupled`; the clamped stiffness is
 factorised once, a frame costs 3C back-substitutions). Used by the runtime demo of
 ``ddenrich run``, ``import-example`` and the held-out yardstick.
 
 :meth:`CoarseSimulator.touch` keeps the older sphere rule (the nodes inside the sphere,
-pushed onto it; :func:`~ddenrich.acquisition.coarse_rules.sphere_constraint`) for callers that
+pushed onto it; :func:`~ddenrich.acquisition.coarse.rules.sphere_constraint`) for callers that
 place the sphere itself.
 """
 
@@ -21,8 +21,8 @@ import numpy as np
 
 from ddenrich.runtime import Coupling, tool_motion
 
-from .coarse import CoarseModel
-from .coarse_rules import scene_coupling, sphere_constraint
+from .model import CoarseModel
+from .rules import scene_coupling, sphere_constraint
 
 __all__ = ["CoarseSimulator"]
 
@@ -38,7 +38,7 @@ class CoarseSimulator:
         ``coarse`` (model, degree, coupling), ``object`` (materials, support),
         ``tool.params.radius``.
     coupling : ddenrich.runtime.Coupling, optional
-        Default: the scene's (:func:`~ddenrich.acquisition.coarse_rules.scene_coupling`); a
+        Default: the scene's (:func:`~ddenrich.acquisition.coarse.rules.scene_coupling`); a
         loaded model's ``Enricher(...).coupling`` is the same.
     """
 
@@ -82,7 +82,7 @@ class CoarseSimulator:
               direction=None) -> np.ndarray:
         """Coarse displacement (P, 3) with the nodes inside a sphere at ``centre`` pushed onto it.
 
-        The older sphere rule (:func:`~ddenrich.acquisition.coarse_rules.sphere_constraint`),
+        The older sphere rule (:func:`~ddenrich.acquisition.coarse.rules.sphere_constraint`),
         independent of the scene's coupling. ``direction``: the tool's motion (default
         -normal when a normal is given, else the radial rule).
         """

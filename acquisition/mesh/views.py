@@ -1,7 +1,7 @@
 """A DOLFINx tetrahedral mesh as numbers: its sizes, its arrays in file numbering, an XDMF file.
 
-Works on any mesh (a scene's generated mesh of :mod:`ddenrich.acquisition.meshing`, a
-user's file read by :mod:`ddenrich.acquisition.mesh_files`, a truncated sub-mesh);
+Works on any mesh (a scene's generated mesh of :mod:`ddenrich.acquisition.mesh.meshing`, a
+user's file read by :mod:`ddenrich.acquisition.mesh.files`, a truncated sub-mesh);
 every function is collective on the mesh's communicator.
 """
 
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._fenics import MPI, dolfinx
-from .mesh_files import MeshError
+from .._fenics import MPI, dolfinx
+from .files import MeshError
 
 __all__ = ["MeshStats", "mesh_arrays", "mesh_stats", "write_xdmf"]
 
