@@ -1,0 +1,16 @@
+"""Deprecated old path of :mod:`ddenrich.acquisition.mesh.meshing`.
+
+acquisition/ is grouped by pipeline stage: its names are importable from here with a
+:class:`DeprecationWarning` that names the new module; import them from there.
+"""
+
+from ._moved import moved
+
+__getattr__ = moved(__name__, {
+    **dict.fromkeys([
+        "SceneMesh", "point_tag", "build_coarse_mesh", "build_fine_mesh",
+    ], "ddenrich.acquisition.mesh.meshing"),
+    **dict.fromkeys([
+        "mesh_arrays", "write_xdmf",
+    ], "ddenrich.acquisition.mesh.views"),
+})

@@ -1,0 +1,13 @@
+"""Deprecated old path of :mod:`ddenrich.acquisition.sites.segmentation_output`.
+
+acquisition/ is grouped by pipeline stage: its names are importable from here with a
+:class:`DeprecationWarning` that names the new module; import them from there.
+"""
+
+from ._moved import moved
+
+__getattr__ = moved(__name__, {
+    **dict.fromkeys([
+        "write_segmentation_vtu", "plot_segmentation",
+    ], "ddenrich.acquisition.sites.segmentation_output"),
+})

@@ -1,0 +1,13 @@
+"""Deprecated old path of :mod:`ddenrich.acquisition.coarse.simulate`.
+
+acquisition/ is grouped by pipeline stage: its names are importable from here with a
+:class:`DeprecationWarning` that names the new module; import them from there.
+"""
+
+from ._moved import moved
+
+__getattr__ = moved(__name__, {
+    **dict.fromkeys([
+        "CoarseSimulator",
+    ], "ddenrich.acquisition.coarse.simulate"),
+})

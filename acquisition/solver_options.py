@@ -1,0 +1,13 @@
+"""Deprecated old path of :mod:`ddenrich.acquisition.fine.solver_options`.
+
+acquisition/ is grouped by pipeline stage: its names are importable from here with a
+:class:`DeprecationWarning` that names the new module; import them from there.
+"""
+
+from ._moved import moved
+
+__getattr__ = moved(__name__, {
+    **dict.fromkeys([
+        "REASONS", "uses_krylov", "solver_options", "rigid_body_modes", "reason_text",
+    ], "ddenrich.acquisition.fine.solver_options"),
+})
