@@ -9,10 +9,16 @@ _base`` is the submodule ``_base``, ``from . import name`` a name of the package
 and the runner its experiments) are not seen. The rules, each a test below:
 
 1. **Layer order.** An arrow reads "is imported by":
-   descriptors <- database <- runtime <- acquisition library <- experiments <- CLI
-   (``acquisition/cli.py`` and ``acquisition/commands/``). A module imports only its own
-   layer or one below: nothing imports the CLI but the CLI, and only the CLI (the
-   ``experiment`` command) and the experiments import ``acquisition.experiments``.
+   descriptors <- database <- runtime <- acquisition helpers (``_fenics``, ``_moved``,
+   ``_rows``) <- the stages of acquisition, in pipeline order: scene <- mesh <- fine <-
+   coarse <- sites <- pipeline <- the acquisition package (its ``__init__`` and the old
+   module paths kept as deprecated shims) <- experiments <- CLI (``acquisition/cli.py`` and
+   ``acquisition/commands/``). A module imports only its own layer or one below: nothing
+   imports the CLI but the CLI, only the CLI (the ``experiment`` command) and the
+   experiments import ``acquisition.experiments``, and no stage imports a later one (the
+   fine solve knows nothing of the coarse model, the sites nothing of the pipeline).
+   Every module at the top of ``acquisition/`` is a helper, the package, the CLI or an old
+   path's shim (it imports nothing but ``_moved``): new code goes into its stage.
 2. **No cycles** among ddenrich's modules, counting module-level and function-level
    imports alike: a cycle hidden in a function is still one (``if TYPE_CHECKING:`` blocks
    do not count; they never run).
@@ -68,13 +74,25 @@ LAYERS = {
     "ddenrich.descriptors": 0,
     "ddenrich.database": 1,
     "ddenrich.runtime": 2,
-    "ddenrich.acquisition": 3,
-    "ddenrich.acquisition.experiments": 4,
-    "ddenrich.acquisition.cli": 5,
-    "ddenrich.acquisition.commands": 5,
+    "ddenrich.acquisition._fenics": 3,
+    "ddenrich.acquisition._moved": 3,
+    "ddenrich.acquisition._rows": 3,
+    "ddenrich.acquisition.scene": 4,
+    "ddenrich.acquisition.mesh": 5,
+    "ddenrich.acquisition.fine": 6,
+    "ddenrich.acquisition.coarse": 7,
+    "ddenrich.acquisition.sites": 8,
+    "ddenrich.acquisition.pipeline": 9,
+    "ddenrich.acquisition": 10,
+    "ddenrich.acquisition.experiments": 11,
+    "ddenrich.acquisition.cli": 12,
+    "ddenrich.acquisition.commands": 12,
 }
-LAYER_NAMES = {0: "descriptors", 1: "database", 2: "runtime", 3: "acquisition library",
-               4: "experiments", 5: "CLI"}
+LAYER_NAMES = {0: "descriptors", 1: "database", 2: "runtime", 3: "acquisition helpers", 4: "scene",
+               5: "mesh", 6: "fine", 7: "coarse", 8: "sites", 9: "pipeline", 10: "acquisition package",
+               11: "experiments", 12: "CLI"}
+#: The modules at the top of acquisition/ that are not old paths' shims.
+ACQUISITION_TOP = frozenset({"__init__", "_fenics", "_moved", "_rows", "cli"})
 
 #: The heavy libraries: imported inside the function that needs them (or at the top of a
 #: heavy module), never by a light one at module level. mpl_toolkits and PIL come with
@@ -100,8 +118,8 @@ LIGHT = {
     "ddenrich.database.": "numpy and h5py",
     "ddenrich.runtime.": "what a simulator installs: numpy and h5py",
     "ddenrich.acquisition": "importing the package is cheap",
-    "ddenrich.acquisition._schema": "the config schema, read by every command",
-    "ddenrich.acquisition.config": "`ddenrich check` validates a scene without meshing",
+    "ddenrich.acquisition.scene._schema": "the config schema, read by every command",
+    "ddenrich.acquisition.scene.config": "`ddenrich check` validates a scene without meshing",
     "ddenrich.acquisition.cli": "`ddenrich --help` imports the CLI and every command",
     "ddenrich.acquisition.commands.": "`ddenrich --help` imports every command",
     "ddenrich.acquisition.experiments": "`ddenrich experiment` (and its --help) imports the runner",
@@ -415,6 +433,22 @@ def private_violations(tree: Tree) -> list[str]:
     return faults
 
 
+def flat_violations(tree: Tree, top: frozenset[str] = ACQUISITION_TOP) -> list[str]:
+    """Modules at the top of acquisition/ that are neither in ``top`` nor a shim (docstring rule 1)."""
+    faults = []
+    for name, path in sorted(tree.files.items()):
+        if not name.startswith("ddenrich.acquisition") or path.parent.name != "acquisition":
+            continue
+        if path.stem in top:
+            continue
+        own = sorted({i.target for i in tree.imports if i.importer == name and tree.own(i.target)})
+        if own != ["ddenrich.acquisition._moved"]:
+            faults.append(f"{name} ({path.name}) sits at the top of acquisition/ but is not an old path's "
+                          f"shim (it imports {', '.join(own) or 'nothing'} of ddenrich): move it into "
+                          f"its stage")
+    return faults
+
+
 def _report(faults: list[str]) -> str:
     return f"{len(faults)} fault(s):\n" + "\n".join(faults)
 
@@ -434,11 +468,16 @@ def test_the_scan_sees_every_module_and_resolves_relative_imports(tree):
     targets = {(i.importer, i.target) for i in tree.imports}
     # from . import _base: the submodule; from ._schema import X: the module
     assert ("ddenrich.descriptors._site", "ddenrich.descriptors._base") in targets
-    assert ("ddenrich.acquisition", "ddenrich.acquisition._schema") in targets
+    assert ("ddenrich.acquisition", "ddenrich.acquisition.scene._schema") in targets
 
 
 def test_imports_follow_the_layer_order(tree):
     faults = layer_violations(tree)
+    assert not faults, _report(faults)
+
+
+def test_the_top_of_acquisition_holds_helpers_and_old_paths_only(tree):
+    faults = flat_violations(tree)
     assert not faults, _report(faults)
 
 
@@ -508,20 +547,25 @@ CLEAN = {
         "from ddenrich.database import flatten\n\n\ndef fit():\n    try:\n        import threadpoolctl\n    "
         "except ImportError:\n        threadpoolctl = None\n"
     ),
-    "acquisition/__init__.py": "from ._schema import ConfigError\n",
-    "acquisition/_schema.py": "class ConfigError(ValueError):\n    pass\n",
+    "acquisition/__init__.py": "from .scene._schema import ConfigError\n",
     "acquisition/_fenics.py": "from mpi4py import MPI\nimport dolfinx\n",
-    "acquisition/solve.py": "from ddenrich.runtime import fit\n\nfrom ._fenics import MPI, dolfinx\n",
-    "acquisition/sites.py": "def cluster():\n    from sklearn.cluster import KMeans\n",
-    "acquisition/cli.py": "from ._schema import ConfigError\n",
+    "acquisition/_moved.py": "def moved(old, names):\n    pass\n",
+    "acquisition/solve.py": "from ._moved import moved\n\n__getattr__ = moved(__name__, {})\n",  # an old path
+    "acquisition/scene/__init__.py": "",
+    "acquisition/scene/_schema.py": "class ConfigError(ValueError):\n    pass\n",
+    "acquisition/fine/__init__.py": "",
+    "acquisition/fine/solve.py": "from ddenrich.runtime import fit\n\nfrom .._fenics import MPI, dolfinx\n",
+    "acquisition/sites/__init__.py": "",
+    "acquisition/sites/segmentation.py": "def cluster():\n    from sklearn.cluster import KMeans\n",
+    "acquisition/cli.py": "from .scene._schema import ConfigError\n",
     "acquisition/commands/__init__.py": "",
     "acquisition/commands/run.py": (
-        "from typing import TYPE_CHECKING\n\nfrom ..cli import ConfigError\nfrom ..sites import cluster\n\n"
-        "if TYPE_CHECKING:\n    from ..solve import fit\n\n\n"
-        "def run(args):\n    from ..solve import fit  # heavy: lazy in a light module\n"
+        "from typing import TYPE_CHECKING\n\nfrom ..cli import ConfigError\nfrom ..sites.segmentation import "
+        "cluster\n\nif TYPE_CHECKING:\n    from ..fine.solve import fit\n\n\n"
+        "def run(args):\n    from ..fine.solve import fit  # heavy: lazy in a light module\n"
     ),
     "acquisition/experiments/__init__.py": "EXPERIMENTS = {}\n",
-    "acquisition/experiments/demo.py": "from ..solve import fit\nfrom . import EXPERIMENTS\n",
+    "acquisition/experiments/demo.py": "from ..fine.solve import fit\nfrom . import EXPERIMENTS\n",
     "acquisition/commands/experiment.py": "from ..experiments import EXPERIMENTS\n",
 }
 
@@ -541,8 +585,9 @@ def fake_tree(base: Path, changes: dict[str, str] | None = None) -> Tree:
 
 
 def all_faults(tree: Tree, pending: frozenset = frozenset()) -> list[str]:
-    return (layer_violations(tree) + cycle_violations(tree) + lazy_violations(tree, FAKE_LIGHT, pending)
-            + stale_pending(tree, pending) + light_violations(tree, FAKE_LIGHT) + private_violations(tree))
+    return (layer_violations(tree) + flat_violations(tree) + cycle_violations(tree)
+            + lazy_violations(tree, FAKE_LIGHT, pending) + stale_pending(tree, pending)
+            + light_violations(tree, FAKE_LIGHT) + private_violations(tree))
 
 
 def test_the_clean_fake_package_has_no_fault(tmp_path):
@@ -553,7 +598,7 @@ def test_the_clean_fake_package_has_no_fault(tmp_path):
 
 
 def test_a_cycle_is_reported_with_its_members_and_lines(tmp_path):
-    tree = fake_tree(tmp_path, {
+    tree = fake_tree(tmp_path, {  # two flat modules, as acquisition/ had them
         "acquisition/meshing.py": "from ._fenics import dolfinx\nfrom .shapes import SHAPES\n",
         "acquisition/shapes.py": "SHAPES = {}\n\n\ndef build():\n    from .meshing import read\n",
     })
@@ -580,8 +625,8 @@ def test_a_three_module_cycle_at_module_level(tmp_path):
 
 def test_a_type_checking_import_closes_no_cycle(tmp_path):
     tree = fake_tree(tmp_path, {
-        "acquisition/solve.py": CLEAN["acquisition/solve.py"] + (
-            "from typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n    from .commands.run import run\n"),
+        "acquisition/fine/solve.py": CLEAN["acquisition/fine/solve.py"] + (
+            "from typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n    from ..commands.run import run\n"),
     })
     assert not cycle_violations(tree)
     assert not layer_violations(tree)
@@ -594,17 +639,28 @@ def test_a_type_checking_import_closes_no_cycle(tmp_path):
     ("descriptors/_site.py", "import numpy as np\n\n\ndef f():\n    from ..database import flatten\n",
      "ddenrich.descriptors._site (_site.py:5: from ..database import flatten): the descriptors layer imports "
      "the database layer"),
-    ("runtime/_model.py", "from ddenrich.acquisition._schema import ConfigError\n",
-     "(_model.py:1: from ddenrich.acquisition._schema import ConfigError): the runtime layer imports the "
-     "acquisition library layer"),
-    ("acquisition/job.py", "from .commands.run import run\n",
-     "ddenrich.acquisition.job (job.py:1: from .commands.run import run): the acquisition library layer "
+    ("runtime/_model.py", "from ddenrich.acquisition.scene._schema import ConfigError\n",
+     "(_model.py:1: from ddenrich.acquisition.scene._schema import ConfigError): the runtime layer imports "
+     "the scene layer"),
+    ("acquisition/pipeline/job.py", "from ..commands.run import run\n",
+     "ddenrich.acquisition.pipeline.job (job.py:1: from ..commands.run import run): the pipeline layer "
      "imports the CLI layer"),
-    ("acquisition/job.py", "from . import cli\n",
-     "(job.py:1: from . import cli): the acquisition library layer imports the CLI layer"),
-    ("acquisition/job.py", "from .experiments import demo\n",
-     "(job.py:1: from .experiments import demo): the acquisition library layer imports the experiments "
-     "layer"),
+    ("acquisition/pipeline/job.py", "from .. import cli\n",
+     "(job.py:1: from .. import cli): the pipeline layer imports the CLI layer"),
+    ("acquisition/pipeline/job.py", "from ..experiments import demo\n",
+     "(job.py:1: from ..experiments import demo): the pipeline layer imports the experiments layer"),
+    # a stage imports a later stage
+    ("acquisition/scene/config.py", "from ..fine.solve import fit\n",
+     "ddenrich.acquisition.scene.config (config.py:1: from ..fine.solve import fit): the scene layer "
+     "imports the fine layer above it"),
+    ("acquisition/fine/records.py", "def f():\n    from ..sites.segmentation import cluster\n",
+     "(records.py:2: from ..sites.segmentation import cluster): the fine layer imports the sites layer"),
+    # a helper imports a stage; a stage imports an old path
+    ("acquisition/_rows.py", "from .scene._schema import ConfigError\n",
+     "(_rows.py:1: from .scene._schema import ConfigError): the acquisition helpers layer imports the "
+     "scene layer"),
+    ("acquisition/fine/records.py", "from .. import solve\n",
+     "(records.py:1: from .. import solve): the fine layer imports the acquisition package layer"),
     ("acquisition/experiments/demo.py", "import ddenrich.acquisition.commands.run\n",
      "(demo.py:1: import ddenrich.acquisition.commands.run): the experiments layer imports the CLI layer"),
 ])
@@ -614,19 +670,31 @@ def test_an_arrow_against_the_layers_is_reported(tmp_path, rel, source, expected
 
 
 @pytest.mark.parametrize("rel, source, expected", [
+    ("acquisition/stamps.py", "import numpy as np\n",
+     "ddenrich.acquisition.stamps (stamps.py) sits at the top of acquisition/ but is not an old path's shim "
+     "(it imports nothing of ddenrich)"),
+    ("acquisition/solve.py", "from ._moved import moved\nfrom .fine.solve import fit\n",
+     "(it imports ddenrich.acquisition._moved, ddenrich.acquisition.fine.solve of ddenrich)"),
+])
+def test_a_flat_module_that_is_no_shim_is_reported(tmp_path, rel, source, expected):
+    faults = flat_violations(fake_tree(tmp_path, {rel: source}))
+    assert len(faults) == 1 and expected in faults[0], _report(faults)
+
+
+@pytest.mark.parametrize("rel, source, expected", [
     # an own light module inside a function, in a module that is not light
-    ("acquisition/job.py", "def f():\n    from .sites import cluster\n",
-     "ddenrich.acquisition.job (job.py:2: from .sites import cluster): ddenrich's own modules are imported "
-     "at module top"),
+    ("acquisition/pipeline/job.py", "def f():\n    from ..sites.segmentation import cluster\n",
+     "ddenrich.acquisition.pipeline.job (job.py:2: from ..sites.segmentation import cluster): ddenrich's own "
+     "modules are imported at module top"),
     # an own heavy module inside a function, in a module that is not light
-    ("acquisition/job.py", "def f():\n    from ._fenics import MPI\n",
-     "(job.py:2: from ._fenics import MPI): ddenrich's own modules are imported at module top"),
+    ("acquisition/pipeline/job.py", "def f():\n    from .._fenics import MPI\n",
+     "(job.py:2: from .._fenics import MPI): ddenrich's own modules are imported at module top"),
     # an own light module inside a function of a light module
-    ("acquisition/commands/run.py", "def run(args):\n    from ..sites import cluster\n",
-     "(run.py:2: from ..sites import cluster): ddenrich.acquisition.sites imports no heavy library at module "
-     "level"),
+    ("acquisition/commands/run.py", "def run(args):\n    from ..sites.segmentation import cluster\n",
+     "(run.py:2: from ..sites.segmentation import cluster): ddenrich.acquisition.sites.segmentation imports "
+     "no heavy library at module level"),
     # numpy (or the standard library) inside a function
-    ("acquisition/job.py", "def f():\n    import numpy as np\n",
+    ("acquisition/pipeline/job.py", "def f():\n    import numpy as np\n",
      "(job.py:2: import numpy as np): only the heavy libraries"),
     ("runtime/_fit.py", "def f():\n    import json\n",
      "(_fit.py:2: import json): only the heavy libraries"),
@@ -637,13 +705,14 @@ def test_a_function_level_import_the_rule_refuses_is_reported(tmp_path, rel, sou
 
 
 def test_pending_entries_excuse_an_import_and_stale_ones_are_reported(tmp_path):
-    tree = fake_tree(tmp_path, {"acquisition/job.py": "def f():\n    from .sites import cluster\n"})
-    entry = ("ddenrich.acquisition.job", "ddenrich.acquisition.sites")
+    tree = fake_tree(tmp_path, {"acquisition/pipeline/job.py":
+                                "def f():\n    from ..sites.segmentation import cluster\n"})
+    entry = ("ddenrich.acquisition.pipeline.job", "ddenrich.acquisition.sites.segmentation")
     assert not lazy_violations(tree, FAKE_LIGHT, frozenset({entry}))
     assert not stale_pending(tree, frozenset({entry}))
-    stale = stale_pending(tree, frozenset({entry, ("ddenrich.acquisition.job",
-                                                   "ddenrich.acquisition.solve")}))
-    assert len(stale) == 1 and "ddenrich.acquisition.job -> ddenrich.acquisition.solve" in stale[0]
+    stale = stale_pending(tree, frozenset({entry, ("ddenrich.acquisition.pipeline.job",
+                                                   "ddenrich.acquisition.fine.solve")}))
+    assert len(stale) == 1 and "acquisition.pipeline.job -> ddenrich.acquisition.fine.solve" in stale[0]
 
 
 @pytest.mark.parametrize("rel, source, expected", [
@@ -660,7 +729,7 @@ def test_pending_entries_excuse_an_import_and_stale_ones_are_reported(tmp_path):
     ("runtime/_model.py", "import matplotlib.pyplot as plt\n",
      "runtime imports only the standard library and h5py, numba, numpy, threadpoolctl"),
     # a light module reaching dolfinx through a module-level import of a heavy module
-    ("acquisition/commands/run.py", "from ..solve import fit\n",
+    ("acquisition/commands/run.py", "from ..fine.solve import fit\n",
      "ddenrich.acquisition.commands.run must stay light () but loads dolfinx, mpi4py at import"),
     # ... or through its parent package
     ("acquisition/commands/__init__.py", "from .._fenics import MPI\n",
@@ -672,17 +741,17 @@ def test_a_heavy_import_in_a_light_module_is_reported(tmp_path, rel, source, exp
 
 
 @pytest.mark.parametrize("rel, source, expected", [
-    ("acquisition/solve.py", "from ddenrich.runtime._fit import fit\n",
-     "ddenrich.acquisition.solve (solve.py:1: from ddenrich.runtime._fit import fit): ddenrich.runtime._fit "
-     "is private to ddenrich.runtime; import the name from ddenrich.runtime"),
+    ("acquisition/fine/solve.py", "from ddenrich.runtime._fit import fit\n",
+     "ddenrich.acquisition.fine.solve (solve.py:1: from ddenrich.runtime._fit import fit): "
+     "ddenrich.runtime._fit is private to ddenrich.runtime; import the name from ddenrich.runtime"),
     ("runtime/_fit.py", "import ddenrich.descriptors._base\n",
      "(_fit.py:1: import ddenrich.descriptors._base): ddenrich.descriptors._base is private to "
      "ddenrich.descriptors"),
     ("database/__init__.py", "from ddenrich.descriptors import _base\n",
      "(__init__.py:1: from ddenrich.descriptors import _base): ddenrich.descriptors._base is private"),
     # inside a function too
-    ("acquisition/sites.py", "def cluster():\n    from ddenrich.runtime._fit import fit\n",
-     "(sites.py:2: from ddenrich.runtime._fit import fit): ddenrich.runtime._fit is private"),
+    ("acquisition/sites/segmentation.py", "def cluster():\n    from ddenrich.runtime._fit import fit\n",
+     "(segmentation.py:2: from ddenrich.runtime._fit import fit): ddenrich.runtime._fit is private"),
 ])
 def test_an_import_of_another_packages_private_module_is_reported(tmp_path, rel, source, expected):
     faults = private_violations(fake_tree(tmp_path, {rel: source}))
@@ -691,8 +760,9 @@ def test_an_import_of_another_packages_private_module_is_reported(tmp_path, rel,
 
 def test_a_private_module_of_the_own_package_is_not_a_fault(tmp_path):
     tree = fake_tree(tmp_path, {
-        "acquisition/commands/run.py": "from .._schema import ConfigError\nfrom ddenrich.acquisition._fenics "
-                                       "import MPI\n",
-        "acquisition/experiments/demo.py": "from .._schema import ConfigError\nfrom ..solve import fit\n",
+        "acquisition/commands/run.py": ("from ..scene._schema import ConfigError\n"
+                                        "from ddenrich.acquisition._fenics import MPI\n"),
+        "acquisition/experiments/demo.py": ("from ..scene._schema import ConfigError\n"
+                                            "from ..fine.solve import fit\n"),
     })
     assert not private_violations(tree), _report(private_violations(tree))
