@@ -21,4 +21,4 @@ __getattr__ = moved(__name__, {
 
 
 if __name__ == "__main__":  # python -m ddenrich.acquisition.config: the generator's old path
-    runpy.run_module("ddenrich.acquisition.scene.config", run_name="__main__")
+    runpy.run_module("ddenrich.acquisition.scene.config", run_name="__main__", alter_sys=True)

@@ -10,5 +10,6 @@ __getattr__ = moved(__name__, {
     **dict.fromkeys([
         "MESHER_VERSION", "MESHIO_EXTENSIONS", "MeshError", "read_with_meshio", "check_volume_mesh",
         "load_mesh", "add_mesh_file_to_model",
+        "FREE_TAG", "SUPPORT_TAG",
     ], "ddenrich.acquisition.mesh.files"),
 })
