@@ -38,7 +38,7 @@ OLD_MODULES = {
     "fine_records": ("fine.records", False), "truncation": ("fine.truncation", True),
     "contact": ("fine.contact", True),
     "coarse": ("coarse.model", True), "coarse_rules": ("coarse.rules", True),
-    "simulate": ("coarse.simulate", False), "native_contact": ("coarse.native_contact", False),
+    "simulate": ("coarse.simulate", True), "native_contact": ("coarse.native_contact", False),
     "sites": ("sites.segmentation", False), "segmentation_output": ("sites.segmentation_output", False),
     "stamps": ("sites.stamps", False), "render": ("sites.render", False),
     "task": ("pipeline.task", True), "pipeline": ("pipeline.run", True),
