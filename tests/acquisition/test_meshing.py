@@ -468,7 +468,7 @@ _MPI_SCRIPT = """
 import sys
 import numpy as np
 from mpi4py import MPI
-from ddenrich.acquisition import mesh_files, mesh_views
+from ddenrich.acquisition.mesh import files as mesh_files, views as mesh_views
 data = mesh_files.load_mesh(sys.argv[1], MPI.COMM_WORLD)
 assert data.mesh.topology.index_map(3).size_local < {cells}, "not distributed"
 nodes, tets = mesh_views.mesh_arrays(data.mesh)
