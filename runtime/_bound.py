@@ -484,7 +484,8 @@ class BoundEnricher:
                     mu = window.descriptor(u_win)
                     mu_vec, Rp, inverted = mu.vector, mu.R, bool(mu.inverted)
             if self.frame_mode == "blend":
-                B, code = blended_frame(normal, float(site_vec[0]), site_vec[1:4], mu_vec, self._mu_ranks,
+                rho1 = site_vec[1:4] if len(site_vec) >= 4 else None  # site order 0: no rho_1
+                B, code = blended_frame(normal, float(site_vec[0]), rho1, mu_vec, self._mu_ranks,
                                         motion, self.frame_threshold, self._fallback(i, q))
                 rule = FRAME_RULES[code]
             else:

@@ -11,6 +11,7 @@ single-window closed forms; ``stamping_frame``; batch weights; ``blend_stamp`` a
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -361,3 +362,23 @@ def test_orbit_compressed_kernel_equals_the_full_one(rng, metric):
     plain = BlendModel.fit(ExampleSet.from_arrays(rng.normal(size=(300, 40)), de, stamps), 0.3, 0.5,
                            metric=metric, regularization=1e-3)
     assert plain._fused.orbit_sums is None and plain._fused.matrix.shape[1] == 78
+
+
+def test_site_order_zero_frame_equals_the_batch_functions(slab, slab_examples, syn, path):
+    """A model of site order 0 (rho_0 only, no rho_1 for the frame's site rule) enriches on
+    the fast path as on the batch path (fast=False), where the blended frame takes no site
+    direction; it raised a shape error on the fast path."""
+    ex, _ = slab_examples
+    ex0 = ExampleSet.from_arrays(ex.site[:, :1], ex.deformation, ex.stamps, ex.masks,
+                                 stamp_radius=ex.stamp_radius, h=ex.h, site_order=0,
+                                 deformation_order=ex.deformation_order)
+    model = BlendModel.fit(ex0, 0.05, 0.5, metric="ncc+magnitude", regularization=1e-6)
+    model = dataclasses.replace(model, descriptor={**model.descriptor, "frame_mode": "blend"})
+    args = (slab.points, slab.volumes, slab.surface_points, slab.surface_normals, slab.surface_triangles)
+    fast, ref = Enricher(model).bind(*args), Enricher(model).bind(*args, fast=False)
+    p = np.array([0.4, 0.6, 0.0])
+    u = syn.dent(slab.points, p, 0.02, 0.1, np.array([0.01, 0.0]))
+    a, b = fast.enrich(p, u), ref.enrich(p, u)
+    assert a.rule == b.rule and np.abs(b.offsets).max() > 0
+    np.testing.assert_allclose(a.frame, b.frame, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(a.offsets, b.offsets, rtol=0, atol=1e-11 * np.abs(b.offsets).max())
