@@ -13,10 +13,12 @@ __getattr__ = moved(__name__, {
         "Point", "SceneSection", "LayerConfig", "GENERATED_SUPPORTS", "ObjectConfig", "MeshConfig",
         "SolverConfig", "CoarseConfig", "DescriptorConfig", "RestrictConfig", "SitesConfig",
         "ToolConfig", "PatternConfig", "StampConfig", "FitConfig", "FIT_KEYS", "OutputConfig",
-        "DemoConfig", "SceneConfig", "MAX_TOOL_FRACTION", "tool_size_errors", "generated_bounds",
-        "estimated_cells", "object_size_errors", "parse_scene", "load_scene", "PLAN_ONLY_KEYS",
+        "DemoConfig", "SceneConfig", "parse_scene", "load_scene", "PLAN_ONLY_KEYS",
         "scene_hash", "CROSS_CHECKS",
     ], "ddenrich.acquisition.scene.config"),
+    **dict.fromkeys([
+        "MAX_TOOL_FRACTION", "tool_size_errors", "generated_bounds", "estimated_cells", "object_size_errors",
+    ], "ddenrich.acquisition.scene.size_checks"),
 })
 
 

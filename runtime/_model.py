@@ -33,22 +33,20 @@ masks f = 1 and the lookup is plain bilinear.
 
 The fold is :mod:`ddenrich.runtime._fold`; its linear algebra (the spectrum of Phi) and the
 stability guard that raises lambda are :mod:`ddenrich.runtime._spectrum`; the stored form is
-:meth:`BlendModel.to_arrays`.
+:mod:`ddenrich.runtime._model_store`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ddenrich.descriptors import as_positive_float, as_real_array
 
-from ._errors import LegacyModelWarning, NotFittedError
+from ._errors import NotFittedError
 from ._examples import DESCRIPTOR_DEFAULTS, ExampleSet
 from ._fold import fold
 from ._kernel import (
@@ -66,21 +64,16 @@ from ._kernel import (
     width_coefficient,
 )
 from ._load import DEFAULT_LOAD_SCALE_MAX, LOAD_SCALINGS, load_scale, scale_limit
-from ._model_checks import check_model
+from ._model_store import model_arrays, model_attrs, read_model
 from ._spectrum import check_amplification, solve_symmetric
 
-__all__ = ["BlendModel", "BLENDS", "MODEL_FORMAT"]
+__all__ = ["BlendModel", "BLENDS"]
 
 #: The blends (docs/METHOD.md §7.1).
 BLENDS = ("rbf", "shepard")
 #: Relative tolerance of a tie with the k-th largest weight in the top-k selection.
 TIE_TOLERANCE = 1e-6
 _F64 = np.dtype(np.float64)
-#: Version of the arrays/attrs layout written by :meth:`BlendModel.to_arrays`. Format 2 adds
-#: the ``kernel`` attribute; format 1 models (no ``kernel``) were folded with eq. (15) as
-#: printed and are read as ``kernel="paper"``.
-MODEL_FORMAT = 2
-READABLE_FORMATS = (1, 2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,6 +140,7 @@ class BlendModel:
     load_floor: float | None = None
 
     def __post_init__(self):
+        _check_choice(self.blend, BLENDS, "blend")
         _check_choice(self.load_scaling, LOAD_SCALINGS, "load_scaling")
         object.__setattr__(self, "load_scale_max", _check_scale_max(self.load_scale_max))
         object.__setattr__(self, "_load_limit", scale_limit(self.load_scaling, self.load_scale_max))
@@ -601,96 +595,25 @@ class BlendModel:
     # ------------------------------------------------------------------ storage
 
     def attrs(self) -> dict:
-        """JSON-able settings of the model (``ExampleDatabase.write_model`` attrs)."""
-        return {
-            "format": MODEL_FORMAT,
-            "blend": self.blend,
-            "metric": self.metric,
-            "kernel": self.kernel,
-            "sigma_rho": self.sigma_rho,
-            "sigma_u": self.sigma_u,
-            "regularization": self.regularization,
-            "top_k": self.top_k,
-            "stamp_radius": self.stamp_radius,
-            "resolution": self.resolution,
-            "h": self.h,
-            "site_order": self.site_order,
-            "deformation_order": self.deformation_order,
-            "descriptor": dict(self.descriptor),
-            "example_keys": list(self.example_keys),
-            "info": _jsonable(self.info),
-            "load_scaling": self.load_scaling,
-            "load_scale_max": self.load_scale_max,
-            "load_floor": self.load_floor,
-        }
+        """JSON-able settings of the model (``ExampleDatabase.write_model`` attrs;
+        :func:`ddenrich.runtime._model_store.model_attrs`)."""
+        return model_attrs(self)
 
     def to_arrays(self) -> dict:
         """Named arrays of the model (``ExampleDatabase.write_model`` arrays)."""
-        out = {
-            "site": self.keys.site,
-            "deformation": self.keys.deformation,
-            "coefficients": self.coefficients,
-            "masks": self.masks,
-        }
-        out.update(self.extra)
-        return out
+        return model_arrays(self)
 
     @classmethod
     def from_arrays(cls, arrays: dict, attrs: dict, *, where: str = "model") -> "BlendModel":
-        """Rebuild a model written by :meth:`to_arrays` / :meth:`attrs`.
+        """Rebuild a model written by :meth:`to_arrays` / :meth:`attrs`
+        (:func:`ddenrich.runtime._model_store.read_model`).
 
         Raises
         ------
         ValueError
             A missing or inconsistent entry (``where`` names the source).
         """
-        try:
-            fmt = attrs.get("format")
-            if fmt not in READABLE_FORMATS:
-                raise ValueError(f"expected model format {' or '.join(map(str, READABLE_FORMATS))}, got "
-                                 f"{fmt!r}")
-            # format 1 had no kernel attribute: eq. (15) as printed
-            kernel = attrs["kernel"] if fmt >= 2 else attrs.get("kernel", "paper")
-            site = np.asarray(arrays["site"], dtype=np.float64)
-            deformation = np.asarray(arrays["deformation"], dtype=np.float64)
-            coefficients = np.ascontiguousarray(arrays["coefficients"], dtype=np.float64)
-            masks = np.asarray(arrays["masks"]).astype(bool)
-            n = site.shape[0]
-            if (deformation.shape[0] != n or coefficients.shape[0] != n
-                or masks.shape != coefficients.shape[:3]):
-                raise ValueError(f"arrays disagree in shape: site {site.shape}, deformation "
-                                 f"{deformation.shape}, coefficients {coefficients.shape}, masks "
-                                 f"{masks.shape}")
-            for name, a in (("site", site), ("deformation", deformation), ("coefficients", coefficients)):
-                if not np.isfinite(a).all():
-                    raise ValueError(f"array {name!r} holds NaN or infinite values")
-            check_model(arrays, attrs, site, deformation, coefficients, masks)  # runtime/_model_checks.py
-            keys = ExampleKeys.build(site, deformation, attrs["metric"], kernel)
-            extra = {k: np.asarray(v) for k, v in arrays.items() if k not in ("site", "deformation",
-                                                                              "coefficients", "masks")}
-            top_k = attrs.get("top_k")
-            model = cls(keys, coefficients, masks, float(attrs["stamp_radius"]), float(attrs["sigma_rho"]),
-                       float(attrs["sigma_u"]), _check_choice(attrs["blend"], BLENDS, "blend"),
-                       float(attrs["regularization"]), None if top_k is None else int(top_k),
-                       tuple(attrs.get("example_keys", [f"ex{i:04d}" for i in range(n)])),
-                       None if attrs.get("h") is None else float(attrs["h"]), int(attrs["site_order"]),
-                       int(attrs["deformation_order"]), {**DESCRIPTOR_DEFAULTS, **attrs.get("descriptor",
-                                                                                            {})},
-                       dict(attrs.get("info", {})), extra,
-                       # models stored before the load scaling blend plainly
-                       str(attrs.get("load_scaling", "none")),
-                       float(attrs.get("load_scale_max", DEFAULT_LOAD_SCALE_MAX)),
-                       None if attrs.get("load_floor") is None else float(attrs["load_floor"]))
-            if fmt == 1:
-                warnings.warn(f"{where}: a format-1 model, folded with eq. (15) as printed (kernel 'paper') "
-                              "and without the stability guard, so its coefficient stamps may be unbounded; "
-                              "refit it (`ddenrich fit`)", LegacyModelWarning, stacklevel=3)
-            return model
-        except KeyError as err:
-            raise ValueError(f"{where}: missing entry {err.args[0]!r}; refit the model (ddenrich "
-                             "fit)") from None
-        except (ValueError, TypeError) as err:
-            raise ValueError(f"{where}: {err}; refit the model (ddenrich fit)") from None
+        return read_model(cls, arrays, attrs, where=where)
 
 
 def _check_choice(value, choices, name):
@@ -711,10 +634,6 @@ def _check_top_k(top_k):
     if isinstance(top_k, (bool, np.bool_)) or not isinstance(top_k, (int, np.integer)) or top_k < 1:
         raise ValueError(f"top_k: expected an integer >= 1 or None, got {top_k!r}")
     return int(top_k)
-
-
-def _jsonable(d: dict) -> dict:
-    return json.loads(json.dumps(d, default=float))
 
 
 def require_model(model, what: str = "the blending model"):

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 
-from ..scene.config import estimated_cells, load_scene
+from ..scene.config import load_scene
 from ..scene.mesh_sizes import MAX_CELLS
+from ..scene.size_checks import estimated_cells
 
 DESCRIPTION = (
     "Validate a scene config (every key, type and value; unknown keys are answered with the "
@@ -30,7 +31,7 @@ def run(args) -> int:
         volume = check_inputs(cfg)
     if volume is None:
         ex, ey, ez = cfg.object.params.extent()
-        volume = ex * ey * ez  # the bounding box: the estimate's volume (config.object_size_errors)
+        volume = ex * ey * ez  # the bounding box: the estimate's volume (size_checks.object_size_errors)
     cells = estimated_cells(cfg, volume)
     if args.json:
         print(json.dumps(cfg.to_dict(), indent=2))

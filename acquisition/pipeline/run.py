@@ -40,8 +40,9 @@ from ..mesh.files import MeshError, _boundary_triangles, _gmsh_model, _signed_vo
 from ..mesh.meshing import _build_geometry, build_coarse_mesh, build_fine_mesh
 from ..mesh.views import mesh_arrays
 from ..scene._schema import ConfigError
-from ..scene.config import SceneConfig, object_size_errors
+from ..scene.config import SceneConfig
 from ..scene.patterns import tangent_frame
+from ..scene.size_checks import object_size_errors
 from .object_stage import prepare_object
 from .progress import GracefulInterrupt, Progress, format_seconds
 from .task import Task, example_keys, run_task
@@ -119,7 +120,7 @@ def check_inputs(cfg: SceneConfig) -> float | None:
     volume mesh, has no inverted or degenerate cells, a manifold boundary, the support
     group, cells above ``mesh.min_quality``), and the rules that need the object's size
     are applied to its bounding box and volume
-    (:func:`~ddenrich.acquisition.scene.config.object_size_errors`: the tools, the drags,
+    (:func:`~ddenrich.acquisition.scene.size_checks.object_size_errors`: the tools, the drags,
     ``sites.restrict.box``, the estimated fine-mesh cells). For every shape a
     ``sites.restrict.box`` must hold part of the surface (:func:`_box_surface_error`). Writes
     nothing. Returns the user mesh's volume (None for a generated shape, whose size rules

@@ -7,8 +7,9 @@ import math
 
 import pytest
 
-from ddenrich.acquisition.scene.config import estimated_cells, load_scene
+from ddenrich.acquisition.scene.config import load_scene
 from ddenrich.acquisition.scene.mesh_sizes import CELLS_PER_CUBE, graded_cells, uniform_cells
+from ddenrich.acquisition.scene.size_checks import estimated_cells
 from tests.scenes import tiny_cube, tiny_pillow
 
 

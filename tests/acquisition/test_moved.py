@@ -60,6 +60,9 @@ OLD_PATHS = [
     ("pipeline", "vertex_to_quadrature", "pipeline.task", True),
     ("sites", "plot_segmentation", "sites.segmentation_output", False),
     ("sites", "write_segmentation_vtu", "sites.segmentation_output", False),
+    *[("config", n, "scene.size_checks", False)
+      for n in ("MAX_TOOL_FRACTION", "tool_size_errors", "generated_bounds", "estimated_cells",
+                "object_size_errors")],
 ]
 
 
